@@ -1,0 +1,208 @@
+"""Offline closed loop: controller every 0.01 s, model (5) integrated by RK4
+at a finer step with the commands zero-order held.
+
+One sample k (t_k = k·dt_control):
+  1. reference r_k = scenario.reference(t_k); measurement y_k = state (optionally
+     quantised to the DBC's scaling, as the plant's state frames would carry it);
+  2. out = controller.step(t_k, y_k, r_k): the held T and δ (each channel's last
+     transmitted value, (15) and (47)) and the per-channel sent flags;
+  3. the actuator applies the held commands (optionally quantised: what the
+     command frames can carry) for dt_control, integrated in
+     dt_control/dt_plant RK4 steps (:func:`plant_emulator.model.rk4_advance`).
+
+Recorded per sample: t_k, the state at t_k, r_k, the applied T and δ, the sent
+flags and the controller's internals. Non-finite states or commands stop the
+run with :class:`SimulationDiverged` (which carries the partial result).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple, Protocol
+
+import numpy as np
+
+from controller_app.law.reference import Scenario
+from controller_app.law.types import ControlOutput, Measurement, Reference
+from plant_emulator.model import VehicleParams, rk4_advance
+from simulation.metrics import compute_metrics, tracking_errors
+
+log = logging.getLogger(__name__)
+
+CONTROL_PERIOD_S = 0.01  # the paper's "minimum running period" [s]
+# RK4 step of the offline plant [s]: finer than the control period; vs 0.001 s
+# the indices of (72) agree to < 1e-6 relative at 1/5 of the cost (docs/model.md).
+DEFAULT_PLANT_DT_S = 0.005
+
+
+class StepController(Protocol):
+    def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
+        ...
+
+
+class Quantiser(NamedTuple):
+    """What the bus does to the numbers: the state the controller sees and the
+    commands the actuator gets, each rounded to its frame's scaling."""
+
+    measurement: Callable[[Measurement], Measurement]
+    commands: Callable[[float, float], tuple[float, float]]  # (T, δ) -> (T, δ)
+
+
+@dataclass
+class SimulationResult:
+    scenario: str
+    controller: str
+    t_s: np.ndarray  # (n,) sample instants [s]
+    state: np.ndarray  # (n, 6) x, y, ψ, u, v, r at t_s
+    reference: np.ndarray  # (n, 6) x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d
+    traction_n: np.ndarray  # (n,) applied (held) T [N]
+    steering_rad: np.ndarray  # (n,) applied (held) δ [rad]
+    traction_sent: np.ndarray  # (n,) bool
+    steering_sent: np.ndarray  # (n,) bool
+    internals: dict[str, np.ndarray]  # name -> (n,) (NaN where a sample lacks it)
+    ct_s: float  # wall-clock of the closed loop [s]
+    control_period_s: float
+    plant_dt_s: float
+    final_state: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    diverged_at_s: float | None = None
+
+    @property
+    def distance_error_m(self) -> np.ndarray:
+        return tracking_errors(self.state[:, 0], self.state[:, 1], self.state[:, 2],
+                               self.reference[:, 0], self.reference[:, 1])[0]
+
+    @property
+    def heading_error_rad(self) -> np.ndarray:
+        return tracking_errors(self.state[:, 0], self.state[:, 1], self.state[:, 2],
+                               self.reference[:, 0], self.reference[:, 1])[1]
+
+    @property
+    def traction_trigger_s(self) -> np.ndarray:
+        return self.t_s[self.traction_sent]
+
+    @property
+    def steering_trigger_s(self) -> np.ndarray:
+        return self.t_s[self.steering_sent]
+
+    def metrics(self, start_s: float = 5.0) -> dict[str, Any]:
+        return compute_metrics(self.t_s, self.distance_error_m, self.heading_error_rad,
+                               self.traction_n, self.steering_rad, self.traction_sent,
+                               self.steering_sent, start_s=start_s, ct_s=self.ct_s)
+
+    def timeseries(self) -> dict[str, np.ndarray]:
+        """Flat name -> array mapping (for npz / CSV)."""
+        columns: dict[str, np.ndarray] = {"t_s": self.t_s}
+        for i, name in enumerate(("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")):
+            columns[name] = self.state[:, i]
+        for i, name in enumerate(("x_d_m", "y_d_m", "vx_d_mps", "vy_d_mps", "ax_d_mps2",
+                                  "ay_d_mps2")):
+            columns[name] = self.reference[:, i]
+        columns.update(distance_error_m=self.distance_error_m,
+                       heading_error_rad=self.heading_error_rad,
+                       traction_n=self.traction_n, steering_rad=self.steering_rad,
+                       traction_sent=self.traction_sent, steering_sent=self.steering_sent)
+        for name, values in self.internals.items():
+            columns[f"internal.{name}"] = values
+        return columns
+
+
+class SimulationDiverged(RuntimeError):
+    def __init__(self, message: str, result: SimulationResult) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+def simulate(controller: StepController, scenario: Scenario, *,
+             duration_s: float | None = None,
+             control_period_s: float = CONTROL_PERIOD_S,
+             plant_dt_s: float = DEFAULT_PLANT_DT_S,
+             params: VehicleParams | None = None,
+             quantise: Quantiser | None = None,
+             controller_name: str = "",
+             progress: Callable[[float, float], None] | None = None) -> SimulationResult:
+    """Run the closed loop of ``scenario`` for ``duration_s`` (default: the
+    scenario's). ``progress(t_s, duration_s)`` is called about every 5 % of
+    the run. Raises ValueError on bad timing arguments."""
+    params = params or VehicleParams()
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f"duration must be > 0 s, got {duration_s!r}")
+    if not (control_period_s > 0.0 and plant_dt_s > 0.0):
+        raise ValueError("control_period_s and plant_dt_s must be > 0")
+    substeps = round(control_period_s / plant_dt_s)
+    if substeps < 1 or abs(substeps * plant_dt_s - control_period_s) > 1e-9 * control_period_s:
+        raise ValueError(f"plant_dt_s={plant_dt_s} must divide control_period_s="
+                         f"{control_period_s} into a whole number of steps")
+    n = int(round(duration / control_period_s))
+    reference_fn = scenario.reference
+    q_meas = quantise.measurement if quantise else None
+    q_cmd = quantise.commands if quantise else None
+    isfinite = math.isfinite
+
+    t_log = np.empty(n)
+    state_log = np.empty((n, 6))
+    ref_log = np.empty((n, 6))
+    traction_log = np.empty(n)
+    steering_log = np.empty(n)
+    tsent_log = np.zeros(n, dtype=bool)
+    ssent_log = np.zeros(n, dtype=bool)
+    internals_log: list[dict[str, float]] = []
+    state = tuple(float(s) for s in scenario.initial_state)
+    if len(state) != 6:
+        raise ValueError("scenario.initial_state must have 6 entries (x, y, ψ, u, v, r)")
+    report_every = max(1, n // 20)
+    diverged_at: float | None = None
+    message = ""
+
+    wall_start = time.perf_counter()
+    k = 0
+    for k in range(n):
+        t = k * control_period_s
+        ref = reference_fn(t)
+        meas = Measurement(*state)
+        if q_meas is not None:
+            meas = q_meas(meas)
+        out = controller.step(t, meas, ref)
+        traction, steering = out.traction_n, out.steering_rad
+        if q_cmd is not None:
+            traction, steering = q_cmd(traction, steering)
+        t_log[k] = t
+        state_log[k] = state
+        ref_log[k] = ref
+        traction_log[k] = traction
+        steering_log[k] = steering
+        tsent_log[k] = out.traction_sent
+        ssent_log[k] = out.steering_sent
+        internals_log.append(out.internals)
+        if not (isfinite(traction) and isfinite(steering)):
+            diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
+            break
+        state = rk4_advance(state, traction, steering, plant_dt_s, substeps, params)
+        if not all(isfinite(s) for s in state):
+            diverged_at, message = t, f"non-finite plant state after t={t:.2f} s"
+            break
+        if progress is not None and k % report_every == 0:
+            progress(t, duration)
+    wall = time.perf_counter() - wall_start
+    m = n if diverged_at is None else k + 1
+
+    keys: dict[str, None] = {}
+    for sample in internals_log:
+        for key in sample:
+            keys.setdefault(key)
+    internals = {key: np.array([s.get(key, math.nan) for s in internals_log], dtype=float)
+                 for key in keys}
+    result = SimulationResult(
+        scenario=scenario.name, controller=controller_name, t_s=t_log[:m],
+        state=state_log[:m], reference=ref_log[:m], traction_n=traction_log[:m],
+        steering_rad=steering_log[:m], traction_sent=tsent_log[:m], steering_sent=ssent_log[:m],
+        internals=internals, ct_s=wall, control_period_s=control_period_s,
+        plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at)
+    if diverged_at is not None:
+        log.error("simulation of %s/%s diverged: %s", scenario.name, controller_name, message)
+        raise SimulationDiverged(message, result)
+    if progress is not None:
+        progress(duration, duration)
+    return result
