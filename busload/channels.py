@@ -1,0 +1,60 @@
+"""Channel classes of the CAN matrix, for load per channel.
+
+The classes come from the DBC through ``hil_common.codec.Codec().channel_of``.
+IDs the matrix does not know, and every extended-ID frame (the matrix uses
+standard IDs only), are "other".
+"""
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+logger = logging.getLogger(__name__)
+
+CHANNELS = ("traction", "steering", "heartbeat", "state", "status", "other")
+
+Classifier = Callable[[int], str]
+
+
+def id_key(arbitration_id: int, is_extended: bool) -> str:
+    """JSON key of an ID: ``"0x%03X"`` standard, ``"0x%08X"`` extended."""
+    return f"0x{arbitration_id:08X}" if is_extended else f"0x{arbitration_id:03X}"
+
+
+def other(_arbitration_id: int) -> str:
+    return "other"
+
+
+def default_classifier() -> Classifier:
+    """``Codec().channel_of`` (from the project DBC), or "other" for all if it cannot load."""
+    try:
+        from hil_common.codec import Codec  # local import: the codec loads the DBC
+
+        channel_of = Codec().channel_of
+    except Exception as exc:  # missing/broken DBC must not stop a bus-load report
+        logger.warning("CAN matrix not available (%s): every ID is classed 'other'", exc)
+        return other
+    return channel_of
+
+
+class CachedClassifier:
+    """Memoises a classifier per (ID, IDE); guards against unknown answers."""
+
+    def __init__(self, classify: Classifier | None = None) -> None:
+        self._classify = classify if classify is not None else default_classifier()
+        self._cache: dict[tuple[int, bool], str] = {}
+
+    def __call__(self, arbitration_id: int, is_extended: bool = False) -> str:
+        key = (arbitration_id, is_extended)
+        channel = self._cache.get(key)
+        if channel is None:
+            channel = "other"
+            if not is_extended:
+                try:
+                    channel = self._classify(arbitration_id)
+                except Exception:  # an unknown ID may raise in a strict codec
+                    channel = "other"
+                if channel not in CHANNELS:
+                    channel = "other"
+            self._cache[key] = channel
+        return channel

@@ -1,0 +1,359 @@
+"""Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, ...).
+
+Pipeline: ``read_log`` (``can.LogReader``) -> ``FrameTable`` (numpy columns)
+-> ``analyse`` (vectorised frame lengths, windows, per ID / channel, inter-event
+times) -> ``Analysis`` (``to_json()``).
+
+Definitions (documented in docs/busload.md):
+
+* duration: last minus first frame timestamp of the log, unless given
+  explicitly (``duration_s``, CLI ``--duration``). With one frame, or all
+  frames at one instant, the duration is 0 and every mean load is ``None``.
+* mean load = bits / (bitrate * duration), a fraction (0.05 = 5 %).
+* windows of length w start at the first frame's timestamp (``origin_s``):
+  ``[t0 + k*w, t0 + (k+1)*w)``; peak load = max over windows of
+  bits / (bitrate * w). The last window is usually partial and counted over
+  its nominal length.
+* error frames are counted (``error_frames``) and carry no bits; CAN FD
+  frames are rejected with ``FrameLengthError`` (never counted wrong).
+* TST (total sampling/transmission times, the paper's Table 3) of a command
+  channel = number of its frames in the log.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .channels import CHANNELS, CachedClassifier, Classifier, id_key
+from .framelen import (EXTENDED_ID_MAX, MODES, STANDARD_ID_MAX, FrameLengthError,
+                       frame_lengths_array)
+
+logger = logging.getLogger(__name__)
+
+SAMPLE_PERIOD_S = 0.01  # controller sample time: a time-triggered channel sends every 10 ms
+PAPER_TST = {"traction": 163, "steering": 357}  # paper Table 3, ET-ACC, 50 s
+PAPER_TIME_TRIGGERED_TST = 5000  # paper Table 3: 50 s / 0.01 s
+_PAD = [bytes(8 - k) for k in range(9)]
+
+
+@dataclass
+class FrameTable:
+    """Columns of N classical CAN frames (error frames already taken out)."""
+
+    timestamp: np.ndarray  # float64 s
+    arbitration_id: np.ndarray  # int64
+    is_extended: np.ndarray  # bool
+    is_remote: np.ndarray  # bool
+    dlc: np.ndarray  # int64, 0..8
+    data: np.ndarray  # uint8 (N, 8), zero padded past the DLC
+    error_frames: int = 0
+    source: str = ""
+
+    def __len__(self) -> int:
+        return int(self.timestamp.shape[0])
+
+    @classmethod
+    def from_messages(cls, messages: Iterable, source: str = "") -> "FrameTable":
+        """Columns from ``can.Message`` objects; raises ``FrameLengthError`` on CAN FD."""
+        ts: list[float] = []
+        ids: list[int] = []
+        ext: list[bool] = []
+        rtr: list[bool] = []
+        dlcs: list[int] = []
+        buf = bytearray()
+        errors = 0
+        where = f"{source}: " if source else ""
+        for index, msg in enumerate(messages):
+            if msg.is_error_frame:
+                errors += 1
+                continue
+            data = msg.data
+            if msg.is_fd or len(data) > 8 or msg.dlc > 8:
+                raise FrameLengthError(
+                    f"{where}frame {index} (t={msg.timestamp}, ID 0x{msg.arbitration_id:X}) "
+                    "is CAN FD or longer than 8 bytes: only classical CAN is supported")
+            if not msg.is_remote_frame and len(data) != msg.dlc:
+                raise FrameLengthError(f"{where}frame {index}: data length {len(data)} "
+                                       f"!= DLC {msg.dlc}")
+            ts.append(msg.timestamp)
+            ids.append(msg.arbitration_id)
+            ext.append(msg.is_extended_id)
+            rtr.append(msg.is_remote_frame)
+            dlcs.append(msg.dlc)
+            if msg.is_remote_frame:
+                buf += _PAD[0]
+            else:
+                buf += data
+                buf += _PAD[len(data)]
+        table = cls(np.asarray(ts, dtype=np.float64), np.asarray(ids, dtype=np.int64),
+                    np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
+                    np.asarray(dlcs, dtype=np.int64),
+                    np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
+                    error_frames=errors, source=source)
+        table.validate()
+        return table
+
+    def validate(self) -> None:
+        where = f"{self.source}: " if self.source else ""
+        if not np.all(np.isfinite(self.timestamp)):
+            raise FrameLengthError(f"{where}non-finite timestamp in the log")
+        limit = np.where(self.is_extended, EXTENDED_ID_MAX, STANDARD_ID_MAX)
+        bad = (self.arbitration_id < 0) | (self.arbitration_id > limit)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise FrameLengthError(f"{where}frame {i}: ID 0x{int(self.arbitration_id[i]):X} "
+                                   "out of range for its ID type")
+
+
+def read_log(path: str | Path) -> FrameTable:
+    """Read a log with ``can.LogReader`` (format from the file suffix)."""
+    import can  # imported here: the analysis itself needs no bus library
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"bus log not found: {path}")
+    reader = can.LogReader(str(path))
+    try:
+        return FrameTable.from_messages(reader, source=str(path))
+    finally:
+        stop = getattr(reader, "stop", None)
+        if stop is not None:
+            stop()
+
+
+@dataclass
+class WindowSeries:
+    """Per-window totals for one window length."""
+
+    window_s: float
+    start_s: np.ndarray  # window start times
+    frames: np.ndarray  # int64
+    bits: np.ndarray  # int64
+    channel_frames: dict[str, np.ndarray]
+    channel_bits: dict[str, np.ndarray]
+
+    def load(self, bitrate: float) -> np.ndarray:
+        return self.bits / (bitrate * self.window_s)
+
+
+@dataclass
+class Analysis:
+    bitrate: float
+    mode: str
+    duration_s: float
+    duration_source: str  # "timestamps" | "explicit"
+    first_s: float | None
+    last_s: float | None
+    frames: int
+    bits: int
+    error_frames: int
+    by_id: dict[str, dict[str, Any]]
+    by_channel: dict[str, dict[str, Any]]
+    windows: dict[float, WindowSeries]
+    event_times: dict[str, np.ndarray] = field(repr=False)  # sorted timestamps per channel
+    source: str = ""
+
+    # ---------------------------------------------------------------- derived
+
+    def load(self, bits: float) -> float | None:
+        if self.duration_s <= 0:
+            return None
+        return bits / (self.bitrate * self.duration_s)
+
+    def peak_load(self, window_s: float, channel: str | None = None) -> float:
+        series = self.windows[window_s]
+        bits = series.bits if channel is None else series.channel_bits[channel]
+        if bits.size == 0:
+            return 0.0
+        return float(bits.max() / (self.bitrate * window_s))
+
+    def interevent_s(self, channel: str) -> np.ndarray:
+        return np.diff(self.event_times[channel])
+
+    def time_triggered_count(self) -> int:
+        """Frames a time-triggered channel would send over this duration (one per sample)."""
+        return int(round(self.duration_s / SAMPLE_PERIOD_S))
+
+    def window_summaries(self, window_s: float) -> list[dict[str, Any]]:
+        """The windows in the meter's summary format (without ``by_id``)."""
+        series = self.windows[window_s]
+        capacity = self.bitrate * window_s
+        out = []
+        for k in range(series.start_s.shape[0]):
+            out.append({
+                "window_s": window_s, "start_s": float(series.start_s[k]),
+                "end_s": float(series.start_s[k] + window_s), "bitrate": self.bitrate,
+                "mode": self.mode, "frames": int(series.frames[k]), "bits": int(series.bits[k]),
+                "load": float(series.bits[k] / capacity),
+                "by_channel": {ch: {"frames": int(series.channel_frames[ch][k]),
+                                    "bits": int(series.channel_bits[ch][k]),
+                                    "load": float(series.channel_bits[ch][k] / capacity)}
+                               for ch in CHANNELS},
+            })
+        return out
+
+    def to_json(self, include_windows: bool = True) -> dict[str, Any]:
+        def stats(values: np.ndarray) -> dict[str, Any]:
+            if values.size == 0:
+                return {"count": 0, "min": None, "median": None, "mean": None, "max": None}
+            return {"count": int(values.size), "min": float(values.min()),
+                    "median": float(np.median(values)), "mean": float(values.mean()),
+                    "max": float(values.max())}
+
+        doc: dict[str, Any] = {
+            "source": self.source,
+            "bitrate": self.bitrate,
+            "mode": self.mode,
+            "duration_s": self.duration_s,
+            "duration_source": self.duration_source,
+            "first_timestamp_s": self.first_s,
+            "last_timestamp_s": self.last_s,
+            "total": {"frames": self.frames, "bits": self.bits, "load": self.load(self.bits),
+                      "peak_load": {_wkey(w): self.peak_load(w) for w in self.windows}},
+            "by_id": self.by_id,
+            "by_channel": self.by_channel,
+            "error_frames": self.error_frames,
+            "tst": {
+                "traction": self.by_channel["traction"]["frames"],
+                "steering": self.by_channel["steering"]["frames"],
+                "time_triggered_same_duration": self.time_triggered_count(),
+                "paper_et_acc": dict(PAPER_TST),
+                "paper_time_triggered": PAPER_TIME_TRIGGERED_TST,
+            },
+            "interevent_s": {ch: stats(self.interevent_s(ch)) for ch in ("traction", "steering")},
+        }
+        if include_windows:
+            doc["windows"] = {
+                _wkey(w): {"start_s": s.start_s.tolist(), "frames": s.frames.tolist(),
+                           "bits": s.bits.tolist(), "load": s.load(self.bitrate).tolist()}
+                for w, s in self.windows.items()}
+        return doc
+
+
+def _wkey(window_s: float) -> str:
+    return f"{window_s:g}s"
+
+
+def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
+            duration_s: float | None = None, windows: tuple[float, ...] = (0.1, 1.0),
+            classify: Classifier | None = None, origin_s: float | None = None) -> Analysis:
+    """Bus load of the frames in ``table`` at ``bitrate`` bit/s."""
+    if not (bitrate > 0 and math.isfinite(bitrate)):
+        raise ValueError(f"bitrate must be a positive number of bit/s, got {bitrate!r}")
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration must be positive seconds, got {duration_s!r}")
+    classifier = classify if isinstance(classify, CachedClassifier) else CachedClassifier(classify)
+    n = len(table)
+    bits = frame_lengths_array(table.arbitration_id, table.is_extended, table.is_remote,
+                               table.dlc, table.data, mode)
+    ts = table.timestamp
+    first = float(ts.min()) if n else None
+    last = float(ts.max()) if n else None
+    if duration_s is None:
+        duration = (last - first) if n else 0.0
+        source = "timestamps"
+    else:
+        duration = float(duration_s)
+        source = "explicit"
+    if duration <= 0:
+        logger.warning("log duration is 0 s (fewer than two distinct timestamps): mean loads "
+                       "are undefined; pass an explicit duration")
+
+    # per ID
+    id_codes = table.arbitration_id | (table.is_extended.astype(np.int64) << 32)
+    unique_codes, id_index = np.unique(id_codes, return_inverse=True)
+    id_frames = np.bincount(id_index, minlength=unique_codes.size)
+    id_bits = np.bincount(id_index, weights=bits, minlength=unique_codes.size).astype(np.int64)
+    id_channel = []
+    by_id: dict[str, dict[str, Any]] = {}
+    for k, code in enumerate(unique_codes.tolist()):
+        arb, ext = code & 0xFFFFFFFF, bool(code >> 32)
+        channel = classifier(arb, ext)
+        id_channel.append(CHANNELS.index(channel))
+        by_id[id_key(arb, ext)] = {"frames": int(id_frames[k]), "bits": int(id_bits[k]),
+                                   "load": None, "channel": channel}
+    channel_index = (np.asarray(id_channel, dtype=np.int64)[id_index] if n
+                     else np.zeros(0, dtype=np.int64))
+
+    # windows
+    origin = first if origin_s is None else float(origin_s)
+    series: dict[float, WindowSeries] = {}
+    for w in windows:
+        if n:
+            index = np.floor((ts - origin) / w).astype(np.int64)
+            lo = int(index.min())
+            rel = index - lo
+            count = int(rel.max()) + 1
+            starts = origin + (lo + np.arange(count)) * w
+        else:
+            rel = np.zeros(0, dtype=np.int64)
+            count = 0
+            starts = np.zeros(0)
+        frames_w = np.bincount(rel, minlength=count).astype(np.int64)
+        bits_w = np.bincount(rel, weights=bits, minlength=count).astype(np.int64)
+        ch_frames = {}
+        ch_bits = {}
+        for c, name in enumerate(CHANNELS):
+            sel = channel_index == c
+            ch_frames[name] = np.bincount(rel[sel], minlength=count).astype(np.int64)
+            ch_bits[name] = np.bincount(rel[sel], weights=bits[sel],
+                                        minlength=count).astype(np.int64)
+        series[float(w)] = WindowSeries(float(w), starts, frames_w, bits_w, ch_frames, ch_bits)
+
+    total_bits = int(bits.sum())
+    analysis = Analysis(bitrate=bitrate, mode=mode, duration_s=duration,
+                        duration_source=source, first_s=first, last_s=last, frames=n,
+                        bits=total_bits, error_frames=table.error_frames, by_id=by_id,
+                        by_channel={}, windows=series, event_times={}, source=table.source)
+    for entry in by_id.values():
+        entry["load"] = analysis.load(entry["bits"])
+    for c, name in enumerate(CHANNELS):
+        sel = channel_index == c
+        ch_bits = int(bits[sel].sum())
+        analysis.event_times[name] = np.sort(ts[sel])
+        analysis.by_channel[name] = {
+            "frames": int(sel.sum()), "bits": ch_bits, "load": analysis.load(ch_bits),
+            "share_of_traffic": (ch_bits / total_bits) if total_bits else None,
+            "peak_load": {_wkey(w): analysis.peak_load(w, name) for w in series},
+        }
+    return analysis
+
+
+def analyse_log(path: str | Path, bitrate: float, **kwargs: Any) -> Analysis:
+    return analyse(read_log(path), bitrate, **kwargs)
+
+
+def compare(event: Analysis, periodic: Analysis) -> dict[str, Any]:
+    """Savings of ``event`` against ``periodic`` in frames and bits, total and per channel.
+
+    saved = periodic - event; fraction = saved / periodic (None if periodic is 0).
+    Counts are compared as they are: both runs should cover the same scenario
+    duration (the durations are reported next to them).
+    """
+    def saving(a: int, b: int) -> dict[str, Any]:
+        return {"event": a, "periodic": b, "saved": b - a,
+                "saved_fraction": ((b - a) / b) if b else None}
+
+    out: dict[str, Any] = {
+        "duration_s": {"event": event.duration_s, "periodic": periodic.duration_s},
+        "total": {"frames": saving(event.frames, periodic.frames),
+                  "bits": saving(event.bits, periodic.bits),
+                  "load": {"event": event.load(event.bits),
+                           "periodic": periodic.load(periodic.bits)}},
+        "by_channel": {},
+    }
+    for ch in CHANNELS:
+        e, p = event.by_channel[ch], periodic.by_channel[ch]
+        out["by_channel"][ch] = {"frames": saving(e["frames"], p["frames"]),
+                                 "bits": saving(e["bits"], p["bits"])}
+    commands = [event.by_channel[c]["bits"] for c in ("traction", "steering")]
+    commands_p = [periodic.by_channel[c]["bits"] for c in ("traction", "steering")]
+    out["commands_bits"] = saving(sum(commands), sum(commands_p))
+    return out
