@@ -176,3 +176,16 @@ def rk4_step(t: float, state: np.ndarray, traction_n: float, steering_rad: float
     k3 = derivative(t + 0.5 * dt_s, state + 0.5 * dt_s * k2, traction_n, steering_rad, params)
     k4 = derivative(t + dt_s, state + dt_s * k3, traction_n, steering_rad, params)
     return state + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def lumped_dynamics(state, traction_n: float, steering_rad: float,
+                    params: VehicleParams) -> tuple[float, float]:
+    """(μ_u, μ_r) of (11) and (43): the parts of u̇ and ṙ that are not the
+    control terms, μ_u = u̇ − T/m and μ_r = ṙ − a (C_f + T) δ / I, from the
+    same right-hand side as the plant. Used to plot the true f_u and f_r."""
+    c = model_coefficients(params)
+    _, _, psi, u, v, r = (float(s) for s in state)
+    _, _, _, du, _, dr = _rhs(psi, u, v, r, float(traction_n), float(steering_rad), c)
+    mu_u = du - c.inv_m * traction_n
+    mu_r = dr - c.inv_i * (c.a_cf + c.a * traction_n) * steering_rad
+    return mu_u, mu_r

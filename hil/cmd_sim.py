@@ -1,0 +1,246 @@
+"""``hil sim``: the offline closed loop (no bus), the indices of (72) and the
+figures, side by side with the paper's Table 3 (round) or Table 4 (sudden).
+
+    hil sim --scenario round --controller all --out runs/round
+
+writes, per controller, ``metrics.json``, ``timeseries.npz`` (or .csv) and
+the PNGs; with ``--controller all`` each controller goes to ``OUT/<name>/``,
+``OUT/metrics.json`` is keyed by controller and the PNGs in ``OUT`` overlay
+the three runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+CONTROLLERS = ("et-acc", "et-dac", "rdc")
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S
+
+    parser = subparsers.add_parser(
+        "sim", help="offline closed-loop simulation (no bus): metrics, plots, paper tables",
+        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--scenario", default="round",
+                        help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
+    parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLERS, "all"),
+                        help="controller law (all: the three, side by side)")
+    parser.add_argument("--out", type=Path, default=Path("runs/sim"), help="output directory")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated time [s] (default: the scenario's, 50 s round, 100 s sudden)")
+    parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
+                        help="override the controller's trigger mode (default: event for "
+                             "ET-ACC/ET-DAC, periodic for RDC)")
+    parser.add_argument("--quantise", action="store_true",
+                        help="round the measured state and the commands to the DBC's scaling "
+                             "(hil_common.quantise), as the bus would")
+    parser.add_argument("--plant-dt", type=float, default=DEFAULT_PLANT_DT_S,
+                        help=f"RK4 step of the plant [s]; must divide {CONTROL_PERIOD_S} s")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="controller parameter override (repeatable), e.g. k_r=5")
+    parser.add_argument("--model-param", action="append", default=[], metavar="NAME=VALUE",
+                        help="VehicleParams override (repeatable), e.g. steer_term_sign=1")
+    parser.add_argument("--waypoint-speed", type=float, default=2.0,
+                        help="target speed along CSV waypoints (header x,y) [m/s]")
+    parser.add_argument("--timeseries", choices=("npz", "csv"), default="npz")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _parse_value(text: str) -> Any:
+    lowered = text.strip().lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _parse_overrides(items: list[str], what: str) -> dict[str, Any]:
+    overrides = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"{what} override must be NAME=VALUE, got {item!r}")
+        overrides[name.strip()] = _parse_value(value)
+    return overrides
+
+
+def _load_quantiser():
+    from simulation.simulator import Quantiser
+
+    try:
+        from hil_common import quantise as q
+    except ImportError as exc:
+        raise RuntimeError(f"--quantise needs hil_common.quantise (the DBC scaling): {exc}") from exc
+    try:
+        return Quantiser(measurement=q.quantise_measurement, commands=q.quantise_commands)
+    except AttributeError as exc:
+        raise RuntimeError(f"--quantise: hil_common.quantise lacks a function: {exc}") from exc
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def _write_timeseries(result, out_dir: Path, kind: str) -> Path:
+    columns = result.timeseries()
+    if kind == "npz":
+        path = out_dir / "timeseries.npz"
+        np.savez_compressed(path, **columns)
+        return path
+    path = out_dir / "timeseries.csv"
+    names = list(columns)
+    table = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+    np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+    return path
+
+
+class _Progress:
+    """One updating line on stderr (a plain line per 25 % when not a tty)."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.tty = sys.stderr.isatty()
+        self.last_quarter = 0
+
+    def __call__(self, t_s: float, duration_s: float) -> None:
+        fraction = t_s / duration_s if duration_s > 0 else 1.0
+        if self.tty:
+            sys.stderr.write(f"\r  {self.label}: {100 * fraction:5.1f} % (t = {t_s:6.2f} s)")
+            if fraction >= 1.0:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+        elif int(4 * fraction) > self.last_quarter:
+            self.last_quarter = int(4 * fraction)
+            print(f"  {self.label}: {100 * fraction:.0f} %", file=sys.stderr, flush=True)
+
+
+def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]) -> str:
+    """Our indices next to the paper's for every controller run."""
+    from simulation.metrics import METRIC_KEYS
+    from simulation.paper import ROW_LABELS, paper_values
+
+    paper = paper_values(scenario)
+    table_name, paper_table = paper if paper else ("no paper table", {})
+    names = list(metrics_by_controller)
+    width = 11
+    lines = [f"Scenario {scenario!r}: ours vs paper ({table_name})"]
+    head1 = f"{'':18s}" + "".join(f"{n.upper():^{2 * width}s}" for n in names)
+    head2 = f"{'index':18s}" + "".join(f"{'ours':>{width}s}{'paper':>{width}s}" for _ in names)
+    lines += [head1, head2, "-" * len(head2)]
+
+    def fmt(value: Any) -> str:
+        if value is None:
+            return "-"
+        if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            return str(int(value))
+        value = float(value)
+        if not math.isfinite(value):
+            return "-"
+        return f"{value:.4g}" if abs(value) < 1000 else f"{value:.1f}"
+
+    for key in METRIC_KEYS:
+        row = f"{ROW_LABELS[key]:18s}"
+        for name in names:
+            ours = metrics_by_controller[name].get(key)
+            theirs = paper_table.get(name, {}).get(key)
+            row += f"{fmt(ours):>{width}s}{fmt(theirs):>{width}s}"
+        lines.append(row)
+    for name in names:
+        if metrics_by_controller[name].get("diverged_at_s") is not None:
+            lines.append(f"{name}: DIVERGED at t = {metrics_by_controller[name]['diverged_at_s']:.2f} s "
+                         "(indices over the samples before that)")
+    if paper:
+        lines.append("CT: the paper's is on an i7-10875H (MATLAB); ours is this machine's wall clock.")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from controller_app.law import make_controller
+    from controller_app.law.reference import ReferenceError, get_scenario
+    from plant_emulator.model import VehicleParams
+    from simulation.plots import plot_all
+    from simulation.simulator import SimulationDiverged, simulate
+
+    try:
+        scenario = get_scenario(args.scenario, waypoint_speed_mps=args.waypoint_speed)
+        overrides = _parse_overrides(args.param, "--param")
+        if args.trigger_mode is not None:
+            overrides["trigger_mode"] = args.trigger_mode
+        params = VehicleParams(**_parse_overrides(args.model_param, "--model-param"))
+        quantiser = _load_quantiser() if args.quantise else None
+        names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+        controllers = {name: make_controller(name, **overrides) for name in names}
+    except (ReferenceError, ValueError, TypeError, RuntimeError) as exc:
+        print(f"hil sim: error: {exc}", file=sys.stderr)
+        return 2
+
+    out_root: Path = args.out
+    out_root.mkdir(parents=True, exist_ok=True)
+    run_info = {"scenario": scenario.name, "duration_s": args.duration or scenario.duration_s,
+                "plant_dt_s": args.plant_dt, "quantise": bool(args.quantise),
+                "trigger_mode": args.trigger_mode, "controller_overrides": overrides,
+                "vehicle_params": params.__dict__}
+    results = []
+    all_metrics: dict[str, dict[str, Any]] = {}
+    failed = False
+    for name, controller in controllers.items():
+        out_dir = out_root / name if len(controllers) > 1 else out_root
+        out_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            result = simulate(controller, scenario, duration_s=args.duration,
+                              plant_dt_s=args.plant_dt, params=params, quantise=quantiser,
+                              controller_name=name, progress=_Progress(f"{name} on {scenario.name}"))
+        except SimulationDiverged as exc:
+            print(f"hil sim: {name}: {exc}", file=sys.stderr)
+            result = exc.result
+            failed = True
+        except ValueError as exc:
+            print(f"hil sim: error: {name}: {exc}", file=sys.stderr)
+            return 2
+        try:
+            metrics: dict[str, Any] = result.metrics()
+        except ValueError as exc:  # e.g. diverged before 5 s
+            metrics = {"error": str(exc)}
+        metrics["diverged_at_s"] = result.diverged_at_s
+        metrics["run"] = {**run_info, "controller": name}
+        all_metrics[name] = metrics
+        (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+        _write_timeseries(result, out_dir, args.timeseries)
+        if not args.no_plots and result.t_s.size > 2:
+            plot_all([result], out_dir, params)
+        results.append(result)
+        print(f"  {name}: ct {result.ct_s:.3f} s, {result.t_s.size} samples -> {out_dir}",
+              file=sys.stderr)
+    if len(controllers) > 1:
+        (out_root / "metrics.json").write_text(json.dumps(_jsonable(all_metrics), indent=2) + "\n")
+        if not args.no_plots:
+            plot_all([r for r in results if r.t_s.size > 2], out_root, params)
+    print(format_table(scenario.name, all_metrics))
+    print(f"wrote {out_root}/metrics.json" + ("" if args.no_plots else " and the PNGs"))
+    return 1 if failed else 0
