@@ -1,0 +1,64 @@
+"""The control laws: ET-ACC (the paper's scheme), ET-DAC and RDC (its
+comparisons). Pure math: no can, zenoh or clock imports.
+
+    controller = make_controller("et-acc", trigger_mode="event", k_r=5.0)
+    out = controller.step(t_s, measurement, reference)   # every 0.01 s
+
+Overrides are flat keyword names of any field of the parameter dataclasses
+(see params.py, et_acc.EtAccParams, rdc.RdcParams); an unknown name is a
+ValueError. docs/controller.md documents every equation and choice.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from controller_app.law.et_acc import EtAccController, EtAccParams
+from controller_app.law.rdc import RdcController, RdcParams
+from controller_app.law.types import ControlOutput, Measurement, Reference
+
+CONTROLLER_NAMES = ("et-acc", "et-dac", "rdc")
+
+__all__ = ["CONTROLLER_NAMES", "ControlOutput", "EtAccController", "EtAccParams",
+           "Measurement", "RdcController", "RdcParams", "Reference", "make_controller",
+           "make_params"]
+
+
+def _apply_overrides(obj: Any, overrides: dict[str, Any], used: set[str]) -> Any:
+    """Replace fields of a (nested) frozen dataclass by flat keyword name."""
+    changes = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            changes[f.name] = _apply_overrides(value, overrides, used)
+        elif f.name in overrides:
+            changes[f.name] = overrides[f.name]
+            used.add(f.name)
+    return dataclasses.replace(obj, **changes)
+
+
+def make_params(name: str, **overrides: Any) -> EtAccParams | RdcParams:
+    if name not in CONTROLLER_NAMES:
+        raise ValueError(f"unknown controller {name!r}; choose one of {CONTROLLER_NAMES}")
+    base: EtAccParams | RdcParams
+    if name == "rdc":
+        base = RdcParams()
+    else:
+        base = EtAccParams(composite=(name == "et-acc"))
+        if "composite" in overrides:
+            raise ValueError("'composite' is fixed by the controller name")
+    used: set[str] = set()
+    params = _apply_overrides(base, overrides, used)
+    unknown = set(overrides) - used
+    if unknown:
+        raise ValueError(f"unknown parameter(s) for {name}: {sorted(unknown)}")
+    return params
+
+
+def make_controller(name: str, **overrides: Any) -> EtAccController | RdcController:
+    """A fresh controller. ``trigger_mode="event"`` (ET-ACC/ET-DAC default) or
+    ``"periodic"`` (every sample; RDC default)."""
+    params = make_params(name, **overrides)
+    if isinstance(params, RdcParams):
+        return RdcController(params)
+    return EtAccController(params)

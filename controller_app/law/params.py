@@ -1,0 +1,106 @@
+"""Parameters of the control laws (frozen dataclasses, units in comments).
+
+The paper gives the gains (71); everything else (NN learning rates, SPEM
+gains, RBF input scaling, adaptive rates, regularisations) is ours and is
+justified in docs/controller.md.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class VehicleKnowledge:
+    """What the controller knows of the vehicle (Table 1): only the terms
+    that appear explicitly in the control laws (35) and (64)."""
+
+    mass_kg: float = 1480.0  # m [kg]
+    yaw_inertia_kgm2: float = 2350.0  # I_z [kg·m²]
+    cg_to_front_m: float = 1.05  # a [m]
+    cornering_front_npr: float = 135000.0  # C_f [N/rad]
+
+
+@dataclass(frozen=True)
+class KinematicParams:
+    """Gains of the kinematic loop (8), (40) and its regularisations."""
+
+    k_l: float = 3.0  # k_L of (8) [1/s]           (71)
+    k_psi: float = 8.0  # k_ψ of (40) [1/s]         (71)
+    # cos ψ_e in the denominator of (8) is floored at this value (ours):
+    # (8) is singular at |ψ_e| = π/2 (Assumption 2 excluded it; the round
+    # start and the jump of (73) violate it).
+    cos_floor: float = 0.2  # [-]
+    # ψ̇_d = (x_e ẏ_e − y_e ẋ_e)/L_e² is evaluated as .../(L_e² + L_reg²)
+    # (ours): the 1/L_e² factor makes δ chatter at a 10 ms sample as L_e → 0.
+    l_reg_m: float = 0.05  # L_reg [m]
+    # ψ̇_d entering (40) is low-pass filtered with this time constant (ours,
+    # 0 = off): ψ̇_d depends on v, which δ moves within one sample through
+    # the C_f δ/m term of v̇ — a fast δ → ψ̇_d → r_e → δ loop with gain ~1/L_e.
+    rate_filter_s: float = 0.0  # τ [s]
+
+
+@dataclass(frozen=True)
+class SigmaSchedule:
+    """σ(t) = σ0·exp(−λ t) of (71): integrable (Lemma 3). ET-DAC uses a
+    constant σ (decay 0)."""
+
+    sigma0: float = 0.5  # σ_u(0) = σ_r(0) [-]   (71)
+    decay_per_s: float = 0.02  # [1/s]            (71)
+
+    def at(self, t_s: float) -> float:
+        return self.sigma0 * math.exp(-self.decay_per_s * max(t_s, 0.0))
+
+
+@dataclass(frozen=True)
+class TriggerParams:
+    """Relative + absolute thresholds of (16) and (48)."""
+
+    a_u: float = 0.5  # (16) relative [-]              (71)
+    b_u: float = 0.05  # (16) absolute [N]             (71)
+    a_r: float = 0.1  # (48) relative [-]              (71)
+    b_r: float = 0.1  # (48) absolute [rad]            (71)
+
+
+@dataclass(frozen=True)
+class RbfParams:
+    """RBF network shape (Section 6: 11 neurons). Inputs are squashed
+    elementwise by tanh(s_i/scale_i) into (−1, 1) (ours); centres lie on the
+    diagonal c_j = linspace(−c, c, 11)·1; width η (ours)."""
+
+    neurons: int = 11
+    centre_span: float = 1.0  # c [-]
+    width: float = 2.0  # η [-], φ_j = exp(−‖s̃ − c_j‖² / η²)
+
+
+@dataclass(frozen=True)
+class AdaptiveParams:
+    """Adaptive/learning rates and SPEM gains the paper does not give,
+    except ς_u = ς_r = 0.5 (71)."""
+
+    k_u: float = 0.5  # (35) [1/s]   (71)
+    k_r: float = 5.0  # (64) [1/s]   (71) prints −5; +5 (docs/controller.md)
+    gamma_u: float = 20.0  # Γ_u, NN rate (22)
+    gamma_r: float = 20.0  # Γ_r, NN rate (53)
+    gamma_zu: float = 5.0  # γ_zu, prediction-error weight (22)
+    gamma_zr: float = 5.0  # γ_zr, prediction-error weight (53)
+    spem_gain_u: float = 0.5  # ς_u of (20)  (71)
+    spem_gain_r: float = 0.5  # ς_r of (51)  (71)
+    kappa_u: float = 0.5  # κ_u, rate of ε̂_u (28)
+    chi_r: float = 0.5  # χ_r, rate of ε̂_rN (59)
+    lambda_u: float = 0.5  # λ_u, rate of β̂_u (37)
+    lambda_r: float = 0.5  # λ_r, rate of ξ̂_r (66)
+    # C_f + T in the denominator of (64) is floored at this fraction of C_f
+    # (ours; Section 4.2 assumes |C_f + T| ≠ 0).
+    cf_plus_t_floor_frac: float = 0.1  # [-]
+    # Reading of the garbled b_r compensation term of (64):
+    # "lyapunov": −(C_f+T) b_r² r_e / sqrt((C_f+T)² b_r² r_e² + σ_r²)
+    # "scaled":   −(1+a_r)/(1−a_r) · K² r_e / (K sqrt(K² r_e² + σ_r²))·…, see docs
+    steer_bias_reading: str = "lyapunov"
+
+
+# RBF input scales (ours). s_u = [x_e, y_e, ψ_e, cos ψ, sin ψ, ẋ_d, ẏ_d, ẍ_d,
+# ÿ_d, u, v, r, δ]; s̄_r = the same with T instead of δ; s_r = s̄_r + [δ].
+NN_INPUT_SCALES_U = (2.0, 2.0, 0.5, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5, 2.0, 0.2, 0.3, 0.1)
+NN_INPUT_SCALES_R_BAR = (2.0, 2.0, 0.5, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5, 2.0, 0.2, 0.3, 1000.0)
+NN_INPUT_SCALE_DELTA = 0.1  # [rad]

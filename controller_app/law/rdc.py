@@ -1,0 +1,97 @@
+"""RDC: the robust damping comparison of Section 6 (reference [59] is not
+available; our reading, docs/controller.md). No NNs, no adaptation, the same
+kinematic layer (8)/(40) and gains k_L, k_ψ, k_u, k_r of (71), and a fixed
+robust damping term in place of the NN/adaptive terms of (35)/(64):
+
+  ω_u = −m [k_u u_e + ρ_u u_e/√(u_e² + σ²)]
+  ω_r = −I_z/(a(C_f+T)) [k_r r_e + ρ_r r_e/√(r_e² + σ²)]
+
+Time-triggered (every sample) by default, like the paper's RDC.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from controller_app.law.kinematics import kinematic_errors
+from controller_app.law.params import KinematicParams, TriggerParams, VehicleKnowledge
+from controller_app.law.triggers import PeriodicTrigger, TriggerState, trigger_step
+from controller_app.law.et_acc import MAX_STEP_S
+from controller_app.law.types import ControlOutput, Measurement, Reference
+
+
+@dataclass(frozen=True)
+class RdcParams:
+    vehicle: VehicleKnowledge = field(default_factory=VehicleKnowledge)
+    kinematics: KinematicParams = field(default_factory=KinematicParams)
+    triggers: TriggerParams = field(default_factory=TriggerParams)
+    k_u: float = 0.5  # (71) [1/s]
+    k_r: float = 5.0  # (71), sign as for ET-ACC [1/s]
+    rho_u: float = 1.0  # ρ_u robust bound on |f_u| [m/s²] (ours)
+    rho_r: float = 1.0  # ρ_r robust bound on |f_r| [rad/s²] (ours)
+    sigma: float = 0.5  # σ, constant smoothing width (σ(0) of (71))
+    cf_plus_t_floor_frac: float = 0.1  # [-]
+    trigger_mode: str = "periodic"
+
+
+class RdcController:
+    def __init__(self, params: RdcParams) -> None:
+        if params.trigger_mode not in ("event", "periodic"):
+            raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {params.trigger_mode!r}")
+        self.params = params
+        self._trigger = trigger_step if params.trigger_mode == "event" else PeriodicTrigger.step
+        self.reset()
+
+    def _kinematics(self, t_s: float, measurement: Measurement, reference: Reference):
+        """(6)-(8), (40) with ψ̇_d optionally low-pass filtered (KinematicParams.rate_filter_s)."""
+        kp = self.params.kinematics
+        if kp.rate_filter_s > 0.0 and self._rate_t is not None:
+            dt = min(max(t_s - self._rate_t, 0.0), MAX_STEP_S)
+            k = kinematic_errors(measurement, reference, kp, self._rate_filtered,
+                                 1.0 - math.exp(-dt / kp.rate_filter_s))
+        else:
+            k = kinematic_errors(measurement, reference, kp)
+        self._rate_filtered = k.desired_heading_rate_radps
+        self._rate_t = t_s
+        return k
+
+    def reset(self) -> None:
+        self._rate_filtered = 0.0
+        self._rate_t: float | None = None
+        self.traction = TriggerState(0.0, False)
+        self.steering = TriggerState(0.0, False)
+
+    def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
+        if not (math.isfinite(t_s) and all(map(math.isfinite, measurement))
+                and all(map(math.isfinite, reference))):
+            raise ValueError(f"non-finite controller input at t={t_s!r}: "
+                             f"{measurement!r} {reference!r}")
+        p = self.params
+        veh, trg = p.vehicle, p.triggers
+        k = self._kinematics(t_s, measurement, reference)
+        u_e, r_e = k.speed_error_mps, k.yaw_rate_error_radps
+        s2 = p.sigma * p.sigma
+        omega_u = -veh.mass_kg * (p.k_u * u_e + p.rho_u * u_e / math.sqrt(u_e * u_e + s2))
+        self.traction, sent_t = self._trigger(self.traction, omega_u, trg.a_u, trg.b_u)
+        cf = veh.cornering_front_npr
+        cf_t = max(cf + self.traction.held, p.cf_plus_t_floor_frac * cf)
+        gain_r = veh.yaw_inertia_kgm2 / (veh.cg_to_front_m * cf_t)
+        omega_r = -gain_r * (p.k_r * r_e + p.rho_r * r_e / math.sqrt(r_e * r_e + s2))
+        self.steering, sent_d = self._trigger(self.steering, omega_r, trg.a_r, trg.b_r)
+        internals = {
+            "distance_error_m": k.distance_error_m,
+            "heading_error_rad": k.heading_error_rad,
+            "desired_heading_rad": k.desired_heading_rad,
+            "desired_heading_rate_radps": k.desired_heading_rate_radps,
+            "alpha_u_mps": k.alpha_u_mps,
+            "alpha_r_radps": k.alpha_r_radps,
+            "speed_error_mps": u_e,
+            "yaw_rate_error_radps": r_e,
+            "traction_law_n": omega_u,
+            "steering_law_rad": omega_r,
+            "nn_weight_norm_u": 0.0,
+            "nn_weight_norm_r": 0.0,
+            "nn_approx_fu": 0.0,
+            "nn_approx_fr": 0.0,
+        }
+        return ControlOutput(self.traction.held, self.steering.held, sent_t, sent_d, internals)

@@ -1,0 +1,42 @@
+"""Variable-threshold event triggers (15)-(16) and (47)-(48).
+
+A channel holds its last transmitted value v(t) = ω(t_k) for t ∈ [t_k, t_{k+1});
+it transmits at a sample when |ω(t) − v(t)| ≥ a·|v(t)| + b (a ∈ (0,1), b > 0).
+Checked once per sample, so the minimum inter-event time is one sample
+(no Zeno behaviour). The very first sample always transmits (nothing held yet).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+
+class TriggerState(NamedTuple):
+    held: float  # last transmitted value
+    has_sent: bool  # False until the first transmission
+
+
+def trigger_condition(control: float, held: float, relative: float, absolute: float) -> bool:
+    """(16)/(48): |e| ≥ a|held| + b with e = ω − held."""
+    return abs(control - held) >= relative * abs(held) + absolute
+
+
+def trigger_step(state: TriggerState, control: float, relative: float,
+                 absolute: float) -> tuple[TriggerState, bool]:
+    """Returns (new state, transmitted?)."""
+    if not math.isfinite(control):
+        raise ValueError(f"non-finite continuous control law value {control!r}")
+    if not state.has_sent or trigger_condition(control, state.held, relative, absolute):
+        return TriggerState(control, True), True
+    return state, False
+
+
+class PeriodicTrigger:
+    """The time-triggered baseline: every sample transmits."""
+
+    @staticmethod
+    def step(state: TriggerState, control: float, relative: float,
+             absolute: float) -> tuple[TriggerState, bool]:
+        if not math.isfinite(control):
+            raise ValueError(f"non-finite continuous control law value {control!r}")
+        return TriggerState(control, True), True
