@@ -305,6 +305,26 @@ class Codec:
 
     # --- encode ----------------------------------------------------------------------------
 
+    def saturate(self, frame: Frame) -> Frame:
+        """The frame with its physical (non-angle) fields clamped to the DBC range.
+
+        For senders of measured values (a sensor saturates at its range); NaN and
+        non-numbers are left alone so that :meth:`encode` still refuses them.
+        Commands should be saturated by the controller's own configured limits.
+        """
+        spec = self._by_class.get(type(frame))
+        if spec is None:
+            raise TypeError(f"cannot saturate {type(frame).__name__}: not a frame of the DBC")
+        changes = {}
+        for field, sig, kind in spec.fields:
+            value = getattr(frame, field)
+            if kind == "float" and isinstance(value, (int, float)) and not isinstance(value, bool):
+                if value < sig.minimum:
+                    changes[field] = sig.minimum
+                elif value > sig.maximum:
+                    changes[field] = sig.maximum
+        return frame._replace(**changes) if changes else frame
+
     def encode_data(self, frame: Frame) -> bytes:
         """The payload bytes (CRC and counter filled) of a NamedTuple frame."""
         spec = self._by_class.get(type(frame))

@@ -175,7 +175,7 @@ def test_decode_rejects_out_of_range_raw_values() -> None:
 @pytest.mark.parametrize("frame", [
     TractionCommand(20000.1, 0), TractionCommand(-1e6, 0), SteeringCommand(1.01, 0),
     PlantMotion(0.0, 50.0, 0.0, 0.0, 0), PlantMotion(0.0, -6.0, 0.0, 0.0, 0),
-    PlantMotion(0.0, 1.0, 0.0, 3.0, 0), PlantPose(9000.0, 0.0, 0),
+    PlantMotion(0.0, 1.0, 0.0, 5.0, 0), PlantPose(9000.0, 0.0, 0),
     ControllerHeartbeat("flying", True, "event", 0), ControllerHeartbeat("idle", True, "x", 0),
     PlantStatus(False, "no_such_fault", 0, 0, 0), PlantStatus(False, "none", -1, 0, 0),
     TractionCommand(1.0, 16), TractionCommand(1.0, -1), TractionCommand("1.0", 0),
@@ -224,7 +224,8 @@ def test_heading_is_wrapped_on_encode_and_unwrapped_by_receiver() -> None:
         frame = CODEC.decode(CODEC.encode(PlantMotion(psi, 1.0, 0.0, 0.5, k % 16)))
         assert -3.1416 <= frame.psi_rad <= 3.1416
         received.append(unwrapper.update(frame.psi_rad))
-    assert max(abs(a - b) for a, b in zip(received, psi_true)) <= 1.0e-4 + 1e-9
+    step = CODEC.signal_spec("PlantMotion", "psi_rad").scale
+    assert max(abs(a - b) for a, b in zip(received, psi_true)) <= step / 2 + 1e-9
     unwrapper.reset()
     assert unwrapper.update(-3.0) == -3.0
 
@@ -293,3 +294,18 @@ def test_counter_monitor_is_exported() -> None:
     monitor = CounterMonitor()
     pose = CODEC.decode(CODEC.encode(PlantPose(1.0, 2.0, 5)))
     assert monitor.check(CODEC.frame_id("PlantPose"), pose.counter) == "first"
+
+
+def test_saturate_clamps_physical_fields_into_the_dbc_range() -> None:
+    lo_u, hi_u = CODEC.limits("PlantMotion", "u_mps")
+    lo_r, hi_r = CODEC.limits("PlantMotion", "r_radps")
+    frame = PlantMotion(psi_rad=20.0, u_mps=hi_u + 10.0, v_mps=0.5, r_radps=lo_r - 1.0, counter=3)
+    saturated = CODEC.saturate(frame)
+    assert saturated == PlantMotion(20.0, hi_u, 0.5, lo_r, 3)  # ψ is wrapped by encode instead
+    decoded = CODEC.decode(CODEC.encode(saturated))
+    assert decoded.u_mps == pytest.approx(hi_u) and decoded.r_radps == pytest.approx(lo_r)
+    # in-range frames are unchanged; NaN is not hidden (encode still refuses it)
+    assert CODEC.saturate(EXAMPLES[0]) == EXAMPLES[0]
+    with pytest.raises(FrameError) as info:
+        CODEC.encode(CODEC.saturate(TractionCommand(math.nan, 0)))
+    assert info.value.reason == "nan"
