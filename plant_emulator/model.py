@@ -137,8 +137,17 @@ def derivative(t: float, state: np.ndarray, traction_n: float, steering_rad: flo
     """Right-hand side of model (5): d/dt [x, y, ψ, u, v, r]. ``t`` is unused
     (the model is time-invariant) but kept for the updfcn(t, x, u, p) shape."""
     _, _, psi, u, v, r = (float(s) for s in state)
-    return np.array(_rhs(psi, u, v, r, float(traction_n), float(steering_rad),
-                         model_coefficients(params)))
+    try:
+        return np.array(_rhs(psi, u, v, r, float(traction_n), float(steering_rad),
+                             model_coefficients(params)))
+    except ZeroDivisionError:
+        raise _singular(u, params) from None
+
+
+def _singular(u: float, params: VehicleParams) -> ValueError:
+    return ValueError(f"model (5) is singular at u={u!r} m/s with tyre_speed_floor_mps="
+                      f"{params.tyre_speed_floor_mps}: the 1/u tyre terms need u > 0 "
+                      "or a positive floor")
 
 
 def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float,
@@ -154,17 +163,20 @@ def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float
     h6 = dt_s / 6.0
     T = traction_n
     d = steering_rad
-    for _ in range(n_steps):
-        x1, y1, p1, u1, v1, r1 = rhs(psi, u, v, r, T, d, c)
-        x2, y2, p2, u2, v2, r2 = rhs(psi + h2 * p1, u + h2 * u1, v + h2 * v1, r + h2 * r1, T, d, c)
-        x3, y3, p3, u3, v3, r3 = rhs(psi + h2 * p2, u + h2 * u2, v + h2 * v2, r + h2 * r2, T, d, c)
-        x4, y4, p4, u4, v4, r4 = rhs(psi + h * p3, u + h * u3, v + h * v3, r + h * r3, T, d, c)
-        x += h6 * (x1 + 2.0 * (x2 + x3) + x4)
-        y += h6 * (y1 + 2.0 * (y2 + y3) + y4)
-        psi += h6 * (p1 + 2.0 * (p2 + p3) + p4)
-        u += h6 * (u1 + 2.0 * (u2 + u3) + u4)
-        v += h6 * (v1 + 2.0 * (v2 + v3) + v4)
-        r += h6 * (r1 + 2.0 * (r2 + r3) + r4)
+    try:
+        for _ in range(n_steps):
+            x1, y1, p1, u1, v1, r1 = rhs(psi, u, v, r, T, d, c)
+            x2, y2, p2, u2, v2, r2 = rhs(psi + h2 * p1, u + h2 * u1, v + h2 * v1, r + h2 * r1, T, d, c)
+            x3, y3, p3, u3, v3, r3 = rhs(psi + h2 * p2, u + h2 * u2, v + h2 * v2, r + h2 * r2, T, d, c)
+            x4, y4, p4, u4, v4, r4 = rhs(psi + h * p3, u + h * u3, v + h * v3, r + h * r3, T, d, c)
+            x += h6 * (x1 + 2.0 * (x2 + x3) + x4)
+            y += h6 * (y1 + 2.0 * (y2 + y3) + y4)
+            psi += h6 * (p1 + 2.0 * (p2 + p3) + p4)
+            u += h6 * (u1 + 2.0 * (u2 + u3) + u4)
+            v += h6 * (v1 + 2.0 * (v2 + v3) + v4)
+            r += h6 * (r1 + 2.0 * (r2 + r3) + r4)
+    except ZeroDivisionError:
+        raise _singular(u, params) from None
     return (x, y, psi, u, v, r)
 
 
