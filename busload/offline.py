@@ -357,3 +357,179 @@ def compare(event: Analysis, periodic: Analysis) -> dict[str, Any]:
     commands_p = [periodic.by_channel[c]["bits"] for c in ("traction", "steering")]
     out["commands_bits"] = saving(sum(commands), sum(commands_p))
     return out
+
+
+# ----------------------------------------------------------------------------- fast candump reader
+
+_CAN_EFF_FLAG = 0x80000000
+_CAN_RTR_FLAG = 0x40000000
+_CAN_ERR_FLAG = 0x20000000
+
+
+_NIBBLE = np.full(256, 16, dtype=np.int64)  # ASCII -> hex digit value, 16 = not a hex digit
+for _c in b"0123456789":
+    _NIBBLE[_c] = _c - 48
+for _c in b"ABCDEF":
+    _NIBBLE[_c] = _c - 55
+    _NIBBLE[_c + 32] = _c - 55
+
+
+def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
+    """The common case at numpy speed: every line ``(sec.frac) iface ID#HEXDATA``,
+    data frames only (error frames allowed), one timestamp format. Returns None
+    if any line is anything else (remote, FD, comment, blank, extra fields,
+    malformed): the caller then parses line by line, with errors naming the line."""
+    fields = text.split()
+    if not fields or len(fields) % 3:
+        return None
+    n = len(fields) // 3
+    if text.count(b"\n") + (0 if text.endswith(b"\n") else 1) != n:
+        return None
+    stamps = np.array(fields[0::3])
+    frames = np.array(fields[2::3])
+    del fields
+    # timestamps "(digits.digits)", all the same width: exact decimal -> float64
+    sm = stamps.view(np.uint8).reshape(n, -1)
+    width = sm.shape[1]
+    dots = np.flatnonzero(sm[0] == ord("."))
+    if width < 4 or dots.size != 1:
+        return None
+    dot = int(dots[0])
+    int_digits = sm[:, 1:dot].astype(np.int64) - 48
+    frac_digits = sm[:, dot + 1:width - 1].astype(np.int64) - 48
+    if (np.any(sm[:, 0] != ord("(")) or np.any(sm[:, width - 1] != ord(")"))
+            or np.any(sm[:, dot] != ord(".")) or frac_digits.shape[1] == 0
+            or int_digits.shape[1] + frac_digits.shape[1] > 15
+            or np.any((int_digits < 0) | (int_digits > 9))
+            or np.any((frac_digits < 0) | (frac_digits > 9))):
+        return None
+    k = frac_digits.shape[1]
+    scaled = (int_digits @ (10 ** np.arange(int_digits.shape[1] - 1, -1, -1, dtype=np.int64))
+              * 10 ** k + frac_digits @ (10 ** np.arange(k - 1, -1, -1, dtype=np.int64)))
+    ts = scaled / float(10 ** k)  # exact integer / power of ten: same double as float(text)
+    # frames "ID#HEX": 3-digit ID standard, 8-digit extended
+    fm = frames.view(np.uint8).reshape(n, -1)
+    fw = fm.shape[1]
+    lengths = (fm != 0).sum(axis=1)
+    nib = _NIBBLE[fm]
+    std = fm[:, 3] == ord("#") if fw > 3 else np.zeros(n, dtype=bool)
+    ext = (~std & (fm[:, 8] == ord("#"))) if fw > 8 else np.zeros(n, dtype=bool)
+    if not np.all(std | ext):
+        return None
+    id_std = nib[:, 0] << 8 | nib[:, 1] << 4 | nib[:, 2]
+    if fw > 8:
+        id_ext = np.zeros(n, dtype=np.int64)
+        for c in range(8):
+            id_ext = id_ext << 4 | nib[:, c]
+    else:
+        id_ext = id_std
+    head_ok = np.where(std, (nib[:, :3] < 16).all(axis=1),
+                       (nib[:, :min(8, fw)] < 16).all(axis=1))
+    start = np.where(std, 4, 9)
+    hex_len = lengths - start
+    cols = np.arange(fw)
+    in_data = (cols >= start[:, None]) & (cols < lengths[:, None])
+    if (not head_ok.all() or np.any(hex_len < 0) or np.any(hex_len % 2) or np.any(hex_len > 16)
+            or np.any(nib[in_data] > 15)):
+        return None
+    raw_ids = np.where(std, id_std, id_ext)
+    nbytes = hex_len // 2
+    data = np.zeros((n, 8), dtype=np.uint8)
+    rows = np.arange(n)
+    for j in range(8):
+        active = nbytes > j
+        if not active.any():
+            break
+        hi = np.minimum(start + 2 * j, fw - 1)
+        lo = np.minimum(start + 2 * j + 1, fw - 1)
+        data[:, j] = np.where(active, nib[rows, hi] << 4 | nib[rows, lo], 0)
+    error = ext & ((raw_ids & _CAN_ERR_FLAG) != 0)
+    keep = ~error
+    table = FrameTable(ts[keep], raw_ids[keep] & EXTENDED_ID_MAX, ext[keep],
+                       np.zeros(int(keep.sum()), dtype=bool), nbytes[keep], data[keep],
+                       error_frames=int(error.sum()), source=source)
+    table.validate()
+    return table
+
+
+def read_candump_log(path: str | Path) -> FrameTable:
+    """Fast reader for candump ``-L`` logs (``(ts) iface ID#DATA``).
+
+    Same result as ``FrameTable.from_messages(can.LogReader(path))`` (tested):
+    3-digit IDs are standard, 8-digit extended; ``ID#R`` / ``ID#Rn`` remote;
+    an ID with the error flag (0x20000000) is an error frame; ``ID##`` (CAN FD)
+    raises ``FrameLengthError``. Blank and ``#`` comment lines are skipped; any
+    other malformed line raises ``ValueError`` naming the line.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"bus log not found: {path}")
+    fast = _read_candump_vectorised(path.read_bytes(), str(path))
+    if fast is not None:
+        return fast
+    ts: list[float] = []
+    ids: list[int] = []
+    ext: list[bool] = []
+    rtr: list[bool] = []
+    dlcs: list[int] = []
+    buf = bytearray()
+    errors = 0
+    fromhex = bytes.fromhex
+    with path.open("r", encoding="ascii", errors="replace") as handle:
+        for lineno, line in enumerate(handle, 1):
+            fields = line.split()
+            if not fields or fields[0].startswith("#"):
+                continue
+            try:
+                stamp, frame = fields[0], fields[2]
+                if stamp[0] != "(" or stamp[-1] != ")":
+                    raise ValueError("timestamp not in parentheses")
+                t = float(stamp[1:-1])
+                ident, sep, rest = frame.partition("#")
+                if not sep:
+                    raise ValueError("no '#' in frame")
+                if rest.startswith("#"):
+                    raise FrameLengthError(f"{path}:{lineno}: CAN FD frame {frame!r}: only "
+                                           "classical CAN is supported")
+                arb = int(ident, 16)
+                is_ext = len(ident) > 3
+                if is_ext and arb & _CAN_ERR_FLAG:
+                    errors += 1
+                    continue
+                if rest[:1] in ("R", "r"):
+                    n = int(rest[1:], 16) if len(rest) > 1 else 0
+                    payload = b""
+                    remote = True
+                else:
+                    payload = fromhex(rest.replace(".", ""))
+                    n = len(payload)
+                    remote = False
+                if n > 8:
+                    raise FrameLengthError(f"{path}:{lineno}: {n} data bytes: only classical "
+                                           "CAN is supported")
+            except (IndexError, ValueError) as exc:
+                if isinstance(exc, FrameLengthError):
+                    raise
+                raise ValueError(f"{path}:{lineno}: not a candump -L line ({exc}): "
+                                 f"{line.strip()[:80]!r}") from None
+            ts.append(t)
+            ids.append(arb & EXTENDED_ID_MAX)
+            ext.append(is_ext)
+            rtr.append(remote)
+            dlcs.append(n)
+            buf += payload
+            buf += _PAD[len(payload)]
+    table = FrameTable(np.asarray(ts, dtype=np.float64), np.asarray(ids, dtype=np.int64),
+                       np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
+                       np.asarray(dlcs, dtype=np.int64),
+                       np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
+                       error_frames=errors, source=str(path))
+    table.validate()
+    return table
+
+
+def load_frames(path: str | Path, fast: bool = True) -> FrameTable:
+    """``read_candump_log`` for ``.log`` files (if ``fast``), else ``read_log``."""
+    if fast and Path(path).suffix.lower() == ".log":
+        return read_candump_log(path)
+    return read_log(path)
