@@ -151,11 +151,13 @@ def _singular(u: float, params: VehicleParams) -> ValueError:
 
 
 def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float,
-                dt_s: float, n_steps: int, params: VehicleParams) -> tuple[float, ...]:
+                dt_s: float, n_steps: int,
+                params: VehicleParams | ModelCoefficients) -> tuple[float, ...]:
     """``n_steps`` classical RK4 steps of ``dt_s`` with the input held (ZOH),
     on plain floats: the fast offline path (no numpy temporaries).
+    ``params`` may be the precomputed :func:`model_coefficients` (hot loops).
     Returns the new state as a 6-tuple."""
-    c = model_coefficients(params)
+    c = params if isinstance(params, ModelCoefficients) else model_coefficients(params)
     rhs = _rhs
     x, y, psi, u, v, r = state
     h = dt_s
@@ -176,7 +178,9 @@ def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float
             v += h6 * (v1 + 2.0 * (v2 + v3) + v4)
             r += h6 * (r1 + 2.0 * (r2 + r3) + r4)
     except ZeroDivisionError:
-        raise _singular(u, params) from None
+        raise ValueError(f"model (5) is singular at u={u!r} m/s with tyre speed floor "
+                         f"{c.floor} m/s: the 1/u tyre terms need u > 0 or a positive floor"
+                         ) from None
     return (x, y, psi, u, v, r)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
-from plant_emulator.model import VehicleParams, rk4_advance
+from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from simulation.metrics import compute_metrics, tracking_errors
 
 log = logging.getLogger(__name__)
@@ -141,13 +141,14 @@ def simulate(controller: StepController, scenario: Scenario, *,
     q_cmd = quantise.commands if quantise else None
     isfinite = math.isfinite
 
-    t_log = np.empty(n)
-    state_log = np.empty((n, 6))
-    ref_log = np.empty((n, 6))
-    traction_log = np.empty(n)
-    steering_log = np.empty(n)
-    tsent_log = np.zeros(n, dtype=bool)
-    ssent_log = np.zeros(n, dtype=bool)
+    coefficients = model_coefficients(params)
+    t_log: list[float] = []
+    state_log: list[tuple[float, ...]] = []
+    ref_log: list[Reference] = []
+    traction_log: list[float] = []
+    steering_log: list[float] = []
+    tsent_log: list[bool] = []
+    ssent_log: list[bool] = []
     internals_log: list[dict[str, float]] = []
     state = tuple(float(s) for s in scenario.initial_state)
     if len(state) != 6:
@@ -157,7 +158,6 @@ def simulate(controller: StepController, scenario: Scenario, *,
     message = ""
 
     wall_start = time.perf_counter()
-    k = 0
     for k in range(n):
         t = k * control_period_s
         ref = reference_fn(t)
@@ -168,25 +168,24 @@ def simulate(controller: StepController, scenario: Scenario, *,
         traction, steering = out.traction_n, out.steering_rad
         if q_cmd is not None:
             traction, steering = q_cmd(traction, steering)
-        t_log[k] = t
-        state_log[k] = state
-        ref_log[k] = ref
-        traction_log[k] = traction
-        steering_log[k] = steering
-        tsent_log[k] = out.traction_sent
-        ssent_log[k] = out.steering_sent
+        t_log.append(t)
+        state_log.append(state)
+        ref_log.append(ref)
+        traction_log.append(traction)
+        steering_log.append(steering)
+        tsent_log.append(out.traction_sent)
+        ssent_log.append(out.steering_sent)
         internals_log.append(out.internals)
-        if not (isfinite(traction) and isfinite(steering)):
+        if not isfinite(traction + steering):
             diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
             break
-        state = rk4_advance(state, traction, steering, plant_dt_s, substeps, params)
-        if not all(isfinite(s) for s in state):
+        state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+        if not isfinite(state[0] + state[1] + state[2] + state[3] + state[4] + state[5]):
             diverged_at, message = t, f"non-finite plant state after t={t:.2f} s"
             break
         if progress is not None and k % report_every == 0:
             progress(t, duration)
     wall = time.perf_counter() - wall_start
-    m = n if diverged_at is None else k + 1
 
     keys: dict[str, None] = {}
     for sample in internals_log:
@@ -195,9 +194,13 @@ def simulate(controller: StepController, scenario: Scenario, *,
     internals = {key: np.array([s.get(key, math.nan) for s in internals_log], dtype=float)
                  for key in keys}
     result = SimulationResult(
-        scenario=scenario.name, controller=controller_name, t_s=t_log[:m],
-        state=state_log[:m], reference=ref_log[:m], traction_n=traction_log[:m],
-        steering_rad=steering_log[:m], traction_sent=tsent_log[:m], steering_sent=ssent_log[:m],
+        scenario=scenario.name, controller=controller_name, t_s=np.array(t_log),
+        state=np.array(state_log, dtype=float).reshape(-1, 6),
+        reference=np.array(ref_log, dtype=float).reshape(-1, 6),
+        traction_n=np.array(traction_log, dtype=float),
+        steering_rad=np.array(steering_log, dtype=float),
+        traction_sent=np.array(tsent_log, dtype=bool),
+        steering_sent=np.array(ssent_log, dtype=bool),
         internals=internals, ct_s=wall, control_period_s=control_period_s,
         plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at)
     if diverged_at is not None:
