@@ -176,8 +176,14 @@ class Analysis:
         return np.diff(self.event_times[channel])
 
     def time_triggered_count(self) -> int:
-        """Frames a time-triggered channel would send over this duration (one per sample)."""
-        return int(round(self.duration_s / SAMPLE_PERIOD_S))
+        """Frames a time-triggered channel would send in this run (one per 10 ms sample).
+
+        An explicit duration is the run length: round(d / Ts) samples. A duration
+        from the timestamps spans first to last frame, one sample period fewer:
+        round(d / Ts) + 1 samples.
+        """
+        samples = int(round(self.duration_s / SAMPLE_PERIOD_S))
+        return samples + 1 if self.duration_source == "timestamps" and self.frames else samples
 
     def window_summaries(self, window_s: float) -> list[dict[str, Any]]:
         """The windows in the meter's summary format (without ``by_id``)."""

@@ -1,0 +1,289 @@
+"""Bus-load report: Markdown page, PNG plots and JSON for one run or a comparison.
+
+``write_report([analysis, ...], labels, out_dir)`` writes ``busload.md``,
+``busload.json``, ``interevent.png`` (inter-event times of T and δ, like the
+paper's Figures 5 and 12) and ``load_over_time.png`` into ``out_dir``.
+``write_run_report(run_dir, bitrate, compare_dir=None)`` is the entry point
+for ``hil run``: it analyses ``run_dir/bus.log`` (and ``compare_dir/bus.log``,
+the periodic baseline) and writes the report into ``run_dir``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .channels import CHANNELS
+from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
+                      analyse, compare, load_frames)
+
+logger = logging.getLogger(__name__)
+
+BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc")
+CHANNEL_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
+                  "heartbeat": "controller heartbeat", "state": "plant state",
+                  "status": "plant status", "other": "other IDs"}
+
+
+def _pct(value: float | None, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{100.0 * value:.{digits}f} %"
+
+
+def _num(value: Any) -> str:
+    return f"{value:,}" if isinstance(value, int) else str(value)
+
+
+def _saving_cell(entry: dict[str, Any]) -> str:
+    frac = entry["saved_fraction"]
+    return f"{entry['saved']:,} ({'n/a' if frac is None else f'{100 * frac:.1f} %'})"
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def plot_interevent(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
+    """Inter-event times of T and δ: over time (left) and histogram (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), constrained_layout=True)
+    all_dt = [a.interevent_s(ch) for _, a in runs for ch in ("traction", "steering")]
+    longest = max([float(dt.max()) for dt in all_dt if dt.size] + [SAMPLE_PERIOD_S * 2])
+    bins = np.geomspace(SAMPLE_PERIOD_S / 2, longest * 1.5, 40)
+    for row, (channel, symbol) in enumerate((("traction", "T"), ("steering", "δ"))):
+        ax_t, ax_h = axes[row]
+        # later runs (the periodic baseline) drawn first, so the event run stays in front
+        for k, (label, analysis) in reversed(list(enumerate(runs))):
+            times = analysis.event_times[channel]
+            dt = np.diff(times)
+            if dt.size == 0:
+                continue
+            t0 = analysis.first_s or 0.0
+            ax_t.vlines(times[1:] - t0, 0, dt, color=f"C{k}", lw=0.8,
+                        label=f"{label} ({times.size} frames)")
+            ax_t.plot(times[1:] - t0, dt, ".", color=f"C{k}", ms=2.5)
+            ax_h.hist(dt, bins=bins, histtype="step", lw=1.5, color=f"C{k}", log=True,
+                      label=f"{label} ({dt.size} intervals)")
+        ax_t.axhline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8)
+        ax_h.axvline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8,
+                     label=f"time-triggered {SAMPLE_PERIOD_S * 1000:.0f} ms")
+        ax_t.set_title(f"inter-event times of {symbol} ({channel} frames on the bus)")
+        ax_t.set_xlabel("time since first frame of the run [s]")
+        ax_t.set_ylabel("inter-event time [s]")
+        ax_t.legend(fontsize=8, loc="upper right")
+        ax_h.set_xscale("log")
+        ax_h.set_title(f"histogram of {symbol} inter-event times")
+        ax_h.set_xlabel("inter-event time [s] (log scale)")
+        ax_h.set_ylabel("count (log scale)")
+        ax_h.legend(fontsize=8, loc="upper right")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
+    """Bus load per window over time, all runs on one plot (total and commands)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_total, ax_cmd) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True,
+                                           constrained_layout=True)
+    for k, (label, analysis) in enumerate(runs):
+        color = f"C{k}"
+        t0 = analysis.first_s or 0.0
+        short = analysis.windows.get(0.1)
+        longw = analysis.windows.get(1.0)
+        if short is not None and short.start_s.size:
+            ax_total.plot(short.start_s - t0 + 0.05, 100 * short.load(analysis.bitrate),
+                          color=color, lw=0.6, alpha=0.6, label=f"{label}, 100 ms windows")
+            cmd = (short.channel_bits["traction"] + short.channel_bits["steering"]) / (
+                analysis.bitrate * 0.1)
+            ax_cmd.plot(short.start_s - t0 + 0.05, 100 * cmd, color=color, lw=0.8,
+                        label=f"{label}, T + δ, 100 ms windows")
+        if longw is not None and longw.start_s.size:
+            ax_total.step(np.append(longw.start_s - t0, longw.start_s[-1] - t0 + 1.0),
+                          np.append(100 * longw.load(analysis.bitrate),
+                                    100 * longw.load(analysis.bitrate)[-1]),
+                          where="post", color=color, lw=2.0, label=f"{label}, 1 s windows")
+    ax_total.set_ylabel("bus load [% of bitrate]")
+    ax_total.set_title(f"bus load over time ({runs[0][1].mode} frame lengths, "
+                       f"{runs[0][1].bitrate / 1000:g} kbit/s)")
+    ax_total.set_ylim(bottom=0)
+    ax_total.legend(fontsize=8, loc="lower right", ncol=2)
+    ax_cmd.set_ylabel("command load [% of bitrate]")
+    ax_cmd.set_xlabel("time since first frame of each run [s]")
+    ax_cmd.set_title("controller-to-actuator traffic (TractionCommand + SteeringCommand)")
+    ax_cmd.set_ylim(bottom=0)
+    ax_cmd.legend(fontsize=8, loc="upper right")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- markdown
+
+
+def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, Any] | None,
+                    figures: dict[str, str]) -> str:
+    first = runs[0][1]
+    lines = ["# Bus-load report", ""]
+    lines.append(f"Bitrate {first.bitrate:,.0f} bit/s; frame lengths in **{first.mode}** mode "
+                 "(see *Definitions* below).")
+    lines.append("")
+    lines += ["| run | log | duration [s] | frames | bits | mean load | peak 100 ms | peak 1 s "
+              "| error frames |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, a in runs:
+        lines.append(f"| {label} | `{a.source}` | {a.duration_s:.3f} | {a.frames:,} | "
+                     f"{a.bits:,} | {_pct(a.load(a.bits))} | {_pct(a.peak_load(0.1))} | "
+                     f"{_pct(a.peak_load(1.0))} | {a.error_frames} |")
+    lines.append("")
+
+    lines += ["## Per channel", ""]
+    for channel in CHANNELS:
+        if not any(a.by_channel[channel]["frames"] for _, a in runs):
+            continue
+        lines += [f"### {CHANNEL_TITLES[channel]}", "",
+                  "| run | frames | bits | mean load | peak load 100 ms | peak load 1 s "
+                  "| share of the traffic |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for label, a in runs:
+            c = a.by_channel[channel]
+            share = c["share_of_traffic"]
+            lines.append(f"| {label} | {c['frames']:,} | {c['bits']:,} | {_pct(c['load'])} | "
+                         f"{_pct(a.peak_load(0.1, channel))} | {_pct(a.peak_load(1.0, channel))}"
+                         f" | {'n/a' if share is None else f'{100 * share:.1f} %'} |")
+        lines.append("")
+
+    lines += ["## Per CAN ID", ""]
+    for label, a in runs:
+        lines += [f"**{label}**", "", "| ID | channel | frames | bits | mean load |",
+                  "|---|---|---:|---:|---:|"]
+        for key, entry in a.by_id.items():
+            lines.append(f"| {key} | {entry['channel']} | {entry['frames']:,} | "
+                         f"{entry['bits']:,} | {_pct(entry['load'])} |")
+        lines.append("")
+
+    if comparison is not None:
+        ev, pe = runs[0][0], runs[1][0]
+        lines += [f"## Savings: {ev} against {pe}", "",
+                  f"saved = {pe} − {ev}; the fraction is of the {pe} figure.", "",
+                  f"| channel | frames {ev} | frames {pe} | frames saved | bits {ev} | "
+                  f"bits {pe} | bits saved |", "|---|---:|---:|---:|---:|---:|---:|"]
+        rows = [("**total**", comparison["total"]["frames"], comparison["total"]["bits"])]
+        rows += [(ch, comparison["by_channel"][ch]["frames"], comparison["by_channel"][ch]["bits"])
+                 for ch in CHANNELS if comparison["by_channel"][ch]["frames"]["periodic"]
+                 or comparison["by_channel"][ch]["frames"]["event"]]
+        for name, frames, bits in rows:
+            lines.append(f"| {name} | {frames['event']:,} | {frames['periodic']:,} | "
+                         f"{_saving_cell(frames)} | {bits['event']:,} | {bits['periodic']:,} | "
+                         f"{_saving_cell(bits)} |")
+        cmd = comparison["commands_bits"]
+        lines += ["", f"Commands (T + δ) bits: {cmd['event']:,} against {cmd['periodic']:,}, "
+                  f"saved {_saving_cell(cmd)}.", ""]
+
+    lines += ["## Transmissions of the commands (paper Table 3)", "",
+              "TST = number of command frames on the bus. Time-triggered = one frame per "
+              f"{SAMPLE_PERIOD_S * 1000:.0f} ms sample over the same duration.", "",
+              "| | duration [s] | TST-T | TST-δ |", "|---|---:|---:|---:|"]
+    for label, a in runs:
+        lines.append(f"| {label} (this log) | {a.duration_s:.2f} | "
+                     f"{a.by_channel['traction']['frames']:,} | "
+                     f"{a.by_channel['steering']['frames']:,} |")
+    lines.append(f"| time-triggered, same duration as {runs[0][0]} | {first.duration_s:.2f} | "
+                 f"{first.time_triggered_count():,} | {first.time_triggered_count():,} |")
+    lines.append(f"| paper, ET-ACC | 50 | {PAPER_TST['traction']} | {PAPER_TST['steering']} |")
+    lines.append(f"| paper, time-triggered | 50 | {PAPER_TIME_TRIGGERED_TST:,} | "
+                 f"{PAPER_TIME_TRIGGERED_TST:,} |")
+    lines.append("")
+
+    lines += ["## Inter-event times", "",
+              "| run | channel | intervals | min [s] | median [s] | mean [s] | max [s] |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for label, a in runs:
+        for channel in ("traction", "steering"):
+            dt = a.interevent_s(channel)
+            if dt.size == 0:
+                lines.append(f"| {label} | {channel} | 0 | | | | |")
+                continue
+            lines.append(f"| {label} | {channel} | {dt.size:,} | {dt.min():.4f} | "
+                         f"{np.median(dt):.4f} | {dt.mean():.4f} | {dt.max():.4f} |")
+    lines.append("")
+    if "interevent" in figures:
+        lines += [f"![inter-event times]({figures['interevent']})", ""]
+    if "load_over_time" in figures:
+        lines += ["## Load over time", "", f"![bus load over time]({figures['load_over_time']})",
+                  ""]
+
+    lines += ["## Definitions", "",
+              "* **exact** frame length: SOF..CRC bit image with CRC-15 (0x4599), stuff bits "
+              "after 5 equal bits (the stuff bit starts the next run), plus the 13-bit trailer; "
+              "**worst**: 55 + 10n (standard) / 80 + 10n (extended) bits; **nostuff**: "
+              "47 + 8n / 67 + 8n. Same as can-utils `canframelen` / `canbusload -e`.",
+              "* **duration**: last minus first frame timestamp of the log (or `--duration`).",
+              "* **mean load** = bits / (bitrate × duration); **peak load** = the largest "
+              "bits / (bitrate × w) over windows of w = 100 ms and 1 s starting at the first "
+              "frame; **share of the traffic** = the channel's bits / all bits.",
+              "* Channel classes from the DBC (`hil_common.codec.Codec().channel_of`); unknown "
+              "and extended IDs are *other*.", ""]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- writers
+
+
+def report_json(runs: Sequence[tuple[str, Analysis]],
+                comparison: dict[str, Any] | None) -> dict[str, Any]:
+    """JSON of the first run (the ``--json`` schema) plus the others and the savings."""
+    doc = runs[0][1].to_json()
+    doc["label"] = runs[0][0]
+    if len(runs) > 1:
+        doc["compare"] = {label: a.to_json() for label, a in runs[1:]}
+        doc["savings"] = comparison
+    return doc
+
+
+def write_report(analyses: Sequence[Analysis], labels: Sequence[str], out_dir: str | Path,
+                 plots: bool = True) -> Path:
+    """Write busload.md, busload.json and the PNGs into ``out_dir``; return the .md path."""
+    if not analyses:
+        raise ValueError("no analysis to report")
+    if len(labels) < len(analyses):
+        raise ValueError(f"need {len(analyses)} labels, got {list(labels)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = list(zip(labels, analyses))
+    comparison = compare(analyses[0], analyses[1]) if len(analyses) > 1 else None
+    figures: dict[str, str] = {}
+    if plots:
+        figures["interevent"] = plot_interevent(runs, out / "interevent.png").name
+        figures["load_over_time"] = plot_load_over_time(runs, out / "load_over_time.png").name
+    (out / "busload.json").write_text(json.dumps(report_json(runs, comparison), indent=1))
+    md = out / "busload.md"
+    md.write_text(render_markdown(runs, comparison, figures))
+    logger.info("bus-load report written to %s", md)
+    return md
+
+
+def find_bus_log(run_dir: str | Path) -> Path:
+    run_dir = Path(run_dir)
+    for name in BUS_LOG_NAMES:
+        if (run_dir / name).is_file():
+            return run_dir / name
+    raise FileNotFoundError(f"no bus log ({', '.join(BUS_LOG_NAMES)}) in {run_dir}")
+
+
+def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path | None = None,
+                     labels: Sequence[str] = ("event", "periodic"), mode: str = "exact",
+                     plots: bool = True) -> Path:
+    """Report for a ``hil run`` folder: analyses ``run_dir/bus.log`` (and the baseline
+    ``compare_dir/bus.log``) and writes ``run_dir/busload.md`` (+ .json, PNGs)."""
+    analyses = [analyse(load_frames(find_bus_log(run_dir)), bitrate, mode=mode)]
+    if compare_dir is not None:
+        analyses.append(analyse(load_frames(find_bus_log(compare_dir)), bitrate, mode=mode))
+    return write_report(analyses, list(labels)[:len(analyses)], run_dir, plots=plots)
