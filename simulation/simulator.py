@@ -164,7 +164,11 @@ def simulate(controller: StepController, scenario: Scenario, *,
         meas = Measurement(*state)
         if q_meas is not None:
             meas = q_meas(meas)
-        out = controller.step(t, meas, ref)
+        try:
+            out = controller.step(t, meas, ref)
+        except ArithmeticError as exc:  # overflow / division by zero inside the law
+            diverged_at, message = t, f"controller step failed at t={t:.2f} s: {exc!r}"
+            break
         traction, steering = out.traction_n, out.steering_rad
         if q_cmd is not None:
             traction, steering = q_cmd(traction, steering)
@@ -179,7 +183,11 @@ def simulate(controller: StepController, scenario: Scenario, *,
         if not isfinite(traction + steering):
             diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
             break
-        state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+        try:
+            state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+        except OverflowError:
+            diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
+            break
         if not isfinite(state[0] + state[1] + state[2] + state[3] + state[4] + state[5]):
             diverged_at, message = t, f"non-finite plant state after t={t:.2f} s"
             break

@@ -100,3 +100,16 @@ def test_progress_is_reported():
     calls = []
     simulate(ProportionalLaw(), ROUND, duration_s=2.0, progress=lambda t, d: calls.append((t, d)))
     assert calls[-1] == (2.0, 2.0) and len(calls) >= 10
+
+
+class OverflowLaw:
+    def step(self, t_s, m, ref):
+        if t_s >= 0.5:
+            raise OverflowError(34, "Numerical result out of range")
+        return ControlOutput(100.0, 0.0, True, True, {})
+
+
+def test_arithmetic_error_in_the_law_is_a_divergence():
+    with pytest.raises(SimulationDiverged, match="controller step failed") as info:
+        simulate(OverflowLaw(), ROUND, duration_s=5.0)
+    assert info.value.result.t_s.size == 50
