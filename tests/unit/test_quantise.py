@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from controller_app.law.types import Measurement
 from hil_common.codec import (Codec, HeadingUnwrapper, PlantMotion, PlantPose, SteeringCommand,
                               TractionCommand, wrap_angle)
-from hil_common.quantise import (quantise_commands, quantise_heading, quantise_measurement,
+from hil_common.quantise import (Quantisation, quantise_commands, quantise_heading, quantise_measurement,
                                  quantise_steering, quantise_traction, resolution)
 
 CODEC = Codec()
@@ -69,9 +69,10 @@ def test_resolution_comes_from_the_dbc() -> None:
 
 def test_out_of_range_is_clamped_with_one_warning(caplog) -> None:
     lo, hi = CODEC.limits("PlantMotion", "r_radps")
+    fresh = Quantisation()
     with caplog.at_level(logging.WARNING, logger="hil_common.quantise"):
-        m = quantise_measurement(Measurement(0.0, 0.0, 0.0, 1.0, 0.0, hi + 1.0))
-        m2 = quantise_measurement(Measurement(0.0, 0.0, 0.0, 1.0, 0.0, lo - 1.0))
+        m = fresh.measurement(Measurement(0.0, 0.0, 0.0, 1.0, 0.0, hi + 1.0))
+        m2 = fresh.measurement(Measurement(0.0, 0.0, 0.0, 1.0, 0.0, lo - 1.0))
     assert m.r_radps == hi and m2.r_radps == lo
     assert sum("r_radps" in rec.getMessage() for rec in caplog.records) == 1
     t_lo, t_hi = CODEC.limits("TractionCommand", "traction_n")
@@ -94,3 +95,15 @@ def test_quantisation_is_idempotent() -> None:
     assert quantise_measurement(q) == pytest.approx(q, abs=1e-12)
     assert q != m
     assert wrap_angle(q.psi_rad - m.psi_rad) == pytest.approx(q.psi_rad - m.psi_rad)
+
+
+def test_study_variants_finer_grid_and_no_clamp() -> None:
+    finer = Quantisation(step_factor=0.01)
+    assert finer.resolution()["x_m"] == pytest.approx(resolution()["x_m"] / 100)
+    assert finer.traction(812.5123) == pytest.approx(812.5125, abs=1e-9)  # 0.0005 N grid
+    unclamped = Quantisation(clamp=False)
+    _, t_hi = CODEC.limits("TractionCommand", "traction_n")
+    assert unclamped.traction(3 * t_hi + 0.02) == pytest.approx(3 * t_hi)  # rounded only
+    assert Quantisation().traction(3 * t_hi) == t_hi
+    with pytest.raises(ValueError):
+        Quantisation(step_factor=0.0)
