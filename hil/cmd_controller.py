@@ -1,0 +1,157 @@
+"""``hil controller``: the CAN controller node as its own process.
+
+    hil controller --interface socketcan --channel vcan0 --scenario round --out runs/x
+
+Receives the plant's state frames, runs the same controller step object as
+``hil sim`` and sends T and δ frames only at trigger instants (every sample
+with --trigger-mode periodic), plus the heartbeat. On any bus other than
+``virtual`` or ``vcan*`` it refuses to start without --arm. Stops at the end
+of the scenario or on Ctrl-C with the stop sequence (last neutral command,
+heartbeat "stopping"); writes samples.csv, triggers.csv and
+controller_summary.json into --out.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+
+def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
+    from controller_app.safety import CommandLimits
+
+    d = CommandLimits()
+    group = parser.add_argument_group("command limits (saturation and rate, on every bus)")
+    group.add_argument("--traction-min", type=float, default=d.traction_min_n, help="[N]")
+    group.add_argument("--traction-max", type=float, default=d.traction_max_n, help="[N]")
+    group.add_argument("--traction-rate", type=float, default=d.traction_rate_nps, help="[N/s]")
+    group.add_argument("--steering-max", type=float, default=d.steering_max_rad, help="|δ| [rad]")
+    group.add_argument("--steering-rate", type=float, default=d.steering_rate_radps,
+                       help="[rad/s]")
+
+
+def limits_from_args(args: argparse.Namespace):
+    from controller_app.safety import CommandLimits
+
+    return CommandLimits(args.traction_min, args.traction_max, args.traction_rate,
+                         args.steering_max, args.steering_rate)
+
+
+def parse_overrides(items: list[str]) -> dict:
+    overrides = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"--param must be NAME=VALUE, got {item!r}")
+        value: object = text
+        lowered = text.strip().lower()
+        if lowered in ("true", "false"):
+            value = lowered == "true"
+        else:
+            for kind in (int, float):
+                try:
+                    value = kind(text)
+                    break
+                except ValueError:
+                    pass
+        overrides[name.strip()] = value
+    return overrides
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law import CONTROLLER_NAMES
+    from hil_common.bus import add_bus_arguments
+
+    parser = subparsers.add_parser(
+        "controller", help="CAN controller node (the control law on the bus)",
+        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_bus_arguments(parser)
+    parser.add_argument("--scenario", default="round",
+                        help="round | sudden | sudden-smooth | FILE.csv (the reference)")
+    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES)
+    parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
+                        help="periodic = both commands every sample (time-triggered baseline); "
+                             "default: the controller's (event for et-acc/et-dac, periodic "
+                             "for rdc)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="controller parameter override (repeatable)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="scenario time to run [s] (default: the scenario's)")
+    parser.add_argument("--arm", action="store_true",
+                        help="allow command frames on a bus that is not virtual/vcan*")
+    parser.add_argument("--time-scale", type=float, default=1.0,
+                        help="simulated seconds per wall second (same for every process)")
+    parser.add_argument("--heartbeat-period", type=float, default=None,
+                        help="heartbeat period [s] (default: the DBC's cycle time)")
+    parser.add_argument("--state-timeout", type=float, default=None,
+                        help="no state sample for this long: fault [s] (default 0.05)")
+    parser.add_argument("--heartbeat-bcm", action="store_true",
+                        help="send the heartbeat with send_periodic (the kernel's broadcast "
+                             "manager on socketcan) instead of from the loop")
+    parser.add_argument("--out", type=Path, default=Path("runs/controller"),
+                        help="folder for samples.csv, triggers.csv, controller_summary.json")
+    parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    add_limit_arguments(parser)
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from controller_app.law.reference import get_scenario
+    from controller_app.loop import ControllerConfig, ControllerNode, run_realtime
+    from controller_app.safety import ArmingRefused, check_arming
+    from hil.procutil import StopFlag, touch_ready
+    from hil.runner import make_law, write_controller_outputs, write_json
+    from hil_common.bus import BusConfigError, create_bus, resolve_bus_config
+    from hil_common.clock import MonotonicClock
+    from hil_common.codec import Codec
+
+    stop = StopFlag()
+    try:
+        config_dict = resolve_bus_config(args)
+        check_arming(config_dict.get("interface"), config_dict.get("channel"), args.arm)
+        scenario = get_scenario(args.scenario)
+        law, trigger_mode = make_law(args.controller, args.trigger_mode,
+                                     parse_overrides(args.param))
+        limits = limits_from_args(args)
+        clock = MonotonicClock(time_scale=args.time_scale)
+        bus = create_bus(args)
+    except ArmingRefused as exc:
+        print(f"hil controller: {exc}", file=sys.stderr)
+        return 3
+    except (BusConfigError, ValueError, OSError) as exc:
+        print(f"hil controller: {exc}", file=sys.stderr)
+        return 2
+    try:
+        codec = Codec()
+        duration = scenario.duration_s if args.duration is None else args.duration
+        config = ControllerConfig.from_codec(
+            codec, duration_s=duration, limits=limits,
+            heartbeat_period_s=args.heartbeat_period, state_timeout_s=args.state_timeout)
+        node = ControllerNode(bus, codec, law, scenario.reference, trigger_mode=trigger_mode,
+                              config=config, arm=args.arm,
+                              initial_psi_rad=scenario.initial_state[2],
+                              bus_interface=config_dict.get("interface"),
+                              bus_channel=config_dict.get("channel"),
+                              wall_timestamps=True, heartbeat_bcm=args.heartbeat_bcm,
+                              time_scale=args.time_scale)
+        touch_ready(args.ready_file)
+        timing = run_realtime(node, clock, stop, progress=lambda t: print(
+            f"controller: t = {t:5.1f} / {duration:.0f} s", file=sys.stderr))
+    finally:
+        try:
+            node.stop_bcm()
+        except NameError:
+            pass
+        bus.shutdown()
+    write_controller_outputs(node, args.out)
+    summary = node.summary()
+    summary["timing"] = timing
+    write_json(args.out / "controller_summary.json", summary)
+    print(f"controller: {summary['samples']} samples, triggers {summary['triggers']}, "
+          f"fault {summary['fault']}, latency p99 {summary['latency_ms']['p99']:.3f} ms",
+          file=sys.stderr)
+    return 0 if node.fault_reason is None else 1

@@ -1,0 +1,94 @@
+"""``hil plant``: the real-time plant emulator as its own process.
+
+    hil plant --interface socketcan --channel vcan0 --scenario round
+
+Integrates model (5) with RK4 at 1 kHz on absolute deadlines, holds the last
+valid T and δ, sends the state frames at 100 Hz and PlantStatus at 10 Hz,
+checks every command and heartbeat frame, and goes to its latched safe state
+when the controller's heartbeat is lost or never arrives (docs/hil-runtime.md).
+Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil_common.bus import add_bus_arguments
+
+    parser = subparsers.add_parser(
+        "plant", help="real-time plant emulator node (model (5) at 1 kHz on the bus)",
+        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_bus_arguments(parser)
+    parser.add_argument("--scenario", default="round",
+                        help="round | sudden | sudden-smooth | FILE.csv: sets the initial state")
+    parser.add_argument("--time-scale", type=float, default=1.0,
+                        help="simulated seconds per wall second (< 1 for slow VMs; the same "
+                             "for every process of a run)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="stop after this much simulated time [s] (default: until Ctrl-C)")
+    parser.add_argument("--heartbeat-period", type=float, default=None,
+                        help="expected controller heartbeat period [s] (default: the DBC's)")
+    parser.add_argument("--spin-us", type=float, default=0.0,
+                        help="busy-wait the last N µs before each deadline (precision vs CPU)")
+    parser.add_argument("--summary", type=Path, default=None, help="write the summary JSON here")
+    parser.add_argument("--applied", type=Path, default=None,
+                        help="write every applied command (t, channel, value) to this CSV")
+    parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    import csv
+
+    from controller_app.law.reference import get_scenario
+    from hil.procutil import StopFlag, touch_ready
+    from hil.runner import jsonable
+    from hil_common.bus import BusConfigError, create_bus
+    from hil_common.clock import MonotonicClock
+    from hil_common.codec import Codec
+    from plant_emulator.loop import PlantConfig, PlantNode, run_realtime
+
+    stop = StopFlag()
+    try:
+        scenario = get_scenario(args.scenario)
+        clock = MonotonicClock(time_scale=args.time_scale, spin_s=args.spin_us * 1e-6)
+        bus = create_bus(args)
+    except (BusConfigError, ValueError, OSError) as exc:
+        print(f"hil plant: {exc}", file=sys.stderr)
+        return 2
+    try:
+        codec = Codec()
+        overrides = {}
+        if args.heartbeat_period is not None:
+            overrides["heartbeat_period_s"] = args.heartbeat_period
+        node = PlantNode(bus, codec, scenario.initial_state,
+                         config=PlantConfig.from_codec(codec, **overrides),
+                         start_s=0.0, record_applied=True)
+        touch_ready(args.ready_file)
+        logger.info("plant running on %s (scenario %s, time scale %s)", bus.channel_info,
+                    scenario.name, args.time_scale)
+        timing = run_realtime(node, clock, stop, duration_s=args.duration)
+    finally:
+        bus.shutdown()
+    summary = node.summary()
+    summary["timing"] = timing
+    if args.summary:
+        args.summary.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    if args.applied:
+        with open(args.applied, "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(("t_s", "channel", "value"))
+            writer.writerows(node.applied_commands)
+    print(f"plant: {node.step_index} steps, sent {summary['frames_sent']}, rejected "
+          f"{node.rejected_total}, overruns {timing['overruns']}, period p99 "
+          f"{timing['period_ms']['p99']:.3f} ms, supervision {node.supervisor.state} "
+          f"({node.supervisor.fault})", file=sys.stderr)
+    return 0

@@ -1,0 +1,149 @@
+"""``hil run``: the HIL run: plant emulator, controller and bus recorder on CAN.
+
+    hil run --scenario round --controller et-acc --out runs/round
+
+Default (``--interface virtual``, or nothing configured): the embedded run:
+plant, controller and recorder on python-can's in-process ``virtual`` bus,
+stepped in order every 1 ms on one simulated clock (no hardware, no root,
+a 50 s scenario in seconds; ``--realtime`` paces it at 1x wall time).
+On SocketCAN (``--interface socketcan --channel vcan0``): ``hil record``,
+``hil plant`` and ``hil controller`` as separate processes, each on its own
+monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs).
+Any other bus carries commands only with ``--arm``.
+
+Writes the run folder DIR (see hil/runner.py): bus.log, samples.csv,
+triggers.csv, metrics.json (the keys of ``hil sim``), the figures, and the
+per-process summaries (frames sent per ID, rejections, timing).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Callable
+
+from hil.runner import RunContext, RunPart
+
+logger = logging.getLogger(__name__)
+
+# ---- hook points for the other components (each is a small edit here) -------------------
+#: extra parts of a run, started after the recorder and before the plant:
+#: ``make_part(ctx: RunContext) -> RunPart | None``. Embedded runs call
+#: ``part.poll(now)`` every plant step; every run calls ``part.stop()`` at the
+#: end. A multi-process part can wrap its process in ``hil.runner.ProcessPart``.
+#: A part may set ``ctx.sink`` (embedded) to receive the controller's telemetry.
+EXTRA_PARTS: list[Callable[[RunContext], RunPart | None]] = []
+#: called with the finished run folder (after metrics.json and the plots):
+#: ``hook(run_dir: Path, run_info: dict) -> None`` (e.g. the bus-load report)
+RUN_FOLDER_POSTPROCESS: list[Callable[[Path, dict[str, Any]], None]] = []
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law import CONTROLLER_NAMES
+    from hil.cmd_controller import add_limit_arguments
+    from hil_common.bus import add_bus_arguments
+
+    parser = subparsers.add_parser(
+        "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
+        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--scenario", default="round",
+                        help="round | sudden | sudden-smooth | FILE.csv")
+    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES)
+    parser.add_argument("--out", type=Path, default=Path("runs/hil"), help="run folder")
+    parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
+                        help="periodic = both commands every sample (time-triggered baseline); "
+                             "default: the controller's (event for et-acc/et-dac, periodic "
+                             "for rdc)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="scenario time [s] (default: the scenario's)")
+    parser.add_argument("--time-scale", type=float, default=1.0,
+                        help="multi-process runs: simulated seconds per wall second")
+    pace = parser.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", dest="realtime", action="store_true",
+                      help="embedded run paced at 1x wall time")
+    pace.add_argument("--fast", dest="realtime", action="store_false",
+                      help="embedded run on the simulated clock, as fast as possible")
+    parser.set_defaults(realtime=False)
+    parser.add_argument("--arm", action="store_true",
+                        help="allow command frames on a bus that is not virtual/vcan*")
+    parser.add_argument("--log-format", choices=("log", "blf", "asc"), default="log",
+                        help="bus log format: candump .log, BLF or ASC (all read by LogReader)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="controller parameter override (repeatable)")
+    parser.add_argument("--heartbeat-period", type=float, default=None,
+                        help="controller heartbeat period [s] (default: the DBC's)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    add_bus_arguments(parser)
+    add_limit_arguments(parser)
+    parser.set_defaults(func=run)
+    return parser
+
+
+class _Progress:
+    def __init__(self, label: str) -> None:
+        self.label = label
+
+    def __call__(self, t_s: float, duration_s: float) -> None:
+        percent = 100.0 * t_s / duration_s if duration_s > 0 else 100.0
+        print(f"{self.label}: t = {t_s:6.1f} / {duration_s:.0f} s ({percent:3.0f} %)",
+              file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from controller_app.safety import ArmingRefused, check_arming
+    from hil.cmd_controller import limits_from_args, parse_overrides
+    from hil.runner import finalize_run, run_embedded, run_processes
+    from hil_common.bus import BusConfigError, resolve_bus_config
+
+    try:
+        bus_config = resolve_bus_config(args, default_interface="virtual")
+        check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm)
+        limits = limits_from_args(args)
+        overrides = parse_overrides(args.param)
+    except ArmingRefused as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 3
+    except (BusConfigError, ValueError) as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    log_name = f"bus.{args.log_format}"
+    out: Path = args.out
+    try:
+        if bus_config["interface"] == "virtual":
+            info = run_embedded(
+                scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
+                trigger_mode=args.trigger_mode, duration_s=args.duration,
+                realtime=args.realtime, log_name=log_name, controller_overrides=overrides,
+                limits=limits, heartbeat_period_s=args.heartbeat_period, parts=EXTRA_PARTS,
+                progress=_Progress("hil run (embedded)"))
+        else:
+            extra = [f"--param={item}" for item in args.param]
+            for flag, value in (("--traction-min", args.traction_min),
+                                ("--traction-max", args.traction_max),
+                                ("--traction-rate", args.traction_rate),
+                                ("--steering-max", args.steering_max),
+                                ("--steering-rate", args.steering_rate)):
+                extra += [flag, repr(value)]
+            if args.heartbeat_period is not None:
+                extra += ["--heartbeat-period", repr(args.heartbeat_period)]
+            info = run_processes(
+                scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
+                bus_config=bus_config, trigger_mode=args.trigger_mode,
+                duration_s=args.duration, time_scale=args.time_scale, arm=args.arm,
+                log_name=log_name, extra_controller_args=extra, parts=EXTRA_PARTS,
+                progress=_Progress("hil run (processes)"))
+    except (RuntimeError, OSError, ValueError) as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 1
+    metrics = finalize_run(out, info, plots=not args.no_plots, hooks=RUN_FOLDER_POSTPROCESS)
+    controller = json.loads((out / "controller_summary.json").read_text())
+    plant = json.loads((out / "plant_summary.json").read_text())
+    keys = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
+    print("metrics: " + ", ".join(f"{k}={metrics.get(k)}" for k in keys if k in metrics))
+    print(f"frames sent: controller {controller['frames_sent']}, plant {plant['frames_sent']}; "
+          f"plant rejected {plant['rejected_total']}; controller fault {controller['fault']}")
+    print(f"wrote {out}/ ({log_name}, samples.csv, triggers.csv, metrics.json, summaries"
+          f"{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall")
+    return 0 if controller["fault"] is None else 1

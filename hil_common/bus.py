@@ -1,0 +1,137 @@
+"""Bus selection over python-can's own conventions.
+
+Precedence (python-can's): command-line ``--interface/--channel/--bitrate``
+(the options of :func:`can.cli.add_bus_arguments`), then the
+``CAN_INTERFACE`` / ``CAN_CHANNEL`` / ``CAN_BITRATE`` (and ``CAN_CONFIG``)
+environment variables, then ``can.conf`` / ``~/.canrc`` (read by
+:func:`can.util.load_config`). A caller may name a fallback interface
+(``hil run`` uses ``virtual``) for when none of those says anything.
+
+:func:`is_test_bus` is the arming rule's notion of "cannot move a
+vehicle": python-can's in-process ``virtual`` bus, or a SocketCAN
+``vcan*`` channel. Anything else needs ``--arm`` to transmit commands.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+from typing import Any
+
+import can
+import can.cli
+import can.util
+
+logger = logging.getLogger(__name__)
+
+#: interfaces the project refuses: udp_multicast would put frames on the
+#: LAN (every network use of the project stays on loopback)
+FORBIDDEN_INTERFACES = frozenset({"udp_multicast"})
+
+_BUS_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "can_filters")
+
+
+class BusConfigError(ValueError):
+    """The bus configuration is missing, unknown or refused (clear message)."""
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """``-i/--interface``, ``-c/--channel``, ``-b/--bitrate`` (and the rest of
+    python-can's bus options) on ``parser``; unset options fall back to the
+    environment and ``can.conf``."""
+    can.cli.add_bus_arguments(
+        parser, group_title="CAN bus (python-can: options, then CAN_INTERFACE/"
+        "CAN_CHANNEL/CAN_BITRATE, then can.conf)")
+
+
+def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
+                       default_interface: str | None = None,
+                       default_channel: str | None = None) -> dict[str, Any]:
+    """The python-can config dict the options/env/can.conf describe.
+
+    Raises :class:`BusConfigError` when no interface is configured (and no
+    default is given), when it is unknown to python-can, or refused."""
+    given: dict[str, Any] = {}
+    source = vars(args) if isinstance(args, argparse.Namespace) else dict(args or {})
+    for key in _BUS_KEYS:
+        if source.get(key) is not None:
+            given[key] = source[key]
+    given.update(source.get("bus_kwargs") or {})
+    try:
+        config = dict(can.util.load_config(config=dict(given)))
+    except can.CanInterfaceNotImplementedError as exc:
+        if given.get("interface") is None and default_interface is not None:
+            # nothing configured anywhere (None is not a valid interface)
+            config = dict(can.util.load_config(config={**given, "interface": default_interface}))
+        else:
+            raise BusConfigError(
+                f"no usable CAN interface configured ({exc}); give --interface "
+                f"(one of {', '.join(sorted(can.VALID_INTERFACES))}), or set "
+                "CAN_INTERFACE, or write a can.conf") from exc
+    if config.get("interface") is None:
+        if default_interface is None:
+            raise BusConfigError("no CAN interface configured: give --interface, "
+                                 "CAN_INTERFACE or a can.conf")
+        config["interface"] = default_interface
+    if config["interface"] in FORBIDDEN_INTERFACES:
+        raise BusConfigError(
+            f"interface {config['interface']!r} is refused by this project: it sends "
+            "frames to the network (use 'virtual', or socketcan on vcan0)")
+    if config.get("channel") is None:
+        if default_channel is not None:
+            config["channel"] = default_channel
+        elif config["interface"] == "socketcan":
+            raise BusConfigError("socketcan needs --channel (e.g. vcan0 or can0) or CAN_CHANNEL")
+    return config
+
+
+def create_bus(args: argparse.Namespace | dict[str, Any] | None = None,
+               default_interface: str | None = None,
+               default_channel: str | None = None, **overrides: Any) -> can.BusABC:
+    """Open the bus the options/env/can.conf describe (``overrides`` win).
+
+    Raises :class:`BusConfigError` with the reason when it cannot be opened."""
+    config = resolve_bus_config(args, default_interface, default_channel)
+    config.update(overrides)
+    try:
+        return can.Bus(**config)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BusConfigError(
+            f"cannot open CAN bus interface={config.get('interface')!r} "
+            f"channel={config.get('channel')!r}: {exc}") from exc
+
+
+def is_test_bus(interface: str | None, channel: Any) -> bool:
+    """True for buses that cannot reach a vehicle: python-can ``virtual``, or a
+    SocketCAN ``vcan*`` channel. Everything else needs ``--arm``."""
+    if interface == "virtual":
+        return True
+    return interface == "socketcan" and isinstance(channel, str) and channel.startswith("vcan")
+
+
+def describe(config: dict[str, Any]) -> str:
+    return f"{config.get('interface')}:{config.get('channel')}"
+
+
+def bus_identity(bus: can.BusABC) -> tuple[str | None, Any]:
+    """(interface name, channel) of an open bus, for the arming rule.
+
+    The interface comes from the bus class (python-can's backend table), the
+    channel from the bus's ``channel`` attribute (or ``channel_info``). A bus
+    wrapped by something this does not know reports ``(None, ...)``, which is
+    never a test bus."""
+    import can.interfaces
+
+    cls = type(bus)
+    interface = None
+    for name, (module, class_name) in can.interfaces.BACKENDS.items():
+        if cls.__name__ == class_name and cls.__module__.startswith(module):
+            interface = name
+            break
+    channel = getattr(bus, "channel_id", None) if interface == "virtual" else None
+    if channel is None:
+        channel = getattr(bus, "channel", None)
+    if channel is None:
+        channel = getattr(bus, "channel_info", None)
+    if interface == "socketcan" and isinstance(channel, str) and " " in channel:
+        channel = channel.split()[-1]
+    return interface, channel
