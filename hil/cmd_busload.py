@@ -1,0 +1,159 @@
+"""``hil busload``: bus load of CAN logs, a comparison of two runs, or a live bus.
+
+    hil busload run/bus.log --bitrate 500000 --json load.json
+    hil busload event/bus.log periodic/bus.log --out report/ --labels event,periodic
+    hil busload --listen vcan0 --interface socketcan --seconds 10 --jsonl load.jsonl
+    hil busload run/bus.log --canbusload canbusload.txt     # cross-check with can-utils
+
+Logs: any format python-can's ``can.LogReader`` reads (candump .log, .asc,
+.blf, ...). Frame lengths: ``exact`` (real stuff bits and CRC, as
+``canbusload -e``), ``worst`` (55+10n / 80+10n) or ``nostuff`` (47+8n / 67+8n).
+Load = bits / (bitrate x duration); duration = last minus first timestamp of
+the log unless ``--duration``. The listener only receives, never sends.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults shown (as every ``hil`` subcommand), examples kept as written."""
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "busload", help="bus load per channel/ID from logs (one run or a comparison) or live",
+        description=__doc__.replace("``", ""), formatter_class=_HelpFormatter)
+    parser.add_argument("logs", nargs="*", type=Path, metavar="LOG",
+                        help="one log (analysis) or two logs (the first compared against the second)")
+    parser.add_argument("--bitrate", type=int, default=500_000, help="bus bitrate [bit/s]")
+    parser.add_argument("--mode", choices=("exact", "worst", "nostuff"), default="exact",
+                        help="frame length model")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="duration for mean loads [s]; None = last minus first timestamp")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
+                        help="write the figures as JSON")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="write the report (busload.md, busload.json, PNGs) here")
+    parser.add_argument("--labels", default="event,periodic",
+                        help="comma-separated run labels for the report")
+    parser.add_argument("--no-plots", action="store_true", help="report without PNGs")
+    parser.add_argument("--canbusload", type=Path, default=None, metavar="FILE",
+                        help="compare LOG's 1 s windows with this canbusload -e output")
+    live = parser.add_argument_group("live listener")
+    live.add_argument("--listen", metavar="CHANNEL", default=None,
+                      help="listen on this bus channel instead of reading logs (e.g. vcan0)")
+    live.add_argument("--interface", default="socketcan", help="python-can interface")
+    live.add_argument("--seconds", type=float, default=None,
+                      help="stop after this many seconds (default: until Ctrl-C)")
+    live.add_argument("--window", type=float, default=1.0,
+                      help="window [s] printed (100 ms and 1 s are always measured)")
+    live.add_argument("--jsonl", type=Path, default=None, metavar="FILE",
+                      help="append every window summary as one JSON line")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _fail(message: str, code: int = 1) -> int:
+    print(f"hil busload: {message}", file=sys.stderr)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.bitrate <= 0:
+        return _fail("--bitrate must be positive", 2)
+    if args.listen is not None:
+        if args.logs:
+            return _fail("give either LOG files or --listen, not both", 2)
+        return _run_live(args)
+    if not args.logs:
+        return _fail("give one or two LOG files, or --listen CHANNEL", 2)
+    if len(args.logs) > 2:
+        return _fail(f"at most two logs (got {len(args.logs)})", 2)
+    return _run_offline(args)
+
+
+def _run_offline(args: argparse.Namespace) -> int:
+    from busload.framelen import FrameLengthError
+    from busload.offline import analyse, compare, load_frames
+    from busload.report import render_markdown, report_json, write_report
+
+    labels = [s.strip() for s in args.labels.split(",") if s.strip()]
+    while len(labels) < len(args.logs):
+        labels.append(f"run{len(labels) + 1}")
+    analyses = []
+    for path in args.logs:
+        try:
+            table = load_frames(path)
+            analyses.append(analyse(table, args.bitrate, mode=args.mode,
+                                    duration_s=args.duration))
+        except FileNotFoundError as exc:
+            return _fail(str(exc))
+        except (FrameLengthError, ValueError) as exc:
+            return _fail(f"{path}: {exc}")
+    runs = list(zip(labels, analyses))
+    comparison = compare(analyses[0], analyses[1]) if len(analyses) == 2 else None
+    print(render_markdown(runs, comparison, figures={}))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report_json(runs, comparison), indent=1) + "\n")
+    if args.out is not None:
+        md = write_report(analyses, labels, args.out, plots=not args.no_plots)
+        print(f"report written to {md}", file=sys.stderr)
+    if args.canbusload is not None:
+        from busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
+                                        format_comparison)
+        try:
+            text = args.canbusload.read_text(errors="replace")
+            # canbusload's seconds start anywhere: use windows from the first frame
+            report = compare_with_canbusload(text, analyses[0].window_summaries(1.0))
+        except (OSError, CanbusloadFormatError) as exc:
+            return _fail(f"{args.canbusload}: {exc}")
+        print(format_comparison(report))
+        return 0 if report["within_tolerance"] else 3
+    return 0
+
+
+def _run_live(args: argparse.Namespace) -> int:
+    from busload.listener import BusLoadListener
+    from busload.meter import BusLoadMeter
+    from hil.procutil import StopFlag
+    from hil_common.bus import BusConfigError, create_bus
+
+    windows = tuple(sorted({0.1, 1.0, float(args.window)}))
+    try:
+        bus = create_bus({"interface": args.interface, "channel": args.listen})
+    except BusConfigError as exc:
+        return _fail(str(exc), 2)
+    meter = BusLoadMeter(args.bitrate, windows=windows, mode=args.mode)
+    sink = args.jsonl.open("a") if args.jsonl is not None else None
+
+    def on_window(summary: dict) -> None:
+        if sink is not None:
+            sink.write(json.dumps(summary) + "\n")
+            sink.flush()
+        if summary["window_s"] == args.window:
+            print(f"{summary['start_s']:.3f} {args.listen}@{args.bitrate} "
+                  f"frames {summary['frames']:6d} bits {summary['bits']:8d} "
+                  f"load {100 * summary['load']:6.2f} % dropped {summary['listener_dropped']}"
+                  f"{' (partial)' if summary['partial'] else ''}", flush=True)
+
+    stop = StopFlag()
+    listener = BusLoadListener(bus, meter, on_window=on_window).start()
+    end = None if args.seconds is None else time.monotonic() + args.seconds
+    try:
+        while not stop() and not listener.failed and (end is None or time.monotonic() < end):
+            time.sleep(0.05)
+    finally:
+        stats = listener.stop()
+        bus.shutdown()
+        if sink is not None:
+            sink.close()
+    print(json.dumps(stats), file=sys.stderr)
+    if listener.failed:
+        return _fail(f"bus error: {stats['error']}")
+    return 0
