@@ -49,6 +49,17 @@ def smooth_abs_gain(gain_sq: float, value: float, sigma: float) -> float:
     return gain_sq * value / math.sqrt(gain_sq * value * value + sigma * sigma)
 
 
+def clip(value: float, upper: float) -> float:
+    """Projection of a non-negative estimate onto [0, upper]."""
+    return 0.0 if value < 0.0 else (upper if value > upper else value)
+
+
+def project_norm(w: np.ndarray, max_norm: float) -> np.ndarray:
+    """Projection of a weight vector onto the ball ‖w‖ ≤ max_norm."""
+    norm = math.sqrt(float(w @ w))
+    return w * (max_norm / norm) if norm > max_norm else w
+
+
 class EtAccController:
     """ET-ACC (composite=True) / ET-DAC (composite=False)."""
 
@@ -101,14 +112,15 @@ class EtAccController:
             return
         dt = min(max(t_s - self._t_prev, 0.0), MAX_STEP_S)
         (d_w_u, d_w_r, d_u_hat, d_r_hat, d_eps_u, d_eps_r, d_beta, d_xi) = self._deriv
-        self.w_u += dt * d_w_u
-        self.w_r += dt * d_w_r
+        ad = self.params.adaptive
+        self.w_u = project_norm(self.w_u + dt * d_w_u, ad.weight_norm_max)
+        self.w_r = project_norm(self.w_r + dt * d_w_r, ad.weight_norm_max)
         self.u_e_hat += dt * d_u_hat
         self.r_e_hat += dt * d_r_hat
-        self.eps_hat_u += dt * d_eps_u
-        self.eps_hat_r += dt * d_eps_r
-        self.beta_hat_u += dt * d_beta
-        self.xi_hat_r += dt * d_xi
+        self.eps_hat_u = clip(self.eps_hat_u + dt * d_eps_u, ad.eps_max)
+        self.eps_hat_r = clip(self.eps_hat_r + dt * d_eps_r, ad.eps_max)
+        self.beta_hat_u = clip(self.beta_hat_u + dt * d_beta, ad.beta_u_max)
+        self.xi_hat_r = clip(self.xi_hat_r + dt * d_xi, ad.xi_r_max)
 
     # -- one sample --------------------------------------------------------
     def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
@@ -128,7 +140,7 @@ class EtAccController:
 
         # RBF inputs (T kept out of s_u; δ out of s̄_r, Lemma 2)
         m = measurement
-        base = (k.x_error_m, k.y_error_m, k.heading_error_rad, math.cos(m.psi_rad),
+        base = (k.x_error_m, k.y_error_m, k.steer_heading_error_rad, math.cos(m.psi_rad),
                 math.sin(m.psi_rad), reference.vx_mps, reference.vy_mps, reference.ax_mps2,
                 reference.ay_mps2, m.u_mps, m.v_mps, m.r_radps)
         phi_u = self.net_u.features(np.array(base + (self.steering.held,)))
@@ -156,6 +168,10 @@ class EtAccController:
             # Lemma 3 on s = a(C_f+T) b_r r_e / (I_z(1−a_r)) (units of V̇)
             kb = veh.cg_to_front_m * cf_t * trg.b_r / (veh.yaw_inertia_kgm2 * (1.0 - trg.a_r))
             bias = gain_r * smooth_abs_gain(kb * kb, r_e, sigma)
+        elif ad.steer_bias_reading == "inside":
+            # the same Lemma-3 term read inside the bracket of (64), i.e.
+            # multiplied by −I_z(1+a_r)/(a(C_f+T)) like the other terms
+            bias = gain_r * smooth_abs_gain((cf_t * trg.b_r) ** 2, r_e, sigma) / cf_t
         elif ad.steer_bias_reading == "none":
             bias = 0.0
         else:
@@ -178,7 +194,7 @@ class EtAccController:
             d_u_hat = (traction / veh.mass_kg + nn_u + k.distance_error_m * cos_e
                        + ad.spem_gain_u * z_u + z_u * self.eps_hat_u / root_zu)
             d_r_hat = (veh.cg_to_front_m * cf_t * steering / veh.yaw_inertia_kgm2 + nn_r
-                       - k.heading_error_rad + ad.spem_gain_r * z_r
+                       - k.steer_heading_error_rad + ad.spem_gain_r * z_r
                        + z_r * self.eps_hat_r / root_zr)
             d_eps_u = ad.kappa_u * (z_u * z_u / root_zu - sigma * self.eps_hat_u)  # (28)
             d_eps_r = ad.chi_r * (z_r * z_r / root_zr - sigma * self.eps_hat_r)  # (59)

@@ -17,12 +17,25 @@ def wrap_angle(angle_rad: float) -> float:
     return (angle_rad + math.pi) % TWO_PI - math.pi
 
 
+def inverse_cos(cos_e: float, floor: float) -> float:
+    """Regularised 1/cos ψ_e of (8): exactly 1/c for c ≥ c0, c/c0² on
+    0 < c < c0 (continuous, at most 1/c0), 0 for c ≤ 0 (target abeam or
+    behind: no speed demand from (8) until the heading loop has turned the
+    car towards the target). c0 = ``floor``."""
+    if cos_e >= floor:
+        return 1.0 / cos_e
+    if cos_e <= 0.0:
+        return 0.0
+    return cos_e / (floor * floor)
+
+
 class KinematicErrors(NamedTuple):
     x_error_m: float  # x_e = x_d − x
     y_error_m: float  # y_e = y_d − y
     distance_error_m: float  # L_e = sqrt(x_e² + y_e²)
     desired_heading_rad: float  # ψ_d, (6) read as atan2(y_e, x_e)
     heading_error_rad: float  # ψ_e = wrap(ψ − ψ_d)
+    steer_heading_error_rad: float  # ψ_e of the heading channel (= ψ_e unless look-ahead)
     desired_heading_rate_radps: float  # ψ̇_d (regularised)
     alpha_u_mps: float  # α_u, (8) (regularised)
     alpha_r_radps: float  # α_r, (40)
@@ -54,18 +67,32 @@ def kinematic_errors(m: Measurement, ref: Reference, p: KinematicParams,
     y_dot = m.u_mps * sin_psi + m.v_mps * cos_psi
     x_e_dot = ref.vx_mps - x_dot
     y_e_dot = ref.vy_mps - y_dot
+    # Heading channel (39)-(40): aim at the target, or (lookahead_m > 0, ours)
+    # at a point ℓ ahead of it along its velocity, so the aim direction stays
+    # well conditioned as L_e → 0.
+    x_a, y_a, x_a_dot, y_a_dot = x_e, y_e, x_e_dot, y_e_dot
+    speed_d = math.hypot(ref.vx_mps, ref.vy_mps)
+    if p.lookahead_m > 0.0 and speed_d > 1e-6:
+        ux, uy = ref.vx_mps / speed_d, ref.vy_mps / speed_d
+        a_par = ref.ax_mps2 * ux + ref.ay_mps2 * uy
+        x_a += p.lookahead_m * ux
+        y_a += p.lookahead_m * uy
+        x_a_dot += p.lookahead_m * (ref.ax_mps2 - a_par * ux) / speed_d
+        y_a_dot += p.lookahead_m * (ref.ay_mps2 - a_par * uy) / speed_d
+    psi_a = math.atan2(y_a, x_a) if p.lookahead_m > 0.0 else psi_d
+    psi_ea = wrap_angle(m.psi_rad - psi_a)
     # ψ̇_d = d/dt atan2(y_e, x_e) = (x_e ẏ_e − y_e ẋ_e)/L_e², regularised
-    psi_d_dot = (x_e * y_e_dot - y_e * x_e_dot) / (l_sq + p.l_reg_m * p.l_reg_m)
+    psi_d_dot = (x_a * y_a_dot - y_a * x_a_dot) / (x_a * x_a + y_a * y_a
+                                                  + p.l_reg_m * p.l_reg_m)
     if rate_filter_state is not None:
         psi_d_dot = rate_filter_state + rate_filter_weight * (psi_d_dot - rate_filter_state)
     # (8): α_u = [k_L L_e + cos ψ_d ẋ_d + sin ψ_d ẏ_d + v sin ψ_e] / cos ψ_e,
     # with cos ψ_e floored (singular at |ψ_e| = π/2)
-    cos_e = max(math.cos(psi_e), p.cos_floor)
     alpha_u = (p.k_l * l_e + cos_d * ref.vx_mps + sin_d * ref.vy_mps
-               + m.v_mps * math.sin(psi_e)) / cos_e
+               + m.v_mps * math.sin(psi_e)) * inverse_cos(math.cos(psi_e), p.cos_floor)
     # (40): α_r = −k_ψ ψ_e + ψ̇_d
-    alpha_r = -p.k_psi * psi_e + psi_d_dot
-    return KinematicErrors(x_e, y_e, l_e, psi_d, psi_e, psi_d_dot, alpha_u, alpha_r,
+    alpha_r = -p.k_psi * psi_ea + psi_d_dot
+    return KinematicErrors(x_e, y_e, l_e, psi_d, psi_e, psi_ea, psi_d_dot, alpha_u, alpha_r,
                            m.u_mps - alpha_u, m.r_radps - alpha_r)
 
 

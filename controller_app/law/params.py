@@ -27,17 +27,21 @@ class KinematicParams:
 
     k_l: float = 3.0  # k_L of (8) [1/s]           (71)
     k_psi: float = 8.0  # k_ψ of (40) [1/s]         (71)
-    # cos ψ_e in the denominator of (8) is floored at this value (ours):
-    # (8) is singular at |ψ_e| = π/2 (Assumption 2 excluded it; the round
-    # start and the jump of (73) violate it).
-    cos_floor: float = 0.2  # [-]
+    # 1/cos ψ_e in (8) is regularised below this value c0 (ours, see
+    # kinematics.inverse_cos): (8) is singular at |ψ_e| = π/2 (Assumption 2
+    # excludes it; the round start and the jump of (73) violate it).
+    cos_floor: float = 0.5  # c0 [-]
     # ψ̇_d = (x_e ẏ_e − y_e ẋ_e)/L_e² is evaluated as .../(L_e² + L_reg²)
     # (ours): the 1/L_e² factor makes δ chatter at a 10 ms sample as L_e → 0.
-    l_reg_m: float = 0.05  # L_reg [m]
+    l_reg_m: float = 0.1  # L_reg [m]
     # ψ̇_d entering (40) is low-pass filtered with this time constant (ours,
     # 0 = off): ψ̇_d depends on v, which δ moves within one sample through
     # the C_f δ/m term of v̇ — a fast δ → ψ̇_d → r_e → δ loop with gain ~1/L_e.
     rate_filter_s: float = 0.0  # τ [s]
+    # Heading channel aims ℓ ahead of the target along its velocity (ours,
+    # 0 = the paper's (6)): ∂ψ_d/∂(lateral offset) = 1/L_e makes the pursuit
+    # geometry ill-conditioned when L_e is much smaller than u/k_ψ.
+    lookahead_m: float = 0.0  # ℓ [m]
 
 
 @dataclass(frozen=True)
@@ -70,7 +74,7 @@ class RbfParams:
 
     neurons: int = 11
     centre_span: float = 1.0  # c [-]
-    width: float = 2.0  # η [-], φ_j = exp(−‖s̃ − c_j‖² / η²)
+    width: float = 0.7  # η [-], φ_j = exp(−‖s̃ − c_j‖² / η²)
 
 
 @dataclass(frozen=True)
@@ -81,22 +85,30 @@ class AdaptiveParams:
     k_u: float = 0.5  # (35) [1/s]   (71)
     k_r: float = 5.0  # (64) [1/s]   (71) prints −5; +5 (docs/controller.md)
     gamma_u: float = 20.0  # Γ_u, NN rate (22)
-    gamma_r: float = 20.0  # Γ_r, NN rate (53)
-    gamma_zu: float = 5.0  # γ_zu, prediction-error weight (22)
-    gamma_zr: float = 5.0  # γ_zr, prediction-error weight (53)
+    gamma_r: float = 5.0  # Γ_r, NN rate (53)
+    gamma_zu: float = 20.0  # γ_zu, prediction-error weight (22)
+    gamma_zr: float = 1.0  # γ_zr, prediction-error weight (53)
     spem_gain_u: float = 0.5  # ς_u of (20)  (71)
     spem_gain_r: float = 0.5  # ς_r of (51)  (71)
     kappa_u: float = 0.5  # κ_u, rate of ε̂_u (28)
     chi_r: float = 0.5  # χ_r, rate of ε̂_rN (59)
-    lambda_u: float = 0.5  # λ_u, rate of β̂_u (37)
+    lambda_u: float = 10.0  # λ_u, rate of β̂_u (37)
     lambda_r: float = 0.5  # λ_r, rate of ξ̂_r (66)
     # C_f + T in the denominator of (64) is floored at this fraction of C_f
     # (ours; Section 4.2 assumes |C_f + T| ≠ 0).
-    cf_plus_t_floor_frac: float = 0.1  # [-]
+    cf_plus_t_floor_frac: float = 0.5  # [-]
+    # Projection bounds (ours): the Euler-integrated estimates are clipped to
+    # [0, max] (ε̂, β̂, ξ̂) and ‖Ŵ‖ ≤ max, the standard projection
+    # modification; it keeps every command finite and bounded on any finite
+    # input (a 10 m jump of (73) otherwise winds β̂_u up to > 100 m/s²).
+    beta_u_max: float = 50.0  # β̂_u bound [m/s²]
+    xi_r_max: float = 2.0  # ξ̂_r bound [rad/s²]
+    eps_max: float = 2.0  # ε̂_u [m/s²], ε̂_rN [rad/s²] bound
+    weight_norm_max: float = 20.0  # ‖Ŵ_u‖, ‖Ŵ_r‖ bound [-]
     # Reading of the garbled b_r compensation term of (64):
     # "lyapunov": −(C_f+T) b_r² r_e / sqrt((C_f+T)² b_r² r_e² + σ_r²)
     # "scaled":   −(1+a_r)/(1−a_r) · K² r_e / (K sqrt(K² r_e² + σ_r²))·…, see docs
-    steer_bias_reading: str = "lyapunov"
+    steer_bias_reading: str = "inside"
 
 
 # RBF input scales (ours). s_u = [x_e, y_e, ψ_e, cos ψ, sin ψ, ẋ_d, ẏ_d, ẍ_d,
