@@ -1,7 +1,8 @@
 """Does the CAN matrix's resolution change the paper's indices? (run on demand)
 
     .venv/bin/python benchmarks/quantise_effect.py [--scenario round sudden]
-        [--controller et-acc et-dac rdc] [--json OUT.json]
+        [--controller et-acc et-dac rdc] [--only x_m y_m] [--factors 0.01 0.1 1]
+        [--json OUT.json]
 
 Runs the offline closed loop (``simulation.simulator.simulate``) of each
 scenario and controller in four variants and prints each index of (72) with
@@ -43,15 +44,31 @@ VARIANTS = {"plain": None, "fine": dict(step_factor=0.01, clamp=False),
             "round": dict(step_factor=1.0, clamp=False), "dbc": dict(step_factor=1.0, clamp=True)}
 
 
-def _run(scenario_name: str, controller_name: str, variant: dict | None) -> dict[str, float]:
+def _restricted(q: Quantisation, only: set[str] | None) -> tuple:
+    """(measurement, commands) functions of ``q`` that round only the fields in ``only``."""
+    if not only:
+        return q.measurement, q.commands
+
+    def measurement(m):
+        qm = q.measurement(m)
+        return m._replace(**{f: getattr(qm, f) for f in m._fields if f in only})
+
+    def commands(traction_n: float, steering_rad: float) -> tuple[float, float]:
+        return (q.traction(traction_n) if "traction_n" in only else traction_n,
+                q.steering(steering_rad) if "steering_rad" in only else steering_rad)
+
+    return measurement, commands
+
+
+def _run(scenario_name: str, controller_name: str, variant: dict | None,
+         only: set[str] | None = None) -> dict[str, float]:
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from simulation.simulator import Quantiser, SimulationDiverged, simulate
 
     quantiser = None
     if variant is not None:
-        q = Quantisation(**variant)
-        quantiser = Quantiser(measurement=q.measurement, commands=q.commands)
+        quantiser = Quantiser(*_restricted(Quantisation(**variant), only))
     scenario = get_scenario(scenario_name)
     try:
         result = simulate(make_controller(controller_name), scenario, quantise=quantiser,
@@ -80,25 +97,37 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", nargs="+", default=["round", "sudden"])
     parser.add_argument("--controller", nargs="+", default=["et-acc", "et-dac", "rdc"])
+    parser.add_argument("--only", nargs="+", metavar="FIELD",
+                        choices=["x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps",
+                                 "traction_n", "steering_rad"],
+                        help="round only these quantities (default: all)")
+    parser.add_argument("--factors", nargs="+", type=float, metavar="F",
+                        help="instead of fine/round/dbc: unclamped grids F times the DBC's "
+                             "(e.g. 0.01 0.1 0.25 0.5 1)")
     parser.add_argument("--json", help="also write all figures to this JSON file")
     args = parser.parse_args()
+    variants = dict(VARIANTS)
+    if args.factors:
+        variants = {"plain": None}
+        variants.update({f"grid×{f:g}": dict(step_factor=f, clamp=False) for f in args.factors})
+    only = set(args.only) if args.only else None
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     everything: dict[str, dict[str, dict[str, dict[str, float]]]] = {}
     for scenario in args.scenario:
         for controller in args.controller:
-            runs = {name: _run(scenario, controller, variant)
-                    for name, variant in VARIANTS.items()}
+            runs = {name: _run(scenario, controller, variant, only)
+                    for name, variant in variants.items()}
             everything.setdefault(scenario, {})[controller] = runs
             print(f"\n{scenario} / {controller}")
-            print(f"  {'index':<15}{'plain':>12}" + "".join(f"{v:>12}{'Δ%':>8}"
-                                                          for v in list(VARIANTS)[1:]))
+            print(f"  {'index':<17}{'plain':>12}" + "".join(f"{v:>12}{'Δ%':>8}"
+                                                          for v in list(variants)[1:]))
             for diverged in (n for n, r in runs.items() if "diverged_at_s" in r):
                 print(f"  {diverged}: diverged at {runs[diverged]['diverged_at_s']} s "
                       f"{runs[diverged].get('error', '')}")
             for index in INDICES:
                 ref = runs["plain"].get(index)
-                row = f"  {index:<15}{ref if ref is not None else float('nan'):>12.5g}"
-                for name in list(VARIANTS)[1:]:
+                row = f"  {index:<17}{ref if ref is not None else float('nan'):>12.5g}"
+                for name in list(variants)[1:]:
                     value = runs[name].get(index)
                     row += f"{value if value is not None else float('nan'):>12.5g}"
                     row += f"{_rel(value, ref):>8}"

@@ -91,7 +91,7 @@ def test_ranges_cover_the_scenarios() -> None:
     assert steering.minimum <= -0.6 and steering.maximum >= 0.6 and steering.scale <= 1e-5
     for axis in ("PosX", "PosY"):
         sig = _sig("PlantPose", axis)
-        assert sig.scale <= 0.0001 and sig.minimum <= -1000 and sig.maximum >= 1000
+        assert sig.scale <= 0.00005 and sig.minimum <= -1000 and sig.maximum >= 1000
     heading = _sig("PlantMotion", "Heading")
     assert heading.minimum <= -math.pi and heading.maximum >= math.pi
     assert _sig("PlantMotion", "LongVelocity").maximum >= 40.0
