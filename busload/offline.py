@@ -381,18 +381,20 @@ for _c in b"ABCDEF":
 
 
 def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
-    """The common case at numpy speed: every line ``(sec.frac) iface ID#HEXDATA``,
-    data frames only (error frames allowed), one timestamp format. Returns None
+    """The common case at numpy speed: every line ``(sec.frac) iface ID#HEXDATA``
+    (optionally followed by python-can's direction flag ``R``/``T``), data
+    frames only (error frames allowed), one timestamp format. Returns None
     if any line is anything else (remote, FD, comment, blank, extra fields,
     malformed): the caller then parses line by line, with errors naming the line."""
     fields = text.split()
-    if not fields or len(fields) % 3:
+    n = text.count(b"\n") + (0 if text.endswith(b"\n") else 1)
+    if not fields or n == 0 or len(fields) not in (3 * n, 4 * n):
         return None
-    n = len(fields) // 3
-    if text.count(b"\n") + (0 if text.endswith(b"\n") else 1) != n:
+    step = len(fields) // n  # 3, or 4 with the direction flag python-can writes (" R"/" T")
+    if step == 4 and not set(fields[3::4]) <= {b"R", b"T"}:
         return None
-    stamps = np.array(fields[0::3])
-    frames = np.array(fields[2::3])
+    stamps = np.array(fields[0::step])
+    frames = np.array(fields[2::step])
     del fields
     # timestamps "(digits.digits)", all the same width: exact decimal -> float64
     sm = stamps.view(np.uint8).reshape(n, -1)
@@ -405,13 +407,15 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     frac_digits = sm[:, dot + 1:width - 1].astype(np.int64) - 48
     if (np.any(sm[:, 0] != ord("(")) or np.any(sm[:, width - 1] != ord(")"))
             or np.any(sm[:, dot] != ord(".")) or frac_digits.shape[1] == 0
-            or int_digits.shape[1] + frac_digits.shape[1] > 15
+            or int_digits.shape[1] + frac_digits.shape[1] > 18  # int64 without overflow
             or np.any((int_digits < 0) | (int_digits > 9))
             or np.any((frac_digits < 0) | (frac_digits > 9))):
         return None
     k = frac_digits.shape[1]
     scaled = (int_digits @ (10 ** np.arange(int_digits.shape[1] - 1, -1, -1, dtype=np.int64))
               * 10 ** k + frac_digits @ (10 ** np.arange(k - 1, -1, -1, dtype=np.int64)))
+    if scaled.max() >= 2 ** 53:  # beyond exact doubles: let float() round it
+        return None
     ts = scaled / float(10 ** k)  # exact integer / power of ten: same double as float(text)
     # frames "ID#HEX": 3-digit ID standard, 8-digit extended
     fm = frames.view(np.uint8).reshape(n, -1)

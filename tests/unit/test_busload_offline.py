@@ -1,0 +1,176 @@
+"""Offline analysis: readers, definitions, agreement with the meter."""
+from __future__ import annotations
+
+import math
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from busload.framelen import FrameLengthError, message_length
+from busload.meter import BusLoadMeter
+from busload.offline import (FrameTable, _read_candump_vectorised, analyse, load_frames,
+                             read_candump_log, read_log)
+from busload.synthetic import write_log
+
+CLASSES = {0x0C8: "traction", 0x0C9: "steering", 0x100: "state"}
+
+
+def classify(arbitration_id: int) -> str:
+    return CLASSES.get(arbitration_id, "other")
+
+
+def mixed_messages() -> list[can.Message]:
+    msgs = []
+    t = 1_700_000_000.0
+    for k in range(300):
+        t += 0.0037
+        kind = k % 6
+        if kind == 0:
+            msgs.append(can.Message(timestamp=t, arbitration_id=0x0C8, is_extended_id=False,
+                                    data=bytes([k & 0xFF, 1, 2, 3])))
+        elif kind == 1:
+            msgs.append(can.Message(timestamp=t, arbitration_id=0x1ABCDE0 + k,
+                                    is_extended_id=True, data=bytes(k % 9)))
+        elif kind == 2:
+            msgs.append(can.Message(timestamp=t, arbitration_id=0x123, is_extended_id=False,
+                                    is_remote_frame=True, dlc=k % 9))
+        elif kind == 3:
+            msgs.append(can.Message(timestamp=t, arbitration_id=0x100, is_extended_id=False,
+                                    data=bytes([255] * 8)))
+        elif kind == 4:
+            msgs.append(can.Message(timestamp=t, arbitration_id=0x0C9, is_extended_id=False,
+                                    data=b""))
+        else:
+            msgs.append(can.Message(timestamp=t, is_error_frame=True, arbitration_id=0x4,
+                                    is_extended_id=True, data=bytes(8)))
+    return msgs
+
+
+def test_analysis_totals_match_per_message_lengths():
+    msgs = mixed_messages()
+    table = FrameTable.from_messages(msgs)
+    result = analyse(table, 500_000, classify=classify)
+    frames = [m for m in msgs if not m.is_error_frame]
+    assert result.frames == len(frames) == 250
+    assert result.error_frames == 50
+    assert result.bits == sum(message_length(m) for m in frames)
+    for mode in ("worst", "nostuff"):
+        assert analyse(table, 500_000, mode=mode, classify=classify).bits == \
+            sum(message_length(m, mode) for m in frames)
+    doc = result.to_json()
+    # duration: first to last frame timestamp (error frames excluded)
+    assert doc["duration_s"] == pytest.approx(frames[-1].timestamp - frames[0].timestamp)
+    assert doc["total"]["load"] == pytest.approx(result.bits / (500_000 * doc["duration_s"]))
+    assert doc["by_id"]["0x0C8"]["frames"] == 50
+    assert doc["by_id"]["0x0C8"]["channel"] == "traction"
+    assert doc["by_id"]["0x123"]["bits"] == sum(message_length(m) for m in frames
+                                                if m.arbitration_id == 0x123)
+    assert "0x%08X" % (0x1ABCDE0 + 1) in doc["by_id"]
+    assert doc["by_channel"]["traction"]["frames"] == 50
+    assert sum(c["frames"] for c in doc["by_channel"].values()) == 250
+    assert doc["tst"]["traction"] == 50 and doc["tst"]["steering"] == 50
+
+
+def test_explicit_and_zero_duration():
+    table = FrameTable.from_messages(mixed_messages())
+    explicit = analyse(table, 500_000, duration_s=10.0, classify=classify)
+    assert explicit.duration_source == "explicit"
+    assert explicit.load(explicit.bits) == pytest.approx(explicit.bits / 5_000_000)
+    one = FrameTable.from_messages([can.Message(timestamp=3.0, arbitration_id=1,
+                                                is_extended_id=False)])
+    single = analyse(one, 500_000, classify=classify)
+    assert single.duration_s == 0 and single.to_json()["total"]["load"] is None
+    empty = analyse(FrameTable.from_messages([]), 500_000, classify=classify)
+    assert empty.frames == 0 and empty.to_json()["total"]["load"] is None
+    with pytest.raises(ValueError, match="duration"):
+        analyse(table, 500_000, duration_s=-1.0)
+    with pytest.raises(ValueError, match="bitrate"):
+        analyse(table, 0)
+
+
+def test_fd_frame_in_a_log_is_rejected_with_its_position():
+    msgs = [can.Message(timestamp=1.0, arbitration_id=0x10, is_extended_id=False, data=b"\x01"),
+            can.Message(timestamp=2.0, arbitration_id=0x11, is_extended_id=False, is_fd=True,
+                        data=bytes(12))]
+    with pytest.raises(FrameLengthError, match="frame 1 .*CAN FD"):
+        FrameTable.from_messages(msgs)
+
+
+def test_nan_timestamp_is_rejected():
+    with pytest.raises(FrameLengthError, match="timestamp"):
+        FrameTable.from_messages([can.Message(timestamp=math.nan, arbitration_id=1,
+                                              is_extended_id=False)])
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_log_formats_give_the_same_analysis(tmp_path, suffix):
+    msgs = mixed_messages()
+    path = write_log(msgs, tmp_path / f"bus{suffix}")
+    if suffix == ".log":
+        # python-can's candump writer drops a remote frame's DLC ("123#R"): it reads back as 0
+        for m in msgs:
+            if m.is_remote_frame:
+                m.dlc = 0
+    reference = analyse(FrameTable.from_messages(msgs), 500_000, classify=classify)
+    result = analyse(load_frames(path), 500_000, classify=classify)
+    assert result.frames == reference.frames
+    assert result.bits == reference.bits
+    assert result.by_id.keys() == reference.by_id.keys()
+    assert result.duration_s == pytest.approx(reference.duration_s, abs=1e-5)
+
+
+def test_fast_candump_reader_equals_logreader(tmp_path):
+    # data frames only: the vectorised path, with python-can's " R" flag and without
+    msgs = [m for m in mixed_messages() if not m.is_remote_frame]
+    path = write_log(msgs, tmp_path / "data.log")
+    plain = tmp_path / "plain.log"
+    plain.write_text("".join(" ".join(line.split()[:3]) + "\n"
+                             for line in path.read_text().splitlines()))
+    mixed = write_log(mixed_messages(), tmp_path / "mixed.log")  # remote frames: line by line
+    assert _read_candump_vectorised(path.read_bytes(), "") is not None
+    assert _read_candump_vectorised(plain.read_bytes(), "") is not None
+    assert _read_candump_vectorised(mixed.read_bytes(), "") is None
+    for source in (path, plain, mixed):
+        fast, slow = read_candump_log(source), read_log(source)
+        for column in ("timestamp", "arbitration_id", "is_extended", "is_remote", "dlc", "data"):
+            assert np.array_equal(getattr(fast, column), getattr(slow, column)), column
+        assert fast.error_frames == slow.error_frames
+
+
+def test_candump_reader_errors_name_the_line(tmp_path):
+    bad = tmp_path / "bad.log"
+    bad.write_text("(1.000000) vcan0 0C8#0011\n(1.010000) vcan0 0C8#00G1\n")
+    with pytest.raises(ValueError, match=":2: not a candump"):
+        read_candump_log(bad)
+    fd = tmp_path / "fd.log"
+    fd.write_text("(1.000000) vcan0 0C8#0011\n(1.010000) vcan0 0C8##1001122\n")
+    with pytest.raises(FrameLengthError, match=":2: CAN FD"):
+        read_candump_log(fd)
+    with pytest.raises(FileNotFoundError):
+        read_candump_log(tmp_path / "missing.log")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(min_value=0.0, max_value=5.0, allow_nan=False),
+                          st.sampled_from([0x0C8, 0x0C9, 0x100, 0x3FF]),
+                          st.binary(max_size=8)), min_size=1, max_size=80))
+def test_offline_windows_equal_the_meter(rows):
+    rows = sorted(rows)
+    msgs = [can.Message(timestamp=100.0 + t, arbitration_id=i, is_extended_id=False, data=d)
+            for t, i, d in rows]
+    result = analyse(FrameTable.from_messages(msgs), 500_000, classify=classify)
+    meter = BusLoadMeter(500_000, windows=(0.1, 1.0), classify=classify,
+                         origin_s=result.first_s)
+    closed = []
+    for m in msgs:
+        closed += meter.add(m.timestamp, m)
+    closed += meter.flush()
+    for w in (0.1, 1.0):
+        ours = [(round(s["start_s"], 9), s["frames"], s["bits"], s["by_channel"]["state"]["bits"])
+                for s in closed if s["window_s"] == w]
+        offline = [(round(s["start_s"], 9), s["frames"], s["bits"],
+                    s["by_channel"]["state"]["bits"]) for s in result.window_summaries(w)]
+        assert ours == offline
