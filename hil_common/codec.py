@@ -219,8 +219,8 @@ class _MessageSpec(NamedTuple):
     channel: str
     cls: type
     fields: tuple[tuple[str, SignalSpec, str], ...]
-    counter_shift: int
-    decoder: Callable[[bytes], Frame]
+    counter_shift: int  # bit position of the alive counter (low nibble of byte 1)
+    decoder: Callable[[int, str], Frame]  # (payload as little-endian int, name)
 
 
 class Codec:
