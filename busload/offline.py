@@ -386,15 +386,16 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     frames only (error frames allowed), one timestamp format. Returns None
     if any line is anything else (remote, FD, comment, blank, extra fields,
     malformed): the caller then parses line by line, with errors naming the line."""
+    # python-can's writer ends data lines with a direction flag " R"/" T" (not error frames)
+    text = text.replace(b" R\n", b"\n").replace(b" T\n", b"\n")
+    if text.endswith((b" R", b" T")):
+        text = text[:-2]
     fields = text.split()
     n = text.count(b"\n") + (0 if text.endswith(b"\n") else 1)
-    if not fields or n == 0 or len(fields) not in (3 * n, 4 * n):
+    if not fields or n == 0 or len(fields) != 3 * n:
         return None
-    step = len(fields) // n  # 3, or 4 with the direction flag python-can writes (" R"/" T")
-    if step == 4 and not set(fields[3::4]) <= {b"R", b"T"}:
-        return None
-    stamps = np.array(fields[0::step])
-    frames = np.array(fields[2::step])
+    stamps = np.array(fields[0::3])
+    frames = np.array(fields[2::3])
     del fields
     # timestamps "(digits.digits)", all the same width: exact decimal -> float64
     sm = stamps.view(np.uint8).reshape(n, -1)
