@@ -40,14 +40,23 @@ def check_arming(interface: str | None, channel: object, arm: bool) -> None:
 
 @dataclass(frozen=True)
 class CommandLimits:
-    # Defaults: the DBC ranges, and rates that allow a full-range step within
-    # two samples. They bound what a corrupt or diverging law can send; for a
-    # real vehicle set them from the actuator's data (--traction-*, --steering-*).
+    # Test-bus defaults: the DBC ranges, and rates that still allow a full-range
+    # reversal within one 10 ms sample: they bound what a corrupt or diverging law
+    # can send and do not change the paper's closed loop (which steps T by more
+    # than 30 kN within one sample in its start transient), so HIL runs stay
+    # comparable with ``hil sim``. On a bus that may reach a vehicle the command
+    # line uses :meth:`vehicle` instead unless limits are given explicitly.
     traction_min_n: float = -20000.0  # most negative T sent (braking) [N]
     traction_max_n: float = 20000.0  # largest T sent [N]
-    traction_rate_nps: float = 2.0e6  # |dT/dt| between two sent values [N/s] (20 kN per 10 ms)
+    traction_rate_nps: float = 4.0e6  # |dT/dt| between two sent values [N/s] (40 kN per 10 ms)
     steering_max_rad: float = 1.0  # |δ| sent [rad]
-    steering_rate_radps: float = 100.0  # |dδ/dt| between two sent values [rad/s] (1 rad per 10 ms)
+    steering_rate_radps: float = 200.0  # |dδ/dt| between sent values [rad/s] (2 rad per 10 ms)
+
+    @classmethod
+    def vehicle(cls) -> "CommandLimits":
+        """Conservative defaults for an armed non-test bus (a real vehicle):
+        ±5 kN (≈ 0.34 g for 1480 kg) at 20 kN/s, |δ| ≤ 0.5 rad at 1 rad/s."""
+        return cls(-5000.0, 5000.0, 20000.0, 0.5, 1.0)
 
     def __post_init__(self) -> None:
         values = (self.traction_min_n, self.traction_max_n, self.traction_rate_nps,
@@ -114,7 +123,9 @@ class Plausibility:
     max_speed_mps: float = 45.0  # |u|, |v| beyond this: implausible [m/s]
     max_position_step_m: float = 1.0  # |Δx|, |Δy| per sample period [m] (100 m/s)
     max_heading_step_rad: float = 0.2  # |Δψ| per sample period [rad] (20 rad/s)
-    max_speed_step_mps: float = 2.5  # |Δu|, |Δv| per sample period [m/s] (250 m/s²: corrupt data, not physics)
+    # model (5) with DBC-bounded T, δ reaches ~250 m/s² (C_f δ and 1/u terms at the
+    # tyre-speed floor): 5 m/s per 10 ms is beyond it, i.e. corrupt data, not physics
+    max_speed_step_mps: float = 5.0  # |Δu|, |Δv| per sample period [m/s]
 
 
 def implausibility(previous: Measurement | None, current: Measurement, periods: int,

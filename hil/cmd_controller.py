@@ -23,21 +23,50 @@ logger = logging.getLogger(__name__)
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
     from controller_app.safety import CommandLimits
 
-    d = CommandLimits()
-    group = parser.add_argument_group("command limits (saturation and rate, on every bus)")
-    group.add_argument("--traction-min", type=float, default=d.traction_min_n, help="[N]")
-    group.add_argument("--traction-max", type=float, default=d.traction_max_n, help="[N]")
-    group.add_argument("--traction-rate", type=float, default=d.traction_rate_nps, help="[N/s]")
-    group.add_argument("--steering-max", type=float, default=d.steering_max_rad, help="|δ| [rad]")
-    group.add_argument("--steering-rate", type=float, default=d.steering_rate_radps,
-                       help="[rad/s]")
+    d, v = CommandLimits(), CommandLimits.vehicle()
+    group = parser.add_argument_group(
+        "command limits (saturation and rate, on every bus; default: test-bus values on "
+        "virtual/vcan*, vehicle values on any other bus)")
+    group.add_argument("--traction-min", type=float, default=None,
+                       help=f"[N] (test bus {d.traction_min_n:g}, vehicle {v.traction_min_n:g})")
+    group.add_argument("--traction-max", type=float, default=None,
+                       help=f"[N] (test bus {d.traction_max_n:g}, vehicle {v.traction_max_n:g})")
+    group.add_argument("--traction-rate", type=float, default=None,
+                       help=f"[N/s] (test bus {d.traction_rate_nps:g}, vehicle "
+                            f"{v.traction_rate_nps:g})")
+    group.add_argument("--steering-max", type=float, default=None,
+                       help=f"|δ| [rad] (test bus {d.steering_max_rad:g}, vehicle "
+                            f"{v.steering_max_rad:g})")
+    group.add_argument("--steering-rate", type=float, default=None,
+                       help=f"[rad/s] (test bus {d.steering_rate_radps:g}, vehicle "
+                            f"{v.steering_rate_radps:g})")
 
 
-def limits_from_args(args: argparse.Namespace):
+LIMIT_FLAGS = (("traction_min", "traction_min_n"), ("traction_max", "traction_max_n"),
+               ("traction_rate", "traction_rate_nps"), ("steering_max", "steering_max_rad"),
+               ("steering_rate", "steering_rate_radps"))
+
+
+def limits_from_args(args: argparse.Namespace, test_bus: bool = True):
+    """The command limits: the explicit flags over the bus's defaults."""
+    import dataclasses
+
     from controller_app.safety import CommandLimits
 
-    return CommandLimits(args.traction_min, args.traction_max, args.traction_rate,
-                         args.steering_max, args.steering_rate)
+    base = CommandLimits() if test_bus else CommandLimits.vehicle()
+    given = {field: getattr(args, flag) for flag, field in LIMIT_FLAGS
+             if getattr(args, flag, None) is not None}
+    return dataclasses.replace(base, **given)
+
+
+def limit_argv(args: argparse.Namespace) -> list[str]:
+    """The explicit limit flags, to pass on to a ``hil controller`` process."""
+    argv: list[str] = []
+    for flag, _ in LIMIT_FLAGS:
+        value = getattr(args, flag, None)
+        if value is not None:
+            argv += ["--" + flag.replace("_", "-"), repr(value)]
+    return argv
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -105,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     from controller_app.safety import ArmingRefused, check_arming
     from hil.procutil import StopFlag, touch_ready
     from hil.runner import make_law, write_controller_outputs, write_json
-    from hil_common.bus import BusConfigError, create_bus, resolve_bus_config
+    from hil_common.bus import BusConfigError, create_bus, is_test_bus, resolve_bus_config
     from hil_common.clock import MonotonicClock
     from hil_common.codec import Codec
 
@@ -116,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = get_scenario(args.scenario)
         law, trigger_mode = make_law(args.controller, args.trigger_mode,
                                      parse_overrides(args.param))
-        limits = limits_from_args(args)
+        limits = limits_from_args(args, is_test_bus(config_dict.get("interface"),
+                                                    config_dict.get("channel")))
         clock = MonotonicClock(time_scale=args.time_scale)
         bus = create_bus(args)
     except ArmingRefused as exc:

@@ -93,14 +93,15 @@ class _Progress:
 
 def run(args: argparse.Namespace) -> int:
     from controller_app.safety import ArmingRefused, check_arming
-    from hil.cmd_controller import limits_from_args, parse_overrides
+    from hil.cmd_controller import limit_argv, limits_from_args, parse_overrides
     from hil.runner import finalize_run, run_embedded, run_processes
-    from hil_common.bus import BusConfigError, resolve_bus_config
+    from hil_common.bus import BusConfigError, is_test_bus, resolve_bus_config
 
     try:
         bus_config = resolve_bus_config(args, default_interface="virtual")
         check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm)
-        limits = limits_from_args(args)
+        limits = limits_from_args(args, is_test_bus(bus_config.get("interface"),
+                                                    bus_config.get("channel")))
         overrides = parse_overrides(args.param)
     except ArmingRefused as exc:
         print(f"hil run: {exc}", file=sys.stderr)
@@ -119,13 +120,7 @@ def run(args: argparse.Namespace) -> int:
                 limits=limits, heartbeat_period_s=args.heartbeat_period, parts=EXTRA_PARTS,
                 progress=_Progress("hil run (embedded)"))
         else:
-            extra = [f"--param={item}" for item in args.param]
-            for flag, value in (("--traction-min", args.traction_min),
-                                ("--traction-max", args.traction_max),
-                                ("--traction-rate", args.traction_rate),
-                                ("--steering-max", args.steering_max),
-                                ("--steering-rate", args.steering_rate)):
-                extra += [flag, repr(value)]
+            extra = [f"--param={item}" for item in args.param] + limit_argv(args)
             if args.heartbeat_period is not None:
                 extra += ["--heartbeat-period", repr(args.heartbeat_period)]
             info = run_processes(

@@ -235,9 +235,14 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
                  limits: Any = None, heartbeat_period_s: float | None = None,
                  parts: list[Callable[[RunContext], RunPart | None]] | None = None,
                  sink: Any = None, progress: Callable[[float, float], None] | None = None,
-                 waypoint_speed_mps: float | None = None) -> dict[str, Any]:
+                 waypoint_speed_mps: float | None = None,
+                 transport_delay: bool = False,
+                 plant_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Plant, controller and recorder on one ``virtual`` channel, stepped in
-    that order every plant step (1 ms) on one clock: a :class:`SimulatedClock`
+    that order every plant step (1 ms) on one clock (the controller answers a
+    state sample within the same step, so the command computed from x(t_k)
+    acts from t_k on, as offline; ``transport_delay`` delays it by one plant
+    step, as in the process loop): a :class:`SimulatedClock`
     (default, as fast as the CPU allows) or, with ``realtime``, a
     :class:`MonotonicClock` (paced at 1x). Returns run info (summaries)."""
     import can
@@ -271,7 +276,7 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
             part = make_part(ctx)
             if part is not None:
                 extra_parts.append(part)
-        plant_overrides = {}
+        plant_overrides = dict(plant_overrides or {})
         if heartbeat_period_s is not None:
             plant_overrides["heartbeat_period_s"] = heartbeat_period_s
         plant = PlantNode(plant_bus, codec, scenario.initial_state,
@@ -293,12 +298,13 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
             now = k * step
             if realtime:
                 clock.sleep_until(now)
-            plant.tick(now)
+            plant.begin_step(now)
             if not controller.finished:
                 controller.tick(now)
                 if controller.mode == "fault" and controller.stop_reason is None:
                     controller.stop_reason = "fault"
                     controller.stop(now, "fault")  # latched: finish the run
+            plant.end_step(now, poll=not transport_delay)
             recorder.poll(now)
             for part in extra_parts:
                 part.poll(now)
@@ -337,6 +343,7 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
         "duration_s": duration,
         "wall_s": wall_s,
         "plant_steps": plant.step_index,
+        "transport_delay_steps": 1 if transport_delay else 0,
         "controller_fault": controller.fault_reason,
     }
 

@@ -23,9 +23,12 @@ with the controller on one :class:`SimulatedClock` (``hil run`` on the
 k+1 on: the emulated transport delay is one integration step (1 ms) plus
 whatever the bus adds.
 
-Standstill: friction and brakes stop the vehicle, they do not reverse it:
-when a step would make u negative, u, v and r are set to 0 (model (5) on
-its own would roll backwards under the rolling-resistance term).
+Standstill hold: while the plant is not commanded (waiting for the first
+armed heartbeat, or in the safe state), friction and brakes stop the vehicle,
+they do not reverse it: when a step would make u negative, u, v and r are
+set to 0 (model (5) on its own would roll backwards under the
+rolling-resistance term). While commanded, model (5) runs as printed, exactly
+as in the offline simulator (u may become negative there too).
 """
 from __future__ import annotations
 
@@ -63,6 +66,12 @@ class PlantConfig:
     traction_limit_n: float = 20000.0  # |T| the actuator accepts, beyond: rejected "range" [N]
     steering_limit_rad: float = 1.0  # |δ| the actuator accepts [rad]
     safe: SafeStateParams = field(default_factory=SafeStateParams)
+    # while NOT commanded (waiting for the controller, or in the safe state) the
+    # vehicle is held at standstill: u < 0 after a step -> u = v = r = 0 (brakes
+    # stop it, they do not reverse it; model (5) alone would roll backwards under
+    # the rolling-resistance term). While commanded, model (5) runs as printed,
+    # as in the offline simulator.
+    standstill_hold: bool = True
     log_interval_s: float = 1.0  # at most one warning per kind and interval [s]
 
     def __post_init__(self) -> None:
@@ -131,6 +140,7 @@ class PlantNode:
         self.heartbeat_skips = 0  # heartbeats accepted with a skipped counter
         self.send_errors = 0
         self.state_encode_errors = 0
+        self.state_saturations = 0  # state samples sent saturated to the DBC range
         self.overruns = 0  # set by the real-time shell
         self.applied_commands: list[tuple[float, str, float]] = []  # (t, channel, value)
         self.record_applied = record_applied
@@ -230,10 +240,17 @@ class PlantNode:
     def _send_state(self, now_s: float) -> None:
         x, y, psi, u, v, r = self.state
         counter = self.sample_counter
+        pose = PlantPose(x_m=x, y_m=y, counter=counter)
+        motion = PlantMotion(psi_rad=psi, u_mps=u, v_mps=v, r_radps=r, counter=counter)
+        # a sensor saturates at its range: clamp to the DBC range, count it
+        pose_sat, motion_sat = self.codec.saturate(pose), self.codec.saturate(motion)
+        if pose_sat is not pose or motion_sat is not motion:
+            self.state_saturations += 1
+            self._rlog.warning("state_saturated", now_s, "plant state beyond the DBC range, "
+                               "sent saturated: %s %s", pose_sat, motion_sat)
         try:
-            pose = self.codec.encode(PlantPose(x_m=x, y_m=y, counter=counter))
-            motion = self.codec.encode(PlantMotion(psi_rad=psi, u_mps=u, v_mps=v,
-                                                   r_radps=r, counter=counter))
+            pose = self.codec.encode(pose_sat)
+            motion = self.codec.encode(motion_sat)
         except FrameError as exc:
             self.state_encode_errors += 1
             self._rlog.warning("state_encode", now_s, "plant state not encodable (%s): %s; "
@@ -264,7 +281,13 @@ class PlantNode:
         return traction, self.applied_steering_rad  # δ held
 
     def tick(self, now_s: float) -> None:
-        """One integration step's work (non-blocking)."""
+        """One integration step's work (non-blocking): :meth:`begin_step` then
+        :meth:`end_step`."""
+        self.begin_step(now_s)
+        self.end_step(now_s)
+
+    def begin_step(self, now_s: float) -> None:
+        """Receive and check frames, supervise, send the frames due now."""
         self.poll(now_s)
         before = self.supervisor.state
         self.supervisor.poll(now_s)
@@ -274,11 +297,23 @@ class PlantNode:
             self._send_state(now_s)
         if self.step_index % self._steps_per_status == 0:
             self._send_status(now_s)
+
+    def end_step(self, now_s: float, poll: bool = False) -> None:
+        """(Optionally receive again, then) integrate one step with the held inputs.
+
+        The embedded run calls ``begin_step``, lets the controller answer the
+        state frames, and calls ``end_step(poll=True)``: the command computed
+        from x(t_k) is applied from t_k on, as in the offline simulator (no
+        transport delay). The process loop calls :meth:`tick`: a command is
+        applied from the step after the one in which it arrived."""
+        if poll:
+            self.poll(now_s)
         traction, steering = self._inputs()
         self.applied_traction_n, self.applied_steering_rad = traction, steering
         new_state = rk4_advance(self.state, traction, steering, self.config.step_s, 1,
                                 self.params)
-        if new_state[3] < 0.0:  # standstill: brakes/friction do not reverse the vehicle
+        if new_state[3] < 0.0 and self.config.standstill_hold \
+                and self.supervisor.state != ACTIVE:  # held at standstill: brakes/friction do not reverse the vehicle
             new_state = (new_state[0], new_state[1], new_state[2], 0.0, 0.0, 0.0)
         if not all(math.isfinite(value) for value in new_state):
             # cannot happen with finite bounded inputs; never propagate NaN
@@ -318,6 +353,7 @@ class PlantNode:
             },
             "send_errors": self.send_errors,
             "state_encode_errors": self.state_encode_errors,
+            "state_saturations": self.state_saturations,
             "overruns": self.overruns,
             "supervision": {
                 "state": self.supervisor.state,
