@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Runs the `hil` pytest tier on real SocketCAN:
+#   - directly, when this host has vcan0 (or we are inside the test VM);
+#   - otherwise: first the host-side tests of the VM runner (they boot the VM
+#     themselves and check that output and exit status pass through), then the
+#     whole tier inside the test VM (deploy/vm/run.sh) with vcan0 and vcan1 up.
+# Extra arguments go to the pytest inside the VM (e.g. -k codec, -x).
+# Exit status: non-zero when any part failed (a failing test in the guest
+# fails this script with pytest's own status).
+# HIL_TIER_TIMEOUT (s, default 1500): hard limit of the guest run.
+# HIL_ARTIFACTS: where the tier keeps candump logs, canbusload output and
+# summaries (default build/hil-artifacts in the checkout).
+set -euo pipefail
+# shellcheck source=common.sh
+. "$(dirname "$0")/common.sh"
+cd "$HIL_REPO_ROOT"
+PYTHON=${HIL_PYTHON:-$HIL_REPO_ROOT/.venv/bin/python}
+[ -x "$PYTHON" ] || hilvm_die "no $PYTHON: run scripts/setup.sh first (or set HIL_PYTHON)"
+export HIL_ARTIFACTS=${HIL_ARTIFACTS:-$HIL_REPO_ROOT/build/hil-artifacts}
+mkdir -p "$HIL_ARTIFACTS"
+
+if [ -d /sys/class/net/vcan0 ] || [ "${HIL_IN_VM:-}" = 1 ]; then
+    echo "hil tier: vcan0 present, running directly" >&2
+    exec "$PYTHON" -m pytest -m hil tests/hil "$@"
+fi
+
+# Byte-compile the project once on the host: Python in the guest is ~14x
+# slower, and PYTHONDONTWRITEBYTECODE (if set) would make every process in the
+# guest recompile every module.
+"$PYTHON" -m compileall -q -j 0 hil hil_common controller_app plant_emulator busload \
+    telemetry_bridge simulation tests >/dev/null 2>&1 || true
+
+status=0
+echo "hil tier [host]: VM runner tests (output and exit status pass-through, time limit)" >&2
+START=$(date +%s)
+"$PYTHON" -m pytest -m "hil and vm_host" tests/hil -p no:cacheprovider || status=$?
+echo "hil tier [host]: done in $(( $(date +%s) - START )) s, status $status" >&2
+
+echo "hil tier [VM]: booting the test VM, running pytest -m hil tests/hil there" >&2
+START=$(date +%s)
+guest_status=0
+"$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --timeout "${HIL_TIER_TIMEOUT:-1500}" -- \
+    "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider "$@" ||
+    guest_status=$?
+echo "hil tier [VM]: done in $(( $(date +%s) - START )) s, status $guest_status" \
+     "(artifacts in $HIL_ARTIFACTS)" >&2
+[ "$status" = 0 ] && status=$guest_status
+exit "$status"
