@@ -8,8 +8,9 @@ Prints medians over ``--repeats`` runs of:
     step and at 0.001 s;
   * one controller step [µs] (replaying the states/references of a recorded
     round run, so every controller sees realistic inputs);
-  * one plant RK4 step [µs]: the fast scalar path (rk4_advance) and the numpy
-    reference (rk4_step), and one 0.01 s control sample at the default step;
+  * one plant RK4 step [µs]: the fast path (rk4_advance, numba-compiled when
+    numba is installed) and the numpy reference (rk4_step), and one 0.01 s
+    control sample at the default step;
 and writes the same figures as JSON.
 """
 from __future__ import annotations
@@ -27,7 +28,8 @@ import numpy as np
 from controller_app.law import CONTROLLER_NAMES, make_controller
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import Measurement, Reference
-from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance, rk4_step
+from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, model_coefficients, rk4_advance,
+                                  rk4_advance_python, rk4_step)
 from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S, simulate
 
 
@@ -62,12 +64,16 @@ def plant_step_us(repeats: int, n: int = 20000) -> dict[str, float]:
     coefficients = model_coefficients(params)
     state = (1.0, 2.0, 0.7, 6.0, 0.1, 0.2)
     arr = np.array(state)
-    fast, numpy_ref, sample = [], [], []
+    rk4_advance(state, 800.0, 0.05, 0.001, 1, coefficients)  # JIT compile/load
+    fast, python, numpy_ref, sample = [], [], [], []
     substeps = round(CONTROL_PERIOD_S / DEFAULT_PLANT_DT_S)
     for _ in range(repeats):
         start = time.perf_counter()
         rk4_advance(state, 800.0, 0.05, 0.001, n, coefficients)
         fast.append((time.perf_counter() - start) / n * 1e6)
+        start = time.perf_counter()
+        rk4_advance_python(state, 800.0, 0.05, 0.001, n // 10, coefficients)
+        python.append((time.perf_counter() - start) / (n // 10) * 1e6)
         start = time.perf_counter()
         for _ in range(n // 10):
             rk4_step(0.0, arr, 800.0, 0.05, 0.001, params)
@@ -76,7 +82,8 @@ def plant_step_us(repeats: int, n: int = 20000) -> dict[str, float]:
         for _ in range(n // 10):
             rk4_advance(state, 800.0, 0.05, DEFAULT_PLANT_DT_S, substeps, coefficients)
         sample.append((time.perf_counter() - start) / (n // 10) * 1e6)
-    return {"rk4_advance_step_us": statistics.median(fast),
+    return {"jit": JIT_AVAILABLE, "rk4_advance_step_us": statistics.median(fast),
+            "rk4_advance_python_step_us": statistics.median(python),
             "rk4_step_numpy_us": statistics.median(numpy_ref),
             f"control_sample_{substeps}x{DEFAULT_PLANT_DT_S}s_us": statistics.median(sample)}
 
@@ -94,21 +101,25 @@ def main(argv: list[str] | None = None) -> int:
                     "controllers": {}}
     for name in CONTROLLER_NAMES:
         ct_default, metrics = median_ct(name, DEFAULT_PLANT_DT_S, args.repeats)
-        ct_fine, _ = median_ct(name, 0.001, max(3, args.repeats // 2))
+        step_us = controller_step_us(name, args.repeats)
+        samples = round(50.0 / CONTROL_PERIOD_S)
         report["controllers"][name] = {
-            "ct_s": ct_default, "ct_s_plant_0.001": ct_fine,
-            "controller_step_us": controller_step_us(name, args.repeats),
+            "ct_s": ct_default, "controller_step_us": step_us,
+            # what is not the law: reference, plant, logging (ct − 5000 controller steps)
+            "loop_and_plant_s": ct_default - samples * step_us * 1e-6,
             "mte_le_m": metrics["mte_le_m"], "tst_t": metrics["tst_t"],
             "tst_delta": metrics["tst_delta"]}
     report["plant"] = plant_step_us(args.repeats)
 
     print(f"50 s round run, medians of {args.repeats} (plant step {DEFAULT_PLANT_DT_S} s "
           "unless noted)")
-    print(f"{'controller':10s} {'ct_s':>8s} {'ct_s@1ms':>9s} {'step_us':>8s}")
+    print(f"{'controller':10s} {'ct_s':>8s} {'law_step_us':>12s} {'rest_s':>8s}  (rest: plant, "
+          "reference, logging)")
     for name, row in report["controllers"].items():
-        print(f"{name:10s} {row['ct_s']:8.3f} {row['ct_s_plant_0.001']:9.3f} "
-              f"{row['controller_step_us']:8.1f}")
-    print("plant: " + ", ".join(f"{k} = {v:.2f}" for k, v in report["plant"].items()))
+        print(f"{name:10s} {row['ct_s']:8.3f} {row['controller_step_us']:12.1f} "
+              f"{row['loop_and_plant_s']:8.3f}")
+    print("plant [µs]: " + ", ".join(f"{k} = {v:.2f}" for k, v in report["plant"].items()
+                                     if k != "jit") + f" (numba JIT: {report['plant']['jit']})")
     target = report["controllers"]["et-acc"]["ct_s"]
     print(f"target ET-ACC ct_s < 0.15 s: {'met' if target < 0.15 else 'NOT met'} ({target:.3f} s)")
     args.json.parent.mkdir(parents=True, exist_ok=True)

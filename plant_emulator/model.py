@@ -20,6 +20,7 @@ checks that they agree to rounding.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
@@ -150,38 +151,91 @@ def _singular(u: float, params: VehicleParams) -> ValueError:
                       "or a positive floor")
 
 
-def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float,
-                dt_s: float, n_steps: int,
-                params: VehicleParams | ModelCoefficients) -> tuple[float, ...]:
-    """``n_steps`` classical RK4 steps of ``dt_s`` with the input held (ZOH),
-    on plain floats: the fast offline path (no numpy temporaries).
-    ``params`` may be the precomputed :func:`model_coefficients` (hot loops).
-    Returns the new state as a 6-tuple."""
-    c = params if isinstance(params, ModelCoefficients) else model_coefficients(params)
-    rhs = _rhs
-    x, y, psi, u, v, r = state
-    h = dt_s
-    h2 = 0.5 * dt_s
-    h6 = dt_s / 6.0
-    T = traction_n
-    d = steering_rad
-    try:
+def _make_rk4_core(rhs):
+    """The RK4 loop over plain floats, closed over a right-hand side: built
+    once around :func:`_rhs` (pure Python) and, when numba is installed, once
+    around its compiled twin — the same source, compiled, not a copy."""
+
+    def rk4_core(state, traction_n, steering_rad, dt_s, n_steps, c):
+        x, y, psi, u, v, r = state
+        h = dt_s
+        h2 = 0.5 * dt_s
+        h6 = dt_s / 6.0
+        T = traction_n
+        d = steering_rad
         for _ in range(n_steps):
             x1, y1, p1, u1, v1, r1 = rhs(psi, u, v, r, T, d, c)
-            x2, y2, p2, u2, v2, r2 = rhs(psi + h2 * p1, u + h2 * u1, v + h2 * v1, r + h2 * r1, T, d, c)
-            x3, y3, p3, u3, v3, r3 = rhs(psi + h2 * p2, u + h2 * u2, v + h2 * v2, r + h2 * r2, T, d, c)
-            x4, y4, p4, u4, v4, r4 = rhs(psi + h * p3, u + h * u3, v + h * v3, r + h * r3, T, d, c)
+            x2, y2, p2, u2, v2, r2 = rhs(psi + h2 * p1, u + h2 * u1, v + h2 * v1, r + h2 * r1,
+                                         T, d, c)
+            x3, y3, p3, u3, v3, r3 = rhs(psi + h2 * p2, u + h2 * u2, v + h2 * v2, r + h2 * r2,
+                                         T, d, c)
+            x4, y4, p4, u4, v4, r4 = rhs(psi + h * p3, u + h * u3, v + h * v3, r + h * r3,
+                                         T, d, c)
             x += h6 * (x1 + 2.0 * (x2 + x3) + x4)
             y += h6 * (y1 + 2.0 * (y2 + y3) + y4)
             psi += h6 * (p1 + 2.0 * (p2 + p3) + p4)
             u += h6 * (u1 + 2.0 * (u2 + u3) + u4)
             v += h6 * (v1 + 2.0 * (v2 + v3) + v4)
             r += h6 * (r1 + 2.0 * (r2 + r3) + r4)
+        return (x, y, psi, u, v, r)
+
+    return rk4_core
+
+
+_rk4_core_python = _make_rk4_core(_rhs)
+_rk4_core_jit = None
+if os.environ.get("HIL_NO_JIT", "") not in ("1", "true", "yes"):
+    try:
+        import numba
+    except ImportError:  # optional: the pure-Python path is the same math, ~50x slower
+        numba = None
+    if numba is not None:
+        _rk4_core_jit = numba.njit(cache=True)(_make_rk4_core(numba.njit(cache=True)(_rhs)))
+
+JIT_AVAILABLE = _rk4_core_jit is not None
+
+
+def _coefficients(params: VehicleParams | ModelCoefficients) -> ModelCoefficients:
+    return params if isinstance(params, ModelCoefficients) else model_coefficients(params)
+
+
+def rk4_advance_python(state: tuple[float, ...], traction_n: float, steering_rad: float,
+                       dt_s: float, n_steps: int,
+                       params: VehicleParams | ModelCoefficients) -> tuple[float, ...]:
+    """:func:`rk4_advance` always on the pure-Python path."""
+    c = _coefficients(params)
+    try:
+        return _rk4_core_python(tuple(float(s) for s in state), float(traction_n),
+                                float(steering_rad),
+                                float(dt_s), int(n_steps), c)
     except ZeroDivisionError:
-        raise ValueError(f"model (5) is singular at u={u!r} m/s with tyre speed floor "
-                         f"{c.floor} m/s: the 1/u tyre terms need u > 0 or a positive floor"
-                         ) from None
-    return (x, y, psi, u, v, r)
+        raise _singular_floor(c) from None
+
+
+def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float,
+                dt_s: float, n_steps: int,
+                params: VehicleParams | ModelCoefficients) -> tuple[float, ...]:
+    """``n_steps`` classical RK4 steps of ``dt_s`` with the input held (ZOH),
+    on plain floats: the fast offline path. Compiled by numba when it is
+    installed (``HIL_NO_JIT=1`` forces the pure-Python path; both run the
+    same :func:`_rhs` source, a unit test checks them against :func:`rk4_step`).
+    ``params`` may be the precomputed :func:`model_coefficients` (hot loops).
+    Returns the new state as a 6-tuple."""
+    if _rk4_core_jit is None:
+        return rk4_advance_python(state, traction_n, steering_rad, dt_s, n_steps, params)
+    c = _coefficients(params)
+    x, y, psi, u, v, r = state  # floats, so numba compiles one signature only
+    try:  # a plain tuple: numba unboxes it ~10x faster than the NamedTuple
+        return _rk4_core_jit((float(x), float(y), float(psi), float(u), float(v), float(r)),
+                             float(traction_n), float(steering_rad),
+                             float(dt_s), int(n_steps), tuple(c))
+    except ZeroDivisionError:
+        raise _singular_floor(c) from None
+
+
+def _singular_floor(c: ModelCoefficients) -> ValueError:
+    return ValueError(f"model (5) is singular: u <= 0 m/s with tyre speed floor {c.floor} m/s; "
+                      "the 1/u tyre terms need u > 0 or a positive floor")
 
 
 def rk4_step(t: float, state: np.ndarray, traction_n: float, steering_rad: float,

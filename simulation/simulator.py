@@ -32,9 +32,9 @@ from simulation.metrics import compute_metrics, tracking_errors
 log = logging.getLogger(__name__)
 
 CONTROL_PERIOD_S = 0.01  # the paper's "minimum running period" [s]
-# RK4 step of the offline plant [s]: finer than the control period; vs 0.001 s
-# the indices of (72) agree to < 1e-6 relative at 1/5 of the cost (docs/model.md).
-DEFAULT_PLANT_DT_S = 0.005
+# RK4 step of the plant [s]: the closed-loop indices are converged to ~1e-3
+# relative at this step (vs 0.0005 s); docs/model.md. Fast with numba.
+DEFAULT_PLANT_DT_S = 0.001
 
 
 class StepController(Protocol):
@@ -157,6 +157,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
     diverged_at: float | None = None
     message = ""
 
+    rk4_advance(state, 0.0, 0.0, plant_dt_s, 0, coefficients)  # JIT compile/load before timing
     wall_start = time.perf_counter()
     for k in range(n):
         t = k * control_period_s
@@ -185,7 +186,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
             break
         try:
             state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
-        except OverflowError:
+        except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
             diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
             break
         if not isfinite(state[0] + state[1] + state[2] + state[3] + state[4] + state[5]):

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant_emulator.model import (VehicleParams, derivative, lumped_dynamics, rk4_advance,
-                                  rk4_step)
+from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, derivative, lumped_dynamics,
+                                  rk4_advance, rk4_advance_python, rk4_step)
 from simulation.steady_state import steady_circle
 
 P = VehicleParams()
@@ -123,7 +123,17 @@ def test_fast_path_equals_reference_rk4(x, y, psi, u, v, r, traction, steering, 
     for _ in range(n):
         reference = rk4_step(0.0, reference, traction, steering, 0.001, P)
     fast = np.array(rk4_advance(tuple(state), traction, steering, 0.001, n, P))
+    python = np.array(rk4_advance_python(tuple(state), traction, steering, 0.001, n, P))
+    np.testing.assert_allclose(python, reference, rtol=1e-13, atol=1e-12)
     np.testing.assert_allclose(fast, reference, rtol=1e-13, atol=1e-12)
+
+
+def test_jit_path_is_used_when_numba_is_installed():
+    numba = pytest.importorskip("numba")
+    import os
+    if os.environ.get("HIL_NO_JIT"):
+        pytest.skip("HIL_NO_JIT set")
+    assert JIT_AVAILABLE, f"numba {numba.__version__} is installed but the JIT path is off"
 
 
 def test_tyre_floor_keeps_the_start_from_rest_finite():
@@ -137,6 +147,8 @@ def test_without_floor_u_zero_is_a_clear_error():
         derivative(0.0, np.zeros(6), 0.0, 0.0, params)
     with pytest.raises(ValueError, match="singular"):
         rk4_advance((0.0,) * 6, 0.0, 0.0, 0.001, 1, params)
+    with pytest.raises(ValueError, match="singular"):
+        rk4_advance_python((0.0,) * 6, 0.0, 0.0, 0.001, 1, params)
 
 
 @pytest.mark.parametrize("kwargs", [{"mass_kg": 0.0}, {"yaw_inertia_kgm2": float("nan")},
