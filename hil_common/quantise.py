@@ -24,9 +24,14 @@ from __future__ import annotations
 import logging
 import math
 from functools import lru_cache
+from typing import TYPE_CHECKING, TypeVar
 
-from controller_app.law.types import Measurement
 from hil_common.codec import Codec, SignalSpec, wrap_angle
+
+if TYPE_CHECKING:  # no runtime import: hil_common must not pull in the control law
+    from controller_app.law.types import Measurement  # noqa: F401
+
+M = TypeVar("M")  # a Measurement-like NamedTuple: x_m, y_m, psi_rad, u_mps, v_mps, r_radps
 
 log = logging.getLogger(__name__)
 
@@ -109,10 +114,12 @@ class Quantisation:
         wrapped = wrap_angle(psi_rad)
         return psi_rad + (self._psi(wrapped) - wrapped)
 
-    def measurement(self, m: Measurement) -> Measurement:
-        """The state as the controller decodes it from PlantPose + PlantMotion."""
-        return Measurement(self._x(m.x_m), self._y(m.y_m), self.heading(m.psi_rad),
-                           self._u(m.u_mps), self._v(m.v_mps), self._r(m.r_radps))
+    def measurement(self, m: M) -> M:
+        """The state as the controller decodes it from PlantPose + PlantMotion
+        (same type as ``m``, e.g. :class:`controller_app.law.types.Measurement`)."""
+        return m._replace(x_m=self._x(m.x_m), y_m=self._y(m.y_m),
+                          psi_rad=self.heading(m.psi_rad), u_mps=self._u(m.u_mps),
+                          v_mps=self._v(m.v_mps), r_radps=self._r(m.r_radps))
 
     def resolution(self) -> dict[str, float]:
         """Grid step of every quantised quantity (SI units)."""
@@ -144,7 +151,7 @@ def quantise_heading(psi_rad: float) -> float:
     return _dbc().heading(psi_rad)
 
 
-def quantise_measurement(m: Measurement) -> Measurement:
+def quantise_measurement(m: M) -> M:
     """The state as the controller decodes it from PlantPose + PlantMotion."""
     return _dbc().measurement(m)
 

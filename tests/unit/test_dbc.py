@@ -76,7 +76,8 @@ def test_ranges_are_on_the_grid_and_representable() -> None:
                 raw = (bound - signal.offset) / signal.scale
                 assert raw == pytest.approx(round(raw), abs=1e-6), (signal.name, bound)
                 lo = -(1 << (signal.length - 1)) if signal.is_signed else 0
-                hi = (1 << (signal.length - 1)) - 1 if signal.is_signed else (1 << signal.length) - 1
+                hi = ((1 << (signal.length - 1)) - 1 if signal.is_signed
+                      else (1 << signal.length) - 1)
                 assert lo <= round(raw) <= hi, (signal.name, bound)
 
 

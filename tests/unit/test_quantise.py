@@ -3,18 +3,31 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import NamedTuple
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller_app.law.types import Measurement
 from hil_common.codec import (Codec, HeadingUnwrapper, PlantMotion, PlantPose, SteeringCommand,
                               TractionCommand, wrap_angle)
-from hil_common.quantise import (Quantisation, quantise_commands, quantise_heading, quantise_measurement,
-                                 quantise_steering, quantise_traction, resolution)
+from hil_common.quantise import (Quantisation, quantise_commands, quantise_heading,
+                                 quantise_measurement, quantise_steering, quantise_traction,
+                                 resolution)
 
 CODEC = Codec()
+
+
+class Measurement(NamedTuple):
+    """Same fields as controller_app.law.types.Measurement (quantise is duck-typed on them;
+    a local copy keeps this test independent of the control-law package)."""
+
+    x_m: float
+    y_m: float
+    psi_rad: float
+    u_mps: float
+    v_mps: float
+    r_radps: float
 
 
 def _limits(name: str, field: str):
@@ -95,6 +108,15 @@ def test_quantisation_is_idempotent() -> None:
     assert quantise_measurement(q) == pytest.approx(q, abs=1e-12)
     assert q != m
     assert wrap_angle(q.psi_rad - m.psi_rad) == pytest.approx(q.psi_rad - m.psi_rad)
+    assert type(q) is Measurement
+
+
+def test_quantise_does_not_import_the_control_law() -> None:
+    import subprocess
+    import sys
+    code = ("import sys, hil_common.quantise as q; "
+            "assert not any(n.startswith('controller_app') for n in sys.modules), 'law imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_study_variants_finer_grid_and_no_clamp() -> None:
