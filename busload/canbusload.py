@@ -103,8 +103,10 @@ def compare_with_canbusload(text: str, our_windows: Sequence[dict[str, Any]],
     ``our_windows``: 1 s window summaries (dicts with ``frames`` and ``bits``,
     e.g. ``BusLoadMeter`` or ``Analysis.window_summaries(1.0)``), in time
     order. The two window sequences are aligned by the lag that minimises the
-    mean absolute difference of frame counts (over at least ``min_pairs``
-    pairs); canbusload's first and last seconds (partial) are dropped. Our
+    frame counts left unmatched over both sequences (paired seconds: the
+    absolute difference; unpaired seconds: all their frames), with at least
+    ``min_pairs`` pairs. Partial seconds are not compared: canbusload's first
+    and last, and our first and last window. Our
     percent is computed as canbusload does: bits * 100 // bitrate.
     """
     samples = parse_canbusload(text)
@@ -125,16 +127,23 @@ def compare_with_canbusload(text: str, our_windows: Sequence[dict[str, Any]],
     bitrate = inner[0].bitrate
     best = None
     needed = min(min_pairs, len(inner), len(our_windows))
+    ours_frames = [int(w["frames"]) for w in our_windows]
     for lag in range(-len(inner) + 1, len(our_windows)):
-        pairs = [(c, our_windows[i + lag]) for i, c in enumerate(inner)
-                 if 0 <= i + lag < len(our_windows)]
-        if len(pairs) < needed:
+        paired = [i + lag for i in range(len(inner)) if 0 <= i + lag < len(our_windows)]
+        if len(paired) < needed:
             continue
-        cost = sum(abs(c.frames - w["frames"]) for c, w in pairs) / len(pairs)
-        key = (cost, -len(pairs))
+        # frames that do not match over the union of both sequences: a wrong lag
+        # leaves whole seconds of traffic unpaired, so steady traffic aligns too
+        cost = sum(abs(c.frames - (ours_frames[i + lag] if 0 <= i + lag < len(our_windows)
+                                   else 0)) for i, c in enumerate(inner))
+        cost += sum(ours_frames) - sum(ours_frames[j] for j in paired)
+        key = (cost, -len(paired))
         if best is None or key < best[0]:
-            best = (key, lag, pairs)
-    if best is None:
+            # our first and last windows are partial (the log starts and ends
+            # inside them): aligned, but not compared
+            best = (key, lag, [(inner[j - lag], our_windows[j]) for j in paired
+                               if 0 < j < len(our_windows) - 1])
+    if best is None or not best[2]:
         report["warnings"].append("no alignment with enough overlapping seconds")
         return report
     _, lag, pairs = best

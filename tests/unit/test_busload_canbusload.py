@@ -1,0 +1,104 @@
+"""canbusload output parser and the cross-check against our 1 s windows."""
+from __future__ import annotations
+
+import pytest
+
+from busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
+                                format_comparison, parse_canbusload)
+from busload.framelen import message_length
+from busload.offline import FrameTable, analyse
+from busload.synthetic import synthetic_run
+
+# can-utils 2020.11-style output: " %*s@%-*d %5d %7d %6d %3d%%", -t header with the mode
+OLD_FORMAT = """\
+canbusload 2026-12-13 03:10:01 (exact bitstuffing)
+ vcan0@500000   210   23521  13280   4%
+
+canbusload 2026-12-13 03:10:02 (exact bitstuffing)
+ vcan0@500000   221   24986  14032   4%
+
+"""
+
+# 2024+ style: abbreviated bitrate, extra "bits at data bitrate" column, bargraph, colour
+NEW_FORMAT = (
+    "canbusload 2024-08-08 16:30:05 (worst case bitstuffing)\n"
+    "\x1b[34m can0@100k      192   21980    9136       0  21% |TTTT................|\x1b[0m\n"
+    "\x1b[31m can1@500k/2M  2651  475500  234448  131825  74% |XXXXXXXXXXXXXX......|\x1b[0m\n"
+    "\n"
+)
+
+
+def test_parse_old_format_with_timestamps():
+    samples = parse_canbusload(OLD_FORMAT)
+    assert [(s.index, s.interface, s.bitrate, s.frames, s.bits, s.payload_bits, s.percent)
+            for s in samples] == [(0, "vcan0", 500000, 210, 23521, 13280, 4),
+                                  (1, "vcan0", 500000, 221, 24986, 14032, 4)]
+    assert samples[0].time == "2026-12-13 03:10:01"
+    assert samples[1].mode == "exact bitstuffing"
+
+
+def test_parse_new_format_colour_bargraph_and_abbreviated_bitrates():
+    samples = parse_canbusload(NEW_FORMAT)
+    assert [(s.interface, s.bitrate, s.frames, s.bits, s.percent) for s in samples] == [
+        ("can0", 100_000, 192, 21980, 21), ("can1", 500_000, 2651, 475500, 74)]
+    assert all(s.index == 0 for s in samples)
+
+
+def test_parse_without_timestamps_counts_blocks_by_blank_lines():
+    text = " vcan0@500000     0       0      0   0%\n\n vcan0@500000    10    1110    640   0%\n\n"
+    samples = parse_canbusload(text)
+    assert [s.index for s in samples] == [0, 1] and samples[0].time is None
+
+
+def test_unknown_line_is_an_error():
+    with pytest.raises(CanbusloadFormatError, match="line 2"):
+        parse_canbusload(" vcan0@500000  1 2 3 0%\nsocket: Address family not supported\n")
+
+
+def simulated_canbusload(messages, bitrate: int, phase_s: float, percent_bias: int = 0,
+                         mode: str = "exact bitstuffing") -> str:
+    """What canbusload -t -e would print for these frames, started phase_s before the first."""
+    start = messages[0].timestamp - phase_s
+    blocks: dict[int, list] = {}
+    for m in messages:
+        blocks.setdefault(int((m.timestamp - start) // 1.0), []).append(m)
+    out = []
+    for k in range(max(blocks) + 2):  # canbusload keeps printing (an empty second at the end)
+        frames = blocks.get(k, [])
+        bits = sum(message_length(m) for m in frames)
+        payload = sum(8 * m.dlc for m in frames)
+        pct = bits * 100 // bitrate + percent_bias
+        out.append(f"canbusload 2026-12-13 03:10:{k:02d} ({mode})")
+        out.append(f" vcan0@{bitrate} {len(frames):5d} {bits:7d} {payload:6d} {pct:3d}%")
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
+@pytest.mark.parametrize("phase_s", [0.0, 0.37, 0.93])
+def test_agreement_with_simulated_canbusload(phase_s):
+    messages = synthetic_run(duration_s=12.0, trigger_mode="periodic", seed=3)
+    ours = analyse(FrameTable.from_messages(messages), 500_000).window_summaries(1.0)
+    report = compare_with_canbusload(simulated_canbusload(messages, 500_000, phase_s), ours)
+    assert report["within_tolerance"], format_comparison(report)
+    assert len(report["pairs"]) >= 8
+    assert report["max_abs_diff_points"] <= 1
+    assert report["warnings"] == []
+    if phase_s == 0.0:  # same window phase: same frames, same exact bits
+        assert all(p["bits_ours"] == p["bits_canbusload"] for p in report["pairs"])
+
+
+def test_disagreement_is_reported():
+    messages = synthetic_run(duration_s=8.0, trigger_mode="periodic", seed=4)
+    ours = analyse(FrameTable.from_messages(messages), 500_000).window_summaries(1.0)
+    text = simulated_canbusload(messages, 500_000, 0.2, percent_bias=3,
+                                mode="worst case bitstuffing")
+    report = compare_with_canbusload(text, ours)
+    assert not report["within_tolerance"]
+    assert report["max_abs_diff_points"] >= 3
+    assert any("not in exact mode" in w for w in report["warnings"])
+    assert "DISAGREE" in format_comparison(report)
+
+
+def test_too_short_capture_cannot_agree():
+    report = compare_with_canbusload(OLD_FORMAT, [{"frames": 210, "bits": 23521}])
+    assert not report["within_tolerance"] and report["warnings"]
