@@ -140,7 +140,9 @@ class ZenohSink:
         with self._summary_lock:
             self.summary.final = True
         # the final summary goes out once more, after everything queued before it
-        self.publisher.submit("run/summary", self.summary_payload(flush_first=False))
+        self.publisher.flush()  # the summary must include everything queued before it
+        self.publisher.submit("run/summary", self.summary_payload())
+        self.publisher.submit("sink/stats", self.stats())
         self._closed = True
         self.publisher.close()
 
@@ -158,7 +160,7 @@ class ZenohSink:
             elif topic == "controller/fault":
                 self.summary.add_fault(payload)
 
-    def summary_payload(self, flush_first: bool = False) -> dict[str, Any]:
+    def summary_payload(self) -> dict[str, Any]:
         with self._summary_lock:
             return self.summary.as_dict()
 

@@ -1,0 +1,122 @@
+"""``hil bridge``: CAN -> Zenoh telemetry bridge (passive listener)."""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from typing import Any
+
+from telemetry_bridge.config import ZenohConfigError, add_zenoh_arguments, options_from_args
+from telemetry_bridge.keys import DEFAULT_PREFIX, DEFAULT_VEHICLE
+
+logger = logging.getLogger(__name__)
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from hil_common.bus import add_bus_arguments
+
+    parser = subparsers.add_parser(
+        "bridge", help="CAN -> Zenoh telemetry bridge (listens, never sends)",
+        description="Listens passively on the CAN bus (or replays a log), decodes every frame "
+        "through the DBC and publishes JSON on <prefix>/<vehicle>/{state, command/traction, "
+        "command/steering, heartbeat, status, busload, bridge/undecodable, bridge/stats} "
+        "(docs/telemetry.md). Telemetry never blocks the CAN side: bounded queue, congestion "
+        "control DROP, drops counted and published. A zenoh get on <prefix>/<vehicle>/** "
+        "answers the latest value of each key.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_bus_arguments(parser)
+    add_zenoh_arguments(parser, default_mode="client")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix")
+    parser.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="bench / vehicle id")
+    parser.add_argument("--queue-size", type=int, default=8192,
+                        help="bounded queue between the CAN listener and the publisher "
+                        "[samples]")
+    parser.add_argument("--stats-period", type=float, default=1.0, metavar="S",
+                        help="period of bridge/stats")
+    parser.add_argument("--busload-bitrate", type=int, default=None, metavar="BIT/S",
+                        help="bitrate for bus load (default: --bitrate, else 500000)")
+    parser.add_argument("--busload-windows", type=float, nargs="*", default=[0.1, 1.0],
+                        metavar="S", help="bus-load window lengths (none: no busload topic)")
+    parser.add_argument("--replay", metavar="LOG", default=None,
+                        help="replay a recorded log (any python-can format: .log .blf .asc "
+                        ".csv ...) instead of listening to a bus")
+    parser.add_argument("--replay-speed", type=float, default=1.0,
+                        help="replay pace: 1 = as recorded, 0 = as fast as possible")
+    parser.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
+                        help="before replaying, wait up to S s for a subscriber to "
+                        "<prefix>/<vehicle>/state")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    parser.add_argument("--summary", metavar="FILE", default=None,
+                        help="write the final bridge counters as JSON")
+    parser.set_defaults(func=main)
+    return parser
+
+
+def main(args: argparse.Namespace) -> int:
+    import can
+
+    from hil_common.bus import BusConfigError, create_bus
+    from telemetry_bridge.bridge import Bridge
+    from telemetry_bridge.keys import KeySpace
+    from telemetry_bridge.publisher import QueuedPublisher
+    from telemetry_bridge.runpart import wait_for_subscriber
+
+    try:
+        keys = KeySpace(args.prefix, args.vehicle)
+        publisher = QueuedPublisher(keys, options_from_args(args), capacity=args.queue_size,
+                                    name="bridge")
+    except (ZenohConfigError, ValueError) as exc:
+        print(f"hil bridge: {exc}", file=sys.stderr)
+        return 2
+    bitrate = args.busload_bitrate or getattr(args, "bitrate", None) or 500_000
+    bridge = Bridge(publisher, bitrate=int(bitrate),
+                    busload_windows=tuple(args.busload_windows or ()),
+                    stats_period_s=args.stats_period)
+    stop = threading.Event()
+    previous: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    publisher.start()
+    bus = None
+    try:
+        if args.replay:
+            if args.wait_subscriber > 0 and not wait_for_subscriber(
+                    publisher, keys.key("state"), args.wait_subscriber):
+                logger.warning("no subscriber to %s after %.1f s: replaying anyway",
+                               keys.key("state"), args.wait_subscriber)
+            try:
+                reader = can.LogReader(args.replay)
+            except (OSError, ValueError) as exc:
+                print(f"hil bridge: cannot read {args.replay}: {exc}", file=sys.stderr)
+                return 2
+            n = bridge.replay(reader, speed=args.replay_speed, stop=stop)
+            logger.info("replayed %d frames from %s", n, args.replay)
+        else:
+            try:
+                bus = create_bus(args, receive_own_messages=False)
+            except BusConfigError as exc:
+                print(f"hil bridge: {exc}", file=sys.stderr)
+                return 2
+            print(f"hil bridge: listening on {bus.channel_info}, publishing {keys.all}",
+                  file=sys.stderr, flush=True)
+            bridge.run(bus, stop, duration_s=args.duration)
+            bridge.flush_busload()
+    finally:
+        publisher.submit("bridge/stats", bridge.stats())  # the final counters
+        publisher.close()
+        if bus is not None:
+            bus.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    stats = bridge.stats()
+    print("hil bridge: " + json.dumps({k: stats[k] for k in (
+        "frames_rx", "decoded", "undecodable", "state_samples", "published", "queue_drops",
+        "no_session_drops")}), file=sys.stderr)
+    if args.summary:
+        with open(args.summary, "w", encoding="utf-8") as handle:
+            json.dump(stats, handle, indent=2)
+    return 0

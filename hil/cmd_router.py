@@ -1,0 +1,35 @@
+"""``hil router``: run a Zenoh router (zenoh-python, router mode)."""
+from __future__ import annotations
+
+import argparse
+
+from telemetry_bridge.config import ZenohConfigError, add_zenoh_arguments, options_from_args
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "router", help="run a Zenoh router that benches and monitors connect to",
+        description="A zenoh-python session in router mode. Listens on tcp/127.0.0.1:7447 "
+        "unless --listen/--config say otherwise; multicast scouting is always off; "
+        "wildcard listen addresses are refused. See deploy/zenoh/router.json5 "
+        "(and the TLS / user-password / access-control variants).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_zenoh_arguments(parser, default_mode="router")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    parser.set_defaults(func=main)
+    return parser
+
+
+def main(args: argparse.Namespace) -> int:
+    from telemetry_bridge import router
+
+    options = options_from_args(args)
+    if options.mode not in (None, "router"):
+        print("hil router: --mode must be router", flush=True)
+        return 2
+    try:
+        return router.run(options, duration_s=args.duration)
+    except (ZenohConfigError, ValueError) as exc:
+        print(f"hil router: {exc}")
+        return 2
