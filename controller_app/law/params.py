@@ -105,14 +105,20 @@ class AdaptiveParams:
     xi_r_max: float = 2.0  # ξ̂_r bound [rad/s²]
     eps_max: float = 2.0  # ε̂_u [m/s²], ε̂_rN [rad/s²] bound
     weight_norm_max: float = 20.0  # ‖Ŵ_u‖, ‖Ŵ_r‖ bound [-]
-    # Reading of the garbled b_r compensation term of (64):
-    # "lyapunov": −(C_f+T) b_r² r_e / sqrt((C_f+T)² b_r² r_e² + σ_r²)
-    # "scaled":   −(1+a_r)/(1−a_r) · K² r_e / (K sqrt(K² r_e² + σ_r²))·…, see docs
+    # Reading of the garbled b_r compensation term of (64), the Lemma-3 bound
+    # B = (C_f+T) b_r² r_e / sqrt((C_f+T)² b_r² r_e² + σ_r²) (docs/controller.md):
+    # "inside":   B inside the bracket, multiplied by −I_z(1+a_r)/(a(C_f+T))
+    # "lyapunov": −B added to ω_r outside the bracket (≈ ∓b_r: a ±0.1 rad relay)
+    # "scaled":   Lemma 3 applied to s = a(C_f+T) b_r r_e/(I_z(1−a_r))
+    # "none":     no compensation term (ablation only)
     steer_bias_reading: str = "inside"
 
 
-# RBF input scales (ours). s_u = [x_e, y_e, ψ_e, cos ψ, sin ψ, ẋ_d, ẏ_d, ẍ_d,
-# ÿ_d, u, v, r, δ]; s̄_r = the same with T instead of δ; s_r = s̄_r + [δ].
-NN_INPUT_SCALES_U = (2.0, 2.0, 0.5, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5, 2.0, 0.2, 0.3, 0.1)
-NN_INPUT_SCALES_R_BAR = (2.0, 2.0, 0.5, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5, 2.0, 0.2, 0.3, 1000.0)
-NN_INPUT_SCALE_DELTA = 0.1  # [rad]
+# RBF input scales (ours): s̃_i = tanh(s_i/scale_i). The common part of
+# s_u and s_r: [x_e, y_e, ψ_e, cos ψ, sin ψ, ẋ_d, ẏ_d, ẍ_d, ÿ_d, u, v, r]
+# (translation-invariant: x_e, y_e in place of x, y, x_d, y_d; cos ψ, sin ψ
+# in place of the unbounded, unwrapped ψ). s_u = base + [δ]; s̄_r = base + [T];
+# s_r = s̄_r + [δ]. T is kept out of s_u (algebraic loop, as δ in s_r).
+NN_BASE_SCALES = (2.0, 2.0, 0.5, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5, 2.0, 0.2, 0.3)
+NN_SCALE_DELTA_RAD = 0.1  # [rad]
+NN_SCALE_TRACTION_N = 1000.0  # [N]

@@ -1,53 +1,64 @@
 """Gaussian RBF network of Lemma 1, (1): f(s) ≈ Wᵀ φ(s).
 
 Inputs are squashed elementwise, s̃_i = tanh(s_i / scale_i) ∈ (−1, 1), so
-every Gaussian stays away from zero on any finite input (the raw s_u and
-s_r of the paper mix metres, radians and newtons). φ_j(s) =
-exp(−‖s̃ − c_j‖² / η²) with fixed centres c_j.
+no Gaussian vanishes on any finite input (the raw s_u and s_r of the paper
+mix metres, radians and newtons; unscaled, every φ_j would be ~0 and the
+networks would learn nothing). The centres lie on the diagonal,
+c_j = γ_j·(1, …, 1) with γ_j = linspace(−c, c, N) (the usual layout of
+adaptive-NN papers; the paper gives none), and
+
+    φ_j(s) = exp(−‖s̃ − c_j‖² / η²)
+           = exp(−(S2 − 2 γ_j S1 + d γ_j²) / η²),   S1 = Σ s̃_i, S2 = Σ s̃_i²,
+
+so one evaluation costs d tanh and N exp (no numpy per sample). Appending
+one input (Lemma 2: s_r = [s̄_r, δ]) multiplies every φ_j by a factor ≤ 1.
 """
 from __future__ import annotations
 
 import math
+from operator import mul
+from typing import Sequence
 
 import numpy as np
 
 from controller_app.law.params import RbfParams
 
 
-def diagonal_centres(neurons: int, dims: int, span: float) -> np.ndarray:
-    """c_j = linspace(−span, span, neurons)_j · (1, …, 1): the usual layout of
-    adaptive-NN papers (the paper does not give its centres)."""
-    return np.repeat(np.linspace(-span, span, neurons)[:, None], dims, axis=1)
-
-
 class RbfNetwork:
-    """Feature map φ(s) for a fixed input dimension (no weights inside:
-    the weights are controller state)."""
+    """Feature map φ(s) with diagonal centres (the weights are controller state)."""
 
-    def __init__(self, scales: tuple[float, ...], params: RbfParams) -> None:
-        if any(not (s > 0.0 and math.isfinite(s)) for s in scales):
-            raise ValueError(f"RBF input scales must be finite and > 0: {scales}")
-        if params.neurons < 1 or not params.width > 0.0:
-            raise ValueError("RBF needs >= 1 neuron and width > 0")
-        self.inv_scales = 1.0 / np.asarray(scales, dtype=float)
-        self.dims = len(scales)
-        self.centres = diagonal_centres(params.neurons, self.dims, params.centre_span)
+    def __init__(self, params: RbfParams) -> None:
+        if params.neurons < 1 or not (params.width > 0.0 and math.isfinite(params.width)):
+            raise ValueError("RBF needs >= 1 neuron and a finite width > 0")
+        if not (params.centre_span >= 0.0 and math.isfinite(params.centre_span)):
+            raise ValueError("RBF centre_span must be finite and >= 0")
+        self.neurons = params.neurons
         self.inv_width_sq = 1.0 / (params.width * params.width)
-        # the last coordinate of every centre, for the factorised extension
-        # φ(s̄, s_extra) = φ̄(s̄)·exp(−(s̃_extra − c_j,extra)²/η²) (Lemma 2)
-        self.extra_centres = np.linspace(-params.centre_span, params.centre_span,
-                                         params.neurons)
+        n = params.neurons
+        self.gammas = [(-params.centre_span + 2.0 * params.centre_span * j / (n - 1))
+                       if n > 1 else 0.0 for j in range(n)]
+        self._b = [2.0 * g * self.inv_width_sq for g in self.gammas]
+        self._g2 = [g * g * self.inv_width_sq for g in self.gammas]
 
-    def squash(self, s: np.ndarray) -> np.ndarray:
-        return np.tanh(s * self.inv_scales)
+    @staticmethod
+    def squash(values: Sequence[float], scales: Sequence[float]) -> list[float]:
+        return [math.tanh(v / s) for v, s in zip(values, scales)]
 
-    def features(self, s: np.ndarray) -> np.ndarray:
-        """φ(s), shape (neurons,). Values in (0, 1]."""
-        d = self.squash(s) - self.centres
-        return np.exp(-np.einsum("ij,ij->i", d, d) * self.inv_width_sq)
+    def features_from_sums(self, s1: float, s2: float, dims: int) -> list[float]:
+        """φ from S1 = Σ s̃_i, S2 = Σ s̃_i² of a ``dims``-dimensional squashed input."""
+        c = s2 * self.inv_width_sq
+        exp = math.exp
+        return [exp(b * s1 - dims * g2 - c) for b, g2 in zip(self._b, self._g2)]
 
-    def extended(self, phi_bar: np.ndarray, extra_value: float, extra_scale: float) -> np.ndarray:
-        """φ of the input vector extended by one coordinate (e.g. δ), from
-        φ̄ of the shorter vector: ‖φ‖ ≤ ‖φ̄‖ elementwise (Lemma 2, (2))."""
-        e = math.tanh(extra_value / extra_scale) - self.extra_centres
-        return phi_bar * np.exp(-(e * e) * self.inv_width_sq)
+    def features(self, values: Sequence[float], scales: Sequence[float]) -> np.ndarray:
+        """φ(s) for a raw input vector (reference implementation, for tests)."""
+        if len(values) != len(scales):
+            raise ValueError("input and scale vectors differ in length")
+        s = np.tanh(np.asarray(values, dtype=float) / np.asarray(scales, dtype=float))
+        centres = np.asarray(self.gammas)[:, None] * np.ones(len(values))[None, :]
+        d = s[None, :] - centres
+        return np.exp(-np.sum(d * d, axis=1) * self.inv_width_sq)
+
+
+def dot(a: Sequence[float], b: Sequence[float]) -> float:
+    return sum(map(mul, a, b))

@@ -13,10 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from controller_app.law.kinematics import kinematic_errors
 from controller_app.law.params import KinematicParams, TriggerParams, VehicleKnowledge
 from controller_app.law.triggers import PeriodicTrigger, TriggerState, trigger_step
-from controller_app.law.et_acc import MAX_STEP_S
+from controller_app.law.et_acc import KinematicsFilter, validate_inputs
 from controller_app.law.types import ControlOutput, Measurement, Reference
 
 
@@ -30,7 +29,7 @@ class RdcParams:
     rho_u: float = 1.0  # ρ_u robust bound on |f_u| [m/s²] (ours)
     rho_r: float = 1.0  # ρ_r robust bound on |f_r| [rad/s²] (ours)
     sigma: float = 0.5  # σ, constant smoothing width (σ(0) of (71))
-    cf_plus_t_floor_frac: float = 0.1  # [-]
+    cf_plus_t_floor_frac: float = 0.5  # [-], as AdaptiveParams
     trigger_mode: str = "periodic"
 
 
@@ -40,32 +39,16 @@ class RdcController:
             raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {params.trigger_mode!r}")
         self.params = params
         self._trigger = trigger_step if params.trigger_mode == "event" else PeriodicTrigger.step
+        self._kinematics = KinematicsFilter(params.kinematics)
         self.reset()
 
-    def _kinematics(self, t_s: float, measurement: Measurement, reference: Reference):
-        """(6)-(8), (40) with ψ̇_d optionally low-pass filtered (KinematicParams.rate_filter_s)."""
-        kp = self.params.kinematics
-        if kp.rate_filter_s > 0.0 and self._rate_t is not None:
-            dt = min(max(t_s - self._rate_t, 0.0), MAX_STEP_S)
-            k = kinematic_errors(measurement, reference, kp, self._rate_filtered,
-                                 1.0 - math.exp(-dt / kp.rate_filter_s))
-        else:
-            k = kinematic_errors(measurement, reference, kp)
-        self._rate_filtered = k.desired_heading_rate_radps
-        self._rate_t = t_s
-        return k
-
     def reset(self) -> None:
-        self._rate_filtered = 0.0
-        self._rate_t: float | None = None
+        self._kinematics.reset()
         self.traction = TriggerState(0.0, False)
         self.steering = TriggerState(0.0, False)
 
     def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
-        if not (math.isfinite(t_s) and all(map(math.isfinite, measurement))
-                and all(map(math.isfinite, reference))):
-            raise ValueError(f"non-finite controller input at t={t_s!r}: "
-                             f"{measurement!r} {reference!r}")
+        validate_inputs(t_s, measurement, reference)
         p = self.params
         veh, trg = p.vehicle, p.triggers
         k = self._kinematics(t_s, measurement, reference)
