@@ -1,0 +1,126 @@
+"""Live listener on python-can's virtual bus: counts everything, never sends, reports drops."""
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import pytest
+
+from busload.framelen import message_length
+from busload.listener import BusLoadListener
+from busload.meter import BusLoadMeter
+
+
+class NoSendBus:
+    """Wraps a bus; any send is a test failure (the listener must be passive)."""
+
+    def __init__(self, bus):
+        self._bus = bus
+        self.sent = 0
+
+    def recv(self, timeout=None):
+        return self._bus.recv(timeout)
+
+    def send(self, msg, timeout=None):  # pragma: no cover - must never be called
+        self.sent += 1
+        raise AssertionError("the bus-load listener sent a frame")
+
+
+def wait_until(predicate, timeout_s=10.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+@pytest.fixture
+def channel():
+    return f"busload-{uuid.uuid4().hex[:8]}"
+
+
+def test_listener_counts_every_frame_and_never_sends(channel):
+    rx = can.Bus(interface="virtual", channel=channel)
+    tx = can.Bus(interface="virtual", channel=channel)
+    try:
+        bus = NoSendBus(rx)
+        meter = BusLoadMeter(500_000, windows=(0.1, 1.0))
+        listener = BusLoadListener(bus, meter).start()
+        sent = []
+        for k in range(2000):
+            msg = can.Message(arbitration_id=0x100 + (k % 3), is_extended_id=False,
+                              data=k.to_bytes(2, "little") + bytes(6))
+            tx.send(msg)
+            sent.append(msg)
+        assert wait_until(lambda: listener.processed == len(sent))
+        stats = listener.stop()
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert bus.sent == 0
+    assert stats["received"] == stats["processed"] == 2000
+    assert stats["dropped"] == 0 and stats["error"] is None
+    assert meter.bits == sum(message_length(m) for m in sent)
+    one_second = [w for w in listener.windows if w["window_s"] == 1.0]
+    assert sum(w["frames"] for w in one_second) == 2000
+    assert sum(w["by_id"].get("0x101", {}).get("frames", 0) for w in one_second) == 667
+    assert all("listener_dropped" in w for w in listener.windows)
+
+
+def test_listener_reports_its_own_drops(channel):
+    rx = can.Bus(interface="virtual", channel=channel)
+    tx = can.Bus(interface="virtual", channel=channel)
+    gate = threading.Event()
+
+    class SlowMeter(BusLoadMeter):
+        def add(self, timestamp_s, msg):  # the worker stalls until released
+            gate.wait(10.0)
+            return super().add(timestamp_s, msg)
+
+    try:
+        meter = SlowMeter(500_000, windows=(1.0,))
+        listener = BusLoadListener(rx, meter, queue_size=10).start()
+        for k in range(200):
+            tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=bytes([k % 256])))
+        assert wait_until(lambda: listener.received == 200)
+        gate.set()
+        assert wait_until(lambda: listener.processed + listener.dropped == 200)
+        stats = listener.stop()
+    finally:
+        gate.set()
+        tx.shutdown()
+        rx.shutdown()
+    assert stats["dropped"] > 0
+    assert stats["processed"] + stats["dropped"] == stats["received"] == 200
+    assert meter.frames == stats["processed"]
+
+
+def test_bus_error_stops_the_listener_with_the_reason():
+    class BrokenBus:
+        def recv(self, timeout=None):
+            raise can.CanOperationError("interface went down")
+
+    meter = BusLoadMeter(500_000)
+    listener = BusLoadListener(BrokenBus(), meter).start()
+    assert wait_until(lambda: listener.failed)
+    stats = listener.stop()
+    assert "interface went down" in stats["error"]
+
+
+def test_silent_bus_still_closes_windows(channel):
+    rx = can.Bus(interface="virtual", channel=channel)
+    tx = can.Bus(interface="virtual", channel=channel)
+    try:
+        listener = BusLoadListener(rx, BusLoadMeter(500_000, windows=(0.1,)), poll_s=0.02)
+        listener.start()
+        tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=b"\x01"))
+        assert wait_until(lambda: len(listener.windows) >= 3)  # one with the frame, then empty
+        listener.stop(flush=False)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert listener.windows[0]["frames"] == 1
+    assert all(w["frames"] == 0 for w in listener.windows[1:3])
