@@ -64,3 +64,26 @@ def steady_circle(radius_m: float, speed_mps: float, params: VehicleParams,
     traction = 0.5 * (-(cf - k) + math.sqrt(disc))
     steering = d_lumped / (cf + traction)
     return SteadyCircle(u, float(v), r, float(traction), float(steering))
+
+
+def _table() -> str:
+    """The steady-circle evidence of docs/model.md for every reading of (5)."""
+    speed = 2.0 * math.pi * 10.0 / 50.0  # Section 6.1: 2π·10 m in 50 s
+    lines = [f"steady circle R = 10 m, V = {speed:.4f} m/s (Table 3: MCI-T 859.486 N, "
+             "MCI-δ 0.067 rad)",
+             f"{'steer sign':>10s} {'floor m/s':>9s} {'yaw a²Cf':>8s} {'u m/s':>7s} {'v m/s':>8s} "
+             f"{'T N':>10s} {'δ rad':>8s}"]
+    for sign in (1.0, -1.0):
+        for floor in (0.0, 5.0):
+            for yaw in (1.0, -1.0):
+                p = VehicleParams(steer_term_sign=sign, tyre_speed_floor_mps=floor,
+                                  yaw_damping_front_sign=yaw)
+                s = steady_circle(10.0, speed, p)
+                lines.append(f"{sign:+10.0f} {floor:9.1f} {'+' if yaw > 0 else '-':>8s} "
+                             f"{s.u_mps:7.4f} {s.v_mps:8.5f} {s.traction_n:10.1f} "
+                             f"{s.steering_rad:8.5f}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(_table())

@@ -41,7 +41,8 @@ def test_errors_match_the_controllers_own():
 
 
 def test_coarser_plant_step_is_accurate():
-    """docs/model.md: the default offline plant step (0.005 s) against 0.001 s."""
+    """docs/model.md: a 5x coarser plant step (0.005 s) against the default 0.001 s
+    under a smooth (proportional) law: the integration itself is accurate."""
     fine = simulate(ProportionalLaw(50.0, 0.01), ROUND, plant_dt_s=0.001)
     coarse = simulate(ProportionalLaw(50.0, 0.01), ROUND, plant_dt_s=0.005)
     mf, mc = fine.metrics(), coarse.metrics()
