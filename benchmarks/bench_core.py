@@ -6,6 +6,7 @@ Prints medians over ``--repeats`` runs of:
   * ct_s: wall-clock of the 50 s round closed loop per controller (the
     paper's CT; issue 2 target: ET-ACC < 0.15 s), at the default offline plant
     step and at 0.001 s;
+  * the loop's own cost (plant, reference, logging) with a trivial law;
   * one controller step [µs] (replaying the states/references of a recorded
     round run, so every controller sees realistic inputs);
   * one plant RK4 step [µs]: the fast path (rk4_advance, numba-compiled when
@@ -27,7 +28,7 @@ import numpy as np
 
 from controller_app.law import CONTROLLER_NAMES, make_controller
 from controller_app.law.reference import get_scenario
-from controller_app.law.types import Measurement, Reference
+from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, model_coefficients, rk4_advance,
                                   rk4_advance_python, rk4_step)
 from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S, simulate
@@ -57,6 +58,19 @@ def controller_step_us(name: str, repeats: int) -> float:
             step(t, m, r)
         per_step.append((time.perf_counter() - start) / len(inputs) * 1e6)
     return statistics.median(per_step)
+
+
+class _HeldLaw:
+    """Constant commands, never transmitting: the loop's cost without a law."""
+
+    def step(self, t_s, measurement, reference):
+        return ControlOutput(850.0, 0.067, False, False, {})
+
+
+def loop_without_law_s(repeats: int) -> float:
+    """ct of the 50 s round loop with a trivial law: plant, reference, logging."""
+    scenario = get_scenario("round")
+    return statistics.median(simulate(_HeldLaw(), scenario).ct_s for _ in range(repeats))
 
 
 def plant_step_us(repeats: int, n: int = 20000) -> dict[str, float]:
@@ -101,23 +115,19 @@ def main(argv: list[str] | None = None) -> int:
                     "controllers": {}}
     for name in CONTROLLER_NAMES:
         ct_default, metrics = median_ct(name, DEFAULT_PLANT_DT_S, args.repeats)
-        step_us = controller_step_us(name, args.repeats)
-        samples = round(50.0 / CONTROL_PERIOD_S)
         report["controllers"][name] = {
-            "ct_s": ct_default, "controller_step_us": step_us,
-            # what is not the law: reference, plant, logging (ct − 5000 controller steps)
-            "loop_and_plant_s": ct_default - samples * step_us * 1e-6,
+            "ct_s": ct_default, "controller_step_us": controller_step_us(name, args.repeats),
             "mte_le_m": metrics["mte_le_m"], "tst_t": metrics["tst_t"],
             "tst_delta": metrics["tst_delta"]}
     report["plant"] = plant_step_us(args.repeats)
+    report["loop_without_law_s"] = loop_without_law_s(args.repeats)
 
     print(f"50 s round run, medians of {args.repeats} (plant step {DEFAULT_PLANT_DT_S} s "
           "unless noted)")
-    print(f"{'controller':10s} {'ct_s':>8s} {'law_step_us':>12s} {'rest_s':>8s}  (rest: plant, "
-          "reference, logging)")
+    print(f"{'controller':10s} {'ct_s':>8s} {'law_step_us':>12s}")
     for name, row in report["controllers"].items():
-        print(f"{name:10s} {row['ct_s']:8.3f} {row['controller_step_us']:12.1f} "
-              f"{row['loop_and_plant_s']:8.3f}")
+        print(f"{name:10s} {row['ct_s']:8.3f} {row['controller_step_us']:12.1f}")
+    print(f"loop without a law (plant, reference, logging): {report['loop_without_law_s']:.3f} s")
     print("plant [µs]: " + ", ".join(f"{k} = {v:.2f}" for k, v in report["plant"].items()
                                      if k != "jit") + f" (numba JIT: {report['plant']['jit']})")
     target = report["controllers"]["et-acc"]["ct_s"]
