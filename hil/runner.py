@@ -271,7 +271,10 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
     plant_bus, controller_bus, recorder_bus = buses
     extra_parts: list[RunPart] = []
     try:
-        recorder = BusRecorder(recorder_bus, run_dir / log_name)
+        # the private channel name means nothing outside the run: label the log "virtual0"
+        # (candump/ASC text) or channel 1 (BLF numbers its channels)
+        label: str | int = 1 if log_name.lower().endswith(".blf") else "virtual0"
+        recorder = BusRecorder(recorder_bus, run_dir / log_name, channel_label=label)
         for make_part in parts or ():
             part = make_part(ctx)
             if part is not None:

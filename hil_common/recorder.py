@@ -25,8 +25,9 @@ logger = logging.getLogger(__name__)
 
 
 class _CountingListener(can.Listener):
-    def __init__(self, writer: can.Listener) -> None:
+    def __init__(self, writer: can.Listener, channel_label: str | int | None = None) -> None:
         self.writer = writer
+        self.channel_label = channel_label
         self.counts: dict[int, int] = {}
         self.error_frames = 0
         self.errors: list[str] = []
@@ -36,6 +37,8 @@ class _CountingListener(can.Listener):
             self.error_frames += 1
         else:
             self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
+        if self.channel_label is not None:
+            msg.channel = self.channel_label
         self.writer.on_message_received(msg)
 
     def on_error(self, exc: Exception) -> None:
@@ -49,11 +52,15 @@ class _CountingListener(can.Listener):
 class BusRecorder:
     """Writes every frame received on ``bus`` to ``path`` (format by suffix)."""
 
-    def __init__(self, bus: can.BusABC, path: str | Path) -> None:
+    def __init__(self, bus: can.BusABC, path: str | Path,
+                 channel_label: str | int | None = None) -> None:
+        """``channel_label`` replaces the frames' channel in the log (the embedded
+        run's private virtual channel names mean nothing outside the run; BLF
+        needs a small channel number)."""
         self.bus = bus
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._listener = _CountingListener(can.Logger(str(self.path)))
+        self._listener = _CountingListener(can.Logger(str(self.path)), channel_label)
         self._notifier: can.Notifier | None = None
         self.started_wall_s = time.time()
 
