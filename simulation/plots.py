@@ -81,8 +81,9 @@ def plot_errors(results: Sequence[SimulationResult], path: Path) -> Path:
 
 
 def _zoom_window(res: SimulationResult) -> tuple[float, float]:
+    """5 s where the hold is visible: 10-15 s, or just after the jump of (73)."""
     end = float(res.t_s[-1])
-    start = min(10.0, 0.4 * end)
+    start = 55.0 if res.scenario.startswith("sudden") and end > 60.0 else min(10.0, 0.4 * end)
     return start, min(start + 5.0, end)
 
 
@@ -101,7 +102,8 @@ def plot_inputs(results: Sequence[SimulationResult], path: Path) -> Path:
             marks = zoom & sent
             if np.count_nonzero(marks) < 400:  # time-triggered RDC would be a solid bar
                 axes[row, 1].plot(res.t_s[marks], values[marks], "o", color=c, ms=2.5)
-    axes[0, 0].set_ylabel("T [N]")
+    axes[0, 0].set_yscale("symlog", linthresh=2000.0)  # start-up / jump spikes and the cruise
+    axes[0, 0].set_ylabel("T [N] (symlog)")
     axes[1, 0].set_ylabel(r"$\delta$ [rad]")
     axes[1, 0].set_xlabel("t [s]")
     axes[1, 1].set_xlabel("t [s] (zoom; dots: transmissions)")
