@@ -49,7 +49,7 @@ def test_safe_state_braking_is_bounded_and_ramped() -> None:
         forces = []
         rig.run_until(0.301)
         assert rig.plant.supervisor.state == "waiting"
-        for _ in range(3000):
+        for _ in range(8000):  # 10 m/s at <= 3 kN (+ rolling resistance): ~5 s
             rig.step()
             forces.append(rig.plant.applied_traction_n)
         assert rig.plant.supervisor.fault == "never_armed"
