@@ -140,7 +140,8 @@ class _Progress:
             print(f"  {self.label}: {100 * fraction:.0f} %", file=sys.stderr, flush=True)
 
 
-def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]) -> str:
+def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]],
+                 note: str = "") -> str:
     """Our indices next to the paper's for every controller run."""
     from simulation.metrics import METRIC_KEYS
     from simulation.paper import ROW_LABELS, paper_values
@@ -177,6 +178,8 @@ def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]
                          "(indices over the samples before that)")
     if paper:
         lines.append("CT: the paper's is on an i7-10875H (MATLAB); ours is this machine's wall clock.")
+    if note:
+        lines.append(note)
     return "\n".join(lines)
 
 
@@ -241,6 +244,12 @@ def run(args: argparse.Namespace) -> int:
         (out_root / "metrics.json").write_text(json.dumps(_jsonable(all_metrics), indent=2) + "\n")
         if not args.no_plots:
             plot_all([r for r in results if r.t_s.size > 2], out_root, params)
-    print(format_table(scenario.name, all_metrics))
+    note = ""
+    if args.duration is not None and abs(args.duration - scenario.duration_s) > 1e-9:
+        note = (f"note: this run lasted {args.duration:g} s; the paper's values are for "
+                f"{scenario.duration_s:g} s")
+    if args.quantise:
+        note += ("\n" if note else "") + "note: state and commands quantised to the DBC's scaling"
+    print(format_table(scenario.name, all_metrics, note))
     print(f"wrote {out_root}/metrics.json" + ("" if args.no_plots else " and the PNGs"))
     return 1 if failed else 0
