@@ -53,13 +53,17 @@ class FrameTable:
     data: np.ndarray  # uint8 (N, 8), zero padded past the DLC
     error_frames: int = 0
     source: str = ""
+    interfaces: tuple = ()  # interface/channel names seen in the log (after filtering)
 
     def __len__(self) -> int:
         return int(self.timestamp.shape[0])
 
     @classmethod
-    def from_messages(cls, messages: Iterable, source: str = "") -> "FrameTable":
-        """Columns from ``can.Message`` objects; raises ``FrameLengthError`` on CAN FD."""
+    def from_messages(cls, messages: Iterable, source: str = "",
+                      interface: str | None = None) -> "FrameTable":
+        """Columns from ``can.Message`` objects; raises ``FrameLengthError`` on CAN FD.
+
+        ``interface``: keep only frames whose ``msg.channel`` is this name."""
         ts: list[float] = []
         ids: list[int] = []
         ext: list[bool] = []
@@ -68,7 +72,11 @@ class FrameTable:
         buf = bytearray()
         errors = 0
         where = f"{source}: " if source else ""
+        seen: set = set()
         for index, msg in enumerate(messages):
+            if interface is not None and str(msg.channel) != interface:
+                continue
+            seen.add(msg.channel)
             if msg.is_error_frame:
                 errors += 1
                 continue
@@ -94,7 +102,8 @@ class FrameTable:
                     np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
                     np.asarray(dlcs, dtype=np.int64),
                     np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
-                    error_frames=errors, source=source)
+                    error_frames=errors, source=source,
+                    interfaces=tuple(sorted(str(c) for c in seen if c is not None)))
         table.validate()
         return table
 
@@ -108,9 +117,12 @@ class FrameTable:
             i = int(np.argmax(bad))
             raise FrameLengthError(f"{where}frame {i}: ID 0x{int(self.arbitration_id[i]):X} "
                                    "out of range for its ID type")
+        if len(self.interfaces) > 1:
+            logger.warning("%sframes of several interfaces %s analysed as one bus; select one "
+                           "with --interface-name", where, list(self.interfaces))
 
 
-def read_log(path: str | Path) -> FrameTable:
+def read_log(path: str | Path, interface: str | None = None) -> FrameTable:
     """Read a log with ``can.LogReader`` (format from the file suffix)."""
     import can  # imported here: the analysis itself needs no bus library
 
@@ -119,7 +131,7 @@ def read_log(path: str | Path) -> FrameTable:
         raise FileNotFoundError(f"bus log not found: {path}")
     reader = can.LogReader(str(path))
     try:
-        return FrameTable.from_messages(reader, source=str(path))
+        return FrameTable.from_messages(reader, source=str(path), interface=interface)
     finally:
         stop = getattr(reader, "stop", None)
         if stop is not None:
@@ -372,7 +384,7 @@ _CAN_RTR_FLAG = 0x40000000
 _CAN_ERR_FLAG = 0x20000000
 
 
-_NIBBLE = np.full(256, 16, dtype=np.int64)  # ASCII -> hex digit value, 16 = not a hex digit
+_NIBBLE = np.full(256, 16, dtype=np.uint8)  # ASCII -> hex digit value, 16 = not a hex digit
 for _c in b"0123456789":
     _NIBBLE[_c] = _c - 48
 for _c in b"ABCDEF":
@@ -381,89 +393,99 @@ for _c in b"ABCDEF":
 
 
 def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
-    """The common case at numpy speed: every line ``(sec.frac) iface ID#HEXDATA``
-    (optionally followed by python-can's direction flag ``R``/``T``), data
-    frames only (error frames allowed), one timestamp format. Returns None
-    if any line is anything else (remote, FD, comment, blank, extra fields,
-    malformed): the caller then parses line by line, with errors naming the line."""
-    # python-can's writer ends data lines with a direction flag " R"/" T" (not error frames)
-    text = text.replace(b" R\n", b"\n").replace(b" T\n", b"\n")
-    if text.endswith((b" R", b" T")):
-        text = text[:-2]
-    fields = text.split()
-    n = text.count(b"\n") + (0 if text.endswith(b"\n") else 1)
-    if not fields or n == 0 or len(fields) != 3 * n:
+    """The common case at numpy speed, straight from the file's bytes: every line
+    ``(sec.frac) iface ID#HEXDATA``, optionally followed by python-can's
+    direction flag `` R``/`` T``; one timestamp width and one interface name;
+    data frames only (error frames allowed). Returns None if any line is
+    anything else (remote, FD, comment, blank, other fields, malformed): the
+    caller then parses line by line, with errors naming the line."""
+    if not text:
         return None
-    stamps = np.array(fields[0::3])
-    frames = np.array(fields[2::3])
-    del fields
-    # timestamps "(digits.digits)", all the same width: exact decimal -> float64
-    sm = stamps.view(np.uint8).reshape(n, -1)
-    width = sm.shape[1]
-    dots = np.flatnonzero(sm[0] == ord("."))
-    if width < 4 or dots.size != 1:
+    if not text.endswith(b"\n"):
+        text += b"\n"
+    buf = np.frombuffer(text, dtype=np.uint8)
+    size = buf.size
+    ends = np.flatnonzero(buf == 10)
+    starts = np.empty_like(ends)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    n = ends.size
+    fe = ends.copy()  # end (exclusive) of the frame field
+    fe -= buf[np.maximum(fe - 1, 0)] == 13  # CRLF
+    flagged = (buf[np.maximum(fe - 2, 0)] == 32) & np.isin(buf[np.maximum(fe - 1, 0)], (82, 84))
+    fe -= 2 * flagged
+    first = text[:int(ends[0])]
+    close = first.find(b")")
+    space = first.find(b" ", close + 2)
+    dot = first.find(b".")
+    if first[:1] != b"(" or close < 3 or first[close + 1:close + 2] != b" " or space < 0 \
+            or not 0 < dot < close - 1 or close - 1 > 18:  # 18 digits: int64 without overflow
         return None
-    dot = int(dots[0])
-    int_digits = sm[:, 1:dot].astype(np.int64) - 48
-    frac_digits = sm[:, dot + 1:width - 1].astype(np.int64) - 48
-    if (np.any(sm[:, 0] != ord("(")) or np.any(sm[:, width - 1] != ord(")"))
-            or np.any(sm[:, dot] != ord(".")) or frac_digits.shape[1] == 0
-            or int_digits.shape[1] + frac_digits.shape[1] > 18  # int64 without overflow
-            or np.any((int_digits < 0) | (int_digits > 9))
-            or np.any((frac_digits < 0) | (frac_digits > 9))):
+    iface = np.frombuffer(first[close + 2:space], dtype=np.uint8)
+
+    def column(offset):  # the byte at ``offset`` in every line (0 past the end)
+        pos = starts + offset
+        return np.where(pos < fe, buf[np.minimum(pos, size - 1)], 0)
+
+    if (np.any(column(0) != 40) or np.any(column(close) != 41) or np.any(column(dot) != 46)
+            or np.any(column(close + 1) != 32) or np.any(column(space) != 32)):
         return None
-    k = frac_digits.shape[1]
-    scaled = (int_digits @ (10 ** np.arange(int_digits.shape[1] - 1, -1, -1, dtype=np.int64))
-              * 10 ** k + frac_digits @ (10 ** np.arange(k - 1, -1, -1, dtype=np.int64)))
+    for k, char in enumerate(iface.tolist()):
+        if np.any(column(close + 2 + k) != char):
+            return None
+    scaled = np.zeros(n, dtype=np.int64)
+    for col in list(range(1, dot)) + list(range(dot + 1, close)):
+        digit = column(col) - np.uint8(48)  # wraps above 9 for non-digits
+        if np.any(digit > 9):
+            return None
+        scaled = scaled * 10 + digit
     if scaled.max() >= 2 ** 53:  # beyond exact doubles: let float() round it
         return None
-    ts = scaled / float(10 ** k)  # exact integer / power of ten: same double as float(text)
-    # frames "ID#HEX": 3-digit ID standard, 8-digit extended
-    fm = frames.view(np.uint8).reshape(n, -1)
-    fw = fm.shape[1]
-    lengths = (fm != 0).sum(axis=1)
-    nib = _NIBBLE[fm]
-    std = fm[:, 3] == ord("#") if fw > 3 else np.zeros(n, dtype=bool)
-    ext = (~std & (fm[:, 8] == ord("#"))) if fw > 8 else np.zeros(n, dtype=bool)
+    ts = scaled / float(10 ** (close - 1 - dot))  # exact int / 10^k: same double as float(text)
+    # frame field "ID#HEX": 3-digit ID standard, 8-digit extended
+    fs = starts + space + 1
+
+    def frame_char(offset):
+        pos = fs + offset
+        return np.where(pos < fe, buf[np.minimum(pos, size - 1)], 0)
+
+    std = frame_char(3) == 35
+    ext = ~std & (frame_char(8) == 35)
     if not np.all(std | ext):
         return None
-    id_std = nib[:, 0] << 8 | nib[:, 1] << 4 | nib[:, 2]
-    if fw > 8:
-        id_ext = np.zeros(n, dtype=np.int64)
-        for c in range(8):
-            id_ext = id_ext << 4 | nib[:, c]
-    else:
-        id_ext = id_std
-    head_ok = np.where(std, (nib[:, :3] < 16).all(axis=1),
-                       (nib[:, :min(8, fw)] < 16).all(axis=1))
+    raw_ids = np.zeros(n, dtype=np.int64)
+    for c in range(8):  # standard IDs: digits 0..2; extended: 0..7
+        nibble = _NIBBLE[frame_char(c)]
+        uses = ~std if c >= 3 else np.ones(n, dtype=bool)
+        if np.any(uses & (nibble > 15)):
+            return None
+        raw_ids = np.where(uses, raw_ids << 4 | nibble, raw_ids)
     start = np.where(std, 4, 9)
-    hex_len = lengths - start
-    cols = np.arange(fw)
-    in_data = (cols >= start[:, None]) & (cols < lengths[:, None])
-    if (not head_ok.all() or np.any(hex_len < 0) or np.any(hex_len % 2) or np.any(hex_len > 16)
-            or np.any(nib[in_data] > 15)):
+    hex_len = fe - fs - start
+    if np.any(hex_len < 0) or np.any(hex_len % 2) or np.any(hex_len > 16):
         return None
-    raw_ids = np.where(std, id_std, id_ext)
     nbytes = hex_len // 2
     data = np.zeros((n, 8), dtype=np.uint8)
-    rows = np.arange(n)
     for j in range(8):
         active = nbytes > j
         if not active.any():
             break
-        hi = np.minimum(start + 2 * j, fw - 1)
-        lo = np.minimum(start + 2 * j + 1, fw - 1)
-        data[:, j] = np.where(active, nib[rows, hi] << 4 | nib[rows, lo], 0)
+        hi = _NIBBLE[frame_char(start + 2 * j)]
+        lo = _NIBBLE[frame_char(start + 2 * j + 1)]
+        if np.any(active & ((hi > 15) | (lo > 15))):
+            return None
+        data[:, j] = np.where(active, (hi << 4) | lo, 0)
     error = ext & ((raw_ids & _CAN_ERR_FLAG) != 0)
     keep = ~error
     table = FrameTable(ts[keep], raw_ids[keep] & EXTENDED_ID_MAX, ext[keep],
                        np.zeros(int(keep.sum()), dtype=bool), nbytes[keep], data[keep],
-                       error_frames=int(error.sum()), source=source)
+                       error_frames=int(error.sum()), source=source,
+                       interfaces=(iface.tobytes().decode("ascii", "replace"),))
     table.validate()
     return table
 
 
-def read_candump_log(path: str | Path) -> FrameTable:
+def read_candump_log(path: str | Path, interface: str | None = None) -> FrameTable:
     """Fast reader for candump ``-L`` logs (``(ts) iface ID#DATA``).
 
     Same result as ``FrameTable.from_messages(can.LogReader(path))`` (tested):
@@ -476,7 +498,7 @@ def read_candump_log(path: str | Path) -> FrameTable:
     if not path.is_file():
         raise FileNotFoundError(f"bus log not found: {path}")
     fast = _read_candump_vectorised(path.read_bytes(), str(path))
-    if fast is not None:
+    if fast is not None and (interface is None or fast.interfaces == (interface,)):
         return fast
     ts: list[float] = []
     ids: list[int] = []
@@ -485,6 +507,7 @@ def read_candump_log(path: str | Path) -> FrameTable:
     dlcs: list[int] = []
     buf = bytearray()
     errors = 0
+    seen: set[str] = set()
     fromhex = bytes.fromhex
     with path.open("r", encoding="ascii", errors="replace") as handle:
         for lineno, line in enumerate(handle, 1):
@@ -493,6 +516,9 @@ def read_candump_log(path: str | Path) -> FrameTable:
                 continue
             try:
                 stamp, frame = fields[0], fields[2]
+                if interface is not None and fields[1] != interface:
+                    continue
+                seen.add(fields[1])
                 if stamp[0] != "(" or stamp[-1] != ")":
                     raise ValueError("timestamp not in parentheses")
                 t = float(stamp[1:-1])
@@ -534,13 +560,15 @@ def read_candump_log(path: str | Path) -> FrameTable:
                        np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
                        np.asarray(dlcs, dtype=np.int64),
                        np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
-                       error_frames=errors, source=str(path))
+                       error_frames=errors, source=str(path), interfaces=tuple(sorted(seen)))
     table.validate()
     return table
 
 
-def load_frames(path: str | Path, fast: bool = True) -> FrameTable:
-    """``read_candump_log`` for ``.log`` files (if ``fast``), else ``read_log``."""
+def load_frames(path: str | Path, fast: bool = True, interface: str | None = None) -> FrameTable:
+    """``read_candump_log`` for ``.log`` files (if ``fast``), else ``read_log``.
+
+    ``interface``: keep only the frames of this interface/channel name."""
     if fast and Path(path).suffix.lower() == ".log":
-        return read_candump_log(path)
-    return read_log(path)
+        return read_candump_log(path, interface)
+    return read_log(path, interface)

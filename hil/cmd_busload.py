@@ -42,6 +42,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--labels", default="event,periodic",
                         help="comma-separated run labels for the report")
     parser.add_argument("--no-plots", action="store_true", help="report without PNGs")
+    parser.add_argument("--interface-name", default=None, metavar="NAME",
+                        help="analyse only the frames of this interface/channel in the log "
+                        "(a log of several buses is otherwise analysed as one bus)")
     parser.add_argument("--canbusload", type=Path, default=None, metavar="FILE",
                         help="compare LOG's 1 s windows with this canbusload -e output")
     live = parser.add_argument_group("live listener")
@@ -88,7 +91,7 @@ def _run_offline(args: argparse.Namespace) -> int:
     analyses = []
     for path in args.logs:
         try:
-            table = load_frames(path)
+            table = load_frames(path, interface=args.interface_name)
             analyses.append(analyse(table, args.bitrate, mode=args.mode,
                                     duration_s=args.duration))
         except FileNotFoundError as exc:

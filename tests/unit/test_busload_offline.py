@@ -174,3 +174,19 @@ def test_offline_windows_equal_the_meter(rows):
         offline = [(round(s["start_s"], 9), s["frames"], s["bits"],
                     s["by_channel"]["state"]["bits"]) for s in result.window_summaries(w)]
         assert ours == offline
+
+
+def test_interface_filter_and_several_interfaces(tmp_path, caplog):
+    lines = ["(1.000000) can0 0C8#00", "(1.010000) can1 0C8#0000", "(1.020000) can0 0C9#00"]
+    path = tmp_path / "two.log"
+    path.write_text("\n".join(lines) + "\n")
+    both = read_candump_log(path)
+    assert both.interfaces == ("can0", "can1") and len(both) == 3
+    assert "several interfaces" in caplog.text
+    can0 = load_frames(path, interface="can0")
+    assert len(can0) == 2 and can0.interfaces == ("can0",)
+    assert len(read_log(path, interface="can1")) == 1
+    single = tmp_path / "one.log"
+    single.write_text(lines[0] + "\n" + lines[2] + "\n")
+    assert read_candump_log(single, interface="can0").interfaces == ("can0",)
+    assert len(read_candump_log(single, interface="can1")) == 0
