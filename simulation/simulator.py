@@ -158,6 +158,9 @@ def simulate(controller: StepController, scenario: Scenario, *,
     message = ""
 
     rk4_advance(state, 0.0, 0.0, plant_dt_s, 0, coefficients)  # JIT compile/load before timing
+    if quantise is not None:  # load the quantiser's tables (the DBC) before timing
+        q_meas(Measurement(*state))
+        q_cmd(0.0, 0.0)
     wall_start = time.perf_counter()
     for k in range(n):
         t = k * control_period_s

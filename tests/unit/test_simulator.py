@@ -68,7 +68,7 @@ def test_quantiser_hook_applies_to_measurement_and_commands():
 
     q = Quantiser(measurement=q_meas, commands=lambda T, d: (round(T / 100.0) * 100.0, round(d, 3)))
     res = simulate(ProportionalLaw(), ROUND, duration_s=3.0, quantise=q)
-    assert len(seen) == 300
+    assert len(seen) == 301  # one warm-up call before the clock starts, then every sample
     assert all(v == round(v, 2) for m in seen for v in m)
     np.testing.assert_allclose(res.traction_n % 100.0, 0.0, atol=1e-9)
     np.testing.assert_allclose(res.steering_rad, np.round(res.steering_rad, 3), atol=1e-12)
