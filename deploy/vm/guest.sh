@@ -21,6 +21,7 @@ log() { echo "hil-vm guest: $*"; }   # console (ttyS0) -> RUN_DIR/console.log
 mount -t tmpfs -o mode=1777 tmpfs /dev/shm 2>/dev/null || { mkdir -p /dev/shm && mount -t tmpfs -o mode=1777 tmpfs /dev/shm; }
 mkdir -p /dev/pts && mount -t devpts devpts /dev/pts
 mount -t tmpfs tmpfs /run
+mkdir -p /run/tmp && chmod 1777 /run/tmp   # TMPDIR of the command
 # modprobe in the guest finds the unpacked kernel's modules (vcan-up.sh uses it)
 if [ -d /lib/modules ] && [ -s "$RUN_DIR/modules_dir" ] && [ -d "$(cat "$RUN_DIR/modules_dir")" ]; then
     mount --bind "$(cat "$RUN_DIR/modules_dir")" /lib/modules

@@ -7,8 +7,9 @@
 #
 # The command runs as root in the guest, in the current directory, with a
 # subset of the environment (PATH, HOME, LANG, CI, PYTHON*, HIL_*, PYTEST_*,
-# ...) plus HIL_IN_VM=1. The guest sees the host's files read-write (the same
-# Python, virtualenv and checkout); it has no network device, only lo.
+# ...) plus HIL_IN_VM=1 and TMPDIR=/run/tmp (a guest tmpfs). The guest sees
+# the host's files read-write (the same Python, virtualenv and checkout); it
+# has no network device, only lo.
 #
 # Exit status: the command's; 124 when the hard time limit (--timeout,
 # default HIL_VM_TIMEOUT=1800 s) killed the guest; 125 when the VM could not
@@ -76,12 +77,15 @@ echo "$HIL_VM_MODULES_DIR" > "$RUN_DIR/modules_dir"
     echo '# written by deploy/vm/run.sh'
     for name in $(compgen -e | LC_ALL=C sort); do
         case "$name" in
-            PATH|HOME|USER|LOGNAME|LANG|LANGUAGE|LC_*|TZ|TERM|CI|TMPDIR|VIRTUAL_ENV|\
+            PATH|HOME|USER|LOGNAME|LANG|LANGUAGE|LC_*|TZ|TERM|CI|VIRTUAL_ENV|\
             PYTHON*|HIL_*|PYTEST_*|COLUMNS|NO_COLOR|FORCE_COLOR|RUST_LOG)
                 printf 'export %s=%q\n' "$name" "${!name}" ;;
         esac
     done
     echo 'export HIL_IN_VM=1'
+    # temporary files in a guest tmpfs: 9p cannot ftruncate an unlinked open
+    # file (pytest's capture files are such), and they need not reach the host
+    echo 'export TMPDIR=/run/tmp'
     printf 'cd %q || exit 125\n' "$PWD"
     printf 'exec'
     printf ' %q' "$@"
