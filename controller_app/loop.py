@@ -167,6 +167,7 @@ class ControllerNode:
         self._consecutive_send_errors = 0
         self.plant_status: PlantStatus | None = None
         self._rlog = RateLimitedLog(logger, self.config.log_interval_s)
+        self._warm_up()
         # heartbeat through the kernel's broadcast manager (socketcan send_periodic):
         # 16 frames (counter 0..15, CRC each) cycled by the kernel; a mode change
         # replaces them (modify_data), visible within one period
@@ -174,6 +175,19 @@ class ControllerNode:
         self.time_scale = time_scale
         self._bcm_task: Any = None
         self._bcm_started_s: float | None = None
+
+    def _warm_up(self) -> None:
+        """One step of a *copy* of the law (its state untouched): first-call costs
+        (imports, JIT compilation) must not land in the first real sample."""
+        import copy
+
+        try:
+            twin = copy.deepcopy(self.controller)
+            reference = self.reference(0.0)
+            twin.step(0.0, Measurement(reference.x_m, reference.y_m, self.initial_psi_rad or 0.0,
+                                       0.0, 0.0, 0.0), reference)
+        except Exception:  # noqa: BLE001 - a law that cannot be copied just skips it
+            logger.debug("controller warm-up skipped", exc_info=True)
 
     # ============================================================== sending
     def _send(self, msg: can.Message, now_s: float) -> bool:
@@ -525,7 +539,7 @@ def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], boo
     when it is done."""
     stop_requested = False
     wall_start = time.perf_counter()
-    cpu_start = time.process_time()
+    cpu_start = time.thread_time()
     last_progress = -1.0
     while not node.finished:
         now = clock.now()
@@ -556,6 +570,6 @@ def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], boo
                 last_progress = t
                 progress(t)
     wall = time.perf_counter() - wall_start
-    cpu = time.process_time() - cpu_start
+    cpu = time.thread_time() - cpu_start  # this thread (= the process in ``hil controller``)
     return {"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else None,
             "time_scale": getattr(clock, "time_scale", 1.0)}

@@ -65,6 +65,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                       help="embedded run paced at 1x wall time")
     pace.add_argument("--fast", dest="realtime", action="store_false",
                       help="embedded run on the simulated clock, as fast as possible")
+    pace.add_argument("--threads", action="store_true",
+                      help="virtual bus: plant and controller as threads, each on its own "
+                           "monotonic clock at 1x (the real-time loops without SocketCAN)")
     parser.set_defaults(realtime=False)
     parser.add_argument("--arm", action="store_true",
                         help="allow command frames on a bus that is not virtual/vcan*")
@@ -94,7 +97,7 @@ class _Progress:
 def run(args: argparse.Namespace) -> int:
     from controller_app.safety import ArmingRefused, check_arming
     from hil.cmd_controller import limit_argv, limits_from_args, parse_overrides
-    from hil.runner import finalize_run, run_embedded, run_processes
+    from hil.runner import finalize_run, run_embedded, run_processes, run_threads
     from hil_common.bus import BusConfigError, is_test_bus, resolve_bus_config
 
     try:
@@ -112,7 +115,12 @@ def run(args: argparse.Namespace) -> int:
     log_name = f"bus.{args.log_format}"
     out: Path = args.out
     try:
-        if bus_config["interface"] == "virtual":
+        if bus_config["interface"] == "virtual" and args.threads:
+            info = run_threads(
+                scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
+                trigger_mode=args.trigger_mode, duration_s=args.duration, log_name=log_name,
+                limits=limits, controller_overrides=overrides)
+        elif bus_config["interface"] == "virtual":
             info = run_embedded(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 trigger_mode=args.trigger_mode, duration_s=args.duration,

@@ -361,6 +361,114 @@ def _get_scenario(get_scenario: Callable[..., Any], name: str, waypoint_speed_mp
         return get_scenario(name)
 
 
+# ------------------------------------------------------------------ threads
+def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
+                trigger_mode: str | None = None, duration_s: float | None = None,
+                log_name: str = "bus.log", limits: Any = None,
+                controller_overrides: dict[str, Any] | None = None, spin_s: float = 0.0,
+                sink: Any = None, switch_interval_s: float | None = 0.0002) -> dict[str, Any]:
+    """Plant and controller as threads on the ``virtual`` bus, each on its own
+    :class:`MonotonicClock` with absolute deadlines (1x real time), the
+    recorder on a ``can.Notifier`` thread: the real-time loops of the process
+    mode without SocketCAN (python-can's virtual bus is in-process only).
+    They share one interpreter (GIL), which the timing figures include;
+    ``switch_interval_s`` (``sys.setswitchinterval``, default 0.2 ms instead of
+    Python's 5 ms) bounds how long one thread can keep the others waiting."""
+    import threading
+
+    import can
+
+    from controller_app.law.reference import get_scenario
+    from controller_app.loop import ControllerConfig, ControllerNode
+    from controller_app.loop import run_realtime as controller_loop
+    from hil_common.clock import MonotonicClock
+    from hil_common.codec import Codec
+    from hil_common.recorder import BusRecorder
+    from plant_emulator.loop import PlantConfig, PlantNode
+    from plant_emulator.loop import run_realtime as plant_loop
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    scenario = get_scenario(scenario_name)
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    codec = Codec()
+    law, trigger_mode = make_law(controller_name, trigger_mode, controller_overrides)
+    channel = f"hil-threads-{uuid.uuid4().hex[:12]}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    plant_bus, controller_bus, recorder_bus = buses
+    results: dict[str, Any] = {}
+    errors: list[BaseException] = []
+    stop = threading.Event()
+    try:
+        recorder = BusRecorder(recorder_bus, run_dir / log_name, channel_label=(
+            1 if log_name.lower().endswith(".blf") else "virtual0"))
+        recorder.start_notifier()
+        plant = PlantNode(plant_bus, codec, scenario.initial_state,
+                          config=PlantConfig.from_codec(codec))
+        config = ControllerConfig.from_codec(codec, duration_s=duration, limits=limits)
+        controller = ControllerNode(controller_bus, codec, law, scenario.reference,
+                                    trigger_mode=trigger_mode, config=config, sink=sink,
+                                    initial_psi_rad=scenario.initial_state[2],
+                                    wall_timestamps=True)
+
+        def plant_main() -> None:
+            try:
+                results["plant"] = plant_loop(plant, MonotonicClock(spin_s=spin_s), stop.is_set)
+            except BaseException as exc:  # noqa: BLE001
+                errors.append(exc)
+                stop.set()
+
+        def controller_main() -> None:
+            try:
+                results["controller"] = controller_loop(controller, MonotonicClock(), stop.is_set)
+            except BaseException as exc:  # noqa: BLE001
+                errors.append(exc)
+                stop.set()
+
+        plant_thread = threading.Thread(target=plant_main, name="plant", daemon=True)
+        controller_thread = threading.Thread(target=controller_main, name="controller",
+                                             daemon=True)
+        old_switch = sys.getswitchinterval()
+        if switch_interval_s is not None:
+            sys.setswitchinterval(switch_interval_s)
+        wall_start = time.perf_counter()
+        cpu_start = time.process_time()
+        plant_thread.start()
+        controller_thread.start()
+        controller_thread.join(duration + 30.0)
+        time.sleep(plant.config.status_period_s)  # the plant sees the stop sequence
+        stop.set()
+        plant_thread.join(10.0)
+        wall_s = time.perf_counter() - wall_start
+        cpu_s = time.process_time() - cpu_start
+        sys.setswitchinterval(old_switch)
+        recorder.stop()
+        if errors:
+            raise RuntimeError(f"a node thread failed: {errors[0]!r}") from errors[0]
+        write_controller_outputs(controller, run_dir)
+        summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
+        summary["timing"] = results.get("controller")
+        write_json(run_dir / CONTROLLER_SUMMARY, summary)
+        write_plant_outputs(plant, run_dir, results.get("plant"))
+        write_json(run_dir / RECORDER_SUMMARY, recorder.summary())
+    finally:
+        stop.set()
+        for bus in buses:
+            bus.shutdown()
+    return {
+        "mode": "threads",
+        "clock": "monotonic (1x), one per thread",
+        "scenario": scenario.name,
+        "controller": controller_name,
+        "trigger_mode": trigger_mode,
+        "bus": {"interface": "virtual", "channel": channel},
+        "duration_s": duration,
+        "wall_s": wall_s,
+        "process_cpu_s": cpu_s,
+        "switch_interval_s": switch_interval_s,
+        "controller_fault": controller.fault_reason,
+    }
+
+
 # ---------------------------------------------------------------- processes
 def stop_process(process: subprocess.Popen, name: str, timeout_s: float = 10.0) -> int:
     """SIGINT (the process runs its stop sequence), then SIGTERM, then SIGKILL."""

@@ -112,6 +112,9 @@ class PlantNode:
         if state.shape != (6,) or not np.all(np.isfinite(state)):
             raise ValueError(f"initial_state must be 6 finite numbers, got {initial_state!r}")
         self.state: tuple[float, ...] = tuple(float(value) for value in state)  # x, y, ψ, u, v, r
+        # warm-up: the integrator may be JIT-compiled on first use (seconds); never
+        # inside the deadline loop
+        rk4_advance(self.state, 0.0, 0.0, 1e-3, 1, self.params)
         self.start_s = start_s
         self.step_index = 0
         self._steps_per_state = round(self.config.state_period_s / self.config.step_s)

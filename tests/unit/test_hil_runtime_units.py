@@ -1,0 +1,244 @@
+"""Unit tests of the HIL runtime's pure parts: clocks, bus configuration,
+command limiter, plausibility, heartbeat supervision, rate-limited logs."""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+
+import pytest
+
+from controller_app.law.types import Measurement
+from controller_app.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
+                                   check_arming, implausibility)
+from hil_common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
+                            resolve_bus_config)
+from hil_common.clock import MonotonicClock, SimulatedClock
+from hil_common.looptiming import LoopTimer, percentiles
+from hil_common.ratelimit import RateLimitedLog
+from plant_emulator.safety import HeartbeatSupervisor, SafeStateParams, safe_traction_n
+
+
+# ------------------------------------------------------------------ clocks
+def test_simulated_clock_moves_only_when_told() -> None:
+    clock = SimulatedClock()
+    assert clock.now() == 0.0
+    clock.sleep_until(0.25)
+    assert clock.now() == 0.25
+    clock.sleep_until(0.1)  # in the past: returns at once, no jump back
+    assert clock.now() == 0.25
+    assert clock.advance(0.5) == 0.75
+    with pytest.raises(ValueError):
+        clock.set(0.5)
+
+
+def test_monotonic_clock_deadlines_are_absolute_and_scaled() -> None:
+    clock = MonotonicClock(time_scale=0.5)
+    start = clock.now()
+    clock.sleep_until(start + 0.01)  # 10 ms simulated = 20 ms wall
+    assert clock.now() >= start + 0.01
+    assert clock.wall_seconds(0.01) == pytest.approx(0.02)
+    deadline = clock.now() - 1.0
+    before = time.monotonic()
+    clock.sleep_until(deadline)  # past deadline: no sleep
+    assert time.monotonic() - before < 0.005
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, 1.5, float("nan")])
+def test_monotonic_clock_rejects_bad_time_scale(scale: float) -> None:
+    with pytest.raises(ValueError, match="time_scale"):
+        MonotonicClock(time_scale=scale)
+
+
+# --------------------------------------------------------------------- bus
+def _args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_bus_arguments(parser)
+    return parser.parse_args(argv)
+
+
+@pytest.fixture
+def no_can_env(monkeypatch, tmp_path):
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.chdir(tmp_path)  # no can.conf here
+    monkeypatch.setenv("HOME", str(tmp_path))
+    import can
+    monkeypatch.setattr(can, "rc", {})
+
+
+def test_bus_from_options(no_can_env) -> None:
+    config = resolve_bus_config(_args(["-i", "virtual", "-c", "x1"]))
+    assert (config["interface"], config["channel"]) == ("virtual", "x1")
+    bus = create_bus(_args(["-i", "virtual", "-c", "x1"]))
+    try:
+        assert type(bus).__name__ == "VirtualBus"
+    finally:
+        bus.shutdown()
+
+
+def test_bus_from_environment(no_can_env, monkeypatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    monkeypatch.setenv("CAN_CHANNEL", "vcan7")
+    monkeypatch.setenv("CAN_BITRATE", "250000")
+    config = resolve_bus_config(_args([]))
+    assert (config["interface"], config["channel"], config["bitrate"]) == \
+        ("socketcan", "vcan7", 250000)
+    # options win over the environment
+    assert resolve_bus_config(_args(["-c", "vcan0"]))["channel"] == "vcan0"
+
+
+def test_bus_from_can_conf(no_can_env, tmp_path) -> None:
+    (tmp_path / "can.conf").write_text("[default]\ninterface = virtual\nchannel = fromconf\n")
+    config = resolve_bus_config(_args([]))
+    assert (config["interface"], config["channel"]) == ("virtual", "fromconf")
+
+
+def test_missing_config_is_a_clear_error_unless_a_default_is_given(no_can_env) -> None:
+    with pytest.raises(BusConfigError, match="--interface"):
+        resolve_bus_config(_args([]))
+    assert resolve_bus_config(_args([]), default_interface="virtual")["interface"] == "virtual"
+
+
+def test_unknown_interface_and_refused_interfaces(no_can_env, monkeypatch) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "no_such_interface")
+    with pytest.raises(BusConfigError, match="no usable CAN interface"):
+        resolve_bus_config(_args([]))
+    monkeypatch.delenv("CAN_INTERFACE")
+    with pytest.raises(BusConfigError, match="refused"):
+        resolve_bus_config(_args(["-i", "udp_multicast"]))
+    with pytest.raises(BusConfigError, match="--channel"):
+        resolve_bus_config(_args(["-i", "socketcan"]))
+
+
+def test_socketcan_without_kernel_support_is_a_clear_error(no_can_env) -> None:
+    try:
+        bus = create_bus(_args(["-i", "socketcan", "-c", "vcan_does_not_exist"]))
+    except BusConfigError as exc:
+        assert "cannot open CAN bus" in str(exc)
+    else:  # pragma: no cover - a host with that interface
+        bus.shutdown()
+        pytest.skip("the host has this socketcan interface")
+
+
+def test_is_test_bus_and_arming_rule() -> None:
+    assert is_test_bus("virtual", "anything")
+    assert is_test_bus("socketcan", "vcan0") and is_test_bus("socketcan", "vcan12")
+    assert not is_test_bus("socketcan", "can0")
+    assert not is_test_bus("pcan", "PCAN_USBBUS1")
+    assert not is_test_bus(None, None)
+    check_arming("socketcan", "vcan0", arm=False)
+    check_arming("socketcan", "can0", arm=True)
+    with pytest.raises(ArmingRefused):
+        check_arming("socketcan", "can0", arm=False)
+
+
+# ----------------------------------------------------------------- limits
+def test_limiter_saturates_then_rate_limits_against_the_last_sent_value() -> None:
+    limits = CommandLimits(-1000.0, 2000.0, 10000.0, 0.5, 1.0)
+    limiter = CommandLimiter(limits)
+    # first value: from 0 N with one sample period allowed: 10 kN/s * 0.01 s = 100 N
+    assert limiter.limit("traction", 5000.0, 0.0, 0.01) == pytest.approx(100.0)
+    assert limiter.saturated["traction"] == 1 and limiter.rate_limited["traction"] == 1
+    limiter.commit("traction", 100.0, 0.0)
+    # 1 s later (event-triggered: silent in between) the full range is allowed
+    assert limiter.limit("traction", 1500.0, 1.0, 0.01) == 1500.0
+    limiter.commit("traction", 1500.0, 1.0)
+    assert limiter.limit("traction", -5000.0, 1.01, 0.01) == pytest.approx(1400.0)
+    # steering saturates symmetric
+    assert limiter.limit("steering", -0.9, 5.0, 0.01) == pytest.approx(-0.01)
+    limiter.commit("steering", -0.01, 5.0)
+    assert limiter.limit("steering", 0.3, 5.01, 0.01) == pytest.approx(0.0)
+    assert limiter.limit("steering", 0.9, 7.0, 0.01) == pytest.approx(0.5)  # saturated
+
+
+def test_limits_validation_and_dbc_narrowing() -> None:
+    with pytest.raises(ValueError):
+        CommandLimits(traction_min_n=10.0, traction_max_n=0.0)
+    with pytest.raises(ValueError):
+        CommandLimits(steering_rate_radps=float("nan"))
+    narrowed = CommandLimits(-1e9, 1e9, 1.0, 5.0, 1.0).within((-20000.0, 20000.0), (-1.0, 1.0))
+    assert (narrowed.traction_min_n, narrowed.traction_max_n, narrowed.steering_max_rad) == \
+        (-20000.0, 20000.0, 1.0)
+    vehicle = CommandLimits.vehicle()
+    assert vehicle.traction_max_n < CommandLimits().traction_max_n
+
+
+# ------------------------------------------------------------ plausibility
+def _m(**kw) -> Measurement:
+    base = dict(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=10.0, v_mps=0.1, r_radps=0.0)
+    base.update(kw)
+    return Measurement(**base)
+
+
+def test_plausibility_rules() -> None:
+    rules = Plausibility()
+    assert implausibility(None, _m(), 1, rules) is None
+    assert implausibility(_m(), _m(x_m=1.1), 1, rules) is None
+    assert implausibility(_m(), _m(x_m=float("nan")), 1, rules) == "nan_state"
+    assert implausibility(_m(), _m(x_m=3.5), 1, rules) == "position_jump"
+    assert implausibility(_m(), _m(x_m=3.5), 3, rules) is None  # 3 periods: 3 m allowed
+    assert implausibility(_m(), _m(psi_rad=1.0), 1, rules) == "heading_jump"
+    assert implausibility(_m(), _m(u_mps=16.0), 1, rules) == "speed_jump"
+    assert implausibility(_m(), _m(u_mps=60.0), 1, rules) == "speed_out_of_range"
+
+
+# -------------------------------------------------------------- supervisor
+def test_supervisor_states() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    sup.poll(0.3)
+    assert sup.state == "waiting"  # exactly at the timeout: not yet
+    sup.on_heartbeat(0.31, "idle", False)
+    sup.poll(0.31)
+    assert (sup.state, sup.fault) == ("safe", "never_armed")
+    sup.on_heartbeat(0.4, "running", True)  # an idle heartbeat came before: arming edge
+    assert sup.state == "active"
+    sup.on_heartbeat(0.5, "running", True)
+    sup.poll(0.8)
+    assert sup.state == "active"
+    sup.poll(0.8001)
+    assert (sup.state, sup.fault) == ("safe", "heartbeat_lost")
+    sup.on_heartbeat(0.9, "running", True)
+    assert sup.state == "safe"  # no silent resume
+    sup.on_heartbeat(1.0, "idle", False)
+    sup.on_heartbeat(1.1, "running", True)
+    assert sup.state == "active"
+    sup.on_heartbeat(1.2, "fault", False)
+    assert (sup.state, sup.fault) == ("safe", "controller_fault")
+    with pytest.raises(ValueError):
+        HeartbeatSupervisor(0.0, 0.0)
+
+
+def test_safe_traction_ramp() -> None:
+    params = SafeStateParams(brake_force_n=3000.0, ramp_rate_nps=6000.0)
+    assert safe_traction_n(1000.0, 5.0, 0.001, params) == pytest.approx(994.0)
+    assert safe_traction_n(-2999.0, 5.0, 0.001, params) == -3000.0
+    assert safe_traction_n(-8000.0, 5.0, 0.001, params) == pytest.approx(-7994.0)
+    assert safe_traction_n(-3000.0, 0.0, 0.001, params) == 0.0  # stopped
+    with pytest.raises(ValueError):
+        SafeStateParams(brake_force_n=math.inf)
+
+
+# ------------------------------------------------------------------- misc
+def test_rate_limited_log(caplog) -> None:
+    log = RateLimitedLog(logging.getLogger("t.rl"), interval_s=1.0)
+    with caplog.at_level(logging.WARNING):
+        assert log.warning("k", 0.0, "x %d", 1)
+        assert not log.warning("k", 0.5, "x %d", 2)
+        assert not log.warning("k", 0.9, "x %d", 3)
+        assert log.warning("other", 0.9, "y")
+        assert log.warning("k", 1.0, "x %d", 4)
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages == ["x 1", "y", "x 4 (2 similar lines suppressed)"]
+
+
+def test_loop_timer_counts_overruns() -> None:
+    timer = LoopTimer(0.001, capacity=10)
+    for k, lateness in enumerate([0.0, 0.0002, 0.0015, 0.0001]):
+        timer.record(k * 0.001 + lateness, k * 0.001)
+    report = timer.report()
+    assert report["overruns"] == 1
+    assert report["max_lateness_ms"] == pytest.approx(1.5)
+    assert report["cycles"] == 4
+    assert percentiles([])["count"] == 0
