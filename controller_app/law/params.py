@@ -74,7 +74,7 @@ class RbfParams:
 
     neurons: int = 11
     centre_span: float = 1.0  # c [-]
-    width: float = 0.7  # η [-], φ_j = exp(−‖s̃ − c_j‖² / η²)
+    width: float = 0.6  # η [-], φ_j = exp(−‖s̃ − c_j‖² / η²)
 
 
 @dataclass(frozen=True)
@@ -85,15 +85,15 @@ class AdaptiveParams:
     k_u: float = 0.5  # (35) [1/s]   (71)
     k_r: float = 5.0  # (64) [1/s]   (71) prints −5; +5 (docs/controller.md)
     gamma_u: float = 20.0  # Γ_u, NN rate (22)
-    gamma_r: float = 5.0  # Γ_r, NN rate (53)
+    gamma_r: float = 1.0  # Γ_r, NN rate (53)
     gamma_zu: float = 20.0  # γ_zu, prediction-error weight (22)
-    gamma_zr: float = 1.0  # γ_zr, prediction-error weight (53)
+    gamma_zr: float = 3.0  # γ_zr, prediction-error weight (53)
     spem_gain_u: float = 0.5  # ς_u of (20)  (71)
     spem_gain_r: float = 0.5  # ς_r of (51)  (71)
     kappa_u: float = 0.5  # κ_u, rate of ε̂_u (28)
     chi_r: float = 0.5  # χ_r, rate of ε̂_rN (59)
     lambda_u: float = 10.0  # λ_u, rate of β̂_u (37)
-    lambda_r: float = 0.5  # λ_r, rate of ξ̂_r (66)
+    lambda_r: float = 0.1  # λ_r, rate of ξ̂_r (66)
     # C_f + T in the denominator of (64) is floored at this fraction of C_f
     # (ours; Section 4.2 assumes |C_f + T| ≠ 0).
     cf_plus_t_floor_frac: float = 0.5  # [-]
