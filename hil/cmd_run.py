@@ -77,6 +77,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="controller parameter override (repeatable)")
     parser.add_argument("--heartbeat-period", type=float, default=None,
                         help="controller heartbeat period [s] (default: the DBC's)")
+    parser.add_argument("--state-timeout", type=float, default=None,
+                        help="controller: no state sample for this long is a fault [s] "
+                             "(default 0.05; simulated seconds under --time-scale)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
@@ -131,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
             extra = [f"--param={item}" for item in args.param] + limit_argv(args)
             if args.heartbeat_period is not None:
                 extra += ["--heartbeat-period", repr(args.heartbeat_period)]
+            if args.state_timeout is not None:
+                extra += ["--state-timeout", repr(args.state_timeout)]
             info = run_processes(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 bus_config=bus_config, trigger_mode=args.trigger_mode,
