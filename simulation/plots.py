@@ -135,6 +135,13 @@ def plot_inter_event(results: Sequence[SimulationResult], path: Path) -> Path:
     return _save(fig, path)
 
 
+def _has_signal(res: SimulationResult, key: str) -> bool:
+    """The controller exposes ``key`` and it is not identically zero (RDC
+    reports its absent networks as 0)."""
+    values = res.internals.get(key)
+    return values is not None and bool(np.any(np.nan_to_num(values) != 0.0))
+
+
 def true_lumped_functions(res: SimulationResult, params: VehicleParams
                           ) -> tuple[np.ndarray, np.ndarray] | None:
     """f_u (13) and f_r (45) along the run, or None without α internals."""
@@ -155,7 +162,7 @@ def true_lumped_functions(res: SimulationResult, params: VehicleParams
 def plot_nn_approximation(results: Sequence[SimulationResult], path: Path,
                           params: VehicleParams) -> Path | None:
     """Figures 6-7: Ŵᵀφ against the true f_u and f_r (NN controllers only)."""
-    nn_results = [r for r in results if "nn_approx_fu" in r.internals]
+    nn_results = [r for r in results if _has_signal(r, "nn_approx_fu")]
     if not nn_results:
         return None
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.6), sharex=True)
@@ -199,7 +206,7 @@ def _robust_ylim(ax) -> None:
 
 def plot_weight_norms(results: Sequence[SimulationResult], path: Path) -> Path | None:
     """Figure 8 / 13: ||Ŵ_u|| and ||Ŵ_r||."""
-    nn_results = [r for r in results if "nn_weight_norm_u" in r.internals]
+    nn_results = [r for r in results if _has_signal(r, "nn_weight_norm_u")]
     if not nn_results:
         return None
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True)

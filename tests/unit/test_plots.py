@@ -1,6 +1,8 @@
 """Figures: every PNG is written; NN panels only when the internals exist."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -19,7 +21,7 @@ class NNLikeLaw(ProportionalLaw):
         out = super().step(t_s, m, ref)
         internals = dict(out.internals, alpha_u_mps=out.internals["omega_u"] / 1000.0,
                          alpha_r_radps=0.1 * out.internals["heading_error_rad"],
-                         nn_approx_fu=0.0, nn_approx_fr=0.0,
+                         nn_approx_fu=0.1 * math.sin(t_s), nn_approx_fr=-0.2,
                          nn_weight_norm_u=1.0 + 0.01 * t_s, nn_weight_norm_r=2.0)
         return ControlOutput(out.traction_n, out.steering_rad, out.traction_sent,
                              out.steering_sent, internals)
