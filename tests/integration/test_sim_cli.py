@@ -74,3 +74,20 @@ def test_bad_csv_content(tmp_path, capsys):
     assert main(["sim", "--scenario", str(bad), "--controller", "rdc",
                  "--out", str(tmp_path / "o")]) == 2
     assert "NaN" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario,samples", [("round", 5000), ("sudden", 10000)])
+def test_full_paper_scenarios_run_for_every_controller(tmp_path, capsys, scenario, samples):
+    """The whole 50 s / 100 s runs of all three laws end without divergence and
+    with finite indices (their values are compared with the paper in
+    docs/controller.md, not asserted here)."""
+    out = tmp_path / scenario
+    assert main(["sim", "--scenario", scenario, "--controller", "all", "--out", str(out),
+                 "--no-plots"]) == 0
+    combined = json.loads((out / "metrics.json").read_text())
+    for name, metrics in combined.items():
+        assert metrics["diverged_at_s"] is None, name
+        assert all(np.isfinite(metrics[k]) for k in METRIC_KEYS), name
+        assert 0 < metrics["tst_t"] <= samples and 0 < metrics["tst_delta"] <= samples
+    assert combined["rdc"]["tst_t"] == combined["rdc"]["tst_delta"] == samples
