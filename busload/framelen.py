@@ -280,20 +280,25 @@ def frame_lengths_array(arbitration_id: np.ndarray, is_extended: np.ndarray,
     crc = heads[inverse, 0]
     state = heads[inverse, 1]
     stuffed = heads[inverse, 2]
-    data = np.asarray(data, dtype=np.int64)
+    data = np.asarray(data, dtype=np.uint8)
     crc8 = CRC8.astype(np.int64)
     stuff8 = STUFF8.astype(np.int64)
     stuff7 = STUFF7.astype(np.int64)
-    max_data = int(n_data.max())
-    for j in range(max_data):
-        active = n_data > j
-        byte = data[:, j]
-        new_crc = crc8[((crc >> 7) ^ byte) & 0xFF] ^ ((crc << 8) & 0x7FFF)
-        entry = stuff8[(state << 8) | byte]
-        crc = np.where(active, new_crc, crc)
-        stuffed = np.where(active, stuffed + (entry & 3), stuffed)
-        state = np.where(active, entry >> 2, state)
-    entry = stuff8[(state << 8) | (crc >> 7)]
+    # rows grouped by data length: each group runs exactly its bytes, no masking
+    for length in np.unique(n_data).tolist():
+        if length == 0:
+            continue
+        rows = np.flatnonzero(n_data == length)
+        g_crc, g_state, g_stuffed = crc[rows], state[rows], stuffed[rows]
+        g_data = data[rows].astype(np.int64)
+        for j in range(length):
+            byte = g_data[:, j]
+            entry = stuff8[(g_state << 8) | byte]
+            g_crc = crc8[((g_crc >> 7) ^ byte) & 0xFF] ^ ((g_crc << 8) & 0x7FFF)
+            g_stuffed += entry & 3
+            g_state = entry >> 2
+        crc[rows], state[rows], stuffed[rows] = g_crc, g_state, g_stuffed
+    entry = stuff8[(state << 8) | (crc >> 7)]  # CRC[14:7]
     stuffed = stuffed + (entry & 3)
-    stuffed = stuffed + (stuff7[((entry >> 2) << 7) | (crc & 0x7F)] & 3)
+    stuffed = stuffed + (stuff7[((entry >> 2) << 7) | (crc & 0x7F)] & 3)  # CRC[6:0]
     return np.where(ext, 39, 19) + 8 * n_data + 15 + stuffed + TRAILER_BITS

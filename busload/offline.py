@@ -316,13 +316,13 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
             starts = np.zeros(0)
         frames_w = np.bincount(rel, minlength=count).astype(np.int64)
         bits_w = np.bincount(rel, weights=bits, minlength=count).astype(np.int64)
-        ch_frames = {}
-        ch_bits = {}
-        for c, name in enumerate(CHANNELS):
-            sel = channel_index == c
-            ch_frames[name] = np.bincount(rel[sel], minlength=count).astype(np.int64)
-            ch_bits[name] = np.bincount(rel[sel], weights=bits[sel],
-                                        minlength=count).astype(np.int64)
+        # one bincount over (window, channel) cells
+        cell = rel * len(CHANNELS) + channel_index
+        cells = count * len(CHANNELS)
+        cell_frames = np.bincount(cell, minlength=cells).reshape(count, len(CHANNELS))
+        cell_bits = np.bincount(cell, weights=bits, minlength=cells).reshape(count, len(CHANNELS))
+        ch_frames = {name: cell_frames[:, c].astype(np.int64) for c, name in enumerate(CHANNELS)}
+        ch_bits = {name: cell_bits[:, c].astype(np.int64) for c, name in enumerate(CHANNELS)}
         series[float(w)] = WindowSeries(float(w), starts, frames_w, bits_w, ch_frames, ch_bits)
 
     total_bits = int(bits.sum())
@@ -403,8 +403,7 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
         return None
     if not text.endswith(b"\n"):
         text += b"\n"
-    buf = np.frombuffer(text, dtype=np.uint8)
-    size = buf.size
+    buf = np.frombuffer(text + bytes(32), dtype=np.uint8)  # padding: gathers stay in bounds
     ends = np.flatnonzero(buf == 10)
     starts = np.empty_like(ends)
     starts[0] = 0
@@ -412,8 +411,8 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     n = ends.size
     fe = ends.copy()  # end (exclusive) of the frame field
     fe -= buf[np.maximum(fe - 1, 0)] == 13  # CRLF
-    flagged = (buf[np.maximum(fe - 2, 0)] == 32) & np.isin(buf[np.maximum(fe - 1, 0)], (82, 84))
-    fe -= 2 * flagged
+    last = buf[np.maximum(fe - 1, 0)]
+    fe -= 2 * ((buf[np.maximum(fe - 2, 0)] == 32) & ((last == 82) | (last == 84)))
     first = text[:int(ends[0])]
     close = first.find(b")")
     space = first.find(b" ", close + 2)
@@ -423,58 +422,51 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
         return None
     iface = np.frombuffer(first[close + 2:space], dtype=np.uint8)
 
-    def column(offset):  # the byte at ``offset`` in every line (0 past the end)
-        pos = starts + offset
-        return np.where(pos < fe, buf[np.minimum(pos, size - 1)], 0)
+    def column(offset):  # the byte at ``offset`` of every line (lines checked long enough)
+        return buf[starts + offset]
 
+    if np.any(fe - starts < space + 5):  # shorter than "(ts) iface ID#"
+        return None
     if (np.any(column(0) != 40) or np.any(column(close) != 41) or np.any(column(dot) != 46)
             or np.any(column(close + 1) != 32) or np.any(column(space) != 32)):
         return None
     for k, char in enumerate(iface.tolist()):
         if np.any(column(close + 2 + k) != char):
             return None
-    scaled = np.zeros(n, dtype=np.int64)
-    for col in list(range(1, dot)) + list(range(dot + 1, close)):
-        digit = column(col) - np.uint8(48)  # wraps above 9 for non-digits
-        if np.any(digit > 9):
-            return None
-        scaled = scaled * 10 + digit
-    if scaled.max() >= 2 ** 53:  # beyond exact doubles: let float() round it
+    # digits as one (n, d) gather; the weighted sum is exact in float64 (all partial
+    # sums are integers below 2**53)
+    digit_cols = np.array(list(range(1, dot)) + list(range(dot + 1, close)))
+    digits = buf[starts[:, None] + digit_cols[None, :]] - np.uint8(48)  # wraps above 9
+    if np.any(digits > 9):
+        return None
+    weights = 10.0 ** np.arange(digit_cols.size - 1, -1, -1)
+    scaled = digits @ weights
+    if scaled.max() >= 2.0 ** 53:  # beyond exact doubles: let float() round it
         return None
     ts = scaled / float(10 ** (close - 1 - dot))  # exact int / 10^k: same double as float(text)
     # frame field "ID#HEX": 3-digit ID standard, 8-digit extended
     fs = starts + space + 1
-
-    def frame_char(offset):
-        pos = fs + offset
-        return np.where(pos < fe, buf[np.minimum(pos, size - 1)], 0)
-
-    std = frame_char(3) == 35
-    ext = ~std & (frame_char(8) == 35)
+    std = buf[fs + 3] == 35
+    ext = ~std & (buf[fs + 8] == 35) & (fe - fs >= 9)
     if not np.all(std | ext):
         return None
-    raw_ids = np.zeros(n, dtype=np.int64)
-    for c in range(8):  # standard IDs: digits 0..2; extended: 0..7
-        nibble = _NIBBLE[frame_char(c)]
-        uses = ~std if c >= 3 else np.ones(n, dtype=bool)
-        if np.any(uses & (nibble > 15)):
-            return None
-        raw_ids = np.where(uses, raw_ids << 4 | nibble, raw_ids)
-    start = np.where(std, 4, 9)
-    hex_len = fe - fs - start
+    id_nibbles = _NIBBLE[buf[fs[:, None] + np.arange(8)[None, :]]]
+    if np.any(id_nibbles[:, :3] > 15) or np.any(ext[:, None] & (id_nibbles > 15)):
+        return None
+    id_std = (id_nibbles[:, :3] @ np.array([256.0, 16.0, 1.0])).astype(np.int64)
+    id_ext = (id_nibbles @ 16.0 ** np.arange(7, -1, -1)).astype(np.int64)
+    raw_ids = np.where(std, id_std, id_ext)
+    start = fs + np.where(std, 4, 9)
+    hex_len = fe - start
     if np.any(hex_len < 0) or np.any(hex_len % 2) or np.any(hex_len > 16):
         return None
     nbytes = hex_len // 2
-    data = np.zeros((n, 8), dtype=np.uint8)
-    for j in range(8):
-        active = nbytes > j
-        if not active.any():
-            break
-        hi = _NIBBLE[frame_char(start + 2 * j)]
-        lo = _NIBBLE[frame_char(start + 2 * j + 1)]
-        if np.any(active & ((hi > 15) | (lo > 15))):
-            return None
-        data[:, j] = np.where(active, (hi << 4) | lo, 0)
+    hex_nibbles = _NIBBLE[buf[start[:, None] + np.arange(16)[None, :]]]
+    in_field = np.arange(16)[None, :] < hex_len[:, None]
+    if np.any(in_field & (hex_nibbles > 15)):
+        return None
+    data = np.where(in_field[:, 1::2], (hex_nibbles[:, 0::2] << 4) | hex_nibbles[:, 1::2],
+                    0).astype(np.uint8)
     error = ext & ((raw_ids & _CAN_ERR_FLAG) != 0)
     keep = ~error
     table = FrameTable(ts[keep], raw_ids[keep] & EXTENDED_ID_MAX, ext[keep],
