@@ -5,9 +5,10 @@ Rules (docs/telemetry.md, "Configuration"):
 * ``scouting/multicast/enabled`` is always ``false``: multicast scouting
   would leave the machine. A config file that enables it is overridden
   (with a warning).
-* Endpoints are explicit. Without ``--connect`` a client/peer connects to
-  the local router ``tcp/127.0.0.1:7447``; a router listens on
-  ``tcp/127.0.0.1:7447``; a peer/client listens nowhere unless told. Zenoh's
+* Endpoints are explicit. Without ``--connect`` (and none in the file) a
+  client connects to the local router ``tcp/127.0.0.1:7447`` and a peer or
+  router connects nowhere; a router listens on ``tcp/127.0.0.1:7447``; a
+  peer/client listens nowhere unless told. Zenoh's
   own default listen endpoints (``tcp/[::]:0`` for a peer,
   ``tcp/[::]:7447`` for a router) bind every interface, so they are never
   left in place, and a wildcard listen address (``0.0.0.0``, ``[::]``) given
@@ -71,7 +72,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "cl
     group.add_argument("-e", "--connect", dest="zenoh_connect", action="append", default=None,
                        metavar="ENDPOINT",
                        help="endpoint to connect to, repeatable (default: the file's, else "
-                       f"{DEFAULT_ROUTER_ENDPOINT} for a client/peer)")
+                       f"{DEFAULT_ROUTER_ENDPOINT} for a client)")
     group.add_argument("-l", "--listen", dest="zenoh_listen", action="append", default=None,
                        metavar="ENDPOINT",
                        help="endpoint to listen on, repeatable, e.g. tcp/127.0.0.1:7448 "
@@ -160,7 +161,7 @@ def build_config(options: ZenohOptions | None = None, default_mode: str = "clien
         connect = list(options.connect)
     else:
         connect = _mode_endpoints(_get(config, "connect/endpoints"), mode)
-        if not connect and mode != "router":
+        if not connect and mode == "client":  # a client needs somewhere to go
             connect = [DEFAULT_ROUTER_ENDPOINT]
     for endpoint in connect:
         endpoint_host(endpoint)  # syntax check, clear message

@@ -23,6 +23,7 @@ def run(options: ZenohOptions, duration_s: float | None = None,
         out: TextIO = sys.stdout) -> int:
     import zenoh
 
+    zenoh.try_init_log_from_env()  # RUST_LOG=debug etc. shows zenoh's own log
     config = build_config(options, "router")
     stop = threading.Event()
     previous = {}
