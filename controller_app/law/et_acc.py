@@ -15,6 +15,7 @@ a few tens of microseconds.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -107,7 +108,9 @@ class EtAccController:
         if params.adaptive.steer_bias_reading not in STEER_BIAS_READINGS:
             raise ValueError(f"steer_bias_reading must be one of {STEER_BIAS_READINGS}")
         self.params = params
-        self.net = RbfNetwork(params.rbf)
+        self.net_u = RbfNetwork(params.rbf)
+        self.net_r = RbfNetwork(params.rbf if params.rbf.width_r is None
+                                else dataclasses.replace(params.rbf, width=params.rbf.width_r))
         self._kinematics = KinematicsFilter(params.kinematics)
         self._trigger = trigger_step if params.trigger_mode == "event" else PeriodicTrigger.step
         self.reset()
@@ -181,7 +184,7 @@ class EtAccController:
         s2 = sum([b * b for b in base])
         dims = len(base) + 1
         d_old = tanh(self.steering.held / NN_SCALE_DELTA_RAD)
-        phi_u = self.net.features_from_sums(s1 + d_old, s2 + d_old * d_old, dims)  # φ_u(s_u)
+        phi_u = self.net_u.features_from_sums(s1 + d_old, s2 + d_old * d_old, dims)  # φ_u(s_u)
         nn_u = dot(self.w_u, phi_u)  # Ŵ_uᵀ φ_u
 
         # (35): ω_u = −m(1+a_u)[k_u u_e + β̂_u u_e/√(u_e²+σ²) + (Ŵᵀφ)² u_e/√((Ŵᵀφ u_e)²+σ²)]
@@ -196,7 +199,7 @@ class EtAccController:
         cf_t = max(cf + traction, ad.cf_plus_t_floor_frac * cf)  # |C_f + T| ≠ 0
         t_sq = tanh(traction / NN_SCALE_TRACTION_N)
         s1_r, s2_r = s1 + t_sq, s2 + t_sq * t_sq
-        phi_r_bar = self.net.features_from_sums(s1_r, s2_r, dims)  # φ̄_r(s̄_r), Lemma 2
+        phi_r_bar = self.net_r.features_from_sums(s1_r, s2_r, dims)  # φ̄_r(s̄_r), Lemma 2
         nn_bound_sq = self._w_r_sq * dot(phi_r_bar, phi_r_bar)  # ŴᵀŴ φ̄ᵀφ̄
         nn_term_r = smooth_abs_gain(nn_bound_sq, r_e, sigma)
         xi_term = self.xi_hat_r * r_e / math.sqrt(r_e * r_e + sig_sq)
@@ -217,7 +220,7 @@ class EtAccController:
 
         # right-hand sides of the learning and adaptive laws, for the next sample
         d_new = tanh(steering / NN_SCALE_DELTA_RAD)
-        phi_r = self.net.features_from_sums(s1_r + d_new, s2_r + d_new * d_new, dims + 1)
+        phi_r = self.net_r.features_from_sums(s1_r + d_new, s2_r + d_new * d_new, dims + 1)
         nn_r = dot(self.w_r, phi_r)  # Ŵ_rᵀ φ_r(s_r)
         if p.composite:
             z_u = u_e - self.u_e_hat  # (19)

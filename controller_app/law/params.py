@@ -74,7 +74,9 @@ class RbfParams:
 
     neurons: int = 11
     centre_span: float = 1.0  # c [-]
-    width: float = 0.6  # η [-], φ_j = exp(−‖s̃ − c_j‖² / η²)
+    width: float = 1.2  # η_u [-] of the speed network, φ_j = exp(−‖s̃ − c_j‖² / η²)
+    # η_r of the heading network; None = the same as ``width``
+    width_r: float | None = 0.6  # [-]
 
 
 @dataclass(frozen=True)
@@ -84,9 +86,9 @@ class AdaptiveParams:
 
     k_u: float = 0.5  # (35) [1/s]   (71)
     k_r: float = 5.0  # (64) [1/s]   (71) prints −5; +5 (docs/controller.md)
-    gamma_u: float = 20.0  # Γ_u, NN rate (22)
+    gamma_u: float = 5.0  # Γ_u, NN rate (22)
     gamma_r: float = 1.0  # Γ_r, NN rate (53)
-    gamma_zu: float = 20.0  # γ_zu, prediction-error weight (22)
+    gamma_zu: float = 5.0  # γ_zu, prediction-error weight (22)
     gamma_zr: float = 3.0  # γ_zr, prediction-error weight (53)
     spem_gain_u: float = 0.5  # ς_u of (20)  (71)
     spem_gain_r: float = 0.5  # ς_r of (51)  (71)
