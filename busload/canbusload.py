@@ -170,6 +170,9 @@ def format_comparison(report: dict[str, Any]) -> str:
              f"{len(report['pairs'])} seconds compared, max |diff| = "
              f"{report['max_abs_diff_points']} point(s), tolerance {report['tolerance_points']}: "
              f"{'AGREE' if report['within_tolerance'] else 'DISAGREE'}"]
+    if report.get("phase_s") is not None:
+        lines.append(f"our windows re-phased by {report['phase_s']:.6f} s; seconds with identical "
+                     f"exact bits: {report.get('exact_bit_matches')}/{len(report['pairs'])}")
     lines.append(" second  frames(cb) frames(ours)  bits(cb) bits(ours)  %cb  %ours")
     for p in report["pairs"]:
         lines.append(f" {p['canbusload_second']:6d} {p['frames_canbusload']:10d} "
@@ -177,3 +180,93 @@ def format_comparison(report: dict[str, Any]) -> str:
                      f"{p['percent_canbusload']:4d} {p['percent_ours']:6d}")
     lines += [f"warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)
+
+
+def compare_log_with_canbusload(text: str, table, bitrate: int | None = None,
+                                interface: str | None = None, tolerance_points: int = 1,
+                                phase_steps: int = 100) -> dict[str, Any]:
+    """``compare_with_canbusload`` with our 1 s windows re-phased to canbusload's.
+
+    canbusload's seconds start when the program starts, not at a frame. This
+    searches the window origin for the frames in ``table`` (a ``FrameTable``):
+    ``phase_steps`` phases over one second ranked by unmatched frames, then,
+    around the best few, every distinct phase (a window boundary between two
+    consecutive frames) ranked by the difference in exact bits. With
+    canbusload's phase found, the per-second bits agree exactly unless a frame
+    sits right on a boundary (``exact_bit_matches`` counts the seconds).
+    """
+    import numpy as np
+
+    from .offline import analyse
+
+    samples = [s for s in parse_canbusload(text) if interface is None or s.interface == interface]
+    if bitrate is None:
+        bitrate = samples[0].bitrate if samples else 500_000
+
+    def attempt(phase: float):
+        windows = analyse(table, bitrate, windows=(1.0,), origin_s=first - phase,
+                          classify=lambda _id: "other").window_summaries(1.0)
+        report = compare_with_canbusload(text, windows, interface, tolerance_points)
+        report["phase_s"] = phase
+        frames_off = sum(abs(p["frames_canbusload"] - p["frames_ours"]) for p in report["pairs"])
+        bits_off = sum(abs(p["bits_canbusload"] - p["bits_ours"]) for p in report["pairs"])
+        return report, frames_off, bits_off
+
+    if len(table) == 0:
+        report = compare_with_canbusload(text, [], interface, tolerance_points)
+        report["phase_s"] = None
+        return report
+    first = float(table.timestamp.min())
+    coarse = []
+    for step in range(phase_steps):
+        report, frames_off, _ = attempt(step / phase_steps)
+        if report["pairs"]:
+            coarse.append((frames_off, -len(report["pairs"]), step / phase_steps))
+    if not coarse:
+        report = compare_with_canbusload(text, [], interface, tolerance_points)
+        report["phase_s"] = None
+        return report
+    coarse.sort()
+    # phases at which a boundary crosses a frame; midpoints are the distinct cases
+    crossings = np.unique(np.round((first - table.timestamp) % 1.0, 9))
+    mids = (crossings[:-1] + crossings[1:]) / 2 if crossings.size > 1 else crossings
+    best = None
+    for _, _, centre in coarse[:3]:
+        lo, hi = centre - 1.0 / phase_steps, centre + 1.0 / phase_steps
+        candidates = [m % 1.0 for m in mids if lo <= m <= hi or lo <= m - 1 <= hi
+                      or lo <= m + 1 <= hi] or [centre]
+        for phase in candidates:
+            report, frames_off, bits_off = attempt(float(phase))
+            if not report["pairs"]:
+                continue
+            key = (bits_off, frames_off, -len(report["pairs"]))
+            if best is None or key < best[0]:
+                best = (key, report)
+    report = best[1] if best is not None else attempt(coarse[0][2])[0]
+    report["exact_bit_matches"] = sum(p["bits_ours"] == p["bits_canbusload"]
+                                      for p in report["pairs"])
+    return report
+
+
+def simulate_canbusload_output(messages, bitrate: int, phase_s: float, percent_bias: int = 0,
+                               mode: str = "exact bitstuffing") -> str:
+    """What ``canbusload -t -e`` would print for these frames if it had started
+    ``phase_s`` before the first one (old output format; exact lengths from
+    ``busload.framelen``). ``percent_bias`` falsifies the percent, for tests
+    of the disagreement path. A test and demonstration aid, not a measurement."""
+    from .framelen import message_length
+
+    start = messages[0].timestamp - phase_s
+    blocks: dict[int, list] = {}
+    for m in messages:
+        blocks.setdefault(int((m.timestamp - start) // 1.0), []).append(m)
+    out = []
+    for k in range(max(blocks) + 2):  # canbusload keeps printing (an empty second at the end)
+        frames = blocks.get(k, [])
+        bits = sum(message_length(m) for m in frames)
+        payload = sum(8 * m.dlc for m in frames)
+        pct = bits * 100 // bitrate + percent_bias
+        out.append(f"canbusload 2026-12-13 03:10:{k:02d} ({mode})")
+        out.append(f" vcan0@{bitrate} {len(frames):5d} {bits:7d} {payload:6d} {pct:3d}%")
+        out.append("")
+    return "\n".join(out) + "\n"

@@ -89,9 +89,11 @@ def _run_offline(args: argparse.Namespace) -> int:
     while len(labels) < len(args.logs):
         labels.append(f"run{len(labels) + 1}")
     analyses = []
+    tables = []
     for path in args.logs:
         try:
             table = load_frames(path, interface=args.interface_name)
+            tables.append(table)
             analyses.append(analyse(table, args.bitrate, mode=args.mode,
                                     duration_s=args.duration))
         except FileNotFoundError as exc:
@@ -108,12 +110,12 @@ def _run_offline(args: argparse.Namespace) -> int:
         md = write_report(analyses, labels, args.out, plots=not args.no_plots)
         print(f"report written to {md}", file=sys.stderr)
     if args.canbusload is not None:
-        from busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
+        from busload.canbusload import (CanbusloadFormatError, compare_log_with_canbusload,
                                         format_comparison)
         try:
             text = args.canbusload.read_text(errors="replace")
-            # canbusload's seconds start anywhere: use windows from the first frame
-            report = compare_with_canbusload(text, analyses[0].window_summaries(1.0))
+            # canbusload's seconds start when it started: our windows are re-phased to them
+            report = compare_log_with_canbusload(text, tables[0], bitrate=args.bitrate)
         except (OSError, CanbusloadFormatError) as exc:
             return _fail(f"{args.canbusload}: {exc}")
         print(format_comparison(report))

@@ -115,3 +115,19 @@ def test_blf_log_gives_the_same_report(runs, tmp_path):
     out = tmp_path / "blf.json"
     assert main(["busload", str(tmp_path / "bus.blf"), "--json", str(out)]) == 0
     assert json.loads(out.read_text())["total"]["bits"] == sum(message_length(m) for m in event)
+
+
+def test_cli_canbusload_cross_check(runs, tmp_path, capsys):
+    from busload.canbusload import simulate_canbusload_output as simulated_canbusload
+
+    root, event, _ = runs
+    good = tmp_path / "canbusload.txt"
+    good.write_text(simulated_canbusload(event, 500_000, phase_s=0.61))
+    assert main(["busload", str(root / "event" / "bus.log"), "--canbusload", str(good)]) == 0
+    assert "AGREE" in capsys.readouterr().out
+    bad = tmp_path / "canbusload_bad.txt"
+    bad.write_text(simulated_canbusload(event, 500_000, phase_s=0.61, percent_bias=2))
+    assert main(["busload", str(root / "event" / "bus.log"), "--canbusload", str(bad)]) == 3
+    garbage = tmp_path / "garbage.txt"
+    garbage.write_text("socket: Address family not supported by protocol\n")
+    assert main(["busload", str(root / "event" / "bus.log"), "--canbusload", str(garbage)]) == 1

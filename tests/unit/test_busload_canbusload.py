@@ -5,7 +5,7 @@ import pytest
 
 from busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
                                 format_comparison, parse_canbusload)
-from busload.framelen import message_length
+from busload.canbusload import simulate_canbusload_output as simulated_canbusload
 from busload.offline import FrameTable, analyse
 from busload.synthetic import synthetic_run
 
@@ -55,25 +55,6 @@ def test_unknown_line_is_an_error():
         parse_canbusload(" vcan0@500000  1 2 3 0%\nsocket: Address family not supported\n")
 
 
-def simulated_canbusload(messages, bitrate: int, phase_s: float, percent_bias: int = 0,
-                         mode: str = "exact bitstuffing") -> str:
-    """What canbusload -t -e would print for these frames, started phase_s before the first."""
-    start = messages[0].timestamp - phase_s
-    blocks: dict[int, list] = {}
-    for m in messages:
-        blocks.setdefault(int((m.timestamp - start) // 1.0), []).append(m)
-    out = []
-    for k in range(max(blocks) + 2):  # canbusload keeps printing (an empty second at the end)
-        frames = blocks.get(k, [])
-        bits = sum(message_length(m) for m in frames)
-        payload = sum(8 * m.dlc for m in frames)
-        pct = bits * 100 // bitrate + percent_bias
-        out.append(f"canbusload 2026-12-13 03:10:{k:02d} ({mode})")
-        out.append(f" vcan0@{bitrate} {len(frames):5d} {bits:7d} {payload:6d} {pct:3d}%")
-        out.append("")
-    return "\n".join(out) + "\n"
-
-
 @pytest.mark.parametrize("phase_s", [0.0, 0.37, 0.93])
 def test_agreement_with_simulated_canbusload(phase_s):
     messages = synthetic_run(duration_s=12.0, trigger_mode="periodic", seed=3)
@@ -102,3 +83,15 @@ def test_disagreement_is_reported():
 def test_too_short_capture_cannot_agree():
     report = compare_with_canbusload(OLD_FORMAT, [{"frames": 210, "bits": 23521}])
     assert not report["within_tolerance"] and report["warnings"]
+
+
+def test_rephased_comparison_matches_bits_exactly():
+    from busload.canbusload import compare_log_with_canbusload
+
+    messages = synthetic_run(duration_s=10.0, trigger_mode="event", seed=5)
+    text = simulated_canbusload(messages, 500_000, phase_s=0.4321)
+    report = compare_log_with_canbusload(text, FrameTable.from_messages(messages))
+    assert report["within_tolerance"] and report["max_abs_diff_points"] == 0
+    assert report["phase_s"] is not None
+    # with canbusload's phase found, every compared second has the same exact bits
+    assert report["exact_bit_matches"] == len(report["pairs"]) >= 7
