@@ -59,6 +59,7 @@ class QueuedPublisher:
         self._periodic: list[list[Any]] = []  # [topic, fn, period_s, next_due]
         self._seq: dict[str, int] = {}
         self._session: Any = None
+        self._busy = False  # publisher thread is between popleft and the end of _publish
         self._queryable: Any = None
         self._publishers: dict[str, Any] = {}
         self._matching: dict[str, bool] = {}
@@ -139,10 +140,10 @@ class QueuedPublisher:
     def flush(self, timeout_s: float = 2.0) -> bool:
         """Wait until the queue is empty (True) or ``timeout_s`` passed."""
         deadline = time.monotonic() + timeout_s
-        while self._queue and time.monotonic() < deadline:
+        while (self._queue or self._busy) and time.monotonic() < deadline:
             self._wake.set()
             time.sleep(0.002)
-        return not self._queue
+        return not (self._queue or self._busy)
 
     def close(self, timeout_s: float = 2.0) -> None:
         if self._thread is not None and self._session is not None:
@@ -241,9 +242,11 @@ class QueuedPublisher:
             if self._session is None and now >= next_open and not self._stop.is_set():
                 if not self._open():
                     next_open = now + self.retry_s
+            self._busy = True
             try:
                 topic, payload = queue.popleft()
             except IndexError:
+                self._busy = False
                 if self._stop.is_set():
                     break
                 self._run_periodic(now)
@@ -252,7 +255,12 @@ class QueuedPublisher:
                     continue
                 self._wake.wait(0.05)
                 continue
-            self._publish(topic, payload)
+            try:
+                self._publish(topic, payload)
+            except Exception:  # noqa: BLE001 - the publisher thread must not die
+                self.publish_errors += 1
+                logger.exception("%s: publishing %s failed", self.name, topic)
+            self._busy = False
             if self._periodic and now >= min(p[3] for p in self._periodic):
                 self._run_periodic(now)
         self._shutdown()

@@ -79,6 +79,16 @@ class Proc:
         self._reader.join(2)
         return self.process.returncode
 
+    def wait(self, timeout_s: float) -> int:
+        """Exit status of a process that ends by itself (killed after the timeout)."""
+        try:
+            self.process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+        self._reader.join(2)
+        return self.process.returncode
+
     def kill(self) -> None:
         if self.process.poll() is None:
             self.process.kill()
