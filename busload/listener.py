@@ -7,7 +7,10 @@ that feeds the ``BusLoadMeter`` and hands every closed window to
 drops the frame and counts it (``dropped``): the listener reports its own
 drops instead of silently under-counting. ``received`` counts every frame the
 reader got from the bus. A bus error (interface gone) stops the listener and
-is kept in ``error``.
+is kept in ``error``. Drops inside the kernel (socket receive buffer full)
+are not visible through python-can: the listener enlarges the SocketCAN
+receive buffer (8 MiB requested) so bursts wait there, and the ``hil`` tier
+checks the count against candump's.
 
 Windows are closed by frame timestamps (``msg.timestamp``, the receive time
 python-can reports, on the bus interface's clock: wall-clock seconds for
@@ -33,7 +36,7 @@ class BusLoadListener:
     def __init__(self, bus, meter: BusLoadMeter,
                  on_window: Callable[[WindowSummary], None] | None = None,
                  queue_size: int = 65536, poll_s: float = 0.05,
-                 close_margin_s: float = 0.05) -> None:
+                 close_margin_s: float = 0.05, rcvbuf_bytes: int | None = 8 << 20) -> None:
         self.bus = bus
         self.meter = meter
         self.on_window = on_window
@@ -49,6 +52,7 @@ class BusLoadListener:
         self.max_queue_depth = 0
         self.error: BaseException | None = None
         self.windows: list[WindowSummary] = []  # kept when no on_window is given
+        self.rcvbuf_bytes = _enlarge_receive_buffer(bus, rcvbuf_bytes)
 
     # ------------------------------------------------------------------ control
 
@@ -78,6 +82,7 @@ class BusLoadListener:
         return {"received": self.received, "processed": self.processed,
                 "dropped": self.dropped, "max_queue_depth": self.max_queue_depth,
                 "error": None if self.error is None else str(self.error),
+                "socket_rcvbuf_bytes": self.rcvbuf_bytes,
                 **{f"meter_{k}": v for k, v in self.meter.totals().items()}}
 
     @property
@@ -135,3 +140,26 @@ class BusLoadListener:
             self.on_window(window)
         except Exception:  # a consumer bug must not stop the measurement
             logger.exception("bus-load window consumer failed")
+
+
+def _enlarge_receive_buffer(bus, size: int | None) -> int | None:
+    """A bigger kernel receive buffer for a SocketCAN bus (python-can exposes its
+    ``socket``): bursts wait in the kernel instead of being dropped there, where
+    python-can cannot see the drops. Returns the buffer size in effect, or None."""
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if size is None or not isinstance(sock, socket.socket):
+        return None
+    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if option is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, size)
+            break
+        except OSError:  # SO_RCVBUFFORCE needs CAP_NET_ADMIN; SO_RCVBUF is capped
+            continue
+    try:
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return None

@@ -1,0 +1,110 @@
+"""Bus load on real SocketCAN (vcan0) against can-utils: canbusload -e and candump.
+
+* ``canbusload -t -e vcan0@500000`` runs while ``cangen`` sends random
+  standard and extended frames; ``candump -L`` logs them. Our exact-mode
+  figures for the same seconds (the log re-phased to canbusload's seconds)
+  agree with canbusload's integer percent within 1 point.
+* The live listener on a loaded bus (about 4,000 8-byte frames/s from
+  ``cangen``) misses nothing compared with candump's count.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from busload.canbusload import compare_log_with_canbusload, format_comparison
+from busload.offline import read_candump_log
+
+pytestmark = pytest.mark.hil
+
+IN_VM = os.environ.get("HIL_IN_VM") == "1"
+
+
+def tool(name: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        if IN_VM:
+            pytest.fail(f"{name} (can-utils) missing inside the test VM")
+        pytest.skip(f"{name} (can-utils) not installed: apt-get install can-utils")
+    return path
+
+
+def start(args: list[str], out: Path) -> subprocess.Popen:
+    return subprocess.Popen(args, stdout=out.open("wb"), stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+def count_lines(path: Path) -> int:
+    return sum(1 for line in path.read_text(errors="replace").splitlines() if line.strip())
+
+
+def test_exact_figures_agree_with_canbusload(vcan_channel, tmp_path):
+    canbusload, candump, cangen = tool("canbusload"), tool("candump"), tool("cangen")
+    cb_out, log = tmp_path / "canbusload.txt", tmp_path / "bus.log"
+    cb = start([canbusload, "-t", "-e", f"{vcan_channel}@500000"], cb_out)
+    dump = start([candump, "-L", vcan_channel], log)
+    try:
+        time.sleep(1.5)
+        # ~500 frames/s random standard frames, then extended ones (random ID, DLC, data)
+        for extra in ([], ["-e"]):
+            subprocess.run([cangen, vcan_channel, "-g", "2", "-I", "r", "-L", "r", "-D", "r",
+                            "-n", "2500", *extra], check=True, timeout=120)
+        time.sleep(2.5)
+    finally:
+        stop(dump)
+        stop(cb)
+    table = read_candump_log(log)
+    assert len(table) == 5000, "candump lost frames"
+    report = compare_log_with_canbusload(cb_out.read_text(errors="replace"), table,
+                                         bitrate=500_000, interface=vcan_channel)
+    print(format_comparison(report))
+    assert report["warnings"] == []
+    assert len(report["pairs"]) >= 6
+    assert report["within_tolerance"], format_comparison(report)
+    # same algorithm, re-phased seconds: most seconds must match bit for bit
+    assert report["exact_bit_matches"] >= len(report["pairs"]) // 2, format_comparison(report)
+
+
+def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_factory, tmp_path):
+    from busload.listener import BusLoadListener
+    from busload.meter import BusLoadMeter
+
+    candump, cangen = tool("candump"), tool("cangen")
+    log = tmp_path / "flood.log"
+    dump = start([candump, "-L", vcan_channel], log)
+    meter = BusLoadMeter(500_000)
+    listener = BusLoadListener(socketcan_bus_factory(), meter).start()
+    try:
+        time.sleep(1.0)
+        # 0.25 ms gap: ~4,000 8-byte frames/s, a fully loaded 500 kbit/s bus
+        subprocess.run([cangen, vcan_channel, "-g", "0.25", "-I", "100", "-L", "8", "-D", "i",
+                        "-n", "20000"], check=True, timeout=300)
+        deadline = time.monotonic() + 30
+        while listener.received < 20000 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+    finally:
+        stats = listener.stop()
+        stop(dump)
+    dumped = count_lines(log)
+    print(f"candump {dumped} frames, listener {stats}")
+    assert dumped == 20000
+    assert stats["received"] == dumped, stats
+    assert stats["dropped"] == 0 and stats["processed"] == dumped
+    assert meter.frames == dumped
