@@ -31,14 +31,15 @@ from pathlib import Path
 TARGETS = {"latency_p99_ms": 1.0, "period_error_p99_ms": 0.3, "max_overrun_periods": 1.0}
 
 
-def run_once(duration_s: float, switch_interval_s: float | None, spin_us: float) -> dict:
+def run_once(duration_s: float, switch_interval_s: float | None, spin_us: float,
+             state_timeout_s: float | None = None) -> dict:
     from hil.runner import run_threads
 
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp)
         info = run_threads(scenario_name="round", controller_name="et-acc", run_dir=run_dir,
                            duration_s=duration_s, switch_interval_s=switch_interval_s,
-                           spin_s=spin_us * 1e-6)
+                           spin_s=spin_us * 1e-6, state_timeout_s=state_timeout_s)
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         controller = json.loads((run_dir / "controller_summary.json").read_text())
     timing = plant["timing"]
@@ -79,10 +80,17 @@ def main(argv: list[str] | None = None) -> int:
                         help="sys.setswitchinterval during the run [s] (Python's default 0.005)")
     parser.add_argument("--spin-us", type=float, default=0.0,
                         help="plant: busy-wait the last N µs before each deadline")
+    parser.add_argument("--state-timeout", type=float, default=None,
+                        help="controller state timeout [s] (default: the product's 0.05 s; a "
+                             "longer one keeps a run going through stalls of a loaded host)")
     parser.add_argument("--json", type=Path, default=None, help="write all results here")
     args = parser.parse_args(argv)
-    runs = [run_once(args.duration, args.switch_interval, args.spin_us)
+    import os
+
+    load_before = os.getloadavg()
+    runs = [run_once(args.duration, args.switch_interval, args.spin_us, args.state_timeout)
             for _ in range(args.repeat)]
+    load_after = os.getloadavg()
 
     def med(path: tuple[str, ...]) -> float:
         values = []
@@ -98,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     worst = med(("plant_max_lateness_periods",))
     print(f"bench_realtime: round, ET-ACC, {args.duration:.0f} s at 1x, plant + controller "
           f"threads on the virtual bus, switch interval {args.switch_interval} s, "
-          f"{args.repeat} run(s), medians")
+          f"{args.repeat} run(s), medians; host load average {load_before[0]:.1f} before, "
+          f"{load_after[0]:.1f} after (2 cores)")
     print(f"  controller latency rx->tx   p50 {med(('latency_ms', 'p50')):.3f}  p99 {lat99:.3f}"
           f"  max {med(('latency_ms', 'max')):.3f} ms   (target p99 < "
           f"{TARGETS['latency_p99_ms']} ms: {'met' if lat99 < TARGETS['latency_p99_ms'] else 'NOT met'})")
@@ -120,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     if faults:
         print(f"  controller faults: {faults}")
     if args.json:
-        args.json.write_text(json.dumps({"runs": runs, "targets": TARGETS}, indent=2) + "\n")
+        args.json.write_text(json.dumps({"runs": runs, "targets": TARGETS,
+                                         "loadavg": [load_before, load_after]}, indent=2) + "\n")
     return 0
 
 

@@ -537,7 +537,11 @@ def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], boo
     timeouts; at most ``max_wait_s`` wall). Reads the clock once per
     wake-up. ``should_stop()`` (Ctrl-C) starts the stop sequence; returns
     when it is done."""
+    import gc
+
     stop_requested = False
+    gc.collect()
+    gc.freeze()  # what exists now is never scanned again: shorter collector pauses
     wall_start = time.perf_counter()
     cpu_start = time.thread_time()
     last_progress = -1.0

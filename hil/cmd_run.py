@@ -122,18 +122,18 @@ def run(args: argparse.Namespace) -> int:
             info = run_threads(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 trigger_mode=args.trigger_mode, duration_s=args.duration, log_name=log_name,
-                limits=limits, controller_overrides=overrides)
+                limits=limits, controller_overrides=overrides,
+                state_timeout_s=args.state_timeout)
         elif bus_config["interface"] == "virtual":
             info = run_embedded(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 trigger_mode=args.trigger_mode, duration_s=args.duration,
                 realtime=args.realtime, log_name=log_name, controller_overrides=overrides,
                 limits=limits, heartbeat_period_s=args.heartbeat_period, parts=EXTRA_PARTS,
+                state_timeout_s=args.state_timeout,
                 progress=_Progress("hil run (embedded)"))
         else:
             extra = [f"--param={item}" for item in args.param] + limit_argv(args)
-            if args.heartbeat_period is not None:
-                extra += ["--heartbeat-period", repr(args.heartbeat_period)]
             if args.state_timeout is not None:
                 extra += ["--state-timeout", repr(args.state_timeout)]
             info = run_processes(
@@ -141,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
                 bus_config=bus_config, trigger_mode=args.trigger_mode,
                 duration_s=args.duration, time_scale=args.time_scale, arm=args.arm,
                 log_name=log_name, extra_controller_args=extra, parts=EXTRA_PARTS,
-                progress=_Progress("hil run (processes)"))
+                progress=_Progress("hil run (processes)"),
+                heartbeat_period_s=args.heartbeat_period)
     except (RuntimeError, OSError, ValueError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 1

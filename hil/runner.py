@@ -237,7 +237,8 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
                  sink: Any = None, progress: Callable[[float, float], None] | None = None,
                  waypoint_speed_mps: float | None = None,
                  transport_delay: bool = False,
-                 plant_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+                 plant_overrides: dict[str, Any] | None = None,
+                 state_timeout_s: float | None = None) -> dict[str, Any]:
     """Plant, controller and recorder on one ``virtual`` channel, stepped in
     that order every plant step (1 ms) on one clock (the controller answers a
     state sample within the same step, so the command computed from x(t_k)
@@ -285,7 +286,8 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
         plant = PlantNode(plant_bus, codec, scenario.initial_state,
                           config=PlantConfig.from_codec(codec, **plant_overrides))
         config = ControllerConfig.from_codec(codec, duration_s=duration, limits=limits,
-                                             heartbeat_period_s=heartbeat_period_s)
+                                             heartbeat_period_s=heartbeat_period_s,
+                                             state_timeout_s=state_timeout_s)
         controller = ControllerNode(controller_bus, codec, law, scenario.reference,
                                     trigger_mode=trigger_mode, config=config,
                                     sink=ctx.sink, initial_psi_rad=scenario.initial_state[2])
@@ -366,7 +368,8 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
                 trigger_mode: str | None = None, duration_s: float | None = None,
                 log_name: str = "bus.log", limits: Any = None,
                 controller_overrides: dict[str, Any] | None = None, spin_s: float = 0.0,
-                sink: Any = None, switch_interval_s: float | None = 0.0002) -> dict[str, Any]:
+                sink: Any = None, switch_interval_s: float | None = 0.0002,
+                state_timeout_s: float | None = None) -> dict[str, Any]:
     """Plant and controller as threads on the ``virtual`` bus, each on its own
     :class:`MonotonicClock` with absolute deadlines (1x real time), the
     recorder on a ``can.Notifier`` thread: the real-time loops of the process
@@ -404,7 +407,8 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
         recorder.start_notifier()
         plant = PlantNode(plant_bus, codec, scenario.initial_state,
                           config=PlantConfig.from_codec(codec))
-        config = ControllerConfig.from_codec(codec, duration_s=duration, limits=limits)
+        config = ControllerConfig.from_codec(codec, duration_s=duration, limits=limits,
+                                             state_timeout_s=state_timeout_s)
         controller = ControllerNode(controller_bus, codec, law, scenario.reference,
                                     trigger_mode=trigger_mode, config=config, sink=sink,
                                     initial_psi_rad=scenario.initial_state[2],
@@ -515,7 +519,7 @@ def run_processes(*, scenario_name: str, controller_name: str, run_dir: Path,
                   log_name: str = "bus.log", extra_controller_args: list[str] | None = None,
                   parts: list[Callable[[RunContext], RunPart | None]] | None = None,
                   ready_timeout_s: float = 60.0, progress: Callable[[float, float], None] | None
-                  = None) -> dict[str, Any]:
+                  = None, heartbeat_period_s: float | None = None) -> dict[str, Any]:
     """Recorder, plant and controller as separate processes (``hil record``,
     ``hil plant``, ``hil controller``) on one bus (SocketCAN), each on its own
     monotonic clock. Started in that order, each waited for (ready file);
@@ -560,12 +564,16 @@ def run_processes(*, scenario_name: str, controller_name: str, run_dir: Path,
             *base, "plant", *bus, *scale, "--scenario", scenario_name,
             "--summary", str(run_dir / PLANT_SUMMARY),
             "--applied", str(run_dir / "plant_applied.csv"),
+            *([] if heartbeat_period_s is None else
+              ["--heartbeat-period", repr(heartbeat_period_s)]),
             "--ready-file", str(run_dir / "ready.plant")]), "plant", ready_timeout_s)
         controller = start("controller", [
             *base, "controller", *bus, *scale, "--scenario", scenario_name,
             "--controller", controller_name, "--trigger-mode", trigger_mode,
             "--duration", repr(duration), "--out", str(run_dir),
             "--ready-file", str(run_dir / "ready.controller"),
+            *([] if heartbeat_period_s is None else
+              ["--heartbeat-period", repr(heartbeat_period_s)]),
             *(["--arm"] if arm else []), *(extra_controller_args or [])])
         _wait_ready(run_dir / "ready.controller", controller, "controller", ready_timeout_s)
         limit_s = duration / time_scale + ready_timeout_s

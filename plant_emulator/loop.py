@@ -377,8 +377,12 @@ def run_realtime(node: PlantNode, clock: Any, should_stop: Callable[[], bool],
     a cycle starting more than one period late is an overrun (counted, also in
     PlantStatus). More than ``resync_after_s`` behind: the deadlines are reset
     to now (counted as a resync). Returns the timing report."""
+    import gc
+
     step = node.config.step_s
     timer = LoopTimer(clock.wall_seconds(step))
+    gc.collect()
+    gc.freeze()  # what exists now is never scanned again: shorter collector pauses
     deadline = clock.now()
     resyncs = 0
     end = None if duration_s is None else deadline + duration_s

@@ -250,3 +250,48 @@ def test_cli_refuses_to_arm_on_a_non_test_bus(tmp_path, capsys) -> None:
     assert main(["controller", "--interface", "socketcan", "--channel", "can0",
                  "--out", str(tmp_path / "c")]) == 3
     assert not (tmp_path / "run").exists()
+
+
+def test_heartbeat_through_send_periodic_cycles_counters_and_follows_mode() -> None:
+    """--heartbeat-bcm: 16 frames (counter 0..15) handed to bus.send_periodic
+    (the kernel's BCM on socketcan; python-can's thread on the virtual bus)."""
+    import time as _time
+    import uuid
+
+    from controller_app.law import make_controller
+    from controller_app.law.reference import get_scenario
+    from controller_app.loop import ControllerConfig, ControllerNode
+    from hil_common.codec import Codec
+
+    codec = Codec()
+    channel = f"bcm-{uuid.uuid4().hex[:8]}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    listener = can.Bus(interface="virtual", channel=channel)
+    scenario = get_scenario("round")
+    node = ControllerNode(bus, codec, make_controller("et-acc"), scenario.reference,
+                          config=ControllerConfig.from_codec(codec, heartbeat_period_s=0.02),
+                          heartbeat_bcm=True)
+    try:
+        node.poll(0.0)
+        deadline = _time.monotonic() + 5.0
+        frames = []
+        while len(frames) < 4 and _time.monotonic() < deadline:
+            msg = listener.recv(timeout=0.1)
+            if msg is not None:
+                frames.append(codec.decode(msg))
+        assert len(frames) >= 4
+        assert all(f.mode == "idle" and not f.armed for f in frames)
+        counters = [f.counter for f in frames]
+        assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
+        node.stop(0.05, "test")  # mode change: modify_data
+        seen_stopping = False
+        deadline = _time.monotonic() + 5.0
+        while not seen_stopping and _time.monotonic() < deadline:
+            msg = listener.recv(timeout=0.1)
+            seen_stopping = msg is not None and codec.decode(msg).mode == "stopping"
+        assert seen_stopping
+        assert node.summary()["heartbeat_sender"].startswith("bcm")
+    finally:
+        node.stop_bcm()
+        bus.shutdown()
+        listener.shutdown()
