@@ -19,6 +19,13 @@ from pathlib import Path
 
 logger = logging.getLogger(__name__)
 
+# ---- hook points (small edits for other components, e.g. the Zenoh telemetry) ----------
+#: ``add(parser)`` adds options to ``hil controller`` (e.g. --zenoh, --connect)
+EXTRA_ARGUMENTS: list = []
+#: ``factory(args) -> TelemetrySink | None``: the first non-None sink is the
+#: controller's telemetry sink (default NullSink); it is closed at exit
+SINK_FACTORIES: list = []
+
 
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
     from controller_app.safety import CommandLimits
@@ -124,8 +131,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="folder for samples.csv, triggers.csv, controller_summary.json")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_limit_arguments(parser)
+    for add in EXTRA_ARGUMENTS:
+        add(parser)
     parser.set_defaults(func=run)
     return parser
+
+
+def make_sink(args: argparse.Namespace):
+    for factory in SINK_FACTORIES:
+        sink = factory(args)
+        if sink is not None:
+            return sink
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -155,14 +172,16 @@ def run(args: argparse.Namespace) -> int:
     except (BusConfigError, ValueError, OSError) as exc:
         print(f"hil controller: {exc}", file=sys.stderr)
         return 2
+    sink = None
     try:
+        sink = make_sink(args)
         codec = Codec()
         duration = scenario.duration_s if args.duration is None else args.duration
         config = ControllerConfig.from_codec(
             codec, duration_s=duration, limits=limits,
             heartbeat_period_s=args.heartbeat_period, state_timeout_s=args.state_timeout)
         node = ControllerNode(bus, codec, law, scenario.reference, trigger_mode=trigger_mode,
-                              config=config, arm=args.arm,
+                              config=config, arm=args.arm, sink=sink,
                               initial_psi_rad=scenario.initial_state[2],
                               bus_interface=config_dict.get("interface"),
                               bus_channel=config_dict.get("channel"),
@@ -177,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
         except NameError:
             pass
         bus.shutdown()
+        if sink is not None:
+            sink.close()
     write_controller_outputs(node, args.out)
     summary = node.summary()
     summary["timing"] = timing
