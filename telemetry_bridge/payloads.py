@@ -23,9 +23,7 @@ def json_safe(value: Any) -> Any:
         return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [json_safe(v) for v in value]
-    if hasattr(value, "item"):  # numpy scalar
-        return json_safe(value.item())
-    if hasattr(value, "tolist"):  # numpy array
+    if hasattr(value, "tolist"):  # numpy scalar or array
         return json_safe(value.tolist())
     raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 

@@ -1,0 +1,114 @@
+"""Monitor model (pure: samples in, text out, time passed in) and the
+sink's run summary."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from telemetry_bridge import schema
+from telemetry_bridge.monitor import MonitorModel
+from telemetry_bridge.sink import RunSummary
+
+
+def feed(model: MonitorModel, topic: str, payload: dict, now: float, vehicle="b1") -> None:
+    model.ingest(f"hil/{vehicle}/{topic}", json.dumps(payload).encode(), now)
+
+
+def test_monitor_shows_the_live_bench() -> None:
+    model = MonitorModel()
+    feed(model, "state", {"x_m": 12.5, "y_m": -3.25, "psi_rad": 0.5, "u_mps": 5.0,
+                          "r_radps": 0.1, "sample": 42}, 10.0)
+    feed(model, "controller/internals", {"t_s": 4.2, "distance_error_m": 0.123,
+                                         "heading_error_rad": -0.045}, 10.0)
+    feed(model, "command/traction", {"traction_n": 812.5}, 9.7)
+    feed(model, "command/steering", {"steering_rad": 0.0123}, 8.0)
+    for k in range(10):  # 10 traction events within the last 5 s: 2 Hz
+        feed(model, "controller/trigger", {"t_s": k, "channel": "traction"}, 6.0 + 0.4 * k)
+    feed(model, "controller/trigger", {"t_s": 0, "channel": "steering"}, 1.0)  # old
+    feed(model, "busload", {"window_s": 1.0, "load": 0.1234, "bitrate": 500000,
+                            "by_channel": {"state": {"frames": 200, "load": 0.1}}}, 9.9)
+    feed(model, "busload", {"window_s": 0.1, "load": 0.5, "bitrate": 500000,
+                            "by_channel": {}}, 9.95)
+    feed(model, "heartbeat", {"mode": "running", "armed": True, "trigger_mode": "event"}, 9.95)
+    feed(model, "status", {"safe_state": False, "fault": "none", "rejected_frames": 0,
+                           "overruns": 0}, 9.9)
+    text = "\n".join(model.render(10.0))
+    assert "── b1 ── LIVE" in text
+    assert "12.50" in text and "-3.25" in text and "sample 42" in text
+    assert "L_e=   0.123" in text and "ψ_e= -0.045" in text
+    assert "812.5 N" in text and "age 300 ms" in text
+    assert "0.0123 rad" in text and "age 2.0 s" in text
+    assert "triggers     10  rate   2.0 Hz" in text
+    assert "triggers      1  rate   0.0 Hz" in text
+    assert "12.3 % of 500000 bit/s (1 s window" in text  # the 1 s window is preferred
+    assert "running  armed=yes  event" in text and "ok" in text
+    assert "fault=none" in text
+
+
+def test_monitor_flags_stale_bench_lost_heartbeat_and_faults() -> None:
+    model = MonitorModel()
+    feed(model, "heartbeat", {"mode": "fault", "armed": False, "trigger_mode": "event"}, 1.0)
+    feed(model, "status", {"safe_state": True, "fault": "heartbeat_lost",
+                           "rejected_frames": 3, "overruns": 0}, 1.0)
+    feed(model, "controller/fault", {"t_s": 0.9, "reason": "state_timeout"}, 1.0)
+    text = "\n".join(model.render(13.5))
+    assert "STALE: nothing for 12.5 s" in text
+    assert "LOST" in text and "safe_state=YES" in text and "heartbeat_lost" in text
+    assert "CONTROLLER FAULT: state_timeout" in text
+
+
+def test_monitor_before_any_bench_and_with_garbage() -> None:
+    model = MonitorModel(validate=schema.errors)
+    assert "waiting for telemetry" in "\n".join(model.render(0.0))
+    model.ingest("hil/b2/state", b"not json", 1.0)
+    model.ingest("hil/b2/state", b"[1, 2]", 1.0)
+    model.ingest("hil/b2/state", json.dumps({"x_m": 1.0}).encode(), 1.0)  # schema-invalid
+    model.ingest("elsewhere/b2/state", b"{}", 1.0)
+    model.ingest("hil/b2", b"{}", 1.0)
+    assert model.vehicles["b2"].invalid == 3
+    assert model.ignored == 2
+    assert "(3 invalid samples)" in "\n".join(model.render(1.5))
+
+
+def test_monitor_started_late_uses_query_replies_and_the_summary() -> None:
+    model = MonitorModel()
+    model.ingest("hil/b1/run/summary", json.dumps(
+        {"samples": 100, "triggers": {"traction": 17, "steering": 9},
+         "distance_error_rms_m": 0.2, "distance_error_max_m": 0.5, "final": False}).encode(),
+        5.0, from_query=True)
+    text = "\n".join(model.render(5.0))
+    assert "triggers     17" in text and "triggers      9" in text
+    assert "STALE: no live sample yet" in text  # a reply is not a live sample
+
+
+def test_run_summary_indices() -> None:
+    summary = RunSummary()
+    # L_e = 1, 3, 1 at t = 0, 1, 2: rms sqrt(11/3), max 3, IAE = 2 + 2 = 4 m s
+    for t, distance, heading in ((0.0, 1.0, 0.1), (1.0, -3.0, -0.2), (2.0, 1.0, float("nan"))):
+        summary.add_internals({"t_s": t, "distance_error_m": distance,
+                               "heading_error_rad": heading})
+    summary.add_internals({"t_s": float("nan")})  # ignored
+    for t, inter in ((0.0, None), (0.5, 0.5), (2.0, 1.5)):
+        summary.add_trigger({"channel": "traction", "t_s": t, "inter_event_s": inter})
+    summary.add_trigger({"channel": "steering", "t_s": 1.0, "inter_event_s": float("nan")})
+    summary.add_fault({"reason": "law_nan"})
+    out = summary.as_dict()
+    assert out["samples"] == 3 and out["t_s"] == 2.0
+    assert out["distance_error_rms_m"] == pytest.approx(math.sqrt(11 / 3))
+    assert out["distance_error_max_m"] == 3.0
+    assert out["distance_error_iae_ms"] == pytest.approx(4.0)
+    assert out["heading_error_rms_rad"] == pytest.approx(math.sqrt((0.01 + 0.04) / 2))
+    assert out["heading_error_max_rad"] == pytest.approx(0.2)
+    assert out["triggers"] == {"traction": 3, "steering": 1}
+    assert out["trigger_rate_hz"]["traction"] == pytest.approx(1.5)
+    assert out["mean_inter_event_s"] == {"traction": pytest.approx(1.0), "steering": None}
+    assert out["faults"] == ["law_nan"]
+    assert schema.errors("run/summary", {**out, "wall_time_s": 0.0, "seq": 0}) == []
+
+
+def test_empty_run_summary_is_valid() -> None:
+    out = RunSummary().as_dict()
+    assert out["samples"] == 0 and out["distance_error_rms_m"] is None
+    assert schema.errors("run/summary", {**out, "wall_time_s": 0.0, "seq": 0}) == []
