@@ -170,3 +170,23 @@ def test_blf_log_format_reads_back(tmp_path: Path) -> None:
     times = np.array([msg.timestamp for msg in frames])
     assert times[-1] - times[0] == pytest.approx(1.0 + 0.4, abs=0.15)
     assert info["mode"] == "embedded"
+
+
+def test_threads_mode_on_monotonic_clocks_is_consistent(tmp_path: Path) -> None:
+    """Plant and controller threads at 1x (no timing asserted: the host's load
+    decides that; the state timeout is raised so that a stall of a loaded
+    host cannot end the run)."""
+    from hil.runner import run_threads
+
+    info = run_threads(scenario_name="round", controller_name="et-acc", run_dir=tmp_path,
+                       duration_s=2.0, state_timeout_s=2.0)
+    assert info["mode"] == "threads"
+    counts = {}
+    for msg in can.LogReader(str(tmp_path / "bus.log")):
+        counts[f"0x{msg.arbitration_id:03X}"] = counts.get(f"0x{msg.arbitration_id:03X}", 0) + 1
+    controller, plant = _summary(tmp_path, "controller"), _summary(tmp_path, "plant")
+    assert counts == dict(sorted({**controller["frames_sent"], **plant["frames_sent"]}.items()))
+    assert controller["samples"] == 200 and controller["fault"] is None
+    assert controller["triggers"]["traction"] + 1 == counts["0x0C8"]
+    assert plant["timing"]["cycles"] > 1500 and "period_ms" in plant["timing"]
+    assert controller["latency_ms"]["count"] > 0
