@@ -91,7 +91,10 @@ def kinematic_errors(m: Measurement, ref: Reference, p: KinematicParams,
     alpha_u = (p.k_l * l_e + cos_d * ref.vx_mps + sin_d * ref.vy_mps
                + m.v_mps * math.sin(psi_e)) * inverse_cos(math.cos(psi_e), p.cos_floor)
     # (40): α_r = −k_ψ ψ_e + ψ̇_d
-    alpha_r = -p.k_psi * psi_ea + psi_d_dot
+    if p.heading_sat_rad > 0.0:  # smooth bound of the k_ψ ψ_e demand (ours)
+        alpha_r = -p.k_psi * p.heading_sat_rad * math.tanh(psi_ea / p.heading_sat_rad) + psi_d_dot
+    else:
+        alpha_r = -p.k_psi * psi_ea + psi_d_dot
     return KinematicErrors(x_e, y_e, l_e, psi_d, psi_e, psi_ea, psi_d_dot, alpha_u, alpha_r,
                            m.u_mps - alpha_u, m.r_radps - alpha_r)
 

@@ -42,6 +42,10 @@ class KinematicParams:
     # 0 = the paper's (6)): ∂ψ_d/∂(lateral offset) = 1/L_e makes the pursuit
     # geometry ill-conditioned when L_e is much smaller than u/k_ψ.
     lookahead_m: float = 0.0  # ℓ [m]
+    # (40) uses k_ψ·ψ_s·tanh(ψ_e/ψ_s) in place of k_ψ ψ_e when ψ_s > 0 (ours,
+    # 0 = the paper): with the target behind (|ψ_e| → π, outside Assumption 2)
+    # k_ψ ψ_e = 25 rad/s asks for |δ| > 2 rad, where model (5) is meaningless.
+    heading_sat_rad: float = 0.0  # ψ_s [rad]
 
 
 @dataclass(frozen=True)

@@ -190,13 +190,38 @@ initial_states = st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), st.floats
                            st.floats(0.0, 3.0), st.floats(-0.3, 0.3), st.floats(-0.3, 0.3))
 
 
+class Saturated:
+    """The law behind the CAN controller's saturation (controller_app.safety
+    test-bus limits: |T| ≤ 20 kN, |δ| ≤ 1 rad); the law's own state keeps the
+    unlimited values, as in the real controller."""
+
+    def __init__(self, law):
+        from controller_app.safety import CommandLimits
+        self.law, self.limits = law, CommandLimits()
+
+    def step(self, t_s, measurement, reference):
+        out = self.law.step(t_s, measurement, reference)
+        lim = self.limits
+        return out._replace(
+            traction_n=min(max(out.traction_n, lim.traction_min_n), lim.traction_max_n),
+            steering_rad=min(max(out.steering_rad, -lim.steering_max_rad), lim.steering_max_rad))
+
+
 @pytest.mark.slow
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(CONTROLLER_NAMES), initial_states)
 def test_closed_loop_from_random_initial_conditions_stays_finite_and_bounded(name, x0):
-    """Round trajectory, 10 s, from a compact set of initial states."""
+    """Round trajectory, 10 s, from a compact set of initial states (any heading,
+    so the target may start behind the car, outside Assumption 2).
+
+    The bare law stays finite (no SimulationDiverged) but, with the target
+    behind, (40) asks for |δ| of several rad, where model (5) (a small-angle
+    tyre model) is meaningless; the stack never sends that: behind the CAN
+    controller's saturation the states stay physically bounded."""
     scenario = Scenario("round-random", 10.0, x0, round_reference)
-    res = simulate(make_controller(name), scenario)  # raises SimulationDiverged on NaN
+    bare = simulate(make_controller(name), scenario)  # raises SimulationDiverged on NaN
+    assert np.all(np.isfinite(bare.state)) and np.all(np.isfinite(bare.traction_n))
+    assert np.all(np.isfinite(bare.steering_rad))
+    res = simulate(Saturated(make_controller(name)), scenario)
     assert np.all(np.isfinite(res.state)) and np.all(np.abs(res.state[:, 3:]) < 100.0)
     assert np.all(np.abs(res.state[:, :2]) < 500.0)
-    assert np.all(np.isfinite(res.traction_n)) and np.all(np.isfinite(res.steering_rad))
