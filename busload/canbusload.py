@@ -171,8 +171,13 @@ def format_comparison(report: dict[str, Any]) -> str:
              f"{report['max_abs_diff_points']} point(s), tolerance {report['tolerance_points']}: "
              f"{'AGREE' if report['within_tolerance'] else 'DISAGREE'}"]
     if report.get("phase_s") is not None:
-        lines.append(f"our windows re-phased by {report['phase_s']:.6f} s; seconds with identical "
-                     f"exact bits: {report.get('exact_bit_matches')}/{len(report['pairs'])}")
+        lines.append(f"our 1 s windows re-phased by {report['phase_s']:.3f} s to canbusload's")
+    seq = report.get("sequence")
+    if seq and seq["offset"] is not None:
+        lines.append(f"bit-exact check (canbusload's seconds as runs of the log's frames, offset "
+                     f"{seq['offset']}): {seq['bit_exact_seconds']}/{seq['seconds']} seconds "
+                     f"with identical exact bits; frames canbusload {seq['frames_canbusload']}, "
+                     f"log {seq['frames_log']}")
     lines.append(" second  frames(cb) frames(ours)  bits(cb) bits(ours)  %cb  %ours")
     for p in report["pairs"]:
         lines.append(f" {p['canbusload_second']:6d} {p['frames_canbusload']:10d} "
@@ -184,67 +189,46 @@ def format_comparison(report: dict[str, Any]) -> str:
 
 def compare_log_with_canbusload(text: str, table, bitrate: int | None = None,
                                 interface: str | None = None, tolerance_points: int = 1,
-                                phase_steps: int = 100) -> dict[str, Any]:
-    """``compare_with_canbusload`` with our 1 s windows re-phased to canbusload's.
+                                phase_steps: int = 50) -> dict[str, Any]:
+    """The canbusload cross-check for a log of the same interface (``FrameTable``).
 
-    canbusload's seconds start when the program starts, not at a frame. This
-    searches the window origin for the frames in ``table`` (a ``FrameTable``):
-    ``phase_steps`` phases over one second ranked by unmatched frames, then,
-    around the best few, every distinct phase (a window boundary between two
-    consecutive frames) ranked by the difference in exact bits. With
-    canbusload's phase found, the per-second bits agree exactly unless a frame
-    sits right on a boundary (``exact_bit_matches`` counts the seconds).
+    1. Percent check: ``compare_with_canbusload`` with our 1 s windows re-phased
+       to canbusload's seconds (``phase_steps`` window origins over one second,
+       the one leaving the fewest frames unmatched); ``within_tolerance`` means
+       |our integer percent - canbusload's| <= ``tolerance_points`` every second.
+    2. Bit-exact check: ``report["sequence"] = match_frame_sequence(...)``:
+       canbusload's seconds matched to consecutive runs of the log's frames,
+       ``bit_exact_seconds`` of ``seconds`` with identical exact bits.
     """
-    import numpy as np
-
     from .offline import analyse
 
     samples = [s for s in parse_canbusload(text) if interface is None or s.interface == interface]
     if bitrate is None:
         bitrate = samples[0].bitrate if samples else 500_000
-
-    def attempt(phase: float):
-        windows = analyse(table, bitrate, windows=(1.0,), origin_s=first - phase,
-                          classify=lambda _id: "other").window_summaries(1.0)
-        report = compare_with_canbusload(text, windows, interface, tolerance_points)
-        report["phase_s"] = phase
-        frames_off = sum(abs(p["frames_canbusload"] - p["frames_ours"]) for p in report["pairs"])
-        bits_off = sum(abs(p["bits_canbusload"] - p["bits_ours"]) for p in report["pairs"])
-        return report, frames_off, bits_off
-
-    if len(table) == 0:
-        report = compare_with_canbusload(text, [], interface, tolerance_points)
-        report["phase_s"] = None
-        return report
-    first = float(table.timestamp.min())
-    coarse = []
-    for step in range(phase_steps):
-        report, frames_off, _ = attempt(step / phase_steps)
-        if report["pairs"]:
-            coarse.append((frames_off, -len(report["pairs"]), step / phase_steps))
-    if not coarse:
-        report = compare_with_canbusload(text, [], interface, tolerance_points)
-        report["phase_s"] = None
-        return report
-    coarse.sort()
-    # phases at which a boundary crosses a frame; midpoints are the distinct cases
-    crossings = np.unique(np.round((first - table.timestamp) % 1.0, 9))
-    mids = (crossings[:-1] + crossings[1:]) / 2 if crossings.size > 1 else crossings
     best = None
-    for _, _, centre in coarse[:3]:
-        lo, hi = centre - 1.0 / phase_steps, centre + 1.0 / phase_steps
-        candidates = [m % 1.0 for m in mids if lo <= m <= hi or lo <= m - 1 <= hi
-                      or lo <= m + 1 <= hi] or [centre]
-        for phase in candidates:
-            report, frames_off, bits_off = attempt(float(phase))
+    if len(table):
+        first = float(table.timestamp.min())
+        for step in range(phase_steps):
+            phase = step / phase_steps
+            windows = analyse(table, bitrate, windows=(1.0,), origin_s=first - phase,
+                              classify=lambda _id: "other").window_summaries(1.0)
+            report = compare_with_canbusload(text, windows, interface, tolerance_points)
             if not report["pairs"]:
                 continue
-            key = (bits_off, frames_off, -len(report["pairs"]))
+            unmatched = sum(abs(p["frames_canbusload"] - p["frames_ours"])
+                            for p in report["pairs"])
+            key = (unmatched, -len(report["pairs"]))
             if best is None or key < best[0]:
+                report["phase_s"] = phase
                 best = (key, report)
-    report = best[1] if best is not None else attempt(coarse[0][2])[0]
+    if best is None:
+        report = compare_with_canbusload(text, [], interface, tolerance_points)
+        report["phase_s"] = None
+    else:
+        report = best[1]
     report["exact_bit_matches"] = sum(p["bits_ours"] == p["bits_canbusload"]
                                       for p in report["pairs"])
+    report["sequence"] = match_frame_sequence(text, table, interface)
     return report
 
 
@@ -270,3 +254,57 @@ def simulate_canbusload_output(messages, bitrate: int, phase_s: float, percent_b
         out.append(f" vcan0@{bitrate} {len(frames):5d} {bits:7d} {payload:6d} {pct:3d}%")
         out.append("")
     return "\n".join(out) + "\n"
+
+
+def match_frame_sequence(text: str, table, interface: str | None = None,
+                         max_offset: int | None = None) -> dict[str, Any]:
+    """Bit-exact cross-check that needs no clock: canbusload's seconds cover
+    consecutive runs of the frames it received, in order. If it saw the same
+    frames as the log (candump on the same interface), second k covers frames
+    ``[s + N_0 + ... + N_{k-1}, s + N_0 + ... + N_k)`` of the log for one start
+    offset ``s``. Find the ``s`` that makes the most seconds agree bit for bit
+    (exact lengths from ``busload.framelen``) and report every second.
+
+    canbusload's alarm(1) seconds drift against any fixed 1 s grid (they are
+    re-armed after printing), so this is the exact comparison; the percent
+    comparison (``compare_log_with_canbusload``) is the tolerance check.
+    """
+    import numpy as np
+
+    from .framelen import frame_lengths_array
+
+    samples = [s for s in parse_canbusload(text) if interface is None or s.interface == interface]
+    result: dict[str, Any] = {"offset": None, "seconds": 0, "bit_exact_seconds": 0,
+                              "frames_canbusload": sum(s.frames for s in samples),
+                              "frames_log": len(table), "pairs": []}
+    counts = np.array([s.frames for s in samples], dtype=np.int64)
+    if counts.sum() == 0 or len(table) == 0:
+        return result
+    bits = frame_lengths_array(table.arbitration_id, table.is_extended, table.is_remote,
+                               table.dlc, table.data)
+    cum = np.concatenate([[0], np.cumsum(bits)])
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    cb_bits = np.array([s.bits for s in samples], dtype=np.int64)
+    busy = counts > 0
+    limit = len(table) if max_offset is None else min(len(table), max_offset)
+    best = None
+    for offset in range(-int(bounds[-1]) + 1, limit):
+        lo = np.clip(offset + bounds[:-1], 0, len(table))
+        hi = np.clip(offset + bounds[1:], 0, len(table))
+        inside = busy & (offset + bounds[:-1] >= 0) & (offset + bounds[1:] <= len(table))
+        if not inside.any():
+            continue
+        ours = cum[hi] - cum[lo]
+        exact = int(np.sum(inside & (ours == cb_bits)))
+        key = (exact, int(inside.sum()))
+        if best is None or key > best[0]:
+            best = (key, offset, inside, ours)
+    if best is None:
+        return result
+    (exact, seconds), offset, inside, ours = best
+    result.update(offset=offset, seconds=seconds, bit_exact_seconds=exact)
+    for k in np.flatnonzero(inside).tolist():
+        result["pairs"].append({"canbusload_second": samples[k].index,
+                                "frames": int(counts[k]), "bits_canbusload": int(cb_bits[k]),
+                                "bits_ours": int(ours[k])})
+    return result

@@ -15,7 +15,9 @@ checks the count against candump's.
 Windows are closed by frame timestamps (``msg.timestamp``, the receive time
 python-can reports, on the bus interface's clock: wall-clock seconds for
 SocketCAN and the virtual bus) and, on a silent bus, by ``advance`` with
-``time.time()`` minus a small margin.
+``time.time()`` minus a margin (0.5 s: frames still on their way through the
+queue would otherwise land after their window closed; they are then counted
+in the open window and in ``meter_out_of_order``).
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ class BusLoadListener:
     def __init__(self, bus, meter: BusLoadMeter,
                  on_window: Callable[[WindowSummary], None] | None = None,
                  queue_size: int = 65536, poll_s: float = 0.05,
-                 close_margin_s: float = 0.05, rcvbuf_bytes: int | None = 8 << 20) -> None:
+                 close_margin_s: float = 0.5, rcvbuf_bytes: int | None = 8 << 20) -> None:
         self.bus = bus
         self.meter = meter
         self.on_window = on_window
@@ -151,7 +153,9 @@ def _enlarge_receive_buffer(bus, size: int | None) -> int | None:
     sock = getattr(bus, "socket", None)
     if size is None or not isinstance(sock, socket.socket):
         return None
-    for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+    # SO_RCVBUFFORCE (33 on Linux; not exported by Python's socket module) passes
+    # net.core.rmem_max when we have CAP_NET_ADMIN (root in the test VM)
+    for option in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
         if option is None:
             continue
         try:

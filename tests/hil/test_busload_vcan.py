@@ -50,6 +50,19 @@ def stop(proc: subprocess.Popen) -> None:
             proc.wait(timeout=5)
 
 
+def keep_artifacts(*paths: Path, text: str | None = None, name: str = "") -> None:
+    """Copy what the tier measured to $HIL_ARTIFACTS (if set) for the report."""
+    root = os.environ.get("HIL_ARTIFACTS")
+    if not root:
+        return
+    target = Path(root) / "busload"
+    target.mkdir(parents=True, exist_ok=True)
+    for path in paths:
+        shutil.copy(path, target / f"{name}{path.name}")
+    if text is not None:
+        (target / f"{name}summary.txt").write_text(text + "\n")
+
+
 def count_lines(path: Path) -> int:
     return sum(1 for line in path.read_text(errors="replace").splitlines() if line.strip())
 
@@ -74,11 +87,15 @@ def test_exact_figures_agree_with_canbusload(vcan_channel, tmp_path):
     report = compare_log_with_canbusload(cb_out.read_text(errors="replace"), table,
                                          bitrate=500_000, interface=vcan_channel)
     print(format_comparison(report))
+    keep_artifacts(cb_out, log, text=format_comparison(report), name="canbusload_")
     assert report["warnings"] == []
     assert len(report["pairs"]) >= 6
     assert report["within_tolerance"], format_comparison(report)
-    # same algorithm, re-phased seconds: most seconds must match bit for bit
-    assert report["exact_bit_matches"] >= len(report["pairs"]) // 2, format_comparison(report)
+    # canbusload's seconds as runs of candump's frames: the same exact lengths, bit for bit
+    seq = report["sequence"]
+    assert seq["frames_canbusload"] == seq["frames_log"] == 5000
+    assert seq["seconds"] >= 6
+    assert seq["bit_exact_seconds"] == seq["seconds"], format_comparison(report)
 
 
 def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_factory, tmp_path):
@@ -104,6 +121,7 @@ def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_fac
         stop(dump)
     dumped = count_lines(log)
     print(f"candump {dumped} frames, listener {stats}")
+    keep_artifacts(text=f"candump {dumped} frames, listener {stats}", name="listener_")
     assert dumped == 20000
     assert stats["received"] == dumped, stats
     assert stats["dropped"] == 0 and stats["processed"] == dumped

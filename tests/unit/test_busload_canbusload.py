@@ -85,7 +85,7 @@ def test_too_short_capture_cannot_agree():
     assert not report["within_tolerance"] and report["warnings"]
 
 
-def test_rephased_comparison_matches_bits_exactly():
+def test_log_comparison_percent_and_bit_exact():
     from busload.canbusload import compare_log_with_canbusload
 
     messages = synthetic_run(duration_s=10.0, trigger_mode="event", seed=5)
@@ -93,5 +93,35 @@ def test_rephased_comparison_matches_bits_exactly():
     report = compare_log_with_canbusload(text, FrameTable.from_messages(messages))
     assert report["within_tolerance"] and report["max_abs_diff_points"] == 0
     assert report["phase_s"] is not None
-    # with canbusload's phase found, every compared second has the same exact bits
-    assert report["exact_bit_matches"] == len(report["pairs"]) >= 7
+    # canbusload's seconds as runs of the log's frames: every busy second bit-exact
+    seq = report["sequence"]
+    assert seq["offset"] == 0 and seq["seconds"] >= 10
+    assert seq["bit_exact_seconds"] == seq["seconds"]
+    assert seq["frames_canbusload"] == seq["frames_log"] == len(messages)
+
+
+def test_frame_sequence_match_is_bit_exact_despite_drifting_seconds():
+    from busload.canbusload import match_frame_sequence
+
+    messages = synthetic_run(duration_s=8.0, trigger_mode="event", seed=6)
+    # canbusload's seconds drift: each "second" here lasts 1.013 s
+    start = messages[0].timestamp - 0.3
+    blocks: dict[int, list] = {}
+    for m in messages:
+        blocks.setdefault(int((m.timestamp - start) // 1.013), []).append(m)
+    from busload.framelen import message_length
+    text = "".join(f" vcan0@500000 {len(blocks.get(k, [])):5d} "
+                   f"{sum(message_length(m) for m in blocks.get(k, [])):7d}      0   0%\n\n"
+                   for k in range(max(blocks) + 1))
+    table = FrameTable.from_messages(messages)
+    result = match_frame_sequence(text, table)
+    assert result["offset"] == 0
+    assert result["seconds"] == len(blocks) and result["bit_exact_seconds"] == len(blocks)
+    # a log missing its first frame no longer matches at offset 0, but the rest does
+    shifted = match_frame_sequence(text, FrameTable.from_messages(messages[1:]))
+    assert shifted["offset"] == -1 and shifted["bit_exact_seconds"] == len(blocks) - 1
+    # wrong bits are found, second by second
+    wrong = text.replace(" vcan0@500000", " vcan0@500000", 1)
+    first_bits = str(sum(message_length(m) for m in blocks[0]))
+    wrong = wrong.replace(first_bits, str(int(first_bits) + 1), 1)
+    assert match_frame_sequence(wrong, table)["bit_exact_seconds"] == len(blocks) - 1
