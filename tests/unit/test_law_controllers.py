@@ -173,7 +173,7 @@ def test_any_finite_input_sequence_gives_finite_bounded_commands(name, samples):
         if name == "rdc":
             w_u = p.k_u * abs(u_e) + p.rho_u
             w_r = p.k_r * abs(r_e) + p.rho_r
-            floor, a_u, a_r, b_r_bias = p.cf_plus_t_floor_frac, 0.0, 0.0, 0.0
+            floor, a_u, a_r = p.cf_plus_t_floor_frac, 0.0, 0.0
         else:
             ad = p.adaptive
             nn_max = ad.weight_norm_max * math.sqrt(p.rbf.neurons)  # ‖Ŵ‖‖φ‖, φ_j ≤ 1
