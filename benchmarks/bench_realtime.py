@@ -32,14 +32,15 @@ TARGETS = {"latency_p99_ms": 1.0, "period_error_p99_ms": 0.3, "max_overrun_perio
 
 
 def run_once(duration_s: float, switch_interval_s: float | None, spin_us: float,
-             state_timeout_s: float | None = None) -> dict:
+             state_timeout_s: float | None = None, rt_priority: int = 0) -> dict:
     from hil.runner import run_threads
 
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp)
         info = run_threads(scenario_name="round", controller_name="et-acc", run_dir=run_dir,
                            duration_s=duration_s, switch_interval_s=switch_interval_s,
-                           spin_s=spin_us * 1e-6, state_timeout_s=state_timeout_s)
+                           spin_s=spin_us * 1e-6, state_timeout_s=state_timeout_s,
+                           rt_priority=rt_priority)
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         controller = json.loads((run_dir / "controller_summary.json").read_text())
     timing = plant["timing"]
@@ -68,6 +69,7 @@ def run_once(duration_s: float, switch_interval_s: float | None, spin_us: float,
         },
         "switch_interval_s": switch_interval_s,
         "spin_us": spin_us,
+        "scheduling": info["scheduling"],
     }
 
 
@@ -83,13 +85,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--state-timeout", type=float, default=None,
                         help="controller state timeout [s] (default: the product's 0.05 s; a "
                              "longer one keeps a run going through stalls of a loaded host)")
+    parser.add_argument("--rt-priority", type=int, default=0,
+                        help="plant and controller threads under SCHED_FIFO at this priority "
+                             "(needs root; 0 = default scheduler)")
     parser.add_argument("--json", type=Path, default=None, help="write all results here")
     args = parser.parse_args(argv)
     import os
 
     load_before = os.getloadavg()
-    runs = [run_once(args.duration, args.switch_interval, args.spin_us, args.state_timeout)
-            for _ in range(args.repeat)]
+    runs = [run_once(args.duration, args.switch_interval, args.spin_us, args.state_timeout,
+                     args.rt_priority) for _ in range(args.repeat)]
     load_after = os.getloadavg()
 
     def med(path: tuple[str, ...]) -> float:
@@ -107,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_realtime: round, ET-ACC, {args.duration:.0f} s at 1x, plant + controller "
           f"threads on the virtual bus, switch interval {args.switch_interval} s, "
           f"{args.repeat} run(s), medians; host load average {load_before[0]:.1f} before, "
-          f"{load_after[0]:.1f} after (2 cores)")
+          f"{load_after[0]:.1f} after (2 cores); scheduling {runs[0]['scheduling']}")
     print(f"  controller latency rx->tx   p50 {med(('latency_ms', 'p50')):.3f}  p99 {lat99:.3f}"
           f"  max {med(('latency_ms', 'max')):.3f} ms   (target p99 < "
           f"{TARGETS['latency_p99_ms']} ms: {'met' if lat99 < TARGETS['latency_p99_ms'] else 'NOT met'})")

@@ -129,6 +129,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "manager on socketcan) instead of from the loop")
     parser.add_argument("--out", type=Path, default=Path("runs/controller"),
                         help="folder for samples.csv, triggers.csv, controller_summary.json")
+    parser.add_argument("--rt-priority", type=int, default=0,
+                        help="run the loop under SCHED_FIFO at this priority (1-99, needs "
+                             "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_limit_arguments(parser)
     for add in EXTRA_ARGUMENTS:
@@ -149,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     from controller_app.law.reference import get_scenario
     from controller_app.loop import ControllerConfig, ControllerNode, run_realtime
     from controller_app.safety import ArmingRefused, check_arming
-    from hil.procutil import StopFlag, touch_ready
+    from hil.procutil import StopFlag, set_realtime_priority, touch_ready
     from hil.runner import make_law, write_controller_outputs, write_json
     from hil_common.bus import BusConfigError, create_bus, is_test_bus, resolve_bus_config
     from hil_common.clock import MonotonicClock
@@ -187,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
                               bus_channel=config_dict.get("channel"),
                               wall_timestamps=True, heartbeat_bcm=args.heartbeat_bcm,
                               time_scale=args.time_scale)
+        logger.info("controller loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)
         timing = run_realtime(node, clock, stop, progress=lambda t: print(
             f"controller: t = {t:5.1f} / {duration:.0f} s", file=sys.stderr))

@@ -40,6 +40,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--summary", type=Path, default=None, help="write the summary JSON here")
     parser.add_argument("--applied", type=Path, default=None,
                         help="write every applied command (t, channel, value) to this CSV")
+    parser.add_argument("--rt-priority", type=int, default=0,
+                        help="run the loop under SCHED_FIFO at this priority (1-99, needs "
+                             "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.set_defaults(func=run)
     return parser
@@ -49,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     import csv
 
     from controller_app.law.reference import get_scenario
-    from hil.procutil import StopFlag, touch_ready
+    from hil.procutil import StopFlag, set_realtime_priority, touch_ready
     from hil.runner import jsonable
     from hil_common.bus import BusConfigError, create_bus
     from hil_common.clock import MonotonicClock
@@ -72,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         node = PlantNode(bus, codec, scenario.initial_state,
                          config=PlantConfig.from_codec(codec, **overrides),
                          start_s=0.0, record_applied=True)
+        logger.info("plant loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)
         logger.info("plant running on %s (scenario %s, time scale %s)", bus.channel_info,
                     scenario.name, args.time_scale)

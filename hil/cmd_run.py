@@ -80,6 +80,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--state-timeout", type=float, default=None,
                         help="controller: no state sample for this long is a fault [s] "
                              "(default 0.05; simulated seconds under --time-scale)")
+    parser.add_argument("--rt-priority", type=int, default=0,
+                        help="threads/processes: plant and controller loops under SCHED_FIFO "
+                             "at this priority (needs root; 0 = default scheduler)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
@@ -123,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 trigger_mode=args.trigger_mode, duration_s=args.duration, log_name=log_name,
                 limits=limits, controller_overrides=overrides,
-                state_timeout_s=args.state_timeout)
+                state_timeout_s=args.state_timeout, rt_priority=args.rt_priority)
         elif bus_config["interface"] == "virtual":
             info = run_embedded(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
@@ -134,6 +137,8 @@ def run(args: argparse.Namespace) -> int:
                 progress=_Progress("hil run (embedded)"))
         else:
             extra = [f"--param={item}" for item in args.param] + limit_argv(args)
+            if args.rt_priority:
+                extra += ["--rt-priority", str(args.rt_priority)]
             if args.state_timeout is not None:
                 extra += ["--state-timeout", repr(args.state_timeout)]
             info = run_processes(
@@ -142,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
                 duration_s=args.duration, time_scale=args.time_scale, arm=args.arm,
                 log_name=log_name, extra_controller_args=extra, parts=EXTRA_PARTS,
                 progress=_Progress("hil run (processes)"),
-                heartbeat_period_s=args.heartbeat_period)
+                heartbeat_period_s=args.heartbeat_period, rt_priority=args.rt_priority)
     except (RuntimeError, OSError, ValueError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 1

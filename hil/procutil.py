@@ -32,3 +32,31 @@ def touch_ready(path: str | Path | None) -> None:
     """Tell a parent process (``hil run``) that this node's bus is open."""
     if path:
         Path(path).write_text("ready\n")
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Run the *calling thread* under SCHED_FIFO at ``priority`` (1..99; 0 = leave
+    the default scheduler). Needs CAP_SYS_NICE (root); Linux keeps 5 % of each
+    second for other tasks (sched_rt_runtime_us), so a runaway loop cannot
+    freeze the host. Returns what was done (logged by the caller); never raises."""
+    import os
+
+    if priority <= 0:
+        return "default scheduler"
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO not available on this OS: default scheduler"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(int(priority), 99)))
+    except (PermissionError, OSError) as exc:
+        return f"SCHED_FIFO {priority} refused ({exc}): default scheduler"
+    return f"SCHED_FIFO priority {priority}"
+
+
+def restore_default_scheduler() -> None:
+    """The calling thread back to SCHED_OTHER (after :func:`set_realtime_priority`)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass

@@ -369,7 +369,7 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
                 log_name: str = "bus.log", limits: Any = None,
                 controller_overrides: dict[str, Any] | None = None, spin_s: float = 0.0,
                 sink: Any = None, switch_interval_s: float | None = 0.0002,
-                state_timeout_s: float | None = None) -> dict[str, Any]:
+                state_timeout_s: float | None = None, rt_priority: int = 0) -> dict[str, Any]:
     """Plant and controller as threads on the ``virtual`` bus, each on its own
     :class:`MonotonicClock` with absolute deadlines (1x real time), the
     recorder on a ``can.Notifier`` thread: the real-time loops of the process
@@ -401,6 +401,11 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
     results: dict[str, Any] = {}
     errors: list[BaseException] = []
     stop = threading.Event()
+    from hil.procutil import restore_default_scheduler, set_realtime_priority
+
+    # every thread of the run (recorder, main) under the same policy: a
+    # non-real-time thread holding the GIL while preempted would stall the others
+    main_scheduling = set_realtime_priority(rt_priority)
     try:
         recorder = BusRecorder(recorder_bus, run_dir / log_name, channel_label=(
             1 if log_name.lower().endswith(".blf") else "virtual0"))
@@ -415,6 +420,7 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
                                     wall_timestamps=True)
 
         def plant_main() -> None:
+            results["plant_scheduling"] = set_realtime_priority(rt_priority)
             try:
                 results["plant"] = plant_loop(plant, MonotonicClock(spin_s=spin_s), stop.is_set)
             except BaseException as exc:  # noqa: BLE001
@@ -422,6 +428,7 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
                 stop.set()
 
         def controller_main() -> None:
+            results["controller_scheduling"] = set_realtime_priority(rt_priority)
             try:
                 results["controller"] = controller_loop(controller, MonotonicClock(), stop.is_set)
             except BaseException as exc:  # noqa: BLE001
@@ -458,6 +465,8 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
         stop.set()
         for bus in buses:
             bus.shutdown()
+        if rt_priority > 0:
+            restore_default_scheduler()
     return {
         "mode": "threads",
         "clock": "monotonic (1x), one per thread",
@@ -469,6 +478,9 @@ def run_threads(*, scenario_name: str, controller_name: str, run_dir: Path,
         "wall_s": wall_s,
         "process_cpu_s": cpu_s,
         "switch_interval_s": switch_interval_s,
+        "scheduling": {"main+recorder": main_scheduling,
+                       "plant": results.get("plant_scheduling"),
+                       "controller": results.get("controller_scheduling")},
         "controller_fault": controller.fault_reason,
     }
 
@@ -519,7 +531,8 @@ def run_processes(*, scenario_name: str, controller_name: str, run_dir: Path,
                   log_name: str = "bus.log", extra_controller_args: list[str] | None = None,
                   parts: list[Callable[[RunContext], RunPart | None]] | None = None,
                   ready_timeout_s: float = 60.0, progress: Callable[[float, float], None] | None
-                  = None, heartbeat_period_s: float | None = None) -> dict[str, Any]:
+                  = None, heartbeat_period_s: float | None = None,
+                  rt_priority: int = 0) -> dict[str, Any]:
     """Recorder, plant and controller as separate processes (``hil record``,
     ``hil plant``, ``hil controller``) on one bus (SocketCAN), each on its own
     monotonic clock. Started in that order, each waited for (ready file);
@@ -564,6 +577,7 @@ def run_processes(*, scenario_name: str, controller_name: str, run_dir: Path,
             *base, "plant", *bus, *scale, "--scenario", scenario_name,
             "--summary", str(run_dir / PLANT_SUMMARY),
             "--applied", str(run_dir / "plant_applied.csv"),
+            *(["--rt-priority", str(rt_priority)] if rt_priority else []),
             *([] if heartbeat_period_s is None else
               ["--heartbeat-period", repr(heartbeat_period_s)]),
             "--ready-file", str(run_dir / "ready.plant")]), "plant", ready_timeout_s)
