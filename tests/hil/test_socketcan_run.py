@@ -1,0 +1,467 @@
+"""Plant emulator and controller as separate processes on vcan0, with real peers.
+
+One full scenario (``hil run --interface socketcan --channel vcan0``: the
+recorder, ``hil plant`` and ``hil controller`` as three processes), with
+can-utils alongside on the same bus:
+
+* ``candump -l`` records the whole run; its log is decoded with the cantools
+  CLI (``python -m cantools decode`` against ``dbc/hil_vehicle.dbc``) and the
+  per-ID counts must equal what the controller and the plant say they sent;
+* ``canbusload -t -e vcan0@500000`` runs alongside; its output is kept in the
+  run folder, its frame total must equal candump's, and ``hil busload``
+  compares its own figures with it (kept as ``busload-vs-canbusload.txt``);
+* the same checks as the in-process tests: command frames equal trigger
+  counts, the indices close to the offline simulation (``hil sim``).
+
+Then the periodic (time-triggered) baseline with the heartbeat sent by the
+kernel's broadcast manager (``hil controller --heartbeat-bcm``), and the
+plant's deadline-miss rate at 1x and at the tier's time scale.
+
+Real time in the VM: Python there is ~14x slower than on the host, so the
+processes run at a time scale below 1 (``HIL_TIER_TIME_SCALE``, default 0.1:
+simulated time 10x slower than wall time; every process of a run uses the
+same scale, so plant and controller see consistent sample periods). On a
+fast host with vcan0 set ``HIL_TIER_TIME_SCALE=1``. Everything a run
+produced stays in ``$HIL_ARTIFACTS/<run>/`` (default build/hil-artifacts).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from hil_common.codec import DEFAULT_DBC_PATH
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", REPO_ROOT / "build" / "hil-artifacts"))
+TIME_SCALE = float(os.environ.get("HIL_TIER_TIME_SCALE", "0.1"))
+# simulated seconds of the event-triggered run: default the whole scenario
+EVENT_DURATION_S = (float(os.environ["HIL_TIER_DURATION_S"])
+                    if os.environ.get("HIL_TIER_DURATION_S") else None)
+PERIODIC_DURATION_S = float(os.environ.get("HIL_TIER_PERIODIC_DURATION_S", "8"))
+RATE_1X_DURATION_S = float(os.environ.get("HIL_TIER_1X_DURATION_S", "4"))
+BITRATE = 500_000
+SCENARIO = "round"
+STARTUP_ALLOWANCE_S = 600.0  # process start-up in the VM (imports over 9p, JIT): generous
+
+# pytest-timeout (600 s in pyproject) counts a module fixture's set-up into
+# the first test using it: allow the slowest run of this module and then some
+_LONGEST_RUN_S = max(EVENT_DURATION_S or 100.0, PERIODIC_DURATION_S) / TIME_SCALE
+pytestmark = [pytest.mark.hil, pytest.mark.slow,
+              pytest.mark.timeout(int(_LONGEST_RUN_S + 2 * STARTUP_ALLOWANCE_S))]
+
+ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0x101, 0x110
+CONTROLLER_IDS = (ID_T, ID_D, ID_HB)
+PLANT_IDS = (ID_POSE, ID_MOTION, ID_STATUS)
+
+
+def hexkey(frame_id: int) -> str:
+    return f"0x{frame_id:03X}"
+
+
+def hil_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "hil", *args]
+
+
+def need_tool(name: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        pytest.fail(f"{name} not found: install can-utils (deploy/vm/install-deps.sh)")
+    return path
+
+
+class Peers:
+    """candump -l and canbusload -e on the channel, for the length of a run."""
+
+    def __init__(self, run_dir: Path, channel: str) -> None:
+        self.run_dir = run_dir
+        self.candump_dir = run_dir / "candump"
+        self.candump_dir.mkdir(parents=True, exist_ok=True)
+        self.canbusload_path = run_dir / "canbusload.txt"
+        self._canbusload_out = open(self.canbusload_path, "w")
+        self._candump_err = open(run_dir / "candump.stderr.log", "w")
+        self.candump = subprocess.Popen([need_tool("candump"), "-l", channel],
+                                        cwd=self.candump_dir, stdout=self._candump_err,
+                                        stderr=subprocess.STDOUT)
+        self.canbusload = subprocess.Popen(
+            [need_tool("canbusload"), "-t", "-e", f"{channel}@{BITRATE}"],
+            stdout=self._canbusload_out, stderr=subprocess.STDOUT)
+        time.sleep(1.0)  # both are C programs: bound to the socket long before this
+        for name, process in (("candump", self.candump), ("canbusload", self.canbusload)):
+            if process.poll() is not None:
+                pytest.fail(f"{name} exited at once with status {process.returncode}")
+
+    def stop(self) -> None:
+        # canbusload prints a block once a second: let it print the last full
+        # second after the traffic ended, so its blocks cover every frame
+        time.sleep(2.5)
+        for process in (self.candump, self.canbusload):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        for process in (self.candump, self.canbusload):
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        self._canbusload_out.close()
+        self._candump_err.close()
+
+    @property
+    def candump_log(self) -> Path:
+        logs = sorted(self.candump_dir.glob("candump-*.log"))
+        assert len(logs) == 1, f"expected one candump -l log in {self.candump_dir}: {logs}"
+        return logs[0]
+
+
+_DECODED = re.compile(r"^\(\s*[\d.]+\)\s+(\S+)\s+([0-9A-Fa-f]+)#([0-9A-Fa-f]*)\s+::\s+(.*)$")
+
+
+def cantools_decode(log: Path, out: Path) -> dict:
+    """The cantools CLI over the candump log: counts per ID and per message name."""
+    with open(log, "rb") as stdin:
+        result = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "--single-line", str(DEFAULT_DBC_PATH)],
+            stdin=stdin, capture_output=True, text=True, timeout=1200)
+    out.write_text(result.stdout)
+    assert result.returncode == 0, result.stderr[-2000:]
+    per_id: Counter = Counter()
+    per_name: Counter = Counter()
+    undecoded = []
+    lines = result.stdout.splitlines()
+    for line in lines:
+        match = _DECODED.match(line)
+        if match is None:
+            undecoded.append(line)
+            continue
+        frame_id = int(match.group(2), 16)
+        decoded = match.group(4)
+        name = decoded.split("(", 1)[0]
+        if not decoded.endswith(")") or name.startswith("Unknown"):
+            undecoded.append(line)
+        per_id[frame_id] += 1
+        per_name[name] += 1
+    return {"lines": len(lines), "per_id": per_id, "per_name": per_name,
+            "undecoded": undecoded}
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def miss_rate(plant_summary: dict) -> dict:
+    timing = plant_summary["timing"]
+    cycles = int(timing["cycles"])
+    overruns = int(timing["overruns"])
+    return {"time_scale": timing.get("time_scale"), "cycles": cycles, "overruns": overruns,
+            "miss_rate": overruns / cycles if cycles else None,
+            "lateness_ms": timing.get("lateness_ms"),
+            "period_nominal_ms": timing.get("period_nominal_ms")}
+
+
+def stop_process(process: subprocess.Popen, timeout_s: float = 60.0) -> int:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
+
+
+def wait_for_file(path: Path, process: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if process.poll() is not None:
+            pytest.fail(f"{process.args[3]} exited with {process.returncode} before it was ready")
+        if time.monotonic() > deadline:
+            pytest.fail(f"{path.name} not written after {timeout_s:.0f} s")
+        time.sleep(0.1)
+
+
+# ------------------------------------------------------------------ event run
+@pytest.fixture(scope="module")
+def event_run(vcan_channel):
+    """The full scenario with ET-ACC through ``hil run`` on SocketCAN."""
+    run_dir = ARTIFACTS / "event-et-acc"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    hil_dir = run_dir / "hil"
+    argv = hil_command("run", "--interface", "socketcan", "--channel", vcan_channel,
+                       "--scenario", SCENARIO, "--controller", "et-acc",
+                       "--time-scale", repr(TIME_SCALE), "--out", str(hil_dir), "--no-plots")
+    if EVENT_DURATION_S is not None:
+        argv += ["--duration", repr(EVENT_DURATION_S)]
+    from controller_app.law.reference import get_scenario
+    duration_s = EVENT_DURATION_S or get_scenario(SCENARIO).duration_s
+    peers = Peers(run_dir, vcan_channel)
+    started = time.monotonic()
+    try:
+        with open(run_dir / "hil-run.log", "w") as log:
+            result = subprocess.run(argv, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                    timeout=duration_s / TIME_SCALE + STARTUP_ALLOWANCE_S)
+    finally:
+        peers.stop()
+    wall_s = time.monotonic() - started
+    decoded = cantools_decode(peers.candump_log, run_dir / "candump-decoded.txt")
+    info = {"run_dir": run_dir, "hil_dir": hil_dir, "returncode": result.returncode,
+            "wall_s": wall_s, "duration_s": duration_s, "peers": peers, "decoded": decoded}
+    print(f"\n[hil tier] event run: {duration_s:g} s of '{SCENARIO}' at time scale "
+          f"{TIME_SCALE:g} in {wall_s:.0f} s wall, hil run exit {result.returncode}; "
+          f"folder {run_dir}")
+    return info
+
+
+def test_event_run_completed_as_separate_processes(event_run):
+    log_tail = (event_run["run_dir"] / "hil-run.log").read_text()[-3000:]
+    assert event_run["returncode"] == 0, log_tail
+    run = read_json(event_run["hil_dir"] / "run.json")
+    assert run["mode"] == "processes"
+    assert run["bus"]["interface"] == "socketcan"
+    assert run["time_scale"] == pytest.approx(TIME_SCALE)
+    assert run["exit_codes"] == {"controller": 0, "plant": 0, "recorder": 0}
+    controller = read_json(event_run["hil_dir"] / "controller_summary.json")
+    assert controller["fault"] is None, controller
+    assert controller["finished"] is True
+    assert controller["bus"].startswith("socketcan:")
+    plant = read_json(event_run["hil_dir"] / "plant_summary.json")
+    assert plant["rejected_total"] == 0, plant["rejected"]
+    final = plant["supervision"]["transitions"][-1]
+    assert final[1:] == ["safe", "controller_stopping"], plant["supervision"]
+
+
+def test_candump_decoded_by_cantools_counts_equal_what_the_nodes_sent(event_run):
+    decoded = event_run["decoded"]
+    assert decoded["undecoded"] == [], decoded["undecoded"][:5]
+    controller = read_json(event_run["hil_dir"] / "controller_summary.json")
+    plant = read_json(event_run["hil_dir"] / "plant_summary.json")
+    recorder = read_json(event_run["hil_dir"] / "recorder_summary.json")
+    said = {**controller["frames_sent"], **plant["frames_sent"]}
+    on_bus = {hexkey(k): v for k, v in sorted(decoded["per_id"].items())}
+    table = {key: {"candump+cantools": on_bus.get(key, 0), "nodes": said.get(key, 0)}
+             for key in sorted(set(on_bus) | set(said))}
+    (event_run["run_dir"] / "counts.json").write_text(json.dumps(table, indent=2) + "\n")
+    print("\n[hil tier] frames per ID (candump -l decoded by cantools vs summaries):")
+    for key, row in table.items():
+        print(f"  {key}: bus {row['candump+cantools']:6d}  nodes {row['nodes']:6d}")
+    assert on_bus == dict(sorted(said.items()))
+    assert set(on_bus) == {hexkey(i) for i in (*CONTROLLER_IDS, *PLANT_IDS)}
+    # the project's own recorder (python-can, a third process) saw the same
+    assert dict(sorted(recorder["frames_by_id"].items())) == on_bus
+    names = decoded["per_name"]
+    assert names["TractionCommand"] == on_bus[hexkey(ID_T)]
+    assert names["PlantPose"] == names["PlantMotion"] == on_bus[hexkey(ID_POSE)]
+
+
+def test_command_frames_equal_trigger_counts(event_run):
+    with open(event_run["hil_dir"] / "triggers.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    count = Counter((row["channel"], row["kind"]) for row in rows)
+    on_bus = event_run["decoded"]["per_id"]
+    metrics = read_json(event_run["hil_dir"] / "metrics.json")
+    assert on_bus[ID_T] == count[("traction", "trigger")] + count[("traction", "neutral")]
+    assert on_bus[ID_D] == count[("steering", "trigger")] + count[("steering", "neutral")]
+    assert count[("traction", "neutral")] == 1  # the stop sequence's last neutral T
+    assert metrics["tst_t"] == count[("traction", "trigger")]
+    assert metrics["tst_delta"] == count[("steering", "trigger")]
+    # event-triggered: far fewer command frames than samples
+    samples = read_json(event_run["hil_dir"] / "controller_summary.json")["samples"]
+    assert on_bus[ID_T] < samples and on_bus[ID_D] < samples
+
+
+def test_indices_close_to_the_offline_simulation(event_run):
+    """Tolerances (stated): MTE-L_e and MTE-ψ within 15 %, trigger counts within
+    10 % of ``hil sim`` of the same scenario (DBC quantisation, 1 ms RK4).
+    Wider than the in-process test's (10 % / 5 %, measured identical there)
+    because here the loops are real-time: a command reaches the plant after
+    the controller's real compute and bus latency, and late plant cycles
+    (deadline misses, reported below) shift when state samples are taken."""
+    from controller_app.law import make_controller
+    from controller_app.law.reference import get_scenario
+    from hil_common import quantise as q
+    from simulation.simulator import Quantiser, simulate
+
+    scenario = get_scenario(SCENARIO)
+    offline = simulate(make_controller("et-acc"), scenario, plant_dt_s=0.001,
+                       duration_s=event_run["duration_s"],
+                       quantise=Quantiser(q.quantise_measurement, q.quantise_commands)).metrics()
+    hil = read_json(event_run["hil_dir"] / "metrics.json")
+    keys = ("mte_le_m", "mte_psi_rad", "tst_t", "tst_delta")
+    comparison = {k: {"hil": hil[k], "offline": offline[k],
+                      "rel_diff": (hil[k] - offline[k]) / offline[k] if offline[k] else None}
+                  for k in keys}
+    (event_run["run_dir"] / "metrics-vs-offline.json").write_text(
+        json.dumps(comparison, indent=2) + "\n")
+    print("\n[hil tier] indices, SocketCAN processes vs offline:")
+    for k, row in comparison.items():
+        print(f"  {k}: hil {row['hil']:.6g}  offline {row['offline']:.6g}  "
+              f"diff {100 * (row['rel_diff'] or 0):+.1f} %")
+    assert hil["mte_le_m"] == pytest.approx(offline["mte_le_m"], rel=0.15)
+    assert hil["mte_psi_rad"] == pytest.approx(offline["mte_psi_rad"], rel=0.15)
+    assert hil["tst_t"] == pytest.approx(offline["tst_t"], rel=0.10)
+    assert hil["tst_delta"] == pytest.approx(offline["tst_delta"], rel=0.10)
+
+
+def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
+    from busload.canbusload import parse_canbusload
+
+    text = event_run["peers"].canbusload_path.read_text()
+    samples = [s for s in parse_canbusload(text) if s.interface == vcan_channel]
+    assert samples, "canbusload printed nothing"
+    assert {s.bitrate for s in samples} == {BITRATE}
+    assert {s.mode for s in samples if s.mode} <= {"exact bitstuffing"}
+    total_bus = sum(event_run["decoded"]["per_id"].values())
+    # canbusload ran before the first and after the last frame; its blocks
+    # (one per second) add up to every frame candump recorded
+    assert sum(s.frames for s in samples) == total_bus
+    # the project's bus-load report against canbusload, kept with the run
+    result = subprocess.run(
+        hil_command("busload", str(event_run["peers"].candump_log), "--bitrate", str(BITRATE),
+                    "--canbusload", str(event_run["peers"].canbusload_path),
+                    "--json", str(event_run["run_dir"] / "busload.json")),
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
+    (event_run["run_dir"] / "busload-vs-canbusload.txt").write_text(result.stdout + result.stderr)
+    print("\n[hil tier] " + "\n".join((result.stdout + result.stderr).splitlines()[-12:]))
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_deadline_miss_rate_at_the_tier_time_scale(event_run):
+    plant = read_json(event_run["hil_dir"] / "plant_summary.json")
+    rate = miss_rate(plant)
+    (event_run["run_dir"] / "deadline-miss.json").write_text(json.dumps(rate, indent=2) + "\n")
+    print(f"\n[hil tier] plant deadline misses at time scale {TIME_SCALE:g}: "
+          f"{rate['overruns']} of {rate['cycles']} cycles = {100 * rate['miss_rate']:.2f} % "
+          f"(a miss: a 1 ms-simulated cycle starting more than one period late); lateness "
+          f"p50 {rate['lateness_ms']['p50']:.2f} ms, p99 {rate['lateness_ms']['p99']:.2f} ms wall")
+    assert rate["cycles"] >= event_run["duration_s"] * 1000 * 0.99
+    assert 0 <= rate["overruns"] <= rate["cycles"]
+
+
+# ----------------------------------------------------------- periodic + BCM
+@pytest.fixture(scope="module")
+def periodic_run(vcan_channel):
+    """The time-triggered baseline (both commands every sample) with the
+    heartbeat sent by the kernel's broadcast manager; plant and controller
+    started directly as ``hil plant`` and ``hil controller``."""
+    run_dir = ARTIFACTS / "periodic-bcm"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    bus = ["--interface", "socketcan", "--channel", vcan_channel]
+    scale = ["--time-scale", repr(TIME_SCALE)]
+    peers = Peers(run_dir, vcan_channel)
+    logs = [open(run_dir / "plant.log", "w"), open(run_dir / "controller.log", "w")]
+    plant = controller = None
+    try:
+        plant = subprocess.Popen(
+            hil_command("plant", *bus, *scale, "--scenario", SCENARIO,
+                        "--summary", str(run_dir / "plant_summary.json"),
+                        "--applied", str(run_dir / "plant_applied.csv"),
+                        "--ready-file", str(run_dir / "ready.plant")),
+            cwd=REPO_ROOT, stdout=logs[0], stderr=subprocess.STDOUT)
+        wait_for_file(run_dir / "ready.plant", plant, STARTUP_ALLOWANCE_S)
+        controller = subprocess.Popen(
+            hil_command("controller", *bus, *scale, "--scenario", SCENARIO,
+                        "--controller", "et-acc", "--trigger-mode", "periodic",
+                        "--heartbeat-bcm", "--duration", repr(PERIODIC_DURATION_S),
+                        "--out", str(run_dir)),
+            cwd=REPO_ROOT, stdout=logs[1], stderr=subprocess.STDOUT)
+        controller_rc = controller.wait(
+            timeout=PERIODIC_DURATION_S / TIME_SCALE + STARTUP_ALLOWANCE_S)
+        plant_rc = stop_process(plant)
+    finally:
+        for process in (controller, plant):
+            if process is not None:
+                stop_process(process)
+        for log in logs:
+            log.close()
+        peers.stop()
+    decoded = cantools_decode(peers.candump_log, run_dir / "candump-decoded.txt")
+    return {"run_dir": run_dir, "controller_rc": controller_rc, "plant_rc": plant_rc,
+            "decoded": decoded, "candump_log": peers.candump_log}
+
+
+def test_periodic_baseline_sends_every_sample_and_bcm_heartbeat(periodic_run):
+    run_dir = periodic_run["run_dir"]
+    assert periodic_run["controller_rc"] == 0, (run_dir / "controller.log").read_text()[-3000:]
+    assert periodic_run["plant_rc"] == 0, (run_dir / "plant.log").read_text()[-3000:]
+    controller = read_json(run_dir / "controller_summary.json")
+    plant = read_json(run_dir / "plant_summary.json")
+    decoded = periodic_run["decoded"]
+    assert decoded["undecoded"] == []
+    on_bus = decoded["per_id"]
+    assert controller["fault"] is None
+    assert controller["trigger_mode"] == "periodic"
+    assert controller["heartbeat_sender"].startswith("bcm")
+    # commands: one per sample per channel (+ the stop sequence's neutral T)
+    assert controller["triggers"]["traction"] == controller["triggers"]["steering"] \
+        == controller["samples"]
+    assert on_bus[ID_T] == controller["frames_sent"][hexkey(ID_T)] \
+        == controller["triggers"]["traction"] + controller["neutral_commands"]
+    assert on_bus[ID_D] == controller["frames_sent"][hexkey(ID_D)]
+    for frame_id in PLANT_IDS:
+        assert on_bus[frame_id] == plant["frames_sent"][hexkey(frame_id)]
+    # the heartbeat came from the kernel (not counted by the loop): the plant
+    # received every one the bus carried, with no counter skips (the BCM
+    # cycles through 16 frames with alive counters 0..15), and rejected none
+    assert on_bus[ID_HB] > 0
+    assert plant["frames_received"][hexkey(ID_HB)] == on_bus[ID_HB]
+    assert plant["heartbeat_skips"] == 0
+    assert plant["rejected_total"] == 0, plant["rejected"]
+    counters = [int(line.split("AliveCounter: ", 1)[1].split(",", 1)[0])
+                for line in (run_dir / "candump-decoded.txt").read_text().splitlines()
+                if "ControllerHeartbeat(" in line]
+    steps = Counter((b - a) % 16 for a, b in zip(counters, counters[1:]))
+    assert set(steps) == {1}, steps
+    print(f"\n[hil tier] periodic baseline ({PERIODIC_DURATION_S:g} s at x{TIME_SCALE:g}): "
+          f"T frames {on_bus[ID_T]}, δ frames {on_bus[ID_D]}, BCM heartbeats {on_bus[ID_HB]}, "
+          f"plant deadline misses {100 * miss_rate(plant)['miss_rate']:.2f} %")
+
+
+# --------------------------------------------------------------- 1x timing
+def test_deadline_miss_rate_at_1x(vcan_channel):
+    """Plant and controller at time scale 1 for a few seconds: the measured
+    miss rate is reported (in the VM most cycles are late at 1x: the reason for
+    the time scale); the run itself may end in a controller fault."""
+    run_dir = ARTIFACTS / "timing-1x"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    bus = ["--interface", "socketcan", "--channel", vcan_channel]
+    logs = [open(run_dir / "plant.log", "w"), open(run_dir / "controller.log", "w")]
+    try:
+        plant = subprocess.Popen(
+            hil_command("plant", *bus, "--time-scale", "1.0", "--scenario", SCENARIO,
+                        "--summary", str(run_dir / "plant_summary.json"),
+                        "--ready-file", str(run_dir / "ready.plant")),
+            cwd=REPO_ROOT, stdout=logs[0], stderr=subprocess.STDOUT)
+        wait_for_file(run_dir / "ready.plant", plant, STARTUP_ALLOWANCE_S)
+        controller = subprocess.Popen(
+            hil_command("controller", *bus, "--time-scale", "1.0", "--scenario", SCENARIO,
+                        "--controller", "et-acc", "--duration", repr(RATE_1X_DURATION_S),
+                        "--out", str(run_dir)),
+            cwd=REPO_ROOT, stdout=logs[1], stderr=subprocess.STDOUT)
+        controller.wait(timeout=RATE_1X_DURATION_S + STARTUP_ALLOWANCE_S)
+        stop_process(plant)
+    finally:
+        for log in logs:
+            log.close()
+    rate = miss_rate(read_json(run_dir / "plant_summary.json"))
+    controller_summary = read_json(run_dir / "controller_summary.json")
+    rate["controller_fault"] = controller_summary.get("fault")
+    (run_dir / "deadline-miss.json").write_text(json.dumps(rate, indent=2) + "\n")
+    print(f"\n[hil tier] plant deadline misses at time scale 1: {rate['overruns']} of "
+          f"{rate['cycles']} cycles = {100 * rate['miss_rate']:.2f} %; lateness p50 "
+          f"{rate['lateness_ms']['p50']:.2f} ms, p99 {rate['lateness_ms']['p99']:.2f} ms; "
+          f"controller fault: {rate['controller_fault']}")
+    assert rate["cycles"] > 0
+    assert 0 <= rate["overruns"] <= rate["cycles"]
