@@ -98,16 +98,18 @@ def parse_overrides(items: list[str]) -> dict:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     from controller_app.law import CONTROLLER_NAMES
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "controller", help="CAN controller node (the control law on the bus)",
-        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round",
                         help="round | sudden | sudden-smooth | FILE.csv (the reference)")
-    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES)
+    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
+                        help="control law")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="periodic = both commands every sample (time-triggered baseline); "
                              "default: the controller's (event for et-acc/et-dac, periodic "

@@ -20,11 +20,12 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "plant", help="real-time plant emulator node (model (5) at 1 kHz on the bus)",
-        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round",
                         help="round | sudden | sudden-smooth | FILE.csv: sets the initial state")

@@ -15,11 +15,12 @@ from pathlib import Path
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "record", help="record the bus to a log file (candump .log, .blf, ...)",
-        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
     parser.add_argument("--out", type=Path, default=Path("bus.log"), help="log file")
     parser.add_argument("--duration", type=float, default=None,

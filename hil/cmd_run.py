@@ -5,7 +5,8 @@
 Default (``--interface virtual``, or nothing configured): the embedded run:
 plant, controller and recorder on python-can's in-process ``virtual`` bus,
 stepped in order every 1 ms on one simulated clock (no hardware, no root,
-a 50 s scenario in seconds; ``--realtime`` paces it at 1x wall time).
+a 50 s scenario in seconds; ``--realtime`` paces it at 1x wall time;
+``--threads``: plant and controller threads on their own monotonic clocks).
 On SocketCAN (``--interface socketcan --channel vcan0``): ``hil record``,
 ``hil plant`` and ``hil controller`` as separate processes, each on its own
 monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs).
@@ -41,16 +42,18 @@ RUN_FOLDER_POSTPROCESS: list[Callable[[Path, dict[str, Any]], None]] = []
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     from controller_app.law import CONTROLLER_NAMES
     from hil.cmd_controller import add_limit_arguments
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
-        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--scenario", default="round",
                         help="round | sudden | sudden-smooth | FILE.csv")
-    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES)
+    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
+                        help="control law")
     parser.add_argument("--out", type=Path, default=Path("runs/hil"), help="run folder")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="periodic = both commands every sample (time-triggered baseline); "

@@ -60,3 +60,11 @@ def restore_default_scheduler() -> None:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):
         pass
+
+
+import argparse as _argparse
+
+
+class HelpFormatter(_argparse.ArgumentDefaultsHelpFormatter, _argparse.RawDescriptionHelpFormatter):
+    """Defaults shown in --help (ArgumentDefaultsHelpFormatter), description kept
+    as written (its example commands stay on their own lines)."""
