@@ -124,3 +124,43 @@ def test_silent_bus_still_closes_windows(channel):
         rx.shutdown()
     assert listener.windows[0]["frames"] == 1
     assert all(w["frames"] == 0 for w in listener.windows[1:3])
+
+
+def test_cli_listen_writes_window_lines(channel, tmp_path, capsys):
+    from hil.cli import main
+
+    tx = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+
+    def send():
+        while not stop.is_set():
+            tx.send(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=bytes(4)))
+            time.sleep(0.005)
+
+    sender = threading.Thread(target=send)
+    out = tmp_path / "load.jsonl"
+    try:
+        sender.start()
+        rc = main(["busload", "--listen", channel, "--interface", "virtual", "--seconds", "2.5",
+                   "--window", "0.1", "--jsonl", str(out)])
+    finally:
+        stop.set()
+        sender.join()
+        tx.shutdown()
+    assert rc == 0
+    import json
+
+    lines = [json.loads(line) for line in out.read_text().splitlines()]
+    assert {w["window_s"] for w in lines} == {0.1, 1.0}
+    assert sum(w["frames"] for w in lines if w["window_s"] == 0.1) > 100
+    assert all(w["by_channel"]["traction"]["frames"] == w["frames"] for w in lines)
+    printed = capsys.readouterr()
+    assert "load" in printed.out and '"dropped": 0' in printed.err
+
+
+def test_cli_listen_rejects_bad_configuration(capsys):
+    from hil.cli import main
+
+    assert main(["busload", "--listen", "x", "--interface", "udp_multicast"]) == 2
+    assert "refused" in capsys.readouterr().err
+    assert main(["busload", "--listen", "x", "a.log"]) == 2
