@@ -80,6 +80,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="controller parameter override (repeatable)")
     parser.add_argument("--heartbeat-period", type=float, default=None,
                         help="controller heartbeat period [s] (default: the DBC's)")
+    parser.add_argument("--heartbeat-bcm", action="store_true",
+                        help="processes mode: the controller sends its heartbeat with "
+                             "send_periodic (the kernel's broadcast manager on socketcan)")
     parser.add_argument("--state-timeout", type=float, default=None,
                         help="controller: no state sample for this long is a fault [s] "
                              "(default 0.05; simulated seconds under --time-scale)")
@@ -142,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
             extra = [f"--param={item}" for item in args.param] + limit_argv(args)
             if args.rt_priority:
                 extra += ["--rt-priority", str(args.rt_priority)]
+            if args.heartbeat_bcm:
+                extra += ["--heartbeat-bcm"]
             if args.state_timeout is not None:
                 extra += ["--state-timeout", repr(args.state_timeout)]
             info = run_processes(
