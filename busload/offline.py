@@ -435,11 +435,15 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
             return None
     # digits as one (n, d) gather; the weighted sum is exact in float64 (all partial
     # sums are integers below 2**53)
-    digit_cols = np.array(list(range(1, dot)) + list(range(dot + 1, close)))
-    digits = buf[starts[:, None] + digit_cols[None, :]] - np.uint8(48)  # wraps above 9
+    # rows of k consecutive bytes from each line's offset: a strided view, no index matrix
+    def rows_at(offsets, k):
+        return np.lib.stride_tricks.sliding_window_view(buf, k)[offsets]
+
+    stamp = rows_at(starts + 1, close - 1)  # the digits and the dot
+    digits = np.delete(stamp, dot - 1, axis=1) - np.uint8(48)  # wraps above 9
     if np.any(digits > 9):
         return None
-    weights = 10.0 ** np.arange(digit_cols.size - 1, -1, -1)
+    weights = 10.0 ** np.arange(digits.shape[1] - 1, -1, -1)
     scaled = digits @ weights
     if scaled.max() >= 2.0 ** 53:  # beyond exact doubles: let float() round it
         return None
@@ -450,7 +454,7 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     ext = ~std & (buf[fs + 8] == 35) & (fe - fs >= 9)
     if not np.all(std | ext):
         return None
-    id_nibbles = _NIBBLE[buf[fs[:, None] + np.arange(8)[None, :]]]
+    id_nibbles = _NIBBLE[rows_at(fs, 8)]
     if np.any(id_nibbles[:, :3] > 15) or np.any(ext[:, None] & (id_nibbles > 15)):
         return None
     id_std = (id_nibbles[:, :3] @ np.array([256.0, 16.0, 1.0])).astype(np.int64)
@@ -461,17 +465,19 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     if np.any(hex_len < 0) or np.any(hex_len % 2) or np.any(hex_len > 16):
         return None
     nbytes = hex_len // 2
-    hex_nibbles = _NIBBLE[buf[start[:, None] + np.arange(16)[None, :]]]
+    hex_nibbles = _NIBBLE[rows_at(start, 16)]
     in_field = np.arange(16)[None, :] < hex_len[:, None]
     if np.any(in_field & (hex_nibbles > 15)):
         return None
     data = np.where(in_field[:, 1::2], (hex_nibbles[:, 0::2] << 4) | hex_nibbles[:, 1::2],
                     0).astype(np.uint8)
     error = ext & ((raw_ids & _CAN_ERR_FLAG) != 0)
-    keep = ~error
-    table = FrameTable(ts[keep], raw_ids[keep] & EXTENDED_ID_MAX, ext[keep],
-                       np.zeros(int(keep.sum()), dtype=bool), nbytes[keep], data[keep],
-                       error_frames=int(error.sum()), source=source,
+    errors = int(error.sum())
+    if errors:
+        keep = ~error
+        ts, raw_ids, ext, nbytes, data = ts[keep], raw_ids[keep], ext[keep], nbytes[keep], data[keep]
+    table = FrameTable(ts, raw_ids & EXTENDED_ID_MAX, ext, np.zeros(ts.size, dtype=bool),
+                       nbytes, data, error_frames=errors, source=source,
                        interfaces=(iface.tobytes().decode("ascii", "replace"),))
     table.validate()
     return table
