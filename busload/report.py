@@ -278,12 +278,48 @@ def find_bus_log(run_dir: str | Path) -> Path:
     raise FileNotFoundError(f"no bus log ({', '.join(BUS_LOG_NAMES)}) in {run_dir}")
 
 
+def detect_trigger_mode(table) -> str | None:
+    """The controller's trigger mode ("event" / "periodic") as its heartbeats on
+    the bus say (majority of the decodable ``ControllerHeartbeat`` frames), or None."""
+    try:
+        import can
+
+        from hil_common.codec import Codec, ControllerHeartbeat, FrameError
+
+        codec = Codec()
+        heartbeat_id = codec.frame_id("ControllerHeartbeat")
+    except Exception:  # no codec / DBC: no label from the bus
+        return None
+    votes = {"event": 0, "periodic": 0}
+    for k in np.flatnonzero((table.arbitration_id == heartbeat_id) & ~table.is_extended)[:200]:
+        msg = can.Message(arbitration_id=heartbeat_id, is_extended_id=False,
+                          data=bytes(table.data[k, :int(table.dlc[k])]))
+        try:
+            frame = codec.decode(msg)
+        except FrameError:
+            continue
+        if isinstance(frame, ControllerHeartbeat) and frame.trigger_mode in votes:
+            votes[frame.trigger_mode] += 1
+    if not any(votes.values()):
+        return None
+    return max(votes, key=votes.get)
+
+
 def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path | None = None,
-                     labels: Sequence[str] = ("event", "periodic"), mode: str = "exact",
+                     labels: Sequence[str] | None = None, mode: str = "exact",
                      plots: bool = True) -> Path:
     """Report for a ``hil run`` folder: analyses ``run_dir/bus.log`` (and the baseline
-    ``compare_dir/bus.log``) and writes ``run_dir/busload.md`` (+ .json, PNGs)."""
-    analyses = [analyse(load_frames(find_bus_log(run_dir)), bitrate, mode=mode)]
+    ``compare_dir/bus.log``) and writes ``run_dir/busload.md`` (+ .json, PNGs).
+
+    ``labels=None``: each run is labelled by the trigger mode its controller
+    heartbeats carry ("event" / "periodic"), else "run" / "baseline"."""
+    tables = [load_frames(find_bus_log(run_dir))]
     if compare_dir is not None:
-        analyses.append(analyse(load_frames(find_bus_log(compare_dir)), bitrate, mode=mode))
+        tables.append(load_frames(find_bus_log(compare_dir)))
+    if labels is None:
+        labels = []
+        for table, fallback in zip(tables, ("run", "baseline")):
+            label = detect_trigger_mode(table) or fallback
+            labels.append(label if label not in labels else f"{label} ({fallback})")
+    analyses = [analyse(table, bitrate, mode=mode) for table in tables]
     return write_report(analyses, list(labels)[:len(analyses)], run_dir, plots=plots)

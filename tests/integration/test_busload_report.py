@@ -30,6 +30,7 @@ def test_run_report_numbers_match_the_bus_log(runs):
     md = write_run_report(root / "event", 500_000, compare_dir=root / "periodic")
     assert md == root / "event" / "busload.md"
     doc = json.loads((root / "event" / "busload.json").read_text())
+    assert doc["label"] == "event"  # from the controller heartbeats on the bus
     # frames per ID match the log; bits match the unit-tested exact lengths
     frames_per_id = Counter(f"0x{m.arbitration_id:03X}" for m in event)
     bits_per_id = Counter()
@@ -131,3 +132,19 @@ def test_cli_canbusload_cross_check(runs, tmp_path, capsys):
     garbage = tmp_path / "garbage.txt"
     garbage.write_text("socket: Address family not supported by protocol\n")
     assert main(["busload", str(root / "event" / "bus.log"), "--canbusload", str(garbage)]) == 1
+
+
+def test_run_labels_come_from_the_heartbeats(runs, tmp_path):
+    root, _, periodic = runs
+    swapped = tmp_path / "swapped"
+    write_log(periodic, swapped / "bus.log")
+    write_run_report(swapped, 500_000, compare_dir=root / "event", plots=False)
+    doc = json.loads((swapped / "busload.json").read_text())
+    assert doc["label"] == "periodic" and list(doc["compare"]) == ["event"]
+    # no heartbeat on the bus: generic labels
+    quiet = tmp_path / "quiet"
+    write_log([m for m in periodic if m.arbitration_id != 0x0CA], quiet / "bus.log")
+    write_run_report(quiet, 500_000, plots=False)
+    assert json.loads((quiet / "busload.json").read_text())["label"] == "run"
+    with pytest.raises(FileNotFoundError, match="no bus log"):
+        write_run_report(tmp_path / "empty", 500_000)
