@@ -6,7 +6,8 @@ agree with this meter).
 
 Windows of each length ``w`` are ``[origin + k*w, origin + (k+1)*w)`` in the
 frames' timestamps (default origin 0: aligned to whole multiples of ``w``, so
-two processes on one clock agree). A summary is emitted when a frame, or
+two processes on one clock agree; a timestamp less than 1 µs before a
+boundary counts in the later window, see ``BOUNDARY_EPS_S``). A summary is emitted when a frame, or
 ``advance(now_s)``, falls past the end of a window; ``flush()`` emits the
 open windows marked ``"partial": true``. Load = bits / (bitrate * w), over the
 nominal window length even for a partial window.
@@ -30,6 +31,13 @@ from .framelen import MODES, FrameLengthError, message_length
 logger = logging.getLogger(__name__)
 
 WindowSummary = dict[str, Any]
+
+# A timestamp within 1 µs before a window boundary counts in the later window.
+# Simulated clocks put frames exactly on the 10 ms grid, i.e. on the window
+# boundaries, and float rounding of (t - origin) / w (epoch timestamps carry
+# ~0.24 µs of float resolution) would otherwise split them between windows at
+# random. 1 µs is far below one frame time (>= 47 µs at 1 Mbit/s).
+BOUNDARY_EPS_S = 1e-6
 
 
 class _Window:
@@ -145,7 +153,7 @@ class BusLoadMeter:
             raise ValueError(f"frame timestamp must be finite seconds, got {timestamp_s!r}")
         closed: list[WindowSummary] = []
         for i, length in enumerate(self.windows):
-            index = math.floor((timestamp_s - self.origin_s) / length)
+            index = math.floor((timestamp_s - self.origin_s + BOUNDARY_EPS_S) / length)
             window = self._open[i]
             if window is None:
                 if opening:

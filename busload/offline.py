@@ -11,7 +11,8 @@ Definitions (documented in docs/busload.md):
   frames at one instant, the duration is 0 and every mean load is ``None``.
 * mean load = bits / (bitrate * duration), a fraction (0.05 = 5 %).
 * windows of length w start at the first frame's timestamp (``origin_s``):
-  ``[t0 + k*w, t0 + (k+1)*w)``; peak load = max over windows of
+  ``[t0 + k*w, t0 + (k+1)*w)`` (as the meter: within 1 µs before a boundary
+  counts in the later window); peak load = max over windows of
   bits / (bitrate * w). The last window is usually partial and counted over
   its nominal length.
 * error frames are counted (``error_frames``) and carry no bits; CAN FD
@@ -30,6 +31,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from .channels import CHANNELS, CachedClassifier, Classifier, id_key
+from .meter import BOUNDARY_EPS_S
 from .framelen import (EXTENDED_ID_MAX, MODES, STANDARD_ID_MAX, FrameLengthError,
                        frame_lengths_array)
 
@@ -305,7 +307,7 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
     series: dict[float, WindowSeries] = {}
     for w in windows:
         if n:
-            index = np.floor((ts - origin) / w).astype(np.int64)
+            index = np.floor((ts - origin + BOUNDARY_EPS_S) / w).astype(np.int64)
             lo = int(index.min())
             rel = index - lo
             count = int(rel.max()) + 1

@@ -131,3 +131,15 @@ def test_default_classifier_uses_the_dbc():
     assert window["by_channel"]["traction"]["frames"] == 1
     assert window["by_channel"]["steering"]["frames"] == 1
     assert window["by_channel"]["other"]["frames"] == 1
+
+
+def test_frames_on_a_10ms_grid_fill_100ms_windows_evenly():
+    # a simulated clock: two frames per 10 ms sample exactly on the grid, epoch time base
+    meter = BusLoadMeter(500_000, windows=(0.1,), classify=classify, origin_s=1_700_000_000.0)
+    closed = []
+    for k in range(1000):
+        t = 1_700_000_000.0 + k * 0.01
+        closed += meter.add(t, std(0x100, bytes(8)))
+        closed += meter.add(t, std(0x101, bytes(8)))
+    assert len(closed) == 99
+    assert {w["frames"] for w in closed} == {20}
