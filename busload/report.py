@@ -108,10 +108,13 @@ def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Pat
             ax_cmd.plot(short.start_s - t0 + 0.05, 100 * cmd, color=color, lw=0.8,
                         label=f"{label}, T + δ, 100 ms windows")
         if longw is not None and longw.start_s.size:
-            ax_total.step(np.append(longw.start_s - t0, longw.start_s[-1] - t0 + 1.0),
-                          np.append(100 * longw.load(analysis.bitrate),
-                                    100 * longw.load(analysis.bitrate)[-1]),
-                          where="post", color=color, lw=2.0, label=f"{label}, 1 s windows")
+            # the log ends inside the last 1 s window: not drawn (it would look like a drop)
+            full = longw.start_s + 1.0 <= (analysis.last_s or 0.0) + 1e-9
+            starts, loads = longw.start_s[full], 100 * longw.load(analysis.bitrate)[full]
+            if starts.size:
+                ax_total.step(np.append(starts - t0, starts[-1] - t0 + 1.0),
+                              np.append(loads, loads[-1]), where="post", color=color, lw=2.0,
+                              label=f"{label}, 1 s windows")
     ax_total.set_ylabel("bus load [% of bitrate]")
     ax_total.set_title(f"bus load over time ({runs[0][1].mode} frame lengths, "
                        f"{runs[0][1].bitrate / 1000:g} kbit/s)")
