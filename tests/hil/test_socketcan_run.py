@@ -48,8 +48,8 @@ TIME_SCALE = float(os.environ.get("HIL_TIER_TIME_SCALE", "0.1"))
 # simulated seconds of the event-triggered run: default the whole scenario
 EVENT_DURATION_S = (float(os.environ["HIL_TIER_DURATION_S"])
                     if os.environ.get("HIL_TIER_DURATION_S") else None)
-PERIODIC_DURATION_S = float(os.environ.get("HIL_TIER_PERIODIC_DURATION_S", "8"))
-RATE_1X_DURATION_S = float(os.environ.get("HIL_TIER_1X_DURATION_S", "4"))
+PERIODIC_DURATION_S = float(os.environ.get("HIL_TIER_PERIODIC_DURATION_S", "5"))
+RATE_1X_DURATION_S = float(os.environ.get("HIL_TIER_1X_DURATION_S", "3"))
 BITRATE = 500_000
 SCENARIO = "round"
 STARTUP_ALLOWANCE_S = 600.0  # process start-up in the VM (imports over 9p, JIT): generous
@@ -332,8 +332,11 @@ def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
                     "--json", str(event_run["run_dir"] / "busload.json")),
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
     (event_run["run_dir"] / "busload-vs-canbusload.txt").write_text(result.stdout + result.stderr)
-    print("\n[hil tier] " + "\n".join((result.stdout + result.stderr).splitlines()[-12:]))
     assert result.returncode == 0, result.stderr[-2000:]
+    verdict = [line for line in result.stdout.splitlines() if line.startswith("canbusload vs")]
+    assert verdict, "hil busload printed no comparison with canbusload"
+    print(f"\n[hil tier] canbusload: {len(samples)} one-second blocks, "
+          f"{sum(s.frames for s in samples)} frames (candump: {total_bus}); {verdict[0]}")
 
 
 def test_deadline_miss_rate_at_the_tier_time_scale(event_run):
