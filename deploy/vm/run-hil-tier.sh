@@ -4,7 +4,9 @@
 #   - otherwise: first the host-side tests of the VM runner (they boot the VM
 #     themselves and check that output and exit status pass through), then the
 #     whole tier inside the test VM (deploy/vm/run.sh) with vcan0 and vcan1 up.
-# Extra arguments go to the pytest inside the VM (e.g. -k codec, -x).
+# Extra arguments go to the pytest inside the VM (e.g. -k codec, -x). The
+# tier's measurements (frame counts, canbusload verdict, deadline-miss rates)
+# are printed by the tests and shown for passing tests too (-rP).
 # Exit status: non-zero when any part failed (a failing test in the guest
 # fails this script with pytest's own status).
 # HIL_TIER_TIMEOUT (s, default 1500): hard limit of the guest run.
@@ -40,7 +42,7 @@ echo "hil tier [VM]: booting the test VM, running pytest -m hil tests/hil there"
 START=$(date +%s)
 guest_status=0
 "$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --timeout "${HIL_TIER_TIMEOUT:-1500}" -- \
-    "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider "$@" ||
+    "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider -rP "$@" ||
     guest_status=$?
 echo "hil tier [VM]: done in $(( $(date +%s) - START )) s, status $guest_status" \
      "(artifacts in $HIL_ARTIFACTS)" >&2
