@@ -23,7 +23,7 @@ mkdir -p "$HIL_ARTIFACTS"
 
 if [ -d /sys/class/net/vcan0 ] || [ "${HIL_IN_VM:-}" = 1 ]; then
     echo "hil tier: vcan0 present, running directly" >&2
-    exec "$PYTHON" -m pytest -m hil tests/hil "$@"
+    exec "$PYTHON" -m pytest -m hil tests/hil -rP "$@"
 fi
 
 # Byte-compile the project once on the host: Python in the guest is ~14x
