@@ -62,6 +62,8 @@ class Bridge:
         self.counter_anomalies: dict[str, int] = {"repeated": 0, "skipped": 0}
         self.by_message: dict[str, int] = {}
         self.busload_windows = 0
+        self.busload_windows_skipped = 0
+        self._n_windows = max(1, len(busload_windows or ()))
         self._last_bus_time: float | None = None
         self._log = RateLimitedLog(logger, 5.0)
         publisher.add_periodic("bridge/stats", self.stats, stats_period_s)
@@ -76,8 +78,7 @@ class Bridge:
         self._last_bus_time = bus_time
         if self.meter is not None:
             try:
-                for summary in self.meter.add(bus_time, msg):
-                    self._busload(summary)
+                self._busload_many(self.meter.add(bus_time, msg))
             except Exception as exc:  # noqa: BLE001 - the meter must not stop the bridge
                 self._log.warning("meter", time.monotonic(), "bus-load meter: %s", exc)
         try:
@@ -131,18 +132,30 @@ class Bridge:
         self.busload_windows += 1
         self.publisher.submit("busload", summary)
 
+    def _busload_many(self, summaries: list[dict[str, Any]]) -> None:
+        """Publish closed windows; after a jump of the bus clock (a replayed
+        log, a restarted sender) the meter closes many empty windows at once:
+        only the newest window of each length is published, the rest counted
+        in ``busload_windows_skipped``."""
+        if len(summaries) > 2 * self._n_windows:
+            newest: dict[float, dict[str, Any]] = {}
+            for summary in summaries:
+                newest[summary["window_s"]] = summary
+            self.busload_windows_skipped += len(summaries) - len(newest)
+            summaries = sorted(newest.values(), key=lambda s: (s["end_s"], s["window_s"]))
+        for summary in summaries:
+            self._busload(summary)
+
     def advance(self, now_s: float) -> None:
         """Close bus-load windows that ended before ``now_s`` (bus clock),
         for a quiet bus."""
         if self.meter is None:
             return
-        for summary in self.meter.advance(now_s):
-            self._busload(summary)
+        self._busload_many(self.meter.advance(now_s))
 
     def flush_busload(self) -> None:
         if self.meter is not None:
-            for summary in self.meter.flush():
-                self._busload(summary)
+            self._busload_many(self.meter.flush())
 
     def stats(self) -> dict[str, Any]:
         return {"frames_rx": self.frames_rx, "decoded": self.decoded,
@@ -152,6 +165,7 @@ class Bridge:
                 "counter_anomalies": dict(self.counter_anomalies),
                 "by_message": dict(self.by_message),
                 "busload_windows": self.busload_windows,
+                "busload_windows_skipped": self.busload_windows_skipped,
                 **self.publisher.stats()}
 
     # ---------------------------------------------------------------- sources
@@ -180,6 +194,16 @@ class Bridge:
                 continue
             if msg is not None:
                 self.handle(msg)
+                # whatever else is already waiting, without blocking (fewer
+                # thread hand-offs under load)
+                for _ in range(256):
+                    try:
+                        msg = bus.recv(timeout=0.0)
+                    except (can.CanError, OSError, ValueError):
+                        break
+                    if msg is None:
+                        break
+                    self.handle(msg)
             else:
                 now = time.time()
                 last = self._last_bus_time

@@ -39,7 +39,8 @@ class QueuedPublisher:
     def __init__(self, keys: KeySpace, options: ZenohOptions | None = None, *,
                  default_mode: str = "client", capacity: int = DEFAULT_CAPACITY,
                  retry_s: float = 1.0, queryable: bool = True, lossless: bool = False,
-                 name: str = "telemetry") -> None:
+                 name: str = "telemetry", wake_threshold: int = 1,
+                 poll_s: float = 0.05) -> None:
         if capacity < 1:
             raise ValueError(f"queue capacity must be >= 1, got {capacity}")
         self.keys = keys
@@ -49,6 +50,11 @@ class QueuedPublisher:
         self.want_queryable = queryable
         self.lossless = lossless
         self.name = name
+        # submit wakes the publisher thread once the queue holds wake_threshold
+        # samples; otherwise the thread looks every poll_s (a control loop's
+        # publish then never wakes a thread in the middle of its cycle)
+        self.wake_threshold = max(1, int(wake_threshold))
+        self.poll_s = poll_s
         self._queue: collections.deque[tuple[str, dict[str, Any]]] = collections.deque()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -94,7 +100,7 @@ class QueuedPublisher:
                 time.sleep(0.0005)
         self._queue.append(item)
         self.submitted += 1
-        if not self._wake.is_set():
+        if len(self._queue) >= self.wake_threshold and not self._wake.is_set():
             self._wake.set()
         return True
 
@@ -253,7 +259,7 @@ class QueuedPublisher:
                 self._wake.clear()
                 if queue:
                     continue
-                self._wake.wait(0.05)
+                self._wake.wait(self.poll_s)
                 continue
             try:
                 self._publish(topic, payload)

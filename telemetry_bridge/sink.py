@@ -112,13 +112,19 @@ class ZenohSink:
     def __init__(self, keys: KeySpace | None = None, options: ZenohOptions | None = None, *,
                  default_mode: str = "client", capacity: int = DEFAULT_CAPACITY,
                  summary_period_s: float = 1.0, stats_period_s: float = 1.0,
-                 lossless: bool = False, start: bool = True) -> None:
+                 lossless: bool = False, start: bool = True, wake_threshold: int = 256,
+                 poll_s: float = 0.005) -> None:
         self.keys = keys or KeySpace()
         self.summary = RunSummary()
         self._summary_lock = threading.Lock()
         self._metadata: dict[str, Any] | None = None
+        # the control loop's publish never wakes the publisher thread (a woken
+        # thread competes for the GIL in the middle of the control cycle: measured
+        # +25 % p50 step time); the thread looks every poll_s, or when the queue
+        # reaches wake_threshold (benchmarks/bench_bridge.py "controller")
         self.publisher = QueuedPublisher(self.keys, options, default_mode=default_mode,
-                                         capacity=capacity, lossless=lossless, name="sink")
+                                         capacity=capacity, lossless=lossless, name="sink",
+                                         wake_threshold=wake_threshold, poll_s=poll_s)
         self.publisher.observe = self._observe  # runs in the publisher thread
         self.publisher.add_periodic("run/summary", self.summary_payload, summary_period_s)
         self.publisher.add_periodic("sink/stats", self.stats, stats_period_s)

@@ -85,8 +85,13 @@ def _probe(reader, intruder, collector: Collector) -> dict:
             writers[1].put(json.dumps({"marker": MARKER}))
             time.sleep(0.05)
         time.sleep(1.0)
+        import zenoh
+
+        # no consolidation: every replier's answer, not only the latest per key
         replies = [r.ok.payload.to_bytes().decode() for r in
-                   reader.get("hil/bench1/status", timeout=3.0) if r.ok is not None]
+                   reader.get("hil/bench1/status", timeout=3.0,
+                              consolidation=zenoh.ConsolidationMode.NONE)
+                   if r.ok is not None]
     finally:
         fake.undeclare()
         for writer in writers:
