@@ -79,7 +79,14 @@ def kinematic_errors(m: Measurement, ref: Reference, p: KinematicParams,
         y_a += p.lookahead_m * uy
         x_a_dot += p.lookahead_m * (ref.ax_mps2 - a_par * ux) / speed_d
         y_a_dot += p.lookahead_m * (ref.ay_mps2 - a_par * uy) / speed_d
-    psi_a = math.atan2(y_a, x_a) if p.lookahead_m > 0.0 else psi_d
+    if p.pursuit_origin_back_m > 0.0:  # LOS from p behind the CG (ours)
+        pb = p.pursuit_origin_back_m
+        x_a += pb * cos_psi
+        y_a += pb * sin_psi
+        x_a_dot -= pb * sin_psi * m.r_radps
+        y_a_dot += pb * cos_psi * m.r_radps
+    psi_a = (math.atan2(y_a, x_a) if (p.lookahead_m > 0.0 or p.pursuit_origin_back_m > 0.0)
+             else psi_d)
     psi_ea = wrap_angle(m.psi_rad - psi_a)
     # ψ̇_d = d/dt atan2(y_e, x_e) = (x_e ẏ_e − y_e ẋ_e)/L_e², regularised
     psi_d_dot = (x_a * y_a_dot - y_a * x_a_dot) / (x_a * x_a + y_a * y_a
@@ -88,7 +95,8 @@ def kinematic_errors(m: Measurement, ref: Reference, p: KinematicParams,
         psi_d_dot = rate_filter_state + rate_filter_weight * (psi_d_dot - rate_filter_state)
     # (8): α_u = [k_L L_e + cos ψ_d ẋ_d + sin ψ_d ẏ_d + v sin ψ_e] / cos ψ_e,
     # with cos ψ_e floored (singular at |ψ_e| = π/2)
-    alpha_u = (p.k_l * l_e + cos_d * ref.vx_mps + sin_d * ref.vy_mps
+    # (follow_distance_m = d0 > 0, ours: regulate L_e to d0 instead of 0)
+    alpha_u = (p.k_l * (l_e - p.follow_distance_m) + cos_d * ref.vx_mps + sin_d * ref.vy_mps
                + m.v_mps * math.sin(psi_e)) * inverse_cos(math.cos(psi_e), p.cos_floor)
     # (40): α_r = −k_ψ ψ_e + ψ̇_d
     if p.heading_sat_rad > 0.0:  # smooth bound of the k_ψ ψ_e demand (ours)

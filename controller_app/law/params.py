@@ -46,6 +46,16 @@ class KinematicParams:
     # 0 = the paper): with the target behind (|ψ_e| → π, outside Assumption 2)
     # k_ψ ψ_e = 25 rad/s asks for |δ| > 2 rad, where model (5) is meaningless.
     heading_sat_rad: float = 0.0  # ψ_s [rad]
+    # (8) regulates L_e to d0 instead of 0: α_u = [k_L (L_e − d0) + …]/cos ψ_e
+    # (ours, 0 = the paper; ablation only). The car settles d0 behind the
+    # target, where ψ_d = atan2(y_e, x_e) is conditioned by 1/d0, not 1/L_e → ∞.
+    follow_distance_m: float = 0.0  # d0 [m]
+    # The heading channel's line of sight starts p behind the CG on the body
+    # axis (ours, 0 = the paper's (6) from the CG; ablation only). p = b (rear
+    # axle) removes the sideslip feed-through v ≈ b·r of δ into ψ̇_d that
+    # drives the δ limit cycle (docs/controller.md), but the metric ψ_e of
+    # (72) is measured from the CG.
+    pursuit_origin_back_m: float = 0.0  # p [m]
 
 
 @dataclass(frozen=True)

@@ -144,3 +144,43 @@ def test_lookahead_zero_is_the_paper_and_positive_changes_only_the_heading_chann
     assert ahead.heading_error_rad == base.heading_error_rad
     assert ahead.alpha_u_mps == base.alpha_u_mps
     assert ahead.steer_heading_error_rad != base.heading_error_rad
+
+
+@pytest.mark.parametrize("m, ref", CASES)
+def test_pursuit_origin_behind_the_cg_rate_is_the_derivative_of_its_los_angle(m, ref):
+    """pursuit_origin_back_m = p: the heading channel's line of sight starts
+    p behind the CG along the body axis; ψ̇_a must be the true derivative."""
+    p = dataclasses.replace(EXACT, pursuit_origin_back_m=1.0)
+    k = kinematic_errors(m, ref, p)
+    psi_a0 = m.psi_rad - k.steer_heading_error_rad
+
+    def psi_a(a, b):
+        ka = kinematic_errors(a, b, p)
+        return psi_a0 + wrap_angle(a.psi_rad - ka.steer_heading_error_rad - psi_a0)
+    assert k.desired_heading_rate_radps == pytest.approx(central_difference(psi_a, m, ref),
+                                                         rel=1e-6, abs=1e-7)
+    # the LOS angle itself: direction from the rear point to the target
+    xr = m.x_m - math.cos(m.psi_rad)
+    yr = m.y_m - math.sin(m.psi_rad)
+    assert wrap_angle(psi_a0 - math.atan2(ref.y_m - yr, ref.x_m - xr)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pursuit_origin_zero_is_the_paper_and_positive_changes_only_the_heading_channel():
+    m, ref = CASES[1]
+    base = kinematic_errors(m, ref, KinematicParams())
+    back = kinematic_errors(m, ref, dataclasses.replace(KinematicParams(), pursuit_origin_back_m=1.63))
+    assert back.heading_error_rad == base.heading_error_rad  # the metric's ψ_e: CG to target
+    assert back.alpha_u_mps == base.alpha_u_mps
+    assert back.steer_heading_error_rad != base.steer_heading_error_rad
+
+
+def test_follow_distance_shifts_only_the_distance_term_of_8():
+    """follow_distance_m = d0: (8) regulates L_e to d0 (α_u lower by k_L d0/cos ψ_e)."""
+    m, ref = ALIGNED[1]
+    base = kinematic_errors(m, ref, KinematicParams())
+    k = kinematic_errors(m, ref, dataclasses.replace(KinematicParams(), follow_distance_m=0.3))
+    expected = base.alpha_u_mps - 3.0 * 0.3 / math.cos(base.heading_error_rad)
+    assert math.cos(base.heading_error_rad) >= KinematicParams().cos_floor  # exact 1/cos branch
+    assert k.alpha_u_mps == pytest.approx(expected, rel=1e-12)
+    assert k.alpha_r_radps == base.alpha_r_radps
+    assert k.speed_error_mps == pytest.approx(m.u_mps - expected, rel=1e-12)
