@@ -48,8 +48,35 @@ def sink_from_args(args: argparse.Namespace, lossless: bool = False) -> Any:
         return None
     from .sink import ZenohSink
 
-    return ZenohSink(KeySpace(args.prefix, args.vehicle), options_from_args(args),
+    sink = ZenohSink(KeySpace(args.prefix, args.vehicle), options_from_args(args),
                      lossless=lossless)
+    scenario = getattr(args, "scenario", None)
+    controller = getattr(args, "controller", None)
+    if scenario is not None and controller is not None:  # hil controller: say what runs
+        trigger_mode = getattr(args, "trigger_mode", None) or "event"
+        sink.set_run_metadata({
+            "scenario": str(scenario), "controller": str(controller),
+            "trigger_mode": trigger_mode,
+            "parameters": law_parameters(str(controller), trigger_mode),
+            "embedded": False, "time_scale": float(getattr(args, "time_scale", 1.0) or 1.0)})
+    return sink
+
+
+def zenoh_argv(args: argparse.Namespace) -> list[str]:
+    """The ``--zenoh ...`` options of ``args`` again, to pass on to a child
+    process (``hil run`` -> ``hil controller``); [] when Zenoh is off."""
+    if not getattr(args, "zenoh", False):
+        return []
+    argv = ["--zenoh", "--prefix", args.prefix, "--vehicle", args.vehicle]
+    if getattr(args, "zenoh_config", None):
+        argv += ["--config", args.zenoh_config]
+    if getattr(args, "zenoh_mode", None):
+        argv += ["--mode", args.zenoh_mode]
+    for endpoint in getattr(args, "zenoh_connect", None) or ():
+        argv += ["--connect", endpoint]
+    for endpoint in getattr(args, "zenoh_listen", None) or ():
+        argv += ["--listen", endpoint]
+    return argv
 
 
 def law_parameters(controller: str, trigger_mode: str) -> dict[str, Any]:
@@ -139,14 +166,7 @@ def bridge_argv(ctx: Any, keys: KeySpace, args: argparse.Namespace | None) -> li
     if bus.get("bitrate"):
         argv += ["--bitrate", str(bus["bitrate"])]
     if args is not None:
-        if getattr(args, "zenoh_config", None):
-            argv += ["--config", args.zenoh_config]
-        if getattr(args, "zenoh_mode", None):
-            argv += ["--mode", args.zenoh_mode]
-        for endpoint in getattr(args, "zenoh_connect", None) or ():
-            argv += ["--connect", endpoint]
-        for endpoint in getattr(args, "zenoh_listen", None) or ():
-            argv += ["--listen", endpoint]
+        argv += zenoh_argv(args)[5:]  # the session options (not --zenoh/--prefix/--vehicle)
     return argv
 
 
