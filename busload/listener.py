@@ -15,9 +15,10 @@ checks the count against candump's.
 Windows are closed by frame timestamps (``msg.timestamp``, the receive time
 python-can reports, on the bus interface's clock: wall-clock seconds for
 SocketCAN and the virtual bus) and, on a silent bus, by ``advance`` with
-``time.time()`` minus a margin (0.5 s: frames still on their way through the
-queue would otherwise land after their window closed; they are then counted
-in the open window and in ``meter_out_of_order``).
+``time.time()`` minus a margin (0.5 s), and only when the reader has received
+nothing for a poll interval (a reader working through a backlog is not a
+silent bus). A frame that still arrives after its window closed is counted in
+the open window and in ``meter_out_of_order``.
 """
 from __future__ import annotations
 
@@ -53,6 +54,7 @@ class BusLoadListener:
         self.dropped = 0  # frames lost because the worker fell behind (queue full)
         self.max_queue_depth = 0
         self.error: BaseException | None = None
+        self._last_rx = time.monotonic()  # when the reader last got a frame
         self.windows: list[WindowSummary] = []  # kept when no on_window is given
         self.rcvbuf_bytes = _enlarge_receive_buffer(bus, rcvbuf_bytes)
 
@@ -106,6 +108,7 @@ class BusLoadListener:
                 break
             if msg is None:
                 continue
+            self._last_rx = time.monotonic()
             self.received += 1
             try:
                 put(msg)
@@ -119,9 +122,11 @@ class BusLoadListener:
             try:
                 msg = get(timeout=self.poll_s)
             except queue.Empty:
-                now = time.time()  # only to close windows on a silent bus
-                for window in self.meter.advance(now - self.close_margin_s):
-                    self._emit(window)
+                # a silent bus (not a reader busy with a backlog): close ended windows
+                if time.monotonic() - self._last_rx >= self.poll_s:
+                    now = time.time()  # the frames' clock; only to close windows
+                    for window in self.meter.advance(now - self.close_margin_s):
+                        self._emit(window)
                 continue
             if msg is _STOP:
                 break
