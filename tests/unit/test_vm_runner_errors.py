@@ -46,6 +46,6 @@ def test_vm_scripts_parse():
     scripts = sorted((REPO_ROOT / "deploy").rglob("*.sh"))
     assert len(scripts) >= 6
     for script in scripts:
-        shell = "bash" if script.read_text().startswith("#!/usr/bin/env bash") else "sh"
+        shell = "bash" if "bash" in script.read_text().splitlines()[0] else "sh"
         result = run([shell, "-n", script])
         assert result.returncode == 0, f"{script}: {result.stderr}"
