@@ -96,7 +96,11 @@ def kinematic_errors(m: Measurement, ref: Reference, p: KinematicParams,
     # (8): α_u = [k_L L_e + cos ψ_d ẋ_d + sin ψ_d ẏ_d + v sin ψ_e] / cos ψ_e,
     # with cos ψ_e floored (singular at |ψ_e| = π/2)
     # (follow_distance_m = d0 > 0, ours: regulate L_e to d0 instead of 0)
-    alpha_u = (p.k_l * (l_e - p.follow_distance_m) + cos_d * ref.vx_mps + sin_d * ref.vy_mps
+    distance_term = p.k_l * (l_e - p.follow_distance_m)
+    if p.distance_sat_m > 0.0:  # bounded speed demand (ours)
+        distance_term = p.k_l * p.distance_sat_m * math.tanh(
+            (l_e - p.follow_distance_m) / p.distance_sat_m)
+    alpha_u = (distance_term + cos_d * ref.vx_mps + sin_d * ref.vy_mps
                + m.v_mps * math.sin(psi_e)) * inverse_cos(math.cos(psi_e), p.cos_floor)
     # (40): α_r = −k_ψ ψ_e + ψ̇_d
     if p.heading_sat_rad > 0.0:  # smooth bound of the k_ψ ψ_e demand (ours)

@@ -56,6 +56,10 @@ class KinematicParams:
     # drives the δ limit cycle (docs/controller.md), but the metric ψ_e of
     # (72) is measured from the CG.
     pursuit_origin_back_m: float = 0.0  # p [m]
+    # (8) uses k_L·L_s·tanh((L_e − d0)/L_s) in place of k_L (L_e − d0) when
+    # L_s > 0 (ours, 0 = the paper): a bounded speed demand; the 10 m jump of
+    # (73) otherwise asks for k_L L_e = 30 m/s at once (ablation only).
+    distance_sat_m: float = 0.0  # L_s [m]
 
 
 @dataclass(frozen=True)

@@ -184,3 +184,19 @@ def test_follow_distance_shifts_only_the_distance_term_of_8():
     assert k.alpha_u_mps == pytest.approx(expected, rel=1e-12)
     assert k.alpha_r_radps == base.alpha_r_radps
     assert k.speed_error_mps == pytest.approx(m.u_mps - expected, rel=1e-12)
+
+
+def test_distance_saturation_bounds_the_speed_demand_of_8_and_is_linear_near_zero():
+    """distance_sat_m = L_s: k_L L_s tanh(L_e/L_s) in place of k_L L_e."""
+    m, ref = ALIGNED[1]
+    base = kinematic_errors(m, ref, KinematicParams())
+    inv_cos = 1.0 / math.cos(base.heading_error_rad)
+    assert math.cos(base.heading_error_rad) >= KinematicParams().cos_floor
+    sat = kinematic_errors(m, ref, dataclasses.replace(KinematicParams(), distance_sat_m=1.0))
+    l_e = base.distance_error_m
+    assert l_e > 2.0  # saturated regime
+    expected = base.alpha_u_mps - 3.0 * (l_e - math.tanh(l_e)) * inv_cos
+    assert sat.alpha_u_mps == pytest.approx(expected, rel=1e-12)
+    assert sat.alpha_r_radps == base.alpha_r_radps
+    wide = kinematic_errors(m, ref, dataclasses.replace(KinematicParams(), distance_sat_m=1e4))
+    assert wide.alpha_u_mps == pytest.approx(base.alpha_u_mps, rel=1e-6)
