@@ -20,12 +20,15 @@ checks that they agree to rounding.
 from __future__ import annotations
 
 import math
+import logging
 import os
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 STATE_NAMES = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
 
@@ -221,6 +224,7 @@ def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float
     same :func:`_rhs` source, a unit test checks them against :func:`rk4_step`).
     ``params`` may be the precomputed :func:`model_coefficients` (hot loops).
     Returns the new state as a 6-tuple."""
+    global _rk4_core_jit
     if _rk4_core_jit is None:
         return rk4_advance_python(state, traction_n, steering_rad, dt_s, n_steps, params)
     c = _coefficients(params)
@@ -231,6 +235,13 @@ def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float
                              float(dt_s), int(n_steps), tuple(c))
     except ZeroDivisionError:
         raise _singular_floor(c) from None
+    except Exception as exc:  # noqa: BLE001 - compiling or loading the JIT cache failed
+        # e.g. EOFError from numba's on-disk cache written by a concurrent process:
+        # the pure-Python path is the same source (_rhs), so fall back to it for good.
+        logger.warning("numba RK4 unavailable (%s: %s); using the pure-Python path",
+                       type(exc).__name__, exc)
+        _rk4_core_jit = None
+        return rk4_advance_python(state, traction_n, steering_rad, dt_s, n_steps, params)
 
 
 def _singular_floor(c: ModelCoefficients) -> ValueError:

@@ -172,3 +172,21 @@ def test_lumped_dynamics_are_the_non_control_terms():
     a, cf = P.cg_to_front_m, P.cornering_front_npr
     assert mu_r3 == pytest.approx(d2[5] - a * (cf + 2500.0) * 0.04 / P.yaw_inertia_kgm2, rel=1e-12)
     assert mu_r2 == pytest.approx(mu_r, rel=1e-12)
+
+
+def test_broken_jit_cache_falls_back_to_the_python_path(monkeypatch, caplog):
+    """A numba cache written concurrently by another process can fail to load
+    (EOFError): the plant must go on, on the same _rhs source in pure Python."""
+    from plant_emulator import model
+
+    def broken(*_args):
+        raise EOFError("Ran out of input")
+
+    monkeypatch.setattr(model, "_rk4_core_jit", broken)
+    params = model.VehicleParams()
+    state = (0.0, 0.0, 0.785, 6.0, 0.1, 0.05)
+    with caplog.at_level("WARNING", logger="plant_emulator.model"):
+        got = model.rk4_advance(state, 900.0, 0.05, 1e-3, 10, params)
+    assert got == model.rk4_advance_python(state, 900.0, 0.05, 1e-3, 10, params)
+    assert model._rk4_core_jit is None  # disabled for the rest of the process
+    assert "pure-Python path" in caplog.text
