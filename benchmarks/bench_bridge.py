@@ -231,6 +231,13 @@ def run_paced(endpoint: str, subscriber: SubscriberProcess, rate: float,
     publisher = QueuedPublisher(KeySpace("hil", VEHICLE), ZenohOptions(connect=(endpoint,)),
                                 name="bench-bridge", **PUBLISHER_TUNING)
     bridge = Bridge(publisher, codec, busload_windows=(1.0,))
+    to_put: list[float] = []  # frame on the bus -> the publisher thread takes it (in-process)
+
+    def observe(topic: str, payload: dict[str, Any]) -> None:
+        if "bus_time_s" in payload:
+            to_put.append(time.time() - payload["bus_time_s"])
+
+    publisher.observe = observe
     publisher.start()
     publisher.wait_session(10)
     gen = Generator(codec)
@@ -272,6 +279,7 @@ def run_paced(endpoint: str, subscriber: SubscriberProcess, rate: float,
     time.sleep(0.3)
     gen.expected.clear()
     base_stats = bridge.stats()
+    to_put.clear()
     sent, elapsed = send_paced(seconds)
     time.sleep(0.5)
     stop.set()
@@ -294,7 +302,9 @@ def run_paced(endpoint: str, subscriber: SubscriberProcess, rate: float,
             "expected_samples": expected, "received_samples": received,
             "missed_samples": expected - received,
             "latency_p50_ms": pct(lat, 50) * 1e3, "latency_p99_ms": pct(lat, 99) * 1e3,
-            "latency_max_ms": max(lat) * 1e3 if lat else math.nan}
+            "latency_max_ms": max(lat) * 1e3 if lat else math.nan,
+            "bridge_p50_ms": pct(to_put, 50) * 1e3, "bridge_p99_ms": pct(to_put, 99) * 1e3,
+            "loadavg_1min": os.getloadavg()[0]}
 
 
 # ---------------------------------------------------------------- 2. burst
@@ -459,6 +469,11 @@ def main() -> int:
         print(f"  CAN-to-subscriber latency p50 {p['latency_p50_ms']:.2f} ms   "
               f"p99 {p['latency_p99_ms']:.2f} ms   (target p99 < 5 ms)   "
               f"max {p['latency_max_ms']:.1f} ms")
+        print(f"  of which CAN -> publisher thread (in the bridge process): p50 "
+              f"{p['bridge_p50_ms']:.2f} ms   p99 {p['bridge_p99_ms']:.2f} ms")
+        print("  per run: " + ", ".join(
+            f"p99 {r['latency_p99_ms']:.1f} ms @ load {r['loadavg_1min']:.1f}"
+            for r in results["paced_runs"]))
         b = results["burst"]
         print(f"burst {args.burst_frames} frames: decode+queue {b['decode_queue_per_s']:8.0f} "
               f"frames/s, end to end (queue drained) {b['end_to_end_frames_per_s']:8.0f} "

@@ -49,3 +49,7 @@ def main(args: argparse.Namespace) -> int:
     except (ZenohConfigError, ValueError) as exc:
         print(f"hil monitor: {exc}", file=sys.stderr)
         return 2
+    except ImportError as exc:  # --validate without the jsonschema package
+        print(f"hil monitor: {exc} (--validate needs: pip install jsonschema)",
+              file=sys.stderr)
+        return 2

@@ -28,6 +28,11 @@ MARKER = "unauthorised-write"
 def pki(tmp_path_factory) -> Path:
     """A test CA with router, bench1 and monitor certificates, and a second,
     foreign CA (in other/) whose certificates the router must not accept."""
+    import shutil
+
+    if shutil.which("openssl") is None:
+        pytest.fail("these tests generate their certificates with openssl: "
+                    "apt-get install openssl")
     root = tmp_path_factory.mktemp("pki")
     subprocess.run(["sh", str(DEPLOY / "make-certs.sh"), "certs", "bench1", "monitor"],
                    cwd=root, check=True, capture_output=True, timeout=60)
