@@ -20,6 +20,9 @@ bridge listening on the bus) and a subscriber process (a zenoh client).
 3. ``controller``: the ET-ACC step + telemetry publish per sample, paced at
    100 Hz, with NullSink and with ZenohSink (connected, a subscriber
    listening): p50/p90/p99 of step+publish time, and the change in %.
+4. ``loop``: the real controller node (``controller_app/loop.py``) in an
+   embedded ``hil run --realtime``, NullSink vs ZenohSink: the node's own
+   latency percentiles (controller_summary.json).
 
 Every figure is the median over ``--repeat`` runs. Targets (issue 6): about
 4,000 frames/s with zero drops, p99 latency < 5 ms, controller latency
@@ -396,6 +399,38 @@ def run_controller(endpoint: str, steps: int, sink_kind: str) -> dict[str, Any]:
             "p99_us": pct(times, 99) * 1e6, "steps": steps, "drops": drops}
 
 
+# ------------------------------------------------------ 4. the real control loop
+def run_loop(endpoint: str, seconds: float, sink_kind: str, workdir: Path) -> dict[str, Any]:
+    """An embedded ``hil run`` paced at 1x wall time (``--realtime``): plant,
+    controller (``controller_app.loop.ControllerNode``) and recorder on a
+    virtual bus; the controller's own latency figures from
+    controller_summary.json (state frame received -> last command sent, and
+    -> sample done), with NullSink or ZenohSink."""
+    from hil.runner import run_embedded
+    from telemetry_bridge.config import ZenohOptions
+    from telemetry_bridge.keys import KeySpace
+    from telemetry_bridge.sink import ZenohSink
+
+    sink = None
+    if sink_kind == "zenoh":
+        sink = ZenohSink(KeySpace("hil", VEHICLE), ZenohOptions(connect=(endpoint,)))
+        sink.wait_session(10)
+    run_dir = workdir / f"loop-{sink_kind}-{time.monotonic_ns()}"
+    try:
+        run_embedded(scenario_name="round", controller_name="et-acc", run_dir=run_dir,
+                     duration_s=seconds, realtime=True, sink=sink)
+    finally:
+        if sink is not None:
+            sink.close()
+    summary = json.loads((run_dir / "controller_summary.json").read_text())
+    return {"latency_p50_ms": summary["latency_ms"]["p50"],
+            "latency_p99_ms": summary["latency_ms"]["p99"],
+            "compute_p50_ms": summary["compute_ms"]["p50"],
+            "compute_p99_ms": summary["compute_ms"]["p99"],
+            "samples": summary["samples"],
+            "drops": sink.stats()["queue_drops"] if sink is not None else 0}
+
+
 def median_of(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {key: statistics.median(r[key] for r in runs) for key in runs[0]
             if isinstance(runs[0][key], (int, float))}
@@ -412,6 +447,8 @@ def main() -> int:
     parser.add_argument("--burst-frames", type=int, default=40000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--controller-steps", type=int, default=1500)
+    parser.add_argument("--loop-seconds", type=float, default=10.0,
+                        help="scenario time of each real-time hil run (0: skip)")
     parser.add_argument("--skip-bridge", action="store_true")
     parser.add_argument("--skip-controller", action="store_true")
     parser.add_argument("--json", default=None, help="also write the results here")
@@ -449,6 +486,16 @@ def main() -> int:
                 "null": null, "zenoh": zen,
                 "change_percent": {q: 100.0 * (zen[q] - null[q]) / null[q]
                                    for q in ("p50_us", "p90_us", "p99_us")}}
+        if not args.skip_controller and args.loop_seconds > 0:
+            loops: dict[str, list] = {"null": [], "zenoh": []}
+            for _ in range(args.repeat):
+                for kind in ("null", "zenoh"):
+                    loops[kind].append(run_loop(endpoint, args.loop_seconds, kind, workdir))
+            null, zen = median_of(loops["null"]), median_of(loops["zenoh"])
+            results["loop"] = {
+                "null": null, "zenoh": zen,
+                "change_percent": {q: 100.0 * (zen[q] - null[q]) / null[q] for q in (
+                    "latency_p50_ms", "latency_p99_ms", "compute_p50_ms", "compute_p99_ms")}}
     finally:
         subscriber.close()
         router.terminate()
@@ -485,6 +532,17 @@ def main() -> int:
         for q in ("p50_us", "p90_us", "p99_us"):
             print(f"  {q[:3]}: NullSink {c['null'][q]:7.1f} µs   ZenohSink {c['zenoh'][q]:7.1f} µs"
                   f"   change {c['change_percent'][q]:+6.1f} %   (target < 10 %)")
+        print(f"  ZenohSink queue drops: {c['zenoh']['drops']:.0f}")
+    if "loop" in results:
+        c = results["loop"]
+        print(f"hil run --realtime ({args.loop_seconds:.0f} s, controller_app.loop), "
+              f"controller latency (median of {args.repeat}):")
+        for q, label in (("latency_p50_ms", "state rx -> command sent p50"),
+                         ("latency_p99_ms", "state rx -> command sent p99"),
+                         ("compute_p50_ms", "state rx -> sample done  p50"),
+                         ("compute_p99_ms", "state rx -> sample done  p99")):
+            print(f"  {label}: NullSink {c['null'][q] * 1e3:7.1f} µs   ZenohSink "
+                  f"{c['zenoh'][q] * 1e3:7.1f} µs   change {c['change_percent'][q]:+6.1f} %")
         print(f"  ZenohSink queue drops: {c['zenoh']['drops']:.0f}")
     if args.json:
         with open(args.json, "w") as handle:
