@@ -76,31 +76,34 @@ def main(args: argparse.Namespace) -> int:
     bridge = Bridge(publisher, bitrate=int(bitrate),
                     busload_windows=tuple(args.busload_windows or ()),
                     stats_period_s=args.stats_period)
+    # the source first: a bad bus or log is a clear error before any zenoh session
+    reader = bus = None
+    if args.replay:
+        try:
+            reader = can.LogReader(args.replay)
+        except (OSError, ValueError) as exc:
+            print(f"hil bridge: cannot read {args.replay}: {exc}", file=sys.stderr)
+            return 2
+    else:
+        try:
+            bus = create_bus(args, receive_own_messages=False)
+        except BusConfigError as exc:
+            print(f"hil bridge: {exc}", file=sys.stderr)
+            return 2
     stop = threading.Event()
     previous: dict[int, Any] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, lambda *_: stop.set())
     publisher.start()
-    bus = None
     try:
-        if args.replay:
+        if reader is not None:
             if args.wait_subscriber > 0 and not wait_for_subscriber(
                     publisher, keys.key("state"), args.wait_subscriber):
                 logger.warning("no subscriber to %s after %.1f s: replaying anyway",
                                keys.key("state"), args.wait_subscriber)
-            try:
-                reader = can.LogReader(args.replay)
-            except (OSError, ValueError) as exc:
-                print(f"hil bridge: cannot read {args.replay}: {exc}", file=sys.stderr)
-                return 2
             n = bridge.replay(reader, speed=args.replay_speed, stop=stop)
             logger.info("replayed %d frames from %s", n, args.replay)
         else:
-            try:
-                bus = create_bus(args, receive_own_messages=False)
-            except BusConfigError as exc:
-                print(f"hil bridge: {exc}", file=sys.stderr)
-                return 2
             print(f"hil bridge: listening on {bus.channel_info}, publishing {keys.all}",
                   file=sys.stderr, flush=True)
             bridge.run(bus, stop, duration_s=args.duration)
