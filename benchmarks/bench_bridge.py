@@ -447,6 +447,8 @@ def main() -> int:
     parser.add_argument("--burst-frames", type=int, default=40000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--controller-steps", type=int, default=1500)
+    parser.add_argument("--loop-repeat", type=int, default=5,
+                        help="real-time hil runs per sink (the loop figures are noisy)")
     parser.add_argument("--loop-seconds", type=float, default=10.0,
                         help="scenario time of each real-time hil run (0: skip)")
     parser.add_argument("--skip-bridge", action="store_true")
@@ -488,12 +490,17 @@ def main() -> int:
                                    for q in ("p50_us", "p90_us", "p99_us")}}
         if not args.skip_controller and args.loop_seconds > 0:
             loops: dict[str, list] = {"null": [], "zenoh": []}
-            for _ in range(args.repeat):
+            for _ in range(args.loop_repeat):
                 for kind in ("null", "zenoh"):
                     loops[kind].append(run_loop(endpoint, args.loop_seconds, kind, workdir))
             null, zen = median_of(loops["null"]), median_of(loops["zenoh"])
+            results["loop_runs"] = loops
             results["loop"] = {
                 "null": null, "zenoh": zen,
+                "null_range": {q: [min(r[q] for r in loops["null"]),
+                                   max(r[q] for r in loops["null"])]
+                               for q in ("latency_p50_ms", "latency_p99_ms", "compute_p50_ms",
+                                         "compute_p99_ms")},
                 "change_percent": {q: 100.0 * (zen[q] - null[q]) / null[q] for q in (
                     "latency_p50_ms", "latency_p99_ms", "compute_p50_ms", "compute_p99_ms")}}
     finally:
@@ -536,13 +543,15 @@ def main() -> int:
     if "loop" in results:
         c = results["loop"]
         print(f"hil run --realtime ({args.loop_seconds:.0f} s, controller_app.loop), "
-              f"controller latency (median of {args.repeat}):")
+              f"controller latency (median of {args.loop_repeat}, interleaved):")
         for q, label in (("latency_p50_ms", "state rx -> command sent p50"),
                          ("latency_p99_ms", "state rx -> command sent p99"),
                          ("compute_p50_ms", "state rx -> sample done  p50"),
                          ("compute_p99_ms", "state rx -> sample done  p99")):
+            lo, hi = c["null_range"][q]
             print(f"  {label}: NullSink {c['null'][q] * 1e3:7.1f} µs   ZenohSink "
-                  f"{c['zenoh'][q] * 1e3:7.1f} µs   change {c['change_percent'][q]:+6.1f} %")
+                  f"{c['zenoh'][q] * 1e3:7.1f} µs   change {c['change_percent'][q]:+6.1f} %"
+                  f"   (NullSink runs {lo * 1e3:.0f}-{hi * 1e3:.0f} µs)")
         print(f"  ZenohSink queue drops: {c['zenoh']['drops']:.0f}")
     if args.json:
         with open(args.json, "w") as handle:
