@@ -90,6 +90,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="threads/processes: plant and controller loops under SCHED_FIFO "
                              "at this priority (needs root; 0 = default scheduler)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    parser.add_argument("--compare-periodic", action="store_true",
+                        help="also run the time-triggered baseline (same scenario and law, "
+                             "both commands every sample) into DIR/periodic/ and write the "
+                             "bus-load comparison into DIR/busload.md")
+    parser.add_argument("--no-busload", action="store_true",
+                        help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
     parser.set_defaults(func=run)
@@ -106,7 +112,42 @@ class _Progress:
               file=sys.stderr, flush=True)
 
 
+#: bitrate of the bus-load report when the bus has none configured (virtual) [bit/s]
+DEFAULT_REPORT_BITRATE = 500_000
+
+
 def run(args: argparse.Namespace) -> int:
+    """The run (and with ``--compare-periodic`` its baseline), then the bus-load report."""
+    status = _run_once(args, args.out, args.trigger_mode)
+    if status in (2, 3):  # bad configuration / arming refused: nothing ran
+        return status
+    compare_dir = None
+    if args.compare_periodic:
+        compare_dir = args.out / "periodic"
+        print(f"hil run: time-triggered baseline into {compare_dir}/", file=sys.stderr)
+        status = max(status, _run_once(args, compare_dir, "periodic"))
+    if not args.no_busload:
+        status = max(status, _busload_report(args, compare_dir))
+    return status
+
+
+def _busload_report(args: argparse.Namespace, compare_dir: Path | None) -> int:
+    from busload.report import write_run_report
+    from hil_common.bus import resolve_bus_config
+
+    bitrate = resolve_bus_config(args, default_interface="virtual").get("bitrate") \
+        or DEFAULT_REPORT_BITRATE
+    try:
+        report = write_run_report(args.out, int(bitrate), compare_dir=compare_dir,
+                                  plots=not args.no_plots)
+    except (OSError, ValueError) as exc:
+        print(f"hil run: bus-load report failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"bus-load report at {int(bitrate)} bit/s: {report}")
+    return 0
+
+
+def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None) -> int:
     from controller_app.safety import ArmingRefused, check_arming
     from hil.cmd_controller import limit_argv, limits_from_args, parse_overrides
     from hil.runner import finalize_run, run_embedded, run_processes, run_threads
@@ -125,18 +166,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
     log_name = f"bus.{args.log_format}"
-    out: Path = args.out
     try:
         if bus_config["interface"] == "virtual" and args.threads:
             info = run_threads(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
-                trigger_mode=args.trigger_mode, duration_s=args.duration, log_name=log_name,
+                trigger_mode=trigger_mode, duration_s=args.duration, log_name=log_name,
                 limits=limits, controller_overrides=overrides,
                 state_timeout_s=args.state_timeout, rt_priority=args.rt_priority)
         elif bus_config["interface"] == "virtual":
             info = run_embedded(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
-                trigger_mode=args.trigger_mode, duration_s=args.duration,
+                trigger_mode=trigger_mode, duration_s=args.duration,
                 realtime=args.realtime, log_name=log_name, controller_overrides=overrides,
                 limits=limits, heartbeat_period_s=args.heartbeat_period, parts=EXTRA_PARTS,
                 state_timeout_s=args.state_timeout,
@@ -151,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
                 extra += ["--state-timeout", repr(args.state_timeout)]
             info = run_processes(
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
-                bus_config=bus_config, trigger_mode=args.trigger_mode,
+                bus_config=bus_config, trigger_mode=trigger_mode,
                 duration_s=args.duration, time_scale=args.time_scale, arm=args.arm,
                 log_name=log_name, extra_controller_args=extra, parts=EXTRA_PARTS,
                 progress=_Progress("hil run (processes)"),
