@@ -330,18 +330,24 @@ def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
     # canbusload ran before the first and after the last frame; its blocks
     # (one per second) add up to every frame candump recorded
     assert sum(s.frames for s in samples) == total_bus
-    # the project's bus-load report against canbusload, kept with the run
-    result = subprocess.run(
-        hil_command("busload", str(event_run["peers"].candump_log), "--bitrate", str(BITRATE),
-                    "--canbusload", str(event_run["peers"].canbusload_path),
-                    "--json", str(event_run["run_dir"] / "busload.json")),
-        cwd=REPO_ROOT, capture_output=True, text=True, timeout=600)
-    (event_run["run_dir"] / "busload-vs-canbusload.txt").write_text(result.stdout + result.stderr)
-    assert result.returncode == 0, result.stderr[-2000:]
-    verdict = [line for line in result.stdout.splitlines() if line.startswith("canbusload vs")]
-    assert verdict, "hil busload printed no comparison with canbusload"
+    # the project's bus-load figures against canbusload's, kept with the run
+    # (busload.canbusload, as `hil busload LOG --canbusload FILE` does; fewer
+    # window phases than the CLI's 50: the VM is ~14x slower)
+    from busload.canbusload import compare_log_with_canbusload, format_comparison
+    from busload.offline import load_frames
+
+    table = load_frames(event_run["peers"].candump_log)
+    assert len(table) == total_bus
+    report = compare_log_with_canbusload(text, table, bitrate=BITRATE, interface=vcan_channel,
+                                         phase_steps=10)
+    verdict = format_comparison(report)
+    (event_run["run_dir"] / "busload-vs-canbusload.txt").write_text(verdict + "\n")
+    (event_run["run_dir"] / "busload-vs-canbusload.json").write_text(
+        json.dumps(report, indent=1, default=str) + "\n")
+    assert report["pairs"], verdict
     print(f"\n[hil tier] canbusload: {len(samples)} one-second blocks, "
-          f"{sum(s.frames for s in samples)} frames (candump: {total_bus}); {verdict[0]}")
+          f"{sum(s.frames for s in samples)} frames (candump: {total_bus}); "
+          f"{verdict.splitlines()[0]}")
 
 
 def test_deadline_miss_rate_at_the_tier_time_scale(event_run):
