@@ -27,6 +27,17 @@ EXTRA_ARGUMENTS: list = []
 SINK_FACTORIES: list = []
 
 
+def _register_zenoh_telemetry() -> None:
+    """``--zenoh`` (off by default) and the Zenoh sink (telemetry_bridge.runpart)."""
+    from telemetry_bridge.runpart import add_run_arguments, sink_from_args
+
+    EXTRA_ARGUMENTS.append(add_run_arguments)
+    SINK_FACTORIES.append(sink_from_args)
+
+
+_register_zenoh_telemetry()
+
+
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
     from controller_app.safety import CommandLimits
 

@@ -46,6 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law import CONTROLLER_NAMES
     from hil.cmd_controller import add_limit_arguments
     from hil_common.bus import add_bus_arguments
+    from telemetry_bridge.runpart import add_run_arguments
 
     parser = subparsers.add_parser(
         "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
@@ -98,6 +99,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
+    add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
     parser.set_defaults(func=run)
     return parser
 
@@ -152,6 +154,7 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None) -> 
     from hil.cmd_controller import limit_argv, limits_from_args, parse_overrides
     from hil.runner import finalize_run, run_embedded, run_processes, run_threads
     from hil_common.bus import BusConfigError, is_test_bus, resolve_bus_config
+    from telemetry_bridge.runpart import parts_from_args, zenoh_argv
 
     try:
         bus_config = resolve_bus_config(args, default_interface="virtual")
@@ -166,6 +169,7 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None) -> 
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
     log_name = f"bus.{args.log_format}"
+    parts = EXTRA_PARTS + parts_from_args(args)  # the Zenoh bridge + sink with --zenoh
     try:
         if bus_config["interface"] == "virtual" and args.threads:
             info = run_threads(
@@ -178,11 +182,12 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None) -> 
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 trigger_mode=trigger_mode, duration_s=args.duration,
                 realtime=args.realtime, log_name=log_name, controller_overrides=overrides,
-                limits=limits, heartbeat_period_s=args.heartbeat_period, parts=EXTRA_PARTS,
+                limits=limits, heartbeat_period_s=args.heartbeat_period, parts=parts,
                 state_timeout_s=args.state_timeout,
                 progress=_Progress("hil run (embedded)"))
         else:
             extra = [f"--param={item}" for item in args.param] + limit_argv(args)
+            extra += zenoh_argv(args)  # the controller process opens its own Zenoh sink
             if args.rt_priority:
                 extra += ["--rt-priority", str(args.rt_priority)]
             if args.heartbeat_bcm:
@@ -193,7 +198,7 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None) -> 
                 scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
                 bus_config=bus_config, trigger_mode=trigger_mode,
                 duration_s=args.duration, time_scale=args.time_scale, arm=args.arm,
-                log_name=log_name, extra_controller_args=extra, parts=EXTRA_PARTS,
+                log_name=log_name, extra_controller_args=extra, parts=parts,
                 progress=_Progress("hil run (processes)"),
                 heartbeat_period_s=args.heartbeat_period, rt_priority=args.rt_priority)
     except (RuntimeError, OSError, ValueError) as exc:
