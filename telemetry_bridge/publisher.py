@@ -13,15 +13,19 @@ answers a ``get`` with the latest sample of every matching key, plus computed
 replies (``bridge/stats``, ``run/summary``) registered by the owner.
 
 ``lossless=True`` (simulated-clock runs only, where nothing real waits on
-the bus) makes ``submit`` wait for room instead of dropping.
+the bus) makes ``submit`` wait for room instead of dropping, and puts with
+``CongestionControl.BLOCK``: a simulation that runs 20x faster than real
+time would otherwise lose samples in zenoh's own queues.
 """
 from __future__ import annotations
 
+import atexit
 import collections
 import json
 import logging
 import threading
 import time
+import weakref
 from typing import Any, Callable
 
 from hil_common.ratelimit import RateLimitedLog
@@ -33,6 +37,20 @@ from .payloads import json_safe
 logger = logging.getLogger(__name__)
 
 DEFAULT_CAPACITY = 8192  # samples (≈ 2 s of a fully loaded 500 kbit/s bus)
+
+# publishers still running at interpreter exit are closed first: a zenoh
+# session torn down by the interpreter's finalisation (its native threads calling
+# back into a dying interpreter) can abort the process
+_LIVE: "weakref.WeakSet[QueuedPublisher]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for publisher in list(_LIVE):
+        try:
+            publisher.close(timeout_s=1.0)
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
 
 
 class QueuedPublisher:
@@ -109,9 +127,10 @@ class QueuedPublisher:
         with self._lock:
             self._handlers[topic] = handler
 
-    def add_periodic(self, topic: str, handler: Callable[[], dict[str, Any]],
+    def add_periodic(self, topic: str, handler: Callable[[], dict[str, Any] | None],
                      period_s: float) -> None:
-        """Publish ``handler()`` on ``topic`` every ``period_s`` (publisher thread)."""
+        """Publish ``handler()`` on ``topic`` every ``period_s`` (publisher thread;
+        a handler returning None skips that time)."""
         self._periodic.append([topic, handler, period_s, time.monotonic() + period_s])
 
     def stats(self) -> dict[str, Any]:
@@ -133,6 +152,7 @@ class QueuedPublisher:
             self._thread = threading.Thread(target=self._run, name=f"{self.name}-publisher",
                                             daemon=True)
             self._thread.start()
+            _LIVE.add(self)
         return self
 
     def wait_session(self, timeout_s: float) -> bool:
@@ -157,10 +177,12 @@ class QueuedPublisher:
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
-            self._thread.join(timeout_s + 1.0)
+            # the thread closes the session itself; give zenoh time for that
+            self._thread.join(timeout_s + 10.0)
             if self._thread.is_alive():
                 logger.warning("%s publisher thread did not stop in time", self.name)
         self._thread = None
+        _LIVE.discard(self)
 
     # ----------------------------------------------------------- publisher side
     def _open(self) -> bool:
@@ -189,9 +211,13 @@ class QueuedPublisher:
         if pub is None:
             import zenoh
 
+            # DROP: a slow or absent subscriber never stalls us. Lossless mode
+            # (simulated-clock runs only) blocks instead: nothing real waits.
+            congestion = (zenoh.CongestionControl.BLOCK if self.lossless
+                          else zenoh.CongestionControl.DROP)
             pub = self._session.declare_publisher(
                 key, encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.DROP)
+                congestion_control=congestion)
             self._matching[key] = bool(pub.matching_status.matching)
 
             def on_matching(status: Any, key: str = key) -> None:
@@ -280,6 +306,8 @@ class QueuedPublisher:
                     payload = handler()
                 except Exception:  # noqa: BLE001 - telemetry must not die
                     logger.exception("%s: periodic %s failed", self.name, topic)
+                    continue
+                if payload is None:  # the handler has nothing to say this time
                     continue
                 seq = self._seq.get(topic, 0)
                 self._seq[topic] = seq + 1

@@ -126,7 +126,8 @@ class ZenohSink:
                                          capacity=capacity, lossless=lossless, name="sink",
                                          wake_threshold=wake_threshold, poll_s=poll_s)
         self.publisher.observe = self._observe  # runs in the publisher thread
-        self.publisher.add_periodic("run/summary", self.summary_payload, summary_period_s)
+        self._closing = False
+        self.publisher.add_periodic("run/summary", self._periodic_summary, summary_period_s)
         self.publisher.add_periodic("sink/stats", self.stats, stats_period_s)
         self.publisher.add_query_handler("run/summary", self.summary_payload)
         self.publisher.add_query_handler("sink/stats", self.stats)
@@ -143,11 +144,13 @@ class ZenohSink:
     def close(self) -> None:
         if self._closed:
             return
-        with self._summary_lock:
-            self.summary.final = True
         # the final summary goes out once more, after everything queued before it
-        self.publisher.flush()  # the summary must include everything queued before it
-        self.publisher.submit("run/summary", self.summary_payload())
+        self.publisher.flush()
+        with self._summary_lock:
+            self._closing = True  # no periodic summary after the final one
+            self.summary.final = True  # only from here on (periodic ones before say false)
+            final = self.summary.as_dict()
+        self.publisher.submit("run/summary", final)
         self.publisher.submit("sink/stats", self.stats())
         self._closed = True
         self.publisher.close()
@@ -165,6 +168,10 @@ class ZenohSink:
                 self.summary.add_trigger(payload)
             elif topic == "controller/fault":
                 self.summary.add_fault(payload)
+
+    def _periodic_summary(self) -> dict[str, Any] | None:
+        with self._summary_lock:
+            return None if self._closing else self.summary.as_dict()
 
     def summary_payload(self) -> dict[str, Any]:
         with self._summary_lock:
