@@ -55,8 +55,11 @@ class MonitorModel:
         self.ignored = 0
         self._lock = threading.Lock()
 
-    def ingest(self, key: str, raw: bytes, now_s: float, from_query: bool = False) -> None:
-        """One sample (subscriber or ``get`` reply) received at ``now_s``."""
+    def ingest(self, key: str, raw: bytes, now_s: float, from_query: bool = False,
+               wall_now_s: float | None = None) -> None:
+        """One sample (subscriber or ``get`` reply) received at ``now_s``. A
+        reply is the latest *stored* sample: with ``wall_now_s`` its age comes
+        from its ``wall_time_s`` (same wall clock assumed)."""
         parts = split_key(key, self.prefix)
         if parts is None:
             self.ignored += 1
@@ -70,6 +73,10 @@ class MonitorModel:
             with self._lock:
                 self.vehicles.setdefault(vehicle, VehicleView()).invalid += 1
             return
+        if from_query and wall_now_s is not None:
+            stamped = payload.get("wall_time_s")
+            if isinstance(stamped, (int, float)) and math.isfinite(stamped):
+                now_s -= max(0.0, wall_now_s - float(stamped))
         with self._lock:
             view = self.vehicles.setdefault(vehicle, VehicleView())
             if self.validate is not None and self.validate(topic, payload):
@@ -247,7 +254,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
                             if reply.ok is not None:
                                 model.ingest(str(reply.ok.key_expr),
                                              reply.ok.payload.to_bytes(), time.monotonic(),
-                                             from_query=True)
+                                             from_query=True, wall_now_s=time.time())
                     except Exception as exc:  # noqa: BLE001
                         logger.warning("initial get failed: %s", exc)
             if session is not None:

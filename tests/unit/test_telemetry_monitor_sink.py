@@ -78,9 +78,13 @@ def test_monitor_started_late_uses_query_replies_and_the_summary() -> None:
         {"samples": 100, "triggers": {"traction": 17, "steering": 9},
          "distance_error_rms_m": 0.2, "distance_error_max_m": 0.5, "final": False}).encode(),
         5.0, from_query=True)
+    model.ingest("hil/b1/heartbeat", json.dumps(
+        {"mode": "running", "armed": True, "trigger_mode": "event",
+         "wall_time_s": 1000.0}).encode(), 5.0, from_query=True, wall_now_s=1000.25)
     text = "\n".join(model.render(5.0))
     assert "triggers     17" in text and "triggers      9" in text
     assert "STALE: no live sample yet" in text  # a reply is not a live sample
+    assert "age 250 ms" in text  # the stored heartbeat's age, from its wall_time_s
 
 
 def test_run_summary_indices() -> None:
