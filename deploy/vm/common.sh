@@ -5,7 +5,7 @@
 
 # Cache of the VM assets (kernel unpacked from Debian's package, initramfs).
 # Outside the tracked tree on purpose.
-HIL_VM_CACHE=${HIL_VM_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/hil-can-vm}
+HIL_VM_CACHE=${HIL_VM_CACHE:-${XDG_CACHE_HOME:-${HOME:-/tmp}/.cache}/hil-can-vm}
 # Debian kernel package to unpack; default: what linux-image-amd64 depends on.
 HIL_VM_KERNEL_PKG=${HIL_VM_KERNEL_PKG:-}
 # Or a .deb already at hand (no apt needed then).
