@@ -25,7 +25,21 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _selected_subcommand(argv: list[str] | None) -> str | None:
+    """The subcommand named on the command line (the first word that is one),
+    so that only its module is imported: each process (plant, controller,
+    recorder) starts without the imports of the others (numba, zenoh,
+    matplotlib), which matters in the slow test VM."""
+    for word in sys.argv[1:] if argv is None else argv:
+        if word in SUBCOMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every subcommand, or with ``only`` that one."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="HIL stack over CAN for the event-triggered adaptive neural "
@@ -37,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="more logging (-v info, -vv debug)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
@@ -48,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(only=_selected_subcommand(argv))
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
