@@ -19,7 +19,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from controller_app.law.kinematics import KinematicErrors, kinematic_errors
+from controller_app.law.kinematics import KinematicErrors, kinematic_errors, kinematic_internals
 from controller_app.law.params import (
     NN_BASE_SCALES, NN_SCALE_DELTA_RAD, NN_SCALE_TRACTION_N, AdaptiveParams,
     KinematicParams, RbfParams, SigmaSchedule, TriggerParams, VehicleKnowledge)
@@ -250,16 +250,7 @@ class EtAccController:
         self._t_prev = t_s
 
         internals = {
-            "distance_error_m": k.distance_error_m,
-            "heading_error_rad": k.heading_error_rad,
-            "desired_heading_rad": k.desired_heading_rad,
-            "desired_heading_rate_radps": k.desired_heading_rate_radps,
-            "alpha_u_mps": k.alpha_u_mps,
-            "alpha_r_radps": k.alpha_r_radps,
-            "speed_error_mps": u_e,
-            "yaw_rate_error_radps": r_e,
-            "traction_law_n": omega_u,
-            "steering_law_rad": omega_r,
+            **kinematic_internals(k, u_e, r_e, omega_u, omega_r),
             "nn_weight_norm_u": math.sqrt(self._w_u_sq),
             "nn_weight_norm_r": math.sqrt(self._w_r_sq),
             "nn_approx_fu": nn_u,

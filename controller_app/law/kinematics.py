@@ -115,3 +115,21 @@ def distance_error_rate(m: Measurement, ref: Reference, psi_d: float, psi_e: flo
     """(7): L̇_e = cos ψ_d ẋ_d + sin ψ_d ẏ_d − u cos ψ_e + v sin ψ_e."""
     return (math.cos(psi_d) * ref.vx_mps + math.sin(psi_d) * ref.vy_mps
             - m.u_mps * math.cos(psi_e) + m.v_mps * math.sin(psi_e))
+
+
+def kinematic_internals(k: KinematicErrors, speed_error_mps: float, yaw_rate_error_radps: float,
+                        traction_law_n: float, steering_law_rad: float) -> dict[str, float]:
+    """The diagnostics every law reports (``ControlOutput.internals``): the
+    errors (6)-(8)/(40), u_e, r_e, and the continuous laws ω_u, ω_r."""
+    return {
+        "distance_error_m": k.distance_error_m,
+        "heading_error_rad": k.heading_error_rad,
+        "desired_heading_rad": k.desired_heading_rad,
+        "desired_heading_rate_radps": k.desired_heading_rate_radps,
+        "alpha_u_mps": k.alpha_u_mps,
+        "alpha_r_radps": k.alpha_r_radps,
+        "speed_error_mps": speed_error_mps,
+        "yaw_rate_error_radps": yaw_rate_error_radps,
+        "traction_law_n": traction_law_n,
+        "steering_law_rad": steering_law_rad,
+    }

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from controller_app.law.kinematics import kinematic_internals
 from controller_app.law.params import KinematicParams, TriggerParams, VehicleKnowledge
 from controller_app.law.triggers import PeriodicTrigger, TriggerState, trigger_step
 from controller_app.law.et_acc import KinematicsFilter, validate_inputs
@@ -62,16 +63,7 @@ class RdcController:
         omega_r = -gain_r * (p.k_r * r_e + p.rho_r * r_e / math.sqrt(r_e * r_e + s2))
         self.steering, sent_d = self._trigger(self.steering, omega_r, trg.a_r, trg.b_r)
         internals = {
-            "distance_error_m": k.distance_error_m,
-            "heading_error_rad": k.heading_error_rad,
-            "desired_heading_rad": k.desired_heading_rad,
-            "desired_heading_rate_radps": k.desired_heading_rate_radps,
-            "alpha_u_mps": k.alpha_u_mps,
-            "alpha_r_radps": k.alpha_r_radps,
-            "speed_error_mps": u_e,
-            "yaw_rate_error_radps": r_e,
-            "traction_law_n": omega_u,
-            "steering_law_rad": omega_r,
+            **kinematic_internals(k, u_e, r_e, omega_u, omega_r),
             "nn_weight_norm_u": 0.0,
             "nn_weight_norm_r": 0.0,
             "nn_approx_fu": 0.0,
