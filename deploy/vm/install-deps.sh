@@ -4,7 +4,7 @@
 # real peers in the guest (candump, canbusload, cansend), iproute2 for vcan.
 # The kernel itself is fetched by prepare.sh with `apt-get download`.
 set -euo pipefail
-PKGS=(qemu-system-x86 busybox-static cpio kmod can-utils iproute2)
+PKGS=(qemu-system-x86 busybox-static cpio kmod can-utils iproute2 openssl)  # openssl: test certificates of the Zenoh TLS/ACL tests
 SUDO=
 if [ "$(id -u)" != 0 ]; then
     command -v sudo >/dev/null || { echo "install-deps: need root (or sudo) for apt-get" >&2; exit 1; }
