@@ -95,6 +95,11 @@ class MonitorModel:
                 view.trigger_times.setdefault(channel, collections.deque()).append(now_s)
             view.latest[topic] = (now_s, payload)
 
+    def has_live_sample(self) -> bool:
+        """Has any bench sent a subscribed (not queried) sample yet?"""
+        with self._lock:
+            return any(math.isfinite(view.last_rx) for view in self.vehicles.values())
+
     # ----------------------------------------------------------------- text
     def render(self, now_s: float) -> list[str]:
         with self._lock:
@@ -233,6 +238,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
     session = subscriber = None
     start = time.monotonic()
     next_open = 0.0
+    opened_at = 0.0
     try:
         while not stop.is_set():
             now = time.monotonic()
@@ -246,6 +252,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
                                           .split(" at /")[0])
                     next_open = now + retry_s
                 else:
+                    opened_at = time.monotonic()
                     subscriber = session.declare_subscriber(
                         selector, lambda s: model.ingest(str(s.key_expr), s.payload.to_bytes(),
                                                          time.monotonic()))
@@ -265,6 +272,12 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
             if once:
                 if session is None and time.monotonic() - start < 5.0:
                     stop.wait(0.2)
+                    continue
+                # the get answered with the latest values; give a live bench up to
+                # STALE_S to send a subscribed sample, so LIVE/STALE is a real verdict
+                if session is not None and not model.has_live_sample() \
+                        and time.monotonic() - opened_at < STALE_S:
+                    stop.wait(0.05)
                     continue
                 out.write("\n".join(model.render(time.monotonic())) + "\n")
                 out.flush()
