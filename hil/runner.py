@@ -185,6 +185,15 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
     return metrics
 
 
+def stop_parts(parts: list[Any]) -> None:
+    """Stop every extra part of a run; one that fails is logged, the rest still stop."""
+    for part in parts:
+        try:
+            part.stop()
+        except Exception:  # noqa: BLE001 - a part must not lose the run folder
+            logger.exception("stopping part %r failed", part)
+
+
 # ------------------------------------------------------------ extension
 @dataclass
 class RunContext:
@@ -331,11 +340,7 @@ def run_embedded(*, scenario_name: str, controller_name: str, run_dir: Path,
         write_plant_outputs(plant, run_dir, None if not realtime else {"clock": "monotonic"})
         write_json(run_dir / RECORDER_SUMMARY, recorder.summary())
     finally:
-        for part in extra_parts:
-            try:
-                part.stop()
-            except Exception:  # noqa: BLE001
-                logger.exception("stopping part %r failed", part)
+        stop_parts(extra_parts)
         for bus in buses:
             bus.shutdown()
     return {
@@ -611,11 +616,7 @@ def run_processes(*, scenario_name: str, controller_name: str, run_dir: Path,
         for name in ("controller", "plant", "recorder"):
             if name in procs:
                 codes[name] = stop_process(procs[name], name)
-        for part in extra_parts:
-            try:
-                part.stop()
-            except Exception:  # noqa: BLE001
-                logger.exception("stopping part %r failed", part)
+        stop_parts(extra_parts)
         for log in logs:
             log.close()
     wall_s = time.perf_counter() - wall_start
