@@ -24,10 +24,10 @@ k+1 on: the emulated transport delay is one integration step (1 ms) plus
 whatever the bus adds.
 
 Standstill hold: while the plant is not commanded (waiting for the first
-armed heartbeat, or in the safe state), friction and brakes stop the vehicle,
-they do not reverse it: when a step would make u negative, u, v and r are
-set to 0 (model (5) on its own would roll backwards under the
-rolling-resistance term). While commanded, model (5) runs as printed, exactly
+armed heartbeat, re-arming, or in the safe state), friction and brakes stop
+the vehicle, they do not reverse it: when a step would make u negative, the
+vehicle stays where it was with u = v = r = 0 (model (5) on its own would roll
+backwards under the rolling-resistance term). While commanded, model (5) runs as printed, exactly
 as in the offline simulator (u may become negative there too).
 """
 from __future__ import annotations
@@ -47,8 +47,8 @@ from hil_common.codec import (Codec, ControllerHeartbeat, CounterMonitor, FrameE
 from hil_common.looptiming import LoopTimer
 from hil_common.ratelimit import RateLimitedLog
 from plant_emulator.model import VehicleParams, rk4_advance
-from plant_emulator.safety import (ACTIVE, SAFE, WAITING, HeartbeatSupervisor, SafeStateParams,
-                                   safe_traction_n)
+from plant_emulator.safety import (ARMING, SAFE, HeartbeatSupervisor, SafeStateParams,
+                                   safe_steering_rad, safe_traction_n)
 
 logger = logging.getLogger(__name__)
 
@@ -123,8 +123,10 @@ class PlantNode:
             start_s, self.config.heartbeat_period_s, self.config.heartbeat_missed_periods,
             self.config.never_armed_timeout_s)
         self.counters = CounterMonitor()
-        self.held_traction_n = 0.0  # last valid T command (ZOH)
-        self.held_steering_rad = 0.0  # last valid δ command (ZOH)
+        # last valid command of each channel (ZOH); None = nothing fresh held (at the
+        # start, and cleared on entering the safe state or the re-arm handshake)
+        self.held_traction_n: float | None = None
+        self.held_steering_rad: float | None = None
         self.applied_traction_n = 0.0  # T actually applied in the last step
         self.applied_steering_rad = 0.0
         self.id_traction = codec.frame_id("TractionCommand")
@@ -148,7 +150,6 @@ class PlantNode:
         self.applied_commands: list[tuple[float, str, float]] = []  # (t, channel, value)
         self.record_applied = record_applied
         self._rlog = RateLimitedLog(logger, self.config.log_interval_s)
-        self._last_fault_logged = "none"
 
     # ------------------------------------------------------------ time
     @property
@@ -182,7 +183,8 @@ class PlantNode:
                 return
             if verdict == "skipped":
                 self.heartbeat_skips += 1
-            self.supervisor.on_heartbeat(now_s, frame.mode, frame.armed)
+            self._on_transition(now_s, self.supervisor.on_heartbeat(now_s, frame.mode,
+                                                                    frame.armed))
         else:  # a valid frame this node does not consume (e.g. another plant's state)
             self._reject("unexpected_id", msg, now_s, type(frame).__name__)
 
@@ -201,7 +203,7 @@ class PlantNode:
         if abs(value) > limit:
             self._reject("range", msg, now_s, f"{channel}={value} beyond ±{limit}")
             return
-        if not self.supervisor.commands_applied:
+        if not self.supervisor.accepts_commands:
             self.ignored_commands += 1
             self._rlog.warning("ignored", now_s, "plant ignores %s command: supervision state %s "
                                "(fault %s)", channel, self.supervisor.state, self.supervisor.fault)
@@ -212,6 +214,21 @@ class PlantNode:
             self.held_steering_rad = value
         if self.record_applied:
             self.applied_commands.append((now_s, channel, value))
+        self._on_transition(now_s, self.supervisor.on_command(now_s, channel))
+
+    def _on_transition(self, now_s: float, entered: str | None) -> None:
+        """Entering the safe state or the re-arm handshake clears the held
+        commands (nothing from before is ever re-applied); the handshake also
+        forgets the command counters, so a restarted controller's first frames
+        (counter 0) are accepted."""
+        if entered in (SAFE, ARMING):
+            self.held_traction_n = None
+            self.held_steering_rad = None
+        if entered == ARMING:
+            self.counters.reset(self.id_traction)
+            self.counters.reset(self.id_steering)
+        if entered is not None:
+            self._log_transition(now_s)
 
     def poll(self, now_s: float) -> int:
         """Drain every frame already received (non-blocking); returns the count."""
@@ -274,14 +291,14 @@ class PlantNode:
 
     # ------------------------------------------------------------ step
     def _inputs(self) -> tuple[float, float]:
-        state = self.supervisor.state
-        if state == ACTIVE:
+        sup = self.supervisor
+        if sup.commands_applied:
             return self.held_traction_n, self.held_steering_rad
-        if state == WAITING:
-            return 0.0, 0.0
-        traction = safe_traction_n(self.applied_traction_n, float(self.state[3]),
-                                   self.config.step_s, self.config.safe)
-        return traction, self.applied_steering_rad  # δ held
+        if sup.safe_outputs:
+            safe, dt = self.config.safe, self.config.step_s
+            return (safe_traction_n(self.applied_traction_n, float(self.state[3]), dt, safe),
+                    safe_steering_rad(self.applied_steering_rad, dt, safe))
+        return 0.0, 0.0  # waiting for the first armed controller
 
     def tick(self, now_s: float) -> None:
         """One integration step's work (non-blocking): :meth:`begin_step` then
@@ -292,10 +309,7 @@ class PlantNode:
     def begin_step(self, now_s: float) -> None:
         """Receive and check frames, supervise, send the frames due now."""
         self.poll(now_s)
-        before = self.supervisor.state
-        self.supervisor.poll(now_s)
-        if self.supervisor.state != before or self.supervisor.fault != self._last_fault_logged:
-            self._log_transition(now_s)
+        self._on_transition(now_s, self.supervisor.poll(now_s))
         if self.step_index % self._steps_per_state == 0:
             self._send_state(now_s)
         if self.step_index % self._steps_per_status == 0:
@@ -316,8 +330,8 @@ class PlantNode:
         new_state = rk4_advance(self.state, traction, steering, self.config.step_s, 1,
                                 self.params)
         if new_state[3] < 0.0 and self.config.standstill_hold \
-                and self.supervisor.state != ACTIVE:  # held at standstill: brakes/friction do not reverse the vehicle
-            new_state = (new_state[0], new_state[1], new_state[2], 0.0, 0.0, 0.0)
+                and not self.supervisor.commands_applied:
+            new_state = standstill(self.state)
         if not all(math.isfinite(value) for value in new_state):
             # cannot happen with finite bounded inputs; never propagate NaN
             self._rlog.warning("nan_state", now_s, "plant state became non-finite; held")
@@ -327,11 +341,11 @@ class PlantNode:
 
     def _log_transition(self, now_s: float) -> None:
         sup = self.supervisor
-        self._last_fault_logged = sup.fault
         if sup.state == SAFE:
-            logger.warning("plant SAFE STATE at t=%.3f s: fault %s (braking to standstill at "
-                           "<= %.0f N, steering held at %.4f rad) until the controller re-arms",
-                           now_s, sup.fault, self.config.safe.brake_force_n,
+            logger.warning("plant SAFE STATE at t=%.3f s: fault %s (propulsion removed, braking "
+                           "to standstill at <= %.0f N, steering %s from %.4f rad) until the "
+                           "controller re-arms", now_s, sup.fault,
+                           self.config.safe.brake_force_n, self.config.safe.steering_rule,
                            self.applied_steering_rad)
         else:
             logger.info("plant supervision %s at t=%.3f s", sup.state, now_s)
@@ -367,6 +381,13 @@ class PlantNode:
             "final_state": dict(zip(("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps"),
                                     self.state)),
         }
+
+
+def standstill(state: tuple[float, ...]) -> tuple[float, ...]:
+    """The vehicle held at rest where it is: brakes and friction stop it, they do
+    not reverse it (model (5) alone would roll backwards under the rolling
+    resistance, and move the pose with the negative u of the RK4 stages)."""
+    return (state[0], state[1], state[2], 0.0, 0.0, 0.0)
 
 
 def run_realtime(node: PlantNode, clock: Any, should_stop: Callable[[], bool],

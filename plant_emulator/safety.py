@@ -1,25 +1,31 @@
-"""Heartbeat supervision and the plant's latched safe state (pure; time passed in).
+"""Heartbeat supervision, the re-arm handshake and the safe state (pure; time passed in).
 
-States of :class:`HeartbeatSupervisor`:
+States of :class:`HeartbeatSupervisor` (docs/reliability.md, "Safe state"):
 
-``waiting``  no heartbeat seen yet. Commands are not applied (T = 0 N,
-             δ = 0 rad held). If no heartbeat arrives within
-             ``never_armed_timeout_s`` of the plant's start -> ``safe``
-             with fault ``never_armed``.
-``active``   the controller is alive and armed (heartbeat mode ``running``,
-             armed flag set). Commands are applied (zero-order hold).
-             -> ``safe`` when no valid heartbeat for ``missed_periods``
-             heartbeat periods (fault ``heartbeat_lost``) or when a heartbeat
-             says the controller stops or faulted (mode ``stopping``/``fault``,
-             or armed cleared: fault ``controller_stopping``/``controller_fault``).
-``safe``     latched. Commands are ignored; T ramps from the held value to a
-             bounded braking force (``SafeStateParams``) until the vehicle
-             stands still, then 0 N; δ is held at its last valid value.
-             Released only by a **re-arm**: after entering ``safe`` the plant
-             must see a heartbeat that is *not* (running and armed) followed
-             by one that is (for ``never_armed`` an idle heartbeat just before
-             the latch counts). A controller that merely keeps sending "running"
-             (e.g. after a bus glitch) does not release it.
+``waiting``  no armed controller yet. Nothing is applied (T = 0 N, δ = 0 rad).
+             No armed ``running`` heartbeat within ``never_armed_timeout_s`` of
+             the start -> ``safe`` with fault ``never_armed``.
+``arming``   an armed ``running`` heartbeat was seen; each command message
+             must now deliver one *fresh* value (received after this state was
+             entered) before anything is applied. Until then the outputs are
+             those of the state it came from (``waiting``: nothing; ``safe``:
+             the safe-state outputs). All fresh -> ``active``. No fresh value
+             on every command within ``arming_timeout_s`` -> ``safe`` (fault
+             ``no_command``); heartbeat lost -> ``safe`` (``heartbeat_lost``).
+``active``   commands are applied (zero-order hold of the fresh values).
+             -> ``safe`` when no valid heartbeat for ``missed_periods`` periods
+             (``heartbeat_lost``) or when a heartbeat says the controller stops
+             or faulted (``controller_stopping`` / ``controller_fault``).
+``safe``     latched. Commands are ignored and the held values are cleared
+             (the node does that on the transition). Released only by the
+             re-arm handshake: a heartbeat that is *not* (running and armed)
+             seen after entering ``safe``, then one that is -> ``arming``.
+             A controller that merely keeps sending "running" never releases it.
+
+The safe-state outputs (:func:`safe_traction_n`, :func:`safe_steering_rad`)
+never add energy: T is ≤ 0 from the first step on (propulsion removed at once),
+then a braking force builds up at a bounded rate to a bounded value until the
+vehicle stands still, then 0 N.
 """
 from __future__ import annotations
 
@@ -27,58 +33,104 @@ import math
 from dataclasses import dataclass
 
 WAITING = "waiting"
+ARMING = "arming"
 ACTIVE = "active"
 SAFE = "safe"
+
+STEERING_RULES = ("hold", "return")
 
 
 @dataclass(frozen=True)
 class SafeStateParams:
     brake_force_n: float = 3000.0  # bounded braking force held in the safe state (|T|) [N] (~0.2 g)
-    ramp_rate_nps: float = 6000.0  # rate at which T moves to -brake_force_n [N/s]
+    brake_rate_nps: float = 6000.0  # braking force builds up (or relaxes to the bound) at this rate [N/s]
     standstill_speed_mps: float = 0.01  # below this the vehicle counts as stopped [m/s]
+    # "hold": δ stays at the value applied when the safe state was entered (the
+    # path's curvature is kept while braking); "return": δ ramps to 0 rad at
+    # steering_return_rate_radps. Either way δ never moves away from 0.
+    steering_rule: str = "hold"
+    steering_return_rate_radps: float = 0.1  # |dδ/dt| of the "return" rule [rad/s]
 
     def __post_init__(self) -> None:
-        for name in ("brake_force_n", "ramp_rate_nps", "standstill_speed_mps"):
+        for name in ("brake_force_n", "brake_rate_nps", "standstill_speed_mps",
+                     "steering_return_rate_radps"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"SafeStateParams.{name} must be finite and >= 0, got {value!r}")
+        if self.steering_rule not in STEERING_RULES:
+            raise ValueError(f"SafeStateParams.steering_rule must be one of {STEERING_RULES}, "
+                             f"got {self.steering_rule!r}")
 
 
-def safe_traction_n(held_traction_n: float, speed_mps: float, dt_s: float,
+def safe_traction_n(previous_n: float, speed_mps: float, dt_s: float,
                     params: SafeStateParams) -> float:
-    """One step of the safe-state traction ramp: from the currently applied
-    T towards -brake_force_n at ramp_rate_nps; 0 N once stopped."""
+    """One step of the safe-state traction: never > 0.
+
+    From ``previous_n`` (the T applied in the step before; the first safe step
+    passes the commanded value), positive propulsion is removed at once, then
+    the braking force moves towards ``-brake_force_n`` by at most
+    ``brake_rate_nps * dt_s`` per step (a harder braking than the bound relaxes
+    to it at the same rate); 0 N once the vehicle stands still."""
     if speed_mps <= params.standstill_speed_mps:
         return 0.0
+    start = min(previous_n, 0.0)
     target = -params.brake_force_n
-    step = params.ramp_rate_nps * dt_s
-    if held_traction_n > target + step:
-        return held_traction_n - step
-    if held_traction_n < target - step:  # braking harder than the bound: relax to it
-        return held_traction_n + step
+    step = params.brake_rate_nps * dt_s
+    if start > target + step:
+        return start - step
+    if start < target - step:
+        return start + step
     return target
 
 
+def safe_steering_rad(previous_rad: float, dt_s: float, params: SafeStateParams) -> float:
+    """One step of the safe-state steering (``params.steering_rule``)."""
+    if params.steering_rule == "hold":
+        return previous_rad
+    step = params.steering_return_rate_radps * dt_s
+    if previous_rad > step:
+        return previous_rad - step
+    if previous_rad < -step:
+        return previous_rad + step
+    return 0.0
+
+
 class HeartbeatSupervisor:
-    """Supervises ControllerHeartbeat frames; owns the latched safe state."""
+    """Supervises ControllerHeartbeat frames and command freshness; owns the
+    latched safe state. ``on_heartbeat``, ``on_command`` and ``poll`` return
+    the state entered, or None when the state did not change."""
 
     def __init__(self, start_s: float, heartbeat_period_s: float, missed_periods: int = 3,
-                 never_armed_timeout_s: float | None = None) -> None:
+                 never_armed_timeout_s: float | None = None,
+                 commands: tuple[str, ...] = ("traction", "steering"),
+                 arming_timeout_s: float | None = None) -> None:
         if heartbeat_period_s <= 0 or missed_periods < 1:
             raise ValueError("heartbeat period must be > 0 and missed_periods >= 1")
+        if not commands:
+            raise ValueError("at least one command must be supervised")
         self.timeout_s = heartbeat_period_s * missed_periods  # [s]
         self.never_armed_timeout_s = (self.timeout_s if never_armed_timeout_s is None
                                       else never_armed_timeout_s)  # [s]
+        self.arming_timeout_s = (self.timeout_s if arming_timeout_s is None
+                                 else arming_timeout_s)  # [s]
+        self.commands = tuple(commands)
         self.start_s = start_s
         self.state = WAITING
         self.fault = "none"
         self.last_heartbeat_s: float | None = None
-        self._seen_not_running_since_safe = False
         self.transitions: list[tuple[float, str, str]] = []  # (t, new state, fault)
         self.heartbeats = 0
+        self.arming_from = WAITING  # the state ``arming`` was entered from
+        self._arming_since_s: float | None = None
+        self._fresh: set[str] = set()
+        self._seen_not_running_since_safe = False
         self._last_heartbeat_running: bool | None = None
 
-    def _enter(self, now_s: float, state: str, fault: str) -> None:
+    def _enter(self, now_s: float, state: str, fault: str) -> str:
+        if state == ARMING:
+            self.arming_from = self.state
+            self._arming_since_s = now_s
+            self._fresh = set()
         self.state = state
         self.fault = fault
         self.transitions.append((now_s, state, fault))
@@ -87,35 +139,75 @@ class HeartbeatSupervisor:
             # arms with its next running heartbeat (that is an arming edge)
             self._seen_not_running_since_safe = (
                 fault == "never_armed" and self._last_heartbeat_running is False)
+        return state
 
     @property
     def commands_applied(self) -> bool:
+        """True when the held commands drive the actuators."""
         return self.state == ACTIVE
 
     @property
-    def safe_state(self) -> bool:
-        return self.state == SAFE
+    def accepts_commands(self) -> bool:
+        """True when a received command may be held (``arming`` or ``active``)."""
+        return self.state in (ARMING, ACTIVE)
 
-    def on_heartbeat(self, now_s: float, mode: str, armed: bool) -> None:
+    @property
+    def safe_outputs(self) -> bool:
+        """True when the actuators follow the safe-state rules (``safe``, or
+        ``arming`` after a safe state, until every command is fresh)."""
+        return self.state == SAFE or (self.state == ARMING and self.arming_from == SAFE)
+
+    @property
+    def safe_state(self) -> bool:
+        """The latched safe state as reported on the bus (PlantStatus.SafeState)."""
+        return self.safe_outputs
+
+    def on_heartbeat(self, now_s: float, mode: str, armed: bool) -> str | None:
         self.heartbeats += 1
         self.last_heartbeat_s = now_s
         running = mode == "running" and bool(armed)
         self._last_heartbeat_running = running
         if self.state == WAITING:
+            return self._enter(now_s, ARMING, "none") if running else None
+        if self.state == ARMING:
             if running:
-                self._enter(now_s, ACTIVE, "none")
-        elif self.state == ACTIVE:
-            if not running:
-                self._enter(now_s, SAFE, "controller_fault" if mode == "fault" else "controller_stopping")
-        else:  # SAFE: released only by the re-arm edge
-            if not running:
-                self._seen_not_running_since_safe = True
-            elif self._seen_not_running_since_safe:
-                self._enter(now_s, ACTIVE, "none")
+                return None
+            if self.arming_from == WAITING:
+                return self._enter(now_s, WAITING, "none")
+            return self._enter(now_s, SAFE, self._stop_fault(mode))
+        if self.state == ACTIVE:
+            return None if running else self._enter(now_s, SAFE, self._stop_fault(mode))
+        # SAFE: released only by the re-arm edge
+        if not running:
+            self._seen_not_running_since_safe = True
+            return None
+        if self._seen_not_running_since_safe:
+            return self._enter(now_s, ARMING, "none")
+        return None
 
-    def poll(self, now_s: float) -> None:
+    @staticmethod
+    def _stop_fault(mode: str) -> str:
+        return "controller_fault" if mode == "fault" else "controller_stopping"
+
+    def on_command(self, now_s: float, command: str) -> str | None:
+        """A valid command value arrived. In ``arming`` it counts as fresh;
+        when every command is fresh the state becomes ``active``."""
+        if command not in self.commands:
+            raise ValueError(f"unknown command {command!r}; supervised: {self.commands}")
+        if self.state != ARMING:
+            return None
+        self._fresh.add(command)
+        if len(self._fresh) == len(self.commands):
+            return self._enter(now_s, ACTIVE, "none")
+        return None
+
+    def poll(self, now_s: float) -> str | None:
         if self.state == WAITING and now_s - self.start_s > self.never_armed_timeout_s:
-            self._enter(now_s, SAFE, "never_armed")
-        elif self.state == ACTIVE and self.last_heartbeat_s is not None \
+            return self._enter(now_s, SAFE, "never_armed")
+        if self.state in (ACTIVE, ARMING) and self.last_heartbeat_s is not None \
                 and now_s - self.last_heartbeat_s > self.timeout_s:
-            self._enter(now_s, SAFE, "heartbeat_lost")
+            return self._enter(now_s, SAFE, "heartbeat_lost")
+        if self.state == ARMING and self._arming_since_s is not None \
+                and now_s - self._arming_since_s > self.arming_timeout_s:
+            return self._enter(now_s, SAFE, "no_command")
+        return None

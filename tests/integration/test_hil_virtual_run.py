@@ -121,7 +121,8 @@ def test_plant_rejected_nothing_and_safe_state_only_after_the_stop(round_run: Pa
     plant = _summary(round_run, "plant")
     assert plant["rejected_total"] == 0
     transitions = plant["supervision"]["transitions"]
-    assert transitions[0][1] == "active"
+    # the first armed heartbeat, then the first T and δ of the same sample (t = 0)
+    assert [row[:2] for row in transitions[:2]] == [[0.0, "arming"], [0.0, "active"]]
     assert transitions[-1][1:] == ["safe", "controller_stopping"]
     assert transitions[-1][0] >= 50.0
 

@@ -8,7 +8,7 @@ import can
 import pytest
 
 from controller_app.safety import ArmingRefused
-from hil_common.codec import ControllerHeartbeat
+from hil_common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
 from hil_virtual_util import STEP_S, Rig
 
 HEARTBEAT_TIMEOUT_S = 0.3  # 3 missed periods of the DBC's 100 ms heartbeat
@@ -54,7 +54,7 @@ def test_safe_state_braking_is_bounded_and_ramped() -> None:
             forces.append(rig.plant.applied_traction_n)
         assert rig.plant.supervisor.fault == "never_armed"
         brake = rig.plant.config.safe.brake_force_n
-        ramp = rig.plant.config.safe.ramp_rate_nps * STEP_S
+        ramp = rig.plant.config.safe.brake_rate_nps * STEP_S
         assert min(forces) >= -brake - 1e-9
         # ramped while braking (the last step, to 0 N at standstill, excepted)
         moving = [(a, b) for a, b in zip(forces, forces[1:]) if b != 0.0]
@@ -94,6 +94,10 @@ def test_safe_state_is_latched_until_the_controller_re_arms() -> None:
         counter = 0
         rig.injector.send(_heartbeat(rig, "running", True, counter))
         rig.step()
+        assert rig.plant.supervisor.state == "arming"
+        rig.injector.send(rig.codec.encode(TractionCommand(traction_n=0.0, counter=0)))
+        rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.0, counter=0)))
+        rig.step()
         assert rig.plant.supervisor.state == "active"
         rig.run_until(0.5)  # heartbeat lost
         assert rig.plant.supervisor.fault == "heartbeat_lost"
@@ -103,7 +107,7 @@ def test_safe_state_is_latched_until_the_controller_re_arms() -> None:
             rig.injector.send(_heartbeat(rig, "running", True, counter))
             rig.run_until(rig.now + 0.1)
         assert rig.plant.supervisor.state == "safe"
-        # re-arm: idle, then running
+        # re-arm: idle, then running, then a fresh command per channel
         counter = (counter + 1) % 16
         rig.injector.send(_heartbeat(rig, "idle", False, counter))
         rig.step()
@@ -111,7 +115,12 @@ def test_safe_state_is_latched_until_the_controller_re_arms() -> None:
         counter = (counter + 1) % 16
         rig.injector.send(_heartbeat(rig, "running", True, counter))
         rig.step()
+        assert (rig.plant.supervisor.state, rig.plant.supervisor.fault) == ("arming", "none")
+        rig.injector.send(rig.codec.encode(TractionCommand(traction_n=100.0, counter=0)))
+        rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.01, counter=0)))
+        rig.step()
         assert (rig.plant.supervisor.state, rig.plant.supervisor.fault) == ("active", "none")
+        assert (rig.plant.applied_traction_n, rig.plant.applied_steering_rad) == (100.0, 0.01)
     finally:
         rig.close()
 
@@ -205,7 +214,8 @@ def test_stop_sequence_neutral_command_then_stopping_heartbeats() -> None:
         assert rig.controller.finished
         assert (rig.plant.supervisor.state, rig.plant.supervisor.fault) == \
             ("safe", "controller_stopping")
-        assert rig.plant.held_traction_n == 0.0
+        assert rig.plant.held_traction_n is None  # cleared: nothing is held for a re-arm
+        assert rig.plant.applied_traction_n <= 0.0
     finally:
         rig.close()
 
@@ -295,3 +305,162 @@ def test_heartbeat_through_send_periodic_cycles_counters_and_follows_mode() -> N
         node.stop_bcm()
         bus.shutdown()
         listener.shutdown()
+
+
+# ------------------------------------------------ safe state: no energy added
+def _hold_20kn_then_silence(rig: Rig, t_inject_s: float = 1.99, t_silence_s: float = 2.0) -> None:
+    """Issue 9, item 1: a valid 20 kN traction command (the controller's next
+    counter) is held when the controller goes silent at t_silence_s."""
+    rig.run_until(t_inject_s)
+    ctrl = rig.controller
+    counter = ctrl.counters["traction"]
+    ctrl.counters["traction"] = (counter + 1) % 16
+    rig.injector.send(rig.codec.encode(TractionCommand(traction_n=20000.0, counter=counter)))
+    rig.run_until(t_silence_s)
+    assert rig.plant.held_traction_n == 20000.0
+
+
+def _offline_safe_stop(state, traction_n: float, steering_rad: float, safe, dt_s: float,
+                       n_steps: int):
+    """The safe state integrated without the bus: model (5) under
+    safe_traction_n / safe_steering_rad, from a state and the T, δ applied in
+    the step that led to it. Returns the n_steps states that follow."""
+    from plant_emulator.loop import standstill
+    from plant_emulator.model import VehicleParams, rk4_advance
+    from plant_emulator.safety import safe_steering_rad, safe_traction_n
+
+    params = VehicleParams()
+    traction, steering = traction_n, steering_rad
+    states = []
+    for _ in range(n_steps):
+        traction = safe_traction_n(traction, state[3], dt_s, safe)
+        steering = safe_steering_rad(steering, dt_s, safe)
+        new_state = rk4_advance(state, traction, steering, dt_s, 1, params)
+        state = standstill(state) if new_state[3] < 0.0 else new_state
+        states.append(state)
+    return states
+
+
+def test_safe_state_removes_propulsion_at_once_after_a_held_20kn() -> None:
+    """Controller silent at t = 2 s while T = 20 kN is held: from the safe-state
+    entry on T <= 0 at every step, and the stop is exactly the offline safe stop
+    from the state at entry (figure: 0.73 m travelled after t = 2 s, standstill
+    at 2.77 s; before the fix 120.6 m and 12.1 s)."""
+    rig = Rig(duration_s=30.0)
+    try:
+        _hold_20kn_then_silence(rig)
+        x_silence, y_silence = rig.plant.state[0], rig.plant.state[1]
+        last_heartbeat = rig.plant.supervisor.last_heartbeat_s
+        # until the heartbeat timeout the held 20 kN still acts (no fault yet)
+        while rig.plant.supervisor.state != "safe":
+            rig.step(controller_alive=False)
+            assert rig.now <= last_heartbeat + HEARTBEAT_TIMEOUT_S + 2 * STEP_S
+        assert rig.plant.supervisor.fault == "heartbeat_lost"
+        # the step that entered the safe state already applied T <= 0
+        assert rig.plant.applied_traction_n <= 0.0
+        entry = (rig.plant.state, rig.plant.applied_traction_n, rig.plant.applied_steering_rad)
+        path, tractions = [rig.plant.state], [rig.plant.applied_traction_n]
+        while rig.plant.state[3] > 0.0:
+            rig.step(controller_alive=False)
+            path.append(rig.plant.state)
+            tractions.append(rig.plant.applied_traction_n)
+            assert rig.now < 10.0
+        assert max(tractions) <= 0.0  # no positive propulsion once entered
+        assert min(tractions) >= -rig.plant.config.safe.brake_force_n
+        # the bus run equals the offline safe stop, step for step
+        assert path[1:] == _offline_safe_stop(*entry, rig.plant.config.safe, STEP_S,
+                                              len(path) - 1)
+        travel = math.dist((x_silence, y_silence), path[-1][:2])
+        assert travel < 1.0, travel
+        standstill_s = rig.now
+        assert standstill_s < 3.0, standstill_s
+    finally:
+        rig.close()
+
+
+def test_safe_state_stop_does_not_depend_on_the_held_traction() -> None:
+    """The worst held command: any T >= 0 held at the fault (+20 kN, the DBC
+    maximum, with δ at its ±1 rad limit) gives exactly the same stop as T = 0:
+    the held value cannot push the vehicle once the safe state is entered."""
+    from plant_emulator.safety import SAFE
+
+    paths = []
+    for held_traction in (0.0, 948.0, 20000.0):
+        rig = Rig(with_controller=False, initial_state=(0.0, 0.0, 0.0, 20.0, 0.0, 0.0))
+        try:
+            plant = rig.plant
+            plant.supervisor._enter(0.0, SAFE, "heartbeat_lost")
+            plant.applied_traction_n, plant.applied_steering_rad = held_traction, 1.0
+            path = []
+            while plant.state[3] > 0.0 and rig.now < 30.0:
+                rig.step()
+                assert plant.applied_traction_n <= 0.0
+                path.append(plant.state)
+            paths.append(path)
+        finally:
+            rig.close()
+    assert paths[0] == paths[1] == paths[2]
+
+
+def test_rearm_applies_nothing_from_before_the_fault() -> None:
+    """Issue 9, item 2: after the 20 kN fault and the stop, an idle -> running
+    heartbeat edge with no new command applies nothing (the 20 kN is gone); the
+    first fresh command on each channel -- counter 0, as a restarted controller
+    sends it -- is accepted and applied."""
+    rig = Rig(duration_s=30.0)
+    try:
+        _hold_20kn_then_silence(rig)
+        rig.run_until(5.0, controller_alive=False)
+        assert rig.plant.state[3] == 0.0 and rig.plant.held_traction_n is None
+        x_stop = rig.plant.state[:2]
+        counter = (rig.plant.counters.last(0x0CA) + 1) % 16
+        rig.injector.send(_heartbeat(rig, "idle", False, counter))
+        rig.step(controller_alive=False)
+        rig.injector.send(_heartbeat(rig, "running", True, (counter + 1) % 16))
+        rig.run_until(5.2, controller_alive=False)
+        assert rig.plant.supervisor.state == "arming"
+        assert rig.plant.applied_traction_n <= 0.0 and rig.plant.state[3] == 0.0
+        assert rig.plant.state[:2] == x_stop  # nothing moved it
+        rejected_before = rig.plant.rejected_total
+        rig.injector.send(rig.codec.encode(TractionCommand(traction_n=500.0, counter=0)))
+        rig.step(controller_alive=False)
+        assert rig.plant.supervisor.state == "arming"  # steering not fresh yet
+        assert rig.plant.applied_traction_n <= 0.0
+        rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.0, counter=0)))
+        rig.step(controller_alive=False)
+        assert rig.plant.supervisor.state == "active"
+        assert rig.plant.applied_traction_n == 500.0
+        assert rig.plant.rejected_total == rejected_before  # counter 0 accepted
+    finally:
+        rig.close()
+
+
+def test_restarted_controller_re_arms_and_commands_again() -> None:
+    """A controller process dies and a new one starts on the same bus: the
+    plant latches its safe state, the new controller's idle -> running
+    heartbeats and its counter-0 commands re-arm it without a rejection, and
+    the vehicle is commanded by the new controller's values only."""
+    from controller_app.law import make_controller
+    from controller_app.loop import ControllerConfig, ControllerNode
+
+    rig = Rig(duration_s=30.0)
+    try:
+        rig.run_until(3.0)
+        rig.run_until(4.0, controller_alive=False)
+        assert (rig.plant.supervisor.state, rig.plant.supervisor.fault) == \
+            ("safe", "heartbeat_lost")
+        rig.controller = ControllerNode(
+            rig._bus(), rig.codec, make_controller("et-acc"), rig.scenario.reference,
+            config=ControllerConfig.from_codec(rig.codec, duration_s=10.0), sink=rig.sink,
+            initial_psi_rad=rig.plant.state[2])
+        rejected_before = dict(rig.plant.rejected)
+        rig.run_until(6.0)
+        assert rig.plant.supervisor.state == "active"
+        assert rig.plant.rejected == rejected_before
+        new_traction = [c[2] for c in rig.plant.applied_commands
+                        if c[0] >= 4.0 and c[1] == "traction"]
+        sent = [rig.codec.signal_spec("TractionCommand", "traction_n").quantise(e[2])
+                for e in rig.controller.triggers if e[1] == "traction"]
+        assert new_traction == sent
+    finally:
+        rig.close()

@@ -17,7 +17,8 @@ from hil_common.bus import (BusConfigError, add_bus_arguments, create_bus, is_te
 from hil_common.clock import MonotonicClock, SimulatedClock
 from hil_common.looptiming import LoopTimer, percentiles
 from hil_common.ratelimit import RateLimitedLog
-from plant_emulator.safety import HeartbeatSupervisor, SafeStateParams, safe_traction_n
+from plant_emulator.safety import (HeartbeatSupervisor, SafeStateParams, safe_steering_rad,
+                                   safe_traction_n)
 
 
 # ------------------------------------------------------------------ clocks
@@ -190,10 +191,14 @@ def test_supervisor_states() -> None:
     sup.poll(0.3)
     assert sup.state == "waiting"  # exactly at the timeout: not yet
     sup.on_heartbeat(0.31, "idle", False)
-    sup.poll(0.31)
+    assert sup.poll(0.31) == "safe"
     assert (sup.state, sup.fault) == ("safe", "never_armed")
-    sup.on_heartbeat(0.4, "running", True)  # an idle heartbeat came before: arming edge
-    assert sup.state == "active"
+    assert sup.on_heartbeat(0.4, "running", True) == "arming"  # idle came before: arming edge
+    assert sup.safe_outputs and not sup.commands_applied  # still the safe outputs
+    assert sup.on_command(0.41, "traction") is None  # one fresh command is not enough
+    assert sup.on_command(0.42, "traction") is None
+    assert sup.on_command(0.43, "steering") == "active"
+    assert sup.commands_applied and not sup.safe_outputs
     sup.on_heartbeat(0.5, "running", True)
     sup.poll(0.8)
     assert sup.state == "active"
@@ -201,23 +206,80 @@ def test_supervisor_states() -> None:
     assert (sup.state, sup.fault) == ("safe", "heartbeat_lost")
     sup.on_heartbeat(0.9, "running", True)
     assert sup.state == "safe"  # no silent resume
+    assert sup.on_command(0.95, "traction") is None and not sup.accepts_commands
     sup.on_heartbeat(1.0, "idle", False)
-    sup.on_heartbeat(1.1, "running", True)
+    assert sup.state == "safe"
+    assert sup.on_heartbeat(1.1, "running", True) == "arming"
+    sup.on_command(1.11, "steering")
+    sup.on_command(1.12, "traction")
     assert sup.state == "active"
-    sup.on_heartbeat(1.2, "fault", False)
+    assert sup.on_heartbeat(1.2, "fault", False) == "safe"
     assert (sup.state, sup.fault) == ("safe", "controller_fault")
     with pytest.raises(ValueError):
         HeartbeatSupervisor(0.0, 0.0)
+    with pytest.raises(ValueError, match="unknown command"):
+        sup.on_command(1.3, "throttle")
 
 
-def test_safe_traction_ramp() -> None:
-    params = SafeStateParams(brake_force_n=3000.0, ramp_rate_nps=6000.0)
-    assert safe_traction_n(1000.0, 5.0, 0.001, params) == pytest.approx(994.0)
+def test_supervisor_first_arming_from_waiting() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    assert sup.on_heartbeat(0.05, "running", True) == "arming"
+    assert not sup.safe_outputs and not sup.commands_applied  # nothing applied yet
+    assert sup.on_heartbeat(0.06, "idle", False) == "waiting"  # the controller went back
+    assert sup.on_heartbeat(0.07, "running", True) == "arming"
+    assert sup.on_command(0.07, "steering") is None
+    assert sup.on_command(0.07, "traction") == "active"
+
+
+def test_supervisor_arming_without_commands_times_out() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    sup.on_heartbeat(0.05, "running", True)
+    sup.on_command(0.06, "traction")  # steering never arrives
+    sup.on_heartbeat(0.15, "running", True)
+    sup.on_heartbeat(0.25, "running", True)
+    assert sup.poll(0.35) is None  # exactly the timeout after arming: not yet
+    assert sup.poll(0.3501) == "safe"
+    assert (sup.state, sup.fault) == ("safe", "no_command")
+
+
+def test_supervisor_arming_after_safe_keeps_safe_outputs_until_fresh() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    sup.on_heartbeat(0.0, "running", True)
+    sup.on_command(0.0, "traction")
+    sup.on_command(0.0, "steering")
+    sup.on_heartbeat(0.1, "stopping", True)
+    assert (sup.state, sup.fault) == ("safe", "controller_stopping")
+    sup.on_heartbeat(0.2, "idle", False)
+    sup.on_heartbeat(0.3, "running", True)
+    assert sup.state == "arming" and sup.safe_outputs and sup.safe_state
+    assert sup.on_heartbeat(0.31, "idle", False) == "safe"  # back out of the handshake
+    assert sup.fault == "controller_stopping"
+
+
+def test_safe_traction_never_positive_then_bounded_braking() -> None:
+    params = SafeStateParams(brake_force_n=3000.0, brake_rate_nps=6000.0)
+    # propulsion removed at once: from +20 kN the first safe step is already braking
+    assert safe_traction_n(20000.0, 5.0, 0.001, params) == -6.0
+    assert safe_traction_n(1000.0, 5.0, 0.001, params) == -6.0
+    assert safe_traction_n(-6.0, 5.0, 0.001, params) == -12.0
     assert safe_traction_n(-2999.0, 5.0, 0.001, params) == -3000.0
-    assert safe_traction_n(-8000.0, 5.0, 0.001, params) == pytest.approx(-7994.0)
+    # a harder braking than the bound relaxes to it at the same rate
+    assert safe_traction_n(-8000.0, 5.0, 0.001, params) == -7994.0
     assert safe_traction_n(-3000.0, 0.0, 0.001, params) == 0.0  # stopped
+    assert safe_traction_n(20000.0, 0.0, 0.001, params) == 0.0
     with pytest.raises(ValueError):
         SafeStateParams(brake_force_n=math.inf)
+    with pytest.raises(ValueError, match="steering_rule"):
+        SafeStateParams(steering_rule="straighten")
+
+
+def test_safe_steering_rules() -> None:
+    hold = SafeStateParams()
+    assert safe_steering_rad(0.3, 0.001, hold) == 0.3
+    ret = SafeStateParams(steering_rule="return", steering_return_rate_radps=100.0)
+    assert safe_steering_rad(0.3, 0.001, ret) == pytest.approx(0.2, abs=1e-15)
+    assert safe_steering_rad(-0.3, 0.001, ret) == pytest.approx(-0.2, abs=1e-15)
+    assert safe_steering_rad(0.05, 0.001, ret) == 0.0  # never overshoots past 0
 
 
 # ------------------------------------------------------------------- misc
