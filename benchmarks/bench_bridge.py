@@ -406,7 +406,8 @@ def run_loop(endpoint: str, seconds: float, sink_kind: str, workdir: Path) -> di
     virtual bus; the controller's own latency figures from
     controller_summary.json (state frame received -> last command sent, and
     -> sample done), with NullSink or ZenohSink."""
-    from hil.runner import run_embedded
+    from runner.embedded import run_embedded
+    from runner.options import RunOptions
     from telemetry_bridge.config import ZenohOptions
     from telemetry_bridge.keys import KeySpace
     from telemetry_bridge.sink import ZenohSink
@@ -417,8 +418,8 @@ def run_loop(endpoint: str, seconds: float, sink_kind: str, workdir: Path) -> di
         sink.wait_session(10)
     run_dir = workdir / f"loop-{sink_kind}-{time.monotonic_ns()}"
     try:
-        run_embedded(scenario_name="round", controller_name="et-acc", run_dir=run_dir,
-                     duration_s=seconds, realtime=True, sink=sink)
+        run_embedded(RunOptions(scenario="round", controller="et-acc", run_dir=run_dir,
+                                duration_s=seconds, realtime=True, sink=sink))
     finally:
         if sink is not None:
             sink.close()

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_realtime.py [--duration 50] [--json out.json]
 
-Runs the 50 s round scenario at 1x real time with ``hil.runner.run_threads``:
+Runs the 50 s round scenario at 1x real time with ``runner.threads.run_threads``:
 plant (RK4 at 1 kHz on absolute deadlines) and controller (ET-ACC) as two
 threads of ONE process, each on its own monotonic clock, on python-can's
 ``virtual`` bus (no vcan on this host; the virtual bus is in-process only),
@@ -33,14 +33,15 @@ TARGETS = {"latency_p99_ms": 1.0, "period_error_p99_ms": 0.3, "max_overrun_perio
 
 def run_once(duration_s: float, switch_interval_s: float | None, spin_us: float,
              state_timeout_s: float | None = None, rt_priority: int = 0) -> dict:
-    from hil.runner import run_threads
+    from runner.options import RunOptions
+    from runner.threads import run_threads
 
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp)
-        info = run_threads(scenario_name="round", controller_name="et-acc", run_dir=run_dir,
-                           duration_s=duration_s, switch_interval_s=switch_interval_s,
-                           spin_s=spin_us * 1e-6, state_timeout_s=state_timeout_s,
-                           rt_priority=rt_priority)
+        info = run_threads(RunOptions(scenario="round", controller="et-acc", run_dir=run_dir,
+                                      duration_s=duration_s, state_timeout_s=state_timeout_s,
+                                      rt_priority=rt_priority),
+                           switch_interval_s=switch_interval_s, spin_s=spin_us * 1e-6)
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         controller = json.loads((run_dir / "controller_summary.json").read_text())
     timing = plant["timing"]

@@ -1,8 +1,8 @@
-"""Channel classes of the CAN matrix, for load per channel.
+"""Message classes of the CAN matrix, for load per class.
 
-The classes come from the DBC through ``hil_common.codec.Codec().channel_of``.
-IDs the matrix does not know, and every extended-ID frame (the matrix uses
-standard IDs only), are "other".
+The classes come from the DBC (its ``HilMessageClass`` attribute) through
+``hil_common.codec.Codec().message_class``. IDs the matrix does not know, and
+every extended-ID frame (the matrix uses standard IDs only), are "other".
 """
 from __future__ import annotations
 
@@ -11,7 +11,17 @@ from typing import Callable
 
 logger = logging.getLogger(__name__)
 
-CHANNELS = ("traction", "steering", "heartbeat", "state", "status", "other")
+def _message_classes() -> tuple[str, ...]:
+    try:
+        from hil_common.codec import Codec  # local import: the codec loads the DBC
+
+        return Codec().message_classes
+    except Exception as exc:  # missing/broken DBC must not stop a bus-load report
+        logger.warning("CAN matrix not available (%s): every ID is classed 'other'", exc)
+        return ("other",)
+
+
+CHANNELS = _message_classes()
 
 Classifier = Callable[[int], str]
 
@@ -26,15 +36,14 @@ def other(_arbitration_id: int) -> str:
 
 
 def default_classifier() -> Classifier:
-    """``Codec().channel_of`` (from the project DBC), or "other" for all if it cannot load."""
+    """``Codec().message_class`` (from the project DBC), or "other" for all if it cannot load."""
     try:
         from hil_common.codec import Codec  # local import: the codec loads the DBC
 
-        channel_of = Codec().channel_of
+        return Codec().message_class
     except Exception as exc:  # missing/broken DBC must not stop a bus-load report
         logger.warning("CAN matrix not available (%s): every ID is classed 'other'", exc)
         return other
-    return channel_of
 
 
 class CachedClassifier:

@@ -232,7 +232,7 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
               "* **mean load** = bits / (bitrate × duration); **peak load** = the largest "
               "bits / (bitrate × w) over windows of w = 100 ms and 1 s starting at the first "
               "frame; **share of the traffic** = the channel's bits / all bits.",
-              "* Channel classes from the DBC (`hil_common.codec.Codec().channel_of`); unknown "
+              "* Message classes from the DBC (`hil_common.codec.Codec().message_class`); unknown "
               "and extended IDs are *other*.", ""]
     return "\n".join(lines)
 

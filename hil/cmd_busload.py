@@ -126,7 +126,7 @@ def _run_offline(args: argparse.Namespace) -> int:
 def _run_live(args: argparse.Namespace) -> int:
     from busload.listener import BusLoadListener
     from busload.meter import BusLoadMeter
-    from hil.procutil import StopFlag
+    from hil_common.process import StopFlag
     from hil_common.bus import BusConfigError, create_bus
 
     windows = tuple(sorted({0.1, 1.0, float(args.window)}))

@@ -6,12 +6,12 @@ Integrates model (5) with RK4 at 1 kHz on absolute deadlines, holds the last
 valid T and δ, sends the state frames at 100 Hz and PlantStatus at 10 Hz,
 checks every command and heartbeat frame, and goes to its latched safe state
 when the controller's heartbeat is lost or never arrives (docs/hil-runtime.md).
-Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
+Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary; the applied
+commands stream to --applied during the run.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
@@ -33,14 +33,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="simulated seconds per wall second (< 1 for slow VMs; the same "
                              "for every process of a run)")
     parser.add_argument("--duration", type=float, default=None,
-                        help="stop after this much simulated time [s] (default: until Ctrl-C)")
+                        help="stop after this much simulated time [s]; by default at Ctrl-C")
     parser.add_argument("--heartbeat-period", type=float, default=None,
-                        help="expected controller heartbeat period [s] (default: the DBC's)")
+                        help="expected controller heartbeat period [s]; by default the DBC's")
     parser.add_argument("--spin-us", type=float, default=0.0,
                         help="busy-wait the last N µs before each deadline (precision vs CPU)")
     parser.add_argument("--summary", type=Path, default=None, help="write the summary JSON here")
     parser.add_argument("--applied", type=Path, default=None,
-                        help="write every applied command (t, channel, value) to this CSV")
+                        help="stream every applied command (t, command, value) to this CSV")
     parser.add_argument("--rt-priority", type=int, default=0,
                         help="run the loop under SCHED_FIFO at this priority (1-99, needs "
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
@@ -50,32 +50,30 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    import csv
-
-    from controller_app.law.reference import get_scenario
-    from hil.procutil import StopFlag, set_realtime_priority, touch_ready
-    from hil.runner import jsonable
     from hil_common.bus import BusConfigError, create_bus
     from hil_common.clock import MonotonicClock
     from hil_common.codec import Codec
+    from hil_common.process import StopFlag, set_realtime_priority, touch_ready
+    from hil_common.runfolder import CsvAppliedRecord, write_json
     from plant_emulator.loop import PlantConfig, PlantNode, run_realtime
+    from runner.setup import check_duration, get_scenario
 
     stop = StopFlag()
     try:
+        check_duration(args.duration)
         scenario = get_scenario(args.scenario)
         clock = MonotonicClock(time_scale=args.time_scale, spin_s=args.spin_us * 1e-6)
         bus = create_bus(args)
     except (BusConfigError, ValueError, OSError) as exc:
         print(f"hil plant: {exc}", file=sys.stderr)
         return 2
+    applied = CsvAppliedRecord(args.applied) if args.applied else None
     try:
         codec = Codec()
-        overrides = {}
-        if args.heartbeat_period is not None:
-            overrides["heartbeat_period_s"] = args.heartbeat_period
         node = PlantNode(bus, codec, scenario.initial_state,
-                         config=PlantConfig.from_codec(codec, **overrides),
-                         start_s=0.0, record_applied=True)
+                         config=PlantConfig.from_codec(
+                             codec, heartbeat_period_s=args.heartbeat_period),
+                         start_s=0.0, on_applied=applied)
         logger.info("plant loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)
         logger.info("plant running on %s (scenario %s, time scale %s)", bus.channel_info,
@@ -83,17 +81,14 @@ def run(args: argparse.Namespace) -> int:
         timing = run_realtime(node, clock, stop, duration_s=args.duration)
     finally:
         bus.shutdown()
-    summary = node.summary()
-    summary["timing"] = timing
+        if applied is not None:
+            applied.close()
+    summary = {**node.summary(), "timing": timing}
     if args.summary:
-        args.summary.write_text(json.dumps(jsonable(summary), indent=2) + "\n")
-    if args.applied:
-        with open(args.applied, "w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(("t_s", "channel", "value"))
-            writer.writerows(node.applied_commands)
+        write_json(args.summary, summary)
+    sup = node.supervisor
     print(f"plant: {node.step_index} steps, sent {summary['frames_sent']}, rejected "
-          f"{node.rejected_total}, overruns {timing['overruns']}, period p99 "
-          f"{timing['period_ms']['p99']:.3f} ms, supervision {node.supervisor.state} "
-          f"({node.supervisor.fault})", file=sys.stderr)
+          f"{summary['rejected_total']}, overruns {timing['overruns']}, period p99 "
+          f"{timing['period_ms']['p99']:.3f} ms, supervision {sup.state} ({sup.fault})",
+          file=sys.stderr)
     return 0

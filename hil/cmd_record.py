@@ -32,7 +32,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.procutil import StopFlag, touch_ready
+    from hil_common.process import StopFlag, touch_ready
     from hil_common.bus import BusConfigError, create_bus
     from hil_common.recorder import BusRecorder
 

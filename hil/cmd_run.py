@@ -12,7 +12,7 @@ On SocketCAN (``--interface socketcan --channel vcan0``): ``hil record``,
 monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs).
 Any other bus carries commands only with ``--arm``.
 
-Writes the run folder DIR (see hil/runner.py): bus.log, samples.csv,
+Writes the run folder DIR (see hil_common/runfolder.py): bus.log, samples.csv,
 triggers.csv, metrics.json (the keys of ``hil sim``), the figures, and the
 per-process summaries (frames sent per ID, rejections, timing).
 """
@@ -21,31 +21,19 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shutil
 import sys
 from pathlib import Path
-from typing import Any, Callable
-
-from hil.runner import RunContext, RunPart
+from typing import Any
 
 logger = logging.getLogger(__name__)
 
-# ---- hook points for the other components (each is a small edit here) -------------------
-#: extra parts of a run, started after the recorder and before the plant:
-#: ``make_part(ctx: RunContext) -> RunPart | None``. Embedded runs call
-#: ``part.poll(now)`` every plant step; every run calls ``part.stop()`` at the
-#: end. A multi-process part can wrap its process in ``hil.runner.ProcessPart``.
-#: A part may set ``ctx.sink`` (embedded) to receive the controller's telemetry.
-EXTRA_PARTS: list[Callable[[RunContext], RunPart | None]] = []
-#: called with the finished run folder (after metrics.json and the plots):
-#: ``hook(run_dir: Path, run_info: dict) -> None`` (e.g. the bus-load report)
-RUN_FOLDER_POSTPROCESS: list[Callable[[Path, dict[str, Any]], None]] = []
-
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from hil.procutil import HelpFormatter
     from controller_app.law import CONTROLLER_NAMES
-    from hil.cmd_controller import add_limit_arguments
+    from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
+    from runner.cli import add_limit_arguments
     from telemetry_bridge.runpart import add_run_arguments
 
     parser = subparsers.add_parser(
@@ -55,20 +43,23 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="round | sudden | sudden-smooth | FILE.csv")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")
-    parser.add_argument("--out", type=Path, default=Path("runs/hil"), help="run folder")
+    parser.add_argument("--out", type=Path, default=Path("runs/hil"),
+                        help="run folder (refused if it already holds a run, unless --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace the run already in --out (its files are removed first)")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="periodic = both commands every sample (time-triggered baseline); "
-                             "default: the controller's (event for et-acc/et-dac, periodic "
-                             "for rdc)")
+                             "by default the controller's own (event for et-acc/et-dac, "
+                             "periodic for rdc)")
     parser.add_argument("--duration", type=float, default=None,
-                        help="scenario time [s] (default: the scenario's)")
+                        help="scenario time [s]; by default the scenario's")
     parser.add_argument("--time-scale", type=float, default=1.0,
                         help="multi-process runs: simulated seconds per wall second")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true",
                       help="embedded run paced at 1x wall time")
     pace.add_argument("--fast", dest="realtime", action="store_false",
-                      help="embedded run on the simulated clock, as fast as possible")
+                      help="embedded run on the simulated clock, as fast as possible (default)")
     pace.add_argument("--threads", action="store_true",
                       help="virtual bus: plant and controller as threads, each on its own "
                            "monotonic clock at 1x (the real-time loops without SocketCAN)")
@@ -80,7 +71,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="controller parameter override (repeatable)")
     parser.add_argument("--heartbeat-period", type=float, default=None,
-                        help="controller heartbeat period [s] (default: the DBC's)")
+                        help="controller heartbeat period [s]; by default the DBC's")
     parser.add_argument("--heartbeat-bcm", action="store_true",
                         help="processes mode: the controller sends its heartbeat with "
                              "send_periodic (the kernel's broadcast manager on socketcan)")
@@ -116,20 +107,46 @@ class _Progress:
 
 #: bitrate of the bus-load report when the bus has none configured (virtual) [bit/s]
 DEFAULT_REPORT_BITRATE = 500_000
+#: what a run writes into its folder (removed by --force before a new run)
+RUN_FILE_PATTERNS = ("bus.*", "*.csv", "*.json", "*.png", "busload.md", "*.stderr.log",
+                     "ready.*")
+
+
+def _clear_run(out: Path) -> None:
+    for pattern in RUN_FILE_PATTERNS:
+        for path in out.glob(pattern):
+            if path.is_file():
+                path.unlink()
+    if (out / "periodic").is_dir():
+        shutil.rmtree(out / "periodic")
 
 
 def run(args: argparse.Namespace) -> int:
     """The run (and with ``--compare-periodic`` its baseline), then the bus-load report."""
-    status = _run_once(args, args.out, args.trigger_mode)
+    from hil_common.process import StopFlag
+    from hil_common.runfolder import holds_a_run
+
+    if holds_a_run(args.out):
+        if not args.force:
+            print(f"hil run: {args.out} already holds a run; choose another --out or pass "
+                  "--force to replace it", file=sys.stderr)
+            return 2
+        _clear_run(args.out)
+    stop = StopFlag()
+    status = _run_once(args, args.out, args.trigger_mode, stop)
     if status in (2, 3):  # bad configuration / arming refused: nothing ran
         return status
     compare_dir = None
-    if args.compare_periodic:
+    if args.compare_periodic and not stop():
         compare_dir = args.out / "periodic"
         print(f"hil run: time-triggered baseline into {compare_dir}/", file=sys.stderr)
-        status = max(status, _run_once(args, compare_dir, "periodic"))
+        status = max(status, _run_once(args, compare_dir, "periodic", stop))
     if not args.no_busload:
         status = max(status, _busload_report(args, compare_dir))
+    if stop():
+        print(f"hil run: interrupted by signal {stop.signal}; the run folder is complete up "
+              "to the stop", file=sys.stderr)
+        return 130
     return status
 
 
@@ -149,68 +166,67 @@ def _busload_report(args: argparse.Namespace, compare_dir: Path | None) -> int:
     return 0
 
 
-def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None) -> int:
-    from controller_app.safety import ArmingRefused, check_arming
-    from hil.cmd_controller import limit_argv, limits_from_args, parse_overrides
-    from hil.runner import finalize_run, run_embedded, run_processes, run_threads
-    from hil_common.bus import BusConfigError, is_test_bus, resolve_bus_config
+def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any,
+             bus_config: dict[str, Any]) -> Any:
+    from hil_common.bus import is_test_bus
+    from runner.cli import limits_from_args, parse_overrides
+    from runner.options import RunOptions
     from telemetry_bridge.runpart import parts_from_args, zenoh_argv
+
+    embedded = bus_config["interface"] == "virtual" and not args.threads
+    limits = limits_from_args(args, is_test_bus(bus_config.get("interface"),
+                                                bus_config.get("channel")))
+    return RunOptions(
+        scenario=args.scenario, controller=args.controller, run_dir=out,
+        trigger_mode=trigger_mode, duration_s=args.duration, log_name=f"bus.{args.log_format}",
+        controller_overrides=parse_overrides(args.param), limits=limits,
+        heartbeat_period_s=args.heartbeat_period, heartbeat_bcm=args.heartbeat_bcm,
+        state_timeout_s=args.state_timeout, rt_priority=args.rt_priority,
+        time_scale=args.time_scale, arm=args.arm, realtime=args.realtime,
+        parts=tuple(parts_from_args(args)),  # the Zenoh bridge + sink with --zenoh
+        # the controller process opens its own Zenoh sink
+        controller_argv=() if bus_config["interface"] == "virtual" else tuple(zenoh_argv(args)),
+        bus_config=bus_config if not embedded else {}, should_stop=stop,
+        progress=_Progress("hil run (embedded)" if embedded else "hil run"))
+
+
+def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any) -> int:
+    from hil_common.bus import BusConfigError, resolve_bus_config
+    from link.safety import ArmingRefused, check_arming
+    from runner.embedded import run_embedded
+    from runner.finalize import finalize_run
+    from runner.options import OptionRefused
+    from runner.processes import run_processes
+    from runner.threads import run_threads
 
     try:
         bus_config = resolve_bus_config(args, default_interface="virtual")
         check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm)
-        limits = limits_from_args(args, is_test_bus(bus_config.get("interface"),
-                                                    bus_config.get("channel")))
-        overrides = parse_overrides(args.param)
+        options = _options(args, out, trigger_mode, stop, bus_config)
+        if bus_config["interface"] == "virtual":
+            engine = run_threads if args.threads else run_embedded
+        else:
+            engine = run_processes
+        info = engine(options)
     except ArmingRefused as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 3
-    except (BusConfigError, ValueError) as exc:
+    except (BusConfigError, OptionRefused) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 2
-    log_name = f"bus.{args.log_format}"
-    parts = EXTRA_PARTS + parts_from_args(args)  # the Zenoh bridge + sink with --zenoh
-    try:
-        if bus_config["interface"] == "virtual" and args.threads:
-            info = run_threads(
-                scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
-                trigger_mode=trigger_mode, duration_s=args.duration, log_name=log_name,
-                limits=limits, controller_overrides=overrides,
-                state_timeout_s=args.state_timeout, rt_priority=args.rt_priority)
-        elif bus_config["interface"] == "virtual":
-            info = run_embedded(
-                scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
-                trigger_mode=trigger_mode, duration_s=args.duration,
-                realtime=args.realtime, log_name=log_name, controller_overrides=overrides,
-                limits=limits, heartbeat_period_s=args.heartbeat_period, parts=parts,
-                state_timeout_s=args.state_timeout,
-                progress=_Progress("hil run (embedded)"))
-        else:
-            extra = [f"--param={item}" for item in args.param] + limit_argv(args)
-            extra += zenoh_argv(args)  # the controller process opens its own Zenoh sink
-            if args.rt_priority:
-                extra += ["--rt-priority", str(args.rt_priority)]
-            if args.heartbeat_bcm:
-                extra += ["--heartbeat-bcm"]
-            if args.state_timeout is not None:
-                extra += ["--state-timeout", repr(args.state_timeout)]
-            info = run_processes(
-                scenario_name=args.scenario, controller_name=args.controller, run_dir=out,
-                bus_config=bus_config, trigger_mode=trigger_mode,
-                duration_s=args.duration, time_scale=args.time_scale, arm=args.arm,
-                log_name=log_name, extra_controller_args=extra, parts=parts,
-                progress=_Progress("hil run (processes)"),
-                heartbeat_period_s=args.heartbeat_period, rt_priority=args.rt_priority)
-    except (RuntimeError, OSError, ValueError) as exc:
+    except ValueError as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    except (RuntimeError, OSError) as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 1
-    metrics = finalize_run(out, info, plots=not args.no_plots, hooks=RUN_FOLDER_POSTPROCESS)
+    metrics = finalize_run(out, info, plots=not args.no_plots)
     controller = json.loads((out / "controller_summary.json").read_text())
     plant = json.loads((out / "plant_summary.json").read_text())
     keys = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
     print("metrics: " + ", ".join(f"{k}={metrics.get(k)}" for k in keys if k in metrics))
     print(f"frames sent: controller {controller['frames_sent']}, plant {plant['frames_sent']}; "
           f"plant rejected {plant['rejected_total']}; controller fault {controller['fault']}")
-    print(f"wrote {out}/ ({log_name}, samples.csv, triggers.csv, metrics.json, summaries"
-          f"{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall")
+    print(f"wrote {out}/ ({info.get('mode')}, bus log, samples.csv, triggers.csv, metrics.json, "
+          f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall")
     return 0 if controller["fault"] is None else 1

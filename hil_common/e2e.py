@@ -3,8 +3,9 @@
 Layout used by every frame of ``dbc/hil_vehicle.dbc``:
 
 * byte 0: CRC-8, polynomial 0x1D, computed over the 16-bit data ID (low byte
-  first, then high byte) followed by the payload bytes 1..DLC-1 (everything
-  after the CRC byte, including the counter byte). As in Profile 1 the
+  first, then high byte) followed by the payload bytes 1..DLC-1 (every byte
+  but the CRC byte, including the counter byte; the codec takes the CRC and
+  counter positions from the DBC, these functions default to this layout). As in Profile 1 the
   effective start value and final XOR are 0x00 (Profile 1 calls the SAE J1850
   routine with start 0xFF and XORs the result and the start with 0xFF, which
   cancels out) -- NOT the 0xFF/0xFF of plain SAE J1850.
@@ -52,8 +53,10 @@ def crc8(data: bytes | bytearray | memoryview, start: int = CRC8_START,
     return crc ^ xor_out
 
 
-def compute_crc(data_id: int, payload: bytes | bytearray | memoryview) -> int:
-    """Profile 1 style CRC of a frame: over data ID (low, high) then payload[1:]."""
+def compute_crc(data_id: int, payload: bytes | bytearray | memoryview,
+                crc_byte: int = CRC_BYTE) -> int:
+    """Profile 1 style CRC of a frame: over data ID (low, high) then every
+    payload byte but the CRC byte, in order."""
     if not 0 <= data_id <= 0xFFFF:
         raise ValueError(f"data ID {data_id!r} is not a 16-bit value")
     if len(payload) < 2:
@@ -61,8 +64,9 @@ def compute_crc(data_id: int, payload: bytes | bytearray | memoryview) -> int:
     table = CRC8_TABLE
     crc = table[CRC8_START ^ (data_id & 0xFF)]
     crc = table[crc ^ (data_id >> 8)]
-    for byte in payload[1:]:
-        crc = table[crc ^ byte]
+    for index, byte in enumerate(payload):
+        if index != crc_byte:
+            crc = table[crc ^ byte]
     return crc ^ CRC8_XOR_OUT
 
 

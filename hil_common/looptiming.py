@@ -68,3 +68,40 @@ class LoopTimer:
             "cpu_thread_s": time.thread_time() - self._thread_cpu_start_s,
             "cpu_thread_fraction": (time.thread_time() - self._thread_cpu_start_s) / wall if wall > 0 else float("nan"),
         }
+
+
+class Reservoir:
+    """A bounded sample of a stream of durations for percentiles: every value
+    until ``capacity`` (exact percentiles), then a uniform random sample of
+    that size (Vitter's algorithm R, fixed seed: reproducible); the count and
+    the maximum stay exact. Memory is flat for any run length."""
+
+    def __init__(self, capacity: int = 100_000, seed: int = 0) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be >= 1")
+        self.capacity = capacity
+        self._values: list[float] = []
+        self.count = 0
+        self.total = 0.0
+        self.max = float("-inf")
+        self._rng = np.random.default_rng(seed)
+
+    def add(self, value: float) -> None:
+        self.count += 1
+        self.total += value
+        if value > self.max:
+            self.max = value
+        if len(self._values) < self.capacity:
+            self._values.append(value)
+            return
+        slot = int(self._rng.integers(0, self.count))
+        if slot < self.capacity:
+            self._values[slot] = value
+
+    def percentiles(self, scale: float = 1e3) -> dict[str, float]:
+        """As :func:`percentiles` (ms), with the exact count and maximum."""
+        report = percentiles(self._values, scale)
+        if self.count:
+            report["count"] = self.count
+            report["max"] = self.max * scale
+        return report

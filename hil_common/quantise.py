@@ -26,7 +26,7 @@ import math
 from functools import lru_cache
 from typing import TYPE_CHECKING, TypeVar
 
-from hil_common.codec import Codec, SignalSpec, wrap_angle
+from hil_common.codec import TAU, Codec, SignalSpec, turns_of, wrap_angle
 
 if TYPE_CHECKING:  # no runtime import: hil_common must not pull in the control law
     from controller_app.law.types import Measurement  # noqa: F401
@@ -112,7 +112,7 @@ class Quantisation:
         if not math.isfinite(psi_rad):
             raise ValueError(f"cannot quantise PlantMotion.psi_rad={psi_rad!r} (NaN/inf)")
         wrapped = wrap_angle(psi_rad)
-        return psi_rad + (self._psi(wrapped) - wrapped)
+        return self._psi(wrapped) + TAU * turns_of(psi_rad, wrapped)  # as unwrap_angle
 
     def measurement(self, m: M) -> M:
         """The state as the controller decodes it from PlantPose + PlantMotion

@@ -52,7 +52,7 @@ class Bridge:
                 from busload.meter import BusLoadMeter
 
                 self.meter = BusLoadMeter(bitrate, windows=tuple(busload_windows),
-                                          classify=self.codec.channel_of)
+                                          classify=self.codec.message_class)
             except ImportError as exc:  # pragma: no cover - busload is part of the project
                 logger.warning("busload meter not available (%s): no busload topic", exc)
         self.frames_rx = 0

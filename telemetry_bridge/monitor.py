@@ -90,9 +90,9 @@ class MonitorModel:
                     view.busload[float(window)] = (now_s, payload)
                 return
             if topic == "controller/trigger" and not from_query:
-                channel = str(payload.get("channel"))
-                view.trigger_counts[channel] = view.trigger_counts.get(channel, 0) + 1
-                view.trigger_times.setdefault(channel, collections.deque()).append(now_s)
+                command = str(payload.get("command"))
+                view.trigger_counts[command] = view.trigger_counts.get(command, 0) + 1
+                view.trigger_times.setdefault(command, collections.deque()).append(now_s)
             view.latest[topic] = (now_s, payload)
 
     def has_live_sample(self) -> bool:

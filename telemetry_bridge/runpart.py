@@ -1,4 +1,4 @@
-"""Zenoh telemetry as a part of ``hil run`` (hook ``hil.cmd_run.EXTRA_PARTS``).
+"""Zenoh telemetry as a part of ``hil run`` (``hil_common.runparts``).
 
 Embedded run (virtual bus, one process): the part opens its own listener
 on the run's virtual channel, is polled every plant step (``drain`` +
@@ -180,7 +180,7 @@ def make_part_factory(keys: KeySpace, options: ZenohOptions,
             return EmbeddedZenohPart(ctx, keys, options,
                                      lossless=(not realtime) if lossless is None else lossless,
                                      wait_subscriber_s=wait_subscriber_s)
-        from hil.runner import ProcessPart
+        from hil_common.runparts import ProcessPart
 
         return ProcessPart(bridge_argv(ctx, keys, args), "bridge",
                            ctx.run_dir / "bridge.stderr.log")

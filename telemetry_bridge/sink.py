@@ -75,14 +75,14 @@ class RunSummary:
             self._max_psi = max(self._max_psi, h)
 
     def add_trigger(self, payload: dict[str, Any]) -> None:
-        channel = payload.get("channel")
-        if not isinstance(channel, str):
+        command = payload.get("command")
+        if not isinstance(command, str):
             return
-        self.triggers[channel] = self.triggers.get(channel, 0) + 1
+        self.triggers[command] = self.triggers.get(command, 0) + 1
         inter = payload.get("inter_event_s")
         if isinstance(inter, (int, float)) and math.isfinite(inter):
-            self._sum_inter[channel] = self._sum_inter.get(channel, 0.0) + float(inter)
-            self._n_inter[channel] = self._n_inter.get(channel, 0) + 1
+            self._sum_inter[command] = self._sum_inter.get(command, 0.0) + float(inter)
+            self._n_inter[command] = self._n_inter.get(command, 0) + 1
 
     def add_fault(self, payload: dict[str, Any]) -> None:
         self.faults.append(str(payload.get("reason", "?")))

@@ -12,6 +12,7 @@ from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from controller_app.loop import ControllerConfig, ControllerNode
 from hil_common.codec import Codec
+from hil_common.runfolder import MemoryControllerRecord
 from hil_common.telemetry import MemorySink
 from plant_emulator.loop import PlantConfig, PlantNode
 
@@ -27,11 +28,14 @@ class Rig:
         self.channel = f"test-{uuid.uuid4().hex[:10]}"
         self.buses: list[can.BusABC] = []
         self.scenario = get_scenario(scenario)
+        self.applied: list[tuple[float, str, float]] = []  # what the plant applied
         self.plant = PlantNode(self._bus(), self.codec,
                                initial_state if initial_state is not None
                                else self.scenario.initial_state,
-                               config=PlantConfig.from_codec(self.codec, **(plant_overrides or {})))
+                               config=PlantConfig.from_codec(self.codec, **(plant_overrides or {})),
+                               on_applied=lambda *row: self.applied.append(row))
         self.sink = MemorySink()
+        self.record = MemoryControllerRecord()
         self.controller = None
         if with_controller:
             kwargs = {} if trigger_mode is None else {"trigger_mode": trigger_mode}
@@ -42,7 +46,7 @@ class Rig:
             self.controller = ControllerNode(
                 self._bus(), self.codec, law, self.scenario.reference,
                 trigger_mode=law.params.trigger_mode, config=config, sink=self.sink,
-                initial_psi_rad=self.scenario.initial_state[2])
+                record=self.record, initial_psi_rad=self.scenario.initial_state[2])
         self.injector = self._bus()  # sends bad frames; also sees everything
         self.k = 0
 
@@ -60,9 +64,9 @@ class Rig:
         if plant_alive:
             self.plant.begin_step(now)
         if self.controller is not None and controller_alive and not self.controller.finished:
-            self.controller.tick(now)
+            self.controller.step(now)
         if plant_alive:
-            self.plant.end_step(now, poll=True)
+            self.plant.end_step(now, receive=True)
         self.k += 1
 
     def run_until(self, t_end_s: float, before_step: Callable[["Rig"], None] | None = None,
@@ -71,6 +75,26 @@ class Rig:
             if before_step is not None:
                 before_step(self)
             self.step(**alive)
+
+    def triggers(self, kind: str | None = "trigger") -> list[tuple]:
+        """The controller's trigger events (rows of TRIGGER_COLUMNS) of one kind."""
+        return [row for row in self.record.triggers if kind is None or row[6] == kind]
+
+    def next_counter(self, command: str) -> int:
+        """The alive counter the controller will put on its next ``command`` frame."""
+        return self.controller.commands.counters[command].peek
+
+    def take_counter(self, command: str) -> int:
+        """Use the controller's next counter for an injected frame (as if it sent it)."""
+        return self.controller.commands.counters[command].next()
+
+    def state_frames(self, counter: int, x_m: float, y_m: float, psi_rad: float, u_mps: float,
+                     v_mps: float, r_radps: float) -> list[can.Message]:
+        """The two state frames of one sample, as the plant would send them."""
+        frames = self.codec.frames
+        return [self.codec.encode(frames.PlantPose(x_m=x_m, y_m=y_m, counter=counter)),
+                self.codec.encode(frames.PlantMotion(psi_rad=psi_rad, u_mps=u_mps, v_mps=v_mps,
+                                                     r_radps=r_radps, counter=counter))]
 
     def drain_injector(self) -> list[can.Message]:
         frames = []

@@ -20,20 +20,25 @@ def _traction_raw(rig: Rig, raw: int, counter: int) -> can.Message:
     return can.Message(arbitration_id=ID_T, is_extended_id=False, data=bytes(data))
 
 
-def _next_counter(rig: Rig, channel: str) -> int:
-    return rig.controller.counters[channel]  # the counter the controller uses next
+def _rejected(rig: Rig) -> dict[str, int]:
+    return rig.plant.port.rejections.by_reason
+
+
+def _quantised(rig: Rig, message: str, field: str, value: float) -> float:
+    """What a frame carries for ``value`` (the DBC's grid)."""
+    return rig.codec.signal_spec(message, field).quantise(value)
 
 
 def _bad_frames(rig: Rig) -> dict[str, can.Message]:
     codec = rig.codec
-    last_t = (_next_counter(rig, "traction") - 1) % 16
-    good = codec.encode(TractionCommand(traction_n=100.0, counter=_next_counter(rig, "traction")))
+    last_t = (rig.next_counter("traction") - 1) % 16
+    good = codec.encode(TractionCommand(traction_n=100.0, counter=rig.next_counter("traction")))
     frames = {
         "dlc": can.Message(arbitration_id=ID_T, is_extended_id=False, data=good.data[:3]),
         "crc": can.Message(arbitration_id=ID_T, is_extended_id=False,
                            data=bytes([good.data[0] ^ 0x5A]) + bytes(good.data[1:])),
         "counter_repeated": codec.encode(TractionCommand(traction_n=100.0, counter=last_t)),
-        "range": _traction_raw(rig, 500000, _next_counter(rig, "traction")),  # 25 kN > 20 kN
+        "range": _traction_raw(rig, 500000, rig.next_counter("traction")),  # 25 kN > 20 kN
         "unknown_id": can.Message(arbitration_id=0x321, is_extended_id=False, data=b"\x00" * 8),
         "error_frame": can.Message(is_error_frame=True, arbitration_id=0x0, data=b""),
         "remote": can.Message(arbitration_id=ID_T, is_extended_id=False, is_remote_frame=True,
@@ -52,13 +57,13 @@ def test_bad_frame_is_rejected_counted_and_the_run_goes_on(reason: str) -> None:
         assert rig.plant.supervisor.state == "active"
         rig.injector.send(_bad_frames(rig)[reason])
         rig.step()
-        assert rig.plant.rejected.get(reason) == 1, rig.plant.rejected
-        assert rig.plant.rejected_total == 1
+        assert _rejected(rig) == {reason: 1}
+        assert rig.plant.port.rejections.total == 1
         # the bad frame changed nothing: the plant holds what the controller sent
-        assert rig.plant.held_traction_n == pytest.approx(rig.controller.held["traction"],
-                                                          abs=0.03)
-        assert rig.plant.held_steering_rad == pytest.approx(rig.controller.held["steering"],
-                                                            abs=2e-6)
+        assert rig.plant.held_traction_n == _quantised(
+            rig, "TractionCommand", "traction_n", rig.controller.held["traction"])
+        assert rig.plant.held_steering_rad == _quantised(
+            rig, "SteeringCommand", "steering_rad", rig.controller.held["steering"])
         rig.run_until(8.5)
         assert rig.controller.finished and rig.controller.fault_reason is None
         assert rig.controller.summary()["samples"] == 800
@@ -69,47 +74,87 @@ def test_bad_frame_is_rejected_counted_and_the_run_goes_on(reason: str) -> None:
         rig.close()
 
 
-def test_skipped_counter_is_rejected_and_the_sequence_resynchronises() -> None:
+def test_out_of_sequence_counter_is_rejected_and_costs_no_genuine_frame() -> None:
+    """E2E receiver check: a frame whose counter jumps beyond MaxDeltaCounter is
+    WRONGSEQUENCE (rejected, not applied); the reference stays, so the next
+    genuine frame is OK: exactly one rejection, every genuine command applied
+    (the old CounterMonitor also rejected the genuine frame after a skip)."""
     rig = Rig(duration_s=8.0)
     try:
         rig.run_until(6.0)
-        skipped = (_next_counter(rig, "steering") + 5) % 16
+        skipped = (rig.next_counter("steering") + 5) % 16
         rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.3, counter=skipped)))
-        rig.plant.poll(rig.now)
-        assert rig.plant.rejected == {"counter_skipped": 1}
+        rig.plant.link.receive(rig.now)
+        assert _rejected(rig) == {"counter_wrongsequence": 1}
         assert rig.plant.held_steering_rad != 0.3
         rig.run_until(8.5)
-        # E2E: the next genuine frame is also out of sequence (rejected once), then ok
-        assert rig.plant.rejected["counter_skipped"] in (1, 2)
+        assert _rejected(rig) == {"counter_wrongsequence": 1}
         accepted = rig.plant.summary()["applied_commands"]["steering"]
-        sent = rig.controller.summary()["triggers"]["steering"]
-        assert accepted >= sent - 1
+        assert accepted == rig.controller.summary()["triggers"]["steering"]
         assert rig.controller.fault_reason is None
     finally:
         rig.close()
 
 
-def test_plant_rejects_out_of_actuator_range_and_nan_commands_it_decodes() -> None:
-    """Values the DBC can carry but the plant's actuator limits refuse, and a
-    non-finite value reaching the plant's check (defence in depth)."""
-    from plant_emulator.loop import PlantConfig
+def test_one_lost_command_frame_is_oksomelost_and_the_next_is_applied() -> None:
+    """A command frame lost on the bus (its counter never arrives): the next one
+    is OKSOMELOST, applied, and the loss is counted."""
+    rig = Rig(duration_s=8.0)
+    try:
+        rig.run_until(6.0)
+        rig.take_counter("steering")  # as if the controller's frame was lost
+        rig.run_until(8.5)
+        assert _rejected(rig) == {}
+        validity = rig.plant.link.validity[ID_D]
+        assert validity.lost_frames == 1 and validity.counts["oksomelost"] == 1
+        accepted = rig.plant.summary()["applied_commands"]["steering"]
+        assert accepted == rig.controller.summary()["triggers"]["steering"]
+    finally:
+        rig.close()
 
+
+def test_plant_rejects_out_of_actuator_range_commands_it_decodes() -> None:
+    """Values the DBC can carry but the plant's actuator limits refuse: rejected
+    as "range", counted as an error of the command stream, not applied."""
     rig = Rig(duration_s=8.0, plant_overrides={"steering_limit_rad": 0.5})
     try:
         rig.run_until(6.0)
-        counter = _next_counter(rig, "steering")
-        before = rig.plant.rejected.get("range", 0)
-        rig.plant.poll(rig.now)  # what the controller sent so far
-        before = rig.plant.rejected.get("range", 0)
+        rig.plant.link.receive(rig.now)  # what the controller sent so far
+        # (the law's start transient asks more than 0.5 rad: those were refused too)
+        before = _rejected(rig).get("range", 0)
+        implausible = rig.plant.link.validity[ID_D].counts["implausible"]
+        assert before == implausible
+        held = rig.plant.held_steering_rad
+        counter = rig.take_counter("steering")
         rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.9, counter=counter)))
-        rig.plant.poll(rig.now)
-        assert rig.plant.rejected.get("range") == before + 1
-        assert isinstance(rig.plant.config, PlantConfig)
-        # NaN cannot be encoded (codec refuses), so hand the check a decoded NaN
-        msg = rig.codec.encode(TractionCommand(traction_n=1.0, counter=0))
-        rig.plant._handle_command(TractionCommand(traction_n=float("nan"), counter=(
-            rig.plant.counters.last(ID_T) + 1) % 16), msg, rig.now)
-        assert rig.plant.rejected.get("nan") == 1
+        rig.plant.link.receive(rig.now)
+        assert _rejected(rig) == {"range": before + 1}
+        assert rig.plant.held_steering_rad == held
+        assert rig.plant.link.validity[ID_D].counts["implausible"] == implausible + 1
+    finally:
+        rig.close()
+
+
+def test_a_burst_of_corrupt_commands_is_a_safe_state() -> None:
+    """More corrupt frames of a command stream than its E2E window tolerates
+    (3 in 10): the command stream is invalid, the plant latches its safe state
+    (fault command_invalid): it will not follow a controller whose frames it
+    cannot trust."""
+    rig = Rig(duration_s=8.0)
+    try:
+        rig.run_until(6.0)
+        good = rig.codec.encode(TractionCommand(traction_n=100.0, counter=0))
+        corrupt = can.Message(arbitration_id=ID_T, is_extended_id=False,
+                              data=bytes([good.data[0] ^ 0x5A]) + bytes(good.data[1:]))
+        for _ in range(2):
+            rig.injector.send(corrupt)
+        rig.step()
+        assert rig.plant.supervisor.state == "active"
+        rig.injector.send(corrupt)
+        rig.step()
+        sup = rig.plant.supervisor
+        assert (sup.state, sup.fault) == ("safe", "command_invalid")
+        assert rig.plant.applied_traction_n <= 0.0
     finally:
         rig.close()
 
@@ -121,7 +166,7 @@ def test_controller_counts_bad_state_frames_and_keeps_going() -> None:
         rig.injector.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x00" * 5))
         rig.injector.send(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=b"\x00" * 4))
         rig.step()
-        assert rig.controller.rejected == {"dlc": 1}
+        assert rig.controller.port.rejections.by_reason == {"dlc": 1}
         assert rig.controller.ignored_frames == 1  # a command frame: not the controller's input
         rig.run_until(4.5)
         assert rig.controller.finished and rig.controller.fault_reason is None

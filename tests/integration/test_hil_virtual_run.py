@@ -13,8 +13,11 @@ import cantools
 import numpy as np
 import pytest
 
-from hil.runner import finalize_run, load_triggers, run_embedded
 from hil_common.codec import DEFAULT_DBC_PATH
+from hil_common.runfolder import load_samples, load_triggers
+from runner.embedded import run_embedded
+from runner.finalize import finalize_run
+from runner.options import RunOptions
 
 ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0x101, 0x110
 
@@ -22,7 +25,7 @@ ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0
 @pytest.fixture(scope="module")
 def round_run(tmp_path_factory) -> Path:
     run_dir = tmp_path_factory.mktemp("hil-round")
-    info = run_embedded(scenario_name="round", controller_name="et-acc", run_dir=run_dir)
+    info = run_embedded(RunOptions(scenario="round", controller="et-acc", run_dir=run_dir))
     finalize_run(run_dir, info, plots=True)
     return run_dir
 
@@ -53,9 +56,9 @@ def test_command_frames_on_the_bus_equal_trigger_counts(round_run: Path) -> None
     for msg in frames:
         counts[msg.arbitration_id] = counts.get(msg.arbitration_id, 0) + 1
     triggers = load_triggers(round_run)
-    trig_t = sum(1 for e in triggers if e["channel"] == "traction" and e["kind"] == "trigger")
-    trig_d = sum(1 for e in triggers if e["channel"] == "steering" and e["kind"] == "trigger")
-    neutral_t = sum(1 for e in triggers if e["channel"] == "traction" and e["kind"] == "neutral")
+    trig_t = sum(1 for e in triggers if e["command"] == "traction" and e["kind"] == "trigger")
+    trig_d = sum(1 for e in triggers if e["command"] == "steering" and e["kind"] == "trigger")
+    neutral_t = sum(1 for e in triggers if e["command"] == "traction" and e["kind"] == "neutral")
     metrics = json.loads((round_run / "metrics.json").read_text())
     # every trigger is one frame; the stop sequence adds exactly one neutral T frame
     assert neutral_t == 1
@@ -80,7 +83,7 @@ def test_log_decoded_with_the_dbc_reproduces_the_applied_commands(round_run: Pat
         elif msg.arbitration_id == ID_D:
             decoded.append(("steering", db.decode_message(ID_D, msg.data)["Steering"]))
     with open(round_run / "plant_applied.csv", newline="") as handle:
-        applied = [(row["channel"], float(row["value"])) for row in csv.DictReader(handle)]
+        applied = [(row["command"], float(row["value"])) for row in csv.DictReader(handle)]
     # the last neutral command arrives after the plant saw "stopping"? No: it is
     # sent before the "stopping" heartbeat, so the plant applies it too.
     assert len(decoded) == len(applied)
@@ -90,31 +93,45 @@ def test_log_decoded_with_the_dbc_reproduces_the_applied_commands(round_run: Pat
 
 
 def test_triggers_match_the_values_sent(round_run: Path) -> None:
+    """A trigger event records the value its frame carries: what the plant applied."""
     triggers = [e for e in load_triggers(round_run) if e["kind"] == "trigger"]
     with open(round_run / "plant_applied.csv", newline="") as handle:
         applied = [float(row["value"]) for row in csv.DictReader(handle)]
-    # the codec's rounding is the only difference between sent and applied values
-    assert len(applied) == len(triggers) + 1
-    for event, value in zip(triggers, applied):
-        assert value == pytest.approx(event["value"], abs=0.05)
+    assert len(applied) == len(triggers) + 1  # + the neutral command of the stop
+    assert [e["value"] for e in triggers] == applied[:-1]
 
 
-def test_indices_match_the_offline_simulation(round_run: Path) -> None:
-    """Tolerance (stated): MTE-L_e within 10 %, trigger counts within 5 %, against
-    ``hil sim`` of the same scenario with the DBC's quantisation (what the bus
-    carries) and the plant's 1 ms RK4 step. Measured: identical (0.0 %)."""
+def test_the_embedded_run_is_the_offline_run_through_the_dbc(round_run: Path) -> None:
+    """Exact: ``hil sim`` of the same scenario with the DBC's quantisation (what
+    the bus carries) and the plant's 1 ms RK4 step, seen through the same
+    quantiser, gives the controller the same state at every sample, the same
+    trigger instants, the same applied commands and so the same indices, bit
+    for bit."""
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
+    from controller_app.law.types import Measurement
     from hil_common import quantise as q
+    from simulation.metrics import compute_metrics, tracking_errors
     from simulation.simulator import Quantiser, simulate
 
     offline = simulate(make_controller("et-acc"), get_scenario("round"), plant_dt_s=0.001,
-                       quantise=Quantiser(q.quantise_measurement, q.quantise_commands)).metrics()
-    hil = json.loads((round_run / "metrics.json").read_text())
-    assert hil["mte_le_m"] == pytest.approx(offline["mte_le_m"], rel=0.10)
-    assert hil["tst_t"] == pytest.approx(offline["tst_t"], rel=0.05)
-    assert hil["tst_delta"] == pytest.approx(offline["tst_delta"], rel=0.05)
-    assert hil["mte_psi_rad"] == pytest.approx(offline["mte_psi_rad"], rel=0.10)
+                       quantise=Quantiser(q.quantise_measurement, q.quantise_commands))
+    measured = np.array([q.quantise_measurement(Measurement(*row)) for row in offline.state])
+    hil = load_samples(round_run)
+    names = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
+    assert np.array_equal(np.column_stack([hil[n] for n in names]), measured)
+    assert np.array_equal(hil["traction_sent"].astype(bool), offline.traction_sent)
+    assert np.array_equal(hil["steering_sent"].astype(bool), offline.steering_sent)
+    assert np.array_equal(hil["traction_n"], offline.traction_n)
+    assert np.array_equal(hil["steering_rad"], offline.steering_rad)
+    distance, heading = tracking_errors(measured[:, 0], measured[:, 1], measured[:, 2],
+                                        offline.reference[:, 0], offline.reference[:, 1])
+    expected = compute_metrics(offline.t_s, distance, heading, offline.traction_n,
+                               offline.steering_rad, offline.traction_sent,
+                               offline.steering_sent)
+    metrics = json.loads((round_run / "metrics.json").read_text())
+    for key in ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta"):
+        assert metrics[key] == expected[key], key
 
 
 def test_plant_rejected_nothing_and_safe_state_only_after_the_stop(round_run: Path) -> None:
@@ -130,7 +147,7 @@ def test_plant_rejected_nothing_and_safe_state_only_after_the_stop(round_run: Pa
 def test_telemetry_hook_and_periodic_baseline(tmp_path: Path) -> None:
     """Periodic mode sends both commands every sample; the controller publishes
     internals per sample and each trigger through the sink a part provides."""
-    from hil.runner import RunPart
+    from hil_common.runparts import RunPart
     from hil_common.telemetry import MemorySink
 
     sink = MemorySink()
@@ -144,8 +161,8 @@ def test_telemetry_hook_and_periodic_baseline(tmp_path: Path) -> None:
         ctx.sink = sink
         return Part()
 
-    info = run_embedded(scenario_name="round", controller_name="et-acc", run_dir=tmp_path,
-                        trigger_mode="periodic", duration_s=6.0, parts=[make_part])
+    info = run_embedded(RunOptions(scenario="round", controller="et-acc", run_dir=tmp_path,
+                                   trigger_mode="periodic", duration_s=6.0, parts=(make_part,)))
     metrics = finalize_run(tmp_path, info, plots=False)
     assert metrics["tst_t"] == 600 and metrics["tst_delta"] == 600
     counts = {}
@@ -162,8 +179,8 @@ def test_telemetry_hook_and_periodic_baseline(tmp_path: Path) -> None:
 
 
 def test_blf_log_format_reads_back(tmp_path: Path) -> None:
-    info = run_embedded(scenario_name="round", controller_name="et-acc", run_dir=tmp_path,
-                        duration_s=1.0, log_name="bus.blf")
+    info = run_embedded(RunOptions(scenario="round", controller="et-acc", run_dir=tmp_path,
+                                   duration_s=1.0, log_name="bus.blf"))
     frames = list(can.LogReader(str(tmp_path / "bus.blf")))
     recorder = json.loads((tmp_path / "recorder_summary.json").read_text())
     assert len(frames) == recorder["frames"] > 200
@@ -177,10 +194,10 @@ def test_threads_mode_on_monotonic_clocks_is_consistent(tmp_path: Path) -> None:
     """Plant and controller threads at 1x (no timing asserted: the host's load
     decides that; the state timeout is raised so that a stall of a loaded
     host cannot end the run)."""
-    from hil.runner import run_threads
+    from runner.threads import run_threads
 
-    info = run_threads(scenario_name="round", controller_name="et-acc", run_dir=tmp_path,
-                       duration_s=2.0, state_timeout_s=2.0)
+    info = run_threads(RunOptions(scenario="round", controller="et-acc", run_dir=tmp_path,
+                                  duration_s=2.0, state_timeout_s=2.0))
     assert info["mode"] == "threads"
     counts = {}
     for msg in can.LogReader(str(tmp_path / "bus.log")):

@@ -7,7 +7,7 @@ import math
 import can
 import pytest
 
-from controller_app.safety import ArmingRefused
+from link.safety import ArmingRefused
 from hil_common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
 from hil_virtual_util import STEP_S, Rig
 
@@ -129,20 +129,20 @@ def test_controller_state_timeout_stops_commanding_and_does_not_resume() -> None
     rig = Rig(duration_s=20.0)
     try:
         rig.run_until(3.0)
-        sent_before = dict(rig.controller.sent)
+        sent_before = dict(rig.controller.port.sent)
         last_sample = rig.controller.last_sample_now_s
         rig.run_until(last_sample + 0.05, plant_alive=False)
         assert rig.controller.mode == "running"
         rig.run_until(last_sample + 0.05 + 2 * STEP_S, plant_alive=False)
         assert (rig.controller.mode, rig.controller.fault_reason) == ("fault", "state_timeout")
-        neutral = [e for e in rig.controller.triggers if e[6] == "neutral"]
+        neutral = rig.triggers("neutral")
         assert len(neutral) == 1 and neutral[0][2] == 0.0
-        commands_at_fault = (rig.controller.sent.get(0x0C8, 0), rig.controller.sent.get(0x0C9, 0))
+        commands_at_fault = (rig.controller.port.sent.get(0x0C8, 0), rig.controller.port.sent.get(0x0C9, 0))
         assert commands_at_fault[0] <= sent_before.get(0x0C8, 0) + 1
         # the plant comes back: the controller stays in fault, sends no command
         rig.run_until(6.0)
         assert rig.controller.mode == "fault"
-        assert (rig.controller.sent.get(0x0C8, 0), rig.controller.sent.get(0x0C9, 0)) == \
+        assert (rig.controller.port.sent.get(0x0C8, 0), rig.controller.port.sent.get(0x0C9, 0)) == \
             commands_at_fault
         # the plant saw the fault heartbeat: safe state, not a silent resume
         assert (rig.plant.supervisor.state, rig.plant.supervisor.fault) == \
@@ -153,37 +153,108 @@ def test_controller_state_timeout_stops_commanding_and_does_not_resume() -> None
         rig.close()
 
 
-@pytest.mark.parametrize("case, reason", [
-    ("nan", "nan_state"), ("stale", "stale_state"), ("jump", "position_jump"),
-    ("heading", "heading_jump"), ("speed", "speed_out_of_range")])
-def test_implausible_state_is_a_latched_fault(case: str, reason: str) -> None:
+def _next_sample(rig: Rig) -> tuple[int, dict[str, float]]:
+    """The counter and values of the sample the plant sends next (its true state)."""
+    x, y, psi, u, v, r = rig.plant.state
+    return rig.plant.link.sample_counter.peek, dict(x_m=x, y_m=y, psi_rad=psi, u_mps=u,
+                                                    v_mps=v, r_radps=r)
+
+
+def _forge(rig: Rig, counter: int, values: dict[str, float]) -> None:
+    for msg in rig.state_frames(counter, **values):
+        rig.injector.send(msg)
+
+
+@pytest.mark.parametrize("case, reason, count", [
+    ("next_counter_plus_0p9m", "position_jump", 1),  # issue 9, item 3
+    # counter +15: refused per message (pose and motion) before any pairing
+    ("counter_plus_15_plus_10m", "counter_wrongsequence", 2),  # issue 9, item 3
+    ("heading", "heading_jump", 1), ("yaw_rate", "heading_jump", 1),
+    ("speed", "position_jump", 1)])
+def test_one_forged_state_sample_never_reaches_the_law(case: str, reason: str,
+                                                        count: int) -> None:
+    """A forged sample with a valid CRC, just before the plant's own: skipped
+    and counted, the law is not stepped with it, nothing is commanded from it;
+    the run goes on (one bad sample is not a fault) and the plant's genuine
+    samples are delivered again at once."""
     rig = Rig(duration_s=20.0)
     try:
         rig.run_until(2.0)
         ctrl = rig.controller
-        last = ctrl._last_measurement
-        counter = (ctrl._last_sample_counter + 1) % 16
-        values = dict(x_m=last.x_m, y_m=last.y_m, psi=math.remainder(last.psi_rad, 2 * math.pi),
-                      u=last.u_mps, v=last.v_mps, r=last.r_radps)
-        if case == "nan":
-            values["x_m"] = float("nan")
-        elif case == "stale":
-            counter = ctrl._last_sample_counter
-        elif case == "jump":
-            values["x_m"] += 5.0
+        counter, values = _next_sample(rig)
+        if case == "next_counter_plus_0p9m":
+            values["x_m"] += 0.9
+        elif case == "counter_plus_15_plus_10m":
+            counter = (counter + 14) % 16  # +15 from the last sample the controller saw
+            values["x_m"] += 10.0
         elif case == "heading":
-            values["psi"] += 1.0
+            values["psi_rad"] += 0.05
+        elif case == "yaw_rate":
+            values["r_radps"] += 1.0  # the heading it integrates to does not follow
         elif case == "speed":
-            values["u"] = 80.0
-        sent = dict(ctrl.sent)
-        ctrl.on_state_sample(rig.now, counter, values["x_m"], values["y_m"], values["psi"],
-                             values["u"], values["v"], values["r"])
-        assert (ctrl.mode, ctrl.fault_reason) == ("fault", reason)
+            values["u_mps"] += 2.0
+        samples_before = ctrl.samples_recorded
+        triggers_before = len(rig.triggers())
+        rejected_before = ctrl.assembler.rejected.get(reason, 0)
+        _forge(rig, counter, values)
+        rig.step()  # the controller sees the forged sample, then the plant's own
+        assert ctrl.assembler.rejected.get(reason, 0) == rejected_before + count
+        assert ctrl.mode == "running" and ctrl.fault_reason is None
+        # the law stepped at most once (the genuine sample, when it could be delivered)
+        assert ctrl.samples_recorded - samples_before <= 1
+        for row in rig.record.samples[samples_before:]:
+            assert abs(row[2] - rig.plant.state[0]) < 0.05  # x: genuine, not forged
+        assert all(e[0] <= rig.record.samples[-1][0] for e in rig.triggers()[triggers_before:])
+        rig.run_until(3.0)
+        assert ctrl.mode == "running"
+        assert ctrl.samples_recorded - samples_before >= 95  # delivered again
+    finally:
+        rig.close()
+
+
+def test_a_stream_of_implausible_samples_is_a_latched_fault() -> None:
+    """A forged sample costs two errors in the state stream's E2E window (it,
+    and the plant's next sample judged against it); the window (10 samples)
+    tolerates 2: the second forged sample within it makes the stream invalid,
+    the controller faults, sends its one neutral command and nothing more."""
+    rig = Rig(duration_s=20.0)
+    try:
+        rig.run_until(2.0)
+        ctrl = rig.controller
+        window = ctrl.assembler.samples
+        for forged in range(2):
+            counter, values = _next_sample(rig)
+            values["x_m"] += 0.5
+            _forge(rig, counter, values)
+            rig.run_until(rig.now + 0.02)  # the forged sample and two genuine ones
+            if forged == 0:
+                assert ctrl.mode == "running"
+                assert window.counts["implausible"] == 2
+        assert (ctrl.mode, ctrl.fault_reason) == ("fault", "state_invalid")
+        assert window.counts["implausible"] == 4  # each forged sample and the one after it
+        sent_at_fault = dict(ctrl.port.sent)
+        assert rig.triggers("neutral")[-1][2] == 0.0
         rig.run_until(4.0)
         assert ctrl.mode == "fault"
-        # only the one neutral T command after the fault
-        assert ctrl.sent.get(0x0C8, 0) == sent.get(0x0C8, 0) + 1
-        assert ctrl.sent.get(0x0C9, 0) == sent.get(0x0C9, 0)
+        assert ctrl.port.sent.get(0x0C8) == sent_at_fault.get(0x0C8)
+        assert ctrl.port.sent.get(0x0C9) == sent_at_fault.get(0x0C9)
+    finally:
+        rig.close()
+
+
+def test_a_repeated_state_sample_is_not_new_data() -> None:
+    """A replayed sample (same counter): REPEATED, dropped without a fault; a
+    stuck plant (no new counter at all) ends in the state timeout."""
+    rig = Rig(duration_s=20.0)
+    try:
+        rig.run_until(2.0)
+        ctrl = rig.controller
+        last = ctrl.assembler.samples.reference_counter
+        x, y, psi, u, v, r = rig.record.samples[-1][2:8]
+        _forge(rig, last, dict(x_m=x, y_m=y, psi_rad=psi, u_mps=u, v_mps=v, r_radps=r))
+        rig.step()
+        assert ctrl.assembler.rejected.get("counter_repeated", 0) == 2  # pose and motion
+        assert ctrl.mode == "running"
     finally:
         rig.close()
 
@@ -282,7 +353,7 @@ def test_heartbeat_through_send_periodic_cycles_counters_and_follows_mode() -> N
                           config=ControllerConfig.from_codec(codec, heartbeat_period_s=0.02),
                           heartbeat_bcm=True)
     try:
-        node.poll(0.0)
+        node.tick(0.0)
         deadline = _time.monotonic() + 5.0
         frames = []
         while len(frames) < 4 and _time.monotonic() < deadline:
@@ -312,9 +383,7 @@ def _hold_20kn_then_silence(rig: Rig, t_inject_s: float = 1.99, t_silence_s: flo
     """Issue 9, item 1: a valid 20 kN traction command (the controller's next
     counter) is held when the controller goes silent at t_silence_s."""
     rig.run_until(t_inject_s)
-    ctrl = rig.controller
-    counter = ctrl.counters["traction"]
-    ctrl.counters["traction"] = (counter + 1) % 16
+    counter = rig.take_counter("traction")
     rig.injector.send(rig.codec.encode(TractionCommand(traction_n=20000.0, counter=counter)))
     rig.run_until(t_silence_s)
     assert rig.plant.held_traction_n == 20000.0
@@ -382,7 +451,7 @@ def test_safe_state_stop_does_not_depend_on_the_held_traction() -> None:
     """The worst held command: any T >= 0 held at the fault (+20 kN, the DBC
     maximum, with δ at its ±1 rad limit) gives exactly the same stop as T = 0:
     the held value cannot push the vehicle once the safe state is entered."""
-    from plant_emulator.safety import SAFE
+    from link.supervision import SAFE
 
     paths = []
     for held_traction in (0.0, 948.0, 20000.0):
@@ -413,7 +482,9 @@ def test_rearm_applies_nothing_from_before_the_fault() -> None:
         rig.run_until(5.0, controller_alive=False)
         assert rig.plant.state[3] == 0.0 and rig.plant.held_traction_n is None
         x_stop = rig.plant.state[:2]
-        counter = (rig.plant.counters.last(0x0CA) + 1) % 16
+        # the heartbeat timed out: its counter is forgotten, any counter is INITIAL
+        assert rig.plant.link.validity[0x0CA].reference_counter is None
+        counter = 0
         rig.injector.send(_heartbeat(rig, "idle", False, counter))
         rig.step(controller_alive=False)
         rig.injector.send(_heartbeat(rig, "running", True, (counter + 1) % 16))
@@ -421,7 +492,7 @@ def test_rearm_applies_nothing_from_before_the_fault() -> None:
         assert rig.plant.supervisor.state == "arming"
         assert rig.plant.applied_traction_n <= 0.0 and rig.plant.state[3] == 0.0
         assert rig.plant.state[:2] == x_stop  # nothing moved it
-        rejected_before = rig.plant.rejected_total
+        rejected_before = rig.plant.port.rejections.total
         rig.injector.send(rig.codec.encode(TractionCommand(traction_n=500.0, counter=0)))
         rig.step(controller_alive=False)
         assert rig.plant.supervisor.state == "arming"  # steering not fresh yet
@@ -430,7 +501,7 @@ def test_rearm_applies_nothing_from_before_the_fault() -> None:
         rig.step(controller_alive=False)
         assert rig.plant.supervisor.state == "active"
         assert rig.plant.applied_traction_n == 500.0
-        assert rig.plant.rejected_total == rejected_before  # counter 0 accepted
+        assert rig.plant.port.rejections.total == rejected_before  # counter 0 accepted
     finally:
         rig.close()
 
@@ -453,14 +524,13 @@ def test_restarted_controller_re_arms_and_commands_again() -> None:
             rig._bus(), rig.codec, make_controller("et-acc"), rig.scenario.reference,
             config=ControllerConfig.from_codec(rig.codec, duration_s=10.0), sink=rig.sink,
             initial_psi_rad=rig.plant.state[2])
-        rejected_before = dict(rig.plant.rejected)
+        rejected_before = dict(rig.plant.port.rejections.by_reason)
         rig.run_until(6.0)
         assert rig.plant.supervisor.state == "active"
-        assert rig.plant.rejected == rejected_before
-        new_traction = [c[2] for c in rig.plant.applied_commands
-                        if c[0] >= 4.0 and c[1] == "traction"]
+        assert rig.plant.port.rejections.by_reason == rejected_before
+        new_traction = [c[2] for c in rig.applied if c[0] >= 4.0 and c[1] == "traction"]
         sent = [rig.codec.signal_spec("TractionCommand", "traction_n").quantise(e[2])
-                for e in rig.controller.triggers if e[1] == "traction"]
+                for e in rig.controller.record.triggers if e[1] == "traction"]
         assert new_traction == sent
     finally:
         rig.close()

@@ -100,9 +100,9 @@ def test_every_state_sample_and_trigger_event_of_a_run_arrives(router, reader, t
         triggers = [row for row in csv.DictReader(handle) if row["kind"] == "trigger"]
     events = collector.of(f"hil/{vehicle}/controller/trigger")
     assert len(events) == len(triggers) > 0  # every trigger event
-    assert [(e["channel"], e["t_s"]) for e in events] == \
-        [(t["channel"], float(t["t_s"])) for t in triggers]
-    first = {e["channel"]: e for e in reversed(events)}
+    assert [(e["command"], e["t_s"]) for e in events] == \
+        [(t["command"], float(t["t_s"])) for t in triggers]
+    first = {e["command"]: e for e in reversed(events)}
     assert all(e["inter_event_s"] is None for e in first.values())  # NaN -> null
 
     assert collector.of(f"hil/{vehicle}/busload"), "no bus-load windows"
@@ -112,7 +112,7 @@ def test_every_state_sample_and_trigger_event_of_a_run_arrives(router, reader, t
     summaries = collector.of(f"hil/{vehicle}/run/summary")
     final = [s for s in summaries if s["final"]]
     assert len(final) == 1
-    assert final[0]["triggers"]["traction"] == sum(t["channel"] == "traction" for t in triggers)
+    assert final[0]["triggers"]["traction"] == sum(t["command"] == "traction" for t in triggers)
     assert final[0]["samples"] == len(internals)
     metadata = collector.of(f"hil/{vehicle}/run/metadata")
     assert metadata and metadata[0]["controller"] == "et-acc" and metadata[0]["parameters"]

@@ -15,7 +15,8 @@ import logging
 import sys
 from pathlib import Path
 
-from hil.runner import run_embedded
+from runner.embedded import run_embedded
+from runner.options import RunOptions
 from telemetry_bridge.config import ZenohOptions
 from telemetry_bridge.keys import KeySpace
 from telemetry_bridge.runpart import make_part_factory
@@ -28,9 +29,9 @@ def main() -> int:
     keys = KeySpace("hil", vehicle)
     part = make_part_factory(keys, ZenohOptions(connect=(endpoint,)),
                              lossless=not realtime, wait_subscriber_s=20.0)
-    info = run_embedded(scenario_name="round", controller_name="et-acc",
-                        run_dir=Path(run_dir), duration_s=float(duration), realtime=realtime,
-                        parts=[part])
+    info = run_embedded(RunOptions(scenario="round", controller="et-acc",
+                                   run_dir=Path(run_dir), duration_s=float(duration),
+                                   realtime=realtime, parts=(part,)))
     print(json.dumps({"done": True, "fault": info.get("controller_fault"),
                       "wall_s": info.get("wall_s")}), flush=True)
     return 0

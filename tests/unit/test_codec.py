@@ -67,19 +67,14 @@ def test_fast_path_agrees_with_cantools(frame) -> None:
     physical = message.decode(bytes(msg.data), decode_choices=False)
     assert message.encode(physical, strict=True) == bytes(msg.data)
     decoded = CODEC.decode(msg)
-    for field, spec, _ in _fields(message.name):
+    for field, sig, _ in CODEC.spec(message.name).fields:
         value = getattr(decoded, field)
-        raw = ref[spec]
+        raw = ref[sig.name]
         if isinstance(value, str):
-            assert DB.get_message_by_name(message.name).get_signal_by_name(spec).choices[raw] \
-                == value
+            assert DB.get_message_by_name(message.name).get_signal_by_name(sig.name) \
+                .choices[raw] == value
         else:
-            assert float(value) == pytest.approx(float(physical[spec]), abs=1e-12)
-
-
-def _fields(name: str):
-    from hil_common.codec import FRAME_LAYOUT
-    return FRAME_LAYOUT[name][2]
+            assert float(value) == pytest.approx(float(physical[sig.name]), abs=1e-12)
 
 
 def test_ids_cycle_times_channels() -> None:
@@ -96,11 +91,13 @@ def test_ids_cycle_times_channels() -> None:
     assert CODEC.cycle_time_s("TractionCommand") is None
     assert CODEC.send_type("TractionCommand") == "Event"
     assert CODEC.send_type("PlantPose") == "Cyclic"
-    channels = {name: CODEC.channel_of(CODEC.frame_id(name)) for name in CODEC.message_names}
-    assert channels == {"TractionCommand": "traction", "SteeringCommand": "steering",
+    classes = {name: CODEC.message_class(CODEC.frame_id(name)) for name in CODEC.message_names}
+    assert classes == {"TractionCommand": "traction", "SteeringCommand": "steering",
                         "ControllerHeartbeat": "heartbeat", "PlantPose": "state",
                         "PlantMotion": "state", "PlantStatus": "status"}
-    assert CODEC.channel_of(0x7FF) == "other"
+    assert CODEC.message_class(0x7FF) == "other"
+    assert CODEC.message_classes == ("traction", "steering", "heartbeat", "state", "status",
+                                     "other")
     assert CODEC.name_of(0x101) == "PlantMotion" and CODEC.name_of(0x7FF) is None
     with pytest.raises(KeyError):
         CODEC.frame_id("NoSuchFrame")
@@ -177,7 +174,8 @@ def test_decode_rejects_out_of_range_raw_values() -> None:
     PlantMotion(0.0, 50.0, 0.0, 0.0, 0), PlantMotion(0.0, -6.0, 0.0, 0.0, 0),
     PlantMotion(0.0, 1.0, 0.0, 5.0, 0), PlantPose(9000.0, 0.0, 0),
     ControllerHeartbeat("flying", True, "event", 0), ControllerHeartbeat("idle", True, "x", 0),
-    PlantStatus(False, "no_such_fault", 0, 0, 0), PlantStatus(False, "none", -1, 0, 0),
+    PlantStatus(safe_state=False, fault="no_such_fault", rejected_frames=0, overruns=0),
+    PlantStatus(safe_state=False, fault="none", rejected_frames=-1, overruns=0),
     TractionCommand(1.0, 16), TractionCommand(1.0, -1), TractionCommand("1.0", 0),
 ])
 def test_encode_rejects_out_of_range(frame) -> None:
@@ -202,7 +200,8 @@ def test_encode_rejects_foreign_types() -> None:
 
 
 def test_status_counts_saturate() -> None:
-    frame = CODEC.decode(CODEC.encode(PlantStatus(False, "none", 70000, 1 << 20, 0)))
+    frame = CODEC.decode(CODEC.encode(PlantStatus(safe_state=False, fault="none",
+                                                  rejected_frames=70000, overruns=1 << 20)))
     assert frame.rejected_frames == 65535 and frame.overruns == 65535
 
 
@@ -254,9 +253,10 @@ COUNTERS = st.integers(0, 15)
     st.builds(PlantPose, _in_range("PlantPose", "x_m"), _in_range("PlantPose", "y_m"), COUNTERS),
     st.builds(PlantMotion, st.floats(-100.0, 100.0), _in_range("PlantMotion", "u_mps"),
               _in_range("PlantMotion", "v_mps"), _in_range("PlantMotion", "r_radps"), COUNTERS),
-    st.builds(PlantStatus, st.booleans(),
-              st.sampled_from(["none", "heartbeat_lost", "never_armed", "overrun"]),
-              st.integers(0, 65535), st.integers(0, 65535), COUNTERS),
+    st.builds(PlantStatus, safe_state=st.booleans(),
+              fault=st.sampled_from(["none", "heartbeat_lost", "never_armed", "overrun"]),
+              rejected_frames=st.integers(0, 65535), overruns=st.integers(0, 65535),
+              counter=COUNTERS),
 ))
 def test_property_round_trip(frame) -> None:
     decoded = CODEC.decode(CODEC.encode(frame))

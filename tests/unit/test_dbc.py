@@ -8,7 +8,7 @@ import cantools
 import canmatrix.formats
 import pytest
 
-from hil_common.codec import DEFAULT_DBC_PATH, FRAME_LAYOUT
+from hil_common.codec import DEFAULT_DBC_PATH, Codec
 
 DB = cantools.database.load_file(str(DEFAULT_DBC_PATH), strict=True)
 
@@ -35,7 +35,7 @@ def test_canmatrix_parses_without_errors(caplog) -> None:
 
 def test_messages_ids_and_layout() -> None:
     assert {m.name: m.frame_id for m in DB.messages} == EXPECTED_IDS
-    assert set(FRAME_LAYOUT) == set(EXPECTED_IDS)
+    assert set(Codec().message_names) == set(EXPECTED_IDS)
     for message in DB.messages:
         assert not message.is_extended_frame and not message.is_fd
         assert message.frame_id <= 0x7FF

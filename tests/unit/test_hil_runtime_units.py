@@ -9,16 +9,15 @@ import time
 
 import pytest
 
-from controller_app.law.types import Measurement
-from controller_app.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
-                                   check_arming, implausibility)
+from link.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
+                         StateSample, check_arming, implausibility)
+from link.supervision import HeartbeatSupervisor
 from hil_common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
                             resolve_bus_config)
 from hil_common.clock import MonotonicClock, SimulatedClock
 from hil_common.looptiming import LoopTimer, percentiles
 from hil_common.ratelimit import RateLimitedLog
-from plant_emulator.safety import (HeartbeatSupervisor, SafeStateParams, safe_steering_rad,
-                                   safe_traction_n)
+from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 
 
 # ------------------------------------------------------------------ clocks
@@ -167,31 +166,76 @@ def test_limits_validation_and_dbc_narrowing() -> None:
 
 
 # ------------------------------------------------------------ plausibility
-def _m(**kw) -> Measurement:
-    base = dict(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=10.0, v_mps=0.1, r_radps=0.0)
+def _sample(**kw) -> StateSample:
+    base = dict(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=10.0, v_mps=0.1, r_radps=0.2)
     base.update(kw)
-    return Measurement(**base)
+    return StateSample(**base)
+
+
+def _next(previous: StateSample, dt: float = 0.01, **kw) -> StateSample:
+    """The sample one period later with every velocity held: position and
+    heading exactly what the trapezoid rule integrates (a consistent sample)."""
+    c, s = math.cos(previous.psi_rad), math.sin(previous.psi_rad)
+    vx = previous.u_mps * c - previous.v_mps * s
+    vy = previous.u_mps * s + previous.v_mps * c
+    psi = previous.psi_rad + dt * previous.r_radps
+    c1, s1 = math.cos(psi), math.sin(psi)
+    vx1 = previous.u_mps * c1 - previous.v_mps * s1
+    vy1 = previous.u_mps * s1 + previous.v_mps * c1
+    sample = StateSample(previous.x_m + dt * (vx + vx1) / 2, previous.y_m + dt * (vy + vy1) / 2,
+                         psi, previous.u_mps, previous.v_mps, previous.r_radps)
+    return sample._replace(**kw)
+
+
+def test_plausibility_tolerances_come_from_the_error_model() -> None:
+    rules = Plausibility()
+    dt = rules.sample_period_s
+    # J·Δt²/8 + jerk·Δt³/12 + LSB_x + Δt·(LSB_u + v_max·LSB_ψ/2)
+    assert rules.position_tolerance_m == pytest.approx(
+        400.0 * dt ** 2 / 8 + 12500.0 * dt ** 3 / 12 + 5e-5 + dt * (0.006 + 45.0 * 4e-4 / 2))
+    assert rules.heading_tolerance_rad == pytest.approx(
+        130.0 * dt ** 2 / 8 + 7800.0 * dt ** 3 / 12 + 4e-4 + dt * 0.001)
+    with pytest.raises(ValueError):
+        Plausibility(max_accel_mps2=0.0)
 
 
 def test_plausibility_rules() -> None:
     rules = Plausibility()
-    assert implausibility(None, _m(), 1, rules) is None
-    assert implausibility(_m(), _m(x_m=1.1), 1, rules) is None
-    assert implausibility(_m(), _m(x_m=float("nan")), 1, rules) == "nan_state"
-    assert implausibility(_m(), _m(x_m=3.5), 1, rules) == "position_jump"
-    assert implausibility(_m(), _m(x_m=3.5), 3, rules) is None  # 3 periods: 3 m allowed
-    assert implausibility(_m(), _m(psi_rad=1.0), 1, rules) == "heading_jump"
-    assert implausibility(_m(), _m(u_mps=16.0), 1, rules) == "speed_jump"
-    assert implausibility(_m(), _m(u_mps=60.0), 1, rules) == "speed_out_of_range"
+    a = _sample()
+    tol = rules.position_tolerance_m
+    assert implausibility(None, a, rules) is None
+    assert implausibility(a, _next(a), rules) is None
+    assert implausibility(a, _next(a)._replace(x_m=_next(a).x_m + 0.99 * tol), rules) is None
+    assert implausibility(a, _next(a)._replace(x_m=_next(a).x_m + 1.01 * tol), rules) \
+        == "position_jump"
+    psi_tol = rules.heading_tolerance_rad
+    assert implausibility(a, _next(a)._replace(psi_rad=_next(a).psi_rad + 1.01 * psi_tol),
+                          rules) == "heading_jump"
+    assert implausibility(a, _next(a, x_m=float("nan")), rules) == "nan_state"
+    assert implausibility(a, _next(a, u_mps=60.0), rules) == "speed_out_of_range"
+    assert implausibility(a, _next(a, u_mps=15.0), rules) == "speed_jump"  # > 400 m/s² · Δt
+    assert implausibility(a, _next(a, r_radps=3.0), rules) == "yaw_rate_jump"  # > 250 · Δt
+    # a velocity that does not integrate to the position step
+    assert implausibility(a, _next(a, u_mps=11.5), rules) == "position_jump"
+
+
+def test_plausibility_skips_what_a_saturated_sensor_cannot_know() -> None:
+    rules = Plausibility()
+    a = _sample(u_mps=-5.0)  # at the DBC's LongVelocity minimum
+    moved = _next(a)._replace(x_m=_next(a).x_m - 0.01)  # the true u was below -5 m/s
+    assert implausibility(a, moved, rules) == "position_jump"
+    assert implausibility(a, moved, rules, saturated=frozenset({"u_mps"})) is None
+    far = moved._replace(x_m=a.x_m + 1.0)  # beyond √2·45 m/s for 10 ms
+    assert implausibility(a, far, rules, saturated=frozenset({"u_mps"})) == "position_jump"
 
 
 # -------------------------------------------------------------- supervisor
 def test_supervisor_states() -> None:
     sup = HeartbeatSupervisor(0.0, 0.1, 3)
-    sup.poll(0.3)
+    sup.check_timeouts(0.3)
     assert sup.state == "waiting"  # exactly at the timeout: not yet
     sup.on_heartbeat(0.31, "idle", False)
-    assert sup.poll(0.31) == "safe"
+    assert sup.check_timeouts(0.31) == "safe"
     assert (sup.state, sup.fault) == ("safe", "never_armed")
     assert sup.on_heartbeat(0.4, "running", True) == "arming"  # idle came before: arming edge
     assert sup.safe_outputs and not sup.commands_applied  # still the safe outputs
@@ -200,9 +244,9 @@ def test_supervisor_states() -> None:
     assert sup.on_command(0.43, "steering") == "active"
     assert sup.commands_applied and not sup.safe_outputs
     sup.on_heartbeat(0.5, "running", True)
-    sup.poll(0.8)
+    sup.check_timeouts(0.8)
     assert sup.state == "active"
-    sup.poll(0.8001)
+    sup.check_timeouts(0.8001)
     assert (sup.state, sup.fault) == ("safe", "heartbeat_lost")
     sup.on_heartbeat(0.9, "running", True)
     assert sup.state == "safe"  # no silent resume
@@ -237,8 +281,8 @@ def test_supervisor_arming_without_commands_times_out() -> None:
     sup.on_command(0.06, "traction")  # steering never arrives
     sup.on_heartbeat(0.15, "running", True)
     sup.on_heartbeat(0.25, "running", True)
-    assert sup.poll(0.35) is None  # exactly the timeout after arming: not yet
-    assert sup.poll(0.3501) == "safe"
+    assert sup.check_timeouts(0.35) is None  # exactly the timeout after arming: not yet
+    assert sup.check_timeouts(0.3501) == "safe"
     assert (sup.state, sup.fault) == ("safe", "no_command")
 
 

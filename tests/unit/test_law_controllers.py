@@ -191,12 +191,12 @@ initial_states = st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), st.floats
 
 
 class Saturated:
-    """The law behind the CAN controller's saturation (controller_app.safety
+    """The law behind the CAN controller's saturation (link.safety
     test-bus limits: |T| ≤ 20 kN, |δ| ≤ 1 rad); the law's own state keeps the
     unlimited values, as in the real controller."""
 
     def __init__(self, law):
-        from controller_app.safety import CommandLimits
+        from link.safety import CommandLimits
         self.law, self.limits = law, CommandLimits()
 
     def step(self, t_s, measurement, reference):

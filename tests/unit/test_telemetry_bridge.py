@@ -136,7 +136,7 @@ def test_a_codec_bug_is_reported_not_raised(codec) -> None:
         def decode(self, msg):
             raise RuntimeError("boom")
 
-        def channel_of(self, arbitration_id):
+        def message_class(self, arbitration_id):
             return "other"
 
     bridge.codec = Broken()
