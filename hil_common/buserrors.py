@@ -59,6 +59,7 @@ Bad news acts at once, good news is believed slowly (the hysteresis):
    traffic event after the last fault event; the state becomes ``recovered``
    at the first successful traffic event at least ``recovery_s`` later. Any
    fault event (including a transient one) restarts the clock.
+   (Durations are compared with 1 ns of slack for float rounding.)
 6. ``warning`` clears ``warning_hold_s`` after the last transient fault (seen at
    the next event or ``tick``), and a controller-reported warning level clears
    on ``CAN_ERR_CRTL_ACTIVE`` or a restart.
@@ -150,6 +151,8 @@ _ERRNO_CONDITION = {
     errno.ENXIO: GONE,  # send on a socket whose interface was unregistered
     errno.ENODEV: GONE,  # the socket error reported when the interface is unregistered
 }
+
+TIME_EPS_S = 1e-9  # float rounding of differences of millisecond steps [s]
 
 # controller levels, worst last
 _LEVELS = ("active", "warning", "passive", "bus_off")
@@ -417,7 +420,7 @@ class BusHealth:
             return
         if self._clean_since is None:
             self._clean_since = now_s
-        elif now_s - self._clean_since >= self.recovery_s:
+        elif now_s - self._clean_since >= self.recovery_s - TIME_EPS_S:
             self._episode["end_s"] = now_s
             self._episode = None
             self._clean_since = None
@@ -432,7 +435,8 @@ class BusHealth:
             return ERROR_PASSIVE
         if self._episode is not None:
             return RECOVERING
-        if self._level == "warning" or now_s - self._last_transient < self.warning_hold_s:
+        if self._level == "warning" or \
+                now_s - self._last_transient < self.warning_hold_s - TIME_EPS_S:
             return WARNING
         return RECOVERED if self._recovered else OK
 

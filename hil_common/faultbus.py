@@ -24,9 +24,11 @@ delay is released by the first send/recv/pump whose time is >= its due time
 time than already seen is taken as the time already seen.
 
 Reproducibility. Every rule draws from its own ``random.Random``, seeded with
-the string ``f"faultbus/{seed}/{rule}/{n}"`` where ``rule`` is the rule's
-canonical text (``str(rule)``, e.g. ``tx:drop=0.05@0x0C8``) and ``n`` counts
-identical earlier rules: adding a rule never changes another rule's draws.
+the string ``f"faultbus/{seed}/{name}/{n}"`` where ``name`` is the rule without
+its value (``FaultRule.stream_name``, e.g. ``tx:drop@0x0C8`` for
+``tx:drop=0.05@0x0C8``) and ``n`` counts earlier rules of the same name:
+adding a rule never changes another rule's draws, and changing only a
+probability keeps the draws.
 Draws, per frame that a rule matches (direction, ID filter, window):
 
 * drop / corrupt / duplicate / reorder / enobufs: exactly one
@@ -146,6 +148,17 @@ class FaultRule:
         return ((self.ids is None or arbitration_id in self.ids)
                 and (self.window is None or self.window.active(t)))
 
+    @property
+    def stream_name(self) -> str:
+        """The rule without its value (``tx:drop@0x0C8``): names its random stream,
+        so the same seed gives the same draws at every probability."""
+        text = f"{self.direction}:{self.kind}" if self.direction is not None else self.kind
+        if self.ids is not None:
+            text += f"@{self.ids}"
+        if self.window is not None:
+            text += f"@{self.window}"
+        return text
+
     def __str__(self) -> str:
         prefix = f"{self.direction}:" if self.direction is not None else ""
         if self.kind in WINDOW_KINDS:
@@ -193,13 +206,13 @@ def parse_fault_spec(text: str | None) -> FaultSpec:
     if text is None:
         return FaultSpec()
     if not isinstance(text, str):
-        raise FaultSpecError(f"a fault spec is a string, got {type(text).__name__}")
+        raise FaultSpecError(f"bad fault spec: a string is needed, got {type(text).__name__}")
     rules: list[FaultRule] = []
     for raw in text.split(","):
         item = raw.strip()
         if not item:
             if text.strip():
-                raise FaultSpecError(f"empty item in fault spec {_show(text)}")
+                raise FaultSpecError(f"bad fault spec {_show(text)}: empty item (two commas?)")
             continue
         try:
             rules.append(_parse_item(item))
@@ -382,7 +395,7 @@ def _format_id(value: int) -> str:
 
 def rng_key(seed: int, rule: FaultRule, occurrence: int = 0) -> str:
     """The seed string of a rule's decision stream (``+ "/param"``: its second stream)."""
-    return f"faultbus/{seed}/{rule}/{occurrence}"
+    return f"faultbus/{seed}/{rule.stream_name}/{occurrence}"
 
 
 # ================================================================= runtime pieces
@@ -525,7 +538,7 @@ class FaultInjectingBus(can.BusABC):
         for rule in self.spec.rules:
             if rule.kind in WINDOW_KINDS or rule.kind == "babble":
                 continue
-            text = str(rule)
+            text = rule.stream_name
             n = occurrences.get(text, 0)
             occurrences[text] = n + 1
             runtime = _Rule(rule, rng_key(seed, rule, n))
