@@ -365,7 +365,8 @@ def _check_windows_disjoint(rules: list[FaultRule]) -> None:
         windows = sorted((r.window for r in rules if r.kind == kind), key=lambda w: w.start_s)
         for first, second in zip(windows, windows[1:]):
             if second.start_s < first.end_s:
-                raise FaultSpecError(f"bad fault spec: {kind} windows {first} and {second} overlap")
+                raise FaultSpecError(f"bad fault spec: {kind} windows {first} and {second} "
+                                     "overlap")
 
 
 def _decimal_text(value: Decimal) -> str:
@@ -480,13 +481,31 @@ def error_frame(classes: int, data: bytes = bytes(8), timestamp: float = 0.0,
                        is_rx=True)
 
 
-def _counters(tx_errors: int, rx_errors: int) -> bytes:
-    return bytes([0, 0, 0, 0, 0, 0, tx_errors, rx_errors])
+def _controller_frame(status: int, error_count: int, timestamp: float,
+                      channel: Any) -> can.Message:
+    """CAN_ERR_CRTL | CAN_ERR_CNT: controller status in data[1], both error
+    counters (data[6] TX, data[7] RX) at ``error_count``."""
+    data = bytes([0, status, 0, 0, 0, 0, error_count, error_count])
+    return error_frame(be.CAN_ERR_CRTL | be.CAN_ERR_CNT, data, timestamp, channel)
 
 
 def _os_error(prefix: str, code: int) -> can.CanOperationError:
     # the exact exception python-can's socketcan raises for this errno
     return can.CanOperationError(f"{prefix}: {os.strerror(code)}", code)
+
+
+# what the node receives at a window's edges (the kernel's frames for these events)
+_WINDOW_EDGE_FRAMES: dict[tuple[str, str], tuple[str, Callable[[float, Any], can.Message]]] = {
+    ("busoff", "start"): ("bus_off", lambda t, channel: error_frame(
+        be.CAN_ERR_BUSOFF, timestamp=t, channel=channel)),
+    ("busoff", "end"): ("restarted", lambda t, channel: error_frame(
+        be.CAN_ERR_RESTARTED, timestamp=t, channel=channel)),
+    ("passive", "start"): ("error_passive", lambda t, channel: _controller_frame(
+        be.CAN_ERR_CRTL_RX_PASSIVE | be.CAN_ERR_CRTL_TX_PASSIVE,
+        be.CAN_ERROR_PASSIVE_THRESHOLD, t, channel)),
+    ("passive", "end"): ("active", lambda t, channel: _controller_frame(
+        be.CAN_ERR_CRTL_ACTIVE, 0, t, channel)),
+}
 
 
 class _PeriodicSender:
@@ -571,6 +590,9 @@ class FaultInjectingBus(can.BusABC):
         self.channel = getattr(bus, "channel", None)
         if hasattr(bus, "channel_id"):
             self.channel_id = bus.channel_id
+        # the channel the injected frames say they came from, as the wrapped bus labels its own
+        self._frame_channel = getattr(bus, "channel_id", None) if hasattr(bus, "channel_id") \
+            else (self.channel if isinstance(self.channel, str) else None)
         self.channel_info = f"{bus.channel_info} + faults [{self.spec or 'none'}]"
         self._can_protocol = getattr(bus, "_can_protocol", can.CanProtocol.CAN_20)
         super().__init__(channel=self.channel, can_filters=bus.filters)
@@ -596,6 +618,8 @@ class FaultInjectingBus(can.BusABC):
 
     def window_active(self, kind: str, t: float | None = None) -> bool:
         """True while a ``busoff`` / ``passive`` / ``down`` window covers ``t``."""
+        if not self._windows:
+            return False
         t = self._time() if t is None else t
         return any(rule.kind == kind and rule.window.active(t) for rule, _, _ in self._windows)
 
@@ -780,7 +804,8 @@ class FaultInjectingBus(can.BusABC):
     # ------------------------------------------------------------ advancing time
     def _advance(self, now: float, drain: bool) -> None:
         batch: list[tuple[float, int, can.Message]] = []
-        self._window_events(now, batch)
+        if self._windows:
+            self._window_events(now, batch)
         self._release(TX, now, None)
         self._release(RX, now, batch)
         for babble in self._babble:
@@ -788,8 +813,7 @@ class FaultInjectingBus(can.BusABC):
             for t in babble.due(now):
                 frame = can.Message(timestamp=t, arbitration_id=babble.arbitration_id,
                                     is_extended_id=babble.is_extended, data=BABBLE_DATA,
-                                    channel=getattr(self.wrapped, "channel_id", None),
-                                    is_rx=True)
+                                    channel=self._frame_channel, is_rx=True)
                 if self._matches_filters(frame):
                     batch.append((t, next(self._seq), frame))
                     self.counts[RX]["babble"] += 1
@@ -806,6 +830,8 @@ class FaultInjectingBus(can.BusABC):
         ``now`` (the pump that sends it; its timestamp moves by the time it was
         held); a received one is delivered as if it had arrived at its due time."""
         heap = self._held[direction]
+        if not heap and self._parked[direction] is None:
+            return
         out: list[tuple[float, can.Message]] = []
         while heap and heap[0].release_s <= now + DUE_EPS_S:
             held = heapq.heappop(heap)
@@ -838,41 +864,28 @@ class FaultInjectingBus(can.BusABC):
                                    frame.arbitration_id, exc)
 
     def _window_events(self, now: float, batch: list[tuple[float, int, can.Message]]) -> None:
-        channel = getattr(self.wrapped, "channel_id", None)
-        injected = self.counts["injected"]
+        """The edges of the scheduled windows passed by ``now``, each once, at
+        the edge's own time (a window shorter than a step still has both)."""
         for entry in self._windows:
             rule, entered, exited = entry
-            window = rule.window
-            if not entered and now >= window.start_s - DUE_EPS_S:
-                entry[1] = True
-                t = window.start_s
-                if rule.kind == "busoff":
-                    batch.append((t, next(self._seq), error_frame(
-                        be.CAN_ERR_BUSOFF, timestamp=t, channel=channel)))
-                    injected["bus_off"] += 1
-                elif rule.kind == "passive":
-                    data = bytearray(_counters(be.CAN_ERROR_PASSIVE_THRESHOLD,
-                                               be.CAN_ERROR_PASSIVE_THRESHOLD))
-                    data[1] = be.CAN_ERR_CRTL_RX_PASSIVE | be.CAN_ERR_CRTL_TX_PASSIVE
-                    batch.append((t, next(self._seq), error_frame(
-                        be.CAN_ERR_CRTL | be.CAN_ERR_CNT, bytes(data), t, channel)))
-                    injected["error_passive"] += 1
-                elif self._pending_recv_error is None:  # down: the socket error, once
-                    self._pending_recv_error = _os_error("Error receiving", errno.ENETDOWN)
-                    injected["recv_down_errors"] += 1
-            if entry[1] and not exited and now >= window.end_s - DUE_EPS_S:
+            edges = []
+            if not entered and now >= rule.window.start_s - DUE_EPS_S:
+                entry[1] = entered = True
+                edges.append(("start", rule.window.start_s))
+            if entered and not exited and now >= rule.window.end_s - DUE_EPS_S:
                 entry[2] = True
-                t = window.end_s
-                if rule.kind == "busoff":
-                    batch.append((t, next(self._seq), error_frame(
-                        be.CAN_ERR_RESTARTED, timestamp=t, channel=channel)))
-                    injected["restarted"] += 1
-                elif rule.kind == "passive":
-                    data = bytearray(_counters(0, 0))
-                    data[1] = be.CAN_ERR_CRTL_ACTIVE
-                    batch.append((t, next(self._seq), error_frame(
-                        be.CAN_ERR_CRTL | be.CAN_ERR_CNT, bytes(data), t, channel)))
-                    injected["active"] += 1
+                edges.append(("end", rule.window.end_s))
+            for edge, t in edges:
+                if (rule.kind, edge) == ("down", "start"):
+                    if self._pending_recv_error is None:  # the socket error, reported once
+                        self._pending_recv_error = _os_error("Error receiving", errno.ENETDOWN)
+                        self.counts["injected"]["recv_down_errors"] += 1
+                    continue
+                made = _WINDOW_EDGE_FRAMES.get((rule.kind, edge))
+                if made is not None:
+                    name, make = made
+                    batch.append((t, next(self._seq), make(t, self._frame_channel)))
+                    self.counts["injected"][name] += 1
 
     # ------------------------------------------------------------ BusABC plumbing
     @property

@@ -107,8 +107,9 @@ def test_data_frame_is_not_classified():
 
 
 # --------------------------------------------------------------------------- exceptions
-def _socketcan_error(code: int, path: str) -> can.CanOperationError:
-    """The exception python-can's own socketcan code raises for ``code``."""
+def socketcan_error(code: int, path: str) -> can.CanOperationError:
+    """The exception python-can's own socketcan code raises for ``code``: its
+    ``SocketcanBus._send_once`` / ``capture_message`` on a socket failing so."""
     from can.interfaces.socketcan import socketcan
 
     class FailingSocket:
@@ -137,7 +138,7 @@ def _socketcan_error(code: int, path: str) -> can.CanOperationError:
     (errno.EINVAL, "send", "other_error"),
 ])
 def test_python_can_socketcan_errors_classified(code, path, condition):
-    exc = _socketcan_error(code, path)
+    exc = socketcan_error(code, path)
     assert exc.error_code == code
     assert be.exception_errno(exc) == code
     assert be.classify_exception(exc) == condition
@@ -229,14 +230,14 @@ def test_any_fault_restarts_the_recovery_clock():
 
 def test_down_recovers_on_traffic():
     health = be.BusHealth(recovery_s=0.2)
-    exc = _socketcan_error(errno.ENETDOWN, "send")
+    exc = socketcan_error(errno.ENETDOWN, "send")
     assert health.on_exception(1.0, exc) == "down"
     assert (health.state, health.usable) == ("down", False)
     health.feed(1.5, "tx_ok")
     assert health.state == "recovering"
     health.feed(1.7, "tx_ok")
     assert health.state == "recovered"
-    health.on_exception(2.0, _socketcan_error(errno.ENODEV, "recv"))
+    health.on_exception(2.0, socketcan_error(errno.ENODEV, "recv"))
     assert health.state == "down" and health.counts["gone"] == 1
     assert [e["kind"] for e in health.episodes] == ["down", "down"]
 

@@ -12,11 +12,9 @@ from __future__ import annotations
 
 import errno
 import math
-import os
 import random
 import threading
 import time
-import types
 import uuid
 
 import can
@@ -31,6 +29,7 @@ from hil_common.clock import SimulatedClock
 from hil_common.codec import Codec, FrameError, TractionCommand
 from hil_common.faultbus import (REORDER_MAX_HOLD_S, FaultInjectingBus, FaultRule, FaultSpec,
                                  FaultSpecError, IdRange, Window, parse_fault_spec)
+from test_buserrors import socketcan_error  # python-can's own socketcan exceptions
 
 STEP_S = 0.001  # the plant step the embedded runner uses [s]
 
@@ -438,25 +437,6 @@ def test_babble_respects_the_nodes_filters(pairs):
 
 
 # --------------------------------------------------------------------------- bus faults
-def _python_can_socketcan_error(code: int, path: str) -> can.CanOperationError:
-    """What python-can's own socketcan code raises for ``code`` (fake socket)."""
-    from can.interfaces.socketcan import socketcan
-
-    class FailingSocket:
-        def send(self, data):
-            raise OSError(code, os.strerror(code))
-
-        def recvmsg(self, *args):
-            raise OSError(code, os.strerror(code))
-    fake = types.SimpleNamespace(channel="vcan0", socket=FailingSocket())
-    with pytest.raises(can.CanOperationError) as info:
-        if path == "send":
-            socketcan.SocketcanBus._send_once(fake, bytes(16))
-        else:
-            socketcan.capture_message(fake.socket)
-    return info.value
-
-
 def _same_error(ours: BaseException, theirs: can.CanOperationError) -> None:
     assert type(ours) is type(theirs)
     assert ours.error_code == theirs.error_code
@@ -550,14 +530,14 @@ def test_down_window_raises_what_python_can_socketcan_raises(pairs):
     health = be.BusHealth(recovery_s=0.1)
     log = _drive(pair, health, 2.0)
     assert sorted(log["send_errors"]) == list(range(1000, 1500))
-    theirs = _python_can_socketcan_error(errno.ENETDOWN, "send")
+    theirs = socketcan_error(errno.ENETDOWN, "send")
     for exc in log["send_errors"].values():
         _same_error(exc, theirs)
     assert str(theirs) == "Failed to transmit: Network is down [Error Code 100]"
     # the socket error is reported once (the kernel's sk_err), then recv is silent
     [(k, recv_error)] = log["recv_errors"]
     assert k == 1000
-    _same_error(recv_error, _python_can_socketcan_error(errno.ENETDOWN, "recv"))
+    _same_error(recv_error, socketcan_error(errno.ENETDOWN, "recv"))
     assert log["node_got"] == 2000 - 500
     assert all(s is can.BusState.ACTIVE for s in log["states"].values())  # as socketcan says
     assert [(t.t_s, t.new) for t in health.transitions][:2] == [(1.0, "down"),
@@ -575,7 +555,7 @@ def test_enobufs_probability_exact_and_exception_like_socketcan(pairs):
             pair.node.send(frame(k))
         except can.CanOperationError as exc:
             refused.append(k)
-            _same_error(exc, _python_can_socketcan_error(errno.ENOBUFS, "send"))
+            _same_error(exc, socketcan_error(errno.ENOBUFS, "send"))
     rng = stream(seed, "tx:enobufs")
     assert refused == [k for k in range(n) if rng.random() < p]
     assert [index_of(m) for m in drain(pair.peer)] == [k for k in range(n) if k not in refused]
@@ -681,6 +661,15 @@ def _wait_for(condition, deadline_s: float = 5.0) -> bool:
     return condition()
 
 
+def _wait_received(bus: can.BusABC, n: int) -> bool:
+    got: list[can.Message] = []
+
+    def enough() -> bool:
+        got.extend(drain(bus))
+        return len(got) >= n
+    return _wait_for(enough)
+
+
 def test_send_periodic_frames_pass_through_the_faults(pairs):
     pair = pairs("drop=1@0x0CA")
     task = pair.node.send_periodic(frame(0, 0x0CA), 0.005)
@@ -690,8 +679,7 @@ def test_send_periodic_frames_pass_through_the_faults(pairs):
     assert drain(pair.peer) == []
     pair2 = pairs("")
     task = pair2.node.send_periodic(frame(0, 0x0CA), 0.005)
-    got = []
-    assert _wait_for(lambda: len(got.__iadd__(drain(pair2.peer))) >= 3)
+    assert _wait_received(pair2.peer, 3)
     task.stop()
 
 
@@ -705,8 +693,7 @@ def test_periodic_task_survives_injected_send_errors(pairs):
 def test_periodic_inner_bypasses_the_faults(pairs):
     pair = pairs("drop=1", periodic="inner")
     task = pair.node.send_periodic(frame(0, 0x0CA), 0.005)
-    got = []
-    assert _wait_for(lambda: len(got.__iadd__(drain(pair.peer))) >= 3)
+    assert _wait_received(pair.peer, 3)
     task.stop()
 
 
