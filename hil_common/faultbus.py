@@ -76,6 +76,7 @@ from can.broadcastmanager import CyclicSendTaskABC, ThreadBasedCyclicSendTask
 
 from busload.framelen import frame_length
 from hil_common import buserrors as be
+from hil_common.clock import SimulatedClock
 from hil_common.ratelimit import RateLimitedLog
 
 logger = logging.getLogger(__name__)
@@ -551,6 +552,10 @@ class FaultInjectingBus(can.BusABC):
         self._lock = threading.RLock()
         self._seq = itertools.count()
         self._now = float(clock.now()) if clock is not None else 0.0
+        # a blocking recv wakes for a held frame's due time only on a clock that
+        # moves by itself (a SimulatedClock does not while we wait)
+        self._clock_moves = (clock is not None and not isinstance(clock, SimulatedClock)
+                             and hasattr(clock, "wall_seconds"))
         occurrences: dict[str, int] = {}
         self._rules: dict[str, list[_Rule]] = {TX: [], RX: []}
         self._enobufs: list[_Rule] = []
@@ -667,10 +672,9 @@ class FaultInjectingBus(can.BusABC):
                     wait = deadline - time.monotonic()
                     if wait <= 0.0:
                         return None, True
-                next_due = self._next_due()
-                wall_seconds = getattr(self.clock, "wall_seconds", None)
-                if next_due is not None and wall_seconds is not None:
-                    until = max(0.0, wall_seconds(next_due - now))
+                next_due = self._next_due() if self._clock_moves else None
+                if next_due is not None:
+                    until = max(0.0, self.clock.wall_seconds(next_due - now))
                     wait = until if wait is None else min(wait, until)
             msg = self.wrapped.recv(timeout=wait)  # outside the lock: senders go on
             if msg is not None:
@@ -682,7 +686,9 @@ class FaultInjectingBus(can.BusABC):
         candidates += [parked[0] for parked in self._parked.values() if parked is not None]
         for babble in self._babble:
             if babble.next_k is not None:
-                candidates.append(babble.start_s + babble.next_k * babble.period_s)
+                t = babble.start_s + babble.next_k * babble.period_s
+                if babble.rule.window is None or t < babble.rule.window.end_s:
+                    candidates.append(t)  # (none after its window: no wake-ups for nothing)
         for rule, entered, exited in self._windows:
             if not entered:
                 candidates.append(rule.window.start_s)

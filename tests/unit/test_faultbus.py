@@ -652,6 +652,31 @@ def test_blocking_recv_on_a_monotonic_clock_wakes_when_a_held_frame_is_due():
         peer.shutdown()
 
 
+def test_blocking_recv_after_a_babble_window_waits_for_its_timeout():
+    from hil_common.clock import MonotonicClock
+
+    channel = f"faultbus-test-{uuid.uuid4().hex[:12]}"
+    node = FaultInjectingBus(can.Bus(interface="virtual", channel=channel),
+                             "babble=0x000@30%@0s+10ms", MonotonicClock())
+    try:
+        frames = []
+        while (msg := node.recv(timeout=0.05)) is not None:
+            frames.append(msg)
+        # one frame per 127 / (0.3 * 500 kbit/s) s inside [0, 10 ms): k = 0 .. 11, less
+        # those due before the first recv (the clock started at construction)
+        period = frame_length(0x000, bytes(8)) / (0.3 * 500_000)
+        assert 10 <= len(frames) <= 12
+        assert all(abs(m.timestamp - round(m.timestamp / period) * period) < 1e-12
+                   and m.timestamp < 0.01 for m in frames)
+        calls = []
+        original = node.wrapped.recv
+        node.wrapped.recv = lambda timeout=None: calls.append(timeout) or original(timeout)
+        assert node.recv(timeout=0.05) is None
+        assert len(calls) <= 3  # one drain, one wait for the timeout: no spinning
+    finally:
+        node.shutdown()
+
+
 def _wait_for(condition, deadline_s: float = 5.0) -> bool:
     end = time.monotonic() + deadline_s
     while time.monotonic() < end:
