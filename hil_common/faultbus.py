@@ -420,7 +420,7 @@ class _Babble:
     __slots__ = ("rule", "arbitration_id", "is_extended", "bits", "period_s", "start_s",
                  "next_k", "generated", "overflow")
 
-    def __init__(self, rule: FaultRule, bitrate: float) -> None:
+    def __init__(self, rule: FaultRule, bitrate: float, opened_s: float) -> None:
         self.rule = rule
         self.arbitration_id = int(rule.babble_id)
         self.is_extended = self.arbitration_id > STANDARD_ID_MAX
@@ -428,15 +428,13 @@ class _Babble:
         # frames of `bits` bits at `share` of the bitrate: one every bits/(share*bitrate) s
         self.period_s = self.bits / (rule.value * bitrate)
         self.start_s = rule.window.start_s if rule.window is not None else 0.0
-        self.next_k: int | None = None  # set at the first pump
+        # frames due before the wrapper was opened are not generated: nobody listened
+        self.next_k = max(0, math.ceil((opened_s - self.start_s) / self.period_s - 1e-9))
         self.generated = 0
         self.overflow = 0
 
     def due(self, now: float) -> list[float]:
         """Times of the babble frames due up to ``now`` not yet generated."""
-        if self.next_k is None:
-            # frames before the first look are not generated: nobody was listening
-            self.next_k = max(0, math.ceil((now - self.start_s) / self.period_s - 1e-9))
         end = self.rule.window.end_s if self.rule.window is not None else math.inf
         last_k = math.floor((now - self.start_s) / self.period_s + 1e-9)
         if end != math.inf:
@@ -572,7 +570,7 @@ class FaultInjectingBus(can.BusABC):
                 self._rules[rule.direction].append(runtime)
         for direction in (TX, RX):
             self._rules[direction].sort(key=lambda r: FRAME_KINDS.index(r.kind))  # stable
-        self._babble = [_Babble(rule, bitrate) for rule in self.spec.of_kind("babble")]
+        self._babble = [_Babble(rule, bitrate, self._now) for rule in self.spec.of_kind("babble")]
         self._windows = [[rule, False, False] for rule in self.spec.of_kind(*WINDOW_KINDS)]
         self._held: dict[str, list[_Held]] = {TX: [], RX: []}
         self._fifo_tail = {TX: -math.inf, RX: -math.inf}
@@ -685,10 +683,9 @@ class FaultInjectingBus(can.BusABC):
         candidates = [heap[0].release_s for heap in self._held.values() if heap]
         candidates += [parked[0] for parked in self._parked.values() if parked is not None]
         for babble in self._babble:
-            if babble.next_k is not None:
-                t = babble.start_s + babble.next_k * babble.period_s
-                if babble.rule.window is None or t < babble.rule.window.end_s:
-                    candidates.append(t)  # (none after its window: no wake-ups for nothing)
+            t = babble.start_s + babble.next_k * babble.period_s
+            if babble.rule.window is None or t < babble.rule.window.end_s:
+                candidates.append(t)  # (none after its window: no wake-ups for nothing)
         for rule, entered, exited in self._windows:
             if not entered:
                 candidates.append(rule.window.start_s)

@@ -652,22 +652,35 @@ def test_blocking_recv_on_a_monotonic_clock_wakes_when_a_held_frame_is_due():
         peer.shutdown()
 
 
-def test_blocking_recv_after_a_babble_window_waits_for_its_timeout():
-    from hil_common.clock import MonotonicClock
+class StartLaterClock:
+    """A real-time clock (MonotonicClock's formula) that reads 0 until started."""
 
+    def __init__(self) -> None:
+        self.start_wall_s: float | None = None
+
+    def start(self) -> None:
+        self.start_wall_s = time.monotonic()
+
+    def now(self) -> float:
+        return 0.0 if self.start_wall_s is None else time.monotonic() - self.start_wall_s
+
+    def wall_seconds(self, simulated_s: float) -> float:
+        return simulated_s
+
+
+def test_blocking_recv_after_a_babble_window_waits_for_its_timeout():
     channel = f"faultbus-test-{uuid.uuid4().hex[:12]}"
+    clock = StartLaterClock()
     node = FaultInjectingBus(can.Bus(interface="virtual", channel=channel),
-                             "babble=0x000@30%@0s+10ms", MonotonicClock())
+                             "babble=0x000@30%@0s+10ms", clock)
     try:
+        clock.start()
         frames = []
         while (msg := node.recv(timeout=0.05)) is not None:
             frames.append(msg)
-        # one frame per 127 / (0.3 * 500 kbit/s) s inside [0, 10 ms): k = 0 .. 11, less
-        # those due before the first recv (the clock started at construction)
+        # [0, 10 ms) at one frame per 127 / (0.3 * 500 kbit/s) = 0.847 ms: k = 0 .. 11
         period = frame_length(0x000, bytes(8)) / (0.3 * 500_000)
-        assert 10 <= len(frames) <= 12
-        assert all(abs(m.timestamp - round(m.timestamp / period) * period) < 1e-12
-                   and m.timestamp < 0.01 for m in frames)
+        assert [m.timestamp for m in frames] == [k * period for k in range(12)]
         calls = []
         original = node.wrapped.recv
         node.wrapped.recv = lambda timeout=None: calls.append(timeout) or original(timeout)
