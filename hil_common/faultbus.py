@@ -223,6 +223,17 @@ def parse_fault_spec(text: str | None) -> FaultSpec:
     return FaultSpec(tuple(rules))
 
 
+def fault_spec_type(text: str) -> FaultSpec:
+    """``argparse`` ``type=`` for a ``--fault`` option: argparse shows the
+    one-line reason (it would hide a plain ValueError's message)."""
+    import argparse
+
+    try:
+        return parse_fault_spec(text)
+    except FaultSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _show(text: str) -> str:
     """repr, shortened, never multi-line (the error stays one line)."""
     shown = repr(text)

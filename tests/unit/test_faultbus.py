@@ -175,6 +175,22 @@ def test_bad_specs_give_one_line_value_errors(text, fragment):
     assert message.startswith("bad fault")
 
 
+def test_argparse_type_shows_the_one_line_reason(capsys):
+    import argparse
+
+    from hil_common.faultbus import fault_spec_type
+
+    parser = argparse.ArgumentParser(prog="hil run")
+    parser.add_argument("--fault", type=fault_spec_type, default=FaultSpec())
+    assert parser.parse_args(["--fault", "drop=5%"]).fault == parse_fault_spec("drop=0.05")
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(["--fault", "drop=2"])
+    assert info.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == ("hil run: error: argument --fault: bad fault item 'drop=2': probability 2 "
+                    "is outside [0, 1] (write 5% or 0.05)")
+
+
 _probability = st.one_of(st.floats(0.0, 1.0, allow_nan=False),
                          st.integers(0, 100).map(lambda n: n / 100))
 _duration = st.one_of(st.integers(0, 9_999).map(lambda n: n / 1000),
