@@ -126,8 +126,9 @@ class ControllerNode:
                                                                    mode == RUNNING))
         status_name = codec.messages_of_class("status")[0]
         self.status_id = codec.frame_id(status_name)
+        self.status_period_s = codec.cycle_time_s(status_name)
         self.status_validity = MessageValidity(
-            status_name, codec.cycle_time_s(status_name), ValidityConfig(timeout_periods=None))
+            status_name, self.status_period_s, ValidityConfig(timeout_periods=None))
         self.plant_status: Any = None
         self.initial_psi_rad = initial_psi_rad
         # frames carry time.time() receive timestamps (socketcan: kernel; virtual bus:
@@ -139,6 +140,7 @@ class ControllerNode:
         self._last_event_t: dict[str, float | None] = {command: None for command in COMMANDS}
         self.triggers = {command: 0 for command in COMMANDS}
         self.neutral_commands = 0
+        self.arming_resends = 0
         self.samples_recorded = 0
         self.ignored_frames = 0
         self.latency = Reservoir()  # sample complete -> last command sent (wall) [s]
@@ -259,9 +261,27 @@ class ControllerNode:
 
     def _on_plant_status(self, status: Any, now_s: float) -> None:
         self.plant_status = status
-        if status.safe_state and self.mode == RUNNING and self.modes.armed_at_s is not None \
-                and now_s - self.modes.armed_at_s > self.config.plant_status_grace_s:
+        armed_for = None if self.modes.armed_at_s is None else now_s - self.modes.armed_at_s
+        if self.mode != RUNNING or armed_for is None:
+            return
+        if status.supervision == "arming" and armed_for >= self.status_period_s - 1e-9:
+            self._resend_held(now_s)
+        elif status.safe_state and armed_for > self.config.plant_status_grace_s:
             self._fault(now_s, f"plant_safe_state:{status.fault}")
+
+    def _resend_held(self, now_s: float) -> None:
+        """The plant is still arming a status period after our first commands: a
+        command frame was lost, and an event-triggered command may not come again
+        for seconds. Send what the law holds again, unchanged, so the handshake
+        completes (kind "arming" in triggers.csv; not a trigger)."""
+        t_s = self._scenario_time()
+        for command in COMMANDS:
+            sent = self.commands.send(command, self.held[command], t_s, now_s,
+                                      self.config.sample_period_s)
+            if sent is not None:
+                self.arming_resends += 1
+                self.record.trigger((t_s, command, sent.value, math.nan, math.nan,
+                                     sent.counter, "arming"))
 
     def on_sample(self, now_s: float, sample: Sample, bus_ts: float | None = None) -> None:
         """One checked state sample (from the assembler)."""
@@ -344,6 +364,9 @@ class ControllerNode:
         """Time-driven duties: heartbeat, state timeout, the end of a stop sequence."""
         if self.finished:
             return
+        health = self.port.tick(now_s)
+        if self.mode == RUNNING and not self.port.health.usable:
+            self._fault(now_s, f"bus:{health}")
         self.heartbeat.tick(now_s, self.mode, self.modes.armed)
         self.assembler.check_timeouts(now_s)
         if self.mode == RUNNING and self.last_sample_now_s is not None and \
@@ -385,6 +408,7 @@ class ControllerNode:
             "heartbeat_sender": "bcm (send_periodic)" if self.heartbeat.bcm else "loop",
             "triggers": dict(self.triggers),
             "neutral_commands": self.neutral_commands,
+            "arming_resends": self.arming_resends,
             "limited": self.commands.summary(),
             "limits": {name: getattr(self.limits, name) for name in (
                 "traction_min_n", "traction_max_n", "traction_rate_nps", "steering_max_rad",
@@ -427,14 +451,12 @@ def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], boo
         try:
             msg = node.port.bus.recv(timeout=wait_s)
         except can.CanError as exc:
-            node.port.receive_errors += 1
-            node.port.log.warning("recv", now, "controller receive failed: %s", exc)
+            node.port.on_receive_error(now, exc)
             msg = None
-            time.sleep(wait_s)
+            time.sleep(wait_s)  # a failing bus must not turn this loop into a spin
         rx_wall = time.perf_counter()
         now = clock.now()
-        if msg is not None:
-            node.port.count_received(msg)
+        if msg is not None and node.port.accept(msg, now):
             node.handle(msg, now, rx_wall)
         node.tick(now)
         if progress is not None and node.mode == RUNNING:

@@ -24,7 +24,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law import CONTROLLER_NAMES
     from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
-    from runner.cli import add_limit_arguments
+    from runner.cli import add_fault_arguments, add_limit_arguments
     from telemetry_bridge.runpart import add_run_arguments
 
     parser = subparsers.add_parser(
@@ -61,6 +61,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_limit_arguments(parser)
+    add_fault_arguments(parser)
     add_run_arguments(parser)  # --zenoh (off by default) and the session options
     parser.set_defaults(func=run)
     return parser
@@ -73,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_common.process import StopFlag, set_realtime_priority, touch_ready
     from hil_common.runfolder import CONTROLLER_SUMMARY, CsvControllerRecord, write_json
     from link.safety import ArmingRefused, check_arming
-    from runner.cli import limits_from_args, parse_overrides
+    from runner.cli import limits_from_args, parse_overrides, with_faults
     from runner.options import RunOptions
     from runner.setup import prepare
     from telemetry_bridge.runpart import sink_from_args
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
             limits=limits, heartbeat_period_s=args.heartbeat_period,
             state_timeout_s=args.state_timeout))
         clock = MonotonicClock(time_scale=args.time_scale)
-        bus = create_bus(args)
+        bus = with_faults(create_bus(args), args, clock)
     except ArmingRefused as exc:
         print(f"hil controller: {exc}", file=sys.stderr)
         return 3

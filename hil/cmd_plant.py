@@ -22,6 +22,7 @@ logger = logging.getLogger(__name__)
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
+    from runner.cli import add_fault_arguments
 
     parser = subparsers.add_parser(
         "plant", help="real-time plant emulator node (model (5) at 1 kHz on the bus)",
@@ -45,6 +46,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="run the loop under SCHED_FIFO at this priority (1-99, needs "
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    add_fault_arguments(parser)
     parser.set_defaults(func=run)
     return parser
 
@@ -56,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_common.process import StopFlag, set_realtime_priority, touch_ready
     from hil_common.runfolder import CsvAppliedRecord, write_json
     from plant_emulator.loop import PlantConfig, PlantNode, run_realtime
+    from runner.cli import with_faults
     from runner.setup import check_duration, get_scenario
 
     stop = StopFlag()
@@ -63,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         check_duration(args.duration)
         scenario = get_scenario(args.scenario)
         clock = MonotonicClock(time_scale=args.time_scale, spin_s=args.spin_us * 1e-6)
-        bus = create_bus(args)
+        bus = with_faults(create_bus(args), args, clock)
     except (BusConfigError, ValueError, OSError) as exc:
         print(f"hil plant: {exc}", file=sys.stderr)
         return 2

@@ -33,7 +33,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law import CONTROLLER_NAMES
     from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
-    from runner.cli import add_limit_arguments
+    from runner.cli import add_fault_arguments, add_limit_arguments
     from telemetry_bridge.runpart import add_run_arguments
 
     parser = subparsers.add_parser(
@@ -90,6 +90,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
+    add_fault_arguments(parser, run=True)
     add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
     parser.set_defaults(func=run)
     return parser
@@ -187,6 +188,9 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         # the controller process opens its own Zenoh sink
         controller_argv=() if bus_config["interface"] == "virtual" else tuple(zenoh_argv(args)),
         bus_config=bus_config if not embedded else {}, should_stop=stop,
+        controller_fault=None if args.fault is None else str(args.fault),
+        plant_fault=None if args.plant_fault is None else str(args.plant_fault),
+        fault_seed=args.fault_seed,
         progress=_Progress("hil run (embedded)" if embedded else "hil run"))
 
 

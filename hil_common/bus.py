@@ -121,6 +121,8 @@ def bus_identity(bus: can.BusABC) -> tuple[str | None, Any]:
     never a test bus."""
     import can.interfaces
 
+    while hasattr(bus, "wrapped"):  # a wrapper (e.g. the fault injector) is the bus it wraps
+        bus = bus.wrapped
     cls = type(bus)
     interface = None
     for name, (module, class_name) in can.interfaces.BACKENDS.items():

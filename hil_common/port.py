@@ -1,12 +1,14 @@
 """A node's access to its bus: sending and receiving with the accounting every
 node needs (frames per ID, send and receive errors, rejected frames by reason),
-and warnings rate-limited for loops that run at hundreds of Hz.
+the bus's health, and warnings rate-limited for loops that run at hundreds of Hz.
 
-Non-blocking by contract: :meth:`BusPort.send` waits at most ``send_timeout_s``
-(python-can's send timeout) and :meth:`BusPort.receive` only drains what has
-already arrived, so a bus that fails or goes away never stalls a control loop;
-it shows as counted errors (and as :attr:`BusPort.consecutive_send_errors`,
-which the nodes turn into a fault).
+Non-blocking by contract: :meth:`BusPort.send` retries a full transmit queue
+only within a small budget (:mod:`hil_common.txguard`) and :meth:`BusPort.receive`
+only drains what has already arrived, so a bus that fails or goes away never
+stalls a control loop. Error frames and send/receive errors feed the port's
+:class:`~hil_common.buserrors.BusHealth` (bus-off, error-passive, interface
+down, and the recovery after them); the nodes act on ``port.health.usable``.
+Error frames are not handed to the node (they are the bus's news, not data).
 """
 from __future__ import annotations
 
@@ -15,7 +17,9 @@ from typing import Any, Iterator
 
 import can
 
+from hil_common.buserrors import RX_OK, BusHealth
 from hil_common.ratelimit import RateLimitedLog
+from hil_common.txguard import BoundedSender
 
 logger = logging.getLogger(__name__)
 
@@ -48,53 +52,80 @@ class Rejections:
 
 
 class BusPort:
-    """Send and receive on one python-can bus, with counts and bounded waits."""
+    """Send and receive on one python-can bus, with counts, health and bounded waits.
 
-    def __init__(self, bus: can.BusABC, node: str, *, send_timeout_s: float = 0.005,
-                 log_interval_s: float = 1.0, logger_: logging.Logger | None = None) -> None:
+    ``realtime`` False (simulated time): a full transmit queue is retried at
+    once (waiting would change nothing on a simulated clock)."""
+
+    def __init__(self, bus: can.BusABC, node: str, *, log_interval_s: float = 1.0,
+                 logger_: logging.Logger | None = None, realtime: bool = True,
+                 health: BusHealth | None = None) -> None:
+        import time
+
         self.bus = bus
         self.node = node
-        self.send_timeout_s = send_timeout_s  # longest a send may block [s]
         self.log = RateLimitedLog(logger_ or logger, log_interval_s)
         self.rejections = Rejections(node, self.log)
+        self.health = health if health is not None else BusHealth()
+        self._sender = BoundedSender(bus, self.health, wait=time.sleep if realtime else None)
         self.sent: dict[int, int] = {}
         self.received: dict[int, int] = {}
         self.send_errors = 0
         self.receive_errors = 0
+        self.error_frames = 0
         self.consecutive_send_errors = 0
 
     def send(self, msg: can.Message, now_s: float) -> bool:
         """Send ``msg`` stamped with ``now_s``; False (counted, logged) if the bus refused it."""
         msg.timestamp = now_s
-        try:
-            self.bus.send(msg, timeout=self.send_timeout_s)
-        except can.CanError as exc:
+        outcome = self._sender.send(msg, now_s)
+        if not outcome.sent:
             self.send_errors += 1
             self.consecutive_send_errors += 1
-            self.log.warning("send", now_s, "%s send of 0x%03X failed: %s (%d errors)",
-                             self.node, msg.arbitration_id, exc, self.send_errors)
+            self.log.warning("send", now_s, "%s send of 0x%03X failed (%s): %s (%d errors)",
+                             self.node, msg.arbitration_id, outcome.condition, outcome.error,
+                             self.send_errors)
             return False
         self.consecutive_send_errors = 0
         self.sent[msg.arbitration_id] = self.sent.get(msg.arbitration_id, 0) + 1
         return True
 
     def receive(self, now_s: float) -> Iterator[can.Message]:
-        """Every frame already received (non-blocking), counted per ID."""
+        """Every frame already received (non-blocking), counted per ID; error
+        frames go to the health, not to the caller."""
         while True:
             try:
                 msg = self.bus.recv(timeout=0.0)
             except can.CanError as exc:
-                self.receive_errors += 1
-                self.log.warning("recv", now_s, "%s bus receive failed: %s", self.node, exc)
+                self.on_receive_error(now_s, exc)
                 return
             if msg is None:
                 return
-            self.count_received(msg)
-            yield msg
+            if self.accept(msg, now_s):
+                yield msg
 
-    def count_received(self, msg: can.Message) -> None:
-        """Count a frame received outside :meth:`receive` (a blocking loop's recv)."""
+    def on_receive_error(self, now_s: float, exc: Exception) -> None:
+        self.receive_errors += 1
+        condition = self.health.on_exception(now_s, exc)
+        self.log.warning("recv", now_s, "%s bus receive failed (%s): %s", self.node, condition,
+                         exc)
+
+    def accept(self, msg: can.Message, now_s: float) -> bool:
+        """Count a received frame (also one a blocking loop got from ``bus.recv``):
+        True for a data frame, False for an error frame (fed to the health)."""
+        if msg.is_error_frame:
+            self.error_frames += 1
+            report = self.health.on_error_frame(now_s, msg)
+            self.log.warning("error_frame", now_s, "%s bus error frame: %s (bus %s)", self.node,
+                             report.describe(), self.health.state)
+            return False
         self.received[msg.arbitration_id] = self.received.get(msg.arbitration_id, 0) + 1
+        self.health.feed(now_s, RX_OK)
+        return True
+
+    def tick(self, now_s: float) -> str:
+        """The health's time-driven transitions; returns its state."""
+        return self.health.tick(now_s)
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -104,4 +135,7 @@ class BusPort:
             "rejected_total": self.rejections.total,
             "send_errors": self.send_errors,
             "receive_errors": self.receive_errors,
+            "error_frames": self.error_frames,
+            "transmit": self._sender.stats.as_dict(),
+            "bus_health": self.health.summary(),
         }

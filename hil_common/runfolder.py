@@ -12,6 +12,7 @@ A run folder (``hil run --out DIR``)::
     DIR/plant_summary.json      frames sent/received per ID, rejected by reason, supervision,
                                 timing (period percentiles, overruns)
     DIR/recorder_summary.json   frames recorded per ID
+    DIR/faults.json             with --fault/--plant-fault: every fault injected, per node
     DIR/plant_applied.csv       every command the plant applied (t, command, value), streamed
     DIR/run.json                what ran: scenario, controller, mode, bus, time scale, wall time;
                                 ``interrupted`` when a signal ended it early
@@ -39,6 +40,7 @@ RUN_INFO = "run.json"
 PLANT_SUMMARY = "plant_summary.json"
 CONTROLLER_SUMMARY = "controller_summary.json"
 RECORDER_SUMMARY = "recorder_summary.json"
+FAULTS_SUMMARY = "faults.json"  # what the fault injection did (hil run --fault)
 #: files whose presence means a folder holds a run (``--out`` refuses to mix runs)
 RUN_MARKERS = (RUN_INFO, METRICS, SAMPLES, TRIGGERS, CONTROLLER_SUMMARY, PLANT_SUMMARY)
 

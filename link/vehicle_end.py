@@ -43,9 +43,12 @@ class VehicleEndConfig:
     never_armed_timeout_s: float | None = None  # None: = the heartbeat timeout [s]
     traction_limit_n: float = 20000.0  # |T| the actuator accepts, beyond: rejected "range" [N]
     steering_limit_rad: float = 1.0  # |δ| the actuator accepts [rad]
-    # E2E window of the command streams: more errors than this in the window
-    # while arming or active -> safe state (fault command_invalid)
-    command_validity: ValidityConfig = ValidityConfig(timeout_periods=None)
+    # E2E check of the command streams: event-sent, so no timeout; a counter step
+    # up to 7 is frames lost (the newest value is what counts), 8..15 is a frame
+    # from before (replayed or reordered: WRONGSEQUENCE); more errors than the
+    # window allows while arming or active -> safe state (fault command_invalid)
+    command_validity: ValidityConfig = ValidityConfig(max_delta_counter=7,
+                                                      timeout_periods=None)
     log_interval_s: float = 1.0  # at most one warning per kind and interval [s]
 
     @classmethod
@@ -171,9 +174,14 @@ class VehicleEnd:
             self._transition(now_s, self.supervisor.on_fault(now_s, "command_invalid"))
 
     def supervise(self, now_s: float) -> None:
-        """The time-driven checks: heartbeat timeout, never armed, no command."""
+        """The time-driven checks: heartbeat timeout, never armed, no command, and
+        this node's own bus (bus-off, error-passive, interface down: the safe
+        state, fault bus_fault; the controller cannot be heard reliably)."""
         self.validity[self.heartbeat_id].poll(now_s)
         self._transition(now_s, self.supervisor.check_timeouts(now_s))
+        self.port.tick(now_s)
+        if not self.port.health.usable:
+            self._transition(now_s, self.supervisor.on_fault(now_s, "bus_fault"))
 
     def _transition(self, now_s: float, entered: str | None) -> None:
         """Entering the safe state or the re-arm handshake clears the held
@@ -239,7 +247,7 @@ class VehicleEnd:
     def send_status(self, now_s: float, overruns: int = 0) -> None:
         sup = self.supervisor
         self.port.send(self.codec.encode(self._status_class(
-            safe_state=sup.safe_state, fault=sup.fault,
+            safe_state=sup.safe_state, supervision=sup.state, fault=sup.fault,
             rejected_frames=min(self.port.rejections.total, SATURATE_U16),
             overruns=min(overruns, SATURATE_U16), counter=self.status_counter.next())), now_s)
 

@@ -33,6 +33,32 @@ def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
                             f"{v.steering_rate_radps:g})")
 
 
+def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False) -> None:
+    """``--fault SPEC`` (and, for ``hil run``, ``--plant-fault``) and ``--fault-seed``."""
+    from hil_common.faultbus import fault_spec_type
+
+    group = parser.add_argument_group(
+        "fault injection (off by default; grammar in docs/reliability.md, e.g. "
+        "tx:drop=0.05@0x0C8-0x0C9,delay=2ms,busoff=2s+0.5s)")
+    group.add_argument("--fault", type=fault_spec_type, default=None, metavar="SPEC",
+                       help="faults on the controller's bus" if run else
+                       "faults on this node's bus (what it sends: tx:, receives: rx:)")
+    if run:
+        group.add_argument("--plant-fault", type=fault_spec_type, default=None, metavar="SPEC",
+                           help="faults on the plant's bus")
+    group.add_argument("--fault-seed", type=int, default=0,
+                       help="seed of the injected faults' draws (same seed: same faults)")
+
+
+def with_faults(bus: Any, args: argparse.Namespace, clock: Any) -> Any:
+    """The node's bus, through the fault injector when ``--fault`` was given."""
+    if getattr(args, "fault", None) is None:
+        return bus
+    from hil_common.faultbus import FaultInjectingBus
+
+    return FaultInjectingBus(bus, args.fault, clock, seed=args.fault_seed)
+
+
 def limits_from_args(args: argparse.Namespace, test_bus: bool = True) -> Any:
     """The command limits: the explicit flags over the bus's defaults."""
     from link.safety import CommandLimits

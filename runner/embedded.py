@@ -13,8 +13,9 @@ import time
 import uuid
 from typing import Any
 
-from hil_common.runfolder import (CONTROLLER_SUMMARY, PLANT_SUMMARY, RECORDER_SUMMARY,
-                                  CsvAppliedRecord, CsvControllerRecord, APPLIED, write_json)
+from hil_common.runfolder import (APPLIED, CONTROLLER_SUMMARY, FAULTS_SUMMARY, PLANT_SUMMARY,
+                                  RECORDER_SUMMARY, CsvAppliedRecord, CsvControllerRecord,
+                                  write_json)
 from hil_common.runparts import RunContext, RunPart, stop_parts
 from runner.options import RunOptions, refuse_unsupported
 from runner.setup import prepare, run_info
@@ -40,6 +41,18 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
     buses = [can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
              for _ in range(3)]
     plant_bus, controller_bus, recorder_bus = buses
+    # fault injection: the node's bus through the wrapper, pumped every step (the
+    # simulated time is this loop's); seeds differ per node
+    injectors = []
+    for name, index, spec, seed in (("plant", 0, options.plant_fault, options.fault_seed * 2),
+                                    ("controller", 1, options.controller_fault,
+                                     options.fault_seed * 2 + 1)):
+        if spec:
+            from hil_common.faultbus import FaultInjectingBus
+
+            buses[index] = FaultInjectingBus(buses[index], spec, None, seed=seed)
+            injectors.append((name, buses[index]))
+    plant_bus, controller_bus = buses[0], buses[1]
     extra_parts: list[RunPart] = []
     applied = record = None
     should_stop = options.should_stop or (lambda: False)
@@ -79,6 +92,8 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
                 interrupted = True
                 controller.stop(now, "interrupted (signal)")
                 max_steps = k + int(round((controller.config.linger_s + 1.0) / step))
+            for _, injector in injectors:
+                injector.pump(now)
             plant.begin_step(now)
             if not controller.finished:
                 controller.step(now)
@@ -108,6 +123,10 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
             **plant.summary(),
             "timing": {"clock": "monotonic"} if options.realtime else {"clock": "simulated"}})
         write_json(run_dir / RECORDER_SUMMARY, recorder.summary())
+        if injectors:
+            write_json(run_dir / FAULTS_SUMMARY, {
+                "seed": options.fault_seed,
+                **{name: injector.summary() for name, injector in injectors}})
     finally:
         stop_parts(extra_parts)
         for stream in (applied, record):

@@ -37,6 +37,11 @@ class RunOptions:
     sink: Any = None  # embedded: the controller's telemetry sink
     controller_argv: tuple[str, ...] = ()  # processes: extra ``hil controller`` options
     bus_config: dict[str, Any] = field(default_factory=dict)  # processes: python-can config
+    # fault injection (hil_common.faultbus spec strings) on the controller's and
+    # the plant's bus, and the seed of their draws
+    controller_fault: str | None = None
+    plant_fault: str | None = None
+    fault_seed: int = 0
     progress: Callable[[float, float], None] | None = None  # (t, duration) now and then
     should_stop: Callable[[], bool] | None = None  # a signal asked the run to stop
 
@@ -59,6 +64,8 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "sink": "a telemetry sink needs the embedded run or processes",
         "plant_overrides": "plant overrides are only wired into the embedded run",
         "controller_argv": "threads have no controller process",
+        "controller_fault": "fault injection is wired into the embedded and processes runs",
+        "plant_fault": "fault injection is wired into the embedded and processes runs",
     },
     "processes": {
         "realtime": "processes always run on monotonic clocks (use --time-scale)",
@@ -78,7 +85,8 @@ def option_flag(name: str) -> str:
             "time_scale": "--time-scale", "realtime": "--realtime", "parts": "--zenoh",
             "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
             "sink": "a telemetry sink", "controller_argv": "controller process options",
-            "waypoint_speed_mps": "--waypoint-speed"}.get(name, name)
+            "waypoint_speed_mps": "--waypoint-speed", "controller_fault": "--fault",
+            "plant_fault": "--plant-fault"}.get(name, name)
 
 
 def refuse_unsupported(engine: str, options: RunOptions) -> None:

@@ -50,6 +50,9 @@ def controller_argv(options: RunOptions) -> list[str]:
         argv += ["--heartbeat-bcm"]
     if options.state_timeout_s is not None:
         argv += ["--state-timeout", repr(options.state_timeout_s)]
+    if options.controller_fault:
+        argv += ["--fault", options.controller_fault,
+                 "--fault-seed", str(options.fault_seed * 2 + 1)]
     return argv + list(options.controller_argv)
 
 
@@ -95,6 +98,8 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
             *base, "plant", *bus, *scale, "--scenario", options.scenario,
             "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
             *(["--rt-priority", str(options.rt_priority)] if options.rt_priority else []),
+            *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
+              if options.plant_fault else []),
             *heartbeat, "--ready-file", str(run_dir / "ready.plant")]), "plant", ready_timeout_s)
         controller = start("controller", [
             *base, "controller", *bus, *scale, "--scenario", options.scenario,

@@ -181,8 +181,9 @@ def write_scenario_log(path: Path, seconds: float, t0: float = 1000.0,
                 put(codec.encode(ControllerHeartbeat(mode="running", armed=True,
                                                      trigger_mode="event", counter=j),
                                  t + 0.005), "ControllerHeartbeat")
-                put(codec.encode(PlantStatus(safe_state=False, fault="none", rejected_frames=0,
-                                             overruns=0, counter=j), t + 0.006), "PlantStatus")
+                put(codec.encode(PlantStatus(safe_state=False, supervision="active", fault="none",
+                                             rejected_frames=0, overruns=0, counter=j),
+                                 t + 0.006), "PlantStatus")
             if garbage and every and k % every == every // 2 and garbage:
                 msg = garbage.pop(0)
                 msg.timestamp = t + 0.007

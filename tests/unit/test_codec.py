@@ -26,8 +26,8 @@ EXAMPLES = [
     ControllerHeartbeat(mode="stopping", armed=False, trigger_mode="periodic", counter=1),
     PlantPose(x_m=15.0, y_m=-4.321, counter=4),
     PlantMotion(psi_rad=0.7854, u_mps=1.26, v_mps=-0.05, r_radps=0.126, counter=4),
-    PlantStatus(safe_state=True, fault="heartbeat_lost", rejected_frames=12, overruns=0,
-                counter=2),
+    PlantStatus(safe_state=True, supervision="safe", fault="heartbeat_lost", rejected_frames=12,
+                overruns=0, counter=2),
 ]
 
 
@@ -174,8 +174,10 @@ def test_decode_rejects_out_of_range_raw_values() -> None:
     PlantMotion(0.0, 50.0, 0.0, 0.0, 0), PlantMotion(0.0, -6.0, 0.0, 0.0, 0),
     PlantMotion(0.0, 1.0, 0.0, 5.0, 0), PlantPose(9000.0, 0.0, 0),
     ControllerHeartbeat("flying", True, "event", 0), ControllerHeartbeat("idle", True, "x", 0),
-    PlantStatus(safe_state=False, fault="no_such_fault", rejected_frames=0, overruns=0),
-    PlantStatus(safe_state=False, fault="none", rejected_frames=-1, overruns=0),
+    PlantStatus(safe_state=False, supervision="active", fault="no_such_fault", rejected_frames=0,
+                overruns=0),
+    PlantStatus(safe_state=False, supervision="active", fault="none", rejected_frames=-1,
+                overruns=0),
     TractionCommand(1.0, 16), TractionCommand(1.0, -1), TractionCommand("1.0", 0),
 ])
 def test_encode_rejects_out_of_range(frame) -> None:
@@ -200,7 +202,7 @@ def test_encode_rejects_foreign_types() -> None:
 
 
 def test_status_counts_saturate() -> None:
-    frame = CODEC.decode(CODEC.encode(PlantStatus(safe_state=False, fault="none",
+    frame = CODEC.decode(CODEC.encode(PlantStatus(safe_state=False, supervision="active", fault="none",
                                                   rejected_frames=70000, overruns=1 << 20)))
     assert frame.rejected_frames == 65535 and frame.overruns == 65535
 
@@ -254,6 +256,7 @@ COUNTERS = st.integers(0, 15)
     st.builds(PlantMotion, st.floats(-100.0, 100.0), _in_range("PlantMotion", "u_mps"),
               _in_range("PlantMotion", "v_mps"), _in_range("PlantMotion", "r_radps"), COUNTERS),
     st.builds(PlantStatus, safe_state=st.booleans(),
+              supervision=st.sampled_from(["waiting", "arming", "active", "safe"]),
               fault=st.sampled_from(["none", "heartbeat_lost", "never_armed", "overrun"]),
               rejected_frames=st.integers(0, 65535), overruns=st.integers(0, 65535),
               counter=COUNTERS),

@@ -815,16 +815,19 @@ def test_wrapper_as_the_controllers_bus_in_the_embedded_loop():
             now = k * STEP_S
             wrapped.pump(now)
             plant.begin_step(now)
-            controller.tick(now)
-            plant.end_step(now, poll=True)
+            controller.step(now)
+            plant.end_step(now, receive=True)
         summary = wrapped.summary()
         dropped = summary["rules"][0]["fired"]
-        commands_sent = controller.sent.get(0x0C8, 0) + controller.sent.get(0x0C9, 0)
-        commands_got = plant.received.get(0x0C8, 0) + plant.received.get(0x0C9, 0)
+        commands_sent = controller.port.sent.get(0x0C8, 0) + controller.port.sent.get(0x0C9, 0)
+        commands_got = plant.port.received.get(0x0C8, 0) + plant.port.received.get(0x0C9, 0)
         assert commands_sent >= 30 and dropped >= 3  # (35 and 5 with this seed)
         assert commands_got == commands_sent - dropped
         assert summary["tx"]["dropped"] == dropped
-        assert plant.received.get(0x0CA, 0) == controller.sent.get(0x0CA, 0)  # heartbeats pass
+        assert plant.port.received.get(0x0CA, 0) == controller.port.sent.get(0x0CA, 0)
+        # every lost command is an E2E gap the plant counts, none costs a genuine one
+        lost = sum(plant.link.validity[i].lost_frames for i in (0x0C8, 0x0C9))
+        assert lost == dropped and plant.port.rejections.total == 0
     finally:
         wrapped.shutdown()
         plant_bus.shutdown()

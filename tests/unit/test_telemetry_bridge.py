@@ -64,8 +64,8 @@ def test_decodes_every_frame_kind_into_schema_valid_payloads(codec) -> None:
         TractionCommand(traction_n=812.5, counter=7),
         SteeringCommand(steering_rad=-0.05, counter=2),
         ControllerHeartbeat(mode="running", armed=True, trigger_mode="event", counter=1),
-        PlantStatus(safe_state=True, fault="heartbeat_lost", rejected_frames=4, overruns=1,
-                    counter=9),
+        PlantStatus(safe_state=True, supervision="safe", fault="heartbeat_lost",
+                    rejected_frames=4, overruns=1, counter=9),
     ]
     for i, frame in enumerate(frames):
         bridge.handle(codec.encode(frame, timestamp=10.0 + 0.001 * i))

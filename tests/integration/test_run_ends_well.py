@@ -1,0 +1,89 @@
+"""``hil run`` ended by SIGINT or SIGTERM (embedded paced at 1x, and threads):
+the stop sequence runs, the run folder is complete, marked as interrupted, and
+the exit status says so; an --out that holds a run is refused unless --force."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _start(out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "hil", "run", "--duration", "40", "--out", str(out),
+         "--no-plots", "--no-busload", *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def _wait_for_samples(out: Path, process: subprocess.Popen, rows: int, timeout_s: float) -> None:
+    """Until samples.csv has ``rows`` data rows (the run is under way)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        path = out / "samples.csv"
+        if path.exists() and path.read_text().count("\n") > rows:
+            return
+        assert process.poll() is None, process.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"no {rows} samples within {timeout_s} s")
+
+
+@pytest.mark.parametrize("mode, signum", [
+    ("--realtime", signal.SIGINT), ("--realtime", signal.SIGTERM),
+    ("--threads", signal.SIGINT)])
+def test_a_signal_ends_the_run_with_a_complete_folder(tmp_path: Path, mode: str,
+                                                      signum: int) -> None:
+    out = tmp_path / "run"
+    process = _start(out, mode, "--state-timeout", "1.0")
+    try:
+        _wait_for_samples(out, process, rows=150, timeout_s=60)
+        process.send_signal(signum)
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "interrupted by signal" in stderr
+    for name in ("bus.log", "samples.csv", "triggers.csv", "metrics.json", "run.json",
+                 "controller_summary.json", "plant_summary.json", "recorder_summary.json",
+                 "plant_applied.csv"):
+        assert (out / name).is_file(), name
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and metrics["run"]["interrupted"] is True
+    controller = json.loads((out / "controller_summary.json").read_text())
+    assert controller["stop_reason"] == "interrupted (signal)"
+    assert controller["fault"] is None and controller["neutral_commands"] == 1
+    # the indices cover the time that ran (here ≥ 1.5 s, < the 40 s asked for)
+    samples = (out / "samples.csv").read_text().count("\n") - 1
+    assert 150 <= samples < 4000 and samples == controller["samples"]
+    plant = json.loads((out / "plant_summary.json").read_text())
+    assert plant["supervision"]["transitions"][-1][1:] == ["safe", "controller_stopping"]
+
+
+def test_an_out_that_holds_a_run_is_refused_unless_force(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(["run", "--duration", "1", "--out", str(out), "--no-plots",
+                 "--no-busload"]) == 0
+    first = (out / "samples.csv").read_bytes()
+    assert main(["run", "--duration", "2", "--out", str(out), "--no-plots",
+                 "--no-busload"]) == 2
+    err = capsys.readouterr().err
+    assert "already holds a run" in err and "--force" in err
+    assert (out / "samples.csv").read_bytes() == first  # nothing touched
+    (out / "notes.txt").write_text("mine")
+    assert main(["run", "--duration", "2", "--out", str(out), "--no-plots", "--no-busload",
+                 "--force"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["run"]["duration_s"] == 2.0
+    assert (out / "notes.txt").read_text() == "mine"  # only the run's own files replaced
