@@ -6,7 +6,8 @@ as a subprocess, its resident set size sampled every second from /proc.
 
 Target (issue 9, item 6): growth < 5 MB over a 10-minute soak at 1x, counted
 from the end of the warm-up (``--warmup``, default 30 s: imports, JIT, the
-first buffers) to the end of the run. Samples, internals and triggers stream
+first buffers) to the end of the control loop (the last write to samples.csv;
+the end of the run then loads the samples for the indices). Samples, internals and triggers stream
 to disk; only bounded statistics stay in memory. Prints the figures and a
 PNG of RSS over time next to the run folder.
 """
@@ -48,12 +49,21 @@ def main(argv: list[str] | None = None) -> int:
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     start = time.monotonic()
     series: list[tuple[float, float]] = []
+    loop_end = None  # the last sample of the loop: samples.csv stops growing after it
+    last_size = -1
     while process.poll() is None:
         value = rss_mb(process.pid)
+        now = time.monotonic() - start
         if value is not None:
-            series.append((time.monotonic() - start, value))
+            series.append((now, value))
+        samples = out / "samples.csv"
+        size = samples.stat().st_size if samples.exists() else -1
+        if size > last_size:
+            last_size, loop_end = size, now
         time.sleep(1.0)
-    counted = [(t, v) for t, v in series if t >= args.warmup]
+    # during the loop only: the end of the run (loading samples.csv for the
+    # indices, the summaries) is not the loop's memory
+    counted = [(t, v) for t, v in series if args.warmup <= t <= (loop_end or 0.0)]
     if len(counted) < 2:
         print("run too short for the warm-up; give a longer --duration", file=sys.stderr)
         return 2
@@ -72,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         fig, ax = plt.subplots(figsize=(7, 3))
         ax.plot([t for t, _ in series], [v for _, v in series])
         ax.axvline(args.warmup, color="grey", linestyle=":", label="end of warm-up")
+        ax.axvline(counted[-1][0], color="grey", linestyle="--", label="end of the loop")
         ax.set_xlabel("wall time [s]")
         ax.set_ylabel("RSS [MB]")
         ax.set_title(f"hil run {'--realtime' if pace else '--fast'} --duration "

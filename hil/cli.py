@@ -11,6 +11,8 @@ import importlib
 import logging
 import sys
 
+logger = logging.getLogger(__name__)
+
 # subcommand name -> module that adds it (in --help order)
 SUBCOMMANDS: dict[str, str] = {
     "sim": "hil.cmd_sim",
@@ -45,7 +47,6 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         description="HIL stack over CAN for the event-triggered adaptive neural "
         "tracking controller (ET-ACC): offline simulation, plant emulator, "
         "controller, bus-load reports and Zenoh telemetry.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more logging (-v info, -vv debug)")
@@ -55,12 +56,22 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             continue
         try:
             module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:  # subcommand not built (yet)
-                continue
-            raise
-        module.add_parser(subparsers)
+            module.add_parser(subparsers)
+        except Exception as exc:  # noqa: BLE001 - listed with its error, as cantools does
+            logger.debug("subcommand %s unavailable", name, exc_info=True)
+            broken = subparsers.add_parser(
+                name, help=f"(unavailable: {type(exc).__name__}: {exc})",
+                description=f"hil {name} cannot run here: it failed to load "
+                            f"({type(exc).__name__}: {exc}). Run with -vv for the traceback.")
+            broken.set_defaults(func=_unavailable(name, exc))
     return parser
+
+
+def _unavailable(name: str, error: Exception):
+    def run(args: argparse.Namespace) -> int:
+        print(f"hil {name}: unavailable: {type(error).__name__}: {error}", file=sys.stderr)
+        return 2
+    return run
 
 
 def main(argv: list[str] | None = None) -> int:

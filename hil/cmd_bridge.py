@@ -16,6 +16,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
@@ -26,7 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "(docs/telemetry.md). Telemetry never blocks the CAN side: bounded queue, congestion "
         "control DROP, drops counted and published. A zenoh get on <prefix>/<vehicle>/** "
         "answers the latest value of each key.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     add_bus_arguments(parser)
     add_zenoh_arguments(parser, default_mode="client")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix")

@@ -20,21 +20,19 @@ import time
 from pathlib import Path
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown (as every ``hil`` subcommand), examples kept as written."""
-
-
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
+
     parser = subparsers.add_parser(
         "busload", help="bus load per channel/ID from logs (one run or a comparison) or live",
-        description=__doc__.replace("``", ""), formatter_class=_HelpFormatter)
+        description=__doc__.replace("``", ""), formatter_class=HelpFormatter)
     parser.add_argument("logs", nargs="*", type=Path, metavar="LOG",
                         help="one log (analysis) or two logs (the first compared against the second)")
     parser.add_argument("--bitrate", type=int, default=500_000, help="bus bitrate [bit/s]")
     parser.add_argument("--mode", choices=("exact", "worst", "nostuff"), default="exact",
                         help="frame length model")
     parser.add_argument("--duration", type=float, default=None,
-                        help="duration for mean loads [s]; None = last minus first timestamp")
+                        help="duration for mean loads [s]; by default the last minus the first timestamp")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE",
                         help="write the figures as JSON")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",

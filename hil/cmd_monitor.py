@@ -9,13 +9,14 @@ from telemetry_bridge.keys import DEFAULT_PREFIX, check_chunks
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     parser = subparsers.add_parser(
         "monitor", help="live terminal monitor of one or all benches (Zenoh)",
         description="Subscribes to <prefix>/<vehicle>/** and shows tracking errors, last "
         "T and δ with their age, trigger counts and rate, bus load, heartbeat and fault "
         "state. Starts before or after the bench and survives either going away. "
         "Example from another machine: hil monitor --connect tcp/HOST:7447",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     add_zenoh_arguments(parser, default_mode="client")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix")
     parser.add_argument("--vehicle", default=None,

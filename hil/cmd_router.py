@@ -7,13 +7,14 @@ from telemetry_bridge.config import ZenohConfigError, add_zenoh_arguments, optio
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
     parser = subparsers.add_parser(
         "router", help="run a Zenoh router that benches and monitors connect to",
         description="A zenoh-python session in router mode. Listens on tcp/127.0.0.1:7447 "
         "unless --listen/--config say otherwise; multicast scouting is always off; "
         "wildcard listen addresses are refused. See deploy/zenoh/router.json5 "
         "(and the TLS / user-password / access-control variants).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=HelpFormatter)
     add_zenoh_arguments(parser, default_mode="router")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C / SIGTERM)")

@@ -26,11 +26,13 @@ CONTROLLERS = ("et-acc", "et-dac", "rdc")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.procutil import HelpFormatter
+
     from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S
 
     parser = subparsers.add_parser(
         "sim", help="offline closed-loop simulation (no bus): metrics, plots, paper tables",
-        description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--scenario", default="round",
                         help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
     parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLERS, "all"),

@@ -267,7 +267,7 @@ def test_candump_decoded_by_cantools_counts_equal_what_the_nodes_sent(event_run)
 def test_command_frames_equal_trigger_counts(event_run):
     with open(event_run["hil_dir"] / "triggers.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
-    count = Counter((row["channel"], row["kind"]) for row in rows)
+    count = Counter((row["command"], row["kind"]) for row in rows)
     on_bus = event_run["decoded"]["per_id"]
     metrics = read_json(event_run["hil_dir"] / "metrics.json")
     assert on_bus[ID_T] == count[("traction", "trigger")] + count[("traction", "neutral")]
@@ -430,7 +430,7 @@ def test_periodic_baseline_sends_every_sample_and_bcm_heartbeat(periodic_run):
     # cycles through 16 frames with alive counters 0..15), and rejected none
     assert on_bus[ID_HB] > 0
     assert plant["frames_received"][hexkey(ID_HB)] == on_bus[ID_HB]
-    assert plant["heartbeat_skips"] == 0
+    assert plant["lost_heartbeats"] == 0
     assert plant["rejected_total"] == 0, plant["rejected"]
     counters = [int(line.split("AliveCounter: ", 1)[1].split(",", 1)[0])
                 for line in (run_dir / "candump-decoded.txt").read_text().splitlines()

@@ -34,3 +34,27 @@ def test_a_process_does_not_import_the_others_heavy_modules(command: str) -> Non
     probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert probe.returncode == 0, probe.stderr
     assert probe.stdout.strip() == "[]"
+
+
+def test_a_subcommand_that_fails_to_load_is_listed_with_its_error(monkeypatch, capsys) -> None:
+    import hil.cli as cli
+
+    monkeypatch.setitem(cli.SUBCOMMANDS, "ghost", "hil.no_such_module_here")
+    parser = cli.build_parser()
+    help_text = parser.format_help()
+    assert "ghost" in help_text and "unavailable: ModuleNotFoundError" in help_text
+    assert cli.main(["ghost"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["hil ghost: unavailable: ModuleNotFoundError: No module named "
+                   "'hil.no_such_module_here'"]
+
+
+@pytest.mark.parametrize("command", list(SUBCOMMANDS))
+def test_help_shows_each_default_once_and_never_none(command: str) -> None:
+    parser = build_parser(only=command)
+    sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+    text = sub.format_help()
+    assert "(default: None)" not in text and "(default: False)" not in text
+    for action in sub._actions:
+        help_text = sub._get_formatter()._expand_help(action) if action.help else ""
+        assert help_text.lower().count("default") <= 1, (command, action.dest, help_text)

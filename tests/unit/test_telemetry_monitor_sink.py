@@ -25,8 +25,8 @@ def test_monitor_shows_the_live_bench() -> None:
     feed(model, "command/traction", {"traction_n": 812.5}, 9.7)
     feed(model, "command/steering", {"steering_rad": 0.0123}, 8.0)
     for k in range(10):  # 10 traction events within the last 5 s: 2 Hz
-        feed(model, "controller/trigger", {"t_s": k, "channel": "traction"}, 6.0 + 0.4 * k)
-    feed(model, "controller/trigger", {"t_s": 0, "channel": "steering"}, 1.0)  # old
+        feed(model, "controller/trigger", {"t_s": k, "command": "traction"}, 6.0 + 0.4 * k)
+    feed(model, "controller/trigger", {"t_s": 0, "command": "steering"}, 1.0)  # old
     feed(model, "busload", {"window_s": 1.0, "load": 0.1234, "bitrate": 500000,
                             "by_channel": {"state": {"frames": 200, "load": 0.1}}}, 9.9)
     feed(model, "busload", {"window_s": 0.1, "load": 0.5, "bitrate": 500000,
@@ -95,8 +95,8 @@ def test_run_summary_indices() -> None:
                                "heading_error_rad": heading})
     summary.add_internals({"t_s": float("nan")})  # ignored
     for t, inter in ((0.0, None), (0.5, 0.5), (2.0, 1.5)):
-        summary.add_trigger({"channel": "traction", "t_s": t, "inter_event_s": inter})
-    summary.add_trigger({"channel": "steering", "t_s": 1.0, "inter_event_s": float("nan")})
+        summary.add_trigger({"command": "traction", "t_s": t, "inter_event_s": inter})
+    summary.add_trigger({"command": "steering", "t_s": 1.0, "inter_event_s": float("nan")})
     summary.add_fault({"reason": "law_nan"})
     out = summary.as_dict()
     assert out["samples"] == 3 and out["t_s"] == 2.0
