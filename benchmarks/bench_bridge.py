@@ -202,7 +202,8 @@ class Generator:
                 self._count("heartbeat")
             else:
                 c["status"] = (c["status"] + 1) % 16
-                out.append(self.codec.encode(PlantStatus(safe_state=False, fault="none",
+                out.append(self.codec.encode(PlantStatus(safe_state=False, supervision="active",
+                                                         fault="none",
                                                          rejected_frames=0, overruns=0,
                                                          counter=c["status"])))
                 self._count("status")

@@ -58,7 +58,8 @@ def synthetic_run(duration_s: float = 50.0, trigger_mode: str = "event", seed: i
                                                              counter=counters["hb"]),
                                          timestamp=t + 3e-3 + jitter))
             counters["hb"] = (counters["hb"] + 1) % 16
-            messages.append(codec.encode(PlantStatus(safe_state=False, fault="none",
+            messages.append(codec.encode(PlantStatus(safe_state=False, supervision="active",
+                                                     fault="none",
                                                      rejected_frames=0, overruns=0,
                                                      counter=counters["st"]),
                                          timestamp=t + 5e-3 + jitter))

@@ -399,6 +399,9 @@ class ControllerNode:
             "mode": self.mode,
             "finished": self.finished,
             "fault": self.fault_reason,
+            "fault_at_s": self.modes.fault_at_s,
+            "last_sample_s": self.last_sample_now_s,
+            "state_timeout_s": self.config.state_timeout_s,
             "stop_reason": self.stop_reason,
             "samples": self.samples_recorded,
             "state": self.assembler.summary(),
@@ -456,9 +459,11 @@ def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], boo
             time.sleep(wait_s)  # a failing bus must not turn this loop into a spin
         rx_wall = time.perf_counter()
         now = clock.now()
+        # the time-driven checks first: after a stall (SIGSTOP, a long GC) the
+        # state timeout fires before a sample that waited in the queue is used
+        node.tick(now)
         if msg is not None and node.port.accept(msg, now):
             node.handle(msg, now, rx_wall)
-        node.tick(now)
         if progress is not None and node.mode == RUNNING:
             t = node._scenario_time()
             if t - last_progress >= 5.0:

@@ -26,6 +26,7 @@ class Modes:
         self.mode = IDLE
         self.finished = False
         self.fault_reason: str | None = None
+        self.fault_at_s: float | None = None
         self.stop_reason: str | None = None
         self.armed_at_s: float | None = None
         self.finish_at_s: float | None = None
@@ -68,6 +69,7 @@ class Modes:
             return False
         was_running = self.mode == RUNNING
         self.fault_reason = reason
+        self.fault_at_s = now_s
         self._set(now_s, FAULT)
         return was_running
 

@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 import threading
+from pathlib import Path
 from typing import Any
 
 from telemetry_bridge.config import ZenohConfigError, add_zenoh_arguments, options_from_args
@@ -51,6 +52,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         "<prefix>/<vehicle>/state")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--summary", metavar="FILE", default=None,
                         help="write the final bridge counters as JSON")
     parser.set_defaults(func=main)
@@ -61,6 +63,7 @@ def main(args: argparse.Namespace) -> int:
     import can
 
     from hil_common.bus import BusConfigError, create_bus
+    from hil_common.process import touch_ready
     from telemetry_bridge.bridge import Bridge
     from telemetry_bridge.keys import KeySpace
     from telemetry_bridge.publisher import QueuedPublisher
@@ -107,6 +110,7 @@ def main(args: argparse.Namespace) -> int:
         else:
             print(f"hil bridge: listening on {bus.channel_info}, publishing {keys.all}",
                   file=sys.stderr, flush=True)
+            touch_ready(args.ready_file)
             bridge.run(bus, stop, duration_s=args.duration)
             bridge.flush_busload()
     finally:

@@ -66,13 +66,26 @@ def stop_process(process: subprocess.Popen, name: str, timeout_s: float = 10.0) 
 
 
 class ProcessPart(RunPart):
-    """An extra process (argv) of a multi-process run, stopped with SIGINT."""
+    """An extra process (argv) of a multi-process run, stopped with SIGINT. With
+    ``ready_file`` (passed to it as ``--ready-file``), waited for (with a
+    deadline) before the run goes on: the plant starts only when it listens."""
 
-    def __init__(self, argv: list[str], name: str, log_path: Path | None = None) -> None:
+    def __init__(self, argv: list[str], name: str, log_path: Path | None = None,
+                 ready_file: Path | None = None, ready_timeout_s: float = 60.0) -> None:
+        from hil_common.process import wait_ready
+
         self.name = name
-        self.argv = argv
+        self.argv = argv if ready_file is None else [*argv, "--ready-file", str(ready_file)]
         self._log = open(log_path, "w") if log_path else subprocess.DEVNULL
-        self.process = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT)
+        if ready_file is not None:
+            ready_file.unlink(missing_ok=True)
+        self.process = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT)
+        if ready_file is not None:
+            try:
+                wait_ready(ready_file, self.process, name, ready_timeout_s)
+            except RuntimeError:
+                self.stop()
+                raise
 
     def stop(self) -> None:
         stop_process(self.process, self.name)

@@ -265,6 +265,8 @@ class VehicleEnd:
                 "state": sup.state,
                 "fault": sup.fault,
                 "heartbeats": sup.heartbeats,
+                "last_heartbeat_s": sup.last_heartbeat_s,
+                "timeout_s": sup.timeout_s,
                 "transitions": [list(item) for item in sup.transitions],
             },
         }

@@ -183,7 +183,8 @@ def make_part_factory(keys: KeySpace, options: ZenohOptions,
         from hil_common.runparts import ProcessPart
 
         return ProcessPart(bridge_argv(ctx, keys, args), "bridge",
-                           ctx.run_dir / "bridge.stderr.log")
+                           ctx.run_dir / "bridge.stderr.log",
+                           ready_file=ctx.run_dir / "ready.bridge", ready_timeout_s=120.0)
     return make_part
 
 

@@ -29,8 +29,9 @@ fi
 # Byte-compile the project once on the host: Python in the guest is ~14x
 # slower, and PYTHONDONTWRITEBYTECODE (if set) would make every process in the
 # guest recompile every module.
-"$PYTHON" -m compileall -q -j 0 hil hil_common controller_app plant_emulator busload \
-    telemetry_bridge simulation tests >/dev/null 2>&1 || true
+packages=$(ls -d */__init__.py 2>/dev/null | xargs -n1 dirname | grep -vx tests | tr '\n' ' ')
+# shellcheck disable=SC2086  # one word per package
+"$PYTHON" -m compileall -q -j 0 $packages tests >/dev/null 2>&1 || true
 
 status=0
 echo "hil tier [host]: VM runner tests (output and exit status pass-through, time limit)" >&2

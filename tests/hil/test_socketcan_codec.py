@@ -36,7 +36,8 @@ def sample_frames():
         ControllerHeartbeat(mode="running", armed=True, trigger_mode="event", counter=15),
         PlantPose(x_m=12.34, y_m=-5.6, counter=7),
         PlantMotion(psi_rad=3.0, u_mps=9.87, v_mps=-0.12, r_radps=0.25, counter=7),
-        PlantStatus(safe_state=False, fault="none", rejected_frames=2, overruns=1, counter=0),
+        PlantStatus(safe_state=False, supervision="active", fault="none", rejected_frames=2,
+                    overruns=1, counter=0),
     ]
 
 

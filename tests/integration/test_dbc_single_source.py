@@ -24,11 +24,11 @@ def _copy_with(tmp_path: Path, name: str, edit) -> Path:
 
 
 def _with_temperature(text: str) -> str:
-    """PlantStatus gets a 7-bit Temperature signal in its free bits 17..23, with
-    a field name, a unit and a start value (GenSigStartValue: raw 60 = 20 °C)."""
+    """PlantStatus gets a 5-bit Temperature signal in its free bits 19..23, with
+    a field name, a unit and a start value (GenSigStartValue: raw 15 = 20 °C)."""
     text = text.replace(
         ' SG_ RejectedFrames : 24|16@1+ (1,0) [0|65535] "" Controller\n',
-        ' SG_ Temperature : 17|7@1+ (1,-40) [-40|87] "degC" Controller\n'
+        ' SG_ Temperature : 19|5@1+ (4,-40) [-40|84] "degC" Controller\n'
         ' SG_ RejectedFrames : 24|16@1+ (1,0) [0|65535] "" Controller\n')
     text = text.replace('BA_DEF_ SG_  "HilField" STRING ;',
                         'BA_DEF_ SG_  "HilField" STRING ;\n'
@@ -36,7 +36,7 @@ def _with_temperature(text: str) -> str:
     return text.replace('BA_ "HilField" SG_ 272 SafeState "safe_state";',
                         'BA_ "HilField" SG_ 272 SafeState "safe_state";\n'
                         'BA_ "HilField" SG_ 272 Temperature "temperature_degc";\n'
-                        'BA_ "GenSigStartValue" SG_ 272 Temperature 60;')
+                        'BA_ "GenSigStartValue" SG_ 272 Temperature 15;')
 
 
 def test_a_new_signal_needs_no_other_edit(tmp_path: Path) -> None:
@@ -45,10 +45,11 @@ def test_a_new_signal_needs_no_other_edit(tmp_path: Path) -> None:
     status_cls = codec.frames.PlantStatus
     assert "temperature_degc" in status_cls._fields
     # the codec encodes and decodes it, the default comes from the DBC
-    frame = status_cls(safe_state=False, fault="none", rejected_frames=3, overruns=0)
+    frame = status_cls(safe_state=False, supervision="active", fault="none", rejected_frames=3,
+                       overruns=0)
     assert frame.temperature_degc == 20.0
-    decoded = codec.decode(codec.encode(frame._replace(temperature_degc=25.0, counter=4)))
-    assert decoded.temperature_degc == 25.0 and decoded.rejected_frames == 3
+    decoded = codec.decode(codec.encode(frame._replace(temperature_degc=24.0, counter=4)))
+    assert decoded.temperature_degc == 24.0 and decoded.rejected_frames == 3
     # cantools (an independent decoder) reads the same value from the same bytes
     db = cantools.database.load_file(str(path))
     assert db.decode_message(0x110, codec.encode(frame).data)["Temperature"] == 20.0

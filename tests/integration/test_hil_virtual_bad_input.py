@@ -49,7 +49,7 @@ def _bad_frames(rig: Rig) -> dict[str, can.Message]:
 
 
 @pytest.mark.parametrize("reason", ["dlc", "crc", "counter_repeated", "range", "unknown_id",
-                                    "error_frame", "remote", "extended"])
+                                    "remote", "extended"])
 def test_bad_frame_is_rejected_counted_and_the_run_goes_on(reason: str) -> None:
     rig = Rig(duration_s=8.0)
     try:
@@ -74,15 +74,30 @@ def test_bad_frame_is_rejected_counted_and_the_run_goes_on(reason: str) -> None:
         rig.close()
 
 
-def test_out_of_sequence_counter_is_rejected_and_costs_no_genuine_frame() -> None:
-    """E2E receiver check: a frame whose counter jumps beyond MaxDeltaCounter is
-    WRONGSEQUENCE (rejected, not applied); the reference stays, so the next
-    genuine frame is OK: exactly one rejection, every genuine command applied
-    (the old CounterMonitor also rejected the genuine frame after a skip)."""
+def test_an_error_frame_is_the_buss_news_not_a_rejected_frame() -> None:
     rig = Rig(duration_s=8.0)
     try:
         rig.run_until(6.0)
-        skipped = (rig.next_counter("steering") + 5) % 16
+        rig.injector.send(_bad_frames(rig)["error_frame"])
+        rig.step()
+        assert _rejected(rig) == {} and rig.plant.port.error_frames == 1
+        assert rig.plant.supervisor.state == "active"  # an unclassified error: no fault
+        rig.run_until(8.5)
+        assert rig.controller.finished and rig.controller.fault_reason is None
+    finally:
+        rig.close()
+
+
+def test_out_of_sequence_counter_is_rejected_and_costs_no_genuine_frame() -> None:
+    """E2E receiver check: a command frame whose counter steps 8..15 (a frame
+    from before: replayed or reordered) is WRONGSEQUENCE (rejected, not
+    applied); the reference stays, so the next genuine frame is OK: exactly
+    one rejection, every genuine command applied (the old CounterMonitor also
+    rejected the genuine frame after a skip)."""
+    rig = Rig(duration_s=8.0)
+    try:
+        rig.run_until(6.0)
+        skipped = (rig.next_counter("steering") + 9) % 16
         rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.3, counter=skipped)))
         rig.plant.link.receive(rig.now)
         assert _rejected(rig) == {"counter_wrongsequence": 1}
@@ -91,6 +106,28 @@ def test_out_of_sequence_counter_is_rejected_and_costs_no_genuine_frame() -> Non
         assert _rejected(rig) == {"counter_wrongsequence": 1}
         accepted = rig.plant.summary()["applied_commands"]["steering"]
         assert accepted == rig.controller.summary()["triggers"]["steering"]
+        assert rig.controller.fault_reason is None
+    finally:
+        rig.close()
+
+
+def test_what_the_counter_cannot_tell_a_stray_frame_within_the_loss_window() -> None:
+    """A stray frame whose counter steps 2..7 looks like frames lost on the way
+    (the command streams accept up to 6 lost frames: event-triggered, the
+    newest value is what counts): it is applied (OKSOMELOST), and the sender's
+    next two genuine frames are then out of sequence until the stream
+    resynchronises. E2E detects faults, not forgeries: range, rate and
+    plausibility checks (and SecOC on a real vehicle) are the defence."""
+    rig = Rig(duration_s=8.0)
+    try:
+        rig.run_until(6.0)
+        stray = (rig.next_counter("steering") + 4) % 16
+        rig.injector.send(rig.codec.encode(SteeringCommand(steering_rad=0.3, counter=stray)))
+        rig.plant.link.receive(rig.now)
+        assert rig.plant.held_steering_rad == 0.3 and _rejected(rig) == {}
+        rig.run_until(8.5)
+        assert _rejected(rig) == {"counter_wrongsequence": 1}  # then adopted (resync)
+        assert rig.plant.link.validity[ID_D].resyncs == 1
         assert rig.controller.fault_reason is None
     finally:
         rig.close()

@@ -825,9 +825,11 @@ def test_wrapper_as_the_controllers_bus_in_the_embedded_loop():
         assert commands_got == commands_sent - dropped
         assert summary["tx"]["dropped"] == dropped
         assert plant.port.received.get(0x0CA, 0) == controller.port.sent.get(0x0CA, 0)
-        # every lost command is an E2E gap the plant counts, none costs a genuine one
+        # a lost command is an E2E gap the plant counts when a later frame of the
+        # stream arrives (a loss before the first or after the last one it cannot
+        # see), and no loss costs a genuine frame
         lost = sum(plant.link.validity[i].lost_frames for i in (0x0C8, 0x0C9))
-        assert lost == dropped and plant.port.rejections.total == 0
+        assert 0 < lost <= dropped and plant.port.rejections.total == 0
     finally:
         wrapped.shutdown()
         plant_bus.shutdown()
