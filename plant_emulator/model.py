@@ -113,12 +113,24 @@ def model_coefficients(params: VehicleParams) -> ModelCoefficients:
     )
 
 
+# positions of the coefficients in the plain tuple the compiled path passes
+# (numba unboxes a tuple ~10x faster than the NamedTuple): read by name, so
+# the order of ModelCoefficients' fields is free
+(_INV_M, _INV_I, _FG, _AERO, _STEER_CF, _CF, _CF_PLUS_CR, _B_CR_MINUS_A_CF, _YAW_DAMPING, _A,
+ _A_CF, _FMH, _FLOOR) = (ModelCoefficients._fields.index(name) for name in (
+    "inv_m", "inv_i", "fg", "aero", "steer_cf", "cf", "cf_plus_cr", "b_cr_minus_a_cf",
+    "yaw_damping", "a", "a_cf", "fmh", "floor"))
+
+
 def _rhs(psi: float, u: float, v: float, r: float, traction_n: float, steering_rad: float,
          c: ModelCoefficients, cos=math.cos, sin=math.sin
          ) -> tuple[float, float, float, float, float, float]:
-    """Model (5), scalar form: (ẋ, ẏ, ψ̇, u̇, v̇, ṙ). The only copy of the math."""
-    inv_m, inv_i, fg, aero, steer_cf, cf, cf_plus_cr, b_cr_minus_a_cf, yaw_damping, a, a_cf, \
-        fmh, floor = c
+    """Model (5), scalar form: (ẋ, ẏ, ψ̇, u̇, v̇, ṙ). The only copy of the math.
+    ``c``: :class:`ModelCoefficients` or the plain tuple of its values."""
+    inv_m, inv_i, fg, aero = c[_INV_M], c[_INV_I], c[_FG], c[_AERO]
+    steer_cf, cf, cf_plus_cr = c[_STEER_CF], c[_CF], c[_CF_PLUS_CR]
+    b_cr_minus_a_cf, yaw_damping, a, a_cf = c[_B_CR_MINUS_A_CF], c[_YAW_DAMPING], c[_A], c[_A_CF]
+    fmh, floor = c[_FMH], c[_FLOOR]
     inv_u = 1.0 / (u if u > floor else floor)  # 1/max(u, floor)
     t_delta = traction_n * steering_rad  # T·δ
     # (5) row 4: u̇ = v r − f g + m⁻¹[(f k₁ − k₂) u² + T ± C_f δ (v + a r)/u]
