@@ -11,6 +11,8 @@ import importlib
 import logging
 import sys
 
+from hil_common.cliargs import OneLineErrorParser
+
 # subcommand name -> module that adds it (in --help order)
 SUBCOMMANDS: dict[str, str] = {
     "sim": "hil.cmd_sim",
@@ -40,7 +42,8 @@ def _selected_subcommand(argv: list[str] | None) -> str | None:
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser with every subcommand, or with ``only`` that one."""
-    parser = argparse.ArgumentParser(
+    # a usage error is one line (the subparsers inherit the class)
+    parser = OneLineErrorParser(
         prog="hil",
         description="HIL stack over CAN for the event-triggered adaptive neural "
         "tracking controller (ET-ACC): offline simulation, plant emulator, "

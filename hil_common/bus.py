@@ -38,9 +38,14 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """``-i/--interface``, ``-c/--channel``, ``-b/--bitrate`` (and the rest of
     python-can's bus options) on ``parser``; unset options fall back to the
     environment and ``can.conf``."""
+    from hil_common import cliargs
+
     can.cli.add_bus_arguments(
         parser, group_title="CAN bus (python-can: options, then CAN_INTERFACE/"
         "CAN_CHANNEL/CAN_BITRATE, then can.conf)")
+    # python-can's type=int accepts 0 and negative bitrates
+    cliargs.set_type(parser, "bitrate", cliargs.bitrate)
+    cliargs.set_type(parser, "data_bitrate", cliargs.data_bitrate)
 
 
 def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,

@@ -25,9 +25,10 @@ Pure except :func:`open_session`; no CAN imports.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import logging
-import re
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,10 +37,6 @@ logger = logging.getLogger(__name__)
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
-
-#: hosts that bind every interface
-_WILDCARD_HOSTS = frozenset({"0.0.0.0", "[::]", "::", "*", "[0:0:0:0:0:0:0:0]"})
-_ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z0-9]+)/(?P<host>\[[^\]]*\]|[^:/\[]*)(:(?P<port>[^#?/]*))?")
 
 # zenoh's built-in default of listen/endpoints (per mode); never used as is
 _ZENOH_DEFAULT_LISTEN = {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"]}
@@ -70,11 +67,11 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "cl
     group.add_argument("--mode", dest="zenoh_mode", choices=MODES, default=None,
                        help=f"zenoh mode (default: the file's, else {default_mode})")
     group.add_argument("-e", "--connect", dest="zenoh_connect", action="append", default=None,
-                       metavar="ENDPOINT",
+                       metavar="ENDPOINT", type=connect_endpoint_type,
                        help="endpoint to connect to, repeatable (default: the file's, else "
                        f"{DEFAULT_ROUTER_ENDPOINT} for a client)")
     group.add_argument("-l", "--listen", dest="zenoh_listen", action="append", default=None,
-                       metavar="ENDPOINT",
+                       metavar="ENDPOINT", type=listen_endpoint_type,
                        help="endpoint to listen on, repeatable, e.g. tcp/127.0.0.1:7448 "
                        "(default: the file's, else none for a client/peer)")
     parser.set_defaults(zenoh_default_mode=default_mode)
@@ -89,23 +86,198 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
     )
 
 
+# ------------------------------------------------------------------ endpoints
+#: protocols whose address is ``host:port`` (an IP socket)
+IP_PROTOCOLS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
+#: protocols that never leave the machine or name a device, not an address
+LOCAL_PROTOCOLS = frozenset({"unixsock-stream", "unixpipe", "serial"})
+#: vsock context ids that bind every CID (VMADDR_CID_ANY = -1 = 0xFFFFFFFF)
+_VSOCK_ANY = frozenset({"vmaddr_cid_any", "-1", "4294967295"})
+_LOCALHOST = frozenset({"localhost", "localhost."})
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed zenoh endpoint ``<protocol>/<address>[?<metadata>][#<config>]``.
+
+    For IP protocols ``host`` is the host as written (IPv6 without its
+    brackets), ``ip`` the address it denotes when it is numeric (parsed the
+    way the C resolver zenoh uses parses numbers, so ``0``, ``00.0.0.0`` and
+    ``0x0`` are 0.0.0.0), None for a host name; ``port`` the port."""
+
+    text: str
+    protocol: str
+    address: str
+    host: str | None = None
+    port: int | None = None
+    ip: ipaddress.IPv4Address | ipaddress.IPv6Address | None = None
+
+    def binds_every_interface(self) -> bool:
+        """Listening here would accept connections on every interface."""
+        if self.protocol == "vsock":
+            return self.address.rpartition(":")[0].strip().lower() in _VSOCK_ANY
+        if self.protocol not in IP_PROTOCOLS:
+            return False
+        if not self.host:
+            return True
+        ip = self.ip
+        if isinstance(ip, ipaddress.IPv6Address):
+            mapped = ip.ipv4_mapped
+            if mapped is not None:  # ::ffff:0.0.0.0 on a dual-stack socket = 0.0.0.0
+                ip = mapped
+        return ip is not None and ip.is_unspecified
+
+    def is_multicast_or_broadcast(self) -> bool:
+        ip = self.ip
+        if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+            ip = ip.ipv4_mapped
+        if ip is None:
+            return False
+        return ip.is_multicast or (isinstance(ip, ipaddress.IPv4Address)
+                                   and ip == ipaddress.IPv4Address("255.255.255.255"))
+
+
+def _numeric_ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
+    """The address a numeric host denotes, None for a name. IPv4 follows
+    ``inet_aton`` (what getaddrinfo accepts: ``0``, ``127.1``, ``0x7f.1``,
+    ``00.0.0.0``), not Python's strict dotted quad."""
+    try:
+        return ipaddress.ip_address(host)
+    except ValueError:
+        pass
+    if ":" in host or "%" in host:
+        raise ZenohConfigError(f"{host!r} is not an IPv6 address")
+    try:
+        return ipaddress.IPv4Address(socket.inet_aton(host))
+    except (OSError, ValueError):
+        pass
+    labels = host.rstrip(".").split(".")
+    if labels and all(label.isdigit() or label.lower().startswith("0x") for label in labels):
+        # numeric-looking but not an address (e.g. 256.1.1.1, 1.2.3.4.5)
+        raise ZenohConfigError(f"{host!r} is not an IPv4 address")
+    return None
+
+
+def parse_endpoint(endpoint: str) -> Endpoint:
+    """Parse a zenoh endpoint; :class:`ZenohConfigError` (clear message) if
+    it is malformed: unknown protocol, no ``host:port``, port outside
+    0..65535, a numeric host that is no address."""
+    text = endpoint.strip()
+
+    def bad(why: str) -> ZenohConfigError:
+        return ZenohConfigError(f"malformed zenoh endpoint {endpoint!r}: {why} "
+                                "(expected e.g. tcp/127.0.0.1:7447)")
+
+    protocol, sep, rest = text.partition("/")
+    protocol = protocol.lower()
+    if not sep or not protocol:
+        raise bad("no <protocol>/")
+    if protocol not in IP_PROTOCOLS | LOCAL_PROTOCOLS | {"vsock"}:
+        known = ", ".join(sorted(IP_PROTOCOLS | LOCAL_PROTOCOLS | {"vsock"}))
+        raise bad(f"unknown protocol {protocol!r} (known: {known})")
+    if protocol in LOCAL_PROTOCOLS:
+        address = rest.split("#", 1)[0]
+        if not address:
+            raise bad("no path")
+        return Endpoint(text, protocol, address)
+    # metadata (?...) and config (#...) follow the address
+    cut = min((i for i in (rest.find("?"), rest.find("#")) if i >= 0), default=len(rest))
+    address = rest[:cut]
+    if protocol == "vsock":
+        cid, colon, port_text = address.rpartition(":")
+        if not colon or not cid or not port_text:
+            raise bad("expected vsock/<cid>:<port>")
+        return Endpoint(text, protocol, address)
+    if address.startswith("["):
+        close = address.find("]")
+        if close < 0 or address[close + 1:close + 2] != ":":
+            raise bad("an IPv6 address is written [address]:port")
+        host, port_text = address[1:close], address[close + 2:]
+        try:
+            ip: ipaddress.IPv4Address | ipaddress.IPv6Address | None = \
+                ipaddress.IPv6Address(host)
+        except ValueError:
+            raise bad(f"{host!r} is not an IPv6 address") from None
+    else:
+        # like the resolver zenoh uses: the port is after the last colon
+        host, colon, port_text = address.rpartition(":")
+        if not colon:
+            raise bad("no :port")
+        try:
+            ip = _numeric_ip(host) if host else None
+        except ZenohConfigError as exc:
+            raise bad(str(exc)) from None
+    if not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
+        raise bad(f"port {port_text!r} is not a number in 0..65535")
+    return Endpoint(text, protocol, address, host, int(port_text), ip)
+
+
 def endpoint_host(endpoint: str) -> str:
-    """Host part of a zenoh endpoint ``proto/host:port[?...][#...]``."""
-    match = _ENDPOINT_RE.match(endpoint.strip())
-    if not match:
-        raise ZenohConfigError(f"malformed zenoh endpoint {endpoint!r} "
-                               "(expected e.g. tcp/127.0.0.1:7447)")
-    return match.group("host")
+    """Host part of a zenoh endpoint ``proto/host:port[?...][#...]`` (IPv6
+    in brackets, as written)."""
+    parsed = parse_endpoint(endpoint)
+    if parsed.host is None:
+        return parsed.address
+    return f"[{parsed.host}]" if isinstance(parsed.ip, ipaddress.IPv6Address) \
+        and parsed.address.startswith("[") else parsed.host
+
+
+def check_listen_endpoint(endpoint: str) -> Endpoint:
+    """Refuse a listen endpoint that binds every interface, a multicast or
+    broadcast address, or a host name (decided without DNS: a name is
+    resolved when zenoh binds and could be a wildcard address; only
+    ``localhost`` is taken as loopback)."""
+    parsed = parse_endpoint(endpoint)
+    if parsed.binds_every_interface():
+        raise ZenohConfigError(
+            f"listen endpoint {endpoint!r} binds every network interface; give the "
+            "address of the one interface to listen on (e.g. tcp/127.0.0.1:7447)")
+    if parsed.is_multicast_or_broadcast():
+        raise ZenohConfigError(
+            f"listen endpoint {endpoint!r} is a multicast/broadcast address: traffic would "
+            "leave the machine; give an interface address (e.g. tcp/127.0.0.1:7447)")
+    if parsed.protocol in IP_PROTOCOLS and parsed.ip is None \
+            and parsed.host.lower() not in _LOCALHOST:  # type: ignore[union-attr]
+        raise ZenohConfigError(
+            f"listen endpoint {endpoint!r} names a host; give an IP address (a name is "
+            "resolved when zenoh binds and could be a wildcard; only localhost is accepted)")
+    return parsed
+
+
+def check_connect_endpoint(endpoint: str) -> Endpoint:
+    """A well-formed connect endpoint, not multicast/broadcast, port >= 1."""
+    parsed = parse_endpoint(endpoint)
+    if parsed.is_multicast_or_broadcast():
+        raise ZenohConfigError(
+            f"connect endpoint {endpoint!r} is a multicast/broadcast address: traffic "
+            "would leave the machine")
+    if parsed.port == 0:
+        raise ZenohConfigError(f"connect endpoint {endpoint!r}: port 0 cannot be connected to")
+    return parsed
 
 
 def check_listen_endpoints(endpoints: list[str]) -> None:
-    """Refuse listen endpoints that bind every interface."""
+    """Refuse listen endpoints that bind every interface (see
+    :func:`check_listen_endpoint`)."""
     for endpoint in endpoints:
-        host = endpoint_host(endpoint)
-        if host in _WILDCARD_HOSTS or host == "":
-            raise ZenohConfigError(
-                f"listen endpoint {endpoint!r} binds every network interface; give the "
-                "address of the one interface to listen on (e.g. tcp/127.0.0.1:7447)")
+        check_listen_endpoint(endpoint)
+
+
+def _argparse_type(check, name: str):
+    def parse(text: str) -> str:
+        try:
+            check(text)
+        except ZenohConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return text
+
+    parse.__name__ = name
+    return parse
+
+
+#: ``type=`` of ``--connect`` / ``--listen``: the checks above at parse time
+connect_endpoint_type = _argparse_type(check_connect_endpoint, "endpoint")
+listen_endpoint_type = _argparse_type(check_listen_endpoint, "endpoint")
 
 
 def _mode_endpoints(value: Any, mode: str) -> list[str]:
@@ -164,7 +336,7 @@ def build_config(options: ZenohOptions | None = None, default_mode: str = "clien
         if not connect and mode == "client":  # a client needs somewhere to go
             connect = [DEFAULT_ROUTER_ENDPOINT]
     for endpoint in connect:
-        endpoint_host(endpoint)  # syntax check, clear message
+        check_connect_endpoint(endpoint)  # syntax, port range, no multicast
     _insert(config, "connect/endpoints", connect)
 
     if options.listen is not None:

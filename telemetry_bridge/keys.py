@@ -33,6 +33,11 @@ TOPICS: dict[str, str] = {
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 
+def is_plain_chunk(value: str) -> bool:
+    """One plain key chunk (what a vehicle id must be)."""
+    return bool(_CHUNK_RE.match(value)) and len(value) <= 128
+
+
 def check_chunks(value: str, what: str, allow_slash: bool) -> str:
     chunks = value.split("/") if allow_slash else [value]
     for chunk in chunks:

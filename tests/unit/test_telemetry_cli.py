@@ -1,5 +1,5 @@
 """hil bridge / monitor / router: bad input is a clear error (exit 2) before
-any Zenoh session is opened."""
+any Zenoh session is opened (from argparse's type= checks or the command)."""
 from __future__ import annotations
 
 import pytest
@@ -20,7 +20,11 @@ from hil.cli import main
     (["monitor", "--prefix", "hil/*", "--once"], "not a plain zenoh key"),
 ])
 def test_bad_input_exits_2_with_a_clear_message(argv, message, capsys) -> None:
-    assert main(argv) == 2
+    try:
+        status = main(argv)
+    except SystemExit as exc:  # refused while parsing
+        status = exc.code
+    assert status == 2
     captured = capsys.readouterr()
     assert message in captured.out + captured.err
 

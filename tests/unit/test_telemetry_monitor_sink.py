@@ -10,10 +10,13 @@ import pytest
 from telemetry_bridge import schema
 from telemetry_bridge.monitor import MonitorModel
 from telemetry_bridge.sink import RunSummary
+from telemetry_samples import sample
 
 
-def feed(model: MonitorModel, topic: str, payload: dict, now: float, vehicle="b1") -> None:
-    model.ingest(f"hil/{vehicle}/{topic}", json.dumps(payload).encode(), now)
+def feed(model: MonitorModel, topic: str, fields: dict, now: float, vehicle="b1") -> None:
+    """A complete (schema-valid) sample of ``topic`` with ``fields`` set."""
+    assert model.ingest(f"hil/{vehicle}/{topic}", json.dumps(sample(topic, **fields)).encode(),
+                        now) is None
 
 
 def test_monitor_shows_the_live_bench() -> None:
@@ -28,7 +31,8 @@ def test_monitor_shows_the_live_bench() -> None:
         feed(model, "controller/trigger", {"t_s": k, "channel": "traction"}, 6.0 + 0.4 * k)
     feed(model, "controller/trigger", {"t_s": 0, "channel": "steering"}, 1.0)  # old
     feed(model, "busload", {"window_s": 1.0, "load": 0.1234, "bitrate": 500000,
-                            "by_channel": {"state": {"frames": 200, "load": 0.1}}}, 9.9)
+                            "by_channel": {"state": {"frames": 200, "bits": 1, "load": 0.1}}},
+         9.9)
     feed(model, "busload", {"window_s": 0.1, "load": 0.5, "bitrate": 500000,
                             "by_channel": {}}, 9.95)
     feed(model, "heartbeat", {"mode": "running", "armed": True, "trigger_mode": "event"}, 9.95)
@@ -60,27 +64,30 @@ def test_monitor_flags_stale_bench_lost_heartbeat_and_faults() -> None:
 
 
 def test_monitor_before_any_bench_and_with_garbage() -> None:
-    model = MonitorModel(validate=schema.errors)
+    model = MonitorModel()
     assert "waiting for telemetry" in "\n".join(model.render(0.0))
-    model.ingest("hil/b2/state", b"not json", 1.0)
-    model.ingest("hil/b2/state", b"[1, 2]", 1.0)
-    model.ingest("hil/b2/state", json.dumps({"x_m": 1.0}).encode(), 1.0)  # schema-invalid
-    model.ingest("elsewhere/b2/state", b"{}", 1.0)
-    model.ingest("hil/b2", b"{}", 1.0)
-    assert model.vehicles["b2"].invalid == 3
-    assert model.ignored == 2
-    assert "(3 invalid samples)" in "\n".join(model.render(1.5))
+    assert model.ingest("hil/b2/state", b"not json", 1.0) == "not_json"
+    assert model.ingest("hil/b2/state", b"[1, 2]", 1.0) == "not_object"
+    assert model.ingest("hil/b2/state", json.dumps({"x_m": 1.0}).encode(), 1.0) == "schema"
+    assert model.ingest("elsewhere/b2/state", b"{}", 1.0) == "outside_prefix"
+    assert model.ingest("hil/b2", b"{}", 1.0) == "outside_prefix"
+    assert model.vehicles["b2"].invalid == 3 and model.vehicles["b2"].samples == 0
+    assert model.rejected == {"outside_prefix": 2}
+    text = "\n".join(model.render(1.5))
+    assert "(3 invalid samples: not_json 1, not_object 1, schema 1)" in text
+    assert "rejected samples not shown on any bench: outside_prefix 2" in text
+    assert "  state     -" in text  # nothing invalid is shown
 
 
 def test_monitor_started_late_uses_query_replies_and_the_summary() -> None:
     model = MonitorModel()
-    model.ingest("hil/b1/run/summary", json.dumps(
-        {"samples": 100, "triggers": {"traction": 17, "steering": 9},
-         "distance_error_rms_m": 0.2, "distance_error_max_m": 0.5, "final": False}).encode(),
+    model.ingest("hil/b1/run/summary", json.dumps(sample(
+        "run/summary", samples=100, triggers={"traction": 17, "steering": 9},
+        distance_error_rms_m=0.2, distance_error_max_m=0.5, final=False)).encode(),
         5.0, from_query=True)
-    model.ingest("hil/b1/heartbeat", json.dumps(
-        {"mode": "running", "armed": True, "trigger_mode": "event",
-         "wall_time_s": 1000.0}).encode(), 5.0, from_query=True, wall_now_s=1000.25)
+    model.ingest("hil/b1/heartbeat", json.dumps(sample(
+        "heartbeat", mode="running", armed=True, trigger_mode="event",
+        wall_time_s=1000.0)).encode(), 5.0, from_query=True, wall_now_s=1000.25)
     text = "\n".join(model.render(5.0))
     assert "triggers     17" in text and "triggers      9" in text
     assert "STALE: no live sample yet" in text  # a reply is not a live sample

@@ -1,0 +1,343 @@
+"""Validation of every telemetry sample a subscriber receives (hostile input).
+
+Anyone who can reach the router can put anything on ``<prefix>/<vehicle>/...``:
+not JSON, not UTF-8, megabytes, ``NaN``, ``1e400``, a 400-digit integer, a
+list where an object belongs. :class:`SampleValidator` turns raw bytes into
+a payload that matches ``telemetry.schema.json`` and whose every number is
+finite and bounded, or into a *reason* it was refused; it never raises.
+Consumers (``hil monitor``) count the reasons and skip the sample.
+
+Checks, in order (the reason in brackets):
+
+1. size <= ``MAX_PAYLOAD_BYTES`` [``too_large``];
+2. UTF-8 [``not_utf8``];
+3. JSON [``not_json``], where every number is finite [``non_finite``: ``NaN``,
+   ``Infinity``, ``1e400``] and ``|x| <= MAX_ABS_NUMBER`` with integers of at
+   most 16 digits [``out_of_bounds``]: checked while parsing, so it holds
+   inside free-form objects too (``run/metadata`` ``parameters``);
+4. a JSON object [``not_object``];
+5. a topic the schema knows [``unknown_topic``];
+6. the topic's definition in ``telemetry.schema.json`` [``schema``], and every
+   string at most ``MAX_STRING_CHARS`` long [``schema``] and valid Unicode (a
+   JSON escape ``\\ud800`` is not) [``not_utf8``].
+
+Step 6 compiles the shipped schema into plain Python checks (``jsonschema``
+takes about 1 ms a sample here, too slow for a full bus). The compiler knows
+the keywords the schema uses (``type enum required properties
+additionalProperties allOf $ref minimum maximum exclusiveMinimum pattern
+propertyNames items``) and refuses any other, so the schema cannot grow a
+rule that is silently skipped. One deliberate difference: ``"integer"``
+means a JSON integer literal; JSON Schema would also accept ``1.0``, which
+would break integer formatting. The tests check the verdicts against
+``jsonschema`` on random payloads.
+
+Pure: no zenoh, no clock.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+from typing import Any, Callable
+
+from .schema import load_schema
+
+MAX_PAYLOAD_BYTES = 1 << 20  # largest sample accepted [bytes] (a busload window with
+#                              thousands of IDs is ~100 kB)
+MAX_ABS_NUMBER = 1.0e15  # |every number| (Unix times ~1.8e9 s, counts far below)
+MAX_INT_DIGITS = 16  # digits of an integer literal (1e15 has 16)
+MAX_STRING_CHARS = 4096  # longest string value checked by the schema
+
+#: every reason a sample can be refused, in the order they are checked
+REASONS = ("too_large", "not_utf8", "not_json", "non_finite", "out_of_bounds", "not_object",
+           "unknown_topic", "schema")
+
+
+class Rejected(Exception):
+    """A sample refused for ``reason`` (one of :data:`REASONS`)."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+# --------------------------------------------------------------- JSON parsing
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise Rejected("non_finite", f"number {text[:40]} is not finite")
+    if not -MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER:
+        raise Rejected("out_of_bounds", f"|{text[:40]}| > {MAX_ABS_NUMBER:g}")
+    return value
+
+
+def _parse_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise Rejected("out_of_bounds", f"integer of {len(text.lstrip('-'))} digits")
+    value = int(text)
+    if not -MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER:
+        raise Rejected("out_of_bounds", f"|{text}| > {MAX_ABS_NUMBER:g}")
+    return value
+
+
+def _parse_constant(text: str) -> Any:
+    raise Rejected("non_finite", f"{text} is not a JSON number")
+
+
+_DECODER = json.JSONDecoder(parse_float=_parse_float, parse_int=_parse_int,
+                            parse_constant=_parse_constant)
+
+
+def parse(raw: bytes | bytearray | memoryview | str) -> Any:
+    """Bytes -> JSON value with the checks 1-3; raises :class:`Rejected`."""
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise Rejected("too_large", f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}")
+    if isinstance(raw, str):
+        text = raw
+    else:
+        try:
+            text = bytes(raw).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise Rejected("not_utf8", str(exc)) from None
+    try:
+        return _DECODER.decode(text)
+    except Rejected:
+        raise
+    except (ValueError, RecursionError) as exc:
+        raise Rejected("not_json", str(exc)[:200]) from None
+
+
+# ----------------------------------------------------------- schema compiler
+Check = Callable[[Any, str], "str | None"]  # value, path -> error text or None
+
+_ANNOTATIONS = frozenset({"description", "title", "$comment", "examples", "default"})
+_KNOWN = frozenset({"type", "enum", "required", "properties", "additionalProperties", "allOf",
+                    "$ref", "minimum", "maximum", "exclusiveMinimum", "pattern",
+                    "propertyNames", "items"}) | _ANNOTATIONS
+
+
+class SchemaUnsupported(ValueError):
+    """The schema uses a keyword this compiler does not implement."""
+
+
+def _is_number(v: Any) -> bool:
+    return (type(v) is float) or (type(v) is int)
+
+
+_TYPE_TESTS: dict[str, Callable[[Any], bool]] = {
+    "object": lambda v: type(v) is dict,
+    "array": lambda v: type(v) is list,
+    "string": lambda v: type(v) is str,
+    "number": _is_number,
+    "integer": lambda v: type(v) is int,
+    "boolean": lambda v: type(v) is bool,
+    "null": lambda v: v is None,
+}
+
+
+def _json_key(v: Any) -> tuple[str, Any]:
+    """Equality as JSON means it (``True`` is not ``1``)."""
+    if type(v) is bool:
+        return ("bool", v)
+    if _is_number(v):
+        return ("number", v)
+    return (type(v).__name__, v)
+
+
+class _Compiler:
+    def __init__(self, root: dict[str, Any]) -> None:
+        self.root = root
+        self.refs: dict[str, Check] = {}
+
+    def ref(self, pointer: str) -> Check:
+        if not pointer.startswith("#/$defs/") or pointer.count("/") != 2:
+            raise SchemaUnsupported(f"only #/$defs/NAME references are supported: {pointer}")
+        check = self.refs.get(pointer)
+        if check is None:
+            slot: list[Check] = []
+            self.refs[pointer] = lambda v, p: slot[0](v, p)  # recursion-safe placeholder
+            name = pointer.rsplit("/", 1)[1]
+            slot.append(self.compile(self.root["$defs"][name]))
+            check = self.refs[pointer] = slot[0]
+        return check
+
+    def compile(self, schema: Any) -> Check:
+        if schema is True:
+            return lambda v, p: None
+        if schema is False:
+            return lambda v, p: f"{p}: nothing is allowed here"
+        if not isinstance(schema, dict):
+            raise SchemaUnsupported(f"schema must be an object or a boolean: {schema!r}")
+        unknown = set(schema) - _KNOWN
+        if unknown:
+            raise SchemaUnsupported(f"unsupported schema keyword(s) {sorted(unknown)}")
+        checks: list[Check] = []
+        if "$ref" in schema:
+            checks.append(self.ref(schema["$ref"]))
+        for sub in schema.get("allOf", ()):
+            checks.append(self.compile(sub))
+        if "type" in schema:
+            names = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
+            tests = [_TYPE_TESTS[n] for n in names]
+            label = "/".join(names)
+            if len(tests) == 1:
+                test = tests[0]
+                checks.append(lambda v, p: None if test(v) else f"{p}: not {label}")
+            else:
+                checks.append(lambda v, p: None if any(t(v) for t in tests)
+                              else f"{p}: not {label}")
+        if "enum" in schema:
+            allowed = {_json_key(e) for e in schema["enum"]}
+            shown = schema["enum"]
+
+            def enum(v: Any, p: str) -> str | None:
+                try:
+                    ok = _json_key(v) in allowed
+                except TypeError:  # unhashable (list, dict): never one of our enums
+                    ok = False
+                return None if ok else f"{p}: not one of {shown}"
+            checks.append(enum)
+        for keyword, fails in (("minimum", lambda v, b: v < b), ("maximum", lambda v, b: v > b),
+                               ("exclusiveMinimum", lambda v, b: v <= b)):
+            if keyword in schema:
+                bound = schema[keyword]
+
+                def limit(v: Any, p: str, bound=bound, fails=fails, keyword=keyword) -> str | None:
+                    if _is_number(v) and fails(v, bound):
+                        return f"{p}: {v!r} violates {keyword} {bound}"
+                    return None
+                checks.append(limit)
+        if "pattern" in schema:
+            regex = re.compile(schema["pattern"])
+            checks.append(lambda v, p: f"{p}: does not match {regex.pattern}"
+                          if type(v) is str and not regex.search(v) else None)
+        if "required" in schema:
+            required = tuple(schema["required"])
+
+            def has_required(v: Any, p: str) -> str | None:
+                if type(v) is dict:
+                    for name in required:
+                        if name not in v:
+                            return f"{p}: {name!r} is required"
+                return None
+            checks.append(has_required)
+        if "properties" in schema or "additionalProperties" in schema:
+            properties = {name: self.compile(sub)
+                          for name, sub in schema.get("properties", {}).items()}
+            extra = schema.get("additionalProperties", True)
+            extra_check = None if extra is True else self.compile(extra)
+
+            def members(v: Any, p: str) -> str | None:
+                if type(v) is not dict:
+                    return None
+                for name, value in v.items():
+                    check = properties.get(name, extra_check)
+                    if check is not None:
+                        error = check(value, f"{p}/{name}")
+                        if error:
+                            return error
+                return None
+            checks.append(members)
+        if "propertyNames" in schema:
+            names_check = self.compile(schema["propertyNames"])
+
+            def property_names(v: Any, p: str) -> str | None:
+                if type(v) is dict:
+                    for name in v:
+                        error = names_check(name, f"{p}/<key {name[:40]!r}>")
+                        if error:
+                            return error
+                return None
+            checks.append(property_names)
+        if "items" in schema:
+            item_check = self.compile(schema["items"])
+
+            def items(v: Any, p: str) -> str | None:
+                if type(v) is list:
+                    for k, item in enumerate(v):
+                        error = item_check(item, f"{p}/{k}")
+                        if error:
+                            return error
+                return None
+            checks.append(items)
+        if not checks:
+            return lambda v, p: None
+        if len(checks) == 1:
+            return checks[0]
+
+        def all_of(v: Any, p: str) -> str | None:
+            for check in checks:
+                error = check(v, p)
+                if error:
+                    return error
+            return None
+        return all_of
+
+
+def _check_string(text: str, path: str) -> None:
+    if len(text) > MAX_STRING_CHARS:
+        raise Rejected("schema", f"{path}: string of {len(text)} chars > {MAX_STRING_CHARS}")
+    if not text.isascii():
+        try:
+            text.encode("utf-8")
+        except UnicodeEncodeError:  # a JSON escape such as \ud800: no Unicode text
+            raise Rejected("not_utf8", f"{path}: string with a lone surrogate") from None
+
+
+def _check_strings(value: Any, path: str) -> None:
+    """Every string, keys included: at most MAX_STRING_CHARS, valid Unicode."""
+    kind = type(value)
+    if kind is str:
+        _check_string(value, path)
+    elif kind is dict:
+        for key, item in value.items():
+            _check_string(key, path + "/<key>")
+            if type(item) in (str, dict, list):
+                _check_strings(item, f"{path}/{key[:40]}")
+    elif kind is list:
+        for k, item in enumerate(value):
+            if type(item) in (str, dict, list):
+                _check_strings(item, f"{path}/{k}")
+
+
+class SampleValidator:
+    """Raw sample -> validated payload, per topic of the shipped schema."""
+
+    def __init__(self, schema: dict[str, Any] | None = None) -> None:
+        schema = schema if schema is not None else load_schema()
+        compiler = _Compiler(schema)
+        self.checks: dict[str, Check] = {
+            topic: compiler.ref(f"#/$defs/{name}") for topic, name in schema["x-topics"].items()}
+
+    @property
+    def topics(self) -> frozenset[str]:
+        return frozenset(self.checks)
+
+    def errors(self, topic: str, payload: Any) -> str | None:
+        """Schema and string-length check of an already parsed payload."""
+        check = self.checks.get(topic)
+        if check is None:
+            return f"no schema for topic {topic!r}"
+        error = check(payload, "")
+        if error:
+            return error
+        try:
+            _check_strings(payload, "")
+        except Rejected as exc:
+            return exc.detail
+        return None
+
+    def check(self, topic: str, raw: bytes | bytearray | memoryview | str) -> dict[str, Any]:
+        """The validated payload of one sample; raises :class:`Rejected`."""
+        payload = parse(raw)
+        if type(payload) is not dict:
+            raise Rejected("not_object", f"payload is a JSON {type(payload).__name__}")
+        check = self.checks.get(topic)
+        if check is None:
+            raise Rejected("unknown_topic", f"no schema for topic {topic[:80]!r}")
+        error = check(payload, "")
+        if error:
+            raise Rejected("schema", error[:300])
+        _check_strings(payload, "")
+        return payload
