@@ -31,6 +31,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from .channels import CHANNELS, CachedClassifier, Classifier, id_key
+from .logfile import candump_truncation, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
 from .framelen import (EXTENDED_ID_MAX, MODES, STANDARD_ID_MAX, FrameLengthError,
                        frame_lengths_array)
@@ -125,19 +126,15 @@ class FrameTable:
 
 
 def read_log(path: str | Path, interface: str | None = None) -> FrameTable:
-    """Read a log with ``can.LogReader`` (format from the file suffix)."""
-    import can  # imported here: the analysis itself needs no bus library
+    """Read a log with ``can.LogReader`` (format from the file suffix).
 
+    A cut log raises ``LogTruncatedError``, one that is not a log of its
+    format (or damaged) ``LogFileError`` (both ``ValueError``s, see
+    busload/logfile.py)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"bus log not found: {path}")
-    reader = can.LogReader(str(path))
-    try:
-        return FrameTable.from_messages(reader, source=str(path), interface=interface)
-    finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
+    return FrameTable.from_messages(iter_log(path), source=str(path), interface=interface)
 
 
 @dataclass
@@ -492,12 +489,19 @@ def read_candump_log(path: str | Path, interface: str | None = None) -> FrameTab
     3-digit IDs are standard, 8-digit extended; ``ID#R`` / ``ID#Rn`` remote;
     an ID with the error flag (0x20000000) is an error frame; ``ID##`` (CAN FD)
     raises ``FrameLengthError``. Blank and ``#`` comment lines are skipped; any
-    other malformed line raises ``ValueError`` naming the line.
+    other malformed line raises ``ValueError`` naming the line; a last line
+    without its newline (the log was cut) raises ``LogTruncatedError``, a file
+    whose first line is no candump line ``LogFileError``.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"bus log not found: {path}")
-    fast = _read_candump_vectorised(path.read_bytes(), str(path))
+    text = path.read_bytes()
+    check_candump_head(text, path)
+    truncated = candump_truncation(text, path)
+    if truncated is not None:  # a cut last line would parse as a shorter frame
+        raise truncated
+    fast = _read_candump_vectorised(text, str(path))
     if fast is not None and (interface is None or fast.interfaces == (interface,)):
         return fast
     ts: list[float] = []

@@ -19,6 +19,11 @@ import sys
 import time
 from pathlib import Path
 
+from hil_common import cliargs
+
+#: longest explicit --duration of a log [s]: a log may span years; 1e9 s is ~32 years
+MAX_LOG_DURATION_S = 1.0e9
+
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Defaults shown (as every ``hil`` subcommand), examples kept as written."""
@@ -30,14 +35,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=__doc__.replace("``", ""), formatter_class=_HelpFormatter)
     parser.add_argument("logs", nargs="*", type=Path, metavar="LOG",
                         help="one log (analysis) or two logs (the first compared against the second)")
-    parser.add_argument("--bitrate", type=int, default=500_000, help="bus bitrate [bit/s]")
+    parser.add_argument("--bitrate", type=cliargs.bitrate, default=500_000,
+                        help="bus bitrate [bit/s], 1 to 1000000")
     parser.add_argument("--mode", choices=("exact", "worst", "nostuff"), default="exact",
                         help="frame length model")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="duration for mean loads [s]; None = last minus first timestamp")
-    parser.add_argument("--json", type=Path, default=None, metavar="FILE",
+    parser.add_argument("--duration", type=cliargs.duration(MAX_LOG_DURATION_S), default=None,
+                        help="duration for mean loads [s], > 0; None = last minus first "
+                        "timestamp")
+    parser.add_argument("--json", type=cliargs.writable_file, default=None, metavar="FILE",
                         help="write the figures as JSON")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+    parser.add_argument("--out", type=cliargs.writable_dir, default=None, metavar="DIR",
                         help="write the report (busload.md, busload.json, PNGs) here")
     parser.add_argument("--labels", default="event,periodic",
                         help="comma-separated run labels for the report")
@@ -45,17 +52,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--interface-name", default=None, metavar="NAME",
                         help="analyse only the frames of this interface/channel in the log "
                         "(a log of several buses is otherwise analysed as one bus)")
-    parser.add_argument("--canbusload", type=Path, default=None, metavar="FILE",
+    parser.add_argument("--canbusload", type=cliargs.readable_file, default=None, metavar="FILE",
                         help="compare LOG's 1 s windows with this canbusload -e output")
     live = parser.add_argument_group("live listener")
     live.add_argument("--listen", metavar="CHANNEL", default=None,
                       help="listen on this bus channel instead of reading logs (e.g. vcan0)")
     live.add_argument("--interface", default="socketcan", help="python-can interface")
-    live.add_argument("--seconds", type=float, default=None,
-                      help="stop after this many seconds (default: until Ctrl-C)")
-    live.add_argument("--window", type=float, default=1.0,
-                      help="window [s] printed (100 ms and 1 s are always measured)")
-    live.add_argument("--jsonl", type=Path, default=None, metavar="FILE",
+    live.add_argument("--seconds", type=cliargs.duration(), default=None,
+                      help="stop after this many seconds, at most 1e6 (default: until Ctrl-C)")
+    live.add_argument("--window", type=cliargs.number(0.01, 3600.0, unit="s"), default=1.0,
+                      help="window [s] printed, 0.01 to 3600 (100 ms and 1 s are always "
+                      "measured)")
+    live.add_argument("--jsonl", type=cliargs.writable_file, default=None, metavar="FILE",
                       help="append every window summary as one JSON line")
     parser.set_defaults(func=run)
     return parser
@@ -67,8 +75,16 @@ def _fail(message: str, code: int = 1) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.bitrate <= 0:
-        return _fail("--bitrate must be positive", 2)
+    """The analysis; a bad log or an unwritable output is one line on stderr
+    (exit 1), a truncated log is reported as truncated."""
+    try:
+        return _run(args)
+    except OSError as exc:  # an output that cannot be written after all (disk full, ...)
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        return _fail(f"cannot write{where}: {exc.strerror or exc}")
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.listen is not None:
         if args.logs:
             return _fail("give either LOG files or --listen, not both", 2)
@@ -82,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_offline(args: argparse.Namespace) -> int:
     from busload.framelen import FrameLengthError
+    from busload.logfile import LogFileError
     from busload.offline import analyse, compare, load_frames
     from busload.report import render_markdown, report_json, write_report
 
@@ -98,8 +115,11 @@ def _run_offline(args: argparse.Namespace) -> int:
                                     duration_s=args.duration))
         except FileNotFoundError as exc:
             return _fail(str(exc))
+        except LogFileError as exc:  # truncated, damaged, or not a log: names the file
+            return _fail(str(exc))
         except (FrameLengthError, ValueError) as exc:
-            return _fail(f"{path}: {exc}")
+            text = str(exc)
+            return _fail(text if text.startswith(str(path)) else f"{path}: {text}")
     runs = list(zip(labels, analyses))
     comparison = compare(analyses[0], analyses[1]) if len(analyses) == 2 else None
     print(render_markdown(runs, comparison, figures={}))

@@ -40,22 +40,23 @@ _register_zenoh_telemetry()
 
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
     from controller_app.safety import CommandLimits
+    from hil_common import cliargs
 
     d, v = CommandLimits(), CommandLimits.vehicle()
     group = parser.add_argument_group(
         "command limits (saturation and rate, on every bus; default: test-bus values on "
         "virtual/vcan*, vehicle values on any other bus)")
-    group.add_argument("--traction-min", type=float, default=None,
+    group.add_argument("--traction-min", type=cliargs.finite(-20000.0, 20000.0, "N"), default=None,
                        help=f"[N] (test bus {d.traction_min_n:g}, vehicle {v.traction_min_n:g})")
-    group.add_argument("--traction-max", type=float, default=None,
+    group.add_argument("--traction-max", type=cliargs.finite(-20000.0, 20000.0, "N"), default=None,
                        help=f"[N] (test bus {d.traction_max_n:g}, vehicle {v.traction_max_n:g})")
-    group.add_argument("--traction-rate", type=float, default=None,
+    group.add_argument("--traction-rate", type=cliargs.positive(1.0e9, "N/s"), default=None,
                        help=f"[N/s] (test bus {d.traction_rate_nps:g}, vehicle "
                             f"{v.traction_rate_nps:g})")
-    group.add_argument("--steering-max", type=float, default=None,
+    group.add_argument("--steering-max", type=cliargs.positive(1.0, "rad"), default=None,
                        help=f"|δ| [rad] (test bus {d.steering_max_rad:g}, vehicle "
                             f"{v.steering_max_rad:g})")
-    group.add_argument("--steering-rate", type=float, default=None,
+    group.add_argument("--steering-rate", type=cliargs.positive(1.0e6, "rad/s"), default=None,
                        help=f"[rad/s] (test bus {d.steering_rate_radps:g}, vehicle "
                             f"{v.steering_rate_radps:g})")
 
@@ -111,6 +112,7 @@ def parse_overrides(items: list[str]) -> dict:
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
     from controller_app.law import CONTROLLER_NAMES
+    from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
@@ -126,23 +128,24 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "default: the controller's (event for et-acc/et-dac, periodic "
                              "for rdc)")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
                         help="controller parameter override (repeatable)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="scenario time to run [s] (default: the scenario's)")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
+                        help="scenario time to run [s], at most 1e6 (default: the scenario's)")
     parser.add_argument("--arm", action="store_true",
                         help="allow command frames on a bus that is not virtual/vcan*")
-    parser.add_argument("--time-scale", type=float, default=1.0,
+    parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (same for every process)")
-    parser.add_argument("--heartbeat-period", type=float, default=None,
+    parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
                         help="heartbeat period [s] (default: the DBC's cycle time)")
-    parser.add_argument("--state-timeout", type=float, default=None,
+    parser.add_argument("--state-timeout", type=cliargs.positive(1.0, "s"), default=None,
                         help="no state sample for this long: fault [s] (default 0.05)")
     parser.add_argument("--heartbeat-bcm", action="store_true",
                         help="send the heartbeat with send_periodic (the kernel's broadcast "
                              "manager on socketcan) instead of from the loop")
-    parser.add_argument("--out", type=Path, default=Path("runs/controller"),
+    parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/controller"),
                         help="folder for samples.csv, triggers.csv, controller_summary.json")
-    parser.add_argument("--rt-priority", type=int, default=0,
+    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
                         help="run the loop under SCHED_FIFO at this priority (1-99, needs "
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)

@@ -21,6 +21,7 @@ logger = logging.getLogger(__name__)
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
+    from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
@@ -29,19 +30,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round",
                         help="round | sudden | sudden-smooth | FILE.csv: sets the initial state")
-    parser.add_argument("--time-scale", type=float, default=1.0,
+    parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (< 1 for slow VMs; the same "
                              "for every process of a run)")
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
                         help="stop after this much simulated time [s] (default: until Ctrl-C)")
-    parser.add_argument("--heartbeat-period", type=float, default=None,
+    parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
                         help="expected controller heartbeat period [s] (default: the DBC's)")
-    parser.add_argument("--spin-us", type=float, default=0.0,
+    parser.add_argument("--spin-us", type=cliargs.non_negative(9999.0, "µs"), default=0.0,
                         help="busy-wait the last N µs before each deadline (precision vs CPU)")
-    parser.add_argument("--summary", type=Path, default=None, help="write the summary JSON here")
-    parser.add_argument("--applied", type=Path, default=None,
+    parser.add_argument("--summary", type=cliargs.writable_file, default=None,
+                        help="write the summary JSON here")
+    parser.add_argument("--applied", type=cliargs.writable_file, default=None,
                         help="write every applied command (t, channel, value) to this CSV")
-    parser.add_argument("--rt-priority", type=int, default=0,
+    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
                         help="run the loop under SCHED_FIFO at this priority (1-99, needs "
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)

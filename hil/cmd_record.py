@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from hil_common import cliargs
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
@@ -22,10 +24,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "record", help="record the bus to a log file (candump .log, .blf, ...)",
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--out", type=Path, default=Path("bus.log"), help="log file")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="stop after this many seconds (default: until Ctrl-C)")
-    parser.add_argument("--summary", type=Path, default=None, help="write counts JSON here")
+    parser.add_argument("--out", type=cliargs.writable_file, default=Path("bus.log"),
+                        help="log file")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
+                        help="stop after this many seconds, at most 1e6 (default: until "
+                        "Ctrl-C)")
+    parser.add_argument("--summary", type=cliargs.writable_file, default=None,
+                        help="write counts JSON here")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.set_defaults(func=run)
     return parser
@@ -44,7 +49,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     end = None if args.duration is None else time.monotonic() + args.duration
     try:
-        recorder = BusRecorder(bus, args.out)
+        try:
+            recorder = BusRecorder(bus, args.out)
+        except (OSError, ValueError) as exc:  # e.g. unwritable, or a suffix no writer has
+            print(f"hil record: cannot write {args.out}: {exc}", file=sys.stderr)
+            return 1
         recorder.start_notifier()
         touch_ready(args.ready_file)
         while not stop() and (end is None or time.monotonic() < end):
@@ -54,6 +63,11 @@ def run(args: argparse.Namespace) -> int:
         bus.shutdown()
     summary = recorder.summary()
     if args.summary:
-        args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+        try:
+            args.summary.write_text(json.dumps(summary, indent=2) + "\n")
+        except OSError as exc:
+            print(f"hil record: cannot write {args.summary}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            return 1
     print(f"recorded {summary['frames']} frames to {args.out}", file=sys.stderr)
     return 0

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
+from hil_common import cliargs
 from telemetry_bridge.config import ZenohConfigError, add_zenoh_arguments, options_from_args
 
 
@@ -15,8 +17,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "(and the TLS / user-password / access-control variants).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_zenoh_arguments(parser, default_mode="router")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S seconds (default: until Ctrl-C / SIGTERM)")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None, metavar="S",
+                        help="stop after S seconds, at most 1e6 (default: until Ctrl-C / "
+                        "SIGTERM)")
     parser.set_defaults(func=main)
     return parser
 
@@ -26,10 +29,10 @@ def main(args: argparse.Namespace) -> int:
 
     options = options_from_args(args)
     if options.mode not in (None, "router"):
-        print("hil router: --mode must be router", flush=True)
+        print("hil router: --mode must be router", file=sys.stderr, flush=True)
         return 2
     try:
         return router.run(options, duration_s=args.duration)
     except (ZenohConfigError, ValueError) as exc:
-        print(f"hil router: {exc}")
+        print(f"hil router: {exc}", file=sys.stderr)
         return 2

@@ -45,6 +45,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
     from controller_app.law import CONTROLLER_NAMES
     from hil.cmd_controller import add_limit_arguments
+    from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
     from telemetry_bridge.runpart import add_run_arguments
 
@@ -55,14 +56,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="round | sudden | sudden-smooth | FILE.csv")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")
-    parser.add_argument("--out", type=Path, default=Path("runs/hil"), help="run folder")
+    parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/hil"),
+                        help="run folder")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="periodic = both commands every sample (time-triggered baseline); "
                              "default: the controller's (event for et-acc/et-dac, periodic "
                              "for rdc)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="scenario time [s] (default: the scenario's)")
-    parser.add_argument("--time-scale", type=float, default=1.0,
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
+                        help="scenario time [s], at most 1e6 (default: the scenario's)")
+    parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="multi-process runs: simulated seconds per wall second")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true",
@@ -78,16 +80,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--log-format", choices=("log", "blf", "asc"), default="log",
                         help="bus log format: candump .log, BLF or ASC (all read by LogReader)")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
                         help="controller parameter override (repeatable)")
-    parser.add_argument("--heartbeat-period", type=float, default=None,
+    parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
                         help="controller heartbeat period [s] (default: the DBC's)")
     parser.add_argument("--heartbeat-bcm", action="store_true",
                         help="processes mode: the controller sends its heartbeat with "
                              "send_periodic (the kernel's broadcast manager on socketcan)")
-    parser.add_argument("--state-timeout", type=float, default=None,
+    parser.add_argument("--state-timeout", type=cliargs.positive(1.0, "s"), default=None,
                         help="controller: no state sample for this long is a fault [s] "
                              "(default 0.05; simulated seconds under --time-scale)")
-    parser.add_argument("--rt-priority", type=int, default=0,
+    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
                         help="threads/processes: plant and controller loops under SCHED_FIFO "
                              "at this priority (needs root; 0 = default scheduler)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")

@@ -26,6 +26,7 @@ CONTROLLERS = ("et-acc", "et-dac", "rdc")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil_common import cliargs
     from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S
 
     parser = subparsers.add_parser(
@@ -35,22 +36,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
     parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLERS, "all"),
                         help="controller law (all: the three, side by side)")
-    parser.add_argument("--out", type=Path, default=Path("runs/sim"), help="output directory")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated time [s] (default: the scenario's, 50 s round, 100 s sudden)")
+    parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/sim"),
+                        help="output directory")
+    parser.add_argument("--duration", type=cliargs.duration(cliargs.MAX_SIM_DURATION_S),
+                        default=None,
+                        help="simulated time [s], at most 3600: every sample is kept in memory "
+                             "(default: the scenario's, 50 s round, 100 s sudden)")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="override the controller's trigger mode (default: event for "
                              "ET-ACC/ET-DAC, periodic for RDC)")
     parser.add_argument("--quantise", action="store_true",
                         help="round the measured state and the commands to the DBC's scaling "
                              "(hil_common.quantise), as the bus would")
-    parser.add_argument("--plant-dt", type=float, default=DEFAULT_PLANT_DT_S,
+    parser.add_argument("--plant-dt", type=cliargs.positive(CONTROL_PERIOD_S, "s"),
+                        default=DEFAULT_PLANT_DT_S,
                         help=f"RK4 step of the plant [s]; must divide {CONTROL_PERIOD_S} s")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
                         help="controller parameter override (repeatable), e.g. k_r=5")
     parser.add_argument("--model-param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
                         help="VehicleParams override (repeatable), e.g. steer_term_sign=1")
-    parser.add_argument("--waypoint-speed", type=float, default=2.0,
+    parser.add_argument("--waypoint-speed", type=cliargs.positive(100.0, "m/s"), default=2.0,
                         help="target speed along CSV waypoints (header x,y) [m/s]")
     parser.add_argument("--timeseries", choices=("npz", "csv"), default="npz")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
@@ -184,6 +191,15 @@ def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except OSError as exc:  # an output that cannot be written (disk full, permissions)
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"hil sim: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+
+
+def _run(args: argparse.Namespace) -> int:
     from controller_app.law import make_controller
     from controller_app.law.reference import ReferenceError, get_scenario
     from plant_emulator.model import VehicleParams

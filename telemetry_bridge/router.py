@@ -33,7 +33,8 @@ def run(options: ZenohOptions, duration_s: float | None = None,
     try:
         session = zenoh.open(config)
     except Exception as exc:  # noqa: BLE001 - e.g. port in use: say so, exit 1
-        print(f"hil router: cannot start ({describe(config)}): {exc}", file=sys.stderr)
+        why = (str(exc).strip().splitlines() or [type(exc).__name__])[0].split(" at /")[0]
+        print(f"hil router: cannot start ({describe(config)}): {why}", file=sys.stderr)
         return 1
     try:
         out.write(f"hil router {session.info.zid()} up: {describe(config)}\n")

@@ -105,7 +105,9 @@ def test_cli_errors(tmp_path, capsys):
     assert "CAN FD" in capsys.readouterr().err
     assert main(["busload"]) == 2
     assert main(["busload", "a.log", "b.log", "c.log"]) == 2
-    assert main(["busload", "a.log", "--bitrate", "0"]) == 2
+    with pytest.raises(SystemExit) as refused:  # refused while parsing (type= of --bitrate)
+        main(["busload", "a.log", "--bitrate", "0"])
+    assert refused.value.code == 2
 
 
 def test_blf_log_gives_the_same_report(runs, tmp_path):

@@ -62,8 +62,11 @@ def test_csv_scenario_and_quantise(tmp_path):
     (["--plant-dt", "0.003"], "whole number"),
 ])
 def test_bad_input_is_a_clear_error(tmp_path, capsys, argv, message):
-    code = main(["sim", "--controller", "rdc", "--out", str(tmp_path / "x"), "--duration", "1",
-                 "--no-plots", *argv])
+    try:
+        code = main(["sim", "--controller", "rdc", "--out", str(tmp_path / "x"), "--duration",
+                     "1", "--no-plots", *argv])
+    except SystemExit as exc:  # refused while parsing (type= of the option)
+        code = exc.code
     assert code == 2
     assert message in capsys.readouterr().err
 

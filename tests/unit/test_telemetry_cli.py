@@ -10,7 +10,7 @@ from hil.cli import main
 @pytest.mark.parametrize("argv, message", [
     (["bridge", "-i", "socketcan", "--duration", "1"], "needs --channel"),
     (["bridge", "-i", "udp_multicast", "-c", "239.0.0.1", "--duration", "1"], "refused"),
-    (["bridge", "--replay", "/nonexistent/bus.log"], "cannot read"),
+    (["bridge", "--replay", "/nonexistent/bus.log"], "does not exist"),
     (["bridge", "--vehicle", "a/b"], "not a plain zenoh key"),
     (["bridge", "--listen", "tcp/0.0.0.0:7447"], "every network interface"),
     (["bridge", "--config", "/nonexistent.json5"], "does not exist"),
