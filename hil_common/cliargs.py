@@ -45,6 +45,8 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
 
 def _fmt(value: float) -> str:
+    if float(value).is_integer() and abs(value) < 1e16:
+        return str(int(value))
     return f"{value:g}"
 
 
@@ -55,6 +57,7 @@ def number(minimum: float | None = None, maximum: float | None = None, *,
     within ``[minimum, maximum]`` (``(minimum, maximum]`` with
     ``exclusive_minimum``)."""
     suffix = f" {unit}" if unit else ""
+    of_unit = f" [{unit}]" if unit else ""
 
     def parse(text: str) -> float | int:
         try:
@@ -62,9 +65,9 @@ def number(minimum: float | None = None, maximum: float | None = None, *,
         except ValueError:
             kind = "an integer" if integer else "a number"
             raise argparse.ArgumentTypeError(
-                f"must be {kind}{suffix}, got {text!r}") from None
+                f"must be {kind}{of_unit}, got {text!r}") from None
         if not integer and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"must be a finite number{suffix}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be a finite number{of_unit}, got {text!r}")
         low_ok = minimum is None or (value > minimum if exclusive_minimum else value >= minimum)
         high_ok = maximum is None or value <= maximum
         if not (low_ok and high_ok):

@@ -62,7 +62,7 @@ class VehicleView:
         return sum(self.rejected.values())
 
 
-#: reasons a sample cannot even be given to a bench (see also validate.REASONS)
+#: reasons of the key, not the payload (the payload's: validate.REASONS)
 KEY_REASONS = ("outside_prefix", "bad_vehicle_id", "too_many_vehicles", "internal_error")
 
 
@@ -70,8 +70,9 @@ class MonitorModel:
     """Latest telemetry per vehicle; ``render(now)`` -> lines of text.
 
     ``ingest`` validates every sample and never raises: a refused sample is
-    counted per reason, on its bench (``VehicleView.rejected``) or, when its
-    key names no acceptable bench, in ``rejected`` (:data:`KEY_REASONS`)."""
+    counted per reason on its bench (``VehicleView.rejected``) when that bench
+    is shown, else in ``rejected`` (with the :data:`KEY_REASONS`). Only a
+    valid sample adds a bench."""
 
     def __init__(self, prefix: str = DEFAULT_PREFIX, validator: SampleValidator | None = None,
                  max_vehicles: int = MAX_VEHICLES) -> None:
@@ -120,13 +121,12 @@ class MonitorModel:
         try:
             payload = self.validator.check(topic, raw)
         except Rejected as exc:
+            # counted on its bench if that bench exists (only a valid sample makes
+            # one: junk cannot fill the MAX_VEHICLES slots), else without a bench
             with self._lock:
-                view = self._vehicle(vehicle)
-                if view is None:
-                    self.rejected["too_many_vehicles"] += 1
-                    return "too_many_vehicles"
-                view.rejected[exc.reason] += 1
-            logger.debug("monitor: skipped %s: %s", key[:200], exc)
+                view = self.vehicles.get(vehicle)
+                (view.rejected if view is not None else self.rejected)[exc.reason] += 1
+            logger.debug("monitor: skipped %r: %s", key[:200], exc)
             return exc.reason
         if from_query and wall_now_s is not None:
             now_s -= max(0.0, wall_now_s - float(payload["wall_time_s"]))

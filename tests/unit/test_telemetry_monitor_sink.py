@@ -10,7 +10,7 @@ import pytest
 from telemetry_bridge import schema
 from telemetry_bridge.monitor import MonitorModel
 from telemetry_bridge.sink import RunSummary
-from telemetry_samples import sample
+from telemetry_samples import raw, sample
 
 
 def feed(model: MonitorModel, topic: str, fields: dict, now: float, vehicle="b1") -> None:
@@ -66,17 +66,48 @@ def test_monitor_flags_stale_bench_lost_heartbeat_and_faults() -> None:
 def test_monitor_before_any_bench_and_with_garbage() -> None:
     model = MonitorModel()
     assert "waiting for telemetry" in "\n".join(model.render(0.0))
+    # no bench b2 yet: garbage is counted without a bench and does not create one
+    assert model.ingest("hil/b2/state", b"not json", 1.0) == "not_json"
+    assert model.ingest("elsewhere/b2/state", b"{}", 1.0) == "outside_prefix"
+    assert model.ingest("hil/b2", b"{}", 1.0) == "outside_prefix"
+    assert model.ingest("hil/b\x1b[2J/state", raw("state"), 1.0) == "bad_vehicle_id"
+    assert model.vehicles == {}
+    # once b2 sent a valid sample, its garbage is counted on it
+    assert model.ingest("hil/b2/heartbeat", raw("heartbeat"), 1.0) is None
     assert model.ingest("hil/b2/state", b"not json", 1.0) == "not_json"
     assert model.ingest("hil/b2/state", b"[1, 2]", 1.0) == "not_object"
     assert model.ingest("hil/b2/state", json.dumps({"x_m": 1.0}).encode(), 1.0) == "schema"
-    assert model.ingest("elsewhere/b2/state", b"{}", 1.0) == "outside_prefix"
-    assert model.ingest("hil/b2", b"{}", 1.0) == "outside_prefix"
-    assert model.vehicles["b2"].invalid == 3 and model.vehicles["b2"].samples == 0
-    assert model.rejected == {"outside_prefix": 2}
+    assert model.vehicles["b2"].invalid == 3 and model.vehicles["b2"].samples == 1
+    assert model.rejected == {"outside_prefix": 2, "not_json": 1, "bad_vehicle_id": 1}
     text = "\n".join(model.render(1.5))
     assert "(3 invalid samples: not_json 1, not_object 1, schema 1)" in text
-    assert "rejected samples not shown on any bench: outside_prefix 2" in text
+    assert ("rejected samples not shown on any bench: bad_vehicle_id 1, not_json 1, "
+            "outside_prefix 2") in text
     assert "  state     -" in text  # nothing invalid is shown
+
+
+def test_monitor_shows_strings_of_a_sample_safely() -> None:
+    """A valid sample may carry any string: no escape sequence or newline of it
+    reaches the terminal, and it is shortened."""
+    model = MonitorModel()
+    feed(model, "status", {"fault": "\x1b[2J\n── fake ── LIVE" + "x" * 200}, 1.0)
+    feed(model, "controller/fault", {"reason": "a\rb\u202ec"}, 1.0)
+    text = "\n".join(model.render(1.0))
+    assert "\x1b" not in text and "\r" not in text and "\u202e" not in text
+    assert "fault=?[2J?── fake ── LIVE" in text and "…" in text
+    assert "── fake" not in text.split("fault=")[0]  # no line of its own
+    assert "CONTROLLER FAULT: a?b?c" in text
+
+
+def test_monitor_memory_is_bounded() -> None:
+    model = MonitorModel(max_vehicles=3)
+    for k in range(5):
+        model.ingest(f"hil/v{k}/heartbeat", raw("heartbeat"), 1.0)
+    assert sorted(model.vehicles) == ["v0", "v1", "v2"]
+    assert model.rejected == {"too_many_vehicles": 2}
+    for k in range(12):  # 12 window lengths: the 8 newest are kept
+        feed(model, "busload", {"window_s": 0.5 + k}, 1.0 + k, vehicle="v0")
+    assert sorted(model.vehicles["v0"].busload) == [4.5 + k for k in range(8)]
 
 
 def test_monitor_started_late_uses_query_replies_and_the_summary() -> None:
