@@ -27,6 +27,7 @@ import argparse
 import math
 import os
 import re
+import tempfile
 from pathlib import Path
 from typing import Callable
 
@@ -127,16 +128,27 @@ def _nearest_existing(path: Path) -> Path:
     return probe
 
 
+def _probe(directory: Path, text: str) -> None:
+    """Create and remove a file in ``directory``: the only test that holds for
+    root, read-only mounts and pseudo file systems (os.access does not)."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".hil-write-test-", dir=directory)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(
+            f"cannot write {text!r}: no file can be created in {str(directory)!r} "
+            f"({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(name)
+
+
 def _check_creatable(path: Path, text: str) -> None:
-    """The directories up to ``path`` can be created: the nearest existing
-    ancestor is a writable directory."""
+    """The folders up to ``path`` can be created: the nearest existing
+    ancestor is a directory we can write in."""
     anchor = _nearest_existing(path.parent if not path.exists() else path)
     if not anchor.is_dir():
         raise argparse.ArgumentTypeError(
             f"cannot create {text!r}: {str(anchor)!r} is not a directory")
-    if not os.access(anchor, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(
-            f"cannot create {text!r}: directory {str(anchor)!r} is not writable")
+    _probe(anchor, text)
 
 
 def writable_file(text: str) -> Path:
@@ -147,8 +159,12 @@ def writable_file(text: str) -> Path:
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text!r} is a directory, not a file")
     if path.exists():
-        if not os.access(path, os.W_OK):
-            raise argparse.ArgumentTypeError(f"{text!r} is not writable")
+        try:
+            with open(path, "ab"):  # opens for writing without changing it
+                pass
+        except OSError as exc:
+            raise argparse.ArgumentTypeError(
+                f"cannot write {text!r}: {exc.strerror or exc}") from None
         return path
     _check_creatable(path, text)
     return path
@@ -162,8 +178,7 @@ def writable_dir(text: str) -> Path:
     if path.exists():
         if not path.is_dir():
             raise argparse.ArgumentTypeError(f"{text!r} exists and is not a directory")
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise argparse.ArgumentTypeError(f"directory {text!r} is not writable")
+        _probe(path, text)
         return path
     _check_creatable(path, text)
     return path
