@@ -43,6 +43,9 @@ _LOG_CONTAINER = 10
 _NO_COMPRESSION, _ZLIB_DEFLATE = 0, 2
 
 
+_FORMAT_NAMES = {"log": "candump", "asc": "ASC", "blf": "BLF"}
+
+
 class LogFileError(ValueError):
     """A log that cannot be read: not a log of its format, or damaged."""
 
@@ -261,7 +264,7 @@ def iter_log(path: str | Path, check: bool = True) -> Iterator[Any]:
         raise FileNotFoundError(f"bus log not found: {path}")
     if check:
         check_complete(path)
-    kind = log_format(path) or "?"
+    kind = _FORMAT_NAMES.get(log_format(path), log_format(path).upper() or "?")
     try:
         reader = can.LogReader(str(path))
     except Exception as exc:  # noqa: BLE001 - any parser failure on foreign bytes

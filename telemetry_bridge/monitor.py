@@ -296,7 +296,7 @@ CLEAR = "\x1b[H\x1b[2J"
 
 def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None = None, *,
         refresh_s: float = 0.5, duration_s: float | None = None, once: bool = False,
-        plain: bool = False, out: TextIO = sys.stdout, err: TextIO = sys.stderr,
+        plain: bool = False, out: TextIO | None = None, err: TextIO | None = None,
         retry_s: float = 1.0, connect_wait_s: float = 5.0) -> int:
     """Subscribe and redraw until interrupted (or ``duration_s``).
 
@@ -306,6 +306,8 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
     waits for its router as long as it runs."""
     import zenoh
 
+    out = sys.stdout if out is None else out
+    err = sys.stderr if err is None else err
     model = MonitorModel(prefix)
     if "transport/link/rx/max_message_size" not in options.extra:
         options = replace(options, extra={**options.extra,
