@@ -26,7 +26,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from .config import ZenohOptions, build_config, describe
@@ -42,9 +42,6 @@ MAX_VEHICLES = 64  # benches shown; samples of further vehicle ids are counted a
 MAX_BUSLOAD_WINDOWS = 8  # distinct bus-load window lengths kept per bench
 MAX_TRIGGER_TIMES = 20_000  # event times kept per command (4 kHz for 5 s)
 SHOWN_CHARS = 60  # longest string shown from a sample
-#: the monitor's session refuses zenoh messages larger than this [bytes]
-#: (zenoh's default is 1 GiB; a valid sample is at most MAX_PAYLOAD_BYTES)
-MAX_MESSAGE_BYTES = 2 * MAX_PAYLOAD_BYTES
 
 
 @dataclass
@@ -309,10 +306,6 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
     model = MonitorModel(prefix)
-    if "transport/link/rx/max_message_size" not in options.extra:
-        options = replace(options, extra={**options.extra,
-                                           "transport/link/rx/max_message_size":
-                                           MAX_MESSAGE_BYTES})
     config = build_config(options, "client")
     selector = f"{prefix}/{vehicle or '*'}/**"
     stop = threading.Event()
@@ -323,8 +316,10 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
     def on_sample(sample: Any) -> None:
         try:
             key = str(sample.key_expr)
+            # a payload over the limit is counted as too_large without copying it (zenoh
+            # itself reassembles messages up to transport/link/rx/max_message_size)
             raw = sample.payload.to_bytes() if len(sample.payload) <= MAX_PAYLOAD_BYTES \
-                else bytes(MAX_PAYLOAD_BYTES + 1)  # counted as too_large, not copied
+                else bytes(MAX_PAYLOAD_BYTES + 1)
         except Exception:  # noqa: BLE001 - never let a sample stop the subscriber
             logger.exception("monitor: unreadable sample")
             with model._lock:  # noqa: SLF001
