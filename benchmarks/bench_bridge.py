@@ -23,10 +23,16 @@ bridge listening on the bus) and a subscriber process (a zenoh client).
 4. ``loop``: the real controller node (``controller_app/loop.py``) in an
    embedded ``hil run --realtime``, NullSink vs ZenohSink: the node's own
    latency percentiles (controller_summary.json).
+5. ``validate`` (no zenoh; ``--validate-only`` runs just this): the samples
+   the bridge publishes for the same frame mix, serialised as the publisher
+   does, through ``telemetry_bridge.validate.SampleValidator.check`` and
+   through ``MonitorModel.ingest`` (what ``hil monitor`` does per sample), as
+   fast as possible: samples/s, next to ``json.loads`` alone and to
+   ``jsonschema`` (target: well above 4,000 samples/s, a full 500 kbit/s bus).
 
 Every figure is the median over ``--repeat`` runs. Targets (issue 6): about
 4,000 frames/s with zero drops, p99 latency < 5 ms, controller latency
-percentiles changed by < 10 %.
+percentiles changed by < 10 %; (issue 9) every sample validated at 4,000/s.
 """
 from __future__ import annotations
 
@@ -341,6 +347,69 @@ def run_burst(endpoint: str, frames: int) -> dict[str, Any]:
             "published_per_s": published / drained}
 
 
+# -------------------------------------------------------------- 5. validate
+def bridge_samples(frames: int) -> list[tuple[str, bytes]]:
+    """(topic, bytes) of what the bridge publishes for ``frames`` frames of the
+    mix, serialised like QueuedPublisher._publish."""
+    from hil_common.codec import Codec
+    from telemetry_bridge.bridge import Bridge
+    from telemetry_bridge.config import ZenohOptions
+    from telemetry_bridge.keys import KeySpace
+    from telemetry_bridge.payloads import json_safe
+    from telemetry_bridge.publisher import QueuedPublisher
+
+    codec = Codec()
+    publisher = QueuedPublisher(KeySpace("hil", VEHICLE), ZenohOptions(),
+                                capacity=frames + 1000, name="bench-validate")  # never started
+    bridge = Bridge(publisher, codec, busload_windows=(0.1, 1.0))
+    for i, msg in enumerate(Generator(codec).batch(frames)):
+        msg.timestamp = 1000.0 + i * 0.00025
+        bridge.handle(msg)
+    bridge.flush_busload()
+    return [(topic, json.dumps(json_safe(payload), allow_nan=False,
+                               separators=(",", ":")).encode())
+            for topic, payload in list(publisher._queue)]  # noqa: SLF001 - what it would put
+
+
+def run_validate(frames: int) -> dict[str, Any]:
+    from telemetry_bridge import schema
+    from telemetry_bridge.monitor import MonitorModel
+    from telemetry_bridge.validate import SampleValidator
+
+    samples = bridge_samples(frames)
+    validator = SampleValidator()
+    start = time.perf_counter()
+    for topic, data in samples:
+        validator.check(topic, data)
+    checked = time.perf_counter() - start
+    model = MonitorModel()
+    keys = [(f"hil/{VEHICLE}/{topic}", data) for topic, data in samples]
+    start = time.perf_counter()
+    for key, data in keys:
+        model.ingest(key, data, 0.0)
+    ingested = time.perf_counter() - start
+    assert model.vehicles[VEHICLE].invalid == 0 and model.vehicles[VEHICLE].samples == len(samples)
+    start = time.perf_counter()
+    for _, data in samples:
+        json.loads(data)
+    loads = time.perf_counter() - start
+    few = samples[:300]
+    start = time.perf_counter()
+    for topic, data in few:
+        schema.validate(topic, json.loads(data))
+    js = time.perf_counter() - start
+    topics: dict[str, int] = {}
+    for topic, _ in samples:
+        topics[topic] = topics.get(topic, 0) + 1
+    return {"samples": len(samples), "validate_per_s": len(samples) / checked,
+            "validate_us": 1e6 * checked / len(samples),
+            "ingest_per_s": len(samples) / ingested,
+            "ingest_us": 1e6 * ingested / len(samples),
+            "json_loads_per_s": len(samples) / loads,
+            "jsonschema_per_s": len(few) / js, "topics": topics,
+            "loadavg_1min": os.getloadavg()[0]}
+
+
 # ------------------------------------------------------------- 3. controller
 def run_controller(endpoint: str, steps: int, sink_kind: str) -> dict[str, Any]:
     from controller_app.law import make_controller
@@ -453,6 +522,10 @@ def main() -> int:
                         help="scenario time of each real-time hil run (0: skip)")
     parser.add_argument("--skip-bridge", action="store_true")
     parser.add_argument("--skip-controller", action="store_true")
+    parser.add_argument("--skip-validate", action="store_true")
+    parser.add_argument("--validate-only", action="store_true",
+                        help="only the validation figures (no router, no zenoh)")
+    parser.add_argument("--validate-frames", type=int, default=40000)
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
     if args.role == "subscriber":
@@ -460,6 +533,9 @@ def main() -> int:
 
     import tempfile
 
+    if args.validate_only:
+        return print_validate([run_validate(args.validate_frames) for _ in range(args.repeat)],
+                              args.json)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = subprocess.Popen([sys.executable, "-m", "hil", "router", "--listen", endpoint],
                               stdout=subprocess.PIPE, text=True)
@@ -553,9 +629,35 @@ def main() -> int:
                   f"{c['zenoh'][q] * 1e3:7.1f} µs   change {c['change_percent'][q]:+6.1f} %"
                   f"   (NullSink runs {lo * 1e3:.0f}-{hi * 1e3:.0f} µs)")
         print(f"  ZenohSink queue drops: {c['zenoh']['drops']:.0f}")
+    if not args.skip_validate:
+        results["validate_runs"] = [run_validate(args.validate_frames)
+                                    for _ in range(args.repeat)]
+        print_validate(results["validate_runs"], None)
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(results, handle, indent=2)
+    return 0
+
+
+def print_validate(runs: list[dict[str, Any]], json_path: str | None) -> int:
+    keys = ("validate_per_s", "validate_us", "ingest_per_s", "ingest_us", "json_loads_per_s",
+            "jsonschema_per_s")
+    med = {k: statistics.median(r[k] for r in runs) for k in keys}
+    rng = {k: (min(r[k] for r in runs), max(r[k] for r in runs)) for k in keys}
+    print(f"validation of every sample ({runs[0]['samples']} bridge samples: "
+          f"{runs[0]['topics']}; median of {len(runs)}, load {runs[0]['loadavg_1min']:.1f}):")
+    print(f"  SampleValidator.check  {med['validate_per_s']:9.0f} samples/s "
+          f"({med['validate_us']:.1f} µs each; runs {rng['validate_per_s'][0]:.0f}-"
+          f"{rng['validate_per_s'][1]:.0f}/s)   (target >= 4,000/s)")
+    print(f"  MonitorModel.ingest    {med['ingest_per_s']:9.0f} samples/s "
+          f"({med['ingest_us']:.1f} µs each; runs {rng['ingest_per_s'][0]:.0f}-"
+          f"{rng['ingest_per_s'][1]:.0f}/s)")
+    print(f"  for scale: json.loads alone {med['json_loads_per_s']:.0f}/s, jsonschema "
+          f"{med['jsonschema_per_s']:.0f}/s; check/loads time ratio "
+          f"{med['json_loads_per_s'] / med['validate_per_s']:.2f}")
+    if json_path:
+        with open(json_path, "w") as handle:
+            json.dump({"validate_runs": runs}, handle, indent=2)
     return 0
 
 

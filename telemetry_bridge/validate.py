@@ -65,20 +65,20 @@ class Rejected(Exception):
 # --------------------------------------------------------------- JSON parsing
 def _parse_float(text: str) -> float:
     value = float(text)
+    if -MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER:  # False for NaN and inf too
+        return value
     if not math.isfinite(value):
         raise Rejected("non_finite", f"number {text[:40]} is not finite")
-    if not -MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER:
-        raise Rejected("out_of_bounds", f"|{text[:40]}| > {MAX_ABS_NUMBER:g}")
-    return value
+    raise Rejected("out_of_bounds", f"|{text[:40]}| > {MAX_ABS_NUMBER:g}")
 
 
 def _parse_int(text: str) -> int:
-    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+    if len(text) > MAX_INT_DIGITS and len(text.lstrip("-")) > MAX_INT_DIGITS:
         raise Rejected("out_of_bounds", f"integer of {len(text.lstrip('-'))} digits")
     value = int(text)
-    if not -MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER:
-        raise Rejected("out_of_bounds", f"|{text}| > {MAX_ABS_NUMBER:g}")
-    return value
+    if -MAX_ABS_NUMBER <= value <= MAX_ABS_NUMBER:
+        return value
+    raise Rejected("out_of_bounds", f"|{text}| > {MAX_ABS_NUMBER:g}")
 
 
 def _parse_constant(text: str) -> Any:
@@ -109,7 +109,9 @@ def parse(raw: bytes | bytearray | memoryview | str) -> Any:
 
 
 # ----------------------------------------------------------- schema compiler
-Check = Callable[[Any, str], "str | None"]  # value, path -> error text or None
+#: a compiled check: value -> None (valid) or "<path>: <what is wrong>", where the
+#: path ("/a/0/b") is built only on failure, as the error travels up
+Check = Callable[[Any], "str | None"]
 
 _ANNOTATIONS = frozenset({"description", "title", "$comment", "examples", "default"})
 _KNOWN = frozenset({"type", "enum", "required", "properties", "additionalProperties", "allOf",
@@ -121,18 +123,11 @@ class SchemaUnsupported(ValueError):
     """The schema uses a keyword this compiler does not implement."""
 
 
-def _is_number(v: Any) -> bool:
-    return (type(v) is float) or (type(v) is int)
+_NUMBER_TYPES = (int, float)
 
-
-_TYPE_TESTS: dict[str, Callable[[Any], bool]] = {
-    "object": lambda v: type(v) is dict,
-    "array": lambda v: type(v) is list,
-    "string": lambda v: type(v) is str,
-    "number": _is_number,
-    "integer": lambda v: type(v) is int,
-    "boolean": lambda v: type(v) is bool,
-    "null": lambda v: v is None,
+_TYPE_SETS: dict[str, tuple[type, ...]] = {  # exact types (bool is no int here)
+    "object": (dict,), "array": (list,), "string": (str,), "number": (int, float),
+    "integer": (int,), "boolean": (bool,), "null": (type(None),),
 }
 
 
@@ -140,9 +135,31 @@ def _json_key(v: Any) -> tuple[str, Any]:
     """Equality as JSON means it (``True`` is not ``1``)."""
     if type(v) is bool:
         return ("bool", v)
-    if _is_number(v):
+    if type(v) in _NUMBER_TYPES:
         return ("number", v)
     return (type(v).__name__, v)
+
+
+def _sequence(checks: list[Check]) -> Check:
+    if not checks:
+        return lambda v: None
+    if len(checks) == 1:
+        return checks[0]
+    if len(checks) == 2:
+        first, second = checks
+
+        def both(v: Any) -> str | None:
+            return first(v) or second(v)
+        return both
+    frozen = tuple(checks)
+
+    def every(v: Any) -> str | None:
+        for check in frozen:
+            error = check(v)
+            if error:
+                return error
+        return None
+    return every
 
 
 class _Compiler:
@@ -156,7 +173,7 @@ class _Compiler:
         check = self.refs.get(pointer)
         if check is None:
             slot: list[Check] = []
-            self.refs[pointer] = lambda v, p: slot[0](v, p)  # recursion-safe placeholder
+            self.refs[pointer] = lambda v: slot[0](v)  # placeholder while compiling (recursion)
             name = pointer.rsplit("/", 1)[1]
             slot.append(self.compile(self.root["$defs"][name]))
             check = self.refs[pointer] = slot[0]
@@ -164,9 +181,9 @@ class _Compiler:
 
     def compile(self, schema: Any) -> Check:
         if schema is True:
-            return lambda v, p: None
+            return lambda v: None
         if schema is False:
-            return lambda v, p: f"{p}: nothing is allowed here"
+            return lambda v: ": nothing is allowed here"
         if not isinstance(schema, dict):
             raise SchemaUnsupported(f"schema must be an object or a boolean: {schema!r}")
         unknown = set(schema) - _KNOWN
@@ -179,100 +196,101 @@ class _Compiler:
             checks.append(self.compile(sub))
         if "type" in schema:
             names = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
-            tests = [_TYPE_TESTS[n] for n in names]
+            allowed_types = frozenset(t for n in names for t in _TYPE_SETS[n])
             label = "/".join(names)
-            if len(tests) == 1:
-                test = tests[0]
-                checks.append(lambda v, p: None if test(v) else f"{p}: not {label}")
-            else:
-                checks.append(lambda v, p: None if any(t(v) for t in tests)
-                              else f"{p}: not {label}")
+            checks.append(lambda v: None if type(v) in allowed_types else f": not {label}")
         if "enum" in schema:
             allowed = {_json_key(e) for e in schema["enum"]}
             shown = schema["enum"]
 
-            def enum(v: Any, p: str) -> str | None:
+            def enum(v: Any) -> str | None:
                 try:
                     ok = _json_key(v) in allowed
                 except TypeError:  # unhashable (list, dict): never one of our enums
                     ok = False
-                return None if ok else f"{p}: not one of {shown}"
+                return None if ok else f": not one of {shown}"
             checks.append(enum)
-        for keyword, fails in (("minimum", lambda v, b: v < b), ("maximum", lambda v, b: v > b),
-                               ("exclusiveMinimum", lambda v, b: v <= b)):
-            if keyword in schema:
-                bound = schema[keyword]
-
-                def limit(v: Any, p: str, bound=bound, fails=fails, keyword=keyword) -> str | None:
-                    if _is_number(v) and fails(v, bound):
-                        return f"{p}: {v!r} violates {keyword} {bound}"
-                    return None
-                checks.append(limit)
+        low, high = schema.get("minimum"), schema.get("maximum")
+        above = schema.get("exclusiveMinimum")
+        if low is not None or high is not None or above is not None:
+            def limits(v: Any) -> str | None:
+                if type(v) in _NUMBER_TYPES:
+                    if low is not None and v < low:
+                        return f": {v!r} < minimum {low}"
+                    if high is not None and v > high:
+                        return f": {v!r} > maximum {high}"
+                    if above is not None and v <= above:
+                        return f": {v!r} <= exclusiveMinimum {above}"
+                return None
+            checks.append(limits)
         if "pattern" in schema:
-            regex = re.compile(schema["pattern"])
-            checks.append(lambda v, p: f"{p}: does not match {regex.pattern}"
-                          if type(v) is str and not regex.search(v) else None)
+            search = re.compile(schema["pattern"]).search
+            shown_pattern = schema["pattern"]
+            checks.append(lambda v: f": does not match {shown_pattern}"
+                          if type(v) is str and not search(v) else None)
         if "required" in schema:
             required = tuple(schema["required"])
 
-            def has_required(v: Any, p: str) -> str | None:
+            def has_required(v: Any) -> str | None:
                 if type(v) is dict:
                     for name in required:
                         if name not in v:
-                            return f"{p}: {name!r} is required"
+                            return f": {name!r} is required"
                 return None
             checks.append(has_required)
         if "properties" in schema or "additionalProperties" in schema:
             properties = {name: self.compile(sub)
                           for name, sub in schema.get("properties", {}).items()}
             extra = schema.get("additionalProperties", True)
-            extra_check = None if extra is True else self.compile(extra)
+            if extra is True:  # only the named properties have rules: look them up
+                named = tuple(properties.items())
 
-            def members(v: Any, p: str) -> str | None:
-                if type(v) is not dict:
+                def members(v: Any) -> str | None:
+                    if type(v) is dict:
+                        for name, check in named:
+                            if name in v:
+                                error = check(v[name])
+                                if error:
+                                    return f"/{name}{error}"
                     return None
-                for name, value in v.items():
-                    check = properties.get(name, extra_check)
-                    if check is not None:
-                        error = check(value, f"{p}/{name}")
-                        if error:
-                            return error
-                return None
+            else:
+                extra_check = self.compile(extra)
+
+                def members(v: Any) -> str | None:
+                    if type(v) is dict:
+                        for name, value in v.items():
+                            error = properties.get(name, extra_check)(value)
+                            if error:
+                                return f"/{name[:40]}{error}"
+                    return None
             checks.append(members)
         if "propertyNames" in schema:
             names_check = self.compile(schema["propertyNames"])
 
-            def property_names(v: Any, p: str) -> str | None:
+            def property_names(v: Any) -> str | None:
                 if type(v) is dict:
                     for name in v:
-                        error = names_check(name, f"{p}/<key {name[:40]!r}>")
+                        error = names_check(name)
                         if error:
-                            return error
+                            return f"/<key {name[:40]!r}>{error}"
                 return None
             checks.append(property_names)
         if "items" in schema:
             item_check = self.compile(schema["items"])
 
-            def items(v: Any, p: str) -> str | None:
+            def items(v: Any) -> str | None:
                 if type(v) is list:
                     for k, item in enumerate(v):
-                        error = item_check(item, f"{p}/{k}")
+                        error = item_check(item)
                         if error:
-                            return error
+                            return f"/{k}{error}"
                 return None
             checks.append(items)
-        if not checks:
-            return lambda v, p: None
-        if len(checks) == 1:
-            return checks[0]
+        return _sequence(checks)
 
-        def all_of(v: Any, p: str) -> str | None:
-            for check in checks:
-                error = check(v, p)
-                if error:
-                    return error
-            return None
-        return all_of
+
+# a lone surrogate can only come from a \uD800-\uDFFF escape: strict UTF-8 refuses it raw
+_SURROGATE_ESCAPE = re.compile(rb"\\u[dD][89a-fA-F]")
 
 
 def _check_string(text: str, path: str) -> None:
@@ -301,6 +319,15 @@ def _check_strings(value: Any, path: str) -> None:
                 _check_strings(item, f"{path}/{k}")
 
 
+def _strings_need_a_look(raw: bytes | str) -> bool:
+    """Only a payload longer than MAX_STRING_CHARS can hold a too long string,
+    only one with a surrogate escape a lone surrogate."""
+    if len(raw) > MAX_STRING_CHARS:
+        return True
+    data = raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else bytes(raw)
+    return _SURROGATE_ESCAPE.search(data) is not None
+
+
 class SampleValidator:
     """Raw sample -> validated payload, per topic of the shipped schema."""
 
@@ -315,13 +342,13 @@ class SampleValidator:
         return frozenset(self.checks)
 
     def errors(self, topic: str, payload: Any) -> str | None:
-        """Schema and string-length check of an already parsed payload."""
+        """Schema and string check of an already parsed payload (None: valid)."""
         check = self.checks.get(topic)
         if check is None:
             return f"no schema for topic {topic!r}"
-        error = check(payload, "")
+        error = check(payload)
         if error:
-            return error
+            return error.lstrip(": ") if error.startswith(":") else error
         try:
             _check_strings(payload, "")
         except Rejected as exc:
@@ -336,8 +363,9 @@ class SampleValidator:
         check = self.checks.get(topic)
         if check is None:
             raise Rejected("unknown_topic", f"no schema for topic {topic[:80]!r}")
-        error = check(payload, "")
+        error = check(payload)
         if error:
-            raise Rejected("schema", error[:300])
-        _check_strings(payload, "")
+            raise Rejected("schema", (error if error[0] == "/" else "<root>" + error)[:300])
+        if _strings_need_a_look(raw):
+            _check_strings(payload, "")
         return payload
