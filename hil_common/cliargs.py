@@ -6,7 +6,8 @@ a message that says what is allowed, and :class:`OneLineErrorParser` prints
 ``hil run: error: argument --duration: must be > 0 s, got 0 (see hil run
 --help)`` instead of argparse's usage block plus error.
 
-Bounds (docs/hil-runtime.md, "Bad command-line values"):
+Bounds (the per-command ones are in each ``hil <cmd> --help``; docs/busload.md
+and docs/telemetry.md, "Bad input"):
 
 * run time (``--duration`` of run, controller, plant, record, bridge, monitor,
   router; ``hil busload --seconds``): ``0 < S <= MAX_DURATION_S`` = 10^6 s
