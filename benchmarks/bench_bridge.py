@@ -71,6 +71,7 @@ def subscriber_main(endpoint: str, out_path: str, topics: str) -> int:
     import zenoh
 
     from telemetry_bridge.config import ZenohOptions, build_config
+    from telemetry_bridge.validate import Rejected, SampleValidator
 
     session = zenoh.open(build_config(ZenohOptions(connect=(endpoint,)), "client"))
     latencies: list[float] = []
@@ -78,23 +79,30 @@ def subscriber_main(endpoint: str, out_path: str, topics: str) -> int:
     done = threading.Event()
     base = f"hil/{VEHICLE}/"
     lock = threading.Lock()
+    validator = SampleValidator()  # every subscriber of the project validates
 
     def on_sample(sample: Any) -> None:
         now = time.time()
         key = str(sample.key_expr)
         topic = key[len(base):]
-        payload = json.loads(sample.payload.to_bytes())
+        if topic == "control/done":  # the benchmark's own control key, not telemetry
+            done.set()
+            return
+        try:
+            payload = validator.check(topic, sample.payload.to_bytes())
+        except Rejected as exc:
+            with lock:
+                counts[f"rejected/{exc.reason}"] = counts.get(f"rejected/{exc.reason}", 0) + 1
+            return
         with lock:
             counts[topic] = counts.get(topic, 0) + 1
             if "bus_time_s" in payload and topic in ("state", "command/traction",
                                                      "command/steering", "heartbeat",
                                                      "status"):
                 latencies.append(now - payload["bus_time_s"])
-        if topic == "control/done":
-            done.set()
 
     def on_control(sample: Any) -> None:
-        command = sample.payload.to_bytes().decode()
+        command = sample.payload.to_bytes().decode(errors="replace")
         if command == "reset":
             with lock:
                 latencies.clear()
@@ -310,6 +318,8 @@ def run_paced(endpoint: str, subscriber: SubscriberProcess, rate: float,
             "queue_drops": stats["queue_drops"] - base_stats["queue_drops"],
             "expected_samples": expected, "received_samples": received,
             "missed_samples": expected - received,
+            "rejected_samples": sum(n for t, n in report["counts"].items()
+                                    if t.startswith("rejected/")),
             "latency_p50_ms": pct(lat, 50) * 1e3, "latency_p99_ms": pct(lat, 99) * 1e3,
             "latency_max_ms": max(lat) * 1e3 if lat else math.nan,
             "bridge_p50_ms": pct(to_put, 50) * 1e3, "bridge_p99_ms": pct(to_put, 99) * 1e3,
@@ -595,7 +605,8 @@ def main() -> int:
               f"published {p['published_per_s']:8.0f} samples/s")
         print(f"  drops: bridge queue {p['queue_drops']:.0f}, samples missed at the "
               f"subscriber {p['missed_samples']:.0f} of {p['expected_samples']:.0f}"
-              "   (target 0)")
+              f"   (target 0); refused by the subscriber's validation "
+              f"{p['rejected_samples']:.0f}")
         print(f"  CAN-to-subscriber latency p50 {p['latency_p50_ms']:.2f} ms   "
               f"p99 {p['latency_p99_ms']:.2f} ms   (target p99 < 5 ms)   "
               f"max {p['latency_max_ms']:.1f} ms")
