@@ -119,7 +119,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "controller", help="CAN controller node (the control law on the bus)",
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--scenario", default="round",
+    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
                         help="round | sudden | sudden-smooth | FILE.csv (the reference)")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")

@@ -28,7 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "plant", help="real-time plant emulator node (model (5) at 1 kHz on the bus)",
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--scenario", default="round",
+    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
                         help="round | sudden | sudden-smooth | FILE.csv: sets the initial state")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (< 1 for slow VMs; the same "

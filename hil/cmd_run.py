@@ -52,7 +52,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
         description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--scenario", default="round",
+    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
                         help="round | sudden | sudden-smooth | FILE.csv")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")

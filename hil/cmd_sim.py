@@ -32,7 +32,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "sim", help="offline closed-loop simulation (no bus): metrics, plots, paper tables",
         description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--scenario", default="round",
+    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
                         help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
     parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLERS, "all"),
                         help="controller law (all: the three, side by side)")

@@ -53,6 +53,8 @@ def files(tmp_path_factory) -> dict[str, str]:
     lines[50] = b"(1000.05) vcan0 1G3#00\n"
     (d / "damaged.log").write_bytes(b"".join(lines))
     (d / "afile").write_text("a regular file\n")  # paths under it cannot be created
+    (d / "nan.csv").write_text("t,x,y\n0,0,0\n1,nan,0\n2,1,1\n")
+    (d / "inf.csv").write_text("t,x,y\n0,0,0\n1,1e400,0\n")
     out["closed"] = f"tcp/127.0.0.1:{free_port()}"
     return out
 
@@ -81,6 +83,9 @@ CASES: list[tuple[list[str], int, str]] = [
     (["sim", "--param", "k_r=nan"], 2, "k_r must be a finite number"),
     (["sim", "--model-param", "m_kg=inf"], 2, "m_kg must be a finite number"),
     (["sim", "--param", "=3"], 2, "must be NAME=VALUE"),
+    (["sim", "--scenario", f"{D}/rand.log"], 2, "is not a text CSV file (byte 1 is not UTF-8)"),
+    (["sim", "--scenario", f"{D}/nan.csv"], 2, "nan.csv:3: NaN or infinite value"),
+    (["sim", "--scenario", "spiral"], 2, "unknown scenario 'spiral'"),
     (["sim", "--out", f"{D}/afile/sub"], 2, "is not a directory"),
     (["sim", "--out", "/proc/hil-sim"], 2, "no file can be created in '/proc'"),
     # ---- hil run (the embedded run; nothing starts)
@@ -107,6 +112,8 @@ CASES: list[tuple[list[str], int, str]] = [
     (["run", "--steering-max", "2"], 2, "--steering-max: must be in (0, 1] rad"),
     (["run", "--steering-rate", "-1"], 2, "--steering-rate: must be in (0, 1000000] rad/s"),
     (["run", "--param", "k_r=inf"], 2, "k_r must be a finite number"),
+    (["run", "--scenario", f"{D}/inf.csv"], 2, "inf.csv:3: NaN or infinite value"),
+    (["run", "--scenario", f"{D}/missing.csv"], 2, "--scenario: "),
     (["run", "--out", f"{D}/afile/run"], 2, "is not a directory"),
     (["run", "--out", "/proc/hil-run"], 2, "no file can be created"),
     # ---- hil plant / controller / record (each refused before any bus is opened)
@@ -118,6 +125,7 @@ CASES: list[tuple[list[str], int, str]] = [
     (["plant", "--rt-priority", "200"], 2, "[0, 99]"),
     (["plant", "--bitrate", "-1"], 2, "[1, 1000000] bit/s"),
     (["plant", "--data-bitrate", "0"], 2, "[1, 16000000] bit/s"),
+    (["plant", "--scenario", f"{D}/rand.log"], 2, "is not a text CSV file"),
     (["plant", "--summary", f"{D}/afile/s.json"], 2, "is not a directory"),
     (["plant", "--applied", "/proc/applied.csv"], 2, "no file can be created"),
     (["controller", "--duration", "0"], 2, "--duration: must be in (0, 1000000] s"),
@@ -132,6 +140,7 @@ CASES: list[tuple[list[str], int, str]] = [
     (["controller", "--steering-max", "0"], 2, "(0, 1] rad"),
     (["controller", "--param", "k_r=nan"], 2, "finite"),
     (["controller", "--bitrate", "0"], 2, "[1, 1000000] bit/s"),
+    (["controller", "--scenario", f"{D}/nan.csv"], 2, "NaN or infinite value"),
     (["controller", "--data-bitrate", "-2"], 2, "[1, 16000000]"),
     (["controller", "--out", f"{D}/afile/c"], 2, "is not a directory"),
     (["controller", "--out", "/proc/hil-controller"], 2, "no file can be created"),

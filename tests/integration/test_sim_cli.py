@@ -74,8 +74,9 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, argv, message):
 def test_bad_csv_content(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x,y\n0,0,0\n1,nan,1\n")
-    assert main(["sim", "--scenario", str(bad), "--controller", "rdc",
-                 "--out", str(tmp_path / "o")]) == 2
+    with pytest.raises(SystemExit) as refused:  # refused while parsing (type= of --scenario)
+        main(["sim", "--scenario", str(bad), "--controller", "rdc", "--out", str(tmp_path / "o")])
+    assert refused.value.code == 2
     assert "NaN" in capsys.readouterr().err
 
 
