@@ -46,9 +46,11 @@ def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group(
         "command limits (saturation and rate, on every bus; default: test-bus values on "
         "virtual/vcan*, vehicle values on any other bus)")
-    group.add_argument("--traction-min", type=cliargs.finite(-20000.0, 20000.0, "N"), default=None,
+    group.add_argument("--traction-min", type=cliargs.finite(-20000.0, 20000.0, "N"),
+                       default=None,
                        help=f"[N] (test bus {d.traction_min_n:g}, vehicle {v.traction_min_n:g})")
-    group.add_argument("--traction-max", type=cliargs.finite(-20000.0, 20000.0, "N"), default=None,
+    group.add_argument("--traction-max", type=cliargs.finite(-20000.0, 20000.0, "N"),
+                       default=None,
                        help=f"[N] (test bus {d.traction_max_n:g}, vehicle {v.traction_max_n:g})")
     group.add_argument("--traction-rate", type=cliargs.positive(1.0e9, "N/s"), default=None,
                        help=f"[N/s] (test bus {d.traction_rate_nps:g}, vehicle "

@@ -89,7 +89,8 @@ def number(minimum: float | None = None, maximum: float | None = None, *,
 
 def duration(maximum: float = MAX_DURATION_S) -> Callable[[str], float]:
     """Seconds in ``(0, maximum]``."""
-    return number(0.0, maximum, exclusive_minimum=True, unit="s", name="duration")  # type: ignore[return-value]
+    return number(0.0, maximum, exclusive_minimum=True, unit="s",  # type: ignore[return-value]
+                  name="duration")
 
 
 def positive(maximum: float | None = None, unit: str = "") -> Callable[[str], float]:

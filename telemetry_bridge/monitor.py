@@ -238,7 +238,8 @@ class MonitorModel:
         age, status = get("status")
         if status:
             out.append(f"  plant     safe_state={'YES' if status.get('safe_state') else 'no'}"
-                       f"  fault={_s(status.get('fault'))}  rejected={status.get('rejected_frames')}"
+                       f"  fault={_s(status.get('fault'))}"
+                       f"  rejected={status.get('rejected_frames')}"
                        f"  overruns={status.get('overruns')}  ({_age(age)})")
         else:
             out.append("  plant     -")

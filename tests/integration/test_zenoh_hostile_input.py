@@ -26,7 +26,8 @@ from test_telemetry_validate import expected_reason, samples  # noqa: E402
 pytestmark = pytest.mark.timeout(600)
 
 TOPICS = sorted(VALID)
-BLOCK_RE = re.compile(r"^── (\S+) ── (LIVE|STALE[^(]*)(?:\s+\((\d+) invalid samples: (.*)\))?$")
+BLOCK_RE = re.compile(
+    r"^── (\S+) ── (LIVE|STALE[^(]*)(?:\s+\((\d+) invalid samples: (.*)\))?$")
 
 
 class MonitorView:
