@@ -23,6 +23,7 @@ logger = logging.getLogger(__name__)
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law import CONTROLLER_NAMES
     from hil.procutil import HelpFormatter
+    from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
     from runner.cli import add_fault_arguments, add_limit_arguments
     from telemetry_bridge.runpart import add_run_arguments
@@ -31,7 +32,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "controller", help="CAN controller node (the control law on the bus)",
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--scenario", default="round",
+    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
                         help="round | sudden | sudden-smooth | FILE.csv (the reference)")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")
@@ -40,23 +41,24 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "by default the controller's own (event for et-acc/et-dac, "
                              "periodic for rdc)")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
                         help="controller parameter override (repeatable)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="scenario time to run [s]; by default the scenario's")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
+                        help="scenario time to run [s], at most 1e6; by default the scenario's")
     parser.add_argument("--arm", action="store_true",
                         help="allow command frames on a bus that is not virtual/vcan*")
-    parser.add_argument("--time-scale", type=float, default=1.0,
+    parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (same for every process)")
-    parser.add_argument("--heartbeat-period", type=float, default=None,
+    parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
                         help="heartbeat period [s]; by default the DBC's cycle time")
-    parser.add_argument("--state-timeout", type=float, default=None,
+    parser.add_argument("--state-timeout", type=cliargs.positive(1.0, "s"), default=None,
                         help="no state sample for this long: fault [s] (default 0.05)")
     parser.add_argument("--heartbeat-bcm", action="store_true",
                         help="send the heartbeat with send_periodic (the kernel's broadcast "
                              "manager on socketcan) instead of from the loop")
-    parser.add_argument("--out", type=Path, default=Path("runs/controller"),
+    parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/controller"),
                         help="folder for samples.csv, triggers.csv, controller_summary.json")
-    parser.add_argument("--rt-priority", type=int, default=0,
+    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
                         help="run the loop under SCHED_FIFO at this priority (1-99, needs "
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)

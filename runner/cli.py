@@ -12,29 +12,33 @@ LIMIT_FLAGS = (("traction_min", "traction_min_n"), ("traction_max", "traction_ma
 
 
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
+    from hil_common import cliargs
     from link.safety import CommandLimits
 
     d, v = CommandLimits(), CommandLimits.vehicle()
     group = parser.add_argument_group(
         "command limits (saturation and rate, on every bus; default: test-bus values on "
         "virtual/vcan*, vehicle values on any other bus)")
-    group.add_argument("--traction-min", type=float, default=None,
+    group.add_argument("--traction-min", type=cliargs.finite(-20000.0, 20000.0, "N"),
+                       default=None,
                        help=f"[N] (test bus {d.traction_min_n:g}, vehicle {v.traction_min_n:g})")
-    group.add_argument("--traction-max", type=float, default=None,
+    group.add_argument("--traction-max", type=cliargs.finite(-20000.0, 20000.0, "N"),
+                       default=None,
                        help=f"[N] (test bus {d.traction_max_n:g}, vehicle {v.traction_max_n:g})")
-    group.add_argument("--traction-rate", type=float, default=None,
+    group.add_argument("--traction-rate", type=cliargs.positive(1.0e9, "N/s"), default=None,
                        help=f"[N/s] (test bus {d.traction_rate_nps:g}, vehicle "
                             f"{v.traction_rate_nps:g})")
-    group.add_argument("--steering-max", type=float, default=None,
+    group.add_argument("--steering-max", type=cliargs.positive(1.0, "rad"), default=None,
                        help=f"|δ| [rad] (test bus {d.steering_max_rad:g}, vehicle "
                             f"{v.steering_max_rad:g})")
-    group.add_argument("--steering-rate", type=float, default=None,
+    group.add_argument("--steering-rate", type=cliargs.positive(1.0e6, "rad/s"), default=None,
                        help=f"[rad/s] (test bus {d.steering_rate_radps:g}, vehicle "
                             f"{v.steering_rate_radps:g})")
 
 
 def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False) -> None:
     """``--fault SPEC`` (and, for ``hil run``, ``--plant-fault``) and ``--fault-seed``."""
+    from hil_common import cliargs
     from hil_common.faultbus import fault_spec_type
 
     group = parser.add_argument_group(
@@ -46,7 +50,7 @@ def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False) -> N
     if run:
         group.add_argument("--plant-fault", type=fault_spec_type, default=None, metavar="SPEC",
                            help="faults on the plant's bus")
-    group.add_argument("--fault-seed", type=int, default=0,
+    group.add_argument("--fault-seed", type=cliargs.integer(0, 2**31 - 1), default=0,
                        help="seed of the injected faults' draws (same seed: same faults)")
 
 

@@ -62,8 +62,11 @@ def test_csv_scenario_and_quantise(tmp_path):
     (["--plant-dt", "0.003"], "whole number"),
 ])
 def test_bad_input_is_a_clear_error(tmp_path, capsys, argv, message):
-    code = main(["sim", "--controller", "rdc", "--out", str(tmp_path / "x"), "--duration", "1",
-                 "--no-plots", *argv])
+    try:
+        code = main(["sim", "--controller", "rdc", "--out", str(tmp_path / "x"), "--duration",
+                     "1", "--no-plots", *argv])
+    except SystemExit as exc:  # refused while parsing (type= of the option)
+        code = exc.code
     assert code == 2
     assert message in capsys.readouterr().err
 
@@ -71,8 +74,9 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, argv, message):
 def test_bad_csv_content(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x,y\n0,0,0\n1,nan,1\n")
-    assert main(["sim", "--scenario", str(bad), "--controller", "rdc",
-                 "--out", str(tmp_path / "o")]) == 2
+    with pytest.raises(SystemExit) as refused:  # refused while parsing (type= of --scenario)
+        main(["sim", "--scenario", str(bad), "--controller", "rdc", "--out", str(tmp_path / "o")])
+    assert refused.value.code == 2
     assert "NaN" in capsys.readouterr().err
 
 
