@@ -80,8 +80,7 @@ def test_controller_process_stops_cleanly_on_sigint(tmp_path: Path) -> None:
             assert proc.poll() is None, proc.stdout.read().decode()
             assert time.monotonic() < deadline
             time.sleep(0.05)
-        time.sleep(0.3)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGINT)  # its handler is installed before the ready file
         output, _ = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:

@@ -88,8 +88,8 @@ def _probe(reader, intruder, collector: Collector) -> dict:
         for _ in range(10):
             writers[0].put(json.dumps({"traction_n": 9999.0, "marker": MARKER}))
             writers[1].put(json.dumps({"marker": MARKER}))
-            time.sleep(0.05)
-        time.sleep(1.0)
+            time.sleep(0.05)  # the stimulus: ten puts of each, 50 ms apart
+        time.sleep(1.0)  # the observation window: what got through would have arrived
         import zenoh
 
         # no consolidation: every replier's answer, not only the latest per key

@@ -13,7 +13,6 @@ import csv
 import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import can
@@ -83,7 +82,10 @@ def test_every_state_sample_and_trigger_event_of_a_run_arrives(router, reader, t
                     replies[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())
         assert bench.wait(120.0) == 0, bench.output()
         assert '"done": true' in bench.output()
-        time.sleep(1.0)  # last samples in flight
+        # the last samples in flight: the bridge's final stats and the sink's final
+        # summary are published after everything else of the run
+        assert wait_until(lambda: collector.of(f"hil/{vehicle}/bridge/stats") and any(
+            s["final"] for s in collector.of(f"hil/{vehicle}/run/summary")), 20.0)
     finally:
         sub.undeclare()
         bench.kill()

@@ -47,7 +47,7 @@ def test_monitor_started_first_shows_the_live_run_then_stale(tmp_path) -> None:
         assert monitor.process.poll() is None  # survived the bench going away
         router.stop()
         router = None
-        time.sleep(1.0)
+        time.sleep(1.0)  # the observation window after the router went away
         assert monitor.process.poll() is None  # ... and the router going away
     finally:
         if bench is not None:

@@ -45,7 +45,9 @@ def test_subscriber_churn_and_router_restart(tmp_path) -> None:
         for i in range(4):
             churners.append(Proc([*HIL, "monitor", "--connect", endpoint, "--plain",
                                   "--refresh", "0.1"], name=f"monitor{i}"))
-        time.sleep(2.0)
+        # every monitor is up and drawing (it subscribed) before it is stopped
+        assert wait_until(lambda: all("churn" in proc.output() for proc in churners), 60.0), \
+            [proc.output()[-300:] for proc in churners]
         for i, proc in enumerate(churners):
             if i % 2:
                 proc.process.send_signal(signal.SIGKILL)
@@ -54,17 +56,16 @@ def test_subscriber_churn_and_router_restart(tmp_path) -> None:
         for _ in range(5):  # and in-process sessions opened and closed quickly
             session = open_client(endpoint)
             session.declare_subscriber("hil/**", lambda s: None)
-            time.sleep(0.1)
+            time.sleep(0.1)  # the stimulus: a session that lives 0.1 s
             session.close()
         before = collector.count("hil/churn/state")
-        time.sleep(1.0)
-        assert collector.count("hil/churn/state") > before + 50  # still flowing
+        assert wait_until(lambda: collector.count("hil/churn/state") > before + 50, 10.0)  # flowing
         assert bridge.process.poll() is None
 
         # router restart
         router.process.send_signal(signal.SIGKILL)
         router.process.wait(5)
-        time.sleep(2.0)
+        time.sleep(2.0)  # the stimulus: 2 s without a router
         outage_count = collector.count("hil/churn/state")
         assert bridge.process.poll() is None, bridge.output()
         router = start_router(endpoint)

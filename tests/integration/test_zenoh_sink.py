@@ -43,7 +43,8 @@ def test_sink_connects_when_the_router_comes_later(tmp_path) -> None:
     reader = None
     try:
         sink.publish("controller/internals", {"t_s": 0.0})
-        time.sleep(0.3)
+        # the sample was dropped for want of a session: the router really comes later
+        assert wait_until(lambda: sink.stats()["no_session_drops"] >= 1, 10.0), sink.stats()
         router = start_router(endpoint)
         reader = open_client(endpoint)
         collector = Collector()
