@@ -160,6 +160,23 @@ class EtAccController:
         self.beta_hat_u = clip(self.beta_hat_u + dt * d_beta, ad.beta_u_max)
         self.xi_hat_r = clip(self.xi_hat_r + dt * d_xi, ad.xi_r_max)
 
+    def _steering_command(self, t_s: float, k: KinematicErrors, omega_r: float,
+                          gain_r: float) -> tuple[float, bool]:
+        """What the steering command holds after this sample, and whether a
+        frame goes out: the trigger (48) on ω_r (64). A variant that changes
+        what crosses the bus and when overrides this (et_acc_smooth.py)."""
+        trg = self.params.triggers
+        self.steering, sent = self._trigger(self.steering, omega_r, trg.a_r, trg.b_r)
+        return self.steering.held, sent
+
+    def _heading_law_sigma(self, sigma: float) -> float:
+        """The σ of the Lemma-3 terms inside (64): σ_r(t) of (71) itself."""
+        return sigma
+
+    def _extra_internals(self) -> dict[str, float]:
+        """Diagnostics a variant adds to ``ControlOutput.internals``."""
+        return {}
+
     # ------------------------------------------------------------ one sample
     def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
         validate_inputs(t_s, measurement, reference)
@@ -201,22 +218,22 @@ class EtAccController:
         s1_r, s2_r = s1 + t_sq, s2 + t_sq * t_sq
         phi_r_bar = self.net_r.features_from_sums(s1_r, s2_r, dims)  # φ̄_r(s̄_r), Lemma 2
         nn_bound_sq = self._w_r_sq * dot(phi_r_bar, phi_r_bar)  # ŴᵀŴ φ̄ᵀφ̄
-        nn_term_r = smooth_abs_gain(nn_bound_sq, r_e, sigma)
-        xi_term = self.xi_hat_r * r_e / math.sqrt(r_e * r_e + sig_sq)
+        sigma_r = self._heading_law_sigma(sigma)  # boundary layer of the Lemma-3 terms of (64)
+        nn_term_r = smooth_abs_gain(nn_bound_sq, r_e, sigma_r)
+        xi_term = self.xi_hat_r * r_e / math.sqrt(r_e * r_e + sigma_r * sigma_r)
         gain_r = veh.yaw_inertia_kgm2 * (1.0 + trg.a_r) / (veh.cg_to_front_m * cf_t)
         reading = ad.steer_bias_reading
         if reading == "inside":
-            bias = gain_r * smooth_abs_gain((cf_t * trg.b_r) ** 2, r_e, sigma) / cf_t
+            bias = gain_r * smooth_abs_gain((cf_t * trg.b_r) ** 2, r_e, sigma_r) / cf_t
         elif reading == "lyapunov":
-            bias = smooth_abs_gain((cf_t * trg.b_r) ** 2, r_e, sigma) / cf_t
+            bias = smooth_abs_gain((cf_t * trg.b_r) ** 2, r_e, sigma_r) / cf_t
         elif reading == "scaled":
             kb = veh.cg_to_front_m * cf_t * trg.b_r / (veh.yaw_inertia_kgm2 * (1.0 - trg.a_r))
-            bias = gain_r * smooth_abs_gain(kb * kb, r_e, sigma)
+            bias = gain_r * smooth_abs_gain(kb * kb, r_e, sigma_r)
         else:
             bias = 0.0
         omega_r = -gain_r * (ad.k_r * r_e + nn_term_r + xi_term) - bias
-        self.steering, sent_d = self._trigger(self.steering, omega_r, trg.a_r, trg.b_r)
-        steering = self.steering.held
+        steering, sent_d = self._steering_command(t_s, k, omega_r, gain_r)
 
         # right-hand sides of the learning and adaptive laws, for the next sample
         d_new = tanh(steering / NN_SCALE_DELTA_RAD)
@@ -266,5 +283,6 @@ class EtAccController:
             "steer_nn_term_rad": -gain_r * nn_term_r,
             "steer_xi_term_rad": -gain_r * xi_term,
             "steer_bias_rad": -bias,
+            **self._extra_internals(),
         }
         return ControlOutput(traction, steering, sent_t, sent_d, internals)
