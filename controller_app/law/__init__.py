@@ -1,12 +1,13 @@
 """The control laws: ET-ACC (the paper's scheme), ET-DAC and RDC (its
-comparisons). Pure math: no can, zenoh or clock imports.
+comparisons), and ET-ACC-smooth (ET-ACC with a steering command a real
+actuator accepts; docs/controller.md). Pure math: no can, zenoh or clock imports.
 
     controller = make_controller("et-acc", trigger_mode="event", k_r=5.0)
     out = controller.step(t_s, measurement, reference)   # every 0.01 s
 
 Overrides are flat keyword names of any field of the parameter dataclasses
-(see params.py, et_acc.EtAccParams, rdc.RdcParams); an unknown name is a
-ValueError. docs/controller.md documents every equation and choice.
+(see params.py, et_acc.EtAccParams, rdc.RdcParams,
+et_acc_smooth.EtAccSmoothParams); an unknown name is a ValueError. docs/controller.md documents every equation and choice.
 """
 from __future__ import annotations
 
@@ -14,13 +15,15 @@ import dataclasses
 from typing import Any
 
 from controller_app.law.et_acc import EtAccController, EtAccParams
+from controller_app.law.et_acc_smooth import (EtAccSmoothController, EtAccSmoothParams,
+                                              default_smooth_params)
 from controller_app.law.rdc import RdcController, RdcParams
 from controller_app.law.types import ControlOutput, Measurement, Reference
 
-CONTROLLER_NAMES = ("et-acc", "et-dac", "rdc")
+CONTROLLER_NAMES = ("et-acc", "et-dac", "rdc", "et-acc-smooth")
 
 __all__ = ["CONTROLLER_NAMES", "ControlOutput", "EtAccController", "EtAccParams",
-           "Measurement", "RdcController", "RdcParams", "Reference", "make_controller",
+           "EtAccSmoothController", "EtAccSmoothParams", "Measurement", "RdcController", "RdcParams", "Reference", "make_controller",
            "make_params"]
 
 
@@ -44,7 +47,8 @@ def make_params(name: str, **overrides: Any) -> EtAccParams | RdcParams:
     if name == "rdc":
         base = RdcParams()
     else:
-        base = EtAccParams(composite=(name == "et-acc"))
+        base = (default_smooth_params() if name == "et-acc-smooth"
+                else EtAccParams(composite=(name == "et-acc")))
         if "composite" in overrides:
             raise ValueError("'composite' is fixed by the controller name")
     used: set[str] = set()
@@ -56,9 +60,11 @@ def make_params(name: str, **overrides: Any) -> EtAccParams | RdcParams:
 
 
 def make_controller(name: str, **overrides: Any) -> EtAccController | RdcController:
-    """A fresh controller. ``trigger_mode="event"`` (ET-ACC/ET-DAC default) or
-    ``"periodic"`` (every sample; RDC default)."""
+    """A fresh controller. ``trigger_mode="event"`` (ET-ACC/ET-DAC/ET-ACC-smooth
+    default) or ``"periodic"`` (every sample; RDC default)."""
     params = make_params(name, **overrides)
     if isinstance(params, RdcParams):
         return RdcController(params)
+    if isinstance(params, EtAccSmoothParams):
+        return EtAccSmoothController(params)
     return EtAccController(params)

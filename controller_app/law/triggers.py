@@ -40,3 +40,25 @@ class PeriodicTrigger:
         if not math.isfinite(control):
             raise ValueError(f"non-finite continuous control law value {control!r}")
         return TriggerState(control, True), True
+
+
+def step_limited_trigger_step(state: TriggerState, control: float, relative: float,
+                              absolute: float, step_max: float) -> tuple[TriggerState, bool]:
+    """The steering command of ET-ACC-smooth (docs/controller.md): the condition
+    of (48), |ω − held| ≥ a|held| + b, decides *when*; the value sent moves the
+    held value towards ω by at most ``step_max`` (what a steering actuator
+    accepts per frame; ``math.inf``: all the way, which is (48) itself). The
+    first sample transmits ω itself. The actuator holds the value (zero-order
+    hold), as for (48)."""
+    if not math.isfinite(control):
+        raise ValueError(f"non-finite continuous control law value {control!r}")
+    if not state.has_sent:
+        return TriggerState(control, True), True
+    if not trigger_condition(control, state.held, relative, absolute):
+        return state, False
+    error = control - state.held
+    if error > step_max:
+        return TriggerState(state.held + step_max, True), True
+    if error < -step_max:
+        return TriggerState(state.held - step_max, True), True
+    return TriggerState(control, True), True
