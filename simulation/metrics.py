@@ -13,6 +13,18 @@ zero-order-held commands). TST-T and TST-δ count the transmissions of each
 channel over the whole run (Table 3's RDC counts 5000 = every 0.01 s sample
 of 50 s). ``ct_s`` is the closed loop's wall-clock time, measured by the
 caller. Used by ``hil sim`` and by the HIL run on data decoded from the bus.
+
+Two smoothness indices of the applied steering (ours, issue 12; not in the paper):
+
+    delta_chatter_rad  = max over windows [t_i, t_i + 1 s), t_i ≥ 20 s, of
+                         max δ − min δ of the samples in the window
+    delta_max_step_rad = max |δ_k − δ_(k−1)| over the samples with t_k ≥ 10 s
+
+The window holds the samples t_i ≤ t_j < t_i + 1 s − dt/2 (dt: the median
+sample interval, so float rounding of t cannot add a sample): with the
+commands zero-order held that is the applied δ over [t_i, t_i + 1 s). Windows
+start at every sample from 20 s on; those that reach past the end hold fewer
+samples. ``None`` when the run has no sample at or after 20 s (10 s).
 """
 from __future__ import annotations
 
@@ -20,7 +32,11 @@ import math
 
 import numpy as np
 
-METRIC_KEYS = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta", "ct_s")
+METRIC_KEYS = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta", "ct_s",
+               "delta_chatter_rad", "delta_max_step_rad")
+CHATTER_FROM_S = 20.0  # first window start of delta_chatter_rad [s]
+CHATTER_WINDOW_S = 1.0  # window length of delta_chatter_rad [s]
+MAX_STEP_FROM_S = 10.0  # delta_max_step_rad counts the steps applied from here on [s]
 
 
 def wrap_angle(angle_rad: np.ndarray) -> np.ndarray:
@@ -37,6 +53,51 @@ def tracking_errors(x_m: np.ndarray, y_m: np.ndarray, psi_rad: np.ndarray,
     distance_error_m = np.hypot(x_e, y_e)
     heading_error_rad = wrap_angle(np.asarray(psi_rad, dtype=float) - np.arctan2(y_e, x_e))
     return distance_error_m, heading_error_rad
+
+
+def peak_to_peak_max(t_s: np.ndarray, values: np.ndarray, from_s: float = CHATTER_FROM_S,
+                     window_s: float = CHATTER_WINDOW_S) -> float | None:
+    """Largest max − min of ``values`` over the windows [t_i, t_i + window_s),
+    t_i ≥ from_s (module docstring); ``t_s`` strictly increasing, at least 2
+    samples. None if no sample is at or after ``from_s``."""
+    starts = np.flatnonzero(t_s >= from_s)
+    if starts.size == 0:
+        return None
+    half_dt = 0.5 * float(np.median(np.diff(t_s)))
+    ends = np.searchsorted(t_s, t_s[starts] + (window_s - half_dt), side="left")
+    ends = np.maximum(ends, starts + 1)  # a window holds at least its first sample
+    high = _range_reduce(values, starts, ends, np.maximum)
+    low = _range_reduce(values, starts, ends, np.minimum)
+    return float(np.max(high - low))
+
+
+def _range_reduce(values: np.ndarray, starts: np.ndarray, ends: np.ndarray, op) -> np.ndarray:
+    """op-reduction (np.maximum / np.minimum) of values[starts[q]:ends[q]] for
+    every q (non-empty ranges), by a sparse table: level k holds the
+    reduction over 2**k consecutive samples; a range of length n is covered by
+    the two (overlapping) blocks of the largest 2**k ≤ n at its two ends."""
+    lengths = ends - starts
+    levels = [np.asarray(values, dtype=float)]
+    while 2 ** len(levels) <= int(lengths.max()):
+        half = 2 ** (len(levels) - 1)
+        prev = levels[-1]
+        levels.append(op(prev[:-half], prev[half:]))
+    k = np.floor(np.log2(lengths)).astype(int)
+    out = np.empty(starts.size)
+    for level in np.unique(k):
+        sel = k == level
+        table = levels[level]
+        out[sel] = op(table[starts[sel]], table[ends[sel] - 2 ** level])
+    return out
+
+
+def max_step(t_s: np.ndarray, values: np.ndarray, from_s: float = MAX_STEP_FROM_S) -> float | None:
+    """Largest |values_k − values_(k−1)| over the samples k ≥ 1 with t_k ≥ from_s;
+    None if there is none."""
+    later = np.flatnonzero(t_s[1:] >= from_s) + 1
+    if later.size == 0:
+        return None
+    return float(np.max(np.abs(values[later] - values[later - 1])))
 
 
 def compute_metrics(t_s, distance_error_m, heading_error_rad, traction_n, steering_rad,
@@ -83,4 +144,7 @@ def compute_metrics(t_s, distance_error_m, heading_error_rad, traction_n, steeri
         "tst_t": int(np.count_nonzero(flags["traction_sent"])),  # TST-T, whole run
         "tst_delta": int(np.count_nonzero(flags["steering_sent"])),  # TST-δ, whole run
         "ct_s": None if ct_s is None else float(ct_s),  # wall-clock [s] (None: not measured)
+        # smoothness of the applied δ (ours): 1 s peak-to-peak from 20 s, largest step from 10 s [rad]
+        "delta_chatter_rad": peak_to_peak_max(t, columns["steering_rad"]),
+        "delta_max_step_rad": max_step(t, columns["steering_rad"]),
     }

@@ -39,6 +39,8 @@ ROW_LABELS = {
     "tst_t": "TST-T",
     "tst_delta": "TST-delta",
     "ct_s": "CT [s]",
+    "delta_chatter_rad": "delta 1s p-p [rad]",
+    "delta_max_step_rad": "delta step [rad]",
 }
 
 

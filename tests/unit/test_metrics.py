@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from simulation.metrics import METRIC_KEYS, compute_metrics, tracking_errors, wrap_angle
+from simulation.metrics import (METRIC_KEYS, compute_metrics, peak_to_peak_max, tracking_errors,
+                                wrap_angle)
 
 T = np.arange(5000) * 0.01  # 50 s at 0.01 s
 
@@ -91,3 +92,76 @@ def test_tracking_errors_by_hand():
     assert psi_e == pytest.approx([0.0, math.pi / 4 - math.pi / 2,
                                    wrap_angle(2 * math.pi - math.atan2(-4.0, -3.0))])
     assert np.all(np.abs(psi_e) <= math.pi)
+
+
+# ------------------------------------------------ smoothness of the applied δ
+def test_chatter_is_the_largest_1_s_peak_to_peak_from_20_s():
+    steering = np.zeros_like(T)
+    steering[T < 19.995] = 1.0  # before 20 s: not counted (held until t = 20.00 s)
+    steering[2500] = 0.1  # t = 25.00 s
+    steering[2600] = -0.03  # t = 26.00 s: exactly 1 s later, not in the same window
+    m = metrics_of(steering=steering)
+    assert m["delta_chatter_rad"] == 0.1  # [25.00, 26.00) holds 0.1 and 0.0
+
+
+def test_chatter_window_holds_the_samples_up_to_1_s_later():
+    steering = np.zeros_like(T)
+    steering[2500] = 0.1  # t = 25.00 s
+    steering[2599] = -0.03  # t = 25.99 s: inside [25.00, 26.00)
+    assert metrics_of(steering=steering)["delta_chatter_rad"] == pytest.approx(0.13, abs=1e-15)
+    steering = np.zeros_like(T)
+    steering[-1] = 0.25  # the last sample alone at the end of the run still counts
+    assert metrics_of(steering=steering)["delta_chatter_rad"] == 0.25
+    assert metrics_of()["delta_chatter_rad"] == 0.0
+
+
+def test_chatter_windows_go_by_time_when_samples_are_missing():
+    """A HIL run that lost samples: the window is 1 s of time, not 100 rows."""
+    keep = np.ones(T.shape, bool)
+    keep[2550:2590] = False  # 0.4 s lost
+    t = T[keep]
+    steering = np.zeros_like(t)
+    steering[np.searchsorted(t, 25.0)] = 0.1
+    steering[np.searchsorted(t, 25.99)] = -0.03
+    steering[np.searchsorted(t, 26.3)] = -0.5  # 1.3 s after 25.0, 0.31 s after 25.99
+    zeros = np.zeros_like(t)
+    m = compute_metrics(t, zeros, zeros, zeros, steering, zeros.astype(bool), zeros.astype(bool))
+    assert m["delta_chatter_rad"] == pytest.approx(0.5, abs=1e-15)  # [25.99, 26.99): −0.03 .. −0.5
+
+
+def test_max_step_counts_the_steps_applied_from_10_s():
+    steering = np.zeros_like(T)
+    steering[999:] = 0.5  # step at t = 9.99 s: before 10 s, not counted
+    steering[1000:] = 0.52  # step applied at t = 10.00 s: counted
+    steering[3000:] = 0.51
+    m = metrics_of(steering=steering)
+    assert m["delta_max_step_rad"] == pytest.approx(0.02, abs=1e-15)
+    assert metrics_of()["delta_max_step_rad"] == 0.0
+
+
+def test_smoothness_indices_are_none_when_the_run_is_too_short():
+    t = T[T < 15.0]
+    zeros = np.zeros_like(t)
+    steering = np.where(t >= 12.0, -0.2, 0.0)
+    m = compute_metrics(t, zeros, zeros, zeros, steering, zeros.astype(bool), zeros.astype(bool))
+    assert m["delta_chatter_rad"] is None
+    assert m["delta_max_step_rad"] == 0.2
+    t = T[T < 9.0]
+    zeros = np.zeros_like(t)
+    m = compute_metrics(t, zeros, zeros, zeros, zeros, zeros.astype(bool), zeros.astype(bool))
+    assert m["delta_chatter_rad"] is None and m["delta_max_step_rad"] is None
+
+
+def test_peak_to_peak_matches_a_brute_force_count():
+    """The sparse-table range reduction against the definition, on random data with gaps."""
+    rng = np.random.default_rng(12)
+    for _ in range(50):
+        n = int(rng.integers(2, 300))
+        t = np.cumsum(rng.choice([0.01, 0.02, 0.05], size=n))
+        v = rng.normal(size=n)
+        start, window = float(rng.uniform(0.0, t[-1])), float(rng.uniform(0.005, 1.5))
+        half_dt = 0.5 * float(np.median(np.diff(t)))
+        expected = max(
+            float(np.ptp(v[(t >= t[i]) & (t < t[i] + window - half_dt) | (np.arange(n) == i)]))
+            for i in range(n) if t[i] >= start)
+        assert peak_to_peak_max(t, v, start, window) == expected
