@@ -6,7 +6,14 @@ figures, side by side with the paper's Table 3 (round) or Table 4 (sudden).
 writes, per controller, ``metrics.json``, ``timeseries.npz`` (or .csv) and
 the PNGs; with ``--controller all`` each controller goes to ``OUT/<name>/``,
 ``OUT/metrics.json`` is keyed by controller and the PNGs in ``OUT`` overlay
-the three runs.
+the runs.
+
+``--plant-param NAME=VALUE`` sets a field of the plant: of model (5)
+(``plant_emulator.model.VehicleParams``: mass_kg, yaw_inertia_kgm2,
+cornering_front_npr, cornering_rear_npr, ...) or of the steering actuator
+(``plant_emulator.actuator.ActuatorParams``: steering_rate_limit_radps), e.g.
+
+    hil sim --scenario round --controller all --plant-param steering_rate_limit_radps=0.35
 """
 from __future__ import annotations
 
@@ -22,10 +29,10 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("et-acc", "et-dac", "rdc")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law import CONTROLLER_NAMES
     from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S
 
     parser = subparsers.add_parser(
@@ -33,14 +40,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--scenario", default="round",
                         help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
-    parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLERS, "all"),
-                        help="controller law (all: the three, side by side)")
+    parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLER_NAMES, "all"),
+                        help="controller law (all: every law, side by side)")
     parser.add_argument("--out", type=Path, default=Path("runs/sim"), help="output directory")
     parser.add_argument("--duration", type=float, default=None,
                         help="simulated time [s] (default: the scenario's, 50 s round, 100 s sudden)")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="override the controller's trigger mode (default: event for "
-                             "ET-ACC/ET-DAC, periodic for RDC)")
+                             "ET-ACC/ET-DAC/ET-ACC-smooth, periodic for RDC)")
     parser.add_argument("--quantise", action="store_true",
                         help="round the measured state and the commands to the DBC's scaling "
                              "(hil_common.quantise), as the bus would")
@@ -50,6 +57,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="controller parameter override (repeatable), e.g. k_r=5")
     parser.add_argument("--model-param", action="append", default=[], metavar="NAME=VALUE",
                         help="VehicleParams override (repeatable), e.g. steer_term_sign=1")
+    parser.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                        help="plant override (repeatable): a VehicleParams field (e.g. "
+                             "mass_kg=1776) or a steering-actuator field "
+                             "(steering_rate_limit_radps=0.35)")
     parser.add_argument("--waypoint-speed", type=float, default=2.0,
                         help="target speed along CSV waypoints (header x,y) [m/s]")
     parser.add_argument("--timeseries", choices=("npz", "csv"), default="npz")
@@ -78,6 +89,41 @@ def _parse_overrides(items: list[str], what: str) -> dict[str, Any]:
             raise ValueError(f"{what} override must be NAME=VALUE, got {item!r}")
         overrides[name.strip()] = _parse_value(value)
     return overrides
+
+
+def plant_from_overrides(model_items: list[str], plant_items: list[str]):
+    """(VehicleParams, ActuatorParams or None) from ``--model-param`` and
+    ``--plant-param`` items; ValueError on an unknown name, a name given
+    twice or a bad value."""
+    import dataclasses
+
+    from plant_emulator.actuator import ActuatorParams
+    from plant_emulator.model import VehicleParams
+
+    vehicle_fields = {f.name for f in dataclasses.fields(VehicleParams)}
+    actuator_fields = {f.name for f in dataclasses.fields(ActuatorParams)}
+    vehicle = _parse_overrides(model_items, "--model-param")
+    unknown = sorted(set(vehicle) - vehicle_fields)
+    if unknown:
+        raise ValueError(f"--model-param: unknown VehicleParams field(s) {unknown}")
+    actuator: dict[str, Any] = {}
+    for name, value in _parse_overrides(plant_items, "--plant-param").items():
+        if name in vehicle_fields:
+            if name in vehicle:
+                raise ValueError(f"{name} is given by both --model-param and --plant-param")
+            vehicle[name] = value
+        elif name in actuator_fields:
+            actuator[name] = value
+        else:
+            raise ValueError(f"--plant-param: unknown plant parameter {name!r}; choose a "
+                             f"VehicleParams field ({', '.join(sorted(vehicle_fields))}) or an "
+                             f"actuator field ({', '.join(sorted(actuator_fields))})")
+    for name, value in {**vehicle, **actuator}.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"plant parameter {name} must be a number, got {value!r}")
+    params = VehicleParams(**{k: float(v) for k, v in vehicle.items()})
+    return params, (ActuatorParams(**{k: float(v) for k, v in actuator.items()})
+                    if actuator else None)
 
 
 def _load_quantiser():
@@ -184,9 +230,8 @@ def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]
 
 
 def run(args: argparse.Namespace) -> int:
-    from controller_app.law import make_controller
+    from controller_app.law import CONTROLLER_NAMES, make_controller
     from controller_app.law.reference import ReferenceError, get_scenario
-    from plant_emulator.model import VehicleParams
     from simulation.plots import plot_all
     from simulation.simulator import SimulationDiverged, simulate
 
@@ -195,9 +240,9 @@ def run(args: argparse.Namespace) -> int:
         overrides = _parse_overrides(args.param, "--param")
         if args.trigger_mode is not None:
             overrides["trigger_mode"] = args.trigger_mode
-        params = VehicleParams(**_parse_overrides(args.model_param, "--model-param"))
+        params, actuator = plant_from_overrides(args.model_param, args.plant_param)
         quantiser = _load_quantiser() if args.quantise else None
-        names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+        names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
         controllers = {name: make_controller(name, **overrides) for name in names}
     except (ReferenceError, ValueError, TypeError, RuntimeError) as exc:
         print(f"hil sim: error: {exc}", file=sys.stderr)
@@ -208,7 +253,8 @@ def run(args: argparse.Namespace) -> int:
     run_info = {"scenario": scenario.name, "duration_s": args.duration or scenario.duration_s,
                 "plant_dt_s": args.plant_dt, "quantise": bool(args.quantise),
                 "trigger_mode": args.trigger_mode, "controller_overrides": overrides,
-                "vehicle_params": params.__dict__}
+                "vehicle_params": params.__dict__,
+                "actuator_params": None if actuator is None else actuator.__dict__}
     results = []
     all_metrics: dict[str, dict[str, Any]] = {}
     failed = False
@@ -218,7 +264,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             result = simulate(controller, scenario, duration_s=args.duration,
                               plant_dt_s=args.plant_dt, params=params, quantise=quantiser,
-                              controller_name=name, progress=_Progress(f"{name} on {scenario.name}"))
+                              controller_name=name, progress=_Progress(f"{name} on {scenario.name}"),
+                              actuator=actuator)
         except SimulationDiverged as exc:
             print(f"hil sim: {name}: {exc}", file=sys.stderr)
             result = exc.result
@@ -250,6 +297,10 @@ def run(args: argparse.Namespace) -> int:
                 f"{scenario.duration_s:g} s")
     if args.quantise:
         note += ("\n" if note else "") + "note: state and commands quantised to the DBC's scaling"
+    if actuator is not None:
+        note += ("\n" if note else "") + (
+            f"note: steering actuator at the plant, rate limit {actuator.steering_rate_limit_radps:g} "
+            "rad/s (delta above is the applied road-wheel angle)")
     print(format_table(scenario.name, all_metrics, note))
     print(f"wrote {out_root}/metrics.json" + ("" if args.no_plots else " and the PNGs"))
     return 1 if failed else 0

@@ -27,7 +27,7 @@ from simulation.simulator import SimulationResult  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-COLOURS = {"et-acc": "tab:red", "et-dac": "tab:blue", "rdc": "tab:green"}
+COLOURS = {"et-acc": "tab:red", "et-dac": "tab:blue", "rdc": "tab:green", "et-acc-smooth": "tab:purple"}
 DPI = 110
 
 

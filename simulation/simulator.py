@@ -10,6 +10,12 @@ One sample k (t_k = k·dt_control):
      command frames can carry) for dt_control, integrated in
      dt_control/dt_plant RK4 steps (:func:`plant_emulator.model.rk4_advance`).
 
+With a steering actuator (``actuator``, :mod:`plant_emulator.actuator`: a
+rate limit), step 3 moves the applied δ towards the held command at every
+RK4 step; the recorded δ of the sample is then the mean of the applied δ
+over [t_k, t_(k+1)) (what (72)'s left rectangles integrate exactly) and the
+command is recorded as ``steering_command_rad``.
+
 Recorded per sample: t_k, the state at t_k, r_k, the applied T and δ, the sent
 flags and the controller's internals. Non-finite states or commands stop the
 run with :class:`SimulationDiverged` (which carries the partial result).
@@ -26,6 +32,7 @@ import numpy as np
 
 from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
+from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from simulation.metrics import compute_metrics, tracking_errors
 
@@ -67,6 +74,8 @@ class SimulationResult:
     plant_dt_s: float
     final_state: np.ndarray = field(default_factory=lambda: np.zeros(6))
     diverged_at_s: float | None = None
+    # (n,) held δ command [rad] when a steering actuator sat between it and the plant
+    steering_command_rad: np.ndarray | None = None
 
     @property
     def distance_error_m(self) -> np.ndarray:
@@ -103,6 +112,8 @@ class SimulationResult:
                        heading_error_rad=self.heading_error_rad,
                        traction_n=self.traction_n, steering_rad=self.steering_rad,
                        traction_sent=self.traction_sent, steering_sent=self.steering_sent)
+        if self.steering_command_rad is not None:
+            columns["steering_command_rad"] = self.steering_command_rad
         for name, values in self.internals.items():
             columns[f"internal.{name}"] = values
         return columns
@@ -121,10 +132,13 @@ def simulate(controller: StepController, scenario: Scenario, *,
              params: VehicleParams | None = None,
              quantise: Quantiser | None = None,
              controller_name: str = "",
-             progress: Callable[[float, float], None] | None = None) -> SimulationResult:
+             progress: Callable[[float, float], None] | None = None,
+             actuator: ActuatorParams | None = None) -> SimulationResult:
     """Run the closed loop of ``scenario`` for ``duration_s`` (default: the
     scenario's). ``progress(t_s, duration_s)`` is called about every 5 % of
-    the run. Raises ValueError on bad timing arguments."""
+    the run. ``actuator``: a steering actuator between the held command and
+    the plant (None: the command is applied as it is). Raises ValueError on
+    bad timing arguments."""
     params = params or VehicleParams()
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0.0):
@@ -150,6 +164,8 @@ def simulate(controller: StepController, scenario: Scenario, *,
     tsent_log: list[bool] = []
     ssent_log: list[bool] = []
     internals_log: list[dict[str, float]] = []
+    command_log: list[float] = []
+    applied_steering = 0.0  # the actuator's road-wheel angle, straight at the start [rad]
     state = tuple(float(s) for s in scenario.initial_state)
     if len(state) != 6:
         raise ValueError("scenario.initial_state must have 6 entries (x, y, ψ, u, v, r)")
@@ -188,7 +204,14 @@ def simulate(controller: StepController, scenario: Scenario, *,
             diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
             break
         try:
-            state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+            if actuator is None:
+                state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+            else:
+                state, applied_steering, mean_applied = _advance_through_actuator(
+                    state, traction, steering, applied_steering, plant_dt_s, substeps,
+                    coefficients, actuator)
+                command_log.append(steering)
+                steering_log[-1] = mean_applied
         except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
             diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
             break
@@ -214,10 +237,30 @@ def simulate(controller: StepController, scenario: Scenario, *,
         traction_sent=np.array(tsent_log, dtype=bool),
         steering_sent=np.array(ssent_log, dtype=bool),
         internals=internals, ct_s=wall, control_period_s=control_period_s,
-        plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at)
+        plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at,
+        steering_command_rad=(None if actuator is None else
+                              np.array(command_log + steering_log[len(command_log):], dtype=float)))
     if diverged_at is not None:
         log.error("simulation of %s/%s diverged: %s", scenario.name, controller_name, message)
         raise SimulationDiverged(message, result)
     if progress is not None:
         progress(duration, duration)
     return result
+
+
+def _advance_through_actuator(state: tuple[float, ...], traction: float, command: float,
+                              applied: float, plant_dt_s: float, substeps: int,
+                              coefficients, actuator: ActuatorParams
+                              ) -> tuple[tuple[float, ...], float, float]:
+    """One control period with the steering actuator stepped at every RK4
+    step (δ held within each step): (new state, applied δ at the end, mean
+    applied δ over the period)."""
+    if applied == command:  # nothing to ramp: the plain held-input path
+        return rk4_advance(state, traction, command, plant_dt_s, substeps, coefficients), \
+            applied, applied
+    total = 0.0
+    for _ in range(substeps):
+        applied = steering_actuator_step(applied, command, plant_dt_s, actuator)
+        total += applied
+        state = rk4_advance(state, traction, applied, plant_dt_s, 1, coefficients)
+    return state, applied, total / substeps

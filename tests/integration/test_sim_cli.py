@@ -32,7 +32,7 @@ def test_all_controllers_combined_metrics(tmp_path, capsys):
     assert main(["sim", "--scenario", "sudden", "--controller", "all", "--out", str(out),
                  "--duration", "6", "--no-plots", "--timeseries", "csv"]) == 0
     combined = json.loads((out / "metrics.json").read_text())
-    assert set(combined) == {"et-acc", "et-dac", "rdc"}
+    assert set(combined) == {"et-acc", "et-dac", "rdc", "et-acc-smooth"}
     for name, metrics in combined.items():
         assert set(METRIC_KEYS) <= set(metrics)
         assert json.loads((out / name / "metrics.json").read_text())["mte_le_m"] == metrics["mte_le_m"]
@@ -79,7 +79,7 @@ def test_bad_csv_content(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario,samples", [("round", 5000), ("sudden", 10000)])
 def test_full_paper_scenarios_run_for_every_controller(tmp_path, capsys, scenario, samples):
-    """The whole 50 s / 100 s runs of all three laws end without divergence and
+    """The whole 50 s / 100 s runs of every law end without divergence and
     with finite indices (their values are compared with the paper in
     docs/controller.md, not asserted here)."""
     out = tmp_path / scenario
