@@ -258,9 +258,10 @@ def _advance_through_actuator(state: tuple[float, ...], traction: float, command
     if applied == command:  # nothing to ramp: the plain held-input path
         return rk4_advance(state, traction, command, plant_dt_s, substeps, coefficients), \
             applied, applied
-    total = 0.0
+    values = []
     for _ in range(substeps):
         applied = steering_actuator_step(applied, command, plant_dt_s, actuator)
-        total += applied
+        values.append(applied)
         state = rk4_advance(state, traction, applied, plant_dt_s, 1, coefficients)
-    return state, applied, total / substeps
+    mean = values[0] if values.count(values[0]) == substeps else math.fsum(values) / substeps
+    return state, applied, mean

@@ -162,7 +162,7 @@ references = st.builds(Reference, coord, coord, st.floats(-20.0, 20.0), st.float
 @given(st.sampled_from(CONTROLLER_NAMES), st.lists(st.tuples(measurements, references),
                                                    min_size=1, max_size=40))
 def test_any_finite_input_sequence_gives_finite_bounded_commands(name, samples):
-    """Projection (ε̂, β̂, ξ̂ ≤ max, ‖Ŵ‖ ≤ max) and the C_f+T floor bound both laws."""
+    """Projection (ε̂, β̂, ξ̂, θ̂_r ≤ max, ‖Ŵ‖ ≤ max) and the C_f+T floor bound every law."""
     c = make_controller(name)
     p = c.params
     veh = p.vehicle
@@ -180,6 +180,8 @@ def test_any_finite_input_sequence_gives_finite_bounded_commands(name, samples):
             w_u = ad.k_u * abs(u_e) + ad.beta_u_max + nn_max
             w_r = ad.k_r * abs(r_e) + nn_max + ad.xi_r_max + p.triggers.b_r
             floor, a_u, a_r = ad.cf_plus_t_floor_frac, p.triggers.a_u, p.triggers.a_r
+            if name == "et-acc-smooth":  # + the yaw-demand estimate, |θ̂_r| ≤ θ_max, /(1 + a_r)
+                w_r += p.smooth.yaw_demand_max / (1 + a_r)
         assert abs(out.internals["traction_law_n"]) <= veh.mass_kg * (1 + a_u) * w_u * (1 + 1e-9)
         gain_max = veh.yaw_inertia_kgm2 * (1 + a_r) / (veh.cg_to_front_m * floor
                                                       * veh.cornering_front_npr)
