@@ -143,7 +143,7 @@ def test_closed_loop_transmits_exactly_by_the_rule_and_the_actuator_holds(mode):
         else:
             assert held[k] == held[k - 1] + math.copysign(step, error)
     steps = np.abs(np.diff(held))[res.t_s[1:] >= t0]
-    assert steps.max() <= step
+    assert steps.max() <= step + 1e-15  # (held ± Δ) − held rounds within a few ulp
     if mode == "periodic":
         assert res.steering_sent.all()
 
@@ -157,7 +157,7 @@ def test_closed_loop_falls_quiet_on_the_circle():
     m = res.metrics()
     late = res.t_s >= 20.0
     assert np.count_nonzero(res.steering_sent[late]) < 0.05 * np.count_nonzero(late)
-    assert m["delta_max_step_rad"] <= make_params("et-acc-smooth").smooth.steer_step_max_rad
+    assert m["delta_max_step_rad"] <= make_params("et-acc-smooth").smooth.steer_step_max_rad + 1e-15
 
 
 def test_non_finite_input_leaves_the_variant_untouched():
