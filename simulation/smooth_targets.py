@@ -253,10 +253,12 @@ def robustness_table(runs: int) -> tuple[str, dict[str, Any]]:
     for scenario in SCENARIO_NAMES:
         keys = [t[0] for t in TARGETS[scenario]]
         labels = [t[1] for t in TARGETS[scenario]]
+        diagnostic = scenario == "sudden"
         lines += [f"\n{scenario}, ET-ACC-smooth (law unchanged), plant perturbed, median [min, max] "
                   f"of {runs} runs; ✘ marks a missed target\n",
-                  "| plant | " + " | ".join(labels) + " |",
-                  "| --- |" + " ---: |" * len(labels)]
+                  "| plant | " + " | ".join(labels)
+                  + (" | (diagnostic) δ 1 s p-p without [50, 60) s" if diagnostic else "") + " |",
+                  "| --- |" + " ---: |" * (len(labels) + diagnostic)]
         for label, vehicle in rows:
             res = series(f"robustness {scenario} {label}",
                          lambda k, v=vehicle, s=scenario: offline_run("et-acc-smooth", s, k,
@@ -266,6 +268,8 @@ def robustness_table(runs: int) -> tuple[str, dict[str, Any]]:
             for key, (_, _, test) in zip(keys, TARGETS[scenario]):
                 stats = res["summary"][key]
                 cells.append(fmt(stats, 3) + ("" if stats and test(stats[0]) else " ✘"))
+            if diagnostic:
+                cells.append(fmt(res["summary"]["chatter_no_jump"], 3))
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines), data
 
