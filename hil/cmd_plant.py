@@ -20,7 +20,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from hil.procutil import HelpFormatter
+    from hil.procutil import HelpFormatter, scenario
     from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
     from runner.cli import add_fault_arguments
@@ -29,7 +29,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "plant", help="real-time plant emulator node (model (5) at 1 kHz on the bus)",
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
+    parser.add_argument("--scenario", default="round", type=scenario,
                         help="round | sudden | sudden-smooth | FILE.csv: sets the initial state")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (< 1 for slow VMs; the same "

@@ -31,7 +31,7 @@ logger = logging.getLogger(__name__)
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law import CONTROLLER_NAMES
-    from hil.procutil import HelpFormatter
+    from hil.procutil import HelpFormatter, scenario
     from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
     from runner.cli import add_fault_arguments, add_limit_arguments
@@ -40,7 +40,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
         description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
+    parser.add_argument("--scenario", default="round", type=scenario,
                         help="round | sudden | sudden-smooth | FILE.csv")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")

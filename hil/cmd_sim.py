@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from hil.procutil import HelpFormatter
+    from hil.procutil import HelpFormatter, scenario
 
     from hil_common import cliargs
     from controller_app.law import CONTROLLER_NAMES
@@ -41,7 +41,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "sim", help="offline closed-loop simulation (no bus): metrics, plots, paper tables",
         description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--scenario", default="round", type=cliargs.scenario,
+    parser.add_argument("--scenario", default="round", type=scenario,
                         help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
     parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLER_NAMES, "all"),
                         help="controller law (all: every law, side by side)")

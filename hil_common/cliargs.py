@@ -226,24 +226,6 @@ def override(text: str) -> str:
 override.__name__ = "NAME=VALUE"
 
 
-def scenario(text: str) -> str:
-    """``--scenario``: a built-in name or a CSV trajectory that reads (parsed
-    here once, so a bad file is refused before anything starts). Returned
-    unchanged. Imports the pure reference module only when called."""
-    from controller_app.law.reference import get_scenario
-
-    try:
-        get_scenario(text)
-    except UnicodeDecodeError as exc:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a text CSV file (byte {exc.start} is not UTF-8)") from None
-    except (ValueError, OSError) as exc:  # ReferenceError is a ValueError
-        raise argparse.ArgumentTypeError(str(exc).splitlines()[0] if str(exc) else
-                                         f"cannot read scenario {text!r}") from None
-    return text
-
-
-scenario.__name__ = "scenario"
 
 
 def set_type(parser: argparse.ArgumentParser, dest: str, type_: Callable[[str], object]) -> None:

@@ -60,6 +60,10 @@ def test_bad_plant_or_variant_values_are_a_clear_error(tmp_path, capsys, argv, m
     base = ["sim", "--out", str(tmp_path / "x"), "--duration", "1", "--no-plots"]
     if "--controller" not in argv:
         base += ["--controller", "rdc"]
-    assert main([*base, *argv]) == 2
+    try:
+        status = main([*base, *argv])
+    except SystemExit as exc:  # refused while parsing (the option's type)
+        status = exc.code
+    assert status == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1

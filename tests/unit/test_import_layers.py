@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PROJECT = ("hil", "hil_common", "link", "runner", "controller_app", "plant_emulator",
-           "simulation", "busload", "telemetry_bridge", "vehicle", "viewers", "sweep")
+           "simulation", "busload", "telemetry_bridge", "vehicle", "viewers", "sweep", "studies")
 # math: step functions over explicit state; no bus, no network, no clock
 PURE_MODULES = ("controller_app/law", "plant_emulator/model.py", "plant_emulator/safety.py",
                 "link/supervision.py", "hil_common/validity.py", "controller_app/modes.py",

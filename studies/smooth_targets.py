@@ -155,17 +155,18 @@ def _registered(scenario: Scenario) -> Iterator[str]:
 def bus_run(controller: str, scenario: str, k: int) -> dict[str, Any]:
     """``hil run --scenario … --controller …`` on the embedded virtual bus (the
     DBC's ranges and resolution on every frame), its metrics.json + extras."""
-    from hil.cli import main
-    from hil.runner import load_samples
+    from hil_common.runfolder import load_samples
+    from runner.embedded import run_embedded
+    from runner.finalize import finalize_run
+    from runner.options import RunOptions
 
     with tempfile.TemporaryDirectory(prefix="smooth-bus-") as tmp, \
             _registered(perturbed(scenario, k)) as name:
         out = Path(tmp) / "run"
-        status = main(["run", "--scenario", name, "--controller", controller, "--out", str(out),
-                       "--no-plots", "--no-busload"])
-        metrics = json.loads((out / "metrics.json").read_text())
+        info = run_embedded(RunOptions(scenario=name, controller=controller, run_dir=out))
+        metrics = finalize_run(out, info, plots=False)
         samples = load_samples(out)
-        metrics["status"] = status
+        metrics["status"] = 0 if metrics.get("fault") is None else 1
         metrics.update(extra_indices(samples["t_s"], samples["heading_error_rad"],
                                      samples["steering_rad"], scenario))
         summary = json.loads((out / "controller_summary.json").read_text())
