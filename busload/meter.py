@@ -25,7 +25,7 @@ import math
 import time
 from typing import Any
 
-from .channels import CHANNELS, CachedClassifier, Classifier, id_key
+from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from .framelen import MODES, FrameLengthError, message_length
 
 logger = logging.getLogger(__name__)
@@ -41,7 +41,7 @@ BOUNDARY_EPS_S = 1e-6
 
 
 class _Window:
-    __slots__ = ("index", "frames", "bits", "by_id", "by_channel", "error_frames",
+    __slots__ = ("index", "frames", "bits", "by_id", "by_class", "error_frames",
                  "unsupported_frames")
 
     def __init__(self, index: int) -> None:
@@ -49,13 +49,13 @@ class _Window:
         self.frames = 0
         self.bits = 0
         self.by_id: dict[str, list[int]] = {}
-        self.by_channel: dict[str, list[int]] = {}
+        self.by_class: dict[str, list[int]] = {}
         self.error_frames = 0
         self.unsupported_frames = 0
 
 
 class BusLoadMeter:
-    """Bus load per window (total, per ID, per channel class).
+    """Bus load per window (total, per ID, per message class).
 
     >>> meter = BusLoadMeter(500_000)
     >>> closed = meter.add(msg.timestamp, msg)   # list of window summaries
@@ -113,7 +113,7 @@ class BusLoadMeter:
         """Count a frame whose length in bits is already known."""
         closed = self._roll(timestamp_s)
         key = id_key(arbitration_id, is_extended)
-        channel = self._classify(arbitration_id, is_extended)
+        message_class = self._classify(arbitration_id, is_extended)
         self.frames += 1
         self.bits += bits
         for window in self._open:
@@ -125,12 +125,12 @@ class BusLoadMeter:
             else:
                 per_id[0] += 1
                 per_id[1] += bits
-            per_channel = window.by_channel.get(channel)
-            if per_channel is None:
-                window.by_channel[channel] = [1, bits]
+            per_class = window.by_class.get(message_class)
+            if per_class is None:
+                window.by_class[message_class] = [1, bits]
             else:
-                per_channel[0] += 1
-                per_channel[1] += bits
+                per_class[0] += 1
+                per_class[1] += bits
         return closed
 
     def advance(self, now_s: float) -> list[WindowSummary]:
@@ -183,8 +183,8 @@ class BusLoadMeter:
         length = self.windows[i]
         capacity = self.bitrate * length  # bits the bus could carry in the window
         start = self.origin_s + window.index * length
-        by_channel = {ch: _entry(*window.by_channel.get(ch, (0, 0)), capacity)
-                      for ch in CHANNELS}
+        by_class = {ch: _entry(*window.by_class.get(ch, (0, 0)), capacity)
+                      for ch in MESSAGE_CLASSES}
         return {
             "window_s": length,
             "start_s": start,
@@ -195,7 +195,7 @@ class BusLoadMeter:
             "frames": window.frames,
             "bits": window.bits,
             "load": window.bits / capacity,
-            "by_channel": by_channel,
+            "by_class": by_class,
             "by_id": {key: _entry(f, b, capacity) for key, (f, b) in sorted(window.by_id.items())},
             "error_frames": window.error_frames,
             "unsupported_frames": window.unsupported_frames,

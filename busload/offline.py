@@ -1,7 +1,7 @@
 """Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, ...).
 
 Pipeline: ``read_log`` (``can.LogReader``) -> ``FrameTable`` (numpy columns)
--> ``analyse`` (vectorised frame lengths, windows, per ID / channel, inter-event
+-> ``analyse`` (vectorised frame lengths, windows, per ID / message class, inter-event
 times) -> ``Analysis`` (``to_json()``).
 
 Definitions (documented in docs/busload.md):
@@ -18,7 +18,7 @@ Definitions (documented in docs/busload.md):
 * error frames are counted (``error_frames``) and carry no bits; CAN FD
   frames are rejected with ``FrameLengthError`` (never counted wrong).
 * TST (total sampling/transmission times, the paper's Table 3) of a command
-  channel = number of its frames in the log.
+  message class = number of its frames in the log.
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from .channels import CHANNELS, CachedClassifier, Classifier, id_key
+from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from .logfile import candump_truncation, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
 from .framelen import (EXTENDED_ID_MAX, MODES, STANDARD_ID_MAX, FrameLengthError,
@@ -38,8 +38,9 @@ from .framelen import (EXTENDED_ID_MAX, MODES, STANDARD_ID_MAX, FrameLengthError
 
 logger = logging.getLogger(__name__)
 
-SAMPLE_PERIOD_S = 0.01  # controller sample time: a time-triggered channel sends every 10 ms
+SAMPLE_PERIOD_S = 0.01  # controller sample time: a time-triggered command sends every 10 ms
 PAPER_TST = {"traction": 163, "steering": 357}  # paper Table 3, ET-ACC, 50 s
+JSON_SCHEMA_VERSION = 2  # of busload.json / hil busload --json (see docs/busload.md)
 PAPER_TIME_TRIGGERED_TST = 5000  # paper Table 3: 50 s / 0.01 s
 _PAD = [bytes(8 - k) for k in range(9)]
 
@@ -145,8 +146,8 @@ class WindowSeries:
     start_s: np.ndarray  # window start times
     frames: np.ndarray  # int64
     bits: np.ndarray  # int64
-    channel_frames: dict[str, np.ndarray]
-    channel_bits: dict[str, np.ndarray]
+    class_frames: dict[str, np.ndarray]
+    class_bits: dict[str, np.ndarray]
 
     def load(self, bitrate: float) -> np.ndarray:
         return self.bits / (bitrate * self.window_s)
@@ -164,9 +165,9 @@ class Analysis:
     bits: int
     error_frames: int
     by_id: dict[str, dict[str, Any]]
-    by_channel: dict[str, dict[str, Any]]
+    by_class: dict[str, dict[str, Any]]
     windows: dict[float, WindowSeries]
-    event_times: dict[str, np.ndarray] = field(repr=False)  # sorted timestamps per channel
+    event_times: dict[str, np.ndarray] = field(repr=False)  # sorted timestamps per message class
     source: str = ""
 
     # ---------------------------------------------------------------- derived
@@ -176,18 +177,18 @@ class Analysis:
             return None
         return bits / (self.bitrate * self.duration_s)
 
-    def peak_load(self, window_s: float, channel: str | None = None) -> float:
+    def peak_load(self, window_s: float, message_class: str | None = None) -> float:
         series = self.windows[window_s]
-        bits = series.bits if channel is None else series.channel_bits[channel]
+        bits = series.bits if message_class is None else series.class_bits[message_class]
         if bits.size == 0:
             return 0.0
         return float(bits.max() / (self.bitrate * window_s))
 
-    def interevent_s(self, channel: str) -> np.ndarray:
-        return np.diff(self.event_times[channel])
+    def interevent_s(self, message_class: str) -> np.ndarray:
+        return np.diff(self.event_times[message_class])
 
     def time_triggered_count(self) -> int:
-        """Frames a time-triggered channel would send in this run (one per 10 ms sample).
+        """Frames a time-triggered command would send in this run (one per 10 ms sample).
 
         An explicit duration is the run length: round(d / Ts) samples. A duration
         from the timestamps spans first to last frame, one sample period fewer:
@@ -207,10 +208,10 @@ class Analysis:
                 "end_s": float(series.start_s[k] + window_s), "bitrate": self.bitrate,
                 "mode": self.mode, "frames": int(series.frames[k]), "bits": int(series.bits[k]),
                 "load": float(series.bits[k] / capacity),
-                "by_channel": {ch: {"frames": int(series.channel_frames[ch][k]),
-                                    "bits": int(series.channel_bits[ch][k]),
-                                    "load": float(series.channel_bits[ch][k] / capacity)}
-                               for ch in CHANNELS},
+                "by_class": {ch: {"frames": int(series.class_frames[ch][k]),
+                                    "bits": int(series.class_bits[ch][k]),
+                                    "load": float(series.class_bits[ch][k] / capacity)}
+                               for ch in MESSAGE_CLASSES},
             })
         return out
 
@@ -223,6 +224,8 @@ class Analysis:
                     "max": float(values.max())}
 
         doc: dict[str, Any] = {
+            # 2: "by_channel" became "by_class", an ID's "channel" its "class"
+            "schema_version": JSON_SCHEMA_VERSION,
             "source": self.source,
             "bitrate": self.bitrate,
             "mode": self.mode,
@@ -233,11 +236,11 @@ class Analysis:
             "total": {"frames": self.frames, "bits": self.bits, "load": self.load(self.bits),
                       "peak_load": {_wkey(w): self.peak_load(w) for w in self.windows}},
             "by_id": self.by_id,
-            "by_channel": self.by_channel,
+            "by_class": self.by_class,
             "error_frames": self.error_frames,
             "tst": {
-                "traction": self.by_channel["traction"]["frames"],
-                "steering": self.by_channel["steering"]["frames"],
+                "traction": self.by_class["traction"]["frames"],
+                "steering": self.by_class["steering"]["frames"],
                 "time_triggered_same_duration": self.time_triggered_count(),
                 "paper_et_acc": dict(PAPER_TST),
                 "paper_time_triggered": PAPER_TIME_TRIGGERED_TST,
@@ -288,15 +291,15 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
     unique_codes, id_index = np.unique(id_codes, return_inverse=True)
     id_frames = np.bincount(id_index, minlength=unique_codes.size)
     id_bits = np.bincount(id_index, weights=bits, minlength=unique_codes.size).astype(np.int64)
-    id_channel = []
+    id_class = []
     by_id: dict[str, dict[str, Any]] = {}
     for k, code in enumerate(unique_codes.tolist()):
         arb, ext = code & 0xFFFFFFFF, bool(code >> 32)
-        channel = classifier(arb, ext)
-        id_channel.append(CHANNELS.index(channel))
+        message_class = classifier(arb, ext)
+        id_class.append(MESSAGE_CLASSES.index(message_class))
         by_id[id_key(arb, ext)] = {"frames": int(id_frames[k]), "bits": int(id_bits[k]),
-                                   "load": None, "channel": channel}
-    channel_index = (np.asarray(id_channel, dtype=np.int64)[id_index] if n
+                                   "load": None, "class": message_class}
+    class_index = (np.asarray(id_class, dtype=np.int64)[id_index] if n
                      else np.zeros(0, dtype=np.int64))
 
     # windows
@@ -315,27 +318,27 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
             starts = np.zeros(0)
         frames_w = np.bincount(rel, minlength=count).astype(np.int64)
         bits_w = np.bincount(rel, weights=bits, minlength=count).astype(np.int64)
-        # one bincount over (window, channel) cells
-        cell = rel * len(CHANNELS) + channel_index
-        cells = count * len(CHANNELS)
-        cell_frames = np.bincount(cell, minlength=cells).reshape(count, len(CHANNELS))
-        cell_bits = np.bincount(cell, weights=bits, minlength=cells).reshape(count, len(CHANNELS))
-        ch_frames = {name: cell_frames[:, c].astype(np.int64) for c, name in enumerate(CHANNELS)}
-        ch_bits = {name: cell_bits[:, c].astype(np.int64) for c, name in enumerate(CHANNELS)}
+        # one bincount over (window, message_class) cells
+        cell = rel * len(MESSAGE_CLASSES) + class_index
+        cells = count * len(MESSAGE_CLASSES)
+        cell_frames = np.bincount(cell, minlength=cells).reshape(count, len(MESSAGE_CLASSES))
+        cell_bits = np.bincount(cell, weights=bits, minlength=cells).reshape(count, len(MESSAGE_CLASSES))
+        ch_frames = {name: cell_frames[:, c].astype(np.int64) for c, name in enumerate(MESSAGE_CLASSES)}
+        ch_bits = {name: cell_bits[:, c].astype(np.int64) for c, name in enumerate(MESSAGE_CLASSES)}
         series[float(w)] = WindowSeries(float(w), starts, frames_w, bits_w, ch_frames, ch_bits)
 
     total_bits = int(bits.sum())
     analysis = Analysis(bitrate=bitrate, mode=mode, duration_s=duration,
                         duration_source=source, first_s=first, last_s=last, frames=n,
                         bits=total_bits, error_frames=table.error_frames, by_id=by_id,
-                        by_channel={}, windows=series, event_times={}, source=table.source)
+                        by_class={}, windows=series, event_times={}, source=table.source)
     for entry in by_id.values():
         entry["load"] = analysis.load(entry["bits"])
-    for c, name in enumerate(CHANNELS):
-        sel = channel_index == c
+    for c, name in enumerate(MESSAGE_CLASSES):
+        sel = class_index == c
         ch_bits = int(bits[sel].sum())
         analysis.event_times[name] = np.sort(ts[sel])
-        analysis.by_channel[name] = {
+        analysis.by_class[name] = {
             "frames": int(sel.sum()), "bits": ch_bits, "load": analysis.load(ch_bits),
             "share_of_traffic": (ch_bits / total_bits) if total_bits else None,
             "peak_load": {_wkey(w): analysis.peak_load(w, name) for w in series},
@@ -348,7 +351,7 @@ def analyse_log(path: str | Path, bitrate: float, **kwargs: Any) -> Analysis:
 
 
 def compare(event: Analysis, periodic: Analysis) -> dict[str, Any]:
-    """Savings of ``event`` against ``periodic`` in frames and bits, total and per channel.
+    """Savings of ``event`` against ``periodic`` in frames and bits, total and per message_class.
 
     saved = periodic - event; fraction = saved / periodic (None if periodic is 0).
     Counts are compared as they are: both runs should cover the same scenario
@@ -364,14 +367,14 @@ def compare(event: Analysis, periodic: Analysis) -> dict[str, Any]:
                   "bits": saving(event.bits, periodic.bits),
                   "load": {"event": event.load(event.bits),
                            "periodic": periodic.load(periodic.bits)}},
-        "by_channel": {},
+        "by_class": {},
     }
-    for ch in CHANNELS:
-        e, p = event.by_channel[ch], periodic.by_channel[ch]
-        out["by_channel"][ch] = {"frames": saving(e["frames"], p["frames"]),
+    for ch in MESSAGE_CLASSES:
+        e, p = event.by_class[ch], periodic.by_class[ch]
+        out["by_class"][ch] = {"frames": saving(e["frames"], p["frames"]),
                                  "bits": saving(e["bits"], p["bits"])}
-    commands = [event.by_channel[c]["bits"] for c in ("traction", "steering")]
-    commands_p = [periodic.by_channel[c]["bits"] for c in ("traction", "steering")]
+    commands = [event.by_class[c]["bits"] for c in ("traction", "steering")]
+    commands_p = [periodic.by_class[c]["bits"] for c in ("traction", "steering")]
     out["commands_bits"] = saving(sum(commands), sum(commands_p))
     return out
 

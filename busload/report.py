@@ -16,14 +16,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .channels import CHANNELS
+from .classes import MESSAGE_CLASSES
 from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
                       analyse, compare, load_frames)
 
 logger = logging.getLogger(__name__)
 
 BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc")
-CHANNEL_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
+CLASS_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
                   "heartbeat": "controller heartbeat", "state": "plant state",
                   "status": "plant status", "other": "other IDs"}
 
@@ -55,11 +55,11 @@ def plot_interevent(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
     all_dt = [a.interevent_s(ch) for _, a in runs for ch in ("traction", "steering")]
     longest = max([float(dt.max()) for dt in all_dt if dt.size] + [SAMPLE_PERIOD_S * 2])
     bins = np.geomspace(SAMPLE_PERIOD_S / 2, longest * 1.5, 40)
-    for row, (channel, symbol) in enumerate((("traction", "T"), ("steering", "δ"))):
+    for row, (command, symbol) in enumerate((("traction", "T"), ("steering", "δ"))):
         ax_t, ax_h = axes[row]
         # later runs (the periodic baseline) drawn first, so the event run stays in front
         for k, (label, analysis) in reversed(list(enumerate(runs))):
-            times = analysis.event_times[channel]
+            times = analysis.event_times[command]
             dt = np.diff(times)
             if dt.size == 0:
                 continue
@@ -72,7 +72,7 @@ def plot_interevent(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
         ax_t.axhline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8)
         ax_h.axvline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8,
                      label=f"time-triggered {SAMPLE_PERIOD_S * 1000:.0f} ms")
-        ax_t.set_title(f"inter-event times of {symbol} ({channel} frames on the bus)")
+        ax_t.set_title(f"inter-event times of {symbol} ({command} frames on the bus)")
         ax_t.set_xlabel("time since first frame of the run [s]")
         ax_t.set_ylabel("inter-event time [s]")
         ax_t.legend(fontsize=8, loc="upper right")
@@ -103,7 +103,7 @@ def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Pat
         if short is not None and short.start_s.size:
             ax_total.plot(short.start_s - t0 + 0.05, 100 * short.load(analysis.bitrate),
                           color=color, lw=0.6, alpha=0.6, label=f"{label}, 100 ms windows")
-            cmd = (short.channel_bits["traction"] + short.channel_bits["steering"]) / (
+            cmd = (short.class_bits["traction"] + short.class_bits["steering"]) / (
                 analysis.bitrate * 0.1)
             ax_cmd.plot(short.start_s - t0 + 0.05, 100 * cmd, color=color, lw=0.8,
                         label=f"{label}, T + δ, 100 ms windows")
@@ -148,27 +148,28 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
                      f"{_pct(a.peak_load(1.0))} | {a.error_frames} |")
     lines.append("")
 
-    lines += ["## Per channel", ""]
-    for channel in CHANNELS:
-        if not any(a.by_channel[channel]["frames"] for _, a in runs):
+    lines += ["## Per message class", ""]
+    for message_class in MESSAGE_CLASSES:
+        if not any(a.by_class[message_class]["frames"] for _, a in runs):
             continue
-        lines += [f"### {CHANNEL_TITLES[channel]}", "",
+        lines += [f"### {CLASS_TITLES[message_class]}", "",
                   "| run | frames | bits | mean load | peak load 100 ms | peak load 1 s "
                   "| share of the traffic |", "|---|---:|---:|---:|---:|---:|---:|"]
         for label, a in runs:
-            c = a.by_channel[channel]
+            c = a.by_class[message_class]
             share = c["share_of_traffic"]
             lines.append(f"| {label} | {c['frames']:,} | {c['bits']:,} | {_pct(c['load'])} | "
-                         f"{_pct(a.peak_load(0.1, channel))} | {_pct(a.peak_load(1.0, channel))}"
+                         f"{_pct(a.peak_load(0.1, message_class))} | "
+                         f"{_pct(a.peak_load(1.0, message_class))}"
                          f" | {'n/a' if share is None else f'{100 * share:.1f} %'} |")
         lines.append("")
 
     lines += ["## Per CAN ID", ""]
     for label, a in runs:
-        lines += [f"**{label}**", "", "| ID | channel | frames | bits | mean load |",
+        lines += [f"**{label}**", "", "| ID | class | frames | bits | mean load |",
                   "|---|---|---:|---:|---:|"]
         for key, entry in a.by_id.items():
-            lines.append(f"| {key} | {entry['channel']} | {entry['frames']:,} | "
+            lines.append(f"| {key} | {entry['class']} | {entry['frames']:,} | "
                          f"{entry['bits']:,} | {_pct(entry['load'])} |")
         lines.append("")
 
@@ -176,12 +177,12 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
         ev, pe = runs[0][0], runs[1][0]
         lines += [f"## Savings: {ev} against {pe}", "",
                   f"saved = {pe} − {ev}; the fraction is of the {pe} figure.", "",
-                  f"| channel | frames {ev} | frames {pe} | frames saved | bits {ev} | "
+                  f"| class | frames {ev} | frames {pe} | frames saved | bits {ev} | "
                   f"bits {pe} | bits saved |", "|---|---:|---:|---:|---:|---:|---:|"]
         rows = [("**total**", comparison["total"]["frames"], comparison["total"]["bits"])]
-        rows += [(ch, comparison["by_channel"][ch]["frames"], comparison["by_channel"][ch]["bits"])
-                 for ch in CHANNELS if comparison["by_channel"][ch]["frames"]["periodic"]
-                 or comparison["by_channel"][ch]["frames"]["event"]]
+        rows += [(ch, comparison["by_class"][ch]["frames"], comparison["by_class"][ch]["bits"])
+                 for ch in MESSAGE_CLASSES if comparison["by_class"][ch]["frames"]["periodic"]
+                 or comparison["by_class"][ch]["frames"]["event"]]
         for name, frames, bits in rows:
             lines.append(f"| {name} | {frames['event']:,} | {frames['periodic']:,} | "
                          f"{_saving_cell(frames)} | {bits['event']:,} | {bits['periodic']:,} | "
@@ -196,8 +197,8 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
               "| | duration [s] | TST-T | TST-δ |", "|---|---:|---:|---:|"]
     for label, a in runs:
         lines.append(f"| {label} (this log) | {a.duration_s:.2f} | "
-                     f"{a.by_channel['traction']['frames']:,} | "
-                     f"{a.by_channel['steering']['frames']:,} |")
+                     f"{a.by_class['traction']['frames']:,} | "
+                     f"{a.by_class['steering']['frames']:,} |")
     lines.append(f"| time-triggered, same duration as {runs[0][0]} | {first.duration_s:.2f} | "
                  f"{first.time_triggered_count():,} | {first.time_triggered_count():,} |")
     lines.append(f"| paper, ET-ACC | 50 | {PAPER_TST['traction']} | {PAPER_TST['steering']} |")
@@ -206,15 +207,15 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
     lines.append("")
 
     lines += ["## Inter-event times", "",
-              "| run | channel | intervals | min [s] | median [s] | mean [s] | max [s] |",
+              "| run | command | intervals | min [s] | median [s] | mean [s] | max [s] |",
               "|---|---|---:|---:|---:|---:|---:|"]
     for label, a in runs:
-        for channel in ("traction", "steering"):
-            dt = a.interevent_s(channel)
+        for command in ("traction", "steering"):
+            dt = a.interevent_s(command)
             if dt.size == 0:
-                lines.append(f"| {label} | {channel} | 0 | | | | |")
+                lines.append(f"| {label} | {command} | 0 | | | | |")
                 continue
-            lines.append(f"| {label} | {channel} | {dt.size:,} | {dt.min():.4f} | "
+            lines.append(f"| {label} | {command} | {dt.size:,} | {dt.min():.4f} | "
                          f"{np.median(dt):.4f} | {dt.mean():.4f} | {dt.max():.4f} |")
     lines.append("")
     if "interevent" in figures:
@@ -231,7 +232,7 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
               "* **duration**: last minus first frame timestamp of the log (or `--duration`).",
               "* **mean load** = bits / (bitrate × duration); **peak load** = the largest "
               "bits / (bitrate × w) over windows of w = 100 ms and 1 s starting at the first "
-              "frame; **share of the traffic** = the channel's bits / all bits.",
+              "frame; **share of the traffic** = the class's bits / all bits.",
               "* Message classes from the DBC (`hil_common.codec.Codec().message_class`); unknown "
               "and extended IDs are *other*.", ""]
     return "\n".join(lines)

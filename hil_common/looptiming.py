@@ -74,13 +74,15 @@ class Reservoir:
     """A bounded sample of a stream of durations for percentiles: every value
     until ``capacity`` (exact percentiles), then a uniform random sample of
     that size (Vitter's algorithm R, fixed seed: reproducible); the count and
-    the maximum stay exact. Memory is flat for any run length."""
+    the maximum stay exact. The buffer is allocated once: memory is flat for
+    any run length."""
 
-    def __init__(self, capacity: int = 100_000, seed: int = 0) -> None:
+    def __init__(self, capacity: int = 20_000, seed: int = 0) -> None:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
         self.capacity = capacity
-        self._values: list[float] = []
+        self._values = np.zeros(capacity)
+        self._filled = 0
         self.count = 0
         self.total = 0.0
         self.max = float("-inf")
@@ -91,8 +93,9 @@ class Reservoir:
         self.total += value
         if value > self.max:
             self.max = value
-        if len(self._values) < self.capacity:
-            self._values.append(value)
+        if self._filled < self.capacity:
+            self._values[self._filled] = value
+            self._filled += 1
             return
         slot = int(self._rng.integers(0, self.count))
         if slot < self.capacity:
@@ -100,7 +103,7 @@ class Reservoir:
 
     def percentiles(self, scale: float = 1e3) -> dict[str, float]:
         """As :func:`percentiles` (ms), with the exact count and maximum."""
-        report = percentiles(self._values, scale)
+        report = percentiles(self._values[:self._filled], scale)
         if self.count:
             report["count"] = self.count
             report["max"] = self.max * scale

@@ -218,9 +218,9 @@ class MonitorModel:
         window = 1.0 if 1.0 in view.busload else (max(view.busload) if view.busload else None)
         if window is not None:
             rx, load = view.busload[window]
-            by_channel = load.get("by_channel") or {}
+            by_class = load.get("by_class") or {}
             parts = "  ".join(f"{ch} {100 * float(v.get('load', 0.0)):.1f}%"
-                              for ch, v in by_channel.items() if v.get("frames"))
+                              for ch, v in by_class.items() if v.get("frames"))
             out.append(f"  bus load  {100 * float(load.get('load', 0.0)):5.1f} % of "
                        f"{load.get('bitrate')} bit/s ({window:g} s window, {_age(now - rx)})"
                        f"  {parts}")

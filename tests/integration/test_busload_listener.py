@@ -153,7 +153,7 @@ def test_cli_listen_writes_window_lines(channel, tmp_path, capsys):
     lines = [json.loads(line) for line in out.read_text().splitlines()]
     assert {w["window_s"] for w in lines} == {0.1, 1.0}
     assert sum(w["frames"] for w in lines if w["window_s"] == 0.1) > 100
-    assert all(w["by_channel"]["traction"]["frames"] == w["frames"] for w in lines)
+    assert all(w["by_class"]["traction"]["frames"] == w["frames"] for w in lines)
     printed = capsys.readouterr()
     assert "load" in printed.out and '"dropped": 0' in printed.err
 

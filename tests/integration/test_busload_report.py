@@ -51,11 +51,11 @@ def test_run_report_numbers_match_the_bus_log(runs):
     periodic_bits = sum(message_length(m) for m in periodic)
     assert savings["total"]["frames"]["saved"] == len(periodic) - len(event)
     assert savings["total"]["bits"]["saved"] == periodic_bits - doc["total"]["bits"]
-    assert savings["by_channel"]["traction"]["frames"]["saved"] == 2000 - frames_per_id["0x0C8"]
-    assert savings["by_channel"]["state"]["frames"]["saved"] == 0
+    assert savings["by_class"]["traction"]["frames"]["saved"] == 2000 - frames_per_id["0x0C8"]
+    assert savings["by_class"]["state"]["frames"]["saved"] == 0
     assert 0.8 < savings["commands_bits"]["saved_fraction"] < 1.0
     text = md.read_text()
-    for needle in ("## Per channel", "### traction T (0x0C8)", "### steering δ (0x0C9)",
+    for needle in ("## Per message class", "### traction T (0x0C8)", "### steering δ (0x0C9)",
                    "## Savings: event against periodic", "| paper, ET-ACC | 50 | 163 | 357 |",
                    "| paper, time-triggered | 50 | 5,000 | 5,000 |", "peak load 100 ms",
                    "peak load 1 s", "share of the traffic", "![inter-event times](interevent.png)",

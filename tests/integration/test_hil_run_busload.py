@@ -55,7 +55,7 @@ def test_compare_periodic_report_matches_both_bus_logs(tmp_path: Path) -> None:
     periodic_metrics = json.loads((out / "periodic" / "metrics.json").read_text())
     assert periodic_metrics["tst_t"] == periodic_metrics["tst_delta"] == 800
 
-    savings = report["savings"]["by_channel"]
+    savings = report["savings"]["by_class"]
     for channel, sent in (("traction", event_frames["0x0C8"]),
                           ("steering", event_frames["0x0C9"])):
         entry = savings[channel]["frames"]

@@ -146,7 +146,7 @@ def test_the_issue_payloads_and_malformed_samples_on_every_key(setup) -> None:
     expected = collections.Counter()
     # the issue's payloads
     for topic, payload, reason in (
-            ("busload", raw("busload", by_channel=[1, 2]), "schema"),
+            ("busload", raw("busload", by_class=[1, 2]), "schema"),
             ("run/summary", raw("run/summary", triggers={"traction": "5", "steering": 1}),
              "schema"),
             ("run/summary", raw("run/summary", triggers={"traction": 7, "steering": 1})

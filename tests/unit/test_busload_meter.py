@@ -34,10 +34,10 @@ def test_window_totals_by_hand():
     assert (first["start_s"], first["end_s"], first["window_s"]) == (0.0, 0.1, 0.1)
     assert first["frames"] == 10 and first["bits"] == 580
     assert first["load"] == pytest.approx(580 / (500_000 * 0.1))
-    assert first["by_channel"]["traction"] == {"frames": 10, "bits": 580,
+    assert first["by_class"]["traction"] == {"frames": 10, "bits": 580,
                                                "load": pytest.approx(580 / 50_000)}
-    assert first["by_channel"]["steering"]["frames"] == 0
-    assert set(first["by_channel"]) == {"traction", "steering", "heartbeat", "state", "status",
+    assert first["by_class"]["steering"]["frames"] == 0
+    assert set(first["by_class"]) == {"traction", "steering", "heartbeat", "state", "status",
                                         "other"}
     assert first["by_id"] == {"0x0C8": {"frames": 10, "bits": 580,
                                         "load": pytest.approx(580 / 50_000)}}
@@ -62,8 +62,8 @@ def test_two_window_lengths_and_extended_id_key():
     assert len(longw) == 1 and longw[0]["frames"] == 25
     assert list(longw[0]["by_id"]) == ["0x000000C8"]
     # extended IDs are never classed from the (standard-ID) matrix
-    assert longw[0]["by_channel"]["other"]["frames"] == 25
-    assert longw[0]["by_channel"]["traction"]["frames"] == 0
+    assert longw[0]["by_class"]["other"]["frames"] == 25
+    assert longw[0]["by_class"]["traction"]["frames"] == 0
 
 
 def test_gap_is_reported_as_empty_windows_up_to_a_cap():
@@ -128,9 +128,9 @@ def test_default_classifier_uses_the_dbc():
     meter.add(0.2, std(0x0C9, bytes(4)))
     meter.add(0.3, std(0x7FF, b""))
     (window,) = meter.flush()
-    assert window["by_channel"]["traction"]["frames"] == 1
-    assert window["by_channel"]["steering"]["frames"] == 1
-    assert window["by_channel"]["other"]["frames"] == 1
+    assert window["by_class"]["traction"]["frames"] == 1
+    assert window["by_class"]["steering"]["frames"] == 1
+    assert window["by_class"]["other"]["frames"] == 1
 
 
 def test_frames_on_a_10ms_grid_fill_100ms_windows_evenly():

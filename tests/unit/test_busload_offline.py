@@ -65,12 +65,12 @@ def test_analysis_totals_match_per_message_lengths():
     assert doc["duration_s"] == pytest.approx(frames[-1].timestamp - frames[0].timestamp)
     assert doc["total"]["load"] == pytest.approx(result.bits / (500_000 * doc["duration_s"]))
     assert doc["by_id"]["0x0C8"]["frames"] == 50
-    assert doc["by_id"]["0x0C8"]["channel"] == "traction"
+    assert doc["by_id"]["0x0C8"]["class"] == "traction"
     assert doc["by_id"]["0x123"]["bits"] == sum(message_length(m) for m in frames
                                                 if m.arbitration_id == 0x123)
     assert "0x%08X" % (0x1ABCDE0 + 1) in doc["by_id"]
-    assert doc["by_channel"]["traction"]["frames"] == 50
-    assert sum(c["frames"] for c in doc["by_channel"].values()) == 250
+    assert doc["by_class"]["traction"]["frames"] == 50
+    assert sum(c["frames"] for c in doc["by_class"].values()) == 250
     assert doc["tst"]["traction"] == 50 and doc["tst"]["steering"] == 50
 
 
@@ -169,10 +169,10 @@ def test_offline_windows_equal_the_meter(rows):
         closed += meter.add(m.timestamp, m)
     closed += meter.flush()
     for w in (0.1, 1.0):
-        ours = [(round(s["start_s"], 9), s["frames"], s["bits"], s["by_channel"]["state"]["bits"])
+        ours = [(round(s["start_s"], 9), s["frames"], s["bits"], s["by_class"]["state"]["bits"])
                 for s in closed if s["window_s"] == w]
         offline = [(round(s["start_s"], 9), s["frames"], s["bits"],
-                    s["by_channel"]["state"]["bits"]) for s in result.window_summaries(w)]
+                    s["by_class"]["state"]["bits"]) for s in result.window_summaries(w)]
         assert ours == offline
 
 

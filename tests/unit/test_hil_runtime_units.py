@@ -348,3 +348,19 @@ def test_loop_timer_counts_overruns() -> None:
     assert report["max_lateness_ms"] == pytest.approx(1.5)
     assert report["cycles"] == 4
     assert percentiles([])["count"] == 0
+
+
+def test_reservoir_is_exact_until_full_then_bounded() -> None:
+    from hil_common.looptiming import Reservoir
+
+    small = Reservoir(capacity=100)
+    for k in range(100):
+        small.add(k * 1e-3)
+    assert small.percentiles() == percentiles([k * 1e-3 for k in range(100)])
+    big = Reservoir(capacity=100, seed=1)
+    for k in range(10_000):
+        big.add(k * 1e-3)
+    report = big.percentiles()
+    assert report["count"] == 10_000 and report["max"] == pytest.approx(9999.0)
+    assert big._values.size == 100  # the buffer never grows
+    assert 3000 < report["p50"] < 7000  # a uniform sample of 0..10 s

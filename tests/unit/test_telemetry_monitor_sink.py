@@ -31,10 +31,10 @@ def test_monitor_shows_the_live_bench() -> None:
         feed(model, "controller/trigger", {"t_s": k, "command": "traction"}, 6.0 + 0.4 * k)
     feed(model, "controller/trigger", {"t_s": 0, "command": "steering"}, 1.0)  # old
     feed(model, "busload", {"window_s": 1.0, "load": 0.1234, "bitrate": 500000,
-                            "by_channel": {"state": {"frames": 200, "bits": 1, "load": 0.1}}},
+                            "by_class": {"state": {"frames": 200, "bits": 1, "load": 0.1}}},
          9.9)
     feed(model, "busload", {"window_s": 0.1, "load": 0.5, "bitrate": 500000,
-                            "by_channel": {}}, 9.95)
+                            "by_class": {}}, 9.95)
     feed(model, "heartbeat", {"mode": "running", "armed": True, "trigger_mode": "event"}, 9.95)
     feed(model, "status", {"safe_state": False, "fault": "none", "rejected_frames": 0,
                            "overruns": 0}, 9.9)

@@ -37,7 +37,7 @@ HUGE_INT = "9" * 400
 
 # (topic, payload, reason): the payloads and the rest of the checks
 CASES = [
-    ("busload", raw("busload", by_channel=[1, 2]), "schema"),  # by_channel is a list
+    ("busload", raw("busload", by_class=[1, 2]), "schema"),  # by_class is a list
     ("run/summary", raw("run/summary", triggers={"traction": "5", "steering": 1}), "schema"),
     ("run/summary", raw("run/summary", triggers={"traction": 1, "steering": 1}).replace(
         b'"traction": 1,', b'"traction": 1e400,'), "non_finite"),
@@ -68,7 +68,7 @@ CASES = [
      "schema"),
     ("heartbeat", raw("heartbeat", mode="armed"), "schema"),
     ("status", raw("status", fault="x" * 5000), "schema"),  # strings are bounded
-    ("busload", raw("busload", by_channel={"warp": VALID["busload"]["by_channel"]["state"]}),
+    ("busload", raw("busload", by_class={"warp": VALID["busload"]["by_class"]["state"]}),
      "schema"),
     ("busload", raw("busload", by_id={"0x1g0": {"frames": 1, "bits": 1, "load": 0.0}}),
      "schema"),

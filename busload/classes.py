@@ -21,7 +21,7 @@ def _message_classes() -> tuple[str, ...]:
         return ("other",)
 
 
-CHANNELS = _message_classes()
+MESSAGE_CLASSES = _message_classes()
 
 Classifier = Callable[[int], str]
 
@@ -55,15 +55,15 @@ class CachedClassifier:
 
     def __call__(self, arbitration_id: int, is_extended: bool = False) -> str:
         key = (arbitration_id, is_extended)
-        channel = self._cache.get(key)
-        if channel is None:
-            channel = "other"
+        message_class = self._cache.get(key)
+        if message_class is None:
+            message_class = "other"
             if not is_extended:
                 try:
-                    channel = self._classify(arbitration_id)
+                    message_class = self._classify(arbitration_id)
                 except Exception:  # an unknown ID may raise in a strict codec
-                    channel = "other"
-                if channel not in CHANNELS:
-                    channel = "other"
-            self._cache[key] = channel
-        return channel
+                    message_class = "other"
+                if message_class not in MESSAGE_CLASSES:
+                    message_class = "other"
+            self._cache[key] = message_class
+        return message_class
