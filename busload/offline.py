@@ -1,4 +1,4 @@
-"""Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, ...).
+"""Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, .mf4, ...).
 
 Pipeline: ``read_log`` (``can.LogReader``) -> ``FrameTable`` (numpy columns)
 -> ``analyse`` (vectorised frame lengths, windows, per ID / channel, inter-event
@@ -131,7 +131,11 @@ def read_log(path: str | Path, interface: str | None = None) -> FrameTable:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"bus log not found: {path}")
-    reader = can.LogReader(str(path))
+    try:
+        reader = can.LogReader(str(path))
+    except NotImplementedError as exc:  # python-can: the format's package is missing
+        raise ValueError(f"{path}: cannot read this format here ({exc}); MF4 needs "
+                         "pip install asammdf") from None
     try:
         return FrameTable.from_messages(reader, source=str(path), interface=interface)
     finally:

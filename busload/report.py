@@ -22,7 +22,7 @@ from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Anal
 
 logger = logging.getLogger(__name__)
 
-BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc")
+BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc", "bus.mf4")
 CHANNEL_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
                   "heartbeat": "controller heartbeat", "state": "plant state",
                   "status": "plant status", "other": "other IDs"}

@@ -3,7 +3,9 @@
     hil record --interface socketcan --channel vcan0 --out runs/x/bus.log
 
 The format follows the suffix (``.log`` candump -l, ``.blf``, ``.asc``,
-``.csv``...); ``can.LogReader`` reads it back. Listens only, never sends.
+``.mf4``, ``.csv``...) or ``--log-format`` (``--out`` then defaults to
+``bus.<format>``); ``can.LogReader`` reads it back. MF4 (ASAM MDF 4) needs
+the asammdf package. Listens only, never sends.
 """
 from __future__ import annotations
 
@@ -12,6 +14,18 @@ import json
 import sys
 import time
 from pathlib import Path
+
+LOG_FORMATS = ("log", "blf", "asc", "mf4")
+
+
+def log_path(out: Path | None, log_format: str | None) -> Path:
+    """The file to write: ``--out`` (checked against ``--log-format``) or ``bus.<format>``."""
+    if out is None:
+        return Path(f"bus.{log_format or 'log'}")
+    if log_format is not None and out.suffix.lower() != f".{log_format}":
+        raise ValueError(f"--out {out} does not end in .{log_format} (--log-format "
+                         f"{log_format}); name the file {out.with_suffix('.' + log_format)}")
+    return out
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -22,7 +36,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "record", help="record the bus to a log file (candump .log, .blf, ...)",
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--out", type=Path, default=Path("bus.log"), help="log file")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="log file (default: bus.log, or bus.<format> with --log-format)")
+    parser.add_argument("--log-format", choices=LOG_FORMATS, default=None,
+                        help="log format (default: from the suffix of --out)")
     parser.add_argument("--duration", type=float, default=None,
                         help="stop after this many seconds (default: until Ctrl-C)")
     parser.add_argument("--summary", type=Path, default=None, help="write counts JSON here")
@@ -34,8 +51,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from hil.procutil import StopFlag, touch_ready
     from hil_common.bus import BusConfigError, create_bus
-    from hil_common.recorder import BusRecorder
+    from hil_common.recorder import BusRecorder, LogFormatError
 
+    try:
+        out = log_path(args.out, args.log_format)
+    except ValueError as exc:
+        print(f"hil record: {exc}", file=sys.stderr)
+        return 2
     stop = StopFlag()
     try:
         bus = create_bus(args)
@@ -44,7 +66,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     end = None if args.duration is None else time.monotonic() + args.duration
     try:
-        recorder = BusRecorder(bus, args.out)
+        try:
+            recorder = BusRecorder(bus, out)
+        except LogFormatError as exc:
+            print(f"hil record: {exc}", file=sys.stderr)
+            return 2
         recorder.start_notifier()
         touch_ready(args.ready_file)
         while not stop() and (end is None or time.monotonic() < end):
@@ -55,5 +81,5 @@ def run(args: argparse.Namespace) -> int:
     summary = recorder.summary()
     if args.summary:
         args.summary.write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"recorded {summary['frames']} frames to {args.out}", file=sys.stderr)
+    print(f"recorded {summary['frames']} frames to {out}", file=sys.stderr)
     return 0

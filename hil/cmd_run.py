@@ -75,8 +75,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.set_defaults(realtime=False)
     parser.add_argument("--arm", action="store_true",
                         help="allow command frames on a bus that is not virtual/vcan*")
-    parser.add_argument("--log-format", choices=("log", "blf", "asc"), default="log",
-                        help="bus log format: candump .log, BLF or ASC (all read by LogReader)")
+    parser.add_argument("--log-format", choices=("log", "blf", "asc", "mf4"), default="log",
+                        help="bus log format: candump .log, BLF, ASC or MF4 (ASAM MDF 4, "
+                             "needs asammdf); all read by LogReader")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="controller parameter override (repeatable)")
     parser.add_argument("--heartbeat-period", type=float, default=None,

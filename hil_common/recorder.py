@@ -1,8 +1,8 @@
 """Bus recorder: python-can's ``can.Logger`` behind a receive loop.
 
 ``can.Logger(path)`` picks the format from the suffix (``.log`` = candump
-``-l`` format, ``.blf``, ``.asc``, ``.csv``, ...); every format it writes is
-read back by ``can.LogReader``. Two ways to drive it:
+``-l`` format, ``.blf``, ``.asc``, ``.csv``, ``.mf4``, ...); every format it
+writes is read back by ``can.LogReader``. Two ways to drive it:
 
 * :meth:`BusRecorder.poll` drains the bus without blocking (the embedded
   ``hil run``: stepped with plant and controller on one simulated clock;
@@ -11,10 +11,25 @@ read back by ``can.LogReader``. Two ways to drive it:
   every frame as it arrives (its own process on SocketCAN), until stopped.
 
 The recorder only listens; it never sends.
+
+MF4 (ASAM MDF 4, through python-can's ``MF4Writer`` and the ``asammdf``
+package): :func:`open_log_writer` returns a writer that differs from
+``can.Logger("x.mf4")`` in two ways. The file's start time is the whole
+second at or before the first frame, not the moment the writer was made:
+MF4 stores times relative to the start time, so an embedded run's frames on
+the simulated clock (0 .. 50 s) would otherwise be stored as about −1.8e9 s
+(rounded to 2.4e-7 s, and shown so by MDF tools); from a whole second at or
+before the frame, ``t − start`` and back are exact in float64 for both
+clocks. And classical data frames are handed to asammdf in blocks of
+``MF4_BLOCK`` frames instead of one by one (asammdf's per-call cost is
+about 0.2-0.6 ms a frame here).
 """
 from __future__ import annotations
 
+import copy
+import functools
 import logging
+import math
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -22,6 +37,117 @@ from typing import Any, Callable
 import can
 
 logger = logging.getLogger(__name__)
+
+
+MF4_BLOCK = 4096  # classical data frames per asammdf append
+
+
+class LogFormatError(ValueError):
+    """A log format this installation cannot write (e.g. MF4 without asammdf)."""
+
+
+def open_log_writer(path: str | Path) -> can.Listener:
+    """``can.Logger(path)``; for ``.mf4`` the writer described in the module doc."""
+    path = Path(path)
+    if path.suffix.lower() != ".mf4":
+        return can.Logger(str(path))
+    try:
+        return _mf4_writer_class()(str(path))
+    except NotImplementedError as exc:  # python-can: asammdf not installed
+        raise LogFormatError(f"{path}: writing MF4 needs the asammdf package "
+                             f"(pip install asammdf): {exc}") from None
+
+
+def _bus_channel(channel: Any) -> int | None:
+    """MF4's BusChannel (uint8) of a python-can channel: the trailing number of
+    its name (``can1`` -> 1, as python-can), None (stored as 0) when there is
+    none or it does not fit (a virtual channel named ``run-3f2a9187``)."""
+    number = can.util.channel2int(channel)
+    return number if number is not None and 0 <= number <= 255 else None
+
+
+@functools.lru_cache(maxsize=1)
+def _mf4_writer_class() -> type:
+    import numpy as np
+    from can.io import mf4
+
+    class BlockMF4Writer(mf4.MF4Writer):
+        """python-can's MF4 writer with the start time at the first frame's whole
+        second and classical data frames appended in blocks (module doc)."""
+
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self._origin_set = False
+            self._stopped = False
+            self._pending: list[can.Message] = []
+
+        def _set_origin(self, timestamp: float | None) -> None:
+            from datetime import datetime, timezone
+
+            origin = math.floor(timestamp) if timestamp is not None \
+                and math.isfinite(timestamp) else 0
+            self._mdf.header.start_time = datetime.fromtimestamp(origin, timezone.utc)
+            self._start_time = float(origin)
+            self.last_timestamp = float(origin)
+            self._origin_set = True
+
+        def on_message_received(self, msg: can.Message) -> None:
+            if not self._origin_set:
+                self._set_origin(msg.timestamp)
+            if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+                self._flush()  # FD data frames share the data-frame group: keep the order
+                if _bus_channel(msg.channel) is None and msg.channel is not None:
+                    msg = copy.copy(msg)
+                    msg.channel = None
+                super().on_message_received(msg)
+                return
+            self._pending.append(msg)
+            if len(self._pending) >= MF4_BLOCK:
+                self._flush()
+
+        def _flush(self) -> None:
+            pending, self._pending = self._pending, []
+            if not pending:
+                return
+            n = len(pending)
+            rows = np.zeros(n, dtype=mf4.STD_DTYPE)
+            stamps = np.empty(n, dtype="<f8")
+            channel = rows["CAN_DataFrame.BusChannel"]
+            ids = rows["CAN_DataFrame.ID"]
+            ide = rows["CAN_DataFrame.IDE"]
+            dlc = rows["CAN_DataFrame.DLC"]
+            length = rows["CAN_DataFrame.DataLength"]
+            data = rows["CAN_DataFrame.DataBytes"]
+            direction = rows["CAN_DataFrame.Dir"]
+            for i, msg in enumerate(pending):
+                timestamp = msg.timestamp
+                if timestamp is None:  # as python-can: the last timestamp written
+                    timestamp = self.last_timestamp
+                else:
+                    self.last_timestamp = max(self.last_timestamp, timestamp)
+                stamps[i] = timestamp - self._start_time
+                number = _bus_channel(msg.channel)
+                if number is not None:
+                    channel[i] = number
+                ids[i] = msg.arbitration_id
+                ide[i] = msg.is_extended_id
+                dlc[i] = msg.dlc
+                size = len(msg.data)
+                length[i] = size
+                data[i, :size] = msg.data
+                direction[i] = 0 if msg.is_rx else 1
+            self._mdf.extend(0, [(stamps, None), (rows, None)])
+
+        def stop(self) -> None:
+            # a can.Notifier stops its listeners, then BusRecorder.stop stops its own
+            # once more: saving twice would fail on the closed file
+            if self._stopped:
+                return
+            self._stopped = True
+            self._flush()
+            super().stop()
+
+    return BlockMF4Writer
 
 
 class _CountingListener(can.Listener):
@@ -60,7 +186,7 @@ class BusRecorder:
         self.bus = bus
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._listener = _CountingListener(can.Logger(str(self.path)), channel_label)
+        self._listener = _CountingListener(open_log_writer(self.path), channel_label)
         self._notifier: can.Notifier | None = None
         self.started_wall_s = time.time()
 
