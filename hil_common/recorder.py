@@ -205,11 +205,11 @@ class BusRecorder:
 
     def stop(self) -> None:
         if self._notifier is not None:
-            self._notifier.stop(timeout=1.0)
+            self._notifier.stop(timeout=1.0)  # stops the listener too (python-can)
             self._notifier = None
         else:
             self.poll()
-        self._listener.stop()
+            self._listener.stop()  # once: a second stop fails on BLF's closed file
 
     def summary(self) -> dict[str, Any]:
         counts = self._listener.counts

@@ -152,13 +152,15 @@ def test_hil_run_cli_writes_mf4_and_its_busload_report(tmp_path: Path) -> None:
     assert report["total"]["frames"] == len(frames)
 
 
-def test_recorder_notifier_writes_mf4(tmp_path: Path) -> None:
-    """The path ``hil record`` takes (a can.Notifier thread) into MF4."""
+@pytest.mark.parametrize("suffix", [".mf4", ".blf"])
+def test_recorder_notifier_writes_the_log(tmp_path: Path, suffix: str) -> None:
+    """The path ``hil record`` takes (a can.Notifier thread), into MF4 (and BLF,
+    whose writer fails when stopped twice)."""
     channel = f"mf4-{uuid.uuid4().hex[:8]}"
     rx = can.Bus(interface="virtual", channel=channel)
     tx = can.Bus(interface="virtual", channel=channel)
     try:
-        recorder = BusRecorder(rx, tmp_path / "rec.mf4")
+        recorder = BusRecorder(rx, tmp_path / f"rec{suffix}")
         recorder.start_notifier()
         sent = [can.Message(arbitration_id=0x100 + k % 3, data=bytes([k & 0xFF] * (k % 9)),
                             is_extended_id=False) for k in range(500)]
@@ -171,7 +173,7 @@ def test_recorder_notifier_writes_mf4(tmp_path: Path) -> None:
     finally:
         rx.shutdown()
         tx.shutdown()
-    back = list(can.LogReader(str(tmp_path / "rec.mf4")))
+    back = list(can.LogReader(str(tmp_path / f"rec{suffix}")))
     assert [(m.arbitration_id, bytes(m.data)) for m in back] == \
         [(m.arbitration_id, bytes(m.data)) for m in sent]
     stamps = [m.timestamp for m in back]
