@@ -22,6 +22,8 @@ SUBCOMMANDS: dict[str, str] = {
     "bridge": "hil.cmd_bridge",
     "monitor": "hil.cmd_monitor",
     "router": "hil.cmd_router",
+    "export": "hil.cmd_export",
+    "foxglove": "hil.cmd_foxglove",
 }
 
 

@@ -98,6 +98,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "bus-load comparison into DIR/busload.md")
     parser.add_argument("--no-busload", action="store_true",
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
+    parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
+                        help="also write the run as an MCAP file for Foxglove (hil export)")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
     add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
@@ -124,6 +126,10 @@ def run(args: argparse.Namespace) -> int:
     status = _run_once(args, args.out, args.trigger_mode)
     if status in (2, 3):  # bad configuration / arming refused: nothing ran
         return status
+    if args.mcap is not None:  # the run folder is final here (metrics, run.json)
+        from viewers.mcap_export import export_run
+        status = max(status, export_run(args.out, args.mcap, prefix=args.prefix,
+                                        vehicle=args.vehicle, label="hil run"))
     compare_dir = None
     if args.compare_periodic:
         compare_dir = args.out / "periodic"
