@@ -280,3 +280,15 @@ def test_bad_run_folders_fail_with_one_line_and_leave_no_file(run, tmp_path, cap
     assert "no such run folder" in capsys.readouterr().err
     assert main(["export", str(run_dir), "--mcap", str(target), "--vehicle", "a/b"]) == 2
     assert "vehicle id" in capsys.readouterr().err
+
+
+def test_export_overview_png_is_drawn_from_the_file(run, tmp_path) -> None:
+    import matplotlib.image
+
+    run_dir, _ = run
+    png = tmp_path / "overview.png"
+    assert main(["export", str(run_dir), "--mcap", str(tmp_path / "o.mcap"),
+                 "--overview", str(png)]) == 0
+    image = matplotlib.image.imread(str(png))
+    assert image.shape[:2] == (924, 1650)
+    assert image[..., :3].std() > 0.05  # not a blank canvas
