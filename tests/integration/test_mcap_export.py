@@ -292,3 +292,13 @@ def test_export_overview_png_is_drawn_from_the_file(run, tmp_path) -> None:
     image = matplotlib.image.imread(str(png))
     assert image.shape[:2] == (924, 1650)
     assert image[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_every_channel_of_the_shipped_layout_has_messages_in_the_file(run) -> None:
+    from viewers.layout import LAYOUT_NAME, topics_of
+
+    _, mcap = run
+    layout = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / LAYOUT_NAME
+    names = topics_of(json.loads(layout.read_text()))
+    assert names and {n: len(mcap.messages.get(n, [])) > 0 for n in names} == \
+        {n: True for n in names}

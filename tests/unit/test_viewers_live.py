@@ -1,0 +1,189 @@
+"""The live Foxglove view's pure parts: every Zenoh sample validated before it is
+forwarded (hostile payloads counted per reason, never raising), the derived
+channels (events, the controller's reference), listen-address rules."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from controller_app.law.reference import round_reference
+from telemetry_bridge import schema
+from viewers.live import (MAX_PAYLOAD_BYTES, LiveForwarder, Refused, SampleValidator,
+                          check_host, parse_json)
+
+pytest.importorskip("jsonschema")
+
+
+def state(seq: int = 0, **changes) -> dict:
+    payload = {"wall_time_s": 1797132670.5, "seq": seq, "bus_time_s": 0.01 * seq,
+               "counter": seq % 16, "x_m": 1.5, "y_m": -2.25, "psi_rad": 0.5,
+               "psi_wrapped_rad": 0.5, "u_mps": 3.0, "v_mps": 0.0, "r_radps": 0.1,
+               "sample": seq + 1}
+    payload.update(changes)
+    return payload
+
+
+def raw(payload: object) -> bytes:
+    return json.dumps(payload).encode()
+
+
+class FakeChannels:
+    def __init__(self, fail: bool = False) -> None:
+        self.logged: list[tuple[str, str, bytes, int]] = []
+        self.fail = fail
+
+    def log(self, name: str, topic: str, data: bytes, log_time_ns: int) -> None:
+        if self.fail and topic == "state":
+            raise RuntimeError("sink gone")
+        self.logged.append((name, topic, data, log_time_ns))
+
+    def of(self, name: str) -> list[dict]:
+        return [json.loads(d) for n, _, d, _ in self.logged if n == name]
+
+
+def test_a_valid_sample_passes_and_the_fixture_is_schema_valid() -> None:
+    assert schema.errors("state", state()) == []
+    vehicle, topic, payload = SampleValidator().check("hil/bench1/state", raw(state()))
+    assert (vehicle, topic, payload) == ("bench1", "state", state())
+
+
+HOSTILE = [
+    ("hil/bench1/state", b"not json at all", "not_json"),
+    ("hil/bench1/state", b"\xff\xfe{}", "not_json"),
+    ("hil/bench1/state", b"", "not_json"),
+    ("hil/bench1/state", b"[" * 200_000, "not_json"),
+    ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": NaN'), "bad_number"),
+    ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": Infinity'), "bad_number"),
+    ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": -Infinity'), "bad_number"),
+    ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": 1e999'), "bad_number"),
+    ("hil/bench1/state", raw(state()).replace(b'"seq": 0', b'"seq": ' + b"9" * 30), "bad_number"),
+    ("hil/bench1/state", raw(state()).replace(b'"seq": 0', b'"seq": 18446744073709551616'),
+     "bad_number"),
+    ("hil/bench1/state", b"[1, 2, 3]", "not_object"),
+    ("hil/bench1/state", b'"a string"', "not_object"),
+    ("hil/bench1/state", raw(state(x_m="abc")), "schema"),
+    ("hil/bench1/state", raw({k: v for k, v in state().items() if k != "seq"}), "schema"),
+    ("hil/bench1/state", raw(state(counter=99)), "schema"),
+    ("hil/bench1/heartbeat", raw(state()), "schema"),
+    ("hil/bench1/controller/internals", raw({"wall_time_s": 1.0, "seq": 0, "t_s": 0.1,
+                                             "x": {"nested": 1}}), "schema"),
+    ("hil/bench1/no/such/topic", raw(state()), "unknown_topic"),
+    ("other/bench1/state", raw(state()), "key"),
+    ("hil/state", raw(state()), "key"),
+    ("hil/bench 1/state", raw(state()), "key"),
+    ("hil/bench1/state", b" " * (MAX_PAYLOAD_BYTES + 1), "too_large"),
+]
+
+
+@pytest.mark.parametrize("key,data,reason", HOSTILE,
+                         ids=[f"{i}-{r}" for i, (_, _, r) in enumerate(HOSTILE)])
+def test_hostile_samples_are_refused_with_their_reason(key, data, reason) -> None:
+    with pytest.raises(Refused) as caught:
+        SampleValidator().check(key, data)
+    assert caught.value.reason == reason
+
+
+def test_the_vehicle_filter_refuses_other_benches() -> None:
+    validator = SampleValidator(vehicle="bench1")
+    assert validator.check("hil/bench1/state", raw(state()))[0] == "bench1"
+    with pytest.raises(Refused, match="key"):
+        validator.check("hil/bench2/state", raw(state()))
+
+
+def test_parse_json_keeps_ordinary_numbers_exact() -> None:
+    assert parse_json(b'{"a": 0.1, "b": -7, "c": 1797132670.9600003, "d": 1e-300}') == \
+        {"a": 0.1, "b": -7, "c": 1797132670.9600003, "d": 1e-300}
+
+
+def test_forwarder_forwards_bytes_counts_refusals_and_never_raises() -> None:
+    channels = FakeChannels()
+    forwarder = LiveForwarder(channels, SampleValidator())
+    good = [raw(state(seq=k)) for k in range(3)]
+    assert forwarder.handle("hil/bench1/state", good[0], 5)
+    for key, data, _ in HOSTILE:
+        assert forwarder.handle(key, data, 6) is False
+    for data in good[1:]:
+        assert forwarder.handle("hil/bench1/state", data, 7)
+    forwarded = [d for n, _, d, _ in channels.logged if n == "/hil/bench1/state"]
+    assert forwarded == good  # byte for byte, in order
+    expected: dict[str, int] = {}
+    for _, _, reason in HOSTILE:
+        expected[reason] = expected.get(reason, 0) + 1
+    stats = forwarder.stats()
+    assert stats["refused"] == expected and stats["forwarded"] == 3
+    assert stats["by_topic"] == {"state": 3}
+
+    broken = LiveForwarder(FakeChannels(fail=True), SampleValidator())
+    assert broken.handle("hil/bench1/state", good[0], 1) is False  # the sink raised
+    assert broken.stats()["refused"] == {"internal": 1}
+
+
+def test_events_and_reference_are_derived_like_the_export() -> None:
+    channels = FakeChannels()
+    forwarder = LiveForwarder(channels, SampleValidator())
+    envelope = {"wall_time_s": 1797132670.5, "seq": 0}
+    assert forwarder.handle("hil/b/run/metadata", raw({**envelope, "scenario": "round",
+                                                       "controller": "et-acc",
+                                                       "trigger_mode": "event",
+                                                       "parameters": {}}), 10)
+    times = [0.0, 0.01, 12.34]
+    for k, t in enumerate(times):
+        assert forwarder.handle("hil/b/controller/internals",
+                                raw({**envelope, "seq": k, "t_s": t, "distance_error_m": 0.5}),
+                                11 + k)
+    references = channels.of("/hil/b/controller/reference")
+    assert [r["t_s"] for r in references] == times
+    for r, t in zip(references, times):
+        ref = round_reference(t)
+        assert (r["x_d_m"], r["y_d_m"], r["vx_d_mps"], r["vy_d_mps"], r["ax_d_mps2"],
+                r["ay_d_mps2"]) == tuple(ref)
+    assert forwarder.handle("hil/b/controller/trigger", raw(
+        {**envelope, "t_s": 0.5, "channel": "traction", "value": 812.5, "law_value": 815.25,
+         "inter_event_s": 0.125, "counter": 3, "kind": "trigger"}), 99)
+    (event,) = channels.of("/hil/b/events")
+    assert event["level"] == 2 and event["name"] == "controller"
+    assert "traction event: T = 812.5 N (law 815.2 N), 0.125 s after the previous" \
+        in event["message"]
+    assert event["timestamp"] == {"sec": 0, "nsec": 99}
+
+
+def test_a_csv_scenario_named_by_a_remote_sample_is_never_opened(tmp_path) -> None:
+    path = tmp_path / "path.csv"
+    path.write_text("t,x,y\n0,0,0\n1,1,1\n")
+    channels = FakeChannels()
+    forwarder = LiveForwarder(channels, SampleValidator())
+    envelope = {"wall_time_s": 1.0, "seq": 0}
+    assert forwarder.handle("hil/b/run/metadata", raw({**envelope, "scenario": str(path),
+                                                       "controller": "et-acc",
+                                                       "trigger_mode": "event",
+                                                       "parameters": {}}), 1)
+    assert forwarder.handle("hil/b/controller/internals", raw({**envelope, "t_s": 0.5}), 2)
+    assert channels.of("/hil/b/controller/reference") == []
+    assert forwarder.stats()["reference_unavailable"] == {"b": str(path)}
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "::", "[::]", "", "*", "0:0:0:0:0:0:0:0"])
+def test_wildcard_listen_addresses_need_the_flag(host) -> None:
+    with pytest.raises(ValueError, match="every network interface"):
+        check_host(host, allow_wildcard=False)
+    check_host(host, allow_wildcard=True)
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "::1", "localhost", "192.168.7.2"])
+def test_named_addresses_are_allowed(host) -> None:
+    check_host(host, allow_wildcard=False)
+
+
+def test_server_refuses_bad_options_before_listening() -> None:
+    from telemetry_bridge.config import ZenohConfigError, ZenohOptions
+    from viewers.live import LiveServer
+
+    with pytest.raises(ValueError, match="every network interface"):
+        LiveServer(host="0.0.0.0")
+    with pytest.raises(ZenohConfigError, match="binds every network interface"):
+        LiveServer(ZenohOptions(listen=("tcp/0.0.0.0:7448",)))
+    with pytest.raises(ValueError, match="vehicle id"):
+        LiveServer(vehicle="a/b")
+    with pytest.raises(ValueError, match="port"):
+        LiveServer(port=70000)
