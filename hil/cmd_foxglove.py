@@ -1,13 +1,16 @@
 """``hil foxglove``: live Foxglove view of the benches, through Zenoh.
 
-    hil foxglove                                   # ws://127.0.0.1:8765, all of hil/**
-    hil foxglove --vehicle bench1 --connect tcp/HOST:7447
+    hil foxglove                                   # ws://127.0.0.1:8765, hil/bench1/**
+    hil foxglove --vehicle bench2 --connect tcp/HOST:7447
+    hil foxglove --all-vehicles                    # every bench under hil/**
     hil foxglove --write-layout my-bench.json --vehicle bench2   # a layout for bench2
 
 A Foxglove WebSocket server (foxglove-sdk; subprotocol foxglove.sdk.v1) fed
-by a Zenoh subscriber on <prefix>/** (<prefix>/<vehicle>/** with
---vehicle, which also advertises that bench's channels before its first
-sample). In Foxglove: Open connection -> Foxglove WebSocket -> the URL
+by a Zenoh subscriber on <prefix>/<vehicle>/** (<prefix>/** with
+--all-vehicles). The vehicle's channels are advertised at start, so a
+client can subscribe before the bench runs (with --all-vehicles a channel
+appears with its first sample; foxglove-sdk 0.30 then refuses about 1 in
+100 immediate subscriptions to a brand-new channel: re-open the panel). In Foxglove: Open connection -> Foxglove WebSocket -> the URL
 printed at start, then import the layout deploy/foxglove/hil-bench1.json.
 Every sample is validated against the telemetry schema before it is
 forwarded; refused samples are counted (channel /viewer/stats, and the
@@ -35,15 +38,18 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--allow-wildcard", action="store_true",
                         help="allow --host 0.0.0.0 / :: (every interface; no authentication)")
     parser.add_argument("--prefix", default="hil", help="zenoh key prefix")
-    parser.add_argument("--vehicle", default=None,
-                        help="one bench / vehicle id (default: every vehicle under the prefix)")
+    parser.add_argument("--vehicle", default="bench1",
+                        help="the bench / vehicle id to serve; its channels are advertised "
+                             "at start (the shipped layout is for bench1)")
+    parser.add_argument("--all-vehicles", action="store_true",
+                        help="serve every vehicle under the prefix instead, each one's "
+                             "channels advertised when its first sample arrives")
     parser.add_argument("--backlog", type=int, default=1024,
                         help="messages buffered per Foxglove client before the oldest drop")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until Ctrl-C)")
     parser.add_argument("--write-layout", type=Path, default=None, metavar="FILE",
-                        help="write the Foxglove layout for --prefix/--vehicle (default "
-                             "bench1) to FILE and exit")
+                        help="write the Foxglove layout for --prefix/--vehicle to FILE and exit")
     add_zenoh_arguments(parser, default_mode="client")
     parser.set_defaults(func=run)
     return parser
@@ -58,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
         try:
             path = write_layout(args.write_layout, prefix=args.prefix,
-                                vehicle=args.vehicle or "bench1")
+                                vehicle=args.vehicle)
         except (OSError, ValueError) as exc:
             print(f"hil foxglove: {exc}", file=sys.stderr)
             return 2
@@ -67,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         from viewers.live import LiveServer
 
-        server = LiveServer(options_from_args(args), prefix=args.prefix, vehicle=args.vehicle,
+        server = LiveServer(options_from_args(args), prefix=args.prefix,
+                            vehicle=None if args.all_vehicles else args.vehicle,
                             host=args.host, port=args.port, backlog=args.backlog,
                             allow_wildcard=args.allow_wildcard)
     except (ZenohConfigError, ValueError) as exc:

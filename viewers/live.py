@@ -1,11 +1,12 @@
 """Live Foxglove view: a Foxglove WebSocket server fed by the Zenoh key space.
 
-    hil foxglove                       # ws://127.0.0.1:8765, every bench on hil/**
-    hil foxglove --vehicle bench1 --connect tcp/HOST:7447
+    hil foxglove                       # ws://127.0.0.1:8765, hil/bench1/**
+    hil foxglove --vehicle bench2 --connect tcp/HOST:7447
+    hil foxglove --all-vehicles        # every bench under hil/**
 
 Zenoh side: one client session (``telemetry_bridge.config``: multicast
 scouting off, loopback endpoints unless told), a subscriber on
-``<prefix>/**`` (or ``<prefix>/<vehicle>/**``) and, once connected, a
+``<prefix>/<vehicle>/**`` (or ``<prefix>/*/**`` for every vehicle) and, once connected, a
 ``get`` of the latest values (run metadata, status ...). A session that
 finds no router retries every second, as ``hil monitor`` does; it runs
 anywhere the monitor runs.
@@ -29,6 +30,13 @@ Derived channels per vehicle (the MCAP export writes the same ones):
   only: a CSV path named by a remote sample is never opened);
 
 and ``/viewer/stats`` (the counters, every second).
+
+With one vehicle, its channels are made (advertised) at start, before any
+sample, so a client subscribes before the bench runs and misses nothing.
+For every vehicle, a channel is made with its first sample; foxglove-sdk
+0.30 then races: a client that subscribes at once to a just-advertised
+channel is refused ("unknown channel") about once in 100 (measured with a
+loop of 200 new channels), and has to subscribe again.
 
 The split: :class:`SampleValidator` and :class:`LiveForwarder` are pure
 apart from the channel set they log to (a fake in the unit tests);

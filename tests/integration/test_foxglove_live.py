@@ -1,0 +1,400 @@
+"""The live Foxglove view end to end, on loopback: a router (``hil router``), a
+bench (an embedded run with the Zenoh part, its own process), the Foxglove
+WebSocket server of ``viewers.live`` and a WebSocket client speaking the
+Foxglove protocol (``websockets``, subprotocol ``foxglove.sdk.v1``: the
+protocol formerly named ``foxglove.websocket.v1``, which foxglove-sdk 0.30 no
+longer accepts). The client subscribes to every advertised channel before
+the bench starts and receives the live run: counts and values are compared
+with the run folder the bench wrote."""
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import math
+import struct
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from telemetry_bridge.config import ZenohOptions
+from viewers.layout import LAYOUT_NAME, topics_of
+from viewers.live import LiveServer
+from zenoh_testutil import HIL, Proc, free_port, open_client, start_router, wait_until
+
+websockets = pytest.importorskip("websockets")
+pytest.importorskip("foxglove")
+
+pytestmark = pytest.mark.timeout(240)
+
+HARNESS = Path(__file__).with_name("zenoh_bench_harness.py")
+LAYOUT = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / LAYOUT_NAME
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+
+
+@pytest.fixture()
+def router():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = start_router(endpoint)
+    yield endpoint
+    proc.stop()
+
+
+class Subscriptions:
+    """A foxglove ServerListener that counts client subscriptions (to wait on)."""
+
+    def __init__(self) -> None:
+        self.topics: set[str] = set()
+        self._lock = threading.Lock()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        with self._lock:
+            self.topics.add(channel.topic)
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        return None
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self.topics)
+
+
+class FoxgloveClient:
+    """The client half of the protocol: serverInfo, advertise, subscribe, binary
+    message data (opcode 0x01, uint32 subscription id, uint64 log time, payload)."""
+
+    def __init__(self, ws: Any) -> None:
+        self.ws = ws
+        self.channels: dict[int, dict] = {}
+        self.by_topic: dict[str, dict] = {}
+        self.subscription_topic: dict[int, str] = {}
+        self.messages: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+        self.arrivals: list[str] = []  # topic of every message, in arrival order
+        self.server_info: dict | None = None
+        self.next_id = 1
+
+    async def receive(self, timeout_s: float) -> None:
+        frame = await asyncio.wait_for(self.ws.recv(), timeout_s)
+        if isinstance(frame, str):
+            op = json.loads(frame)
+            if op["op"] == "serverInfo":
+                self.server_info = op
+            elif op["op"] == "advertise":
+                for channel in op["channels"]:
+                    self.channels[channel["id"]] = channel
+                    self.by_topic[channel["topic"]] = channel
+            return
+        assert frame[0] == 0x01, f"unexpected binary opcode {frame[0]}"
+        subscription, log_time = struct.unpack_from("<IQ", frame, 1)
+        topic = self.subscription_topic[subscription]
+        self.messages[topic].append((log_time, frame[13:]))
+        self.arrivals.append(topic)
+
+    async def subscribe(self, topics: list[str]) -> None:
+        subscriptions = []
+        for topic in topics:
+            subscriptions.append({"id": self.next_id, "channelId": self.by_topic[topic]["id"]})
+            self.subscription_topic[self.next_id] = topic
+            self.next_id += 1
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+
+    def payloads(self, topic: str) -> list[Any]:
+        return [json.loads(data) for _, data in self.messages[topic]]
+
+
+async def wait_async(predicate, timeout_s: float) -> bool:
+    """wait_until inside the event loop (the WebSocket keeps being served)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return False
+        await asyncio.sleep(0.02)
+    return True
+
+
+async def pump_until(client: FoxgloveClient, done, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return False
+        try:
+            await client.receive(min(remaining, 0.5))
+        except asyncio.TimeoutError:
+            continue
+    return True
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _float_or_none(text: str) -> float | None:
+    value = float(text)
+    return None if math.isnan(value) else value
+
+
+def _expected_counts(run_dir: Path) -> dict[str, int]:
+    """Messages per topic that a run folder fixes exactly."""
+    ids: dict[int, int] = defaultdict(int)
+    for msg in can.LogReader(str(run_dir / "bus.log")):
+        ids[msg.arbitration_id] += 1
+    return {"state": ids[0x100], "command/traction": ids[0x0C8],
+            "command/steering": ids[0x0C9], "heartbeat": ids[0x0CA], "status": ids[0x110],
+            "controller/internals": len(_rows(run_dir / "samples.csv")),
+            "controller/trigger": sum(r["kind"] == "trigger"
+                                      for r in _rows(run_dir / "triggers.csv")),
+            "run/metadata": 1}
+
+
+def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
+    vehicle = "fox1"
+    base = f"/hil/{vehicle}/"
+    subscriptions = Subscriptions()
+    server = LiveServer(ZenohOptions(connect=(router,)), vehicle=vehicle, port=0,
+                        backlog=500_000, server_listener=subscriptions).start()
+    run_dir = tmp_path / "run"
+    bench: Proc | None = None
+
+    async def session() -> FoxgloveClient:
+        nonlocal bench
+        async with websockets.connect(server.url, subprotocols=SUBPROTOCOLS,
+                                      max_size=None, ping_interval=None) as ws:
+            assert ws.subprotocol == "foxglove.sdk.v1"
+            client = FoxgloveClient(ws)
+            expected = {base + t for t in ("state", "command/traction", "command/steering",
+                                           "heartbeat", "status", "busload",
+                                           "controller/internals", "controller/trigger",
+                                           "controller/reference", "events", "run/summary",
+                                           "run/metadata", "bridge/stats")}
+            assert await pump_until(client, lambda: expected <= set(client.by_topic), 20.0), \
+                sorted(client.by_topic)
+            topics = sorted(t for t in client.by_topic if t.startswith(base))
+            await client.subscribe(topics)
+            assert await wait_async(lambda: subscriptions.count() == len(topics), 20.0)
+            # the server's Zenoh subscriber is up: the bench starts when it matches
+            assert server.wait_subscribed(30.0)
+            bench = Proc([sys.executable, str(HARNESS), router, vehicle, str(run_dir), "6"],
+                         name="bench")
+
+            expected_counts: dict[str, int] = {}
+
+            def finished() -> bool:
+                """The bench is gone and everything it published has come: the
+                topics whose counts the run folder fixes are complete, and the
+                client holds every message the server has forwarded or derived."""
+                if not expected_counts:
+                    if bench.process.poll() is None:
+                        return False
+                    expected_counts.update(_expected_counts(run_dir))
+                if any(len(client.messages[base + t]) != n for t, n in expected_counts.items()):
+                    return False
+                summaries = client.payloads(base + "run/summary")
+                if not summaries or not summaries[-1]["final"]:
+                    return False
+                stats = server.forwarder.stats()
+                return len(client.arrivals) - len(client.messages["/viewer/stats"]) == \
+                    stats["forwarded"] + stats["derived"]
+
+            assert await pump_until(client, finished, 150.0), bench.output()
+            return client
+
+    try:
+        client = asyncio.run(session())
+        assert bench is not None and bench.wait(30.0) is not None
+        # the bench's result line (its exit status is the harness's: see the report
+        # of this branch about a rare abort of the bench process at interpreter exit)
+        assert '"done": true, "fault": null' in bench.output(), bench.output()
+    finally:
+        if bench is not None:
+            bench.kill()
+        stats = server.stop()
+
+    assert client.server_info is not None and client.server_info["name"] == "hil foxglove"
+    for channel in client.by_topic.values():
+        assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
+    # every panel of the shipped layout has live data (layout for bench1: same topics)
+    layout_topics = {t.replace("/hil/bench1/", base) for t in
+                     topics_of(json.loads(LAYOUT.read_text()))}
+    assert {t: bool(client.messages.get(t)) for t in layout_topics} == \
+        {t: True for t in layout_topics}
+
+    frames = list(can.LogReader(str(run_dir / "bus.log")))
+    poses = [m for m in frames if m.arbitration_id == 0x100]
+    states = client.payloads(base + "state")
+    assert len(states) == len(poses) > 500
+    assert [s["sample"] for s in states] == list(range(1, len(poses) + 1))
+    assert [s["seq"] for s in states] == list(range(len(poses)))  # nothing lost anywhere
+    # the live bus time is the float itself; bus.log (candump text) keeps 6 decimals
+    assert [float(f"{s['bus_time_s']:.6f}") for s in states] == \
+        [m.timestamp for m in frames if m.arbitration_id == 0x101]
+    assert len(client.payloads(base + "command/traction")) == \
+        sum(m.arbitration_id == 0x0C8 for m in frames)
+
+    triggers = [row for row in _rows(run_dir / "triggers.csv") if row["kind"] == "trigger"]
+    events = client.payloads(base + "controller/trigger")
+    assert [(e["t_s"], e["channel"], e["value"], e["law_value"], e["inter_event_s"])
+            for e in events] == \
+        [(float(r["t_s"]), r["channel"], float(r["value"]), _float_or_none(r["law_value"]),
+          _float_or_none(r["inter_event_s"])) for r in triggers]
+    samples = _rows(run_dir / "samples.csv")
+    internals = client.payloads(base + "controller/internals")
+    assert len(internals) == len(samples) == 600
+    assert [i["distance_error_m"] for i in internals] == \
+        [float(r["internal.distance_error_m"]) for r in samples]
+    references = client.payloads(base + "controller/reference")
+    assert [(r["t_s"], r["x_d_m"], r["y_d_m"]) for r in references] == \
+        [(float(s["t_s"]), float(s["x_d_m"]), float(s["y_d_m"])) for s in samples]
+
+    log = client.payloads(base + "events")
+    trigger_lines = [e for e in log if e["name"] == "controller" and " event: " in e["message"]]
+    assert len(trigger_lines) == len(triggers)
+    assert [e["message"].split("mode ")[1].split(" ")[0] for e in log
+            if "heartbeat: mode" in e["message"]] == ["idle", "running", "stopping"]
+    for log_time, data in client.messages[base + "events"]:
+        stamp = json.loads(data)["timestamp"]
+        assert stamp["sec"] * 10**9 + stamp["nsec"] == log_time
+
+    assert stats["refused"] == {}
+    for topic, count in _expected_counts(run_dir).items():  # forwarded = received = run folder
+        assert stats["by_topic"][topic] == count == len(client.messages[base + topic]), topic
+    assert stats["derived"] >= len(log) + len(references)
+
+
+def test_hostile_samples_are_counted_and_the_server_keeps_serving(router) -> None:
+    """Garbage on the key space is refused per reason, valid samples around it
+    get through byte for byte, the server keeps serving."""
+    subscriptions = Subscriptions()
+    server = LiveServer(ZenohOptions(connect=(router,)), vehicle="evil", port=0,
+                        server_listener=subscriptions).start()
+    publisher = open_client(router)
+    key = "hil/evil/state"
+    state = {"wall_time_s": 1.0, "seq": 0, "bus_time_s": 0.5, "counter": 1, "x_m": 1.0,
+             "y_m": 2.0, "psi_rad": 0.1, "psi_wrapped_rad": 0.1, "u_mps": 1.0, "v_mps": 0.0,
+             "r_radps": 0.0, "sample": 1}
+    garbage = [(key, b"\x00\x01 not json", "not_json"),
+               (key, json.dumps({**state, "x_m": "one"}).encode(), "schema"),
+               (key, json.dumps(state).replace('"x_m": 1.0', '"x_m": NaN').encode(),
+                "bad_number"),
+               (key, b"1e999", "bad_number"),
+               (key, b"[]", "not_object"),
+               ("hil/evil/made/up", json.dumps(state).encode(), "unknown_topic"),
+               ("hil/evil/status", b"{" * 100_000, "not_json")]
+    second = {**state, "seq": 10_000, "sample": 2, "x_m": 1.25}
+    valid: list[int] = []  # the valid samples put (their seq; -1: second)
+    try:
+        assert server.wait_subscribed(30.0)
+        assert _wait_matching(publisher, key, 20.0)
+
+        async def session() -> FoxgloveClient:
+            async with websockets.connect(server.url, subprotocols=SUBPROTOCOLS,
+                                          max_size=None, ping_interval=None) as ws:
+                client = FoxgloveClient(ws)
+                assert await pump_until(client, lambda: "/hil/evil/state" in client.by_topic,
+                                        20.0)
+                await client.subscribe(["/hil/evil/state"])
+                assert await wait_async(lambda: subscriptions.count() == 1, 20.0)
+                # foxglove-sdk calls on_subscribe before the client's sink is attached
+                # (foxglove-sdk PR #533): valid samples until one arrives = attached
+                deadline = time.monotonic() + 20.0
+                while not client.messages["/hil/evil/state"] and time.monotonic() < deadline:
+                    publisher.put(key, json.dumps({**state, "seq": len(valid)}).encode())
+                    valid.append(len(valid))
+                    await pump_until(client, lambda: bool(client.messages["/hil/evil/state"]),
+                                     0.05)
+                assert client.messages["/hil/evil/state"]
+                for k, data, _ in garbage:
+                    publisher.put(k, data)
+                publisher.put(key, json.dumps(second).encode())
+                valid.append(-1)
+                assert await pump_until(
+                    client, lambda: client.messages["/hil/evil/state"][-1][1]
+                    == json.dumps(second).encode(), 20.0)
+                received = client.payloads("/hil/evil/state")
+                assert received[:-1] == [{**state, "seq": k} for k in valid[-len(received):-1]]
+                assert await wait_async(lambda: sum(server.forwarder.stats()["refused"]
+                                                    .values()) == len(garbage), 20.0)
+                return client
+
+        asyncio.run(session())
+    finally:
+        publisher.close()
+        stats = server.stop()
+    expected: dict[str, int] = {}
+    for _, _, reason in garbage:
+        expected[reason] = expected.get(reason, 0) + 1
+    assert stats["refused"] == expected
+    assert stats["forwarded"] == len(valid)
+
+
+def test_every_vehicle_mode_advertises_a_new_bench_with_its_first_sample(router) -> None:
+    server = LiveServer(ZenohOptions(connect=(router,)), port=0).start()
+    publisher = open_client(router)
+    state = {"wall_time_s": 1.0, "seq": 0, "bus_time_s": 0.5, "counter": 1, "x_m": 1.0,
+             "y_m": 2.0, "psi_rad": 0.1, "psi_wrapped_rad": 0.1, "u_mps": 1.0, "v_mps": 0.0,
+             "r_radps": 0.0, "sample": 1}
+    try:
+        assert server.wait_subscribed(30.0)
+        assert _wait_matching(publisher, "hil/lazy/state", 20.0)
+
+        async def session() -> FoxgloveClient:
+            async with websockets.connect(server.url, subprotocols=SUBPROTOCOLS,
+                                          ping_interval=None) as ws:
+                client = FoxgloveClient(ws)
+                assert await pump_until(client, lambda: "/viewer/stats" in client.by_topic, 20)
+                assert not any(t.startswith("/hil/") for t in client.by_topic)
+                publisher.put("hil/lazy/state", json.dumps(state).encode())
+                assert await pump_until(client, lambda: "/hil/lazy/state" in client.by_topic,
+                                        20.0)
+                return client
+
+        client = asyncio.run(session())
+    finally:
+        publisher.close()
+        stats = server.stop()
+    assert client.by_topic["/hil/lazy/state"]["schemaName"] == "hil.state"
+    assert stats["forwarded"] == 1 and stats["refused"] == {}
+
+
+def _wait_matching(session: Any, key: str, timeout_s: float) -> bool:
+    """Wait until the server's subscriber has reached the router (a publisher of
+    ours on ``key`` matches it)."""
+    import zenoh
+
+    probe = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    try:
+        return wait_until(lambda: bool(probe.matching_status.matching), timeout_s)
+    finally:
+        probe.undeclare()
+
+
+def test_hil_foxglove_cli_serves_and_refuses_wildcards(router) -> None:
+    proc = Proc([*HIL, "foxglove", "--port", "0", "--connect", router, "--duration", "30"],
+                name="foxglove")
+    try:
+        assert proc.wait_line("serving ws://127.0.0.1:", 30.0), proc.output()
+        line = next(l for l in proc.lines if "serving ws://" in l)
+        url = line.split("serving ")[1].split(" ")[0]
+
+        async def hello() -> dict:
+            async with websockets.connect(url, subprotocols=SUBPROTOCOLS) as ws:
+                return json.loads(await asyncio.wait_for(ws.recv(), 10.0))
+
+        info = asyncio.run(hello())
+        assert info["op"] == "serverInfo"
+    finally:
+        assert proc.stop() == 0, proc.output()
+    assert json.loads(proc.lines[-1])["refused"] == {}
+    for argv, text in ((["--host", "0.0.0.0"], "every network interface"),
+                       (["--listen", "tcp/0.0.0.0:7448"], "binds every network interface"),
+                       (["--port", "99999"], "not a TCP port")):
+        bad = Proc([*HIL, "foxglove", "--connect", router, *argv], name="bad")
+        assert bad.wait(60.0) == 2, bad.output()
+        assert len(bad.lines) == 1 and text in bad.lines[0], bad.output()
