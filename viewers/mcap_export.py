@@ -79,7 +79,11 @@ def time_ns(t_s: float) -> int:
 
 
 def encode(payload: dict[str, Any]) -> bytes:
-    return json.dumps(json_safe(payload), allow_nan=False, separators=(",", ":")).encode()
+    """Compact JSON; non-finite floats become null (as the live publisher sends them)."""
+    try:  # most payloads hold no NaN: skip the recursive copy (most of the export's time)
+        return json.dumps(payload, allow_nan=False, separators=(",", ":")).encode()
+    except (ValueError, TypeError):
+        return json.dumps(json_safe(payload), allow_nan=False, separators=(",", ":")).encode()
 
 
 def file_schema(topic: str) -> dict[str, Any]:
