@@ -14,8 +14,8 @@ anywhere the monitor runs.
 Every Zenoh sample is checked by :class:`SampleValidator` before it is
 forwarded: a plain key ``<prefix>/<vehicle>/<topic>`` of a topic the
 telemetry schema defines, at most ``MAX_PAYLOAD_BYTES``, strict JSON (UTF-8;
-no NaN/Infinity tokens, no number that overflows a double, no integer
-beyond 64 bits), a JSON object, valid against the topic's schema. A sample
+no NaN/Infinity tokens, no number that overflows a double), a JSON object,
+valid against the topic's schema. A sample
 that fails is counted under its reason (:data:`REFUSAL_REASONS`) and
 dropped; the server never raises for a sample. Accepted samples are
 forwarded byte for byte on ``/<prefix>/<vehicle>/<topic>`` (JSON, with the
@@ -44,7 +44,9 @@ apart from the channel set they log to (a fake in the unit tests);
 """
 from __future__ import annotations
 
+import functools
 import ipaddress
+import itertools
 import json
 import logging
 import math
@@ -68,7 +70,6 @@ STATS_TOPIC = "/viewer/stats"
 STATS_PERIOD_S = 1.0
 REFUSAL_REASONS = ("key", "unknown_topic", "too_large", "not_json", "bad_number",
                    "not_object", "schema", "internal")
-_INT_LIMIT = 1 << 64
 
 
 class Refused(ValueError):
@@ -82,22 +83,6 @@ def _reject_constant(name: str) -> Any:
     raise Refused("bad_number", f"{name} is not a JSON number")
 
 
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):
-        raise Refused("bad_number", f"{text[:40]} overflows a double")
-    return value
-
-
-def _bounded_int(text: str) -> int:
-    if len(text) > 21:  # |n| < 2**64 has at most 20 digits (+ sign)
-        raise Refused("bad_number", f"integer of {len(text)} digits")
-    value = int(text)
-    if abs(value) >= _INT_LIMIT:
-        raise Refused("bad_number", f"integer {text} beyond 64 bits")
-    return value
-
-
 def parse_json(raw: bytes) -> Any:
     """Strict JSON (see module doc); raises :class:`Refused`."""
     if len(raw) > MAX_PAYLOAD_BYTES:
@@ -107,12 +92,47 @@ def parse_json(raw: bytes) -> Any:
     except UnicodeDecodeError as exc:
         raise Refused("not_json", f"not UTF-8 ({exc.reason})") from None
     try:
-        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float,
-                          parse_int=_bounded_int)
+        payload = json.loads(text, parse_constant=_reject_constant)  # NaN, Infinity tokens
     except Refused:
         raise
     except (ValueError, RecursionError) as exc:
         raise Refused("not_json", str(exc)[:80]) from None
+    # a number too large for a double (1e999, a 400-digit mantissa) parses to inf; the
+    # C encoder finds one anywhere (a per-number hook in the parser costs 10x more)
+    try:
+        json.dumps(payload, allow_nan=False)
+    except ValueError:
+        raise Refused("bad_number", "a number overflows a double") from None
+    return payload
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(topic: str) -> Any:
+    import jsonschema_rs
+
+    return jsonschema_rs.validator_for(schemas.telemetry_schema(topic, envelope=True))
+
+
+def fast_schema_errors(topic: str, payload: Any) -> list[str]:
+    """The topic's schema violations (at most 3), by jsonschema-rs: about 4 µs a
+    valid sample where the ``jsonschema`` package takes about 2 ms (a live view
+    of a bench at 20x real time sees ~5,000 samples/s). Agreement with
+    ``telemetry_bridge.schema.errors``: tests/unit/test_viewers_live.py."""
+    validator = _compiled(topic)
+    if validator.is_valid(payload):
+        return []
+    return [error.message for error in itertools.islice(validator.iter_errors(payload), 3)]
+
+
+def default_schema_errors() -> Callable[[str, Any], list[str]]:
+    try:
+        import jsonschema_rs  # noqa: F401
+    except ImportError:  # the reference validator, ~500x slower
+        logger.warning("jsonschema-rs not installed: validating with jsonschema (slow)")
+        from telemetry_bridge.schema import errors
+
+        return errors
+    return fast_schema_errors
 
 
 class SampleValidator:
@@ -121,7 +141,7 @@ class SampleValidator:
     def __init__(self, prefix: str = DEFAULT_PREFIX, vehicle: str | None = None,
                  schema_errors: Callable[[str, Any], list[str]] | None = None) -> None:
         if schema_errors is None:
-            from telemetry_bridge.schema import errors as schema_errors  # needs jsonschema
+            schema_errors = default_schema_errors()
         self.prefix = prefix
         self.vehicle = vehicle
         self.schema_errors = schema_errors

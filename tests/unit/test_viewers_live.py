@@ -57,9 +57,14 @@ HOSTILE = [
     ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": Infinity'), "bad_number"),
     ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": -Infinity'), "bad_number"),
     ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": 1e999'), "bad_number"),
-    ("hil/bench1/state", raw(state()).replace(b'"seq": 0', b'"seq": ' + b"9" * 30), "bad_number"),
-    ("hil/bench1/state", raw(state()).replace(b'"seq": 0', b'"seq": 18446744073709551616'),
+    ("hil/bench1/state", raw(state()).replace(b'"x_m": 1.5', b'"x_m": 1' + b"0" * 400 + b".5"),
      "bad_number"),
+    ("hil/bench1/run/metadata", raw({"wall_time_s": 1.0, "seq": 0, "scenario": "round",
+                                     "controller": "et-acc", "trigger_mode": "event",
+                                     "parameters": {"deep": [1, 2, 3]}}).replace(b"3]", b"1e999]"),
+     "bad_number"),  # inside an object the schema leaves open
+    ("hil/bench1/state", raw(state()).replace(b'"seq": 0', b'"seq": ' + b"9" * 5000),
+     "not_json"),  # Python's limit on integer digits
     ("hil/bench1/state", b"[1, 2, 3]", "not_object"),
     ("hil/bench1/state", b'"a string"', "not_object"),
     ("hil/bench1/state", raw(state(x_m="abc")), "schema"),
