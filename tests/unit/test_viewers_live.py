@@ -192,3 +192,72 @@ def test_server_refuses_bad_options_before_listening() -> None:
         LiveServer(vehicle="a/b")
     with pytest.raises(ValueError, match="port"):
         LiveServer(port=70000)
+
+
+def _corpus() -> dict[str, dict]:
+    """One valid payload of most telemetry topics, made by the project's own
+    payload code, with the publisher's envelope."""
+    import can
+
+    from busload.meter import BusLoadMeter
+    from hil_common.codec import (Codec, ControllerHeartbeat, PlantStatus, SteeringCommand,
+                                  TractionCommand)
+    from telemetry_bridge.payloads import (command_payload, heartbeat_payload, status_payload,
+                                           undecodable_payload)
+    from telemetry_bridge.sink import RunSummary
+
+    codec = Codec()
+    envelope = {"wall_time_s": 1797132670.5, "seq": 3}
+    meter = BusLoadMeter(500_000, windows=(0.1,), classify=codec.channel_of)
+    windows = []
+    for k in range(30):
+        windows += meter.add(0.01 * k, codec.encode(TractionCommand(traction_n=10.0 * k)))
+    summary = RunSummary()
+    summary.add_internals({"t_s": 0.0, "distance_error_m": 0.5, "heading_error_rad": 0.1})
+    summary.add_internals({"t_s": 0.01, "distance_error_m": 0.4, "heading_error_rad": 0.05})
+    summary.add_trigger({"channel": "traction", "inter_event_s": None})
+    payloads = {
+        "state": state(),
+        "command/traction": command_payload(TractionCommand(traction_n=812.5, counter=3),
+                                            0.25, "ok")[1],
+        "command/steering": command_payload(SteeringCommand(steering_rad=-0.125, counter=4),
+                                            0.25, "skipped")[1],
+        "heartbeat": heartbeat_payload(ControllerHeartbeat("running", True, "event", 5), 0.3,
+                                       "first"),
+        "status": status_payload(PlantStatus(False, "none", 2, 0, 6), 0.3, "ok"),
+        "busload": windows[0],
+        "bridge/undecodable": undecodable_payload(
+            can.Message(arbitration_id=0x555, data=b"\x01\x02", is_extended_id=False),
+            "unknown_id", "0x555 is not in the CAN matrix", 1),
+        "controller/internals": {"t_s": 0.5, "distance_error_m": 0.25, "sigma": None,
+                                 "flag": True},
+        "controller/trigger": {"t_s": 0.5, "channel": "steering", "value": 0.01,
+                               "law_value": None, "inter_event_s": 0.02, "counter": 1,
+                               "kind": "trigger"},
+        "controller/fault": {"t_s": 1.5, "reason": "stale_state"},
+        "run/metadata": {"scenario": "round", "controller": "et-acc", "trigger_mode": "event",
+                         "parameters": {"k": 1.5}},
+        "run/summary": summary.as_dict(),
+    }
+    return {topic: {**envelope, **payload} for topic, payload in payloads.items()}
+
+
+def test_the_fast_validator_agrees_with_the_reference_one() -> None:
+    """jsonschema-rs (the live view's) and the jsonschema package (the project's
+    reference, telemetry_bridge.schema) give the same verdict on every topic's
+    valid payload and on every one-field mutation of it."""
+    pytest.importorskip("jsonschema_rs")
+    from viewers.live import fast_schema_errors
+
+    cases = 0
+    for topic, payload in _corpus().items():
+        assert schema.errors(topic, payload) == [] and fast_schema_errors(topic, payload) == []
+        for key in payload:
+            for value in ("x", None, True, -1, 1e300, [], 16, "traction"):
+                for mutated in ({**payload, key: value},
+                                {k: v for k, v in payload.items() if k != key}):
+                    reference = bool(schema.errors(topic, mutated))
+                    assert bool(fast_schema_errors(topic, mutated)) == reference, \
+                        (topic, key, value, mutated)
+                    cases += 1
+    assert cases > 1500
