@@ -121,7 +121,9 @@ def plot_overview(mcap_path: str | Path, png_path: str | Path, *, prefix: str = 
         ax.step(t, [100 * x for x in v], where="pre", lw=1.4 if label == "total" else 1.0,
                 color="k" if label == "total" else None, label=label)
     ax.set(xlabel="t [s]", ylabel="load [% of the bitrate]", title="bus load (1 s windows)")
-    ax.legend(loc="best", fontsize=8)
+    low, high = ax.get_ylim()
+    ax.set_ylim(low, high + 0.35 * (high - low))  # room for the legend above the lines
+    ax.legend(loc="upper right", fontsize=8, ncol=3)
 
     ax = axes[1, 2]
     ax.axis("off")
