@@ -68,6 +68,8 @@ DEFAULT_BACKLOG = 1024  # messages buffered per client (foxglove-sdk default)
 MAX_PAYLOAD_BYTES = 1 << 20
 STATS_TOPIC = "/viewer/stats"
 STATS_PERIOD_S = 1.0
+FIFO_CAPACITY = 65_536  # Zenoh samples waiting for the forwarder; full: zenoh waits
+POLL_S = 0.002  # the forwarder looks this often when nothing is waiting
 REFUSAL_REASONS = ("key", "unknown_topic", "too_large", "not_json", "bad_number",
                    "not_object", "schema", "internal")
 
@@ -373,9 +375,11 @@ class LiveServer:
                         self.session_text = f"waiting for zenoh ({describe(self.config)}): {exc}"
                         self._stop.wait(self.retry_s)
                         continue
+                    # a FIFO handler, not a Python callback: no zenoh thread ever calls
+                    # into Python (one that did while the interpreter exited aborted the
+                    # process: "FATAL: exception not rethrown")
                     subscriber = session.declare_subscriber(
-                        self.selector, lambda s: forwarder.handle(
-                            str(s.key_expr), s.payload.to_bytes(), time.time_ns()))
+                        self.selector, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
                     try:
                         for reply in session.get(self.selector, timeout=2.0):
                             if reply.ok is not None:
@@ -385,11 +389,20 @@ class LiveServer:
                         logger.warning("initial get failed: %s", exc)
                     self.session_text = f"{self.selector}  {describe(self.config)}"
                     self._subscribed.set()
+                drained = 0
+                while drained < 10_000:
+                    sample = subscriber.try_recv()
+                    if sample is None:
+                        break
+                    forwarder.handle(str(sample.key_expr), sample.payload.to_bytes(),
+                                     time.time_ns())
+                    drained += 1
                 now = time.monotonic()
                 if now >= next_stats:
                     next_stats = now + STATS_PERIOD_S
                     self._publish_stats()
-                self._stop.wait(0.1)
+                if not drained:
+                    self._stop.wait(POLL_S)
         finally:
             if subscriber is not None:
                 subscriber.undeclare()
