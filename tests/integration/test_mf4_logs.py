@@ -15,7 +15,6 @@ import pytest
 
 from busload.offline import load_frames, read_log
 from hil.cli import main
-from hil.runner import run_embedded
 from hil_common.recorder import MF4_BLOCK, BusRecorder, LogFormatError, open_log_writer
 
 pytest.importorskip("asammdf")
@@ -98,8 +97,8 @@ def test_embedded_run_with_mf4_log_equals_the_candump_run(tmp_path: Path) -> Non
     dirs = {}
     for fmt in ("log", "mf4"):
         run_dir = tmp_path / fmt
-        run_embedded(scenario_name="round", controller_name="et-acc", run_dir=run_dir,
-                     duration_s=4.0, log_name=f"bus.{fmt}")
+        assert main(["run", "--scenario", "round", "--duration", "4", "--no-plots",
+                     "--no-busload", "--log-format", fmt, "--out", str(run_dir)]) == 0
         dirs[fmt] = run_dir
     log_frames = list(can.LogReader(str(dirs["log"] / "bus.log")))
     mf4_frames = list(can.LogReader(str(dirs["mf4"] / "bus.mf4")))
