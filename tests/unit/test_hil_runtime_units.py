@@ -9,15 +9,15 @@ import time
 
 import pytest
 
-from controller_app.law.types import Measurement
-from controller_app.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
-                                   check_arming, implausibility)
+from link.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
+                         StateSample, check_arming, implausibility)
+from link.supervision import HeartbeatSupervisor
 from hil_common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
                             resolve_bus_config)
 from hil_common.clock import MonotonicClock, SimulatedClock
 from hil_common.looptiming import LoopTimer, percentiles
 from hil_common.ratelimit import RateLimitedLog
-from plant_emulator.safety import HeartbeatSupervisor, SafeStateParams, safe_traction_n
+from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 
 
 # ------------------------------------------------------------------ clocks
@@ -166,58 +166,164 @@ def test_limits_validation_and_dbc_narrowing() -> None:
 
 
 # ------------------------------------------------------------ plausibility
-def _m(**kw) -> Measurement:
-    base = dict(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=10.0, v_mps=0.1, r_radps=0.0)
+def _sample(**kw) -> StateSample:
+    base = dict(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=10.0, v_mps=0.1, r_radps=0.2)
     base.update(kw)
-    return Measurement(**base)
+    return StateSample(**base)
+
+
+def _next(previous: StateSample, dt: float = 0.01, **kw) -> StateSample:
+    """The sample one period later with every velocity held: position and
+    heading exactly what the trapezoid rule integrates (a consistent sample)."""
+    c, s = math.cos(previous.psi_rad), math.sin(previous.psi_rad)
+    vx = previous.u_mps * c - previous.v_mps * s
+    vy = previous.u_mps * s + previous.v_mps * c
+    psi = previous.psi_rad + dt * previous.r_radps
+    c1, s1 = math.cos(psi), math.sin(psi)
+    vx1 = previous.u_mps * c1 - previous.v_mps * s1
+    vy1 = previous.u_mps * s1 + previous.v_mps * c1
+    sample = StateSample(previous.x_m + dt * (vx + vx1) / 2, previous.y_m + dt * (vy + vy1) / 2,
+                         psi, previous.u_mps, previous.v_mps, previous.r_radps)
+    return sample._replace(**kw)
+
+
+def test_plausibility_tolerances_come_from_the_error_model() -> None:
+    rules = Plausibility()
+    dt = rules.sample_period_s
+    # J·Δt²/8 + jerk·Δt³/12 + LSB_x + Δt·(LSB_u + v_max·LSB_ψ/2)
+    assert rules.position_tolerance_m == pytest.approx(
+        400.0 * dt ** 2 / 8 + 12500.0 * dt ** 3 / 12 + 5e-5 + dt * (0.006 + 45.0 * 4e-4 / 2))
+    assert rules.heading_tolerance_rad == pytest.approx(
+        130.0 * dt ** 2 / 8 + 7800.0 * dt ** 3 / 12 + 4e-4 + dt * 0.001)
+    with pytest.raises(ValueError):
+        Plausibility(max_accel_mps2=0.0)
 
 
 def test_plausibility_rules() -> None:
     rules = Plausibility()
-    assert implausibility(None, _m(), 1, rules) is None
-    assert implausibility(_m(), _m(x_m=1.1), 1, rules) is None
-    assert implausibility(_m(), _m(x_m=float("nan")), 1, rules) == "nan_state"
-    assert implausibility(_m(), _m(x_m=3.5), 1, rules) == "position_jump"
-    assert implausibility(_m(), _m(x_m=3.5), 3, rules) is None  # 3 periods: 3 m allowed
-    assert implausibility(_m(), _m(psi_rad=1.0), 1, rules) == "heading_jump"
-    assert implausibility(_m(), _m(u_mps=16.0), 1, rules) == "speed_jump"
-    assert implausibility(_m(), _m(u_mps=60.0), 1, rules) == "speed_out_of_range"
+    a = _sample()
+    tol = rules.position_tolerance_m
+    assert implausibility(None, a, rules) is None
+    assert implausibility(a, _next(a), rules) is None
+    assert implausibility(a, _next(a)._replace(x_m=_next(a).x_m + 0.99 * tol), rules) is None
+    assert implausibility(a, _next(a)._replace(x_m=_next(a).x_m + 1.01 * tol), rules) \
+        == "position_jump"
+    psi_tol = rules.heading_tolerance_rad
+    assert implausibility(a, _next(a)._replace(psi_rad=_next(a).psi_rad + 1.01 * psi_tol),
+                          rules) == "heading_jump"
+    assert implausibility(a, _next(a, x_m=float("nan")), rules) == "nan_state"
+    assert implausibility(a, _next(a, u_mps=60.0), rules) == "speed_out_of_range"
+    assert implausibility(a, _next(a, u_mps=15.0), rules) == "speed_jump"  # > 400 m/s² · Δt
+    assert implausibility(a, _next(a, r_radps=3.0), rules) == "yaw_rate_jump"  # > 250 · Δt
+    # a velocity that does not integrate to the position step
+    assert implausibility(a, _next(a, u_mps=11.5), rules) == "position_jump"
+
+
+def test_plausibility_skips_what_a_saturated_sensor_cannot_know() -> None:
+    rules = Plausibility()
+    a = _sample(u_mps=-5.0)  # at the DBC's LongVelocity minimum
+    moved = _next(a)._replace(x_m=_next(a).x_m - 0.01)  # the true u was below -5 m/s
+    assert implausibility(a, moved, rules) == "position_jump"
+    assert implausibility(a, moved, rules, saturated=frozenset({"u_mps"})) is None
+    far = moved._replace(x_m=a.x_m + 1.0)  # beyond √2·45 m/s for 10 ms
+    assert implausibility(a, far, rules, saturated=frozenset({"u_mps"})) == "position_jump"
 
 
 # -------------------------------------------------------------- supervisor
 def test_supervisor_states() -> None:
     sup = HeartbeatSupervisor(0.0, 0.1, 3)
-    sup.poll(0.3)
+    sup.check_timeouts(0.3)
     assert sup.state == "waiting"  # exactly at the timeout: not yet
     sup.on_heartbeat(0.31, "idle", False)
-    sup.poll(0.31)
+    assert sup.check_timeouts(0.31) == "safe"
     assert (sup.state, sup.fault) == ("safe", "never_armed")
-    sup.on_heartbeat(0.4, "running", True)  # an idle heartbeat came before: arming edge
-    assert sup.state == "active"
+    assert sup.on_heartbeat(0.4, "running", True) == "arming"  # idle came before: arming edge
+    assert sup.safe_outputs and not sup.commands_applied  # still the safe outputs
+    assert sup.on_command(0.41, "traction") is None  # one fresh command is not enough
+    assert sup.on_command(0.42, "traction") is None
+    assert sup.on_command(0.43, "steering") == "active"
+    assert sup.commands_applied and not sup.safe_outputs
     sup.on_heartbeat(0.5, "running", True)
-    sup.poll(0.8)
+    sup.check_timeouts(0.8)
     assert sup.state == "active"
-    sup.poll(0.8001)
+    sup.check_timeouts(0.8001)
     assert (sup.state, sup.fault) == ("safe", "heartbeat_lost")
     sup.on_heartbeat(0.9, "running", True)
     assert sup.state == "safe"  # no silent resume
+    assert sup.on_command(0.95, "traction") is None and not sup.accepts_commands
     sup.on_heartbeat(1.0, "idle", False)
-    sup.on_heartbeat(1.1, "running", True)
+    assert sup.state == "safe"
+    assert sup.on_heartbeat(1.1, "running", True) == "arming"
+    sup.on_command(1.11, "steering")
+    sup.on_command(1.12, "traction")
     assert sup.state == "active"
-    sup.on_heartbeat(1.2, "fault", False)
+    assert sup.on_heartbeat(1.2, "fault", False) == "safe"
     assert (sup.state, sup.fault) == ("safe", "controller_fault")
     with pytest.raises(ValueError):
         HeartbeatSupervisor(0.0, 0.0)
+    with pytest.raises(ValueError, match="unknown command"):
+        sup.on_command(1.3, "throttle")
 
 
-def test_safe_traction_ramp() -> None:
-    params = SafeStateParams(brake_force_n=3000.0, ramp_rate_nps=6000.0)
-    assert safe_traction_n(1000.0, 5.0, 0.001, params) == pytest.approx(994.0)
+def test_supervisor_first_arming_from_waiting() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    assert sup.on_heartbeat(0.05, "running", True) == "arming"
+    assert not sup.safe_outputs and not sup.commands_applied  # nothing applied yet
+    assert sup.on_heartbeat(0.06, "idle", False) == "waiting"  # the controller went back
+    assert sup.on_heartbeat(0.07, "running", True) == "arming"
+    assert sup.on_command(0.07, "steering") is None
+    assert sup.on_command(0.07, "traction") == "active"
+
+
+def test_supervisor_arming_without_commands_times_out() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    sup.on_heartbeat(0.05, "running", True)
+    sup.on_command(0.06, "traction")  # steering never arrives
+    sup.on_heartbeat(0.15, "running", True)
+    sup.on_heartbeat(0.25, "running", True)
+    assert sup.check_timeouts(0.35) is None  # exactly the timeout after arming: not yet
+    assert sup.check_timeouts(0.3501) == "safe"
+    assert (sup.state, sup.fault) == ("safe", "no_command")
+
+
+def test_supervisor_arming_after_safe_keeps_safe_outputs_until_fresh() -> None:
+    sup = HeartbeatSupervisor(0.0, 0.1, 3)
+    sup.on_heartbeat(0.0, "running", True)
+    sup.on_command(0.0, "traction")
+    sup.on_command(0.0, "steering")
+    sup.on_heartbeat(0.1, "stopping", True)
+    assert (sup.state, sup.fault) == ("safe", "controller_stopping")
+    sup.on_heartbeat(0.2, "idle", False)
+    sup.on_heartbeat(0.3, "running", True)
+    assert sup.state == "arming" and sup.safe_outputs and sup.safe_state
+    assert sup.on_heartbeat(0.31, "idle", False) == "safe"  # back out of the handshake
+    assert sup.fault == "controller_stopping"
+
+
+def test_safe_traction_never_positive_then_bounded_braking() -> None:
+    params = SafeStateParams(brake_force_n=3000.0, brake_rate_nps=6000.0)
+    # propulsion removed at once: from +20 kN the first safe step is already braking
+    assert safe_traction_n(20000.0, 5.0, 0.001, params) == -6.0
+    assert safe_traction_n(1000.0, 5.0, 0.001, params) == -6.0
+    assert safe_traction_n(-6.0, 5.0, 0.001, params) == -12.0
     assert safe_traction_n(-2999.0, 5.0, 0.001, params) == -3000.0
-    assert safe_traction_n(-8000.0, 5.0, 0.001, params) == pytest.approx(-7994.0)
+    # a harder braking than the bound relaxes to it at the same rate
+    assert safe_traction_n(-8000.0, 5.0, 0.001, params) == -7994.0
     assert safe_traction_n(-3000.0, 0.0, 0.001, params) == 0.0  # stopped
+    assert safe_traction_n(20000.0, 0.0, 0.001, params) == 0.0
     with pytest.raises(ValueError):
         SafeStateParams(brake_force_n=math.inf)
+    with pytest.raises(ValueError, match="steering_rule"):
+        SafeStateParams(steering_rule="straighten")
+
+
+def test_safe_steering_rules() -> None:
+    hold = SafeStateParams()
+    assert safe_steering_rad(0.3, 0.001, hold) == 0.3
+    ret = SafeStateParams(steering_rule="return", steering_return_rate_radps=100.0)
+    assert safe_steering_rad(0.3, 0.001, ret) == pytest.approx(0.2, abs=1e-15)
+    assert safe_steering_rad(-0.3, 0.001, ret) == pytest.approx(-0.2, abs=1e-15)
+    assert safe_steering_rad(0.05, 0.001, ret) == 0.0  # never overshoots past 0
 
 
 # ------------------------------------------------------------------- misc
