@@ -56,7 +56,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.procutil import StopFlag
+    from hil_common.process import StopFlag
     from telemetry_bridge.config import ZenohConfigError, options_from_args
 
     if args.write_layout is not None:

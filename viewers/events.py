@@ -40,15 +40,15 @@ class EventLog:
 
     def events(self, topic: str, payload: dict[str, Any], time_ns: int) -> list[dict[str, Any]]:
         if topic == "controller/trigger":
-            channel = payload.get("channel")
-            symbol, unit, digits = _UNITS.get(channel, ("value", "", 4))
+            command = payload.get("command")
+            symbol, unit, digits = _UNITS.get(command, ("value", "", 4))
             inter = payload.get("inter_event_s")
             after = ("first event" if inter is None
                      else f"{_number(inter, 3)} s after the previous")
             kind = payload.get("kind", "trigger")
             what = "event" if kind == "trigger" else f"{kind} command"
             return [log_entry(time_ns, "info",
-                              f"{channel} {what}: {symbol} = {_number(payload.get('value'), digits)}"
+                              f"{command} {what}: {symbol} = {_number(payload.get('value'), digits)}"
                               f" {unit} (law {_number(payload.get('law_value'), digits)} {unit}), "
                               f"{after}, t = {_number(payload.get('t_s'), 2)} s", "controller")]
         if topic == "controller/fault":

@@ -13,7 +13,7 @@ foxglove``):
 * tracking errors L_e and ψ_e (``controller/internals``);
 * T and δ: the value held on the bus (``command/*``, steps), the law's value
   at every sample (``controller/internals``) and the trigger events
-  (``controller/trigger`` filtered by channel, points);
+  (``controller/trigger`` filtered by command, points);
 * bus load of the 1 s windows, total and per message class (``busload``);
 * controller mode and plant safe state over time (``heartbeat``, ``status``);
 * the events log (``events``, foxglove.Log) and the run summary
@@ -41,8 +41,8 @@ def build_layout(prefix: str = "hil", vehicle: str = "bench1") -> Any:
     def t(topic: str) -> str:
         return channel_topic(prefix, vehicle, topic)
 
-    def trigger_points(channel: str) -> Any:
-        return fl.PlotSeries(value=f'{t("controller/trigger")}{{channel=="{channel}"}}.value',
+    def trigger_points(command: str) -> Any:
+        return fl.PlotSeries(value=f'{t("controller/trigger")}{{command=="{command}"}}.value',
                              label="trigger events", show_line=False, color="#d62728")
 
     trajectory = fl.PlotPanel(title="trajectory: actual vs desired", config=fl.PlotConfig(
@@ -63,18 +63,18 @@ def build_layout(prefix: str = "hil", vehicle: str = "bench1") -> Any:
                fl.PlotSeries(value=f'{t("controller/internals")}.heading_error_rad',
                              label="ψ_e [rad]")]))
 
-    def command_plot(symbol: str, channel: str, field: str, law: str, unit: str) -> Any:
+    def command_plot(symbol: str, command: str, field: str, law: str, unit: str) -> Any:
         return fl.PlotPanel(title=f"{symbol} [{unit}]: held on the bus, law, events",
                             config=fl.PlotConfig(
                                 show_legend=True, is_synced=True,
                                 y_axis_label=f"{symbol} [{unit}]",
-                                paths=[fl.PlotSeries(value=f'{t("command/" + channel)}.{field}',
+                                paths=[fl.PlotSeries(value=f'{t("command/" + command)}.{field}',
                                                      label=f"{symbol} held on the bus",
                                                      line_interpolation="step"),
                                        fl.PlotSeries(value=f'{t("controller/internals")}.{law}',
                                                      label=f"{symbol} law (every sample)",
                                                      line_size=1, color="#9e9e9e"),
-                                       trigger_points(channel)]))
+                                       trigger_points(command)]))
 
     window = '{window_s==1}'
     busload = fl.PlotPanel(title="bus load, 1 s windows (fraction of the bitrate)",

@@ -173,7 +173,7 @@ def read_triggers(path: Path) -> list[dict[str, Any]]:
         for line, row in enumerate(csv.DictReader(handle), 2):
             where = f"{path}:{line}"
             try:
-                events.append({"t_s": _float(row["t_s"], where), "channel": row["channel"],
+                events.append({"t_s": _float(row["t_s"], where), "command": row["command"],
                                "value": _float(row["value"], where),
                                "law_value": _float(row["law_value"], where),
                                "inter_event_s": _float(row["inter_event_s"], where),
@@ -293,7 +293,7 @@ def bus_messages(log: Path, codec: Any, bitrate: int, bridge_stats: dict[str, An
                 logger.exception("codec failed on a frame at %s s", t)
                 frame = None
             if frame is not None:
-                yield (f"can/{type(frame).__name__}", t,
+                yield (f"can/{codec.name_of_frame(frame)}", t,
                        {"bus_time_s": t, **frame._asdict()})
             bridge.handle(msg)
             yield from drain()

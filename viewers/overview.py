@@ -91,7 +91,7 @@ def plot_overview(mcap_path: str | Path, png_path: str | Path, *, prefix: str = 
     ax.legend(loc="upper right", fontsize=8)
     ax2.legend(loc="lower right", fontsize=8)
 
-    for ax, channel, topic, field, law, unit in (
+    for ax, command, topic, field, law, unit in (
             (axes[1, 0], "traction", "command/traction", "traction_n", "traction_law_n", "N"),
             (axes[1, 1], "steering", "command/steering", "steering_rad", "steering_law_rad",
              "rad")):
@@ -104,19 +104,20 @@ def plot_overview(mcap_path: str | Path, png_path: str | Path, *, prefix: str = 
             pad = 0.15 * (high - low) or 1.0
             ax.set_ylim(low - pad, high + pad)
         events_t, events_v = series("controller/trigger", "value",
-                                    {"channel": channel, "kind": "trigger"})
+                                    {"command": command, "kind": "trigger"})
         ax.plot(events_t, events_v, "|", color="tab:red", ms=7,
                 label=f"trigger events ({len(events_t)})")
-        symbol = "T" if channel == "traction" else "δ"
+        symbol = "T" if command == "traction" else "δ"
         ax.set(xlabel="t [s]", ylabel=f"{symbol} [{unit}]",
                title=f"{symbol}: {len(events_t)} events")
         ax.legend(loc="best", fontsize=8)
 
     ax = axes[0, 2]
     where = {"window_s": 1.0}
-    for field, label in (("load", "total"), *((f"by_channel.{channel}.load", channel)
-                                                for channel in ("state", "traction", "steering",
-                                                                "heartbeat", "status"))):
+    for field, label in (("load", "total"), *((f"by_channel.{message_class}.load", message_class)
+                                                for message_class in ("state", "traction",
+                                                                      "steering", "heartbeat",
+                                                                      "status"))):
         t, v = series("busload", field, where)
         ax.step(t, [100 * x for x in v], where="pre", lw=1.4 if label == "total" else 1.0,
                 color="k" if label == "total" else None, label=label)

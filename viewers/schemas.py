@@ -141,33 +141,31 @@ VIEWER_STATS_SCHEMA = _object(
 def dbc_schema(message: str) -> dict[str, Any]:
     """Schema of ``can/<message>``: the fields of the codec's frame (SI units,
     ranges and enumerations from the DBC) + ``counter`` + ``bus_time_s``."""
-    from hil_common.codec import FRAME_LAYOUT, Codec
+    from hil_common.codec import Codec
 
     codec = Codec()
-    _, message_class, layout = FRAME_LAYOUT[message]
-    db_message = codec.db.get_message_by_name(message)
+    spec = codec.spec(message)
     properties: dict[str, Any] = {
         "bus_time_s": {"type": "number", "description": "the frame's receive timestamp [s]"},
         "counter": {"type": "integer", "minimum": 0, "maximum": 15,
                     "description": "4-bit alive counter (DBC AliveCounter)"}}
-    for field, signal_name, kind in layout:
-        signal = db_message.get_signal_by_name(signal_name)
+    for field, signal, kind in spec.fields:
         unit = f" [{signal.unit}]" if signal.unit else ""
-        entry: dict[str, Any] = {"description": f"DBC signal {signal_name}{unit}"}
+        entry: dict[str, Any] = {"description": f"DBC signal {signal.name}{unit}"}
         if kind in ("float", "angle"):
             low, high = codec.limits(message, field)
             entry.update(type="number", minimum=low, maximum=high)
         elif kind == "bool":
             entry["type"] = "boolean"
         elif kind == "choice":
-            entry["enum"] = sorted(str(v) for v in (signal.choices or {}).values())
+            entry["enum"] = sorted((signal.choices or {}).values())
         else:  # count
             low, high = codec.limits(message, field)
             entry.update(type="integer", minimum=int(low), maximum=int(high))
         properties[field] = entry
     return _object(f"hil.dbc.{message}",
-                   f"DBC message {message} (0x{db_message.frame_id:03X}, message class "
-                   f"{message_class}) decoded by hil_common.codec", properties,
+                   f"DBC message {message} (0x{spec.frame_id:03X}, message class "
+                   f"{spec.message_class}) decoded by hil_common.codec", properties,
                    required=list(properties))
 
 

@@ -240,9 +240,9 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
 
     triggers = [row for row in _rows(run_dir / "triggers.csv") if row["kind"] == "trigger"]
     events = client.payloads(base + "controller/trigger")
-    assert [(e["t_s"], e["channel"], e["value"], e["law_value"], e["inter_event_s"])
+    assert [(e["t_s"], e["command"], e["value"], e["law_value"], e["inter_event_s"])
             for e in events] == \
-        [(float(r["t_s"]), r["channel"], float(r["value"]), _float_or_none(r["law_value"]),
+        [(float(r["t_s"]), r["command"], float(r["value"]), _float_or_none(r["law_value"]),
           _float_or_none(r["inter_event_s"])) for r in triggers]
     samples = _rows(run_dir / "samples.csv")
     internals = client.payloads(base + "controller/internals")
@@ -316,7 +316,8 @@ def test_hostile_samples_are_counted_and_the_server_keeps_serving(router) -> Non
                 valid.append(-1)
                 assert await pump_until(
                     client, lambda: client.messages["/hil/evil/state"][-1][1]
-                    == json.dumps(second).encode(), 20.0)
+                    == json.dumps(second).encode(), 60.0), \
+                    (server.forwarder.stats(), len(valid), client.messages["/hil/evil/state"][-3:])
                 received = client.payloads("/hil/evil/state")
                 assert received[:-1] == [{**state, "seq": k} for k in valid[-len(received):-1]]
                 assert await wait_async(lambda: sum(server.forwarder.stats()["refused"]

@@ -147,9 +147,9 @@ def test_busload_windows_add_up_to_the_offline_analysis(run) -> None:
     analysis = analyse(load_frames(run_dir / "bus.log"), 500_000)
     assert sum(w["frames"] for w in windows) == analysis.frames
     assert sum(w["bits"] for w in windows) == analysis.bits  # exact bits incl. stuffing
-    for channel in ("traction", "steering", "state"):
-        assert sum(w["by_channel"][channel]["bits"] for w in windows) == \
-            analysis.by_channel[channel]["bits"]
+    for message_class in ("traction", "steering", "state"):
+        assert sum(w["by_channel"][message_class]["bits"] for w in windows) == \
+            analysis.by_channel[message_class]["bits"]
     assert [t for t, _, w in mcap.messages[BASE + "busload"]] == \
         [ns(w["end_s"]) for w in mcap.payloads("busload")]
 
@@ -181,7 +181,7 @@ def test_controller_channels_equal_samples_and_triggers_csv(run) -> None:
     published = mcap.payloads("controller/trigger")
     assert len(published) == len(triggers) > 0
     for row, event in zip(triggers, published):
-        assert event == {"t_s": float(row["t_s"]), "channel": row["channel"],
+        assert event == {"t_s": float(row["t_s"]), "command": row["command"],
                          "value": float(row["value"]),
                          "law_value": nan_to_none(float(row["law_value"])),
                          "inter_event_s": nan_to_none(float(row["inter_event_s"])),
@@ -200,8 +200,8 @@ def test_events_summary_and_metrics(run) -> None:
                          and "heartbeat" not in e["message"]]
     assert len(controller_events) == len(triggers)
     for row, event in zip(triggers, controller_events):
-        assert event["message"].startswith(f"{row['channel']} ")
-        digits = 1 if row["channel"] == "traction" else 4
+        assert event["message"].startswith(f"{row['command']} ")
+        digits = 1 if row["command"] == "traction" else 4
         assert f"= {float(row['value']):.{digits}f} " in event["message"]
     modes = [e["message"].split("mode ")[1].split(" ")[0] for e in events
              if "heartbeat: mode" in e["message"]]

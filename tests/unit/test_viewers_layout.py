@@ -25,7 +25,7 @@ def test_layout_names_the_panels_channels() -> None:
         "command/steering", "controller/trigger", "busload", "heartbeat", "status", "events",
         "run/summary")}
     text = SHIPPED.read_text()
-    assert '"/hil/bench1/controller/trigger{channel==\\"traction\\"}.value"' in text
+    assert '"/hil/bench1/controller/trigger{command==\\"traction\\"}.value"' in text
     assert '"/hil/bench1/busload{window_s==1}.load"' in text
 
 

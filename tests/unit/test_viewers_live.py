@@ -144,7 +144,7 @@ def test_events_and_reference_are_derived_like_the_export() -> None:
         assert (r["x_d_m"], r["y_d_m"], r["vx_d_mps"], r["vy_d_mps"], r["ax_d_mps2"],
                 r["ay_d_mps2"]) == tuple(ref)
     assert forwarder.handle("hil/b/controller/trigger", raw(
-        {**envelope, "t_s": 0.5, "channel": "traction", "value": 812.5, "law_value": 815.25,
+        {**envelope, "t_s": 0.5, "command": "traction", "value": 812.5, "law_value": 815.25,
          "inter_event_s": 0.125, "counter": 3, "kind": "trigger"}), 99)
     (event,) = channels.of("/hil/b/events")
     assert event["level"] == 2 and event["name"] == "controller"
@@ -208,30 +208,32 @@ def _corpus() -> dict[str, dict]:
 
     codec = Codec()
     envelope = {"wall_time_s": 1797132670.5, "seq": 3}
-    meter = BusLoadMeter(500_000, windows=(0.1,), classify=codec.channel_of)
+    meter = BusLoadMeter(500_000, windows=(0.1,), classify=codec.message_class)
     windows = []
     for k in range(30):
         windows += meter.add(0.01 * k, codec.encode(TractionCommand(traction_n=10.0 * k)))
     summary = RunSummary()
     summary.add_internals({"t_s": 0.0, "distance_error_m": 0.5, "heading_error_rad": 0.1})
     summary.add_internals({"t_s": 0.01, "distance_error_m": 0.4, "heading_error_rad": 0.05})
-    summary.add_trigger({"channel": "traction", "inter_event_s": None})
+    summary.add_trigger({"command": "traction", "inter_event_s": None})
     payloads = {
         "state": state(),
         "command/traction": command_payload(TractionCommand(traction_n=812.5, counter=3),
                                             0.25, "ok")[1],
         "command/steering": command_payload(SteeringCommand(steering_rad=-0.125, counter=4),
                                             0.25, "skipped")[1],
-        "heartbeat": heartbeat_payload(ControllerHeartbeat("running", True, "event", 5), 0.3,
-                                       "first"),
-        "status": status_payload(PlantStatus(False, "none", 2, 0, 6), 0.3, "ok"),
+        "heartbeat": heartbeat_payload(ControllerHeartbeat(mode="running", armed=True,
+                                                           trigger_mode="event", counter=5),
+                                       0.3, "first"),
+        "status": status_payload(PlantStatus(safe_state=False, fault="none", rejected_frames=2,
+                                             overruns=0, counter=6), 0.3, "ok"),
         "busload": windows[0],
         "bridge/undecodable": undecodable_payload(
             can.Message(arbitration_id=0x555, data=b"\x01\x02", is_extended_id=False),
             "unknown_id", "0x555 is not in the CAN matrix", 1),
         "controller/internals": {"t_s": 0.5, "distance_error_m": 0.25, "sigma": None,
                                  "flag": True},
-        "controller/trigger": {"t_s": 0.5, "channel": "steering", "value": 0.01,
+        "controller/trigger": {"t_s": 0.5, "command": "steering", "value": 0.01,
                                "law_value": None, "inter_event_s": 0.02, "counter": 1,
                                "kind": "trigger"},
         "controller/fault": {"t_s": 1.5, "reason": "stale_state"},
