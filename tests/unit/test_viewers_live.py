@@ -194,14 +194,27 @@ def test_server_refuses_bad_options_before_listening() -> None:
         LiveServer(port=70000)
 
 
+def _frame(codec, name: str, **given):
+    """A frame of the DBC message ``name``: ``given`` fields, the rest a valid value
+    of their kind (the first enumeration value, 0, False)."""
+    values = {}
+    for field, signal, kind in codec.spec(name).fields:
+        if field in given:
+            values[field] = given[field]
+        elif kind == "choice":
+            values[field] = signal.choices[min(signal.choices)]
+        else:
+            values[field] = {"bool": False, "count": 0}.get(kind, 0.0)
+    return getattr(codec.frames, name)(**values, counter=given.get("counter", 0))
+
+
 def _corpus() -> dict[str, dict]:
     """One valid payload of most telemetry topics, made by the project's own
     payload code, with the publisher's envelope."""
     import can
 
     from busload.meter import BusLoadMeter
-    from hil_common.codec import (Codec, ControllerHeartbeat, PlantStatus, SteeringCommand,
-                                  TractionCommand)
+    from hil_common.codec import Codec, SteeringCommand, TractionCommand
     from telemetry_bridge.payloads import (command_payload, heartbeat_payload, status_payload,
                                            undecodable_payload)
     from telemetry_bridge.sink import RunSummary
@@ -222,11 +235,11 @@ def _corpus() -> dict[str, dict]:
                                             0.25, "ok")[1],
         "command/steering": command_payload(SteeringCommand(steering_rad=-0.125, counter=4),
                                             0.25, "skipped")[1],
-        "heartbeat": heartbeat_payload(ControllerHeartbeat(mode="running", armed=True,
-                                                           trigger_mode="event", counter=5),
+        "heartbeat": heartbeat_payload(_frame(codec, "ControllerHeartbeat", mode="running",
+                                              armed=True, trigger_mode="event", counter=5),
                                        0.3, "first"),
-        "status": status_payload(PlantStatus(safe_state=False, fault="none", rejected_frames=2,
-                                             overruns=0, counter=6), 0.3, "ok"),
+        "status": status_payload(_frame(codec, "PlantStatus", safe_state=False, fault="none",
+                                        rejected_frames=2, counter=6), 0.3, "ok"),
         "busload": windows[0],
         "bridge/undecodable": undecodable_payload(
             can.Message(arbitration_id=0x555, data=b"\x01\x02", is_extended_id=False),
