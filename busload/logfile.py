@@ -267,6 +267,9 @@ def iter_log(path: str | Path, check: bool = True) -> Iterator[Any]:
     kind = _FORMAT_NAMES.get(log_format(path), log_format(path).upper() or "?")
     try:
         reader = can.LogReader(str(path))
+    except NotImplementedError as exc:  # python-can: the format's package is missing
+        raise LogFileError(f"{path}: cannot read this format here ({exc}); MF4 needs "
+                           "pip install asammdf") from None
     except Exception as exc:  # noqa: BLE001 - any parser failure on foreign bytes
         raise LogFileError(f"{path}: not a readable {kind} log: {_why(exc)}") from None
     index = 0

@@ -1,4 +1,4 @@
-"""Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, ...).
+"""Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, .mf4, ...).
 
 Pipeline: ``read_log`` (``can.LogReader``) -> ``FrameTable`` (numpy columns)
 -> ``analyse`` (vectorised frame lengths, windows, per ID / message class, inter-event

@@ -67,8 +67,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.set_defaults(realtime=False)
     parser.add_argument("--arm", action="store_true",
                         help="allow command frames on a bus that is not virtual/vcan*")
-    parser.add_argument("--log-format", choices=("log", "blf", "asc"), default="log",
-                        help="bus log format: candump .log, BLF or ASC (all read by LogReader)")
+    parser.add_argument("--log-format", choices=("log", "blf", "asc", "mf4"), default="log",
+                        help="bus log format: candump .log, BLF, ASC or MF4 (ASAM MDF 4, "
+                             "needs asammdf); all read by LogReader")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         type=cliargs.override,
                         help="controller parameter override (repeatable)")
@@ -90,6 +91,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "bus-load comparison into DIR/busload.md")
     parser.add_argument("--no-busload", action="store_true",
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
+    parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
+                        help="also write the run as an MCAP file for Foxglove (hil export)")
     add_bus_arguments(parser)
     add_limit_arguments(parser)
     add_fault_arguments(parser, run=True)
@@ -139,6 +142,10 @@ def run(args: argparse.Namespace) -> int:
     status = _run_once(args, args.out, args.trigger_mode, stop)
     if status in (2, 3):  # bad configuration / arming refused: nothing ran
         return status
+    if args.mcap is not None:  # the run folder is final here (metrics, run.json)
+        from viewers.mcap_export import export_run
+        status = max(status, export_run(args.out, args.mcap, prefix=args.prefix,
+                                        vehicle=args.vehicle, label="hil run"))
     compare_dir = None
     if args.compare_periodic and not stop():
         compare_dir = args.out / "periodic"
