@@ -1,0 +1,260 @@
+"""Closed loop on the car side only (validation driver, no link segment).
+
+The paper's controller -> :class:`vehicle.carside.CarSide` -> the car's CAN
+(python-can ``virtual`` bus, one channel per opendbc bus) ->
+:class:`vehicle.car_emulator.CarEmulatorNode`, all stepped on one simulated
+clock, 10 ms per tick, in this order::
+
+    emulator.step(t)   # commands received so far, frames of the state at t, model to t + 10 ms
+    car_side.step(t, T, δ, engaged=True)   # CarState + estimate at t, the port's frames
+    controller.step(τ, estimate(t), reference(τ)) -> T, δ held for the next tick
+
+The scenario clock τ starts when the car side has engaged the car (CarState
+valid, cruise on: about 0.5 s for the Tesla, 1 s for the Ford, whose
+IPMA_Data comes at 1 Hz); the car stands braked until then. A command thus
+reaches model (5) two ticks after it is computed, plus the wait for the
+port's next command frame (Tesla steering 20 ms, acceleration 40 ms; Ford
+curvature 50 ms, acceleration 20 ms): the offline simulator has none of it.
+
+The indices (72) are computed on the emulator's ground truth; MCI on the
+controller's held commands (as ``hil sim`` and ``hil run`` do) and, for
+comparison, on what the car applied. Usage::
+
+    python -m vehicle.closed_loop --car TESLA_MODEL_3 --scenario round-smooth
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from controller_app.law import make_controller
+from controller_app.law.reference import Scenario, get_scenario
+from controller_app.law.types import Measurement
+from simulation.metrics import compute_metrics, tracking_errors, wrap_angle
+from vehicle.car_emulator import CarEmulator, CarEmulatorNode, DriverInputs, EmulatorConfig
+from vehicle.carside import CarSide, CarSideConfig
+
+logger = logging.getLogger(__name__)
+
+_CHANNELS = itertools.count()
+
+
+@dataclass
+class LoggedFrame:
+    t_s: float  # simulated send time [s]
+    bus: int  # opendbc bus number
+    address: int
+    data: bytes
+    sender: str  # "car_side" or "emulator"
+
+
+@dataclass
+class ClosedLoopResult:
+    car: str
+    scenario: str
+    engage_s: float  # simulated time the car side engaged the car [s]
+    t_s: np.ndarray  # scenario time τ of each sample [s]
+    truth: np.ndarray  # (n, 6) emulator state at τ
+    estimate: np.ndarray  # (n, 6) car-side estimate at τ
+    reference: np.ndarray  # (n, 6)
+    traction_n: np.ndarray  # controller's held T
+    steering_rad: np.ndarray  # controller's held δ
+    applied_traction_n: np.ndarray  # T the car applied
+    applied_steering_rad: np.ndarray  # δ the car applied
+    traction_sent: np.ndarray
+    steering_sent: np.ndarray
+    engaged: np.ndarray  # car side engaged at each sample
+    frames: list[LoggedFrame] = field(default_factory=list)
+    car_side: dict[str, Any] = field(default_factory=dict)
+    emulator: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+    stopped_early: str | None = None
+
+    def metrics(self, start_s: float = 5.0) -> dict[str, Any]:
+        le, pe = tracking_errors(self.truth[:, 0], self.truth[:, 1], self.truth[:, 2],
+                                 self.reference[:, 0], self.reference[:, 1])
+        out = compute_metrics(self.t_s, le, pe, self.traction_n, self.steering_rad,
+                              self.traction_sent, self.steering_sent, start_s=start_s,
+                              ct_s=self.wall_s)
+        applied = compute_metrics(self.t_s, le, pe, self.applied_traction_n,
+                                  self.applied_steering_rad, self.traction_sent,
+                                  self.steering_sent, start_s=start_s)
+        out["mci_t_applied_n"] = applied["mci_t_n"]
+        out["mci_delta_applied_rad"] = applied["mci_delta_rad"]
+        out.update(self.estimator_errors())
+        out["clamps"] = self.car_side.get("clamps", {})
+        out["engaged_fraction"] = float(np.mean(self.engaged)) if self.engaged.size else 0.0
+        return out
+
+    def estimator_errors(self) -> dict[str, float]:
+        dx = self.estimate[:, 0] - self.truth[:, 0]
+        dy = self.estimate[:, 1] - self.truth[:, 1]
+        dpsi = wrap_angle(self.estimate[:, 2] - self.truth[:, 2])
+        pos = np.hypot(dx, dy)
+        return {
+            "estimator_position_rms_m": float(np.sqrt(np.mean(pos ** 2))),
+            "estimator_position_max_m": float(np.max(pos)),
+            "estimator_heading_rms_rad": float(np.sqrt(np.mean(dpsi ** 2))),
+            "estimator_heading_max_rad": float(np.max(np.abs(dpsi))),
+            "estimator_v_rms_mps": float(np.sqrt(np.mean((self.estimate[:, 4] - self.truth[:, 4]) ** 2))),
+        }
+
+
+def virtual_buses(numbers: tuple[int, ...], prefix: str) -> dict[str, dict[int, can.BusABC]]:
+    """Three python-can ``virtual`` bus ends per opendbc bus number (car side,
+    emulator, recorder) on private channels; timestamps preserved."""
+    ends: dict[str, dict[int, can.BusABC]] = {"car_side": {}, "emulator": {}, "recorder": {}}
+    for number in numbers:
+        channel = f"{prefix}-bus{number}"
+        for role in ends:
+            ends[role][number] = can.Bus(interface="virtual", channel=channel,
+                                         preserve_timestamps=True)
+    return ends
+
+
+def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | None = None,
+                    controller: Any = None, controller_name: str = "et-acc",
+                    know_car: bool = True, feed_truth: bool = False,
+                    driver: DriverInputs | None = None,
+                    car_side_config: CarSideConfig | None = None,
+                    max_wait_engage_s: float = 5.0,
+                    progress: Callable[[float, float], None] | None = None) -> ClosedLoopResult:
+    """Run the chain. ``know_car``: the controller's VehicleKnowledge (m, I, a,
+    C_f) is the car's; ``feed_truth``: the controller sees the emulator's
+    truth instead of the estimate (isolates the estimator's share)."""
+    scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    duration = scen.duration_s if duration_s is None else float(duration_s)
+    prefix = f"closed-loop-{next(_CHANNELS)}-{id(scen):x}"
+    config = car_side_config or CarSideConfig(origin=tuple(scen.initial_state[:3]))
+    emulator = CarEmulator(car, scen.initial_state, driver=driver, config=EmulatorConfig())
+    profile = emulator.profile
+    numbers = tuple(sorted({profile.car_bus, profile.adas_bus}))
+    ends = virtual_buses(numbers, prefix)
+    node = CarEmulatorNode(emulator, ends["emulator"])
+    side = CarSide(car, ends["car_side"], config)
+    if controller is None:
+        knowledge = {}
+        if know_car:
+            p = side.port.params
+            knowledge = dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
+                             cg_to_front_m=p.center_to_front_m,
+                             cornering_front_npr=p.tire_stiffness_front_npr)
+        controller = make_controller(controller_name, **knowledge)
+    dt = side.config.period_s
+    frames: list[LoggedFrame] = []
+    rows: dict[str, list] = {k: [] for k in ("t", "truth", "est", "ref", "T", "d", "Ta", "da",
+                                             "ts", "ds", "eng")}
+    held = (0.0, 0.0)
+    engage_s: float | None = None
+    stopped: str | None = None
+    wall0 = time.perf_counter()
+    n_total = int(round((duration + max_wait_engage_s) / dt)) + 1
+    report_every = max(1, n_total // 20)
+    for k in range(n_total):
+        t = k * dt
+        sent_emu = node.step(t)
+        truth = emulator.truth
+        sent_side = side.step(t, held[0], held[1], True)
+        del sent_emu, sent_side  # the recorder ends see every frame of both
+        for number, bus in ends["recorder"].items():
+            while (msg := bus.recv(timeout=0.0)) is not None:
+                frames.append(LoggedFrame(msg.timestamp, number, msg.arbitration_id,
+                                          bytes(msg.data), ""))
+        status = side.status()
+        if engage_s is None:
+            if status.engaged:
+                engage_s = t
+            elif t >= max_wait_engage_s:
+                stopped = f"car side did not engage within {max_wait_engage_s} s: {status.blockers}"
+                break
+            else:
+                continue
+        tau = t - engage_s
+        if tau > duration + 1e-9:
+            break
+        est = side.estimate()
+        ref = scen.reference(tau)
+        measurement = Measurement(*truth[1:7]) if feed_truth else est.as_measurement()
+        out = controller.step(tau, measurement, ref)
+        held = (out.traction_n, out.steering_rad)
+        rows["t"].append(tau)
+        rows["truth"].append(truth[1:7])
+        rows["est"].append(tuple(est.as_measurement()))
+        rows["ref"].append(tuple(ref))
+        rows["T"].append(out.traction_n)
+        rows["d"].append(out.steering_rad)
+        rows["Ta"].append(truth.traction_n)
+        rows["da"].append(truth.steering_rad)
+        rows["ts"].append(out.traction_sent)
+        rows["ds"].append(out.steering_sent)
+        rows["eng"].append(status.engaged)
+        if not status.engaged:
+            stopped = f"car side disengaged at τ={tau:.2f} s: {status.disengage_reason}"
+            break
+        if not all(math.isfinite(v) for v in truth[1:7]):
+            stopped = f"state not finite at τ={tau:.2f} s"
+            break
+        if progress is not None and k % report_every == 0:
+            progress(tau, duration)
+    wall = time.perf_counter() - wall0
+    # the car side sends the port's command messages on the car bus, the emulator the rest
+    side_addresses = {spec.address for spec in profile.commands}
+    for frame in frames:
+        frame.sender = "car_side" if frame.address in side_addresses and frame.bus == profile.car_bus \
+            else "emulator"
+    for group in ends.values():
+        for bus in group.values():
+            bus.shutdown()
+    result = ClosedLoopResult(
+        car=car, scenario=scen.name, engage_s=engage_s if engage_s is not None else math.nan,
+        t_s=np.array(rows["t"]), truth=np.array(rows["truth"], dtype=float).reshape(-1, 6),
+        estimate=np.array(rows["est"], dtype=float).reshape(-1, 6),
+        reference=np.array(rows["ref"], dtype=float).reshape(-1, 6),
+        traction_n=np.array(rows["T"]), steering_rad=np.array(rows["d"]),
+        applied_traction_n=np.array(rows["Ta"]), applied_steering_rad=np.array(rows["da"]),
+        traction_sent=np.array(rows["ts"], dtype=bool),
+        steering_sent=np.array(rows["ds"], dtype=bool), engaged=np.array(rows["eng"], dtype=bool),
+        frames=frames, car_side=side.summary(), emulator=node.status(), wall_s=wall,
+        stopped_early=stopped)
+    if stopped:
+        logger.warning("closed loop %s/%s stopped early: %s", car, scen.name, stopped)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m vehicle.closed_loop",
+                                     description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--car", default="TESLA_MODEL_3", help="opendbc platform name")
+    parser.add_argument("--scenario", default="round-smooth")
+    parser.add_argument("--duration", type=float, default=None, help="[s] (default: the scenario's)")
+    parser.add_argument("--controller", default="et-acc")
+    parser.add_argument("--paper-vehicle", action="store_true",
+                        help="controller knows Table 1's vehicle, not the car's")
+    parser.add_argument("--truth", action="store_true", help="feed the controller the ground truth")
+    parser.add_argument("-v", "--verbose", action="count", default=0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING - 10 * args.verbose)
+    result = run_closed_loop(args.car, args.scenario, duration_s=args.duration,
+                             controller_name=args.controller, know_car=not args.paper_vehicle,
+                             feed_truth=args.truth)
+    summary = {"car": result.car, "scenario": result.scenario, "engage_s": result.engage_s,
+               "stopped_early": result.stopped_early, "metrics": result.metrics(),
+               "emulator": result.emulator, "car_side": result.car_side}
+    json.dump(summary, sys.stdout, indent=2, default=str)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
