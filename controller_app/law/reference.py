@@ -17,6 +17,16 @@ Scenarios
     moves from 5 to 15 m along a quintic smoothstep 10τ³ − 15τ⁴ + 6τ⁵ over
     [50, 50 + SMOOTH_TRANSITION_S] s, whose first and second derivatives
     vanish at both ends.
+``round-smooth``, ``round-r60``
+    Ours, for cars with real actuator limits (vehicle/, docs/vehicle.md):
+    the round's circle driven from rest on the circle, heading along it, the
+    target ``lead`` metres ahead and speeding up as V(1 − e^(−t/τ)), so the
+    demand stays within a car's acceleration (≤ V/τ) and steering-rate
+    limits (the paper's entry asks 55 kN and 3 rad at t = 0). ``round-smooth``:
+    R = 10 m, the paper's period 50 s (V = 1.26 m/s), lead 2 m, τ = 3 s, 50 s.
+    ``round-r60``: R = 60 m (a curvature-steered Ford needs R ≥ 50 m), the
+    same period (V = 7.54 m/s, 0.95 m/s² lateral), lead 5 m, τ = 5 s, two
+    laps (100 s). Centre (0, R), vehicle at the origin heading +x at rest.
 CSV file
     A user trajectory. Either time samples (header ``t,x,y``: s, m, m) or
     waypoints (header ``x,y``: m, m; timed by chord length at a constant
@@ -99,6 +109,35 @@ def sudden_smooth_reference(t_s: float) -> Reference:
     ds = 30.0 * tau * tau * (1.0 - tau) ** 2 / d
     dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (d * d)
     return Reference(2.0 * t_s, 5.0 + h * s, 2.0, h * ds, 0.0, h * dds)
+
+
+@dataclass(frozen=True)
+class SmoothRoundReference:
+    """The circle of radius R centred at (0, R) driven from the origin: arc
+    length s(t) = lead + V (t − τ (1 − e^(−t/τ))), V = 2πR/period (C∞)."""
+
+    radius_m: float  # R [m]
+    period_s: float  # one lap at full speed [s]
+    lead_m: float  # target ahead of the vehicle at t = 0, along the circle [m]
+    tau_s: float  # speed-up time constant [s]
+
+    def __call__(self, t_s: float) -> Reference:
+        R = self.radius_m
+        speed = 2.0 * math.pi * R / self.period_s  # V [m/s]
+        e = math.exp(-t_s / self.tau_s)
+        s = self.lead_m + speed * (t_s - self.tau_s * (1.0 - e))
+        ds = speed * (1.0 - e)  # ṡ
+        dds = speed / self.tau_s * e  # s̈
+        theta = s / R
+        c, si = math.cos(theta), math.sin(theta)
+        return Reference(
+            x_m=R * si,
+            y_m=R - R * c,
+            vx_mps=ds * c,
+            vy_mps=ds * si,
+            ax_mps2=dds * c - ds * ds * si / R,
+            ay_mps2=dds * si + ds * ds * c / R,
+        )
 
 
 # ------------------------------------------------------------------ splines
@@ -244,12 +283,16 @@ SCENARIOS: dict[str, Scenario] = {
     "round": Scenario("round", 50.0, PAPER_INITIAL_STATE, round_reference),
     "sudden": Scenario("sudden", 100.0, PAPER_INITIAL_STATE, sudden_reference),
     "sudden-smooth": Scenario("sudden-smooth", 100.0, PAPER_INITIAL_STATE, sudden_smooth_reference),
+    "round-smooth": Scenario("round-smooth", 50.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                             SmoothRoundReference(ROUND_RADIUS_M, ROUND_PERIOD_S, 2.0, 3.0)),
+    "round-r60": Scenario("round-r60", 100.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                          SmoothRoundReference(60.0, ROUND_PERIOD_S, 5.0, 5.0)),
 }
 
 
 def get_scenario(name_or_csv_path: str | Path,
                  waypoint_speed_mps: float = DEFAULT_WAYPOINT_SPEED_MPS) -> Scenario:
-    """``round``, ``sudden``, ``sudden-smooth`` or a path to a CSV trajectory."""
+    """A name of :data:`SCENARIOS` or a path to a CSV trajectory."""
     key = str(name_or_csv_path)
     if key in SCENARIOS:
         return SCENARIOS[key]
