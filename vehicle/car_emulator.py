@@ -225,7 +225,11 @@ class CarEmulator:
             setattr(self.driver, key, value)
 
     def receive(self, t_s: float, frame: CanFrame) -> None:
+        """One frame from the car port at ``t_s``. The ECUs' receive timers run
+        first: a frame that comes after its message's timeout faults the ECU
+        even if it would restart the timer."""
         self.received += 1
+        self.car.supervise(t_s, self.state)
         self.car.receive(t_s, frame)
 
     def motion(self, t_s: float, traction_n: float, steering_rad: float) -> Motion:

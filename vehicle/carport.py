@@ -249,6 +249,7 @@ class CarPort:
         self.clamps = ClampCounters()
         self.last_sent: list[CanFrame] = []
         self.last_request: tuple[float, float] | None = None  # (steering command, accel)
+        self.accel_sent_mps2 = 0.0  # the acceleration the last command frame asked for
 
     # ------------------------------------------------------------ receive
     def update(self, t_ns: int, frames: list[CanFrame]):
@@ -309,17 +310,19 @@ class CarPort:
         cc = self.make_car_control(traction_n, steering_rad, active)
         frames = self.apply(t_ns, cc)
         self.last_sent = frames
+        readback: CommandReadback = self.behaviour.read_commands(frames, self.profile)
+        if readback.accel_mps2 is not None:
+            self.accel_sent_mps2 = readback.accel_mps2
         if active:
             steer_req = (cc.actuators.steeringAngleDeg if self.params.steering == ANGLE
                          else cc.actuators.curvature)
             self.last_request = (float(steer_req), float(cc.actuators.accel))
-            self._count_clamps(frames, float(steer_req), float(cc.actuators.accel))
+            self._count_clamps(readback, float(steer_req), float(cc.actuators.accel))
         else:
             self.last_request = None
         return frames
 
-    def _count_clamps(self, frames: list[CanFrame], steer_req: float, accel_req: float) -> None:
-        readback: CommandReadback = self.behaviour.read_commands(frames, self.profile)
+    def _count_clamps(self, readback: CommandReadback, steer_req: float, accel_req: float) -> None:
         c = self.clamps
         if readback.steering is not None:
             c.steering_frames += 1

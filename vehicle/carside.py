@@ -119,7 +119,9 @@ class CarSide:
         t_ns = int(round(t_s * 1e9))
         self.port.update(t_ns, self._drain(t_s))
         sensors = self.port.sensors()
-        self.estimator.step(t_s, *sensors, sensors_valid=self.port.sensors_valid())
+        traction = self.port.params.traction_force(self.port.accel_sent_mps2)
+        self.estimator.step(t_s, *sensors, sensors_valid=self.port.sensors_valid(),
+                            traction_n=traction)
 
         finite = math.isfinite(held_traction_n) and math.isfinite(held_steering_rad)
         if not finite:

@@ -56,11 +56,14 @@ class FrameView:
     def decode(self, data: bytes) -> dict[str, float]:
         return {sig.name: _physical(data, sig) for sig in self.signals}
 
-    def value(self, data: bytes, signal: str) -> float:
+    def signal(self, name: str) -> Signal:
         for sig in self.signals:
-            if sig.name == signal:
-                return _physical(data, sig)
-        raise KeyError(f"{signal!r} is not a signal of {self.name}")
+            if sig.name == name:
+                return sig
+        raise KeyError(f"{name!r} is not a signal of {self.name}")
+
+    def value(self, data: bytes, signal: str) -> float:
+        return _physical(data, self.signal(signal))
 
     def checksum_ok(self, data: bytes) -> bool | None:
         """True/False when opendbc knows this message's checksum, else None."""
@@ -77,10 +80,7 @@ class FrameView:
         return 0 if self.counter_sig is None else 1 << self.counter_sig.size
 
     def lsb(self, signal: str) -> float:
-        for sig in self.signals:
-            if sig.name == signal:
-                return sig.factor
-        raise KeyError(f"{signal!r} is not a signal of {self.name}")
+        return self.signal(signal).factor
 
 
 class CounterCheck:
@@ -98,6 +98,27 @@ class CounterCheck:
 
     def reset(self) -> None:
         self.last = None
+
+
+def signal_range(sig: Signal) -> tuple[float, float]:
+    """The physical values a signal can carry (its raw range through factor
+    and offset); the packer wraps anything beyond, a sensor saturates."""
+    if sig.is_signed:
+        raw_lo, raw_hi = -(1 << (sig.size - 1)), (1 << (sig.size - 1)) - 1
+    else:
+        raw_lo, raw_hi = 0, (1 << sig.size) - 1
+    lo, hi = raw_lo * sig.factor + sig.offset, raw_hi * sig.factor + sig.offset
+    return (lo, hi) if lo <= hi else (hi, lo)
+
+
+def saturate(dbc_name: str, message: str, values: dict[str, float]) -> dict[str, float]:
+    """``values`` with every signal clipped to what its bits can carry."""
+    sigs = DBC(dbc_name).name_to_msg[message].sigs
+    out = {}
+    for name, value in values.items():
+        lo, hi = signal_range(sigs[name])
+        out[name] = min(max(value, lo), hi)
+    return out
 
 
 def views(dbc_name: str, names: Iterable[str | int]) -> dict[int, FrameView]:

@@ -10,11 +10,12 @@ steering angle — not X, Y, ψ or v. :class:`PoseEstimator` provides them:
   axle cornering stiffnesses), discretised exactly for the zero-order-held δ.
   The tyre terms (1/u) are evaluated at max(u, ``speed_floor_mps``), the
   reading model (5) uses (docs/model.md); the kinematic −u·r term keeps the
-  true u. Below ``rolling_speed_mps`` (1 m/s) the steering input is scaled
+  true u; the discretisation is exact for held inputs. Below ``rolling_speed_mps`` (1 m/s) the steering input is scaled
   by u / 1 m/s, the low-speed tyre reading of the emulated car
   (``vehicle.car_emulator``: lateral tyre force needs rolling); without it
   the observer expects model (5)'s large standstill sideslip. Measurements: the yaw rate r and, where the car has it, the lateral
-  acceleration a_y = v̇ + u r. (With r alone v is observable through the
+  acceleration a_y = v̇ + u r. The drive force T, where the car side knows
+  it, enters through model (5)'s T·δ terms. (With r alone v is observable through the
   A[1,0] coupling, C_f a − C_r b ≠ 0.)
 * **u**: the car's speed.
 * **X, Y, ψ**: dead reckoning from a local origin, trapezoidal in time:
@@ -54,7 +55,7 @@ class EstimatorParams:
     speed_floor_mps: float = 5.0  # tyre terms at max(u, floor), as model (5) [m/s]
     rolling_speed_mps: float = 1.0  # δ scaled by u / this below it (low-speed tyre) [m/s]
     # process noise: what the linear bicycle model leaves out of model (5)
-    # (the T·δ terms, the f·m·h·u·r term, parameter errors), as white
+    # (the f·m·h·u·r term, the error of the assumed T, parameter errors), as white
     # accelerations [m/s² per sqrt(s)], [rad/s² per sqrt(s)]
     process_noise_v: float = 0.5
     process_noise_r: float = 0.5
@@ -94,20 +95,31 @@ class PoseEstimate(NamedTuple):
         return Measurement(self.x_m, self.y_m, self.psi_rad, self.u_mps, self.v_mps, self.r_radps)
 
 
-def _expm(matrix: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series (small
-    matrices; 1e-15 relative accuracy at ||M|| <= 0.5 after scaling)."""
-    norm = float(np.max(np.sum(np.abs(matrix), axis=1)))
-    squarings = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
-    scaled = matrix / (2.0 ** squarings)
-    result = np.eye(matrix.shape[0])
-    term = np.eye(matrix.shape[0])
-    for k in range(1, 18):
-        term = term @ scaled / k
-        result = result + term
-    for _ in range(squarings):
-        result = result @ result
-    return result
+_I2 = np.eye(2)
+
+
+def _inv2(m: np.ndarray) -> np.ndarray:
+    (a, b), (c, d) = m
+    det = a * d - b * c
+    return np.array(((d, -b), (-c, a))) / det
+
+
+def expm2(a_mat: np.ndarray, t_s: float) -> np.ndarray:
+    """exp(A t) of a 2x2 matrix in closed form (Cayley-Hamilton): with
+    s = tr(A)/2 and q² = (a − d)²/4 + b c, exp(A t) = e^(s t) [f₀ I + f₁ (A − s I)],
+    f₀, f₁ = cosh(q t), sinh(q t)/q (q² > 0), cos, sin/q (q² < 0), 1, t (q = 0)."""
+    (a, b), (c, d) = a_mat
+    s = 0.5 * (a + d)
+    q2 = 0.25 * (a - d) ** 2 + b * c
+    if q2 > 1e-12:
+        q = math.sqrt(q2)
+        f0, f1 = math.cosh(q * t_s), math.sinh(q * t_s) / q
+    elif q2 < -1e-12:
+        q = math.sqrt(-q2)
+        f0, f1 = math.cos(q * t_s), math.sin(q * t_s) / q
+    else:
+        f0, f1 = 1.0, t_s
+    return math.exp(s * t_s) * (f0 * _I2 + f1 * (a_mat - s * _I2))
 
 
 class PoseEstimator:
@@ -122,6 +134,7 @@ class PoseEstimator:
             steerRatioRear=0.0, tireStiffnessFront=params.tire_stiffness_front_npr,
             tireStiffnessRear=params.tire_stiffness_rear_npr,
             steerRatio=1.0))  # B per road-wheel angle
+        self._q_rate = np.diag([params.process_noise_v ** 2, params.process_noise_r ** 2])
         self.reset(origin)
 
     def reset(self, origin: tuple[float, float, float] = (0.0, 0.0, 0.0), t_s: float | None = None
@@ -135,6 +148,7 @@ class PoseEstimator:
         self.cov = np.diag([0.1 ** 2, 0.01 ** 2])
         self.t_s = t_s
         self._delta = 0.0
+        self._traction = 0.0
         self._r_dr = 0.0  # yaw rate used by dead reckoning at the last sample
         self._rates = (0.0, 0.0)  # (Ẋ, Ẏ) at the last sample
         self.samples = 0
@@ -144,28 +158,36 @@ class PoseEstimator:
 
     # ----------------------------------------------------------------- model
     def matrices(self, u_mps: float) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous (A, B) at speed u: opendbc's bicycle model with the tyre
-        terms at max(u, floor) and the kinematic −u·r at the true u."""
+        """Continuous (A, B) at speed u, inputs [δ, T·δ]: opendbc's bicycle
+        model (tyre terms at max(u, floor), the kinematic −u·r at the true u)
+        and model (5)'s drive-force coupling T·δ (1/m in v̇, a/I in ṙ)."""
         u_eff = max(u_mps, self.params.speed_floor_mps)
         a_mat, b_mat = create_dyn_state_matrices(u_eff, self._vm)
         a_mat = a_mat.copy()
         a_mat[0, 1] += u_eff - u_mps
-        return a_mat, b_mat[:, 0].copy()
+        b = np.empty((2, 2))
+        b[:, 0] = b_mat[:, 0]
+        b[:, 1] = (1.0 / self.params.mass_kg,
+                   self.params.center_to_front_m / self.params.yaw_inertia_kgm2)
+        return a_mat, b
 
-    def _discrete(self, u_mps: float, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a_mat, b_vec = self.matrices(u_mps)
-        augmented = np.zeros((3, 3))
-        augmented[:2, :2] = a_mat
-        augmented[:2, 2] = b_vec
-        phi = _expm(augmented * dt_s)
-        return phi[:2, :2], phi[:2, 2], a_mat
+    def _discrete(self, u_mps: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact zero-order-hold discretisation: Φ = e^(A dt), Γ = A⁻¹ (Φ − I) B."""
+        a_mat, b = self.matrices(u_mps)
+        phi = expm2(a_mat, dt_s)
+        gamma = _inv2(a_mat) @ ((phi - _I2) @ b)
+        return phi, gamma
 
     # ------------------------------------------------------------------ step
     def step(self, t_s: float, speed_mps: float, yaw_rate_radps: float | None,
              lateral_accel_mps2: float | None, road_wheel_angle_rad: float,
-             sensors_valid: bool = True) -> PoseEstimate:
-        """One sensor sample at ``t_s``. Non-finite inputs are treated as
-        missing (a finite speed and δ are required to advance)."""
+             sensors_valid: bool = True, traction_n: float = 0.0) -> PoseEstimate:
+        """One sensor sample at ``t_s``; ``traction_n``: the drive force now
+        applied, where known (the car side passes m times the acceleration it
+        asked for). Non-finite inputs are treated as missing (a finite speed
+        and δ are required to advance)."""
+        if not math.isfinite(traction_n):
+            traction_n = 0.0
         def finite(value: float | None) -> float | None:
             return value if value is not None and math.isfinite(value) else None
 
@@ -178,6 +200,7 @@ class PoseEstimator:
             self.t_s = t_s
             self.u = speed_mps
             self._delta = road_wheel_angle_rad
+            self._traction = traction_n
             if yaw is not None:
                 self.state[1] = yaw
             self._r_dr = yaw if yaw is not None else float(self.state[1])
@@ -189,9 +212,10 @@ class PoseEstimator:
         if not dt > 0.0:
             return self.estimate()
         # observer: predict over [t_prev, t] with the held δ, then measure
-        phi, gamma, a_mat = self._discrete(self.u, dt)
-        self.state = phi @ self.state + gamma * self._effective_delta(self.u, self._delta)
-        q = np.diag([self.params.process_noise_v ** 2, self.params.process_noise_r ** 2]) * dt
+        phi, gamma = self._discrete(self.u, dt)
+        delta_eff = self._effective_delta(self.u, self._delta)
+        self.state = phi @ self.state + gamma @ np.array((delta_eff, self._traction * delta_eff))
+        q = self._q_rate * dt
         self.cov = phi @ self.cov @ phi.T + q
         a_now, b_now = self.matrices(speed_mps)
         rows, values, noise = [], [], []
@@ -202,20 +226,22 @@ class PoseEstimator:
         if lat is not None:
             # a_y = v̇ + u r = A[0]·x + B[0] δ + u r
             rows.append([a_now[0, 0], a_now[0, 1] + speed_mps])
-            values.append(lat - b_now[0] * self._effective_delta(speed_mps, road_wheel_angle_rad))
+            delta_now = self._effective_delta(speed_mps, road_wheel_angle_rad)
+            values.append(lat - (b_now[0, 0] + b_now[0, 1] * traction_n) * delta_now)
             noise.append(self.params.lateral_accel_noise_mps2 ** 2)
         if rows:
             h = np.array(rows)
             innovation = np.array(values) - h @ self.state
             s_mat = h @ self.cov @ h.T + np.diag(noise)
-            gain = self.cov @ h.T @ np.linalg.inv(s_mat)
+            gain = self.cov @ h.T @ (_inv2(s_mat) if len(rows) == 2 else 1.0 / s_mat)
             self.state = self.state + gain @ innovation
-            self.cov = (np.eye(2) - gain @ h) @ self.cov
+            self.cov = (_I2 - gain @ h) @ self.cov
         # dead reckoning, trapezoidal between the previous and this sample
         r_dr = yaw if yaw is not None else float(self.state[1])
         self.psi += 0.5 * dt * (self._r_dr + r_dr)
         self.u = speed_mps
         self._delta = road_wheel_angle_rad
+        self._traction = traction_n
         self._r_dr = r_dr
         rates = self._velocity()
         self.x += 0.5 * dt * (self._rates[0] + rates[0])

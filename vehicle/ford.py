@@ -60,7 +60,7 @@ from vehicle.car_emulator import DriverInputs, EmulatorConfig, FaultLatch, Frame
     Motion, rate_limited
 from vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
 from vehicle.cars import CarProfile
-from vehicle.dbcview import FrameView
+from vehicle.dbcview import FrameView, saturate, signal_range
 
 KPH_PER_MPS = 3.6
 DBC_NAME = "ford_lincoln_base_pt"
@@ -111,12 +111,24 @@ _BUTTONS = FrameView.of(DBC_NAME, "Steering_Data_FD1")
 _ACCEL = FrameView.of(DBC_NAME, "Accel_Data_FD1")
 
 
+_YAW_RANGE = signal_range(FrameView.of(DBC_NAME, "Yaw_Data_FD1").signal("VehYaw_W_Actl"))
+_LAT_RANGE = signal_range(_ACCEL.signal("VehLat2_A_Actl"))
+
+
+def unsaturated(value: float, bounds: tuple[float, float], lsb: float) -> float | None:
+    """None for a reading at the end of its signal's range (a saturated sensor)."""
+    return None if value <= bounds[0] + lsb or value >= bounds[1] - lsb else value
+
+
 def read_sensors(cs, extra_parsers, params: CarPortParams) -> CarSensors:
     """u from BrakeSysFeatures, r from Yaw_Data_FD1, a_y from Accel_Data_FD1
-    (SAE right + turned into the paper's left +), δ from the pinion angle."""
+    (SAE right + turned into the paper's left +), δ from the pinion angle;
+    a saturated yaw rate or acceleration counts as not measured."""
     lateral_sae = extra_parsers[0].vl["Accel_Data_FD1"]["VehLat2_A_Actl"]
-    return CarSensors(speed_mps=cs.vEgoRaw, yaw_rate_radps=-cs.yawRate,
-                      lateral_accel_mps2=-lateral_sae,
+    yaw = unsaturated(cs.yawRate, _YAW_RANGE, 0.0002)
+    lateral = unsaturated(lateral_sae, _LAT_RANGE, 0.01)
+    return CarSensors(speed_mps=cs.vEgoRaw, yaw_rate_radps=None if yaw is None else -yaw,
+                      lateral_accel_mps2=None if lateral is None else -lateral,
                       road_wheel_angle_rad=math.radians(cs.steeringAngleDeg) / params.steer_ratio)
 
 
@@ -419,8 +431,12 @@ class EmulatedCar:
         address, data, _ = self.packer.make_can_msg(name, bus, values)
         return CanFrame(address, bytes(data), bus)
 
+    def _saturated(self, name: str, values: dict[str, float]) -> dict[str, float]:
+        return saturate(self.profile.dbc, name, values)
+
     def frames(self, t_s: float, m: Motion) -> list[CanFrame]:
-        return [self._pack(name, bus, self._values(name, m)) for name, bus in self.schedule.due(t_s)]
+        return [self._pack(name, bus, self._saturated(name, self._values(name, m)))
+                for name, bus in self.schedule.due(t_s)]
 
     def status(self) -> dict[str, Any]:
         return {

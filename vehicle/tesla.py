@@ -54,7 +54,7 @@ from vehicle.car_emulator import CommandMonitor, DriverInputs, EmulatorConfig, F
     FrameSchedule, Motion, rate_limited
 from vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
 from vehicle.cars import CarProfile, get_profile
-from vehicle.dbcview import FrameView
+from vehicle.dbcview import FrameView, saturate
 
 KPH_PER_MPS = 3.6
 
@@ -109,6 +109,23 @@ def read_sensors(cs, extra_parsers, params: CarPortParams) -> CarSensors:
                       yaw_rate_radps=(rear_right - rear_left) / track,
                       lateral_accel_mps2=None,
                       road_wheel_angle_rad=math.radians(cs.steeringAngleDeg) / params.steer_ratio)
+
+
+def wheel_speeds(u_mps: float, v_mps: float, r_radps: float, steering_rad: float,
+                 track_m: float, cg_to_front_m: float) -> tuple[float, float, float, float]:
+    """Rolling speeds FL, FR, RL, RR [m/s] of the rigid body (u, v, r): a
+    wheel rolls with the velocity of its contact point along its heading (the
+    fronts are steered by δ, the rears are not: u ∓ r·track/2). Wheel-speed
+    sensors measure magnitudes: clipped at 0 (the car does not reverse)."""
+    half_track = 0.5 * track_m
+    cos_d, sin_d = math.cos(steering_rad), math.sin(steering_rad)
+    lateral_front = v_mps + cg_to_front_m * r_radps
+    speeds = []
+    for side in (-1.0, 1.0):  # left, right
+        speeds.append((u_mps + side * half_track * r_radps) * cos_d + lateral_front * sin_d)
+    for side in (-1.0, 1.0):
+        speeds.append(u_mps + side * half_track * r_radps)
+    return tuple(max(s, 0.0) for s in speeds)
 
 
 _STEER = FrameView.of("tesla_model3_party", "DAS_steeringControl")
@@ -366,24 +383,14 @@ class EmulatedCar:
         raise KeyError(name)
 
     def wheel_speeds(self, m: Motion) -> tuple[float, float, float, float]:
-        """Rolling speeds FL, FR, RL, RR [m/s] of the rigid body (u, v, r): a
-        wheel rolls with the velocity of its contact point along its heading
-        (the fronts are steered by δ); the car does not reverse (>= 0)."""
-        half_track = 0.5 * self.profile.track_width_m
-        a = self.port.center_to_front_m
-        cos_d, sin_d = math.cos(m.steering_rad), math.sin(m.steering_rad)
-        lateral_front = m.v_mps + a * m.r_radps
-        speeds = []
-        for side in (-1.0, 1.0):  # left, right
-            speeds.append((m.u_mps + side * half_track * m.r_radps) * cos_d + lateral_front * sin_d)
-        for side in (-1.0, 1.0):
-            speeds.append(m.u_mps + side * half_track * m.r_radps)
-        return tuple(max(s, 0.0) for s in speeds)
+        return wheel_speeds(m.u_mps, m.v_mps, m.r_radps, m.steering_rad,
+                            self.profile.track_width_m, self.port.center_to_front_m)
 
     def frames(self, t_s: float, m: Motion) -> list[CanFrame]:
         out = []
         for name, bus in self.schedule.due(t_s):
-            address, data, _ = self.packer.make_can_msg(name, bus, self._values(name, m))
+            values = saturate(self.profile.dbc, name, self._values(name, m))
+            address, data, _ = self.packer.make_can_msg(name, bus, values)
             out.append(CanFrame(address, bytes(data), bus))
         return out
 
