@@ -120,6 +120,7 @@ class FaultLatch:
 
     def __init__(self) -> None:
         self.reason: str | None = None
+        self.last_reason: str | None = None  # kept after clear()
         self.since_s: float | None = None
         self.count = 0
 
@@ -130,6 +131,7 @@ class FaultLatch:
     def set(self, t_s: float, reason: str) -> None:
         if self.reason is None:
             self.reason, self.since_s = reason, t_s
+            self.last_reason = reason
             self.count += 1
             logger.info("emulated ECU fault at t=%.3f s: %s", t_s, reason)
 
@@ -181,6 +183,108 @@ class FrameSchedule:
                 # next instant on the period grid after t (no bursts after a stall)
                 self.next_due[i] = (math.floor((t_s + FRAME_EPS_S) / period) + 1) * period
         return out
+
+
+EPS_RECOVERY_S = 0.1  # inactive steering requests that release an EPS fault [s]
+
+
+class EmulatedCarBase:
+    """What the emulated cars share: rejected-frame counts, the EPS and ACC
+    fault latches, the driver's cruise switch and the EPS release rule. A car
+    (``vehicle.tesla.EmulatedCar``, ``vehicle.ford.EmulatedCar``) adds its
+    frames, checks and actuators."""
+
+    def __init__(self, profile: CarProfile, port: Any, driver: DriverInputs,
+                 config: EmulatorConfig) -> None:
+        self.profile, self.port, self.driver, self.config = profile, port, driver, config
+        self.car_bus = profile.car_bus
+        self.rejected: dict[str, int] = {}
+        self.eps_fault = FaultLatch()
+        self.eps_active = False
+        self._inactive_since: float | None = None
+        self.acc_fault = FaultLatch()
+        self.following = False  # valid acceleration requests are being followed
+        self.accel_applied = 0.0  # [m/s²]
+        self.cruise_on = driver.cruise_engaged
+        self._driver_cruise_prev = driver.cruise_engaged
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def fail_eps(self, t_s: float, reason: str) -> None:
+        self.eps_fault.set(t_s, reason)
+        self.eps_active = False
+        self._inactive_since = None
+
+    def fail_acc(self, t_s: float, reason: str) -> None:
+        self.acc_fault.set(t_s, reason)
+        self.following = False
+
+    def inactive_steering_request(self, t_s: float) -> bool:
+        """An inactive steering request: the EPS leaves control; a fault is
+        released after EPS_RECOVERY_S of them. True when it was released now."""
+        self.eps_active = False
+        if not self.eps_fault.active:
+            return False
+        if self._inactive_since is None:
+            self._inactive_since = t_s
+        elif t_s - self._inactive_since >= EPS_RECOVERY_S - FRAME_EPS_S:
+            self.eps_fault.clear()
+            self._inactive_since = None
+            return True
+        return False
+
+    def active_steering_request(self) -> None:
+        self._inactive_since = None
+
+    def supervise_driver(self) -> None:
+        """The driver's cruise switch: the brake pedal cancels the cruise; the
+        driver switching it on again also clears an ACC fault."""
+        driver = self.driver
+        if driver.brake_pressed and self.cruise_on:
+            self.cruise_on = False
+            driver.cruise_engaged = False
+        if driver.cruise_engaged and not self._driver_cruise_prev:
+            self.cruise_on = True
+            self.acc_fault.clear()
+        if not driver.cruise_engaged:
+            self.cruise_on = False
+        self._driver_cruise_prev = driver.cruise_engaged
+
+    def supervise_commands(self, t_s: float, steering: tuple[CommandMonitor, ...],
+                           acceleration: CommandMonitor) -> None:
+        """Receive timeouts: the EPS of its command messages while in control,
+        the ACC of its message while following."""
+        if self.eps_active:
+            for monitor in steering:
+                if monitor.gap_exceeded(t_s):
+                    self.reject(f"{monitor.view.name}_timeout")
+                    self.fail_eps(t_s, f"{monitor.view.name} timeout")
+                    break
+        if self.following and acceleration.gap_exceeded(t_s):
+            self.reject(f"{acceleration.view.name}_timeout")
+            self.fail_acc(t_s, f"{acceleration.view.name} timeout")
+
+    def follow_acceleration(self, target_mps2: float, down_mps2: float = -math.inf,
+                            up_mps2: float = math.inf) -> float:
+        """The ACC's applied acceleration this cycle: the target within the
+        given steps while the cruise is on and following, else 0 (coasting)."""
+        if self.cruise_on and self.following and not self.acc_fault.active:
+            self.accel_applied = rate_limited(target_mps2, self.accel_applied, down_mps2, up_mps2)
+        else:
+            self.accel_applied = 0.0  # no propulsion, no ACC braking
+        return self.accel_applied
+
+    def status_of(self, eps: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "eps": {**eps, "fault": self.eps_fault.reason, "faults": self.eps_fault.count,
+                    "last_fault": self.eps_fault.last_reason},
+            "acc": {"cruise_on": self.cruise_on, "following": self.following,
+                    "fault": self.acc_fault.reason, "faults": self.acc_fault.count,
+                    "last_fault": self.acc_fault.last_reason,
+                    "accel_applied_mps2": self.accel_applied},
+            "rejected": dict(self.rejected),
+        }
 
 
 def rate_limited(target: float, current: float, down: float, up: float) -> float:
@@ -328,6 +432,6 @@ class CarEmulatorNode:
 
 
 __all__ = ["CarEmulator", "CarEmulatorNode", "CommandMonitor", "DriverInputs",
-           "EmulatorConfig", "FaultLatch", "FrameSchedule", "Motion", "VehicleTruth",
-           "rate_limited"]
+           "EmulatedCarBase", "EmulatorConfig", "FaultLatch", "FrameSchedule", "Motion",
+           "VehicleTruth", "rate_limited"]
 

@@ -188,36 +188,32 @@ def open_car_params(platform: str, fingerprint: dict[int, dict[int, int]] | None
     return cp, params
 
 
+# (reason, condition on CarState), causes before their consequences (an ACC
+# fault also drops the cruise)
+_BLOCKERS = (
+    ("can_invalid", lambda cs: not cs.canValid),
+    ("can_timeout", lambda cs: cs.canTimeout),
+    ("steer_fault", lambda cs: cs.steerFaultTemporary or cs.steerFaultPermanent),
+    ("acc_fault", lambda cs: cs.accFaulted),
+    ("door_open", lambda cs: cs.doorOpen),
+    ("seatbelt_unlatched", lambda cs: cs.seatbeltUnlatched),
+    ("brake_pressed", lambda cs: cs.brakePressed),
+    ("driver_steering_override", lambda cs: cs.steeringDisengage),
+    ("vehicle_sensors_invalid", lambda cs: cs.vehicleSensorsInvalid),
+    ("stock_lane_keeping_on", lambda cs: cs.invalidLkasSetting),
+    ("stock_aeb", lambda cs: cs.stockAeb),
+)
+
+
 def engagement_blockers(cs, drivable_gears: Iterable, pcm_cruise: bool) -> tuple[str, ...]:
-    """Why the car may not be engaged now (empty: it may). The conditions a
+    """Why the car may not be engaged now (empty: it may): the conditions a
     car port's user (openpilot) checks before and while engaged."""
-    reasons = []
-    if not cs.canValid:
-        reasons.append("can_invalid")
-    if cs.canTimeout:
-        reasons.append("can_timeout")
+    reasons = [name for name, blocked in _BLOCKERS[:4] if blocked(cs)]
     if pcm_cruise and not cs.cruiseState.enabled:
         reasons.append("cruise_not_engaged")
     if cs.gearShifter not in (GearShifter.drive, *drivable_gears):
         reasons.append("gear_not_drive")
-    if cs.doorOpen:
-        reasons.append("door_open")
-    if cs.seatbeltUnlatched:
-        reasons.append("seatbelt_unlatched")
-    if cs.brakePressed:
-        reasons.append("brake_pressed")
-    if cs.steerFaultTemporary or cs.steerFaultPermanent:
-        reasons.append("steer_fault")
-    if cs.accFaulted:
-        reasons.append("acc_fault")
-    if cs.steeringDisengage:
-        reasons.append("driver_steering_override")
-    if cs.vehicleSensorsInvalid:
-        reasons.append("vehicle_sensors_invalid")
-    if cs.invalidLkasSetting:
-        reasons.append("stock_lane_keeping_on")
-    if cs.stockAeb:
-        reasons.append("stock_aeb")
+    reasons.extend(name for name, blocked in _BLOCKERS[4:] if blocked(cs))
     return tuple(reasons)
 
 

@@ -231,6 +231,113 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
     return result
 
 
+def offline_reference(car: str, scenario: Scenario | str, *, controller_name: str = "et-acc",
+                      know_car: bool = True, duration_s: float | None = None) -> dict[str, Any]:
+    """``hil sim``'s closed loop (simulation.simulator) on model (5) with the
+    car's parameters and no car port: no limits, no cadence, no estimator,
+    no latency. The reference the chain is compared with."""
+    from simulation.simulator import simulate
+    from vehicle.carport import open_car_params
+
+    scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    _, p = open_car_params(car)
+    knowledge = (dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
+                      cg_to_front_m=p.center_to_front_m,
+                      cornering_front_npr=p.tire_stiffness_front_npr) if know_car else {})
+    result = simulate(make_controller(controller_name, **knowledge), scen,
+                      duration_s=duration_s, params=p.vehicle_params(),
+                      controller_name=controller_name)
+    return result.metrics()
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """A car's actuator limits in the law's units, speed-independent (a
+    simplification of the ports' speed-dependent ones), for the offline
+    ablation: which limit the law does not tolerate."""
+
+    accel_mps2: tuple[float, float] | None = None  # (min, max) [m/s²]
+    jerk_mps3: tuple[float | None, float | None] | None = None  # (down, up) |da/dt| [m/s³]
+    steering_rad: float | None = None  # |δ| [rad]
+    steering_rate_radps: float | None = None  # |dδ/dt| [rad/s]
+
+
+def car_limits(car: str) -> ActuatorLimits:
+    """The port's low-speed limits (Tesla: 360°/steerRatio, 5° of wheel per
+    20 ms, jerk ±4.9 m/s³; Ford: κ 0.02 1/m and 0.00045 1/m per 50 ms, only
+    decreasing accelerations limited, to 3.5 m/s³)."""
+    from vehicle.carport import open_car_params
+
+    _, p = open_car_params(car)
+    if car == "TESLA_MODEL_3":
+        return ActuatorLimits((-3.48, 2.0), (4.9, 4.9), math.radians(360.0 / p.steer_ratio),
+                              math.radians(5.0 / p.steer_ratio / 0.02))
+    return ActuatorLimits((-3.5, 2.0), (3.5, None), math.atan(0.02 * p.wheelbase_m),
+                          math.atan(0.00045 / 0.05 * p.wheelbase_m))
+
+
+class LimitedActuator:
+    """Wraps a controller: its held T, δ pass through ``limits`` (the sent
+    flags and internals unchanged), as a car would apply them."""
+
+    def __init__(self, controller: Any, limits: ActuatorLimits, mass_kg: float,
+                 dt_s: float = 0.01) -> None:
+        self.controller, self.limits, self.mass_kg, self.dt_s = controller, limits, mass_kg, dt_s
+        self.accel = 0.0
+        self.steering = 0.0
+
+    def step(self, t_s: float, measurement: Measurement, reference: Any) -> Any:
+        out = self.controller.step(t_s, measurement, reference)
+        lim = self.limits
+        accel = out.traction_n / self.mass_kg
+        if lim.accel_mps2 is not None:
+            accel = min(max(accel, lim.accel_mps2[0]), lim.accel_mps2[1])
+        if lim.jerk_mps3 is not None:
+            down, up = lim.jerk_mps3
+            if down is not None:
+                accel = max(accel, self.accel - down * self.dt_s)
+            if up is not None:
+                accel = min(accel, self.accel + up * self.dt_s)
+        steering = out.steering_rad
+        if lim.steering_rad is not None:
+            steering = min(max(steering, -lim.steering_rad), lim.steering_rad)
+        if lim.steering_rate_radps is not None:
+            step = lim.steering_rate_radps * self.dt_s
+            steering = min(max(steering, self.steering - step), self.steering + step)
+        self.accel, self.steering = accel, steering
+        return out._replace(traction_n=accel * self.mass_kg, steering_rad=steering)
+
+
+def limits_ablation(car: str, scenario: Scenario | str, controller_name: str = "et-acc"
+                    ) -> dict[str, dict[str, Any]]:
+    """Offline (``simulate``, model (5) with the car's parameters) with none,
+    each one and all of the car's limits applied to the law's output."""
+    from dataclasses import fields, replace
+
+    from simulation.simulator import SimulationDiverged, simulate
+    from vehicle.carport import open_car_params
+
+    scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
+    _, p = open_car_params(car)
+    knowledge = dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
+                     cg_to_front_m=p.center_to_front_m, cornering_front_npr=p.tire_stiffness_front_npr)
+    full = car_limits(car)
+    cases = {"none": ActuatorLimits()}
+    for f in fields(ActuatorLimits):
+        cases[f"{f.name} only"] = replace(ActuatorLimits(), **{f.name: getattr(full, f.name)})
+    cases["all"] = full
+    out = {}
+    for name, limits in cases.items():
+        controller = LimitedActuator(make_controller(controller_name, **knowledge), limits, p.mass_kg)
+        try:
+            metrics = simulate(controller, scen, params=p.vehicle_params()).metrics()
+        except SimulationDiverged as exc:
+            metrics = {"diverged": str(exc)}
+        metrics.pop("ct_s", None)
+        out[name] = metrics
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m vehicle.closed_loop",
                                      description=__doc__.split("\n\n")[0],
@@ -242,15 +349,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--paper-vehicle", action="store_true",
                         help="controller knows Table 1's vehicle, not the car's")
     parser.add_argument("--truth", action="store_true", help="feed the controller the ground truth")
+    parser.add_argument("--offline", action="store_true",
+                        help="also run hil sim's offline loop on model (5) with the car's "
+                             "parameters (no car port) for comparison")
+    parser.add_argument("--limits-ablation", action="store_true",
+                        help="only the offline ablation of the car's actuator limits")
     parser.add_argument("-v", "--verbose", action="count", default=0)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * args.verbose)
+    if args.limits_ablation:
+        json.dump(limits_ablation(args.car, args.scenario, args.controller), sys.stdout,
+                  indent=2, default=str)
+        print()
+        return 0
     result = run_closed_loop(args.car, args.scenario, duration_s=args.duration,
                              controller_name=args.controller, know_car=not args.paper_vehicle,
                              feed_truth=args.truth)
     summary = {"car": result.car, "scenario": result.scenario, "engage_s": result.engage_s,
                "stopped_early": result.stopped_early, "metrics": result.metrics(),
                "emulator": result.emulator, "car_side": result.car_side}
+    if args.offline:
+        summary["offline_same_car"] = offline_reference(
+            args.car, args.scenario, controller_name=args.controller,
+            know_car=not args.paper_vehicle, duration_s=args.duration)
     json.dump(summary, sys.stdout, indent=2, default=str)
     print()
     return 0

@@ -56,8 +56,8 @@ import numpy as np
 from opendbc.can import CANPacker
 from opendbc.can.dbc import DBC
 
-from vehicle.car_emulator import DriverInputs, EmulatorConfig, FaultLatch, FrameSchedule, \
-    Motion, rate_limited
+from vehicle.car_emulator import CommandMonitor, DriverInputs, EmulatedCarBase, \
+    EmulatorConfig, FrameSchedule, Motion, rate_limited
 from vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
 from vehicle.cars import CarProfile
 from vehicle.dbcview import FrameView, saturate, signal_range
@@ -71,7 +71,6 @@ PSCM_RATE_PER_M_S = (0.009, 0.002)  # ... falls with speed [1/m/s]
 PSCM_MAX_LAT_ACCEL_MPS2 = 2.0  # the PSCM's curvature limit as a lateral acceleration [m/s²]
 ACCEL_MIN_MPS2, ACCEL_MAX_MPS2 = -3.5, 2.0  # AccBrkTot_A_Rq range (panda) [m/s²]
 GAS_MIN_MPS2, GAS_INACTIVE_MPS2 = -0.5, -5.0  # AccPrpl_A_Rq active minimum, inactive value
-EPS_RECOVERY_S = 0.1  # LatCtl_D_Rq = 0 that releases a PSCM fault [s]
 
 CC_DENIED, CC_STANDBY, CC_ACTIVE = 1, 3, 5  # CcStat_D_Actl
 TRN_DRIVE, TRN_PARK = 3, 0  # TrnRng_D_Rq
@@ -178,61 +177,25 @@ def _raw(signal, value: float) -> int:
     return raw & ((1 << signal.size) - 1)
 
 
-class _Monitor:
-    """Gap and length checks of a command message without counter/checksum."""
-
-    def __init__(self, spec, view: FrameView) -> None:
-        self.spec, self.view = spec, view
-        self.last_good_s: float | None = None
-
-    def check(self, t_s: float, data: bytes) -> str | None:
-        if len(data) != self.view.size:
-            return "dlc"
-        self.last_good_s = t_s
-        return None
-
-    def gap_exceeded(self, t_s: float) -> bool:
-        return self.last_good_s is not None and t_s - self.last_good_s > self.spec.timeout_s + 1e-9
-
-
-class EmulatedCar:
+class EmulatedCar(EmulatedCarBase):
     """PSCM + ACC of an Escape Mk4 and every frame the port's CarState reads."""
 
     def __init__(self, profile: CarProfile, port: CarPortParams, driver: DriverInputs,
                  config: EmulatorConfig) -> None:
-        self.profile, self.port, self.driver, self.config = profile, port, driver, config
-        self.car_bus = profile.car_bus
+        super().__init__(profile, port, driver, config)
         self.packer = CANPacker(profile.dbc)
         self.schedule = FrameSchedule(FRAMES)
-        db = DBC(profile.dbc)
-        self._msgs = db.name_to_msg
+        self._msgs = DBC(profile.dbc).name_to_msg
         self._counters: dict[str, int] = {}
-        self.lmc_mon = _Monitor(profile.command("LateralMotionControl"), _LMC)
-        self.lka_mon = _Monitor(profile.command("Lane_Assist_Data1"), _LKA)
-        self.acc_mon = _Monitor(profile.command("ACCDATA"), _ACC)
-        self.rejected: dict[str, int] = {}
-        self.eps_fault = FaultLatch()
-        self.eps_active = False
+        self.lmc_mon = CommandMonitor(profile.command("LateralMotionControl"), _LMC)
+        self.lka_mon = CommandMonitor(profile.command("Lane_Assist_Data1"), _LKA)
+        self.acc_mon = CommandMonitor(profile.command("ACCDATA"), _ACC)
         self.curvature_cmd = 0.0
         self.curvature_applied = 0.0
         self.pscm_limited = 0  # cycles the PSCM's own rate/lateral limits acted
-        self.none_since: float | None = None
-        self.acc_fault = FaultLatch()
-        self.cruise_on = driver.cruise_engaged
-        self._driver_cruise_prev = driver.cruise_engaged
-        self.following = False
         self.accel_request = 0.0
-        self.accel_applied = 0.0
 
     # ------------------------------------------------------------ receive
-    def _reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-
-    def _eps_fault(self, t_s: float, reason: str) -> None:
-        self.eps_fault.set(t_s, reason)
-        self.eps_active = False
-        self.none_since = None
-
     def receive(self, t_s: float, frame: CanFrame) -> None:
         if frame.bus != self.car_bus:
             return
@@ -243,8 +206,8 @@ class EmulatedCar:
             if reason is None and self.lka_mon.view.value(frame.data, "LkaActvStats_D2_Req") != 0:
                 reason = "lka_action"
             if reason is not None:
-                self._reject(f"Lane_Assist_Data1_{reason}")
-                self._eps_fault(t_s, f"Lane_Assist_Data1 {reason}")
+                self.reject(f"Lane_Assist_Data1_{reason}")
+                self.fail_eps(t_s, f"Lane_Assist_Data1 {reason}")
         elif frame.address == _ACC.address:
             self._receive_acc(t_s, frame.data)
         elif frame.address == _BUTTONS.address and len(frame.data) == _BUTTONS.size:
@@ -258,53 +221,44 @@ class EmulatedCar:
     def _receive_lateral(self, t_s: float, data: bytes) -> None:
         reason = self.lmc_mon.check(t_s, data)
         if reason is not None:
-            self._reject(f"LateralMotionControl_{reason}")
-            self._eps_fault(t_s, f"LateralMotionControl {reason}")
+            self.reject(f"LateralMotionControl_{reason}")
+            self.fail_eps(t_s, f"LateralMotionControl {reason}")
             return
         values = _LMC.decode(data)
-        active = int(values["LatCtl_D_Rq"]) != 0
-        if not active:
-            self.eps_active = False
-            if self.eps_fault.active:
-                if self.none_since is None:
-                    self.none_since = t_s
-                elif t_s - self.none_since >= EPS_RECOVERY_S - 1e-9:
-                    self.eps_fault.clear()
-                    self.none_since = None
+        if int(values["LatCtl_D_Rq"]) == 0:
+            self.inactive_steering_request(t_s)
             return
-        self.none_since = None
+        self.active_steering_request()
         if self.eps_fault.active:
             return
         curvature = -values["LatCtlCurv_No_Actl"]  # Ford's sign: right +
         if abs(curvature) > MAX_CURVATURE_PER_M + 0.5 * _LMC.lsb("LatCtlCurv_No_Actl"):
-            self._reject("curvature_range")
-            self._eps_fault(t_s, f"curvature {curvature:.5f} 1/m beyond 0.02")
+            self.reject("curvature_range")
+            self.fail_eps(t_s, f"curvature {curvature:.5f} 1/m beyond 0.02")
             return
         if self.lka_mon.last_good_s is None:
-            self._eps_fault(t_s, "no Lane_Assist_Data1")
+            self.fail_eps(t_s, "no Lane_Assist_Data1")
             return
-        if not self.eps_active:
-            self.curvature_applied = self.current_curvature()  # take over where the wheel is
         self.eps_active = True
         self.curvature_cmd = curvature
 
     def _receive_acc(self, t_s: float, data: bytes) -> None:
         reason = self.acc_mon.check(t_s, data)
         if reason is not None:
-            self._reject(f"ACCDATA_{reason}")
-            self._acc_fault(t_s, f"ACCDATA {reason}")
+            self.reject(f"ACCDATA_{reason}")
+            self.fail_acc(t_s, f"ACCDATA {reason}")
             return
         values = _ACC.decode(data)
         half = 0.5 * _ACC.lsb("AccBrkTot_A_Rq")
         brake, gas = values["AccBrkTot_A_Rq"], values["AccPrpl_A_Rq"]
         gas_inactive = abs(gas - GAS_INACTIVE_MPS2) <= 0.5 * _ACC.lsb("AccPrpl_A_Rq")
         if not (ACCEL_MIN_MPS2 - half <= brake <= ACCEL_MAX_MPS2 + half):
-            self._reject("accel_range")
-            self._acc_fault(t_s, f"AccBrkTot_A_Rq {brake:.3f} m/s² out of range")
+            self.reject("accel_range")
+            self.fail_acc(t_s, f"AccBrkTot_A_Rq {brake:.3f} m/s² out of range")
             return
         if not gas_inactive and not (GAS_MIN_MPS2 - 0.005 <= gas <= ACCEL_MAX_MPS2 + 0.005):
-            self._reject("gas_range")
-            self._acc_fault(t_s, f"AccPrpl_A_Rq {gas:.2f} m/s² out of range")
+            self.reject("gas_range")
+            self.fail_acc(t_s, f"AccPrpl_A_Rq {gas:.2f} m/s² out of range")
             return
         if values["Cmbb_B_Enbl"] < 0.5:
             self.following = False
@@ -312,39 +266,14 @@ class EmulatedCar:
         self.accel_request = requested_accel(values)
         self.following = True
 
-    def _acc_fault(self, t_s: float, reason: str) -> None:
-        self.acc_fault.set(t_s, reason)
-        self.following = False
-
     # -------------------------------------------------------- supervision
-    def current_curvature(self) -> float:
-        return math.tan(self._delta) / self.port.wheelbase_m
-
     @property
     def _delta(self) -> float:
         return math.atan(self.curvature_applied * self.port.wheelbase_m)
 
     def supervise(self, t_s: float, state: tuple[float, ...]) -> None:
-        driver = self.driver
-        if driver.brake_pressed and self.cruise_on:
-            self.cruise_on = False
-            driver.cruise_engaged = False
-        if driver.cruise_engaged and not self._driver_cruise_prev:
-            self.cruise_on = True
-            if self.acc_fault.active:
-                self.acc_fault.clear()
-        if not driver.cruise_engaged:
-            self.cruise_on = False
-        self._driver_cruise_prev = driver.cruise_engaged
-        if self.eps_active:
-            for mon in (self.lmc_mon, self.lka_mon):
-                if mon.gap_exceeded(t_s):
-                    self._reject(f"{mon.view.name}_timeout")
-                    self._eps_fault(t_s, f"{mon.view.name} timeout")
-                    break
-        if self.following and self.acc_mon.gap_exceeded(t_s):
-            self._reject("ACCDATA_timeout")
-            self._acc_fault(t_s, "ACCDATA timeout")
+        self.supervise_driver()
+        self.supervise_commands(t_s, (self.lmc_mon, self.lka_mon), self.acc_mon)
 
     def actuation(self, t_s: float, state: tuple[float, ...], dt_s: float) -> tuple[float, float]:
         u = state[3]
@@ -356,11 +285,8 @@ class EmulatedCar:
             if abs(new - self.curvature_cmd) > 1e-12:
                 self.pscm_limited += 1
             self.curvature_applied = new
-        if self.cruise_on and self.following and not self.acc_fault.active:
-            self.accel_applied = self.accel_request
-        else:
-            self.accel_applied = 0.0  # coast
-        return self.port.traction_force(self.accel_applied), self._delta
+        accel = self.follow_acceleration(self.accel_request)
+        return self.port.traction_force(accel), self._delta
 
     # -------------------------------------------------------------- send
     def _values(self, name: str, m: Motion) -> dict[str, float]:
@@ -439,14 +365,6 @@ class EmulatedCar:
                 for name, bus in self.schedule.due(t_s)]
 
     def status(self) -> dict[str, Any]:
-        return {
-            "eps": {"state": ("fault" if self.eps_fault.active else
-                              "active" if self.eps_active else "available"),
-                    "fault": self.eps_fault.reason, "faults": self.eps_fault.count,
-                    "curvature_applied_per_m": self.curvature_applied,
-                    "pscm_limited_cycles": self.pscm_limited},
-            "acc": {"cruise_on": self.cruise_on, "following": self.following,
-                    "fault": self.acc_fault.reason, "faults": self.acc_fault.count,
-                    "accel_applied_mps2": self.accel_applied},
-            "rejected": dict(self.rejected),
-        }
+        state = "fault" if self.eps_fault.active else "active" if self.eps_active else "available"
+        return self.status_of({"state": state, "curvature_applied_per_m": self.curvature_applied,
+                               "pscm_limited_cycles": self.pscm_limited})

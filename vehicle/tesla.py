@@ -50,8 +50,8 @@ from typing import Any
 
 from opendbc.can import CANPacker
 
-from vehicle.car_emulator import CommandMonitor, DriverInputs, EmulatorConfig, FaultLatch, \
-    FrameSchedule, Motion, rate_limited
+from vehicle.car_emulator import CommandMonitor, DriverInputs, EmulatedCarBase, \
+    EmulatorConfig, FrameSchedule, Motion
 from vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
 from vehicle.cars import CarProfile, get_profile
 from vehicle.dbcview import FrameView, saturate
@@ -63,7 +63,6 @@ EPS_FAULT_STEP_DEG = 12.0  # angle step per 20 ms frame at which the EPS faults 
 ACCEL_MIN_MPS2 = -3.48  # panda/port limit [m/s²]
 ACCEL_MAX_MPS2 = 2.0  # [m/s²]
 JERK_FAULT_MPS3 = 5.0  # the ACC faults beyond this jerk limit [m/s³]
-EPS_RECOVERY_S = 0.1  # NONE requests that release an EPS fault [s]
 
 # DBC value tables (tesla_model3_party)
 EAC_INHIBITED, EAC_AVAILABLE, EAC_ACTIVE = 0, 1, 2
@@ -147,59 +146,36 @@ def read_commands(frames: list[CanFrame], profile: CarProfile) -> CommandReadbac
                            accel, _CONTROL.lsb("DAS_accelMin"))
 
 
-class EmulatedCar:
+class EmulatedCar(EmulatedCarBase):
     """EPAS + DI of a Model 3 and every frame the port's CarState reads."""
 
     def __init__(self, profile: CarProfile, port: CarPortParams, driver: DriverInputs,
                  config: EmulatorConfig) -> None:
-        self.profile = profile
-        self.port = port
-        self.driver = driver
-        self.config = config
+        super().__init__(profile, port, driver, config)
         self.packer = CANPacker(profile.dbc)
         self.schedule = FrameSchedule(FRAMES)
-        bus = profile.car_bus
-        self.car_bus = bus
         self.steer_mon = CommandMonitor(profile.command("DAS_steeringControl"), _STEER)
         self.allow_mon = CommandMonitor(profile.command("APS_eacMonitor"),
                                         FrameView.of(profile.dbc, "APS_eacMonitor"))
         self.control_mon = CommandMonitor(profile.command("DAS_control"), _CONTROL)
-        self.rejected: dict[str, int] = {}
         # EPAS
-        self.eps_fault = FaultLatch()
         self.eps_error = EAC_ERROR_IDLE
-        self.eps_active = False
         self.eac_allow = False
         self.wheel_deg = 0.0  # steering-wheel angle, left + [deg]
         self.wheel_rate_dps = 0.0
         self._wheel_prev = 0.0
         self.request_deg = 0.0
         self.request_t: float | None = None
-        self.none_since: float | None = None
         # DI / ACC
-        self.acc_fault = FaultLatch()
-        self.cruise_on = driver.cruise_engaged
-        self._driver_cruise_prev = driver.cruise_engaged
         self.accel_target = 0.0
         self.jerk_min, self.jerk_max = -JERK_FAULT_MPS3, JERK_FAULT_MPS3
-        self.accel_applied = 0.0
         self.set_speed_kph = 0.0
-        self.following = False  # valid DAS_control with ACC_ON seen
 
     # ------------------------------------------------------------ receive
-    def _reject(self, reason: str) -> None:
-        self.rejected[reason] = self.rejected.get(reason, 0) + 1
-
-    def _eps_fault(self, t_s: float, reason: str, code: int) -> None:
+    def fail_eps(self, t_s: float, reason: str, code: int = EAC_EXTERNAL_MONITOR_INHIBIT) -> None:
         if not self.eps_fault.active:
             self.eps_error = code
-        self.eps_fault.set(t_s, reason)
-        self.eps_active = False
-        self.none_since = None
-
-    def _acc_fault(self, t_s: float, reason: str) -> None:
-        self.acc_fault.set(t_s, reason)
-        self.following = False
+        super().fail_eps(t_s, reason)
 
     def receive(self, t_s: float, frame: CanFrame) -> None:
         if frame.bus != self.car_bus:
@@ -209,8 +185,8 @@ class EmulatedCar:
         elif frame.address == self.allow_mon.view.address:
             reason = self.allow_mon.check(t_s, frame.data)
             if reason is not None:
-                self._reject(f"APS_eacMonitor_{reason}")
-                self._eps_fault(t_s, f"APS_eacMonitor {reason}", EAC_EXTERNAL_MONITOR_INHIBIT)
+                self.reject(f"APS_eacMonitor_{reason}")
+                self.fail_eps(t_s, f"APS_eacMonitor {reason}")
                 return
             self.eac_allow = self.allow_mon.view.value(frame.data, "APS_eacAllow") == 1
         elif frame.address == _CONTROL.address:
@@ -219,31 +195,25 @@ class EmulatedCar:
     def _receive_steering(self, t_s: float, data: bytes) -> None:
         reason = self.steer_mon.check(t_s, data)
         if reason is not None:
-            self._reject(f"DAS_steeringControl_{reason}")
-            self._eps_fault(t_s, f"DAS_steeringControl {reason}", EAC_EXTERNAL_MONITOR_INHIBIT)
+            self.reject(f"DAS_steeringControl_{reason}")
+            self.fail_eps(t_s, f"DAS_steeringControl {reason}")
             return
         values = _STEER.decode(data)
         request = -values["DAS_steeringAngleRequest"]  # the car's sign is right +
         half_lsb = 0.5 * _STEER.lsb("DAS_steeringAngleRequest")
         if int(values["DAS_steeringControlType"]) != STEER_ANGLE_CONTROL:
-            self.eps_active = False
-            if self.eps_fault.active:
-                if self.none_since is None:
-                    self.none_since = t_s
-                elif t_s - self.none_since >= EPS_RECOVERY_S - 1e-9:
-                    self.eps_fault.clear()
-                    self.eps_error = EAC_ERROR_IDLE
-                    self.none_since = None
+            if self.inactive_steering_request(t_s):
+                self.eps_error = EAC_ERROR_IDLE
             return
-        self.none_since = None
+        self.active_steering_request()
         if self.eps_fault.active:
             return  # inhibited: ignored until released
         if not self.eac_allow or self.allow_mon.gap_exceeded(t_s):
-            self._eps_fault(t_s, "no APS_eacAllow", EAC_EXTERNAL_MONITOR_INHIBIT)
+            self.fail_eps(t_s, "no APS_eacAllow")
             return
         if abs(request) > STEER_ANGLE_MAX_DEG + half_lsb:
-            self._reject("angle_range")
-            self._eps_fault(t_s, "angle beyond 360 deg", EAC_ERROR_HIGH_ANGLE_REQ)
+            self.reject("angle_range")
+            self.fail_eps(t_s, "angle beyond 360 deg", EAC_ERROR_HIGH_ANGLE_REQ)
             return
         period = self.steer_mon.spec.period_s
         if self.eps_active and self.request_t is not None:
@@ -252,8 +222,8 @@ class EmulatedCar:
         else:
             frames, reference = 1, self.wheel_deg  # taking over the wheel where it is
         if abs(request - reference) > EPS_FAULT_STEP_DEG * frames + half_lsb:
-            self._reject("angle_rate")
-            self._eps_fault(t_s, "angle step beyond 12 deg/frame", EAC_ERROR_HIGH_ANGLE_RATE_REQ)
+            self.reject("angle_rate")
+            self.fail_eps(t_s, "angle step beyond 12 deg/frame", EAC_ERROR_HIGH_ANGLE_RATE_REQ)
             return
         self.eps_active = True
         self.request_deg, self.request_t = request, t_s
@@ -262,23 +232,23 @@ class EmulatedCar:
     def _receive_control(self, t_s: float, data: bytes) -> None:
         reason = self.control_mon.check(t_s, data)
         if reason is not None:
-            self._reject(f"DAS_control_{reason}")
-            self._acc_fault(t_s, f"DAS_control {reason}")
+            self.reject(f"DAS_control_{reason}")
+            self.fail_acc(t_s, f"DAS_control {reason}")
             return
         values = _CONTROL.decode(data)
         half_lsb = 0.5 * _CONTROL.lsb("DAS_accelMin")
         if int(values["DAS_aebEvent"]) != 0:
-            self._reject("aeb_request")
-            self._acc_fault(t_s, "AEB requested by DAS_control")
+            self.reject("aeb_request")
+            self.fail_acc(t_s, "AEB requested by DAS_control")
             return
         for name in ("DAS_accelMin", "DAS_accelMax"):
             if not (ACCEL_MIN_MPS2 - half_lsb <= values[name] <= ACCEL_MAX_MPS2 + half_lsb):
-                self._reject("accel_range")
-                self._acc_fault(t_s, f"{name} {values[name]:.2f} m/s² out of range")
+                self.reject("accel_range")
+                self.fail_acc(t_s, f"{name} {values[name]:.2f} m/s² out of range")
                 return
         if values["DAS_jerkMax"] > JERK_FAULT_MPS3 or values["DAS_jerkMin"] < -JERK_FAULT_MPS3:
-            self._reject("jerk_range")
-            self._acc_fault(t_s, "jerk limits beyond 5 m/s³")
+            self.reject("jerk_range")
+            self.fail_acc(t_s, "jerk limits beyond 5 m/s³")
             return
         state = int(values["DAS_accState"])
         if state == ACC_CANCEL_GENERIC_SILENT:
@@ -295,35 +265,15 @@ class EmulatedCar:
 
     # -------------------------------------------------------- supervision
     def supervise(self, t_s: float, state: tuple[float, ...]) -> None:
-        driver = self.driver
-        if driver.brake_pressed and self.cruise_on:
-            self.cruise_on = False  # the brake pedal cancels the cruise
-            driver.cruise_engaged = False
-        if driver.cruise_engaged and not self._driver_cruise_prev:
-            self.cruise_on = True  # the driver switches the cruise on again
-            if self.acc_fault.active:
-                self.acc_fault.clear()
-        if not driver.cruise_engaged:
-            self.cruise_on = False
-        self._driver_cruise_prev = driver.cruise_engaged
-        if self.eps_active and (self.steer_mon.gap_exceeded(t_s)
-                                or self.allow_mon.gap_exceeded(t_s)):
-            which = "DAS_steeringControl" if self.steer_mon.gap_exceeded(t_s) else "APS_eacMonitor"
-            self._reject(f"{which}_timeout")
-            self._eps_fault(t_s, f"{which} timeout", EAC_EXTERNAL_MONITOR_INHIBIT)
-        if self.following and self.control_mon.gap_exceeded(t_s):
-            self._reject("DAS_control_timeout")
-            self._acc_fault(t_s, "DAS_control timeout")
+        self.supervise_driver()
+        self.supervise_commands(t_s, (self.steer_mon, self.allow_mon), self.control_mon)
 
     def actuation(self, t_s: float, state: tuple[float, ...], dt_s: float) -> tuple[float, float]:
-        if self.cruise_on and self.following and not self.acc_fault.active:
-            self.accel_applied = rate_limited(self.accel_target, self.accel_applied,
-                                              self.jerk_min * dt_s, self.jerk_max * dt_s)
-        else:
-            self.accel_applied = 0.0  # the car coasts: no propulsion, no ACC braking
+        accel = self.follow_acceleration(self.accel_target, self.jerk_min * dt_s,
+                                         self.jerk_max * dt_s)
         self.wheel_rate_dps = (self.wheel_deg - self._wheel_prev) / dt_s
         self._wheel_prev = self.wheel_deg
-        return (self.port.traction_force(self.accel_applied),
+        return (self.port.traction_force(accel),
                 math.radians(self.wheel_deg / self.port.steer_ratio))
 
     # -------------------------------------------------------------- send
@@ -395,13 +345,6 @@ class EmulatedCar:
         return out
 
     def status(self) -> dict[str, Any]:
-        return {
-            "eps": {"state": ("inhibited" if self.eps_fault.active else
-                              "active" if self.eps_active else "available"),
-                    "fault": self.eps_fault.reason, "faults": self.eps_fault.count,
-                    "error_code": self.eps_error},
-            "acc": {"cruise_on": self.cruise_on, "following": self.following,
-                    "fault": self.acc_fault.reason, "faults": self.acc_fault.count,
-                    "accel_applied_mps2": self.accel_applied},
-            "rejected": dict(self.rejected),
-        }
+        state = ("inhibited" if self.eps_fault.active else
+                 "active" if self.eps_active else "available")
+        return self.status_of({"state": state, "error_code": self.eps_error})
