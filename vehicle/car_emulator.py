@@ -165,7 +165,9 @@ class CommandMonitor:
         return None
 
     def gap_exceeded(self, t_s: float) -> bool:
-        return self.last_good_s is not None and t_s - self.last_good_s > self.spec.timeout_s + FRAME_EPS_S
+        if self.last_good_s is None:
+            return False
+        return t_s - self.last_good_s > self.spec.timeout_s + FRAME_EPS_S
 
 
 class FrameSchedule:
@@ -311,7 +313,8 @@ class CarEmulator:
         self.state = state
         self.standing = state[3] <= 0.0  # held by the brakes until driven off
         # drive force that overcomes the rolling resistance f·m·g [N]
-        self._breakaway_n = self.params.rolling_friction * self.params.mass_kg * self.params.gravity_mps2
+        p = self.params
+        self._breakaway_n = p.rolling_friction * p.mass_kg * p.gravity_mps2
         self.driver = driver or DriverInputs()
         self.car = self.profile.behaviour().EmulatedCar(self.profile, self.port_params,
                                                         self.driver, self.config)

@@ -106,7 +106,8 @@ class ClosedLoopResult:
             "estimator_position_max_m": float(np.max(pos)),
             "estimator_heading_rms_rad": float(np.sqrt(np.mean(dpsi ** 2))),
             "estimator_heading_max_rad": float(np.max(np.abs(dpsi))),
-            "estimator_v_rms_mps": float(np.sqrt(np.mean((self.estimate[:, 4] - self.truth[:, 4]) ** 2))),
+            "estimator_v_rms_mps": float(np.sqrt(np.mean(
+                (self.estimate[:, 4] - self.truth[:, 4]) ** 2))),
         }
 
 
@@ -162,10 +163,9 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
     report_every = max(1, n_total // 20)
     for k in range(n_total):
         t = k * dt
-        sent_emu = node.step(t)
+        node.step(t)
         truth = emulator.truth
-        sent_side = side.step(t, held[0], held[1], True)
-        del sent_emu, sent_side  # the recorder ends see every frame of both
+        side.step(t, held[0], held[1], True)
         for number, bus in ends["recorder"].items():
             while (msg := bus.recv(timeout=0.0)) is not None:
                 frames.append(LoggedFrame(msg.timestamp, number, msg.arbitration_id,
@@ -210,8 +210,8 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
     # the car side sends the port's command messages on the car bus, the emulator the rest
     side_addresses = {spec.address for spec in profile.commands}
     for frame in frames:
-        frame.sender = "car_side" if frame.address in side_addresses and frame.bus == profile.car_bus \
-            else "emulator"
+        on_car_bus = frame.bus == profile.car_bus
+        frame.sender = "car_side" if on_car_bus and frame.address in side_addresses else "emulator"
     for group in ends.values():
         for bus in group.values():
             bus.shutdown()
@@ -320,7 +320,8 @@ def limits_ablation(car: str, scenario: Scenario | str, controller_name: str = "
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     _, p = open_car_params(car)
     knowledge = dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
-                     cg_to_front_m=p.center_to_front_m, cornering_front_npr=p.tire_stiffness_front_npr)
+                     cg_to_front_m=p.center_to_front_m,
+                     cornering_front_npr=p.tire_stiffness_front_npr)
     full = car_limits(car)
     cases = {"none": ActuatorLimits()}
     for f in fields(ActuatorLimits):
@@ -328,7 +329,8 @@ def limits_ablation(car: str, scenario: Scenario | str, controller_name: str = "
     cases["all"] = full
     out = {}
     for name, limits in cases.items():
-        controller = LimitedActuator(make_controller(controller_name, **knowledge), limits, p.mass_kg)
+        controller = LimitedActuator(make_controller(controller_name, **knowledge), limits,
+                                     p.mass_kg)
         try:
             metrics = simulate(controller, scen, params=p.vehicle_params()).metrics()
         except SimulationDiverged as exc:
@@ -344,7 +346,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--car", default="TESLA_MODEL_3", help="opendbc platform name")
     parser.add_argument("--scenario", default="round-smooth")
-    parser.add_argument("--duration", type=float, default=None, help="[s] (default: the scenario's)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="[s] (default: the scenario's)")
     parser.add_argument("--controller", default="et-acc")
     parser.add_argument("--paper-vehicle", action="store_true",
                         help="controller knows Table 1's vehicle, not the car's")

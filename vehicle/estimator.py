@@ -4,19 +4,20 @@ a car measures. Pure: no can, no clock; time passed in.
 A car gives speed, yaw rate (or wheel speeds), lateral acceleration and the
 steering angle — not X, Y, ψ or v. :class:`PoseEstimator` provides them:
 
-* **v, r**: a Kalman filter over the linear bicycle model ``ẋ = A(u) x + B δ``,
+* **v, r**: a Kalman filter over the linear bicycle model ``ẋ = A(u) x + B w``,
   x = [v, r], with opendbc's matrices (``opendbc.car.vehicle_model
   .create_dyn_state_matrices``, the car port's mass, inertia, CG position and
-  axle cornering stiffnesses), discretised exactly for the zero-order-held δ.
-  The tyre terms (1/u) are evaluated at max(u, ``speed_floor_mps``), the
-  reading model (5) uses (docs/model.md); the kinematic −u·r term keeps the
-  true u; the discretisation is exact for held inputs. Below ``rolling_speed_mps`` (1 m/s) the steering input is scaled
-  by u / 1 m/s, the low-speed tyre reading of the emulated car
-  (``vehicle.car_emulator``: lateral tyre force needs rolling); without it
-  the observer expects model (5)'s large standstill sideslip. Measurements: the yaw rate r and, where the car has it, the lateral
-  acceleration a_y = v̇ + u r. The drive force T, where the car side knows
-  it, enters through model (5)'s T·δ terms. (With r alone v is observable through the
-  A[1,0] coupling, C_f a − C_r b ≠ 0.)
+  axle cornering stiffnesses), discretised exactly for held inputs. The tyre
+  terms (1/u) are evaluated at max(u, ``speed_floor_mps``), the reading model
+  (5) uses (docs/model.md); the kinematic −u·r term keeps the true u. Inputs
+  w = [δ, T·δ]: the drive force T, where the car side knows it, enters through
+  model (5)'s T·δ terms. Below ``rolling_speed_mps`` (1 m/s) δ is scaled by
+  u / 1 m/s, the low-speed tyre reading of the emulated car
+  (``vehicle.car_emulator``: lateral tyre force needs rolling); without it the
+  observer expects model (5)'s large standstill sideslip. Measurements: the
+  yaw rate r and, where the car has it, the lateral acceleration
+  a_y = v̇ + u r. (With r alone v is observable through the A[1,0] coupling,
+  C_f a − C_r b ≠ 0.)
 * **u**: the car's speed.
 * **X, Y, ψ**: dead reckoning from a local origin, trapezoidal in time:
   ψ integrates the measured r, (X, Y) integrate u cos ψ − v sin ψ and

@@ -314,7 +314,8 @@ class EmulatedCar(EmulatedCarBase):
             return {"ESP_vehicleSpeed": speed_kph, "ESP_vehicleStandstillSts": int(standstill),
                     "ESP_wheelSpeedsQF": 1}
         if name == "UI_warning":
-            return {"buckleStatus": int(driver.seatbelt_latched), "anyDoorOpen": int(driver.door_open)}
+            return {"buckleStatus": int(driver.seatbelt_latched),
+                    "anyDoorOpen": int(driver.door_open)}
         if name == "ESP_wheelSpeeds":
             return {f"ESP_wheelSpeed{k}": v * KPH_PER_MPS
                     for k, v in zip(("FrL", "FrR", "ReL", "ReR"), self.wheel_speeds(m))}

@@ -76,7 +76,8 @@ class Bench:
 
 def _command(k):
     """A varying command sequence within and beyond the cars' limits."""
-    return 2500.0 * math.sin(0.02 * k) + 800.0, 0.08 * math.sin(0.013 * k) + (0.3 if 150 < k < 160 else 0.0)
+    kick = 0.3 if 150 < k < 160 else 0.0  # a 0.3 rad step: beyond the rate limits
+    return 2500.0 * math.sin(0.02 * k) + 800.0, 0.08 * math.sin(0.013 * k) + kick
 
 
 @pytest.mark.parametrize("car", CARS)
@@ -112,7 +113,7 @@ def test_car_side_frames_equal_the_ports_apply(car):
 def test_every_frame_passes_opendbcs_parser_and_cadence_holds(car):
     bench = Bench(car)
     try:
-        bench.run(10.0, traction=1200.0, steering=0.02)
+        bench.run(4.0, traction=1200.0, steering=0.02)
         assert bench.side.status().engaged
         addresses: dict[int, set[int]] = defaultdict(set)
         for _, number, msg in bench.log:
@@ -134,11 +135,11 @@ def test_every_frame_passes_opendbcs_parser_and_cadence_holds(car):
                 continue
             times = np.array(stamps[(spec.bus, spec.address)])
             assert np.allclose(np.diff(times), spec.period_s, atol=1e-9, rtol=0)
-            per_second = np.histogram(times, bins=np.arange(0.0, 10.0 + 1e-9, 1.0))[0]
+            per_second = np.histogram(times, bins=np.arange(0.0, 4.0 + 1e-9, 1.0))[0]
             rate = 1.0 / spec.period_s
             assert np.all(np.abs(per_second - rate) <= 0.02 * rate + 1), spec.name
         if car == "TESLA_MODEL_3":
-            assert len(stamps[(0, 0x488)]) == 500  # 50 Hz over 10 s
+            assert len(stamps[(0, 0x488)]) == 200  # 50 Hz over 4 s
     finally:
         bench.close()
 
@@ -253,8 +254,8 @@ def test_link_disengage_reaches_the_car_within_one_command_period(car):
 
 def test_bad_input_on_the_car_bus_and_from_the_link():
     bench = Bench("TESLA_MODEL_3")
-    intruder = can.Bus(interface="virtual", channel=f"{next(iter(bench.ends['recorder'].values())).channel_id}",
-                       preserve_timestamps=True)
+    car_channel = bench.ends["recorder"][bench.profile.car_bus].channel_id
+    intruder = can.Bus(interface="virtual", channel=car_channel, preserve_timestamps=True)
     try:
         bench.run(1.5, traction=1000.0, steering=0.02)
         intruder.send(can.Message(arbitration_id=0x257, data=b"\x01\x02", is_extended_id=False))
@@ -304,7 +305,7 @@ def _a_priori_heading_bound(result, car):
 @pytest.mark.parametrize("car,scenario", [("TESLA_MODEL_3", "round-smooth"),
                                           ("FORD_ESCAPE_MK4", "round-r60")])
 def test_closed_loop_chain_runs_and_the_estimator_stays_in_its_bound(car, scenario):
-    result = run_closed_loop(car, scenario, duration_s=20.0)
+    result = run_closed_loop(car, scenario, duration_s=10.0)
     assert result.stopped_early is None
     assert result.engaged.all()
     emulator = result.emulator

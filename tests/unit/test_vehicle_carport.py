@@ -54,7 +54,8 @@ def test_conversions_are_inverse_and_documented(car):
     for delta in (-0.3, -0.01, 0.0, 0.02, 0.2):
         assert p.road_wheel_angle(p.steering_command(delta)) == pytest.approx(delta, abs=1e-15)
     if p.steering == ANGLE:
-        assert p.steering_command(0.1) == pytest.approx(math.degrees(0.1) * p.steer_ratio, rel=1e-15)
+        expected = math.degrees(0.1) * p.steer_ratio
+        assert p.steering_command(0.1) == pytest.approx(expected, rel=1e-15)
     else:
         assert p.steering == CURVATURE
         assert p.steering_command(0.1) == pytest.approx(math.tan(0.1) / p.wheelbase_m, rel=1e-15)

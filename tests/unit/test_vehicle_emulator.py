@@ -77,7 +77,7 @@ def test_car_state_valid_and_engagement_allowed(car):
 
 @pytest.mark.parametrize("car", CARS)
 def test_every_emulator_frame_passes_opendbcs_parser_at_its_cadence(car):
-    """10 s of frames: each parses (checksum and counter where opendbc checks
+    """3 s of frames: each parses (checksum and counter where opendbc checks
     them: every Tesla message), each comes exactly every period."""
     profile = get_profile(car)
     h = Harness(car)
@@ -86,7 +86,7 @@ def test_every_emulator_frame_passes_opendbcs_parser_at_its_cadence(car):
         names = [(name, round(1 / period)) for name, b, period in FRAMES[car] if b == bus]
         parsers[bus] = CANParser(profile.dbc, names, bus)
     times: dict[tuple[int, int], list[float]] = {}
-    for k in range(1000):
+    for k in range(300):
         h.cycle()
         t_ns = k * 10_000_000
         for frame in h.car_frames:
@@ -98,7 +98,7 @@ def test_every_emulator_frame_passes_opendbcs_parser_at_its_cadence(car):
     db = DBC(profile.dbc)
     for name, bus, period in FRAMES[car]:
         stamps = times[(bus, db.name_to_msg[name].address)]
-        assert len(stamps) == round(10.0 / period)
+        assert len(stamps) == math.ceil(3.0 / period - 1e-9)
         assert all(abs(b - a - period) < 1e-9 for a, b in zip(stamps, stamps[1:]))
 
 

@@ -151,7 +151,8 @@ def _tesla_sensors(result, vp, port):
         speeds = wheel_speeds(u, v, r, delta, track, vp.cg_to_front_m)
         clipped += (u - 0.5 * track * r < 0) or (u + 0.5 * track * r < 0)
         _, data, _ = packer.make_can_msg("ESP_wheelSpeeds", 0, {
-            f"ESP_wheelSpeed{k}": s * KPH_PER_MPS for k, s in zip(("FrL", "FrR", "ReL", "ReR"), speeds)})
+            f"ESP_wheelSpeed{k}": s * KPH_PER_MPS
+            for k, s in zip(("FrL", "FrR", "ReL", "ReR"), speeds)})
         w = wheels.decode(data)
         rl, rr = w["ESP_wheelSpeedReL"] / KPH_PER_MPS, w["ESP_wheelSpeedReR"] / KPH_PER_MPS
         wheel_deg = max(-819.0, min(819.0, math.degrees(delta) * port.steer_ratio))
@@ -213,7 +214,8 @@ def test_round_scenario_errors_within_the_error_model(car):
                             zip(truth[:-1], result.traction_n[:-1], result.steering_rad[:-1])])
     r_dot_end = np.array([derivative(0, s, T, d, vp)[5] for s, T, d in
                           zip(truth[1:], result.traction_n[:-1], result.steering_rad[:-1])])
-    remainder = np.concatenate(([0.0], np.cumsum(2.0 * DT ** 2 / 12.0 * np.abs(r_dot_end - r_dot_start))))
+    remainder = np.concatenate(([0.0], np.cumsum(
+        2.0 * DT ** 2 / 12.0 * np.abs(r_dot_end - r_dot_start))))
     heading_error = estimates[:, 2] - truth[:, 2]
     assert np.all(np.abs(heading_error - predicted) <= remainder + 1e-12)
     # a priori: the sensor's resolution alone (no wheel speed clipped at 0)
