@@ -345,3 +345,23 @@ def test_emulator_refuses_time_going_backwards_and_bad_state():
         emulator.step(0.5)
     with pytest.raises(ValueError):
         CarEmulator("FORD_ESCAPE_MK4", (0.0, 0.0, math.nan, 0.0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("car", CARS)
+def test_emulator_sends_every_message_the_ports_car_state_reads(car):
+    """The port's parsers register what CarState reads on its first update;
+    the emulator sends each of them on that bus (Tesla, measured: DI_speed,
+    DI_systemStatus, ESP_status, EPAS3S_sysStatus, DI_state, ESP_B,
+    UI_warning on bus 0, SCCM_steeringAngleSensor, DAS_status, DAS_control,
+    DAS_steeringControl, DAS_settings on bus 2)."""
+    port = CarPort(car)
+    port.update(0, [])
+    read = {(parser.bus, state.name) for parser in port.interface.can_parsers.values()
+            for state in parser.message_states.values()}
+    read |= {(bus, name) for name, _, bus in get_profile(car).estimator_messages}
+    sent = {(bus, name) for name, bus, _ in FRAMES[car]}
+    assert read <= sent
+    if car == "TESLA_MODEL_3":
+        assert {name for bus, name in read if bus == 0} == {
+            "DI_speed", "DI_systemStatus", "ESP_status", "EPAS3S_sysStatus", "DI_state", "ESP_B",
+            "UI_warning", "ESP_wheelSpeeds"}
