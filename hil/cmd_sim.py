@@ -52,10 +52,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="VehicleParams override (repeatable), e.g. steer_term_sign=1")
     parser.add_argument("--waypoint-speed", type=float, default=2.0,
                         help="target speed along CSV waypoints (header x,y) [m/s]")
+    parser.add_argument("--delay", type=_duration, default=0.0, metavar="TIME",
+                        help="command frames reach the actuator this late, e.g. 2ms "
+                             "(simulation.link)")
+    parser.add_argument("--jitter", type=_duration, default=0.0, metavar="TIME",
+                        help="extra delay per command frame, uniform in [0, TIME)")
+    parser.add_argument("--drop", type=float, default=0.0, metavar="RATE",
+                        help="probability in [0, 1) that a command frame is lost "
+                             "(the actuator holds its last value)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the link's random draws")
     parser.add_argument("--timeseries", choices=("npz", "csv"), default="npz")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     parser.set_defaults(func=run)
     return parser
+
+
+def _duration(text: str) -> float:
+    from simulation.link import parse_duration_s
+
+    try:
+        return parse_duration_s(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _parse_value(text: str) -> Any:
@@ -188,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
     from controller_app.law.reference import ReferenceError, get_scenario
     from plant_emulator.model import VehicleParams
     from simulation.plots import plot_all
+    from simulation.link import LinkParams, frame_counts
     from simulation.simulator import SimulationDiverged, simulate
 
     try:
@@ -197,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
             overrides["trigger_mode"] = args.trigger_mode
         params = VehicleParams(**_parse_overrides(args.model_param, "--model-param"))
         quantiser = _load_quantiser() if args.quantise else None
+        link = LinkParams(delay_s=args.delay, jitter_s=args.jitter, drop_rate=args.drop,
+                          seed=args.seed)
         names = list(CONTROLLERS) if args.controller == "all" else [args.controller]
         controllers = {name: make_controller(name, **overrides) for name in names}
     except (ReferenceError, ValueError, TypeError, RuntimeError) as exc:
@@ -208,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
     run_info = {"scenario": scenario.name, "duration_s": args.duration or scenario.duration_s,
                 "plant_dt_s": args.plant_dt, "quantise": bool(args.quantise),
                 "trigger_mode": args.trigger_mode, "controller_overrides": overrides,
-                "vehicle_params": params.__dict__}
+                "vehicle_params": params.__dict__, "link": link.__dict__}
     results = []
     all_metrics: dict[str, dict[str, Any]] = {}
     failed = False
@@ -218,7 +239,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             result = simulate(controller, scenario, duration_s=args.duration,
                               plant_dt_s=args.plant_dt, params=params, quantise=quantiser,
-                              controller_name=name, progress=_Progress(f"{name} on {scenario.name}"))
+                              controller_name=name, progress=_Progress(f"{name} on {scenario.name}"),
+                              link=None if link.ideal else link)
         except SimulationDiverged as exc:
             print(f"hil sim: {name}: {exc}", file=sys.stderr)
             result = exc.result
@@ -231,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:  # e.g. diverged before 5 s
             metrics = {"error": str(exc)}
         metrics["diverged_at_s"] = result.diverged_at_s
+        if result.link_frames is not None:
+            metrics["link"] = frame_counts(result.link_frames)
         metrics["run"] = {**run_info, "controller": name}
         all_metrics[name] = metrics
         (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")

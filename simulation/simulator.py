@@ -10,6 +10,10 @@ One sample k (t_k = k·dt_control):
      command frames can carry) for dt_control, integrated in
      dt_control/dt_plant RK4 steps (:func:`plant_emulator.model.rk4_advance`).
 
+With ``link`` (:mod:`simulation.link`) the command frames reach the actuator
+after a delay, in plant sub-steps, or are lost; the applied T and δ then
+change within a sample and the recorded ones are those held at t_k.
+
 Recorded per sample: t_k, the state at t_k, r_k, the applied T and δ, the sent
 flags and the controller's internals. Non-finite states or commands stop the
 run with :class:`SimulationDiverged` (which carries the partial result).
@@ -27,6 +31,7 @@ import numpy as np
 from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
+from simulation.link import CommandLink, LinkFrame, LinkParams
 from simulation.metrics import compute_metrics, tracking_errors
 
 log = logging.getLogger(__name__)
@@ -67,6 +72,8 @@ class SimulationResult:
     plant_dt_s: float
     final_state: np.ndarray = field(default_factory=lambda: np.zeros(6))
     diverged_at_s: float | None = None
+    # every command frame through the link, in send order (None: no link model)
+    link_frames: list[LinkFrame] | None = None
 
     @property
     def distance_error_m(self) -> np.ndarray:
@@ -121,10 +128,13 @@ def simulate(controller: StepController, scenario: Scenario, *,
              params: VehicleParams | None = None,
              quantise: Quantiser | None = None,
              controller_name: str = "",
-             progress: Callable[[float, float], None] | None = None) -> SimulationResult:
+             progress: Callable[[float, float], None] | None = None,
+             link: LinkParams | None = None) -> SimulationResult:
     """Run the closed loop of ``scenario`` for ``duration_s`` (default: the
     scenario's). ``progress(t_s, duration_s)`` is called about every 5 % of
-    the run. Raises ValueError on bad timing arguments."""
+    the run. ``link``: delay, jitter and loss of the command frames
+    (:mod:`simulation.link`; None: every command applied at once, as sent).
+    Raises ValueError on bad timing arguments."""
     params = params or VehicleParams()
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0.0):
@@ -136,6 +146,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
         raise ValueError(f"plant_dt_s={plant_dt_s} must divide control_period_s="
                          f"{control_period_s} into a whole number of steps")
     n = int(round(duration / control_period_s))
+    command_link = CommandLink(link, plant_dt_s, substeps) if link is not None else None
     reference_fn = scenario.reference
     q_meas = quantise.measurement if quantise else None
     q_cmd = quantise.commands if quantise else None
@@ -176,6 +187,11 @@ def simulate(controller: StepController, scenario: Scenario, *,
         traction, steering = out.traction_n, out.steering_rad
         if q_cmd is not None:
             traction, steering = q_cmd(traction, steering)
+        segments = None
+        if command_link is not None and isfinite(traction + steering):
+            segments = command_link.sample(k, traction, steering, out.traction_sent,
+                                           out.steering_sent)
+            traction, steering = segments[0][1], segments[0][2]  # held by the actuator at t_k
         t_log.append(t)
         state_log.append(state)
         ref_log.append(ref)
@@ -188,7 +204,11 @@ def simulate(controller: StepController, scenario: Scenario, *,
             diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
             break
         try:
-            state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+            if segments is None:
+                state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
+            else:
+                for n_steps, held_t, held_d in segments:
+                    state = rk4_advance(state, held_t, held_d, plant_dt_s, n_steps, coefficients)
         except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
             diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
             break
@@ -214,7 +234,8 @@ def simulate(controller: StepController, scenario: Scenario, *,
         traction_sent=np.array(tsent_log, dtype=bool),
         steering_sent=np.array(ssent_log, dtype=bool),
         internals=internals, ct_s=wall, control_period_s=control_period_s,
-        plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at)
+        plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at,
+        link_frames=command_link.frames if command_link is not None else None)
     if diverged_at is not None:
         log.error("simulation of %s/%s diverged: %s", scenario.name, controller_name, message)
         raise SimulationDiverged(message, result)

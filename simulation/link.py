@@ -1,0 +1,183 @@
+"""What the bus does to the command frames on their way to the actuator, as a
+pure, seeded model for the offline closed loop (``simulate(..., link=...)``).
+
+Every transmitted command (a T or a δ event of the controller, one frame
+each) is either lost, with probability ``drop_rate``, or delivered
+``delay_s + jitter_s·u`` after its sample instant, u uniform in [0, 1). The
+actuator applies a delivered value from the first plant sub-step that
+starts at or after its arrival, and holds it (zero-order hold of what it
+received) until the next delivered frame of the same command; a lost frame
+leaves the previous value in force. Before the first delivery the actuator
+holds 0 (the plant emulator's start). Frames of one command never overtake
+each other (one CAN ID leaves a node's transmit queue in order): a frame
+arriving before the previous one of the same command is applied together
+with it, and the later value wins.
+
+Random draws, so that a run is reproducible and one command's traffic does
+not change the other's losses: command c (0 = traction, 1 = steering) has
+its own stream ``numpy.random.default_rng([seed, c])``; its i-th frame uses
+the i-th pair (u_drop, u_jitter) of that stream's ``random((n, 2))``
+(u_drop < drop_rate: lost). Both numbers are drawn for every frame, lost or
+not, so the jitter of frame i does not depend on earlier losses.
+
+Timing on the plant's grid: a frame sent at sample k arrives at global
+sub-step g = k·S + ceil(d/dt_plant) (S sub-steps per sample; a delay within
+1e-9 of a whole number of sub-steps counts as that number), so delay 0
+applies the value for the whole sample, exactly as without a link.
+
+Pure: no can, zenoh or clock imports; state explicit in :class:`CommandLink`.
+"""
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+COMMANDS = ("traction", "steering")  # command index -> name
+_DRAW_BLOCK = 256  # frames per block of random draws (the stream is the same for any block)
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    delay_s: float = 0.0  # transport delay of every command frame [s]
+    jitter_s: float = 0.0  # extra delay, uniform in [0, jitter_s) per frame [s]
+    drop_rate: float = 0.0  # probability that a command frame is lost [-], in [0, 1)
+    seed: int = 0  # seed of the link's random draws
+
+    def __post_init__(self) -> None:
+        for name in ("delay_s", "jitter_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"LinkParams.{name} must be a finite number >= 0 s, got {value!r}")
+        rate = self.drop_rate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) \
+                or not (math.isfinite(rate) and 0.0 <= rate < 1.0):
+            raise ValueError(f"LinkParams.drop_rate must be in [0, 1), got {rate!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"LinkParams.seed must be an int >= 0, got {self.seed!r}")
+
+    @property
+    def ideal(self) -> bool:
+        """No delay, no jitter, no loss: the loop is the same as without a link."""
+        return self.delay_s == 0.0 and self.jitter_s == 0.0 and self.drop_rate == 0.0
+
+
+class LinkFrame(NamedTuple):
+    command: int  # index into COMMANDS
+    sent_k: int  # control sample of the transmission
+    value: float  # T [N] or δ [rad] the frame carries
+    arrival_substep: int  # global plant sub-step from which it is applied; -1 = lost
+
+    @property
+    def dropped(self) -> bool:
+        return self.arrival_substep < 0
+
+
+class CommandLink:
+    """The link's state over one run: pending frames, the actuator's held
+    values, the random streams. :meth:`sample` is called once per control
+    sample, in order, with the controller's output."""
+
+    def __init__(self, params: LinkParams, plant_dt_s: float, substeps_per_sample: int) -> None:
+        if not (plant_dt_s > 0.0 and substeps_per_sample >= 1):
+            raise ValueError("plant_dt_s must be > 0 and substeps_per_sample >= 1")
+        self.params = params
+        self.plant_dt_s = float(plant_dt_s)
+        self.substeps = int(substeps_per_sample)
+        self.reset()
+
+    def reset(self) -> None:
+        self.held = [0.0, 0.0]  # what the actuator applies (T [N], δ [rad])
+        self.frames: list[LinkFrame] = []  # every transmitted frame, in send order
+        self._pending: tuple[deque, deque] = (deque(), deque())  # (g, value) per command
+        self._last_arrival = [-1, -1]
+        self._rngs = [np.random.default_rng([self.params.seed, c]) for c in range(len(COMMANDS))]
+        self._draws: list[np.ndarray] = [np.empty((0, 2)), np.empty((0, 2))]
+        self._next_draw = [0, 0]
+
+    def _draw(self, command: int) -> tuple[float, float]:
+        i = self._next_draw[command]
+        block = self._draws[command]
+        if i >= block.shape[0]:
+            block = self._draws[command] = self._rngs[command].random((_DRAW_BLOCK, 2))
+            i = 0
+        self._next_draw[command] = i + 1
+        return float(block[i, 0]), float(block[i, 1])
+
+    def arrival_offset_substeps(self, delay_s: float) -> int:
+        """Sub-steps after the sample start from which a frame delayed by
+        ``delay_s`` is applied: ceil(delay/dt), whole numbers within 1e-9."""
+        return max(0, math.ceil(delay_s / self.plant_dt_s - 1e-9))
+
+    def _send(self, command: int, k: int, value: float) -> None:
+        p = self.params
+        u_drop, u_jitter = self._draw(command)
+        if u_drop < p.drop_rate:
+            self.frames.append(LinkFrame(command, k, value, -1))
+            return
+        g = k * self.substeps + self.arrival_offset_substeps(p.delay_s + p.jitter_s * u_jitter)
+        g = max(g, self._last_arrival[command])  # no overtaking within one command
+        self._last_arrival[command] = g
+        self._pending[command].append((g, value))
+        self.frames.append(LinkFrame(command, k, value, g))
+
+    def sample(self, k: int, traction_n: float, steering_rad: float, traction_sent: bool,
+               steering_sent: bool) -> list[tuple[int, float, float]]:
+        """Transmit this sample's commands and return the actuator's inputs over
+        sample k as segments (n_substeps, T, δ) in time order, covering exactly
+        the sample's sub-steps; the first segment holds the values at t_k."""
+        if traction_sent:
+            self._send(0, k, traction_n)
+        if steering_sent:
+            self._send(1, k, steering_rad)
+        start = k * self.substeps
+        end = start + self.substeps
+        due: list[tuple[int, int, float]] = []  # (g, command, value) arriving in this sample
+        for command, pending in enumerate(self._pending):
+            while pending and pending[0][0] < end:
+                g, value = pending.popleft()
+                due.append((g, command, value))
+        held = self.held
+        if not due:
+            return [(self.substeps, held[0], held[1])]
+        due.sort(key=lambda e: e[0])  # stable: same-command order kept
+        segments = []
+        cursor = start
+        for g, command, value in due:
+            if g > cursor:
+                segments.append((g - cursor, held[0], held[1]))
+                cursor = g
+            held[command] = value
+        segments.append((end - cursor, held[0], held[1]))
+        return segments
+
+    def counts(self) -> dict[str, int]:
+        """Frames sent and lost per command over the run so far."""
+        return frame_counts(self.frames)
+
+
+def frame_counts(frames: list[LinkFrame]) -> dict[str, int]:
+    """``traction_frames_sent``, ``traction_frames_dropped``, the same for steering."""
+    out = {}
+    for c, name in enumerate(COMMANDS):
+        mine = [f for f in frames if f.command == c]
+        out[f"{name}_frames_sent"] = len(mine)
+        out[f"{name}_frames_dropped"] = sum(1 for f in mine if f.dropped)
+    return out
+
+
+_DURATION = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|ms|us|µs)?\s*$")
+_UNIT_S = {None: 1.0, "s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6}
+
+
+def parse_duration_s(text: str) -> float:
+    """``"2ms"``, ``"0.002"``, ``"500us"``, ``"0.01 s"`` -> seconds (ValueError otherwise)."""
+    match = _DURATION.match(str(text))
+    if not match:
+        raise ValueError(f"not a duration: {text!r} (e.g. 2ms, 500us, 0.002)")
+    return float(match.group(1)) * _UNIT_S[match.group(2)]
