@@ -14,6 +14,7 @@ import sys
 # subcommand name -> module that adds it (in --help order)
 SUBCOMMANDS: dict[str, str] = {
     "sim": "hil.cmd_sim",
+    "sweep": "hil.cmd_sweep",
     "run": "hil.cmd_run",
     "plant": "hil.cmd_plant",
     "controller": "hil.cmd_controller",

@@ -1,0 +1,264 @@
+"""The figures of a sweep, from the point table (medians and ranges over the
+ψ(0) perturbations of each point), as PNGs next to the table:
+
+``pareto_<scenario>.png``
+    bus load (command bits on the wire) against MTE-L_e and MTE-ψ_e, one dot
+    per point (bars: the range over its perturbations), coloured by a
+    parameter; the line is the Pareto front (no other point has both less
+    load and less error).
+``heatmap_<scenario>_<controller>[...].png``
+    two grid axes (Remark 2's a_r/b_r): median MTE-L_e, MTE-ψ_e, TST-δ, MCI-δ.
+``lines_<param>_<scenario>.png``
+    every index against one axis (drop rate, delay), one line per other
+    setting (e.g. trigger mode), band = range over the perturbations.
+``box_<scenario>.png``
+    robustness: the spread of each index over the randomly perturbed plants
+    (each plant's median over its ψ(0) runs), the nominal plant marked.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+LABELS = {
+    "mte_le_m": "MTE-L$_e$ [m]", "mte_psi_rad": "MTE-ψ$_e$ [rad]", "mci_t_n": "MCI-T [N]",
+    "mci_delta_rad": "MCI-δ [rad]", "tst_t": "TST-T [frames]", "tst_delta": "TST-δ [frames]",
+    "command_bits": "command bits on the wire", "command_frames": "command frames",
+}
+INDICES = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
+
+
+def _ok(points: list[dict]) -> list[dict]:
+    return [p for p in points if p["n_ok"] > 0]
+
+
+def _numeric(points: list[dict], name: str) -> bool:
+    values = [p.get(name) for p in points]
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values) \
+        and len(set(values)) > 1
+
+
+def _short(name: str) -> str:
+    return name.split(".", 1)[1] if "." in name else name
+
+
+def pareto_front(xs: list[float], ys: list[float]) -> list[int]:
+    """Indices of the points no other point dominates (less or equal in both,
+    less in one), minimising both; sorted by x."""
+    order = sorted(range(len(xs)), key=lambda i: (xs[i], ys[i]))
+    front, best_y = [], math.inf
+    for i in order:
+        if ys[i] < best_y:
+            front.append(i)
+            best_y = ys[i]
+    return front
+
+
+def _colours(points: list[dict], name: str | None):
+    """(values for scatter, colour map or None, legend entries) for a parameter."""
+    if name is None:
+        return ["C0"] * len(points), None, []
+    values = [p.get(name) for p in points]
+    if _numeric(points, name):
+        return [float(v) for v in values], "viridis", []
+    levels = list(dict.fromkeys(str(v) for v in values))
+    colour = {level: f"C{i % 10}" for i, level in enumerate(levels)}
+    return [colour[str(v)] for v in values], None, [(level, colour[level]) for level in levels]
+
+
+def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: str,
+                x_key: str = "command_bits") -> Path | None:
+    points = [p for p in _ok(points) if p.get(f"{x_key}_median") is not None]
+    if not points:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5), constrained_layout=True)
+    colours, cmap, legend = _colours(points, colour_by)
+    xs = [p[f"{x_key}_median"] for p in points]
+    scatter = None
+    for ax, y_key in zip(axes, ("mte_le_m", "mte_psi_rad")):
+        ys = [p[f"{y_key}_median"] for p in points]
+        low = [p[f"{y_key}_median"] - p[f"{y_key}_min"] for p in points]
+        high = [p[f"{y_key}_max"] - p[f"{y_key}_median"] for p in points]
+        ax.errorbar(xs, ys, yerr=[low, high], fmt="none", ecolor="0.7", elinewidth=0.8, zorder=1)
+        scatter = ax.scatter(xs, ys, c=colours, cmap=cmap, s=36, edgecolors="k",
+                             linewidths=0.4, zorder=2)
+        front = pareto_front(xs, ys)
+        ax.step([xs[i] for i in front], [ys[i] for i in front], where="post", color="crimson",
+                lw=1.2, zorder=3, label="Pareto front")
+        ax.set_xlabel(LABELS[x_key])
+        ax.set_ylabel(LABELS[y_key])
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    if cmap is not None and scatter is not None:
+        fig.colorbar(scatter, ax=axes, label=_short(colour_by), shrink=0.9)
+    elif legend:
+        handles = [plt.Line2D([], [], marker="o", ls="", color=c, markeredgecolor="k", label=l)
+                   for l, c in legend]
+        axes[1].legend(handles=handles + [plt.Line2D([], [], color="crimson", label="Pareto front")],
+                       title=_short(colour_by) if colour_by else None, fontsize=8,
+                       loc="upper right")
+    fig.suptitle(f"{title}: bus load vs tracking error (median over ψ(0) perturbations, "
+                 "bars: range)", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_heatmap(points: list[dict], axes_names: tuple[str, str], path: Path,
+                 title: str) -> Path | None:
+    points = _ok(points)
+    px, py = axes_names
+    xs = sorted({p[px] for p in points})
+    ys = sorted({p[py] for p in points})
+    if len(xs) < 2 or len(ys) < 2:
+        return None
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), constrained_layout=True)
+    for ax, key in zip(axes.flat, ("mte_le_m", "mte_psi_rad", "tst_delta", "mci_delta_rad")):
+        grid = np.full((len(ys), len(xs)), np.nan)
+        for p in points:
+            value = p.get(f"{key}_median")
+            if value is not None:
+                grid[ys.index(p[py]), xs.index(p[px])] = value
+        image = ax.imshow(grid, origin="lower", cmap="magma_r", aspect="auto")
+        ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
+        ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+        ax.set_xlabel(_short(px))
+        ax.set_ylabel(_short(py))
+        ax.set_title(LABELS[key], fontsize=10)
+        finite = grid[np.isfinite(grid)]
+        middle = (finite.min() + finite.max()) / 2 if finite.size else 0.0
+        for (j, i), value in np.ndenumerate(grid):
+            if np.isfinite(value):
+                text = f"{value:.0f}" if abs(value) >= 100 else f"{value:.3g}"
+                ax.text(i, j, text, ha="center", va="center", fontsize=7,
+                        color="white" if value > middle else "black")
+        fig.colorbar(image, ax=ax, shrink=0.85)
+    fig.suptitle(f"{title} (median over ψ(0) perturbations)", fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_lines(points: list[dict], x_name: str, group_names: list[str], path: Path,
+               title: str) -> Path | None:
+    points = _ok(points)
+    if not points:
+        return None
+    groups: dict[tuple, list[dict]] = {}
+    for p in points:
+        groups.setdefault(tuple(p.get(g) for g in group_names), []).append(p)
+    keys = (*INDICES, "command_bits")
+    fig, axes = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
+    for ax, key in zip(axes.flat, keys):
+        for i, (group, members) in enumerate(groups.items()):
+            members = sorted(members, key=lambda p: p[x_name])
+            x = [p[x_name] for p in members]
+            med = [p[f"{key}_median"] for p in members]
+            label = ", ".join(f"{_short(g)}={v}" for g, v in zip(group_names, group)) or None
+            ax.plot(x, med, "o-", color=f"C{i}", ms=4, label=label)
+            ax.fill_between(x, [p[f"{key}_min"] for p in members],
+                            [p[f"{key}_max"] for p in members], color=f"C{i}", alpha=0.2)
+        ax.set_xlabel(_short(x_name))
+        ax.set_ylabel(LABELS[key])
+        ax.grid(alpha=0.3)
+    panels = fig.axes
+    if any(panels[0].get_legend_handles_labels()[1]):
+        panels[0].legend(fontsize=8)
+    panels[-1].axis("off")
+    fig.suptitle(f"{title}: median over ψ(0) perturbations, band = range", fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_box(points: list[dict], group_names: list[str], path: Path, title: str) -> Path | None:
+    points = _ok(points)
+    samples = [p for p in points if not p.get("nominal")]
+    if not samples:
+        return None
+    groups: dict[tuple, list[dict]] = {}
+    for p in samples:
+        groups.setdefault(tuple(p.get(g) for g in group_names), []).append(p)
+    nominal = {tuple(p.get(g) for g in group_names): p for p in points if p.get("nominal")}
+    fig, axes = plt.subplots(1, len(INDICES), figsize=(3 * len(INDICES), 4.8),
+                             constrained_layout=True)
+    names = [", ".join(str(v) for v in group) or "all" for group in groups]
+    for ax, key in zip(axes, INDICES):
+        data = [[p[f"{key}_median"] for p in members if p.get(f"{key}_median") is not None]
+                for members in groups.values()]
+        ax.boxplot(data, showmeans=False, widths=0.6)
+        for i, group in enumerate(groups, 1):
+            if group in nominal:
+                ax.plot(i, nominal[group][f"{key}_median"], "D", color="crimson", ms=6,
+                        label="nominal plant" if i == 1 else None)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right", fontsize=8)
+        ax.set_title(LABELS[key], fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    if nominal:
+        axes[0].legend(fontsize=8)
+    n = len(samples) // max(1, len(groups))
+    fig.suptitle(f"{title}: spread over {n} perturbed plants per box (each plant: median over "
+                 "its ψ(0) runs)", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _safe(text: Any) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(text))
+
+
+def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]:
+    """Every figure that fits the sweep's axes (or the spec's [plots] choices)."""
+    written: list[Path] = []
+    swept = list(spec.swept)
+    numeric_grid = [n for n in spec.grid if _numeric(points, n)]
+    random_names = [a.name for a in spec.random_axes]
+    colour_by = spec.plots.get("colour")
+    if colour_by is None:
+        numeric = [n for n in swept if _numeric(points, n)]
+        categorical = [n for n in swept if n not in numeric]
+        colour_by = (numeric or categorical or [None])[0]
+        if colour_by is None and len(spec.controllers) > 1:
+            colour_by = "controller"
+    heatmap = spec.plots.get("heatmap") or (numeric_grid if len(numeric_grid) == 2 else None)
+    x_name = spec.plots.get("x") or (numeric_grid[0] if len(numeric_grid) == 1 else None)
+    box = spec.plots.get("box", bool(random_names))
+    for scenario in spec.scenarios:
+        mine = [p for p in points if p["scenario"] == scenario]
+        title = f"{spec.name} — {scenario}"
+        written.append(plot_pareto(mine, colour_by, out_dir / f"pareto_{_safe(scenario)}.png",
+                                   title))
+        if heatmap:
+            others = [n for n in swept if n not in heatmap]
+            groups: dict[tuple, list[dict]] = {}
+            for p in mine:
+                groups.setdefault((p["controller"], *(p.get(n) for n in others)), []).append(p)
+            for group, members in groups.items():
+                suffix = "_".join(_safe(v) for v in group)
+                label = ", ".join([group[0], *(f"{_short(n)}={v}"
+                                               for n, v in zip(others, group[1:]))])
+                written.append(plot_heatmap(members, tuple(heatmap),
+                                            out_dir / f"heatmap_{_safe(scenario)}_{suffix}.png",
+                                            f"{title}, {label}"))
+        if x_name:
+            group_names = [n for n in swept if n != x_name]
+            if len(spec.controllers) > 1:
+                group_names.insert(0, "controller")
+            written.append(plot_lines(mine, x_name, group_names,
+                                      out_dir / f"lines_{_safe(_short(x_name))}_{_safe(scenario)}.png",
+                                      title))
+        if box:
+            group_names = [n for n in swept if n not in random_names]
+            if len(spec.controllers) > 1:
+                group_names.insert(0, "controller")
+            written.append(plot_box(mine, group_names, out_dir / f"box_{_safe(scenario)}.png",
+                                    title))
+    return [p for p in written if p is not None]

@@ -1,0 +1,113 @@
+"""One sweep run, as a pure function of its :class:`~sweep.spec.RunTask`:
+what a Dask worker (or the serial loop) executes. Never raises: a failure is
+a row with ``status = "failed"`` and the error.
+
+Imports only the closed loop (no matplotlib, pyarrow or dask), so a worker
+process starts light.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+import socket
+import time
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from simulation.metrics import METRIC_KEYS
+
+# the packages and files whose source decides a run's result (the code version)
+_SOURCE_PACKAGES = ("controller_app", "plant_emulator", "simulation", "busload", "hil_common")
+_SOURCE_FILES = ("sweep/runner.py", "sweep/busbits.py", "sweep/kinds.py", "dbc/hil_vehicle.dbc")
+
+RESULT_COLUMNS = (*METRIC_KEYS, "diverged_at_s",
+                  "traction_frames", "steering_frames", "command_frames",
+                  "traction_bits", "steering_bits", "command_bits",
+                  "traction_frames_dropped", "steering_frames_dropped")
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """A hash of the sources that decide a run's result: a re-run with other
+    code never reuses a stored result, and a worker on other code is caught."""
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    paths = [p for pkg in _SOURCE_PACKAGES for p in (root / pkg).rglob("*.py")
+             if "__pycache__" not in p.parts]
+    paths += [root / f for f in _SOURCE_FILES if (root / f).is_file()]
+    for path in sorted(set(paths)):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes() + b"\0")
+    return "src-" + digest.hexdigest()[:12]
+
+
+class CodeVersionMismatch(RuntimeError):
+    pass
+
+
+def _quantiser():
+    from hil_common import quantise as q
+    from simulation.simulator import Quantiser
+
+    return Quantiser(measurement=q.quantise_measurement, commands=q.quantise_commands)
+
+
+def run_one(task: Any) -> dict[str, Any]:
+    """Run one closed loop; the row of the results table (inputs are added by
+    the caller, who has them)."""
+    from controller_app.law import make_controller
+    from controller_app.law.reference import get_scenario
+    from simulation.link import frame_counts
+    from simulation.simulator import SimulationDiverged, simulate
+    from sweep.busbits import command_bits
+    from sweep.kinds import KINDS
+
+    start = time.perf_counter()
+    row: dict[str, Any] = {"run_key": task.key, "status": "ok", "error": "",
+                           "code_version": code_version(),
+                           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    row.update(dict.fromkeys(RESULT_COLUMNS))
+    try:
+        if row["code_version"] != task.code_version:
+            raise CodeVersionMismatch(f"worker runs code {row['code_version']}, the sweep "
+                                      f"{task.code_version}: install the same project version")
+        scenario = get_scenario(task.scenario)
+        initial = list(scenario.initial_state)
+        initial[2] += task.psi0_offset_rad  # ψ(0) + k·step
+        scenario = dataclasses.replace(scenario, initial_state=tuple(initial))
+        controller = make_controller(task.controller, **task.overrides.get("law", {}))
+        kwargs = {kind.simulate_arg: kind.build(task.controller, task.overrides[name])
+                  for name, kind in KINDS.items()
+                  if kind.simulate_arg is not None and task.overrides.get(name)}
+        try:
+            result = simulate(controller, scenario, duration_s=task.duration_s,
+                              plant_dt_s=task.plant_dt_s,
+                              quantise=_quantiser() if task.quantise else None,
+                              controller_name=task.controller, **kwargs)
+        except SimulationDiverged as exc:
+            row.update(status="failed", error=f"diverged: {exc}",
+                       diverged_at_s=exc.result.diverged_at_s)
+            return row
+        row.update(result.metrics())
+        if result.link_frames is not None:
+            sent = {"traction": [f.value for f in result.link_frames if f.command == 0],
+                    "steering": [f.value for f in result.link_frames if f.command == 1]}
+            counts = frame_counts(result.link_frames)
+            row["traction_frames_dropped"] = counts["traction_frames_dropped"]
+            row["steering_frames_dropped"] = counts["steering_frames_dropped"]
+        else:
+            sent = {"traction": result.traction_n[result.traction_sent].tolist(),
+                    "steering": result.steering_rad[result.steering_sent].tolist()}
+            row["traction_frames_dropped"] = row["steering_frames_dropped"] = 0
+        row.update(command_bits(sent, task.bus_bits))
+        for key, value in row.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                row[key] = None
+    except Exception as exc:  # noqa: BLE001 - a failed run is a result, never fatal
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+    finally:
+        row["wall_s"] = time.perf_counter() - start
+    return row

@@ -1,0 +1,100 @@
+"""One sweep run (sweep/runner.py) and its bus-load figures (sweep/busbits.py)."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from busload.framelen import reference_length
+from controller_app.law import make_controller
+from controller_app.law.reference import get_scenario
+from hil_common.codec import Codec, SteeringCommand, TractionCommand
+from simulation.link import LinkParams
+from simulation.simulator import simulate
+from sweep.busbits import command_bits
+from sweep.runner import RESULT_COLUMNS, code_version, run_one
+from sweep.spec import expand, parse_spec
+
+BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
+
+
+def test_exact_bits_are_the_bit_image_of_the_frames_the_controller_would_send():
+    codec = Codec()
+    traction = [812.5, -30.0, 55700.0, 0.0, 1.25] * 4  # 55.7 kN is clamped to the DBC's 20 kN
+    steering = [0.0671, -0.5, 3.2]
+    out = command_bits({"traction": traction, "steering": steering})
+    expected_t = sum(reference_length(m.arbitration_id, bytes(m.data), is_extended=False)
+                     for m in (codec.encode(codec.saturate(TractionCommand(v, i % 16)))
+                               for i, v in enumerate(traction)))
+    expected_d = sum(reference_length(m.arbitration_id, bytes(m.data), is_extended=False)
+                     for m in (codec.encode(codec.saturate(SteeringCommand(v, i % 16)))
+                               for i, v in enumerate(steering)))
+    assert out == {"traction_frames": 20, "traction_bits": expected_t, "steering_frames": 3,
+                   "steering_bits": expected_d, "command_frames": 23,
+                   "command_bits": expected_t + expected_d}
+    # 4-byte frames: 47 + 32 bits without stuffing, 55 + 40 at worst
+    assert 79 * 23 <= out["command_bits"] <= 95 * 23
+    assert command_bits({"traction": traction, "steering": steering}, "worst")["command_bits"] == 95 * 23
+    assert command_bits({"traction": traction}, "nostuff")["command_bits"] == 79 * 20
+
+
+def tasks(**extra):
+    return [r.task for r in expand(parse_spec({**BASE, **extra}), code_version())]
+
+
+def test_a_run_is_the_simulation_with_its_inputs():
+    task = tasks(fixed={"law.b_r": 0.2, "plant.mass_kg": 1600.0}, perturbations=3)[2]
+    row = run_one(task)
+    assert row["status"] == "ok" and row["error"] == "" and set(RESULT_COLUMNS) <= set(row)
+    scenario = get_scenario("round")
+    psi = list(scenario.initial_state)
+    psi[2] += 1e-9  # k = +1
+    from plant_emulator.model import VehicleParams
+    direct = simulate(make_controller("et-acc", b_r=0.2),
+                      dataclasses.replace(scenario, initial_state=tuple(psi)), duration_s=6.0,
+                      params=VehicleParams(mass_kg=1600.0))
+    for key, value in direct.metrics().items():
+        if key != "ct_s":
+            assert row[key] == value, key
+    assert row["traction_frames"] == row["tst_t"] and row["steering_frames"] == row["tst_delta"]
+    sent = command_bits({"traction": direct.traction_n[direct.traction_sent].tolist(),
+                         "steering": direct.steering_rad[direct.steering_sent].tolist()})
+    assert row["command_bits"] == sent["command_bits"]
+    assert row["traction_frames_dropped"] == row["steering_frames_dropped"] == 0
+
+
+def test_a_lossy_link_run_counts_the_frames_sent_and_lost():
+    row = run_one(tasks(fixed={"link.drop_rate": 0.2, "link.seed": 3})[0])
+    direct = simulate(make_controller("et-acc"), get_scenario("round"), duration_s=6.0,
+                      link=LinkParams(drop_rate=0.2, seed=3))
+    lost = [f for f in direct.link_frames if f.dropped]
+    assert row["traction_frames_dropped"] == sum(1 for f in lost if f.command == 0)
+    assert row["steering_frames_dropped"] == sum(1 for f in lost if f.command == 1)
+    assert row["traction_frames_dropped"] + row["steering_frames_dropped"] > 0
+    assert row["command_frames"] == len(direct.link_frames)  # lost frames were on the wire
+
+
+def test_a_failing_run_is_a_row_not_an_exception():
+    # no tyre speed floor: model (5) is singular at u = 0, where both scenarios start
+    row = run_one(tasks(fixed={"plant.tyre_speed_floor_mps": 0.0})[0])
+    assert row["status"] == "failed"
+    assert row["error"] == "diverged: plant state overflowed after t=0.00 s"
+    assert row["diverged_at_s"] == 0.0 and row["mte_le_m"] is None and row["wall_s"] >= 0
+
+
+def test_a_worker_on_other_code_is_refused():
+    task = dataclasses.replace(tasks()[0], code_version="src-000000000000")
+    row = run_one(task)
+    assert row["status"] == "failed" and "CodeVersionMismatch" in row["error"]
+
+
+def test_code_version_is_stable():
+    assert code_version() == code_version() and code_version().startswith("src-")
+
+
+@pytest.mark.parametrize("mode", ["exact", "worst"])
+def test_bits_modes_in_a_run(mode):
+    row = run_one(tasks(bus_bits=mode)[0])
+    assert row["status"] == "ok"
+    if mode == "worst":
+        assert row["command_bits"] == 95 * row["command_frames"]
