@@ -58,12 +58,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    import logging
+    import os
 
+    if not getattr(args, "verbose", 0):  # the local cluster's start/stop chatter (read at import)
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
     from sweep import SchedulerError, SpecError, load_spec, run_sweep, with_overrides
-
-    if not getattr(args, "verbose", 0):  # the local cluster's start/stop chatter
-        logging.getLogger("distributed").setLevel(logging.ERROR)
     try:
         spec = with_overrides(load_spec(args.spec), fixed=args.param, grid=args.grid,
                               perturbations=args.perturbations, duration_s=args.duration)

@@ -92,10 +92,13 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
         front = pareto_front(xs, ys)
         ax.step([xs[i] for i in front], [ys[i] for i in front], where="post", color="crimson",
                 lw=1.2, zorder=3, label="Pareto front")
+        for i in front:  # name the points worth choosing from
+            ax.annotate(points[i]["label"], (xs[i], ys[i]), xytext=(4, 4),
+                        textcoords="offset points", fontsize=6.5, color="crimson")
         ax.set_xlabel(LABELS[x_key])
         ax.set_ylabel(LABELS[y_key])
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="best", fontsize=8)
     if cmap is not None and scatter is not None:
         fig.colorbar(scatter, ax=axes, label=_short(colour_by), shrink=0.9)
     elif legend:
@@ -103,7 +106,7 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
                    for l, c in legend]
         axes[1].legend(handles=handles + [plt.Line2D([], [], color="crimson", label="Pareto front")],
                        title=_short(colour_by) if colour_by else None, fontsize=8,
-                       loc="upper right")
+                       loc="best")
     fig.suptitle(f"{title}: bus load vs tracking error (median over ψ(0) perturbations, "
                  "bars: range)", fontsize=10)
     fig.savefig(path, dpi=110)
@@ -222,9 +225,10 @@ def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]
     numeric_grid = [n for n in spec.grid if _numeric(points, n)]
     random_names = [a.name for a in spec.random_axes]
     colour_by = spec.plots.get("colour")
-    if colour_by is None:
-        numeric = [n for n in swept if _numeric(points, n)]
-        categorical = [n for n in swept if n not in numeric]
+    if colour_by is None:  # a parameter every point sets (a case's is unset elsewhere)
+        every = [n for n in swept if n in spec.grid or n in random_names]
+        numeric = [n for n in every if _numeric(points, n)]
+        categorical = [n for n in every if n not in numeric]
         colour_by = (numeric or categorical or [None])[0]
         if colour_by is None and len(spec.controllers) > 1:
             colour_by = "controller"

@@ -22,7 +22,9 @@ def fmt(value: Any) -> str:
         return f"{int(value)}"
     if abs(value) >= 100:
         return f"{value:.0f}"
-    return f"{value:.3g}"
+    if value == 0:
+        return "0"
+    return f"{value:#.3g}"  # 3 significant digits, trailing zeros kept (0.110)
 
 
 def cell(point: dict[str, Any], key: str, with_range: bool) -> str:
@@ -114,3 +116,30 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         lines += [f"![{p.stem}]({p.name})" for p in figures]
         lines.append("")
     return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sweep.report OUT/points.parquet [--ranges tst_t,tst_delta] [--columns ...]``:
+    a sweep's points as a Markdown table (how the docs' tables are made)."""
+    import argparse
+
+    from sweep.table import read_table
+
+    titles = dict(COLUMNS)
+    parser = argparse.ArgumentParser(prog="python -m sweep.report", description=main.__doc__)
+    parser.add_argument("points", type=Path, help="points.parquet of a sweep")
+    parser.add_argument("--columns", default=",".join(titles),
+                        help="indices, comma-separated (default: %(default)s)")
+    parser.add_argument("--ranges", default=None,
+                        help="indices shown with [min, max] (default: all)")
+    parser.add_argument("--lead", default="label", help="input columns first (comma-separated)")
+    args = parser.parse_args(argv)
+    columns = [(c, titles.get(c, c)) for c in args.columns.split(",") if c]
+    ranges = None if args.ranges is None else set(args.ranges.split(","))
+    print(points_markdown(read_table(args.points), columns, ranges,
+                          lead=tuple(args.lead.split(","))))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -5,7 +5,8 @@
     controllers = ["et-acc"]           # any name make_controller knows
     perturbations = 7                  # runs per point: ψ(0) + k·perturbation_rad, k = -3..3
     # perturbation_rad = 1e-9, duration_s = (the scenario's), plant_dt_s = 0.001,
-    # quantise = false, bus_bits = "exact"
+    # quantise = false, bus_bits = "exact",
+    # perturb_link_seed = false        # true: run k also uses link seed + (k - k_min)
 
     [fixed]                            # one value for every run
     "law.trigger_mode" = "event"
@@ -58,8 +59,8 @@ from sweep.kinds import KINDS, coerce, field_info, known_controllers, split_name
 
 BUS_BITS_MODES = ("exact", "worst", "nostuff")
 TOP_KEYS = ("name", "description", "scenarios", "controllers", "perturbations",
-            "perturbation_rad", "duration_s", "plant_dt_s", "quantise", "bus_bits",
-            "fixed", "grid", "random", "cases", "plots")
+            "perturbation_rad", "perturb_link_seed", "duration_s", "plant_dt_s", "quantise",
+            "bus_bits", "fixed", "grid", "random", "cases", "plots")
 GRID_FORMS = ("linspace", "logspace", "scale")
 RANDOM_FORMS = ("uniform", "loguniform", "scale_uniform", "choice")
 PLOT_KEYS = ("colour", "heatmap", "x", "box")
@@ -92,6 +93,7 @@ class SweepSpec:
     description: str = ""
     perturbations: int = 1
     perturbation_rad: float = 1e-9
+    perturb_link_seed: bool = False  # run k also draws its losses from link seed + (k - k_min)
     duration_s: float | None = None
     plant_dt_s: float = 0.001
     quantise: bool = False
@@ -378,6 +380,7 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
     spec = SweepSpec(
         name=name, description=_typed(raw, "description", str, ""), scenarios=scenarios,
         controllers=controllers, perturbations=perturbations, perturbation_rad=perturbation_rad,
+        perturb_link_seed=_typed(raw, "perturb_link_seed", bool, False),
         duration_s=None if duration is None else float(duration), plant_dt_s=plant_dt,
         quantise=_typed(raw, "quantise", bool, False), bus_bits=bus_bits, fixed=fixed,
         grid=grid, random_samples=samples if axes else 0, random_seed=seed,
@@ -597,12 +600,17 @@ def expand(spec: SweepSpec, code_version: str) -> list[Run]:
                 index += 1
                 for k in offsets:
                     psi0 = k * spec.perturbation_rad
+                    run_overrides, run_resolved = overrides, resolved
+                    if spec.perturb_link_seed:  # another loss pattern for every perturbation
+                        seed = resolved["link"]["seed"] + (k - offsets[0])
+                        run_overrides = {**overrides, "link": {**overrides["link"], "seed": seed}}
+                        run_resolved = {**resolved, "link": {**resolved["link"], "seed": seed}}
                     inputs = {"scenario": scenario_id, "controller": controller,
-                              "resolved": resolved, "psi0_offset_rad": psi0,
+                              "resolved": run_resolved, "psi0_offset_rad": psi0,
                               "duration_s": spec.duration_s, "plant_dt_s": spec.plant_dt_s,
                               "quantise": spec.quantise, "bus_bits": spec.bus_bits,
                               "code_version": code_version}
-                    task = RunTask(digest(inputs), scenario, controller, overrides, psi0,
+                    task = RunTask(digest(inputs), scenario, controller, run_overrides, psi0,
                                    spec.duration_s, spec.plant_dt_s, spec.quantise,
                                    spec.bus_bits, code_version)
                     runs.append(Run(task, point, k, inputs))
@@ -612,4 +620,5 @@ def expand(spec: SweepSpec, code_version: str) -> list[Run]:
 def point_key(run: Run) -> str:
     """The same for every perturbation of one point."""
     inputs = {k: v for k, v in run.inputs.items() if k != "psi0_offset_rad"}
-    return digest(inputs)
+    inputs["resolved"] = {kind: values for kind, values in run.point.overrides.items()}
+    return digest([inputs, run.point.index, run.point.scenario, run.point.controller])

@@ -54,9 +54,9 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
             row[full] = point.values.get(full)
         resolved = run.inputs["resolved"]
         row["law.trigger_mode"] = resolved["law"]["trigger_mode"]
-        for kind in ("plant", "link"):
+        for kind in ("plant", "link"):  # what this run used (link.seed may vary per run)
             for name, value in resolved[kind].items():
-                row.setdefault(f"{kind}.{name}", value)
+                row[f"{kind}.{name}"] = value
         for key in ("duration_s", "plant_dt_s", "quantise", "bus_bits"):
             row[key] = run.inputs[key]
         row["inputs_json"] = json.dumps(run.inputs, sort_keys=True)
@@ -76,7 +76,8 @@ def point_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for members in groups.values():
         first = members[0]
-        point = {k: v for k, v in first.items() if k not in PER_RUN_COLUMNS}
+        point = {k: v for k, v in first.items() if k not in PER_RUN_COLUMNS
+                 and all(m.get(k) == v for m in members)}  # inputs shared by the point
         ok = [m for m in members if m["status"] == "ok"]
         failed = [m for m in members if m["status"] != "ok"]
         point.update(n_runs=len(members), n_ok=len(ok), n_failed=len(failed),

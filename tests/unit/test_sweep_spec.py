@@ -173,3 +173,14 @@ def test_scale_factors_are_kept_as_factors_until_expansion():
     assert s.fixed == {"plant.yaw_inertia_kgm2": Scale(1.1)}
     run = expand(s, "v")[0]
     assert math.isclose(run.task.overrides["plant"]["yaw_inertia_kgm2"], 2350.0 * 1.1)
+
+
+def test_perturb_link_seed_gives_every_perturbation_its_own_losses():
+    s = spec(perturbations=3, perturb_link_seed=True,
+             fixed={"link.drop_rate": 0.1, "link.seed": 10}, grid={"law.a_r": [0.1, 0.2]})
+    runs = expand(s, "v")
+    assert [r.task.overrides["link"]["seed"] for r in runs] == [10, 11, 12] * 2
+    assert [r.inputs["resolved"]["link"]["seed"] for r in runs] == [10, 11, 12] * 2
+    assert len({point_key(r) for r in runs[:3]}) == 1 and point_key(runs[0]) != point_key(runs[3])
+    plain = expand(spec(perturbations=3, fixed={"link.drop_rate": 0.1, "link.seed": 10}), "v")
+    assert [r.task.overrides["link"]["seed"] for r in plain] == [10, 10, 10]
