@@ -95,6 +95,8 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
         for i in front:  # name the points worth choosing from
             ax.annotate(points[i]["label"], (xs[i], ys[i]), xytext=(4, 4),
                         textcoords="offset points", fontsize=6.5, color="crimson")
+        if min(xs) > 0 and max(xs) / min(xs) > 10:
+            ax.set_xscale("log")  # event-triggered and periodic points together
         ax.set_xlabel(LABELS[x_key])
         ax.set_ylabel(LABELS[y_key])
         ax.grid(alpha=0.3)
@@ -124,11 +126,14 @@ def plot_heatmap(points: list[dict], axes_names: tuple[str, str], path: Path,
         return None
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), constrained_layout=True)
     for ax, key in zip(axes.flat, ("mte_le_m", "mte_psi_rad", "tst_delta", "mci_delta_rad")):
-        grid = np.full((len(ys), len(xs)), np.nan)
-        for p in points:
+        cells: dict[tuple[int, int], list[float]] = {}
+        for p in points:  # several points in a cell (a random sample too): their median
             value = p.get(f"{key}_median")
             if value is not None:
-                grid[ys.index(p[py]), xs.index(p[px])] = value
+                cells.setdefault((ys.index(p[py]), xs.index(p[px])), []).append(value)
+        grid = np.full((len(ys), len(xs)), np.nan)
+        for (j, i), values in cells.items():
+            grid[j, i] = float(np.median(values))
         image = ax.imshow(grid, origin="lower", cmap="magma_r", aspect="auto")
         ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
         ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
@@ -161,16 +166,23 @@ def plot_lines(points: list[dict], x_name: str, group_names: list[str], path: Pa
     fig, axes = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
     for ax, key in zip(axes.flat, keys):
         for i, (group, members) in enumerate(groups.items()):
-            members = sorted(members, key=lambda p: p[x_name])
-            x = [p[x_name] for p in members]
-            med = [p[f"{key}_median"] for p in members]
+            by_x: dict[Any, list[dict]] = {}
+            for p in members:  # several points at one x (a random sample too): pooled
+                if p.get(f"{key}_median") is not None:
+                    by_x.setdefault(p[x_name], []).append(p)
+            x = sorted(by_x)
+            med = [float(np.median([p[f"{key}_median"] for p in by_x[v]])) for v in x]
             label = ", ".join(f"{_short(g)}={v}" for g, v in zip(group_names, group)) or None
             ax.plot(x, med, "o-", color=f"C{i}", ms=4, label=label)
-            ax.fill_between(x, [p[f"{key}_min"] for p in members],
-                            [p[f"{key}_max"] for p in members], color=f"C{i}", alpha=0.2)
+            ax.fill_between(x, [min(p[f"{key}_min"] for p in by_x[v]) for v in x],
+                            [max(p[f"{key}_max"] for p in by_x[v]) for v in x],
+                            color=f"C{i}", alpha=0.2)
         ax.set_xlabel(_short(x_name))
         ax.set_ylabel(LABELS[key])
         ax.grid(alpha=0.3)
+        medians = [p[f"{key}_median"] for p in points if p.get(f"{key}_median")]
+        if medians and min(medians) > 0 and max(medians) / min(medians) > 10:
+            ax.set_yscale("log")  # e.g. event-triggered vs periodic frame counts
     panels = fig.axes
     if any(panels[0].get_legend_handles_labels()[1]):
         panels[0].legend(fontsize=8)
@@ -241,7 +253,7 @@ def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]
         written.append(plot_pareto(mine, colour_by, out_dir / f"pareto_{_safe(scenario)}.png",
                                    title))
         if heatmap:
-            others = [n for n in swept if n not in heatmap]
+            others = [n for n in swept if n not in heatmap and n not in random_names]
             groups: dict[tuple, list[dict]] = {}
             for p in mine:
                 groups.setdefault((p["controller"], *(p.get(n) for n in others)), []).append(p)
@@ -253,7 +265,7 @@ def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]
                                             out_dir / f"heatmap_{_safe(scenario)}_{suffix}.png",
                                             f"{title}, {label}"))
         if x_name:
-            group_names = [n for n in swept if n != x_name]
+            group_names = [n for n in swept if n != x_name and n not in random_names]
             if len(spec.controllers) > 1:
                 group_names.insert(0, "controller")
             written.append(plot_lines(mine, x_name, group_names,

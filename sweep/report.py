@@ -12,6 +12,8 @@ COLUMNS = (("mte_le_m", "MTE-L_e [m]"), ("mte_psi_rad", "MTE-ψ_e [rad]"),
            ("mci_t_n", "MCI-T [N]"), ("mci_delta_rad", "MCI-δ [rad]"), ("tst_t", "TST-T"),
            ("tst_delta", "TST-δ"), ("command_bits", "command bits"))
 COUNTS = ("tst_t", "tst_delta", "command_frames", "command_bits")
+TITLES = {**dict(COLUMNS), "command_frames": "command frames", "ct_s": "CT [s]",
+          "traction_frames_dropped": "T frames lost", "steering_frames_dropped": "δ frames lost"}
 
 
 def fmt(value: Any) -> str:
@@ -125,10 +127,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from sweep.table import read_table
 
-    titles = dict(COLUMNS)
+    titles = TITLES
     parser = argparse.ArgumentParser(prog="python -m sweep.report", description=main.__doc__)
     parser.add_argument("points", type=Path, help="points.parquet of a sweep")
-    parser.add_argument("--columns", default=",".join(titles),
+    parser.add_argument("--columns", default=",".join(k for k, _ in COLUMNS),
                         help="indices, comma-separated (default: %(default)s)")
     parser.add_argument("--ranges", default=None,
                         help="indices shown with [min, max] (default: all)")
