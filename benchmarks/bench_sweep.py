@@ -15,7 +15,7 @@ Prints and writes as JSON:
   * the profile of one run: cProfile's top functions by own time, the same
     grouped by part (law, plant, reference, simulator loop, indices, bits),
     and, un-instrumented, the closed loop without a law and the law alone on
-    the recorded inputs (where the 0.13-0.17 s go).
+    the recorded inputs, in CPU seconds (where the 0.13-0.17 s go).
 The load average of the machine is recorded at the start and the end: the
 figures mean little on a loaded host.
 """
@@ -33,10 +33,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_core, next to this script
 
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
+from controller_app.law.types import ControlOutput, Measurement, Reference
 from simulation.simulator import simulate
 from sweep.execute import dask_client
 from sweep.runner import code_version, run_one
@@ -52,10 +52,20 @@ def bench_tasks(n: int, duration_s: float | None = None) -> list:
     return [r.task for r in expand(parse_spec(raw), code_version())]
 
 
-def serial_rate(tasks: list) -> tuple[float, list[dict]]:
-    start = time.perf_counter()
-    rows = [run_one(t) for t in tasks]
-    return len(tasks) / (time.perf_counter() - start), rows
+def timed_run(task) -> dict:
+    """run_one plus the CPU seconds of the process that ran it (the load of
+    other processes on a shared machine does not count in them)."""
+    start = time.process_time()
+    row = run_one(task)
+    row["cpu_s"] = time.process_time() - start
+    return row
+
+
+def serial_rate(tasks: list) -> tuple[float, list[dict], float]:
+    """(runs/s wall, rows, CPU s of this process)."""
+    start, cpu = time.perf_counter(), time.process_time()
+    rows = [timed_run(t) for t in tasks]
+    return len(tasks) / (time.perf_counter() - start), rows, time.process_time() - cpu
 
 
 def _warm_up() -> float:
@@ -65,18 +75,19 @@ def _warm_up() -> float:
     return time.perf_counter() - start
 
 
-def cluster_rate(client, tasks: list) -> tuple[float, list[dict]]:
+def cluster_rate(client, tasks: list) -> tuple[float, list[dict], float]:
+    """(runs/s wall, rows, CPU s of this process: client and scheduler)."""
     from distributed import wait
 
-    start = time.perf_counter()
-    futures = [client.submit(run_one, t, key=f"bench-{t.key}-{time.monotonic_ns()}", pure=False)
-               for t in tasks]
+    start, cpu = time.perf_counter(), time.process_time()
+    futures = [client.submit(timed_run, t, key=f"bench-{t.key}-{time.monotonic_ns()}",
+                             pure=False) for t in tasks]
     wait(futures)
     elapsed = time.perf_counter() - start
     rows = [f.result() for f in futures]
     for f in futures:
         f.release()
-    return len(tasks) / elapsed, rows
+    return len(tasks) / elapsed, rows, time.process_time() - cpu
 
 
 # ----------------------------------------------------------------------------- profile
@@ -123,24 +134,43 @@ def profile_one_run(top: int) -> dict:
             "top_functions": functions[:top]}
 
 
-def decomposition(repeats: int) -> dict:
-    """Un-instrumented, medians of ``repeats``: a full run, the loop without a
-    law and one law step (both from bench_core), one sweep task (run +
-    indices + exact bits)."""
-    from bench_core import controller_step_us, loop_without_law_s
+class _HeldLaw:
+    """Constant commands, never transmitting: the loop's cost without a law."""
 
+    def step(self, t_s, measurement, reference):
+        return ControlOutput(850.0, 0.067, False, False, {})
+
+
+def _cpu(fn) -> float:
+    start = time.process_time()
+    fn()
+    return time.process_time() - start
+
+
+def decomposition(repeats: int) -> dict:
+    """CPU seconds (insensitive to the other processes), medians of
+    ``repeats``: a full run, the loop with a trivial law, the law alone on the
+    recorded inputs of a run, one sweep task (run + indices + exact bits)."""
     scenario = get_scenario("round")
-    full = [simulate(make_controller("et-acc"), scenario).ct_s for _ in range(repeats)]
+    recorded = simulate(make_controller("et-acc"), scenario)
+    inputs = [(float(t), Measurement(*x), Reference(*r))
+              for t, x, r in zip(recorded.t_s, recorded.state, recorded.reference)]
     task = bench_tasks(1)[0]
-    task_s = [run_one(task)["wall_s"] for _ in range(repeats)]
-    step_us = controller_step_us("et-acc", repeats)
-    n_steps = round(scenario.duration_s / 0.01)
+
+    def law_alone() -> None:
+        step = make_controller("et-acc").step
+        for t, m, r in inputs:
+            step(t, m, r)
+
     med = statistics.median
-    return {"run_ct_s": med(full), "run_ct_s_range": [min(full), max(full)],
-            "loop_without_law_s": loop_without_law_s(repeats),
-            "law_step_us": step_us, "law_alone_s": step_us * n_steps * 1e-6,
-            "sweep_task_wall_s": med(task_s),
-            "indices_and_bits_s": med(task_s) - med(full), "repeats": repeats}
+    full = [_cpu(lambda: simulate(make_controller("et-acc"), scenario)) for _ in range(repeats)]
+    loop = [_cpu(lambda: simulate(_HeldLaw(), scenario)) for _ in range(repeats)]
+    law = [_cpu(law_alone) for _ in range(repeats)]
+    sweep_task = [_cpu(lambda: run_one(task)) for _ in range(repeats)]
+    return {"unit": "CPU s", "run_s": med(full), "run_s_range": [min(full), max(full)],
+            "loop_without_law_s": med(loop), "law_alone_s": med(law),
+            "law_step_us": med(law) / len(inputs) * 1e6, "sweep_task_s": med(sweep_task),
+            "indices_and_bits_s": med(sweep_task) - med(full), "repeats": repeats}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,23 +196,37 @@ def main(argv: list[str] | None = None) -> int:
         report["worker_warm_up_s"] = {"per_worker": sorted(warm.values()),
                                       "wall": time.perf_counter() - start}
         for i in range(args.rounds):
-            serial, serial_rows = serial_rate(tasks)
-            cluster, cluster_rows = cluster_rate(client, tasks)
-            same = all({k: v for k, v in a.items() if k not in ("ct_s", "wall_s", "worker")}
-                       == {k: v for k, v in b.items() if k not in ("ct_s", "wall_s", "worker")}
+            serial, serial_rows, serial_cpu = serial_rate(tasks)
+            cluster, cluster_rows, client_cpu = cluster_rate(client, tasks)
+            timing = ("ct_s", "wall_s", "worker", "cpu_s")
+            same = all({k: v for k, v in a.items() if k not in timing}
+                       == {k: v for k, v in b.items() if k not in timing}
                        for a, b in zip(serial_rows, cluster_rows))
+            worker_cpu = sum(r["cpu_s"] for r in cluster_rows)
             rounds.append({"serial_runs_per_s": serial, "cluster_runs_per_s": cluster,
                            "efficiency": cluster / (args.workers * serial),
+                           # CPU per run, serial vs on the cluster (workers + client/scheduler):
+                           # the cluster's own overhead, whatever the other processes do
+                           "serial_cpu_s_per_run": serial_cpu / len(tasks),
+                           "cluster_cpu_s_per_run": (worker_cpu + client_cpu) / len(tasks),
+                           "cpu_efficiency": serial_cpu / (worker_cpu + client_cpu),
                            "serial_median_ct_s": statistics.median(r["ct_s"] for r in serial_rows),
                            "cluster_median_ct_s": statistics.median(r["ct_s"] for r in cluster_rows),
                            "same_results": same, "loadavg": os.getloadavg()})
+            r = rounds[-1]
             print(f"round {i + 1}: serial {serial:.2f} runs/s, cluster {cluster:.2f} runs/s, "
-                  f"efficiency {100 * rounds[-1]['efficiency']:.0f} %, results identical: {same}",
-                  flush=True)
+                  f"efficiency {100 * r['efficiency']:.0f} % (CPU per run {r['serial_cpu_s_per_run']:.3f}"
+                  f" s serial, {r['cluster_cpu_s_per_run']:.3f} s on the cluster: "
+                  f"{100 * r['cpu_efficiency']:.0f} %), load {r['loadavg'][0]:.1f}, "
+                  f"results identical: {same}", flush=True)
     report["rounds"] = rounds
     eff = [r["efficiency"] for r in rounds]
     report["efficiency_median"] = statistics.median(eff)
     report["efficiency_range"] = [min(eff), max(eff)]
+    cpu_eff = [r["cpu_efficiency"] for r in rounds]
+    report["cpu_efficiency_median"] = statistics.median(cpu_eff)
+    report["cpu_efficiency_range"] = [min(cpu_eff), max(cpu_eff)]
+    report["serial_cpu_s_per_run_median"] = statistics.median(r["serial_cpu_s_per_run"] for r in rounds)
     report["serial_runs_per_s_median"] = statistics.median(r["serial_runs_per_s"] for r in rounds)
     report["cluster_runs_per_s_median"] = statistics.median(r["cluster_runs_per_s"] for r in rounds)
     report["decomposition"] = decomposition(args.repeats)
@@ -196,11 +240,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"cluster  {report['cluster_runs_per_s_median']:.2f} runs/s on {args.workers} workers "
           f"(median); worker warm-up {max(report['worker_warm_up_s']['per_worker']):.1f} s once")
     print(f"parallel efficiency {100 * report['efficiency_median']:.0f} % "
-          f"[{100 * min(eff):.0f}, {100 * max(eff):.0f}] (target >= 90 %)")
-    print(f"\none run, un-instrumented (medians of {args.repeats}): closed loop {d['run_ct_s']:.3f} s"
-          f" = loop without a law {d['loop_without_law_s']:.3f} s + law "
-          f"{d['law_alone_s']:.3f} s ({d['law_step_us']:.1f} µs/step); sweep task "
-          f"{d['sweep_task_wall_s']:.3f} s (indices + exact bits + set-up "
+          f"[{100 * min(eff):.0f}, {100 * max(eff):.0f}] (target >= 90 %; wall clock, with the "
+          "machine's other load)")
+    print(f"CPU per run: serial {report['serial_cpu_s_per_run_median']:.3f} s; cluster overhead: CPU "
+          f"efficiency {100 * report['cpu_efficiency_median']:.0f} % "
+          f"[{100 * min(cpu_eff):.0f}, {100 * max(cpu_eff):.0f}]")
+    print(f"\none run, un-instrumented, CPU s (medians of {args.repeats}): closed loop "
+          f"{d['run_s']:.3f} s; loop with a trivial law {d['loop_without_law_s']:.3f} s; the law "
+          f"alone {d['law_alone_s']:.3f} s ({d['law_step_us']:.1f} µs/step); sweep task "
+          f"{d['sweep_task_s']:.3f} s (indices + exact bits + set-up "
           f"{d['indices_and_bits_s']:.3f} s)")
     p = report["profile"]
     print(f"cProfile of one sweep task (own time {p['own_time_total_s']:.2f} s under the "
