@@ -15,6 +15,9 @@ rate limit), step 3 moves the applied δ towards the held command at every
 RK4 step; the recorded δ of the sample is then the mean of the applied δ
 over [t_k, t_(k+1)) (what (72)'s left rectangles integrate exactly) and the
 command is recorded as ``steering_command_rad``.
+With ``link`` (:mod:`simulation.link`) the command frames reach the actuator
+after a delay, in plant sub-steps, or are lost; the applied T and δ then
+change within a sample and the recorded ones are those held at t_k.
 
 Recorded per sample: t_k, the state at t_k, r_k, the applied T and δ, the sent
 flags and the controller's internals. Non-finite states or commands stop the
@@ -34,6 +37,7 @@ from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
+from simulation.link import CommandLink, LinkFrame, LinkParams
 from simulation.metrics import compute_metrics, tracking_errors
 
 log = logging.getLogger(__name__)
@@ -76,6 +80,8 @@ class SimulationResult:
     diverged_at_s: float | None = None
     # (n,) held δ command [rad] when a steering actuator sat between it and the plant
     steering_command_rad: np.ndarray | None = None
+    # every command frame through the link, in send order (None: no link model)
+    link_frames: list[LinkFrame] | None = None
 
     @property
     def distance_error_m(self) -> np.ndarray:
@@ -133,12 +139,14 @@ def simulate(controller: StepController, scenario: Scenario, *,
              quantise: Quantiser | None = None,
              controller_name: str = "",
              progress: Callable[[float, float], None] | None = None,
-             actuator: ActuatorParams | None = None) -> SimulationResult:
+             actuator: ActuatorParams | None = None,
+             link: LinkParams | None = None) -> SimulationResult:
     """Run the closed loop of ``scenario`` for ``duration_s`` (default: the
     scenario's). ``progress(t_s, duration_s)`` is called about every 5 % of
     the run. ``actuator``: a steering actuator between the held command and
-    the plant (None: the command is applied as it is). Raises ValueError on
-    bad timing arguments."""
+    the plant (None: the command is applied as it is). ``link``: delay, jitter
+    and loss of the command frames (:mod:`simulation.link`; None: every command
+    applied at once, as sent). Raises ValueError on bad timing arguments."""
     params = params or VehicleParams()
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0.0):
@@ -150,6 +158,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
         raise ValueError(f"plant_dt_s={plant_dt_s} must divide control_period_s="
                          f"{control_period_s} into a whole number of steps")
     n = int(round(duration / control_period_s))
+    command_link = CommandLink(link, plant_dt_s, substeps) if link is not None else None
     reference_fn = scenario.reference
     q_meas = quantise.measurement if quantise else None
     q_cmd = quantise.commands if quantise else None
@@ -192,6 +201,11 @@ def simulate(controller: StepController, scenario: Scenario, *,
         traction, steering = out.traction_n, out.steering_rad
         if q_cmd is not None:
             traction, steering = q_cmd(traction, steering)
+        segments = None
+        if command_link is not None and isfinite(traction + steering):
+            segments = command_link.sample(k, traction, steering, out.traction_sent,
+                                           out.steering_sent)
+            traction, steering = segments[0][1], segments[0][2]  # held by the actuator at t_k
         t_log.append(t)
         state_log.append(state)
         ref_log.append(ref)
@@ -204,14 +218,20 @@ def simulate(controller: StepController, scenario: Scenario, *,
             diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
             break
         try:
+            if segments is None:
+                segments = ((substeps, traction, steering),)
             if actuator is None:
-                state = rk4_advance(state, traction, steering, plant_dt_s, substeps, coefficients)
-            else:
-                state, applied_steering, mean_applied = _advance_through_actuator(
-                    state, traction, steering, applied_steering, plant_dt_s, substeps,
-                    coefficients, actuator)
+                for n_steps, held_t, held_d in segments:
+                    state = rk4_advance(state, held_t, held_d, plant_dt_s, n_steps, coefficients)
+            else:  # the actuator follows each segment's held δ, step by step
+                weighted = 0.0
+                for n_steps, held_t, held_d in segments:
+                    state, applied_steering, mean_applied = _advance_through_actuator(
+                        state, held_t, held_d, applied_steering, plant_dt_s, n_steps,
+                        coefficients, actuator)
+                    weighted += mean_applied * n_steps
                 command_log.append(steering)
-                steering_log[-1] = mean_applied
+                steering_log[-1] = weighted / substeps
         except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
             diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
             break
@@ -239,7 +259,8 @@ def simulate(controller: StepController, scenario: Scenario, *,
         internals=internals, ct_s=wall, control_period_s=control_period_s,
         plant_dt_s=plant_dt_s, final_state=np.array(state), diverged_at_s=diverged_at,
         steering_command_rad=(None if actuator is None else
-                              np.array(command_log + steering_log[len(command_log):], dtype=float)))
+                              np.array(command_log + steering_log[len(command_log):], dtype=float)),
+        link_frames=command_link.frames if command_link is not None else None)
     if diverged_at is not None:
         log.error("simulation of %s/%s diverged: %s", scenario.name, controller_name, message)
         raise SimulationDiverged(message, result)
