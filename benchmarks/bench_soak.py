@@ -62,18 +62,26 @@ def main(argv: list[str] | None = None) -> int:
             last_size, loop_end = size, now
         time.sleep(1.0)
     # during the loop only: the end of the run (loading samples.csv for the
-    # indices, the summaries) is not the loop's memory
-    counted = [(t, v) for t, v in series if args.warmup <= t <= (loop_end or 0.0)]
+    # indices, the summaries) is not the loop's memory; the last 2 s before the
+    # last write may already hold its start (samples are flushed every 100 rows)
+    counted = [(t, v) for t, v in series if args.warmup <= t <= (loop_end or 0.0) - 2.0]
     if len(counted) < 2:
         print("run too short for the warm-up; give a longer --duration", file=sys.stderr)
         return 2
     growth = counted[-1][1] - counted[0][1]
     peak = max(v for _, v in counted)
+    times = [t for t, _ in counted]
+    mean_t = sum(times) / len(times)
+    mean_v = sum(v for _, v in counted) / len(counted)
+    slope = (sum((t - mean_t) * (v - mean_v) for t, v in counted)
+             / max(sum((t - mean_t) ** 2 for t in times), 1e-12))  # least squares [MB/s]
     report = {"duration_s": args.duration, "paced": not args.fast, "wall_s": series[-1][0],
               "rss_after_warmup_mb": counted[0][1], "rss_end_mb": counted[-1][1],
               "rss_peak_mb": peak, "growth_mb": growth, "target_growth_mb": 5.0,
+              "slope_mb_per_hour": slope * 3600.0, "window_s": times[-1] - times[0],
               "met": growth < 5.0, "exit_status": process.returncode, "run_dir": str(out)}
     print(json.dumps(report, indent=2))
+    (out.parent / "soak_rss.json").write_text(json.dumps({**report, "series": series}) + "\n")
     try:
         import matplotlib
         matplotlib.use("Agg")

@@ -16,7 +16,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .classes import MESSAGE_CLASSES
+from .classes import MESSAGE_CLASSES, other
 from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
                       analyse, compare, load_frames)
 
@@ -34,6 +34,10 @@ def _pct(value: float | None, digits: int = 3) -> str:
 
 def _num(value: Any) -> str:
     return f"{value:,}" if isinstance(value, int) else str(value)
+
+
+def _fixed(value: float | None, digits: int = 1) -> str:
+    return "n/a" if value is None else f"{value:,.{digits}f}"
 
 
 def _saving_cell(entry: dict[str, Any]) -> str:
@@ -327,3 +331,50 @@ def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path 
             labels.append(label if label not in labels else f"{label} ({fallback})")
     analyses = [analyse(table, bitrate, mode=mode) for table in tables]
     return write_report(analyses, list(labels)[:len(analyses)], run_dir, plots=plots)
+
+
+def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple[str, Path]],
+                         names: dict[int, str] | None = None, title: str = "the car") -> Path:
+    """What a chain's car buses carry (``car_busload.md`` and ``.json`` in
+    ``run_dir``): per bus the load, per ID the frames, frames per second, bits
+    and the mean period. Every ID is 'other' here (the car's IDs are not the
+    project DBC's; ``names``: address -> message name from the car's DBC)."""
+    names = names or {}
+    run_dir = Path(run_dir)
+    buses = []
+    lines = [f"# Car bus load: {title}", "",
+             f"Bitrate {bitrate:,} bit/s, frame lengths in exact mode (stuff bits counted). "
+             "The car's ECUs need these frames at a fixed cadence whatever the link's "
+             "triggers do: the saving of event triggering is on the link (busload.md).", ""]
+    for label, path in logs:
+        analysis = analyse(load_frames(path), bitrate, mode="exact", classify=other)
+        duration = analysis.duration_s
+        ids = []
+        for key, entry in sorted(analysis.by_id.items()):
+            standard = len(key) <= 5  # "0x%03X" (extended IDs: "0x%08X")
+            frames = entry["frames"]
+            ids.append({"id": key, "name": names.get(int(key, 16), "") if standard else "",
+                        "frames": frames, "bits": entry["bits"],
+                        "frames_per_s": frames / duration if duration > 0 else None,
+                        "mean_period_ms": 1000.0 * duration / (frames - 1)
+                        if frames > 1 and duration > 0 else None})
+        buses.append({"bus": label, "log": path.name, "duration_s": duration,
+                      "frames": analysis.frames, "bits": analysis.bits,
+                      "mean_load": analysis.load(analysis.bits),
+                      "peak_load_100ms": analysis.peak_load(0.1), "ids": ids})
+        lines += [f"## {label} (`{path.name}`)", "",
+                  f"{analysis.frames:,} frames in {duration:.3f} s, mean load "
+                  f"{_pct(analysis.load(analysis.bits))}, peak 100 ms "
+                  f"{_pct(analysis.peak_load(0.1))}.", "",
+                  "| ID | message | frames | frames/s | mean period [ms] | bits |",
+                  "|---|---|---:|---:|---:|---:|"]
+        for entry in ids:
+            lines.append(f"| {entry['id']} | {entry['name']} | {entry['frames']:,} | "
+                         f"{_fixed(entry['frames_per_s'])} | {_fixed(entry['mean_period_ms'])} | "
+                         f"{entry['bits']:,} |")
+        lines.append("")
+    (run_dir / "car_busload.json").write_text(json.dumps(
+        {"schema_version": 1, "bitrate": bitrate, "title": title, "buses": buses}, indent=1))
+    md = run_dir / "car_busload.md"
+    md.write_text("\n".join(lines))
+    return md

@@ -142,6 +142,7 @@ class ControllerNode:
         self.neutral_commands = 0
         self.arming_resends = 0
         self.samples_recorded = 0
+        self.first_sample_now_s: float | None = None  # the clock's time of the t = 0 sample
         self.ignored_frames = 0
         self.latency = Reservoir()  # sample complete -> last command sent (wall) [s]
         self.compute = Reservoir()  # sample complete -> law done (wall) [s]
@@ -305,6 +306,8 @@ class ControllerNode:
 
     def _control(self, now_s: float, t_s: float, measurement: Measurement, rx_wall: float,
                  bus_ts: float | None) -> None:
+        if self.first_sample_now_s is None:
+            self.first_sample_now_s = now_s
         reference = self.reference(t_s)
         started = time.perf_counter()
         try:
@@ -404,6 +407,7 @@ class ControllerNode:
             "state_timeout_s": self.config.state_timeout_s,
             "stop_reason": self.stop_reason,
             "samples": self.samples_recorded,
+            "first_sample_now_s": self.first_sample_now_s,
             "state": self.assembler.summary(),
             **self.port.summary(),
             "ignored_frames": self.ignored_frames,

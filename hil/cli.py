@@ -22,6 +22,8 @@ SUBCOMMANDS: dict[str, str] = {
     "run": "hil.cmd_run",
     "plant": "hil.cmd_plant",
     "controller": "hil.cmd_controller",
+    "gateway": "hil.cmd_gateway",
+    "car": "hil.cmd_car",
     "record": "hil.cmd_record",
     "busload": "hil.cmd_busload",
     "bridge": "hil.cmd_bridge",

@@ -124,7 +124,9 @@ def run(args: argparse.Namespace) -> int:
         bus.shutdown()
         if sink is not None:
             sink.close()
-    summary = {**node.summary(), "timing": timing}
+    # the clock's origin on CLOCK_MONOTONIC: maps sample times onto other processes'
+    summary = {**node.summary(), "timing": timing,
+               "clock_origin_monotonic_s": clock.wall_deadline(0.0)}
     write_json(args.out / CONTROLLER_SUMMARY, summary)
     print(f"controller: {summary['samples']} samples, triggers {summary['triggers']}, "
           f"fault {summary['fault']}, latency p99 {summary['latency_ms']['p99']:.3f} ms",

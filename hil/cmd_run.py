@@ -12,6 +12,16 @@ On SocketCAN (``--interface socketcan --channel vcan0``): ``hil record``,
 monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs).
 Any other bus carries commands only with ``--arm``.
 
+With ``--car NAME`` (an opendbc platform: TESLA_MODEL_3, FORD_ESCAPE_MK4) the
+whole chain: controller →(event-triggered, the project's DBC)→ vehicle gateway
+→(the car's DBC, periodic)→ car emulator. Embedded on virtual buses by
+default; on SocketCAN as processes, the link on --channel and the car on
+--car-channel (and --adas-channel for a car with a stock-ADAS bus):
+
+    hil run --car TESLA_MODEL_3 --scenario round-smooth --out runs/tesla
+    hil run --car TESLA_MODEL_3 --interface socketcan --channel vcan0 \
+            --car-interface socketcan --car-channel vcan1 --adas-channel vcan2 --out runs/t
+
 Writes the run folder DIR (see hil_common/runfolder.py): bus.log, samples.csv,
 triggers.csv, metrics.json (the keys of ``hil sim``), the figures, and the
 per-process summaries (frames sent per ID, rejections, timing).
@@ -33,8 +43,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law import CONTROLLER_NAMES
     from hil.procutil import HelpFormatter, scenario
     from hil_common import cliargs
-    from hil_common.bus import add_bus_arguments
+    from hil_common.bus import add_bus_arguments, add_named_bus_arguments
     from runner.cli import add_fault_arguments, add_limit_arguments
+    from vehicle.cars import PROFILES
     from telemetry_bridge.runpart import add_run_arguments
 
     parser = subparsers.add_parser(
@@ -93,7 +104,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
     parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
                         help="also write the run as an MCAP file for Foxglove (hil export)")
+    parser.add_argument("--car", default=None, choices=sorted(PROFILES),
+                        help="the chain: the vehicle gateway and a car emulator of this "
+                             "opendbc platform in the plant's place")
     add_bus_arguments(parser)
+    add_named_bus_arguments(parser, "car", "the car's bus, with --car on SocketCAN (opendbc "
+                            "bus 0; the stock-ADAS side, bus 2, on --adas-channel)",
+                            extra_channels=("adas",))
     add_limit_arguments(parser)
     add_fault_arguments(parser, run=True)
     add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
@@ -114,7 +131,8 @@ class _Progress:
 #: bitrate of the bus-load report when the bus has none configured (virtual) [bit/s]
 DEFAULT_REPORT_BITRATE = 500_000
 #: what a run writes into its folder (removed by --force before a new run)
-RUN_FILE_PATTERNS = ("bus.*", "*.csv", "*.json", "*.png", "busload.md", "*.stderr.log",
+RUN_FILE_PATTERNS = ("bus.*", "car_bus.*", "adas_bus.*", "*.csv", "*.json", "*.png", "busload.md",
+                     "car_busload.md", "*.stderr.log",
                      "ready.*")
 
 
@@ -173,6 +191,31 @@ def _busload_report(args: argparse.Namespace, compare_dir: Path | None) -> int:
         print(f"hil run: bus-load report failed: {exc}", file=sys.stderr)
         return 1
     print(f"bus-load report at {int(bitrate)} bit/s: {report}")
+    if args.car:
+        return _car_bus_report(args)
+    return 0
+
+
+def _car_bus_report(args: argparse.Namespace) -> int:
+    """car_busload.md: what the car buses of a chain carry (per ID, at the car's bitrate)."""
+    from busload.report import write_car_bus_report
+    from hil_common.runfolder import CAR_LOGS
+    from vehicle.cars import get_profile
+    from vehicle.dbcview import message_names
+
+    bitrate = args.car_bitrate or DEFAULT_REPORT_BITRATE
+    logs = [(f"opendbc bus {number}", args.out / f"{name}.log")
+            for number, name in sorted(CAR_LOGS.items()) if (args.out / f"{name}.log").is_file()]
+    if not logs:
+        return 0
+    try:
+        report = write_car_bus_report(args.out, int(bitrate), logs,
+                                      names=message_names([get_profile(args.car).dbc]),
+                                      title=args.car)
+    except (OSError, ValueError) as exc:
+        print(f"hil run: car bus-load report failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"car bus-load report at {int(bitrate)} bit/s: {report}")
     return 0
 
 
@@ -199,8 +242,41 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         bus_config=bus_config if not embedded else {}, should_stop=stop,
         controller_fault=None if args.fault is None else str(args.fault),
         plant_fault=None if args.plant_fault is None else str(args.plant_fault),
-        fault_seed=args.fault_seed,
+        fault_seed=args.fault_seed, car=args.car, **_car_buses(args, embedded),
         progress=_Progress("hil run (embedded)" if embedded else "hil run"))
+
+
+def _check_car_buses(options: Any) -> None:
+    """``hil run --car`` includes the car emulator: test buses only. On a real car
+    the gateway and the controller run on their own (docs/vehicle.md)."""
+    from hil_common.bus import BusConfigError, is_test_bus
+
+    for config in (options.car_bus_config, options.adas_bus_config):
+        if config and not is_test_bus(config.get("interface"), config.get("channel")):
+            raise BusConfigError(
+                f"hil run --car emulates the car, on test buses only (virtual or vcan*), not "
+                f"{config.get('interface')}:{config.get('channel')}; on a real car run "
+                "'hil gateway --arm' and 'hil controller' (docs/vehicle.md)")
+
+
+def _car_buses(args: argparse.Namespace, embedded: bool) -> dict[str, Any]:
+    """The chain's car buses (processes); refused without --car or when embedded."""
+    from hil_common.bus import BusConfigError, named_bus_config
+
+    given = any(getattr(args, name) for name in (
+        "car_interface", "car_channel", "car_bitrate", "adas_channel"))
+    if not given:
+        return {}
+    if args.car is None:
+        raise BusConfigError("--car-interface/--car-channel/--adas-channel need --car")
+    if embedded:
+        raise BusConfigError("the car's buses are for a chain on SocketCAN (with "
+                             "--interface socketcan); the embedded chain is on virtual buses")
+    buses = {"car_bus_config": named_bus_config(args, "car", default_interface=None)}
+    if args.adas_channel:
+        buses["adas_bus_config"] = named_bus_config(args, "car", channel=args.adas_channel,
+                                                    default_interface=None)
+    return buses
 
 
 def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any) -> int:
@@ -216,10 +292,15 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
         bus_config = resolve_bus_config(args, default_interface="virtual")
         check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm)
         options = _options(args, out, trigger_mode, stop, bus_config)
-        if bus_config["interface"] == "virtual":
+        if bus_config["interface"] == "virtual" and args.car and not args.threads:
+            from runner.chain import run_chain
+            engine = run_chain
+        elif bus_config["interface"] == "virtual":
             engine = run_threads if args.threads else run_embedded
         else:
             engine = run_processes
+        if args.car:
+            _check_car_buses(options)
         info = engine(options)
     except ArmingRefused as exc:
         print(f"hil run: {exc}", file=sys.stderr)
@@ -235,11 +316,19 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
         return 1
     metrics = finalize_run(out, info, plots=not args.no_plots)
     controller = json.loads((out / "controller_summary.json").read_text())
-    plant = json.loads((out / "plant_summary.json").read_text())
+    # the vehicle end: the plant emulator, or the gateway of a chain
+    vehicle_end = out / ("plant_summary.json" if (out / "plant_summary.json").exists()
+                         else "gateway_summary.json")
+    plant = json.loads(vehicle_end.read_text())
     keys = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
     print("metrics: " + ", ".join(f"{k}={metrics.get(k)}" for k in keys if k in metrics))
-    print(f"frames sent: controller {controller['frames_sent']}, plant {plant['frames_sent']}; "
-          f"plant rejected {plant['rejected_total']}; controller fault {controller['fault']}")
+    end = plant.get("node", "plant")
+    print(f"frames sent: controller {controller['frames_sent']}, {end} {plant['frames_sent']}; "
+          f"{end} rejected {plant['rejected_total']}; controller fault {controller['fault']}")
+    if args.car:
+        print(f"car {args.car}: engaged {metrics.get('car_engaged_fraction')}, estimator "
+              f"position RMS {metrics.get('estimator_position_rms_m')} m, heading RMS "
+              f"{metrics.get('estimator_heading_rms_rad')} rad, clamps {metrics.get('car_clamps')}")
     print(f"wrote {out}/ ({info.get('mode')}, bus log, samples.csv, triggers.csv, metrics.json, "
           f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall")
     return 0 if controller["fault"] is None else 1

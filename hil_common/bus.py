@@ -142,3 +142,54 @@ def bus_identity(bus: can.BusABC) -> tuple[str | None, Any]:
     if interface == "socketcan" and isinstance(channel, str) and " " in channel:
         channel = channel.split()[-1]
     return interface, channel
+
+
+def add_named_bus_arguments(parser: argparse.ArgumentParser, name: str, title: str,
+                            extra_channels: tuple[str, ...] = ()) -> None:
+    """``--NAME-interface``, ``--NAME-channel`` (and ``--X-channel`` for each of
+    ``extra_channels``), ``--NAME-bitrate``: for a node with more than one bus
+    (the vehicle gateway's link and car). Resolved by :func:`named_bus_config`."""
+    from hil_common import cliargs
+
+    group = parser.add_argument_group(title)
+    group.add_argument(f"--{name}-interface", default=None, metavar="INTERFACE",
+                       help="python-can interface (e.g. socketcan, virtual)")
+    group.add_argument(f"--{name}-channel", default=None, metavar="CHANNEL",
+                       help="python-can channel (e.g. vcan0, can0)")
+    for extra in extra_channels:
+        group.add_argument(f"--{extra}-channel", default=None, metavar="CHANNEL",
+                           help=f"the {extra} bus's channel on the same interface")
+    group.add_argument(f"--{name}-bitrate", default=None, type=cliargs.bitrate,
+                       metavar="BIT/S", help="bitrate [bit/s]")
+
+
+def named_bus_config(args: argparse.Namespace, name: str, channel: str | None = None,
+                     default_interface: str | None = "virtual") -> dict[str, Any]:
+    """The python-can config of the bus ``name`` (``channel`` overrides its
+    channel, e.g. a second bus on the same interface); BusConfigError if
+    refused (see :func:`resolve_bus_config`)."""
+    given = {"interface": getattr(args, f"{name.replace('-', '_')}_interface", None),
+             "channel": channel if channel is not None
+             else getattr(args, f"{name.replace('-', '_')}_channel", None),
+             "bitrate": getattr(args, f"{name.replace('-', '_')}_bitrate", None)}
+    interface = given["interface"] or default_interface
+    if interface is None:
+        raise BusConfigError(f"--{name}-interface is needed")
+    if interface in FORBIDDEN_INTERFACES:
+        raise BusConfigError(
+            f"interface {interface!r} is refused by this project: it sends frames to the "
+            "network (use 'virtual', or socketcan on vcan*)")
+    if given["channel"] is None:
+        raise BusConfigError(f"--{name}-channel is needed (e.g. vcan1)")
+    config = {"interface": interface, "channel": given["channel"]}
+    if given["bitrate"]:
+        config["bitrate"] = given["bitrate"]
+    return config
+
+
+def open_bus(config: dict[str, Any], **overrides: Any) -> can.BusABC:
+    """``can.Bus(**config)``, with a clear BusConfigError when it cannot open."""
+    try:
+        return can.Bus(**{**config, **overrides})
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BusConfigError(f"cannot open CAN bus {describe(config)}: {exc}") from exc

@@ -18,6 +18,18 @@ A run folder (``hil run --out DIR``)::
                                 ``interrupted`` when a signal ended it early
     DIR/*.png                   the figures of ``hil sim`` (simulation.plots) for this run
 
+A chain run (``hil run --car NAME``: controller, vehicle gateway, car emulator)
+has the gateway in the plant's place and adds::
+
+    DIR/car_bus.log             the car bus (opendbc bus 0); adas_bus.log: bus 2 if the car has one
+    DIR/truth.csv               the car emulator's ground truth at every controller sample
+                                (the indices are computed on it)
+    DIR/car_truth.csv           processes: the emulator's truth on its own clock, with
+                                ``monotonic_s`` (truth.csv is interpolated from it)
+    DIR/gateway_summary.json    the gateway: the link's summary, car engagements, the car side
+    DIR/car_summary.json        the car emulator's status and the car side's clamp counters
+    DIR/car_busload.md/.json    what the car bus carries, per ID
+
 The nodes write through small record objects (:class:`CsvControllerRecord`,
 :class:`CsvAppliedRecord`) that stream every row to disk, so memory stays flat
 for any run length; :class:`MemoryControllerRecord` is the in-memory fake.
@@ -41,8 +53,17 @@ PLANT_SUMMARY = "plant_summary.json"
 CONTROLLER_SUMMARY = "controller_summary.json"
 RECORDER_SUMMARY = "recorder_summary.json"
 FAULTS_SUMMARY = "faults.json"  # what the fault injection did (hil run --fault)
+# a chain run (hil run --car)
+TRUTH = "truth.csv"
+CAR_TRUTH = "car_truth.csv"
+TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps",
+                 "traction_applied_n", "steering_applied_rad", "car_engaged")
+GATEWAY_SUMMARY = "gateway_summary.json"
+CAR_SUMMARY = "car_summary.json"
+CAR_LOGS = {0: "car_bus", 2: "adas_bus"}  # opendbc bus number -> log name (+ .log)
 #: files whose presence means a folder holds a run (``--out`` refuses to mix runs)
-RUN_MARKERS = (RUN_INFO, METRICS, SAMPLES, TRIGGERS, CONTROLLER_SUMMARY, PLANT_SUMMARY)
+RUN_MARKERS = (RUN_INFO, METRICS, SAMPLES, TRIGGERS, CONTROLLER_SUMMARY, PLANT_SUMMARY,
+               GATEWAY_SUMMARY)
 
 SAMPLE_COLUMNS = ("t_s", "sample", "x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps",
                   "x_d_m", "y_d_m", "vx_d_mps", "vy_d_mps", "ax_d_mps2", "ay_d_mps2",
@@ -180,9 +201,9 @@ class CsvAppliedRecord:
         self._stream.close()
 
 
-def load_samples(run_dir: Path) -> dict[str, np.ndarray]:
-    """samples.csv as name -> float array."""
-    with open(run_dir / SAMPLES, newline="") as handle:
+def load_samples(run_dir: Path, name: str = SAMPLES) -> dict[str, np.ndarray]:
+    """samples.csv (or another numeric CSV of the folder) as name -> float array."""
+    with open(run_dir / name, newline="") as handle:
         reader = csv.reader(handle)
         header = next(reader)
         rows = [[float(value) for value in row] for row in reader]

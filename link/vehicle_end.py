@@ -171,7 +171,12 @@ class VehicleEnd:
 
     def _check_command_streams(self, now_s: float) -> None:
         if any(self.validity[i].state == INVALID for i in self._commands):
-            self._transition(now_s, self.supervisor.on_fault(now_s, "command_invalid"))
+            self.fault(now_s, "command_invalid")
+
+    def fault(self, now_s: float, reason: str) -> None:
+        """A fault the node found (e.g. its car went off): the safe state while
+        arming or active (``reason`` is a PlantStatus.Fault value)."""
+        self._transition(now_s, self.supervisor.on_fault(now_s, reason))
 
     def supervise(self, now_s: float) -> None:
         """The time-driven checks: heartbeat timeout, never armed, no command, and
@@ -181,7 +186,7 @@ class VehicleEnd:
         self._transition(now_s, self.supervisor.check_timeouts(now_s))
         self.port.tick(now_s)
         if not self.port.health.usable:
-            self._transition(now_s, self.supervisor.on_fault(now_s, "bus_fault"))
+            self.fault(now_s, "bus_fault")
 
     def _transition(self, now_s: float, entered: str | None) -> None:
         """Entering the safe state or the re-arm handshake clears the held

@@ -42,6 +42,10 @@ class RunOptions:
     controller_fault: str | None = None
     plant_fault: str | None = None
     fault_seed: int = 0
+    # the chain (hil run --car): an opendbc platform, and (processes) the car's buses
+    car: str | None = None
+    car_bus_config: dict[str, Any] = field(default_factory=dict)  # opendbc bus 0
+    adas_bus_config: dict[str, Any] = field(default_factory=dict)  # bus 2 (stock-ADAS side)
     progress: Callable[[float, float], None] | None = None  # (t, duration) now and then
     should_stop: Callable[[], bool] | None = None  # a signal asked the run to stop
 
@@ -53,6 +57,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "rt_priority": "the embedded run has no real-time loops (use --threads or processes)",
         "time_scale": "the embedded run is on the simulated clock (use --realtime for 1x)",
         "controller_argv": "the embedded run has no controller process",
+        "car": "the chain has its own engine (runner.chain.run_chain)",
     },
     "threads": {
         "realtime": "threads always run at 1x",
@@ -66,6 +71,20 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "controller_argv": "threads have no controller process",
         "controller_fault": "fault injection is wired into the embedded and processes runs",
         "plant_fault": "fault injection is wired into the embedded and processes runs",
+        "car": "the chain runs embedded or as processes",
+    },
+    "chain": {
+        "car_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
+        "adas_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
+        "heartbeat_bcm": "the broadcast manager needs SocketCAN (hil gateway as a process)",
+        "rt_priority": "the embedded chain has no real-time loops",
+        "time_scale": "the embedded chain is on the simulated clock",
+        "controller_argv": "the embedded chain has no controller process",
+        "realtime": "the embedded chain runs on the simulated clock only",
+        "transport_delay": "the chain has its own transport delay (one 10 ms cycle)",
+        "plant_overrides": "the car emulator takes the car's parameters",
+        "controller_fault": "fault injection is not wired into the chain yet",
+        "plant_fault": "fault injection is not wired into the chain yet",
     },
     "processes": {
         "realtime": "processes always run on monotonic clocks (use --time-scale)",
@@ -73,6 +92,11 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "plant_overrides": "plant overrides are only wired into the embedded run",
         "sink": "the controller process opens its own sink (--zenoh)",
         "waypoint_speed_mps": "the node processes take the scenario's default waypoint speed",
+    },
+    # processes with a car: what the gateway and the car emulator processes do not take
+    "processes-chain": {
+        "plant_fault": "the gateway has no fault injection (--fault acts on the controller)",
+        "rt_priority": "the gateway and the car emulator have no real-time priority option",
     },
 }
 
@@ -86,7 +110,9 @@ def option_flag(name: str) -> str:
             "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
             "sink": "a telemetry sink", "controller_argv": "controller process options",
             "waypoint_speed_mps": "--waypoint-speed", "controller_fault": "--fault",
-            "plant_fault": "--plant-fault"}.get(name, name)
+            "plant_fault": "--plant-fault", "car": "--car",
+            "car_bus_config": "--car-interface/--car-channel",
+            "adas_bus_config": "--adas-channel"}.get(name, name)
 
 
 def refuse_unsupported(engine: str, options: RunOptions) -> None:

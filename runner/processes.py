@@ -1,6 +1,7 @@
 """Recorder, plant and controller as separate processes (``hil record``,
 ``hil plant``, ``hil controller``) on one bus (SocketCAN), each on its own
-monotonic clock. Started in that order, each waited for (ready file); the run
+monotonic clock (a chain run: ``hil car`` and ``hil gateway`` in the plant's
+place, on the link bus and the car's buses). Started in that order, each waited for (ready file); the run
 ends when the controller finishes its stop sequence; then the plant and the
 recorder get SIGINT. A signal to this process (``should_stop``) is passed on
 to the controller as SIGINT: it runs its stop sequence and the run folder is
@@ -17,9 +18,10 @@ import time
 from typing import Any
 
 from hil_common.process import wait_ready
-from hil_common.runfolder import APPLIED, CONTROLLER_SUMMARY, PLANT_SUMMARY, RECORDER_SUMMARY
+from hil_common.runfolder import (APPLIED, CAR_LOGS, CAR_SUMMARY, CAR_TRUTH, CONTROLLER_SUMMARY,
+                                  GATEWAY_SUMMARY, PLANT_SUMMARY, RECORDER_SUMMARY, write_json)
 from hil_common.runparts import RunContext, RunPart, stop_parts, stop_process
-from runner.options import RunOptions, refuse_unsupported
+from runner.options import OptionRefused, RunOptions, refuse_unsupported
 from runner.setup import prepare, run_info
 
 logger = logging.getLogger(__name__)
@@ -56,13 +58,26 @@ def controller_argv(options: RunOptions) -> list[str]:
     return argv + list(options.controller_argv)
 
 
+def _named_bus_argv(name: str, config: dict[str, Any]) -> list[str]:
+    argv = [f"--{name}-interface", str(config["interface"]),
+            f"--{name}-channel", str(config["channel"])]
+    if config.get("bitrate"):
+        argv += [f"--{name}-bitrate", str(config["bitrate"])]
+    return argv
+
+
 def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict[str, Any]:
+    """The run as processes. With ``options.car`` the chain: ``hil car`` (the
+    car emulator on the car's buses) and ``hil gateway`` in the plant's place,
+    a recorder per car bus, the controller told the car's parameters."""
     refuse_unsupported("processes", options)
+    if options.car:
+        refuse_unsupported("processes-chain", options)
     setup = prepare(options)
     run_dir = options.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("ready.recorder", "ready.plant", "ready.controller"):
-        (run_dir / stale).unlink(missing_ok=True)
+    for stale in run_dir.glob("ready.*"):
+        stale.unlink()
     base = [sys.executable, "-m", "hil"]
     bus = bus_argv(options.bus_config)
     scale = ["--time-scale", repr(options.time_scale)]
@@ -75,6 +90,15 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
     extra_parts: list[RunPart] = []
     should_stop = options.should_stop or (lambda: False)
     interrupted = False
+    car_buses = car_bus_configs(options) if options.car else {}
+    law_params: list[str] = []
+    if options.car:
+        from runner.chain import car_knowledge
+        from vehicle.carport import open_car_params
+
+        knowledge = car_knowledge(open_car_params(options.car)[1])
+        law_params = [f"--param={k}={v!r}" for k, v in knowledge.items()
+                      if k not in options.controller_overrides]
 
     def start(name: str, argv: list[str]) -> subprocess.Popen:
         log = open(run_dir / f"{name}.stderr.log", "w")
@@ -84,30 +108,55 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
         procs[name] = process
         return process
 
+    def start_ready(name: str, argv: list[str]) -> subprocess.Popen:
+        ready = run_dir / f"ready.{name}"
+        process = start(name, [*argv, "--ready-file", str(ready)])
+        wait_ready(ready, process, name, ready_timeout_s)
+        return process
+
     wall_start = time.perf_counter()
     try:
-        wait_ready(run_dir / "ready.recorder", start("recorder", [
+        start_ready("recorder", [
             *base, "record", *bus, "--out", str(run_dir / options.log_name),
-            "--summary", str(run_dir / RECORDER_SUMMARY),
-            "--ready-file", str(run_dir / "ready.recorder")]), "recorder", ready_timeout_s)
+            "--summary", str(run_dir / RECORDER_SUMMARY)])
+        for number, config in car_buses.items():
+            log_name = CAR_LOGS.get(number, f"bus{number}")
+            start_ready(f"recorder-{log_name}", [
+                *base, "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
+                "--summary", str(run_dir / f"recorder_{log_name}_summary.json")])
         for make_part in options.parts:
             part = make_part(ctx)
             if part is not None:
                 extra_parts.append(part)
-        wait_ready(run_dir / "ready.plant", start("plant", [
-            *base, "plant", *bus, *scale, "--scenario", options.scenario,
-            "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
-            *(["--rt-priority", str(options.rt_priority)] if options.rt_priority else []),
-            *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
-              if options.plant_fault else []),
-            *heartbeat, "--ready-file", str(run_dir / "ready.plant")]), "plant", ready_timeout_s)
-        controller = start("controller", [
+        if options.car:
+            vehicle = ("car", "gateway")
+            car_argv = _named_bus_argv("car", car_buses[0])
+            if 2 in car_buses:
+                car_argv += ["--adas-channel", str(car_buses[2]["channel"])]
+            start_ready("car", [
+                *base, "car", "--car", options.car, *car_argv, *scale,
+                "--scenario", options.scenario, "--truth", str(run_dir / CAR_TRUTH),
+                "--summary", str(run_dir / "car_emulator_summary.json")])
+            start_ready("gateway", [
+                *base, "gateway", "--car", options.car, *car_argv,
+                *_named_bus_argv("link", options.bus_config), *scale,
+                "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
+                "--applied", str(run_dir / APPLIED), *heartbeat,
+                *(["--arm"] if options.arm else [])])
+        else:
+            vehicle = ("plant",)
+            start_ready("plant", [
+                *base, "plant", *bus, *scale, "--scenario", options.scenario,
+                "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
+                *(["--rt-priority", str(options.rt_priority)] if options.rt_priority else []),
+                *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
+                  if options.plant_fault else []),
+                *heartbeat])
+        controller = start_ready("controller", [
             *base, "controller", *bus, *scale, "--scenario", options.scenario,
             "--controller", options.controller, "--trigger-mode", setup.trigger_mode,
-            "--duration", repr(setup.duration_s), "--out", str(run_dir),
-            "--ready-file", str(run_dir / "ready.controller"), *heartbeat,
-            *(["--arm"] if options.arm else []), *controller_argv(options)])
-        wait_ready(run_dir / "ready.controller", controller, "controller", ready_timeout_s)
+            "--duration", repr(setup.duration_s), "--out", str(run_dir), *heartbeat,
+            *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)])
         limit_s = setup.duration_s / options.time_scale + ready_timeout_s
         started = time.monotonic()
         next_progress = 0.0
@@ -122,8 +171,8 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
             if time.monotonic() - started > limit_s:
                 logger.error("controller still running after %.0f s: stopping it", limit_s)
                 break
-            for name in ("plant", "recorder"):
-                if procs[name].poll() is not None:
+            for name in procs:
+                if name != "controller" and procs[name].poll() is not None:
                     raise RuntimeError(f"{name} exited early with status "
                                        f"{procs[name].returncode}")
             try:
@@ -132,7 +181,9 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
                 pass
     finally:
         codes = {}
-        for name in ("controller", "plant", "recorder"):
+        # the controller first (its stop sequence), then the vehicle side, the recorders last
+        order = ["controller", "gateway", "plant", "car"]
+        for name in order + [n for n in procs if n not in order]:
             if name in procs:
                 codes[name] = stop_process(procs[name], name)
         stop_parts(extra_parts)
@@ -140,9 +191,58 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
             log.close()
     wall_s = time.perf_counter() - wall_start
     controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
+    extra: dict[str, Any] = {}
+    if options.car:
+        extra = chain_after_processes(run_dir, options, controller_summary)
     return run_info("processes", f"monotonic x{options.time_scale}", options, setup, wall_s,
                     interrupted,
                     bus={k: v for k, v in options.bus_config.items()
                          if isinstance(v, (str, int, float))},
                     time_scale=options.time_scale, exit_codes=codes,
-                    controller_fault=controller_summary.get("fault"))
+                    controller_fault=controller_summary.get("fault"), **extra)
+
+
+def car_bus_configs(options: RunOptions) -> dict[int, dict[str, Any]]:
+    """opendbc bus number -> python-can config of the chain's car buses."""
+    from vehicle.cars import get_profile
+
+    profile = get_profile(options.car)
+    configs = {profile.car_bus: dict(options.car_bus_config)}
+    if profile.adas_bus != profile.car_bus:
+        if not options.adas_bus_config:
+            raise OptionRefused(f"{options.car} has an opendbc bus {profile.adas_bus} (the "
+                                "stock-ADAS side): give --adas-channel")
+        configs[profile.adas_bus] = dict(options.adas_bus_config)
+    for number, config in configs.items():
+        if not config.get("channel"):
+            raise OptionRefused(f"the car bus {number} has no channel (--car-channel, "
+                                "--adas-channel)")
+    return configs
+
+
+def chain_after_processes(run_dir, options: RunOptions, controller_summary: dict[str, Any]
+                          ) -> dict[str, Any]:
+    """truth.csv aligned to the samples, car_summary.json from the car emulator's
+    and the gateway's summaries; what run.json adds for a chain."""
+    from runner.chain import align_truth
+
+    gateway = _read_json(run_dir / GATEWAY_SUMMARY)
+    emulator = _read_json(run_dir / "car_emulator_summary.json")
+    write_json(run_dir / CAR_SUMMARY, {"car": options.car, "emulator": emulator,
+                                       "car_side": (gateway or {}).get("car_side", {})})
+    origin = controller_summary.get("clock_origin_monotonic_s")
+    first = controller_summary.get("first_sample_now_s")
+    if origin is not None and first is not None and (run_dir / CAR_TRUTH).exists():
+        try:
+            align_truth(run_dir, origin, first, options.time_scale)
+        except (ValueError, OSError) as exc:
+            logger.error("no truth.csv (the indices are on the estimate): %s", exc)
+    return {"car": options.car,
+            "car_disengages": (gateway or {}).get("car_disengages")}
+
+
+def _read_json(path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None

@@ -224,14 +224,17 @@ def simulate(controller: StepController, scenario: Scenario, *,
                 for n_steps, held_t, held_d in segments:
                     state = rk4_advance(state, held_t, held_d, plant_dt_s, n_steps, coefficients)
             else:  # the actuator follows each segment's held δ, step by step
-                weighted = 0.0
+                means = []
                 for n_steps, held_t, held_d in segments:
                     state, applied_steering, mean_applied = _advance_through_actuator(
                         state, held_t, held_d, applied_steering, plant_dt_s, n_steps,
                         coefficients, actuator)
-                    weighted += mean_applied * n_steps
+                    means.append((mean_applied, n_steps))
                 command_log.append(steering)
-                steering_log[-1] = weighted / substeps
+                # one segment (no link, or no frame within the period): its mean as
+                # it is, so an ideal actuator records the held δ bit for bit
+                steering_log[-1] = means[0][0] if len(means) == 1 else \
+                    math.fsum(m * n for m, n in means) / substeps
         except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
             diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
             break

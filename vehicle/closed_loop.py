@@ -111,6 +111,50 @@ class ClosedLoopResult:
         }
 
 
+@dataclass(frozen=True)
+class LinkModel:
+    """The link segment of the chain (``hil run --car``), modelled: the state
+    samples as the controller decodes them (the DBC's quantisation), the
+    commands limited by the controller's limiter and quantised as sent, held
+    between triggers; the car engages one tick after the first sample (the
+    gateway applies commands once both arrived). ``quantise``:
+    :class:`simulation.simulator.Quantiser`; ``limits``:
+    :class:`link.safety.CommandLimits` (None: the test-bus defaults)."""
+
+    quantise: Any
+    limits: Any = None
+    sample_period_s: float = 0.01  # the first command's rate-limit interval [s]
+
+    @classmethod
+    def of_the_dbc(cls) -> "LinkModel":
+        from hil_common import quantise as q
+        from simulation.simulator import Quantiser
+
+        return cls(Quantiser(q.quantise_measurement, q.quantise_commands))
+
+    def limiter(self) -> Any:
+        from link.safety import CommandLimiter, CommandLimits
+
+        return CommandLimiter(self.limits or CommandLimits())
+
+    def send(self, limiter: Any, t_s: float, held: tuple[float, float], out: Any
+             ) -> tuple[float, float]:
+        """The held (T, δ) after the law's output ``out`` at ``t_s``."""
+        traction, steering = held
+        if out.traction_sent:
+            traction = limiter.limit("traction", out.traction_n, t_s, self.sample_period_s)
+        if out.steering_sent:
+            steering = limiter.limit("steering", out.steering_rad, t_s, self.sample_period_s)
+        sent = self.quantise.commands(traction, steering)
+        traction = sent[0] if out.traction_sent else held[0]
+        steering = sent[1] if out.steering_sent else held[1]
+        if out.traction_sent:
+            limiter.commit("traction", traction, t_s)
+        if out.steering_sent:
+            limiter.commit("steering", steering, t_s)
+        return traction, steering
+
+
 def virtual_buses(numbers: tuple[int, ...], prefix: str) -> dict[str, dict[int, can.BusABC]]:
     """Three python-can ``virtual`` bus ends per opendbc bus number (car side,
     emulator, recorder) on private channels; timestamps preserved."""
@@ -129,10 +173,13 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
                     driver: DriverInputs | None = None,
                     car_side_config: CarSideConfig | None = None,
                     max_wait_engage_s: float = 5.0,
+                    link: LinkModel | None = None,
                     progress: Callable[[float, float], None] | None = None) -> ClosedLoopResult:
     """Run the chain. ``know_car``: the controller's VehicleKnowledge (m, I, a,
     C_f) is the car's; ``feed_truth``: the controller sees the emulator's
-    truth instead of the estimate (isolates the estimator's share)."""
+    truth instead of the estimate (isolates the estimator's share).
+    ``link``: what the link segment of ``hil run --car`` does, modelled here
+    (see :class:`LinkModel`)."""
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     duration = scen.duration_s if duration_s is None else float(duration_s)
     prefix = f"closed-loop-{next(_CHANNELS)}-{id(scen):x}"
@@ -156,6 +203,8 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
     rows: dict[str, list] = {k: [] for k in ("t", "truth", "est", "ref", "T", "d", "Ta", "da",
                                              "ts", "ds", "eng")}
     held = (0.0, 0.0)
+    limiter = None if link is None else link.limiter()
+    commanded = link is None  # with the link: the car engages on the first command
     engage_s: float | None = None
     stopped: str | None = None
     wall0 = time.perf_counter()
@@ -165,14 +214,18 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
         t = k * dt
         node.step(t)
         truth = emulator.truth
-        side.step(t, held[0], held[1], True)
+        side.step(t, held[0], held[1], commanded)
         for number, bus in ends["recorder"].items():
             while (msg := bus.recv(timeout=0.0)) is not None:
                 frames.append(LoggedFrame(msg.timestamp, number, msg.arbitration_id,
                                           bytes(msg.data), ""))
         status = side.status()
         if engage_s is None:
-            if status.engaged:
+            # the gateway sends state samples once the estimate and CarState are
+            # valid: the controller's t = 0 is the first of them
+            ready = status.engaged if link is None else (
+                status.car_state_valid and side.estimate().valid)
+            if ready:
                 engage_s = t
             elif t >= max_wait_engage_s:
                 stopped = f"car side did not engage within {max_wait_engage_s} s: {status.blockers}"
@@ -185,20 +238,26 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
         est = side.estimate()
         ref = scen.reference(tau)
         measurement = Measurement(*truth[1:7]) if feed_truth else est.as_measurement()
+        if link is not None:
+            measurement = link.quantise.measurement(measurement)
         out = controller.step(tau, measurement, ref)
-        held = (out.traction_n, out.steering_rad)
+        if link is None:
+            held = (out.traction_n, out.steering_rad)
+        else:
+            held = link.send(limiter, tau, held, out)
+            commanded = True
         rows["t"].append(tau)
         rows["truth"].append(truth[1:7])
         rows["est"].append(tuple(est.as_measurement()))
         rows["ref"].append(tuple(ref))
-        rows["T"].append(out.traction_n)
-        rows["d"].append(out.steering_rad)
+        rows["T"].append(held[0])
+        rows["d"].append(held[1])
         rows["Ta"].append(truth.traction_n)
         rows["da"].append(truth.steering_rad)
         rows["ts"].append(out.traction_sent)
         rows["ds"].append(out.steering_sent)
         rows["eng"].append(status.engaged)
-        if not status.engaged:
+        if not status.engaged and (link is None or tau > 0.0):
             stopped = f"car side disengaged at τ={tau:.2f} s: {status.disengage_reason}"
             break
         if not all(math.isfinite(v) for v in truth[1:7]):

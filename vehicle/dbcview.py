@@ -128,3 +128,12 @@ def views(dbc_name: str, names: Iterable[str | int]) -> dict[int, FrameView]:
         view = FrameView.of(dbc_name, name)
         out[view.address] = view
     return out
+
+
+def message_names(dbc_names: Iterable[str]) -> dict[int, str]:
+    """Address -> message name over opendbc's DBCs ``dbc_names`` (the first wins)."""
+    names: dict[int, str] = {}
+    for dbc_name in dbc_names:
+        for address, msg in DBC(dbc_name).addr_to_msg.items():
+            names.setdefault(address, msg.name)
+    return names

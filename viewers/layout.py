@@ -84,7 +84,7 @@ def build_layout(prefix: str = "hil", vehicle: str = "bench1") -> Any:
                                                     label="total", color="#000000",
                                                     line_interpolation="step"),
                                       *(fl.PlotSeries(
-                                          value=f'{t("busload")}{window}.by_channel.{c}.load',
+                                          value=f'{t("busload")}{window}.by_class.{c}.load',
                                           label=c, line_interpolation="step")
                                         for c in ("state", "traction", "steering",
                                                   "heartbeat", "status"))]))

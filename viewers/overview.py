@@ -114,7 +114,7 @@ def plot_overview(mcap_path: str | Path, png_path: str | Path, *, prefix: str = 
 
     ax = axes[0, 2]
     where = {"window_s": 1.0}
-    for field, label in (("load", "total"), *((f"by_channel.{message_class}.load", message_class)
+    for field, label in (("load", "total"), *((f"by_class.{message_class}.load", message_class)
                                                 for message_class in ("state", "traction",
                                                                       "steering", "heartbeat",
                                                                       "status"))):

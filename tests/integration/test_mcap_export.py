@@ -148,8 +148,8 @@ def test_busload_windows_add_up_to_the_offline_analysis(run) -> None:
     assert sum(w["frames"] for w in windows) == analysis.frames
     assert sum(w["bits"] for w in windows) == analysis.bits  # exact bits incl. stuffing
     for message_class in ("traction", "steering", "state"):
-        assert sum(w["by_channel"][message_class]["bits"] for w in windows) == \
-            analysis.by_channel[message_class]["bits"]
+        assert sum(w["by_class"][message_class]["bits"] for w in windows) == \
+            analysis.by_class[message_class]["bits"]
     assert [t for t, _, w in mcap.messages[BASE + "busload"]] == \
         [ns(w["end_s"]) for w in mcap.payloads("busload")]
 

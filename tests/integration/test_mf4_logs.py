@@ -130,7 +130,7 @@ def _counts(doc: dict) -> dict:
     """The frame and bit counts of a ``hil busload --json`` document."""
     return {"total": (doc["total"]["frames"], doc["total"]["bits"]),
             "by_id": {k: (v["frames"], v["bits"]) for k, v in doc["by_id"].items()},
-            "by_channel": {k: (v["frames"], v["bits"]) for k, v in doc["by_channel"].items()},
+            "by_class": {k: (v["frames"], v["bits"]) for k, v in doc["by_class"].items()},
             "tst": doc["tst"], "error_frames": doc["error_frames"],
             "windows": {w: (v["frames"], v["bits"]) for w, v in doc["windows"].items()}}
 
