@@ -467,4 +467,7 @@ def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], boo
     wall = time.perf_counter() - wall_start
     cpu = time.thread_time() - cpu_start  # this thread (= the process in ``hil controller``)
     return {"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else None,
-            "time_scale": getattr(clock, "time_scale", 1.0)}
+            "time_scale": getattr(clock, "time_scale", 1.0),
+            # the distributions behind latency_ms / bus_latency_ms (hil timing plots them)
+            "latency_histogram": node.latency.histogram(),
+            "bus_latency_histogram": node.bus_latency.histogram()}

@@ -12,6 +12,15 @@ accumulate into drift. Times are seconds of *simulated* (plant) time:
 * :class:`SimulatedClock` only moves when told to (``advance`` /
   ``set``): deterministic tests and the embedded ``hil run`` mode, where
   plant, controller and recorder are stepped in order on one clock.
+
+Bus timestamps (``can.Message.timestamp``) are in a time base of their own:
+SocketCAN stamps a frame in the kernel when it is received, python-can's
+``virtual`` bus stamps it with the sender's ``time.time()`` when it is sent
+(or keeps the sender's stamp with ``preserve_timestamps``, which the
+simulated runs use: the nodes stamp with their simulated ``now``).
+``from_bus_timestamp`` maps such a stamp to the clock's simulated seconds;
+``bus_time_lead_s`` is how far ahead of ``now()`` a stamp may lie and still be
+believed (a frame received after the loop read its clock).
 """
 from __future__ import annotations
 
@@ -62,6 +71,24 @@ class MonotonicClock:
         """Wall-clock length of a simulated duration [s]."""
         return simulated_s / self.time_scale
 
+    #: a stamp up to this far ahead of ``now()`` is a frame received after the
+    #: loop read the clock; further ahead it is not from this time base [s]
+    bus_time_lead_s = 1.0
+    #: how long after its stamp a frame may still be on its way to a receiver
+    #: [wall s]: python-can's virtual bus stamps before it copies the frame into
+    #: each receiver's queue, and another thread may run in between; SocketCAN
+    #: stamps and queues together in the kernel
+    bus_delivery_s = 0.0005
+
+    def from_bus_timestamp(self, timestamp_s: float) -> float:
+        """Simulated seconds of a ``time.time()`` bus timestamp (a SocketCAN
+        kernel receive stamp, a ``virtual`` bus send stamp). The offset between
+        the wall clock and ``time.monotonic`` is read at every call, so a step of
+        the wall clock (NTP, an operator) moves only the frames stamped across it;
+        NTP slewing changes both clocks' rates alike."""
+        wall_minus_monotonic = time.time() - time.monotonic()
+        return (timestamp_s - wall_minus_monotonic - self._start_wall_s) * self.time_scale
+
 
 class SimulatedClock:
     """A clock that moves only when advanced: deterministic tests."""
@@ -88,3 +115,14 @@ class SimulatedClock:
 
     def wall_seconds(self, simulated_s: float) -> float:
         return simulated_s
+
+    #: senders on one simulated clock stamp with its ``now``: none lies ahead,
+    #: and a frame is in its receivers' queues when ``send`` returns
+    bus_time_lead_s = 0.0
+    bus_delivery_s = 0.0
+
+    def from_bus_timestamp(self, timestamp_s: float) -> float:
+        """The stamp itself: the nodes of a simulated run stamp their frames with
+        the simulated ``now`` (``BusPort.send``) and the buses keep it
+        (``preserve_timestamps``)."""
+        return float(timestamp_s)

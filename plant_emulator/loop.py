@@ -6,22 +6,34 @@ handshake, held fresh commands, state and status frames), shared with the
 vehicle gateway, plus the physics: model (5) by RK4 with the held inputs, and
 the plant's safe-state outputs (``plant_emulator/safety.py``).
 
-One :meth:`PlantNode.step` is one integration step (1 kHz by default) and
-does that step's non-blocking work, in this order:
+Plant time is a grid of *instants* t_k = start + k·h (h = ``step_s``, 1 ms).
+The physics is a function of the frames received and of their receive
+times only, never of when the loop happens to run (docs/hil-runtime.md, "Time
+model"). At each instant, in this order:
 
-1. receive: drain the bus, check and act on every frame (the vehicle end);
-2. supervise: heartbeat lost after 3 missed periods, never armed, no fresh
-   command while arming -> the latched safe state;
-3. on a state-sample instant (every ``state_period_s``, the DBC cycle time):
-   send the state sample; every ``status_period_s`` the status;
-4. one RK4 step of model (5) with the held inputs (or the safe-state outputs).
+1. *open*: handle the frames received since the previous instant
+   (t_{k-1} < t_rx ≤ t_k, and any that came in after their instant had
+   passed), supervise at t_k (heartbeat lost after 3 missed periods, never
+   armed, no fresh command while arming -> the latched safe state), and send
+   the frames due at t_k: the state sample x(t_k) every ``state_period_s``,
+   the status every ``status_period_s`` (the DBC's cycle times);
+2. *close*: handle what arrived at t_k itself after the sends (on a simulated
+   clock: the controller's answer to x(t_k)), then one RK4 step of model (5)
+   from t_k to t_{k+1} with the held inputs (or the safe-state outputs).
+
+So a command is applied from the first instant at or after its receive
+timestamp (``msg.timestamp`` mapped to plant time: the bus's time base, see
+:mod:`hil_common.clock`): exactly at it on a simulated clock, less than one
+sub-step after it on a real one. A loop that wakes late processes the
+instants it missed, in order, with the same frames at the same instants: the
+state frames go out late, the trajectory is the same.
 
 The same node runs in its own process on a :class:`MonotonicClock`
-(:func:`run_realtime`: absolute deadlines, lag counted) or interleaved
-with the controller on one :class:`SimulatedClock` (``hil run`` on the
-``virtual`` bus). A command received during step k is applied from step
-k+1 on: the emulated transport delay is one integration step (1 ms) plus
-whatever the bus adds.
+(:func:`run_realtime`: it wakes for the send instants only, the state frame
+being the one hard deadline) or interleaved with the controller on one
+:class:`SimulatedClock` (``hil run`` on the ``virtual`` bus: ``begin_step``,
+the controller, ``end_step(receive=True)`` every 1 ms; no transport delay, as
+offline).
 
 Standstill hold: while the plant is not commanded (waiting for the first
 armed heartbeat, re-arming, or in the safe state), friction and brakes stop
@@ -36,6 +48,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -43,18 +56,23 @@ import can
 import numpy as np
 
 from hil_common.codec import Codec
-from hil_common.looptiming import LoopTimer
+from hil_common.looptiming import Reservoir, SendTimer
 from hil_common.port import BusPort
+from hil_common.rttuning import LoopTuning
 from link.vehicle_end import VehicleEnd, VehicleEndConfig
-from plant_emulator.model import VehicleParams, rk4_advance
+from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 
 logger = logging.getLogger(__name__)
 
+# a receive time within this of an instant is at that instant [sub-steps]; far
+# below any clock's resolution, far above the rounding of k * step_s
+_GRID_TOLERANCE = 1e-6
+
 
 @dataclass(frozen=True)
 class PlantConfig:
-    step_s: float = 0.001  # RK4 integration step (1 kHz) [s]
+    step_s: float = 0.001  # RK4 integration sub-step h (1 kHz) [s]
     link: VehicleEndConfig = field(default_factory=VehicleEndConfig)  # cycle times, checks
     safe: SafeStateParams = field(default_factory=SafeStateParams)
     # while NOT commanded the vehicle is held at standstill (see the module doc);
@@ -80,7 +98,7 @@ class PlantConfig:
 
 
 class PlantNode:
-    """Model (5) behind the vehicle end of the link."""
+    """Model (5) behind the vehicle end of the link, integrated on the instant grid."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, initial_state: Any,
                  params: VehicleParams | None = None, config: PlantConfig | None = None,
@@ -93,26 +111,45 @@ class PlantNode:
         if state.shape != (6,) or not np.all(np.isfinite(state)):
             raise ValueError(f"initial_state must be 6 finite numbers, got {initial_state!r}")
         self.state: tuple[float, ...] = tuple(float(value) for value in state)  # x, y, ψ, u, v, r
+        self._coefficients = model_coefficients(self.params)  # once, not every sub-step
         # warm-up: the integrator may be JIT-compiled on first use (seconds); never
         # inside the deadline loop
-        rk4_advance(self.state, 0.0, 0.0, 1e-3, 1, self.params)
+        rk4_advance(self.state, 0.0, 0.0, 1e-3, 1, self._coefficients)
         self.port = BusPort(bus, "plant", log_interval_s=self.config.link.log_interval_s,
                             logger_=logger)
+        self._on_applied = on_applied
         self.link = VehicleEnd(self.port, codec, self.config.link, start_s,
-                               on_applied=on_applied)
+                               on_applied=self._command_applied)
         self.supervisor = self.link.supervisor
         self.start_s = start_s
-        self.step_index = 0
+        self.step_index = 0  # sub-steps integrated: ``state`` is x(time_s)
+        self._opened = False  # the instant time_s is opened (handled, supervised, sent)
         self._steps_per_state = round(self.config.link.state_period_s / self.config.step_s)
         self._steps_per_status = round(self.config.link.status_period_s / self.config.step_s)
-        self.applied_traction_n = 0.0  # T actually applied in the last step
+        self.applied_traction_n = 0.0  # T actually applied in the last sub-step
         self.applied_steering_rad = 0.0
-        self.overruns = 0  # set by the real-time shell
+        self.overruns = 0  # set by the real-time shell (PlantStatus.Overruns)
+        # receive times: msg.timestamp -> plant seconds (None: the stamps are plant
+        # time, as on a simulated clock); stamps further than bus_time_lead_s ahead
+        # of the time the node was given are not believed (clamped, counted)
+        self.bus_time: Callable[[float], float] | None = None
+        self.bus_time_lead_s = 0.0
+        # an instant is closed by ``advance`` only this long after it [plant s]:
+        # every frame stamped at or before it has arrived by then
+        self.bus_delivery_s = 0.0
+        self._pending: deque[tuple[int, float, can.Message]] = deque()  # (instant, t_rx, msg)
+        self._last_rx_s = -math.inf  # receive times never go back in arrival order
+        self._handling_rx_s = 0.0
+        self.rx_time_clamped = 0  # frames whose stamp was not believed
+        # command application time error: instant applied - receive time [plant s]
+        self.application_error = Reservoir()
+        self.commands_late = 0  # commands applied after the instant of their receive time
+        self.on_state_sent: Callable[[float], None] | None = None  # (nominal instant)
 
     # ------------------------------------------------------------ time
     @property
     def time_s(self) -> float:
-        """Plant (simulated) time of the state about to be integrated [s]."""
+        """Plant time of the integrated state, the instant being processed [s]."""
         return self.start_s + self.step_index * self.config.step_s
 
     @property
@@ -123,7 +160,122 @@ class PlantNode:
     def held_steering_rad(self) -> float | None:
         return self.link.held_steering_rad
 
-    # ------------------------------------------------------------ step
+    def next_send_time(self) -> float:
+        """The next instant at which a frame is due (state or status) that has
+        not been opened yet [plant s]: what the real-time loop waits for."""
+        k = self.step_index + (1 if self._opened else 0)
+        due = min(-(-k // n) * n for n in (self._steps_per_state, self._steps_per_status))
+        return self.start_s + due * self.config.step_s
+
+    # ------------------------------------------------------------ stepping
+    def advance(self, now_s: float) -> None:
+        """The real-time call: take what the bus has received, then process every
+        instant up to ``now_s`` (opened; closed when before ``now_s``): frames
+        due by then are sent, late if ``now_s`` is late."""
+        self._receive(now_s)
+        self._process(now_s, close_at_now=False)
+
+    def begin_step(self, now_s: float) -> None:
+        """Receive, then open the instant at ``now_s`` (handle, supervise, send
+        the frames due); the instants before it are closed first."""
+        self.advance(now_s)
+
+    def end_step(self, now_s: float, receive: bool = False) -> None:
+        """(Optionally receive again, then) close the instant at ``now_s``:
+        handle what arrived at it and integrate one sub-step.
+
+        The embedded run calls ``begin_step``, lets the controller answer the
+        state frames, and calls ``end_step(receive=True)``: the command computed
+        from x(t_k), stamped t_k, is applied from t_k on, as in the offline
+        simulator. With ``receive=False`` it is taken at the next instant: a
+        transport delay of one sub-step (``run_embedded(transport_delay=True)``)."""
+        if receive:
+            self._receive(now_s)
+        self._process(now_s, close_at_now=True)
+
+    def step(self, now_s: float) -> None:
+        """One whole instant at ``now_s``: :meth:`begin_step` then :meth:`end_step`."""
+        self.begin_step(now_s)
+        self.end_step(now_s)
+
+    def use_clock(self, clock: Any, epoch_s: float = 0.0) -> None:
+        """Receive times from ``clock``'s mapping of bus timestamps, minus
+        ``epoch_s`` (the clock's reading at plant time 0)."""
+        to_clock = clock.from_bus_timestamp
+        self.bus_time = (lambda stamp: to_clock(stamp) - epoch_s) if epoch_s else to_clock
+        self.bus_time_lead_s = clock.bus_time_lead_s
+        # below half a sub-step, so that the instant due at a deadline is opened then
+        self.bus_delivery_s = min(clock.bus_delivery_s * getattr(clock, "time_scale", 1.0),
+                                  0.5 * self.config.step_s)
+
+    # ------------------------------------------------------------ internals
+    def _receive(self, now_s: float) -> None:
+        """Drain the bus; each frame gets its receive time and its instant."""
+        step = self.config.step_s
+        limit = now_s + self.bus_time_lead_s
+        bus_time = self.bus_time
+        pending = self._pending
+        # the port's own clock (health, rate-limited logs) runs on the instants
+        for msg in self.port.receive(self.time_s):
+            stamp = msg.timestamp
+            rx = stamp if bus_time is None else bus_time(stamp)
+            effective = rx
+            if not effective <= limit:  # also NaN: a stamp from another time base
+                self.rx_time_clamped += 1
+                effective = now_s
+                if not math.isfinite(rx):
+                    rx = now_s
+            if effective < self._last_rx_s:
+                effective = self._last_rx_s
+            self._last_rx_s = effective
+            pending.append((math.ceil((effective - self.start_s) / step - _GRID_TOLERANCE),
+                            rx, msg))
+
+    def _process(self, now_s: float, close_at_now: bool) -> None:
+        tolerance = _GRID_TOLERANCE * self.config.step_s
+        open_until = now_s + tolerance
+        # ``advance`` leaves open the instant at now_s (a simulated clock's frames
+        # stamped now_s may still come) and those still within the delivery time
+        close_before = now_s + tolerance if close_at_now else \
+            now_s - max(tolerance, self.bus_delivery_s)
+        while True:
+            t = self.time_s
+            if t > open_until:
+                return
+            if not self._opened:
+                self._open(t)
+            if t >= close_before:
+                return
+            self._close(t)
+
+    def _handle_due(self, t: float) -> None:
+        pending = self._pending
+        k = self.step_index
+        while pending and pending[0][0] <= k:
+            _, rx, msg = pending.popleft()
+            self._handling_rx_s = rx
+            self.link.handle(msg, t)
+
+    def _command_applied(self, now_s: float, command: str, value: float) -> None:
+        error = now_s - self._handling_rx_s
+        self.application_error.add(error)
+        if error >= self.config.step_s * (1.0 - _GRID_TOLERANCE):
+            self.commands_late += 1
+        if self._on_applied is not None:
+            self._on_applied(now_s, command, value)
+
+    def _open(self, t: float) -> None:
+        self._handle_due(t)
+        self.link.supervise(t)
+        k = self.step_index
+        if k % self._steps_per_state == 0:
+            self.link.send_state(t, self.state)
+            if self.on_state_sent is not None:
+                self.on_state_sent(t)
+        if k % self._steps_per_status == 0:
+            self.link.send_status(t, self.overruns)
+        self._opened = True
+
     def _inputs(self) -> tuple[float, float]:
         link = self.link
         if link.commands_applied:
@@ -134,44 +286,22 @@ class PlantNode:
                     safe_steering_rad(self.applied_steering_rad, dt, safe))
         return 0.0, 0.0  # waiting for the first armed controller
 
-    def step(self, now_s: float) -> None:
-        """One integration step's work (non-blocking): :meth:`begin_step` then
-        :meth:`end_step`."""
-        self.begin_step(now_s)
-        self.end_step(now_s)
-
-    def begin_step(self, now_s: float) -> None:
-        """Receive and check frames, supervise, send the frames due now."""
-        self.link.receive(now_s)
-        self.link.supervise(now_s)
-        if self.step_index % self._steps_per_state == 0:
-            self.link.send_state(now_s, self.state)
-        if self.step_index % self._steps_per_status == 0:
-            self.link.send_status(now_s, self.overruns)
-
-    def end_step(self, now_s: float, receive: bool = False) -> None:
-        """(Optionally receive again, then) integrate one step with the held inputs.
-
-        The embedded run calls ``begin_step``, lets the controller answer the
-        state frames, and calls ``end_step(receive=True)``: the command computed
-        from x(t_k) is applied from t_k on, as in the offline simulator (no
-        transport delay). The process loop calls :meth:`step`: a command is
-        applied from the step after the one in which it arrived."""
-        if receive:
-            self.link.receive(now_s)
+    def _close(self, t: float) -> None:
+        self._handle_due(t)
         traction, steering = self._inputs()
         self.applied_traction_n, self.applied_steering_rad = traction, steering
         new_state = rk4_advance(self.state, traction, steering, self.config.step_s, 1,
-                                self.params)
+                                self._coefficients)
         if new_state[3] < 0.0 and self.config.standstill_hold \
                 and not self.link.commands_applied:
             new_state = standstill(self.state)
         if not all(math.isfinite(value) for value in new_state):
             # cannot happen with finite bounded inputs; never propagate NaN
-            self.port.log.warning("nan_state", now_s, "plant state became non-finite; held")
+            self.port.log.warning("nan_state", t, "plant state became non-finite; held")
         else:
             self.state = new_state
         self.step_index += 1
+        self._opened = False
 
     # --------------------------------------------------------- summary
     def summary(self) -> dict[str, Any]:
@@ -181,6 +311,13 @@ class PlantNode:
             "steps": self.step_index,
             **self.link.summary(),
             "overruns": self.overruns,
+            "command_application": {
+                "error_ms": self.application_error.percentiles(),
+                "exact": self.application_error.zeros,
+                "late": self.commands_late,
+                "sub_step_ms": self.config.step_s * 1e3,
+                "rx_time_clamped": self.rx_time_clamped,
+            },
             "final_state": dict(zip(("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps"),
                                     self.state)),
         }
@@ -194,38 +331,53 @@ def standstill(state: tuple[float, ...]) -> tuple[float, ...]:
 
 
 def run_realtime(node: PlantNode, clock: Any, should_stop: Callable[[], bool],
-                 duration_s: float | None = None, resync_after_s: float = 0.1) -> dict[str, Any]:
-    """The plant process's loop: one ``step`` per integration step on absolute deadlines of
-    ``clock`` (a :class:`~hil_common.clock.MonotonicClock`). A late cycle is
-    caught up (the next ones do not sleep), so simulated time does not drift;
-    a cycle starting more than one period late is an overrun (counted, also in
-    PlantStatus). More than ``resync_after_s`` behind: the deadlines are reset
-    to now (counted as a resync). Returns the timing report."""
-    import gc
+                 duration_s: float | None = None, tuning: LoopTuning | None = None,
+                 ) -> dict[str, Any]:
+    """The plant process's loop: it wakes only for the instants at which frames
+    are due (the state frame, 100 Hz, is the one hard deadline).
 
-    step = node.config.step_s
-    timer = LoopTimer(clock.wall_seconds(step))
-    gc.collect()
-    gc.freeze()  # what exists now is never scanned again: shorter collector pauses
-    deadline = clock.now()
-    resyncs = 0
-    end = None if duration_s is None else deadline + duration_s
-    while not should_stop():
-        if end is not None and deadline >= end:
-            break
-        clock.sleep_until(deadline)
-        start_wall = time.monotonic()
-        now = clock.now()
-        timer.record(start_wall, clock.wall_deadline(deadline))
-        node.overruns = timer.overruns
-        node.step(now)
-        deadline += step
-        if now - deadline > resync_after_s:
-            resyncs += 1
-            logger.warning("plant loop %.1f ms behind: deadlines reset (resync %d)",
-                           (now - deadline) * 1e3, resyncs)
-            deadline = now
+    Plant time is ``clock`` time minus the clock's reading when the loop starts
+    (so a node built before its loop starts at its own t = 0); bus timestamps
+    map to it through ``clock.from_bus_timestamp``. Each cycle: wake
+    ``tuning.prepare_s`` before the send instant and integrate up to it (the
+    collector runs there too with ``tuning.gc == "slack"``), then wake at the
+    instant, take the last frames and send. A late wake-up sends late and
+    processes every missed instant in order: nothing is skipped, the
+    trajectory does not change. Returns the timing report
+    (:class:`~hil_common.looptiming.SendTimer`)."""
+    tuning = tuning or LoopTuning()
+    session = tuning.start()
+    epoch = clock.now() - node.time_s
+    node.use_clock(clock, epoch)
+    timer = SendTimer(clock.wall_seconds(node.config.link.state_period_s),
+                      counters=hasattr(clock, "wall_deadline"))
+    node.on_state_sent = lambda instant: timer.sent(
+        clock.wall_seconds(clock.now() - epoch - instant))
+    prepare = tuning.prepare_s * getattr(clock, "time_scale", 1.0)
+    # with a duration: the instants before node.time_s + duration_s, none after
+    # (a late last wake-up must not process more)
+    last = math.inf if duration_s is None else \
+        node.time_s + duration_s - 0.5 * node.config.step_s
+    try:
+        while not should_stop():
+            due = node.next_send_time()
+            if due > last:
+                break
+            if prepare > 0.0:
+                clock.sleep_until(epoch + due - prepare)
+                session.collect()  # the collector, in the slack before the deadline
+                node.advance(min(clock.now() - epoch, last))
+            clock.sleep_until(epoch + due)
+            now = clock.now()
+            timer.woke(clock.wall_seconds(now - epoch - due))
+            node.advance(min(now - epoch, last))
+            timer.cycle_done()
+            node.overruns = timer.overruns
+    finally:
+        node.on_state_sent = None
+        tuning_report = session.stop()
     report = timer.report()
-    report["resyncs"] = resyncs
     report["time_scale"] = getattr(clock, "time_scale", 1.0)
+    report["tuning"] = tuning_report
+    report["sub_step_ms"] = node.config.step_s * 1e3
     return report

@@ -4,9 +4,12 @@ time), the recorder on a ``can.Notifier`` thread: the real-time loops of the
 process mode without SocketCAN (python-can's virtual bus is in-process only).
 They share one interpreter (GIL), which the timing figures include;
 ``switch_interval_s`` (``sys.setswitchinterval``, default 0.2 ms instead of
-Python's 5 ms) bounds how long one thread can keep the others waiting."""
+Python's 5 ms) bounds how long one thread can keep the others waiting.
+``tuning`` (:class:`hil_common.rttuning.LoopTuning`) are the plant loop's
+remedies (gc, mlock, its CPUs); ``controller_cpus`` pins the controller thread."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 import uuid
@@ -19,7 +22,8 @@ from runner.setup import prepare, run_info
 
 
 def run_threads(options: RunOptions, *, spin_s: float = 0.0,
-                switch_interval_s: float | None = 0.0002) -> dict[str, Any]:
+                switch_interval_s: float | None = 0.0002, tuning: Any = None,
+                controller_cpus: tuple[int, ...] | None = None) -> dict[str, Any]:
     import threading
 
     import can
@@ -64,13 +68,20 @@ def run_threads(options: RunOptions, *, spin_s: float = 0.0,
         def plant_main() -> None:
             results["plant_scheduling"] = set_realtime_priority(rt_priority)
             try:
-                results["plant"] = plant_loop(plant, MonotonicClock(spin_s=spin_s), stop.is_set)
+                results["plant"] = plant_loop(plant, MonotonicClock(spin_s=spin_s), stop.is_set,
+                                              tuning=tuning)
             except BaseException as exc:  # noqa: BLE001
                 errors.append(exc)
                 stop.set()
 
         def controller_main() -> None:
             results["controller_scheduling"] = set_realtime_priority(rt_priority)
+            if controller_cpus:
+                try:
+                    os.sched_setaffinity(0, set(controller_cpus))
+                    results["controller_cpus"] = sorted(os.sched_getaffinity(0))
+                except OSError as exc:
+                    results["controller_cpus"] = f"refused ({exc})"
             try:
                 results["controller"] = controller_loop(
                     controller, MonotonicClock(), lambda: stop.is_set() or signalled())
@@ -122,4 +133,5 @@ def run_threads(options: RunOptions, *, spin_s: float = 0.0,
                     scheduling={"main+recorder": main_scheduling,
                                 "plant": results.get("plant_scheduling"),
                                 "controller": results.get("controller_scheduling")},
+                    controller_cpus=results.get("controller_cpus"),
                     controller_fault=controller.fault_reason)

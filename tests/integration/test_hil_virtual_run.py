@@ -206,5 +206,5 @@ def test_threads_mode_on_monotonic_clocks_is_consistent(tmp_path: Path) -> None:
     assert counts == dict(sorted({**controller["frames_sent"], **plant["frames_sent"]}.items()))
     assert controller["samples"] == 200 and controller["fault"] is None
     assert controller["triggers"]["traction"] + 1 == counts["0x0C8"]
-    assert plant["timing"]["cycles"] > 1000 and "period_ms" in plant["timing"]
+    assert plant["timing"]["cycles"] > 100 and "send_error_ms" in plant["timing"]
     assert controller["latency_ms"]["count"] > 0

@@ -15,7 +15,7 @@ from link.supervision import HeartbeatSupervisor
 from hil_common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
                             resolve_bus_config)
 from hil_common.clock import MonotonicClock, SimulatedClock
-from hil_common.looptiming import LoopTimer, percentiles
+from hil_common.looptiming import SendTimer, histogram, percentiles
 from hil_common.ratelimit import RateLimitedLog
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 
@@ -339,12 +339,23 @@ def test_rate_limited_log(caplog) -> None:
     assert messages == ["x 1", "y", "x 4 (2 similar lines suppressed)"]
 
 
-def test_loop_timer_counts_overruns() -> None:
-    timer = LoopTimer(0.001, capacity=10)
-    for k, lateness in enumerate([0.0, 0.0002, 0.0015, 0.0001]):
-        timer.record(k * 0.001 + lateness, k * 0.001)
+def test_send_timer_counts_overruns_and_stalls() -> None:
+    timer = SendTimer(0.010, capacity=10, counters=False)
+    # cycle 1: on time; 2: 3 ms late; 3: 12 ms late, its frame and the next one
+    # (overdue) sent in the same cycle
+    for lateness, errors in ((0.0, [0.0001]), (0.003, [0.003]), (0.012, [0.012, 0.002])):
+        timer.woke(lateness)
+        for error in errors:
+            timer.sent(error)
+        timer.cycle_done()
     report = timer.report()
-    assert report["overruns"] == 1
-    assert report["max_lateness_ms"] == pytest.approx(1.5)
-    assert report["cycles"] == 4
+    assert report["cycles"] == 3 and report["frames"] == 4
+    assert report["overruns"] == 1  # later than one period (10 ms)
+    assert report["stalls"] == {">2ms": 2, ">10ms": 1}  # per cycle, by its worst frame
+    assert sum(report["stall_causes"].values()) == 2
+    assert report["max_lateness_ms"] == pytest.approx(12.0)
+    assert report["send_error_ms"]["max"] == pytest.approx(12.0)
+    assert sum(report["send_error_histogram"]["counts"]) == 4
     assert percentiles([])["count"] == 0
+    # every value lands in a bin, also outside the edges
+    assert sum(histogram([0.0, 1e-7, 0.5, 100.0])["counts"]) == 4
