@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, str] = {
     "bridge": "hil.cmd_bridge",
     "monitor": "hil.cmd_monitor",
     "router": "hil.cmd_router",
+    "timing": "hil.cmd_timing",
 }
 
 
