@@ -263,8 +263,10 @@ class SendTimer:
             self._counters.close()
         return {
             "period_nominal_ms": self.period_s * 1e3,
-            "cycles": int(self._cycles),
+            # one deadline per frame: "overruns / cycles" is the deadline-miss rate
+            "cycles": int(self._sent),
             "frames": int(self._sent),
+            "wakeups": int(self._cycles),
             "send_error_ms": percentiles(errors),
             "send_error_histogram": histogram(errors),
             "lateness_ms": percentiles(self._lateness[:cycles]),

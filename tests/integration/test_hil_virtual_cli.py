@@ -44,7 +44,7 @@ def test_hil_plant_alone_goes_to_the_safe_state(tmp_path: Path) -> None:
     data = json.loads(summary.read_text())
     assert data["supervision"]["fault"] == "never_armed"
     assert data["frames_sent"]["0x100"] == 50  # 0.5 s of 100 Hz state
-    assert data["timing"]["cycles"] == 50  # wake-ups: one per state instant
+    assert data["timing"]["cycles"] == 50  # deadlines: one per state frame
 
 
 def test_hil_record_alone(tmp_path: Path) -> None:

@@ -349,7 +349,7 @@ def test_send_timer_counts_overruns_and_stalls() -> None:
             timer.sent(error)
         timer.cycle_done()
     report = timer.report()
-    assert report["cycles"] == 3 and report["frames"] == 4
+    assert report["wakeups"] == 3 and report["frames"] == report["cycles"] == 4
     assert report["overruns"] == 1  # later than one period (10 ms)
     assert report["stalls"] == {">2ms": 2, ">10ms": 1}  # per cycle, by its worst frame
     assert sum(report["stall_causes"].values()) == 2
