@@ -320,13 +320,21 @@ def plot(report: dict[str, Any], path: Path, targets: Targets = Targets()) -> Pa
 
     hist = report["histograms"]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+
+    def p99(key: str) -> str:
+        stats = report.get(key) or {}
+        return f" (p99 {stats['p99']:.2f} ms)" if stats.get("count") else ""
+
     panels = (
-        (axes[0], "state-frame send-time error", (("state_send_error", "state frames", "C0"),),
+        (axes[0], "state-frame send-time error (sent - nominal instant)", (
+            ("state_send_error", "state frames" + p99("state_send_error_ms"), "C0"),),
          ((targets.state_send_error_p99_ms, "target p99"),
           (targets.longest_stall_ms, "stall limit"))),
         (axes[1], "controller latency", (
-            ("controller_latency", "bus timestamp -> command sent", "C1"),
-            ("controller_compute_latency", "recv() returned -> command sent", "C2")),
+            ("controller_latency", "bus timestamp -> command sent"
+             + p99("controller_latency_ms"), "C1"),
+            ("controller_compute_latency", "recv() returned -> command sent"
+             + p99("controller_compute_latency_ms"), "C2")),
          ((targets.controller_latency_p99_ms, "target p99"),)),
     )
     for ax, title, series, lines in panels:
@@ -336,7 +344,7 @@ def plot(report: dict[str, Any], path: Path, targets: Targets = Targets()) -> Pa
                 ax.step(curve[0], curve[1], where="post", color=color, label=label)
         for x, label in lines:
             ax.axvline(x, color="k", ls="--", lw=0.8)
-            ax.text(x, 0.5, " " + label, rotation=90, va="center", fontsize=8)
+            ax.text(x * 1.1, 3e-5, label, rotation=90, va="bottom", fontsize=8)
         ax.axhline(0.01, color="grey", ls=":", lw=0.8)
         ax.text(1.2e-3, 0.011, "p99", fontsize=8, color="grey")
         ax.set_xscale("log")
