@@ -31,6 +31,7 @@ SUBCOMMANDS: dict[str, str] = {
     "router": "hil.cmd_router",
     "export": "hil.cmd_export",
     "foxglove": "hil.cmd_foxglove",
+    "timing": "hil.cmd_timing",
 }
 
 

@@ -129,17 +129,22 @@ def run_realtime(step: Callable[[float], None], clock: Any, period_s: float,
     """A 10 ms node's process loop (the gateway, the car emulator): ``step(now)``
     on absolute deadlines of ``clock``; a late cycle is caught up, more than
     ``resync_after_s`` behind the deadlines are reset to now (counted)."""
-    from hil_common.looptiming import LoopTimer
+    from hil_common.looptiming import SendTimer
 
-    timer = LoopTimer(clock.wall_seconds(period_s))
+    # one frame set per cycle, sent right after the step: the wake-up lateness
+    # plus the step is the send-time error
+    timer = SendTimer(clock.wall_seconds(period_s), counters=False)
     deadline = clock.now()
     end = None if duration_s is None else deadline + duration_s
     resyncs = 0
     while not should_stop() and (end is None or deadline < end):
         clock.sleep_until(deadline)
         now = clock.now()
-        timer.record(time.monotonic(), clock.wall_deadline(deadline))
+        wall_deadline = clock.wall_deadline(deadline)
+        timer.woke(time.monotonic() - wall_deadline)
         step(now)
+        timer.sent(time.monotonic() - wall_deadline)
+        timer.cycle_done()
         deadline += period_s
         if now - deadline > resync_after_s:
             resyncs += 1
