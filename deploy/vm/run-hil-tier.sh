@@ -3,7 +3,8 @@
 #   - directly, when this host has vcan0 (or we are inside the test VM);
 #   - otherwise: first the host-side tests of the VM runner (they boot the VM
 #     themselves and check that output and exit status pass through), then the
-#     whole tier inside the test VM (deploy/vm/run.sh) with vcan0 and vcan1 up.
+#     whole tier inside the test VM (deploy/vm/run.sh) with vcan0, vcan1 and
+#     vcan2 up (the chain: the link, the car bus, the stock-ADAS bus).
 # Extra arguments go to the pytest inside the VM (e.g. -k codec, -x). The
 # tier's measurements (frame counts, canbusload verdict, deadline-miss rates)
 # are printed by the tests and shown for passing tests too (-rP).
@@ -42,7 +43,7 @@ echo "hil tier [host]: done in $(( $(date +%s) - START )) s, status $status" >&2
 echo "hil tier [VM]: booting the test VM, running pytest -m hil tests/hil there" >&2
 START=$(date +%s)
 guest_status=0
-"$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --timeout "${HIL_TIER_TIMEOUT:-1500}" -- \
+"$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --vcan vcan2 --timeout "${HIL_TIER_TIMEOUT:-1500}" -- \
     "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider -rP "$@" ||
     guest_status=$?
 echo "hil tier [VM]: done in $(( $(date +%s) - START )) s, status $guest_status" \

@@ -137,42 +137,104 @@ def test_command_frames_equal_trigger_counts(event_run):
     assert on_bus[ID_T] < samples and on_bus[ID_D] < samples
 
 
-def test_indices_close_to_the_offline_simulation(event_run):
-    """Tolerances (stated, from measurement): MTE-L_e within 15 %, TST-T within
-    20 %, TST-δ within 50 %, MTE-ψ within 60 % of ``hil sim`` of the same
-    scenario (DBC quantisation, 1 ms RK4). The in-process test holds 10 % / 5 %
-    (measured identical there); here the loops are real-time: a command reaches
-    the plant after the controller's real compute and bus latency (median
-    ~1.5 ms of simulated time at x0.1 in the VM, p99 ~10 ms), and late plant
-    cycles shift when state samples are taken, so runs differ from each other.
-    Measured in the VM at x0.1 over the whole round scenario, two CI runs:
-    MTE-L_e -0.7 % / +0.5 %, TST-T +6.7 % / +5.2 %, TST-δ +0.4 % / -33 %,
-    MTE-ψ +33 % / +38 %. The spread of TST-δ and MTE-ψ is an open point
-    (docs/hil-tier.md); MTE-L_e, the tracking index, is stable."""
+def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(event_run):
+    """The processes run against its error model: the offline closed loop
+    (``hil sim`` through the DBC) with the command delay this run had.
+
+    The delay of each command, in simulated time, is measured from the plant's
+    applied record: the plant applies a command at the first 1 ms instant at
+    or after it was received, and the sample it answers was taken at the last
+    sample it answers was taken at its state instant (see
+    :func:`measured_command_delays`). Model: the offline link (simulation.link)
+    drawing each command's delay from the measured ones (a bootstrap: the
+    distribution is skewed, p50 near the minimum and a tail of late wake-ups;
+    a uniform jitter over [p5, p95] over-weights the tail and, measured on a
+    threads run, moves TST-δ by +47 %), rounded up to the 1 ms plant step as
+    the plant does, and ψ(0) perturbed by k·1e-9 rad (the counts are
+    chaotic): 7 runs. The tolerance is the model's own spread: the HIL index
+    lies within twice the largest deviation of the 7 offline runs from their
+    median."""
+    import dataclasses
+
+    import numpy as np
+
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from hil_common import quantise as q
+    from simulation.link import LinkParams
     from simulation.simulator import Quantiser, simulate
 
-    scenario = get_scenario(SCENARIO)
-    offline = simulate(make_controller("et-acc"), scenario, plant_dt_s=0.001,
-                       duration_s=event_run["duration_s"],
-                       quantise=Quantiser(q.quantise_measurement, q.quantise_commands)).metrics()
-    hil = read_json(event_run["hil_dir"] / "metrics.json")
+    delays = measured_command_delays(event_run["hil_dir"])
+    p5, p50, p95 = (float(np.percentile(delays, p)) for p in (5, 50, 95))
+    print(f"\n[hil tier] command delay (simulated): {delays.size} commands, p5 {p5 * 1e3:.2f} "
+          f"p50 {p50 * 1e3:.2f} p95 {p95 * 1e3:.2f} max {delays.max() * 1e3:.2f} ms")
+    base = get_scenario(SCENARIO)
     keys = ("mte_le_m", "mte_psi_rad", "tst_t", "tst_delta")
-    comparison = {k: {"hil": hil[k], "offline": offline[k],
-                      "rel_diff": (hil[k] - offline[k]) / offline[k] if offline[k] else None}
-                  for k in keys}
-    (event_run["run_dir"] / "metrics-vs-offline.json").write_text(
-        json.dumps(comparison, indent=2) + "\n")
-    print("\n[hil tier] indices, SocketCAN processes vs offline:")
-    for k, row in comparison.items():
-        print(f"  {k}: hil {row['hil']:.6g}  offline {row['offline']:.6g}  "
-              f"diff {100 * (row['rel_diff'] or 0):+.1f} %")
-    assert hil["mte_le_m"] == pytest.approx(offline["mte_le_m"], rel=0.15)
-    assert hil["tst_t"] == pytest.approx(offline["tst_t"], rel=0.20)
-    assert hil["tst_delta"] == pytest.approx(offline["tst_delta"], rel=0.50)
-    assert hil["mte_psi_rad"] == pytest.approx(offline["mte_psi_rad"], rel=0.60)
+    ensemble = []
+    for k in range(-3, 4):
+        state = list(base.initial_state)
+        state[2] += k * 1e-9
+        scenario = dataclasses.replace(base, initial_state=tuple(state))
+        result = simulate(make_controller("et-acc"), scenario, plant_dt_s=0.001,
+                          duration_s=event_run["duration_s"],
+                          quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
+                          link=LinkParams(delay_samples_s=tuple(float(d) for d in delays),
+                                          seed=k + 3))
+        ensemble.append(result.metrics())
+    hil = read_json(event_run["hil_dir"] / "metrics.json")
+    comparison = {}
+    for key in keys:
+        values = np.array([m[key] for m in ensemble], dtype=float)
+        median = float(np.median(values))
+        spread = float(np.max(np.abs(values - median)))
+        comparison[key] = {"hil": hil[key], "offline_median": median,
+                           "offline_min": float(values.min()), "offline_max": float(values.max()),
+                           "tolerance": 2 * spread}
+    (event_run["run_dir"] / "metrics-vs-offline.json").write_text(json.dumps(
+        {"delay_ms": {"p5": p5 * 1e3, "p50": p50 * 1e3, "p95": p95 * 1e3,
+                      "max": float(delays.max()) * 1e3, "count": int(delays.size)},
+         "indices": comparison}, indent=2) + "\n")
+    print("[hil tier] indices, SocketCAN processes vs the offline run with the measured delay "
+          "(7 runs):")
+    for key, row in comparison.items():
+        print(f"  {key}: hil {row['hil']:.6g}  offline median {row['offline_median']:.6g} "
+              f"[{row['offline_min']:.6g}, {row['offline_max']:.6g}]  tolerance "
+              f"±{row['tolerance']:.3g}")
+    for key, row in comparison.items():
+        assert abs(row["hil"] - row["offline_median"]) <= row["tolerance"], (key, row)
+
+
+def measured_command_delays(hil_dir) -> "np.ndarray":
+    """Per applied command, its delay [s of simulated time] after the state
+    instant of the sample it answers. triggers.csv gives each command's sample
+    time t (scenario time), plant_applied.csv the plant's application instant
+    a (plant time); paired in order by command and value. The sample t = 0 is
+    the plant's state instant P0, a multiple of 10 ms with a - t >= P0 for
+    every command: P0 = the 10 ms floor of min(a - t) (the fastest command is
+    faster than one sample period), and the delay is a - t - P0."""
+    import numpy as np
+
+    with open(hil_dir / "triggers.csv", newline="") as handle:
+        sent = [(r["command"], float(r["value"]), float(r["t_s"]))
+                for r in csv.DictReader(handle)]
+    with open(hil_dir / "plant_applied.csv", newline="") as handle:
+        applied = [(r["command"], float(r["value"]), float(r["t_s"]))
+                   for r in csv.DictReader(handle)]
+    gaps = []
+    for command in ("traction", "steering"):
+        queue = [(v, t) for c, v, t in sent if c == command]
+        i = 0
+        for c, value, at in applied:
+            if c != command:
+                continue
+            while i < len(queue) and queue[i][0] != value:
+                i += 1  # sent, not applied (e.g. after the plant's stop)
+            assert i < len(queue), f"applied {command} {value} at {at} was never sent"
+            gaps.append(at - queue[i][1])
+            i += 1
+    gaps = np.array(gaps)
+    origin = np.floor(gaps.min() / 0.01 + 1e-9) * 0.01
+    return gaps - origin
 
 
 def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):

@@ -25,8 +25,15 @@ ALLOWED = {
     "simulation": {"controller_app", "plant_emulator", "hil_common"},
     "busload": {"hil_common"},
     "telemetry_bridge": {"hil_common", "busload", "controller_app"},
+    "vehicle": {"hil_common", "link", "controller_app", "plant_emulator", "simulation"},
+    "viewers": {"hil_common", "busload", "telemetry_bridge", "controller_app"},
     "runner": {"hil_common", "link", "controller_app", "plant_emulator", "simulation",
                "busload", "telemetry_bridge", "vehicle", "viewers"},
+    # studies run points through the offline loop or the run engines
+    "sweep": {"hil_common", "busload", "controller_app", "plant_emulator", "simulation",
+              "runner"},
+    "studies": {"hil_common", "busload", "controller_app", "plant_emulator", "simulation",
+                "runner"},
 }
 
 

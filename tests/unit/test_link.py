@@ -99,6 +99,24 @@ def test_jitter_arrivals_and_no_overtaking():
     assert len(set(arrivals)) < n  # some frames caught up with a later one (FIFO merge)
 
 
+def test_measured_delays_are_drawn_by_the_documented_bootstrap():
+    measured = (0.0012, 0.002, 0.0061, 0.0095)
+    n = 200
+    c = link(delay_s=0.0005, delay_samples_s=measured, seed=5)
+    for k in range(n):
+        c.sample(k, float(k), 0.0, True, False)
+    u = expected_draws(5, 0, n)[:, 1]
+    expected, last = [], -1
+    for k in range(n):
+        g = k * S + math.ceil((0.0005 + measured[int(u[k] * 4)]) / 0.001 - 1e-9)
+        last = max(g, last)
+        expected.append(last)
+    assert [f.arrival_substep for f in c.frames] == expected
+    # every measured value is drawn (200 draws of 4)
+    offsets = {f.arrival_substep - k * S for k, f in enumerate(c.frames)}
+    assert {2, 3, 7, 10} <= offsets
+
+
 def test_frames_arriving_together_the_later_value_wins():
     c = link(delay_s=0.001, jitter_s=0.03, seed=3)
     applied = []
@@ -126,7 +144,10 @@ def test_one_command_does_not_change_the_others_losses():
 @pytest.mark.parametrize("kwargs", [{"delay_s": -0.001}, {"delay_s": math.nan},
                                     {"jitter_s": math.inf}, {"drop_rate": 1.0},
                                     {"drop_rate": -0.1}, {"seed": -1}, {"seed": True},
-                                    {"delay_s": "2ms"}])
+                                    {"delay_s": "2ms"}, {"delay_samples_s": [0.001]},
+                                    {"delay_samples_s": (0.001, math.nan)},
+                                    {"delay_samples_s": (-0.001,)},
+                                    {"delay_samples_s": (0.001,), "jitter_s": 0.001}])
 def test_bad_params_are_rejected(kwargs):
     with pytest.raises(ValueError, match="LinkParams"):
         LinkParams(**kwargs)
