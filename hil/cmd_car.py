@@ -48,7 +48,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil_common.bus import BusConfigError, is_test_bus, named_bus_config, open_bus
+    from hil_common.bus import BusConfigError, car_bus_configs, is_test_bus, open_bus
     from hil_common.clock import MonotonicClock
     from hil_common.process import StopFlag, touch_ready
     from hil_common.runfolder import TRUTH_COLUMNS, write_json
@@ -61,12 +61,7 @@ def run(args: argparse.Namespace) -> int:
     buses = []
     try:
         profile = get_profile(args.car)
-        configs = {profile.car_bus: named_bus_config(args, "car")}
-        if profile.adas_bus != profile.car_bus:
-            if not args.adas_channel:
-                raise BusConfigError(f"{args.car} has an opendbc bus {profile.adas_bus} (the "
-                                     "stock-ADAS side): give --adas-channel")
-            configs[profile.adas_bus] = named_bus_config(args, "car", channel=args.adas_channel)
+        configs = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
         for config in configs.values():  # an emulator belongs on a test bus only
             if not is_test_bus(config["interface"], config["channel"]):
                 raise BusConfigError(f"the car emulator runs on test buses only (virtual or "

@@ -57,7 +57,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil_common.bus import BusConfigError, is_test_bus, named_bus_config, open_bus
+    from hil_common.bus import (BusConfigError, car_bus_configs, is_test_bus, named_bus_config,
+                                open_bus)
     from hil_common.clock import MonotonicClock
     from hil_common.codec import Codec
     from hil_common.process import StopFlag, touch_ready
@@ -72,15 +73,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         profile = get_profile(args.car)
         link_config = named_bus_config(args, "link")
-        car_config = named_bus_config(args, "car")
-        channels = {profile.car_bus: car_config}
-        if profile.adas_bus != profile.car_bus:
-            channels[profile.adas_bus] = named_bus_config(
-                args, "car", channel=args.adas_channel or None) if args.adas_channel \
-                else None
-            if channels[profile.adas_bus] is None:
-                raise BusConfigError(f"{args.car} reads opendbc bus {profile.adas_bus} (the "
-                                     "stock-ADAS side): give --adas-channel")
+        channels = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
         for config in channels.values():
             if not args.arm and not is_test_bus(config["interface"], config["channel"]):
                 raise ArmingRefused(

@@ -193,3 +193,17 @@ def open_bus(config: dict[str, Any], **overrides: Any) -> can.BusABC:
         return can.Bus(**{**config, **overrides})
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusConfigError(f"cannot open CAN bus {describe(config)}: {exc}") from exc
+
+
+def car_bus_configs(args: argparse.Namespace, car: str, car_bus: int, adas_bus: int
+                    ) -> dict[int, dict[str, Any]]:
+    """opendbc bus number -> python-can config of a car's buses, from
+    ``--car-interface/--car-channel`` (bus ``car_bus``) and ``--adas-channel``
+    (the stock-ADAS side ``adas_bus``, on the same interface)."""
+    configs = {car_bus: named_bus_config(args, "car")}
+    if adas_bus != car_bus:
+        if not getattr(args, "adas_channel", None):
+            raise BusConfigError(f"{car} has an opendbc bus {adas_bus} (the stock-ADAS side): "
+                                 "give --adas-channel")
+        configs[adas_bus] = named_bus_config(args, "car", channel=args.adas_channel)
+    return configs
