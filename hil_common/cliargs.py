@@ -18,7 +18,20 @@ and docs/telemetry.md, "Bad input"):
   simulated second, measured over 200 s), so an hour is about 1.8 GB.
 * bitrates: integer bit/s, ``1 <= b <= 1,000,000`` (classical CAN's maximum,
   ISO 11898-1); the data-phase bitrate of CAN FD ``<= 16,000,000``.
+* probabilities (``hil sim --drop``): ``0 <= p < 1`` (a link that loses every
+  frame is no link).
+* seeds of random draws (``--seed``, ``--fault-seed``): integers in
+  ``[0, MAX_SEED]`` = ``[0, 2^31 - 1]``.
+* TCP ports: integers in ``[1, 65535]``; ``[0, 65535]`` where 0 means "any
+  free port" (a listening server, e.g. ``hil foxglove --port``).
+* local worker processes (``hil sweep --workers``): ``1 <= n <=
+  WORKERS_PER_CPU`` (4) x the CPUs this process may run on: each worker is a
+  single-threaded, CPU-bound process of its own (imports and memory), so more
+  only queue for the same CPUs.
 * every float must be finite: ``nan``, ``inf`` and ``1e400`` are refused.
+
+Every validator made by :func:`number` carries ``numeric = True``, so a test
+can find every numeric option of a parser.
 
 Pure: no ``can`` or ``zenoh`` imports.
 """
@@ -36,6 +49,9 @@ MAX_DURATION_S = 1.0e6  # longest run time [s] (11.6 days)
 MAX_SIM_DURATION_S = 3600.0  # longest offline simulation [s] (every sample kept in memory)
 MAX_BITRATE = 1_000_000  # classical CAN [bit/s]
 MAX_DATA_BITRATE = 16_000_000  # CAN FD data phase [bit/s]
+MAX_SEED = 2**31 - 1  # largest seed of random draws (a signed 32-bit integer)
+MAX_PORT = 65535  # largest TCP port
+WORKERS_PER_CPU = 4  # local worker processes per usable CPU, at most
 
 
 class OneLineErrorParser(argparse.ArgumentParser):
@@ -53,11 +69,12 @@ def _fmt(value: float) -> str:
 
 
 def number(minimum: float | None = None, maximum: float | None = None, *,
-           exclusive_minimum: bool = False, integer: bool = False, unit: str = "",
+           exclusive_minimum: bool = False, exclusive_maximum: bool = False,
+           integer: bool = False, unit: str = "",
            name: str | None = None) -> Callable[[str], float | int]:
     """A ``type=`` that parses a finite number (an integer if ``integer``)
-    within ``[minimum, maximum]`` (``(minimum, maximum]`` with
-    ``exclusive_minimum``)."""
+    within ``[minimum, maximum]`` (an open end with ``exclusive_minimum`` /
+    ``exclusive_maximum``)."""
     suffix = f" {unit}" if unit else ""
     of_unit = f" [{unit}]" if unit else ""
 
@@ -71,19 +88,22 @@ def number(minimum: float | None = None, maximum: float | None = None, *,
         if not integer and not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"must be a finite number{of_unit}, got {text!r}")
         low_ok = minimum is None or (value > minimum if exclusive_minimum else value >= minimum)
-        high_ok = maximum is None or value <= maximum
+        high_ok = maximum is None or (value < maximum if exclusive_maximum else value <= maximum)
         if not (low_ok and high_ok):
             if minimum is not None and maximum is not None:
                 opening = "(" if exclusive_minimum else "["
-                allowed = f"in {opening}{_fmt(minimum)}, {_fmt(maximum)}]{suffix}"
+                closing = ")" if exclusive_maximum else "]"
+                allowed = f"in {opening}{_fmt(minimum)}, {_fmt(maximum)}{closing}{suffix}"
             elif minimum is not None:
                 allowed = f"{'>' if exclusive_minimum else '>='} {_fmt(minimum)}{suffix}"
             else:
-                allowed = f"<= {_fmt(maximum)}{suffix}"  # type: ignore[arg-type]
+                below = "<" if exclusive_maximum else "<="
+                allowed = f"{below} {_fmt(maximum)}{suffix}"  # type: ignore[arg-type]
             raise argparse.ArgumentTypeError(f"must be {allowed}, got {text}")
         return value
 
     parse.__name__ = name or ("integer" if integer else "number")
+    parse.numeric = True  # type: ignore[attr-defined]
     return parse
 
 
@@ -112,6 +132,40 @@ def integer(minimum: int | None = None, maximum: int | None = None,
     return number(minimum, maximum, integer=True, unit=unit)  # type: ignore[return-value]
 
 
+def probability() -> Callable[[str], float]:
+    """A probability in ``[0, 1)``."""
+    return number(0.0, 1.0, exclusive_maximum=True,  # type: ignore[return-value]
+                  name="probability")
+
+
+def port(*, allow_any: bool = False) -> Callable[[str], int]:
+    """A TCP port in ``[1, 65535]``; ``[0, 65535]`` with ``allow_any`` (0:
+    the operating system picks a free port)."""
+    return number(0 if allow_any else 1, MAX_PORT, integer=True,  # type: ignore[return-value]
+                  name="port")
+
+
+def usable_cpus() -> int:
+    """How many CPUs this process may run on (its affinity mask)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def max_workers() -> int:
+    """The most local worker processes: ``WORKERS_PER_CPU x usable_cpus()``."""
+    return WORKERS_PER_CPU * usable_cpus()
+
+
+def workers() -> Callable[[str], int]:
+    """A count of local worker processes: ``[1, max_workers()]``."""
+    return number(1, max_workers(), integer=True, name="workers")  # type: ignore[return-value]
+
+
+#: ``--seed``, ``--fault-seed``: an integer in [0, 2^31 - 1]
+seed = integer(0, MAX_SEED)
+seed.__name__ = "seed"
 #: ``--bitrate``: integer bit/s in [1, 1,000,000]
 bitrate = integer(1, MAX_BITRATE, unit="bit/s")
 bitrate.__name__ = "bitrate"
