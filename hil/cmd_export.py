@@ -19,6 +19,7 @@ from pathlib import Path
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
+    from hil_common import cliargs
 
     parser = subparsers.add_parser(
         "export", help="export a run folder or bus log as MCAP (Foxglove)",
@@ -29,7 +30,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="MCAP file to write (replaced if it exists)")
     parser.add_argument("--prefix", default="hil", help="channel prefix (as the Zenoh key space)")
     parser.add_argument("--vehicle", default="bench1", help="bench / vehicle id in the channels")
-    parser.add_argument("--bitrate", type=int, default=None,
+    parser.add_argument("--bitrate", type=cliargs.bitrate, default=None,
                         help="bus-load windows at this bitrate [bit/s] (default: the run's, "
                              "else 500000)")
     parser.add_argument("--overview", type=Path, default=None, metavar="PNG",

@@ -25,16 +25,20 @@ import sys
 import time
 from pathlib import Path
 
+MAX_BACKLOG = 1_000_000  # messages per client (as hil bridge --queue-size)
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
+    from hil_common import cliargs
     from telemetry_bridge.config import add_zenoh_arguments
 
     parser = subparsers.add_parser(
         "foxglove", help="live Foxglove WebSocket server fed by the Zenoh telemetry",
         description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    parser.add_argument("--port", type=int, default=8765, help="TCP port (0: any free port)")
+    parser.add_argument("--port", type=cliargs.port(allow_any=True), default=8765,
+                        help="TCP port, 0..65535 (0: any free port)")
     parser.add_argument("--allow-wildcard", action="store_true",
                         help="allow --host 0.0.0.0 / :: (every interface; no authentication)")
     parser.add_argument("--prefix", default="hil", help="zenoh key prefix")
@@ -44,10 +48,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--all-vehicles", action="store_true",
                         help="serve every vehicle under the prefix instead, each one's "
                              "channels advertised when its first sample arrives")
-    parser.add_argument("--backlog", type=int, default=1024,
-                        help="messages buffered per Foxglove client before the oldest drop")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="stop after S seconds (default: until Ctrl-C)")
+    parser.add_argument("--backlog", type=cliargs.integer(1, MAX_BACKLOG), default=1024,
+                        help="messages buffered per Foxglove client before the oldest drop, "
+                             f"1..{MAX_BACKLOG}")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None, metavar="S",
+                        help="stop after S seconds, at most 1e6 (default: until Ctrl-C)")
     parser.add_argument("--write-layout", type=Path, default=None, metavar="FILE",
                         help="write the Foxglove layout for --prefix/--vehicle to FILE and exit")
     add_zenoh_arguments(parser, default_mode="client")

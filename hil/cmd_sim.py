@@ -73,28 +73,43 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "(steering_rate_limit_radps=0.35)")
     parser.add_argument("--waypoint-speed", type=cliargs.positive(100.0, "m/s"), default=2.0,
                         help="target speed along CSV waypoints (header x,y) [m/s]")
-    parser.add_argument("--delay", type=_duration, default=0.0, metavar="TIME",
-                        help="command frames reach the actuator this late, e.g. 2ms "
-                             "(simulation.link)")
-    parser.add_argument("--jitter", type=_duration, default=0.0, metavar="TIME",
-                        help="extra delay per command frame, uniform in [0, TIME)")
-    parser.add_argument("--drop", type=float, default=0.0, metavar="RATE",
+    parser.add_argument("--delay", type=_link_time, default=0.0, metavar="TIME",
+                        help="command frames reach the actuator this late, e.g. 2ms, at most "
+                             f"{MAX_LINK_TIME_S:g} s (simulation.link)")
+    parser.add_argument("--jitter", type=_link_time, default=0.0, metavar="TIME",
+                        help="extra delay per command frame, uniform in [0, TIME), TIME at "
+                             f"most {MAX_LINK_TIME_S:g} s")
+    parser.add_argument("--drop", type=cliargs.probability(), default=0.0, metavar="RATE",
                         help="probability in [0, 1) that a command frame is lost "
                              "(the actuator holds its last value)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the link's random draws")
+    parser.add_argument("--seed", type=cliargs.seed, default=0,
+                        help=f"seed of the link's random draws, in [0, {cliargs.MAX_SEED}]")
     parser.add_argument("--timeseries", choices=("npz", "csv"), default="npz")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     parser.set_defaults(func=run)
     return parser
 
 
-def _duration(text: str) -> float:
+# --delay/--jitter: a command frame 1 s (100 control periods) late is far past
+# any question the link model answers; 1e400 would be inf
+MAX_LINK_TIME_S = 1.0
+
+
+def _link_time(text: str) -> float:
     from simulation.link import parse_duration_s
 
     try:
-        return parse_duration_s(text)
+        seconds = parse_duration_s(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+    if not (math.isfinite(seconds) and seconds <= MAX_LINK_TIME_S):
+        raise argparse.ArgumentTypeError(
+            f"must be a time in [0, {MAX_LINK_TIME_S:g}] s, got {text!r}")
+    return seconds
+
+
+_link_time.__name__ = "duration"
+_link_time.numeric = True  # type: ignore[attr-defined]
 
 
 def _parse_value(text: str) -> Any:

@@ -20,23 +20,32 @@ import argparse
 import sys
 from pathlib import Path
 
+MAX_PERTURBATIONS = 1000  # runs per point: medians and ranges need no more
+MAX_CONNECT_TIMEOUT_S = 3600.0
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil_common import cliargs
+
     parser = subparsers.add_parser(
         "sweep", help="parameter / robustness sweeps of the offline loop on Dask, with Pareto plots",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("spec", type=Path, help="the sweep file (TOML)")
-    parser.add_argument("--out", type=Path, default=None,
+    parser.add_argument("--out", type=cliargs.writable_dir, default=None,
                         help="output directory (default: runs/sweep/<name of the sweep>)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="ADDRESS", default=None,
                        help="address of an existing Dask scheduler, e.g. tcp://HOST:8786 "
                             "(default: a new local cluster on 127.0.0.1)")
     where.add_argument("--serial", action="store_true", help="run in this process, no Dask")
-    parser.add_argument("--workers", type=int, default=2,
-                        help="processes of the local cluster (default: 2)")
-    parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
-                        help="how long to try to reach --scheduler [s] (default: 10)")
+    parser.add_argument("--workers", type=cliargs.workers(), default=2,
+                        help=f"processes of the local cluster, at most {cliargs.max_workers()} "
+                             f"({cliargs.WORKERS_PER_CPU} per CPU this process may use) "
+                             "(default: 2)")
+    parser.add_argument("--connect-timeout", type=cliargs.duration(MAX_CONNECT_TIMEOUT_S),
+                        default=10.0, metavar="S",
+                        help="how long to try to reach --scheduler [s], at most "
+                             f"{MAX_CONNECT_TIMEOUT_S:g} (default: 10)")
     parser.add_argument("--dashboard", action="store_true",
                         help="start the local cluster's dashboard on 127.0.0.1 (a free port)")
     parser.add_argument("--param", action="append", default=[], metavar="KIND.NAME=VALUE",
@@ -45,10 +54,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--grid", action="append", default=[], metavar="KIND.NAME=V1,V2,...",
                         help="sweep a parameter over these values (repeatable; replaces its "
                              "axis in the file)")
-    parser.add_argument("--perturbations", type=int, default=None,
-                        help="runs per point, ψ(0) + k·1e-9 rad (default: the file's)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="simulated time [s] (default: the file's, else the scenario's)")
+    parser.add_argument("--perturbations", type=cliargs.integer(1, MAX_PERTURBATIONS),
+                        default=None,
+                        help=f"runs per point, at most {MAX_PERTURBATIONS}, ψ(0) + k·1e-9 rad "
+                             "(default: the file's)")
+    parser.add_argument("--duration", type=cliargs.duration(cliargs.MAX_SIM_DURATION_S),
+                        default=None,
+                        help="simulated time [s], more than 5 and at most "
+                             f"{cliargs.MAX_SIM_DURATION_S:g} (every sample of a run is kept "
+                             "in memory) (default: the file's, else the scenario's)")
     parser.add_argument("--retry-failed", action="store_true",
                         help="run again the runs the journal holds as failed")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")

@@ -24,24 +24,25 @@ from pathlib import Path
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
+    from hil_common import cliargs
     from hil_common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "timing", help="timing check of this machine: send-time error, stalls, latency "
                        "against the bench targets",
         description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--duration", type=float, default=30.0,
-                        help="length of the 1x run [s]")
-    parser.add_argument("--out", type=Path, default=Path("runs/timing"),
+    parser.add_argument("--duration", type=cliargs.duration(), default=30.0,
+                        help="length of the 1x run [s], at most 1e6")
+    parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/timing"),
                         help="folder for timing.json, timing.png and the run folders")
-    parser.add_argument("--rt-priority", type=int, default=0,
+    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
                         help="plant and controller loops under SCHED_FIFO at this priority "
                              "(1-99, needs root/CAP_SYS_NICE; 0 = default scheduler)")
-    parser.add_argument("--state-timeout", type=float, default=1.0,
-                        help="controller state timeout during the check [s]: long, so that a "
-                             "stall is measured rather than ending the run")
-    parser.add_argument("--simulated-duration", type=float, default=5.0,
-                        help="scenario time of the simulated-clock run [s]")
+    parser.add_argument("--state-timeout", type=cliargs.positive(1.0, "s"), default=1.0,
+                        help="controller state timeout during the check [s], at most 1: long, "
+                             "so that a stall is measured rather than ending the run")
+    parser.add_argument("--simulated-duration", type=cliargs.duration(), default=5.0,
+                        help="scenario time of the simulated-clock run [s], at most 1e6")
     tuning = parser.add_argument_group("plant loop remedies (threads engine)")
     tuning.add_argument("--gc", choices=("auto", "slack"), default="slack",
                         help="auto: Python's automatic collections; slack: the same "
@@ -51,23 +52,36 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     tuning.add_argument("--mlock", action="store_true",
                         help="mlockall(MCL_CURRENT | MCL_FUTURE) (root or CAP_IPC_LOCK)")
     tuning.add_argument("--cpus", type=_cpu_list, default=None,
-                        help="CPU affinity of the plant thread, e.g. 1 or 0,1")
+                        help="CPU affinity of the plant thread, e.g. 1 or 0,1 (CPUs this "
+                             "process may run on)")
     tuning.add_argument("--controller-cpus", type=_cpu_list, default=None,
                         help="CPU affinity of the controller thread")
-    tuning.add_argument("--prepare-ms", type=float, default=1.0,
-                        help="integrate this long before each send instant [ms] (0: at it)")
+    tuning.add_argument("--prepare-ms", default=1.0,
+                        type=cliargs.number(0.0, 10.0, exclusive_maximum=True, unit="ms"),
+                        help="integrate this long before each send instant [ms], less than "
+                             "one 10 ms period (0: at it)")
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
     return parser
 
 
 def _cpu_list(text: str) -> tuple[int, ...]:
+    import os
+
     try:
         cpus = tuple(int(part) for part in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"CPU list like 1 or 0,1 expected, got {text!r}")
     if not cpus or any(cpu < 0 for cpu in cpus):
         raise argparse.ArgumentTypeError(f"CPU numbers must be >= 0, got {text!r}")
+    # an affinity outside this mask is refused by sched_setaffinity only once the
+    # 1x run has started, and then merely noted in the report
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if allowed is not None and not set(cpus) <= allowed:
+        outside = ",".join(str(cpu) for cpu in sorted(set(cpus) - allowed))
+        raise argparse.ArgumentTypeError(
+            f"CPU {outside} is not one this process may run on "
+            f"({','.join(str(cpu) for cpu in sorted(allowed))}), got {text!r}")
     return cpus
 
 

@@ -9,6 +9,7 @@ least one case here, and none is left with a bare ``float``/``int`` type.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import random
 import subprocess
@@ -55,6 +56,7 @@ def files(tmp_path_factory) -> dict[str, str]:
     (d / "afile").write_text("a regular file\n")  # paths under it cannot be created
     (d / "nan.csv").write_text("t,x,y\n0,0,0\n1,nan,0\n2,1,1\n")
     (d / "inf.csv").write_text("t,x,y\n0,0,0\n1,1e400,0\n")
+    (d / "sweep.toml").write_text('scenarios = ["round"]\ncontrollers = ["et-acc"]\n')
     out["closed"] = f"tcp/127.0.0.1:{free_port()}"
     return out
 
@@ -88,6 +90,38 @@ CASES: list[tuple[list[str], int, str]] = [
     (["sim", "--scenario", "spiral"], 2, "unknown scenario 'spiral'"),
     (["sim", "--out", f"{D}/afile/sub"], 2, "is not a directory"),
     (["sim", "--out", "/proc/hil-sim"], 2, "no file can be created in '/proc'"),
+    (["sim", "--drop", "1"], 2, "--drop: must be in [0, 1), got 1"),  # a link that loses all
+    (["sim", "--drop", "-0.1"], 2, "[0, 1)"),
+    (["sim", "--drop", "nan"], 2, "--drop: must be a finite number, got 'nan'"),
+    (["sim", "--drop", "5%"], 2, "--drop: must be a number, got '5%'"),
+    (["sim", "--seed", "-1"], 2, "--seed: must be in [0, 2147483647], got -1"),
+    (["sim", "--seed", "2147483648"], 2, "[0, 2147483647]"),
+    (["sim", "--seed", "1.5"], 2, "--seed: must be an integer, got '1.5'"),
+    (["sim", "--delay", "1e400"], 2, "--delay: must be a time in [0, 1] s, got '1e400'"),
+    (["sim", "--delay", "2s"], 2, "--delay: must be a time in [0, 1] s"),
+    (["sim", "--delay=-1ms"], 2, "--delay: not a duration: '-1ms'"),
+    (["sim", "--jitter", "nan"], 2, "--jitter: not a duration: 'nan'"),
+    (["sim", "--jitter", "1e9us"], 2, "--jitter: must be a time in [0, 1] s, got '1e9us'"),
+    # ---- hil sweep (refused before the file is read or a cluster starts)
+    (["sweep", f"{D}/sweep.toml", "--workers", "0"], 2, "--workers: must be in [1, "),
+    (["sweep", f"{D}/sweep.toml", "--workers", "-2"], 2, "--workers: must be in [1, "),
+    (["sweep", f"{D}/sweep.toml", "--workers", "100000"], 2, "--workers: must be in [1, "),
+    (["sweep", f"{D}/sweep.toml", "--workers", "2.5"], 2, "--workers: must be an integer"),
+    (["sweep", f"{D}/sweep.toml", "--connect-timeout", "0"], 2,
+     "--connect-timeout: must be in (0, 3600] s, got 0"),
+    (["sweep", f"{D}/sweep.toml", "--connect-timeout", "inf"], 2, "finite"),
+    (["sweep", f"{D}/sweep.toml", "--perturbations", "0"], 2,
+     "--perturbations: must be in [1, 1000], got 0"),
+    (["sweep", f"{D}/sweep.toml", "--perturbations", "1000000000"], 2, "[1, 1000]"),
+    (["sweep", f"{D}/sweep.toml", "--perturbations", "3.5"], 2, "must be an integer"),
+    (["sweep", f"{D}/sweep.toml", "--duration", "nan"], 2,
+     "--duration: must be a finite number [s], got 'nan'"),
+    (["sweep", f"{D}/sweep.toml", "--duration", "1e9"], 2, "(0, 3600] s"),  # samples in memory
+    (["sweep", f"{D}/sweep.toml", "--duration", "-1"], 2, "(0, 3600] s"),
+    (["sweep", f"{D}/sweep.toml", "--duration", "3", "--serial"], 2,
+     "--duration must be > 5 s (the indices of (72) start at 5 s), got 3"),  # the spec's rule
+    (["sweep", f"{D}/sweep.toml", "--out", f"{D}/afile/o"], 2, "is not a directory"),
+    (["sweep", f"{D}/sweep.toml", "--out", "/proc/hil-sweep"], 2, "no file can be created"),
     # ---- hil run (the embedded run; nothing starts)
     (["run", "--duration", "0"], 2, "--duration: must be in (0, 1000000] s, got 0"),
     (["run", "--duration", "-1"], 2, "(0, 1000000] s"),
@@ -119,6 +153,7 @@ CASES: list[tuple[list[str], int, str]] = [
     (["run", "--scenario", f"{D}/missing.csv"], 2, "--scenario: "),
     (["run", "--out", f"{D}/afile/run"], 2, "is not a directory"),
     (["run", "--out", "/proc/hil-run"], 2, "no file can be created"),
+    (["run", "--car-bitrate", "0"], 2, "--car-bitrate: must be in [1, 1000000] bit/s"),
     # ---- hil plant / controller / record (each refused before any bus is opened)
     (["plant", "--time-scale", "0"], 2, "--time-scale: must be in [0.01, 1]"),
     (["plant", "--duration", "-1"], 2, "--duration: must be in (0, 1000000] s"),
@@ -223,14 +258,100 @@ CASES: list[tuple[list[str], int, str]] = [
     (["router", "--listen", "tcp/[::ffff:0.0.0.0]:7447"], 2, "binds every network interface"),
     (["router", "--listen", "tcp/00.0.0.0:7447"], 2, "binds every network interface"),
     (["router", "--listen", "tcp/127.0.0.1:70000"], 2, "0..65535"),
+    # ---- hil export / foxglove
+    (["export", D, "--mcap", f"{D}/x.mcap", "--bitrate", "0"], 2,
+     "--bitrate: must be in [1, 1000000] bit/s, got 0"),
+    (["export", D, "--mcap", f"{D}/x.mcap", "--bitrate", "-500000"], 2, "[1, 1000000] bit/s"),
+    (["export", D, "--mcap", f"{D}/x.mcap", "--bitrate", "5e5"], 2, "must be an integer"),
+    (["foxglove", "--port", "99999"], 2, "--port: must be in [0, 65535], got 99999"),
+    (["foxglove", "--port", "-1"], 2, "[0, 65535]"),
+    (["foxglove", "--port", "http"], 2, "--port: must be an integer, got 'http'"),
+    (["foxglove", "--backlog", "0"], 2, "--backlog: must be in [1, 1000000], got 0"),
+    (["foxglove", "--backlog", "1e9"], 2, "must be an integer"),
+    (["foxglove", "--backlog", "2000000"], 2, "[1, 1000000]"),
+    (["foxglove", "--duration", "0"], 2, "--duration: must be in (0, 1000000] s"),
+    (["foxglove", "--duration", "nan"], 2, "finite"),
+    # ---- hil timing (refused before the simulated-clock run starts)
+    (["timing", "--duration", "0"], 2, "--duration: must be in (0, 1000000] s, got 0"),
+    (["timing", "--duration", "nan"], 2, "--duration: must be a finite number [s], got 'nan'"),
+    (["timing", "--duration", "-1"], 2, "(0, 1000000] s"),
+    (["timing", "--duration", "1e9"], 2, "(0, 1000000] s"),
+    (["timing", "--simulated-duration", "inf"], 2, "--simulated-duration: must be a finite"),
+    (["timing", "--simulated-duration", "0"], 2, "(0, 1000000] s"),
+    (["timing", "--rt-priority", "120"], 2, "--rt-priority: must be in [0, 99], got 120"),
+    (["timing", "--rt-priority", "-1"], 2, "[0, 99]"),
+    (["timing", "--state-timeout", "0"], 2, "--state-timeout: must be in (0, 1] s, got 0"),
+    (["timing", "--state-timeout", "5"], 2, "(0, 1] s"),
+    (["timing", "--state-timeout", "nan"], 2, "finite"),
+    (["timing", "--prepare-ms", "10"], 2, "--prepare-ms: must be in [0, 10) ms, got 10"),
+    (["timing", "--prepare-ms", "-1"], 2, "[0, 10) ms"),
+    (["timing", "--prepare-ms", "nan"], 2, "finite"),
+    (["timing", "-b", "0"], 2, "--bitrate: must be in [1, 1000000] bit/s"),
+    (["timing", "--data-bitrate", "-1"], 2, "[1, 16000000] bit/s"),
+    (["timing", "--cpus", "9999"], 2, "--cpus: CPU 9999 is not one this process may run on"),
+    (["timing", "--controller-cpus", "0,-1"], 2, "--controller-cpus: CPU numbers must be >= 0"),
+    (["timing", "--cpus", "one"], 2, "--cpus: CPU list like 1 or 0,1 expected"),
+    (["timing", "--out", f"{D}/afile/t"], 2, "is not a directory"),
+    (["timing", "--out", "/proc/hil-timing"], 2, "no file can be created"),
+    (["timing", "-i", "socketcan", "-c", "can0", "--out", f"{D}/timing"], 2,
+     "hil timing runs on a test bus only"),
 ]
+
+# hil gateway / hil car: opendbc's car ports (the 'car' extra); every case is
+# refused before a bus is opened
+_TEST_BUSES = ["--link-interface", "virtual", "--link-channel", "link",
+               "--car-interface", "virtual", "--car-channel", "car"]
+CAR_CASES: list[tuple[list[str], int, str]] = [
+    (["gateway"], 2, "the following arguments are required: --car"),
+    (["gateway", "--car", "NO_SUCH_CAR"], 2, "--car: invalid choice: 'NO_SUCH_CAR'"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--time-scale", "0"], 2,
+     "--time-scale: must be in [0.01, 1], got 0"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--duration", "nan"], 2, "--duration: must be a finite"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--duration", "1e9"], 2, "(0, 1000000] s"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--heartbeat-period", "0"], 2,
+     "--heartbeat-period: must be in (0, 1] s"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--link-bitrate", "0"], 2,
+     "--link-bitrate: must be in [1, 1000000] bit/s"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--car-bitrate", "-500000"], 2,
+     "--car-bitrate: must be in [1, 1000000] bit/s"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--summary", "/proc/g.json"], 2,
+     "no file can be created"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--applied", f"{D}/afile/a.csv"], 2,
+     "is not a directory"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--scenario", f"{D}/nan.csv"], 2,
+     "NaN or infinite value"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--car-interface", "virtual"], 2,
+     "hil gateway: --link-channel is needed"),
+    (["gateway", "--car", "TESLA_MODEL_3", *_TEST_BUSES], 2,
+     "TESLA_MODEL_3 reads opendbc bus 2 (the stock-ADAS side): give --adas-channel"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--link-interface", "virtual", "--link-channel", "l",
+      "--car-interface", "socketcan", "--car-channel", "can0", "--adas-channel", "can1"], 3,
+     "hil gateway: refusing to send TESLA_MODEL_3's command frames on socketcan:can0"),
+    (["car"], 2, "the following arguments are required: --car"),
+    (["car", "--car", "no_such_car"], 2, "--car: invalid choice: 'no_such_car'"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--time-scale", "5"], 2, "--time-scale: must be in"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--duration", "0"], 2,
+     "--duration: must be in (0, 1000000] s, got 0"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--car-bitrate", "1e6"], 2, "must be an integer"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--truth", "/proc/truth.csv"], 2,
+     "no file can be created"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--car-interface", "virtual", "--car-channel", "c"],
+     2, "FORD_ESCAPE_MK4 has an opendbc bus 2 (the stock-ADAS side): give --adas-channel"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--car-interface", "socketcan", "--car-channel", "can0",
+      "--adas-channel", "can1"], 2,
+     "the car emulator runs on test buses only (virtual or vcan*), not socketcan:can0"),
+]
+_NO_OPENDBC = pytest.mark.skipif(importlib.util.find_spec("opendbc") is None,
+                                 reason="hil gateway / hil car need opendbc (the 'car' extra)")
 
 
 def _fill(argv: list[str], files: dict[str, str]) -> list[str]:
     return [a.format(**files) for a in argv]
 
 
-@pytest.mark.parametrize("argv, status, text", CASES, ids=[" ".join(c[0]) for c in CASES])
+@pytest.mark.parametrize("argv, status, text", [
+    *CASES, *(pytest.param(*case, marks=_NO_OPENDBC) for case in CAR_CASES)],
+    ids=[" ".join(c[0]) for c in (*CASES, *CAR_CASES)])
 def test_bad_value_is_one_line_and_a_nonzero_exit(argv, status, text, files, capsys) -> None:
     got, lines = run_main(_fill(argv, files), capsys)
     assert got == status, lines
@@ -240,23 +361,24 @@ def test_bad_value_is_one_line_and_a_nonzero_exit(argv, status, text, files, cap
     assert text in lines[0], lines
 
 
-def _numeric_types() -> set[str]:
-    return {"number", "integer", "duration", "bitrate", "data_bitrate"}
+def _is_numeric(type_) -> bool:
+    """A number validator: made by cliargs.number (``numeric``), or by name."""
+    return getattr(type_, "numeric", False) or getattr(type_, "__name__", "") in {
+        "number", "integer", "duration", "bitrate", "data_bitrate"}
 
 
 def test_every_numeric_option_of_every_subcommand_has_a_case() -> None:
     """Gone through every subcommand's options, as --help lists them."""
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    covered = {(argv[0], word.split("=")[0]) for argv, _, _ in CASES for word in argv
-               if word.startswith("-")}
+    covered = {(argv[0], word.split("=")[0]) for argv, _, _ in (*CASES, *CAR_CASES)
+               for word in argv if word.startswith("-")}
     missing, bare = [], []
     for name, command in sub.choices.items():
         for action in command._actions:
             if action.type in (float, int):
                 bare.append((name, action.option_strings))
-            kind = getattr(action.type, "__name__", "")
-            if kind in _numeric_types() and action.option_strings \
+            if _is_numeric(action.type) and action.option_strings \
                     and not covered & {(name, s) for s in action.option_strings}:
                 missing.append((name, action.option_strings))
     assert bare == [], f"options left with a bare float/int type: {bare}"

@@ -43,12 +43,10 @@ def test_a_short_check_reports_every_figure_and_exits_by_its_verdict(tmp_path: P
     assert (out / "realtime" / "bus.log").exists()
 
 
+# --duration, --rt-priority, --prepare-ms ... are refused while parsing: their
+# cases are in test_cli_bad_values.py
 @pytest.mark.parametrize("argv, message", [
-    (["--duration", "-1"], "duration must be"),
-    (["--duration", "nan"], "duration must be"),
     (["-i", "socketcan", "-c", "can0"], "test bus only"),
-    (["--rt-priority", "120"], "rt priority"),
-    (["--prepare-ms", "20"], "prepare_s"),
     (["--gc", "auto", "-i", "socketcan", "-c", "vcan0"], "options of the threads engine"),
 ])
 def test_bad_options_exit_2_with_one_line(argv, message, tmp_path: Path, capsys) -> None:

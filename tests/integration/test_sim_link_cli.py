@@ -33,10 +33,11 @@ def test_no_link_options_no_link_counts(tmp_path):
 
 
 def test_bad_drop_rate_is_a_one_line_error(tmp_path, capsys):
-    assert main(["sim", "--duration", "1", "--no-plots", "--out", str(tmp_path),
-                 "--drop", "1.0"]) == 2
+    with pytest.raises(SystemExit) as info:  # refused while parsing (cliargs.probability)
+        main(["sim", "--duration", "1", "--no-plots", "--out", str(tmp_path), "--drop", "1.0"])
+    assert info.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "drop_rate must be in [0, 1)" in err[0]
+    assert len(err) == 1 and "--drop: must be in [0, 1), got 1.0" in err[0]
 
 
 @pytest.mark.parametrize("option", ["--delay=2min", "--jitter=-1ms", "--delay=fast"])

@@ -163,7 +163,6 @@ def test_retry_failed_runs_them_again(serial, tmp_path, capsys):
     (SPEC.replace("perturbations = 2", 'perturbations = "2"'), [], "perturbations must be int"),
     (SPEC, ["--param", "law.a_r"], "--param must be NAME=VALUE"),
     (SPEC, ["--grid", "plant.mass_kg=heavy"], "expected a number, got 'heavy'"),
-    (SPEC, ["--workers", "0"], "--workers must be >= 1"),
     (SPEC, ["--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"],
      "cannot connect to the Dask scheduler at tcp://127.0.0.1:9"),
 ])
