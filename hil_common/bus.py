@@ -63,7 +63,17 @@ def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
     given.update(source.get("bus_kwargs") or {})
     try:
         config = dict(can.util.load_config(config=dict(given)))
+    except ValueError as exc:  # json's decode error of a malformed CAN_CONFIG is a ValueError
+        if isinstance(exc, can.CanInterfaceNotImplementedError):
+            raise
+        raise BusConfigError(f"CAN_CONFIG (JSON bus options in the environment) does not "
+                             f"parse: {exc}") from exc
     except can.CanInterfaceNotImplementedError as exc:
+        named = not str(exc).endswith('"None"')  # python-can names the unknown interface
+        if named:  # a typo in --interface, CAN_INTERFACE or can.conf: never a silent fallback
+            raise BusConfigError(
+                f"{exc} (from --interface, CAN_INTERFACE or can.conf); known: "
+                f"{', '.join(sorted(can.VALID_INTERFACES))}") from exc
         if given.get("interface") is None and default_interface is not None:
             # nothing configured anywhere (None is not a valid interface)
             config = dict(can.util.load_config(config={**given, "interface": default_interface}))
@@ -77,6 +87,17 @@ def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
             raise BusConfigError("no CAN interface configured: give --interface, "
                                  "CAN_INTERFACE or a can.conf")
         config["interface"] = default_interface
+    bitrate = config.get("bitrate")
+    if bitrate is not None:
+        try:
+            value = int(bitrate)
+        except (TypeError, ValueError):
+            value = 0
+        if value <= 0 or str(bitrate).strip() not in (str(value), f"{value}.0") and \
+                not isinstance(bitrate, int):
+            raise BusConfigError(f"bitrate {bitrate!r} (from --bitrate, CAN_BITRATE or "
+                                 "can.conf) is not a positive whole number of bit/s")
+        config["bitrate"] = value
     if config["interface"] in FORBIDDEN_INTERFACES:
         raise BusConfigError(
             f"interface {config['interface']!r} is refused by this project: it sends "
