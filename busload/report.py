@@ -6,6 +6,11 @@ paper's Figures 5 and 12) and ``load_over_time.png`` into ``out_dir``.
 ``write_run_report(run_dir, bitrate, compare_dir=None)`` is the entry point
 for ``hil run``: it analyses ``run_dir/bus.log`` (and ``compare_dir/bus.log``,
 the periodic baseline) and writes the report into ``run_dir``.
+``write_compare_report(run_dirs, bitrate, out_dir)`` compares N ``hil run``
+folders on one page (``busload_compare.md``, ``.json``, ``.png``): per run the
+law and trigger mode (from its run.json), frames, bits and loads per message
+class, the savings against the periodic run and the indices and chatter of its
+metrics.json (``hil busload --compare``, ``hil run --compare-with``).
 """
 from __future__ import annotations
 
@@ -377,4 +382,314 @@ def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple
         {"schema_version": 1, "bitrate": bitrate, "title": title, "buses": buses}, indent=1))
     md = run_dir / "car_busload.md"
     md.write_text("\n".join(lines))
+    return md
+
+
+# --------------------------------------------------------------------------- N runs, one page
+
+#: file stem of the page comparing several run folders (``.md``, ``.json``, ``.png``)
+COMPARE_PAGE = "busload_compare"
+COMPARE_SCHEMA_VERSION = 1  # of busload_compare.json (docs/busload.md)
+#: metrics.json keys on the page: (key, row title, digits)
+COMPARE_METRICS = (("tst_t", "TST-T (triggers, metrics.json)", None),
+                   ("tst_delta", "TST-δ (triggers, metrics.json)", None),
+                   ("mte_le_m", "MTE-L_e [m]", 4), ("mte_psi_rad", "MTE-ψ_e [rad]", 4),
+                   ("delta_chatter_rad", "δ chatter: largest 1 s peak-to-peak from 20 s [rad]", 4),
+                   ("delta_max_step_rad", "largest δ step from 10 s [rad]", 4))
+
+
+class RunFolderError(ValueError):
+    """A folder that is not a readable ``hil run`` folder; the message is one line
+    that names it."""
+
+
+def _run_info(run_dir: Path) -> dict[str, Any]:
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir}: no such run folder")
+    info_path = run_dir / "run.json"
+    if not info_path.is_file():
+        raise RunFolderError(f"{run_dir}: not a hil run folder (no run.json)")
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{info_path}: unreadable ({exc})") from None
+    if not isinstance(info, dict) or not all(
+            isinstance(info.get(key), str) for key in ("controller", "trigger_mode", "scenario")):
+        raise RunFolderError(f"{info_path}: not a hil run's run.json (needs the strings "
+                             "controller, trigger_mode and scenario)")
+    return info
+
+
+def _run_metrics(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFolderError(f"{run_dir}: no metrics.json (the run did not finish)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{path}: unreadable ({exc})") from None
+    if not isinstance(metrics, dict):
+        raise RunFolderError(f"{path}: not a hil run's metrics.json (not an object)")
+    return metrics
+
+
+def _load_compared_run(run_dir: Path, bitrate: float, mode: str,
+                       duration_s: float | None) -> dict[str, Any]:
+    """One run folder: run.json, metrics.json and the analysis of its bus log."""
+    from .framelen import FrameLengthError
+    from .logfile import LogFileError
+
+    info = _run_info(run_dir)
+    metrics = _run_metrics(run_dir)
+    try:
+        log = find_bus_log(run_dir)
+    except FileNotFoundError as exc:
+        raise RunFolderError(str(exc)) from None
+    try:
+        table = load_frames(log)
+        analysis = analyse(table, bitrate, mode=mode, duration_s=duration_s)
+    except (LogFileError, FrameLengthError, OSError, ValueError) as exc:
+        text = str(exc)
+        raise RunFolderError(text if text.startswith(str(log)) else f"{log}: {text}") from None
+    on_bus = detect_trigger_mode(table)
+    if on_bus is not None and on_bus != info["trigger_mode"]:
+        # run.json and the bus log are of different runs (copied together by hand?)
+        raise RunFolderError(f"{run_dir}: run.json says trigger mode {info['trigger_mode']!r}, "
+                             f"the controller heartbeats in {log.name} say {on_bus!r}")
+    return {"dir": run_dir, "log": log, "info": info, "metrics": metrics, "analysis": analysis}
+
+
+def _busload_summary(a: Analysis) -> dict[str, Any]:
+    return {"duration_s": a.duration_s, "frames": a.frames, "bits": a.bits,
+            "load": a.load(a.bits),
+            "peak_load": {"0.1s": a.peak_load(0.1), "1s": a.peak_load(1.0)},
+            "commands_load": a.load(a.by_class["traction"]["bits"]
+                                    + a.by_class["steering"]["bits"]),
+            "by_class": {name: {key: a.by_class[name][key]
+                                for key in ("frames", "bits", "load", "peak_load")}
+                         for name in MESSAGE_CLASSES}}
+
+
+def compare_runs(run_dirs: Sequence[str | Path], bitrate: float, mode: str = "exact",
+                 duration_s: float | None = None) -> dict[str, Any]:
+    """The N-run comparison (the ``busload_compare.json`` document) of ``hil run``
+    folders of one scenario. Labels are "controller (trigger mode)" from each
+    run.json (the folder name added where two would be equal); the baseline of the
+    savings is the first run whose trigger mode is periodic (none: no savings).
+    Raises :class:`RunFolderError` (one line) for a missing or foreign folder, or
+    folders of different scenarios."""
+    if not run_dirs:
+        raise RunFolderError("no run folder to compare")
+    runs = [_load_compared_run(Path(d), bitrate, mode, duration_s) for d in run_dirs]
+    scenarios = {r["info"]["scenario"] for r in runs}
+    if len(scenarios) > 1:
+        named = ", ".join(f"{r['info']['scenario']} in {r['dir']}" for r in runs)
+        raise RunFolderError(f"the runs are of different scenarios ({named}); compare runs of "
+                             "one scenario")
+    bases = [f"{r['info']['controller']} ({r['info']['trigger_mode']})" for r in runs]
+    resolved = [r["dir"].resolve() for r in runs]
+    twice = next((r["dir"] for k, r in enumerate(runs) if resolved[k] in resolved[:k]), None)
+    if twice is not None:
+        raise RunFolderError(f"{twice}: given twice")
+    labels = [base if bases.count(base) == 1
+              else f"{r['info']['controller']} ({r['info']['trigger_mode']}, {r['dir'].name})"
+              for base, r in zip(bases, runs)]
+    # folders of one name in different places: their paths tell them apart
+    labels = [label if labels.count(label) == 1
+              else f"{r['info']['controller']} ({r['info']['trigger_mode']}, {r['dir']})"
+              for label, r in zip(labels, runs)]
+    baseline = next((k for k, r in enumerate(runs) if r["info"]["trigger_mode"] == "periodic"),
+                    None)
+    doc: dict[str, Any] = {
+        "schema_version": COMPARE_SCHEMA_VERSION, "bitrate": bitrate, "mode": mode,
+        "scenario": runs[0]["info"]["scenario"],
+        "baseline": None if baseline is None else labels[baseline], "runs": []}
+    for label, run in zip(labels, runs):
+        info, metrics, analysis = run["info"], run["metrics"], run["analysis"]
+        doc["runs"].append({
+            "label": label, "dir": str(run["dir"]), "log": str(run["log"]),
+            "controller": info["controller"], "trigger_mode": info["trigger_mode"],
+            "scenario": info["scenario"], "run_duration_s": info.get("duration_s"),
+            "interrupted": bool(info.get("interrupted", False)),
+            "fault": metrics.get("fault"), "metrics_error": metrics.get("error"),
+            "busload": _busload_summary(analysis),
+            "savings": None if baseline is None
+            else compare(analysis, runs[baseline]["analysis"]),
+            "metrics": {key: metrics.get(key) for key, _, _ in COMPARE_METRICS}})
+    return doc
+
+
+def _saving_short(entry: dict[str, Any] | None) -> str:
+    if entry is None:
+        return "n/a"
+    return _saving_cell(entry)
+
+
+def _metric_cell(value: Any, digits: int | None) -> str:
+    if value is None:
+        return "n/a"
+    if digits is None:
+        return _num(value)
+    return f"{value:.{digits}f}"
+
+
+def render_compare_markdown(doc: dict[str, Any], figure: str | None = None,
+                            command: str | None = None) -> str:
+    """The page: one table, a column per run (law, trigger mode, frames and bits
+    per message class, loads, savings against the periodic run, the indices and
+    the chatter), then the figure."""
+    runs = doc["runs"]
+    lines = [f"# Bus load and chatter: {len(runs)} runs of the {doc['scenario']} scenario", ""]
+    if command:
+        lines += [f"`{command}`", ""]
+    lines += [f"Bitrate {doc['bitrate']:,.0f} bit/s, frame lengths in **{doc['mode']}** mode "
+              "(as busload.md). Savings = baseline − run, as a fraction of the baseline "
+              f"(baseline: **{doc['baseline'] or 'none, no periodic run'}**).", ""]
+    durations = {round(r["busload"]["duration_s"], 6) for r in runs}
+    if len(durations) > 1:
+        lines += ["**The runs span different durations**: counts are compared as they are.", ""]
+    lines += ["| | " + " | ".join(r["label"] for r in runs) + " |",
+              "|---|" + "---:|" * len(runs)]
+
+    def row(title: str, cells: Sequence[str]) -> None:
+        lines.append(f"| {title} | " + " | ".join(cells) + " |")
+
+    row("law", [r["controller"] for r in runs])
+    row("trigger mode", [r["trigger_mode"] for r in runs])
+    row("folder", [f"`{r['dir']}`" for r in runs])
+    row("log duration [s]", [f"{r['busload']['duration_s']:.3f}" for r in runs])
+    present = [c for c in MESSAGE_CLASSES
+               if any(r["busload"]["by_class"][c]["frames"] for r in runs)]
+    for c in present:
+        row(f"frames {CLASS_TITLES[c]}", [f"{r['busload']['by_class'][c]['frames']:,}"
+                                          for r in runs])
+    row("**frames, all**", [f"**{r['busload']['frames']:,}**" for r in runs])
+    for c in present:
+        row(f"bits {CLASS_TITLES[c]}", [f"{r['busload']['by_class'][c]['bits']:,}"
+                                        for r in runs])
+    row("**bits, all**", [f"**{r['busload']['bits']:,}**" for r in runs])
+    row("mean load", [_pct(r["busload"]["load"]) for r in runs])
+    row("peak load, 100 ms windows", [_pct(r["busload"]["peak_load"]["0.1s"]) for r in runs])
+    row("peak load, 1 s windows", [_pct(r["busload"]["peak_load"]["1s"]) for r in runs])
+    row("mean load of T + δ", [_pct(r["busload"]["commands_load"]) for r in runs])
+
+    def saved(path: Sequence[str]) -> list[str]:
+        cells = []
+        for r in runs:
+            entry = r["savings"]
+            for key in path:
+                entry = None if entry is None else entry[key]
+            cells.append("baseline" if r["label"] == doc["baseline"] else _saving_short(entry))
+        return cells
+
+    row("T frames saved", saved(("by_class", "traction", "frames")))
+    row("δ frames saved", saved(("by_class", "steering", "frames")))
+    row("T + δ bits saved", saved(("commands_bits",)))
+    row("all frames saved", saved(("total", "frames")))
+    row("all bits saved", saved(("total", "bits")))
+    for key, title, digits in COMPARE_METRICS:
+        row(title, [_metric_cell(r["metrics"][key], digits) for r in runs])
+    notes = [f"{r['label']}: {what}" for r in runs for what in (
+        f"controller fault {r['fault']}" if r["fault"] else None,
+        "interrupted" if r["interrupted"] else None,
+        f"no indices ({r['metrics_error']})" if r["metrics_error"] else None) if what]
+    lines.append("")
+    if notes:
+        lines += ["Notes: " + "; ".join(notes) + ".", ""]
+    if figure:
+        lines += [f"![frames, bits and load per message class, and the δ chatter, per run]"
+                  f"({figure})", ""]
+    lines += ["Frames and bits are counted in each run's bus log (`hil busload LOG` gives the "
+              "same numbers); TST-T/TST-δ are the law's triggers from metrics.json (the bus "
+              "also carries the controller's stop sequence, a neutral T frame). δ chatter "
+              "(`delta_chatter_rad`) and the largest step (`delta_max_step_rad`) are of the "
+              "applied δ; n/a when the run has no sample from 20 s (10 s) on.", ""]
+    return "\n".join(lines)
+
+
+def plot_compare(doc: dict[str, Any], path: Path) -> Path:
+    """Bars per run: frames and bits per message class, mean/peak load, δ chatter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = doc["runs"]
+    present = [c for c in MESSAGE_CLASSES
+               if any(r["busload"]["by_class"][c]["frames"] for r in runs)] or ["other"]
+    width = 0.8 / len(runs)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True)
+    x = np.arange(len(present))
+    for panel, (key, scale, title, unit) in zip(
+            (axes[0, 0], axes[0, 1]),
+            (("frames", 1.0, "frames per message class", "frames"),
+             ("bits", 1e-3, "bits per message class", "kbit"))):
+        for k, r in enumerate(runs):
+            values = [r["busload"]["by_class"][c][key] * scale for c in present]
+            bars = panel.bar(x + (k - (len(runs) - 1) / 2) * width, values, width,
+                             color=f"C{k}", label=r["label"])
+            panel.bar_label(bars, labels=[f"{v:,.0f}" for v in values], fontsize=7,
+                            rotation=90, padding=2)
+        panel.set_xticks(x, [c if c not in ("traction", "steering") else
+                             f"{c} ({'T' if c == 'traction' else 'δ'})" for c in present])
+        panel.set_title(f"{title} ({doc['scenario']})")
+        panel.set_ylabel(unit)
+        panel.margins(y=0.25)
+        panel.legend(fontsize=8)
+    ax_load = axes[1, 0]
+    load_keys = (("mean", lambda b: b["load"]), ("peak 100 ms", lambda b: b["peak_load"]["0.1s"]),
+                 ("peak 1 s", lambda b: b["peak_load"]["1s"]),
+                 ("mean T + δ", lambda b: b["commands_load"]))
+    x = np.arange(len(load_keys))
+    for k, r in enumerate(runs):
+        values = [100 * (get(r["busload"]) or 0.0) for _, get in load_keys]
+        bars = ax_load.bar(x + (k - (len(runs) - 1) / 2) * width, values, width,
+                           color=f"C{k}", label=r["label"])
+        ax_load.bar_label(bars, labels=[f"{v:.2f}" for v in values], fontsize=7, padding=2)
+    ax_load.set_xticks(x, [name for name, _ in load_keys])
+    ax_load.set_ylabel(f"bus load [% of {doc['bitrate'] / 1000:g} kbit/s]")
+    ax_load.set_title("bus load")
+    ax_load.margins(y=0.2)
+    ax_load.legend(fontsize=8)
+    ax_chatter = axes[1, 1]
+    chatter_keys = (("delta_chatter_rad", "1 s peak-to-peak from 20 s"),
+                    ("delta_max_step_rad", "largest step from 10 s"))
+    x = np.arange(len(chatter_keys))
+    for k, r in enumerate(runs):
+        raw = [r["metrics"][key] for key, _ in chatter_keys]
+        values = [0.0 if v is None else float(v) for v in raw]
+        bars = ax_chatter.bar(x + (k - (len(runs) - 1) / 2) * width, values, width,
+                              color=f"C{k}", label=r["label"])
+        ax_chatter.bar_label(bars, labels=["n/a" if v is None else f"{v:.4f}" for v in raw],
+                             fontsize=7, padding=2)
+    ax_chatter.set_xticks(x, [title for _, title in chatter_keys])
+    ax_chatter.set_ylabel("applied δ [rad]")
+    ax_chatter.set_title("steering chatter (metrics.json)")
+    ax_chatter.margins(y=0.2)
+    ax_chatter.set_ylim(bottom=0)
+    ax_chatter.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_compare_report(run_dirs: Sequence[str | Path], bitrate: float, out_dir: str | Path,
+                         mode: str = "exact", duration_s: float | None = None,
+                         plots: bool = True, command: str | None = None) -> Path:
+    """Write ``busload_compare.md``, ``.json`` and ``.png`` (unless ``plots=False``)
+    for the run folders into ``out_dir``; return the path of the .md."""
+    doc = compare_runs(run_dirs, bitrate, mode=mode, duration_s=duration_s)
+    return write_compare_page(doc, out_dir, plots=plots, command=command)
+
+
+def write_compare_page(doc: dict[str, Any], out_dir: str | Path, plots: bool = True,
+                       command: str | None = None) -> Path:
+    """Write the page of a :func:`compare_runs` document into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figure = plot_compare(doc, out / f"{COMPARE_PAGE}.png").name if plots else None
+    (out / f"{COMPARE_PAGE}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    md = out / f"{COMPARE_PAGE}.md"
+    md.write_text(render_compare_markdown(doc, figure, command=command))
+    logger.info("bus-load comparison of %d runs written to %s", len(doc["runs"]), md)
     return md

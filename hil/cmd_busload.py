@@ -2,6 +2,7 @@
 
     hil busload run/bus.log --bitrate 500000 --json load.json
     hil busload event/bus.log periodic/bus.log --out report/ --labels event,periodic
+    hil busload --compare runs/r runs/r/et-acc-smooth runs/r/periodic --out runs/r
     hil busload --listen vcan0 --interface socketcan --seconds 10 --jsonl load.jsonl
     hil busload run/bus.log --canbusload canbusload.txt     # cross-check with can-utils
 
@@ -10,6 +11,10 @@ Logs: any format python-can's ``can.LogReader`` reads (candump .log, .asc,
 ``canbusload -e``), ``worst`` (55+10n / 80+10n) or ``nostuff`` (47+8n / 67+8n).
 Load = bits / (bitrate x duration); duration = last minus first timestamp of
 the log unless ``--duration``. The listener only receives, never sends.
+``--compare`` takes ``hil run`` folders (any number) and writes one page,
+busload_compare.md/.json/.png: per run the law and trigger mode (its run.json),
+frames, bits and loads per message class, the savings against the first
+periodic run, and TST, MTE and the δ chatter of its metrics.json.
 """
 from __future__ import annotations
 
@@ -29,7 +34,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.procutil import HelpFormatter
 
     parser = subparsers.add_parser(
-        "busload", help="bus load per channel/ID from logs (one run or a comparison) or live",
+        "busload", help="bus load per message class/ID from logs (one run or a comparison), "
+        "N run folders on one page, or live",
         description=__doc__.replace("``", ""), formatter_class=HelpFormatter)
     parser.add_argument("logs", nargs="*", type=Path, metavar="LOG",
                         help="one log (analysis) or two logs (the first compared against the second)")
@@ -44,8 +50,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="write the figures as JSON")
     parser.add_argument("--out", type=cliargs.writable_dir, default=None, metavar="DIR",
                         help="write the report (busload.md, busload.json, PNGs) here")
+    parser.add_argument("--compare", nargs="+", type=Path, default=None, metavar="RUN_DIR",
+                        help="compare these hil run folders on one page (labels from their "
+                        "run.json); with --out: busload_compare.md/.json/.png there")
     parser.add_argument("--labels", default="event,periodic",
-                        help="comma-separated run labels for the report")
+                        help="comma-separated run labels for the report of LOGs")
     parser.add_argument("--no-plots", action="store_true", help="report without PNGs")
     parser.add_argument("--interface-name", default=None, metavar="NAME",
                         help="analyse only the frames of this interface/channel in the log "
@@ -83,12 +92,17 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.compare is not None:
+        if args.logs or args.listen is not None or args.canbusload is not None:
+            return _fail("--compare takes run folders: not with LOG files, --listen or "
+                         "--canbusload", 2)
+        return _run_compare(args)
     if args.listen is not None:
         if args.logs:
             return _fail("give either LOG files or --listen, not both", 2)
         return _run_live(args)
     if not args.logs:
-        return _fail("give one or two LOG files, or --listen CHANNEL", 2)
+        return _fail("give one or two LOG files, --compare RUN_DIR..., or --listen CHANNEL", 2)
     if len(args.logs) > 2:
         return _fail(f"at most two logs (got {len(args.logs)})", 2)
     return _run_offline(args)
@@ -138,6 +152,29 @@ def _run_offline(args: argparse.Namespace) -> int:
             return _fail(f"{args.canbusload}: {exc}")
         print(format_comparison(report))
         return 0 if report["within_tolerance"] else 3
+    return 0
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    """N run folders on one page: printed, and written with --out / --json."""
+    from busload.report import (RunFolderError, compare_runs, render_compare_markdown,
+                                write_compare_page)
+
+    try:
+        doc = compare_runs(args.compare, args.bitrate, mode=args.mode, duration_s=args.duration)
+    except RunFolderError as exc:
+        return _fail(str(exc))
+    command = " ".join(["hil busload --compare", *map(str, args.compare),
+                        f"--bitrate {args.bitrate}"]
+                       + ([f"--mode {args.mode}"] if args.mode != "exact" else [])
+                       + ([f"--duration {args.duration:g}"] if args.duration else []))
+    print(render_compare_markdown(doc, command=command))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=1) + "\n")
+    if args.out is not None:
+        md = write_compare_page(doc, args.out, plots=not args.no_plots, command=command)
+        print(f"report written to {md}", file=sys.stderr)
     return 0
 
 

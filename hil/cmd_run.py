@@ -22,6 +22,12 @@ default; on SocketCAN as processes, the link on --channel and the car on
     hil run --car TESLA_MODEL_3 --interface socketcan --channel vcan0 \
             --car-interface socketcan --car-channel vcan1 --adas-channel vcan2 --out runs/t
 
+With ``--compare-with LAW ...`` the same run with each other law into DIR/LAW/
+(same options, scenario and trigger mode), and one page comparing them all
+(with ``--compare-periodic`` the baseline too): DIR/busload_compare.md/.json/.png:
+
+    hil run --scenario round --compare-with et-acc-smooth --compare-periodic --out runs/r
+
 Writes the run folder DIR (see hil_common/runfolder.py): bus.log, samples.csv,
 triggers.csv, metrics.json (the keys of ``hil sim``), the figures, and the
 per-process summaries (frames sent per ID, rejections, timing).
@@ -100,6 +106,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="also run the time-triggered baseline (same scenario and law, "
                              "both commands every sample) into DIR/periodic/ and write the "
                              "bus-load comparison into DIR/busload.md")
+    parser.add_argument("--compare-with", nargs="+", action="extend", default=[],
+                        choices=CONTROLLER_NAMES, metavar="LAW",
+                        help="also run these laws (same scenario, options and trigger mode) "
+                             "into DIR/LAW/ and write one page comparing every run: "
+                             f"DIR/busload_compare.md; one of {', '.join(CONTROLLER_NAMES)}")
     parser.add_argument("--no-busload", action="store_true",
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
     parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
@@ -132,7 +143,7 @@ class _Progress:
 DEFAULT_REPORT_BITRATE = 500_000
 #: what a run writes into its folder (removed by --force before a new run)
 RUN_FILE_PATTERNS = ("bus.*", "car_bus.*", "adas_bus.*", "*.csv", "*.json", "*.png", "busload.md",
-                     "car_busload.md", "*.stderr.log",
+                     "busload_compare.md", "car_busload.md", "*.stderr.log",
                      "ready.*")
 
 
@@ -143,6 +154,12 @@ def _clear_run(out: Path) -> None:
                 path.unlink()
     if (out / "periodic").is_dir():
         shutil.rmtree(out / "periodic")
+    from controller_app.law import CONTROLLER_NAMES
+    from hil_common.runfolder import holds_a_run
+
+    for law in CONTROLLER_NAMES:  # the runs of --compare-with
+        if holds_a_run(out / law):
+            shutil.rmtree(out / law)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -150,6 +167,10 @@ def run(args: argparse.Namespace) -> int:
     from hil_common.process import StopFlag
     from hil_common.runfolder import holds_a_run
 
+    refused = _check_compare_with(args)
+    if refused:
+        print(f"hil run: {refused}", file=sys.stderr)
+        return 2
     if holds_a_run(args.out):
         if not args.force:
             print(f"hil run: {args.out} already holds a run; choose another --out or pass "
@@ -164,6 +185,14 @@ def run(args: argparse.Namespace) -> int:
         from viewers.mcap_export import export_run
         status = max(status, export_run(args.out, args.mcap, prefix=args.prefix,
                                         vehicle=args.vehicle, label="hil run"))
+    other_dirs = []
+    for law in args.compare_with:
+        if stop():
+            break
+        print(f"hil run: {law} into {args.out / law}/", file=sys.stderr)
+        other_dirs.append(args.out / law)
+        status = max(status, _run_once(argparse.Namespace(**{**vars(args), "controller": law}),
+                                       args.out / law, args.trigger_mode, stop))
     compare_dir = None
     if args.compare_periodic and not stop():
         compare_dir = args.out / "periodic"
@@ -171,6 +200,9 @@ def run(args: argparse.Namespace) -> int:
         status = max(status, _run_once(args, compare_dir, "periodic", stop))
     if not args.no_busload:
         status = max(status, _busload_report(args, compare_dir))
+    if args.compare_with and not args.no_busload:
+        status = max(status, _compare_report(args, [args.out, *other_dirs]
+                                             + ([compare_dir] if compare_dir else [])))
     if stop():
         print(f"hil run: interrupted by signal {stop.signal}; the run folder is complete up "
               "to the stop", file=sys.stderr)
@@ -193,6 +225,48 @@ def _busload_report(args: argparse.Namespace, compare_dir: Path | None) -> int:
     print(f"bus-load report at {int(bitrate)} bit/s: {report}")
     if args.car:
         return _car_bus_report(args)
+    return 0
+
+
+def _check_compare_with(args: argparse.Namespace) -> str | None:
+    """Why --compare-with cannot run (before anything runs), or None."""
+    from hil_common.runfolder import holds_a_run
+
+    if not args.compare_with:
+        return None
+    seen = set()
+    for law in args.compare_with:
+        if law == args.controller:
+            return f"--compare-with {law}: that is the run's own --controller"
+        if law in seen:
+            return f"--compare-with {law}: given twice"
+        seen.add(law)
+        if holds_a_run(args.out / law) and not args.force:
+            return (f"{args.out / law} already holds a run; choose another --out or pass "
+                    "--force to replace it")
+    return None
+
+
+def _compare_report(args: argparse.Namespace, run_dirs: list[Path]) -> int:
+    """DIR/busload_compare.md: every run of this command on one page."""
+    from busload.report import RunFolderError, write_compare_report
+    from hil_common.bus import resolve_bus_config
+
+    bitrate = resolve_bus_config(args, default_interface="virtual").get("bitrate") \
+        or DEFAULT_REPORT_BITRATE
+    command = " ".join(["hil run --scenario", str(args.scenario), "--controller",
+                        args.controller, "--compare-with", *args.compare_with]
+                       + (["--trigger-mode", args.trigger_mode] if args.trigger_mode else [])
+                       + (["--compare-periodic"] if args.compare_periodic else [])
+                       + (["--duration", f"{args.duration:g}"] if args.duration else [])
+                       + ["--out", str(args.out)])
+    try:
+        report = write_compare_report(run_dirs, int(bitrate), args.out,
+                                      plots=not args.no_plots, command=command)
+    except (OSError, RunFolderError) as exc:
+        print(f"hil run: bus-load comparison failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"bus-load comparison of {len(run_dirs)} runs: {report}")
     return 0
 
 
