@@ -73,7 +73,8 @@ def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
         if named:  # a typo in --interface, CAN_INTERFACE or can.conf: never a silent fallback
             raise BusConfigError(
                 f"{exc} (from --interface, CAN_INTERFACE or can.conf); known: "
-                f"{', '.join(sorted(can.VALID_INTERFACES))}") from exc
+                f"{', '.join(sorted(set(can.VALID_INTERFACES) - FORBIDDEN_INTERFACES))}"
+            ) from exc
         if given.get("interface") is None and default_interface is not None:
             # nothing configured anywhere (None is not a valid interface)
             config = dict(can.util.load_config(config={**given, "interface": default_interface}))

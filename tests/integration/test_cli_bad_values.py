@@ -323,7 +323,7 @@ CAR_CASES: list[tuple[list[str], int, str]] = [
     (["gateway", "--car", "TESLA_MODEL_3", "--car-interface", "virtual"], 2,
      "hil gateway: --link-channel is needed"),
     (["gateway", "--car", "TESLA_MODEL_3", *_TEST_BUSES], 2,
-     "TESLA_MODEL_3 reads opendbc bus 2 (the stock-ADAS side): give --adas-channel"),
+     "TESLA_MODEL_3 has an opendbc bus 2 (the stock-ADAS side): give --adas-channel"),
     (["gateway", "--car", "TESLA_MODEL_3", "--link-interface", "virtual", "--link-channel", "l",
       "--car-interface", "socketcan", "--car-channel", "can0", "--adas-channel", "can1"], 3,
      "hil gateway: refusing to send TESLA_MODEL_3's command frames on socketcan:can0"),

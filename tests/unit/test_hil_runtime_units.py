@@ -89,6 +89,21 @@ def test_bus_from_environment(no_can_env, monkeypatch) -> None:
     assert resolve_bus_config(_args(["-c", "vcan0"]))["channel"] == "vcan0"
 
 
+@pytest.mark.parametrize("name,value,message", [
+    ("CAN_INTERFACE", "socketcann", 'Unknown interface type "socketcann" (from --interface, '
+                                    "CAN_INTERFACE or can.conf)"),
+    ("CAN_BITRATE", "abc", "bitrate 'abc' (from --bitrate, CAN_BITRATE or can.conf) is not"),
+    ("CAN_BITRATE", "-5", "bitrate -5 (from"),
+    ("CAN_CONFIG", "{bad", "CAN_CONFIG (JSON bus options in the environment) does not parse"),
+])
+def test_bad_bus_environment_is_an_error_not_a_fallback(no_can_env, monkeypatch, name, value,
+                                                        message) -> None:
+    monkeypatch.setenv(name, value)
+    with pytest.raises(BusConfigError) as info:
+        resolve_bus_config(_args([]), default_interface="virtual")
+    assert message in str(info.value)
+
+
 def test_bus_from_can_conf(no_can_env, tmp_path) -> None:
     (tmp_path / "can.conf").write_text("[default]\ninterface = virtual\nchannel = fromconf\n")
     config = resolve_bus_config(_args([]))
@@ -103,7 +118,7 @@ def test_missing_config_is_a_clear_error_unless_a_default_is_given(no_can_env) -
 
 def test_unknown_interface_and_refused_interfaces(no_can_env, monkeypatch) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "no_such_interface")
-    with pytest.raises(BusConfigError, match="no usable CAN interface"):
+    with pytest.raises(BusConfigError, match='Unknown interface type "no_such_interface"'):
         resolve_bus_config(_args([]))
     monkeypatch.delenv("CAN_INTERFACE")
     with pytest.raises(BusConfigError, match="refused"):
