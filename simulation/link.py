@@ -4,8 +4,9 @@ pure, seeded model for the offline closed loop (``simulate(..., link=...)``).
 Every transmitted command (a T or a δ event of the controller, one frame
 each) is either lost, with probability ``drop_rate``, or delivered
 ``delay_s + jitter_s·u`` after its sample instant, u uniform in [0, 1); or,
-with ``delay_samples_s`` (a measured delay distribution, e.g. of a HIL run),
-``delay_s + delay_samples_s[floor(u·n)]``: a bootstrap of the measurement. The
+with :class:`MeasuredLinkParams` (``delay_samples_s``: a measured delay
+distribution, e.g. of a HIL run), ``delay_s + delay_samples_s[floor(u·n)]``:
+a bootstrap of the measurement. The
 actuator applies a delivered value from the first plant sub-step that
 starts at or after its arrival, and holds it (zero-order hold of what it
 received) until the next delivered frame of the same command; a lost frame
@@ -49,18 +50,8 @@ class LinkParams:
     jitter_s: float = 0.0  # extra delay, uniform in [0, jitter_s) per frame [s]
     drop_rate: float = 0.0  # probability that a command frame is lost [-], in [0, 1)
     seed: int = 0  # seed of the link's random draws
-    # measured delays to draw from instead of the uniform jitter [s] (empty: uniform)
-    delay_samples_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        samples = self.delay_samples_s
-        if not isinstance(samples, tuple) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool)
-                and math.isfinite(v) and v >= 0.0 for v in samples):
-            raise ValueError("LinkParams.delay_samples_s must be a tuple of finite numbers "
-                             f">= 0 s, got {samples!r}"[:200])
-        if samples and self.jitter_s:
-            raise ValueError("LinkParams: give jitter_s or delay_samples_s, not both")
         for name in ("delay_s", "jitter_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) \
@@ -77,7 +68,27 @@ class LinkParams:
     def ideal(self) -> bool:
         """No delay, no jitter, no loss: the loop is the same as without a link."""
         return self.delay_s == 0.0 and self.jitter_s == 0.0 and self.drop_rate == 0.0 \
-            and not any(self.delay_samples_s)
+            and not any(getattr(self, "delay_samples_s", ()))
+
+
+@dataclass(frozen=True)
+class MeasuredLinkParams(LinkParams):
+    """The link with each frame's extra delay drawn from measured delays (a
+    bootstrap) instead of the uniform jitter."""
+
+    delay_samples_s: tuple[float, ...] = ()  # measured delays [s], drawn with equal weight
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        samples = self.delay_samples_s
+        if not isinstance(samples, tuple) or not samples or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool)
+                and math.isfinite(v) and v >= 0.0 for v in samples):
+            raise ValueError("MeasuredLinkParams.delay_samples_s must be a non-empty tuple of "
+                             f"finite numbers >= 0 s, got {samples!r}"[:200])
+        if self.jitter_s:
+            raise ValueError("MeasuredLinkParams: the measured delays replace jitter_s; give "
+                             "jitter_s = 0")
 
 
 class LinkFrame(NamedTuple):
@@ -133,7 +144,7 @@ class CommandLink:
         if u_drop < p.drop_rate:
             self.frames.append(LinkFrame(command, k, value, -1))
             return
-        samples = p.delay_samples_s
+        samples = getattr(p, "delay_samples_s", ())
         extra = samples[min(int(u_jitter * len(samples)), len(samples) - 1)] if samples \
             else p.jitter_s * u_jitter
         g = k * self.substeps + self.arrival_offset_substeps(p.delay_s + extra)

@@ -161,7 +161,7 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from hil_common import quantise as q
-    from simulation.link import LinkParams
+    from simulation.link import MeasuredLinkParams
     from simulation.simulator import Quantiser, simulate
 
     delays = measured_command_delays(event_run["hil_dir"])
@@ -178,7 +178,7 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
         result = simulate(make_controller("et-acc"), scenario, plant_dt_s=0.001,
                           duration_s=event_run["duration_s"],
                           quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
-                          link=LinkParams(delay_samples_s=tuple(float(d) for d in delays),
+                          link=MeasuredLinkParams(delay_samples_s=tuple(float(d) for d in delays),
                                           seed=k + 3))
         ensemble.append(result.metrics())
     hil = read_json(event_run["hil_dir"] / "metrics.json")

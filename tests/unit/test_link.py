@@ -9,7 +9,8 @@ import pytest
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
-from simulation.link import CommandLink, LinkFrame, LinkParams, parse_duration_s
+from simulation.link import (CommandLink, LinkFrame, LinkParams, MeasuredLinkParams,
+                             parse_duration_s)
 from simulation.simulator import simulate
 from sim_fakes import ProportionalLaw
 
@@ -102,7 +103,8 @@ def test_jitter_arrivals_and_no_overtaking():
 def test_measured_delays_are_drawn_by_the_documented_bootstrap():
     measured = (0.0012, 0.002, 0.0061, 0.0095)
     n = 200
-    c = link(delay_s=0.0005, delay_samples_s=measured, seed=5)
+    c = CommandLink(MeasuredLinkParams(delay_s=0.0005, delay_samples_s=measured, seed=5),
+                    0.001, S)
     for k in range(n):
         c.sample(k, float(k), 0.0, True, False)
     u = expected_draws(5, 0, n)[:, 1]
@@ -144,13 +146,19 @@ def test_one_command_does_not_change_the_others_losses():
 @pytest.mark.parametrize("kwargs", [{"delay_s": -0.001}, {"delay_s": math.nan},
                                     {"jitter_s": math.inf}, {"drop_rate": 1.0},
                                     {"drop_rate": -0.1}, {"seed": -1}, {"seed": True},
-                                    {"delay_s": "2ms"}, {"delay_samples_s": [0.001]},
-                                    {"delay_samples_s": (0.001, math.nan)},
-                                    {"delay_samples_s": (-0.001,)},
-                                    {"delay_samples_s": (0.001,), "jitter_s": 0.001}])
+                                    {"delay_s": "2ms"}])
 def test_bad_params_are_rejected(kwargs):
     with pytest.raises(ValueError, match="LinkParams"):
         LinkParams(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs", [{"delay_samples_s": [0.001]}, {"delay_samples_s": ()},
+                                    {"delay_samples_s": (0.001, math.nan)},
+                                    {"delay_samples_s": (-0.001,)},
+                                    {"delay_samples_s": (0.001,), "jitter_s": 0.001}])
+def test_bad_measured_delays_are_rejected(kwargs):
+    with pytest.raises(ValueError, match="MeasuredLinkParams"):
+        MeasuredLinkParams(**kwargs)
 
 
 def test_parse_duration():
