@@ -73,6 +73,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="scenario time [s], at most 1e6; by default the scenario's")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="multi-process runs: simulated seconds per wall second")
+    parser.add_argument("--ready-timeout", type=cliargs.positive(3600.0, "s"), default=60.0,
+                        help="multi-process runs: how long each node may take to start [s] "
+                             "(a slow VM imports for a minute)")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true",
                       help="embedded run paced at 1x wall time")
@@ -309,7 +312,8 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         controller_overrides=parse_overrides(args.param), limits=limits,
         heartbeat_period_s=args.heartbeat_period, heartbeat_bcm=args.heartbeat_bcm,
         state_timeout_s=args.state_timeout, rt_priority=args.rt_priority,
-        time_scale=args.time_scale, arm=args.arm, realtime=args.realtime,
+        time_scale=args.time_scale, ready_timeout_s=args.ready_timeout, arm=args.arm,
+        realtime=args.realtime,
         parts=tuple(parts_from_args(args)),  # the Zenoh bridge + sink with --zenoh
         # the controller process opens its own Zenoh sink
         controller_argv=() if bus_config["interface"] == "virtual" else tuple(zenoh_argv(args)),

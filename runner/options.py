@@ -28,6 +28,7 @@ class RunOptions:
     state_timeout_s: float | None = None  # controller state timeout [s]
     rt_priority: int = 0  # SCHED_FIFO priority of the loops (0: default scheduler)
     time_scale: float = 1.0  # simulated seconds per wall second (processes)
+    ready_timeout_s: float = 60.0  # processes: how long each node may take to start [s]
     arm: bool = False  # allow command frames on a bus that is not a test bus
     realtime: bool = False  # embedded: pace the simulated clock at 1x wall time
     transport_delay: bool = False  # embedded: commands act one plant step late
@@ -53,6 +54,7 @@ class RunOptions:
 #: what each engine cannot honour, with the reason shown to the user
 UNSUPPORTED: dict[str, dict[str, str]] = {
     "embedded": {
+        "ready_timeout_s": "the embedded run starts no processes",
         "heartbeat_bcm": "the broadcast manager needs SocketCAN (processes mode)",
         "rt_priority": "the embedded run has no real-time loops (use --threads or processes)",
         "time_scale": "the embedded run is on the simulated clock (use --realtime for 1x)",
@@ -60,6 +62,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "car": "the chain has its own engine (runner.chain.run_chain)",
     },
     "threads": {
+        "ready_timeout_s": "threads start no processes",
         "realtime": "threads always run at 1x",
         "transport_delay": "threads have their real transport delay",
         "heartbeat_bcm": "the broadcast manager needs SocketCAN (processes mode)",
@@ -74,6 +77,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "car": "the chain runs embedded or as processes",
     },
     "chain": {
+        "ready_timeout_s": "the embedded chain starts no processes",
         "car_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
         "adas_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
         "heartbeat_bcm": "the broadcast manager needs SocketCAN (hil gateway as a process)",
@@ -106,7 +110,8 @@ _DEFAULTS = RunOptions()
 def option_flag(name: str) -> str:
     """The command-line spelling of an option (for messages)."""
     return {"heartbeat_bcm": "--heartbeat-bcm", "rt_priority": "--rt-priority",
-            "time_scale": "--time-scale", "realtime": "--realtime", "parts": "--zenoh",
+            "time_scale": "--time-scale", "ready_timeout_s": "--ready-timeout",
+            "realtime": "--realtime", "parts": "--zenoh",
             "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
             "sink": "a telemetry sink", "controller_argv": "controller process options",
             "waypoint_speed_mps": "--waypoint-speed", "controller_fault": "--fault",

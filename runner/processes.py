@@ -66,11 +66,12 @@ def _named_bus_argv(name: str, config: dict[str, Any]) -> list[str]:
     return argv
 
 
-def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict[str, Any]:
+def run_processes(options: RunOptions) -> dict[str, Any]:
     """The run as processes. With ``options.car`` the chain: ``hil car`` (the
     car emulator on the car's buses) and ``hil gateway`` in the plant's place,
     a recorder per car bus, the controller told the car's parameters."""
     refuse_unsupported("processes", options)
+    ready_timeout_s = options.ready_timeout_s
     if options.car:
         refuse_unsupported("processes-chain", options)
     setup = prepare(options)

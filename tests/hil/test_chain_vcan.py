@@ -44,7 +44,8 @@ def chain_run():
                         "(deploy/vm/run-hil-tier.sh)")
     out = ARTIFACTS / "chain-tesla"
     shutil.rmtree(out, ignore_errors=True)
-    argv = hil_command("run", "--car", CAR, "--interface", "socketcan", "--channel", LINK,
+    argv = hil_command("run", "--ready-timeout", repr(STARTUP_ALLOWANCE_S),
+                       "--car", CAR, "--interface", "socketcan", "--channel", LINK,
                        "--car-interface", "socketcan", "--car-channel", CAR_BUS,
                        "--adas-channel", ADAS_BUS, "--scenario", "round-smooth",
                        "--duration", repr(DURATION_S), "--time-scale", repr(CHAIN_TIME_SCALE),

@@ -111,6 +111,15 @@ def _plant_lateness_s(plant: dict) -> float:
     return plant["timing"]["max_lateness_ms"] * 1e-3 * TIME_SCALE
 
 
+def _since_first_active(transitions: list) -> list:
+    """The supervision's transitions from the first ``active`` on. A plant that
+    starts before its controller has finished starting (seconds in the VM) may
+    latch ``never_armed`` first and re-arm from it: that is not the fault under test."""
+    states = [row[1] for row in transitions]
+    assert "active" in states, transitions
+    return transitions[states.index("active"):]
+
+
 def _applied_after(bench: Bench, t_s: float) -> list[dict]:
     with open(bench.dir / "plant_applied.csv", newline="") as handle:
         return [row for row in csv.DictReader(handle) if float(row["t_s"]) > t_s]
@@ -123,11 +132,12 @@ def test_sigkill_of_the_controller_puts_the_plant_in_its_safe_state(bench) -> No
     controller.kill()
     controller.wait(timeout=30)
     bench.wait_frame("PlantStatus", lambda s: s.safe_state, 2 * WALL + 60)
-    bench.wait_frame("PlantMotion", lambda m: m.u_mps == 0.0, 10 * WALL + 60)  # stopped
+    stopped = bench.codec.signal_spec("PlantMotion", "u_mps").quantise(0.0)  # u = 0 on the DBC grid
+    bench.wait_frame("PlantMotion", lambda m: m.u_mps == stopped, 10 * WALL + 60)
     assert stop_process(bench.plant) == 0
     plant = read_json(bench.dir / "plant_summary.json")
     sup = plant["supervision"]
-    safe = [row for row in sup["transitions"] if row[1] == "safe"]
+    safe = [row for row in _since_first_active(sup["transitions"]) if row[1] == "safe"]
     assert safe and safe[0][2] == "heartbeat_lost", sup
     # the stated deadline: the heartbeat timeout, plus one step, plus how late the
     # plant's own loop was (its cycles are caught up on the simulated clock)
@@ -157,9 +167,10 @@ def test_sigstop_of_the_controller_is_a_safe_state_without_silent_resume(bench) 
     assert status.safe_state and status.supervision == "safe"
     assert stop_process(bench.plant) == 0
     plant = read_json(bench.dir / "plant_summary.json")
-    transitions = [row[1] for row in plant["supervision"]["transitions"]]
+    since_active = _since_first_active(plant["supervision"]["transitions"])
+    transitions = [row[1] for row in since_active]
     assert transitions[-1] == "safe" and transitions.count("safe") == 1
-    safe_at = next(row[0] for row in plant["supervision"]["transitions"] if row[1] == "safe")
+    safe_at = next(row[0] for row in since_active if row[1] == "safe")
     assert _applied_after(bench, safe_at) == []  # nothing applied after the fault
 
 

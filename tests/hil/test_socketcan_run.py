@@ -55,7 +55,8 @@ def event_run(vcan_channel):
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
     hil_dir = run_dir / "hil"
-    argv = hil_command("run", "--interface", "socketcan", "--channel", vcan_channel,
+    argv = hil_command("run", "--ready-timeout", repr(STARTUP_ALLOWANCE_S),
+                       "--interface", "socketcan", "--channel", vcan_channel,
                        "--scenario", SCENARIO, "--controller", "et-acc",
                        "--time-scale", repr(TIME_SCALE), "--out", str(hil_dir), "--no-plots")
     if EVENT_DURATION_S is not None:

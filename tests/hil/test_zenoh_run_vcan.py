@@ -35,7 +35,8 @@ def test_every_sample_and_trigger_of_a_socketcan_run_reaches_a_subscriber(vcan_c
     session = open_client(endpoint)
     collector = Collector()
     sub = session.declare_subscriber(f"hil/{vehicle}/**", collector)
-    bench = Proc(hil_command("run", "-i", "socketcan", "-c", vcan_channel, "--force",
+    bench = Proc(hil_command("run", "--ready-timeout", repr(STARTUP_ALLOWANCE_S),
+                             "-i", "socketcan", "-c", vcan_channel, "--force",
                              "--time-scale", repr(TIME_SCALE), "--duration", repr(DURATION_S),
                              "--no-plots", "--zenoh", "--connect", endpoint,
                              "--vehicle", vehicle, "--out", str(run_dir)), name="hil run")
