@@ -18,8 +18,22 @@ model"). At each instant, in this order:
    the frames due at t_k: the state sample x(t_k) every ``state_period_s``,
    the status every ``status_period_s`` (the DBC's cycle times);
 2. *close*: handle what arrived at t_k itself after the sends (on a simulated
-   clock: the controller's answer to x(t_k)), then one RK4 step of model (5)
-   from t_k to t_{k+1} with the held inputs (or the safe-state outputs).
+   clock: the controller's answer to x(t_k)), then one step of the steering
+   actuator towards the δ command, then one RK4 step of model (5) from t_k to
+   t_{k+1} with the held T and the applied δ (or the safe-state outputs).
+
+The steering actuator (:mod:`plant_emulator.actuator`, ``PlantConfig.actuator``)
+sits between the δ command and model (5) in every supervision state: the
+road-wheel angle moves towards the command by at most
+``steering_rate_limit_radps·step_s`` per sub-step, the offline simulator's
+actuator step for step. The command is the held δ while active, the safe
+state's steering rule while the safe-state outputs act (it starts from the
+road-wheel angle at the entry, so ``hold`` stops the wheels where they are and
+never carries on towards the value commanded before the fault), 0 rad while
+waiting. Without a limit (the default, inf) the applied δ is the command, bit
+for bit. With a limit, every state period's mean applied δ goes to the applied
+record as a ``steering_applied`` row (see :meth:`PlantNode.summary` for the
+actuator's counters).
 
 So a command is applied from the first instant at or after its receive
 timestamp (``msg.timestamp`` mapped to plant time: the bus's time base, see
@@ -60,6 +74,7 @@ from hil_common.looptiming import Reservoir, SendTimer
 from hil_common.port import BusPort
 from hil_common.rttuning import LoopTuning
 from link.vehicle_end import VehicleEnd, VehicleEndConfig
+from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 
@@ -75,6 +90,8 @@ class PlantConfig:
     step_s: float = 0.001  # RK4 integration sub-step h (1 kHz) [s]
     link: VehicleEndConfig = field(default_factory=VehicleEndConfig)  # cycle times, checks
     safe: SafeStateParams = field(default_factory=SafeStateParams)
+    # the steering actuator between the δ command and model (5); default: no rate limit
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)
     # while NOT commanded the vehicle is held at standstill (see the module doc);
     # while commanded, model (5) runs as printed, as in the offline simulator
     standstill_hold: bool = True
@@ -127,7 +144,17 @@ class PlantNode:
         self._steps_per_state = round(self.config.link.state_period_s / self.config.step_s)
         self._steps_per_status = round(self.config.link.status_period_s / self.config.step_s)
         self.applied_traction_n = 0.0  # T actually applied in the last sub-step
-        self.applied_steering_rad = 0.0
+        self.applied_steering_rad = 0.0  # road-wheel angle δ model (5) got in the last sub-step
+        self.steering_command_rad = 0.0  # δ command at the actuator's input in that sub-step
+        # the safe state's steering command (None: the safe-state outputs are not acting)
+        self._safe_steering_rad: float | None = None
+        self._steering_limited = math.isfinite(self.config.actuator.steering_rate_limit_radps)
+        # the applied δ of the current state period (recorded with a rate limit only)
+        self._period_steering: list[float] = []
+        self._period_start_s = 0.0
+        self.steering_limited_steps = 0  # sub-steps in which the command was out of reach
+        self.steering_max_step_rad = 0.0  # largest |change of the applied δ| in one sub-step
+        self.steering_max_lag_rad = 0.0  # largest |command - applied δ| after a sub-step
         self.overruns = 0  # set by the real-time shell (PlantStatus.Overruns)
         # receive times: msg.timestamp -> plant seconds (None: the stamps are plant
         # time, as on a simulated clock); stamps further than bus_time_lead_s ahead
@@ -277,19 +304,53 @@ class PlantNode:
         self._opened = True
 
     def _inputs(self) -> tuple[float, float]:
+        """(T applied, δ command at the actuator's input) for the next sub-step."""
         link = self.link
         if link.commands_applied:
+            self._safe_steering_rad = None
             return link.held_traction_n, link.held_steering_rad
         if link.safe_outputs:
             safe, dt = self.config.safe, self.config.step_s
+            # the rule acts on its own command, from the road-wheel angle at the entry
+            previous = self.applied_steering_rad if self._safe_steering_rad is None \
+                else self._safe_steering_rad
+            self._safe_steering_rad = safe_steering_rad(previous, dt, safe)
             return (safe_traction_n(self.applied_traction_n, float(self.state[3]), dt, safe),
-                    safe_steering_rad(self.applied_steering_rad, dt, safe))
+                    self._safe_steering_rad)
+        self._safe_steering_rad = None
         return 0.0, 0.0  # waiting for the first armed controller
+
+    def _steer(self, t: float, command: float) -> float:
+        """One sub-step of the steering actuator: the road-wheel angle model (5) gets."""
+        previous = self.applied_steering_rad
+        steering = steering_actuator_step(previous, command, self.config.step_s,
+                                          self.config.actuator)
+        if not self._steering_limited:
+            return steering  # the command itself
+        if steering != command:
+            self.steering_limited_steps += 1
+        self.steering_max_step_rad = max(self.steering_max_step_rad, abs(steering - previous))
+        self.steering_max_lag_rad = max(self.steering_max_lag_rad, abs(command - steering))
+        period = self._period_steering
+        if self.step_index % self._steps_per_state == 0:
+            period.clear()
+            self._period_start_s = t
+        period.append(steering)
+        if (self.step_index + 1) % self._steps_per_state == 0:
+            # the mean over the period, as the offline simulator records it (an
+            # unchanged angle as it is, bit for bit)
+            mean = period[0] if period.count(period[0]) == len(period) else \
+                math.fsum(period) / len(period)
+            if self._on_applied is not None:
+                self._on_applied(self._period_start_s, "steering_applied", mean)
+        return steering
 
     def _close(self, t: float) -> None:
         self._handle_due(t)
-        traction, steering = self._inputs()
+        traction, command = self._inputs()
+        steering = self._steer(t, command)
         self.applied_traction_n, self.applied_steering_rad = traction, steering
+        self.steering_command_rad = command
         new_state = rk4_advance(self.state, traction, steering, self.config.step_s, 1,
                                 self._coefficients)
         if new_state[3] < 0.0 and self.config.standstill_hold \
@@ -318,9 +379,19 @@ class PlantNode:
                 "sub_step_ms": self.config.step_s * 1e3,
                 "rx_time_clamped": self.rx_time_clamped,
             },
+            "steering_actuator": self._actuator_summary(),
             "final_state": dict(zip(("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps"),
                                     self.state)),
         }
+
+    def _actuator_summary(self) -> dict[str, Any]:
+        last = {"applied_rad": self.applied_steering_rad, "command_rad": self.steering_command_rad}
+        if not self._steering_limited:
+            return {"rate_limit_radps": None, **last}  # the applied δ is the command
+        return {"rate_limit_radps": self.config.actuator.steering_rate_limit_radps,
+                "limited_steps": self.steering_limited_steps,
+                "max_step_rad": self.steering_max_step_rad,
+                "max_lag_rad": self.steering_max_lag_rad, **last}
 
 
 def standstill(state: tuple[float, ...]) -> tuple[float, ...]:
