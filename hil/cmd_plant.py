@@ -7,7 +7,10 @@ valid T and δ, sends the state frames at 100 Hz and PlantStatus at 10 Hz,
 checks every command and heartbeat frame, and goes to its latched safe state
 when the controller's heartbeat is lost or never arrives (docs/hil-runtime.md).
 Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary; the applied
-commands stream to --applied during the run.
+commands stream to --applied during the run. ``--plant-param`` sets a field of
+model (5) or the steering actuator's rate limit, e.g.
+
+    hil plant --interface socketcan --channel vcan0 --plant-param steering_rate_limit_radps=0.35
 """
 from __future__ import annotations
 
@@ -38,6 +41,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="stop after this much simulated time [s]; by default until Ctrl-C")
     parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
                         help="expected controller heartbeat period [s]; by default the DBC's")
+    parser.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
+                        help="plant parameter (repeatable): a model (5) field (VehicleParams, "
+                             "e.g. mass_kg=1776) or the steering actuator's rate limit "
+                             "(steering_rate_limit_radps=0.35 rad/s of road wheel)")
     parser.add_argument("--spin-us", type=cliargs.non_negative(9999.0, "µs"), default=0.0,
                         help="busy-wait the last N µs before each deadline (precision vs CPU)")
     parser.add_argument("--summary", type=cliargs.writable_file, default=None,
@@ -60,13 +68,15 @@ def run(args: argparse.Namespace) -> int:
     from hil_common.process import StopFlag, set_realtime_priority, touch_ready
     from hil_common.runfolder import CsvAppliedRecord, write_json
     from plant_emulator.loop import PlantConfig, PlantNode, run_realtime
-    from runner.cli import with_faults
+    from plant_emulator.params import plant_parameters
+    from runner.cli import parse_overrides, with_faults
     from runner.setup import check_duration, get_scenario
 
     stop = StopFlag()
     try:
         check_duration(args.duration)
         scenario = get_scenario(args.scenario)
+        vehicle, actuator = plant_parameters(parse_overrides(args.plant_param))
         clock = MonotonicClock(time_scale=args.time_scale, spin_s=args.spin_us * 1e-6)
         bus = with_faults(create_bus(args), args, clock)
     except (BusConfigError, ValueError, OSError) as exc:
@@ -75,9 +85,9 @@ def run(args: argparse.Namespace) -> int:
     applied = CsvAppliedRecord(args.applied) if args.applied else None
     try:
         codec = Codec()
-        node = PlantNode(bus, codec, scenario.initial_state,
+        node = PlantNode(bus, codec, scenario.initial_state, params=vehicle,
                          config=PlantConfig.from_codec(
-                             codec, heartbeat_period_s=args.heartbeat_period),
+                             codec, heartbeat_period_s=args.heartbeat_period, actuator=actuator),
                          start_s=0.0, on_applied=applied)
         logger.info("plant loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)

@@ -84,6 +84,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         type=cliargs.override,
                         help="controller parameter override (repeatable)")
+    parser.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
+                        help="plant parameter (repeatable), the law unchanged: a model (5) "
+                             "field (VehicleParams, e.g. mass_kg=1776) or the steering "
+                             "actuator's rate limit (steering_rate_limit_radps=0.35 rad/s of "
+                             "road wheel); embedded and processes runs")
     parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
                         help="controller heartbeat period [s]; by default the DBC's")
     parser.add_argument("--heartbeat-bcm", action="store_true",
@@ -233,6 +239,7 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         scenario=args.scenario, controller=args.controller, run_dir=out,
         trigger_mode=trigger_mode, duration_s=args.duration, log_name=f"bus.{args.log_format}",
         controller_overrides=parse_overrides(args.param), limits=limits,
+        plant_params=parse_overrides(args.plant_param),
         heartbeat_period_s=args.heartbeat_period, heartbeat_bcm=args.heartbeat_bcm,
         state_timeout_s=args.state_timeout, rt_priority=args.rt_priority,
         time_scale=args.time_scale, arm=args.arm, realtime=args.realtime,

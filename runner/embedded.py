@@ -69,7 +69,8 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
         applied = CsvAppliedRecord(run_dir / APPLIED)
         record = CsvControllerRecord(run_dir)
         plant = PlantNode(plant_bus, setup.codec, setup.scenario.initial_state,
-                          config=setup.plant_config, on_applied=applied)
+                          params=setup.vehicle_params, config=setup.plant_config,
+                          on_applied=applied)
         controller = ControllerNode(controller_bus, setup.codec, setup.make_law(),
                                     setup.scenario.reference, trigger_mode=setup.trigger_mode,
                                     config=setup.controller_config, sink=ctx.sink,

@@ -32,6 +32,9 @@ class RunOptions:
     realtime: bool = False  # embedded: pace the simulated clock at 1x wall time
     transport_delay: bool = False  # embedded: commands act one plant step late
     plant_overrides: dict[str, Any] = field(default_factory=dict)  # PlantConfig fields
+    # --plant-param: model (5) and steering-actuator fields by name
+    # (plant_emulator.params; e.g. steering_rate_limit_radps=0.35)
+    plant_params: dict[str, Any] = field(default_factory=dict)
     waypoint_speed_mps: float | None = None  # CSV waypoint scenarios [m/s]
     parts: tuple[PartFactory, ...] = ()  # extra parts (the Zenoh bridge, ...)
     sink: Any = None  # embedded: the controller's telemetry sink
@@ -68,6 +71,8 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
                  "use the embedded run (--realtime) or processes on vcan",
         "sink": "a telemetry sink needs the embedded run or processes",
         "plant_overrides": "plant overrides are only wired into the embedded run",
+        "plant_params": "plant parameters are wired into the embedded run and processes "
+                        "(hil plant --plant-param), not the threads run",
         "controller_argv": "threads have no controller process",
         "controller_fault": "fault injection is wired into the embedded and processes runs",
         "plant_fault": "fault injection is wired into the embedded and processes runs",
@@ -83,6 +88,8 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "realtime": "the embedded chain runs on the simulated clock only",
         "transport_delay": "the chain has its own transport delay (one 10 ms cycle)",
         "plant_overrides": "the car emulator takes the car's parameters",
+        "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
+                        "parameters (its port's limits act on the steering)",
         "controller_fault": "fault injection is not wired into the chain yet",
         "plant_fault": "fault injection is not wired into the chain yet",
     },
@@ -96,6 +103,8 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
     # processes with a car: what the gateway and the car emulator processes do not take
     "processes-chain": {
         "plant_fault": "the gateway has no fault injection (--fault acts on the controller)",
+        "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
+                        "parameters (its port's limits act on the steering)",
         "rt_priority": "the gateway and the car emulator have no real-time priority option",
     },
 }
@@ -110,7 +119,7 @@ def option_flag(name: str) -> str:
             "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
             "sink": "a telemetry sink", "controller_argv": "controller process options",
             "waypoint_speed_mps": "--waypoint-speed", "controller_fault": "--fault",
-            "plant_fault": "--plant-fault", "car": "--car",
+            "plant_fault": "--plant-fault", "plant_params": "--plant-param", "car": "--car",
             "car_bus_config": "--car-interface/--car-channel",
             "adas_bus_config": "--adas-channel"}.get(name, name)
 

@@ -58,6 +58,12 @@ def controller_argv(options: RunOptions) -> list[str]:
     return argv + list(options.controller_argv)
 
 
+def plant_argv(options: RunOptions) -> list[str]:
+    """The plant parameters of ``options`` as ``hil plant`` takes them (the
+    values' repr: a float crosses the command line exactly)."""
+    return [f"--plant-param={name}={value!r}" for name, value in options.plant_params.items()]
+
+
 def _named_bus_argv(name: str, config: dict[str, Any]) -> list[str]:
     argv = [f"--{name}-interface", str(config["interface"]),
             f"--{name}-channel", str(config["channel"])]
@@ -151,7 +157,7 @@ def run_processes(options: RunOptions, *, ready_timeout_s: float = 60.0) -> dict
                 *(["--rt-priority", str(options.rt_priority)] if options.rt_priority else []),
                 *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
                   if options.plant_fault else []),
-                *heartbeat])
+                *plant_argv(options), *heartbeat])
         controller = start_ready("controller", [
             *base, "controller", *bus, *scale, "--scenario", options.scenario,
             "--controller", options.controller, "--trigger-mode", setup.trigger_mode,

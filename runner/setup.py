@@ -55,7 +55,8 @@ class RunSetup:
     trigger_mode: str  # the one the law uses
     make_law: Callable[[], Any]  # a fresh law with the run's parameters
     controller_config: Any  # controller_app.loop.ControllerConfig
-    plant_config: Any  # plant_emulator.loop.PlantConfig
+    plant_config: Any  # plant_emulator.loop.PlantConfig (with the steering actuator)
+    vehicle_params: Any = None  # plant_emulator.model.VehicleParams of the plant (model (5))
 
 
 def prepare(options: RunOptions) -> RunSetup:
@@ -63,6 +64,7 @@ def prepare(options: RunOptions) -> RunSetup:
     from controller_app.loop import ControllerConfig
     from hil_common.codec import Codec
     from plant_emulator.loop import PlantConfig
+    from plant_emulator.params import plant_parameters
 
     check_duration(options.duration_s)
     scenario = get_scenario(options.scenario, options.waypoint_speed_mps)
@@ -70,7 +72,13 @@ def prepare(options: RunOptions) -> RunSetup:
     codec = Codec()
     _, trigger_mode = make_law(options.controller, options.trigger_mode,
                                options.controller_overrides)
+    vehicle, actuator = plant_parameters(options.plant_params)
     plant_overrides = dict(options.plant_overrides)
+    if options.plant_params:
+        if "actuator" in plant_overrides:
+            raise ValueError("the steering actuator is given twice (plant overrides and "
+                             "--plant-param)")
+        plant_overrides["actuator"] = actuator
     if options.heartbeat_period_s is not None:
         plant_overrides["heartbeat_period_s"] = options.heartbeat_period_s
     return RunSetup(
@@ -81,13 +89,16 @@ def prepare(options: RunOptions) -> RunSetup:
             codec, duration_s=duration, limits=options.limits,
             heartbeat_period_s=options.heartbeat_period_s,
             state_timeout_s=options.state_timeout_s),
-        plant_config=PlantConfig.from_codec(codec, **plant_overrides))
+        plant_config=PlantConfig.from_codec(codec, **plant_overrides), vehicle_params=vehicle)
 
 
 def run_info(engine: str, clock: str, options: RunOptions, setup: RunSetup, wall_s: float,
              interrupted: bool, **extra: Any) -> dict[str, Any]:
-    """What ran (run.json), the same keys for every engine."""
-    return {"mode": engine, "clock": clock, "scenario": setup.scenario.name,
+    """What ran (run.json), the same keys for every engine (``plant_params``
+    when the plant was given any)."""
+    info = {"mode": engine, "clock": clock, "scenario": setup.scenario.name,
             "controller": options.controller, "trigger_mode": setup.trigger_mode,
-            "duration_s": setup.duration_s, "wall_s": wall_s, "interrupted": interrupted,
-            **extra}
+            "duration_s": setup.duration_s, "wall_s": wall_s, "interrupted": interrupted}
+    if options.plant_params:  # a plant the law does not know (--plant-param)
+        info["plant_params"] = dict(options.plant_params)
+    return {**info, **extra}
