@@ -336,3 +336,31 @@ def test_deadline_miss_rate_at_1x(vcan_channel):
           f"controller fault: {rate['controller_fault']}")
     assert rate["cycles"] > 0
     assert 0 <= rate["overruns"] <= rate["cycles"]
+
+
+# ------------------------------------------------- the plant's steering actuator
+def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel):
+    """``hil run --plant-param steering_rate_limit_radps=0.35`` as processes:
+    ``hil plant`` gets the limit on its command line, its road-wheel angle
+    never moves faster (the summary's largest step per 1 ms sub-step), and
+    every state period's mean applied δ is in plant_applied.csv."""
+    run_dir = ARTIFACTS / "steering-rate-limit"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    duration_s = PERIODIC_DURATION_S
+    argv = hil_command("run", "--interface", "socketcan", "--channel", vcan_channel,
+                       "--scenario", SCENARIO, "--controller", "et-acc-smooth",
+                       "--time-scale", repr(TIME_SCALE), "--duration", repr(duration_s),
+                       "--plant-param", "steering_rate_limit_radps=0.35",
+                       "--out", str(run_dir), "--no-plots", "--no-busload")
+    with open(ARTIFACTS / "steering-rate-limit.log", "w") as log:
+        result = subprocess.run(argv, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                timeout=duration_s / TIME_SCALE + STARTUP_ALLOWANCE_S)
+    assert result.returncode in (0, 1)  # 1: a controller fault from late wake-ups in the VM
+    assert read_json(run_dir / "run.json")["plant_params"] == {"steering_rate_limit_radps": 0.35}
+    actuator = read_json(run_dir / "plant_summary.json")["steering_actuator"]
+    assert actuator["rate_limit_radps"] == 0.35
+    assert actuator["max_step_rad"] <= 0.35 * 0.001 + 2.0 ** -52  # one rounding of |δ| <= 1 rad
+    with open(run_dir / "plant_applied.csv", newline="") as handle:
+        applied = [row for row in csv.DictReader(handle) if row["command"] == "steering_applied"]
+    plant_steps = read_json(run_dir / "plant_summary.json")["steps"]
+    assert len(applied) == plant_steps // 10  # one row per 10 ms state period
