@@ -410,7 +410,8 @@ def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel)
     run_dir = ARTIFACTS / "steering-rate-limit"
     shutil.rmtree(run_dir, ignore_errors=True)
     duration_s = PERIODIC_DURATION_S
-    argv = hil_command("run", "--interface", "socketcan", "--channel", vcan_channel,
+    argv = hil_command("run", "--ready-timeout", repr(STARTUP_ALLOWANCE_S),
+                       "--interface", "socketcan", "--channel", vcan_channel,
                        "--scenario", SCENARIO, "--controller", "et-acc-smooth",
                        "--time-scale", repr(TIME_SCALE), "--duration", repr(duration_s),
                        "--plant-param", "steering_rate_limit_radps=0.35",
