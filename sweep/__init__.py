@@ -1,4 +1,5 @@
-"""Trade-off and robustness studies of the offline closed loop at scale.
+"""Trade-off and robustness studies of the offline closed loop, and of the
+embedded HIL run on a virtual bus with fault injection, at scale.
 
     spec = load_spec("sweeps/remark2-round.toml")        # TOML, see sweep.spec
     outcome = run_sweep(spec, Path("runs/remark2"))      # local Dask cluster on 127.0.0.1
@@ -69,8 +70,9 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, serial: bool = False,
     from sweep.report import git_describe, summary_markdown
     from sweep.table import point_rows, run_rows, write_table
 
-    version = code_version()
-    runs = expand(spec, version)
+    versions = {engine: code_version(engine) for engine in spec.engines}
+    version = ", ".join(f"{v} ({e})" if len(versions) > 1 else v for e, v in versions.items())
+    runs = expand(spec, versions)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "spec.json").write_text(json.dumps(_spec_json(spec), indent=2) + "\n")

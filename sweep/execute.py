@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from sweep.runner import RESULT_COLUMNS, run_one
+from sweep.runner import result_columns, run_one
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,7 @@ def failed_row(task: Any, error: str) -> dict[str, Any]:
     """The row of a run that never came back (a worker died, a task was lost)."""
     row: dict[str, Any] = {"run_key": task.key, "status": "failed", "error": error,
                            "code_version": task.code_version, "worker": "", "wall_s": None}
-    row.update(dict.fromkeys(RESULT_COLUMNS))
+    row.update(dict.fromkeys(result_columns(getattr(task, "engine", "offline"))))
     return row
 
 

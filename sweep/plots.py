@@ -14,6 +14,14 @@
 ``box_<scenario>.png``
     robustness: the spread of each index over the randomly perturbed plants
     (each plant's median over its ψ(0) runs), the nominal plant marked.
+``supervision_<param>_<scenario>.png``
+    bus engine: what the plant's supervision made of the command stream
+    against one axis: frames the injection dropped and the plant counted
+    lost (E2E counter gaps), frames the E2E check refused or the plant
+    rejected, safe-state entries.
+
+A one-way axis (``[oneway]``) gets its own ``lines_`` (and ``supervision_``)
+figure, drawn from the points that vary it.
 """
 from __future__ import annotations
 
@@ -33,6 +41,7 @@ LABELS = {
     "command_bits": "command bits on the wire", "command_frames": "command frames",
 }
 INDICES = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
+ENGINE_STYLES = ("o-", "s--", "^:")  # line styles of the engines, in the spec's order
 
 
 def _ok(points: list[dict]) -> list[dict]:
@@ -92,8 +101,10 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
         front = pareto_front(xs, ys)
         ax.step([xs[i] for i in front], [ys[i] for i in front], where="post", color="crimson",
                 lw=1.2, zorder=3, label="Pareto front")
+        several = len({p.get("engine") for p in points}) > 1
         for i in front:  # name the points worth choosing from
-            ax.annotate(points[i]["label"], (xs[i], ys[i]), xytext=(4, 4),
+            name = (f"{points[i]['engine']}: " if several else "") + points[i]["label"]
+            ax.annotate(name, (xs[i], ys[i]), xytext=(4, 4),
                         textcoords="offset points", fontsize=6.5, color="crimson")
         if min(xs) > 0 and max(xs) / min(xs) > 10:
             ax.set_xscale("log")  # event-triggered and periodic points together
@@ -163,20 +174,23 @@ def plot_lines(points: list[dict], x_name: str, group_names: list[str], path: Pa
     for p in points:
         groups.setdefault(tuple(p.get(g) for g in group_names), []).append(p)
     keys = (*INDICES, "command_bits")
+    # engines told apart by the line style, the other settings by the colour
+    by_engine = "engine" in group_names
+    where = group_names.index("engine") if by_engine else -1
+    colours: dict[tuple, str] = {}
+    engines: dict[Any, str] = {}
+    for group in groups:
+        rest = tuple(v for j, v in enumerate(group) if j != where)
+        colours.setdefault(rest, f"C{len(colours) % 10}")
+        if by_engine:
+            engines.setdefault(group[where], ENGINE_STYLES[len(engines) % len(ENGINE_STYLES)])
     fig, axes = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
     for ax, key in zip(axes.flat, keys):
-        for i, (group, members) in enumerate(groups.items()):
-            by_x: dict[Any, list[dict]] = {}
-            for p in members:  # several points at one x (a random sample too): pooled
-                if p.get(f"{key}_median") is not None:
-                    by_x.setdefault(p[x_name], []).append(p)
-            x = sorted(by_x)
-            med = [float(np.median([p[f"{key}_median"] for p in by_x[v]])) for v in x]
+        for group, members in groups.items():
             label = ", ".join(f"{_short(g)}={v}" for g, v in zip(group_names, group)) or None
-            ax.plot(x, med, "o-", color=f"C{i}", ms=4, label=label)
-            ax.fill_between(x, [min(p[f"{key}_min"] for p in by_x[v]) for v in x],
-                            [max(p[f"{key}_max"] for p in by_x[v]) for v in x],
-                            color=f"C{i}", alpha=0.2)
+            rest = tuple(v for j, v in enumerate(group) if j != where)
+            _median_line(ax, members, x_name, key, colours[rest], label,
+                         engines[group[where]] if by_engine else "o-")
         ax.set_xlabel(_short(x_name))
         ax.set_ylabel(LABELS[key])
         ax.grid(alpha=0.3)
@@ -188,6 +202,65 @@ def plot_lines(points: list[dict], x_name: str, group_names: list[str], path: Pa
         panels[0].legend(fontsize=8)
     panels[-1].axis("off")
     fig.suptitle(f"{title}: median over ψ(0) perturbations, band = range", fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _median_line(ax, members: list[dict], x_name: str, key: str, colour: str,
+                 label: str | None, style: str = "o-") -> None:
+    """The median of ``key`` against ``x_name``, band = its range."""
+    by_x: dict[Any, list[dict]] = {}
+    for p in members:  # several points at one x (a random sample too): pooled
+        if p.get(f"{key}_median") is not None:
+            by_x.setdefault(p[x_name], []).append(p)
+    x = sorted(by_x)
+    if not x:
+        return
+    med = [float(np.median([p[f"{key}_median"] for p in by_x[v]])) for v in x]
+    ax.plot(x, med, style, color=colour, ms=4, label=label)
+    ax.fill_between(x, [min(p[f"{key}_min"] for p in by_x[v]) for v in x],
+                    [max(p[f"{key}_max"] for p in by_x[v]) for v in x],
+                    color=colour, alpha=0.15)
+
+
+SUPERVISION_PANELS = (
+    ("T frames lost", (("traction_frames_dropped", "dropped by the injection", "o-"),
+                       ("traction_lost_e2e", "counted lost by the plant (E2E gaps)", "s--"))),
+    ("δ frames lost", (("steering_frames_dropped", "dropped by the injection", "o-"),
+                       ("steering_lost_e2e", "counted lost by the plant (E2E gaps)", "s--"))),
+    ("command frames refused", (("e2e_wrong_sequence", "E2E wrong sequence", "o-"),
+                                ("e2e_repeated", "E2E repeated", "s--"),
+                                ("plant_rejected", "rejected by the plant", "^:"))),
+    ("plant safe-state entries", (("safe_state_entries", "before the controller's stop",
+                                   "o-"),)),
+)
+
+
+def plot_supervision(points: list[dict], x_name: str, group_names: list[str], path: Path,
+                     title: str) -> Path | None:
+    """Bus points: what the plant's supervision made of the command stream."""
+    points = [p for p in points if p.get("engine") == "bus"
+              and p.get("traction_lost_e2e_median") is not None]
+    if not points:
+        return None
+    groups: dict[tuple, list[dict]] = {}
+    for p in points:
+        groups.setdefault(tuple(p.get(g) for g in group_names), []).append(p)
+    fig, axes = plt.subplots(1, len(SUPERVISION_PANELS), figsize=(4.2 * len(SUPERVISION_PANELS),
+                                                                  4.2), constrained_layout=True)
+    for ax, (panel, curves) in zip(axes, SUPERVISION_PANELS):
+        for i, (group, members) in enumerate(groups.items()):
+            name = ", ".join(f"{_short(g)}={v}" for g, v in zip(group_names, group))
+            for key, what, style in curves:
+                label = f"{name}: {what}" if name else what
+                _median_line(ax, members, x_name, key, f"C{i}", label, style)
+        ax.set_xlabel(_short(x_name))
+        ax.set_title(panel, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6.5, loc="upper left")
+    fig.suptitle(f"{title}: the plant's view of the command stream on the bus (median over "
+                 "the runs, band = range)", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -245,15 +318,22 @@ def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]
         if colour_by is None and len(spec.controllers) > 1:
             colour_by = "controller"
     heatmap = spec.plots.get("heatmap") or (numeric_grid if len(numeric_grid) == 2 else None)
-    x_name = spec.plots.get("x") or (numeric_grid[0] if len(numeric_grid) == 1 else None)
+    oneway = list(spec.oneway)
+    x_name = spec.plots.get("x") or (numeric_grid[0] if len(numeric_grid) == 1 and not oneway
+                                     else None)
+    x_names = [x_name] if x_name else oneway
     box = spec.plots.get("box", bool(random_names))
+    # what tells points apart besides the axes: the other parameters, engine, controller
+    lead = [name for name, many in (("controller", len(spec.controllers) > 1),
+                                    ("engine", len(spec.engines) > 1)) if many]
     for scenario in spec.scenarios:
         mine = [p for p in points if p["scenario"] == scenario]
         title = f"{spec.name} — {scenario}"
         written.append(plot_pareto(mine, colour_by, out_dir / f"pareto_{_safe(scenario)}.png",
                                    title))
         if heatmap:
-            others = [n for n in swept if n not in heatmap and n not in random_names]
+            others = [n for n in swept if n not in heatmap and n not in random_names
+                      and n not in oneway]
             groups: dict[tuple, list[dict]] = {}
             for p in mine:
                 groups.setdefault((p["controller"], *(p.get(n) for n in others)), []).append(p)
@@ -264,17 +344,18 @@ def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]
                 written.append(plot_heatmap(members, tuple(heatmap),
                                             out_dir / f"heatmap_{_safe(scenario)}_{suffix}.png",
                                             f"{title}, {label}"))
-        if x_name:
-            group_names = [n for n in swept if n != x_name and n not in random_names]
-            if len(spec.controllers) > 1:
-                group_names.insert(0, "controller")
-            written.append(plot_lines(mine, x_name, group_names,
-                                      out_dir / f"lines_{_safe(_short(x_name))}_{_safe(scenario)}.png",
-                                      title))
+        for x in x_names:
+            along = [p for p in mine if p.get("oneway") == x] if x in oneway else mine
+            group_names = lead + [n for n in swept if n != x and n not in random_names
+                                  and n not in oneway]
+            stem = f"{_safe(_short(x))}_{_safe(scenario)}.png"
+            written.append(plot_lines(along, x, group_names, out_dir / f"lines_{stem}", title))
+            if "bus" in spec.engines:
+                written.append(plot_supervision(
+                    along, x, [g for g in group_names if g != "engine"],
+                    out_dir / f"supervision_{stem}", title))
         if box:
-            group_names = [n for n in swept if n not in random_names]
-            if len(spec.controllers) > 1:
-                group_names.insert(0, "controller")
+            group_names = lead + [n for n in swept if n not in random_names]
             written.append(plot_box(mine, group_names, out_dir / f"box_{_safe(scenario)}.png",
                                     title))
     return [p for p in written if p is not None]

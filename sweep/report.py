@@ -13,7 +13,16 @@ COLUMNS = (("mte_le_m", "MTE-L_e [m]"), ("mte_psi_rad", "MTE-ψ_e [rad]"),
            ("tst_delta", "TST-δ"), ("command_bits", "command bits"))
 COUNTS = ("tst_t", "tst_delta", "command_frames", "command_bits")
 TITLES = {**dict(COLUMNS), "command_frames": "command frames", "ct_s": "CT [s]",
-          "traction_frames_dropped": "T frames lost", "steering_frames_dropped": "δ frames lost"}
+          "traction_frames_dropped": "T frames lost", "steering_frames_dropped": "δ frames lost",
+          "traction_lost_e2e": "T lost (E2E)", "steering_lost_e2e": "δ lost (E2E)",
+          "e2e_wrong_sequence": "E2E wrong sequence", "e2e_repeated": "E2E repeated",
+          "plant_rejected": "rejected", "commands_applied": "applied",
+          "safe_state_entries": "safe-state entries"}
+#: the bus runs' supervision table of the summary
+SUPERVISION = tuple((key, TITLES[key]) for key in (
+    "traction_frames_dropped", "traction_lost_e2e", "steering_frames_dropped",
+    "steering_lost_e2e", "e2e_wrong_sequence", "e2e_repeated", "plant_rejected",
+    "safe_state_entries"))
 
 
 def fmt(value: Any) -> str:
@@ -72,6 +81,8 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         lead.insert(0, "scenario")
     if len(spec.controllers) > 1:
         lead.insert(len(lead) - 1, "controller")
+    if len(spec.engines) > 1:
+        lead.insert(len(lead) - 1, "engine")
     n_failed = sum(1 for r in rows if r["status"] != "ok")
     lines = [f"# Sweep `{spec.name}`", ""]
     if spec.description:
@@ -85,12 +96,23 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         f"- executed on {facts['backend']}: {facts['wall_s']:.1f} s"
         + (f" ({facts['ran'] / facts['wall_s']:.2f} runs/s)" if facts['ran'] and facts['wall_s'] > 0
            else ""),
+        f"- engines: {', '.join(spec.engines)}"
+        + (" (bus: the embedded HIL run on a virtual CAN channel, link.* as fault injection "
+           "on the controller's command frames)" if "bus" in spec.engines else ""),
         f"- bus load: command frames and their bits on the wire ({spec.bus_bits} frame lengths, "
         "DBC IDs and DLCs)",
         "- tables: `runs.parquet` / `runs.csv` (one row per run), `points.parquet` / "
         "`points.csv` (medians and ranges per point)", ""]
     lines += ["## Points (median [min, max] over the ψ(0) perturbations)", "",
               points_markdown(points, lead=tuple(lead)), ""]
+    bus = [p for p in points if p.get("engine") == "bus"]
+    if bus:
+        lines += ["## The plant's supervision (bus runs; median [min, max] over every run)",
+                  "", "Frames the fault injection dropped, the plant counted lost (E2E "
+                  "counter gaps), the E2E check refused, the plant rejected; safe-state "
+                  "entries before the controller's stop.", "",
+                  points_markdown(bus, SUPERVISION,
+                                  lead=tuple(c for c in lead if c != "engine")), ""]
     for scenario in spec.scenarios:
         mine = [p for p in points if p["scenario"] == scenario and p["n_ok"]
                 and p.get("command_bits_median") is not None]
@@ -99,7 +121,9 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         for y_key, y_title in (("mte_le_m", "MTE-L_e"), ("mte_psi_rad", "MTE-ψ_e")):
             front = pareto_front([p["command_bits_median"] for p in mine],
                                  [p[f"{y_key}_median"] for p in mine])
-            names = "; ".join(f"{mine[i]['controller']} {mine[i]['label']} "
+            names = "; ".join(f"{mine[i]['controller']} "
+                              + (f"{mine[i]['engine']} " if len(spec.engines) > 1 else "")
+                              + f"{mine[i]['label']} "
                               f"({fmt(mine[i]['command_bits_median'])} bits, "
                               f"{fmt(mine[i][f'{y_key}_median'])})" for i in front)
             lines.append(f"- Pareto front, {scenario}, command bits vs {y_title}: {names}")

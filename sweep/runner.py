@@ -1,6 +1,7 @@
 """One sweep run, as a pure function of its :class:`~sweep.spec.RunTask`:
 what a Dask worker (or the serial loop) executes. Never raises: a failure is
-a row with ``status = "failed"`` and the error.
+a row with ``status = "failed"`` and the error. An offline task runs the
+closed loop here; a bus task the embedded HIL engine (:mod:`sweep.bus`).
 
 Imports only the closed loop (no matplotlib, pyarrow or dask), so a worker
 process starts light.
@@ -22,6 +23,9 @@ from simulation.metrics import METRIC_KEYS
 # the packages and files whose source decides a run's result (the code version)
 _SOURCE_PACKAGES = ("controller_app", "plant_emulator", "simulation", "busload", "hil_common")
 _SOURCE_FILES = ("sweep/runner.py", "sweep/busbits.py", "sweep/kinds.py", "dbc/hil_vehicle.dbc")
+# what a bus run adds: the run engine, the link's ends and the bus task
+_BUS_SOURCE_PACKAGES = ("runner", "link")
+_BUS_SOURCE_FILES = ("sweep/bus.py",)
 
 RESULT_COLUMNS = (*METRIC_KEYS, "diverged_at_s",
                   "traction_frames", "steering_frames", "command_frames",
@@ -29,15 +33,20 @@ RESULT_COLUMNS = (*METRIC_KEYS, "diverged_at_s",
                   "traction_frames_dropped", "steering_frames_dropped")
 
 
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """A hash of the sources that decide a run's result: a re-run with other
-    code never reuses a stored result, and a worker on other code is caught."""
+@lru_cache(maxsize=2)
+def code_version(engine: str = "offline") -> str:
+    """A hash of the sources that decide a run's result on ``engine``: a
+    re-run with other code never reuses a stored result, and a worker on
+    other code is caught. (A bus run also depends on ``runner`` and ``link``;
+    a change there leaves the offline runs' keys alone.)"""
     root = Path(__file__).resolve().parent.parent
+    packages, files = _SOURCE_PACKAGES, _SOURCE_FILES
+    if engine == "bus":
+        packages, files = packages + _BUS_SOURCE_PACKAGES, files + _BUS_SOURCE_FILES
     digest = hashlib.sha256()
-    paths = [p for pkg in _SOURCE_PACKAGES for p in (root / pkg).rglob("*.py")
+    paths = [p for pkg in packages for p in (root / pkg).rglob("*.py")
              if "__pycache__" not in p.parts]
-    paths += [root / f for f in _SOURCE_FILES if (root / f).is_file()]
+    paths += [root / f for f in files if (root / f).is_file()]
     for path in sorted(set(paths)):
         digest.update(path.relative_to(root).as_posix().encode() + b"\0")
         digest.update(path.read_bytes() + b"\0")
@@ -46,6 +55,15 @@ def code_version() -> str:
 
 class CodeVersionMismatch(RuntimeError):
     pass
+
+
+def result_columns(engine: str = "offline") -> tuple[str, ...]:
+    """The result columns of a run on ``engine``."""
+    if engine == "bus":
+        from sweep.bus import BUS_RESULT_COLUMNS
+
+        return RESULT_COLUMNS + BUS_RESULT_COLUMNS
+    return RESULT_COLUMNS
 
 
 def _quantiser():
@@ -66,14 +84,20 @@ def run_one(task: Any) -> dict[str, Any]:
     from sweep.kinds import KINDS
 
     start = time.perf_counter()
+    engine = getattr(task, "engine", "offline")
     row: dict[str, Any] = {"run_key": task.key, "status": "ok", "error": "",
-                           "code_version": code_version(),
+                           "code_version": code_version(engine),
                            "worker": f"{socket.gethostname()}:{os.getpid()}"}
-    row.update(dict.fromkeys(RESULT_COLUMNS))
+    row.update(dict.fromkeys(result_columns(engine)))
     try:
         if row["code_version"] != task.code_version:
             raise CodeVersionMismatch(f"worker runs code {row['code_version']}, the sweep "
                                       f"{task.code_version}: install the same project version")
+        if engine == "bus":
+            from sweep.bus import run_bus
+
+            run_bus(task, row)
+            return row
         scenario = get_scenario(task.scenario)
         initial = list(scenario.initial_state)
         initial[2] += task.psi0_offset_rad  # ψ(0) + k·step

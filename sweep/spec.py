@@ -4,6 +4,7 @@
     scenarios = ["round"]              # round | sudden | sudden-smooth | FILE.csv
     controllers = ["et-acc"]           # any name make_controller knows
     perturbations = 7                  # runs per point: ψ(0) + k·perturbation_rad, k = -3..3
+    # engines = ["offline"]            # offline (simulation/) | bus (the embedded HIL run)
     # perturbation_rad = 1e-9, duration_s = (the scenario's), plant_dt_s = 0.001,
     # quantise = false, bus_bits = "exact",
     # perturb_link_seed = false        # true: run k also uses link seed + (k - k_min)
@@ -13,6 +14,9 @@
     [grid]                             # the cartesian product of the axes
     "law.a_r" = [0.05, 0.1, 0.2]
     "plant.mass_kg" = { scale = [0.8, 1.0, 1.2] }     # × the default
+    [oneway]                           # each axis alone, the others at their first value
+    "link.drop_rate" = [0.0, 0.01, 0.05]
+    "link.delay_s" = [0.0, 0.002]
     [random]                           # a seeded random sample, crossed with the grid
     samples = 40
     seed = 1
@@ -26,6 +30,12 @@
     heatmap = ["law.a_r", "law.b_r"]   # a 2-D grid as heat maps
     x = "link.drop_rate"               # medians and ranges against one axis
     box = true                         # box plots over the random sample
+
+Engines: ``offline`` runs :func:`simulation.simulator.simulate`; ``bus`` runs
+the embedded HIL engine (plant emulator, controller node and recorder on a
+private virtual CAN channel, simulated clock) with the ``link.*`` parameters
+as fault injection on the controller's command frames (:mod:`sweep.bus`).
+Points are scenario × controller × engine × cases × grid × one-way × random.
 
 Parameters are ``KIND.NAME`` (:mod:`sweep.kinds`); inside a section a table
 named after a kind groups them (``[grid.law]`` then ``a_r = [...]``). Grid
@@ -58,9 +68,13 @@ from controller_app.law.reference import SCENARIOS, ReferenceError, get_scenario
 from sweep.kinds import KINDS, coerce, field_info, known_controllers, split_name
 
 BUS_BITS_MODES = ("exact", "worst", "nostuff")
-TOP_KEYS = ("name", "description", "scenarios", "controllers", "perturbations",
+ENGINES = ("offline", "bus")
+#: the parameter kinds each engine can set (the bus engine's plant emulator runs
+#: Table 1's vehicle: ``runner.options.RunOptions`` takes no vehicle parameters)
+ENGINE_KINDS = {"offline": ("law", "plant", "link"), "bus": ("law", "link")}
+TOP_KEYS = ("name", "description", "scenarios", "controllers", "engines", "perturbations",
             "perturbation_rad", "perturb_link_seed", "duration_s", "plant_dt_s", "quantise",
-            "bus_bits", "fixed", "grid", "random", "cases", "plots")
+            "bus_bits", "fixed", "grid", "oneway", "random", "cases", "plots")
 GRID_FORMS = ("linspace", "logspace", "scale")
 RANDOM_FORMS = ("uniform", "loguniform", "scale_uniform", "choice")
 PLOT_KEYS = ("colour", "heatmap", "x", "box")
@@ -91,6 +105,7 @@ class SweepSpec:
     scenarios: tuple[str, ...]
     controllers: tuple[str, ...]
     description: str = ""
+    engines: tuple[str, ...] = ("offline",)
     perturbations: int = 1
     perturbation_rad: float = 1e-9
     perturb_link_seed: bool = False  # run k also draws its losses from link seed + (k - k_min)
@@ -100,6 +115,7 @@ class SweepSpec:
     bus_bits: str = "exact"
     fixed: dict[str, Any] = field(default_factory=dict)
     grid: dict[str, tuple] = field(default_factory=dict)
+    oneway: dict[str, tuple] = field(default_factory=dict)  # varied one at a time
     random_samples: int = 0
     random_seed: int = 0
     include_nominal: bool = False
@@ -115,6 +131,7 @@ class SweepSpec:
         for _, values in self.cases:
             names.update(dict.fromkeys(values))
         names.update(dict.fromkeys(self.grid))
+        names.update(dict.fromkeys(self.oneway))
         names.update(dict.fromkeys(a.name for a in self.random_axes))
         return tuple(names)
 
@@ -128,6 +145,8 @@ class Point:
     values: dict[str, Any]  # KIND.NAME -> value (fixed and swept), as given after scaling
     overrides: dict[str, dict[str, Any]]  # kind -> {name: value}
     nominal: bool = False  # the include_nominal point of a random sample
+    engine: str = "offline"
+    oneway: str = ""  # the one-way axis this point varies ("": none)
 
 
 @dataclass(frozen=True)
@@ -144,6 +163,7 @@ class RunTask:
     quantise: bool
     bus_bits: str
     code_version: str
+    engine: str = "offline"  # offline | bus
 
 
 @dataclass(frozen=True)
@@ -296,6 +316,14 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
         if c not in known_controllers():
             raise SpecError(f"controllers: unknown controller {c!r}; choose from "
                             f"{', '.join(known_controllers())}")
+    engines = tuple(_typed(raw, "engines", list, ["offline"]))
+    if not engines:
+        raise SpecError(f"engines: name at least one of {', '.join(ENGINES)}")
+    for e in engines:
+        if e not in ENGINES:
+            raise SpecError(f"engines: unknown engine {e!r}; choose from {', '.join(ENGINES)}")
+    if len(set(engines)) != len(engines):
+        raise SpecError(f"engines: each engine once, got {list(engines)}")
     perturbations = _typed(raw, "perturbations", int, 1)
     if perturbations < 1:
         raise SpecError(f"perturbations must be >= 1, got {perturbations}")
@@ -354,6 +382,12 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
         claim(full, "grid")
         grid[full] = _grid_values(full, value, controllers, f"[grid] {full}")
 
+    oneway: dict[str, tuple] = {}
+    for key, value in _flatten_section(raw.get("oneway", {}), "[oneway]").items():
+        full = _check_name(key, controllers, "[oneway]")
+        claim(full, "oneway")
+        oneway[full] = _grid_values(full, value, controllers, f"[oneway] {full}")
+
     random_raw = raw.get("random", {})
     if not isinstance(random_raw, dict):
         raise SpecError("[random] must be a table")
@@ -379,15 +413,28 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
         raise SpecError(f"[plots] takes {', '.join(PLOT_KEYS)}, got {plots!r}")
     spec = SweepSpec(
         name=name, description=_typed(raw, "description", str, ""), scenarios=scenarios,
-        controllers=controllers, perturbations=perturbations, perturbation_rad=perturbation_rad,
+        controllers=controllers, engines=engines, perturbations=perturbations,
+        perturbation_rad=perturbation_rad,
         perturb_link_seed=_typed(raw, "perturb_link_seed", bool, False),
         duration_s=None if duration is None else float(duration), plant_dt_s=plant_dt,
         quantise=_typed(raw, "quantise", bool, False), bus_bits=bus_bits, fixed=fixed,
-        grid=grid, random_samples=samples if axes else 0, random_seed=seed,
+        grid=grid, oneway=oneway, random_samples=samples if axes else 0, random_seed=seed,
         include_nominal=include_nominal and bool(axes), random_axes=tuple(axes),
         cases=tuple(cases), plots=dict(plots), source=source)
     _check_plots(spec)
+    _check_engines(spec, seen)
     return spec
+
+
+def _check_engines(spec: SweepSpec, names: dict[str, str]) -> None:
+    """Every parameter the sweep sets reaches every engine it names."""
+    for engine in spec.engines:
+        for full, section in names.items():
+            kind = full.split(".", 1)[0]
+            if kind not in ENGINE_KINDS[engine]:
+                raise SpecError(f"[{section}] {full}: the {engine} engine does not take "
+                                f"{kind}.* parameters (it takes "
+                                f"{', '.join(k + '.*' for k in ENGINE_KINDS[engine])})")
 
 
 def _check_plots(spec: SweepSpec) -> None:
@@ -459,7 +506,7 @@ def with_overrides(spec: SweepSpec, fixed: list[str] = (), grid: list[str] = (),
     """The spec with ``NAME=VALUE`` fixed values and ``NAME=V1,V2,...`` grid
     axes from the command line (bare names are law parameters); a name given
     here replaces its axis or value in the file."""
-    new_fixed, new_grid = dict(spec.fixed), dict(spec.grid)
+    new_fixed, new_grid, new_oneway = dict(spec.fixed), dict(spec.grid), dict(spec.oneway)
     axes = list(spec.random_axes)
     controllers = spec.controllers
 
@@ -472,7 +519,9 @@ def with_overrides(spec: SweepSpec, fixed: list[str] = (), grid: list[str] = (),
             raise SpecError(f"{option} {full}: it is set by the [[cases]]; edit the file")
         new_fixed.pop(full, None)
         new_grid.pop(full, None)
+        new_oneway.pop(full, None)
         axes[:] = [a for a in axes if a.name != full]
+        _check_engines(spec, {full: option.lstrip("-")})
         return full, value
 
     for item in fixed:
@@ -484,7 +533,8 @@ def with_overrides(spec: SweepSpec, fixed: list[str] = (), grid: list[str] = (),
         if not values:
             raise SpecError(f"--grid {full}: empty grid axis (no values)")
         new_grid[full] = tuple(_check_value(full, v, controllers, "--grid") for v in values)
-    changes: dict[str, Any] = dict(fixed=new_fixed, grid=new_grid, random_axes=tuple(axes))
+    changes: dict[str, Any] = dict(fixed=new_fixed, grid=new_grid, oneway=new_oneway,
+                                   random_axes=tuple(axes))
     if not axes:
         changes.update(random_samples=0, include_nominal=False)
     if perturbations is not None:
@@ -564,56 +614,84 @@ def digest(obj: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def expand(spec: SweepSpec, code_version: str) -> list[Run]:
-    """Every run of the sweep, in order: scenario, controller, case, grid
-    point, random sample, perturbation. SpecError if a point cannot be built."""
+def oneway_points(spec: SweepSpec) -> list[tuple[str, dict[str, Any]]]:
+    """(axis, values) of the one-way design: each axis through its values with
+    the other axes at their first value (no one-way axes: one empty point)."""
+    if not spec.oneway:
+        return [("", {})]
+    base = {name: values[0] for name, values in spec.oneway.items()}
+    return [(name, {**base, name: value})
+            for name, values in spec.oneway.items() for value in values]
+
+
+def expand(spec: SweepSpec, code_version: str | dict[str, str]) -> list[Run]:
+    """Every run of the sweep, in order: scenario, controller, engine, case,
+    grid point, one-way point, random sample, perturbation. SpecError if a
+    point cannot be built. ``code_version``: one for every engine, or one per
+    engine."""
+    versions = code_version if isinstance(code_version, dict) else \
+        dict.fromkeys(spec.engines, code_version)
     cases = list(spec.cases) or [("", {})]
     grid_names = list(spec.grid)
     grid_points = [dict(zip(grid_names, combo))
                    for combo in itertools.product(*(spec.grid[n] for n in grid_names))]
+    oneways = oneway_points(spec)
     randoms = _random_points(spec)
     offsets = perturbation_offsets(spec.perturbations)
     runs: list[Run] = []
     index = 0
-    for scenario in spec.scenarios:
+    for scenario, controller, engine in itertools.product(
+            spec.scenarios, spec.controllers, spec.engines):
         scenario_id = scenario_identity(scenario)
-        for controller in spec.controllers:
-            for (case_label, case_values), grid_values, (r_label, r_values, nominal) in \
-                    itertools.product(cases, grid_points, randoms):
-                given = {**spec.fixed, **case_values, **grid_values, **r_values}
-                values = {full: _resolve(full, v, controller) for full, v in given.items()}
-                parts = [case_label] if case_label else []
-                parts += [f"{n.split('.', 1)[1]}={_fmt(v)}" for n, v in grid_values.items()]
-                if r_label:
-                    parts.append(r_label)
-                label = ", ".join(parts) or "defaults"
-                overrides: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
-                for full, value in values.items():
-                    kind, name = full.split(".", 1)
-                    overrides[kind][name] = value
-                try:
-                    resolved = {kind: KINDS[kind].resolved(controller, overrides[kind])
-                                for kind in KINDS}
-                except (ValueError, TypeError) as exc:
-                    raise SpecError(f"point {label!r} ({scenario}, {controller}): {exc}") from None
-                point = Point(index, scenario, controller, label, values, overrides, nominal)
-                index += 1
-                for k in offsets:
-                    psi0 = k * spec.perturbation_rad
-                    run_overrides, run_resolved = overrides, resolved
-                    if spec.perturb_link_seed:  # another loss pattern for every perturbation
-                        seed = resolved["link"]["seed"] + (k - offsets[0])
-                        run_overrides = {**overrides, "link": {**overrides["link"], "seed": seed}}
-                        run_resolved = {**resolved, "link": {**resolved["link"], "seed": seed}}
-                    inputs = {"scenario": scenario_id, "controller": controller,
-                              "resolved": run_resolved, "psi0_offset_rad": psi0,
-                              "duration_s": spec.duration_s, "plant_dt_s": spec.plant_dt_s,
-                              "quantise": spec.quantise, "bus_bits": spec.bus_bits,
-                              "code_version": code_version}
-                    task = RunTask(digest(inputs), scenario, controller, run_overrides, psi0,
-                                   spec.duration_s, spec.plant_dt_s, spec.quantise,
-                                   spec.bus_bits, code_version)
-                    runs.append(Run(task, point, k, inputs))
+        version = versions[engine]
+        # a bus run is always through the DBC's resolution: that is what it carries
+        quantise = True if engine == "bus" else spec.quantise
+        for (case_label, case_values), grid_values, (axis, oneway_values), \
+                (r_label, r_values, nominal) in itertools.product(cases, grid_points,
+                                                                  oneways, randoms):
+            given = {**spec.fixed, **case_values, **grid_values, **oneway_values,
+                     **r_values}
+            values = {full: _resolve(full, v, controller) for full, v in given.items()}
+            parts = [case_label] if case_label else []
+            parts += [f"{n.split('.', 1)[1]}={_fmt(v)}" for n, v in grid_values.items()]
+            if axis:
+                parts.insert(0, f"{axis.split('.', 1)[1]}={_fmt(oneway_values[axis])}")
+            if r_label:
+                parts.append(r_label)
+            label = ", ".join(parts) or "defaults"
+            overrides: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
+            for full, value in values.items():
+                kind, name = full.split(".", 1)
+                overrides[kind][name] = value
+            try:
+                resolved = {kind: KINDS[kind].resolved(controller, overrides[kind])
+                            for kind in KINDS}
+                if engine == "bus":  # the fault injection that stands for the link
+                    from sweep.bus import fault_spec
+
+                    fault_spec(KINDS["link"].build(controller, overrides["link"]))
+            except (ValueError, TypeError) as exc:
+                raise SpecError(f"point {label!r} ({scenario}, {controller}, {engine}): "
+                                f"{exc}") from None
+            point = Point(index, scenario, controller, label, values, overrides, nominal,
+                          engine, axis)
+            index += 1
+            for k in offsets:
+                psi0 = k * spec.perturbation_rad
+                run_overrides, run_resolved = overrides, resolved
+                if spec.perturb_link_seed:  # another loss pattern for every perturbation
+                    seed = resolved["link"]["seed"] + (k - offsets[0])
+                    run_overrides = {**overrides, "link": {**overrides["link"], "seed": seed}}
+                    run_resolved = {**resolved, "link": {**resolved["link"], "seed": seed}}
+                inputs = {"scenario": scenario_id, "controller": controller,
+                          "engine": engine, "resolved": run_resolved,
+                          "psi0_offset_rad": psi0, "duration_s": spec.duration_s,
+                          "plant_dt_s": spec.plant_dt_s, "quantise": quantise,
+                          "bus_bits": spec.bus_bits, "code_version": version}
+                task = RunTask(digest(inputs), scenario, controller, run_overrides, psi0,
+                               spec.duration_s, spec.plant_dt_s, quantise,
+                               spec.bus_bits, version, engine)
+                runs.append(Run(task, point, k, inputs))
     return runs
 
 

@@ -4,17 +4,22 @@ point (medians and ranges over its ψ(0) perturbations), written as Parquet
 (pyarrow) with a CSV beside each.
 
 Run table columns: ``run_key``, ``point_key``, ``point``, ``label``,
-``scenario``, ``controller``, ``perturbation`` (k), ``psi0_offset_rad``,
+``scenario``, ``controller``, ``engine``, ``oneway`` (the one-way axis the
+point varies, "" if none), ``perturbation`` (k), ``psi0_offset_rad``,
 ``nominal``, one ``KIND.NAME`` column per parameter the sweep names,
 ``plant.*`` and ``link.*`` for every field (the full vehicle and link),
 ``law.trigger_mode``, ``duration_s``, ``plant_dt_s``, ``quantise``,
 ``bus_bits``, ``inputs_json`` (the full resolved inputs the key hashes),
-then the results (:data:`sweep.runner.RESULT_COLUMNS`), ``status``,
-``error``, ``wall_s``, ``worker``, ``code_version``.
+then the results (:data:`sweep.runner.RESULT_COLUMNS`; a sweep with the
+bus engine also :data:`sweep.bus.BUS_RESULT_COLUMNS`, empty in its offline
+rows), ``status``, ``error``, ``wall_s``, ``worker``, ``code_version``.
 
 Point table: the point's input columns, ``n_runs``, ``n_ok``, ``n_failed``,
 ``first_error``, and ``<index>_median``, ``_min``, ``_max`` over its
-successful runs for every index of :data:`AGGREGATED`.
+successful runs for every index of :data:`AGGREGATED`; with the bus engine
+also over *every* run of the point that has them (a run the controller's
+fault cut short did meet the plant's supervision) for
+:data:`sweep.bus.BUS_AGGREGATED`.
 """
 from __future__ import annotations
 
@@ -23,6 +28,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+from sweep.bus import BUS_AGGREGATED, BUS_RESULT_COLUMNS
 from sweep.runner import RESULT_COLUMNS
 
 AGGREGATED = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
@@ -31,7 +37,8 @@ AGGREGATED = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "t
 # columns that depend on the machine, not on the inputs (left out of equality checks)
 TIMING_COLUMNS = ("ct_s", "wall_s", "worker")
 PER_RUN_COLUMNS = ("run_key", "perturbation", "psi0_offset_rad", "inputs_json",
-                   *RESULT_COLUMNS, "status", "error", "wall_s", "worker", "code_version")
+                   *RESULT_COLUMNS, *BUS_RESULT_COLUMNS, "status", "error", "wall_s", "worker",
+                   "code_version")
 
 
 def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[str, Any]]:
@@ -39,6 +46,7 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
     from sweep.spec import point_key
 
     named = list(dict.fromkeys([*spec.fixed, *spec.swept]))
+    results_named = RESULT_COLUMNS + (BUS_RESULT_COLUMNS if "bus" in spec.engines else ())
     rows = []
     for run in runs:
         result = results.get(run.task.key)
@@ -48,7 +56,7 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
         row: dict[str, Any] = {
             "run_key": run.task.key, "point_key": point_key(run), "point": point.index,
             "label": point.label, "scenario": point.scenario, "controller": point.controller,
-            "perturbation": run.perturbation, "psi0_offset_rad": run.task.psi0_offset_rad,
+            "engine": point.engine, "oneway": point.oneway, "perturbation": run.perturbation, "psi0_offset_rad": run.task.psi0_offset_rad,
             "nominal": point.nominal}
         for full in named:
             row[full] = point.values.get(full)
@@ -60,7 +68,7 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
         for key in ("duration_s", "plant_dt_s", "quantise", "bus_bits"):
             row[key] = run.inputs[key]
         row["inputs_json"] = json.dumps(run.inputs, sort_keys=True)
-        for key in RESULT_COLUMNS:
+        for key in results_named:
             row[key] = result.get(key)
         for key in ("status", "error", "wall_s", "worker", "code_version"):
             row[key] = result.get(key)
@@ -82,8 +90,11 @@ def point_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         failed = [m for m in members if m["status"] != "ok"]
         point.update(n_runs=len(members), n_ok=len(ok), n_failed=len(failed),
                      first_error=failed[0]["error"] if failed else "")
-        for key in AGGREGATED:
-            values = [m[key] for m in ok if m.get(key) is not None]
+        keys = [(key, ok) for key in AGGREGATED]
+        if any(key in first for key in BUS_AGGREGATED):  # a sweep with the bus engine
+            keys += [(key, members) for key in BUS_AGGREGATED]
+        for key, runs in keys:
+            values = [m[key] for m in runs if m.get(key) is not None]
             point[f"{key}_median"] = statistics.median(values) if values else None
             point[f"{key}_min"] = min(values) if values else None
             point[f"{key}_max"] = max(values) if values else None
