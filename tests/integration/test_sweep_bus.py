@@ -21,6 +21,8 @@ from sweep.bus import BUS_RESULT_COLUMNS
 from sweep.runner import code_version, run_one
 from sweep.spec import load_spec, expand
 from sweep.table import TIMING_COLUMNS, read_table
+from tests.integration.test_sweep_cli import comparable
+from tests.integration.test_sweep_cli import write_spec as write_any_spec
 
 SPEC = """
 name = "tiny-bus"
@@ -40,14 +42,7 @@ ID_T, ID_D = 0x0C8, 0x0C9
 
 
 def write_spec(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny-bus.toml"
-    path.write_text(SPEC)
-    return path
-
-
-def comparable(rows: list[dict]) -> list[dict]:
-    return [{k: v for k, v in row.items()
-             if k not in TIMING_COLUMNS and not k.startswith("ct_s")} for row in rows]
+    return write_any_spec(tmp_path, SPEC)
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,7 @@ from sweep.bus import (dropped_by_command, fault_rules, fault_spec, perturbed_sc
 from sweep.plots import write_plots
 from sweep.runner import code_version
 from sweep.spec import SpecError, expand, parse_spec, point_key, with_overrides
+from tests.unit.test_sweep_plots import synthetic_points
 
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
 
@@ -147,26 +148,19 @@ def test_command_line_overrides_and_the_bus_engine():
 
 
 def synthetic_bus_points(spec):
-    points = []
-    for run in expand(spec, "v"):
-        if run.perturbation != 0:
-            continue
-        p = {"label": run.point.label, "scenario": run.point.scenario,
-             "controller": run.point.controller, "engine": run.point.engine,
-             "oneway": run.point.oneway, "nominal": False, "n_runs": 1, "n_ok": 1,
-             "n_failed": 0, **run.point.values}
-        drop = run.point.values.get("link.drop_rate", 0.0)
-        keys = ["mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
-                "command_frames", "command_bits", "traction_frames_dropped",
-                "steering_frames_dropped"]
-        if run.point.engine == "bus":
-            keys += ["traction_lost_e2e", "steering_lost_e2e", "e2e_wrong_sequence",
-                     "e2e_repeated", "plant_rejected", "safe_state_entries"]
-        for i, key in enumerate(keys):
-            value = (i + 1) * (1.0 + drop) + 0.01 * len(points)
+    """The plot tests' synthetic points, with the engine, the one-way axis and
+    the frame and supervision counts of a bus sweep."""
+    points = synthetic_points(spec)
+    firsts = [run for run in expand(spec, "v") if run.perturbation == 0]
+    keys = ["traction_frames_dropped", "steering_frames_dropped", "traction_lost_e2e",
+            "steering_lost_e2e", "e2e_wrong_sequence", "e2e_repeated", "plant_rejected",
+            "safe_state_entries"]
+    for i, (p, run) in enumerate(zip(points, firsts, strict=True)):
+        p.update(engine=run.point.engine, oneway=run.point.oneway)
+        for j, key in enumerate(keys if run.point.engine == "bus" else keys[:2]):
+            value = (j + 1) * (1.0 + run.point.values.get("link.drop_rate", 0.0)) + 0.01 * i
             p.update({f"{key}_median": value, f"{key}_min": 0.9 * value,
                       f"{key}_max": 1.1 * value})
-        points.append(p)
     return points
 
 
