@@ -159,11 +159,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ranges", default=None,
                         help="indices shown with [min, max] (default: all)")
     parser.add_argument("--lead", default="label", help="input columns first (comma-separated)")
+    parser.add_argument("--where", action="append", default=[], metavar="COLUMN=VALUE",
+                        help="only the points whose COLUMN prints as VALUE (repeatable), "
+                             "e.g. engine=bus, scenario=round, oneway=link.delay_s")
     args = parser.parse_args(argv)
     columns = [(c, titles.get(c, c)) for c in args.columns.split(",") if c]
     ranges = None if args.ranges is None else set(args.ranges.split(","))
-    print(points_markdown(read_table(args.points), columns, ranges,
-                          lead=tuple(args.lead.split(","))))
+    points = read_table(args.points)
+    for item in args.where:
+        column, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--where must be COLUMN=VALUE, got {item!r}")
+        points = [p for p in points if str(p.get(column)) == value]
+    print(points_markdown(points, columns, ranges, lead=tuple(args.lead.split(","))))
     return 0
 
 

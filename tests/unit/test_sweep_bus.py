@@ -181,3 +181,21 @@ def test_figures_of_a_bus_sweep_with_one_way_axes(tmp_path):
     names = sorted(p.name for p in write_plots(offline, synthetic_bus_points(offline),
                                                tmp_path / "offline"))
     assert names == ["lines_drop_rate_round.png", "pareto_round.png"]  # no bus: no supervision
+
+
+def test_the_report_tool_filters_points(tmp_path, capsys):
+    from sweep.report import main
+    from sweep.table import write_table
+
+    points = [{"label": f"drop_rate={d}", "engine": e, "n_runs": 1, "n_failed": 0,
+               "tst_t_median": t, "tst_t_min": t, "tst_t_max": t}
+              for e, d, t in (("bus", 0.0, 268), ("bus", 0.2, 301), ("offline", 0.0, 268))]
+    write_table(points, tmp_path / "points")
+    assert main([str(tmp_path / "points.parquet"), "--columns", "tst_t", "--lead",
+                 "engine,label", "--where", "engine=bus"]) == 0
+    assert capsys.readouterr().out.splitlines() == [
+        "| engine | point | TST-T |", "| --- | --- | ---: |",
+        "| bus | drop_rate=0.0 | 268 |", "| bus | drop_rate=0.2 | 301 |"]
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "points.parquet"), "--where", "engine"])
+    assert "--where must be COLUMN=VALUE, got 'engine'" in capsys.readouterr().err
