@@ -76,6 +76,15 @@ TOP_KEYS = ("name", "description", "scenarios", "controllers", "engines", "pertu
             "perturbation_rad", "perturb_link_seed", "duration_s", "plant_dt_s", "quantise",
             "bus_bits", "fixed", "grid", "oneway", "random", "cases", "plots")
 GRID_FORMS = ("linspace", "logspace", "scale")
+# bounds that keep a typo from asking for more than any machine can hold or run
+MAX_AXIS_VALUES = 10_000  # values of one linspace/logspace axis
+MAX_RANDOM_SAMPLES = 100_000  # [random] samples
+MAX_PERTURBATIONS = 1_000  # runs per point
+# ψ(0) offset step: beyond it a run starts elsewhere, it is no perturbation [rad]
+MAX_PERTURBATION_RAD = 0.01
+MAX_DURATION_S = 3600.0  # scenario time of one run [s]
+MAX_RUNS = 1_000_000  # runs of one sweep
+SAMPLE_PERIOD_S = 0.01  # the control sample period (the DBC's 10 ms state cycle) [s]
 RANDOM_FORMS = ("uniform", "loguniform", "scale_uniform", "choice")
 PLOT_KEYS = ("colour", "heatmap", "x", "box")
 METRICS_START_S = 5.0  # SimulationResult.metrics(): the indices of (72) from 5 s
@@ -241,6 +250,8 @@ def _grid_values(full: str, raw: Any, controllers: tuple[str, ...], where: str) 
             start, stop, n = _number_list(args, 3, where)
             if not (n >= 1 and float(n).is_integer()):
                 raise _fail(where, f"{form}: the number of values must be a whole number >= 1")
+            if n > MAX_AXIS_VALUES:
+                raise _fail(where, f"{form}: at most {MAX_AXIS_VALUES} values, got {n:g}")
             if form == "logspace":
                 if start <= 0 or stop <= 0:
                     raise _fail(where, "logspace: start and stop must be > 0")
@@ -269,6 +280,8 @@ def _random_axis(full: str, raw: Any, controllers: tuple[str, ...], where: str) 
     lo, hi = _number_list(args, 2, where)
     if not lo < hi:
         raise _fail(where, f"{form}: expected [low, high] with low < high, got {args!r}")
+    if not math.isfinite(hi - lo):
+        raise _fail(where, f"{form}: the range [{lo!r}, {hi!r}] is wider than a float holds")
     if form == "loguniform" and lo <= 0:
         raise _fail(where, "loguniform: low must be > 0")
     probe = Scale(lo) if form == "scale_uniform" else lo
@@ -325,18 +338,22 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
     if len(set(engines)) != len(engines):
         raise SpecError(f"engines: each engine once, got {list(engines)}")
     perturbations = _typed(raw, "perturbations", int, 1)
-    if perturbations < 1:
-        raise SpecError(f"perturbations must be >= 1, got {perturbations}")
+    if not 1 <= perturbations <= MAX_PERTURBATIONS:
+        raise SpecError(f"perturbations must be in 1..{MAX_PERTURBATIONS}, got {perturbations}")
     perturbation_rad = float(_typed(raw, "perturbation_rad", (int, float), 1e-9))
-    if not (math.isfinite(perturbation_rad) and perturbation_rad >= 0):
-        raise SpecError(f"perturbation_rad must be a finite number >= 0, got {perturbation_rad!r}")
+    if not (math.isfinite(perturbation_rad) and 0 <= perturbation_rad <= MAX_PERTURBATION_RAD):
+        raise SpecError(f"perturbation_rad must be in [0, {MAX_PERTURBATION_RAD:g}] rad, got "
+                        f"{perturbation_rad!r}")
     duration = _typed(raw, "duration_s", (int, float), None)
-    if duration is not None and not (math.isfinite(duration) and duration > METRICS_START_S):
-        raise SpecError(f"duration_s must be > {METRICS_START_S:g} s (the indices of (72) "
-                        f"start at {METRICS_START_S:g} s), got {duration!r}")
+    if duration is not None and not (math.isfinite(duration)
+                                     and METRICS_START_S < duration <= MAX_DURATION_S):
+        raise SpecError(f"duration_s must be in ({METRICS_START_S:g}, {MAX_DURATION_S:g}] s "
+                        f"(the indices of (72) start at {METRICS_START_S:g} s), got {duration!r}")
     plant_dt = float(_typed(raw, "plant_dt_s", (int, float), 0.001))
-    if not (math.isfinite(plant_dt) and plant_dt > 0):
-        raise SpecError(f"plant_dt_s must be > 0, got {plant_dt!r}")
+    steps = SAMPLE_PERIOD_S / plant_dt if math.isfinite(plant_dt) and plant_dt > 0 else 0.0
+    if not (steps >= 1 and abs(steps - round(steps)) < 1e-9 * steps):
+        raise SpecError(f"plant_dt_s must divide the {SAMPLE_PERIOD_S * 1e3:g} ms sample period "
+                        f"(0.001, 0.002, 0.005, ...), got {plant_dt!r}")
     bus_bits = _typed(raw, "bus_bits", str, "exact")
     if bus_bits not in BUS_BITS_MODES:
         raise SpecError(f"bus_bits must be one of {', '.join(BUS_BITS_MODES)}, got {bus_bits!r}")
@@ -403,6 +420,8 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
         axes.append(_random_axis(full, value, controllers, f"[random] {full}"))
     if axes and samples < 1:
         raise SpecError("[random]: samples must be >= 1")
+    if samples > MAX_RANDOM_SAMPLES:
+        raise SpecError(f"[random]: samples must be at most {MAX_RANDOM_SAMPLES}, got {samples}")
     if samples and not axes:
         raise SpecError("[random]: samples given but no parameter to draw")
     if seed < 0:
@@ -423,7 +442,20 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
         cases=tuple(cases), plots=dict(plots), source=source)
     _check_plots(spec)
     _check_engines(spec, seen)
+    count = run_count(spec)
+    if count > MAX_RUNS:
+        raise SpecError(f"the sweep has {count:,} runs, at most {MAX_RUNS:,}: fewer values, "
+                        "samples or perturbations")
     return spec
+
+
+def run_count(spec: SweepSpec) -> int:
+    """How many runs :func:`expand` makes of ``spec`` (without making them)."""
+    grid = math.prod(len(values) for values in spec.grid.values())
+    oneway = sum(len(values) for values in spec.oneway.values()) if spec.oneway else 1
+    randoms = (spec.random_samples + int(spec.include_nominal)) if spec.random_axes else 1
+    return (len(spec.scenarios) * len(spec.controllers) * len(spec.engines)
+            * max(len(spec.cases), 1) * grid * oneway * randoms * spec.perturbations)
 
 
 def _check_engines(spec: SweepSpec, names: dict[str, str]) -> None:

@@ -30,6 +30,7 @@ from controller_app.law.types import ControlOutput, Measurement, Reference
 SAMPLE_S = 0.01  # the paper's "minimum running period" [s]
 MAX_STEP_S = 0.1  # a longer gap between two samples is integrated as this [s]
 STEER_BIAS_READINGS = ("inside", "lyapunov", "scaled", "none")
+TRIGGER_MODES = ("event", "periodic")  # (48)-(49) at trigger instants | every sample
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,15 @@ class EtAccParams:
     # σ-modification with the constant σ(0), no prediction errors).
     composite: bool = True
     trigger_mode: str = "event"  # "event" | "periodic"
+
+    def __post_init__(self) -> None:
+        check_trigger_mode(self.trigger_mode)
+
+
+def check_trigger_mode(mode: object) -> None:
+    """ValueError (one line) unless ``mode`` is one of :data:`TRIGGER_MODES`."""
+    if mode not in TRIGGER_MODES:
+        raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {mode!r}")
 
 
 def smooth_abs_gain(gain_sq: float, value: float, sigma: float) -> float:
@@ -103,8 +113,6 @@ class EtAccController:
     """ET-ACC (composite=True) / ET-DAC (composite=False)."""
 
     def __init__(self, params: EtAccParams) -> None:
-        if params.trigger_mode not in ("event", "periodic"):
-            raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {params.trigger_mode!r}")
         if params.adaptive.steer_bias_reading not in STEER_BIAS_READINGS:
             raise ValueError(f"steer_bias_reading must be one of {STEER_BIAS_READINGS}")
         self.params = params

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from controller_app.law.kinematics import kinematic_internals
 from controller_app.law.params import KinematicParams, TriggerParams, VehicleKnowledge
 from controller_app.law.triggers import PeriodicTrigger, TriggerState, trigger_step
-from controller_app.law.et_acc import KinematicsFilter, validate_inputs
+from controller_app.law.et_acc import KinematicsFilter, check_trigger_mode, validate_inputs
 from controller_app.law.types import ControlOutput, Measurement, Reference
 
 
@@ -33,11 +33,12 @@ class RdcParams:
     cf_plus_t_floor_frac: float = 0.5  # [-], as AdaptiveParams
     trigger_mode: str = "periodic"
 
+    def __post_init__(self) -> None:
+        check_trigger_mode(self.trigger_mode)
+
 
 class RdcController:
     def __init__(self, params: RdcParams) -> None:
-        if params.trigger_mode not in ("event", "periodic"):
-            raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {params.trigger_mode!r}")
         self.params = params
         self._trigger = trigger_step if params.trigger_mode == "event" else PeriodicTrigger.step
         self._kinematics = KinematicsFilter(params.kinematics)
