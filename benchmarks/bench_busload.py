@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from busload.framelen import frame_lengths_array
+from hil_common.framelen import frame_lengths_array
 from busload.listener import BusLoadListener
 from busload.meter import BusLoadMeter
 from busload.offline import FrameTable, analyse, read_candump_log, read_log

@@ -9,7 +9,7 @@ Main entry points::
     closed = meter.add(msg.timestamp, msg)            # list of window summaries (dicts)
     write_run_report(run_dir, 500_000, compare_dir)   # run_dir/busload.md (+ .json, PNGs)
 """
-from .framelen import FrameLengthError, frame_length, message_length
+from hil_common.framelen import FrameLengthError, frame_length, message_length
 from .meter import BusLoadMeter
 
 __all__ = ["BusLoadMeter", "FrameLengthError", "frame_length", "message_length",

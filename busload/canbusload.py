@@ -1,7 +1,7 @@
 """Parse can-utils ``canbusload`` output and compare it with this project's windows.
 
 ``canbusload -e vcan0@500000`` (``-e``: exact stuff bits, the same algorithm
-as ``busload.framelen`` exact mode) prints, once a second (``alarm(1)``), one
+as ``hil_common.framelen`` exact mode) prints, once a second (``alarm(1)``), one
 line per interface and then a blank line; with ``-t`` a header line first::
 
     canbusload 2024-08-08 16:30:05 (exact bitstuffing)
@@ -236,9 +236,9 @@ def simulate_canbusload_output(messages, bitrate: int, phase_s: float, percent_b
                                mode: str = "exact bitstuffing") -> str:
     """What ``canbusload -t -e`` would print for these frames if it had started
     ``phase_s`` before the first one (old output format; exact lengths from
-    ``busload.framelen``). ``percent_bias`` falsifies the percent, for tests
+    ``hil_common.framelen``). ``percent_bias`` falsifies the percent, for tests
     of the disagreement path. A test and demonstration aid, not a measurement."""
-    from .framelen import message_length
+    from hil_common.framelen import message_length
 
     start = messages[0].timestamp - phase_s
     blocks: dict[int, list] = {}
@@ -263,7 +263,7 @@ def match_frame_sequence(text: str, table, interface: str | None = None,
     frames as the log (candump on the same interface), second k covers frames
     ``[s + N_0 + ... + N_{k-1}, s + N_0 + ... + N_k)`` of the log for one start
     offset ``s``. Find the ``s`` that makes the most seconds agree bit for bit
-    (exact lengths from ``busload.framelen``) and report every second.
+    (exact lengths from ``hil_common.framelen``) and report every second.
 
     canbusload's alarm(1) seconds drift against any fixed 1 s grid (they are
     re-armed after printing), so this is the exact comparison; the percent
@@ -271,7 +271,7 @@ def match_frame_sequence(text: str, table, interface: str | None = None,
     """
     import numpy as np
 
-    from .framelen import frame_lengths_array
+    from hil_common.framelen import frame_lengths_array
 
     samples = [s for s in parse_canbusload(text) if interface is None or s.interface == interface]
     result: dict[str, Any] = {"offset": None, "seconds": 0, "bit_exact_seconds": 0,

@@ -26,7 +26,7 @@ import time
 from typing import Any
 
 from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
-from .framelen import MODES, FrameLengthError, message_length
+from hil_common.framelen import FRAME_LENGTH_MODES, FrameLengthError, message_length
 
 logger = logging.getLogger(__name__)
 
@@ -66,8 +66,9 @@ class BusLoadMeter:
                  origin_s: float = 0.0, max_gap_windows: int = 10_000) -> None:
         if not (isinstance(bitrate, (int, float)) and bitrate > 0 and math.isfinite(bitrate)):
             raise ValueError(f"bitrate must be a positive number of bit/s, got {bitrate!r}")
-        if mode not in MODES:
-            raise ValueError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+        if mode not in FRAME_LENGTH_MODES:
+            raise ValueError(f"unknown mode {mode!r}; choose one of "
+                             f"{', '.join(FRAME_LENGTH_MODES)}")
         if not windows or any(not (w > 0 and math.isfinite(w)) for w in windows):
             raise ValueError(f"window lengths must be positive seconds, got {windows!r}")
         self.bitrate = bitrate

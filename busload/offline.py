@@ -33,8 +33,8 @@ import numpy as np
 from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from .logfile import candump_truncation, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
-from .framelen import (EXTENDED_ID_MAX, MODES, STANDARD_ID_MAX, FrameLengthError,
-                       frame_lengths_array)
+from hil_common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_ID_MAX,
+                                 FrameLengthError, frame_lengths_array)
 
 logger = logging.getLogger(__name__)
 
@@ -265,8 +265,9 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
     """Bus load of the frames in ``table`` at ``bitrate`` bit/s."""
     if not (bitrate > 0 and math.isfinite(bitrate)):
         raise ValueError(f"bitrate must be a positive number of bit/s, got {bitrate!r}")
-    if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if mode not in FRAME_LENGTH_MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose one of "
+                         f"{', '.join(FRAME_LENGTH_MODES)}")
     if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
         raise ValueError(f"duration must be positive seconds, got {duration_s!r}")
     classifier = classify if isinstance(classify, CachedClassifier) else CachedClassifier(classify)

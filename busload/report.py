@@ -436,7 +436,7 @@ def _run_metrics(run_dir: Path) -> dict[str, Any]:
 def _load_compared_run(run_dir: Path, bitrate: float, mode: str,
                        duration_s: float | None) -> dict[str, Any]:
     """One run folder: run.json, metrics.json and the analysis of its bus log."""
-    from .framelen import FrameLengthError
+    from hil_common.framelen import FrameLengthError
     from .logfile import LogFileError
 
     info = _run_info(run_dir)

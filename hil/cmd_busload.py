@@ -109,7 +109,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _run_offline(args: argparse.Namespace) -> int:
-    from busload.framelen import FrameLengthError
+    from hil_common.framelen import FrameLengthError
     from busload.logfile import LogFileError
     from busload.offline import analyse, compare, load_frames
     from busload.report import render_markdown, report_json, write_report

@@ -74,7 +74,7 @@ from typing import Any, Callable, Optional, Sequence, Union
 import can
 from can.broadcastmanager import CyclicSendTaskABC, ThreadBasedCyclicSendTask
 
-from busload.framelen import frame_length
+from hil_common.framelen import frame_length
 from hil_common import buserrors as be
 from hil_common.clock import SimulatedClock
 from hil_common.ratelimit import RateLimitedLog

@@ -5,7 +5,7 @@ SteeringCommand 0x0C9, their DLC from the DBC), its payload what the
 controller process would send: the value clamped to the signal's DBC range,
 the alive counter 0, 1, ..., 15, 0, ... per frame ID, the E2E CRC-8
 (:class:`hil_common.codec.Codec`). Its length on the wire is
-:func:`busload.framelen.frame_length` in the chosen mode: ``exact`` (the
+:func:`hil_common.framelen.frame_length` in the chosen mode: ``exact`` (the
 real bit image with stuffing, from the payload), ``worst`` or ``nostuff``
 (data independent).
 """
@@ -14,7 +14,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Iterable
 
-from busload.framelen import frame_length
+from hil_common.framelen import frame_length
 from hil_common.codec import Codec, SteeringCommand, TractionCommand
 from hil_common.e2e import COUNTER_MODULO
 

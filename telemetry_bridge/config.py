@@ -36,7 +36,7 @@ from typing import Any
 logger = logging.getLogger(__name__)
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
-MODES = ("client", "peer", "router")
+ZENOH_MODES = ("client", "peer", "router")
 
 # zenoh's built-in default of listen/endpoints (per mode); never used as is
 _ZENOH_DEFAULT_LISTEN = {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"]}
@@ -64,7 +64,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "cl
     group.add_argument("--config", dest="zenoh_config", metavar="FILE", default=None,
                        help="zenoh JSON5 config file (deploy/zenoh/*.json5); the options "
                        "below override it")
-    group.add_argument("--mode", dest="zenoh_mode", choices=MODES, default=None,
+    group.add_argument("--mode", dest="zenoh_mode", choices=ZENOH_MODES, default=None,
                        help=f"zenoh mode (default: the file's, else {default_mode})")
     group.add_argument("-e", "--connect", dest="zenoh_connect", action="append", default=None,
                        metavar="ENDPOINT", type=connect_endpoint_type,
@@ -318,8 +318,8 @@ def build_config(options: ZenohOptions | None = None, default_mode: str = "clien
     else:
         config = zenoh.Config()
     mode = options.mode or _get(config, "mode") or default_mode
-    if mode not in MODES:
-        raise ZenohConfigError(f"zenoh mode must be one of {MODES}, got {mode!r}")
+    if mode not in ZENOH_MODES:
+        raise ZenohConfigError(f"zenoh mode must be one of {ZENOH_MODES}, got {mode!r}")
     _insert(config, "mode", mode)
 
     if _get(config, "scouting/multicast/enabled"):

@@ -222,8 +222,9 @@ class EtAccController:
         # (64), with the T now applied
         cf = veh.cornering_front_npr
         cf_t = max(cf + traction, ad.cf_plus_t_floor_frac * cf)  # |C_f + T| ≠ 0
-        t_sq = tanh(traction / NN_SCALE_TRACTION_N)
-        s1_r, s2_r = s1 + t_sq, s2 + t_sq * t_sq
+        # T as the extra input of φ̄_r, squashed to (−1, 1) like the others
+        traction_input = tanh(traction / NN_SCALE_TRACTION_N)
+        s1_r, s2_r = s1 + traction_input, s2 + traction_input * traction_input
         phi_r_bar = self.net_r.features_from_sums(s1_r, s2_r, dims)  # φ̄_r(s̄_r), Lemma 2
         nn_bound_sq = self._w_r_sq * dot(phi_r_bar, phi_r_bar)  # ŴᵀŴ φ̄ᵀφ̄
         sigma_r = self._heading_law_sigma(sigma)  # boundary layer of the Lemma-3 terms of (64)

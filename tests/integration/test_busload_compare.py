@@ -12,7 +12,7 @@ from pathlib import Path
 import can
 import pytest
 
-from busload.framelen import reference_length  # the bit-by-bit oracle
+from hil_common.framelen import reference_length  # the bit-by-bit oracle
 from busload.report import COMPARE_METRICS
 from hil.cli import main
 from hil_common.codec import Codec

@@ -8,7 +8,7 @@ import uuid
 import can
 import pytest
 
-from busload.framelen import message_length
+from hil_common.framelen import message_length
 from busload.listener import BusLoadListener
 from busload.meter import BusLoadMeter
 

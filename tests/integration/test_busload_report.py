@@ -7,7 +7,7 @@ from collections import Counter
 import can
 import pytest
 
-from busload.framelen import message_length
+from hil_common.framelen import message_length
 from busload.report import write_run_report
 from busload.synthetic import synthetic_run, write_log
 from hil.cli import main

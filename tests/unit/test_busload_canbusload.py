@@ -109,7 +109,7 @@ def test_frame_sequence_match_is_bit_exact_despite_drifting_seconds():
     blocks: dict[int, list] = {}
     for m in messages:
         blocks.setdefault(int((m.timestamp - start) // 1.013), []).append(m)
-    from busload.framelen import message_length
+    from hil_common.framelen import message_length
     text = "".join(f" vcan0@500000 {len(blocks.get(k, [])):5d} "
                    f"{sum(message_length(m) for m in blocks.get(k, [])):7d}      0   0%\n\n"
                    for k in range(max(blocks) + 1))

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from busload.framelen import FrameLengthError, message_length
+from hil_common.framelen import FrameLengthError, message_length
 from busload.meter import BusLoadMeter
 from busload.offline import (FrameTable, _read_candump_vectorised, analyse, load_frames,
                              read_candump_log, read_log)

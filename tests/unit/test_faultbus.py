@@ -22,7 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from busload.framelen import frame_length
+from hil_common.framelen import frame_length
 from busload.meter import BusLoadMeter
 from hil_common import buserrors as be
 from hil_common.clock import SimulatedClock

@@ -18,7 +18,7 @@ PURE_MODULES = ("controller_app/law", "plant_emulator/model.py", "plant_emulator
 IO_MODULES = ("can", "zenoh", "time", "socket", "threading", "subprocess", "asyncio")
 # package -> the project packages it may import
 ALLOWED = {
-    "hil_common": {"busload"},  # faultbus: frame lengths of babble (busload.framelen)
+    "hil_common": set(),
     "link": {"hil_common"},
     "controller_app": {"hil_common", "link"},
     "plant_emulator": {"hil_common", "link"},

@@ -5,7 +5,7 @@ import dataclasses
 
 import pytest
 
-from busload.framelen import reference_length
+from hil_common.framelen import reference_length
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from hil_common.codec import Codec, SteeringCommand, TractionCommand

@@ -41,7 +41,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-MODES = ("exact", "worst", "nostuff")
+FRAME_LENGTH_MODES = ("exact", "worst", "nostuff")
 
 CRC15_POLY = 0x4599  # CAN CRC-15 generator x^15+x^14+x^10+x^8+x^7+x^4+x^3+1
 TRAILER_BITS = 13  # CRC delimiter 1 + ACK slot 1 + ACK delimiter 1 + EOF 7 + intermission 3
@@ -236,7 +236,8 @@ def frame_length(arbitration_id: int, data: bytes = b"", *, is_extended: bool = 
         return (80 if is_extended else 55) + 10 * n_data
     if mode == "nostuff":
         return (67 if is_extended else 47) + 8 * n_data
-    raise FrameLengthError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    raise FrameLengthError(f"unknown mode {mode!r}; choose one of "
+                           f"{', '.join(FRAME_LENGTH_MODES)}")
 
 
 def message_length(msg, mode: str = "exact") -> int:
@@ -268,7 +269,8 @@ def frame_lengths_array(arbitration_id: np.ndarray, is_extended: np.ndarray,
     if mode == "nostuff":
         return np.where(ext, 67, 47) + 8 * n_data
     if mode != "exact":
-        raise FrameLengthError(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+        raise FrameLengthError(f"unknown mode {mode!r}; choose one of "
+                               f"{', '.join(FRAME_LENGTH_MODES)}")
     n = ids.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.int64)
