@@ -10,6 +10,7 @@ import argparse
 import importlib
 import logging
 import sys
+from typing import Any
 
 from hil_common.cliargs import OneLineErrorParser
 
@@ -68,12 +69,20 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             module.add_parser(subparsers)
         except Exception as exc:  # noqa: BLE001 - listed with its error, as cantools does
             logger.debug("subcommand %s unavailable", name, exc_info=True)
+            _forget_subparser(subparsers, name)  # one add_parser may have got that far
             broken = subparsers.add_parser(
                 name, help=f"(unavailable: {type(exc).__name__}: {exc})",
                 description=f"hil {name} cannot run here: it failed to load "
                             f"({type(exc).__name__}: {exc}). Run with -vv for the traceback.")
             broken.set_defaults(func=_unavailable(name, exc))
     return parser
+
+
+def _forget_subparser(subparsers: Any, name: str) -> None:
+    """Undo a partial ``add_parser(name)`` (argparse has no public way)."""
+    subparsers.choices.pop(name, None)
+    subparsers._choices_actions[:] = [action for action in subparsers._choices_actions
+                                      if action.dest != name]
 
 
 def _unavailable(name: str, error: Exception):

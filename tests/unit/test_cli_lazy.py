@@ -49,6 +49,25 @@ def test_a_subcommand_that_fails_to_load_is_listed_with_its_error(monkeypatch, c
                    "'hil.no_such_module_here'"]
 
 
+def test_a_subcommand_that_fails_while_adding_its_options_is_listed_with_its_error(
+        monkeypatch, capsys, tmp_path) -> None:
+    """An import inside add_parser fails after the subparser was registered: the
+    error is still the one line, not argparse's 'conflicting subparser'."""
+    import hil.cli as cli
+
+    (tmp_path / "half_loaded_cmd.py").write_text(
+        "def add_parser(subparsers):\n"
+        "    subparsers.add_parser('half', help='half')\n"
+        "    import no_such_module_either  # noqa: F401\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(cli.SUBCOMMANDS, "half", "half_loaded_cmd")
+    help_text = cli.build_parser().format_help()
+    assert help_text.count("half") == 1 and "unavailable: ModuleNotFoundError" in help_text
+    assert cli.main(["half"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "hil half: unavailable: ModuleNotFoundError: No module named 'no_such_module_either'"]
+
+
 @pytest.mark.parametrize("command", list(SUBCOMMANDS))
 def test_help_shows_each_default_once_and_never_none(command: str) -> None:
     parser = build_parser(only=command)
