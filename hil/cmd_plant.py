@@ -2,7 +2,9 @@
 
     hil plant --interface socketcan --channel vcan0 --scenario round
 
-Integrates model (5) with RK4 at 1 kHz on absolute deadlines, holds the last
+Integrates model (5) with RK4 in 1 ms sub-steps on an instant grid (each
+command from its receive timestamp, each state frame for its nominal instant:
+a late wake-up sends late, the trajectory does not change), holds the last
 valid T and δ, sends the state frames at 100 Hz and PlantStatus at 10 Hz,
 checks every command and heartbeat frame, and goes to its latched safe state
 when the controller's heartbeat is lost or never arrives (docs/hil-runtime.md).

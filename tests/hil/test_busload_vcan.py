@@ -112,10 +112,16 @@ def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_fac
         # 0.25 ms gap: ~4,000 8-byte frames/s, a fully loaded 500 kbit/s bus
         subprocess.run([cangen, vcan_channel, "-g", "0.25", "-I", "100", "-L", "8", "-D", "i",
                         "-n", "20000"], check=True, timeout=300)
-        deadline = time.monotonic() + 30
-        while listener.received < 20000 and time.monotonic() < deadline:
+        # the slow guest drains the kernel's queue well after cangen ends: wait
+        # while the listener still makes progress (a hard cap of 300 s)
+        deadline = time.monotonic() + 300
+        last_count, last_progress = -1, time.monotonic()
+        while listener.received < 20000 and time.monotonic() < deadline \
+                and time.monotonic() - last_progress < 20.0:
+            if listener.received != last_count:
+                last_count, last_progress = listener.received, time.monotonic()
             time.sleep(0.1)
-        time.sleep(1.0)
+        time.sleep(1.0)  # anything beyond 20,000 would show up now
     finally:
         stats = listener.stop()
         stop(dump)
