@@ -32,6 +32,7 @@ from hil_common.runfolder import (APPLIED, CAR_LOGS, CAR_SUMMARY, CONTROLLER_SUM
 from hil_common.runparts import RunContext, RunPart, stop_parts
 from runner.options import RunOptions, refuse_unsupported
 from runner.setup import prepare, run_info
+from runner.stepping import StepPlan, run_steps
 
 
 
@@ -139,40 +140,22 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                                     config=setup.controller_config, sink=ctx.sink,
                                     record=record, initial_psi_rad=scenario.initial_state[2])
         step = gateway.config.link.state_period_s
-        duration = setup.duration_s
-        # the car's start (CarState valid after ~1 s), the stop sequence, the tail
-        max_steps = int(round((duration + 10.0) / step))
-        wall_start = time.perf_counter()
-        next_progress = 0.0
-        tail_steps = None
-        k = 0
-        while k < max_steps:
-            now = k * step
-            if not interrupted and should_stop():
-                interrupted = True
-                controller.stop(now, "interrupted (signal)")
+
+        def before(now: float) -> None:
             node.step(now)
             gateway.step(now)
-            if not controller.finished:
-                controller.step(now)
-                if controller.mode == "fault" and controller.stop_reason is None:
-                    controller.stop(now, "fault")
+
+        def after(now: float) -> None:
             for recorder in recorders:
                 recorder.poll(now)
             for part in extra_parts:
                 part.poll(now)
-            if options.progress is not None and now >= next_progress:
-                options.progress(now, duration)
-                next_progress += duration / 10.0
-            k += 1
-            if controller.finished:
-                if tail_steps is None:
-                    tail_steps = int(round(gateway.config.link.status_period_s / step)) + 5
-                tail_steps -= 1
-                if tail_steps <= 0:
-                    break
-        else:
-            controller.stop(k * step, "step budget exhausted")
+
+        # the car's start (CarState valid after ~1 s), the stop sequence, the tail
+        plan = StepPlan(step, setup.duration_s, slack_s=10.0,
+                        tail_steps=int(round(gateway.config.link.status_period_s / step)) + 5)
+        wall_start = time.perf_counter()
+        interrupted = run_steps(plan, controller, before, after, should_stop, options.progress)
         wall_s = time.perf_counter() - wall_start
         for recorder in recorders:
             recorder.stop()

@@ -19,6 +19,7 @@ from hil_common.runfolder import (APPLIED, CONTROLLER_SUMMARY, FAULTS_SUMMARY, P
 from hil_common.runparts import RunContext, RunPart, stop_parts
 from runner.options import RunOptions, refuse_unsupported
 from runner.setup import prepare, run_info
+from runner.stepping import StepPlan, run_steps
 
 
 def run_embedded(options: RunOptions) -> dict[str, Any]:
@@ -78,44 +79,26 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
                                     initial_psi_rad=setup.scenario.initial_state[2])
         clock = MonotonicClock() if options.realtime else SimulatedClock()
         step = plant.config.step_s
-        duration = setup.duration_s
-        # the controller's stop sequence and the plant seeing it: a little past the end
-        max_steps = int(round((duration + 2.0) / step))
-        wall_start = time.perf_counter()
-        next_progress = 0.0
-        k = 0
-        tail_steps = None  # plant steps still to run after the controller finished
-        while k < max_steps:
-            now = k * step
+
+        def before(now: float) -> None:
             if options.realtime:
                 clock.sleep_until(now)
-            if not interrupted and should_stop():
-                interrupted = True
-                controller.stop(now, "interrupted (signal)")
-                max_steps = k + int(round((controller.config.linger_s + 1.0) / step))
             for _, injector in injectors:
                 injector.pump(now)
             plant.begin_step(now)
-            if not controller.finished:
-                controller.step(now)
-                if controller.mode == "fault" and controller.stop_reason is None:
-                    controller.stop(now, "fault")  # latched: finish the run
+
+        def after(now: float) -> None:
             plant.end_step(now, receive=not options.transport_delay)
             recorder.poll(now)
             for part in extra_parts:
                 part.poll(now)
-            if options.progress is not None and now >= next_progress:
-                options.progress(now, duration)
-                next_progress += duration / 10.0
-            k += 1
-            if controller.finished:
-                if tail_steps is None:
-                    tail_steps = int(round(plant.config.link.status_period_s / step))
-                tail_steps -= 1
-                if tail_steps <= 0:
-                    break
-        else:
-            controller.stop(k * step, "step budget exhausted")
+
+        # the controller's stop sequence and the plant seeing it: a little past the end
+        plan = StepPlan(step, setup.duration_s, slack_s=2.0,
+                        tail_steps=int(round(plant.config.link.status_period_s / step)),
+                        interrupt_budget_s=controller.config.linger_s + 1.0)
+        wall_start = time.perf_counter()
+        interrupted = run_steps(plan, controller, before, after, should_stop, options.progress)
         wall_s = time.perf_counter() - wall_start
         recorder.stop()
         controller.close()

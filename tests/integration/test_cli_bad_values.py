@@ -150,6 +150,8 @@ CASES: list[tuple[list[str], int, str]] = [
     (["run", "--steering-rate", "-1"], 2, "--steering-rate: must be in (0, 1000000] rad/s"),
     (["run", "--param", "k_r=inf"], 2, "k_r must be a finite number"),
     (["run", "--plant-param", "steering_rate_limit_radps=nan"], 2, "must be a finite number"),
+    (["run", "--ready-timeout", "0"], 2, "--ready-timeout: must be in (0, 3600] s"),
+    (["run", "--ready-timeout", "nan"], 2, "--ready-timeout: must be a finite number [s]"),
     (["run", "--plant-param", "steering_rate_limit_radps=0"], 2,
      "steering_rate_limit_radps must be > 0 rad/s"),
     (["run", "--scenario", f"{D}/inf.csv"], 2, "inf.csv:3: NaN or infinite value"),
