@@ -76,7 +76,7 @@ from hil_common.rttuning import LoopTuning
 from link.vehicle_end import VehicleEnd, VehicleEndConfig
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
-from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
+from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n, standstill
 
 logger = logging.getLogger(__name__)
 
@@ -392,13 +392,6 @@ class PlantNode:
                 "limited_steps": self.steering_limited_steps,
                 "max_step_rad": self.steering_max_step_rad,
                 "max_lag_rad": self.steering_max_lag_rad, **last}
-
-
-def standstill(state: tuple[float, ...]) -> tuple[float, ...]:
-    """The vehicle held at rest where it is: brakes and friction stop it, they do
-    not reverse it (model (5) alone would roll backwards under the rolling
-    resistance, and move the pose with the negative u of the RK4 stages)."""
-    return (state[0], state[1], state[2], 0.0, 0.0, 0.0)
 
 
 def run_realtime(node: PlantNode, clock: Any, should_stop: Callable[[], bool],

@@ -69,3 +69,10 @@ def safe_steering_rad(previous_rad: float, dt_s: float, params: SafeStateParams)
     if previous_rad < -step:
         return previous_rad + step
     return 0.0
+
+
+def standstill(state: tuple[float, ...]) -> tuple[float, ...]:
+    """The vehicle held at rest where it is: brakes and friction stop it, they do
+    not reverse it (model (5) alone would roll backwards under the rolling
+    resistance, and move the pose with the negative u of the RK4 stages)."""
+    return (state[0], state[1], state[2], 0.0, 0.0, 0.0)

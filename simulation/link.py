@@ -6,7 +6,9 @@ each) is either lost, with probability ``drop_rate``, or delivered
 ``delay_s + jitter_s·u`` after its sample instant, u uniform in [0, 1); or,
 with :class:`MeasuredLinkParams` (``delay_samples_s``: a measured delay
 distribution, e.g. of a HIL run), ``delay_s + delay_samples_s[floor(u·n)]``:
-a bootstrap of the measurement. The
+a bootstrap of the measurement; or, with ``delay_times_s`` as well, the
+measured delays replayed in time (a frame sent at t gets the delay measured
+at the latest time <= t: a stall at the start stays at the start). The
 actuator applies a delivered value from the first plant sub-step that
 starts at or after its arrival, and holds it (zero-order hold of what it
 received) until the next delivered frame of the same command; a lost frame
@@ -32,6 +34,7 @@ Pure: no can, zenoh or clock imports; state explicit in :class:`CommandLink`.
 """
 from __future__ import annotations
 
+import bisect
 import math
 import re
 from collections import deque
@@ -77,9 +80,24 @@ class MeasuredLinkParams(LinkParams):
     bootstrap) instead of the uniform jitter."""
 
     delay_samples_s: tuple[float, ...] = ()  # measured delays [s], drawn with equal weight
+    # when given (one per delay, non-decreasing): the delays are replayed in time
+    # instead of drawn, a frame sent at sample time t gets the delay measured for
+    # the latest time <= t (the first one before it) [s]
+    delay_times_s: tuple[float, ...] = ()
+    # the plant emulator's start (a HIL run to be explained): nothing is applied
+    # and the vehicle is held at rest until both commands have arrived once
+    # (its arming: a fresh value per command), instead of each value from its arrival
+    plant_arming: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        times = self.delay_times_s
+        if times and (not isinstance(times, tuple) or len(times) != len(self.delay_samples_s)
+                      or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                 and math.isfinite(v) for v in times)
+                      or any(b < a for a, b in zip(times, times[1:]))):
+            raise ValueError("MeasuredLinkParams.delay_times_s must be a non-decreasing tuple of "
+                             "finite times, one per delay sample")
         samples = self.delay_samples_s
         if not isinstance(samples, tuple) or not samples or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -123,6 +141,11 @@ class CommandLink:
         self._rngs = [np.random.default_rng([self.params.seed, c]) for c in range(len(COMMANDS))]
         self._draws: list[np.ndarray] = [np.empty((0, 2)), np.empty((0, 2))]
         self._next_draw = [0, 0]
+        self._delivered = [False, False]
+        # the first sub-step with both commands delivered (plant_arming: nothing is
+        # applied before it); None: not yet
+        self.armed_substep: int | None = None if getattr(self.params, "plant_arming", False) \
+            else 0
 
     def _draw(self, command: int) -> tuple[float, float]:
         i = self._next_draw[command]
@@ -145,8 +168,14 @@ class CommandLink:
             self.frames.append(LinkFrame(command, k, value, -1))
             return
         samples = getattr(p, "delay_samples_s", ())
-        extra = samples[min(int(u_jitter * len(samples)), len(samples) - 1)] if samples \
-            else p.jitter_s * u_jitter
+        times = getattr(p, "delay_times_s", ())
+        if times:  # replayed: the delay measured at this sample's time
+            at = bisect.bisect_right(times, k * self.substeps * self.plant_dt_s + 1e-9) - 1
+            extra = samples[max(at, 0)]
+        elif samples:
+            extra = samples[min(int(u_jitter * len(samples)), len(samples) - 1)]
+        else:
+            extra = p.jitter_s * u_jitter
         g = k * self.substeps + self.arrival_offset_substeps(p.delay_s + extra)
         g = max(g, self._last_arrival[command])  # no overtaking within one command
         self._last_arrival[command] = g
@@ -171,17 +200,25 @@ class CommandLink:
                 due.append((g, command, value))
         held = self.held
         if not due:
-            return [(self.substeps, held[0], held[1])]
+            return [(self.substeps, *self._applied())]
         due.sort(key=lambda e: e[0])  # stable: same-command order kept
         segments = []
         cursor = start
         for g, command, value in due:
             if g > cursor:
-                segments.append((g - cursor, held[0], held[1]))
+                segments.append((g - cursor, *self._applied()))
                 cursor = g
             held[command] = value
-        segments.append((end - cursor, held[0], held[1]))
+            self._delivered[command] = True
+            if self.armed_substep is None and all(self._delivered):
+                self.armed_substep = g
+        segments.append((end - cursor, *self._applied()))
         return segments
+
+    def _applied(self) -> tuple[float, float]:
+        """What the actuator applies now: the held values, or nothing before the
+        plant's arming (``plant_arming``)."""
+        return (self.held[0], self.held[1]) if self.armed_substep is not None else (0.0, 0.0)
 
     def counts(self) -> dict[str, int]:
         """Frames sent and lost per command over the run so far."""

@@ -37,6 +37,7 @@ from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
+from plant_emulator.safety import standstill
 from simulation.link import CommandLink, LinkFrame, LinkParams
 from simulation.metrics import compute_metrics, tracking_errors
 
@@ -220,6 +221,10 @@ def simulate(controller: StepController, scenario: Scenario, *,
         try:
             if segments is None:
                 segments = ((substeps, traction, steering),)
+            if command_link is not None and command_link.armed_substep != 0:
+                state, segments = _hold_until_armed(state, segments, k * substeps,
+                                                    command_link.armed_substep, plant_dt_s,
+                                                    coefficients)
             if actuator is None:
                 for n_steps, held_t, held_d in segments:
                     state = rk4_advance(state, held_t, held_d, plant_dt_s, n_steps, coefficients)
@@ -233,8 +238,13 @@ def simulate(controller: StepController, scenario: Scenario, *,
                 command_log.append(steering)
                 # one segment (no link, or no frame within the period): its mean as
                 # it is, so an ideal actuator records the held δ bit for bit
-                steering_log[-1] = means[0][0] if len(means) == 1 else \
-                    math.fsum(m * n for m, n in means) / substeps
+                if len(means) == 1:
+                    steering_log[-1] = means[0][0]
+                elif means:
+                    steering_log[-1] = math.fsum(m * n for m, n in means) / sum(
+                        n for _, n in means)
+                else:  # the whole sample before the plant's arming: the wheels stay
+                    steering_log[-1] = applied_steering
         except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
             diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
             break
@@ -270,6 +280,25 @@ def simulate(controller: StepController, scenario: Scenario, *,
     if progress is not None:
         progress(duration, duration)
     return result
+
+
+def _hold_until_armed(state: tuple[float, ...], segments, first_substep: int,
+                      armed_substep: int | None, plant_dt_s: float, coefficients):
+    """The segments of a sample before the plant's arming (``plant_arming`` of
+    the link): nothing applied, model (5) stepped with the vehicle held at rest
+    where it would roll back (the plant emulator's standstill); returns the
+    state and the segments still to integrate (an arming is a segment boundary)."""
+    rest = []
+    cursor = first_substep
+    for n_steps, held_t, held_d in segments:
+        if armed_substep is None or cursor < armed_substep:
+            for _ in range(n_steps):
+                stepped = rk4_advance(state, 0.0, 0.0, plant_dt_s, 1, coefficients)
+                state = standstill(state) if stepped[3] < 0.0 else stepped
+        else:
+            rest.append((n_steps, held_t, held_d))
+        cursor += n_steps
+    return state, rest
 
 
 def _advance_through_actuator(state: tuple[float, ...], traction: float, command: float,

@@ -140,21 +140,25 @@ def test_command_frames_equal_trigger_counts(event_run):
 
 def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(event_run):
     """The processes run against its error model: the offline closed loop
-    (``hil sim`` through the DBC) with the command delay this run had.
+    (``hil sim`` through the DBC) with the command delays this run had, where
+    it had them, and the plant emulator's start.
 
     The delay of each command, in simulated time, is measured from the plant's
     applied record: the plant applies a command at the first 1 ms instant at
-    or after it was received, and the sample it answers was taken at the last
-    sample it answers was taken at its state instant (see
-    :func:`measured_command_delays`). Model: the offline link (simulation.link)
-    drawing each command's delay from the measured ones (a bootstrap: the
-    distribution is skewed, p50 near the minimum and a tail of late wake-ups;
-    a uniform jitter over [p5, p95] over-weights the tail and, measured on a
-    threads run, moves TST-δ by +47 %), rounded up to the 1 ms plant step as
-    the plant does, and ψ(0) perturbed by k·1e-9 rad (the counts are
-    chaotic): 7 runs. The tolerance is the model's own spread: the HIL index
-    lies within twice the largest deviation of the 7 offline runs from their
-    median."""
+    or after it was received, and the sample it answers was taken at its state
+    instant (see :func:`measured_command_delays`). Model: the offline link
+    (simulation.link) replaying the measured delays in time (a frame sent at
+    t gets the delay measured at the latest sample time <= t: the delays are
+    correlated in time, e.g. 39-64 ms for the first commands while the
+    controller's first steps ran in the guest; drawn at random instead, as a
+    bootstrap, those land anywhere in the run and move MTE-L_e by 3 %, outside
+    the spread), rounded up to the 1 ms plant step as the plant does; the
+    plant's arming (nothing applied and the vehicle held at rest until both
+    commands have arrived, ``plant_arming``: the offline actuator would apply
+    T alone and let the car roll back under the rolling resistance); and ψ(0)
+    perturbed by k·1e-9 rad (the counts are chaotic): 7 runs. The tolerance is
+    the model's own spread: the HIL index lies within twice the largest
+    deviation of the 7 offline runs from their median."""
     import dataclasses
 
     import numpy as np
@@ -165,7 +169,7 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
     from simulation.link import MeasuredLinkParams
     from simulation.simulator import Quantiser, simulate
 
-    delays = measured_command_delays(event_run["hil_dir"])
+    times, delays = measured_command_delays(event_run["hil_dir"])
     p5, p50, p95 = (float(np.percentile(delays, p)) for p in (5, 50, 95))
     print(f"\n[hil tier] command delay (simulated): {delays.size} commands, p5 {p5 * 1e3:.2f} "
           f"p50 {p50 * 1e3:.2f} p95 {p95 * 1e3:.2f} max {delays.max() * 1e3:.2f} ms")
@@ -179,8 +183,10 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
         result = simulate(make_controller("et-acc"), scenario, plant_dt_s=0.001,
                           duration_s=event_run["duration_s"],
                           quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
-                          link=MeasuredLinkParams(delay_samples_s=tuple(float(d) for d in delays),
-                                          seed=k + 3))
+                          link=MeasuredLinkParams(
+                              delay_samples_s=tuple(float(d) for d in delays),
+                              delay_times_s=tuple(float(t) for t in times),
+                              plant_arming=True, seed=k + 3))
         ensemble.append(result.metrics())
     hil = read_json(event_run["hil_dir"] / "metrics.json")
     comparison = {}
@@ -205,9 +211,10 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
         assert abs(row["hil"] - row["offline_median"]) <= row["tolerance"], (key, row)
 
 
-def measured_command_delays(hil_dir) -> "np.ndarray":
-    """Per applied command, its delay [s of simulated time] after the state
-    instant of the sample it answers. triggers.csv gives each command's sample
+def measured_command_delays(hil_dir) -> "tuple[np.ndarray, np.ndarray]":
+    """(sample times, delays) of the applied commands in time order: each
+    command's delay [s of simulated time] after the state instant of the
+    sample it answers. triggers.csv gives each command's sample
     time t (scenario time), plant_applied.csv the plant's application instant
     a (plant time); paired in order by command and value. The sample t = 0 is
     the plant's state instant P0, a multiple of 10 ms with a - t >= P0 for
@@ -231,11 +238,13 @@ def measured_command_delays(hil_dir) -> "np.ndarray":
             while i < len(queue) and queue[i][0] != value:
                 i += 1  # sent, not applied (e.g. after the plant's stop)
             assert i < len(queue), f"applied {command} {value} at {at} was never sent"
-            gaps.append(at - queue[i][1])
+            gaps.append((queue[i][1], at - queue[i][1]))
             i += 1
-    gaps = np.array(gaps)
-    origin = np.floor(gaps.min() / 0.01 + 1e-9) * 0.01
-    return gaps - origin
+    gaps.sort()
+    times = np.array([t for t, _ in gaps])
+    gap = np.array([g for _, g in gaps])
+    origin = np.floor(gap.min() / 0.01 + 1e-9) * 0.01
+    return times, gap - origin
 
 
 def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
@@ -276,9 +285,13 @@ def test_deadline_miss_rate_at_the_tier_time_scale(event_run):
     (event_run["run_dir"] / "deadline-miss.json").write_text(json.dumps(rate, indent=2) + "\n")
     print(f"\n[hil tier] plant deadline misses at time scale {TIME_SCALE:g}: "
           f"{rate['overruns']} of {rate['cycles']} cycles = {100 * rate['miss_rate']:.2f} % "
-          f"(a miss: a 1 ms-simulated cycle starting more than one period late); lateness "
+          f"(a miss: a state frame sent more than one period late); lateness "
           f"p50 {rate['lateness_ms']['p50']:.2f} ms, p99 {rate['lateness_ms']['p99']:.2f} ms wall")
-    assert rate["cycles"] >= event_run["duration_s"] * 1000 * 0.99
+    from hil_common.codec import Codec
+
+    # one cycle per state frame (the DBC's 10 ms), over the run and its stop sequence
+    state_period_s = Codec().cycle_time_s("PlantPose")
+    assert rate["cycles"] >= event_run["duration_s"] / state_period_s
     assert 0 <= rate["overruns"] <= rate["cycles"]
 
 

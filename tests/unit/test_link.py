@@ -216,3 +216,47 @@ def test_lost_frames_in_the_loop():
         if f is not None and not f.dropped:
             applied = f.value
         assert res.traction_n[k] == applied
+
+
+def test_measured_delays_replayed_in_time():
+    """delay_times_s: the delay measured at the latest time <= the frame's
+    sample time (the first measured one before it)."""
+    params = MeasuredLinkParams(delay_samples_s=(0.005, 0.0012, 0.009),
+                                delay_times_s=(0.02, 0.05, 0.05), seed=1)
+    c = CommandLink(params, 0.001, S)
+    for k in range(8):
+        c.sample(k, float(k), 0.0, True, False)
+    offsets = [f.arrival_substep - k * S for k, f in enumerate(c.frames)]
+    # t = 0, 0.01: before the first time, its delay; 0.02-0.04: 5 ms; from 0.05: the
+    # last of the two measured at 0.05, 9 ms
+    assert offsets == [5, 5, 5, 5, 5, 9, 9, 9]
+
+
+@pytest.mark.parametrize("times", [(0.1,), (0.2, 0.1, 0.3), (0.0, math.nan, 1.0)])
+def test_measured_delay_times_must_match_and_not_decrease(times):
+    with pytest.raises(ValueError, match="delay_times_s must be a non-decreasing tuple"):
+        MeasuredLinkParams(delay_samples_s=(0.001, 0.002, 0.003), delay_times_s=times)
+
+
+def test_plant_arming_applies_nothing_until_both_commands_arrived():
+    """plant_arming: as the plant emulator, nothing is applied (and the vehicle
+    does not roll back) before both commands have arrived once."""
+    c = CommandLink(MeasuredLinkParams(delay_samples_s=(0.0,), plant_arming=True), 0.001, S)
+    assert c.sample(0, 100.0, 0.0, True, False) == [(S, 0.0, 0.0)]  # T alone: not armed
+    assert c.armed_substep is None
+    assert c.sample(1, 120.0, 0.1, False, True) == [(S, 100.0, 0.1)]  # δ arrives: armed
+    assert c.armed_substep == S
+
+    class LateSteering(ProportionalLaw):
+        def step(self, t, meas, ref):
+            out = super().step(t, meas, ref)
+            return out._replace(steering_sent=t >= 0.1 - 1e-9 and out.steering_sent)
+
+    armed = simulate(LateSteering(50.0, 0.01), ROUND, duration_s=0.3, link=MeasuredLinkParams(
+        delay_samples_s=(0.0,), plant_arming=True))
+    free = simulate(LateSteering(50.0, 0.01), ROUND, duration_s=0.3, link=MeasuredLinkParams(
+        delay_samples_s=(0.0,)))
+    first = int(np.argmax(armed.steering_sent))
+    assert first >= 10
+    assert np.array_equal(armed.state[:first + 1], np.repeat(armed.state[:1], first + 1, axis=0))
+    assert not np.array_equal(free.state[:first + 1], free.state[:1].repeat(first + 1, axis=0))
