@@ -92,8 +92,18 @@ def _unavailable(name: str, error: Exception):
     return run
 
 
+# nodes that never read or write MF4: python-can's ``import can`` imports asammdf
+# (and pandas) for its MF4 reader/writer when it is installed, a third of a
+# node's start-up (a minute per process in the test VM); without it python-can
+# just has no MF4 support in that process
+_WITHOUT_MF4 = frozenset({"plant", "controller", "gateway", "car"})
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser(only=_selected_subcommand(argv))
+    selected = _selected_subcommand(argv)
+    if selected in _WITHOUT_MF4:
+        sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
+    parser = build_parser(only=selected)
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

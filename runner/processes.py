@@ -115,22 +115,30 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         procs[name] = process
         return process
 
-    def start_ready(name: str, argv: list[str]) -> subprocess.Popen:
-        ready = run_dir / f"ready.{name}"
-        process = start(name, [*argv, "--ready-file", str(ready)])
-        wait_ready(ready, process, name, ready_timeout_s)
-        return process
+    def start_ready(*nodes: tuple[str, list[str]]) -> list[subprocess.Popen]:
+        """Start ``nodes`` (name, argv) at once and wait until each is ready: their
+        start-ups overlap (a minute each in the test VM), the groups stay in order."""
+        started = [(name, run_dir / f"ready.{name}",
+                    start(name, [*argv, "--ready-file", str(run_dir / f"ready.{name}")]))
+                   for name, argv in nodes]
+        for name, ready, process in started:
+            wait_ready(ready, process, name, ready_timeout_s)
+        return [process for _, _, process in started]
 
     wall_start = time.perf_counter()
     try:
-        start_ready("recorder", [
+        # the recorders first (they see every frame), then the vehicle side and the
+        # controller together (the controller waits for state frames; a plant ready
+        # before it latches never_armed and is re-armed by it)
+        recorders = [("recorder", [
             *base, "record", *bus, "--out", str(run_dir / options.log_name),
-            "--summary", str(run_dir / RECORDER_SUMMARY)])
+            "--summary", str(run_dir / RECORDER_SUMMARY)])]
         for number, config in car_buses.items():
             log_name = CAR_LOGS.get(number, f"bus{number}")
-            start_ready(f"recorder-{log_name}", [
+            recorders.append((f"recorder-{log_name}", [
                 *base, "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
-                "--summary", str(run_dir / f"recorder_{log_name}_summary.json")])
+                "--summary", str(run_dir / f"recorder_{log_name}_summary.json")]))
+        start_ready(*recorders)
         for make_part in options.parts:
             part = make_part(ctx)
             if part is not None:
@@ -140,30 +148,31 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             car_argv = _named_bus_argv("car", car_buses[0])
             if 2 in car_buses:
                 car_argv += ["--adas-channel", str(car_buses[2]["channel"])]
-            start_ready("car", [
+            nodes = [("car", [
                 *base, "car", "--car", options.car, *car_argv, *scale,
                 "--scenario", options.scenario, "--truth", str(run_dir / CAR_TRUTH),
-                "--summary", str(run_dir / "car_emulator_summary.json")])
-            start_ready("gateway", [
-                *base, "gateway", "--car", options.car, *car_argv,
-                *_named_bus_argv("link", options.bus_config), *scale,
-                "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
-                "--applied", str(run_dir / APPLIED), *heartbeat,
-                *(["--arm"] if options.arm else [])])
+                "--summary", str(run_dir / "car_emulator_summary.json")]),
+                ("gateway", [
+                    *base, "gateway", "--car", options.car, *car_argv,
+                    *_named_bus_argv("link", options.bus_config), *scale,
+                    "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
+                    "--applied", str(run_dir / APPLIED), *heartbeat,
+                    *(["--arm"] if options.arm else [])])]
         else:
             vehicle = ("plant",)
-            start_ready("plant", [
+            nodes = [("plant", [
                 *base, "plant", *bus, *scale, "--scenario", options.scenario,
                 "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
                 *(["--rt-priority", str(options.rt_priority)] if options.rt_priority else []),
                 *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
                   if options.plant_fault else []),
-                *plant_argv(options), *heartbeat])
-        controller = start_ready("controller", [
+                *plant_argv(options), *heartbeat])]
+        nodes.append(("controller", [
             *base, "controller", *bus, *scale, "--scenario", options.scenario,
             "--controller", options.controller, "--trigger-mode", setup.trigger_mode,
             "--duration", repr(setup.duration_s), "--out", str(run_dir), *heartbeat,
-            *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)])
+            *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)]))
+        controller = start_ready(*nodes)[-1]
         limit_s = setup.duration_s / options.time_scale + ready_timeout_s
         started = time.monotonic()
         next_progress = 0.0

@@ -54,7 +54,8 @@ class Bench:
             "--scenario", SCENARIO, "--summary", str(self.dir / "plant_summary.json"),
             "--applied", str(self.dir / "plant_applied.csv"),
             "--ready-file", str(self.dir / "ready.plant")))
-        wait_for_file(self.dir / "ready.plant", self.plant, STARTUP_ALLOWANCE_S)
+        # not waited for here: the controller starts alongside (start-ups take a
+        # minute each in the VM), start_controller waits for both
 
     def start_controller(self, duration_s: float = 30.0) -> subprocess.Popen:
         index = len(self.controllers)
@@ -64,6 +65,7 @@ class Bench:
             repr(TIME_SCALE), "--scenario", SCENARIO, "--duration", repr(duration_s),
             "--out", str(out), "--ready-file", str(out / "ready")))
         out.mkdir(exist_ok=True)
+        wait_for_file(self.dir / "ready.plant", self.plant, STARTUP_ALLOWANCE_S)
         wait_for_file(out / "ready", process, STARTUP_ALLOWANCE_S)
         self.controllers.append(process)
         return process

@@ -1,6 +1,6 @@
 """Plant emulator and controller as separate processes on vcan0, with real peers.
 
-One full scenario (``hil run --interface socketcan --channel vcan0``: the
+One scenario run (``hil run --interface socketcan --channel vcan0``: the
 recorder, ``hil plant`` and ``hil controller`` as three processes), with
 can-utils alongside on the same bus:
 

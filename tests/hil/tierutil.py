@@ -20,9 +20,10 @@ from hil_common.codec import DEFAULT_DBC_PATH
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", REPO_ROOT / "build" / "hil-artifacts"))
 TIME_SCALE = float(os.environ.get("HIL_TIER_TIME_SCALE", "0.1"))
-# simulated seconds of the event-triggered run: default the whole scenario
-EVENT_DURATION_S = (float(os.environ["HIL_TIER_DURATION_S"])
-                    if os.environ.get("HIL_TIER_DURATION_S") else None)
+# simulated seconds of the event-triggered run: 20 s of round by default (200 s of
+# wall time in the VM; the CI budget); HIL_TIER_DURATION_S=0 runs the whole scenario
+_EVENT_DURATION = float(os.environ.get("HIL_TIER_DURATION_S", "20"))
+EVENT_DURATION_S = _EVENT_DURATION if _EVENT_DURATION > 0 else None
 PERIODIC_DURATION_S = float(os.environ.get("HIL_TIER_PERIODIC_DURATION_S", "5"))
 RATE_1X_DURATION_S = float(os.environ.get("HIL_TIER_1X_DURATION_S", "3"))
 BITRATE = 500_000

@@ -1,6 +1,7 @@
 """The ``hil`` command imports only the module of the subcommand it runs."""
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 
@@ -77,3 +78,20 @@ def test_help_shows_each_default_once_and_never_none(command: str) -> None:
     for action in sub._actions:
         help_text = sub._get_formatter()._expand_help(action) if action.help else ""
         assert help_text.lower().count("default") <= 1, (command, action.dest, help_text)
+
+
+def test_node_processes_start_without_python_cans_mf4_support(tmp_path) -> None:
+    """hil plant never reads or writes MF4: python-can's import of asammdf and
+    pandas (a third of the start-up) is skipped there; hil record keeps it."""
+    code = ("import sys; from hil.cli import main; "
+            "rc = main(['plant', '-i', 'virtual', '-c', 'x', '--duration', '0.05', "
+            "'--summary', %r]); "
+            "print(rc, 'pandas' in sys.modules, sys.modules.get('asammdf', 'absent'))"
+            % str(tmp_path / "plant.json"))
+    probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.split() == ["0", "False", "None"]
+    import can.io.mf4  # this process (the tests) still has MF4 when asammdf is installed
+
+    assert can.io.mf4.asammdf is not None or importlib.util.find_spec("asammdf") is None
