@@ -144,7 +144,6 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             if part is not None:
                 extra_parts.append(part)
         if options.car:
-            vehicle = ("car", "gateway")
             car_argv = _named_bus_argv("car", car_buses[0])
             if 2 in car_buses:
                 car_argv += ["--adas-channel", str(car_buses[2]["channel"])]
@@ -159,7 +158,6 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                     "--applied", str(run_dir / APPLIED), *heartbeat,
                     *(["--arm"] if options.arm else [])])]
         else:
-            vehicle = ("plant",)
             nodes = [("plant", [
                 *base, "plant", *bus, *scale, "--scenario", options.scenario,
                 "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
