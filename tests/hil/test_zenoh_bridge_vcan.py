@@ -13,8 +13,10 @@ import time
 from pathlib import Path
 
 import pytest
+from tierutil import STARTUP_ALLOWANCE_S
 
-pytestmark = [pytest.mark.hil, pytest.mark.timeout(120)]
+# router and bridge start in the VM in up to a minute each
+pytestmark = [pytest.mark.hil, pytest.mark.timeout(int(2 * STARTUP_ALLOWANCE_S + 120))]
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
 
@@ -27,14 +29,14 @@ def test_bridge_on_vcan(vcan_channel, socketcan_bus_factory) -> None:
                                 wait_until)
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = start_router(endpoint)
+    router = start_router(endpoint, timeout_s=STARTUP_ALLOWANCE_S)
     bridge = Proc([*HIL, "bridge", "-i", "socketcan", "-c", vcan_channel, "--connect",
                    endpoint, "--vehicle", "vcan"], name="bridge")
     session = open_client(endpoint)
     try:
         collector = Collector()
         session.declare_subscriber("hil/vcan/**", collector)
-        assert bridge.wait_line("listening on", 20.0), bridge.output()
+        assert bridge.wait_line("listening on", STARTUP_ALLOWANCE_S), bridge.output()
         probe = session.declare_publisher("hil/vcan/probe")  # routes settle
         time.sleep(1.0)
         probe.undeclare()

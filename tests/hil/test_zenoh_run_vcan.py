@@ -8,7 +8,6 @@ was on the bus."""
 from __future__ import annotations
 
 import csv
-import json
 import sys
 from collections import Counter
 from pathlib import Path
@@ -31,7 +30,7 @@ def test_every_sample_and_trigger_of_a_socketcan_run_reaches_a_subscriber(vcan_c
     run_dir = ARTIFACTS / "zenoh-processes" / "run"
     vehicle = "vcanbench"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = start_router(endpoint)
+    router = start_router(endpoint, timeout_s=STARTUP_ALLOWANCE_S)
     session = open_client(endpoint)
     collector = Collector()
     sub = session.declare_subscriber(f"hil/{vehicle}/**", collector)
@@ -72,9 +71,10 @@ def test_every_sample_and_trigger_of_a_socketcan_run_reaches_a_subscriber(vcan_c
     if sink_dropped == 0:
         assert [(e["command"], e["t_s"]) for e in events] == \
             [(t["command"], float(t["t_s"])) for t in triggers]
-    metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert summary["triggers"]["traction"] == metrics["tst_t"]
-    assert summary["triggers"]["steering"] == metrics["tst_delta"]
+    # the run's own record of its triggers (3 s is too short for the indices of
+    # (72), which start at 5 s: metrics.json says so instead)
+    for command in ("traction", "steering"):
+        assert summary["triggers"][command] == sum(t["command"] == command for t in triggers)
     print(f"\n[hil tier] Zenoh across processes: {len(states)} of {on_bus[0x100]} state "
           f"samples, {len(events)} of {len(triggers)} trigger events received "
           f"(dropped and counted: bridge {dropped}, sink {sink_dropped})")
