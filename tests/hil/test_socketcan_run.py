@@ -316,14 +316,14 @@ def periodic_run(vcan_channel):
                         "--applied", str(run_dir / "plant_applied.csv"),
                         "--ready-file", str(run_dir / "ready.plant")),
             cwd=REPO_ROOT, stdout=logs[0], stderr=subprocess.STDOUT)
-        # started alongside the plant (their start-ups overlap in the VM)
+        # the plant first: it must see every heartbeat the bus carries (exact count)
+        wait_for_file(run_dir / "ready.plant", plant, STARTUP_ALLOWANCE_S)
         controller = subprocess.Popen(
             hil_command("controller", *bus, *scale, "--scenario", SCENARIO,
                         "--controller", "et-acc", "--trigger-mode", "periodic",
                         "--heartbeat-bcm", "--duration", repr(PERIODIC_DURATION_S),
                         "--out", str(run_dir)),
             cwd=REPO_ROOT, stdout=logs[1], stderr=subprocess.STDOUT)
-        wait_for_file(run_dir / "ready.plant", plant, STARTUP_ALLOWANCE_S)
         controller_rc = controller.wait(
             timeout=PERIODIC_DURATION_S / TIME_SCALE + STARTUP_ALLOWANCE_S)
         plant_rc = stop_process(plant)
