@@ -10,7 +10,8 @@
 # are printed by the tests and shown for passing tests too (-rP).
 # Exit status: non-zero when any part failed (a failing test in the guest
 # fails this script with pytest's own status).
-# HIL_TIER_TIMEOUT (s, default 1500): hard limit of the guest run.
+# HIL_TIER_TIMEOUT (s, default 3300): hard limit of the guest run (it took 2,520 s
+# on a loaded host on 2026-12-16; CI allows 90 min for everything).
 # HIL_ARTIFACTS: where the tier keeps candump logs, canbusload output and
 # summaries (default build/hil-artifacts in the checkout).
 set -euo pipefail
@@ -43,7 +44,7 @@ echo "hil tier [host]: done in $(( $(date +%s) - START )) s, status $status" >&2
 echo "hil tier [VM]: booting the test VM, running pytest -m hil tests/hil there" >&2
 START=$(date +%s)
 guest_status=0
-"$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --vcan vcan2 --timeout "${HIL_TIER_TIMEOUT:-1500}" -- \
+"$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --vcan vcan2 --timeout "${HIL_TIER_TIMEOUT:-3300}" -- \
     "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider -rP "$@" ||
     guest_status=$?
 echo "hil tier [VM]: done in $(( $(date +%s) - START )) s, status $guest_status" \
