@@ -221,7 +221,8 @@ def simulate(controller: StepController, scenario: Scenario, *,
         try:
             if segments is None:
                 segments = ((substeps, traction, steering),)
-            if command_link is not None and command_link.armed_substep != 0:
+            armed_at = command_link.armed_substep if command_link is not None else 0
+            if armed_at is None or armed_at > k * substeps:  # before the plant's arming
                 state, segments = _hold_until_armed(state, segments, k * substeps,
                                                     command_link.armed_substep, plant_dt_s,
                                                     coefficients)
