@@ -97,11 +97,23 @@ def _unavailable(name: str, error: Exception):
 # node's start-up (a minute per process in the test VM); without it python-can
 # just has no MF4 support in that process
 _WITHOUT_MF4 = frozenset({"plant", "controller", "gateway", "car"})
+# commands that touch MF4 only when a word of their command line names it
+# (``--log-format mf4``, ``--out bus.mf4``)
+_MF4_WHEN_NAMED = frozenset({"record", "run"})
+
+
+def _needs_mf4(selected: str | None, argv: list[str] | None) -> bool:
+    if selected in _WITHOUT_MF4:
+        return False
+    if selected in _MF4_WHEN_NAMED:
+        return any(word.lower() == "mf4" or word.lower().endswith((".mf4", "=mf4"))
+                   for word in (sys.argv[1:] if argv is None else argv))
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:
     selected = _selected_subcommand(argv)
-    if selected in _WITHOUT_MF4:
+    if not _needs_mf4(selected, argv):
         sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
     parser = build_parser(only=selected)
     args = parser.parse_args(argv)

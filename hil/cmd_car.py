@@ -42,6 +42,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--truth", type=cliargs.writable_file, default=None,
                         help="stream the ground truth every 10 ms (its own clock, with the CLOCK_MONOTONIC "
                         "instant of each step) to this CSV")
+    cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.set_defaults(func=run)
     return parser
@@ -50,7 +51,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from hil_common.bus import BusConfigError, car_bus_configs, is_test_bus, open_bus
     from hil_common.clock import MonotonicClock
-    from hil_common.process import StopFlag, touch_ready
+    from hil_common.process import StopFlag, set_realtime_priority, touch_ready
     from hil_common.runfolder import TRUTH_COLUMNS, write_json
     from runner.setup import get_scenario
     from vehicle.car_emulator import CarEmulator, CarEmulatorNode, EmulatorConfig
@@ -91,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
                 writer.writerow((*emulator.truth[:9], int(emulator.car.eps_active),
                                  clock.wall_deadline(now_s)))
 
+        logger.info("car emulator loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)
         timing = run_realtime(step, clock, 0.01, stop, duration_s=args.duration)
     finally:

@@ -58,9 +58,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "manager on socketcan) instead of from the loop")
     parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/controller"),
                         help="folder for samples.csv, triggers.csv, controller_summary.json")
-    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
-                        help="run the loop under SCHED_FIFO at this priority (1-99, needs "
-                             "root/CAP_SYS_NICE; 0 = default scheduler)")
+    cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_limit_arguments(parser)
     add_fault_arguments(parser)

@@ -51,6 +51,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="write the summary JSON here")
     parser.add_argument("--applied", type=cliargs.writable_file, default=None,
                         help="stream every applied command (t, command, value) to this CSV")
+    cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.set_defaults(func=run)
     return parser
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
                                 open_bus)
     from hil_common.clock import MonotonicClock
     from hil_common.codec import Codec
-    from hil_common.process import StopFlag, touch_ready
+    from hil_common.process import StopFlag, set_realtime_priority, touch_ready
     from hil_common.runfolder import CsvAppliedRecord, write_json
     from link.safety import ArmingRefused
     from runner.setup import get_scenario
@@ -106,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
                            GatewayConfig.from_codec(codec,
                                                     heartbeat_period_s=args.heartbeat_period),
                            on_applied=applied)
+        logger.info("gateway loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)
         timing = run_realtime(node.step, clock, node.config.link.state_period_s, stop,
                               duration_s=args.duration)

@@ -54,9 +54,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="write the summary JSON here")
     parser.add_argument("--applied", type=cliargs.writable_file, default=None,
                         help="stream every applied command (t, command, value) to this CSV")
-    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
-                        help="run the loop under SCHED_FIFO at this priority (1-99, needs "
-                             "root/CAP_SYS_NICE; 0 = default scheduler)")
+    cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_fault_arguments(parser)
     parser.set_defaults(func=run)

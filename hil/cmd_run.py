@@ -415,5 +415,14 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
               f"position RMS {metrics.get('estimator_position_rms_m')} m, heading RMS "
               f"{metrics.get('estimator_heading_rms_rad')} rad, clamps {metrics.get('car_clamps')}")
     print(f"wrote {out}/ ({info.get('mode')}, bus log, samples.csv, triggers.csv, metrics.json, "
-          f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall")
+          f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall"
+          + _phases_text(info.get("phases_s")))
     return 0 if controller["fault"] is None else 1
+
+
+def _phases_text(phases: dict[str, float] | None) -> str:
+    """" (recorders_ready 41.0 s, nodes_ready 52.3 s, ...)" for the processes engine."""
+    if not phases:
+        return ""
+    return " (" + ", ".join(f"{name.removesuffix('_s')} {value:.1f} s"
+                            for name, value in phases.items()) + ")"

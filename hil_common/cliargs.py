@@ -282,6 +282,14 @@ override.__name__ = "NAME=VALUE"
 
 
 
+def add_rt_priority(parser: argparse.ArgumentParser) -> None:
+    """``--rt-priority``: a real-time node's loop under SCHED_FIFO (applied by
+    :func:`hil_common.process.set_realtime_priority` after the start-up)."""
+    parser.add_argument("--rt-priority", type=integer(0, 99), default=0,
+                        help="run the loop under SCHED_FIFO at this priority (1-99, needs "
+                             "root/CAP_SYS_NICE; 0 = default scheduler)")
+
+
 def set_type(parser: argparse.ArgumentParser, dest: str, type_: Callable[[str], object]) -> None:
     """Replace the ``type=`` of the option stored in ``dest`` (an option
     another library added, e.g. python-can's ``--bitrate``)."""

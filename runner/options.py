@@ -109,7 +109,6 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "plant_fault": "the gateway has no fault injection (--fault acts on the controller)",
         "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
                         "parameters (its port's limits act on the steering)",
-        "rt_priority": "the gateway and the car emulator have no real-time priority option",
     },
 }
 

@@ -88,6 +88,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
     base = [sys.executable, "-m", "hil"]
     bus = bus_argv(options.bus_config)
     scale = ["--time-scale", repr(options.time_scale)]
+    rt_priority = ["--rt-priority", str(options.rt_priority)] if options.rt_priority else []
     heartbeat = [] if options.heartbeat_period_s is None else \
         ["--heartbeat-period", repr(options.heartbeat_period_s)]
     procs: dict[str, subprocess.Popen] = {}
@@ -126,6 +127,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         return [process for _, _, process in started]
 
     wall_start = time.perf_counter()
+    phases: dict[str, float] = {}  # wall seconds of each phase (where a slow run spends them)
     try:
         # the recorders first (they see every frame), then the vehicle side and the
         # controller together (the controller waits for state frames; a plant ready
@@ -139,6 +141,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                 *base, "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
                 "--summary", str(run_dir / f"recorder_{log_name}_summary.json")]))
         start_ready(*recorders)
+        phases["recorders_ready_s"] = time.perf_counter() - wall_start
         for make_part in options.parts:
             part = make_part(ctx)
             if part is not None:
@@ -150,18 +153,18 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             nodes = [("car", [
                 *base, "car", "--car", options.car, *car_argv, *scale,
                 "--scenario", options.scenario, "--truth", str(run_dir / CAR_TRUTH),
-                "--summary", str(run_dir / "car_emulator_summary.json")]),
+                "--summary", str(run_dir / "car_emulator_summary.json"), *rt_priority]),
                 ("gateway", [
                     *base, "gateway", "--car", options.car, *car_argv,
                     *_named_bus_argv("link", options.bus_config), *scale,
                     "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
-                    "--applied", str(run_dir / APPLIED), *heartbeat,
+                    "--applied", str(run_dir / APPLIED), *heartbeat, *rt_priority,
                     *(["--arm"] if options.arm else [])])]
         else:
             nodes = [("plant", [
                 *base, "plant", *bus, *scale, "--scenario", options.scenario,
                 "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
-                *(["--rt-priority", str(options.rt_priority)] if options.rt_priority else []),
+                *rt_priority,
                 *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
                   if options.plant_fault else []),
                 *plant_argv(options), *heartbeat])]
@@ -171,6 +174,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             "--duration", repr(setup.duration_s), "--out", str(run_dir), *heartbeat,
             *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)]))
         controller = start_ready(*nodes)[-1]
+        phases["nodes_ready_s"] = time.perf_counter() - wall_start - sum(phases.values())
         limit_s = setup.duration_s / options.time_scale + ready_timeout_s
         started = time.monotonic()
         next_progress = 0.0
@@ -194,6 +198,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             except subprocess.TimeoutExpired:
                 pass
     finally:
+        phases["running_s"] = time.perf_counter() - wall_start - sum(phases.values())
         codes = {}
         # the controller first (its stop sequence), then the vehicle side, the recorders last
         order = ["controller", "gateway", "plant", "car"]
@@ -203,6 +208,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         stop_parts(extra_parts)
         for log in logs:
             log.close()
+        phases["stopping_s"] = time.perf_counter() - wall_start - sum(phases.values())
     wall_s = time.perf_counter() - wall_start
     controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
     extra: dict[str, Any] = {}
@@ -213,7 +219,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                     bus={k: v for k, v in options.bus_config.items()
                          if isinstance(v, (str, int, float))},
                     time_scale=options.time_scale, exit_codes=codes,
-                    controller_fault=controller_summary.get("fault"), **extra)
+                    controller_fault=controller_summary.get("fault"), phases_s=phases, **extra)
 
 
 def car_bus_configs(options: RunOptions) -> dict[int, dict[str, Any]]:

@@ -79,6 +79,9 @@ class CarSide:
         self.non_finite_commands = 0
         self._warn = RateLimitedLog(logger, self.config.log_interval_s)
         self._blockers: tuple[str, ...] = ()
+        # cycles the link asked to engage and a blocker kept the car off, by
+        # blocker: why a car did not engage, in the summary
+        self.blocked_cycles: dict[str, int] = {}
 
     # ---------------------------------------------------------------- rx
     def _drop(self, reason: str, t_s: float, msg: can.Message) -> None:
@@ -141,6 +144,9 @@ class CarSide:
         elif self.active and blockers:
             self._armed = False  # latched until the link side re-arms
             self._disengage(t_s, blockers[0])
+        if not self.active and self._armed and blockers:
+            for reason in blockers:
+                self.blocked_cycles[reason] = self.blocked_cycles.get(reason, 0) + 1
         if not self.active and self._armed and not blockers:
             self.active = True
             self.engagements += 1
@@ -194,6 +200,7 @@ class CarSide:
             "node": "car_side", "car": self.platform,
             "engaged": self.active, "engagements": self.engagements,
             "disengage_reason": self.disengage_reason,
+            "blocked_cycles": dict(sorted(self.blocked_cycles.items())),
             "frames_received": self.received,
             "frames_sent_by_id": {f"0x{a:03X}": n for a, n in sorted(self.sent.items())},
             "frames_dropped": dict(self.dropped), "send_errors": self.send_errors,

@@ -44,8 +44,13 @@ echo "hil tier [host]: done in $(( $(date +%s) - START )) s, status $status" >&2
 echo "hil tier [VM]: booting the test VM, running pytest -m hil tests/hil there" >&2
 START=$(date +%s)
 guest_status=0
+# HIL_NO_JIT=1: the model's pure-Python RK4 (the same source as the compiled one,
+# checked against it by the unit tests). Under the guest's emulated CPU numba's
+# import and its cache load cost ~27 s per process that imports the model (a
+# plant starts in 15 s instead of 42 s), more than the JIT saves at the tier's
+# time scales.
 "$HIL_VM_SCRIPT_DIR/run.sh" --vcan1 --vcan vcan2 --timeout "${HIL_TIER_TIMEOUT:-3300}" -- \
-    "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider -rP "$@" ||
+    env HIL_NO_JIT=1 "$PYTHON" -m pytest -m "hil and not vm_host" tests/hil -p no:cacheprovider -rP "$@" ||
     guest_status=$?
 echo "hil tier [VM]: done in $(( $(date +%s) - START )) s, status $guest_status" \
      "(artifacts in $HIL_ARTIFACTS)" >&2

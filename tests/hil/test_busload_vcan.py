@@ -24,6 +24,7 @@ from busload.offline import read_candump_log
 pytestmark = pytest.mark.hil
 
 IN_VM = os.environ.get("HIL_IN_VM") == "1"
+FRAMES = 2000  # cangen frames of the canbusload comparison, half standard, half extended
 
 
 def tool(name: str) -> str:
@@ -74,16 +75,17 @@ def test_exact_figures_agree_with_canbusload(vcan_channel, tmp_path):
     dump = start([candump, "-L", vcan_channel], log)
     try:
         time.sleep(1.5)
-        # ~500 frames/s random standard frames, then extended ones (random ID, DLC, data)
+        # ~250 frames/s random standard frames, then extended ones (random ID, DLC,
+        # data): 8 s on a host, ~60 s in the test VM (a gap there takes ~30 ms)
         for extra in ([], ["-e"]):
-            subprocess.run([cangen, vcan_channel, "-g", "2", "-I", "r", "-L", "r", "-D", "r",
-                            "-n", "2500", *extra], check=True, timeout=120)
+            subprocess.run([cangen, vcan_channel, "-g", "4", "-I", "r", "-L", "r", "-D", "r",
+                            "-n", str(FRAMES // 2), *extra], check=True, timeout=120)
         time.sleep(2.5)
     finally:
         stop(dump)
         stop(cb)
     table = read_candump_log(log)
-    assert len(table) == 5000, "candump lost frames"
+    assert len(table) == FRAMES, "candump lost frames"
     report = compare_log_with_canbusload(cb_out.read_text(errors="replace"), table,
                                          bitrate=500_000, interface=vcan_channel)
     print(format_comparison(report))
@@ -93,7 +95,7 @@ def test_exact_figures_agree_with_canbusload(vcan_channel, tmp_path):
     assert report["within_tolerance"], format_comparison(report)
     # canbusload's seconds as runs of candump's frames: the same exact lengths, bit for bit
     seq = report["sequence"]
-    assert seq["frames_canbusload"] == seq["frames_log"] == 5000
+    assert seq["frames_canbusload"] == seq["frames_log"] == FRAMES
     assert seq["seconds"] >= 6
     assert seq["bit_exact_seconds"] == seq["seconds"], format_comparison(report)
 

@@ -30,6 +30,13 @@ CAR = "TESLA_MODEL_3"
 DURATION_S = 8.0  # simulated; the car's start (CarState valid after ~0.5 s) comes on top
 CHAIN_TIME_SCALE = min(TIME_SCALE, 0.05)  # five processes on two slow vCPUs
 LINK, CAR_BUS, ADAS_BUS = "vcan0", "vcan1", "vcan2"
+# the loops of the car emulator, the gateway and the controller under SCHED_FIFO
+# (the guest runs as root): the emulated car's ACC follows DAS_control from its
+# first frame and faults for good (until the driver re-engages the cruise) when
+# one is more than 2.5 periods late, 100 ms = 2 s of wall time here; without it
+# the other processes' start-up (a minute of imports each on two vCPUs) can
+# hold the gateway's loop back that long
+RT_PRIORITY = 20
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow,
               pytest.mark.timeout(int((DURATION_S + 10) / CHAIN_TIME_SCALE
@@ -49,7 +56,8 @@ def chain_run():
                        "--car-interface", "socketcan", "--car-channel", CAR_BUS,
                        "--adas-channel", ADAS_BUS, "--scenario", "round-smooth",
                        "--duration", repr(DURATION_S), "--time-scale", repr(CHAIN_TIME_SCALE),
-                       "--state-timeout", "0.2", "--out", str(out), "--no-plots")
+                       "--state-timeout", "0.2", "--rt-priority", str(RT_PRIORITY),
+                       "--out", str(out), "--no-plots")
     result = subprocess.run(argv, capture_output=True, text=True,
                             timeout=(DURATION_S + 10) / CHAIN_TIME_SCALE + STARTUP_ALLOWANCE_S)
     (ARTIFACTS / "chain-tesla.stdout.txt").write_text(result.stdout + result.stderr)
@@ -77,7 +85,12 @@ def test_the_chain_runs_as_processes_and_writes_its_run_folder(chain_run):
           f"{metrics['estimator_heading_rms_rad']:.5f} rad")
     assert metrics["fault"] is None
     gateway = json.loads((out / "gateway_summary.json").read_text())
-    assert gateway["car_side"]["engagements"] == 1  # engaged once, never lost until the stop
+    side = gateway["car_side"]
+    why = (f"car side: blocked cycles {side.get('blocked_cycles')}, disengage "
+           f"{side.get('disengage_reason')}; link supervision {gateway.get('supervision')}; "
+           f"car emulator {json.loads((out / 'car_emulator_summary.json').read_text())}; "
+           f"gateway log: {(out / 'gateway.stderr.log').read_text()[-2000:]}")
+    assert side["engagements"] == 1, why  # engaged once, never lost until the stop
     assert gateway["rejected_total"] == 0
     # the truth is aligned to the samples on CLOCK_MONOTONIC (runner.chain.align_truth);
     # a mapping off by 0.1 s puts the truth 0.13 m (at 1.3 m/s) away from what the

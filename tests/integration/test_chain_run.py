@@ -241,6 +241,24 @@ def test_a_car_side_disengage_faults_the_link_and_the_controller():
         chain.close()
 
 
+def test_a_blocker_at_the_arming_keeps_the_car_off_and_is_counted():
+    """The driver brakes before the controller arms: the link goes active, the
+    car stays off, and the car side's summary says why, cycle by cycle."""
+    chain = Chain("TESLA_MODEL_3")
+    try:
+        chain.emulator.set_driver(brake_pressed=True)
+        chain.run_until(lambda: chain.gateway.supervisor.state == "active", 5.0)
+        before = chain.side.summary()["blocked_cycles"].get("brake_pressed", 0)
+        for _ in range(50):
+            chain.step()
+        summary = chain.side.summary()
+        assert not chain.side.status().engaged and summary["engagements"] == 0
+        assert summary["blocked_cycles"]["brake_pressed"] - before == 50
+        assert summary["blocked_cycles"]["cruise_not_engaged"] >= 50  # the brake cancelled it
+    finally:
+        chain.close()
+
+
 @pytest.mark.parametrize("argv,code,message", [
     (["gateway", "--car", "TESLA_MODEL_3", "--link-channel", "vcan0", "--car-interface",
       "socketcan", "--car-channel", "can0", "--adas-channel", "can1"], 3, "not a test bus"),

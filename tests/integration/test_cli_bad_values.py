@@ -178,6 +178,8 @@ CASES: list[tuple[list[str], int, str]] = [
     (["controller", "--heartbeat-period", "-1"], 2, "(0, 1] s"),
     (["controller", "--state-timeout", "0"], 2, "--state-timeout: must be in (0, 1] s"),
     (["controller", "--rt-priority", "-1"], 2, "[0, 99]"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--rt-priority", "100"], 2, "[0, 99]"),
+    (["car", "--car", "TESLA_MODEL_3", "--rt-priority", "-2"], 2, "[0, 99]"),
     (["controller", "--fault-seed", "x"], 2, "--fault-seed: "),
     (["controller", "--traction-rate", "nan"], 2, "finite"),
     (["controller", "--traction-min=-3e4"], 2, "[-20000, 20000] N, got -3e4"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 import importlib.util
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -95,3 +96,25 @@ def test_node_processes_start_without_python_cans_mf4_support(tmp_path) -> None:
     import can.io.mf4  # this process (the tests) still has MF4 when asammdf is installed
 
     assert can.io.mf4.asammdf is not None or importlib.util.find_spec("asammdf") is None
+
+
+@pytest.mark.parametrize("argv, has_mf4", [
+    (["record", "-i", "virtual", "-c", "x", "--duration", "0.05", "--out", "{d}/bus.log"], False),
+    (["record", "-i", "virtual", "-c", "x", "--duration", "0.05", "--out", "{d}/bus.mf4"], True),
+    (["record", "-i", "virtual", "-c", "x", "--duration", "0.05", "--log-format", "mf4",
+      "--out", "{d}/bus.mf4"], True),
+])
+def test_the_recorder_imports_mf4_support_only_for_an_mf4_log(tmp_path, argv, has_mf4) -> None:
+    """hil record and hil run need asammdf only when their command line names
+    MF4; an MF4 log written that way reads back with its frames."""
+    if has_mf4:
+        pytest.importorskip("asammdf")
+    argv = [word.format(d=tmp_path) for word in argv]
+    code = ("import sys; from hil.cli import main; rc = main(%r); "
+            "print(rc, sys.modules.get('asammdf') is not None)" % argv)
+    probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    assert probe.stdout.split() == ["0", str(has_mf4)]
+    log = Path(argv[argv.index("--out") + 1])
+    assert log.is_file()
