@@ -16,7 +16,9 @@ leaves the previous value in force. Before the first delivery the actuator
 holds 0 (the plant emulator's start). Frames of one command never overtake
 each other (one CAN ID leaves a node's transmit queue in order): a frame
 arriving before the previous one of the same command is applied together
-with it, and the later value wins.
+with it, and the later value wins. Or, with :class:`ReplayedLinkParams`, no
+model at all: the arrivals a HIL run's plant recorded, applied again at the
+same instants (what the law sends in the replay is not transmitted).
 
 Random draws, so that a run is reproducible and one command's traffic does
 not change the other's losses: command c (0 = traction, 1 = steering) has
@@ -109,6 +111,36 @@ class MeasuredLinkParams(LinkParams):
                              "jitter_s = 0")
 
 
+@dataclass(frozen=True)
+class ReplayedLinkParams(LinkParams):
+    """The commands a HIL run's plant applied, applied again at the same
+    instants, whatever the law computes now: the offline plant gets exactly the
+    emulator's inputs (an open-loop replay of the link). With the HIL run's
+    application record (``plant_applied.csv``, re-timed to the first sample),
+    the offline trajectory, and so the law's inputs and outputs, must be the
+    HIL run's, sample for sample: what is left between the two is the link's
+    timing only."""
+
+    # (t [s] after the first sample, command index (0 = T, 1 = δ), value [N or rad]),
+    # in time order; applied from the first plant sub-step at or after t
+    applied: tuple[tuple[float, int, float], ...] = ()
+    plant_arming: bool = True  # the emulator's arming (see MeasuredLinkParams)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        rows = self.applied
+        if not isinstance(rows, tuple) or not rows or not all(
+                isinstance(r, tuple) and len(r) == 3 and r[1] in (0, 1)
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                        and math.isfinite(v) for v in (r[0], r[2])) and r[0] >= 0.0
+                for r in rows) or any(b[0] < a[0] for a, b in zip(rows, rows[1:])):
+            raise ValueError("ReplayedLinkParams.applied must be a non-empty tuple of (t >= 0 s, "
+                             "command 0|1, finite value) in time order")
+        if not self.ideal:
+            raise ValueError("ReplayedLinkParams replays the applied instants: give no delay, "
+                             "jitter or loss")
+
+
 class LinkFrame(NamedTuple):
     command: int  # index into COMMANDS
     sent_k: int  # control sample of the transmission
@@ -146,6 +178,9 @@ class CommandLink:
         # applied before it); None: not yet
         self.armed_substep: int | None = None if getattr(self.params, "plant_arming", False) \
             else 0
+        self.replaying = bool(getattr(self.params, "applied", ()))
+        for t_s, command, value in getattr(self.params, "applied", ()):
+            self._pending[command].append((self.arrival_offset_substeps(t_s), float(value)))
 
     def _draw(self, command: int) -> tuple[float, float]:
         i = self._next_draw[command]
@@ -162,6 +197,8 @@ class CommandLink:
         return max(0, math.ceil(delay_s / self.plant_dt_s - 1e-9))
 
     def _send(self, command: int, k: int, value: float) -> None:
+        if self.replaying:  # the recorded applications stand for the frames
+            return
         p = self.params
         u_drop, u_jitter = self._draw(command)
         if u_drop < p.drop_rate:

@@ -11,7 +11,8 @@ can-utils alongside on the same bus:
   run folder, its frame total must equal candump's, and ``hil busload``
   compares its own figures with it (kept as ``busload-vs-canbusload.txt``);
 * the same checks as the in-process tests: command frames equal trigger
-  counts, the indices close to the offline simulation (``hil sim``).
+  counts; and the run equals the offline closed loop (``hil sim``) fed the
+  plant's own record of when it applied each command, sample for sample.
 
 Then the periodic (time-triggered) baseline with the heartbeat sent by the
 kernel's broadcast manager (``hil controller --heartbeat-bcm``), and the
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import shutil
 import subprocess
 import time
@@ -138,27 +140,23 @@ def test_command_frames_equal_trigger_counts(event_run):
     assert on_bus[ID_T] < samples and on_bus[ID_D] < samples
 
 
-def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(event_run):
-    """The processes run against its error model: the offline closed loop
-    (``hil sim`` through the DBC) with the command delays this run had, where
-    it had them, and the plant emulator's start.
+def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_run):
+    """Exact, whatever the guest's load: the offline closed loop (``hil sim``
+    through the DBC) with its link replaced by the plant's own application
+    record (``plant_applied.csv``: each command from the 1 ms instant the plant
+    applied it; :class:`simulation.link.ReplayedLinkParams`), the one part of
+    the run that depends on timing. Model (5) must then give every state
+    sample the controller decoded, to half an LSB of the DBC (the emulator
+    integrated what it received, late wake-ups or not), so the law sees the
+    same inputs, and its outputs and trigger decisions must be the controller
+    process's, sample for sample.
 
-    The delay of each command, in simulated time, is measured from the plant's
-    applied record: the plant applies a command at the first 1 ms instant at
-    or after it was received, and the sample it answers was taken at its state
-    instant (see :func:`measured_command_delays`). Model: the offline link
-    (simulation.link) replaying the measured delays in time (a frame sent at
-    t gets the delay measured at the latest sample time <= t: the delays are
-    correlated in time, e.g. 39-64 ms for the first commands while the
-    controller's first steps ran in the guest; drawn at random instead, as a
-    bootstrap, those land anywhere in the run and move MTE-L_e by 3 %, outside
-    the spread), rounded up to the 1 ms plant step as the plant does; the
-    plant's arming (nothing applied and the vehicle held at rest until both
-    commands have arrived, ``plant_arming``: the offline actuator would apply
-    T alone and let the car roll back under the rolling resistance); and ψ(0)
-    perturbed by k·1e-9 rad (the counts are chaotic): 7 runs. The tolerance is
-    the model's own spread: the HIL index lies within twice the largest
-    deviation of the 7 offline runs from their median."""
+    Reported, not asserted: the closed loop with the measured command delays
+    in place of the record (7 runs, ψ(0) perturbed by k·1e-9 rad). Its indices
+    scatter beyond that ensemble's own spread: the trigger counts are chaotic
+    in the delays as well (TST-T 185..392 for constant delays of 0..40 ms on
+    this scenario), and offline the delays land on other commands than in the
+    run (metrics-vs-offline.json)."""
     import dataclasses
 
     import numpy as np
@@ -166,12 +164,46 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from hil_common import quantise as q
-    from simulation.link import MeasuredLinkParams
+    from simulation.link import MeasuredLinkParams, ReplayedLinkParams
     from simulation.simulator import Quantiser, simulate
 
-    times, delays = measured_command_delays(event_run["hil_dir"])
+    hil_dir = event_run["hil_dir"]
+    pairs, origin = applied_commands(hil_dir)
+    # in time order; the plant's record order kept among commands applied together
+    replay = tuple(sorted(((a - origin, 0 if command == "traction" else 1, value)
+                           for _, a, command, value in pairs), key=lambda r: r[0]))
+    result = simulate(make_controller("et-acc"), get_scenario(SCENARIO), plant_dt_s=0.001,
+                      duration_s=event_run["duration_s"],
+                      quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
+                      link=ReplayedLinkParams(applied=replay))
+    with open(hil_dir / "samples.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    columns = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
+    decoded = np.array([[float(r[c]) for c in columns] for r in rows])
+    assert decoded.shape == result.state.shape, (decoded.shape, result.state.shape)
+    lsb = q.resolution()
+    half = np.array([0.5 * lsb[c] for c in columns]) + 1e-9
+    deviation = np.abs(result.state - decoded)
+    print(f"\n[hil tier] replay of {len(replay)} applied commands (sample 0 at plant time "
+          f"{origin:.2f} s): max |model (5) - decoded| / LSB = "
+          + ", ".join(f"{c} {m:.3f}" for c, m in zip(columns, deviation.max(axis=0) /
+                                                     (2 * (half - 1e-9)))))
+    worst = int(np.argmax((deviation > half).any(axis=1)))
+    assert (deviation <= half).all(), (worst, rows[worst]["t_s"], deviation[worst], half)
+    for flag, offline in (("traction_sent", result.traction_sent),
+                          ("steering_sent", result.steering_sent)):
+        assert [r[flag] == "1" for r in rows] == [bool(v) for v in offline], flag
+    for column in ("traction_law_n", "steering_law_rad"):
+        assert [float(r["internal." + column]) for r in rows] == \
+            [float(v) for v in result.internals[column]], column
+    hil = read_json(hil_dir / "metrics.json")
+    replayed = result.metrics()
+    assert (hil["tst_t"], hil["tst_delta"]) == (replayed["tst_t"], replayed["tst_delta"])
+
+    # the closed loop with the measured delays instead of the record: a report
+    times, delays = measured_command_delays(hil_dir)
     p5, p50, p95 = (float(np.percentile(delays, p)) for p in (5, 50, 95))
-    print(f"\n[hil tier] command delay (simulated): {delays.size} commands, p5 {p5 * 1e3:.2f} "
+    print(f"[hil tier] command delay (simulated): {delays.size} commands, p5 {p5 * 1e3:.2f} "
           f"p50 {p50 * 1e3:.2f} p95 {p95 * 1e3:.2f} max {delays.max() * 1e3:.2f} ms")
     base = get_scenario(SCENARIO)
     keys = ("mte_le_m", "mte_psi_rad", "tst_t", "tst_delta")
@@ -180,55 +212,46 @@ def test_indices_within_the_spread_of_the_offline_run_with_the_measured_delay(ev
         state = list(base.initial_state)
         state[2] += k * 1e-9
         scenario = dataclasses.replace(base, initial_state=tuple(state))
-        result = simulate(make_controller("et-acc"), scenario, plant_dt_s=0.001,
-                          duration_s=event_run["duration_s"],
-                          quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
-                          link=MeasuredLinkParams(
-                              delay_samples_s=tuple(float(d) for d in delays),
-                              delay_times_s=tuple(float(t) for t in times),
-                              plant_arming=True, seed=k + 3))
-        ensemble.append(result.metrics())
-    hil = read_json(event_run["hil_dir"] / "metrics.json")
+        ensemble.append(simulate(
+            make_controller("et-acc"), scenario, plant_dt_s=0.001,
+            duration_s=event_run["duration_s"],
+            quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
+            link=MeasuredLinkParams(delay_samples_s=tuple(float(d) for d in delays),
+                                    delay_times_s=tuple(float(t) for t in times),
+                                    plant_arming=True, seed=k + 3)).metrics())
     comparison = {}
     for key in keys:
         values = np.array([m[key] for m in ensemble], dtype=float)
-        median = float(np.median(values))
-        spread = float(np.max(np.abs(values - median)))
-        comparison[key] = {"hil": hil[key], "offline_median": median,
-                           "offline_min": float(values.min()), "offline_max": float(values.max()),
-                           "tolerance": 2 * spread}
+        comparison[key] = {"hil": hil[key], "replayed": replayed[key],
+                           "offline_median": float(np.median(values)),
+                           "offline_min": float(values.min()), "offline_max": float(values.max())}
     (event_run["run_dir"] / "metrics-vs-offline.json").write_text(json.dumps(
         {"delay_ms": {"p5": p5 * 1e3, "p50": p50 * 1e3, "p95": p95 * 1e3,
                       "max": float(delays.max()) * 1e3, "count": int(delays.size)},
-         "indices": comparison}, indent=2) + "\n")
-    print("[hil tier] indices, SocketCAN processes vs the offline run with the measured delay "
+         "sample_origin_s": origin, "indices": comparison}, indent=2) + "\n")
+    print("[hil tier] indices: SocketCAN processes | replayed | offline with the measured delays "
           "(7 runs):")
     for key, row in comparison.items():
-        print(f"  {key}: hil {row['hil']:.6g}  offline median {row['offline_median']:.6g} "
-              f"[{row['offline_min']:.6g}, {row['offline_max']:.6g}]  tolerance "
-              f"±{row['tolerance']:.3g}")
-    for key, row in comparison.items():
-        assert abs(row["hil"] - row["offline_median"]) <= row["tolerance"], (key, row)
+        print(f"  {key}: hil {row['hil']:.6g} | replayed {row['replayed']:.6g} | offline median "
+              f"{row['offline_median']:.6g} [{row['offline_min']:.6g}, {row['offline_max']:.6g}]")
 
 
-def measured_command_delays(hil_dir) -> "tuple[np.ndarray, np.ndarray]":
-    """(sample times, delays) of the applied commands in time order: each
-    command's delay [s of simulated time] after the state instant of the
-    sample it answers. triggers.csv gives each command's sample
-    time t (scenario time), plant_applied.csv the plant's application instant
-    a (plant time); paired in order by command and value. The sample t = 0 is
-    the plant's state instant P0, a multiple of 10 ms with a - t >= P0 for
-    every command: P0 = the 10 ms floor of min(a - t) (the fastest command is
-    faster than one sample period), and the delay is a - t - P0."""
-    import numpy as np
-
+def applied_commands(hil_dir) -> "tuple[list[tuple[float, float, str, float]], float]":
+    """The commands the plant applied, each with the sample it answers:
+    (sample time t, plant time a, command, value), and the plant time of
+    sample t = 0. triggers.csv gives each command's sample time t (scenario
+    time), plant_applied.csv the plant's application instant a (plant time);
+    paired in order by command and value. Sample 0 is the plant's state
+    instant P0, a multiple of 10 ms with a - t >= P0 for every command:
+    P0 = the 10 ms floor of min(a - t) (the fastest command takes less than
+    one sample period)."""
     with open(hil_dir / "triggers.csv", newline="") as handle:
         sent = [(r["command"], float(r["value"]), float(r["t_s"]))
                 for r in csv.DictReader(handle)]
     with open(hil_dir / "plant_applied.csv", newline="") as handle:
         applied = [(r["command"], float(r["value"]), float(r["t_s"]))
                    for r in csv.DictReader(handle)]
-    gaps = []
+    pairs = []
     for command in ("traction", "steering"):
         queue = [(v, t) for c, v, t in sent if c == command]
         i = 0
@@ -238,13 +261,21 @@ def measured_command_delays(hil_dir) -> "tuple[np.ndarray, np.ndarray]":
             while i < len(queue) and queue[i][0] != value:
                 i += 1  # sent, not applied (e.g. after the plant's stop)
             assert i < len(queue), f"applied {command} {value} at {at} was never sent"
-            gaps.append((queue[i][1], at - queue[i][1]))
+            pairs.append((queue[i][1], at, command, value))
             i += 1
-    gaps.sort()
-    times = np.array([t for t, _ in gaps])
-    gap = np.array([g for _, g in gaps])
-    origin = np.floor(gap.min() / 0.01 + 1e-9) * 0.01
-    return times, gap - origin
+    origin = math.floor(min(a - t for t, a, _, _ in pairs) / 0.01 + 1e-9) * 0.01
+    return pairs, origin
+
+
+def measured_command_delays(hil_dir) -> "tuple[np.ndarray, np.ndarray]":
+    """(sample times, delays) of the applied commands in time order: each
+    command's delay [s of simulated time] after the state instant of the
+    sample it answers (a - t - P0, :func:`applied_commands`)."""
+    import numpy as np
+
+    pairs, origin = applied_commands(hil_dir)
+    gaps = sorted((t, a - t - origin) for t, a, _, _ in pairs)
+    return np.array([t for t, _ in gaps]), np.array([g for _, g in gaps])
 
 
 def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):

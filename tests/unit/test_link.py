@@ -10,7 +10,7 @@ import pytest
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
 from simulation.link import (CommandLink, LinkFrame, LinkParams, MeasuredLinkParams,
-                             parse_duration_s)
+                             ReplayedLinkParams, parse_duration_s)
 from simulation.simulator import simulate
 from sim_fakes import ProportionalLaw
 
@@ -260,3 +260,38 @@ def test_plant_arming_applies_nothing_until_both_commands_arrived():
     assert first >= 10
     assert np.array_equal(armed.state[:first + 1], np.repeat(armed.state[:1], first + 1, axis=0))
     assert not np.array_equal(free.state[:first + 1], free.state[:1].repeat(first + 1, axis=0))
+
+
+def test_a_replay_of_the_arrivals_is_the_run_that_had_them():
+    """ReplayedLinkParams: the arrivals a jittered, lossy, armed link produced,
+    replayed as (t, command, value), give the same trajectory bit for bit,
+    whatever the law in the replay sends."""
+    params = MeasuredLinkParams(delay_samples_s=(0.0013, 0.004, 0.0267), drop_rate=0.1,
+                                plant_arming=True, seed=5)
+    run = simulate(ProportionalLaw(50.0, 0.01), ROUND, duration_s=4.0, link=params)
+    # in time order, the send order kept among frames arriving together (the later wins)
+    arrivals = tuple(sorted(((f.arrival_substep * 0.001, f.command, f.value)
+                             for f in run.link_frames if not f.dropped), key=lambda a: a[0]))
+
+    class Silent(ProportionalLaw):  # sends nothing: the replay alone drives the plant
+        def step(self, t, meas, ref):
+            return super().step(t, meas, ref)._replace(traction_sent=False, steering_sent=False)
+
+    for law in (ProportionalLaw(50.0, 0.01), Silent(50.0, 0.01)):
+        replay = simulate(law, ROUND, duration_s=4.0, link=ReplayedLinkParams(applied=arrivals))
+        np.testing.assert_array_equal(replay.state, run.state)
+        np.testing.assert_array_equal(replay.traction_n, run.traction_n)
+        assert replay.link_frames == []
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({}, "non-empty tuple"),
+    ({"applied": ((0.0, 2, 1.0),)}, "command 0|1"),
+    ({"applied": ((0.02, 0, 1.0), (0.01, 1, 0.0))}, "in time order"),
+    ({"applied": ((-0.01, 0, 1.0),)}, "t >= 0"),
+    ({"applied": ((0.0, 0, math.nan),)}, "finite value"),
+    ({"applied": ((0.0, 0, 1.0),), "delay_s": 0.01}, "no delay, jitter or loss"),
+])
+def test_bad_replays_are_rejected(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ReplayedLinkParams(**kwargs)
