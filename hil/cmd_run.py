@@ -76,6 +76,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--ready-timeout", type=cliargs.positive(3600.0, "s"), default=60.0,
                         help="multi-process runs: how long each node may take to start [s] "
                              "(a slow VM imports for a minute)")
+    parser.add_argument("--spawn", choices=("fork", "exec"), default=None,
+                        help="multi-process runs: each node forked from this process once it "
+                             "has imported what the nodes import (no interpreter start, no "
+                             "repeated imports), or a new interpreter (exec); by default fork "
+                             "where the OS has it")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true",
                       help="embedded run paced at 1x wall time")
@@ -320,6 +325,7 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         heartbeat_period_s=args.heartbeat_period, heartbeat_bcm=args.heartbeat_bcm,
         state_timeout_s=args.state_timeout, rt_priority=args.rt_priority,
         time_scale=args.time_scale, ready_timeout_s=args.ready_timeout, arm=args.arm,
+        **({"spawn": args.spawn} if args.spawn else {}),
         realtime=args.realtime,
         parts=tuple(parts_from_args(args)),  # the Zenoh bridge + sink with --zenoh
         # the controller process opens its own Zenoh sink

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -29,6 +30,9 @@ class RunOptions:
     rt_priority: int = 0  # SCHED_FIFO priority of the loops (0: default scheduler)
     time_scale: float = 1.0  # simulated seconds per wall second (processes)
     ready_timeout_s: float = 60.0  # processes: how long each node may take to start [s]
+    # processes: "fork" (each node forked from this process, which imported what the
+    # nodes import) or "exec" (each node a new interpreter)
+    spawn: str = "fork" if hasattr(os, "fork") else "exec"
     arm: bool = False  # allow command frames on a bus that is not a test bus
     realtime: bool = False  # embedded: pace the simulated clock at 1x wall time
     transport_delay: bool = False  # embedded: commands act one plant step late
@@ -57,6 +61,7 @@ class RunOptions:
 #: what each engine cannot honour, with the reason shown to the user
 UNSUPPORTED: dict[str, dict[str, str]] = {
     "embedded": {
+        "spawn": "the embedded run starts no processes",
         "ready_timeout_s": "the embedded run starts no processes",
         "heartbeat_bcm": "the broadcast manager needs SocketCAN (processes mode)",
         "rt_priority": "the embedded run has no real-time loops (use --threads or processes)",
@@ -65,6 +70,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "car": "the chain has its own engine (runner.chain.run_chain)",
     },
     "threads": {
+        "spawn": "threads start no processes",
         "ready_timeout_s": "threads start no processes",
         "realtime": "threads always run at 1x",
         "transport_delay": "threads have their real transport delay",
@@ -82,6 +88,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "car": "the chain runs embedded or as processes",
     },
     "chain": {
+        "spawn": "the embedded chain starts no processes",
         "ready_timeout_s": "the embedded chain starts no processes",
         "car_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
         "adas_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
@@ -119,6 +126,7 @@ def option_flag(name: str) -> str:
     """The command-line spelling of an option (for messages)."""
     return {"heartbeat_bcm": "--heartbeat-bcm", "rt_priority": "--rt-priority",
             "time_scale": "--time-scale", "ready_timeout_s": "--ready-timeout",
+            "spawn": "--spawn",
             "realtime": "--realtime", "parts": "--zenoh",
             "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
             "sink": "a telemetry sink", "controller_argv": "controller process options",

@@ -17,7 +17,7 @@ import sys
 import time
 from typing import Any
 
-from hil_common.process import wait_ready
+from hil_common.process import ForkRefused, fork_module, wait_ready
 from hil_common.runfolder import (APPLIED, CAR_LOGS, CAR_SUMMARY, CAR_TRUTH, CONTROLLER_SUMMARY,
                                   GATEWAY_SUMMARY, PLANT_SUMMARY, RECORDER_SUMMARY, write_json)
 from hil_common.runparts import RunContext, RunPart, stop_parts, stop_process
@@ -72,6 +72,28 @@ def _named_bus_argv(name: str, config: dict[str, Any]) -> list[str]:
     return argv
 
 
+# what the node processes import (their subcommands import them lazily): with
+# spawn "fork" this process imports them once and every node starts with them
+_NODE_MODULES = ("hil_common.bus", "hil_common.clock", "hil_common.codec",
+                 "hil_common.recorder", "hil_common.runfolder", "link.safety", "runner.cli",
+                 "runner.setup", "controller_app.loop", "telemetry_bridge.runpart")
+_PLANT_MODULES = ("plant_emulator.loop", "plant_emulator.params")
+_CAR_MODULES = ("vehicle.gateway", "vehicle.carside", "vehicle.car_emulator")
+
+
+def preload_node_modules(car: bool) -> None:
+    """Import what the nodes of a run import (and compile or load the model's
+    JIT), so that forked nodes inherit it."""
+    import importlib
+
+    for name in (*_NODE_MODULES, *(_CAR_MODULES if car else _PLANT_MODULES)):
+        importlib.import_module(name)
+    from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
+
+    rk4_advance((0.0, 0.0, 0.0, 1.0, 0.0, 0.0), 0.0, 0.0, 0.001, 1,
+                model_coefficients(VehicleParams()))
+
+
 def run_processes(options: RunOptions) -> dict[str, Any]:
     """The run as processes. With ``options.car`` the chain: ``hil car`` (the
     car emulator on the car's buses) and ``hil gateway`` in the plant's place,
@@ -85,7 +107,10 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.glob("ready.*"):
         stale.unlink()
-    base = [sys.executable, "-m", "hil"]
+    base: list[str] = []  # the node's ``hil`` command line (after ``python -m hil``)
+    spawn = options.spawn
+    if spawn == "fork":
+        preload_node_modules(bool(options.car))
     bus = bus_argv(options.bus_config)
     scale = ["--time-scale", repr(options.time_scale)]
     rt_priority = ["--rt-priority", str(options.rt_priority)] if options.rt_priority else []
@@ -108,15 +133,24 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         law_params = [f"--param={k}={v!r}" for k, v in knowledge.items()
                       if k not in options.controller_overrides]
 
-    def start(name: str, argv: list[str]) -> subprocess.Popen:
-        log = open(run_dir / f"{name}.stderr.log", "w")
+    def start(name: str, argv: list[str]) -> Any:
+        nonlocal spawn
+        log_path = run_dir / f"{name}.stderr.log"
+        if spawn == "fork":
+            try:
+                procs[name] = fork_module("hil", argv, log_path, {"PYTHONUNBUFFERED": "1"})
+                return procs[name]
+            except ForkRefused as exc:
+                logger.warning("starting the nodes as new interpreters, not forked: %s", exc)
+                spawn = "exec"
+        log = open(log_path, "w")
         logs.append(log)
-        process = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
-                                   env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        procs[name] = process
-        return process
+        procs[name] = subprocess.Popen([sys.executable, "-m", "hil", *argv], stdout=log,
+                                       stderr=subprocess.STDOUT,
+                                       env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return procs[name]
 
-    def start_ready(*nodes: tuple[str, list[str]]) -> list[subprocess.Popen]:
+    def start_ready(*nodes: tuple[str, list[str]]) -> list[Any]:
         """Start ``nodes`` (name, argv) at once and wait until each is ready: their
         start-ups overlap (a minute each in the test VM), the groups stay in order."""
         started = [(name, run_dir / f"ready.{name}",
@@ -219,7 +253,8 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                     bus={k: v for k, v in options.bus_config.items()
                          if isinstance(v, (str, int, float))},
                     time_scale=options.time_scale, exit_codes=codes,
-                    controller_fault=controller_summary.get("fault"), phases_s=phases, **extra)
+                    controller_fault=controller_summary.get("fault"), phases_s=phases,
+                    spawn=spawn, **extra)
 
 
 def car_bus_configs(options: RunOptions) -> dict[int, dict[str, Any]]:

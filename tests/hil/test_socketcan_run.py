@@ -91,6 +91,8 @@ def test_event_run_completed_as_separate_processes(event_run):
     assert run["bus"]["interface"] == "socketcan"
     assert run["time_scale"] == pytest.approx(TIME_SCALE)
     assert run["exit_codes"] == {"controller": 0, "plant": 0, "recorder": 0}
+    assert run["spawn"] == "fork"  # the default: nodes forked from hil run
+    print(f"\n[hil tier] event run phases (wall s): {run['phases_s']}")
     controller = read_json(event_run["hil_dir"] / "controller_summary.json")
     assert controller["fault"] is None, controller
     assert controller["finished"] is True
@@ -451,7 +453,8 @@ def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel)
     """``hil run --plant-param steering_rate_limit_radps=0.35`` as processes:
     ``hil plant`` gets the limit on its command line, its road-wheel angle
     never moves faster (the summary's largest step per 1 ms sub-step), and
-    every state period's mean applied δ is in plant_applied.csv."""
+    every state period's mean applied δ is in plant_applied.csv. With
+    ``--spawn exec`` (each node a new interpreter; the other runs fork them)."""
     run_dir = ARTIFACTS / "steering-rate-limit"
     shutil.rmtree(run_dir, ignore_errors=True)
     duration_s = PERIODIC_DURATION_S
@@ -459,13 +462,14 @@ def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel)
                        "--interface", "socketcan", "--channel", vcan_channel,
                        "--scenario", SCENARIO, "--controller", "et-acc-smooth",
                        "--time-scale", repr(TIME_SCALE), "--duration", repr(duration_s),
-                       "--plant-param", "steering_rate_limit_radps=0.35",
+                       "--plant-param", "steering_rate_limit_radps=0.35", "--spawn", "exec",
                        "--out", str(run_dir), "--no-plots", "--no-busload")
     with open(ARTIFACTS / "steering-rate-limit.log", "w") as log:
         result = subprocess.run(argv, cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT,
                                 timeout=duration_s / TIME_SCALE + STARTUP_ALLOWANCE_S)
     assert result.returncode in (0, 1)  # 1: a controller fault from late wake-ups in the VM
-    assert read_json(run_dir / "run.json")["plant_params"] == {"steering_rate_limit_radps": 0.35}
+    run = read_json(run_dir / "run.json")
+    assert run["plant_params"] == {"steering_rate_limit_radps": 0.35} and run["spawn"] == "exec"
     actuator = read_json(run_dir / "plant_summary.json")["steering_actuator"]
     assert actuator["rate_limit_radps"] == 0.35
     assert actuator["max_step_rad"] <= 0.35 * 0.001 + 2.0 ** -52  # one rounding of |δ| <= 1 rad

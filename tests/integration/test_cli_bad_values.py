@@ -140,6 +140,8 @@ CASES: list[tuple[list[str], int, str]] = [
     (["run", "--state-timeout", "-1"], 2, "--state-timeout: must be in (0, 1] s"),
     (["run", "--rt-priority", "-3"], 2, "--rt-priority: must be in [0, 99]"),
     (["run", "--rt-priority", "100"], 2, "[0, 99]"),
+    (["run", "--spawn", "vfork"], 2, "invalid choice: 'vfork'"),
+    (["run", "--spawn", "exec"], 2, "--spawn is not supported by the embedded run"),
     (["run", "--fault-seed", "-1"], 2, "--fault-seed: must be in [0, 2147483647]"),
     (["run", "--fault", "drop=2"], 2, "--fault: bad fault item 'drop=2'"),
     (["run", "--plant-fault", "busoff=x"], 2, "--plant-fault: "),
