@@ -1,10 +1,13 @@
 """Recorder, plant and controller as separate processes (``hil record``,
-``hil plant``, ``hil controller``) on one bus (SocketCAN), each on its own
-monotonic clock (a chain run: ``hil car`` and ``hil gateway`` in the plant's
-place, on the link bus and the car's buses). Started in that order, each waited for (ready file); the run
-ends when the controller finishes its stop sequence; then the plant and the
-recorder get SIGINT. A signal to this process (``should_stop``) is passed on
-to the controller as SIGINT: it runs its stop sequence and the run folder is
+``hil plant``, ``hil controller``, each given as its ``hil`` command line;
+forked from this process once it has their imports, or new interpreters) on
+one bus (SocketCAN), each on its own monotonic clock (a chain run: ``hil car``
+and ``hil gateway`` in the plant's place, on the link bus and the car's
+buses). The recorders start first, then the vehicle side and the controller
+together, each waited for (ready file); the run ends when the controller
+finishes its stop sequence; then the vehicle side and the recorders get
+SIGINT. A signal to this process (``should_stop``) is passed on to the
+controller as SIGINT: it runs its stop sequence and the run folder is
 completed as usual, marked as interrupted."""
 from __future__ import annotations
 
@@ -107,7 +110,6 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in run_dir.glob("ready.*"):
         stale.unlink()
-    base: list[str] = []  # the node's ``hil`` command line (after ``python -m hil``)
     spawn = options.spawn
     if spawn == "fork":
         preload_node_modules(bool(options.car))
@@ -116,7 +118,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
     rt_priority = ["--rt-priority", str(options.rt_priority)] if options.rt_priority else []
     heartbeat = [] if options.heartbeat_period_s is None else \
         ["--heartbeat-period", repr(options.heartbeat_period_s)]
-    procs: dict[str, subprocess.Popen] = {}
+    procs: dict[str, Any] = {}  # name -> ForkedProcess or subprocess.Popen
     logs = []
     ctx = RunContext(run_dir, False, options.bus_config, setup.scenario.name,
                      options.controller, setup.trigger_mode, options.time_scale)
@@ -167,12 +169,12 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         # controller together (the controller waits for state frames; a plant ready
         # before it latches never_armed and is re-armed by it)
         recorders = [("recorder", [
-            *base, "record", *bus, "--out", str(run_dir / options.log_name),
+            "record", *bus, "--out", str(run_dir / options.log_name),
             "--summary", str(run_dir / RECORDER_SUMMARY)])]
         for number, config in car_buses.items():
             log_name = CAR_LOGS.get(number, f"bus{number}")
             recorders.append((f"recorder-{log_name}", [
-                *base, "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
+                "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
                 "--summary", str(run_dir / f"recorder_{log_name}_summary.json")]))
         start_ready(*recorders)
         phases["recorders_ready_s"] = time.perf_counter() - wall_start
@@ -185,25 +187,25 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             if 2 in car_buses:
                 car_argv += ["--adas-channel", str(car_buses[2]["channel"])]
             nodes = [("car", [
-                *base, "car", "--car", options.car, *car_argv, *scale,
+                "car", "--car", options.car, *car_argv, *scale,
                 "--scenario", options.scenario, "--truth", str(run_dir / CAR_TRUTH),
                 "--summary", str(run_dir / "car_emulator_summary.json"), *rt_priority]),
                 ("gateway", [
-                    *base, "gateway", "--car", options.car, *car_argv,
+                    "gateway", "--car", options.car, *car_argv,
                     *_named_bus_argv("link", options.bus_config), *scale,
                     "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
                     "--applied", str(run_dir / APPLIED), *heartbeat, *rt_priority,
                     *(["--arm"] if options.arm else [])])]
         else:
             nodes = [("plant", [
-                *base, "plant", *bus, *scale, "--scenario", options.scenario,
+                "plant", *bus, *scale, "--scenario", options.scenario,
                 "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
                 *rt_priority,
                 *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
                   if options.plant_fault else []),
                 *plant_argv(options), *heartbeat])]
         nodes.append(("controller", [
-            *base, "controller", *bus, *scale, "--scenario", options.scenario,
+            "controller", *bus, *scale, "--scenario", options.scenario,
             "--controller", options.controller, "--trigger-mode", setup.trigger_mode,
             "--duration", repr(setup.duration_s), "--out", str(run_dir), *heartbeat,
             *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)]))
