@@ -178,8 +178,9 @@ class CommandLink:
         # applied before it); None: not yet
         self.armed_substep: int | None = None if getattr(self.params, "plant_arming", False) \
             else 0
-        self.replaying = bool(getattr(self.params, "applied", ()))
-        for t_s, command, value in getattr(self.params, "applied", ()):
+        applied = getattr(self.params, "applied", ())
+        self.replaying = bool(applied)
+        for t_s, command, value in applied:
             self._pending[command].append((self.arrival_offset_substeps(t_s), float(value)))
 
     def _draw(self, command: int) -> tuple[float, float]:
