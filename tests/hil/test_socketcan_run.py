@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import shutil
 import subprocess
 import time
@@ -146,12 +145,12 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
     """Exact, whatever the guest's load: the offline closed loop (``hil sim``
     through the DBC) with its link replaced by the plant's own application
     record (``plant_applied.csv``: each command from the 1 ms instant the plant
-    applied it; :class:`simulation.link.ReplayedLinkParams`), the one part of
-    the run that depends on timing. Model (5) must then give every state
-    sample the controller decoded, to half an LSB of the DBC (the emulator
-    integrated what it received, late wake-ups or not), so the law sees the
-    same inputs, and its outputs and trigger decisions must be the controller
-    process's, sample for sample.
+    applied it; :mod:`simulation.replay`), the one part of the run that
+    depends on timing. Every state sample the controller decoded must then be
+    model (5)'s state as the DBC carries it (rounded to the LSB, saturated to
+    the signal's range as the plant's sensor saturates), bit for bit, so the
+    law sees the same inputs, and its outputs and trigger decisions must be
+    the controller process's, sample for sample.
 
     Reported, not asserted: the closed loop with the measured command delays
     in place of the record (7 runs, ψ(0) perturbed by k·1e-9 rad). Its indices
@@ -166,44 +165,26 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from hil_common import quantise as q
-    from simulation.link import MeasuredLinkParams, ReplayedLinkParams
+    from simulation.link import MeasuredLinkParams
+    from simulation.replay import command_delays, replay_run
     from simulation.simulator import Quantiser, simulate
 
     hil_dir = event_run["hil_dir"]
-    pairs, origin = applied_commands(hil_dir)
-    # in time order; the plant's record order kept among commands applied together
-    replay = tuple(sorted(((a - origin, 0 if command == "traction" else 1, value)
-                           for _, a, command, value in pairs), key=lambda r: r[0]))
-    result = simulate(make_controller("et-acc"), get_scenario(SCENARIO), plant_dt_s=0.001,
-                      duration_s=event_run["duration_s"],
-                      quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
-                      link=ReplayedLinkParams(applied=replay))
-    with open(hil_dir / "samples.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    columns = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
-    decoded = np.array([[float(r[c]) for c in columns] for r in rows])
-    assert decoded.shape == result.state.shape, (decoded.shape, result.state.shape)
-    lsb = q.resolution()
-    half = np.array([0.5 * lsb[c] for c in columns]) + 1e-9
-    deviation = np.abs(result.state - decoded)
-    print(f"\n[hil tier] replay of {len(replay)} applied commands (sample 0 at plant time "
-          f"{origin:.2f} s): max |model (5) - decoded| / LSB = "
-          + ", ".join(f"{c} {m:.3f}" for c, m in zip(columns, deviation.max(axis=0) /
-                                                     (2 * (half - 1e-9)))))
-    worst = int(np.argmax((deviation > half).any(axis=1)))
-    assert (deviation <= half).all(), (worst, rows[worst]["t_s"], deviation[worst], half)
-    for flag, offline in (("traction_sent", result.traction_sent),
-                          ("steering_sent", result.steering_sent)):
-        assert [r[flag] == "1" for r in rows] == [bool(v) for v in offline], flag
-    for column in ("traction_law_n", "steering_law_rad"):
-        assert [float(r["internal." + column]) for r in rows] == \
-            [float(v) for v in result.internals[column]], column
+    check = replay_run(hil_dir, get_scenario(SCENARIO), "et-acc", event_run["duration_s"])
+    plant = read_json(hil_dir / "plant_summary.json")
+    print(f"\n[hil tier] replay of {check.commands} applied commands (sample 0 at plant time "
+          f"{check.origin_s:.2f} s): decoded state == model (5) through the DBC in "
+          f"{int((check.decoded == check.expected).all(axis=1).sum())} of "
+          f"{len(check.rows)} samples; max |decoded - model (5)| / LSB = "
+          + ", ".join(f"{c} {m:.3f}" for c, m in check.max_error_lsb().items())
+          + f"; samples the plant sent saturated: {plant['state_saturations']}")
+    assert check.mismatches() == {}
+    replayed = check.result.metrics()
     hil = read_json(hil_dir / "metrics.json")
-    replayed = result.metrics()
     assert (hil["tst_t"], hil["tst_delta"]) == (replayed["tst_t"], replayed["tst_delta"])
 
     # the closed loop with the measured delays instead of the record: a report
-    times, delays = measured_command_delays(hil_dir)
+    times, delays = command_delays(hil_dir)
     p5, p50, p95 = (float(np.percentile(delays, p)) for p in (5, 50, 95))
     print(f"[hil tier] command delay (simulated): {delays.size} commands, p5 {p5 * 1e3:.2f} "
           f"p50 {p50 * 1e3:.2f} p95 {p95 * 1e3:.2f} max {delays.max() * 1e3:.2f} ms")
@@ -230,54 +211,12 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
     (event_run["run_dir"] / "metrics-vs-offline.json").write_text(json.dumps(
         {"delay_ms": {"p5": p5 * 1e3, "p50": p50 * 1e3, "p95": p95 * 1e3,
                       "max": float(delays.max()) * 1e3, "count": int(delays.size)},
-         "sample_origin_s": origin, "indices": comparison}, indent=2) + "\n")
+         "sample_origin_s": check.origin_s, "indices": comparison}, indent=2) + "\n")
     print("[hil tier] indices: SocketCAN processes | replayed | offline with the measured delays "
           "(7 runs):")
     for key, row in comparison.items():
         print(f"  {key}: hil {row['hil']:.6g} | replayed {row['replayed']:.6g} | offline median "
               f"{row['offline_median']:.6g} [{row['offline_min']:.6g}, {row['offline_max']:.6g}]")
-
-
-def applied_commands(hil_dir) -> "tuple[list[tuple[float, float, str, float]], float]":
-    """The commands the plant applied, each with the sample it answers:
-    (sample time t, plant time a, command, value), and the plant time of
-    sample t = 0. triggers.csv gives each command's sample time t (scenario
-    time), plant_applied.csv the plant's application instant a (plant time);
-    paired in order by command and value. Sample 0 is the plant's state
-    instant P0, a multiple of 10 ms with a - t >= P0 for every command:
-    P0 = the 10 ms floor of min(a - t) (the fastest command takes less than
-    one sample period)."""
-    with open(hil_dir / "triggers.csv", newline="") as handle:
-        sent = [(r["command"], float(r["value"]), float(r["t_s"]))
-                for r in csv.DictReader(handle)]
-    with open(hil_dir / "plant_applied.csv", newline="") as handle:
-        applied = [(r["command"], float(r["value"]), float(r["t_s"]))
-                   for r in csv.DictReader(handle)]
-    pairs = []
-    for command in ("traction", "steering"):
-        queue = [(v, t) for c, v, t in sent if c == command]
-        i = 0
-        for c, value, at in applied:
-            if c != command:
-                continue
-            while i < len(queue) and queue[i][0] != value:
-                i += 1  # sent, not applied (e.g. after the plant's stop)
-            assert i < len(queue), f"applied {command} {value} at {at} was never sent"
-            pairs.append((queue[i][1], at, command, value))
-            i += 1
-    origin = math.floor(min(a - t for t, a, _, _ in pairs) / 0.01 + 1e-9) * 0.01
-    return pairs, origin
-
-
-def measured_command_delays(hil_dir) -> "tuple[np.ndarray, np.ndarray]":
-    """(sample times, delays) of the applied commands in time order: each
-    command's delay [s of simulated time] after the state instant of the
-    sample it answers (a - t - P0, :func:`applied_commands`)."""
-    import numpy as np
-
-    pairs, origin = applied_commands(hil_dir)
-    gaps = sorted((t, a - t - origin) for t, a, _, _ in pairs)
-    return np.array([t for t, _ in gaps]), np.array([g for _, g in gaps])
 
 
 def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
