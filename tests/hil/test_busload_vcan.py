@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 
 from busload.canbusload import compare_log_with_canbusload, format_comparison
 from busload.offline import read_candump_log
+from tierutil import Peers, count_lines, frames_sent_on, wait_until
 
 pytestmark = pytest.mark.hil
 
@@ -36,21 +35,6 @@ def tool(name: str) -> str:
     return path
 
 
-def start(args: list[str], out: Path) -> subprocess.Popen:
-    return subprocess.Popen(args, stdout=out.open("wb"), stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL)
-
-
-def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-
-
 def keep_artifacts(*paths: Path, text: str | None = None, name: str = "") -> None:
     """Copy what the tier measured to $HIL_ARTIFACTS (if set) for the report."""
     root = os.environ.get("HIL_ARTIFACTS")
@@ -64,26 +48,21 @@ def keep_artifacts(*paths: Path, text: str | None = None, name: str = "") -> Non
         (target / f"{name}summary.txt").write_text(text + "\n")
 
 
-def count_lines(path: Path) -> int:
-    return sum(1 for line in path.read_text(errors="replace").splitlines() if line.strip())
-
-
 def test_exact_figures_agree_with_canbusload(vcan_channel, tmp_path):
-    canbusload, candump, cangen = tool("canbusload"), tool("candump"), tool("cangen")
-    cb_out, log = tmp_path / "canbusload.txt", tmp_path / "bus.log"
-    cb = start([canbusload, "-t", "-e", f"{vcan_channel}@500000"], cb_out)
-    dump = start([candump, "-L", vcan_channel], log)
+    cangen = tool("cangen")
+    for name in ("canbusload", "candump"):
+        tool(name)  # skipped without can-utils on a host
+    peers = Peers(tmp_path, vcan_channel)
     try:
-        time.sleep(1.5)
         # ~250 frames/s random standard frames, then extended ones (random ID, DLC,
         # data): 8 s on a host, ~60 s in the test VM (a gap there takes ~30 ms)
         for extra in ([], ["-e"]):
             subprocess.run([cangen, vcan_channel, "-g", "4", "-I", "r", "-L", "r", "-D", "r",
                             "-n", str(FRAMES // 2), *extra], check=True, timeout=120)
-        time.sleep(2.5)
     finally:
-        stop(dump)
-        stop(cb)
+        peers.stop()
+    assert peers.expected_frames == FRAMES, "frames on the interface besides cangen's"
+    cb_out, log = peers.canbusload_path, peers.candump_log
     table = read_candump_log(log)
     assert len(table) == FRAMES, "candump lost frames"
     report = compare_log_with_canbusload(cb_out.read_text(errors="replace"), table,
@@ -104,33 +83,27 @@ def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_fac
     from busload.listener import BusLoadListener
     from busload.meter import BusLoadMeter
 
-    candump, cangen = tool("candump"), tool("cangen")
-    log = tmp_path / "flood.log"
-    dump = start([candump, "-L", vcan_channel], log)
+    cangen = tool("cangen")
+    tool("candump")  # skipped without can-utils on a host
     meter = BusLoadMeter(500_000)
-    listener = BusLoadListener(socketcan_bus_factory(), meter).start()
+    listener = BusLoadListener(socketcan_bus_factory(), meter).start()  # bound: it has a socket
+    peers = Peers(tmp_path, vcan_channel, canbusload=False)
     try:
-        time.sleep(1.0)
         # 0.25 ms gap: ~4,000 8-byte frames/s, a fully loaded 500 kbit/s bus
         subprocess.run([cangen, vcan_channel, "-g", "0.25", "-I", "100", "-L", "8", "-D", "i",
                         "-n", "20000"], check=True, timeout=300)
         # the slow guest drains the kernel's queue well after cangen ends: wait
-        # while the listener still makes progress (a hard cap of 300 s)
-        deadline = time.monotonic() + 300
-        last_count, last_progress = -1, time.monotonic()
-        while listener.received < 20000 and time.monotonic() < deadline \
-                and time.monotonic() - last_progress < 20.0:
-            if listener.received != last_count:
-                last_count, last_progress = listener.received, time.monotonic()
-            time.sleep(0.1)
-        time.sleep(1.0)  # anything beyond 20,000 would show up now
+        # until the listener has every frame the interface sent (300 s at most)
+        sent = frames_sent_on(vcan_channel) - peers.sent_at_start
+        wait_until(lambda: listener.received >= sent, 300.0, "the listener has every frame")
     finally:
         stats = listener.stop()
-        stop(dump)
+        peers.stop()
+    log = peers.candump_log
     dumped = count_lines(log)
     print(f"candump {dumped} frames, listener {stats}")
     keep_artifacts(text=f"candump {dumped} frames, listener {stats}", name="listener_")
-    assert dumped == 20000
+    assert peers.expected_frames == dumped == 20000  # nothing else on the interface
     assert stats["received"] == dumped, stats
     assert stats["dropped"] == 0 and stats["processed"] == dumped
     assert meter.frames == dumped

@@ -4,7 +4,7 @@ One scenario run (``hil run --interface socketcan --channel vcan0``: the
 recorder, ``hil plant`` and ``hil controller`` as three processes), with
 can-utils alongside on the same bus:
 
-* ``candump -l`` records the whole run; its log is decoded with the cantools
+* ``candump -L`` records the whole run; its log is decoded with the cantools
   CLI (``python -m cantools decode`` against ``dbc/hil_vehicle.dbc``) and the
   per-ID counts must equal what the controller and the plant say they sent;
 * ``canbusload -t -e vcan0@500000`` runs alongside; its output is kept in the
@@ -78,7 +78,8 @@ def event_run(vcan_channel):
             "wall_s": wall_s, "duration_s": duration_s, "peers": peers, "decoded": decoded}
     print(f"\n[hil tier] event run: {duration_s:g} s of '{SCENARIO}' at time scale "
           f"{TIME_SCALE:g} in {wall_s:.0f} s wall, hil run exit {result.returncode}; "
-          f"folder {run_dir}")
+          f"folder {run_dir}; {peers.expected_frames} frames on {vcan_channel}, candump and "
+          f"canbusload caught up: {peers.caught_up}")
     return info
 
 
@@ -117,6 +118,8 @@ def test_candump_decoded_by_cantools_counts_equal_what_the_nodes_sent(event_run)
     for key, row in table.items():
         print(f"  {key}: bus {row['candump+cantools']:6d}  nodes {row['nodes']:6d}")
     assert on_bus == dict(sorted(said.items()))
+    # and the interface itself counted as many frames while candump ran
+    assert sum(on_bus.values()) == event_run["peers"].expected_frames
     assert set(on_bus) == {hexkey(i) for i in (*CONTROLLER_IDS, *PLANT_IDS)}
     # the project's own recorder (python-can, a third process) saw the same
     assert dict(sorted(recorder["frames_by_id"].items())) == on_bus

@@ -37,9 +37,9 @@ def test_bridge_on_vcan(vcan_channel, socketcan_bus_factory) -> None:
         collector = Collector()
         session.declare_subscriber("hil/vcan/**", collector)
         assert bridge.wait_line("listening on", STARTUP_ALLOWANCE_S), bridge.output()
-        probe = session.declare_publisher("hil/vcan/probe")  # routes settle
-        time.sleep(1.0)
-        probe.undeclare()
+        # routes settled: the bridge's periodic stats (1 s) reach this subscriber
+        assert wait_until(lambda: collector.count("hil/vcan/bridge/stats") >= 1,
+                          STARTUP_ALLOWANCE_S), bridge.output()
         codec = Codec()
         bus = socketcan_bus_factory()
         samples = 300

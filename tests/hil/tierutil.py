@@ -50,48 +50,113 @@ def need_tool(name: str) -> str:
     return path
 
 
-class Peers:
-    """candump -l and canbusload -e on the channel, for the length of a run."""
+def rx_all_receivers(channel: str) -> set[tuple[str, str]]:
+    """The raw CAN sockets that receive every frame of ``channel``: (function,
+    userdata) of each of the channel's entries in the kernel's rx_all list
+    (``/proc/net/can/rcvlist_all``; a socket without filters is there from its
+    bind on)."""
+    found = set()
+    for line in Path("/proc/net/can/rcvlist_all").read_text().splitlines():
+        fields = line.split()
+        if len(fields) == 7 and fields[0] == channel:
+            found.add((fields[3], fields[4]))
+    return found
 
-    def __init__(self, run_dir: Path, channel: str) -> None:
+
+def frames_sent_on(channel: str) -> int:
+    """Every frame any socket has sent on ``channel`` since it came up (the
+    interface's tx_packets: vcan counts each one)."""
+    return int(Path(f"/sys/class/net/{channel}/statistics/tx_packets").read_text())
+
+
+def wait_until(condition, timeout_s: float, what: str,
+               processes: "tuple[tuple[str, subprocess.Popen], ...]" = ()) -> bool:
+    """Poll ``condition`` every 20 ms until it holds (True) or ``timeout_s``
+    passed (False); a listed process that exits meanwhile fails the test."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        for name, process in processes:
+            if process.poll() is not None:
+                pytest.fail(f"{name} exited with status {process.returncode} while waiting "
+                            f"until {what}")
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def count_lines(path: Path) -> int:
+    with open(path, "rb") as handle:
+        return handle.read().count(b"\n")
+
+
+class Peers:
+    """``candump -L`` and ``canbusload -t -e`` on the channel, for the length of
+    a run: started, and waited for until the kernel lists both sockets as
+    receivers; stopped once both have output every frame the interface sent
+    meanwhile (candump flushes each frame, canbusload each 1 s block)."""
+
+    BIND_TIMEOUT_S = 60.0
+    CATCH_UP_TIMEOUT_S = 60.0
+
+    def __init__(self, run_dir: Path, channel: str, canbusload: bool = True) -> None:
         self.run_dir = run_dir
+        self.channel = channel
         self.candump_dir = run_dir / "candump"
         self.candump_dir.mkdir(parents=True, exist_ok=True)
+        self.candump_log = self.candump_dir / "candump.log"
         self.canbusload_path = run_dir / "canbusload.txt"
-        self._canbusload_out = open(self.canbusload_path, "w")
+        self._outputs = [open(self.candump_log, "wb")]
         self._candump_err = open(run_dir / "candump.stderr.log", "w")
-        self.candump = subprocess.Popen([need_tool("candump"), "-l", channel],
-                                        cwd=self.candump_dir, stdout=self._candump_err,
-                                        stderr=subprocess.STDOUT)
-        self.canbusload = subprocess.Popen(
-            [need_tool("canbusload"), "-t", "-e", f"{channel}@{BITRATE}"],
-            stdout=self._canbusload_out, stderr=subprocess.STDOUT)
-        time.sleep(1.0)  # both are C programs: bound to the socket long before this
-        for name, process in (("candump", self.candump), ("canbusload", self.canbusload)):
-            if process.poll() is not None:
-                pytest.fail(f"{name} exited at once with status {process.returncode}")
+        before = rx_all_receivers(channel)
+        self.processes = [("candump", subprocess.Popen(
+            [need_tool("candump"), "-L", channel], stdout=self._outputs[0],
+            stderr=self._candump_err))]
+        if canbusload:
+            self._outputs.append(open(self.canbusload_path, "w"))
+            self.processes.append(("canbusload", subprocess.Popen(
+                [need_tool("canbusload"), "-t", "-e", f"{channel}@{BITRATE}"],
+                stdout=self._outputs[1], stderr=subprocess.STDOUT)))
+        if not wait_until(lambda: len(rx_all_receivers(channel) - before) >= len(self.processes),
+                          self.BIND_TIMEOUT_S, "they receive", tuple(self.processes)):
+            self.stop()
+            pytest.fail(f"{[n for n, _ in self.processes]} not receiving on {channel} after "
+                        f"{self.BIND_TIMEOUT_S:.0f} s")
+        self.sent_at_start = frames_sent_on(channel)
+        self.expected_frames: int | None = None
+        self.caught_up: bool | None = None
+
+    def candump_frames(self) -> int:
+        return count_lines(self.candump_log)
+
+    def canbusload_frames(self) -> int:
+        from busload.canbusload import parse_canbusload
+
+        text = self.canbusload_path.read_text(errors="replace")
+        text = text[:text.rfind("\n") + 1]  # complete lines only: it may be writing a block
+        return sum(s.frames for s in parse_canbusload(text) if s.interface == self.channel)
 
     def stop(self) -> None:
-        # canbusload prints a block once a second: let it print the last full
-        # second after the traffic ended, so its blocks cover every frame
-        time.sleep(2.5)
-        for process in (self.candump, self.canbusload):
+        """Wait (up to CATCH_UP_TIMEOUT_S) until both peers output every frame
+        sent on the channel since they started, then stop them. Not caught up
+        in time: stopped anyway; the counts the tests compare then differ."""
+        if self.expected_frames is None and hasattr(self, "sent_at_start"):
+            expected = self.expected_frames = frames_sent_on(self.channel) - self.sent_at_start
+            counts = [self.candump_frames] + ([self.canbusload_frames]
+                                              if len(self.processes) > 1 else [])
+            self.caught_up = wait_until(lambda: all(c() >= expected for c in counts),
+                                        self.CATCH_UP_TIMEOUT_S, "the peers caught up")
+        for _, process in self.processes:
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
-        for process in (self.candump, self.canbusload):
+        for _, process in self.processes:
             try:
                 process.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-        self._canbusload_out.close()
-        self._candump_err.close()
-
-    @property
-    def candump_log(self) -> Path:
-        logs = sorted(self.candump_dir.glob("candump-*.log"))
-        assert len(logs) == 1, f"expected one candump -l log in {self.candump_dir}: {logs}"
-        return logs[0]
+        for handle in (*self._outputs, self._candump_err):
+            handle.close()
 
 
 _DECODED = re.compile(r"^\(\s*[\d.]+\)\s+(\S+)\s+([0-9A-Fa-f]+)#([0-9A-Fa-f]*)\s+::\s+(.*)$")
