@@ -164,6 +164,10 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
 
     wall_start = time.perf_counter()
     phases: dict[str, float] = {}  # wall seconds of each phase (where a slow run spends them)
+
+    def phase_ended(name: str) -> None:
+        phases[name] = time.perf_counter() - wall_start - sum(phases.values())
+
     try:
         # the recorders first (they see every frame), then the vehicle side and the
         # controller together (the controller waits for state frames; a plant ready
@@ -177,7 +181,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                 "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
                 "--summary", str(run_dir / f"recorder_{log_name}_summary.json")]))
         start_ready(*recorders)
-        phases["recorders_ready_s"] = time.perf_counter() - wall_start
+        phase_ended("recorders_ready_s")
         for make_part in options.parts:
             part = make_part(ctx)
             if part is not None:
@@ -210,7 +214,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             "--duration", repr(setup.duration_s), "--out", str(run_dir), *heartbeat,
             *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)]))
         controller = start_ready(*nodes)[-1]
-        phases["nodes_ready_s"] = time.perf_counter() - wall_start - sum(phases.values())
+        phase_ended("nodes_ready_s")
         limit_s = setup.duration_s / options.time_scale + ready_timeout_s
         started = time.monotonic()
         next_progress = 0.0
@@ -234,7 +238,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             except subprocess.TimeoutExpired:
                 pass
     finally:
-        phases["running_s"] = time.perf_counter() - wall_start - sum(phases.values())
+        phase_ended("running_s")
         codes = {}
         # the controller first (its stop sequence), then the vehicle side, the recorders last
         order = ["controller", "gateway", "plant", "car"]
@@ -244,7 +248,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         stop_parts(extra_parts)
         for log in logs:
             log.close()
-        phases["stopping_s"] = time.perf_counter() - wall_start - sum(phases.values())
+        phase_ended("stopping_s")
     wall_s = time.perf_counter() - wall_start
     controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
     extra: dict[str, Any] = {}
