@@ -18,12 +18,13 @@ import pytest
 
 from busload.canbusload import compare_log_with_canbusload, format_comparison
 from busload.offline import read_candump_log
-from tierutil import Peers, count_lines, frames_sent_on, wait_until
+from tierutil import Peers, count_lines, wait_until
 
 pytestmark = pytest.mark.hil
 
 IN_VM = os.environ.get("HIL_IN_VM") == "1"
 FRAMES = 2000  # cangen frames of the canbusload comparison, half standard, half extended
+FLOOD = 20000  # cangen frames of the listener's flood
 
 
 def tool(name: str) -> str:
@@ -91,11 +92,11 @@ def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_fac
     try:
         # 0.25 ms gap: ~4,000 8-byte frames/s, a fully loaded 500 kbit/s bus
         subprocess.run([cangen, vcan_channel, "-g", "0.25", "-I", "100", "-L", "8", "-D", "i",
-                        "-n", "20000"], check=True, timeout=300)
+                        "-n", str(FLOOD)], check=True, timeout=300)
         # the slow guest drains the kernel's queue well after cangen ends: wait
-        # until the listener has every frame the interface sent (300 s at most)
-        sent = frames_sent_on(vcan_channel) - peers.sent_at_start
-        wait_until(lambda: listener.received >= sent, 300.0, "the listener has every frame")
+        # until the listener has every frame (300 s at most); anything else on
+        # the interface shows in the peers' count
+        wait_until(lambda: listener.received >= FLOOD, 300.0, "the listener has every frame")
     finally:
         stats = listener.stop()
         peers.stop()
@@ -103,7 +104,7 @@ def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_fac
     dumped = count_lines(log)
     print(f"candump {dumped} frames, listener {stats}")
     keep_artifacts(text=f"candump {dumped} frames, listener {stats}", name="listener_")
-    assert peers.expected_frames == dumped == 20000  # nothing else on the interface
+    assert peers.expected_frames == dumped == FLOOD  # nothing else on the interface
     assert stats["received"] == dumped, stats
     assert stats["dropped"] == 0 and stats["processed"] == dumped
     assert meter.frames == dumped
