@@ -134,8 +134,14 @@ def test_command_frames_equal_trigger_counts(event_run):
     count = Counter((row["command"], row["kind"]) for row in rows)
     on_bus = event_run["decoded"]["per_id"]
     metrics = read_json(event_run["hil_dir"] / "metrics.json")
-    assert on_bus[ID_T] == count[("traction", "trigger")] + count[("traction", "neutral")]
-    assert on_bus[ID_D] == count[("steering", "trigger")] + count[("steering", "neutral")]
+    controller = read_json(event_run["hil_dir"] / "controller_summary.json")
+    # every command frame is a row: a trigger, the stop's neutral T, or a
+    # re-send of the held values while the plant was still arming
+    assert {kind for _, kind in count} <= {"trigger", "neutral", "arming"}
+    assert count[("traction", "arming")] + count[("steering", "arming")] \
+        == controller["arming_resends"]
+    assert on_bus[ID_T] == sum(n for (c, _), n in count.items() if c == "traction")
+    assert on_bus[ID_D] == sum(n for (c, _), n in count.items() if c == "steering")
     assert count[("traction", "neutral")] == 1  # the stop sequence's last neutral T
     assert metrics["tst_t"] == count[("traction", "trigger")]
     assert metrics["tst_delta"] == count[("steering", "trigger")]
@@ -326,12 +332,23 @@ def test_periodic_baseline_sends_every_sample_and_bcm_heartbeat(periodic_run):
     assert controller["fault"] is None
     assert controller["trigger_mode"] == "periodic"
     assert controller["heartbeat_sender"].startswith("bcm")
-    # commands: one per sample per channel (+ the stop sequence's neutral T)
+    # commands: one per sample per channel (+ the stop sequence's neutral T, + a
+    # re-send of the held values when the plant was still arming a status
+    # period after the first ones: the BCM's heartbeat said "running" up to one
+    # period after the controller armed, so the plant ignored those)
     assert controller["triggers"]["traction"] == controller["triggers"]["steering"] \
         == controller["samples"]
-    assert on_bus[ID_T] == controller["frames_sent"][hexkey(ID_T)] \
-        == controller["triggers"]["traction"] + controller["neutral_commands"]
-    assert on_bus[ID_D] == controller["frames_sent"][hexkey(ID_D)]
+    with open(run_dir / "triggers.csv", newline="") as handle:
+        kinds = Counter((row["command"], row["kind"]) for row in csv.DictReader(handle))
+    assert kinds[("traction", "trigger")] == kinds[("steering", "trigger")] == controller["samples"]
+    assert kinds[("traction", "neutral")] == controller["neutral_commands"] == 1
+    assert kinds[("traction", "arming")] + kinds[("steering", "arming")] \
+        == controller["arming_resends"]
+    assert set(kinds) <= {(c, k) for c in ("traction", "steering")
+                          for k in ("trigger", "neutral", "arming")}
+    for frame_id, command in ((ID_T, "traction"), (ID_D, "steering")):
+        assert on_bus[frame_id] == controller["frames_sent"][hexkey(frame_id)] \
+            == sum(n for (c, _), n in kinds.items() if c == command)
     for frame_id in PLANT_IDS:
         assert on_bus[frame_id] == plant["frames_sent"][hexkey(frame_id)]
     # the heartbeat came from the kernel (not counted by the loop): the plant
