@@ -34,11 +34,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from hil_common.runfolder import APPLIED, SAMPLES, TRIGGERS
+from controller_app.law.types import Measurement
+from hil_common.runfolder import APPLIED, TRIGGERS, load_samples, load_triggers
+from simulation.link import COMMANDS
 
-STATE_COLUMNS = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
-COMMAND_INDEX = {"traction": 0, "steering": 1}  # as simulation.link.COMMANDS
-SAMPLE_PERIOD_S = 0.01  # the state messages' cycle time in the DBC [s]
+STATE_COLUMNS = Measurement._fields  # x, y, ψ, u, v, r: samples.csv's state columns
+COMMAND_INDEX = {name: index for index, name in enumerate(COMMANDS)}
 
 
 class AppliedCommand(NamedTuple):
@@ -48,14 +49,23 @@ class AppliedCommand(NamedTuple):
     value: float  # T [N] or δ [rad]
 
 
-def applied_commands(run_dir: Path, sample_period_s: float = SAMPLE_PERIOD_S
+def _sample_period_s() -> float:
+    """The state messages' cycle time in the DBC [s]."""
+    from hil_common.codec import Codec
+
+    codec = Codec()
+    return codec.cycle_time_s(codec.messages_of_class("state")[0])
+
+
+def applied_commands(run_dir: Path, sample_period_s: float | None = None
                      ) -> tuple[list[AppliedCommand], float]:
     """Every command the plant applied, paired with the sample it answers
     (in order per command, by value: a sent command the plant did not apply,
-    e.g. after its stop, is skipped), and the plant time of sample 0."""
-    with open(run_dir / TRIGGERS, newline="") as handle:
-        sent = [(r["command"], float(r["value"]), float(r["t_s"]))
-                for r in csv.DictReader(handle)]
+    e.g. after its stop, is skipped), and the plant time of sample 0
+    (``sample_period_s``: the DBC's state cycle time unless given)."""
+    if sample_period_s is None:
+        sample_period_s = _sample_period_s()
+    sent = [(r["command"], r["value"], r["t_s"]) for r in load_triggers(run_dir)]
     with open(run_dir / APPLIED, newline="") as handle:
         applied = [(r["command"], float(r["value"]), float(r["t_s"]))
                    for r in csv.DictReader(handle) if r["command"] in COMMAND_INDEX]
@@ -96,7 +106,7 @@ class ReplayCheck:
     result: Any  # simulation.simulator.SimulationResult of the replay
     decoded: np.ndarray  # (n, 6) the states the controller decoded
     expected: np.ndarray  # (n, 6) model (5)'s states as the DBC carries them
-    rows: list[dict[str, str]]  # samples.csv of the run
+    samples: dict[str, np.ndarray]  # samples.csv of the run, column -> values
 
     def mismatches(self) -> dict[str, Any]:
         """What differs between the run and the replay, each with its first
@@ -107,22 +117,22 @@ class ReplayCheck:
         differs = (self.decoded != self.expected).any(axis=1)
         if differs.any():
             k = int(np.argmax(differs))
-            found["state"] = {"sample": k, "t_s": self.rows[k]["t_s"],
+            found["state"] = {"sample": k, "t_s": float(self.samples["t_s"][k]),
                               "decoded": dict(zip(STATE_COLUMNS, self.decoded[k].tolist())),
                               "model": dict(zip(STATE_COLUMNS, self.expected[k].tolist()))}
         result = self.result
-        for flag, offline in (("traction_sent", result.traction_sent),
-                              ("steering_sent", result.steering_sent)):
-            run = [r[flag] == "1" for r in self.rows]
-            first = next((k for k, (a, b) in enumerate(zip(run, offline)) if a != bool(b)), None)
-            if first is not None:
-                found[flag] = {"sample": first, "run": run[first], "replay": bool(offline[first])}
-        for column in ("traction_law_n", "steering_law_rad"):
-            run = [float(r["internal." + column]) for r in self.rows]
-            replay = [float(v) for v in result.internals[column]]
-            first = next((k for k, (a, b) in enumerate(zip(run, replay)) if a != b), None)
-            if first is not None:
-                found[column] = {"sample": first, "run": run[first], "replay": replay[first]}
+        # (what, the run's column, the replay's values); NaN differs from NaN
+        pairs = [(flag, self.samples[flag] == 1.0, np.asarray(offline, dtype=bool))
+                 for flag, offline in (("traction_sent", result.traction_sent),
+                                       ("steering_sent", result.steering_sent))]
+        pairs += [(column, self.samples["internal." + column],
+                   np.asarray(result.internals[column], dtype=float))
+                  for column in ("traction_law_n", "steering_law_rad")]
+        for what, run, replay in pairs:
+            differs = run != replay
+            if differs.any():
+                k = int(np.argmax(differs))
+                found[what] = {"sample": k, "run": run[k].item(), "replay": replay[k].item()}
         return found
 
     def max_error_lsb(self) -> dict[str, float]:
@@ -140,7 +150,6 @@ def replay_run(run_dir: Path, scenario: Any, controller: str = "et-acc",
     """The offline loop (through the DBC's rounding) with the run's application
     record as its link; ``scenario`` a :class:`controller_app.law.reference.Scenario`."""
     from controller_app.law import make_controller
-    from controller_app.law.types import Measurement
     from hil_common import quantise as q
     from simulation.link import ReplayedLinkParams
     from simulation.simulator import Quantiser, simulate
@@ -154,9 +163,8 @@ def replay_run(run_dir: Path, scenario: Any, controller: str = "et-acc",
                       duration_s=scenario.duration_s if duration_s is None else duration_s,
                       quantise=Quantiser(q.quantise_measurement, q.quantise_commands),
                       link=ReplayedLinkParams(applied=replay))
-    with open(run_dir / SAMPLES, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    decoded = np.array([[float(r[c]) for c in STATE_COLUMNS] for r in rows]).reshape(-1, 6)
+    samples = load_samples(run_dir)
+    decoded = np.column_stack([samples[c] for c in STATE_COLUMNS])
     expected = np.array([tuple(q.quantise_measurement(Measurement(*s))) for s in result.state]
                         ).reshape(-1, 6)
-    return ReplayCheck(len(replay), origin, result, decoded, expected, rows)
+    return ReplayCheck(len(replay), origin, result, decoded, expected, samples)

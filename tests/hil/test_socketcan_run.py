@@ -128,25 +128,33 @@ def test_candump_decoded_by_cantools_counts_equal_what_the_nodes_sent(event_run)
     assert names["PlantPose"] == names["PlantMotion"] == on_bus[hexkey(ID_POSE)]
 
 
+def command_rows(run_dir, on_bus: dict, controller: dict) -> Counter:
+    """triggers.csv as (command, kind) -> rows, checked against the bus: each
+    command frame is a row, a trigger, the stop's neutral T or a re-send of
+    the held values while the plant was still arming (``arming_resends``)."""
+    from hil_common.runfolder import load_triggers
+
+    kinds = Counter((row["command"], row["kind"]) for row in load_triggers(run_dir))
+    assert set(kinds) <= {(c, k) for c in ("traction", "steering")
+                          for k in ("trigger", "neutral", "arming")}
+    assert kinds[("traction", "arming")] + kinds[("steering", "arming")] \
+        == controller["arming_resends"]
+    for frame_id, command in ((ID_T, "traction"), (ID_D, "steering")):
+        assert on_bus[frame_id] == controller["frames_sent"][hexkey(frame_id)] \
+            == sum(n for (c, _), n in kinds.items() if c == command)
+    return kinds
+
+
 def test_command_frames_equal_trigger_counts(event_run):
-    with open(event_run["hil_dir"] / "triggers.csv", newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    count = Counter((row["command"], row["kind"]) for row in rows)
     on_bus = event_run["decoded"]["per_id"]
     metrics = read_json(event_run["hil_dir"] / "metrics.json")
     controller = read_json(event_run["hil_dir"] / "controller_summary.json")
-    # every command frame is a row: a trigger, the stop's neutral T, or a
-    # re-send of the held values while the plant was still arming
-    assert {kind for _, kind in count} <= {"trigger", "neutral", "arming"}
-    assert count[("traction", "arming")] + count[("steering", "arming")] \
-        == controller["arming_resends"]
-    assert on_bus[ID_T] == sum(n for (c, _), n in count.items() if c == "traction")
-    assert on_bus[ID_D] == sum(n for (c, _), n in count.items() if c == "steering")
+    count = command_rows(event_run["hil_dir"], on_bus, controller)
     assert count[("traction", "neutral")] == 1  # the stop sequence's last neutral T
     assert metrics["tst_t"] == count[("traction", "trigger")]
     assert metrics["tst_delta"] == count[("steering", "trigger")]
     # event-triggered: far fewer command frames than samples
-    samples = read_json(event_run["hil_dir"] / "controller_summary.json")["samples"]
+    samples = controller["samples"]
     assert on_bus[ID_T] < samples and on_bus[ID_D] < samples
 
 
@@ -184,7 +192,7 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
     print(f"\n[hil tier] replay of {check.commands} applied commands (sample 0 at plant time "
           f"{check.origin_s:.2f} s): decoded state == model (5) through the DBC in "
           f"{int((check.decoded == check.expected).all(axis=1).sum())} of "
-          f"{len(check.rows)} samples; max |decoded - model (5)| / LSB = "
+          f"{check.decoded.shape[0]} samples; max |decoded - model (5)| / LSB = "
           + ", ".join(f"{c} {m:.3f}" for c, m in check.max_error_lsb().items())
           + f"; samples the plant sent saturated: {plant['state_saturations']}")
     assert check.mismatches() == {}
@@ -338,17 +346,9 @@ def test_periodic_baseline_sends_every_sample_and_bcm_heartbeat(periodic_run):
     # period after the controller armed, so the plant ignored those)
     assert controller["triggers"]["traction"] == controller["triggers"]["steering"] \
         == controller["samples"]
-    with open(run_dir / "triggers.csv", newline="") as handle:
-        kinds = Counter((row["command"], row["kind"]) for row in csv.DictReader(handle))
+    kinds = command_rows(run_dir, on_bus, controller)
     assert kinds[("traction", "trigger")] == kinds[("steering", "trigger")] == controller["samples"]
     assert kinds[("traction", "neutral")] == controller["neutral_commands"] == 1
-    assert kinds[("traction", "arming")] + kinds[("steering", "arming")] \
-        == controller["arming_resends"]
-    assert set(kinds) <= {(c, k) for c in ("traction", "steering")
-                          for k in ("trigger", "neutral", "arming")}
-    for frame_id, command in ((ID_T, "traction"), (ID_D, "steering")):
-        assert on_bus[frame_id] == controller["frames_sent"][hexkey(frame_id)] \
-            == sum(n for (c, _), n in kinds.items() if c == command)
     for frame_id in PLANT_IDS:
         assert on_bus[frame_id] == plant["frames_sent"][hexkey(frame_id)]
     # the heartbeat came from the kernel (not counted by the loop): the plant
