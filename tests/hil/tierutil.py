@@ -108,23 +108,26 @@ class Peers:
         self.canbusload_path = run_dir / "canbusload.txt"
         self._outputs = [open(self.candump_log, "wb")]
         self._candump_err = open(run_dir / "candump.stderr.log", "w")
+        self.sent_at_start: int | None = None  # the interface's count once they receive
+        self.expected_frames: int | None = None  # frames sent while they ran (at stop)
+        self.caught_up: bool | None = None
         before = rx_all_receivers(channel)
         self.processes = [("candump", subprocess.Popen(
             [need_tool("candump"), "-L", channel], stdout=self._outputs[0],
             stderr=self._candump_err))]
+        self._frame_counts = [self.candump_frames]
         if canbusload:
             self._outputs.append(open(self.canbusload_path, "w"))
             self.processes.append(("canbusload", subprocess.Popen(
                 [need_tool("canbusload"), "-t", "-e", f"{channel}@{BITRATE}"],
                 stdout=self._outputs[1], stderr=subprocess.STDOUT)))
+            self._frame_counts.append(self.canbusload_frames)
         if not wait_until(lambda: len(rx_all_receivers(channel) - before) >= len(self.processes),
                           self.BIND_TIMEOUT_S, "they receive", tuple(self.processes)):
             self.stop()
             pytest.fail(f"{[n for n, _ in self.processes]} not receiving on {channel} after "
                         f"{self.BIND_TIMEOUT_S:.0f} s")
         self.sent_at_start = frames_sent_on(channel)
-        self.expected_frames: int | None = None
-        self.caught_up: bool | None = None
 
     def candump_frames(self) -> int:
         return count_lines(self.candump_log)
@@ -140,21 +143,12 @@ class Peers:
         """Wait (up to CATCH_UP_TIMEOUT_S) until both peers output every frame
         sent on the channel since they started, then stop them. Not caught up
         in time: stopped anyway; the counts the tests compare then differ."""
-        if self.expected_frames is None and hasattr(self, "sent_at_start"):
+        if self.sent_at_start is not None and self.expected_frames is None:
             expected = self.expected_frames = frames_sent_on(self.channel) - self.sent_at_start
-            counts = [self.candump_frames] + ([self.canbusload_frames]
-                                              if len(self.processes) > 1 else [])
-            self.caught_up = wait_until(lambda: all(c() >= expected for c in counts),
+            self.caught_up = wait_until(lambda: all(c() >= expected for c in self._frame_counts),
                                         self.CATCH_UP_TIMEOUT_S, "the peers caught up")
         for _, process in self.processes:
-            if process.poll() is None:
-                process.send_signal(signal.SIGINT)
-        for _, process in self.processes:
-            try:
-                process.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+            stop_process(process, timeout_s=20.0)
         for handle in (*self._outputs, self._candump_err):
             handle.close()
 
@@ -216,10 +210,7 @@ def stop_process(process: subprocess.Popen, timeout_s: float = 60.0) -> int:
 
 
 def wait_for_file(path: Path, process: subprocess.Popen, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        if process.poll() is not None:
-            pytest.fail(f"{process.args[3]} exited with {process.returncode} before it was ready")
-        if time.monotonic() > deadline:
-            pytest.fail(f"{path.name} not written after {timeout_s:.0f} s")
-        time.sleep(0.1)
+    """Until ``path`` exists (a node's ready file); fails if the node exits first."""
+    if not wait_until(path.exists, timeout_s, f"{path.name} was written",
+                      ((str(process.args[3]), process),)):
+        pytest.fail(f"{path.name} not written after {timeout_s:.0f} s")
