@@ -25,7 +25,7 @@ bridge listening on the bus) and a subscriber process (a zenoh client).
    latency percentiles (controller_summary.json).
 5. ``validate`` (no zenoh; ``--validate-only`` runs just this): the samples
    the bridge publishes for the same frame mix, serialised as the publisher
-   does, through ``telemetry_bridge.validate.SampleValidator.check`` and
+   does, through ``hil.telemetry.validate.SampleValidator.check`` and
    through ``MonitorModel.ingest`` (what ``hil monitor`` does per sample), as
    fast as possible: samples/s, next to ``json.loads`` alone and to
    ``jsonschema`` (target: well above 4,000 samples/s, a full 500 kbit/s bus).
@@ -70,8 +70,8 @@ def subscriber_main(endpoint: str, out_path: str, topics: str) -> int:
     """Collect receive latency of every bus-derived sample until 'done'."""
     import zenoh
 
-    from telemetry_bridge.config import ZenohOptions, build_config
-    from telemetry_bridge.validate import Rejected, SampleValidator
+    from hil.telemetry.config import ZenohOptions, build_config
+    from hil.telemetry.validate import Rejected, SampleValidator
 
     session = zenoh.open(build_config(ZenohOptions(connect=(endpoint,)), "client"))
     latencies: list[float] = []
@@ -131,7 +131,7 @@ class SubscriberProcess:
     def __init__(self, endpoint: str, workdir: Path, topics: str) -> None:
         import zenoh
 
-        from telemetry_bridge.config import ZenohOptions, build_config
+        from hil.telemetry.config import ZenohOptions, build_config
 
         self.out = workdir / "subscriber.json"
         self.process = subprocess.Popen(
@@ -183,7 +183,7 @@ class Generator:
         self.expected: dict[str, int] = {}
 
     def batch(self, n: int) -> list[Any]:
-        from hil_common.codec import (ControllerHeartbeat, PlantMotion, PlantPose,
+        from hil.common.codec import (ControllerHeartbeat, PlantMotion, PlantPose,
                                       PlantStatus, SteeringCommand, TractionCommand)
 
         out = []
@@ -236,11 +236,11 @@ def run_paced(endpoint: str, subscriber: SubscriberProcess, rate: float,
               seconds: float) -> dict[str, Any]:
     import can
 
-    from hil_common.codec import Codec
-    from telemetry_bridge.bridge import Bridge
-    from telemetry_bridge.config import ZenohOptions
-    from telemetry_bridge.keys import KeySpace
-    from telemetry_bridge.publisher import QueuedPublisher
+    from hil.common.codec import Codec
+    from hil.telemetry.bridge import Bridge
+    from hil.telemetry.config import ZenohOptions
+    from hil.telemetry.keys import KeySpace
+    from hil.telemetry.publisher import QueuedPublisher
 
     codec = Codec()
     channel = f"bench-{os.getpid()}-{time.monotonic_ns()}"
@@ -329,11 +329,11 @@ def run_paced(endpoint: str, subscriber: SubscriberProcess, rate: float,
 
 # ---------------------------------------------------------------- 2. burst
 def run_burst(endpoint: str, frames: int) -> dict[str, Any]:
-    from hil_common.codec import Codec
-    from telemetry_bridge.bridge import Bridge
-    from telemetry_bridge.config import ZenohOptions
-    from telemetry_bridge.keys import KeySpace
-    from telemetry_bridge.publisher import QueuedPublisher
+    from hil.common.codec import Codec
+    from hil.telemetry.bridge import Bridge
+    from hil.telemetry.config import ZenohOptions
+    from hil.telemetry.keys import KeySpace
+    from hil.telemetry.publisher import QueuedPublisher
 
     codec = Codec()
     publisher = QueuedPublisher(KeySpace("hil", VEHICLE), ZenohOptions(connect=(endpoint,)),
@@ -362,12 +362,12 @@ def run_burst(endpoint: str, frames: int) -> dict[str, Any]:
 def bridge_samples(frames: int) -> list[tuple[str, bytes]]:
     """(topic, bytes) of what the bridge publishes for ``frames`` frames of the
     mix, serialised like QueuedPublisher._publish."""
-    from hil_common.codec import Codec
-    from telemetry_bridge.bridge import Bridge
-    from telemetry_bridge.config import ZenohOptions
-    from telemetry_bridge.keys import KeySpace
-    from telemetry_bridge.payloads import json_safe
-    from telemetry_bridge.publisher import QueuedPublisher
+    from hil.common.codec import Codec
+    from hil.telemetry.bridge import Bridge
+    from hil.telemetry.config import ZenohOptions
+    from hil.telemetry.keys import KeySpace
+    from hil.telemetry.payloads import json_safe
+    from hil.telemetry.publisher import QueuedPublisher
 
     codec = Codec()
     publisher = QueuedPublisher(KeySpace("hil", VEHICLE), ZenohOptions(),
@@ -383,9 +383,9 @@ def bridge_samples(frames: int) -> list[tuple[str, bytes]]:
 
 
 def run_validate(frames: int) -> dict[str, Any]:
-    from telemetry_bridge import schema
-    from telemetry_bridge.monitor import MonitorModel
-    from telemetry_bridge.validate import SampleValidator
+    from hil.telemetry import schema
+    from hil.telemetry.monitor import MonitorModel
+    from hil.telemetry.validate import SampleValidator
 
     samples = bridge_samples(frames)
     validator = SampleValidator()
@@ -426,11 +426,11 @@ def run_controller(endpoint: str, steps: int, sink_kind: str) -> dict[str, Any]:
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from controller_app.law.types import Measurement
-    from hil_common.telemetry import NullSink
+    from hil.common.telemetry import NullSink
     from plant_emulator.model import VehicleParams, rk4_step
-    from telemetry_bridge.config import ZenohOptions
-    from telemetry_bridge.keys import KeySpace
-    from telemetry_bridge.sink import ZenohSink
+    from hil.telemetry.config import ZenohOptions
+    from hil.telemetry.keys import KeySpace
+    from hil.telemetry.sink import ZenohSink
 
     scenario = get_scenario("round")
     controller = make_controller("et-acc")
@@ -486,11 +486,11 @@ def run_loop(endpoint: str, seconds: float, sink_kind: str, workdir: Path) -> di
     virtual bus; the controller's own latency figures from
     controller_summary.json (state frame received -> last command sent, and
     -> sample done), with NullSink or ZenohSink."""
-    from runner.embedded import run_embedded
-    from runner.options import RunOptions
-    from telemetry_bridge.config import ZenohOptions
-    from telemetry_bridge.keys import KeySpace
-    from telemetry_bridge.sink import ZenohSink
+    from hil.runner.embedded import run_embedded
+    from hil.runner.options import RunOptions
+    from hil.telemetry.config import ZenohOptions
+    from hil.telemetry.keys import KeySpace
+    from hil.telemetry.sink import ZenohSink
 
     sink = None
     if sink_kind == "zenoh":

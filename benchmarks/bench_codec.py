@@ -12,9 +12,9 @@ import argparse
 import statistics
 import timeit
 
-from hil_common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose,
+from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose,
                               SteeringCommand, TractionCommand)
-from hil_common.e2e import compute_crc
+from hil.common.e2e import compute_crc
 
 
 def _median_us(stmt, number: int, repeat: int) -> float:

@@ -31,7 +31,7 @@ from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, model_coefficients, rk4_advance,
                                   rk4_advance_python, rk4_step)
-from simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S, simulate
+from hil.simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S, simulate
 
 
 def median_ct(name: str, plant_dt_s: float, repeats: int) -> tuple[float, dict]:

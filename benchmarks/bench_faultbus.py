@@ -17,8 +17,8 @@ import uuid
 
 import can
 
-from hil_common.clock import SimulatedClock
-from hil_common.faultbus import FaultInjectingBus
+from hil.common.clock import SimulatedClock
+from hil.common.faultbus import FaultInjectingBus
 
 CASES = [
     ("plain virtual bus", None, None),

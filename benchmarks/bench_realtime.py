@@ -3,14 +3,14 @@
     .venv/bin/python benchmarks/bench_realtime.py [--duration 20] [--repeat 3]
         [--configs none,gc,prepare,mlock,affinity,fifo,all] [--json out.json]
 
-Runs the round scenario (ET-ACC) at 1x with ``runner.threads.run_threads``:
+Runs the round scenario (ET-ACC) at 1x with ``hil.runner.threads.run_threads``:
 plant and controller as two threads of ONE process on python-can's
 ``virtual`` bus, each on its own monotonic clock, the recorder on a
 ``can.Notifier`` thread (no vcan on this host; the node processes on vcan run
 in the test VM). All share the GIL; the figures include that.
 
 Each configuration is one set of the plant loop's remedies
-(:class:`hil_common.rttuning.LoopTuning`) and scheduling:
+(:class:`hil.common.rttuning.LoopTuning`) and scheduling:
 
 * ``none``: Python's automatic gc, no freeze by the plant, no mlock, any CPU,
   all the work at the deadline, default scheduler;
@@ -48,7 +48,7 @@ CONFIGS = ("none", "gc", "prepare", "mlock", "affinity", "fifo", "all")
 
 
 def tuning_for(name: str):
-    from hil_common.rttuning import LoopTuning
+    from hil.common.rttuning import LoopTuning
 
     last_cpu = (max(os.sched_getaffinity(0)),)
     base = dict(gc="auto", freeze=False, mlock=False, cpus=None, prepare_s=0.0)
@@ -62,8 +62,8 @@ def tuning_for(name: str):
 
 
 def run_once(name: str, duration_s: float, state_timeout_s: float) -> dict:
-    from runner.options import RunOptions
-    from runner.threads import run_threads
+    from hil.runner.options import RunOptions
+    from hil.runner.threads import run_threads
 
     tuning, rt_priority, controller_cpus = tuning_for(name)
     load = os.getloadavg()[0]
@@ -96,8 +96,8 @@ def run_once(name: str, duration_s: float, state_timeout_s: float) -> dict:
 def full_collection_pause_ms() -> dict:
     """What gc.freeze() buys: a full collection of this process's heap (the
     whole stack imported, a law built) with and without the freeze."""
-    import runner.threads  # noqa: F401 - the heap of a run: everything imported
-    from runner.setup import make_law
+    import hil.runner.threads  # noqa: F401 - the heap of a run: everything imported
+    from hil.runner.setup import make_law
 
     make_law("et-acc")
     gc.unfreeze()
@@ -126,9 +126,9 @@ def plant_allocations_per_period(periods: int = 2000) -> dict:
 
     import can
 
-    from hil_common.clock import SimulatedClock
-    from hil_common.codec import Codec
-    from hil_common.rttuning import LoopTuning
+    from hil.common.clock import SimulatedClock
+    from hil.common.codec import Codec
+    from hil.common.rttuning import LoopTuning
     from plant_emulator.loop import PlantNode, run_realtime
 
     bus = can.Bus(interface="virtual", channel=f"alloc-{uuid.uuid4().hex}",
@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in configs if c not in CONFIGS]
     if unknown or args.repeat < 1 or not args.duration > 0:
         parser.error(f"bad --configs {unknown} / --repeat / --duration")
-    from runner.timing import host_load
+    from hil.runner.timing import host_load
 
     host_before = host_load()
     extras = {"full_collection_ms": full_collection_pause_ms(),

@@ -37,10 +37,10 @@ from pathlib import Path
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
-from simulation.simulator import simulate
-from sweep.execute import dask_client
-from sweep.runner import code_version, run_one
-from sweep.spec import expand, parse_spec
+from hil.simulation.simulator import simulate
+from hil.sweep.execute import dask_client
+from hil.sweep.runner import code_version, run_one
+from hil.sweep.spec import expand, parse_spec
 
 
 def bench_tasks(n: int, duration_s: float | None = None) -> list:
@@ -92,9 +92,9 @@ def cluster_rate(client, tasks: list) -> tuple[float, list[dict], float]:
 
 # ----------------------------------------------------------------------------- profile
 PARTS = (("law", ("controller_app/law/",)), ("plant", ("plant_emulator/",)),
-         ("reference", ("law/reference.py",)), ("simulator loop", ("simulation/simulator.py",)),
-         ("indices", ("simulation/metrics.py",)), ("bits", ("sweep/busbits.py", "busload/",
-                                                           "hil_common/")))
+         ("reference", ("law/reference.py",)), ("simulator loop", ("hil/simulation/simulator.py",)),
+         ("indices", ("hil/simulation/metrics.py",)), ("bits", ("hil/sweep/busbits.py", "hil/busload/",
+                                                           "hil/common/")))
 
 
 def _part(filename: str) -> str:

@@ -4,7 +4,7 @@
         [--controller et-acc et-dac rdc] [--only x_m y_m] [--factors 0.01 0.1 1]
         [--json OUT.json]
 
-Runs the offline closed loop (``simulation.simulator.simulate``) of each
+Runs the offline closed loop (``hil.simulation.simulator.simulate``) of each
 scenario and controller in four variants and prints each index of (72) with
 its relative change against the unquantised run:
 
@@ -35,7 +35,7 @@ import sys
 
 import numpy as np
 
-from hil_common.quantise import Quantisation
+from hil.common.quantise import Quantisation
 
 INDICES = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
            "late_le_m", "late_psi_rad", "max_abs_t_n", "max_abs_delta_rad")
@@ -64,7 +64,7 @@ def _run(scenario_name: str, controller_name: str, variant: dict | None,
          only: set[str] | None = None) -> dict[str, float]:
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
-    from simulation.simulator import Quantiser, SimulationDiverged, simulate
+    from hil.simulation.simulator import Quantiser, SimulationDiverged, simulate
 
     quantiser = None
     if variant is not None:

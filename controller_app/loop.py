@@ -1,12 +1,12 @@
 """The controller node: the control law's step object on the CAN bus.
 
-Built from the link's controller-end parts (:mod:`link.controller_end`):
-state messages -> :class:`~link.controller_end.StateAssembler` (E2E validity,
+Built from the link's controller-end parts (:mod:`hil.link.controller_end`):
+state messages -> :class:`~hil.link.controller_end.StateAssembler` (E2E validity,
 pairing by counter, ψ unwrapping, physics plausibility) -> the *same* step
 object as the offline simulator (``controller_app.law.make_controller``) ->
-:class:`~link.controller_end.CommandSender` (limits, alive counters, send)
+:class:`~hil.link.controller_end.CommandSender` (limits, alive counters, send)
 for each command whose ``ControlOutput.*_sent`` flag is set (every sample in
-periodic mode); :class:`~link.controller_end.HeartbeatSender` every heartbeat
+periodic mode); :class:`~hil.link.controller_end.HeartbeatSender` every heartbeat
 period and at once on a mode change (:mod:`controller_app.modes`); every
 sample and trigger to a run record (streamed to disk by the run engines).
 
@@ -39,16 +39,16 @@ import can
 
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from controller_app.modes import FAULT, IDLE, RUNNING, Modes
-from hil_common.bus import bus_identity
-from hil_common.codec import Codec, FrameError
-from hil_common.looptiming import Reservoir
-from hil_common.port import BusPort
-from hil_common.runfolder import ControllerRecord, MemoryControllerRecord, TRIGGER_COLUMNS
-from hil_common.telemetry import NullSink, TelemetrySink
-from hil_common.validity import MessageValidity, ValidityConfig, usable
-from link.controller_end import (COMMANDS, CommandSender, EncodeFailed, HeartbeatSender, Sample,
+from hil.common.bus import bus_identity
+from hil.common.codec import Codec, FrameError
+from hil.common.looptiming import Reservoir
+from hil.common.port import BusPort
+from hil.common.runfolder import ControllerRecord, MemoryControllerRecord, TRIGGER_COLUMNS
+from hil.common.telemetry import NullSink, TelemetrySink
+from hil.common.validity import MessageValidity, ValidityConfig, usable
+from hil.link.controller_end import (COMMANDS, CommandSender, EncodeFailed, HeartbeatSender, Sample,
                                  StateAssembler)
-from link.safety import CommandLimits, Plausibility, check_arming
+from hil.link.safety import CommandLimits, Plausibility, check_arming
 
 logger = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The plant emulator node: model (5) in (simulated) real time on a CAN bus.
 
-Built from the link's vehicle end (:class:`link.vehicle_end.VehicleEnd`:
+Built from the link's vehicle end (:class:`hil.link.vehicle_end.VehicleEnd`:
 command and heartbeat checks, E2E validity, supervision with the re-arm
 handshake, held fresh commands, state and status frames), shared with the
 vehicle gateway, plus the physics: model (5) by RK4 with the held inputs, and
@@ -37,7 +37,7 @@ actuator's counters).
 
 So a command is applied from the first instant at or after its receive
 timestamp (``msg.timestamp`` mapped to plant time: the bus's time base, see
-:mod:`hil_common.clock`): exactly at it on a simulated clock, less than one
+:mod:`hil.common.clock`): exactly at it on a simulated clock, less than one
 sub-step after it on a real one. A loop that wakes late processes the
 instants it missed, in order, with the same frames at the same instants: the
 state frames go out late, the trajectory is the same.
@@ -68,11 +68,11 @@ from typing import Any, Callable
 import can
 import numpy as np
 
-from hil_common.codec import Codec
-from hil_common.looptiming import Reservoir, SendTimer
-from hil_common.port import BusPort
-from hil_common.rttuning import LoopTuning
-from link.vehicle_end import VehicleEnd, VehicleEndConfig
+from hil.common.codec import Codec
+from hil.common.looptiming import Reservoir, SendTimer
+from hil.common.port import BusPort
+from hil.common.rttuning import LoopTuning
+from hil.link.vehicle_end import VehicleEnd, VehicleEndConfig
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n, standstill
@@ -407,7 +407,7 @@ def run_realtime(node: PlantNode, clock: Any, should_stop: Callable[[], bool],
     instant, take the last frames and send. A late wake-up sends late and
     processes every missed instant in order: nothing is skipped, the
     trajectory does not change. Returns the timing report
-    (:class:`~hil_common.looptiming.SendTimer`)."""
+    (:class:`~hil.common.looptiming.SendTimer`)."""
     tuning = tuning or LoopTuning()
     session = tuning.start()
     epoch = clock.now() - node.time_s

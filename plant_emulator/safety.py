@@ -1,7 +1,7 @@
 """The plant's safe-state outputs (pure; time passed in).
 
 What the emulated actuators do while the link's supervision
-(:class:`link.supervision.HeartbeatSupervisor`) says so: the safe state, and
+(:class:`hil.link.supervision.HeartbeatSupervisor`) says so: the safe state, and
 the re-arm handshake that follows it until every command is fresh.
 :func:`safe_traction_n` and :func:`safe_steering_rad` never add energy: T is
 ≤ 0 from the first step on (propulsion removed at once), then a braking force

@@ -18,7 +18,7 @@ Scenarios
     [50, 50 + SMOOTH_TRANSITION_S] s, whose first and second derivatives
     vanish at both ends.
 ``round-smooth``, ``round-r60``
-    Ours, for cars with real actuator limits (vehicle/, docs/vehicle.md):
+    Ours, for cars with real actuator limits (hil/vehicle/, docs/vehicle.md):
     the round's circle driven from rest on the circle, heading along it, the
     target ``lead`` metres ahead and speeding up as V(1 − e^(−t/τ)), so the
     demand stays within a car's acceleration (≤ V/τ) and steering-rate

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from busload.canbusload import compare_log_with_canbusload, format_comparison
-from busload.offline import read_candump_log
+from hil.busload.canbusload import compare_log_with_canbusload, format_comparison
+from hil.busload.offline import read_candump_log
 from tierutil import Peers, count_lines, wait_until
 
 pytestmark = pytest.mark.hil
@@ -81,8 +81,8 @@ def test_exact_figures_agree_with_canbusload(vcan_channel, tmp_path):
 
 
 def test_listener_misses_nothing_on_a_loaded_bus(vcan_channel, socketcan_bus_factory, tmp_path):
-    from busload.listener import BusLoadListener
-    from busload.meter import BusLoadMeter
+    from hil.busload.listener import BusLoadListener
+    from hil.busload.meter import BusLoadMeter
 
     cangen = tool("cangen")
     tool("candump")  # skipped without can-utils on a host

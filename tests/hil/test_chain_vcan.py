@@ -92,7 +92,7 @@ def test_the_chain_runs_as_processes_and_writes_its_run_folder(chain_run):
            f"gateway log: {(out / 'gateway.stderr.log').read_text()[-2000:]}")
     assert side["engagements"] == 1, why  # engaged once, never lost until the stop
     assert gateway["rejected_total"] == 0
-    # the truth is aligned to the samples on CLOCK_MONOTONIC (runner.chain.align_truth);
+    # the truth is aligned to the samples on CLOCK_MONOTONIC (hil.runner.chain.align_truth);
     # a mapping off by 0.1 s puts the truth 0.13 m (at 1.3 m/s) away from what the
     # controller saw: the estimator's own error is ~0.01-0.03 m RMS (embedded chain)
     assert metrics["estimator_position_rms_m"] < 0.1
@@ -101,7 +101,7 @@ def test_the_chain_runs_as_processes_and_writes_its_run_folder(chain_run):
 def test_every_car_bus_frame_passes_opendbcs_parser_at_the_cars_cadence(chain_run):
     from opendbc.can import CANParser
 
-    from vehicle.cars import get_profile
+    from hil.vehicle.cars import get_profile
 
     profile = get_profile(CAR)
     frames = [m for m in can.LogReader(str(chain_run["out"] / "car_bus.log"))

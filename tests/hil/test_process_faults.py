@@ -31,7 +31,7 @@ class Bench:
     def __init__(self, name: str, channel: str) -> None:
         import can
 
-        from hil_common.codec import Codec
+        from hil.common.codec import Codec
 
         self.dir = ARTIFACTS / name
         shutil.rmtree(self.dir, ignore_errors=True)

@@ -13,7 +13,7 @@ import statistics
 import can
 import pytest
 
-from hil_common.codec import (Codec, ControllerHeartbeat, CounterMonitor, FrameError,
+from hil.common.codec import (Codec, ControllerHeartbeat, CounterMonitor, FrameError,
                               PlantMotion, PlantPose, PlantStatus, SteeringCommand,
                               TractionCommand)
 

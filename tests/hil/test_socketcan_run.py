@@ -132,7 +132,7 @@ def command_rows(run_dir, on_bus: dict, controller: dict) -> Counter:
     """triggers.csv as (command, kind) -> rows, checked against the bus: each
     command frame is a row, a trigger, the stop's neutral T or a re-send of
     the held values while the plant was still arming (``arming_resends``)."""
-    from hil_common.runfolder import load_triggers
+    from hil.common.runfolder import load_triggers
 
     kinds = Counter((row["command"], row["kind"]) for row in load_triggers(run_dir))
     assert set(kinds) <= {(c, k) for c in ("traction", "steering")
@@ -162,7 +162,7 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
     """Exact, whatever the guest's load: the offline closed loop (``hil sim``
     through the DBC) with its link replaced by the plant's own application
     record (``plant_applied.csv``: each command from the 1 ms instant the plant
-    applied it; :mod:`simulation.replay`), the one part of the run that
+    applied it; :mod:`hil.simulation.replay`), the one part of the run that
     depends on timing. Every state sample the controller decoded must then be
     model (5)'s state as the DBC carries it (rounded to the LSB, saturated to
     the signal's range as the plant's sensor saturates), bit for bit, so the
@@ -181,10 +181,10 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
 
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
-    from hil_common import quantise as q
-    from simulation.link import MeasuredLinkParams
-    from simulation.replay import command_delays, replay_run
-    from simulation.simulator import Quantiser, simulate
+    from hil.common import quantise as q
+    from hil.simulation.link import MeasuredLinkParams
+    from hil.simulation.replay import command_delays, replay_run
+    from hil.simulation.simulator import Quantiser, simulate
 
     hil_dir = event_run["hil_dir"]
     check = replay_run(hil_dir, get_scenario(SCENARIO), "et-acc", event_run["duration_s"])
@@ -237,7 +237,7 @@ def test_the_run_is_the_offline_loop_fed_the_commands_the_plant_applied(event_ru
 
 
 def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
-    from busload.canbusload import parse_canbusload
+    from hil.busload.canbusload import parse_canbusload
 
     text = event_run["peers"].canbusload_path.read_text()
     samples = [s for s in parse_canbusload(text) if s.interface == vcan_channel]
@@ -249,10 +249,10 @@ def test_canbusload_ran_alongside_and_saw_every_frame(event_run, vcan_channel):
     # (one per second) add up to every frame candump recorded
     assert sum(s.frames for s in samples) == total_bus
     # the project's bus-load figures against canbusload's, kept with the run
-    # (busload.canbusload, as `hil busload LOG --canbusload FILE` does; fewer
+    # (hil.busload.canbusload, as `hil busload LOG --canbusload FILE` does; fewer
     # window phases than the CLI's 50: the VM is ~14x slower)
-    from busload.canbusload import compare_log_with_canbusload, format_comparison
-    from busload.offline import load_frames
+    from hil.busload.canbusload import compare_log_with_canbusload, format_comparison
+    from hil.busload.offline import load_frames
 
     table = load_frames(event_run["peers"].candump_log)
     assert len(table) == total_bus
@@ -276,7 +276,7 @@ def test_deadline_miss_rate_at_the_tier_time_scale(event_run):
           f"{rate['overruns']} of {rate['cycles']} cycles = {100 * rate['miss_rate']:.2f} % "
           f"(a miss: a state frame sent more than one period late); lateness "
           f"p50 {rate['lateness_ms']['p50']:.2f} ms, p99 {rate['lateness_ms']['p99']:.2f} ms wall")
-    from hil_common.codec import Codec
+    from hil.common.codec import Codec
 
     # one cycle per state frame (the DBC's 10 ms), over the run and its stop sequence
     state_period_s = Codec().cycle_time_s("PlantPose")

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
 def test_bridge_on_vcan(vcan_channel, socketcan_bus_factory) -> None:
     import can
 
-    from hil_common.codec import Codec, PlantMotion, PlantPose, TractionCommand
+    from hil.common.codec import Codec, PlantMotion, PlantPose, TractionCommand
     from zenoh_testutil import (HIL, Collector, Proc, free_port, open_client, start_router,
                                 wait_until)
 

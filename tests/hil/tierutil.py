@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from hil_common.codec import DEFAULT_DBC_PATH
+from hil.common.codec import DEFAULT_DBC_PATH
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", REPO_ROOT / "build" / "hil-artifacts"))
@@ -133,7 +133,7 @@ class Peers:
         return count_lines(self.candump_log)
 
     def canbusload_frames(self) -> int:
-        from busload.canbusload import parse_canbusload
+        from hil.busload.canbusload import parse_canbusload
 
         text = self.canbusload_path.read_text(errors="replace")
         text = text[:text.rfind("\n") + 1]  # complete lines only: it may be writing a block

@@ -11,9 +11,9 @@ import can
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from controller_app.loop import ControllerConfig, ControllerNode
-from hil_common.codec import Codec
-from hil_common.runfolder import MemoryControllerRecord
-from hil_common.telemetry import MemorySink
+from hil.common.codec import Codec
+from hil.common.runfolder import MemoryControllerRecord
+from hil.common.telemetry import MemorySink
 from plant_emulator.loop import PlantConfig, PlantNode
 
 STEP_S = 0.001

@@ -12,10 +12,10 @@ from pathlib import Path
 import can
 import pytest
 
-from hil_common.framelen import reference_length  # the bit-by-bit oracle
-from busload.report import COMPARE_METRICS
+from hil.common.framelen import reference_length  # the bit-by-bit oracle
+from hil.busload.report import COMPARE_METRICS
 from hil.cli import main
-from hil_common.codec import Codec
+from hil.common.codec import Codec
 
 pytestmark = pytest.mark.slow
 
@@ -217,7 +217,7 @@ def test_compare_with_refusals_run_nothing(three_runs, tmp_path: Path, capsys) -
 
 
 def test_force_clears_the_runs_of_an_earlier_comparison(three_runs, tmp_path: Path) -> None:
-    from hil.cmd_run import _clear_run
+    from hil.cli.cmd_run import _clear_run
 
     root, _ = three_runs
     out = tmp_path / "old"

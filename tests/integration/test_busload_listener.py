@@ -8,9 +8,9 @@ import uuid
 import can
 import pytest
 
-from hil_common.framelen import message_length
-from busload.listener import BusLoadListener
-from busload.meter import BusLoadMeter
+from hil.common.framelen import message_length
+from hil.busload.listener import BusLoadListener
+from hil.busload.meter import BusLoadMeter
 
 
 class NoSendBus:

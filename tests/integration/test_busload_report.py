@@ -7,9 +7,9 @@ from collections import Counter
 import can
 import pytest
 
-from hil_common.framelen import message_length
-from busload.report import write_run_report
-from busload.synthetic import synthetic_run, write_log
+from hil.common.framelen import message_length
+from hil.busload.report import write_run_report
+from hil.busload.synthetic import synthetic_run, write_log
 from hil.cli import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -121,7 +121,7 @@ def test_blf_log_gives_the_same_report(runs, tmp_path):
 
 
 def test_cli_canbusload_cross_check(runs, tmp_path, capsys):
-    from busload.canbusload import simulate_canbusload_output as simulated_canbusload
+    from hil.busload.canbusload import simulate_canbusload_output as simulated_canbusload
 
     root, event, _ = runs
     good = tmp_path / "canbusload.txt"

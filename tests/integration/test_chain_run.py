@@ -3,8 +3,8 @@ project's DBC)→ vehicle gateway →(the car's DBC via opendbc)→ car emulator
 embedded on python-can ``virtual`` buses and one simulated clock.
 
 The chain equals, sample for sample and exactly, the car-side closed loop
-(:func:`vehicle.closed_loop.run_closed_loop`, no link) with the link modelled
-(:class:`vehicle.closed_loop.LinkModel`: the DBC's quantisation, the
+(:func:`hil.vehicle.closed_loop.run_closed_loop`, no link) with the link modelled
+(:class:`hil.vehicle.closed_loop.LinkModel`: the DBC's quantisation, the
 controller's limiter, the hold between triggers, engagement on the first
 command): the gateway adds nothing the model does not name. Its safety:
 heartbeat loss disengages the car within the stated deadline; a car-side
@@ -28,17 +28,17 @@ pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11,
 from opendbc.can import CANParser  # noqa: E402
 
 from hil.cli import main  # noqa: E402
-from hil_common.codec import Codec  # noqa: E402
-from hil_common.runfolder import load_samples  # noqa: E402
-from runner.chain import align_truth, car_knowledge, run_chain  # noqa: E402
-from runner.finalize import finalize_run  # noqa: E402
-from runner.options import OptionRefused, RunOptions  # noqa: E402
-from simulation.metrics import compute_metrics, tracking_errors  # noqa: E402
-from vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
-from vehicle.cars import get_profile  # noqa: E402
-from vehicle.closed_loop import LinkModel, run_closed_loop  # noqa: E402
-from vehicle.dbcview import FrameView  # noqa: E402
-from vehicle.gateway import GatewayConfig, GatewayNode, open_car_side  # noqa: E402
+from hil.common.codec import Codec  # noqa: E402
+from hil.common.runfolder import load_samples  # noqa: E402
+from hil.runner.chain import align_truth, car_knowledge, run_chain  # noqa: E402
+from hil.runner.finalize import finalize_run  # noqa: E402
+from hil.runner.options import OptionRefused, RunOptions  # noqa: E402
+from hil.simulation.metrics import compute_metrics, tracking_errors  # noqa: E402
+from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
+from hil.vehicle.cars import get_profile  # noqa: E402
+from hil.vehicle.closed_loop import LinkModel, run_closed_loop  # noqa: E402
+from hil.vehicle.dbcview import FrameView  # noqa: E402
+from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side  # noqa: E402
 
 STATE = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
 _TAG = itertools.count()
@@ -136,7 +136,7 @@ class Chain:
 
     def __init__(self, car: str, scenario: str = "round-smooth") -> None:
         from controller_app.loop import ControllerNode
-        from runner.setup import get_scenario, make_law
+        from hil.runner.setup import get_scenario, make_law
 
         tag = next(_TAG)
         self.codec = Codec()
@@ -295,7 +295,7 @@ def test_the_embedded_chain_refuses_what_it_cannot_do(tmp_path):
 def test_align_truth_interpolates_on_the_shared_clock(tmp_path):
     """Processes: the car emulator's truth on its own clock, the controller's
     samples on its own; both on CLOCK_MONOTONIC, at time scale 0.5."""
-    from hil_common.runfolder import SAMPLE_COLUMNS, TRUTH_COLUMNS
+    from hil.common.runfolder import SAMPLE_COLUMNS, TRUTH_COLUMNS
 
     scale, origin, first = 0.5, 1000.0, 0.73
     mono = 990.0 + 0.02 * np.arange(2000)  # the emulator's steps (10 ms simulated)

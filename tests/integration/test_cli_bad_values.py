@@ -1,7 +1,7 @@
 """Every bad value on the command line of every ``hil`` subcommand: one line on
 stderr and a nonzero exit, never a traceback (issue 9, item 8).
 
-Exit 2: refused while parsing (hil_common/cliargs.py ``type=``) or a bad
+Exit 2: refused while parsing (hil/common/cliargs.py ``type=``) or a bad
 configuration; exit 1: the input (a log) or an output failed. The table is
 checked against the parsers: every numeric option of every subcommand has at
 least one case here, and none is left with a bare ``float``/``int`` type.
@@ -19,7 +19,7 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.cli import build_parser, main
+from hil.cli.app import build_parser, main
 from zenoh_testutil import free_port
 
 pytestmark = pytest.mark.timeout(300)

@@ -12,8 +12,8 @@ import pytest
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from controller_app.loop import ControllerConfig, ControllerNode
-from hil_common.codec import DEFAULT_DBC_PATH, Codec
-from hil_common.runfolder import MemoryControllerRecord
+from hil.common.codec import DEFAULT_DBC_PATH, Codec
+from hil.common.runfolder import MemoryControllerRecord
 from plant_emulator.loop import PlantConfig, PlantNode
 
 
@@ -95,7 +95,7 @@ def test_e2e_positions_come_from_the_dbc(tmp_path: Path) -> None:
     spec = codec.spec("TractionCommand")
     assert (spec.e2e.crc_byte, spec.e2e.counter_shift) == (3, 0)
     msg = codec.encode(codec.frames.TractionCommand(traction_n=812.5, counter=9))
-    from hil_common.e2e import compute_crc
+    from hil.common.e2e import compute_crc
     assert msg.data[3] == compute_crc(0x0C8, msg.data, crc_byte=3)
     assert msg.data[0] & 0x0F == 9
     assert codec.decode(msg) == codec.frames.TractionCommand(traction_n=812.5, counter=9)

@@ -1,6 +1,6 @@
 """The live Foxglove view end to end, on loopback: a router (``hil router``), a
 bench (an embedded run with the Zenoh part, its own process), the Foxglove
-WebSocket server of ``viewers.live`` and a WebSocket client speaking the
+WebSocket server of ``hil.viewers.live`` and a WebSocket client speaking the
 Foxglove protocol (``websockets``, subprotocol ``foxglove.sdk.v1``: the
 protocol formerly named ``foxglove.websocket.v1``, which foxglove-sdk 0.30 no
 longer accepts). The client subscribes to every advertised channel before
@@ -23,9 +23,9 @@ from typing import Any
 import can
 import pytest
 
-from telemetry_bridge.config import ZenohOptions
-from viewers.layout import LAYOUT_NAME, topics_of
-from viewers.live import LiveServer
+from hil.telemetry.config import ZenohOptions
+from hil.viewers.layout import LAYOUT_NAME, topics_of
+from hil.viewers.live import LiveServer
 from zenoh_testutil import HIL, Proc, free_port, open_client, start_router, wait_until
 
 websockets = pytest.importorskip("websockets")

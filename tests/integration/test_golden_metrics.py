@@ -20,7 +20,7 @@ import pytest
 
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
-from simulation.simulator import simulate
+from hil.simulation.simulator import simulate
 
 GOLDEN_DIR = Path(__file__).resolve().parents[1] / "golden"
 REGEN = os.environ.get("HIL_REGEN_GOLDEN") == "1"

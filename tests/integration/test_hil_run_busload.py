@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 import pytest
 
-from hil_common.framelen import reference_length  # the bit-by-bit oracle
+from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from hil.cli import main
 
 pytestmark = pytest.mark.slow

@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil_common.runfolder import load_samples
+from hil.common.runfolder import load_samples
 from hil_virtual_util import STEP_S, Rig
 from plant_emulator.actuator import ActuatorParams
 from plant_emulator.safety import SafeStateParams
-from runner.embedded import run_embedded
-from runner.finalize import finalize_run
-from runner.options import OptionRefused, RunOptions, refuse_unsupported
+from hil.runner.embedded import run_embedded
+from hil.runner.finalize import finalize_run
+from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported
 
 RATE_RADPS = 0.35  # a real actuator's road-wheel rate (docs/controller.md)
 REACH_RAD = RATE_RADPS * STEP_S  # what the node computes: the largest move per sub-step
@@ -54,9 +54,9 @@ def test_the_rate_limited_run_is_the_offline_run_with_the_actuator(limited_run) 
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from controller_app.law.types import Measurement
-    from hil_common import quantise as q
-    from simulation.metrics import compute_metrics, tracking_errors
-    from simulation.simulator import Quantiser, simulate
+    from hil.common import quantise as q
+    from hil.simulation.metrics import compute_metrics, tracking_errors
+    from hil.simulation.simulator import Quantiser, simulate
 
     law, run_dir = limited_run
     offline = simulate(make_controller(law), get_scenario("round"), plant_dt_s=0.001,
@@ -127,7 +127,7 @@ def test_the_applied_steering_never_moves_faster_than_the_limit() -> None:
 def test_a_full_range_steering_jump_is_a_ramp_at_the_limit() -> None:
     """A valid δ command from 0 to -1 rad (the DBC's range): the wheels ramp at
     exactly the limit, 1 rad / (0.35 rad/s) = 2.857 s, then stay on the command."""
-    from hil_common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
+    from hil.common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
 
     rig = Rig(with_controller=False, initial_state=(0.0, 0.0, 0.0, 5.0, 0.0, 0.0),
               plant_overrides={"actuator": ActuatorParams(RATE_RADPS)})
@@ -166,8 +166,8 @@ def test_a_full_range_steering_jump_is_a_ramp_at_the_limit() -> None:
 def _silence_with_a_steering_jump(rig: Rig, steering_rad: float) -> None:
     """20 kN held and a steering jump commanded just before the controller goes
     silent (issue 9's worst held command, with the actuator mid-ramp)."""
-    from hil_common.codec import SteeringCommand, TractionCommand
-    from hil_common.quantise import quantise_commands
+    from hil.common.codec import SteeringCommand, TractionCommand
+    from hil.common.quantise import quantise_commands
 
     rig.run_until(1.99)
     rig.injector.send(rig.codec.encode(TractionCommand(
@@ -273,9 +273,9 @@ def test_hil_run_takes_the_plant_param(tmp_path: Path, capsys) -> None:
     # the heavier plant is the plant the controller saw: the offline run with it
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
-    from hil_common import quantise as q
+    from hil.common import quantise as q
     from plant_emulator.model import VehicleParams
-    from simulation.simulator import Quantiser, simulate
+    from hil.simulation.simulator import Quantiser, simulate
 
     offline = simulate(make_controller("et-acc-smooth"), get_scenario("round"), duration_s=3.0,
                        plant_dt_s=0.001, params=VehicleParams(mass_kg=1776.0),
@@ -336,7 +336,7 @@ def test_hil_plant_takes_the_plant_param(tmp_path: Path) -> None:
 def test_each_engine_takes_or_refuses_the_plant_params() -> None:
     """The processes engine passes them to ``hil plant`` (exactly: the values'
     repr); the engines without a plant emulator wired for them refuse them."""
-    from runner.processes import plant_argv
+    from hil.runner.processes import plant_argv
 
     options = RunOptions(plant_params={"steering_rate_limit_radps": 0.35, "mass_kg": 1776})
     assert plant_argv(options) == ["--plant-param=steering_rate_limit_radps=0.35",

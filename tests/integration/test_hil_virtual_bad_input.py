@@ -5,8 +5,8 @@ from __future__ import annotations
 import can
 import pytest
 
-from hil_common.codec import SteeringCommand, TractionCommand
-from hil_common.e2e import compute_crc
+from hil.common.codec import SteeringCommand, TractionCommand
+from hil.common.e2e import compute_crc
 from hil_virtual_util import Rig
 
 ID_T, ID_D = 0x0C8, 0x0C9

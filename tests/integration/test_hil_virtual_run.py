@@ -13,11 +13,11 @@ import cantools
 import numpy as np
 import pytest
 
-from hil_common.codec import DEFAULT_DBC_PATH
-from hil_common.runfolder import load_samples, load_triggers
-from runner.embedded import run_embedded
-from runner.finalize import finalize_run
-from runner.options import RunOptions
+from hil.common.codec import DEFAULT_DBC_PATH
+from hil.common.runfolder import load_samples, load_triggers
+from hil.runner.embedded import run_embedded
+from hil.runner.finalize import finalize_run
+from hil.runner.options import RunOptions
 
 ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0x101, 0x110
 
@@ -44,7 +44,7 @@ def test_run_folder_is_complete(round_run: Path) -> None:
                  "plant_applied.csv", "trajectory.png", "errors.png"):
         assert (round_run / name).is_file(), name
     metrics = json.loads((round_run / "metrics.json").read_text())
-    from simulation.metrics import METRIC_KEYS
+    from hil.simulation.metrics import METRIC_KEYS
     assert set(METRIC_KEYS) <= set(metrics)
     assert metrics["fault"] is None
     assert metrics["tst_t"] > 0 and metrics["tst_delta"] > 0
@@ -110,9 +110,9 @@ def test_the_embedded_run_is_the_offline_run_through_the_dbc(round_run: Path) ->
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from controller_app.law.types import Measurement
-    from hil_common import quantise as q
-    from simulation.metrics import compute_metrics, tracking_errors
-    from simulation.simulator import Quantiser, simulate
+    from hil.common import quantise as q
+    from hil.simulation.metrics import compute_metrics, tracking_errors
+    from hil.simulation.simulator import Quantiser, simulate
 
     offline = simulate(make_controller("et-acc"), get_scenario("round"), plant_dt_s=0.001,
                        quantise=Quantiser(q.quantise_measurement, q.quantise_commands))
@@ -147,8 +147,8 @@ def test_plant_rejected_nothing_and_safe_state_only_after_the_stop(round_run: Pa
 def test_telemetry_hook_and_periodic_baseline(tmp_path: Path) -> None:
     """Periodic mode sends both commands every sample; the controller publishes
     internals per sample and each trigger through the sink a part provides."""
-    from hil_common.runparts import RunPart
-    from hil_common.telemetry import MemorySink
+    from hil.common.runparts import RunPart
+    from hil.common.telemetry import MemorySink
 
     sink = MemorySink()
     polled = []
@@ -194,7 +194,7 @@ def test_threads_mode_on_monotonic_clocks_is_consistent(tmp_path: Path) -> None:
     """Plant and controller threads at 1x (no timing asserted: the host's load
     decides that; the state timeout is raised so that a stall of a loaded
     host cannot end the run)."""
-    from runner.threads import run_threads
+    from hil.runner.threads import run_threads
 
     info = run_threads(RunOptions(scenario="round", controller="et-acc", run_dir=tmp_path,
                                   duration_s=2.0, state_timeout_s=2.0))

@@ -7,8 +7,8 @@ import math
 import can
 import pytest
 
-from link.safety import ArmingRefused
-from hil_common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
+from hil.link.safety import ArmingRefused
+from hil.common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
 from hil_virtual_util import STEP_S, Rig
 
 HEARTBEAT_TIMEOUT_S = 0.3  # 3 missed periods of the DBC's 100 ms heartbeat
@@ -307,7 +307,7 @@ def test_arming_refused_on_a_non_test_bus_without_arm() -> None:
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from controller_app.loop import ControllerNode
-    from hil_common.codec import Codec
+    from hil.common.codec import Codec
 
     scenario = get_scenario("round")
     bus = _FakeBus()
@@ -342,7 +342,7 @@ def test_heartbeat_through_send_periodic_cycles_counters_and_follows_mode() -> N
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from controller_app.loop import ControllerConfig, ControllerNode
-    from hil_common.codec import Codec
+    from hil.common.codec import Codec
 
     codec = Codec()
     channel = f"bcm-{uuid.uuid4().hex[:8]}"
@@ -451,7 +451,7 @@ def test_safe_state_stop_does_not_depend_on_the_held_traction() -> None:
     """The worst held command: any T >= 0 held at the fault (+20 kN, the DBC
     maximum, with δ at its ±1 rad limit) gives exactly the same stop as T = 0:
     the held value cannot push the vehicle once the safe state is entered."""
-    from link.supervision import SAFE
+    from hil.link.supervision import SAFE
 
     paths = []
     for held_traction in (0.0, 948.0, 20000.0):

@@ -17,9 +17,9 @@ import can
 import jsonschema
 import pytest
 
-from busload.offline import analyse, load_frames
+from hil.busload.offline import analyse, load_frames
 from hil.cli import main
-from hil_common.codec import Codec, FrameError
+from hil.common.codec import Codec, FrameError
 
 mcap_reader = pytest.importorskip("mcap.reader")
 pytest.importorskip("foxglove")
@@ -247,7 +247,7 @@ def test_a_multi_process_run_is_placed_by_its_first_command_frame(run, tmp_path)
 
 def test_a_bare_mf4_log_exports_its_frames(run, tmp_path) -> None:
     pytest.importorskip("asammdf")
-    from hil_common.recorder import open_log_writer
+    from hil.common.recorder import open_log_writer
 
     run_dir, _ = run
     frames = list(can.LogReader(str(run_dir / "bus.log")))
@@ -295,7 +295,7 @@ def test_export_overview_png_is_drawn_from_the_file(run, tmp_path) -> None:
 
 
 def test_every_channel_of_the_shipped_layout_has_messages_in_the_file(run) -> None:
-    from viewers.layout import LAYOUT_NAME, topics_of
+    from hil.viewers.layout import LAYOUT_NAME, topics_of
 
     _, mcap = run
     layout = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / LAYOUT_NAME

@@ -13,9 +13,9 @@ from pathlib import Path
 import can
 import pytest
 
-from busload.offline import load_frames, read_log
+from hil.busload.offline import load_frames, read_log
 from hil.cli import main
-from hil_common.recorder import MF4_BLOCK, BusRecorder, LogFormatError, open_log_writer
+from hil.common.recorder import MF4_BLOCK, BusRecorder, LogFormatError, open_log_writer
 
 pytest.importorskip("asammdf")
 

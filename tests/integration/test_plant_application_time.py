@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from runner.embedded import run_embedded
-from runner.options import RunOptions
+from hil.runner.embedded import run_embedded
+from hil.runner.options import RunOptions
 
 
 def _application(run_dir: Path, **options) -> dict:

@@ -20,8 +20,8 @@ from collections import deque
 import can
 import pytest
 
-from hil_common.clock import SimulatedClock
-from hil_common.codec import Codec, ControllerHeartbeat, SteeringCommand, TractionCommand
+from hil.common.clock import SimulatedClock
+from hil.common.codec import Codec, ControllerHeartbeat, SteeringCommand, TractionCommand
 from plant_emulator.loop import PlantConfig, PlantNode, run_realtime, standstill
 from plant_emulator.model import rk4_advance
 

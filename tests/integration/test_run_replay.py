@@ -1,5 +1,5 @@
 """A run is the offline loop fed the plant's own application record
-(:mod:`simulation.replay`), on embedded runs whose command timing differs
+(:mod:`hil.simulation.replay`), on embedded runs whose command timing differs
 from the ideal offline loop's: the check the hil tier makes on SocketCAN
 runs, here on the simulated clock with faults that decide the timing."""
 from __future__ import annotations
@@ -13,12 +13,12 @@ import pytest
 
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
-from hil_common import quantise as q
-from runner.embedded import run_embedded
-from runner.options import RunOptions
-from simulation.link import LinkParams
-from simulation.replay import applied_commands, command_delays, replay_run
-from simulation.simulator import Quantiser, simulate
+from hil.common import quantise as q
+from hil.runner.embedded import run_embedded
+from hil.runner.options import RunOptions
+from hil.simulation.link import LinkParams
+from hil.simulation.replay import applied_commands, command_delays, replay_run
+from hil.simulation.simulator import Quantiser, simulate
 
 DURATION_S = 3.0
 

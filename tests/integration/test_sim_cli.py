@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from simulation.metrics import METRIC_KEYS
+from hil.simulation.metrics import METRIC_KEYS
 
 
 def test_single_controller_writes_metrics_timeseries_and_plots(tmp_path, capsys):

@@ -1,5 +1,5 @@
 """``hil sim --delay/--jitter/--drop/--seed``: the command frames through the
-link model (simulation/link.py), counts in metrics.json, bad values rejected."""
+link model (hil/simulation/link.py), counts in metrics.json, bad values rejected."""
 from __future__ import annotations
 
 import json

@@ -9,7 +9,7 @@ is a small-angle tyre model), and the command moves by at most the
 variant's Δ per sample after 10 s. These are envelopes of "still tracking",
 far outside the nominal figures (L_e ≈ 0.06 m); the indices of the perturbed
 plants against the targets are a table in docs/controller.md
-(``python -m studies.smooth_targets robustness``)."""
+(``python -m hil.studies.smooth_targets robustness``)."""
 from __future__ import annotations
 
 import dataclasses
@@ -20,7 +20,7 @@ import pytest
 from controller_app.law import make_controller, make_params
 from controller_app.law.reference import get_scenario
 from plant_emulator.model import VehicleParams
-from simulation.simulator import simulate
+from hil.simulation.simulator import simulate
 
 FIELDS = ("mass_kg", "yaw_inertia_kgm2", "cornering_front_npr", "cornering_rear_npr")
 NOMINAL = VehicleParams()

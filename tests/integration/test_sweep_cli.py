@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from hil.cli import main
-from sweep.table import TIMING_COLUMNS, read_table
+from hil.sweep.table import TIMING_COLUMNS, read_table
 
 # 2 points fail at once (no tyre speed floor: model (5) is singular at u = 0)
 SPEC = """
@@ -75,7 +75,7 @@ def test_serial_sweep_writes_table_points_plots_summary(serial):
 
 
 def test_local_cluster_equals_serial_bit_for_bit(serial, tmp_path, monkeypatch):
-    import sweep
+    from hil import sweep
 
     listening = {}
     real_client = sweep.dask_client

@@ -21,13 +21,13 @@ pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11,
 
 from opendbc.can import CANParser  # noqa: E402
 
-from vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
-from vehicle.carport import CanFrame, CarPort  # noqa: E402
-from vehicle.carside import CarSide  # noqa: E402
-from vehicle.cars import get_profile  # noqa: E402
-from vehicle.closed_loop import run_closed_loop, virtual_buses  # noqa: E402
-from vehicle.dbcview import FrameView  # noqa: E402
-from vehicle.interface import CarSideInterface  # noqa: E402
+from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
+from hil.vehicle.carport import CanFrame, CarPort  # noqa: E402
+from hil.vehicle.carside import CarSide  # noqa: E402
+from hil.vehicle.cars import get_profile  # noqa: E402
+from hil.vehicle.closed_loop import run_closed_loop, virtual_buses  # noqa: E402
+from hil.vehicle.dbcview import FrameView  # noqa: E402
+from hil.vehicle.interface import CarSideInterface  # noqa: E402
 
 DT = 0.01
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")

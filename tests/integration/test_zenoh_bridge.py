@@ -18,7 +18,7 @@ from pathlib import Path
 import can
 import pytest
 
-from telemetry_bridge import schema
+from hil.telemetry import schema
 from zenoh_testutil import (HIL, Collector, Proc, free_port, open_client, start_router,
                             wait_until, write_scenario_log)
 
@@ -133,7 +133,7 @@ def test_every_state_sample_and_trigger_event_of_a_run_arrives(router, reader, t
 
 
 def _garbage() -> list[tuple[can.Message, str]]:
-    from hil_common.codec import Codec, TractionCommand
+    from hil.common.codec import Codec, TractionCommand
 
     codec = Codec()
     good = codec.encode(TractionCommand(traction_n=10.0, counter=1))

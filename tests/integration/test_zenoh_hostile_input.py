@@ -16,7 +16,7 @@ import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
-from telemetry_bridge.validate import MAX_PAYLOAD_BYTES
+from hil.telemetry.validate import MAX_PAYLOAD_BYTES
 from zenoh_testutil import HIL, Proc, free_port, open_client, start_router
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))

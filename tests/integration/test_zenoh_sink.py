@@ -8,11 +8,11 @@ import time
 import can
 import pytest
 
-from telemetry_bridge.bridge import Bridge
-from telemetry_bridge.config import ZenohOptions
-from telemetry_bridge.keys import KeySpace
-from telemetry_bridge.publisher import QueuedPublisher
-from telemetry_bridge.sink import ZenohSink
+from hil.telemetry.bridge import Bridge
+from hil.telemetry.config import ZenohOptions
+from hil.telemetry.keys import KeySpace
+from hil.telemetry.publisher import QueuedPublisher
+from hil.telemetry.sink import ZenohSink
 from zenoh_testutil import Collector, free_port, open_client, start_router, wait_until
 
 pytestmark = pytest.mark.timeout(60)

@@ -15,11 +15,11 @@ import logging
 import sys
 from pathlib import Path
 
-from runner.embedded import run_embedded
-from runner.options import RunOptions
-from telemetry_bridge.config import ZenohOptions
-from telemetry_bridge.keys import KeySpace
-from telemetry_bridge.runpart import make_part_factory
+from hil.runner.embedded import run_embedded
+from hil.runner.options import RunOptions
+from hil.telemetry.config import ZenohOptions
+from hil.telemetry.keys import KeySpace
+from hil.telemetry.runpart import make_part_factory
 
 
 def main() -> int:

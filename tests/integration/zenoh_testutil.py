@@ -1,5 +1,5 @@
 """Helpers for the Zenoh integration tests: every session on loopback, with
-multicast scouting off (telemetry_bridge.config), on free ports; routers and
+multicast scouting off (hil.telemetry.config), on free ports; routers and
 benches as separate processes."""
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from typing import Any, Callable
 
 import can
 
-from hil_common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
+from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
                               SteeringCommand, TractionCommand)
-from telemetry_bridge.config import ZenohOptions, build_config
+from hil.telemetry.config import ZenohOptions, build_config
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy" / "zenoh"

@@ -14,10 +14,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_common import buserrors as be
-from hil_common.clock import SimulatedClock
-from hil_common.faultbus import FaultInjectingBus
-from hil_common.txguard import BoundedSender, TxStats, send_bounded
+from hil.common import buserrors as be
+from hil.common.clock import SimulatedClock
+from hil.common.faultbus import FaultInjectingBus
+from hil.common.txguard import BoundedSender, TxStats, send_bounded
 
 ERROR_H = Path("/usr/include/linux/can/error.h")
 

@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import pytest
 
-from busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
+from hil.busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
                                 format_comparison, parse_canbusload)
-from busload.canbusload import simulate_canbusload_output as simulated_canbusload
-from busload.offline import FrameTable, analyse
-from busload.synthetic import synthetic_run
+from hil.busload.canbusload import simulate_canbusload_output as simulated_canbusload
+from hil.busload.offline import FrameTable, analyse
+from hil.busload.synthetic import synthetic_run
 
 # can-utils 2020.11-style output: " %*s@%-*d %5d %7d %6d %3d%%", -t header with the mode
 OLD_FORMAT = """\
@@ -86,7 +86,7 @@ def test_too_short_capture_cannot_agree():
 
 
 def test_log_comparison_percent_and_bit_exact():
-    from busload.canbusload import compare_log_with_canbusload
+    from hil.busload.canbusload import compare_log_with_canbusload
 
     messages = synthetic_run(duration_s=10.0, trigger_mode="event", seed=5)
     text = simulated_canbusload(messages, 500_000, phase_s=0.4321)
@@ -101,7 +101,7 @@ def test_log_comparison_percent_and_bit_exact():
 
 
 def test_frame_sequence_match_is_bit_exact_despite_drifting_seconds():
-    from busload.canbusload import match_frame_sequence
+    from hil.busload.canbusload import match_frame_sequence
 
     messages = synthetic_run(duration_s=8.0, trigger_mode="event", seed=6)
     # canbusload's seconds drift: each "second" here lasts 1.013 s
@@ -109,7 +109,7 @@ def test_frame_sequence_match_is_bit_exact_despite_drifting_seconds():
     blocks: dict[int, list] = {}
     for m in messages:
         blocks.setdefault(int((m.timestamp - start) // 1.013), []).append(m)
-    from hil_common.framelen import message_length
+    from hil.common.framelen import message_length
     text = "".join(f" vcan0@500000 {len(blocks.get(k, [])):5d} "
                    f"{sum(message_length(m) for m in blocks.get(k, [])):7d}      0   0%\n\n"
                    for k in range(max(blocks) + 1))

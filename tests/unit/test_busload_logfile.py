@@ -1,4 +1,4 @@
-"""Cut and damaged logs (busload/logfile.py): a truncated BLF, ASC or candump
+"""Cut and damaged logs (hil/busload/logfile.py): a truncated BLF, ASC or candump
 log is reported as truncated, random bytes as not a log; nothing is ever
 analysed as a shorter clean run, nothing raises anything else."""
 from __future__ import annotations
@@ -11,8 +11,8 @@ import struct
 import can
 import pytest
 
-from busload.logfile import LogFileError, LogTruncatedError, check_complete, iter_log
-from busload.offline import load_frames
+from hil.busload.logfile import LogFileError, LogTruncatedError, check_complete, iter_log
+from hil.busload.offline import load_frames
 
 N = 3000
 

@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_common.framelen import FrameLengthError, message_length
-from busload.meter import BusLoadMeter
-from busload.offline import (FrameTable, _read_candump_vectorised, analyse, load_frames,
+from hil.common.framelen import FrameLengthError, message_length
+from hil.busload.meter import BusLoadMeter
+from hil.busload.offline import (FrameTable, _read_candump_vectorised, analyse, load_frames,
                              read_candump_log, read_log)
-from busload.synthetic import write_log
+from hil.busload.synthetic import write_log
 
 CLASSES = {0x0C8: "traction", 0x0C9: "steering", 0x100: "state"}
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.cli import SUBCOMMANDS, _selected_subcommand, build_parser
+from hil.cli.app import SUBCOMMANDS, _selected_subcommand, build_parser
 
 
 def test_selected_subcommand_is_the_first_command_word() -> None:
@@ -26,11 +26,11 @@ def test_full_parser_lists_every_subcommand() -> None:
 
 @pytest.mark.parametrize("command", ["record", "busload"])
 def test_a_process_does_not_import_the_others_heavy_modules(command: str) -> None:
-    code = ("import sys; from hil.cli import build_parser; "
+    code = ("import sys; from hil.cli.app import build_parser; "
             f"build_parser(only={command!r}).parse_args([{command!r}, '--help'])")
     probe = subprocess.run([sys.executable, "-c", code + "\n"], capture_output=True, text=True)
     assert probe.returncode == 0, probe.stderr  # --help exits 0
-    code = ("import sys; from hil.cli import build_parser; build_parser(only=%r); "
+    code = ("import sys; from hil.cli.app import build_parser; build_parser(only=%r); "
             "print(sorted(m for m in ('zenoh', 'numba', 'matplotlib') if m in sys.modules))"
             % command)
     probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -39,7 +39,7 @@ def test_a_process_does_not_import_the_others_heavy_modules(command: str) -> Non
 
 
 def test_a_subcommand_that_fails_to_load_is_listed_with_its_error(monkeypatch, capsys) -> None:
-    import hil.cli as cli
+    import hil.cli.app as cli
 
     monkeypatch.setitem(cli.SUBCOMMANDS, "ghost", "hil.no_such_module_here")
     parser = cli.build_parser()
@@ -55,7 +55,7 @@ def test_a_subcommand_that_fails_while_adding_its_options_is_listed_with_its_err
         monkeypatch, capsys, tmp_path) -> None:
     """An import inside add_parser fails after the subparser was registered: the
     error is still the one line, not argparse's 'conflicting subparser'."""
-    import hil.cli as cli
+    import hil.cli.app as cli
 
     (tmp_path / "half_loaded_cmd.py").write_text(
         "def add_parser(subparsers):\n"

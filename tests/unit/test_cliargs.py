@@ -1,4 +1,4 @@
-"""hil_common/cliargs.py: the type= validators and the one-line parser."""
+"""hil/common/cliargs.py: the type= validators and the one-line parser."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from hil_common import cliargs
+from hil.common import cliargs
 
 
 def refused(parse, text: str) -> str:

@@ -1,4 +1,4 @@
-"""hil_common/cliargs.py: the validators for probabilities, seeds, TCP ports
+"""hil/common/cliargs.py: the validators for probabilities, seeds, TCP ports
 and worker counts, and the open upper end of a range."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from hil_common import cliargs
+from hil.common import cliargs
 
 
 def refused(parse, text: str) -> str:

@@ -1,4 +1,4 @@
-"""Strict codec of the CAN matrix (hil_common.codec)."""
+"""Strict codec of the CAN matrix (hil.common.codec)."""
 from __future__ import annotations
 
 import math
@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil_common.codec import (DEFAULT_DBC_PATH, Codec, ControllerHeartbeat, CounterMonitor,
+from hil.common.codec import (DEFAULT_DBC_PATH, Codec, ControllerHeartbeat, CounterMonitor,
                               FrameError, HeadingUnwrapper, PlantMotion, PlantPose, PlantStatus,
                               SteeringCommand, TractionCommand, unwrap_angle, wrap_angle)
-from hil_common.e2e import compute_crc
+from hil.common.e2e import compute_crc
 
 CODEC = Codec()
 DB = cantools.database.load_file(str(DEFAULT_DBC_PATH), strict=True)

@@ -8,7 +8,7 @@ import cantools
 import canmatrix.formats
 import pytest
 
-from hil_common.codec import DEFAULT_DBC_PATH, Codec
+from hil.common.codec import DEFAULT_DBC_PATH, Codec
 
 DB = cantools.database.load_file(str(DEFAULT_DBC_PATH), strict=True)
 

@@ -1,11 +1,11 @@
-"""E2E Profile 1 style CRC-8 and alive counter (hil_common.e2e)."""
+"""E2E Profile 1 style CRC-8 and alive counter (hil.common.e2e)."""
 from __future__ import annotations
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil_common.e2e import (CRC8_TABLE, AliveCounter, CounterMonitor, compute_crc, counter_of,
+from hil.common.e2e import (CRC8_TABLE, AliveCounter, CounterMonitor, compute_crc, counter_of,
                             crc8, crc_ok, next_counter, protect)
 
 

@@ -22,12 +22,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_common.framelen import frame_length
-from busload.meter import BusLoadMeter
-from hil_common import buserrors as be
-from hil_common.clock import SimulatedClock
-from hil_common.codec import Codec, FrameError, TractionCommand
-from hil_common.faultbus import (REORDER_MAX_HOLD_S, FaultInjectingBus, FaultRule, FaultSpec,
+from hil.common.framelen import frame_length
+from hil.busload.meter import BusLoadMeter
+from hil.common import buserrors as be
+from hil.common.clock import SimulatedClock
+from hil.common.codec import Codec, FrameError, TractionCommand
+from hil.common.faultbus import (REORDER_MAX_HOLD_S, FaultInjectingBus, FaultRule, FaultSpec,
                                  FaultSpecError, IdRange, Window, parse_fault_spec)
 from test_buserrors import socketcan_error  # python-can's own socketcan exceptions
 
@@ -178,7 +178,7 @@ def test_bad_specs_give_one_line_value_errors(text, fragment):
 def test_argparse_type_shows_the_one_line_reason(capsys):
     import argparse
 
-    from hil_common.faultbus import fault_spec_type
+    from hil.common.faultbus import fault_spec_type
 
     parser = argparse.ArgumentParser(prog="hil run")
     parser.add_argument("--fault", type=fault_spec_type, default=FaultSpec())
@@ -649,7 +649,7 @@ def test_blocking_recv_wakes_for_a_frame_sent_meanwhile(pairs):
 
 
 def test_blocking_recv_on_a_monotonic_clock_wakes_when_a_held_frame_is_due():
-    from hil_common.clock import MonotonicClock
+    from hil.common.clock import MonotonicClock
 
     channel = f"faultbus-test-{uuid.uuid4().hex[:12]}"
     clock = MonotonicClock()
@@ -792,7 +792,7 @@ def test_wrapper_as_the_controllers_bus_in_the_embedded_loop():
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from controller_app.loop import ControllerConfig, ControllerNode
-    from hil_common.bus import bus_identity
+    from hil.common.bus import bus_identity
     from plant_emulator.loop import PlantConfig, PlantNode
 
     codec = Codec()

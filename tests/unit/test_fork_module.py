@@ -1,4 +1,4 @@
-"""hil_common.process.fork_module: a node forked from a process that has its
+"""hil.common.process.fork_module: a node forked from a process that has its
 imports behaves as ``python -m hil ...`` does (exit status, log, signals).
 
 Each case runs in a fresh interpreter (this pytest process may run threads
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="no os.fork")
 CASES = r'''
 import json, signal, subprocess, sys, threading
 from pathlib import Path
-from hil_common.process import ForkRefused, fork_module, wait_ready
+from hil.common.process import ForkRefused, fork_module, wait_ready
 case, d = sys.argv[1], Path(sys.argv[2])
 out = {}
 if case == "record":

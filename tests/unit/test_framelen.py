@@ -1,4 +1,4 @@
-"""Frame length on the wire (hil_common.framelen): hand-worked frames, bounds, fast == slow."""
+"""Frame length on the wire (hil.common.framelen): hand-worked frames, bounds, fast == slow."""
 from __future__ import annotations
 
 import can
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_common.framelen import (CRC8, FrameLengthError, count_stuff_bits, crc15_bits,
+from hil.common.framelen import (CRC8, FrameLengthError, count_stuff_bits, crc15_bits,
                               data_bits, frame_length, frame_lengths_array, message_length,
                               reference_length, stuffed_region_bits)
 

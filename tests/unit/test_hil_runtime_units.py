@@ -9,14 +9,14 @@ import time
 
 import pytest
 
-from link.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
+from hil.link.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
                          StateSample, check_arming, implausibility)
-from link.supervision import HeartbeatSupervisor
-from hil_common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
+from hil.link.supervision import HeartbeatSupervisor
+from hil.common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
                             resolve_bus_config)
-from hil_common.clock import MonotonicClock, SimulatedClock
-from hil_common.looptiming import SendTimer, histogram, percentiles
-from hil_common.ratelimit import RateLimitedLog
+from hil.common.clock import MonotonicClock, SimulatedClock
+from hil.common.looptiming import SendTimer, histogram, percentiles
+from hil.common.ratelimit import RateLimitedLog
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 
 
@@ -377,7 +377,7 @@ def test_send_timer_counts_overruns_and_stalls() -> None:
 
 
 def test_reservoir_is_exact_until_full_then_bounded() -> None:
-    from hil_common.looptiming import Reservoir
+    from hil.common.looptiming import Reservoir
 
     small = Reservoir(capacity=100)
     for k in range(100):

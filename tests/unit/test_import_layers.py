@@ -9,32 +9,44 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-PROJECT = ("hil", "hil_common", "link", "runner", "controller_app", "plant_emulator",
-           "simulation", "busload", "telemetry_bridge", "vehicle", "viewers", "sweep", "studies")
+# the layers: hil's subpackages and the two node packages beside it
+PROJECT = ("hil.cli", "hil.common", "hil.link", "hil.runner", "controller_app", "plant_emulator",
+           "hil.simulation", "hil.busload", "hil.telemetry", "hil.vehicle", "hil.viewers",
+           "hil.sweep", "hil.studies")
 # math: step functions over explicit state; no bus, no network, no clock
 PURE_MODULES = ("controller_app/law", "plant_emulator/model.py", "plant_emulator/safety.py",
-                "link/supervision.py", "hil_common/validity.py", "controller_app/modes.py",
-                "simulation/metrics.py")
+                "hil/link/supervision.py", "hil/common/validity.py", "controller_app/modes.py",
+                "hil/simulation/metrics.py")
 IO_MODULES = ("can", "zenoh", "time", "socket", "threading", "subprocess", "asyncio")
 # package -> the project packages it may import
 ALLOWED = {
-    "hil_common": set(),
-    "link": {"hil_common"},
-    "controller_app": {"hil_common", "link"},
-    "plant_emulator": {"hil_common", "link"},
-    "simulation": {"controller_app", "plant_emulator", "hil_common"},
-    "busload": {"hil_common"},
-    "telemetry_bridge": {"hil_common", "busload", "controller_app"},
-    "vehicle": {"hil_common", "link", "controller_app", "plant_emulator", "simulation"},
-    "viewers": {"hil_common", "busload", "telemetry_bridge", "controller_app"},
-    "runner": {"hil_common", "link", "controller_app", "plant_emulator", "simulation",
-               "busload", "telemetry_bridge", "vehicle", "viewers"},
+    "hil.common": set(),
+    "hil.link": {"hil.common"},
+    "controller_app": {"hil.common", "hil.link"},
+    "plant_emulator": {"hil.common", "hil.link"},
+    "hil.simulation": {"controller_app", "plant_emulator", "hil.common"},
+    "hil.busload": {"hil.common"},
+    "hil.telemetry": {"hil.common", "hil.busload", "controller_app"},
+    "hil.vehicle": {"hil.common", "hil.link", "controller_app", "plant_emulator", "hil.simulation"},
+    "hil.viewers": {"hil.common", "hil.busload", "hil.telemetry", "controller_app"},
+    "hil.runner": {"hil.common", "hil.link", "controller_app", "plant_emulator", "hil.simulation",
+                   "hil.busload", "hil.telemetry", "hil.vehicle", "hil.viewers"},
     # studies run points through the offline loop or the run engines
-    "sweep": {"hil_common", "busload", "controller_app", "plant_emulator", "simulation",
-              "runner"},
-    "studies": {"hil_common", "busload", "controller_app", "plant_emulator", "simulation",
-                "runner"},
+    "hil.sweep": {"hil.common", "hil.busload", "controller_app", "plant_emulator",
+                  "hil.simulation", "hil.runner"},
+    "hil.studies": {"hil.common", "hil.busload", "controller_app", "plant_emulator",
+                    "hil.simulation", "hil.runner"},
 }
+
+
+def _layer(module: str) -> str | None:
+    """The layer a dotted module name belongs to (``hil.link.safety`` ->
+    ``hil.link``); None outside the project. ``hil`` itself (its version) is
+    below everything."""
+    parts = module.split(".")
+    if parts[0] == "hil":
+        return ".".join(parts[:2]) if len(parts) > 1 and ".".join(parts[:2]) in PROJECT else None
+    return parts[0] if parts[0] in PROJECT else None
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:
@@ -56,7 +68,8 @@ def _imports(path: Path) -> list[tuple[int, str]]:
 
 
 def _files(package_or_file: str) -> list[Path]:
-    path = ROOT / package_or_file
+    path = ROOT / package_or_file.replace(".", "/") if not package_or_file.endswith(".py") \
+        else ROOT / package_or_file
     return [path] if path.suffix == ".py" else sorted(path.rglob("*.py"))
 
 
@@ -71,18 +84,27 @@ def test_the_math_imports_no_io(target: str) -> None:
 def test_lower_layers_import_no_upper_package(package: str) -> None:
     for path in _files(package):
         for line, module in _imports(path):
-            top = module.split(".")[0]
-            if top in PROJECT and top != package:
-                assert top in ALLOWED[package], f"{path}:{line} imports {module}"
+            layer = _layer(module)
+            if layer is not None and layer != package:
+                assert layer in ALLOWED[package], f"{path}:{line} imports {module}"
+
+
+def test_every_module_of_hil_is_in_a_layer() -> None:
+    for path in (ROOT / "hil").rglob("*.py"):
+        rel = path.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
+        if rel in ("hil.__init__", "hil.__main__"):
+            continue
+        assert _layer(rel) is not None, f"{rel} belongs to no layer of docs/architecture.md"
 
 
 def test_nothing_below_the_cli_imports_it_and_subcommands_stay_apart() -> None:
     for package in PROJECT:
-        if package == "hil" or not (ROOT / package).is_dir():
+        if package == "hil.cli":
             continue
         for path in _files(package):
             for line, module in _imports(path):
-                assert module.split(".")[0] != "hil", f"{path}:{line} imports {module}"
-    for path in (ROOT / "hil").glob("cmd_*.py"):
+                assert _layer(module) != "hil.cli" and module != "hil.__main__", \
+                    f"{path}:{line} imports {module}"
+    for path in (ROOT / "hil" / "cli").glob("cmd_*.py"):
         for line, module in _imports(path):
-            assert not module.startswith("hil.cmd_"), f"{path}:{line} imports {module}"
+            assert not module.startswith("hil.cli.cmd_"), f"{path}:{line} imports {module}"

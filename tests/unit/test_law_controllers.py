@@ -17,7 +17,7 @@ from controller_app.law.params import NN_BASE_SCALES, NN_SCALE_DELTA_RAD
 from controller_app.law.rbf import RbfNetwork
 from controller_app.law.reference import Scenario, round_reference
 from controller_app.law.types import Measurement, Reference
-from simulation.simulator import simulate
+from hil.simulation.simulator import simulate
 
 M0 = Measurement(1.0, 2.0, 0.6, 1.5, 0.05, 0.1)
 R0 = Reference(2.0, 3.0, 1.0, 0.5, 0.1, -0.05)
@@ -193,12 +193,12 @@ initial_states = st.tuples(st.floats(-5.0, 5.0), st.floats(-5.0, 5.0), st.floats
 
 
 class Saturated:
-    """The law behind the CAN controller's saturation (link.safety
+    """The law behind the CAN controller's saturation (hil.link.safety
     test-bus limits: |T| ≤ 20 kN, |δ| ≤ 1 rad); the law's own state keeps the
     unlimited values, as in the real controller."""
 
     def __init__(self, law):
-        from link.safety import CommandLimits
+        from hil.link.safety import CommandLimits
         self.law, self.limits = law, CommandLimits()
 
     def step(self, t_s, measurement, reference):

@@ -12,7 +12,7 @@ from controller_app.law.et_acc import EtAccController
 from controller_app.law.reference import get_scenario
 from controller_app.law.triggers import TriggerState, step_limited_trigger_step, trigger_step
 from controller_app.law.types import Measurement, Reference
-from simulation.simulator import simulate
+from hil.simulation.simulator import simulate
 
 M0 = Measurement(1.0, 2.0, 0.6, 1.5, 0.05, 0.1)
 R0 = Reference(2.0, 3.0, 1.0, 0.5, 0.1, -0.05)

@@ -1,4 +1,4 @@
-"""The command-frame link model (simulation/link.py): which command arrives
+"""The command-frame link model (hil/simulation/link.py): which command arrives
 when, exactly, and its effect inside the offline closed loop."""
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
-from simulation.link import (CommandLink, LinkFrame, LinkParams, MeasuredLinkParams,
+from hil.simulation.link import (CommandLink, LinkFrame, LinkParams, MeasuredLinkParams,
                              ReplayedLinkParams, parse_duration_s)
-from simulation.simulator import simulate
+from hil.simulation.simulator import simulate
 from sim_fakes import ProportionalLaw
 
 ROUND = get_scenario("round")

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from simulation.metrics import (METRIC_KEYS, compute_metrics, peak_to_peak_max, tracking_errors,
+from hil.simulation.metrics import (METRIC_KEYS, compute_metrics, peak_to_peak_max, tracking_errors,
                                 wrap_angle)
 
 T = np.arange(5000) * 0.01  # 50 s at 0.01 s

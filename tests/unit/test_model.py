@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, derivative, lumped_dynamics,
                                   rk4_advance, rk4_advance_python, rk4_step)
-from simulation.steady_state import steady_circle
+from hil.simulation.steady_state import steady_circle
 
 P = VehicleParams()
 ROUND_SPEED_MPS = 2.0 * math.pi * 10.0 / 50.0  # Section 6.1 circle: 2π·10 m in 50 s

@@ -10,8 +10,8 @@ from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
 from plant_emulator.model import VehicleParams, lumped_dynamics
 from sim_fakes import ProportionalLaw
-from simulation.plots import plot_all, true_lumped_functions
-from simulation.simulator import simulate
+from hil.simulation.plots import plot_all, true_lumped_functions
+from hil.simulation.simulator import simulate
 
 
 class NNLikeLaw(ProportionalLaw):

@@ -1,4 +1,4 @@
-"""Quantisation to the DBC's scaling equals a real encode/decode (hil_common.quantise)."""
+"""Quantisation to the DBC's scaling equals a real encode/decode (hil.common.quantise)."""
 from __future__ import annotations
 
 import logging
@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil_common.codec import (Codec, HeadingUnwrapper, PlantMotion, PlantPose, SteeringCommand,
+from hil.common.codec import (Codec, HeadingUnwrapper, PlantMotion, PlantPose, SteeringCommand,
                               TractionCommand, wrap_angle)
-from hil_common.quantise import (Quantisation, quantise_commands, quantise_heading,
+from hil.common.quantise import (Quantisation, quantise_commands, quantise_heading,
                                  quantise_measurement, quantise_steering, quantise_traction,
                                  resolution)
 
@@ -83,7 +83,7 @@ def test_resolution_comes_from_the_dbc() -> None:
 def test_out_of_range_is_clamped_with_one_warning(caplog) -> None:
     lo, hi = CODEC.limits("PlantMotion", "r_radps")
     fresh = Quantisation()
-    with caplog.at_level(logging.WARNING, logger="hil_common.quantise"):
+    with caplog.at_level(logging.WARNING, logger="hil.common.quantise"):
         m = fresh.measurement(Measurement(0.0, 0.0, 0.0, 1.0, 0.0, hi + 1.0))
         m2 = fresh.measurement(Measurement(0.0, 0.0, 0.0, 1.0, 0.0, lo - 1.0))
     assert m.r_radps == hi and m2.r_radps == lo
@@ -114,7 +114,7 @@ def test_quantisation_is_idempotent() -> None:
 def test_quantise_does_not_import_the_control_law() -> None:
     import subprocess
     import sys
-    code = ("import sys, hil_common.quantise as q; "
+    code = ("import sys, hil.common.quantise as q; "
             "assert not any(n.startswith('controller_app') for n in sys.modules), 'law imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 

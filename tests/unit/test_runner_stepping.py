@@ -1,8 +1,8 @@
-"""The simulated-clock loop the embedded engines share (runner.stepping): what
+"""The simulated-clock loop the embedded engines share (hil.runner.stepping): what
 runs in which order, how many steps, and how a run ends."""
 from __future__ import annotations
 
-from runner.stepping import StepPlan, run_steps
+from hil.runner.stepping import StepPlan, run_steps
 
 
 class FakeController:

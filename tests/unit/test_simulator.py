@@ -8,7 +8,7 @@ import pytest
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement
-from simulation.simulator import Quantiser, SimulationDiverged, simulate
+from hil.simulation.simulator import Quantiser, SimulationDiverged, simulate
 from sim_fakes import ProportionalLaw
 
 ROUND = get_scenario("round")

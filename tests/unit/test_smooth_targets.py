@@ -1,4 +1,4 @@
-"""The helpers of studies/smooth_targets.py: perturbed scenarios, the
+"""The helpers of hil/studies/smooth_targets.py: perturbed scenarios, the
 median/range summary, the target judgement and the jump diagnostics."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from controller_app.law.reference import SCENARIOS
-from studies import smooth_targets as st
+from hil.studies import smooth_targets as st
 
 
 def test_runs_are_centred_on_the_unperturbed_one():

@@ -6,13 +6,13 @@ from __future__ import annotations
 import pytest
 
 from controller_app.law import reference
-from hil_common.faultbus import parse_fault_spec
-from simulation.link import LinkParams
-from sweep.bus import (dropped_by_command, fault_rules, fault_spec, perturbed_scenario,
+from hil.common.faultbus import parse_fault_spec
+from hil.simulation.link import LinkParams
+from hil.sweep.bus import (dropped_by_command, fault_rules, fault_spec, perturbed_scenario,
                        supervision_columns)
-from sweep.plots import write_plots
-from sweep.runner import code_version
-from sweep.spec import SpecError, expand, parse_spec, point_key, with_overrides
+from hil.sweep.plots import write_plots
+from hil.sweep.runner import code_version
+from hil.sweep.spec import SpecError, expand, parse_spec, point_key, with_overrides
 from tests.unit.test_sweep_plots import synthetic_points
 
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
@@ -184,8 +184,8 @@ def test_figures_of_a_bus_sweep_with_one_way_axes(tmp_path):
 
 
 def test_the_report_tool_filters_points(tmp_path, capsys):
-    from sweep.report import main
-    from sweep.table import write_table
+    from hil.sweep.report import main
+    from hil.sweep.table import write_table
 
     points = [{"label": f"drop_rate={d}", "engine": e, "n_runs": 1, "n_failed": 0,
                "tst_t_median": t, "tst_t_min": t, "tst_t_max": t}

@@ -1,9 +1,9 @@
 """The sweep's figures and summary from a synthetic point table."""
 from __future__ import annotations
 
-from sweep.plots import pareto_front, write_plots
-from sweep.report import fmt, points_markdown
-from sweep.spec import expand, parse_spec
+from hil.sweep.plots import pareto_front, write_plots
+from hil.sweep.report import fmt, points_markdown
+from hil.sweep.spec import expand, parse_spec
 
 INDICES = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
            "command_frames", "command_bits")

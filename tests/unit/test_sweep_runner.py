@@ -1,19 +1,19 @@
-"""One sweep run (sweep/runner.py) and its bus-load figures (sweep/busbits.py)."""
+"""One sweep run (hil/sweep/runner.py) and its bus-load figures (hil/sweep/busbits.py)."""
 from __future__ import annotations
 
 import dataclasses
 
 import pytest
 
-from hil_common.framelen import reference_length
+from hil.common.framelen import reference_length
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
-from hil_common.codec import Codec, SteeringCommand, TractionCommand
-from simulation.link import LinkParams
-from simulation.simulator import simulate
-from sweep.busbits import command_bits
-from sweep.runner import RESULT_COLUMNS, code_version, run_one
-from sweep.spec import expand, parse_spec
+from hil.common.codec import Codec, SteeringCommand, TractionCommand
+from hil.simulation.link import LinkParams
+from hil.simulation.simulator import simulate
+from hil.sweep.busbits import command_bits
+from hil.sweep.runner import RESULT_COLUMNS, code_version, run_one
+from hil.sweep.spec import expand, parse_spec
 
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
 

@@ -7,13 +7,13 @@ from typing import Any
 import can
 import pytest
 
-from hil_common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
+from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
                               SteeringCommand, TractionCommand, wrap_angle)
-from telemetry_bridge import schema
-from telemetry_bridge.bridge import Bridge
-from telemetry_bridge.keys import KeySpace
-from telemetry_bridge.payloads import StatePairer, json_safe
-from telemetry_bridge.publisher import QueuedPublisher
+from hil.telemetry import schema
+from hil.telemetry.bridge import Bridge
+from hil.telemetry.keys import KeySpace
+from hil.telemetry.payloads import StatePairer, json_safe
+from hil.telemetry.publisher import QueuedPublisher
 
 
 class FakePublisher:
@@ -212,7 +212,7 @@ def test_schema_rejects_what_it_should() -> None:
 
 
 def test_every_topic_of_the_key_space_has_a_schema() -> None:
-    from telemetry_bridge.keys import TOPICS
+    from hil.telemetry.keys import TOPICS
 
     assert set(TOPICS) == set(schema.topics())
 

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from telemetry_bridge.config import (DEFAULT_ROUTER_ENDPOINT, ZenohConfigError, ZenohOptions,
+from hil.telemetry.config import (DEFAULT_ROUTER_ENDPOINT, ZenohConfigError, ZenohOptions,
                                      build_config, check_connect_endpoint,
                                      check_listen_endpoint, check_listen_endpoints,
                                      endpoint_host, parse_endpoint)
-from telemetry_bridge.keys import KeySpace, split_key
+from hil.telemetry.keys import KeySpace, split_key
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 

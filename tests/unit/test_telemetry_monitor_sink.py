@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from telemetry_bridge import schema
-from telemetry_bridge.monitor import MonitorModel
-from telemetry_bridge.sink import RunSummary
+from hil.telemetry import schema
+from hil.telemetry.monitor import MonitorModel
+from hil.telemetry.sink import RunSummary
 from telemetry_samples import raw, sample
 
 

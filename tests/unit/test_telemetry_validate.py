@@ -1,4 +1,4 @@
-"""telemetry_bridge.validate: every hostile payload gets its reason, valid
+"""hil.telemetry.validate: every hostile payload gets its reason, valid
 samples pass, and the compiled schema agrees with jsonschema."""
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from telemetry_bridge import schema
-from telemetry_bridge.validate import (MAX_ABS_NUMBER, MAX_PAYLOAD_BYTES, Rejected,
+from hil.telemetry import schema
+from hil.telemetry.validate import (MAX_ABS_NUMBER, MAX_PAYLOAD_BYTES, Rejected,
                                        SampleValidator, SchemaUnsupported, parse)
 from telemetry_samples import VALID, raw, sample
 

@@ -1,10 +1,10 @@
-"""hil_common.validity: E2E receiver statuses, the window state machine, the timeout."""
+"""hil.common.validity: E2E receiver statuses, the window state machine, the timeout."""
 from __future__ import annotations
 
 import pytest
 from hypothesis import given, strategies as st
 
-from hil_common.validity import (ERROR, IMPLAUSIBLE, INIT, INITIAL, INVALID, NODATA, NONEWDATA,
+from hil.common.validity import (ERROR, IMPLAUSIBLE, INIT, INITIAL, INVALID, NODATA, NONEWDATA,
                                  OK, OKSOMELOST, REPEATED, VALID, WRONGSEQUENCE, MessageValidity,
                                  ValidityConfig, usable)
 

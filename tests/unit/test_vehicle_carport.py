@@ -1,4 +1,4 @@
-"""vehicle.carport: the opendbc car port wrapper (no bus, no emulator).
+"""hil.vehicle.carport: the opendbc car port wrapper (no bus, no emulator).
 
 The cadence each profile states is checked against what the port's apply()
 really sends; conversions, the disengage path and clamp counting exactly.
@@ -12,8 +12,8 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from vehicle.carport import CarPort, engagement_blockers  # noqa: E402
-from vehicle.cars import ANGLE, CURVATURE, PROFILES, get_profile  # noqa: E402
+from hil.vehicle.carport import CarPort, engagement_blockers  # noqa: E402
+from hil.vehicle.cars import ANGLE, CURVATURE, PROFILES, get_profile  # noqa: E402
 
 CARS = sorted(PROFILES)
 STEP_NS = 10_000_000

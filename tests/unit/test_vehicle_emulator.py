@@ -1,4 +1,4 @@
-"""vehicle.car_emulator with vehicle.tesla / vehicle.ford, against opendbc's
+"""hil.vehicle.car_emulator with hil.vehicle.tesla / hil.vehicle.ford, against opendbc's
 car port and parser (no python-can: frames passed by hand, simulated time).
 
 A corrupted checksum, a skipped counter and a 100 ms gap of the port's
@@ -18,11 +18,11 @@ pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11,
 from opendbc.can import CANParser  # noqa: E402
 from opendbc.can.dbc import DBC  # noqa: E402
 
-from vehicle import ford, tesla  # noqa: E402
-from vehicle.car_emulator import CarEmulator, DriverInputs  # noqa: E402
-from vehicle.carport import CanFrame, CarPort  # noqa: E402
-from vehicle.cars import get_profile  # noqa: E402
-from vehicle.dbcview import FrameView  # noqa: E402
+from hil.vehicle import ford, tesla  # noqa: E402
+from hil.vehicle.car_emulator import CarEmulator, DriverInputs  # noqa: E402
+from hil.vehicle.carport import CanFrame, CarPort  # noqa: E402
+from hil.vehicle.cars import get_profile  # noqa: E402
+from hil.vehicle.dbcview import FrameView  # noqa: E402
 
 DT = 0.01
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")

@@ -1,4 +1,4 @@
-"""vehicle.estimator: dead reckoning + bicycle observer against exact answers
+"""hil.vehicle.estimator: dead reckoning + bicycle observer against exact answers
 and against model (5)'s ground truth of the round scenario, through each
 car's sensor quantisation (opendbc's packer and signal tables).
 
@@ -33,13 +33,13 @@ from opendbc.car.vehicle_model import VehicleModel, dyn_ss_sol  # noqa: E402
 from controller_app.law import make_controller  # noqa: E402
 from controller_app.law.reference import get_scenario  # noqa: E402
 from plant_emulator.model import derivative  # noqa: E402
-from simulation.simulator import simulate  # noqa: E402
-from vehicle.carport import open_car_params  # noqa: E402
-from vehicle.cars import get_profile  # noqa: E402
-from vehicle.dbcview import FrameView, saturate, signal_range  # noqa: E402
-from vehicle.estimator import EstimatorParams, PoseEstimator  # noqa: E402
-from vehicle.ford import unsaturated  # noqa: E402
-from vehicle.tesla import KPH_PER_MPS, wheel_speeds  # noqa: E402
+from hil.simulation.simulator import simulate  # noqa: E402
+from hil.vehicle.carport import open_car_params  # noqa: E402
+from hil.vehicle.cars import get_profile  # noqa: E402
+from hil.vehicle.dbcview import FrameView, saturate, signal_range  # noqa: E402
+from hil.vehicle.estimator import EstimatorParams, PoseEstimator  # noqa: E402
+from hil.vehicle.ford import unsaturated  # noqa: E402
+from hil.vehicle.tesla import KPH_PER_MPS, wheel_speeds  # noqa: E402
 
 DT = 0.01
 

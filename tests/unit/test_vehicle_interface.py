@@ -1,4 +1,4 @@
-"""vehicle.interface: the in-memory FakeCarSide follows the car side's
+"""hil.vehicle.interface: the in-memory FakeCarSide follows the car side's
 engagement rule (runs without opendbc)."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 
 from plant_emulator.model import VehicleParams, rk4_advance
-from vehicle.interface import CarSideInterface, FakeCarSide
+from hil.vehicle.interface import CarSideInterface, FakeCarSide
 
 
 def test_fake_car_side_engages_on_a_rising_edge_and_integrates_model_5():

@@ -1,4 +1,4 @@
-"""The shipped Foxglove layout is what viewers.layout builds, for the channels
+"""The shipped Foxglove layout is what hil.viewers.layout builds, for the channels
 of the export and of the live view."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from viewers.layout import LAYOUT_NAME, layout_json, topics_of, write_layout
+from hil.viewers.layout import LAYOUT_NAME, layout_json, topics_of, write_layout
 
 pytest.importorskip("foxglove")
 
@@ -15,7 +15,7 @@ SHIPPED = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / LAYOUT_N
 
 
 def test_shipped_layout_is_the_generated_one() -> None:
-    assert SHIPPED.read_text(encoding="utf-8") == layout_json()  # regenerate: python -m viewers.layout
+    assert SHIPPED.read_text(encoding="utf-8") == layout_json()  # regenerate: python -m hil.viewers.layout
 
 
 def test_layout_names_the_panels_channels() -> None:

@@ -8,8 +8,8 @@ import json
 import pytest
 
 from controller_app.law.reference import round_reference
-from telemetry_bridge import schema
-from viewers.live import (MAX_PAYLOAD_BYTES, LiveForwarder, Refused, SampleValidator,
+from hil.telemetry import schema
+from hil.viewers.live import (MAX_PAYLOAD_BYTES, LiveForwarder, Refused, SampleValidator,
                           check_host, parse_json)
 
 pytest.importorskip("jsonschema")
@@ -181,8 +181,8 @@ def test_named_addresses_are_allowed(host) -> None:
 
 
 def test_server_refuses_bad_options_before_listening() -> None:
-    from telemetry_bridge.config import ZenohConfigError, ZenohOptions
-    from viewers.live import LiveServer
+    from hil.telemetry.config import ZenohConfigError, ZenohOptions
+    from hil.viewers.live import LiveServer
 
     with pytest.raises(ValueError, match="every network interface"):
         LiveServer(host="0.0.0.0")
@@ -213,11 +213,11 @@ def _corpus() -> dict[str, dict]:
     payload code, with the publisher's envelope."""
     import can
 
-    from busload.meter import BusLoadMeter
-    from hil_common.codec import Codec, SteeringCommand, TractionCommand
-    from telemetry_bridge.payloads import (command_payload, heartbeat_payload, status_payload,
+    from hil.busload.meter import BusLoadMeter
+    from hil.common.codec import Codec, SteeringCommand, TractionCommand
+    from hil.telemetry.payloads import (command_payload, heartbeat_payload, status_payload,
                                            undecodable_payload)
-    from telemetry_bridge.sink import RunSummary
+    from hil.telemetry.sink import RunSummary
 
     codec = Codec()
     envelope = {"wall_time_s": 1797132670.5, "seq": 3}
@@ -259,10 +259,10 @@ def _corpus() -> dict[str, dict]:
 
 def test_the_fast_validator_agrees_with_the_reference_one() -> None:
     """jsonschema-rs (the live view's) and the jsonschema package (the project's
-    reference, telemetry_bridge.schema) give the same verdict on every topic's
+    reference, hil.telemetry.schema) give the same verdict on every topic's
     valid payload and on every one-field mutation of it."""
     pytest.importorskip("jsonschema_rs")
-    from viewers.live import fast_schema_errors
+    from hil.viewers.live import fast_schema_errors
 
     cases = 0
     for topic, payload in _corpus().items():

@@ -1,0 +1,582 @@
+"""Offline bus-load analysis of any log python-can reads (candump .log, .asc, .blf, .mf4, ...).
+
+Pipeline: ``read_log`` (``can.LogReader``) -> ``FrameTable`` (numpy columns)
+-> ``analyse`` (vectorised frame lengths, windows, per ID / message class, inter-event
+times) -> ``Analysis`` (``to_json()``).
+
+Definitions (documented in docs/busload.md):
+
+* duration: last minus first frame timestamp of the log, unless given
+  explicitly (``duration_s``, CLI ``--duration``). With one frame, or all
+  frames at one instant, the duration is 0 and every mean load is ``None``.
+* mean load = bits / (bitrate * duration), a fraction (0.05 = 5 %).
+* windows of length w start at the first frame's timestamp (``origin_s``):
+  ``[t0 + k*w, t0 + (k+1)*w)`` (as the meter: within 1 µs before a boundary
+  counts in the later window); peak load = max over windows of
+  bits / (bitrate * w). The last window is usually partial and counted over
+  its nominal length.
+* error frames are counted (``error_frames``) and carry no bits; CAN FD
+  frames are rejected with ``FrameLengthError`` (never counted wrong).
+* TST (total sampling/transmission times, the paper's Table 3) of a command
+  message class = number of its frames in the log.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
+from .logfile import candump_truncation, check_candump_head, iter_log
+from .meter import BOUNDARY_EPS_S
+from hil.common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_ID_MAX,
+                                 FrameLengthError, frame_lengths_array)
+
+logger = logging.getLogger(__name__)
+
+SAMPLE_PERIOD_S = 0.01  # controller sample time: a time-triggered command sends every 10 ms
+PAPER_TST = {"traction": 163, "steering": 357}  # paper Table 3, ET-ACC, 50 s
+JSON_SCHEMA_VERSION = 2  # of busload.json / hil busload --json (see docs/busload.md)
+PAPER_TIME_TRIGGERED_TST = 5000  # paper Table 3: 50 s / 0.01 s
+_PAD = [bytes(8 - k) for k in range(9)]
+
+
+@dataclass
+class FrameTable:
+    """Columns of N classical CAN frames (error frames already taken out)."""
+
+    timestamp: np.ndarray  # float64 s
+    arbitration_id: np.ndarray  # int64
+    is_extended: np.ndarray  # bool
+    is_remote: np.ndarray  # bool
+    dlc: np.ndarray  # int64, 0..8
+    data: np.ndarray  # uint8 (N, 8), zero padded past the DLC
+    error_frames: int = 0
+    source: str = ""
+    interfaces: tuple = ()  # interface/channel names seen in the log (after filtering)
+
+    def __len__(self) -> int:
+        return int(self.timestamp.shape[0])
+
+    @classmethod
+    def from_messages(cls, messages: Iterable, source: str = "",
+                      interface: str | None = None) -> "FrameTable":
+        """Columns from ``can.Message`` objects; raises ``FrameLengthError`` on CAN FD.
+
+        ``interface``: keep only frames whose ``msg.channel`` is this name."""
+        ts: list[float] = []
+        ids: list[int] = []
+        ext: list[bool] = []
+        rtr: list[bool] = []
+        dlcs: list[int] = []
+        buf = bytearray()
+        errors = 0
+        where = f"{source}: " if source else ""
+        seen: set = set()
+        for index, msg in enumerate(messages):
+            if interface is not None and str(msg.channel) != interface:
+                continue
+            seen.add(msg.channel)
+            if msg.is_error_frame:
+                errors += 1
+                continue
+            data = msg.data
+            if msg.is_fd or len(data) > 8 or msg.dlc > 8:
+                raise FrameLengthError(
+                    f"{where}frame {index} (t={msg.timestamp}, ID 0x{msg.arbitration_id:X}) "
+                    "is CAN FD or longer than 8 bytes: only classical CAN is supported")
+            if not msg.is_remote_frame and len(data) != msg.dlc:
+                raise FrameLengthError(f"{where}frame {index}: data length {len(data)} "
+                                       f"!= DLC {msg.dlc}")
+            ts.append(msg.timestamp)
+            ids.append(msg.arbitration_id)
+            ext.append(msg.is_extended_id)
+            rtr.append(msg.is_remote_frame)
+            dlcs.append(msg.dlc)
+            if msg.is_remote_frame:
+                buf += _PAD[0]
+            else:
+                buf += data
+                buf += _PAD[len(data)]
+        table = cls(np.asarray(ts, dtype=np.float64), np.asarray(ids, dtype=np.int64),
+                    np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
+                    np.asarray(dlcs, dtype=np.int64),
+                    np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
+                    error_frames=errors, source=source,
+                    interfaces=tuple(sorted(str(c) for c in seen if c is not None)))
+        table.validate()
+        return table
+
+    def validate(self) -> None:
+        where = f"{self.source}: " if self.source else ""
+        if not np.all(np.isfinite(self.timestamp)):
+            raise FrameLengthError(f"{where}non-finite timestamp in the log")
+        limit = np.where(self.is_extended, EXTENDED_ID_MAX, STANDARD_ID_MAX)
+        bad = (self.arbitration_id < 0) | (self.arbitration_id > limit)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise FrameLengthError(f"{where}frame {i}: ID 0x{int(self.arbitration_id[i]):X} "
+                                   "out of range for its ID type")
+        if len(self.interfaces) > 1:
+            logger.warning("%sframes of several interfaces %s analysed as one bus; select one "
+                           "with --interface-name", where, list(self.interfaces))
+
+
+def read_log(path: str | Path, interface: str | None = None) -> FrameTable:
+    """Read a log with ``can.LogReader`` (format from the file suffix).
+
+    A cut log raises ``LogTruncatedError``, one that is not a log of its
+    format (or damaged) ``LogFileError`` (both ``ValueError``s, see
+    hil/busload/logfile.py)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"bus log not found: {path}")
+    return FrameTable.from_messages(iter_log(path), source=str(path), interface=interface)
+
+
+@dataclass
+class WindowSeries:
+    """Per-window totals for one window length."""
+
+    window_s: float
+    start_s: np.ndarray  # window start times
+    frames: np.ndarray  # int64
+    bits: np.ndarray  # int64
+    class_frames: dict[str, np.ndarray]
+    class_bits: dict[str, np.ndarray]
+
+    def load(self, bitrate: float) -> np.ndarray:
+        return self.bits / (bitrate * self.window_s)
+
+
+@dataclass
+class Analysis:
+    bitrate: float
+    mode: str
+    duration_s: float
+    duration_source: str  # "timestamps" | "explicit"
+    first_s: float | None
+    last_s: float | None
+    frames: int
+    bits: int
+    error_frames: int
+    by_id: dict[str, dict[str, Any]]
+    by_class: dict[str, dict[str, Any]]
+    windows: dict[float, WindowSeries]
+    event_times: dict[str, np.ndarray] = field(repr=False)  # sorted timestamps per message class
+    source: str = ""
+
+    # ---------------------------------------------------------------- derived
+
+    def load(self, bits: float) -> float | None:
+        if self.duration_s <= 0:
+            return None
+        return bits / (self.bitrate * self.duration_s)
+
+    def peak_load(self, window_s: float, message_class: str | None = None) -> float:
+        series = self.windows[window_s]
+        bits = series.bits if message_class is None else series.class_bits[message_class]
+        if bits.size == 0:
+            return 0.0
+        return float(bits.max() / (self.bitrate * window_s))
+
+    def interevent_s(self, message_class: str) -> np.ndarray:
+        return np.diff(self.event_times[message_class])
+
+    def time_triggered_count(self) -> int:
+        """Frames a time-triggered command would send in this run (one per 10 ms sample).
+
+        An explicit duration is the run length: round(d / Ts) samples. A duration
+        from the timestamps spans first to last frame, one sample period fewer:
+        round(d / Ts) + 1 samples.
+        """
+        samples = int(round(self.duration_s / SAMPLE_PERIOD_S))
+        return samples + 1 if self.duration_source == "timestamps" and self.frames else samples
+
+    def window_summaries(self, window_s: float) -> list[dict[str, Any]]:
+        """The windows in the meter's summary format (without ``by_id``)."""
+        series = self.windows[window_s]
+        capacity = self.bitrate * window_s
+        out = []
+        for k in range(series.start_s.shape[0]):
+            out.append({
+                "window_s": window_s, "start_s": float(series.start_s[k]),
+                "end_s": float(series.start_s[k] + window_s), "bitrate": self.bitrate,
+                "mode": self.mode, "frames": int(series.frames[k]), "bits": int(series.bits[k]),
+                "load": float(series.bits[k] / capacity),
+                "by_class": {ch: {"frames": int(series.class_frames[ch][k]),
+                                    "bits": int(series.class_bits[ch][k]),
+                                    "load": float(series.class_bits[ch][k] / capacity)}
+                               for ch in MESSAGE_CLASSES},
+            })
+        return out
+
+    def to_json(self, include_windows: bool = True) -> dict[str, Any]:
+        def stats(values: np.ndarray) -> dict[str, Any]:
+            if values.size == 0:
+                return {"count": 0, "min": None, "median": None, "mean": None, "max": None}
+            return {"count": int(values.size), "min": float(values.min()),
+                    "median": float(np.median(values)), "mean": float(values.mean()),
+                    "max": float(values.max())}
+
+        doc: dict[str, Any] = {
+            # 2: "by_channel" became "by_class", an ID's "channel" its "class"
+            "schema_version": JSON_SCHEMA_VERSION,
+            "source": self.source,
+            "bitrate": self.bitrate,
+            "mode": self.mode,
+            "duration_s": self.duration_s,
+            "duration_source": self.duration_source,
+            "first_timestamp_s": self.first_s,
+            "last_timestamp_s": self.last_s,
+            "total": {"frames": self.frames, "bits": self.bits, "load": self.load(self.bits),
+                      "peak_load": {_wkey(w): self.peak_load(w) for w in self.windows}},
+            "by_id": self.by_id,
+            "by_class": self.by_class,
+            "error_frames": self.error_frames,
+            "tst": {
+                "traction": self.by_class["traction"]["frames"],
+                "steering": self.by_class["steering"]["frames"],
+                "time_triggered_same_duration": self.time_triggered_count(),
+                "paper_et_acc": dict(PAPER_TST),
+                "paper_time_triggered": PAPER_TIME_TRIGGERED_TST,
+            },
+            "interevent_s": {ch: stats(self.interevent_s(ch)) for ch in ("traction", "steering")},
+        }
+        if include_windows:
+            doc["windows"] = {
+                _wkey(w): {"start_s": s.start_s.tolist(), "frames": s.frames.tolist(),
+                           "bits": s.bits.tolist(), "load": s.load(self.bitrate).tolist()}
+                for w, s in self.windows.items()}
+        return doc
+
+
+def _wkey(window_s: float) -> str:
+    return f"{window_s:g}s"
+
+
+def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
+            duration_s: float | None = None, windows: tuple[float, ...] = (0.1, 1.0),
+            classify: Classifier | None = None, origin_s: float | None = None) -> Analysis:
+    """Bus load of the frames in ``table`` at ``bitrate`` bit/s."""
+    if not (bitrate > 0 and math.isfinite(bitrate)):
+        raise ValueError(f"bitrate must be a positive number of bit/s, got {bitrate!r}")
+    if mode not in FRAME_LENGTH_MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose one of "
+                         f"{', '.join(FRAME_LENGTH_MODES)}")
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration must be positive seconds, got {duration_s!r}")
+    classifier = classify if isinstance(classify, CachedClassifier) else CachedClassifier(classify)
+    n = len(table)
+    bits = frame_lengths_array(table.arbitration_id, table.is_extended, table.is_remote,
+                               table.dlc, table.data, mode)
+    ts = table.timestamp
+    first = float(ts.min()) if n else None
+    last = float(ts.max()) if n else None
+    if duration_s is None:
+        duration = (last - first) if n else 0.0
+        source = "timestamps"
+    else:
+        duration = float(duration_s)
+        source = "explicit"
+    if duration <= 0:
+        logger.warning("log duration is 0 s (fewer than two distinct timestamps): mean loads "
+                       "are undefined; pass an explicit duration")
+
+    # per ID
+    id_codes = table.arbitration_id | (table.is_extended.astype(np.int64) << 32)
+    unique_codes, id_index = np.unique(id_codes, return_inverse=True)
+    id_frames = np.bincount(id_index, minlength=unique_codes.size)
+    id_bits = np.bincount(id_index, weights=bits, minlength=unique_codes.size).astype(np.int64)
+    id_class = []
+    by_id: dict[str, dict[str, Any]] = {}
+    for k, code in enumerate(unique_codes.tolist()):
+        arb, ext = code & 0xFFFFFFFF, bool(code >> 32)
+        message_class = classifier(arb, ext)
+        id_class.append(MESSAGE_CLASSES.index(message_class))
+        by_id[id_key(arb, ext)] = {"frames": int(id_frames[k]), "bits": int(id_bits[k]),
+                                   "load": None, "class": message_class}
+    class_index = (np.asarray(id_class, dtype=np.int64)[id_index] if n
+                     else np.zeros(0, dtype=np.int64))
+
+    # windows
+    origin = first if origin_s is None else float(origin_s)
+    series: dict[float, WindowSeries] = {}
+    for w in windows:
+        if n:
+            index = np.floor((ts - origin + BOUNDARY_EPS_S) / w).astype(np.int64)
+            lo = int(index.min())
+            rel = index - lo
+            count = int(rel.max()) + 1
+            starts = origin + (lo + np.arange(count)) * w
+        else:
+            rel = np.zeros(0, dtype=np.int64)
+            count = 0
+            starts = np.zeros(0)
+        frames_w = np.bincount(rel, minlength=count).astype(np.int64)
+        bits_w = np.bincount(rel, weights=bits, minlength=count).astype(np.int64)
+        # one bincount over (window, message_class) cells
+        cell = rel * len(MESSAGE_CLASSES) + class_index
+        cells = count * len(MESSAGE_CLASSES)
+        cell_frames = np.bincount(cell, minlength=cells).reshape(count, len(MESSAGE_CLASSES))
+        cell_bits = np.bincount(cell, weights=bits, minlength=cells).reshape(count, len(MESSAGE_CLASSES))
+        ch_frames = {name: cell_frames[:, c].astype(np.int64) for c, name in enumerate(MESSAGE_CLASSES)}
+        ch_bits = {name: cell_bits[:, c].astype(np.int64) for c, name in enumerate(MESSAGE_CLASSES)}
+        series[float(w)] = WindowSeries(float(w), starts, frames_w, bits_w, ch_frames, ch_bits)
+
+    total_bits = int(bits.sum())
+    analysis = Analysis(bitrate=bitrate, mode=mode, duration_s=duration,
+                        duration_source=source, first_s=first, last_s=last, frames=n,
+                        bits=total_bits, error_frames=table.error_frames, by_id=by_id,
+                        by_class={}, windows=series, event_times={}, source=table.source)
+    for entry in by_id.values():
+        entry["load"] = analysis.load(entry["bits"])
+    for c, name in enumerate(MESSAGE_CLASSES):
+        sel = class_index == c
+        ch_bits = int(bits[sel].sum())
+        analysis.event_times[name] = np.sort(ts[sel])
+        analysis.by_class[name] = {
+            "frames": int(sel.sum()), "bits": ch_bits, "load": analysis.load(ch_bits),
+            "share_of_traffic": (ch_bits / total_bits) if total_bits else None,
+            "peak_load": {_wkey(w): analysis.peak_load(w, name) for w in series},
+        }
+    return analysis
+
+
+def analyse_log(path: str | Path, bitrate: float, **kwargs: Any) -> Analysis:
+    return analyse(read_log(path), bitrate, **kwargs)
+
+
+def compare(event: Analysis, periodic: Analysis) -> dict[str, Any]:
+    """Savings of ``event`` against ``periodic`` in frames and bits, total and per message_class.
+
+    saved = periodic - event; fraction = saved / periodic (None if periodic is 0).
+    Counts are compared as they are: both runs should cover the same scenario
+    duration (the durations are reported next to them).
+    """
+    def saving(a: int, b: int) -> dict[str, Any]:
+        return {"event": a, "periodic": b, "saved": b - a,
+                "saved_fraction": ((b - a) / b) if b else None}
+
+    out: dict[str, Any] = {
+        "duration_s": {"event": event.duration_s, "periodic": periodic.duration_s},
+        "total": {"frames": saving(event.frames, periodic.frames),
+                  "bits": saving(event.bits, periodic.bits),
+                  "load": {"event": event.load(event.bits),
+                           "periodic": periodic.load(periodic.bits)}},
+        "by_class": {},
+    }
+    for ch in MESSAGE_CLASSES:
+        e, p = event.by_class[ch], periodic.by_class[ch]
+        out["by_class"][ch] = {"frames": saving(e["frames"], p["frames"]),
+                                 "bits": saving(e["bits"], p["bits"])}
+    commands = [event.by_class[c]["bits"] for c in ("traction", "steering")]
+    commands_p = [periodic.by_class[c]["bits"] for c in ("traction", "steering")]
+    out["commands_bits"] = saving(sum(commands), sum(commands_p))
+    return out
+
+
+# ----------------------------------------------------------------------------- fast candump reader
+
+_CAN_EFF_FLAG = 0x80000000
+_CAN_RTR_FLAG = 0x40000000
+_CAN_ERR_FLAG = 0x20000000
+
+
+_NIBBLE = np.full(256, 16, dtype=np.uint8)  # ASCII -> hex digit value, 16 = not a hex digit
+for _c in b"0123456789":
+    _NIBBLE[_c] = _c - 48
+for _c in b"ABCDEF":
+    _NIBBLE[_c] = _c - 55
+    _NIBBLE[_c + 32] = _c - 55
+
+
+def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
+    """The common case at numpy speed, straight from the file's bytes: every line
+    ``(sec.frac) iface ID#HEXDATA``, optionally followed by python-can's
+    direction flag `` R``/`` T``; one timestamp width and one interface name;
+    data frames only (error frames allowed). Returns None if any line is
+    anything else (remote, FD, comment, blank, other fields, malformed): the
+    caller then parses line by line, with errors naming the line."""
+    if not text:
+        return None
+    if not text.endswith(b"\n"):
+        text += b"\n"
+    buf = np.frombuffer(text + bytes(32), dtype=np.uint8)  # padding: gathers stay in bounds
+    ends = np.flatnonzero(buf == 10)
+    starts = np.empty_like(ends)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    n = ends.size
+    fe = ends.copy()  # end (exclusive) of the frame field
+    fe -= buf[np.maximum(fe - 1, 0)] == 13  # CRLF
+    last = buf[np.maximum(fe - 1, 0)]
+    fe -= 2 * ((buf[np.maximum(fe - 2, 0)] == 32) & ((last == 82) | (last == 84)))
+    first = text[:int(ends[0])]
+    close = first.find(b")")
+    space = first.find(b" ", close + 2)
+    dot = first.find(b".")
+    if first[:1] != b"(" or close < 3 or first[close + 1:close + 2] != b" " or space < 0 \
+            or not 0 < dot < close - 1 or close - 1 > 18:  # 18 digits: int64 without overflow
+        return None
+    iface = np.frombuffer(first[close + 2:space], dtype=np.uint8)
+
+    def column(offset):  # the byte at ``offset`` of every line (lines checked long enough)
+        return buf[starts + offset]
+
+    if np.any(fe - starts < space + 5):  # shorter than "(ts) iface ID#"
+        return None
+    if (np.any(column(0) != 40) or np.any(column(close) != 41) or np.any(column(dot) != 46)
+            or np.any(column(close + 1) != 32) or np.any(column(space) != 32)):
+        return None
+    for k, char in enumerate(iface.tolist()):
+        if np.any(column(close + 2 + k) != char):
+            return None
+    # digits as one (n, d) gather; the weighted sum is exact in float64 (all partial
+    # sums are integers below 2**53)
+    # rows of k consecutive bytes from each line's offset: a strided view, no index matrix
+    def rows_at(offsets, k):
+        return np.lib.stride_tricks.sliding_window_view(buf, k)[offsets]
+
+    stamp = rows_at(starts + 1, close - 1)  # the digits and the dot
+    digits = np.delete(stamp, dot - 1, axis=1) - np.uint8(48)  # wraps above 9
+    if np.any(digits > 9):
+        return None
+    weights = 10.0 ** np.arange(digits.shape[1] - 1, -1, -1)
+    scaled = digits @ weights
+    if scaled.max() >= 2.0 ** 53:  # beyond exact doubles: let float() round it
+        return None
+    ts = scaled / float(10 ** (close - 1 - dot))  # exact int / 10^k: same double as float(text)
+    # frame field "ID#HEX": 3-digit ID standard, 8-digit extended
+    fs = starts + space + 1
+    std = buf[fs + 3] == 35
+    ext = ~std & (buf[fs + 8] == 35) & (fe - fs >= 9)
+    if not np.all(std | ext):
+        return None
+    id_nibbles = _NIBBLE[rows_at(fs, 8)]
+    if np.any(id_nibbles[:, :3] > 15) or np.any(ext[:, None] & (id_nibbles > 15)):
+        return None
+    id_std = (id_nibbles[:, :3] @ np.array([256.0, 16.0, 1.0])).astype(np.int64)
+    id_ext = (id_nibbles @ 16.0 ** np.arange(7, -1, -1)).astype(np.int64)
+    raw_ids = np.where(std, id_std, id_ext)
+    start = fs + np.where(std, 4, 9)
+    hex_len = fe - start
+    if np.any(hex_len < 0) or np.any(hex_len % 2) or np.any(hex_len > 16):
+        return None
+    nbytes = hex_len // 2
+    hex_nibbles = _NIBBLE[rows_at(start, 16)]
+    in_field = np.arange(16)[None, :] < hex_len[:, None]
+    if np.any(in_field & (hex_nibbles > 15)):
+        return None
+    data = np.where(in_field[:, 1::2], (hex_nibbles[:, 0::2] << 4) | hex_nibbles[:, 1::2],
+                    0).astype(np.uint8)
+    error = ext & ((raw_ids & _CAN_ERR_FLAG) != 0)
+    errors = int(error.sum())
+    if errors:
+        keep = ~error
+        ts, raw_ids, ext, nbytes, data = ts[keep], raw_ids[keep], ext[keep], nbytes[keep], data[keep]
+    table = FrameTable(ts, raw_ids & EXTENDED_ID_MAX, ext, np.zeros(ts.size, dtype=bool),
+                       nbytes, data, error_frames=errors, source=source,
+                       interfaces=(iface.tobytes().decode("ascii", "replace"),))
+    table.validate()
+    return table
+
+
+def read_candump_log(path: str | Path, interface: str | None = None) -> FrameTable:
+    """Fast reader for candump ``-L`` logs (``(ts) iface ID#DATA``).
+
+    Same result as ``FrameTable.from_messages(can.LogReader(path))`` (tested):
+    3-digit IDs are standard, 8-digit extended; ``ID#R`` / ``ID#Rn`` remote;
+    an ID with the error flag (0x20000000) is an error frame; ``ID##`` (CAN FD)
+    raises ``FrameLengthError``. Blank and ``#`` comment lines are skipped; any
+    other malformed line raises ``ValueError`` naming the line; a last line
+    without its newline (the log was cut) raises ``LogTruncatedError``, a file
+    whose first line is no candump line ``LogFileError``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"bus log not found: {path}")
+    text = path.read_bytes()
+    check_candump_head(text, path)
+    truncated = candump_truncation(text, path)
+    if truncated is not None:  # a cut last line would parse as a shorter frame
+        raise truncated
+    fast = _read_candump_vectorised(text, str(path))
+    if fast is not None and (interface is None or fast.interfaces == (interface,)):
+        return fast
+    ts: list[float] = []
+    ids: list[int] = []
+    ext: list[bool] = []
+    rtr: list[bool] = []
+    dlcs: list[int] = []
+    buf = bytearray()
+    errors = 0
+    seen: set[str] = set()
+    fromhex = bytes.fromhex
+    with path.open("r", encoding="ascii", errors="replace") as handle:
+        for lineno, line in enumerate(handle, 1):
+            fields = line.split()
+            if not fields or fields[0].startswith("#"):
+                continue
+            try:
+                stamp, frame = fields[0], fields[2]
+                if interface is not None and fields[1] != interface:
+                    continue
+                seen.add(fields[1])
+                if stamp[0] != "(" or stamp[-1] != ")":
+                    raise ValueError("timestamp not in parentheses")
+                t = float(stamp[1:-1])
+                ident, sep, rest = frame.partition("#")
+                if not sep:
+                    raise ValueError("no '#' in frame")
+                if rest.startswith("#"):
+                    raise FrameLengthError(f"{path}:{lineno}: CAN FD frame {frame!r}: only "
+                                           "classical CAN is supported")
+                arb = int(ident, 16)
+                is_ext = len(ident) > 3
+                if is_ext and arb & _CAN_ERR_FLAG:
+                    errors += 1
+                    continue
+                if rest[:1] in ("R", "r"):
+                    n = int(rest[1:], 16) if len(rest) > 1 else 0
+                    payload = b""
+                    remote = True
+                else:
+                    payload = fromhex(rest.replace(".", ""))
+                    n = len(payload)
+                    remote = False
+                if n > 8:
+                    raise FrameLengthError(f"{path}:{lineno}: {n} data bytes: only classical "
+                                           "CAN is supported")
+            except (IndexError, ValueError) as exc:
+                if isinstance(exc, FrameLengthError):
+                    raise
+                raise ValueError(f"{path}:{lineno}: not a candump -L line ({exc}): "
+                                 f"{line.strip()[:80]!r}") from None
+            ts.append(t)
+            ids.append(arb & EXTENDED_ID_MAX)
+            ext.append(is_ext)
+            rtr.append(remote)
+            dlcs.append(n)
+            buf += payload
+            buf += _PAD[len(payload)]
+    table = FrameTable(np.asarray(ts, dtype=np.float64), np.asarray(ids, dtype=np.int64),
+                       np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
+                       np.asarray(dlcs, dtype=np.int64),
+                       np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
+                       error_frames=errors, source=str(path), interfaces=tuple(sorted(seen)))
+    table.validate()
+    return table
+
+
+def load_frames(path: str | Path, fast: bool = True, interface: str | None = None) -> FrameTable:
+    """``read_candump_log`` for ``.log`` files (if ``fast``), else ``read_log``.
+
+    ``interface``: keep only the frames of this interface/channel name."""
+    if fast and Path(path).suffix.lower() == ".log":
+        return read_candump_log(path, interface)
+    return read_log(path, interface)

@@ -1,0 +1,695 @@
+"""Bus-load report: Markdown page, PNG plots and JSON for one run or a comparison.
+
+``write_report([analysis, ...], labels, out_dir)`` writes ``busload.md``,
+``busload.json``, ``interevent.png`` (inter-event times of T and δ, like the
+paper's Figures 5 and 12) and ``load_over_time.png`` into ``out_dir``.
+``write_run_report(run_dir, bitrate, compare_dir=None)`` is the entry point
+for ``hil run``: it analyses ``run_dir/bus.log`` (and ``compare_dir/bus.log``,
+the periodic baseline) and writes the report into ``run_dir``.
+``write_compare_report(run_dirs, bitrate, out_dir)`` compares N ``hil run``
+folders on one page (``busload_compare.md``, ``.json``, ``.png``): per run the
+law and trigger mode (from its run.json), frames, bits and loads per message
+class, the savings against the periodic run and the indices and chatter of its
+metrics.json (``hil busload --compare``, ``hil run --compare-with``).
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .classes import MESSAGE_CLASSES, other
+from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
+                      analyse, compare, load_frames)
+
+logger = logging.getLogger(__name__)
+
+BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc", "bus.mf4")
+CLASS_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
+                  "heartbeat": "controller heartbeat", "state": "plant state",
+                  "status": "plant status", "other": "other IDs"}
+
+
+def _pct(value: float | None, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{100.0 * value:.{digits}f} %"
+
+
+def _num(value: Any) -> str:
+    return f"{value:,}" if isinstance(value, int) else str(value)
+
+
+def _fixed(value: float | None, digits: int = 1) -> str:
+    return "n/a" if value is None else f"{value:,.{digits}f}"
+
+
+def _saving_cell(entry: dict[str, Any]) -> str:
+    frac = entry["saved_fraction"]
+    return f"{entry['saved']:,} ({'n/a' if frac is None else f'{100 * frac:.1f} %'})"
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def plot_interevent(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
+    """Inter-event times of T and δ: over time (left) and histogram (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), constrained_layout=True)
+    all_dt = [a.interevent_s(ch) for _, a in runs for ch in ("traction", "steering")]
+    longest = max([float(dt.max()) for dt in all_dt if dt.size] + [SAMPLE_PERIOD_S * 2])
+    bins = np.geomspace(SAMPLE_PERIOD_S / 2, longest * 1.5, 40)
+    for row, (command, symbol) in enumerate((("traction", "T"), ("steering", "δ"))):
+        ax_t, ax_h = axes[row]
+        # later runs (the periodic baseline) drawn first, so the event run stays in front
+        for k, (label, analysis) in reversed(list(enumerate(runs))):
+            times = analysis.event_times[command]
+            dt = np.diff(times)
+            if dt.size == 0:
+                continue
+            t0 = analysis.first_s or 0.0
+            ax_t.vlines(times[1:] - t0, 0, dt, color=f"C{k}", lw=0.8,
+                        label=f"{label} ({times.size} frames)")
+            ax_t.plot(times[1:] - t0, dt, ".", color=f"C{k}", ms=2.5)
+            ax_h.hist(dt, bins=bins, histtype="step", lw=1.5, color=f"C{k}", log=True,
+                      label=f"{label} ({dt.size} intervals)")
+        ax_t.axhline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8)
+        ax_h.axvline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8,
+                     label=f"time-triggered {SAMPLE_PERIOD_S * 1000:.0f} ms")
+        ax_t.set_title(f"inter-event times of {symbol} ({command} frames on the bus)")
+        ax_t.set_xlabel("time since first frame of the run [s]")
+        ax_t.set_ylabel("inter-event time [s]")
+        ax_t.legend(fontsize=8, loc="upper right")
+        ax_h.set_xscale("log")
+        ax_h.set_title(f"histogram of {symbol} inter-event times")
+        ax_h.set_xlabel("inter-event time [s] (log scale)")
+        ax_h.set_ylabel("count (log scale)")
+        ax_h.legend(fontsize=8, loc="upper right")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
+    """Bus load per window over time, all runs on one plot (total and commands)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_total, ax_cmd) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True,
+                                           constrained_layout=True)
+    for k, (label, analysis) in enumerate(runs):
+        color = f"C{k}"
+        t0 = analysis.first_s or 0.0
+        short = analysis.windows.get(0.1)
+        longw = analysis.windows.get(1.0)
+        if short is not None and short.start_s.size:
+            ax_total.plot(short.start_s - t0 + 0.05, 100 * short.load(analysis.bitrate),
+                          color=color, lw=0.6, alpha=0.6, label=f"{label}, 100 ms windows")
+            cmd = (short.class_bits["traction"] + short.class_bits["steering"]) / (
+                analysis.bitrate * 0.1)
+            ax_cmd.plot(short.start_s - t0 + 0.05, 100 * cmd, color=color, lw=0.8,
+                        label=f"{label}, T + δ, 100 ms windows")
+        if longw is not None and longw.start_s.size:
+            # the log ends inside the last 1 s window: not drawn (it would look like a drop)
+            full = longw.start_s + 1.0 <= (analysis.last_s or 0.0) + 1e-9
+            starts, loads = longw.start_s[full], 100 * longw.load(analysis.bitrate)[full]
+            if starts.size:
+                ax_total.step(np.append(starts - t0, starts[-1] - t0 + 1.0),
+                              np.append(loads, loads[-1]), where="post", color=color, lw=2.0,
+                              label=f"{label}, 1 s windows")
+    ax_total.set_ylabel("bus load [% of bitrate]")
+    ax_total.set_title(f"bus load over time ({runs[0][1].mode} frame lengths, "
+                       f"{runs[0][1].bitrate / 1000:g} kbit/s)")
+    ax_total.set_ylim(bottom=0)
+    ax_total.legend(fontsize=8, loc="lower right", ncol=2)
+    ax_cmd.set_ylabel("command load [% of bitrate]")
+    ax_cmd.set_xlabel("time since first frame of each run [s]")
+    ax_cmd.set_title("controller-to-actuator traffic (TractionCommand + SteeringCommand)")
+    ax_cmd.set_ylim(bottom=0)
+    ax_cmd.legend(fontsize=8, loc="upper right")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------- markdown
+
+
+def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, Any] | None,
+                    figures: dict[str, str]) -> str:
+    first = runs[0][1]
+    lines = ["# Bus-load report", ""]
+    lines.append(f"Bitrate {first.bitrate:,.0f} bit/s; frame lengths in **{first.mode}** mode "
+                 "(see *Definitions* below).")
+    lines.append("")
+    lines += ["| run | log | duration [s] | frames | bits | mean load | peak 100 ms | peak 1 s "
+              "| error frames |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for label, a in runs:
+        lines.append(f"| {label} | `{a.source}` | {a.duration_s:.3f} | {a.frames:,} | "
+                     f"{a.bits:,} | {_pct(a.load(a.bits))} | {_pct(a.peak_load(0.1))} | "
+                     f"{_pct(a.peak_load(1.0))} | {a.error_frames} |")
+    lines.append("")
+
+    lines += ["## Per message class", ""]
+    for message_class in MESSAGE_CLASSES:
+        if not any(a.by_class[message_class]["frames"] for _, a in runs):
+            continue
+        lines += [f"### {CLASS_TITLES[message_class]}", "",
+                  "| run | frames | bits | mean load | peak load 100 ms | peak load 1 s "
+                  "| share of the traffic |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for label, a in runs:
+            c = a.by_class[message_class]
+            share = c["share_of_traffic"]
+            lines.append(f"| {label} | {c['frames']:,} | {c['bits']:,} | {_pct(c['load'])} | "
+                         f"{_pct(a.peak_load(0.1, message_class))} | "
+                         f"{_pct(a.peak_load(1.0, message_class))}"
+                         f" | {'n/a' if share is None else f'{100 * share:.1f} %'} |")
+        lines.append("")
+
+    lines += ["## Per CAN ID", ""]
+    for label, a in runs:
+        lines += [f"**{label}**", "", "| ID | class | frames | bits | mean load |",
+                  "|---|---|---:|---:|---:|"]
+        for key, entry in a.by_id.items():
+            lines.append(f"| {key} | {entry['class']} | {entry['frames']:,} | "
+                         f"{entry['bits']:,} | {_pct(entry['load'])} |")
+        lines.append("")
+
+    if comparison is not None:
+        ev, pe = runs[0][0], runs[1][0]
+        lines += [f"## Savings: {ev} against {pe}", "",
+                  f"saved = {pe} − {ev}; the fraction is of the {pe} figure.", "",
+                  f"| class | frames {ev} | frames {pe} | frames saved | bits {ev} | "
+                  f"bits {pe} | bits saved |", "|---|---:|---:|---:|---:|---:|---:|"]
+        rows = [("**total**", comparison["total"]["frames"], comparison["total"]["bits"])]
+        rows += [(ch, comparison["by_class"][ch]["frames"], comparison["by_class"][ch]["bits"])
+                 for ch in MESSAGE_CLASSES if comparison["by_class"][ch]["frames"]["periodic"]
+                 or comparison["by_class"][ch]["frames"]["event"]]
+        for name, frames, bits in rows:
+            lines.append(f"| {name} | {frames['event']:,} | {frames['periodic']:,} | "
+                         f"{_saving_cell(frames)} | {bits['event']:,} | {bits['periodic']:,} | "
+                         f"{_saving_cell(bits)} |")
+        cmd = comparison["commands_bits"]
+        lines += ["", f"Commands (T + δ) bits: {cmd['event']:,} against {cmd['periodic']:,}, "
+                  f"saved {_saving_cell(cmd)}.", ""]
+
+    lines += ["## Transmissions of the commands (paper Table 3)", "",
+              "TST = number of command frames on the bus. Time-triggered = one frame per "
+              f"{SAMPLE_PERIOD_S * 1000:.0f} ms sample over the same duration.", "",
+              "| | duration [s] | TST-T | TST-δ |", "|---|---:|---:|---:|"]
+    for label, a in runs:
+        lines.append(f"| {label} (this log) | {a.duration_s:.2f} | "
+                     f"{a.by_class['traction']['frames']:,} | "
+                     f"{a.by_class['steering']['frames']:,} |")
+    lines.append(f"| time-triggered, same duration as {runs[0][0]} | {first.duration_s:.2f} | "
+                 f"{first.time_triggered_count():,} | {first.time_triggered_count():,} |")
+    lines.append(f"| paper, ET-ACC | 50 | {PAPER_TST['traction']} | {PAPER_TST['steering']} |")
+    lines.append(f"| paper, time-triggered | 50 | {PAPER_TIME_TRIGGERED_TST:,} | "
+                 f"{PAPER_TIME_TRIGGERED_TST:,} |")
+    lines.append("")
+
+    lines += ["## Inter-event times", "",
+              "| run | command | intervals | min [s] | median [s] | mean [s] | max [s] |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for label, a in runs:
+        for command in ("traction", "steering"):
+            dt = a.interevent_s(command)
+            if dt.size == 0:
+                lines.append(f"| {label} | {command} | 0 | | | | |")
+                continue
+            lines.append(f"| {label} | {command} | {dt.size:,} | {dt.min():.4f} | "
+                         f"{np.median(dt):.4f} | {dt.mean():.4f} | {dt.max():.4f} |")
+    lines.append("")
+    if "interevent" in figures:
+        lines += [f"![inter-event times]({figures['interevent']})", ""]
+    if "load_over_time" in figures:
+        lines += ["## Load over time", "", f"![bus load over time]({figures['load_over_time']})",
+                  ""]
+
+    lines += ["## Definitions", "",
+              "* **exact** frame length: SOF..CRC bit image with CRC-15 (0x4599), stuff bits "
+              "after 5 equal bits (the stuff bit starts the next run), plus the 13-bit trailer; "
+              "**worst**: 55 + 10n (standard) / 80 + 10n (extended) bits; **nostuff**: "
+              "47 + 8n / 67 + 8n. Same as can-utils `canframelen` / `canbusload -e`.",
+              "* **duration**: last minus first frame timestamp of the log (or `--duration`).",
+              "* **mean load** = bits / (bitrate × duration); **peak load** = the largest "
+              "bits / (bitrate × w) over windows of w = 100 ms and 1 s starting at the first "
+              "frame; **share of the traffic** = the class's bits / all bits.",
+              "* Message classes from the DBC (`hil.common.codec.Codec().message_class`); unknown "
+              "and extended IDs are *other*.", ""]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- writers
+
+
+def report_json(runs: Sequence[tuple[str, Analysis]],
+                comparison: dict[str, Any] | None) -> dict[str, Any]:
+    """JSON of the first run (the ``--json`` schema) plus the others and the savings."""
+    doc = runs[0][1].to_json()
+    doc["label"] = runs[0][0]
+    if len(runs) > 1:
+        doc["compare"] = {label: a.to_json() for label, a in runs[1:]}
+        doc["savings"] = comparison
+    return doc
+
+
+def write_report(analyses: Sequence[Analysis], labels: Sequence[str], out_dir: str | Path,
+                 plots: bool = True) -> Path:
+    """Write busload.md, busload.json and the PNGs into ``out_dir``; return the .md path."""
+    if not analyses:
+        raise ValueError("no analysis to report")
+    if len(labels) < len(analyses):
+        raise ValueError(f"need {len(analyses)} labels, got {list(labels)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = list(zip(labels, analyses))
+    comparison = compare(analyses[0], analyses[1]) if len(analyses) > 1 else None
+    figures: dict[str, str] = {}
+    if plots:
+        figures["interevent"] = plot_interevent(runs, out / "interevent.png").name
+        figures["load_over_time"] = plot_load_over_time(runs, out / "load_over_time.png").name
+    (out / "busload.json").write_text(json.dumps(report_json(runs, comparison), indent=1))
+    md = out / "busload.md"
+    md.write_text(render_markdown(runs, comparison, figures))
+    logger.info("bus-load report written to %s", md)
+    return md
+
+
+def find_bus_log(run_dir: str | Path) -> Path:
+    run_dir = Path(run_dir)
+    for name in BUS_LOG_NAMES:
+        if (run_dir / name).is_file():
+            return run_dir / name
+    raise FileNotFoundError(f"no bus log ({', '.join(BUS_LOG_NAMES)}) in {run_dir}")
+
+
+def detect_trigger_mode(table) -> str | None:
+    """The controller's trigger mode ("event" / "periodic") as its heartbeats on
+    the bus say (majority of the decodable ``ControllerHeartbeat`` frames), or None."""
+    try:
+        import can
+
+        from hil.common.codec import Codec, ControllerHeartbeat, FrameError
+
+        codec = Codec()
+        heartbeat_id = codec.frame_id("ControllerHeartbeat")
+    except Exception:  # no codec / DBC: no label from the bus
+        return None
+    votes = {"event": 0, "periodic": 0}
+    for k in np.flatnonzero((table.arbitration_id == heartbeat_id) & ~table.is_extended)[:200]:
+        msg = can.Message(arbitration_id=heartbeat_id, is_extended_id=False,
+                          data=bytes(table.data[k, :int(table.dlc[k])]))
+        try:
+            frame = codec.decode(msg)
+        except FrameError:
+            continue
+        if isinstance(frame, ControllerHeartbeat) and frame.trigger_mode in votes:
+            votes[frame.trigger_mode] += 1
+    if not any(votes.values()):
+        return None
+    return max(votes, key=votes.get)
+
+
+def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path | None = None,
+                     labels: Sequence[str] | None = None, mode: str = "exact",
+                     plots: bool = True) -> Path:
+    """Report for a ``hil run`` folder: analyses ``run_dir/bus.log`` (and the baseline
+    ``compare_dir/bus.log``) and writes ``run_dir/busload.md`` (+ .json, PNGs).
+
+    ``labels=None``: each run is labelled by the trigger mode its controller
+    heartbeats carry ("event" / "periodic"), else "run" / "baseline"."""
+    tables = [load_frames(find_bus_log(run_dir))]
+    if compare_dir is not None:
+        tables.append(load_frames(find_bus_log(compare_dir)))
+    if labels is None:
+        labels = []
+        for table, fallback in zip(tables, ("run", "baseline")):
+            label = detect_trigger_mode(table) or fallback
+            labels.append(label if label not in labels else f"{label} ({fallback})")
+    analyses = [analyse(table, bitrate, mode=mode) for table in tables]
+    return write_report(analyses, list(labels)[:len(analyses)], run_dir, plots=plots)
+
+
+def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple[str, Path]],
+                         names: dict[int, str] | None = None, title: str = "the car") -> Path:
+    """What a chain's car buses carry (``car_busload.md`` and ``.json`` in
+    ``run_dir``): per bus the load, per ID the frames, frames per second, bits
+    and the mean period. Every ID is 'other' here (the car's IDs are not the
+    project DBC's; ``names``: address -> message name from the car's DBC)."""
+    names = names or {}
+    run_dir = Path(run_dir)
+    buses = []
+    lines = [f"# Car bus load: {title}", "",
+             f"Bitrate {bitrate:,} bit/s, frame lengths in exact mode (stuff bits counted). "
+             "The car's ECUs need these frames at a fixed cadence whatever the link's "
+             "triggers do: the saving of event triggering is on the link (busload.md).", ""]
+    for label, path in logs:
+        analysis = analyse(load_frames(path), bitrate, mode="exact", classify=other)
+        duration = analysis.duration_s
+        ids = []
+        for key, entry in sorted(analysis.by_id.items()):
+            standard = len(key) <= 5  # "0x%03X" (extended IDs: "0x%08X")
+            frames = entry["frames"]
+            ids.append({"id": key, "name": names.get(int(key, 16), "") if standard else "",
+                        "frames": frames, "bits": entry["bits"],
+                        "frames_per_s": frames / duration if duration > 0 else None,
+                        "mean_period_ms": 1000.0 * duration / (frames - 1)
+                        if frames > 1 and duration > 0 else None})
+        buses.append({"bus": label, "log": path.name, "duration_s": duration,
+                      "frames": analysis.frames, "bits": analysis.bits,
+                      "mean_load": analysis.load(analysis.bits),
+                      "peak_load_100ms": analysis.peak_load(0.1), "ids": ids})
+        lines += [f"## {label} (`{path.name}`)", "",
+                  f"{analysis.frames:,} frames in {duration:.3f} s, mean load "
+                  f"{_pct(analysis.load(analysis.bits))}, peak 100 ms "
+                  f"{_pct(analysis.peak_load(0.1))}.", "",
+                  "| ID | message | frames | frames/s | mean period [ms] | bits |",
+                  "|---|---|---:|---:|---:|---:|"]
+        for entry in ids:
+            lines.append(f"| {entry['id']} | {entry['name']} | {entry['frames']:,} | "
+                         f"{_fixed(entry['frames_per_s'])} | {_fixed(entry['mean_period_ms'])} | "
+                         f"{entry['bits']:,} |")
+        lines.append("")
+    (run_dir / "car_busload.json").write_text(json.dumps(
+        {"schema_version": 1, "bitrate": bitrate, "title": title, "buses": buses}, indent=1))
+    md = run_dir / "car_busload.md"
+    md.write_text("\n".join(lines))
+    return md
+
+
+# --------------------------------------------------------------------------- N runs, one page
+
+#: file stem of the page comparing several run folders (``.md``, ``.json``, ``.png``)
+COMPARE_PAGE = "busload_compare"
+COMPARE_SCHEMA_VERSION = 1  # of busload_compare.json (docs/busload.md)
+#: metrics.json keys on the page: (key, row title, digits)
+COMPARE_METRICS = (("tst_t", "TST-T (triggers, metrics.json)", None),
+                   ("tst_delta", "TST-δ (triggers, metrics.json)", None),
+                   ("mte_le_m", "MTE-L_e [m]", 4), ("mte_psi_rad", "MTE-ψ_e [rad]", 4),
+                   ("delta_chatter_rad", "δ chatter: largest 1 s peak-to-peak from 20 s [rad]", 4),
+                   ("delta_max_step_rad", "largest δ step from 10 s [rad]", 4))
+
+
+class RunFolderError(ValueError):
+    """A folder that is not a readable ``hil run`` folder; the message is one line
+    that names it."""
+
+
+def _run_info(run_dir: Path) -> dict[str, Any]:
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir}: no such run folder")
+    info_path = run_dir / "run.json"
+    if not info_path.is_file():
+        raise RunFolderError(f"{run_dir}: not a hil run folder (no run.json)")
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{info_path}: unreadable ({exc})") from None
+    if not isinstance(info, dict) or not all(
+            isinstance(info.get(key), str) for key in ("controller", "trigger_mode", "scenario")):
+        raise RunFolderError(f"{info_path}: not a hil run's run.json (needs the strings "
+                             "controller, trigger_mode and scenario)")
+    return info
+
+
+def _run_metrics(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFolderError(f"{run_dir}: no metrics.json (the run did not finish)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{path}: unreadable ({exc})") from None
+    if not isinstance(metrics, dict):
+        raise RunFolderError(f"{path}: not a hil run's metrics.json (not an object)")
+    return metrics
+
+
+def _load_compared_run(run_dir: Path, bitrate: float, mode: str,
+                       duration_s: float | None) -> dict[str, Any]:
+    """One run folder: run.json, metrics.json and the analysis of its bus log."""
+    from hil.common.framelen import FrameLengthError
+    from .logfile import LogFileError
+
+    info = _run_info(run_dir)
+    metrics = _run_metrics(run_dir)
+    try:
+        log = find_bus_log(run_dir)
+    except FileNotFoundError as exc:
+        raise RunFolderError(str(exc)) from None
+    try:
+        table = load_frames(log)
+        analysis = analyse(table, bitrate, mode=mode, duration_s=duration_s)
+    except (LogFileError, FrameLengthError, OSError, ValueError) as exc:
+        text = str(exc)
+        raise RunFolderError(text if text.startswith(str(log)) else f"{log}: {text}") from None
+    on_bus = detect_trigger_mode(table)
+    if on_bus is not None and on_bus != info["trigger_mode"]:
+        # run.json and the bus log are of different runs (copied together by hand?)
+        raise RunFolderError(f"{run_dir}: run.json says trigger mode {info['trigger_mode']!r}, "
+                             f"the controller heartbeats in {log.name} say {on_bus!r}")
+    return {"dir": run_dir, "log": log, "info": info, "metrics": metrics, "analysis": analysis}
+
+
+def _busload_summary(a: Analysis) -> dict[str, Any]:
+    return {"duration_s": a.duration_s, "frames": a.frames, "bits": a.bits,
+            "load": a.load(a.bits),
+            "peak_load": {"0.1s": a.peak_load(0.1), "1s": a.peak_load(1.0)},
+            "commands_load": a.load(a.by_class["traction"]["bits"]
+                                    + a.by_class["steering"]["bits"]),
+            "by_class": {name: {key: a.by_class[name][key]
+                                for key in ("frames", "bits", "load", "peak_load")}
+                         for name in MESSAGE_CLASSES}}
+
+
+def compare_runs(run_dirs: Sequence[str | Path], bitrate: float, mode: str = "exact",
+                 duration_s: float | None = None) -> dict[str, Any]:
+    """The N-run comparison (the ``busload_compare.json`` document) of ``hil run``
+    folders of one scenario. Labels are "controller (trigger mode)" from each
+    run.json (the folder name added where two would be equal); the baseline of the
+    savings is the first run whose trigger mode is periodic (none: no savings).
+    Raises :class:`RunFolderError` (one line) for a missing or foreign folder, or
+    folders of different scenarios."""
+    if not run_dirs:
+        raise RunFolderError("no run folder to compare")
+    runs = [_load_compared_run(Path(d), bitrate, mode, duration_s) for d in run_dirs]
+    scenarios = {r["info"]["scenario"] for r in runs}
+    if len(scenarios) > 1:
+        named = ", ".join(f"{r['info']['scenario']} in {r['dir']}" for r in runs)
+        raise RunFolderError(f"the runs are of different scenarios ({named}); compare runs of "
+                             "one scenario")
+    bases = [f"{r['info']['controller']} ({r['info']['trigger_mode']})" for r in runs]
+    resolved = [r["dir"].resolve() for r in runs]
+    twice = next((r["dir"] for k, r in enumerate(runs) if resolved[k] in resolved[:k]), None)
+    if twice is not None:
+        raise RunFolderError(f"{twice}: given twice")
+    labels = [base if bases.count(base) == 1
+              else f"{r['info']['controller']} ({r['info']['trigger_mode']}, {r['dir'].name})"
+              for base, r in zip(bases, runs)]
+    # folders of one name in different places: their paths tell them apart
+    labels = [label if labels.count(label) == 1
+              else f"{r['info']['controller']} ({r['info']['trigger_mode']}, {r['dir']})"
+              for label, r in zip(labels, runs)]
+    baseline = next((k for k, r in enumerate(runs) if r["info"]["trigger_mode"] == "periodic"),
+                    None)
+    doc: dict[str, Any] = {
+        "schema_version": COMPARE_SCHEMA_VERSION, "bitrate": bitrate, "mode": mode,
+        "scenario": runs[0]["info"]["scenario"],
+        "baseline": None if baseline is None else labels[baseline], "runs": []}
+    for label, run in zip(labels, runs):
+        info, metrics, analysis = run["info"], run["metrics"], run["analysis"]
+        doc["runs"].append({
+            "label": label, "dir": str(run["dir"]), "log": str(run["log"]),
+            "controller": info["controller"], "trigger_mode": info["trigger_mode"],
+            "scenario": info["scenario"], "run_duration_s": info.get("duration_s"),
+            "interrupted": bool(info.get("interrupted", False)),
+            "fault": metrics.get("fault"), "metrics_error": metrics.get("error"),
+            "busload": _busload_summary(analysis),
+            "savings": None if baseline is None
+            else compare(analysis, runs[baseline]["analysis"]),
+            "metrics": {key: metrics.get(key) for key, _, _ in COMPARE_METRICS}})
+    return doc
+
+
+def _saving_short(entry: dict[str, Any] | None) -> str:
+    if entry is None:
+        return "n/a"
+    return _saving_cell(entry)
+
+
+def _metric_cell(value: Any, digits: int | None) -> str:
+    if value is None:
+        return "n/a"
+    if digits is None:
+        return _num(value)
+    return f"{value:.{digits}f}"
+
+
+def render_compare_markdown(doc: dict[str, Any], figure: str | None = None,
+                            command: str | None = None) -> str:
+    """The page: one table, a column per run (law, trigger mode, frames and bits
+    per message class, loads, savings against the periodic run, the indices and
+    the chatter), then the figure."""
+    runs = doc["runs"]
+    lines = [f"# Bus load and chatter: {len(runs)} runs of the {doc['scenario']} scenario", ""]
+    if command:
+        lines += [f"`{command}`", ""]
+    lines += [f"Bitrate {doc['bitrate']:,.0f} bit/s, frame lengths in **{doc['mode']}** mode "
+              "(as busload.md). Savings = baseline − run, as a fraction of the baseline "
+              f"(baseline: **{doc['baseline'] or 'none, no periodic run'}**).", ""]
+    durations = {round(r["busload"]["duration_s"], 6) for r in runs}
+    if len(durations) > 1:
+        lines += ["**The runs span different durations**: counts are compared as they are.", ""]
+    lines += ["| | " + " | ".join(r["label"] for r in runs) + " |",
+              "|---|" + "---:|" * len(runs)]
+
+    def row(title: str, cells: Sequence[str]) -> None:
+        lines.append(f"| {title} | " + " | ".join(cells) + " |")
+
+    row("law", [r["controller"] for r in runs])
+    row("trigger mode", [r["trigger_mode"] for r in runs])
+    row("folder", [f"`{r['dir']}`" for r in runs])
+    row("log duration [s]", [f"{r['busload']['duration_s']:.3f}" for r in runs])
+    present = [c for c in MESSAGE_CLASSES
+               if any(r["busload"]["by_class"][c]["frames"] for r in runs)]
+    for c in present:
+        row(f"frames {CLASS_TITLES[c]}", [f"{r['busload']['by_class'][c]['frames']:,}"
+                                          for r in runs])
+    row("**frames, all**", [f"**{r['busload']['frames']:,}**" for r in runs])
+    for c in present:
+        row(f"bits {CLASS_TITLES[c]}", [f"{r['busload']['by_class'][c]['bits']:,}"
+                                        for r in runs])
+    row("**bits, all**", [f"**{r['busload']['bits']:,}**" for r in runs])
+    row("mean load", [_pct(r["busload"]["load"]) for r in runs])
+    row("peak load, 100 ms windows", [_pct(r["busload"]["peak_load"]["0.1s"]) for r in runs])
+    row("peak load, 1 s windows", [_pct(r["busload"]["peak_load"]["1s"]) for r in runs])
+    row("mean load of T + δ", [_pct(r["busload"]["commands_load"]) for r in runs])
+
+    def saved(path: Sequence[str]) -> list[str]:
+        cells = []
+        for r in runs:
+            entry = r["savings"]
+            for key in path:
+                entry = None if entry is None else entry[key]
+            cells.append("baseline" if r["label"] == doc["baseline"] else _saving_short(entry))
+        return cells
+
+    row("T frames saved", saved(("by_class", "traction", "frames")))
+    row("δ frames saved", saved(("by_class", "steering", "frames")))
+    row("T + δ bits saved", saved(("commands_bits",)))
+    row("all frames saved", saved(("total", "frames")))
+    row("all bits saved", saved(("total", "bits")))
+    for key, title, digits in COMPARE_METRICS:
+        row(title, [_metric_cell(r["metrics"][key], digits) for r in runs])
+    notes = [f"{r['label']}: {what}" for r in runs for what in (
+        f"controller fault {r['fault']}" if r["fault"] else None,
+        "interrupted" if r["interrupted"] else None,
+        f"no indices ({r['metrics_error']})" if r["metrics_error"] else None) if what]
+    lines.append("")
+    if notes:
+        lines += ["Notes: " + "; ".join(notes) + ".", ""]
+    if figure:
+        lines += [f"![frames, bits and load per message class, and the δ chatter, per run]"
+                  f"({figure})", ""]
+    lines += ["Frames and bits are counted in each run's bus log (`hil busload LOG` gives the "
+              "same numbers); TST-T/TST-δ are the law's triggers from metrics.json (the bus "
+              "also carries the controller's stop sequence, a neutral T frame). δ chatter "
+              "(`delta_chatter_rad`) and the largest step (`delta_max_step_rad`) are of the "
+              "applied δ; n/a when the run has no sample from 20 s (10 s) on.", ""]
+    return "\n".join(lines)
+
+
+def plot_compare(doc: dict[str, Any], path: Path) -> Path:
+    """Bars per run: frames and bits per message class, mean/peak load, δ chatter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = doc["runs"]
+    present = [c for c in MESSAGE_CLASSES
+               if any(r["busload"]["by_class"][c]["frames"] for r in runs)] or ["other"]
+    width = 0.8 / len(runs)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True)
+    x = np.arange(len(present))
+    for panel, (key, scale, title, unit) in zip(
+            (axes[0, 0], axes[0, 1]),
+            (("frames", 1.0, "frames per message class", "frames"),
+             ("bits", 1e-3, "bits per message class", "kbit"))):
+        for k, r in enumerate(runs):
+            values = [r["busload"]["by_class"][c][key] * scale for c in present]
+            bars = panel.bar(x + (k - (len(runs) - 1) / 2) * width, values, width,
+                             color=f"C{k}", label=r["label"])
+            panel.bar_label(bars, labels=[f"{v:,.0f}" for v in values], fontsize=7,
+                            rotation=90, padding=2)
+        panel.set_xticks(x, [c if c not in ("traction", "steering") else
+                             f"{c} ({'T' if c == 'traction' else 'δ'})" for c in present])
+        panel.set_title(f"{title} ({doc['scenario']})")
+        panel.set_ylabel(unit)
+        panel.margins(y=0.25)
+        panel.legend(fontsize=8)
+    ax_load = axes[1, 0]
+    load_keys = (("mean", lambda b: b["load"]), ("peak 100 ms", lambda b: b["peak_load"]["0.1s"]),
+                 ("peak 1 s", lambda b: b["peak_load"]["1s"]),
+                 ("mean T + δ", lambda b: b["commands_load"]))
+    x = np.arange(len(load_keys))
+    for k, r in enumerate(runs):
+        values = [100 * (get(r["busload"]) or 0.0) for _, get in load_keys]
+        bars = ax_load.bar(x + (k - (len(runs) - 1) / 2) * width, values, width,
+                           color=f"C{k}", label=r["label"])
+        ax_load.bar_label(bars, labels=[f"{v:.2f}" for v in values], fontsize=7, padding=2)
+    ax_load.set_xticks(x, [name for name, _ in load_keys])
+    ax_load.set_ylabel(f"bus load [% of {doc['bitrate'] / 1000:g} kbit/s]")
+    ax_load.set_title("bus load")
+    ax_load.margins(y=0.2)
+    ax_load.legend(fontsize=8)
+    ax_chatter = axes[1, 1]
+    chatter_keys = (("delta_chatter_rad", "1 s peak-to-peak from 20 s"),
+                    ("delta_max_step_rad", "largest step from 10 s"))
+    x = np.arange(len(chatter_keys))
+    for k, r in enumerate(runs):
+        raw = [r["metrics"][key] for key, _ in chatter_keys]
+        values = [0.0 if v is None else float(v) for v in raw]
+        bars = ax_chatter.bar(x + (k - (len(runs) - 1) / 2) * width, values, width,
+                              color=f"C{k}", label=r["label"])
+        ax_chatter.bar_label(bars, labels=["n/a" if v is None else f"{v:.4f}" for v in raw],
+                             fontsize=7, padding=2)
+    ax_chatter.set_xticks(x, [title for _, title in chatter_keys])
+    ax_chatter.set_ylabel("applied δ [rad]")
+    ax_chatter.set_title("steering chatter (metrics.json)")
+    ax_chatter.margins(y=0.2)
+    ax_chatter.set_ylim(bottom=0)
+    ax_chatter.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_compare_report(run_dirs: Sequence[str | Path], bitrate: float, out_dir: str | Path,
+                         mode: str = "exact", duration_s: float | None = None,
+                         plots: bool = True, command: str | None = None) -> Path:
+    """Write ``busload_compare.md``, ``.json`` and ``.png`` (unless ``plots=False``)
+    for the run folders into ``out_dir``; return the path of the .md."""
+    doc = compare_runs(run_dirs, bitrate, mode=mode, duration_s=duration_s)
+    return write_compare_page(doc, out_dir, plots=plots, command=command)
+
+
+def write_compare_page(doc: dict[str, Any], out_dir: str | Path, plots: bool = True,
+                       command: str | None = None) -> Path:
+    """Write the page of a :func:`compare_runs` document into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figure = plot_compare(doc, out / f"{COMPARE_PAGE}.png").name if plots else None
+    (out / f"{COMPARE_PAGE}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    md = out / f"{COMPARE_PAGE}.md"
+    md.write_text(render_compare_markdown(doc, figure, command=command))
+    logger.info("bus-load comparison of %d runs written to %s", len(doc["runs"]), md)
+    return md

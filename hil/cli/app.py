@@ -1,0 +1,129 @@
+"""The single ``hil`` command.
+
+Each subcommand lives in its own small module that exposes
+``add_parser(subparsers) -> argparse.ArgumentParser`` and sets
+``func=callable(args) -> int`` on the parser it adds.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from typing import Any
+
+from hil.common.cliargs import OneLineErrorParser
+
+logger = logging.getLogger(__name__)
+
+# subcommand name -> module that adds it (in --help order)
+SUBCOMMANDS: dict[str, str] = {
+    "sim": "hil.cli.cmd_sim",
+    "sweep": "hil.cli.cmd_sweep",
+    "run": "hil.cli.cmd_run",
+    "plant": "hil.cli.cmd_plant",
+    "controller": "hil.cli.cmd_controller",
+    "gateway": "hil.cli.cmd_gateway",
+    "car": "hil.cli.cmd_car",
+    "record": "hil.cli.cmd_record",
+    "busload": "hil.cli.cmd_busload",
+    "bridge": "hil.cli.cmd_bridge",
+    "monitor": "hil.cli.cmd_monitor",
+    "router": "hil.cli.cmd_router",
+    "export": "hil.cli.cmd_export",
+    "foxglove": "hil.cli.cmd_foxglove",
+    "timing": "hil.cli.cmd_timing",
+}
+
+
+def _selected_subcommand(argv: list[str] | None) -> str | None:
+    """The subcommand named on the command line (the first word that is one),
+    so that only its module is imported: each process (plant, controller,
+    recorder) starts without the imports of the others (numba, zenoh,
+    matplotlib), which matters in the slow test VM."""
+    for word in sys.argv[1:] if argv is None else argv:
+        if word in SUBCOMMANDS:
+            return word
+        if not word.startswith("-"):
+            return None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every subcommand, or with ``only`` that one."""
+    # a usage error is one line (the subparsers inherit the class)
+    parser = OneLineErrorParser(
+        prog="hil",
+        description="HIL stack over CAN for the event-triggered adaptive neural "
+        "tracking controller (ET-ACC): offline simulation, plant emulator, "
+        "controller, bus-load reports and Zenoh telemetry.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more logging (-v info, -vv debug)")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
+        try:
+            module = importlib.import_module(module_name)
+            module.add_parser(subparsers)
+        except Exception as exc:  # noqa: BLE001 - listed with its error, as cantools does
+            logger.debug("subcommand %s unavailable", name, exc_info=True)
+            _forget_subparser(subparsers, name)  # one add_parser may have got that far
+            broken = subparsers.add_parser(
+                name, help=f"(unavailable: {type(exc).__name__}: {exc})",
+                description=f"hil {name} cannot run here: it failed to load "
+                            f"({type(exc).__name__}: {exc}). Run with -vv for the traceback.")
+            broken.set_defaults(func=_unavailable(name, exc))
+    return parser
+
+
+def _forget_subparser(subparsers: Any, name: str) -> None:
+    """Undo a partial ``add_parser(name)`` (argparse has no public way)."""
+    subparsers.choices.pop(name, None)
+    subparsers._choices_actions[:] = [action for action in subparsers._choices_actions
+                                      if action.dest != name]
+
+
+def _unavailable(name: str, error: Exception):
+    def run(args: argparse.Namespace) -> int:
+        print(f"hil {name}: unavailable: {type(error).__name__}: {error}", file=sys.stderr)
+        return 2
+    return run
+
+
+# nodes that never read or write MF4: python-can's ``import can`` imports asammdf
+# (and pandas) for its MF4 reader/writer when it is installed, a third of a
+# node's start-up (a minute per process in the test VM); without it python-can
+# just has no MF4 support in that process
+_WITHOUT_MF4 = frozenset({"plant", "controller", "gateway", "car"})
+# commands that touch MF4 only when a word of their command line names it
+# (``--log-format mf4``, ``--out bus.mf4``)
+_MF4_WHEN_NAMED = frozenset({"record", "run"})
+
+
+def _needs_mf4(selected: str | None, argv: list[str] | None) -> bool:
+    if selected in _WITHOUT_MF4:
+        return False
+    if selected in _MF4_WHEN_NAMED:
+        return any(word.lower() == "mf4" or word.lower().endswith((".mf4", "=mf4"))
+                   for word in (sys.argv[1:] if argv is None else argv))
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    selected = _selected_subcommand(argv)
+    if not _needs_mf4(selected, argv):
+        sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
+    parser = build_parser(only=selected)
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""``hil export``: a run folder (or a bus log) as an MCAP file for Foxglove.
+
+    hil export runs/round --mcap runs/round/run.mcap
+    hil export runs/vcan/bus.mf4 --mcap bus.mcap --vehicle bench2
+    hil export runs/round --mcap run.mcap --overview run.png   # + a PNG of the plots
+
+Channels /<prefix>/<vehicle>/...: every CAN frame, the DBC signals of every
+frame, the live bridge's topics (state, commands, heartbeat, status, bus
+load), the controller's samples, internals, reference and trigger events,
+events as foxglove.Log, the run summary and metrics (docs/viewers.md).
+Open the file in Foxglove with the layout deploy/foxglove/hil-bench1.json.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.cli.procutil import HelpFormatter
+    from hil.common import cliargs
+
+    parser = subparsers.add_parser(
+        "export", help="export a run folder or bus log as MCAP (Foxglove)",
+        description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("run", type=Path, metavar="RUN",
+                        help="run folder of hil run (or a bus log file: CAN channels only)")
+    parser.add_argument("--mcap", type=Path, required=True, metavar="FILE",
+                        help="MCAP file to write (replaced if it exists)")
+    parser.add_argument("--prefix", default="hil", help="channel prefix (as the Zenoh key space)")
+    parser.add_argument("--vehicle", default="bench1", help="bench / vehicle id in the channels")
+    parser.add_argument("--bitrate", type=cliargs.bitrate, default=None,
+                        help="bus-load windows at this bitrate [bit/s] (default: the run's, "
+                             "else 500000)")
+    parser.add_argument("--overview", type=Path, default=None, metavar="PNG",
+                        help="also plot the layout's panels from the written file")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.bitrate is not None and args.bitrate <= 0:
+        print("hil export: --bitrate must be positive", file=sys.stderr)
+        return 2
+    from hil.viewers.mcap_export import export_run
+
+    status = export_run(args.run, args.mcap, prefix=args.prefix, vehicle=args.vehicle,
+                        bitrate=args.bitrate)
+    if status or args.overview is None:
+        return status
+    from hil.viewers.overview import plot_overview
+
+    try:
+        plot_overview(args.mcap, args.overview, prefix=args.prefix, vehicle=args.vehicle)
+    except (OSError, ValueError) as exc:
+        print(f"hil export: overview: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.overview}")
+    return 0

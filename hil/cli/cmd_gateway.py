@@ -1,0 +1,126 @@
+"""``hil gateway``: the vehicle gateway as its own process (docs/vehicle.md).
+
+    hil gateway --car TESLA_MODEL_3 --link-interface socketcan --link-channel vcan0 \\
+                --car-interface socketcan --car-channel vcan1 --adas-channel vcan2
+
+Towards the controller (the link: the project's DBC) it is what the plant
+emulator is: it checks every command and heartbeat frame, supervises the
+controller and answers with the state frames at 100 Hz (the pose estimated
+from the car's sensors). Towards the car (opendbc's car port for --car) it
+sends, every 10 ms, the frames the car demands at its cadence, with its
+counters, checksums and limits, and reads its CarState. The car is engaged
+only while the controller is armed and the car allows it; heartbeat loss or
+any fault disengages it. On a car bus that is not virtual/vcan*, --arm is
+required. Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+logger = logging.getLogger(__name__)
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.cli.procutil import HelpFormatter, scenario
+    from hil.common import cliargs
+    from hil.common.bus import add_named_bus_arguments
+    from hil.vehicle.cars import PROFILES
+
+    parser = subparsers.add_parser(
+        "gateway", help="vehicle gateway: the controller's link on one bus, a car on another",
+        description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--car", required=True, choices=sorted(PROFILES),
+                        help="opendbc platform of the car")
+    add_named_bus_arguments(parser, "link", "the link to the controller (the project's DBC)")
+    add_named_bus_arguments(parser, "car", "the car (opendbc bus 0; the stock-ADAS side, "
+                            "bus 2, on --adas-channel)", extra_channels=("adas",))
+    parser.add_argument("--arm", action="store_true",
+                        help="allow command frames on a car bus that is not virtual/vcan*")
+    parser.add_argument("--scenario", default="round", type=scenario,
+                        help="its initial pose is the estimator's origin (X, Y, ψ)")
+    parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
+                        help="simulated seconds per wall second (the same for every process)")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
+                        help="stop after this much time [s]; by default at Ctrl-C")
+    parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
+                        help="expected controller heartbeat period [s]; by default the DBC's")
+    parser.add_argument("--summary", type=cliargs.writable_file, default=None,
+                        help="write the summary JSON here")
+    parser.add_argument("--applied", type=cliargs.writable_file, default=None,
+                        help="stream every applied command (t, command, value) to this CSV")
+    cliargs.add_rt_priority(parser)
+    parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.common.bus import (BusConfigError, car_bus_configs, is_test_bus, named_bus_config,
+                                open_bus)
+    from hil.common.clock import MonotonicClock
+    from hil.common.codec import Codec
+    from hil.common.process import StopFlag, set_realtime_priority, touch_ready
+    from hil.common.runfolder import CsvAppliedRecord, write_json
+    from hil.link.safety import ArmingRefused
+    from hil.runner.setup import get_scenario
+    from hil.vehicle.cars import get_profile
+    from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side, run_realtime
+
+    stop = StopFlag()
+    buses = []
+    try:
+        profile = get_profile(args.car)
+        link_config = named_bus_config(args, "link")
+        channels = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
+        for config in channels.values():
+            if not args.arm and not is_test_bus(config["interface"], config["channel"]):
+                raise ArmingRefused(
+                    f"refusing to send {args.car}'s command frames on {config['interface']}:"
+                    f"{config['channel']}: not a test bus (virtual or vcan*); this could move "
+                    "a real car. Pass --arm (and read docs/vehicle.md first).")
+        scenario = get_scenario(args.scenario)
+        clock = MonotonicClock(time_scale=args.time_scale)
+        link_bus = open_bus(link_config)
+        buses.append(link_bus)
+        car_buses = {}
+        for number, config in channels.items():
+            car_buses[number] = open_bus(config)
+            buses.append(car_buses[number])
+    except ArmingRefused as exc:
+        print(f"hil gateway: {exc}", file=sys.stderr)
+        for bus in buses:
+            bus.shutdown()
+        return 3
+    except (BusConfigError, KeyError, ValueError, OSError) as exc:
+        print(f"hil gateway: {exc}", file=sys.stderr)
+        for bus in buses:
+            bus.shutdown()
+        return 2
+    applied = CsvAppliedRecord(args.applied) if args.applied else None
+    try:
+        codec = Codec()
+        side = open_car_side(args.car, car_buses, scenario.initial_state)
+        node = GatewayNode(link_bus, codec, side,
+                           GatewayConfig.from_codec(codec,
+                                                    heartbeat_period_s=args.heartbeat_period),
+                           on_applied=applied)
+        logger.info("gateway loop scheduling: %s", set_realtime_priority(args.rt_priority))
+        touch_ready(args.ready_file)
+        timing = run_realtime(node.step, clock, node.config.link.state_period_s, stop,
+                              duration_s=args.duration)
+    finally:
+        for bus in buses:
+            bus.shutdown()
+        if applied is not None:
+            applied.close()
+    summary = {**node.summary(), "timing": timing}
+    if args.summary:
+        write_json(args.summary, summary)
+    sup = node.supervisor
+    print(f"gateway: {node.step_index} cycles, {node.state_samples} state samples, car "
+          f"engagements {side.engagements}, supervision {sup.state} ({sup.fault})",
+          file=sys.stderr)
+    return 0

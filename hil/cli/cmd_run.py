@@ -1,0 +1,434 @@
+"""``hil run``: the HIL run: plant emulator, controller and bus recorder on CAN.
+
+    hil run --scenario round --controller et-acc --out runs/round
+
+Default (``--interface virtual``, or nothing configured): the embedded run:
+plant, controller and recorder on python-can's in-process ``virtual`` bus,
+stepped in order every 1 ms on one simulated clock (no hardware, no root,
+a 50 s scenario in seconds; ``--realtime`` paces it at 1x wall time;
+``--threads``: plant and controller threads on their own monotonic clocks).
+On SocketCAN (``--interface socketcan --channel vcan0``): ``hil record``,
+``hil plant`` and ``hil controller`` as separate processes, each on its own
+monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs).
+Any other bus carries commands only with ``--arm``.
+
+With ``--car NAME`` (an opendbc platform: TESLA_MODEL_3, FORD_ESCAPE_MK4) the
+whole chain: controller →(event-triggered, the project's DBC)→ vehicle gateway
+→(the car's DBC, periodic)→ car emulator. Embedded on virtual buses by
+default; on SocketCAN as processes, the link on --channel and the car on
+--car-channel (and --adas-channel for a car with a stock-ADAS bus):
+
+    hil run --car TESLA_MODEL_3 --scenario round-smooth --out runs/tesla
+    hil run --car TESLA_MODEL_3 --interface socketcan --channel vcan0 \
+            --car-interface socketcan --car-channel vcan1 --adas-channel vcan2 --out runs/t
+
+With ``--compare-with LAW ...`` the same run with each other law into DIR/LAW/
+(same options, scenario and trigger mode), and one page comparing them all
+(with ``--compare-periodic`` the baseline too): DIR/busload_compare.md/.json/.png:
+
+    hil run --scenario round --compare-with et-acc-smooth --compare-periodic --out runs/r
+
+Writes the run folder DIR (see hil/common/runfolder.py): bus.log, samples.csv,
+triggers.csv, metrics.json (the keys of ``hil sim``), the figures, and the
+per-process summaries (frames sent per ID, rejections, timing).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law import CONTROLLER_NAMES
+    from hil.cli.procutil import HelpFormatter, scenario
+    from hil.common import cliargs
+    from hil.common.bus import add_bus_arguments, add_named_bus_arguments
+    from hil.runner.cli import add_fault_arguments, add_limit_arguments
+    from hil.vehicle.cars import PROFILES
+    from hil.telemetry.runpart import add_run_arguments
+
+    parser = subparsers.add_parser(
+        "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
+        description=__doc__, formatter_class=HelpFormatter)
+    parser.add_argument("--scenario", default="round", type=scenario,
+                        help="round | sudden | sudden-smooth | FILE.csv")
+    parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
+                        help="control law")
+    parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/hil"),
+                        help="run folder (refused if it already holds a run, unless --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace the run already in --out (its files are removed first)")
+    parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
+                        help="periodic = both commands every sample (time-triggered baseline); "
+                             "by default the controller's own (event for et-acc/et-dac, "
+                             "periodic for rdc)")
+    parser.add_argument("--duration", type=cliargs.duration(), default=None,
+                        help="scenario time [s], at most 1e6; by default the scenario's")
+    parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
+                        help="multi-process runs: simulated seconds per wall second")
+    parser.add_argument("--ready-timeout", type=cliargs.positive(3600.0, "s"), default=60.0,
+                        help="multi-process runs: how long each node may take to start [s] "
+                             "(a slow VM imports for a minute)")
+    parser.add_argument("--spawn", choices=("fork", "exec"), default=None,
+                        help="multi-process runs: each node forked from this process once it "
+                             "has imported what the nodes import (no interpreter start, no "
+                             "repeated imports), or a new interpreter (exec); by default fork "
+                             "where the OS has it")
+    pace = parser.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", dest="realtime", action="store_true",
+                      help="embedded run paced at 1x wall time")
+    pace.add_argument("--fast", dest="realtime", action="store_false",
+                      help="embedded run on the simulated clock, as fast as possible (default)")
+    pace.add_argument("--threads", action="store_true",
+                      help="virtual bus: plant and controller as threads, each on its own "
+                           "monotonic clock at 1x (the real-time loops without SocketCAN)")
+    parser.set_defaults(realtime=False)
+    parser.add_argument("--arm", action="store_true",
+                        help="allow command frames on a bus that is not virtual/vcan*")
+    parser.add_argument("--log-format", choices=("log", "blf", "asc", "mf4"), default="log",
+                        help="bus log format: candump .log, BLF, ASC or MF4 (ASAM MDF 4, "
+                             "needs asammdf); all read by LogReader")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
+                        help="controller parameter override (repeatable)")
+    parser.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                        type=cliargs.override,
+                        help="plant parameter (repeatable), the law unchanged: a model (5) "
+                             "field (VehicleParams, e.g. mass_kg=1776) or the steering "
+                             "actuator's rate limit (steering_rate_limit_radps=0.35 rad/s of "
+                             "road wheel); embedded and processes runs")
+    parser.add_argument("--heartbeat-period", type=cliargs.positive(1.0, "s"), default=None,
+                        help="controller heartbeat period [s]; by default the DBC's")
+    parser.add_argument("--heartbeat-bcm", action="store_true",
+                        help="processes mode: the controller sends its heartbeat with "
+                             "send_periodic (the kernel's broadcast manager on socketcan)")
+    parser.add_argument("--state-timeout", type=cliargs.positive(1.0, "s"), default=None,
+                        help="controller: no state sample for this long is a fault [s] "
+                             "(default 0.05; simulated seconds under --time-scale)")
+    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
+                        help="threads/processes: plant and controller loops under SCHED_FIFO "
+                             "at this priority (needs root; 0 = default scheduler)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
+    parser.add_argument("--compare-periodic", action="store_true",
+                        help="also run the time-triggered baseline (same scenario and law, "
+                             "both commands every sample) into DIR/periodic/ and write the "
+                             "bus-load comparison into DIR/busload.md")
+    parser.add_argument("--compare-with", nargs="+", action="extend", default=[],
+                        choices=CONTROLLER_NAMES, metavar="LAW",
+                        help="also run these laws (same scenario, options and trigger mode) "
+                             "into DIR/LAW/ and write one page comparing every run: "
+                             f"DIR/busload_compare.md; one of {', '.join(CONTROLLER_NAMES)}")
+    parser.add_argument("--no-busload", action="store_true",
+                        help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
+    parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
+                        help="also write the run as an MCAP file for Foxglove (hil export)")
+    parser.add_argument("--car", default=None, choices=sorted(PROFILES),
+                        help="the chain: the vehicle gateway and a car emulator of this "
+                             "opendbc platform in the plant's place")
+    add_bus_arguments(parser)
+    add_named_bus_arguments(parser, "car", "the car's bus, with --car on SocketCAN (opendbc "
+                            "bus 0; the stock-ADAS side, bus 2, on --adas-channel)",
+                            extra_channels=("adas",))
+    add_limit_arguments(parser)
+    add_fault_arguments(parser, run=True)
+    add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
+    parser.set_defaults(func=run)
+    return parser
+
+
+class _Progress:
+    def __init__(self, label: str) -> None:
+        self.label = label
+
+    def __call__(self, t_s: float, duration_s: float) -> None:
+        percent = 100.0 * t_s / duration_s if duration_s > 0 else 100.0
+        print(f"{self.label}: t = {t_s:6.1f} / {duration_s:.0f} s ({percent:3.0f} %)",
+              file=sys.stderr, flush=True)
+
+
+#: bitrate of the bus-load report when the bus has none configured (virtual) [bit/s]
+DEFAULT_REPORT_BITRATE = 500_000
+#: what a run writes into its folder (removed by --force before a new run)
+RUN_FILE_PATTERNS = ("bus.*", "car_bus.*", "adas_bus.*", "*.csv", "*.json", "*.png", "busload.md",
+                     "busload_compare.md", "car_busload.md", "*.stderr.log",
+                     "ready.*")
+
+
+def _clear_run(out: Path) -> None:
+    for pattern in RUN_FILE_PATTERNS:
+        for path in out.glob(pattern):
+            if path.is_file():
+                path.unlink()
+    if (out / "periodic").is_dir():
+        shutil.rmtree(out / "periodic")
+    from controller_app.law import CONTROLLER_NAMES
+    from hil.common.runfolder import holds_a_run
+
+    for law in CONTROLLER_NAMES:  # the runs of --compare-with
+        if holds_a_run(out / law):
+            shutil.rmtree(out / law)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The run (and with ``--compare-periodic`` its baseline), then the bus-load report."""
+    from hil.common.process import StopFlag
+    from hil.common.runfolder import holds_a_run
+
+    refused = _check_compare_with(args)
+    if refused:
+        print(f"hil run: {refused}", file=sys.stderr)
+        return 2
+    if holds_a_run(args.out):
+        if not args.force:
+            print(f"hil run: {args.out} already holds a run; choose another --out or pass "
+                  "--force to replace it", file=sys.stderr)
+            return 2
+        _clear_run(args.out)
+    stop = StopFlag()
+    status = _run_once(args, args.out, args.trigger_mode, stop)
+    if status in (2, 3):  # bad configuration / arming refused: nothing ran
+        return status
+    if args.mcap is not None:  # the run folder is final here (metrics, run.json)
+        from hil.viewers.mcap_export import export_run
+        status = max(status, export_run(args.out, args.mcap, prefix=args.prefix,
+                                        vehicle=args.vehicle, label="hil run"))
+    other_dirs = []
+    for law in args.compare_with:
+        if stop():
+            break
+        print(f"hil run: {law} into {args.out / law}/", file=sys.stderr)
+        other_dirs.append(args.out / law)
+        status = max(status, _run_once(argparse.Namespace(**{**vars(args), "controller": law}),
+                                       args.out / law, args.trigger_mode, stop))
+    compare_dir = None
+    if args.compare_periodic and not stop():
+        compare_dir = args.out / "periodic"
+        print(f"hil run: time-triggered baseline into {compare_dir}/", file=sys.stderr)
+        status = max(status, _run_once(args, compare_dir, "periodic", stop))
+    if not args.no_busload:
+        status = max(status, _busload_report(args, compare_dir))
+    if args.compare_with and not args.no_busload:
+        status = max(status, _compare_report(args, [args.out, *other_dirs]
+                                             + ([compare_dir] if compare_dir else [])))
+    if stop():
+        print(f"hil run: interrupted by signal {stop.signal}; the run folder is complete up "
+              "to the stop", file=sys.stderr)
+        return 130
+    return status
+
+
+def _busload_report(args: argparse.Namespace, compare_dir: Path | None) -> int:
+    from hil.busload.report import write_run_report
+    from hil.common.bus import resolve_bus_config
+
+    bitrate = resolve_bus_config(args, default_interface="virtual").get("bitrate") \
+        or DEFAULT_REPORT_BITRATE
+    try:
+        report = write_run_report(args.out, int(bitrate), compare_dir=compare_dir,
+                                  plots=not args.no_plots)
+    except (OSError, ValueError) as exc:
+        print(f"hil run: bus-load report failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"bus-load report at {int(bitrate)} bit/s: {report}")
+    if args.car:
+        return _car_bus_report(args)
+    return 0
+
+
+def _check_compare_with(args: argparse.Namespace) -> str | None:
+    """Why --compare-with cannot run (before anything runs), or None."""
+    from hil.common.runfolder import holds_a_run
+
+    if not args.compare_with:
+        return None
+    seen = set()
+    for law in args.compare_with:
+        if law == args.controller:
+            return f"--compare-with {law}: that is the run's own --controller"
+        if law in seen:
+            return f"--compare-with {law}: given twice"
+        seen.add(law)
+        if holds_a_run(args.out / law) and not args.force:
+            return (f"{args.out / law} already holds a run; choose another --out or pass "
+                    "--force to replace it")
+    return None
+
+
+def _compare_report(args: argparse.Namespace, run_dirs: list[Path]) -> int:
+    """DIR/busload_compare.md: every run of this command on one page."""
+    from hil.busload.report import RunFolderError, write_compare_report
+    from hil.common.bus import resolve_bus_config
+
+    bitrate = resolve_bus_config(args, default_interface="virtual").get("bitrate") \
+        or DEFAULT_REPORT_BITRATE
+    command = " ".join(["hil run --scenario", str(args.scenario), "--controller",
+                        args.controller, "--compare-with", *args.compare_with]
+                       + (["--trigger-mode", args.trigger_mode] if args.trigger_mode else [])
+                       + (["--compare-periodic"] if args.compare_periodic else [])
+                       + (["--duration", f"{args.duration:g}"] if args.duration else [])
+                       + ["--out", str(args.out)])
+    try:
+        report = write_compare_report(run_dirs, int(bitrate), args.out,
+                                      plots=not args.no_plots, command=command)
+    except (OSError, RunFolderError) as exc:
+        print(f"hil run: bus-load comparison failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"bus-load comparison of {len(run_dirs)} runs: {report}")
+    return 0
+
+
+def _car_bus_report(args: argparse.Namespace) -> int:
+    """car_busload.md: what the car buses of a chain carry (per ID, at the car's bitrate)."""
+    from hil.busload.report import write_car_bus_report
+    from hil.common.runfolder import CAR_LOGS
+    from hil.vehicle.cars import get_profile
+    from hil.vehicle.dbcview import message_names
+
+    bitrate = args.car_bitrate or DEFAULT_REPORT_BITRATE
+    logs = [(f"opendbc bus {number}", args.out / f"{name}.log")
+            for number, name in sorted(CAR_LOGS.items()) if (args.out / f"{name}.log").is_file()]
+    if not logs:
+        return 0
+    try:
+        report = write_car_bus_report(args.out, int(bitrate), logs,
+                                      names=message_names([get_profile(args.car).dbc]),
+                                      title=args.car)
+    except (OSError, ValueError) as exc:
+        print(f"hil run: car bus-load report failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"car bus-load report at {int(bitrate)} bit/s: {report}")
+    return 0
+
+
+def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any,
+             bus_config: dict[str, Any]) -> Any:
+    from hil.common.bus import is_test_bus
+    from hil.runner.cli import limits_from_args, parse_overrides
+    from hil.runner.options import RunOptions
+    from hil.telemetry.runpart import parts_from_args, zenoh_argv
+
+    embedded = bus_config["interface"] == "virtual" and not args.threads
+    limits = limits_from_args(args, is_test_bus(bus_config.get("interface"),
+                                                bus_config.get("channel")))
+    return RunOptions(
+        scenario=args.scenario, controller=args.controller, run_dir=out,
+        trigger_mode=trigger_mode, duration_s=args.duration, log_name=f"bus.{args.log_format}",
+        controller_overrides=parse_overrides(args.param), limits=limits,
+        plant_params=parse_overrides(args.plant_param),
+        heartbeat_period_s=args.heartbeat_period, heartbeat_bcm=args.heartbeat_bcm,
+        state_timeout_s=args.state_timeout, rt_priority=args.rt_priority,
+        time_scale=args.time_scale, ready_timeout_s=args.ready_timeout, arm=args.arm,
+        **({"spawn": args.spawn} if args.spawn else {}),
+        realtime=args.realtime,
+        parts=tuple(parts_from_args(args)),  # the Zenoh bridge + sink with --zenoh
+        # the controller process opens its own Zenoh sink
+        controller_argv=() if bus_config["interface"] == "virtual" else tuple(zenoh_argv(args)),
+        bus_config=bus_config if not embedded else {}, should_stop=stop,
+        controller_fault=None if args.fault is None else str(args.fault),
+        plant_fault=None if args.plant_fault is None else str(args.plant_fault),
+        fault_seed=args.fault_seed, car=args.car, **_car_buses(args, embedded),
+        progress=_Progress("hil run (embedded)" if embedded else "hil run"))
+
+
+def _check_car_buses(options: Any) -> None:
+    """``hil run --car`` includes the car emulator: test buses only. On a real car
+    the gateway and the controller run on their own (docs/vehicle.md)."""
+    from hil.common.bus import BusConfigError, is_test_bus
+
+    for config in (options.car_bus_config, options.adas_bus_config):
+        if config and not is_test_bus(config.get("interface"), config.get("channel")):
+            raise BusConfigError(
+                f"hil run --car emulates the car, on test buses only (virtual or vcan*), not "
+                f"{config.get('interface')}:{config.get('channel')}; on a real car run "
+                "'hil gateway --arm' and 'hil controller' (docs/vehicle.md)")
+
+
+def _car_buses(args: argparse.Namespace, embedded: bool) -> dict[str, Any]:
+    """The chain's car buses (processes); refused without --car or when embedded."""
+    from hil.common.bus import BusConfigError, named_bus_config
+
+    given = any(getattr(args, name) for name in (
+        "car_interface", "car_channel", "car_bitrate", "adas_channel"))
+    if not given:
+        return {}
+    if args.car is None:
+        raise BusConfigError("--car-interface/--car-channel/--adas-channel need --car")
+    if embedded:
+        raise BusConfigError("the car's buses are for a chain on SocketCAN (with "
+                             "--interface socketcan); the embedded chain is on virtual buses")
+    buses = {"car_bus_config": named_bus_config(args, "car", default_interface=None)}
+    if args.adas_channel:
+        buses["adas_bus_config"] = named_bus_config(args, "car", channel=args.adas_channel,
+                                                    default_interface=None)
+    return buses
+
+
+def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any) -> int:
+    from hil.common.bus import BusConfigError, resolve_bus_config
+    from hil.link.safety import ArmingRefused, check_arming
+    from hil.runner.embedded import run_embedded
+    from hil.runner.finalize import finalize_run
+    from hil.runner.options import OptionRefused
+    from hil.runner.processes import run_processes
+    from hil.runner.threads import run_threads
+
+    try:
+        bus_config = resolve_bus_config(args, default_interface="virtual")
+        check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm)
+        options = _options(args, out, trigger_mode, stop, bus_config)
+        if bus_config["interface"] == "virtual" and args.car and not args.threads:
+            from hil.runner.chain import run_chain
+            engine = run_chain
+        elif bus_config["interface"] == "virtual":
+            engine = run_threads if args.threads else run_embedded
+        else:
+            engine = run_processes
+        if args.car:
+            _check_car_buses(options)
+        info = engine(options)
+    except ArmingRefused as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 3
+    except (BusConfigError, OptionRefused) as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 2
+    except (RuntimeError, OSError) as exc:
+        print(f"hil run: {exc}", file=sys.stderr)
+        return 1
+    metrics = finalize_run(out, info, plots=not args.no_plots)
+    controller = json.loads((out / "controller_summary.json").read_text())
+    # the vehicle end: the plant emulator, or the gateway of a chain
+    vehicle_end = out / ("plant_summary.json" if (out / "plant_summary.json").exists()
+                         else "gateway_summary.json")
+    plant = json.loads(vehicle_end.read_text())
+    keys = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
+    print("metrics: " + ", ".join(f"{k}={metrics.get(k)}" for k in keys if k in metrics))
+    end = plant.get("node", "plant")
+    print(f"frames sent: controller {controller['frames_sent']}, {end} {plant['frames_sent']}; "
+          f"{end} rejected {plant['rejected_total']}; controller fault {controller['fault']}")
+    if args.car:
+        print(f"car {args.car}: engaged {metrics.get('car_engaged_fraction')}, estimator "
+              f"position RMS {metrics.get('estimator_position_rms_m')} m, heading RMS "
+              f"{metrics.get('estimator_heading_rms_rad')} rad, clamps {metrics.get('car_clamps')}")
+    print(f"wrote {out}/ ({info.get('mode')}, bus log, samples.csv, triggers.csv, metrics.json, "
+          f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall"
+          + _phases_text(info.get("phases_s")))
+    return 0 if controller["fault"] is None else 1
+
+
+def _phases_text(phases: dict[str, float] | None) -> str:
+    """" (recorders_ready 41.0 s, nodes_ready 52.3 s, ...)" for the processes engine."""
+    if not phases:
+        return ""
+    return " (" + ", ".join(f"{name.removesuffix('_s')} {value:.1f} s"
+                            for name, value in phases.items()) + ")"

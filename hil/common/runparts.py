@@ -1,0 +1,102 @@
+"""Extra parts of a run (the Zenoh bridge, a bus-load listener, ...): the
+protocol the run engines call, and a part that is its own process.
+
+A part factory ``make_part(ctx: RunContext) -> RunPart | None`` is called once
+the run's bus exists (after the recorder, before the plant). Embedded runs
+call ``part.poll(now)`` every plant step on the simulated clock; every run
+calls ``part.stop()`` at the end. A part may set ``ctx.sink`` (embedded) to
+receive the controller's telemetry.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class RunContext:
+    """What an extra part needs to join a run."""
+
+    run_dir: Path
+    embedded: bool  # True: virtual bus + simulated clock, one process
+    bus_config: dict[str, Any]  # python-can config: interface, channel, ...
+    scenario: str
+    controller: str
+    trigger_mode: str
+    time_scale: float
+    sink: Any = None  # telemetry sink the controller publishes to (set by a part)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class RunPart:
+    """An extra part of a run (see the module doc)."""
+
+    def poll(self, now_s: float) -> None:  # pragma: no cover - default no-op
+        return None
+
+    def stop(self) -> None:  # pragma: no cover - default no-op
+        return None
+
+
+PartFactory = Callable[[RunContext], "RunPart | None"]
+
+
+def stop_process(process: subprocess.Popen, name: str, timeout_s: float = 10.0) -> int:
+    """SIGINT (the process runs its stop sequence), then SIGTERM, then SIGKILL."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            logger.warning("%s did not stop on SIGINT; SIGTERM", name)
+            process.terminate()
+            try:
+                process.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                logger.error("%s did not stop on SIGTERM; SIGKILL", name)
+                process.kill()
+                process.wait()
+    return process.returncode
+
+
+class ProcessPart(RunPart):
+    """An extra process (argv) of a multi-process run, stopped with SIGINT. With
+    ``ready_file`` (passed to it as ``--ready-file``), waited for (with a
+    deadline) before the run goes on: the plant starts only when it listens."""
+
+    def __init__(self, argv: list[str], name: str, log_path: Path | None = None,
+                 ready_file: Path | None = None, ready_timeout_s: float = 60.0) -> None:
+        from hil.common.process import wait_ready
+
+        self.name = name
+        self.argv = argv if ready_file is None else [*argv, "--ready-file", str(ready_file)]
+        self._log = open(log_path, "w") if log_path else subprocess.DEVNULL
+        if ready_file is not None:
+            ready_file.unlink(missing_ok=True)
+        self.process = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT)
+        if ready_file is not None:
+            try:
+                wait_ready(ready_file, self.process, name, ready_timeout_s)
+            except RuntimeError:
+                self.stop()
+                raise
+
+    def stop(self) -> None:
+        stop_process(self.process, self.name)
+        if self._log is not subprocess.DEVNULL:
+            self._log.close()
+
+
+def stop_parts(parts: list[Any]) -> None:
+    """Stop every extra part of a run; one that fails is logged, the rest still stop."""
+    for part in parts:
+        try:
+            part.stop()
+        except Exception:  # noqa: BLE001 - a part must not lose the run folder
+            logger.exception("stopping part %r failed", part)

@@ -1,0 +1,215 @@
+"""The whole chain, embedded (``hil run --car NAME``): controller
+→(event-triggered, the project's DBC)→ vehicle gateway →(the car's DBC via
+opendbc, periodic)→ car emulator, on python-can ``virtual`` buses, stepped in
+that order every 10 ms on one simulated clock (docs/vehicle.md).
+
+Per 10 ms cycle: the car emulator (receives the car's command frames of the
+last cycle, integrates model (5) with the car's parameters, sends every frame
+the car port reads), the gateway (the controller's frames in, the car's
+command frames out, the estimated state to the controller), the controller
+(the state in, the law, commands at trigger instants), the recorders. So a
+command computed from the sample at t reaches the gateway's held values at
+t + 10 ms and the car in the next car command frame: the chain's transport
+delay, by construction.
+
+The run folder holds, besides the files of ``hil run``: ``car_bus.log`` (the
+car bus, opendbc bus 0), ``adas_bus.log`` (the stock-ADAS side, bus 2, when
+the car has one), ``truth.csv`` (the emulator's ground truth at every
+controller sample, for the indices), ``gateway_summary.json``,
+``car_summary.json``.
+"""
+from __future__ import annotations
+
+import csv
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from hil.common.runfolder import (APPLIED, CAR_LOGS, CAR_SUMMARY, CONTROLLER_SUMMARY,
+                                  GATEWAY_SUMMARY, RECORDER_SUMMARY, TRUTH, TRUTH_COLUMNS,
+                                  CsvAppliedRecord, CsvControllerRecord, write_json)
+from hil.common.runparts import RunContext, RunPart, stop_parts
+from hil.runner.options import RunOptions, refuse_unsupported
+from hil.runner.setup import prepare, run_info
+from hil.runner.stepping import StepPlan, run_steps
+
+
+
+class TruthRecord:
+    """The controller's record, plus the emulator's truth at every sample."""
+
+    def __init__(self, inner: CsvControllerRecord, path: Path, truth: Any, engaged: Any) -> None:
+        self.inner = inner
+        self._handle = open(path, "w", newline="")
+        self._writer = csv.writer(self._handle)
+        self._writer.writerow(TRUTH_COLUMNS)
+        self._truth = truth  # () -> VehicleTruth
+        self._engaged = engaged  # () -> bool
+
+    def sample(self, row: tuple, internals: dict[str, float]) -> None:
+        self.inner.sample(row, internals)
+        truth = self._truth()
+        self._writer.writerow((row[0], *truth[1:9], int(self._engaged())))
+
+    def trigger(self, row: tuple) -> None:
+        self.inner.trigger(row)
+
+    def close(self) -> None:
+        self.inner.close()
+        if not self._handle.closed:
+            self._handle.close()
+
+
+def car_knowledge(params: Any) -> dict[str, float]:
+    """What the law knows of the vehicle: the car port's parameters
+    (:class:`hil.vehicle.carport.CarPortParams`), as a user would configure them."""
+    p = params
+    return {"mass_kg": p.mass_kg, "yaw_inertia_kgm2": p.yaw_inertia_kgm2,
+            "cg_to_front_m": p.center_to_front_m,
+            "cornering_front_npr": p.tire_stiffness_front_npr}
+
+
+def run_chain(options: RunOptions) -> dict[str, Any]:
+    """The chain embedded for the car ``options.car``; returns run.json's content."""
+    import can
+
+    from controller_app.loop import ControllerNode
+    from hil.common.recorder import BusRecorder
+    from hil.runner.options import replace
+    from hil.runner.setup import make_law
+    from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, EmulatorConfig
+    from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side
+
+    refuse_unsupported("chain", options)
+    car = options.car
+    if not car:
+        raise ValueError("run_chain needs options.car (an opendbc platform)")
+    setup = prepare(options)
+    scenario = setup.scenario
+    run_dir = options.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tag = uuid.uuid4().hex[:10]
+    link_channel = f"hil-link-{tag}"
+    link_buses = [can.Bus(interface="virtual", channel=link_channel, preserve_timestamps=True)
+                  for _ in range(3)]
+    controller_bus, gateway_bus, link_recorder_bus = link_buses
+    emulator = CarEmulator(car, scenario.initial_state, config=EmulatorConfig())
+    profile = emulator.profile
+    numbers = sorted({profile.car_bus, profile.adas_bus})
+    car_ends: dict[str, dict[int, can.BusABC]] = {"side": {}, "emulator": {}, "recorder": {}}
+    for number in numbers:
+        for role in car_ends:
+            car_ends[role][number] = can.Bus(interface="virtual",
+                                             channel=f"hil-car{number}-{tag}",
+                                             preserve_timestamps=True)
+    all_buses = link_buses + [b for ends in car_ends.values() for b in ends.values()]
+    ctx = RunContext(run_dir, True, {"interface": "virtual", "channel": link_channel},
+                     scenario.name, options.controller, setup.trigger_mode, 1.0,
+                     sink=options.sink)
+    extra_parts: list[RunPart] = []
+    applied = record = None
+    should_stop = options.should_stop or (lambda: False)
+    interrupted = False
+    try:
+        recorders = [BusRecorder(link_recorder_bus, run_dir / options.log_name,
+                                 channel_label="virtual0")]
+        recorders += [BusRecorder(bus, run_dir / f"{CAR_LOGS.get(n, f'bus{n}')}.log",
+                                  channel_label=f"car{n}")
+                      for n, bus in car_ends["recorder"].items()]
+        for make_part in options.parts:
+            part = make_part(ctx)
+            if part is not None:
+                extra_parts.append(part)
+        node = CarEmulatorNode(emulator, car_ends["emulator"])
+        side = open_car_side(car, car_ends["side"], scenario.initial_state)
+        applied = CsvAppliedRecord(run_dir / APPLIED)
+        gateway = GatewayNode(gateway_bus, setup.codec, side,
+                              GatewayConfig.from_codec(
+                                  setup.codec, heartbeat_period_s=options.heartbeat_period_s),
+                              on_applied=applied)
+        # the law knows the car it drives (what a user would configure), unless told
+        knowledge = {k: v for k, v in car_knowledge(side.port.params).items()
+                     if k not in options.controller_overrides}
+        law, _ = make_law(options.controller, options.trigger_mode,
+                          {**knowledge, **options.controller_overrides})
+        record = TruthRecord(CsvControllerRecord(run_dir), run_dir / TRUTH,
+                             lambda: emulator.truth, lambda: side.status().engaged)
+        controller = ControllerNode(controller_bus, setup.codec, law, scenario.reference,
+                                    trigger_mode=setup.trigger_mode,
+                                    config=setup.controller_config, sink=ctx.sink,
+                                    record=record, initial_psi_rad=scenario.initial_state[2])
+        step = gateway.config.link.state_period_s
+
+        def before(now: float) -> None:
+            node.step(now)
+            gateway.step(now)
+
+        def after(now: float) -> None:
+            for recorder in recorders:
+                recorder.poll(now)
+            for part in extra_parts:
+                part.poll(now)
+
+        # the car's start (CarState valid after ~1 s), the stop sequence, the tail
+        plan = StepPlan(step, setup.duration_s, slack_s=10.0,
+                        tail_steps=int(round(gateway.config.link.status_period_s / step)) + 5)
+        wall_start = time.perf_counter()
+        interrupted = run_steps(plan, controller, before, after, should_stop, options.progress)
+        wall_s = time.perf_counter() - wall_start
+        for recorder in recorders:
+            recorder.stop()
+        controller.close()
+        write_json(run_dir / CONTROLLER_SUMMARY, controller.summary())
+        write_json(run_dir / GATEWAY_SUMMARY, gateway.summary())
+        write_json(run_dir / CAR_SUMMARY, {"car": car, "emulator": node.status(),
+                                           "car_side": side.summary()})
+        write_json(run_dir / RECORDER_SUMMARY, {r.path.name: r.summary() for r in recorders})
+    finally:
+        stop_parts(extra_parts)
+        for stream in (applied, record):
+            if stream is not None:
+                stream.close()
+        for bus in all_buses:
+            bus.shutdown()
+    return run_info("chain", "simulated", replace(options), setup, wall_s, interrupted,
+                    car=car, bus={"link": link_channel, "car": numbers},
+                    controller_fault=controller.fault_reason,
+                    car_disengages=gateway.car_disengages)
+
+
+def align_truth(run_dir: Path, origin_monotonic_s: float, first_sample_now_s: float,
+                time_scale: float) -> int:
+    """truth.csv for a chain run of processes: the car emulator's truth
+    (car_truth.csv, every 10 ms on its own clock, with the CLOCK_MONOTONIC
+    instant of each step) interpolated at the controller's samples. Sample
+    t (scenario time) falls at ``origin + (first_sample_now + t) / time_scale``
+    on CLOCK_MONOTONIC (the controller's clock; all processes share that
+    clock). The estimate a sample carries is 0-10 ms of car time older than
+    that instant (the gateway's cycle), so the truth here is aligned to
+    within one car cycle. Returns the number of rows written."""
+    import numpy as np
+
+    from hil.common.runfolder import CAR_TRUTH, load_samples
+
+    car = load_samples(run_dir, CAR_TRUTH)
+    samples = load_samples(run_dir)
+    at = origin_monotonic_s + (first_sample_now_s + samples["t_s"]) / time_scale
+    mono = car["monotonic_s"]
+    if mono.size < 2:
+        raise ValueError(f"{CAR_TRUTH} has {mono.size} rows: nothing to align")
+    columns = {"t_s": samples["t_s"]}
+    for name in TRUTH_COLUMNS[1:]:
+        values = np.unwrap(car[name]) if name == "psi_rad" else car[name]
+        if name == "car_engaged":  # a state, not a signal: the step's value
+            index = np.clip(np.searchsorted(mono, at, side="right") - 1, 0, mono.size - 1)
+            columns[name] = values[index]
+        else:
+            columns[name] = np.interp(at, mono, values)
+    with open(run_dir / TRUTH, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(TRUTH_COLUMNS)
+        for k in range(samples["t_s"].size):
+            writer.writerow([repr(float(columns[name][k])) if name != "car_engaged"
+                             else int(columns[name][k]) for name in TRUTH_COLUMNS])
+    return int(samples["t_s"].size)

@@ -1,0 +1,124 @@
+"""The embedded run: plant, controller and recorder on one ``virtual`` channel,
+stepped in that order every plant step (1 ms) on one clock.
+
+The controller answers a state sample within the same step, so the command
+computed from x(t_k) acts from t_k on, as offline (``transport_delay`` delays
+it by one plant step, as in the process loop). The clock is a
+:class:`~hil.common.clock.SimulatedClock` (default, as fast as the CPU allows)
+or, with ``realtime``, a :class:`~hil.common.clock.MonotonicClock` (1x).
+"""
+from __future__ import annotations
+
+import time
+import uuid
+from typing import Any
+
+from hil.common.runfolder import (APPLIED, CONTROLLER_SUMMARY, FAULTS_SUMMARY, PLANT_SUMMARY,
+                                  RECORDER_SUMMARY, CsvAppliedRecord, CsvControllerRecord,
+                                  write_json)
+from hil.common.runparts import RunContext, RunPart, stop_parts
+from hil.runner.options import RunOptions, refuse_unsupported
+from hil.runner.setup import prepare, run_info
+from hil.runner.stepping import StepPlan, run_steps
+
+
+def run_embedded(options: RunOptions) -> dict[str, Any]:
+    """Run, write the nodes' files into ``options.run_dir``; returns the run info."""
+    import can
+
+    from controller_app.loop import ControllerNode
+    from hil.common.clock import MonotonicClock, SimulatedClock
+    from hil.common.recorder import BusRecorder
+    from plant_emulator.loop import PlantNode
+
+    refuse_unsupported("embedded", options)
+    setup = prepare(options)
+    run_dir = options.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    channel = f"hil-run-{uuid.uuid4().hex[:12]}"  # private: concurrent runs do not mix
+    bus_config = {"interface": "virtual", "channel": channel}
+    ctx = RunContext(run_dir, True, bus_config, setup.scenario.name, options.controller,
+                     setup.trigger_mode, 1.0, sink=options.sink)
+    buses = [can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+             for _ in range(3)]
+    plant_bus, controller_bus, recorder_bus = buses
+    # fault injection: the node's bus through the wrapper, pumped every step (the
+    # simulated time is this loop's); seeds differ per node
+    injectors = []
+    for name, index, spec, seed in (("plant", 0, options.plant_fault, options.fault_seed * 2),
+                                    ("controller", 1, options.controller_fault,
+                                     options.fault_seed * 2 + 1)):
+        if spec:
+            from hil.common.faultbus import FaultInjectingBus
+
+            buses[index] = FaultInjectingBus(buses[index], spec, None, seed=seed)
+            injectors.append((name, buses[index]))
+    plant_bus, controller_bus = buses[0], buses[1]
+    extra_parts: list[RunPart] = []
+    applied = record = None
+    should_stop = options.should_stop or (lambda: False)
+    interrupted = False
+    try:
+        # the private channel name means nothing outside the run: label the log "virtual0"
+        # (candump/ASC text) or channel 1 (BLF numbers its channels)
+        label: str | int = 1 if options.log_name.lower().endswith(".blf") else "virtual0"
+        recorder = BusRecorder(recorder_bus, run_dir / options.log_name, channel_label=label)
+        for make_part in options.parts:
+            part = make_part(ctx)
+            if part is not None:
+                extra_parts.append(part)
+        applied = CsvAppliedRecord(run_dir / APPLIED)
+        record = CsvControllerRecord(run_dir)
+        plant = PlantNode(plant_bus, setup.codec, setup.scenario.initial_state,
+                          params=setup.vehicle_params, config=setup.plant_config,
+                          on_applied=applied)
+        controller = ControllerNode(controller_bus, setup.codec, setup.make_law(),
+                                    setup.scenario.reference, trigger_mode=setup.trigger_mode,
+                                    config=setup.controller_config, sink=ctx.sink,
+                                    record=record,
+                                    initial_psi_rad=setup.scenario.initial_state[2])
+        clock = MonotonicClock() if options.realtime else SimulatedClock()
+        step = plant.config.step_s
+
+        def before(now: float) -> None:
+            if options.realtime:
+                clock.sleep_until(now)
+            for _, injector in injectors:
+                injector.pump(now)
+            plant.begin_step(now)
+
+        def after(now: float) -> None:
+            plant.end_step(now, receive=not options.transport_delay)
+            recorder.poll(now)
+            for part in extra_parts:
+                part.poll(now)
+
+        # the controller's stop sequence and the plant seeing it: a little past the end
+        plan = StepPlan(step, setup.duration_s, slack_s=2.0,
+                        tail_steps=int(round(plant.config.link.status_period_s / step)),
+                        interrupt_budget_s=controller.config.linger_s + 1.0)
+        wall_start = time.perf_counter()
+        interrupted = run_steps(plan, controller, before, after, should_stop, options.progress)
+        wall_s = time.perf_counter() - wall_start
+        recorder.stop()
+        controller.close()
+        write_json(run_dir / CONTROLLER_SUMMARY, controller.summary())
+        write_json(run_dir / PLANT_SUMMARY, {
+            **plant.summary(),
+            "timing": {"clock": "monotonic"} if options.realtime else {"clock": "simulated"}})
+        write_json(run_dir / RECORDER_SUMMARY, recorder.summary())
+        if injectors:
+            write_json(run_dir / FAULTS_SUMMARY, {
+                "seed": options.fault_seed,
+                **{name: injector.summary() for name, injector in injectors}})
+    finally:
+        stop_parts(extra_parts)
+        for stream in (applied, record):
+            if stream is not None:
+                stream.close()
+        for bus in buses:
+            bus.shutdown()
+    return run_info("embedded", "monotonic (1x)" if options.realtime else "simulated", options,
+                    setup, wall_s, interrupted, bus=bus_config, plant_steps=plant.step_index,
+                    transport_delay_steps=1 if options.transport_delay else 0,
+                    controller_fault=controller.fault_reason)

@@ -1,0 +1,113 @@
+"""After a run: metrics.json (the indices of (72), the keys of ``hil sim``), the
+figures of ``hil sim`` and run.json, then the post-process hooks (the
+bus-load report)."""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RUN_INFO, TRUTH,
+                                  load_samples, write_json)
+
+logger = logging.getLogger(__name__)
+
+
+def result_from_samples(samples: dict[str, np.ndarray], scenario: str, controller: str,
+                        law_compute_s: float | None, control_period_s: float = 0.01,
+                        plant_dt_s: float = 0.001) -> Any:
+    """The HIL run as a :class:`hil.simulation.simulator.SimulationResult` (for the
+    metrics and the figures of ``hil sim``); ``law_compute_s`` is the law's own
+    computation time over the run (the offline ``ct_s``)."""
+    from hil.simulation.simulator import SimulationResult
+
+    state = np.column_stack([samples[name] for name in (
+        "x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")])
+    reference = np.column_stack([samples[name] for name in (
+        "x_d_m", "y_d_m", "vx_d_mps", "vy_d_mps", "ax_d_mps2", "ay_d_mps2")])
+    internals = {name[len("internal."):]: values for name, values in samples.items()
+                 if name.startswith("internal.")}
+    return SimulationResult(
+        scenario=scenario, controller=controller, t_s=samples["t_s"], state=state,
+        reference=reference, traction_n=samples["traction_n"],
+        steering_rad=samples["steering_rad"],
+        traction_sent=samples["traction_sent"].astype(bool),
+        steering_sent=samples["steering_sent"].astype(bool), internals=internals,
+        ct_s=law_compute_s if law_compute_s is not None else float("nan"),
+        control_period_s=control_period_s, plant_dt_s=plant_dt_s,
+        final_state=state[-1] if len(state) else np.zeros(6))
+
+
+STATE_NAMES = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
+
+
+def estimator_errors(samples: dict[str, np.ndarray], truth: dict[str, np.ndarray]
+                     ) -> dict[str, float]:
+    """What the controller saw (the gateway's estimate) against the truth."""
+    from hil.simulation.metrics import wrap_angle
+
+    position = np.hypot(samples["x_m"] - truth["x_m"], samples["y_m"] - truth["y_m"])
+    heading = wrap_angle(samples["psi_rad"] - truth["psi_rad"])
+    return {"estimator_position_rms_m": float(np.sqrt(np.mean(position ** 2))),
+            "estimator_position_max_m": float(np.max(position)),
+            "estimator_heading_rms_rad": float(np.sqrt(np.mean(heading ** 2))),
+            "estimator_heading_max_rad": float(np.max(np.abs(heading)))}
+
+
+def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
+                 hooks: list[Callable[[Path, dict[str, Any]], None]] | None = None
+                 ) -> dict[str, Any]:
+    """metrics.json, the figures, run.json, then the post-process hooks. A chain
+    run (``truth.csv`` present) has its indices on the car emulator's ground
+    truth, and the estimator's errors beside them."""
+    samples = load_samples(run_dir)
+    controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
+    truth = load_samples(run_dir, TRUTH) if (run_dir / TRUTH).exists() else None
+    metrics: dict[str, Any]
+    result = None
+    if samples["t_s"].size >= 2:
+        seen = {name: samples[name] for name in STATE_NAMES}
+        if truth is not None:
+            samples = {**samples, **{name: truth[name] for name in STATE_NAMES}}
+        result = result_from_samples(samples, run_info.get("scenario", ""),
+                                     run_info.get("controller", ""),
+                                     controller_summary.get("law_compute_s"))
+        try:
+            metrics = result.metrics()
+        except ValueError as exc:  # e.g. a run that faulted before t = 5 s
+            metrics = {"error": str(exc)}
+        if truth is not None and "error" not in metrics:
+            metrics.update(estimator_errors(seen, truth))
+            metrics["car_engaged_fraction"] = float(np.mean(truth["car_engaged"]))
+            # what the car applied (after its port's limits), next to what was commanded
+            applied = result_from_samples(
+                {**samples, "traction_n": truth["traction_applied_n"],
+                 "steering_rad": truth["steering_applied_rad"]}, "", "", None).metrics()
+            metrics["mci_t_applied_n"] = applied["mci_t_n"]
+            metrics["mci_delta_applied_rad"] = applied["mci_delta_rad"]
+            car = run_dir / CAR_SUMMARY
+            if car.exists():
+                metrics["car_clamps"] = json.loads(car.read_text())["car_side"].get("clamps")
+    else:
+        metrics = {"error": "fewer than 2 controller samples"}
+    metrics["diverged_at_s"] = None
+    metrics["fault"] = controller_summary.get("fault")
+    metrics["interrupted"] = bool(run_info.get("interrupted", False))
+    metrics["run"] = run_info
+    write_json(run_dir / METRICS, metrics)
+    if plots and result is not None and samples["t_s"].size > 2:
+        try:
+            from hil.simulation.plots import plot_all
+            plot_all([result], run_dir)
+        except Exception:  # noqa: BLE001 - plots must not lose the run folder
+            logger.exception("plots failed (the rest of the run folder is written)")
+    write_json(run_dir / RUN_INFO, run_info)
+    for hook in hooks or ():
+        try:
+            hook(run_dir, run_info)
+        except Exception:  # noqa: BLE001
+            logger.exception("run-folder hook %r failed", hook)
+    return metrics

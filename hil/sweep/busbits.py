@@ -1,0 +1,51 @@
+"""The bus load of one run's command frames: frames and bits on the wire.
+
+Each transmitted command is one frame of the DBC (TractionCommand 0x0C8,
+SteeringCommand 0x0C9, their DLC from the DBC), its payload what the
+controller process would send: the value clamped to the signal's DBC range,
+the alive counter 0, 1, ..., 15, 0, ... per frame ID, the E2E CRC-8
+(:class:`hil.common.codec.Codec`). Its length on the wire is
+:func:`hil.common.framelen.frame_length` in the chosen mode: ``exact`` (the
+real bit image with stuffing, from the payload), ``worst`` or ``nostuff``
+(data independent).
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Iterable
+
+from hil.common.framelen import frame_length
+from hil.common.codec import Codec, SteeringCommand, TractionCommand
+from hil.common.e2e import COUNTER_MODULO
+
+COMMAND_MESSAGES = (("traction", "TractionCommand", TractionCommand),
+                    ("steering", "SteeringCommand", SteeringCommand))
+
+
+@lru_cache(maxsize=1)
+def _codec() -> Codec:
+    return Codec()
+
+
+def command_bits(values_by_command: dict[str, Iterable[float]], mode: str = "exact"
+                 ) -> dict[str, int]:
+    """``{traction_frames, traction_bits, steering_frames, steering_bits,
+    command_frames, command_bits}`` for the values each command transmitted,
+    in send order."""
+    codec = _codec()
+    out: dict[str, int] = {}
+    for command, message, frame_cls in COMMAND_MESSAGES:
+        frame_id = codec.frame_id(message)
+        values = list(values_by_command.get(command, ()))
+        if mode == "exact":
+            bits = 0
+            for i, value in enumerate(values):
+                data = codec.encode_data(codec.saturate(frame_cls(float(value), i % COUNTER_MODULO)))
+                bits += frame_length(frame_id, data)
+        else:
+            bits = len(values) * frame_length(frame_id, bytes(codec.length(message)), mode=mode)
+        out[f"{command}_frames"] = len(values)
+        out[f"{command}_bits"] = bits
+    out["command_frames"] = out["traction_frames"] + out["steering_frames"]
+    out["command_bits"] = out["traction_bits"] + out["steering_bits"]
+    return out

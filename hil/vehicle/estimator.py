@@ -1,0 +1,282 @@
+"""Pose estimator of the car side: the state model (5)'s law needs, from what
+a car measures. Pure: no can, no clock; time passed in.
+
+A car gives speed, yaw rate (or wheel speeds), lateral acceleration and the
+steering angle — not X, Y, ψ or v. :class:`PoseEstimator` provides them:
+
+* **v, r**: a Kalman filter over the linear bicycle model ``ẋ = A(u) x + B w``,
+  x = [v, r], with opendbc's matrices (``opendbc.car.vehicle_model
+  .create_dyn_state_matrices``, the car port's mass, inertia, CG position and
+  axle cornering stiffnesses), discretised exactly for held inputs. The tyre
+  terms (1/u) are evaluated at max(u, ``speed_floor_mps``), the reading model
+  (5) uses (docs/model.md); the kinematic −u·r term keeps the true u. Inputs
+  w = [δ, T·δ]: the drive force T, where the car side knows it, enters through
+  model (5)'s T·δ terms. Below ``rolling_speed_mps`` (1 m/s) δ is scaled by
+  u / 1 m/s, the low-speed tyre reading of the emulated car
+  (``hil.vehicle.car_emulator``: lateral tyre force needs rolling); without it the
+  observer expects model (5)'s large standstill sideslip. Measurements: the
+  yaw rate r and, where the car has it, the lateral acceleration
+  a_y = v̇ + u r. (With r alone v is observable through the A[1,0] coupling,
+  C_f a − C_r b ≠ 0.)
+* **u**: the car's speed.
+* **X, Y, ψ**: dead reckoning from a local origin, trapezoidal in time:
+  ψ integrates the measured r, (X, Y) integrate u cos ψ − v sin ψ and
+  u sin ψ + v cos ψ.
+* an **external pose** (GNSS/INS) replaces X, Y (and ψ when given) whenever
+  it arrives; dead reckoning continues from it.
+
+Drift (dead reckoning without an external pose): a yaw-rate bias b_r gives a
+heading error b_r·t (0.1°/s = 1.745e-3 rad/s: 0.105 rad after one minute) and,
+driving straight at speed u, a lateral position error u·b_r·t²/2 (31 m after a
+minute at 10 m/s); a relative speed-scale error ε gives ε·(distance
+travelled) along the path. docs/vehicle.md lists each car's sensor
+resolutions and the resulting bounds.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
+from typing import Any, NamedTuple
+
+import numpy as np
+from opendbc.car.vehicle_model import VehicleModel, create_dyn_state_matrices
+
+from controller_app.law.types import Measurement
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    mass_kg: float  # m [kg]
+    yaw_inertia_kgm2: float  # I_z [kg·m²]
+    wheelbase_m: float  # L [m]
+    center_to_front_m: float  # a [m]
+    tire_stiffness_front_npr: float  # C_f, axle [N/rad]
+    tire_stiffness_rear_npr: float  # C_r, axle [N/rad]
+    speed_floor_mps: float = 5.0  # tyre terms at max(u, floor), as model (5) [m/s]
+    rolling_speed_mps: float = 1.0  # δ scaled by u / this below it (low-speed tyre) [m/s]
+    # process noise: what the linear bicycle model leaves out of model (5)
+    # (the f·m·h·u·r term, the error of the assumed T, parameter errors), as white
+    # accelerations [m/s² per sqrt(s)], [rad/s² per sqrt(s)]
+    process_noise_v: float = 0.5
+    process_noise_r: float = 0.5
+    yaw_rate_noise_radps: float = 0.003  # σ of the yaw-rate measurement [rad/s]
+    lateral_accel_noise_mps2: float = 0.05  # σ of the lateral-acceleration measurement [m/s²]
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not (isinstance(value, float | int) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"EstimatorParams.{name} must be finite and > 0, got {value!r}")
+
+    @classmethod
+    def from_port(cls, port_params: Any, **overrides: Any) -> "EstimatorParams":
+        """From :class:`hil.vehicle.carport.CarPortParams` (the car port's figures)."""
+        base = cls(mass_kg=port_params.mass_kg, yaw_inertia_kgm2=port_params.yaw_inertia_kgm2,
+                   wheelbase_m=port_params.wheelbase_m,
+                   center_to_front_m=port_params.center_to_front_m,
+                   tire_stiffness_front_npr=port_params.tire_stiffness_front_npr,
+                   tire_stiffness_rear_npr=port_params.tire_stiffness_rear_npr)
+        return replace(base, **overrides)
+
+
+class PoseEstimate(NamedTuple):
+    t_s: float  # time of the last sensor sample [s]
+    x_m: float  # X from the local origin [m]
+    y_m: float  # Y [m]
+    psi_rad: float  # ψ, continuous [rad]
+    u_mps: float  # u [m/s]
+    v_mps: float  # v [m/s]
+    r_radps: float  # r [rad/s]
+    valid: bool  # initialised and fed by valid sensor samples
+    source: str  # "dead_reckoning" or "external" (an external pose was applied)
+    pose_age_s: float | None  # time since the last external pose (None: never)
+
+    def as_measurement(self) -> Measurement:
+        """The controller's measurement (model (5) state)."""
+        return Measurement(self.x_m, self.y_m, self.psi_rad, self.u_mps, self.v_mps, self.r_radps)
+
+
+_I2 = np.eye(2)
+
+
+def _inv2(m: np.ndarray) -> np.ndarray:
+    (a, b), (c, d) = m
+    det = a * d - b * c
+    return np.array(((d, -b), (-c, a))) / det
+
+
+def expm2(a_mat: np.ndarray, t_s: float) -> np.ndarray:
+    """exp(A t) of a 2x2 matrix in closed form (Cayley-Hamilton): with
+    s = tr(A)/2 and q² = (a − d)²/4 + b c, exp(A t) = e^(s t) [f₀ I + f₁ (A − s I)],
+    f₀, f₁ = cosh(q t), sinh(q t)/q (q² > 0), cos, sin/q (q² < 0), 1, t (q = 0)."""
+    (a, b), (c, d) = a_mat
+    s = 0.5 * (a + d)
+    q2 = 0.25 * (a - d) ** 2 + b * c
+    if q2 > 1e-12:
+        q = math.sqrt(q2)
+        f0, f1 = math.cosh(q * t_s), math.sinh(q * t_s) / q
+    elif q2 < -1e-12:
+        q = math.sqrt(-q2)
+        f0, f1 = math.cos(q * t_s), math.sin(q * t_s) / q
+    else:
+        f0, f1 = 1.0, t_s
+    return math.exp(s * t_s) * (f0 * _I2 + f1 * (a_mat - s * _I2))
+
+
+class PoseEstimator:
+    """Dead reckoning + bicycle-model observer (see the module docstring)."""
+
+    def __init__(self, params: EstimatorParams, origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                 ) -> None:
+        self.params = params
+        self._vm = VehicleModel(SimpleNamespace(
+            mass=params.mass_kg, rotationalInertia=params.yaw_inertia_kgm2,
+            wheelbase=params.wheelbase_m, centerToFront=params.center_to_front_m,
+            steerRatioRear=0.0, tireStiffnessFront=params.tire_stiffness_front_npr,
+            tireStiffnessRear=params.tire_stiffness_rear_npr,
+            steerRatio=1.0))  # B per road-wheel angle
+        self._q_rate = np.diag([params.process_noise_v ** 2, params.process_noise_r ** 2])
+        self.reset(origin)
+
+    def reset(self, origin: tuple[float, float, float] = (0.0, 0.0, 0.0), t_s: float | None = None
+              ) -> None:
+        x, y, psi = (float(v) for v in origin)
+        if not all(math.isfinite(v) for v in (x, y, psi)):
+            raise ValueError(f"origin must be finite, got {origin!r}")
+        self.x, self.y, self.psi = x, y, psi
+        self.u = 0.0
+        self.state = np.zeros(2)  # [v, r]
+        self.cov = np.diag([0.1 ** 2, 0.01 ** 2])
+        self.t_s = t_s
+        self._delta = 0.0
+        self._traction = 0.0
+        self._r_dr = 0.0  # yaw rate used by dead reckoning at the last sample
+        self._rates = (0.0, 0.0)  # (Ẋ, Ẏ) at the last sample
+        self.samples = 0
+        self.valid = False
+        self.external_t_s: float | None = None
+        self.source = "dead_reckoning"
+
+    # ----------------------------------------------------------------- model
+    def matrices(self, u_mps: float) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous (A, B) at speed u, inputs [δ, T·δ]: opendbc's bicycle
+        model (tyre terms at max(u, floor), the kinematic −u·r at the true u)
+        and model (5)'s drive-force coupling T·δ (1/m in v̇, a/I in ṙ)."""
+        u_eff = max(u_mps, self.params.speed_floor_mps)
+        a_mat, b_mat = create_dyn_state_matrices(u_eff, self._vm)
+        a_mat = a_mat.copy()
+        a_mat[0, 1] += u_eff - u_mps
+        b = np.empty((2, 2))
+        b[:, 0] = b_mat[:, 0]
+        b[:, 1] = (1.0 / self.params.mass_kg,
+                   self.params.center_to_front_m / self.params.yaw_inertia_kgm2)
+        return a_mat, b
+
+    def _discrete(self, u_mps: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact zero-order-hold discretisation: Φ = e^(A dt), Γ = A⁻¹ (Φ − I) B."""
+        a_mat, b = self.matrices(u_mps)
+        phi = expm2(a_mat, dt_s)
+        gamma = _inv2(a_mat) @ ((phi - _I2) @ b)
+        return phi, gamma
+
+    # ------------------------------------------------------------------ step
+    def step(self, t_s: float, speed_mps: float, yaw_rate_radps: float | None,
+             lateral_accel_mps2: float | None, road_wheel_angle_rad: float,
+             sensors_valid: bool = True, traction_n: float = 0.0) -> PoseEstimate:
+        """One sensor sample at ``t_s``; ``traction_n``: the drive force now
+        applied, where known (the car side passes m times the acceleration it
+        asked for). Non-finite inputs are treated as missing (a finite speed
+        and δ are required to advance)."""
+        if not math.isfinite(traction_n):
+            traction_n = 0.0
+        def finite(value: float | None) -> float | None:
+            return value if value is not None and math.isfinite(value) else None
+
+        yaw = finite(yaw_rate_radps)
+        lat = finite(lateral_accel_mps2)
+        if not (math.isfinite(speed_mps) and math.isfinite(road_wheel_angle_rad)):
+            self.valid = False
+            return self.estimate()
+        if self.t_s is None:
+            self.t_s = t_s
+            self.u = speed_mps
+            self._delta = road_wheel_angle_rad
+            self._traction = traction_n
+            if yaw is not None:
+                self.state[1] = yaw
+            self._r_dr = yaw if yaw is not None else float(self.state[1])
+            self._rates = self._velocity()
+            self.samples = 1
+            self.valid = sensors_valid
+            return self.estimate()
+        dt = t_s - self.t_s
+        if not dt > 0.0:
+            return self.estimate()
+        # observer: predict over [t_prev, t] with the held δ, then measure
+        phi, gamma = self._discrete(self.u, dt)
+        delta_eff = self._effective_delta(self.u, self._delta)
+        self.state = phi @ self.state + gamma @ np.array((delta_eff, self._traction * delta_eff))
+        q = self._q_rate * dt
+        self.cov = phi @ self.cov @ phi.T + q
+        a_now, b_now = self.matrices(speed_mps)
+        rows, values, noise = [], [], []
+        if yaw is not None:
+            rows.append([0.0, 1.0])
+            values.append(yaw)
+            noise.append(self.params.yaw_rate_noise_radps ** 2)
+        if lat is not None:
+            # a_y = v̇ + u r = A[0]·x + B[0] δ + u r
+            rows.append([a_now[0, 0], a_now[0, 1] + speed_mps])
+            delta_now = self._effective_delta(speed_mps, road_wheel_angle_rad)
+            values.append(lat - (b_now[0, 0] + b_now[0, 1] * traction_n) * delta_now)
+            noise.append(self.params.lateral_accel_noise_mps2 ** 2)
+        if rows:
+            h = np.array(rows)
+            innovation = np.array(values) - h @ self.state
+            s_mat = h @ self.cov @ h.T + np.diag(noise)
+            gain = self.cov @ h.T @ (_inv2(s_mat) if len(rows) == 2 else 1.0 / s_mat)
+            self.state = self.state + gain @ innovation
+            self.cov = (_I2 - gain @ h) @ self.cov
+        # dead reckoning, trapezoidal between the previous and this sample
+        r_dr = yaw if yaw is not None else float(self.state[1])
+        self.psi += 0.5 * dt * (self._r_dr + r_dr)
+        self.u = speed_mps
+        self._delta = road_wheel_angle_rad
+        self._traction = traction_n
+        self._r_dr = r_dr
+        rates = self._velocity()
+        self.x += 0.5 * dt * (self._rates[0] + rates[0])
+        self.y += 0.5 * dt * (self._rates[1] + rates[1])
+        self._rates = rates
+        self.t_s = t_s
+        self.samples += 1
+        self.valid = sensors_valid
+        return self.estimate()
+
+    def _effective_delta(self, u_mps: float, delta_rad: float) -> float:
+        return delta_rad * min(1.0, max(u_mps, 0.0) / self.params.rolling_speed_mps)
+
+    def _velocity(self) -> tuple[float, float]:
+        v = float(self.state[0])
+        c, s = math.cos(self.psi), math.sin(self.psi)
+        return (self.u * c - v * s, self.u * s + v * c)
+
+    def set_external_pose(self, t_s: float, x_m: float, y_m: float,
+                          psi_rad: float | None = None) -> None:
+        """An external pose (GNSS/INS) replaces X, Y (and ψ when given). Raises
+        ValueError on non-finite values (nothing is changed)."""
+        values = (x_m, y_m) if psi_rad is None else (x_m, y_m, psi_rad)
+        if not all(isinstance(v, float | int) and math.isfinite(v) for v in values):
+            raise ValueError(f"external pose must be finite, got {values!r}")
+        self.x, self.y = float(x_m), float(y_m)
+        if psi_rad is not None:
+            self.psi = float(psi_rad)
+        self._rates = self._velocity()
+        self.external_t_s = float(t_s)
+        self.source = "external"
+
+    def estimate(self) -> PoseEstimate:
+        t = self.t_s if self.t_s is not None else 0.0
+        age = None if self.external_t_s is None else t - self.external_t_s
+        return PoseEstimate(t, self.x, self.y, self.psi, self.u, float(self.state[0]),
+                            float(self._r_dr), self.valid and self.samples > 0, self.source, age)

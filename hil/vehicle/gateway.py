@@ -1,0 +1,155 @@
+"""The vehicle gateway: the link's vehicle end towards the controller, a car port
+towards the car (docs/vehicle.md).
+
+Built from the same part as the plant emulator,
+:class:`hil.link.vehicle_end.VehicleEnd` (the controller cannot tell the two
+apart: E2E checks, heartbeat supervision with the re-arm handshake, fresh
+commands, state and status frames), and the car side,
+:class:`hil.vehicle.carside.CarSide` (opendbc's car port: the car's frames at the
+car's cadence, its counters, checksums and limits; CarState; the pose
+estimator). One :meth:`GatewayNode.step` is one 10 ms cycle:
+
+1. the link: receive and check the controller's frames, supervise;
+2. the car: ``engaged`` = the link applies commands (arming done, fresh T and
+   δ held); the car side engages on its rising edge when the car allows it,
+   and sends the car's command frames (the held values, or the port's
+   disengage path: lateral and longitudinal inactive, a braking request);
+3. the estimate: X, Y, ψ, u, v, r from the car's sensors, sent as the state
+   sample while it is valid (and the car could be engaged); the status every
+   status period.
+
+Safety: the car is engaged only while the link is active and the car port
+allows it; the link's safe state (heartbeat lost, controller fault or stop,
+bus fault) disengages the car in the same cycle, and the port's next command
+frame carries it (the deadline: the heartbeat timeout, + one cycle, + the
+car's command period). A car-side disengage while the link is active (a
+blocker: driver override, EPS/ACC fault, CarState invalid) puts the link in
+its safe state (fault ``car_disengaged``): the controller faults and must
+re-arm, and the car re-engages only on a new rising edge.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import can
+
+from hil.common.codec import Codec
+from hil.common.port import BusPort
+from hil.link.vehicle_end import VehicleEnd, VehicleEndConfig
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    # the link: cycle times from the DBC; a car takes ~0.5-1 s before its CarState
+    # is valid (opendbc's parser, the slowest message's rate), so the controller is
+    # given longer than the plant emulator's 0.3 s to arm
+    link: VehicleEndConfig = field(
+        default_factory=lambda: VehicleEndConfig(never_armed_timeout_s=5.0))
+
+    @classmethod
+    def from_codec(cls, codec: Codec, **overrides: Any) -> "GatewayConfig":
+        values = {"never_armed_timeout_s": 5.0, **{k: v for k, v in overrides.items()
+                                                   if v is not None}}
+        return cls(link=VehicleEndConfig.from_codec(codec, **values))
+
+
+class GatewayNode:
+    """VehicleEnd (link) + CarSide (car); one :meth:`step` per 10 ms."""
+
+    def __init__(self, link_bus: can.BusABC, codec: Codec, car_side: Any,
+                 config: GatewayConfig | None = None, start_s: float = 0.0,
+                 on_applied: Callable[[float, str, float], None] | None = None) -> None:
+        self.codec = codec
+        self.config = config or GatewayConfig.from_codec(codec)
+        self.port = BusPort(link_bus, "gateway", log_interval_s=self.config.link.log_interval_s,
+                            logger_=logger)
+        self.link = VehicleEnd(self.port, codec, self.config.link, start_s,
+                               on_applied=on_applied)
+        self.supervisor = self.link.supervisor
+        self.car = car_side
+        period = self.config.link.state_period_s
+        self._steps_per_status = round(self.config.link.status_period_s / period)
+        self.step_index = 0
+        self.state_samples = 0
+        self.withheld_samples = 0  # cycles without a valid estimate or with car blockers
+        self.car_disengages = 0
+        self.disengaged_at_s: float | None = None  # the last time the car went off
+        self._was_engaged = False
+
+    def step(self, now_s: float) -> None:
+        link = self.link
+        link.receive(now_s)
+        link.supervise(now_s)
+        engaged = link.commands_applied
+        traction = link.held_traction_n if engaged else 0.0
+        steering = link.held_steering_rad if engaged else 0.0
+        self.car.step(now_s, traction, steering, engaged)
+        status = self.car.status()
+        if self._was_engaged and not status.engaged:
+            self.car_disengages += 1
+            self.disengaged_at_s = now_s
+            if link.commands_applied:  # the car went off on its own: the link follows
+                link.fault(now_s, "car_disengaged")
+        self._was_engaged = status.engaged
+        estimate = self.car.estimate()
+        if estimate.valid and status.car_state_valid and all(
+                math.isfinite(v) for v in tuple(estimate)[1:7]):
+            link.send_state(now_s, tuple(estimate)[1:7])
+            self.state_samples += 1
+        else:
+            self.withheld_samples += 1
+        if self.step_index % self._steps_per_status == 0:
+            link.send_status(now_s)
+        self.step_index += 1
+
+    def summary(self) -> dict[str, Any]:
+        return {"node": "gateway", "steps": self.step_index,
+                "state_samples": self.state_samples, "withheld_samples": self.withheld_samples,
+                "car_disengages": self.car_disengages, "disengaged_at_s": self.disengaged_at_s,
+                **self.link.summary(), "car_side": self.car.summary()}
+
+
+def open_car_side(platform: str, buses: Mapping[int, can.BusABC], origin: tuple[float, ...]
+                  ) -> Any:
+    """The car side of ``platform`` on ``buses`` (opendbc bus number -> bus)."""
+    from hil.vehicle.carside import CarSide, CarSideConfig
+
+    return CarSide(platform, buses, CarSideConfig(origin=tuple(origin[:3])))
+
+
+def run_realtime(step: Callable[[float], None], clock: Any, period_s: float,
+                 should_stop: Callable[[], bool], duration_s: float | None = None,
+                 resync_after_s: float = 0.1) -> dict[str, Any]:
+    """A 10 ms node's process loop (the gateway, the car emulator): ``step(now)``
+    on absolute deadlines of ``clock``; a late cycle is caught up, more than
+    ``resync_after_s`` behind the deadlines are reset to now (counted)."""
+    from hil.common.looptiming import SendTimer
+
+    # one frame set per cycle, sent right after the step: the wake-up lateness
+    # plus the step is the send-time error
+    timer = SendTimer(clock.wall_seconds(period_s), counters=False)
+    deadline = clock.now()
+    end = None if duration_s is None else deadline + duration_s
+    resyncs = 0
+    while not should_stop() and (end is None or deadline < end):
+        clock.sleep_until(deadline)
+        now = clock.now()
+        wall_deadline = clock.wall_deadline(deadline)
+        timer.woke(time.monotonic() - wall_deadline)
+        step(now)
+        timer.sent(time.monotonic() - wall_deadline)
+        timer.cycle_done()
+        deadline += period_s
+        if now - deadline > resync_after_s:
+            resyncs += 1
+            deadline = now
+    report = timer.report()
+    report["resyncs"] = resyncs
+    report["time_scale"] = getattr(clock, "time_scale", 1.0)
+    return report

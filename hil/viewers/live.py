@@ -1,0 +1,433 @@
+"""Live Foxglove view: a Foxglove WebSocket server fed by the Zenoh key space.
+
+    hil foxglove                       # ws://127.0.0.1:8765, hil/bench1/**
+    hil foxglove --vehicle bench2 --connect tcp/HOST:7447
+    hil foxglove --all-vehicles        # every bench under hil/**
+
+Zenoh side: one client session (``hil.telemetry.config``: multicast
+scouting off, loopback endpoints unless told), a subscriber on
+``<prefix>/<vehicle>/**`` (or ``<prefix>/*/**`` for every vehicle) and, once connected, a
+``get`` of the latest values (run metadata, status ...). A session that
+finds no router retries every second, as ``hil monitor`` does; it runs
+anywhere the monitor runs.
+
+Every Zenoh sample is checked by :class:`SampleValidator` before it is
+forwarded: a plain key ``<prefix>/<vehicle>/<topic>`` of a topic the
+telemetry schema defines, at most ``MAX_PAYLOAD_BYTES``, strict JSON (UTF-8;
+no NaN/Infinity tokens, no number that overflows a double), a JSON object,
+valid against the topic's schema. A sample
+that fails is counted under its reason (:data:`REFUSAL_REASONS`) and
+dropped; the server never raises for a sample. Accepted samples are
+forwarded byte for byte on ``/<prefix>/<vehicle>/<topic>`` (JSON, with the
+topic's schema, envelope included).
+
+Derived channels per vehicle (the MCAP export writes the same ones):
+
+* ``events`` (``foxglove.Log``, :class:`hil.viewers.events.EventLog`);
+* ``controller/reference``: x_d, y_d and derivatives at every
+  ``controller/internals.t_s``, from the scenario named by ``run/metadata``
+  evaluated with the same function the controller uses (built-in scenarios
+  only: a CSV path named by a remote sample is never opened);
+
+and ``/viewer/stats`` (the counters, every second).
+
+With one vehicle, its channels are made (advertised) at start, before any
+sample, so a client subscribes before the bench runs and misses nothing.
+For every vehicle, a channel is made with its first sample; foxglove-sdk
+0.30 then races: a client that subscribes at once to a just-advertised
+channel is refused ("unknown channel") about once in 100 (measured with a
+loop of 200 new channels), and has to subscribe again.
+
+The split: :class:`SampleValidator` and :class:`LiveForwarder` are pure
+apart from the channel set they log to (a fake in the unit tests);
+:class:`LiveServer` is the shell (WebSocket server, Zenoh thread).
+"""
+from __future__ import annotations
+
+import functools
+import ipaddress
+import itertools
+import json
+import logging
+import math
+import threading
+import time
+from typing import Any, Callable
+
+from hil.telemetry.config import ZenohOptions, build_config, describe
+from hil.telemetry.keys import DEFAULT_PREFIX, check_chunks, split_key
+
+from . import schemas
+from .events import EventLog
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
+DEFAULT_BACKLOG = 1024  # messages buffered per client (foxglove-sdk default)
+MAX_PAYLOAD_BYTES = 1 << 20
+STATS_TOPIC = "/viewer/stats"
+STATS_PERIOD_S = 1.0
+FIFO_CAPACITY = 65_536  # Zenoh samples waiting for the forwarder; full: zenoh waits
+POLL_S = 0.002  # the forwarder looks this often when nothing is waiting
+REFUSAL_REASONS = ("key", "unknown_topic", "too_large", "not_json", "bad_number",
+                   "not_object", "schema", "internal")
+
+
+class Refused(ValueError):
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def _reject_constant(name: str) -> Any:
+    raise Refused("bad_number", f"{name} is not a JSON number")
+
+
+def parse_json(raw: bytes) -> Any:
+    """Strict JSON (see module doc); raises :class:`Refused`."""
+    if len(raw) > MAX_PAYLOAD_BYTES:
+        raise Refused("too_large", f"{len(raw)} bytes > {MAX_PAYLOAD_BYTES}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise Refused("not_json", f"not UTF-8 ({exc.reason})") from None
+    try:
+        payload = json.loads(text, parse_constant=_reject_constant)  # NaN, Infinity tokens
+    except Refused:
+        raise
+    except (ValueError, RecursionError) as exc:
+        raise Refused("not_json", str(exc)[:80]) from None
+    # a number too large for a double (1e999, a 400-digit mantissa) parses to inf; the
+    # C encoder finds one anywhere (a per-number hook in the parser costs 10x more)
+    try:
+        json.dumps(payload, allow_nan=False)
+    except ValueError:
+        raise Refused("bad_number", "a number overflows a double") from None
+    return payload
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(topic: str) -> Any:
+    import jsonschema_rs
+
+    return jsonschema_rs.validator_for(schemas.telemetry_schema(topic, envelope=True))
+
+
+def fast_schema_errors(topic: str, payload: Any) -> list[str]:
+    """The topic's schema violations (at most 3), by jsonschema-rs: about 4 µs a
+    valid sample where the ``jsonschema`` package takes about 2 ms (a live view
+    of a bench at 20x real time sees ~5,000 samples/s). Agreement with
+    ``hil.telemetry.schema.errors``: tests/unit/test_viewers_live.py."""
+    validator = _compiled(topic)
+    if validator.is_valid(payload):
+        return []
+    return [error.message for error in itertools.islice(validator.iter_errors(payload), 3)]
+
+
+def default_schema_errors() -> Callable[[str, Any], list[str]]:
+    try:
+        import jsonschema_rs  # noqa: F401
+    except ImportError:  # the reference validator, ~500x slower
+        logger.warning("jsonschema-rs not installed: validating with jsonschema (slow)")
+        from hil.telemetry.schema import errors
+
+        return errors
+    return fast_schema_errors
+
+
+class SampleValidator:
+    """``check(key, raw) -> (vehicle, topic, payload)`` or :class:`Refused`."""
+
+    def __init__(self, prefix: str = DEFAULT_PREFIX, vehicle: str | None = None,
+                 schema_errors: Callable[[str, Any], list[str]] | None = None) -> None:
+        if schema_errors is None:
+            schema_errors = default_schema_errors()
+        self.prefix = prefix
+        self.vehicle = vehicle
+        self.schema_errors = schema_errors
+        self.topics = frozenset(schemas.telemetry_topics())
+
+    def check(self, key: str, raw: bytes) -> tuple[str, str, dict[str, Any]]:
+        parts = split_key(key, self.prefix)
+        if parts is None:
+            raise Refused("key", f"{key[:80]!r} is not {self.prefix}/<vehicle>/<topic>")
+        vehicle, topic = parts
+        try:
+            check_chunks(vehicle, "vehicle id", allow_slash=False)
+            check_chunks(topic, "topic", allow_slash=True)
+        except ValueError as exc:
+            raise Refused("key", str(exc)[:120]) from None
+        if self.vehicle is not None and vehicle != self.vehicle:
+            raise Refused("key", f"vehicle {vehicle!r} is not {self.vehicle!r}")
+        if topic not in self.topics:
+            raise Refused("unknown_topic", f"{topic!r} is not a telemetry topic")
+        payload = parse_json(raw)
+        if not isinstance(payload, dict):
+            raise Refused("not_object", f"a JSON {type(payload).__name__}, not an object")
+        problems = self.schema_errors(topic, payload)
+        if problems:
+            raise Refused("schema", f"{topic}: {problems[0][:120]}")
+        return vehicle, topic, payload
+
+
+def live_schema(topic: str) -> dict[str, Any]:
+    if topic == "events":
+        return schemas.FOXGLOVE_LOG_SCHEMA
+    if topic == "controller/reference":
+        return schemas.REFERENCE_SCHEMA
+    if topic == "viewer/stats":
+        return schemas.VIEWER_STATS_SCHEMA
+    return schemas.telemetry_schema(topic, envelope=True)
+
+
+def builtin_reference(scenario: Any) -> Callable[[float], Any] | None:
+    """The reference function of a built-in scenario name, else None."""
+    from controller_app.law.reference import SCENARIOS
+
+    found = SCENARIOS.get(scenario) if isinstance(scenario, str) else None
+    return None if found is None else found.reference
+
+
+class LiveForwarder:
+    """Validated Zenoh samples -> Foxglove channels, plus the derived channels.
+    ``channels``: anything with ``log(name, topic, data, log_time_ns)`` (a
+    :class:`hil.viewers.mcap_export.ChannelSet`, or a fake)."""
+
+    def __init__(self, channels: Any, validator: SampleValidator,
+                 reference_for: Callable[[Any], Callable[[float], Any] | None] = builtin_reference
+                 ) -> None:
+        self.channels = channels
+        self.validator = validator
+        self.reference_for = reference_for
+        self.forwarded = 0
+        self.derived = 0
+        self.refused: dict[str, int] = {}
+        self.by_topic: dict[str, int] = {}
+        self.reference_unavailable: dict[str, str] = {}  # vehicle -> scenario
+        self._events: dict[str, EventLog] = {}
+        self._references: dict[str, Callable[[float], Any] | None] = {}
+        self._last_refusal = ""
+        self._warned = 0.0
+        self._lock = threading.Lock()
+
+    def name(self, vehicle: str, topic: str) -> str:
+        return schemas.channel_topic(self.validator.prefix, vehicle, topic)
+
+    def handle(self, key: str, raw: bytes, now_ns: int) -> bool:
+        """One Zenoh sample; True if forwarded. Never raises."""
+        with self._lock:
+            try:
+                vehicle, topic, payload = self.validator.check(key, raw)
+            except Refused as exc:
+                self._refuse(exc.reason, f"{key[:80]}: {exc.detail}")
+                return False
+            except Exception as exc:  # noqa: BLE001 - nothing in a sample stops the server
+                self._refuse("internal", f"{key[:80]}: {type(exc).__name__}: {exc}")
+                return False
+            try:
+                self.channels.log(self.name(vehicle, topic), topic, bytes(raw), now_ns)
+                self.forwarded += 1
+                self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
+                self._derive(vehicle, topic, payload, now_ns)
+            except Exception as exc:  # noqa: BLE001
+                self._refuse("internal", f"{key[:80]}: {type(exc).__name__}: {exc}")
+                return False
+            return True
+
+    def _derive(self, vehicle: str, topic: str, payload: dict[str, Any], now_ns: int) -> None:
+        from .mcap_export import encode
+
+        events = self._events.setdefault(vehicle, EventLog())
+        for entry in events.events(topic, payload, now_ns):
+            self.channels.log(self.name(vehicle, "events"), "events", encode(entry), now_ns)
+            self.derived += 1
+        if topic == "run/metadata":
+            scenario = payload.get("scenario")
+            function = self.reference_for(scenario)
+            self._references[vehicle] = function
+            if function is None:
+                self.reference_unavailable[vehicle] = str(scenario)[:80]
+                logger.info("no controller/reference for %s: scenario %r is not built in",
+                            vehicle, scenario)
+            else:
+                self.reference_unavailable.pop(vehicle, None)
+        elif topic == "controller/internals":
+            function = self._references.get(vehicle)
+            t_s = payload.get("t_s")
+            if function is not None and isinstance(t_s, (int, float)):
+                ref = function(float(t_s))
+                reference = {"t_s": t_s, **dict(zip(schemas.REFERENCE_FIELDS, ref))}
+                self.channels.log(self.name(vehicle, "controller/reference"),
+                                  "controller/reference", encode(reference), now_ns)
+                self.derived += 1
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+        self._last_refusal = detail[:200]
+        now = time.monotonic()
+        if now - self._warned >= 5.0:  # rate-limited: a flood of bad samples is one line / 5 s
+            self._warned = now
+            logger.warning("refused a Zenoh sample (%s): %s [refused so far: %s]", reason,
+                           detail[:200], self.refused)
+
+    def stats(self) -> dict[str, Any]:
+        with self._lock:
+            return {"forwarded": self.forwarded, "derived": self.derived,
+                    "refused": dict(self.refused), "by_topic": dict(self.by_topic),
+                    "last_refusal": self._last_refusal,
+                    "reference_unavailable": dict(self.reference_unavailable)}
+
+
+def check_host(host: str, allow_wildcard: bool) -> None:
+    """Refuse a listen address that binds every interface unless allowed."""
+    bare = host.strip("[]")
+    try:
+        wildcard = ipaddress.ip_address(bare).is_unspecified
+    except ValueError:
+        wildcard = bare in ("", "*")
+    if wildcard and not allow_wildcard:
+        raise ValueError(f"--host {host!r} listens on every network interface (the server has "
+                         "no authentication): give the one address to listen on, or "
+                         "--allow-wildcard to mean it")
+
+
+class LiveServer:
+    """The shell: foxglove-sdk's WebSocket server + a Zenoh session thread."""
+
+    def __init__(self, options: ZenohOptions | None = None, *, prefix: str = DEFAULT_PREFIX,
+                 vehicle: str | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+                 backlog: int = DEFAULT_BACKLOG, allow_wildcard: bool = False,
+                 retry_s: float = 1.0, name: str = "hil foxglove",
+                 server_listener: Any = None) -> None:
+        """``server_listener``: a ``foxglove.websocket.ServerListener`` (client
+        subscribe/unsubscribe callbacks; tests wait on them)."""
+        check_chunks(prefix, "prefix", allow_slash=True)
+        if vehicle is not None:
+            check_chunks(vehicle, "vehicle id", allow_slash=False)
+        check_host(host, allow_wildcard)
+        if not 0 <= port <= 65535:
+            raise ValueError(f"--port {port} is not a TCP port")
+        if backlog < 1:
+            raise ValueError(f"--backlog {backlog} must be at least 1")
+        self.config = build_config(options, "client")  # refused configs fail here
+        self.config_text = describe(self.config)
+        self.prefix, self.vehicle = prefix, vehicle
+        self.host, self.requested_port, self.backlog, self.name = host, port, backlog, name
+        self.retry_s = retry_s
+        self.server_listener = server_listener
+        self.selector = f"{prefix}/{vehicle or '*'}/**"
+        self.session_text = "not connected"
+        self._stop = threading.Event()
+        self._subscribed = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._server: Any = None
+        self.forwarder: LiveForwarder | None = None
+
+    def start(self) -> "LiveServer":
+        import foxglove
+
+        from .mcap_export import ChannelSet
+
+        context = foxglove.Context()
+        channels = ChannelSet(context, live_schema)
+        self.forwarder = LiveForwarder(channels, SampleValidator(self.prefix, self.vehicle))
+        self._channels = channels
+        if self.vehicle is not None:  # advertised before any sample: clients subscribe early
+            for topic in (*schemas.telemetry_topics(), "events", "controller/reference"):
+                channels.channel(self.forwarder.name(self.vehicle, topic), topic)
+        channels.channel(STATS_TOPIC, "viewer/stats")
+        self._server = foxglove.start_server(
+            name=self.name, host=self.host, port=self.requested_port, context=context,
+            message_backlog_size=self.backlog, server_listener=self.server_listener)
+        self._thread = threading.Thread(target=self._zenoh_loop, name="foxglove-zenoh",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    @property
+    def port(self) -> int:
+        return int(self._server.port) if self._server is not None else self.requested_port
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"ws://{host}:{self.port}"
+
+    def wait_subscribed(self, timeout_s: float) -> bool:
+        """True once the Zenoh subscriber is declared (and the first get answered)."""
+        return self._subscribed.wait(timeout_s)
+
+    def _zenoh_loop(self) -> None:
+        import zenoh
+
+        assert self.forwarder is not None
+        forwarder = self.forwarder
+        session = subscriber = None
+        next_stats = 0.0
+        try:
+            while not self._stop.is_set():
+                if session is None:
+                    try:
+                        session = zenoh.open(self.config)
+                    except Exception as exc:  # noqa: BLE001 - no router (yet): retry
+                        self.session_text = f"waiting for zenoh ({describe(self.config)}): {exc}"
+                        self._stop.wait(self.retry_s)
+                        continue
+                    # a FIFO handler, not a Python callback: no zenoh thread ever calls
+                    # into Python (one that did while the interpreter exited aborted the
+                    # process: "FATAL: exception not rethrown")
+                    subscriber = session.declare_subscriber(
+                        self.selector, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
+                    try:
+                        for reply in session.get(self.selector, timeout=2.0):
+                            if reply.ok is not None:
+                                forwarder.handle(str(reply.ok.key_expr),
+                                                 reply.ok.payload.to_bytes(), time.time_ns())
+                    except Exception as exc:  # noqa: BLE001
+                        logger.warning("initial get failed: %s", exc)
+                    self.session_text = f"{self.selector}  {describe(self.config)}"
+                    self._subscribed.set()
+                drained = 0
+                while drained < 10_000:
+                    sample = subscriber.try_recv()
+                    if sample is None:
+                        break
+                    forwarder.handle(str(sample.key_expr), sample.payload.to_bytes(),
+                                     time.time_ns())
+                    drained += 1
+                now = time.monotonic()
+                if now >= next_stats:
+                    next_stats = now + STATS_PERIOD_S
+                    self._publish_stats()
+                if not drained:
+                    self._stop.wait(POLL_S)
+        finally:
+            if subscriber is not None:
+                subscriber.undeclare()
+            if session is not None:
+                session.close()
+
+    def _publish_stats(self) -> None:
+        from .mcap_export import encode
+
+        if self.forwarder is not None:
+            self._channels.log(STATS_TOPIC, "viewer/stats", encode(self.forwarder.stats()),
+                               time.time_ns())
+
+    def stop(self) -> dict[str, Any]:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10)
+        if self._server is not None:
+            self._publish_stats()
+            self._server.stop()
+            self._server = None
+        return self.forwarder.stats() if self.forwarder is not None else {}
+
+    def __enter__(self) -> "LiveServer":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
