@@ -5,11 +5,16 @@
 #   test VM (deploy/vm/run-hil-tier.sh). HIL_TIER=auto|vm|host|off (default
 #   auto). In CI (CI=true) a VM that cannot start fails the run; elsewhere a
 #   machine without qemu skips the tier with a message on how to run it.
+#   the wheel: built, installed in a fresh venv outside the checkout, and run
+#   from there (scripts/wheel-check.sh; WHEEL_CHECK=off skips it)
 # Extra arguments go to the fast-tier pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/python -m pytest -m "not hil" "$@"
+if [ "${WHEEL_CHECK:-on}" != off ]; then
+    bash scripts/wheel-check.sh
+fi
 
 HIL_TIER=${HIL_TIER:-auto}
 is_ci() { case "${CI:-}" in 1|true|TRUE|True|yes) return 0 ;; *) return 1 ;; esac; }

@@ -12,6 +12,7 @@ import logging
 import sys
 from typing import Any
 
+from hil import __version__
 from hil.common.cliargs import OneLineErrorParser
 
 logger = logging.getLogger(__name__)
@@ -60,6 +61,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0,
                         help="more logging (-v info, -vv debug)")
+    parser.add_argument("--version", action="version",
+                        version=f"hil {__version__} (hil-can-stack)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module_name in SUBCOMMANDS.items():
         if only is not None and name != only:
