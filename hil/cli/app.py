@@ -34,6 +34,7 @@ SUBCOMMANDS: dict[str, str] = {
     "export": "hil.cli.cmd_export",
     "foxglove": "hil.cli.cmd_foxglove",
     "timing": "hil.cli.cmd_timing",
+    "study": "hil.cli.cmd_study",
 }
 
 

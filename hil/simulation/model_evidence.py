@@ -1,6 +1,6 @@
 """Which reading of model (5) reproduces Table 3? (docs/model.md)
 
-    .venv/bin/python -m hil.simulation.model_evidence [--controllers rdc,et-acc]
+    hil study model-evidence [--controllers rdc,et-acc]
 
 For each reading (sign of the C_f δ (v + a r)/u term of u̇, tyre speed floor,
 sign of a²C_f in the yaw damping) prints the steady T, δ on the round circle
@@ -9,9 +9,7 @@ Table 3: MCI-T 859.486 N, MCI-δ 0.067 rad (ET-ACC).
 """
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
@@ -29,15 +27,13 @@ READINGS = {
 }
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--controllers", default="rdc,et-dac,et-acc")
-    args = parser.parse_args(argv)
-    names = [n for n in args.controllers.split(",") if n]
+def evidence_table(names: list[str]) -> str:
+    """For each reading of model (5): the steady circle and each law's MCI-T,
+    MCI-δ and MTE-L_e on the round (docs/model.md's evidence)."""
     speed = 2.0 * math.pi * 10.0 / 50.0
     scenario = get_scenario("round")
-    print(f"{'reading':38s} {'steady T':>9s} {'steady δ':>9s}  " +
-          "  ".join(f"{n + ' MCI-T/MCI-δ/MTE-Le':>32s}" for n in names))
+    lines = [f"{'reading':38s} {'steady T':>9s} {'steady δ':>9s}  " +
+             "  ".join(f"{n + ' MCI-T/MCI-δ/MTE-Le':>32s}" for n in names)]
     for label, overrides in READINGS.items():
         params = VehicleParams(**overrides)
         s = steady_circle(10.0, speed, params)
@@ -46,12 +42,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 m = simulate(make_controller(name), scenario, params=params).metrics()
                 cells.append(f"{m['mci_t_n']:10.1f} {m['mci_delta_rad']:8.4f} {m['mte_le_m']:8.3f}")
-            except (SimulationDiverged, ValueError, ArithmeticError) as exc:
+            except (SimulationDiverged, ArithmeticError) as exc:
                 cells.append(f"{'diverged: ' + str(exc)[:20]:>28s}")
-        print(f"{label:38s} {s.traction_n:9.1f} {s.steering_rad:9.4f}  " +
-              "  ".join(f"{c:>32s}" for c in cells))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        lines.append(f"{label:38s} {s.traction_n:9.1f} {s.steering_rad:9.4f}  " +
+                     "  ".join(f"{c:>32s}" for c in cells))
+    return "\n".join(lines)

@@ -66,7 +66,7 @@ def steady_circle(radius_m: float, speed_mps: float, params: VehicleParams,
     return SteadyCircle(u, float(v), r, float(traction), float(steering))
 
 
-def _table() -> str:
+def steady_circle_table() -> str:
     """The steady-circle evidence of docs/model.md for every reading of (5)."""
     speed = 2.0 * math.pi * 10.0 / 50.0  # Section 6.1: 2π·10 m in 50 s
     lines = [f"steady circle R = 10 m, V = {speed:.4f} m/s (Table 3: MCI-T 859.486 N, "
@@ -83,7 +83,3 @@ def _table() -> str:
                              f"{s.u_mps:7.4f} {s.v_mps:8.5f} {s.traction_n:10.1f} "
                              f"{s.steering_rad:8.5f}")
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    print(_table())

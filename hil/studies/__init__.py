@@ -1,3 +1,3 @@
 """Reproducible studies: tables and figures of the docs, computed from the
 offline simulator (``simulation``) and the run engines (``runner``), each a
-module with a command line (``python -m studies.<name>``)."""
+module whose command line is ``hil study NAME``)."""

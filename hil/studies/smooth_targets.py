@@ -1,11 +1,11 @@
 """Issue 12's targets for ET-ACC-smooth, with ET-ACC side by side (run on demand).
 
-    python -m simulation.smooth_targets targets     [--runs 7]   # offline, both scenarios
-    python -m simulation.smooth_targets bus         [--runs 7]   # hil run, embedded virtual bus
-    python -m simulation.smooth_targets robustness  [--runs 7]   # plant ±20 %, law unchanged
-    python -m simulation.smooth_targets rate-limit  [--rate 0.35]  # plant steering rate limit
-    python -m simulation.smooth_targets ablation    [--runs 7]   # what each part of the design does
-    python -m simulation.smooth_targets all --markdown tables.md --json tables.json
+    hil study smooth-targets targets     [--runs 7]   # offline, both scenarios
+    hil study smooth-targets bus         [--runs 7]   # hil run, embedded virtual bus
+    hil study smooth-targets robustness  [--runs 7]   # plant ±20 %, law unchanged
+    hil study smooth-targets rate-limit  [--rate 0.35]  # plant steering rate limit
+    hil study smooth-targets ablation    [--runs 7]   # what each part of the design does
+    hil study smooth-targets all --markdown tables.md --json tables.json
 
 Every figure is the median and [min, max] over ``--runs`` runs with
 ψ(0) = 45° + k·10⁻⁹ rad, k = −3…3 for 7 runs (the trigger counts of ET-ACC are
@@ -20,7 +20,6 @@ delta_chatter_rad of (73) with the 10 s after the jump left out
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import json
@@ -330,55 +329,44 @@ def ablation_table(runs: int) -> tuple[str, dict[str, Any]]:
     return "\n".join(lines), data
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy scalars as Python numbers and keys as strings."""
     if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
     return value
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m simulation.smooth_targets",
-                                     description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("table", choices=("targets", "bus", "robustness", "rate-limit",
-                                          "ablation", "all"))
-    parser.add_argument("--runs", type=int, default=DEFAULT_RUNS,
-                        help="runs per cell (ψ(0) + k·1e-9 rad)")
-    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_LIMIT_RADPS,
-                        help="plant steering rate limit of the rate-limit table [rad/s]")
-    parser.add_argument("--markdown", type=Path, default=None, help="also write the tables here")
-    parser.add_argument("--json", type=Path, default=None, help="every run's indices as JSON")
-    args = parser.parse_args(argv)
-    if args.runs < 1:
-        parser.error("--runs must be >= 1")
-    if not args.rate > 0:
-        parser.error("--rate must be > 0 rad/s")
-    chosen = (("targets", "bus", "robustness", "rate-limit", "ablation")
-              if args.table == "all" else (args.table,))
+TABLES = ("targets", "bus", "robustness", "rate-limit", "ablation")
+
+
+def tables(which: str, runs: int = DEFAULT_RUNS, rate_radps: float = DEFAULT_RATE_LIMIT_RADPS,
+           on_table: Callable[[str], None] | None = None) -> tuple[list[str], dict[str, Any]]:
+    """The table ``which`` (one of :data:`TABLES`, or ``"all"``) as Markdown
+    text and its runs' indices; ``on_table`` sees each table when it is done."""
+    if runs < 1:
+        raise ValueError("runs must be >= 1")
+    if not rate_radps > 0:
+        raise ValueError("the rate limit must be > 0 rad/s")
+    chosen = TABLES if which == "all" else (which,)
     text, data = [], {}
     for name in chosen:
         if name == "targets":
-            table, data[name] = targets_table(args.runs)
+            table, data[name] = targets_table(runs)
         elif name == "bus":
-            table, data[name] = targets_table(args.runs, bus=True)
+            table, data[name] = targets_table(runs, bus=True)
         elif name == "robustness":
-            table, data[name] = robustness_table(args.runs)
+            table, data[name] = robustness_table(runs)
         elif name == "rate-limit":
-            table, data[name] = rate_limit_table(args.runs, args.rate)
+            table, data[name] = rate_limit_table(runs, rate_radps)
+        elif name == "ablation":
+            table, data[name] = ablation_table(runs)
         else:
-            table, data[name] = ablation_table(args.runs)
-        print(table, flush=True)
+            raise ValueError(f"unknown table {name!r}; choose one of {TABLES + ('all',)}")
+        if on_table is not None:
+            on_table(table)
         text.append(table)
-    if args.markdown:
-        args.markdown.write_text("\n".join(text) + "\n")
-    if args.json:
-        args.json.write_text(json.dumps(_jsonable(data), indent=1) + "\n")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return text, data

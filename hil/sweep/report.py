@@ -142,38 +142,3 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         lines += [f"![{p.stem}]({p.name})" for p in figures]
         lines.append("")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m hil.sweep.report OUT/points.parquet [--ranges tst_t,tst_delta] [--columns ...]``:
-    a sweep's points as a Markdown table (how the docs' tables are made)."""
-    import argparse
-
-    from hil.sweep.table import read_table
-
-    titles = TITLES
-    parser = argparse.ArgumentParser(prog="python -m hil.sweep.report", description=main.__doc__)
-    parser.add_argument("points", type=Path, help="points.parquet of a sweep")
-    parser.add_argument("--columns", default=",".join(k for k, _ in COLUMNS),
-                        help="indices, comma-separated (default: %(default)s)")
-    parser.add_argument("--ranges", default=None,
-                        help="indices shown with [min, max] (default: all)")
-    parser.add_argument("--lead", default="label", help="input columns first (comma-separated)")
-    parser.add_argument("--where", action="append", default=[], metavar="COLUMN=VALUE",
-                        help="only the points whose COLUMN prints as VALUE (repeatable), "
-                             "e.g. engine=bus, scenario=round, oneway=link.delay_s")
-    args = parser.parse_args(argv)
-    columns = [(c, titles.get(c, c)) for c in args.columns.split(",") if c]
-    ranges = None if args.ranges is None else set(args.ranges.split(","))
-    points = read_table(args.points)
-    for item in args.where:
-        column, sep, value = item.partition("=")
-        if not sep:
-            parser.error(f"--where must be COLUMN=VALUE, got {item!r}")
-        points = [p for p in points if str(p.get(column)) == value]
-    print(points_markdown(points, columns, ranges, lead=tuple(args.lead.split(","))))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

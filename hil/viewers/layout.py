@@ -1,7 +1,7 @@
 """The Foxglove layout shipped in ``deploy/foxglove/`` (built with foxglove-sdk's
 ``foxglove.layouts``).
 
-    python -m hil.viewers.layout deploy/foxglove/hil-bench1.json          # regenerate
+    hil foxglove --write-layout deploy/foxglove/hil-bench1.json          # regenerate
     hil foxglove --write-layout bench2.json --vehicle bench2           # another bench
 
 Panels, for the channels of one vehicle (``/<prefix>/<vehicle>/...``, the
@@ -26,7 +26,6 @@ the export and served by the live view.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -153,8 +152,3 @@ def topics_of(layout: Any) -> set[str]:
 
     walk(layout)
     return names
-
-
-if __name__ == "__main__":
-    target = sys.argv[1] if len(sys.argv) > 1 else f"deploy/foxglove/{LAYOUT_NAME}"
-    print(write_layout(target))

@@ -1,6 +1,6 @@
 """A PNG of the Foxglove layout's plots, drawn from an MCAP file.
 
-    python -m hil.viewers.overview runs/round/run.mcap docs/watch-it.png
+    hil export runs/round --mcap runs/round/run.mcap --overview docs/watch-it.png
     hil export runs/round --mcap run.mcap --overview run.png
 
 Reads the file back with the ``mcap`` package's reader (not the writer that
@@ -12,9 +12,7 @@ picture of the README.
 """
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -160,23 +158,3 @@ def plot_overview(mcap_path: str | Path, png_path: str | Path, *, prefix: str = 
     fig.savefig(png, dpi=DPI)
     plt.close(fig)
     return png
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("mcap", type=Path)
-    parser.add_argument("png", type=Path)
-    parser.add_argument("--prefix", default="hil")
-    parser.add_argument("--vehicle", default="bench1")
-    args = parser.parse_args(argv)
-    try:
-        print(plot_overview(args.mcap, args.png, prefix=args.prefix, vehicle=args.vehicle))
-    except (OSError, ValueError) as exc:
-        print(f"overview: {exc}", file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

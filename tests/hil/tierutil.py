@@ -9,13 +9,13 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
 from hil.common.codec import DEFAULT_DBC_PATH
+from tests.waiting import wait_until  # noqa: F401 - the tests' one wait, re-exported
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", REPO_ROOT / "build" / "hil-artifacts"))
@@ -67,22 +67,6 @@ def frames_sent_on(channel: str) -> int:
     """Every frame any socket has sent on ``channel`` since it came up (the
     interface's tx_packets: vcan counts each one)."""
     return int(Path(f"/sys/class/net/{channel}/statistics/tx_packets").read_text())
-
-
-def wait_until(condition, timeout_s: float, what: str,
-               processes: "tuple[tuple[str, subprocess.Popen], ...]" = ()) -> bool:
-    """Poll ``condition`` every 20 ms until it holds (True) or ``timeout_s``
-    passed (False); a listed process that exits meanwhile fails the test."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        for name, process in processes:
-            if process.poll() is not None:
-                pytest.fail(f"{name} exited with status {process.returncode} while waiting "
-                            f"until {what}")
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
 
 
 def count_lines(path: Path) -> int:

@@ -11,6 +11,7 @@ import pytest
 from hil.common.framelen import message_length
 from hil.busload.listener import BusLoadListener
 from hil.busload.meter import BusLoadMeter
+from tests.waiting import wait_until
 
 
 class NoSendBus:
@@ -26,15 +27,6 @@ class NoSendBus:
     def send(self, msg, timeout=None):  # pragma: no cover - must never be called
         self.sent += 1
         raise AssertionError("the bus-load listener sent a frame")
-
-
-def wait_until(predicate, timeout_s=10.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 @pytest.fixture
@@ -55,7 +47,7 @@ def test_listener_counts_every_frame_and_never_sends(channel):
                               data=k.to_bytes(2, "little") + bytes(6))
             tx.send(msg)
             sent.append(msg)
-        assert wait_until(lambda: listener.processed == len(sent))
+        assert wait_until(lambda: listener.processed == len(sent), 10.0)
         stats = listener.stop()
     finally:
         tx.shutdown()
@@ -85,9 +77,9 @@ def test_listener_reports_its_own_drops(channel):
         listener = BusLoadListener(rx, meter, queue_size=10).start()
         for k in range(200):
             tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=bytes([k % 256])))
-        assert wait_until(lambda: listener.received == 200)
+        assert wait_until(lambda: listener.received == 200, 10.0)
         gate.set()
-        assert wait_until(lambda: listener.processed + listener.dropped == 200)
+        assert wait_until(lambda: listener.processed + listener.dropped == 200, 10.0)
         stats = listener.stop()
     finally:
         gate.set()
@@ -105,7 +97,7 @@ def test_bus_error_stops_the_listener_with_the_reason():
 
     meter = BusLoadMeter(500_000)
     listener = BusLoadListener(BrokenBus(), meter).start()
-    assert wait_until(lambda: listener.failed)
+    assert wait_until(lambda: listener.failed, 10.0)
     stats = listener.stop()
     assert "interface went down" in stats["error"]
 
@@ -117,7 +109,7 @@ def test_silent_bus_still_closes_windows(channel):
         listener = BusLoadListener(rx, BusLoadMeter(500_000, windows=(0.1,)), poll_s=0.02)
         listener.start()
         tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=b"\x01"))
-        assert wait_until(lambda: len(listener.windows) >= 3)  # one with the frame, then empty
+        assert wait_until(lambda: len(listener.windows) >= 3, 10.0)  # one with the frame, then empty
         listener.stop(flush=False)
     finally:
         tx.shutdown()

@@ -8,12 +8,12 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from hil.cli import main
+from tests.waiting import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -28,14 +28,10 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
 
 def _wait_for_samples(out: Path, process: subprocess.Popen, rows: int, timeout_s: float) -> None:
     """Until samples.csv has ``rows`` data rows (the run is under way)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        path = out / "samples.csv"
-        if path.exists() and path.read_text().count("\n") > rows:
-            return
-        assert process.poll() is None, process.communicate()
-        time.sleep(0.05)
-    raise AssertionError(f"no {rows} samples within {timeout_s} s")
+    path = out / "samples.csv"
+    if not wait_until(lambda: path.exists() and path.read_text().count("\n") > rows, timeout_s,
+                      f"samples.csv had {rows} rows", (("hil run", process),)):
+        raise AssertionError(f"no {rows} samples within {timeout_s} s")
 
 
 @pytest.mark.parametrize("mode, signum", [

@@ -9,7 +9,7 @@ is a small-angle tyre model), and the command moves by at most the
 variant's Δ per sample after 10 s. These are envelopes of "still tracking",
 far outside the nominal figures (L_e ≈ 0.06 m); the indices of the perturbed
 plants against the targets are a table in docs/controller.md
-(``python -m hil.studies.smooth_targets robustness``)."""
+(``hil study smooth-targets robustness``)."""
 from __future__ import annotations
 
 import dataclasses

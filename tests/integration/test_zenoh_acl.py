@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import secrets
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -88,9 +87,19 @@ def _probe(reader, intruder, collector: Collector) -> dict:
         for _ in range(10):
             writers[0].put(json.dumps({"traction_n": 9999.0, "marker": MARKER}))
             writers[1].put(json.dumps({"marker": MARKER}))
-            time.sleep(0.05)  # the stimulus: ten puts of each, 50 ms apart
-        time.sleep(1.0)  # the observation window: what got through would have arrived
         import zenoh
+
+        # A sentinel instead of an observation window: the router handles one
+        # link's messages in order, so once the bench has answered a query the
+        # intruder sent after its puts, each put was forwarded or refused; the
+        # reader's query below, sent after that, is answered on the reader's
+        # link after every forwarded put, so its subscriber has seen them all.
+        answered = [r.ok.payload.to_bytes().decode() for r in
+                    intruder.get("hil/bench1/status", timeout=3.0,
+                                 consolidation=zenoh.ConsolidationMode.NONE)
+                    if r.ok is not None]
+        assert any(MARKER not in r for r in answered), \
+            f"the intruder's query after its puts got no answer from the bench: {answered}"
 
         # no consolidation: every replier's answer, not only the latest per key
         replies = [r.ok.payload.to_bytes().decode() for r in

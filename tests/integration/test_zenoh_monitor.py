@@ -4,7 +4,6 @@ STALE when the bench goes away; ``--once`` prints a snapshot from a get."""
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -47,7 +46,9 @@ def test_monitor_started_first_shows_the_live_run_then_stale(tmp_path) -> None:
         assert monitor.process.poll() is None  # survived the bench going away
         router.stop()
         router = None
-        time.sleep(1.0)  # the observation window after the router went away
+        # not a window but a sentinel: the monitor has seen the router go (its
+        # session lists none) and goes on refreshing
+        assert wait_until(lambda: snapshot_with("routers=[]"), 20.0), monitor.output()[-2000:]
         assert monitor.process.poll() is None  # ... and the router going away
     finally:
         if bench is not None:

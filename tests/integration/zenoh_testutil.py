@@ -11,13 +11,14 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
 
 from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
                               SteeringCommand, TractionCommand)
 from hil.telemetry.config import ZenohOptions, build_config
+from tests.waiting import wait_until  # noqa: F401 - the tests' one wait, re-exported
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy" / "zenoh"
@@ -28,15 +29,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
 
 
 class Proc:

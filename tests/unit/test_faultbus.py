@@ -29,6 +29,7 @@ from hil.common.clock import SimulatedClock
 from hil.common.codec import Codec, FrameError, TractionCommand
 from hil.common.faultbus import (REORDER_MAX_HOLD_S, FaultInjectingBus, FaultRule, FaultSpec,
                                  FaultSpecError, IdRange, Window, parse_fault_spec)
+from tests.waiting import wait_until
 from test_buserrors import socketcan_error  # python-can's own socketcan exceptions
 
 STEP_S = 0.001  # the plant step the embedded runner uses [s]
@@ -707,12 +708,7 @@ def test_blocking_recv_after_a_babble_window_waits_for_its_timeout():
 
 
 def _wait_for(condition, deadline_s: float = 5.0) -> bool:
-    end = time.monotonic() + deadline_s
-    while time.monotonic() < end:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
+    return wait_until(condition, deadline_s)
 
 
 def _wait_received(bus: can.BusABC, n: int) -> bool:

@@ -67,13 +67,24 @@ def test_format():
     assert st.fmt(None) == "—"
 
 
-@pytest.mark.parametrize("argv", [["targets", "--runs", "0"], ["rate-limit", "--rate", "-1"],
-                                  ["nonsense"]])
-def test_bad_arguments(argv, capsys):
+@pytest.mark.parametrize("argv, complaint", [
+    (["targets", "--runs", "0"], "argument --runs"),
+    (["rate-limit", "--rate", "-1"], "argument --rate"),
+    (["nonsense"], "invalid choice: 'nonsense'")])
+def test_bad_arguments_are_one_line_errors(argv, complaint, capsys):
+    from hil.cli import main
+
     with pytest.raises(SystemExit) as exc:
-        st.main(argv)
+        main(["study", "smooth-targets", *argv])
     assert exc.value.code == 2
-    assert capsys.readouterr().err.strip()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and complaint in err[0], err
+
+
+@pytest.mark.parametrize("kwargs", [{"runs": 0}, {"rate_radps": -1.0}, {"which": "nonsense"}])
+def test_the_library_refuses_bad_values(kwargs):
+    with pytest.raises(ValueError):
+        st.tables(**{"which": "targets", **kwargs})
 
 
 def test_one_offline_run_has_the_indices_and_the_extras():

@@ -184,18 +184,20 @@ def test_figures_of_a_bus_sweep_with_one_way_axes(tmp_path):
 
 
 def test_the_report_tool_filters_points(tmp_path, capsys):
-    from hil.sweep.report import main
+    from hil.cli import main
     from hil.sweep.table import write_table
 
     points = [{"label": f"drop_rate={d}", "engine": e, "n_runs": 1, "n_failed": 0,
                "tst_t_median": t, "tst_t_min": t, "tst_t_max": t}
               for e, d, t in (("bus", 0.0, 268), ("bus", 0.2, 301), ("offline", 0.0, 268))]
     write_table(points, tmp_path / "points")
-    assert main([str(tmp_path / "points.parquet"), "--columns", "tst_t", "--lead",
-                 "engine,label", "--where", "engine=bus"]) == 0
+    assert main(["study", "sweep-table", str(tmp_path / "points.parquet"), "--columns", "tst_t",
+                 "--lead", "engine,label", "--where", "engine=bus"]) == 0
     assert capsys.readouterr().out.splitlines() == [
         "| engine | point | TST-T |", "| --- | --- | ---: |",
         "| bus | drop_rate=0.0 | 268 |", "| bus | drop_rate=0.2 | 301 |"]
-    with pytest.raises(SystemExit):
-        main([str(tmp_path / "points.parquet"), "--where", "engine"])
-    assert "--where must be COLUMN=VALUE, got 'engine'" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["study", "sweep-table", str(tmp_path / "points.parquet"),
+                 "--where", "engine"]) == 2
+    assert capsys.readouterr().err.strip() == \
+        "hil study sweep-table: --where must be COLUMN=VALUE, got 'engine'"

@@ -15,7 +15,7 @@ SHIPPED = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / LAYOUT_N
 
 
 def test_shipped_layout_is_the_generated_one() -> None:
-    assert SHIPPED.read_text(encoding="utf-8") == layout_json()  # regenerate: python -m hil.viewers.layout
+    assert SHIPPED.read_text(encoding="utf-8") == layout_json()  # regenerate: hil foxglove --write-layout deploy/foxglove/hil-bench1.json
 
 
 def test_layout_names_the_panels_channels() -> None:

@@ -1,0 +1,131 @@
+"""``hil study``: the reproducible studies behind the tables of the docs.
+
+    hil study smooth-targets targets --runs 7      # issue 12's targets, ET-ACC-smooth vs ET-ACC
+    hil study smooth-targets all --markdown t.md --json t.json
+    hil study model-evidence                       # which reading of model (5) gives Table 3
+    hil study steady-circle                        # the steady circle of every reading
+    hil study sweep-table runs/s/points.parquet --columns tst_t --where engine=bus
+
+Each prints its table(s) on stdout; they take seconds to minutes (the
+smooth-target tables run tens of closed loops: progress goes to stderr).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from hil.cli.procutil import HelpFormatter
+    from hil.common import cliargs
+    from hil.studies.smooth_targets import DEFAULT_RATE_LIMIT_RADPS, DEFAULT_RUNS, TABLES
+
+    parser = subparsers.add_parser(
+        "study", help="reproducible studies: the tables of the docs",
+        description=__doc__, formatter_class=HelpFormatter)
+    studies = parser.add_subparsers(dest="study", metavar="STUDY", required=True)
+
+    smooth = studies.add_parser(
+        "smooth-targets", formatter_class=HelpFormatter,
+        help="issue 12's targets for ET-ACC-smooth, ET-ACC side by side",
+        description="Median and [min, max] over --runs runs with ψ(0) = 45° + k·1e-9 rad "
+                    "(the trigger counts of ET-ACC are chaotic; k = 0 is what hil sim and "
+                    "hil run print). The tables of docs/controller.md, 'ET-ACC-smooth'.")
+    smooth.add_argument("table", choices=(*TABLES, "all"),
+                        help="targets: offline, both scenarios; bus: hil run on the virtual "
+                             "bus; robustness: plant ±20 %%; rate-limit: plant steering rate "
+                             "limit; ablation: what each part of the design does")
+    smooth.add_argument("--runs", type=cliargs.integer(1, 1001), default=DEFAULT_RUNS,
+                        help="runs per cell (ψ(0) + k·1e-9 rad)")
+    smooth.add_argument("--rate", type=cliargs.positive(unit="rad/s"), default=DEFAULT_RATE_LIMIT_RADPS,
+                        help="plant steering rate limit of the rate-limit table [rad/s]")
+    smooth.add_argument("--markdown", type=cliargs.writable_file, default=None,
+                        help="also write the tables here")
+    smooth.add_argument("--json", type=cliargs.writable_file, default=None,
+                        help="every run's indices as JSON")
+    smooth.set_defaults(func=_smooth_targets)
+
+    evidence = studies.add_parser(
+        "model-evidence", formatter_class=HelpFormatter,
+        help="which reading of the garbled model (5) reproduces Table 3 (docs/model.md)")
+    evidence.add_argument("--controllers", default="rdc,et-dac,et-acc",
+                          help="comma-separated laws to run on each reading")
+    evidence.set_defaults(func=_model_evidence)
+
+    circle = studies.add_parser(
+        "steady-circle", formatter_class=HelpFormatter,
+        help="the steady circle (R = 10 m, 1.26 m/s) of every reading of model (5)")
+    circle.set_defaults(func=_steady_circle)
+
+    table = studies.add_parser(
+        "sweep-table", formatter_class=HelpFormatter,
+        help="a sweep's points as a Markdown table (how the docs' sweep tables are made)")
+    table.add_argument("points", type=cliargs.readable_file, help="points.parquet of a sweep")
+    table.add_argument("--columns", default=None,
+                       help="indices, comma-separated (default: every index)")
+    table.add_argument("--ranges", default=None, help="indices shown with [min, max] "
+                                                      "(default: all)")
+    table.add_argument("--lead", default="label", help="input columns first (comma-separated)")
+    table.add_argument("--where", action="append", default=[], metavar="COLUMN=VALUE",
+                       help="only the points whose COLUMN prints as VALUE (repeatable), "
+                            "e.g. engine=bus, scenario=round")
+    table.set_defaults(func=_sweep_table)
+    return parser
+
+
+def _smooth_targets(args: argparse.Namespace) -> int:
+    from hil.studies.smooth_targets import jsonable, tables
+
+    text, data = tables(args.table, runs=args.runs, rate_radps=args.rate,
+                        on_table=lambda table: print(table, flush=True))
+    if args.markdown:
+        args.markdown.write_text("\n".join(text) + "\n")
+    if args.json:
+        args.json.write_text(json.dumps(jsonable(data), indent=1) + "\n")
+    return 0
+
+
+def _model_evidence(args: argparse.Namespace) -> int:
+    from hil.simulation.model_evidence import evidence_table
+
+    names = [n for n in args.controllers.split(",") if n]
+    try:
+        print(evidence_table(names))
+    except ValueError as exc:
+        print(f"hil study model-evidence: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _steady_circle(args: argparse.Namespace) -> int:
+    from hil.simulation.steady_state import steady_circle_table
+
+    print(steady_circle_table())
+    return 0
+
+
+def _sweep_table(args: argparse.Namespace) -> int:
+    from hil.sweep.report import COLUMNS, TITLES, points_markdown
+    from hil.sweep.table import read_table
+
+    where = []
+    for item in args.where:
+        column, sep, value = item.partition("=")
+        if not sep:
+            print(f"hil study sweep-table: --where must be COLUMN=VALUE, got {item!r}",
+                  file=sys.stderr)
+            return 2
+        where.append((column, value))
+    names = [k for k, _ in COLUMNS] if args.columns is None else \
+        [c for c in args.columns.split(",") if c]
+    columns = [(c, TITLES.get(c, c)) for c in names]
+    ranges = None if args.ranges is None else set(args.ranges.split(","))
+    try:
+        points = read_table(args.points)
+    except (OSError, ValueError) as exc:
+        print(f"hil study sweep-table: {args.points}: {exc}", file=sys.stderr)
+        return 1
+    points = [p for p in points if all(str(p.get(c)) == v for c, v in where)]
+    print(points_markdown(points, columns, ranges, lead=tuple(args.lead.split(","))))
+    return 0
