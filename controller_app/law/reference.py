@@ -51,6 +51,7 @@ from typing import Callable
 import numpy as np
 
 from controller_app.law.types import Reference
+from hil.common.errors import UsageError
 
 ROUND_PERIOD_S = 50.0  # 2π/ω of the round trajectory [s]
 ROUND_RADIUS_M = 10.0  # circle radius [m]
@@ -60,7 +61,7 @@ PAPER_INITIAL_STATE = (0.0, 0.0, math.radians(45.0), 0.0, 0.0, 0.0)  # Section 6
 DEFAULT_WAYPOINT_SPEED_MPS = 2.0  # target speed along CSV waypoints [m/s]
 
 
-class ReferenceError(ValueError):
+class ReferenceError(UsageError):
     """A reference / scenario cannot be built (bad CSV, unknown name)."""
 
 

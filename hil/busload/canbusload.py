@@ -22,6 +22,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from typing import Any, Sequence
+from hil.common.errors import InputError
 
 _ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 _HEADER = re.compile(r"^(\S+) (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d)(?: \(([^)]*)\))?\s*$")
@@ -29,7 +30,7 @@ _LINE = re.compile(r"^\s*(?P<iface>[^\s@]+)@(?P<rate>[0-9kKM/,]+)\s+(?P<frames>\
                    r"(?P<bits>\d+)\s+(?P<payload>\d+)(?:\s+(?P<dbits>\d+))?\s+(?P<pct>\d+)%")
 
 
-class CanbusloadFormatError(ValueError):
+class CanbusloadFormatError(InputError):
     """Text that is not canbusload output."""
 
 

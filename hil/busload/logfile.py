@@ -32,6 +32,7 @@ import struct
 import zlib
 from pathlib import Path
 from typing import Any, Iterator
+from hil.common.errors import InputError
 
 
 # BLF layout (Vector binlog): file header "LOGG", then objects "LOBJ"
@@ -46,7 +47,7 @@ _NO_COMPRESSION, _ZLIB_DEFLATE = 0, 2
 _FORMAT_NAMES = {"log": "candump", "asc": "ASC", "blf": "BLF"}
 
 
-class LogFileError(ValueError):
+class LogFileError(InputError):
     """A log that cannot be read: not a log of its format, or damaged."""
 
 

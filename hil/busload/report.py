@@ -24,6 +24,7 @@ import numpy as np
 from .classes import MESSAGE_CLASSES, other
 from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
                       analyse, compare, load_frames)
+from hil.common.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -398,7 +399,7 @@ COMPARE_METRICS = (("tst_t", "TST-T (triggers, metrics.json)", None),
                    ("delta_max_step_rad", "largest δ step from 10 s [rad]", 4))
 
 
-class RunFolderError(ValueError):
+class RunFolderError(InputError):
     """A folder that is not a readable ``hil run`` folder; the message is one line
     that names it."""
 

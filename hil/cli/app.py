@@ -14,6 +14,7 @@ from typing import Any
 
 from hil import __version__
 from hil.common.cliargs import OneLineErrorParser
+from hil.common.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, HilError
 
 logger = logging.getLogger(__name__)
 
@@ -60,8 +61,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         "tracking controller (ET-ACC): offline simulation, plant emulator, "
         "controller, bus-load reports and Zenoh telemetry.",
     )
-    parser.add_argument("-v", "--verbose", action="count", default=0,
-                        help="more logging (-v info, -vv debug)")
+    _add_common_options(parser, default=0)
     parser.add_argument("--version", action="version",
                         version=f"hil {__version__} (hil-can-stack)")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -71,6 +71,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(module_name)
             module.add_parser(subparsers)
+            # -v and --debug after the subcommand too (hil run -v)
+            _add_common_options(subparsers.choices[name], default=argparse.SUPPRESS)
         except Exception as exc:  # noqa: BLE001 - listed with its error, as cantools does
             logger.debug("subcommand %s unavailable", name, exc_info=True)
             _forget_subparser(subparsers, name)  # one add_parser may have got that far
@@ -80,6 +82,18 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                             f"({type(exc).__name__}: {exc}). Run with -vv for the traceback.")
             broken.set_defaults(func=_unavailable(name, exc))
     return parser
+
+
+def _add_common_options(parser: argparse.ArgumentParser, default: Any) -> None:
+    """``-v``/``--debug`` on the top-level parser (``default=0``/False) and on
+    each subcommand's (``SUPPRESS``: given there, it adds to what came before
+    the subcommand; not given, it leaves it alone)."""
+    parser.add_argument("-v", "--verbose", action="count", default=default,
+                        dest="verbose" if default is not argparse.SUPPRESS else "verbose_after",
+                        help="more logging (-v info, -vv debug)")
+    parser.add_argument("--debug", action="store_true",
+                        default=False if default is not argparse.SUPPRESS else default,
+                        help="on an error, the traceback instead of one line")
 
 
 def _forget_subparser(subparsers: Any, name: str) -> None:
@@ -121,12 +135,37 @@ def main(argv: list[str] | None = None) -> int:
         sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
     parser = build_parser(only=selected)
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
+    verbose = args.verbose + getattr(args, "verbose_after", 0)
+    level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
         parser.print_help()
-        return 2
-    return int(args.func(args) or 0)
+        return EXIT_USAGE
+    name = f"hil {args.command}"
+    try:
+        return int(args.func(args) or 0)
+    except HilError as exc:
+        if args.debug:
+            raise
+        print(f"{name}: {_one_line(exc)}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"{name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # noqa: BLE001 - the one handler: one line, or --debug
+        if args.debug:
+            raise
+        logger.debug("%s failed", name, exc_info=True)
+        print(f"{name}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              f"(run with --debug for the traceback)", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from typing import Any
 import can
 import can.cli
 import can.util
+from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
 
@@ -30,7 +31,7 @@ FORBIDDEN_INTERFACES = frozenset({"udp_multicast"})
 _BUS_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "can_filters")
 
 
-class BusConfigError(ValueError):
+class BusConfigError(UsageError):
     """The bus configuration is missing, unknown or refused (clear message)."""
 
 

@@ -78,6 +78,7 @@ from hil.common.framelen import frame_length
 from hil.common import buserrors as be
 from hil.common.clock import SimulatedClock
 from hil.common.ratelimit import RateLimitedLog
+from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
 
@@ -98,7 +99,7 @@ MAX_ID = 0x1FFFFFFF
 STANDARD_ID_MAX = 0x7FF
 
 
-class FaultSpecError(ValueError):
+class FaultSpecError(UsageError):
     """A ``--fault`` spec that cannot be parsed (one-line message)."""
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 from pathlib import Path
 from typing import Any
+from hil.common.errors import HilError
 
 
 class StopFlag:
@@ -121,7 +122,7 @@ class ForkedProcess:
         self.send_signal(signal.SIGKILL)
 
 
-class ForkRefused(RuntimeError):
+class ForkRefused(HilError, RuntimeError):
     """This process cannot fork a node safely (it runs other threads)."""
 
 

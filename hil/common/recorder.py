@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import can
+from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ logger = logging.getLogger(__name__)
 MF4_BLOCK = 4096  # classical data frames per asammdf append
 
 
-class LogFormatError(ValueError):
+class LogFormatError(UsageError):
     """A log format this installation cannot write (e.g. MF4 without asammdf)."""
 
 

@@ -27,9 +27,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from hil.common.bus import is_test_bus
+from hil.common.errors import RefusedError
 
 
-class ArmingRefused(RuntimeError):
+class ArmingRefused(RefusedError, RuntimeError):
     """Command frames would go to a bus that may reach a vehicle, without --arm."""
 
 

@@ -8,9 +8,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 from hil.common.runparts import PartFactory
+from hil.common.errors import UsageError
 
 
-class OptionRefused(ValueError):
+class OptionRefused(UsageError):
     """An option the chosen engine cannot honour (never silently dropped)."""
 
 

@@ -40,6 +40,7 @@ from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import standstill
 from hil.simulation.link import CommandLink, LinkFrame, LinkParams
 from hil.simulation.metrics import compute_metrics, tracking_errors
+from hil.common.errors import RunFailedError
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +127,7 @@ class SimulationResult:
         return columns
 
 
-class SimulationDiverged(RuntimeError):
+class SimulationDiverged(RunFailedError):
     def __init__(self, message: str, result: SimulationResult) -> None:
         super().__init__(message)
         self.result = result

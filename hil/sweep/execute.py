@@ -20,13 +20,14 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from hil.sweep.runner import result_columns, run_one
+from hil.common.errors import HilError
 
 log = logging.getLogger(__name__)
 
 LOOPBACK = "127.0.0.1"
 
 
-class SchedulerError(RuntimeError):
+class SchedulerError(HilError, RuntimeError):
     """The Dask scheduler cannot be reached or the cluster cannot start."""
 
 

@@ -21,6 +21,7 @@ from typing import Any
 
 from hil.common import resources
 from hil.simulation.metrics import METRIC_KEYS
+from hil.common.errors import HilError
 
 # the packages and files whose source decides a run's result (the code version)
 _SOURCE_PACKAGES = ("controller_app", "plant_emulator", "hil.simulation", "hil.busload", "hil.common")
@@ -76,7 +77,7 @@ def code_version(engine: str = "offline") -> str:
     return "src-" + digest.hexdigest()[:12]
 
 
-class CodeVersionMismatch(RuntimeError):
+class CodeVersionMismatch(HilError, RuntimeError):
     pass
 
 

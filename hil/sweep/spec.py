@@ -66,6 +66,7 @@ import numpy as np
 
 from controller_app.law.reference import SCENARIOS, ReferenceError, get_scenario
 from hil.sweep.kinds import KINDS, coerce, field_info, known_controllers, split_name
+from hil.common.errors import UsageError
 
 BUS_BITS_MODES = ("exact", "worst", "nostuff")
 ENGINES = ("offline", "bus")
@@ -90,7 +91,7 @@ PLOT_KEYS = ("colour", "heatmap", "x", "box")
 METRICS_START_S = 5.0  # SimulationResult.metrics(): the indices of (72) from 5 s
 
 
-class SpecError(ValueError):
+class SpecError(UsageError):
     """A sweep file that cannot be run (one-line message)."""
 
 

@@ -32,6 +32,7 @@ import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +43,7 @@ ZENOH_MODES = ("client", "peer", "router")
 _ZENOH_DEFAULT_LISTEN = {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"]}
 
 
-class ZenohConfigError(ValueError):
+class ZenohConfigError(UsageError):
     """A Zenoh configuration the project refuses, or cannot read (clear message)."""
 
 

@@ -41,6 +41,7 @@ import re
 from typing import Any, Callable
 
 from .schema import load_schema
+from hil.common.errors import InputError
 
 MAX_PAYLOAD_BYTES = 1 << 20  # largest sample accepted [bytes] (a busload window with
 #                              thousands of IDs is ~100 kB)
@@ -119,7 +120,7 @@ _KNOWN = frozenset({"type", "enum", "required", "properties", "additionalPropert
                     "propertyNames", "items"}) | _ANNOTATIONS
 
 
-class SchemaUnsupported(ValueError):
+class SchemaUnsupported(InputError):
     """The schema uses a keyword this compiler does not implement."""
 
 

@@ -59,6 +59,7 @@ from hil.telemetry.keys import DEFAULT_PREFIX, check_chunks, split_key
 
 from . import schemas
 from .events import EventLog
+from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
 
@@ -74,7 +75,7 @@ REFUSAL_REASONS = ("key", "unknown_topic", "too_large", "not_json", "bad_number"
                    "not_object", "schema", "internal")
 
 
-class Refused(ValueError):
+class Refused(UsageError):
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason

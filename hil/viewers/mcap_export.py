@@ -53,6 +53,7 @@ from hil.telemetry.payloads import json_safe
 
 from . import schemas
 from .events import EventLog
+from hil.common.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -65,7 +66,7 @@ BRIDGE_TOPICS = ("state", "command/traction", "command/steering", "heartbeat", "
                  "busload", "bridge/undecodable")
 
 
-class ExportError(ValueError):
+class ExportError(InputError):
     """The run folder cannot be exported (clear one-line message)."""
 
 
