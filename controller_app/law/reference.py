@@ -27,6 +27,20 @@ Scenarios
     ``round-r60``: R = 60 m (a curvature-steered Ford needs R ≥ 50 m), the
     same period (V = 7.54 m/s, 0.95 m/s² lateral), lead 5 m, τ = 5 s, two
     laps (100 s). Centre (0, R), vehicle at the origin heading +x at rest.
+``lane-change``
+    Ours (issue 22), a car's manoeuvre: a 3.5 m lane change to the left at
+    15 m/s, C² (in fact C³) everywhere. The car starts at rest at the origin
+    heading +x, as a car on a test track does, and the scenario itself brings
+    it to speed: x_d = lead + ∫v, v(t) = V·S(t/T_a) (S(τ) = 10τ³ − 15τ⁴ + 6τ⁵,
+    the minimum-jerk smoothstep), V = 15 m/s over T_a = 20 s (peak
+    acceleration 1.41 m/s², jerk 0.22 m/s³: within both cars' ports, 2 m/s²),
+    150 m; a straight run-up at V for 10 s (150 m) so the car is settled at
+    speed; the lane change y_d = 3.5 m·S((t − 30 s)/6 s) over 6 s (90 m;
+    peak lateral acceleration 0.56 m/s², lateral jerk 0.97 m/s³, heading
+    4.2°, path curvature 0.0025 1/m and its rate 0.0043 1/m/s: 78 % of the
+    Ford port's curvature-rate limit at 15 m/s, the tightest of the two cars);
+    then 10 s straight in the new lane. 46 s, 540 m; lead 2 m (the target
+    ahead of the car at t = 0, so ψ_d of (6) is defined).
 CSV file
     A user trajectory. Either time samples (header ``t,x,y``: s, m, m) or
     waypoints (header ``x,y``: m, m; timed by chord length at a constant
@@ -139,6 +153,53 @@ class SmoothRoundReference:
             ax_mps2=dds * c - ds * ds * si / R,
             ay_mps2=dds * si + ds * ds * c / R,
         )
+
+
+def smoothstep5(tau: float) -> tuple[float, float, float]:
+    """S(τ) = 10τ³ − 15τ⁴ + 6τ⁵ on [0, 1] (0 before, 1 after) and its first two
+    derivatives in τ: the minimum-jerk rest-to-rest profile."""
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0
+    return (tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau * tau),
+            30.0 * tau * tau * (1.0 - tau) ** 2,
+            60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau))
+
+
+@dataclass(frozen=True)
+class LaneChangeReference:
+    """Accelerate from rest to ``speed_mps`` along +x, run up straight, change
+    lanes by ``offset_m`` to the left, go on straight (module docstring)."""
+
+    speed_mps: float = 15.0  # V, cruise speed [m/s]
+    accel_time_s: float = 20.0  # T_a, rest to V [s]
+    runup_s: float = 10.0  # straight at V before the lane change [s]
+    change_time_s: float = 6.0  # T_lc, duration of the lane change [s]
+    offset_m: float = 3.5  # lateral offset, + left [m]
+    lead_m: float = 2.0  # target ahead of the car at t = 0 [m]
+
+    @property
+    def change_start_s(self) -> float:
+        return self.accel_time_s + self.runup_s
+
+    def __call__(self, t_s: float) -> Reference:
+        V, Ta = self.speed_mps, self.accel_time_s
+        if t_s < Ta:
+            tau = max(t_s, 0.0) / Ta
+            S, dS, _ = smoothstep5(tau)
+            # ∫S = τ⁴ (2.5 − 3τ + τ²), times V·T_a
+            x = self.lead_m + V * Ta * tau ** 4 * (2.5 - 3.0 * tau + tau * tau)
+            vx, ax = V * S, V * dS / Ta
+        else:
+            x, vx, ax = self.lead_m + 0.5 * V * Ta + V * (t_s - Ta), V, 0.0
+        T = self.change_time_s
+        S, dS, ddS = smoothstep5((t_s - self.change_start_s) / T)
+        h = self.offset_m
+        return Reference(x, h * S, vx, h * dS / T, ax, h * ddS / (T * T))
+
+
+LANE_CHANGE = LaneChangeReference()
 
 
 # ------------------------------------------------------------------ splines
@@ -288,7 +349,16 @@ SCENARIOS: dict[str, Scenario] = {
                              SmoothRoundReference(ROUND_RADIUS_M, ROUND_PERIOD_S, 2.0, 3.0)),
     "round-r60": Scenario("round-r60", 100.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
                           SmoothRoundReference(60.0, ROUND_PERIOD_S, 5.0, 5.0)),
+    "lane-change": Scenario("lane-change", LANE_CHANGE.change_start_s
+                            + LANE_CHANGE.change_time_s + 10.0,
+                            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), LANE_CHANGE),
 }
+
+
+def scenario_choices(csv: bool = True) -> str:
+    """The built-in scenarios (and FILE.csv) as ``--scenario`` help lists them:
+    from :data:`SCENARIOS`, so a new scenario shows in every subcommand."""
+    return " | ".join([*SCENARIOS, *(["FILE.csv"] if csv else [])])
 
 
 def get_scenario(name_or_csv_path: str | Path,

@@ -395,8 +395,25 @@ COMPARE_SCHEMA_VERSION = 1  # of busload_compare.json (docs/busload.md)
 COMPARE_METRICS = (("tst_t", "TST-T (triggers, metrics.json)", None),
                    ("tst_delta", "TST-δ (triggers, metrics.json)", None),
                    ("mte_le_m", "MTE-L_e [m]", 4), ("mte_psi_rad", "MTE-ψ_e [rad]", 4),
+                   ("cross_track_mean_m", "cross-track mean from 5 s [m]", 4),
+                   ("cross_track_max_m", "cross-track max from 5 s [m]", 4),
+                   ("along_track_mean_m", "along-track mean (absolute) from 5 s [m]", 4),
+                   ("along_track_bias_m", "along-track bias (− behind) [m]", 4),
+                   ("heading_path_mean_rad", "heading to the path tangent, mean [rad]", 4),
+                   ("diverged_at_s", "diverged (lost the path) at [s]", 2),
                    ("delta_chatter_rad", "δ chatter: largest 1 s peak-to-peak from 20 s [rad]", 4),
                    ("delta_max_step_rad", "largest δ step from 10 s [rad]", 4))
+#: the same against a re-timed reference: rows only when a run has one
+COMPARE_RETIMED_METRICS = (
+    ("mte_le_retimed_m", "MTE-L_e, re-timed reference [m]", 4),
+    ("mte_psi_retimed_rad", "MTE-ψ_e, re-timed reference [rad]", 4),
+    ("cross_track_mean_retimed_m", "cross-track mean, re-timed reference [m]", 4),
+    ("cross_track_max_retimed_m", "cross-track max, re-timed reference [m]", 4),
+    ("along_track_mean_retimed_m", "along-track mean, re-timed reference [m]", 4),
+    ("heading_path_mean_retimed_rad", "heading to the tangent, re-timed reference [rad]", 4))
+#: a chain run's car-port clamps (metrics.json ``car_clamps``): (frames key, clamped key, title)
+COMPARE_CLAMPS = (("steering_frames", "steering_clamped", "car port: steering frames clamped"),
+                  ("accel_frames", "accel_clamped", "car port: acceleration frames clamped"))
 
 
 class RunFolderError(InputError):
@@ -516,7 +533,11 @@ def compare_runs(run_dirs: Sequence[str | Path], bitrate: float, mode: str = "ex
             "busload": _busload_summary(analysis),
             "savings": None if baseline is None
             else compare(analysis, runs[baseline]["analysis"]),
-            "metrics": {key: metrics.get(key) for key, _, _ in COMPARE_METRICS}})
+            "metrics": {key: metrics.get(key) for key, _, _ in COMPARE_METRICS},
+            "retimed_metrics": {key: metrics.get(key) for key, _, _ in COMPARE_RETIMED_METRICS
+                                if key in metrics},
+            "car": info.get("car"),
+            "car_clamps": metrics.get("car_clamps")})
     return doc
 
 
@@ -534,8 +555,17 @@ def _metric_cell(value: Any, digits: int | None) -> str:
     return f"{value:.{digits}f}"
 
 
+def _clamp_cell(clamps: dict[str, Any] | None, frames_key: str, clamped_key: str) -> str:
+    if not clamps or clamps.get(frames_key) is None:
+        return "n/a"
+    frames, clamped = int(clamps[frames_key]), int(clamps.get(clamped_key) or 0)
+    share = f" ({100.0 * clamped / frames:.1f} %)" if frames else ""
+    return f"{clamped:,} of {frames:,}{share}"
+
+
 def render_compare_markdown(doc: dict[str, Any], figure: str | None = None,
-                            command: str | None = None) -> str:
+                            command: str | None = None,
+                            extra_figures: Sequence[str] = ()) -> str:
     """The page: one table, a column per run (law, trigger mode, frames and bits
     per message class, loads, savings against the periodic run, the indices and
     the chatter), then the figure."""
@@ -589,7 +619,18 @@ def render_compare_markdown(doc: dict[str, Any], figure: str | None = None,
     row("all frames saved", saved(("total", "frames")))
     row("all bits saved", saved(("total", "bits")))
     for key, title, digits in COMPARE_METRICS:
-        row(title, [_metric_cell(r["metrics"][key], digits) for r in runs])
+        row(title, [_metric_cell(r["metrics"].get(key), digits) if key != "diverged_at_s"
+                    else ("no" if r["metrics"].get(key) is None
+                          else f"**{r['metrics'][key]:.2f}**") for r in runs])
+    for key, title, digits in COMPARE_RETIMED_METRICS:
+        if any(key in r.get("retimed_metrics", {}) for r in runs):
+            row(title, [_metric_cell(r.get("retimed_metrics", {}).get(key), digits)
+                        for r in runs])
+    if any(r.get("car_clamps") for r in runs):
+        row("car", [r.get("car") or "—" for r in runs])
+        for frames_key, clamped_key, title in COMPARE_CLAMPS:
+            row(title, [_clamp_cell(r.get("car_clamps"), frames_key, clamped_key)
+                        for r in runs])
     notes = [f"{r['label']}: {what}" for r in runs for what in (
         f"controller fault {r['fault']}" if r["fault"] else None,
         "interrupted" if r["interrupted"] else None,
@@ -600,11 +641,18 @@ def render_compare_markdown(doc: dict[str, Any], figure: str | None = None,
     if figure:
         lines += [f"![frames, bits and load per message class, and the δ chatter, per run]"
                   f"({figure})", ""]
+    for extra in extra_figures:
+        lines += [f"![the runs' paths and path-frame errors side by side]({extra})", ""]
     lines += ["Frames and bits are counted in each run's bus log (`hil busload LOG` gives the "
               "same numbers); TST-T/TST-δ are the law's triggers from metrics.json (the bus "
-              "also carries the controller's stop sequence, a neutral T frame). δ chatter "
-              "(`delta_chatter_rad`) and the largest step (`delta_max_step_rad`) are of the "
-              "applied δ; n/a when the run has no sample from 20 s (10 s) on.", ""]
+              "also carries the controller's stop sequence, a neutral T frame). The tracking "
+              "indices are those of metrics.json (a car run's on the car's ground truth; "
+              "cross-track, along-track and heading against the reference's tangent, "
+              "docs/simulation.md); `diverged` is the run's verdict (`diverged_at_s`). The "
+              "car port's clamps count the car's command frames the port changed (its "
+              "limits). δ chatter (`delta_chatter_rad`) and the largest step "
+              "(`delta_max_step_rad`) are of the δ the link held (what a plant applies); "
+              "n/a when the run has no sample from 20 s (10 s) on.", ""]
     return "\n".join(lines)
 
 
@@ -676,21 +724,25 @@ def plot_compare(doc: dict[str, Any], path: Path) -> Path:
 
 def write_compare_report(run_dirs: Sequence[str | Path], bitrate: float, out_dir: str | Path,
                          mode: str = "exact", duration_s: float | None = None,
-                         plots: bool = True, command: str | None = None) -> Path:
+                         plots: bool = True, command: str | None = None,
+                         extra_figures: Sequence[str] = ()) -> Path:
     """Write ``busload_compare.md``, ``.json`` and ``.png`` (unless ``plots=False``)
-    for the run folders into ``out_dir``; return the path of the .md."""
+    for the run folders into ``out_dir``; return the path of the .md.
+    ``extra_figures``: more figures in ``out_dir`` the page links (by name)."""
     doc = compare_runs(run_dirs, bitrate, mode=mode, duration_s=duration_s)
-    return write_compare_page(doc, out_dir, plots=plots, command=command)
+    return write_compare_page(doc, out_dir, plots=plots, command=command,
+                              extra_figures=extra_figures)
 
 
 def write_compare_page(doc: dict[str, Any], out_dir: str | Path, plots: bool = True,
-                       command: str | None = None) -> Path:
+                       command: str | None = None, extra_figures: Sequence[str] = ()) -> Path:
     """Write the page of a :func:`compare_runs` document into ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figure = plot_compare(doc, out / f"{COMPARE_PAGE}.png").name if plots else None
     (out / f"{COMPARE_PAGE}.json").write_text(json.dumps(doc, indent=1) + "\n")
     md = out / f"{COMPARE_PAGE}.md"
-    md.write_text(render_compare_markdown(doc, figure, command=command))
+    md.write_text(render_compare_markdown(doc, figure, command=command,
+                                          extra_figures=extra_figures))
     logger.info("bus-load comparison of %d runs written to %s", len(doc["runs"]), md)
     return md

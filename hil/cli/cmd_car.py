@@ -19,6 +19,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
     from hil.common.bus import add_named_bus_arguments
@@ -32,7 +33,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_named_bus_arguments(parser, "car", "the car's bus (opendbc bus 0; bus 2 on "
                             "--adas-channel)", extra_channels=("adas",))
     parser.add_argument("--scenario", default="round", type=scenario,
-                        help="its initial state is the car's")
+                        help=f"{scenario_choices()}: its initial state is the car's")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (the same for every process)")
     parser.add_argument("--duration", type=cliargs.duration(), default=None,

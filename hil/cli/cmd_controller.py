@@ -21,6 +21,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law.reference import scenario_choices
     from controller_app.law import CONTROLLER_NAMES
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
@@ -33,7 +34,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round", type=scenario,
-                        help="round | sudden | sudden-smooth | FILE.csv (the reference)")
+                        help=f"{scenario_choices()} (the reference)")
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,

@@ -24,6 +24,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
     from hil.common.bus import add_named_bus_arguments
@@ -40,7 +41,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--arm", action="store_true",
                         help="allow command frames on a car bus that is not virtual/vcan*")
     parser.add_argument("--scenario", default="round", type=scenario,
-                        help="its initial pose is the estimator's origin (X, Y, ψ)")
+                        help=f"{scenario_choices()}: its initial pose is the estimator's "
+                             "origin (X, Y, ψ)")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (the same for every process)")
     parser.add_argument("--duration", type=cliargs.duration(), default=None,
@@ -51,6 +53,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="write the summary JSON here")
     parser.add_argument("--applied", type=cliargs.writable_file, default=None,
                         help="stream every applied command (t, command, value) to this CSV")
+    parser.add_argument("--car-commands", type=cliargs.writable_file, default=None,
+                        help="stream the car side's commands every 10 ms cycle (held, "
+                             "requested, sent by the port, clamped; with the CLOCK_MONOTONIC "
+                             "instant of each cycle) to this CSV (a run folder's "
+                             "car_commands.csv)")
     cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.set_defaults(func=run)
@@ -63,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.clock import MonotonicClock
     from hil.common.codec import Codec
     from hil.common.process import StopFlag, set_realtime_priority, touch_ready
-    from hil.common.runfolder import CsvAppliedRecord, write_json
+    from hil.common.runfolder import CsvAppliedRecord, CsvCarCommandRecord, write_json
     from hil.link.safety import ArmingRefused
     from hil.runner.setup import get_scenario
     from hil.vehicle.cars import get_profile
@@ -100,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         return 2
     applied = CsvAppliedRecord(args.applied) if args.applied else None
+    car_commands = (CsvCarCommandRecord(args.car_commands, monotonic=True)
+                    if args.car_commands else None)
     try:
         codec = Codec()
         side = open_car_side(args.car, car_buses, scenario.initial_state)
@@ -107,15 +116,22 @@ def run(args: argparse.Namespace) -> int:
                            GatewayConfig.from_codec(codec,
                                                     heartbeat_period_s=args.heartbeat_period),
                            on_applied=applied)
+
+        def step(now_s: float) -> None:
+            node.step(now_s)
+            if car_commands is not None:
+                car_commands.write(now_s, side.command_sample(), clock.wall_deadline(now_s))
+
         logger.info("gateway loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)
-        timing = run_realtime(node.step, clock, node.config.link.state_period_s, stop,
+        timing = run_realtime(step, clock, node.config.link.state_period_s, stop,
                               duration_s=args.duration)
     finally:
         for bus in buses:
             bus.shutdown()
-        if applied is not None:
-            applied.close()
+        for stream in (applied, car_commands):
+            if stream is not None:
+                stream.close()
     summary = {**node.summary(), "timing": timing}
     if args.summary:
         write_json(args.summary, summary)

@@ -25,6 +25,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments
@@ -35,7 +36,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=__doc__, formatter_class=HelpFormatter)
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round", type=scenario,
-                        help="round | sudden | sudden-smooth | FILE.csv: sets the initial state")
+                        help=f"{scenario_choices()}: sets the initial state")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,
                         help="simulated seconds per wall second (< 1 for slow VMs; the same "
                              "for every process of a run)")

@@ -46,6 +46,7 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law.reference import scenario_choices
     from controller_app.law import CONTROLLER_NAMES
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
@@ -58,7 +59,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
         description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--scenario", default="round", type=scenario,
-                        help="round | sudden | sudden-smooth | FILE.csv")
+                        help=scenario_choices())
     parser.add_argument("--controller", default="et-acc", choices=CONTROLLER_NAMES,
                         help="control law")
     parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/hil"),
@@ -120,11 +121,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="also run the time-triggered baseline (same scenario and law, "
                              "both commands every sample) into DIR/periodic/ and write the "
                              "bus-load comparison into DIR/busload.md")
-    parser.add_argument("--compare-with", nargs="+", action="extend", default=[],
-                        choices=CONTROLLER_NAMES, metavar="LAW",
-                        help="also run these laws (same scenario, options and trigger mode) "
-                             "into DIR/LAW/ and write one page comparing every run: "
-                             f"DIR/busload_compare.md; one of {', '.join(CONTROLLER_NAMES)}")
+    parser.add_argument("--compare-with", nargs="+", action=_ExtendLaws, default=[],
+                        type=_law_names(CONTROLLER_NAMES), metavar="LAW[,LAW]",
+                        help="also run these laws (same scenario, car, options and trigger "
+                             "mode) into DIR/LAW/ and write one page comparing every run: "
+                             "DIR/busload_compare.md (tracking indices, link frames and bits, "
+                             "car port clamps, δ chatter) and compare_tracking.png; names "
+                             f"separated by spaces or commas, of {', '.join(CONTROLLER_NAMES)}")
     parser.add_argument("--no-busload", action="store_true",
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
     parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
@@ -141,6 +144,31 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
     parser.set_defaults(func=run)
     return parser
+
+
+def _law_names(known: tuple[str, ...]):
+    """``--compare-with``'s type: one name or several separated by commas, each
+    a known law (argparse's "invalid choice" otherwise)."""
+    def law_names(text: str) -> list[str]:
+        names = [name.strip() for name in text.split(",")]
+        for name in names:
+            if name not in known:
+                raise argparse.ArgumentTypeError(
+                    f"invalid choice: {name!r} (choose from {', '.join(map(repr, known))})")
+        return names
+
+    law_names.__name__ = "law"
+    return law_names
+
+
+class _ExtendLaws(argparse.Action):
+    """Every ``--compare-with`` value (each a list of names) into one flat list."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        names = list(getattr(namespace, self.dest) or [])
+        for value in values:
+            names.extend(value)
+        setattr(namespace, self.dest, names)
 
 
 class _Progress:
@@ -268,20 +296,47 @@ def _compare_report(args: argparse.Namespace, run_dirs: list[Path]) -> int:
 
     bitrate = resolve_bus_config(args, default_interface="virtual").get("bitrate") \
         or DEFAULT_REPORT_BITRATE
-    command = " ".join(["hil run --scenario", str(args.scenario), "--controller",
-                        args.controller, "--compare-with", *args.compare_with]
+    command = " ".join(["hil run"] + (["--car", args.car] if args.car else [])
+                       + ["--scenario", str(args.scenario), "--controller",
+                          args.controller, "--compare-with", *args.compare_with]
                        + (["--trigger-mode", args.trigger_mode] if args.trigger_mode else [])
                        + (["--compare-periodic"] if args.compare_periodic else [])
                        + (["--duration", f"{args.duration:g}"] if args.duration else [])
                        + ["--out", str(args.out)])
+    figures = []
+    if not args.no_plots:
+        figures.append(_tracking_figure(args, run_dirs))
     try:
         report = write_compare_report(run_dirs, int(bitrate), args.out,
-                                      plots=not args.no_plots, command=command)
+                                      plots=not args.no_plots, command=command,
+                                      extra_figures=[f for f in figures if f])
     except (OSError, RunFolderError) as exc:
         print(f"hil run: bus-load comparison failed: {exc}", file=sys.stderr)
         return 1
-    print(f"bus-load comparison of {len(run_dirs)} runs: {report}")
+    print(f"comparison of {len(run_dirs)} runs (bus load, tracking, clamps): {report}")
     return 0
+
+
+def _tracking_figure(args: argparse.Namespace, run_dirs: list[Path]) -> str | None:
+    """DIR/compare_tracking.png: the runs' paths and path-frame errors side by
+    side (each against its re-timed reference where it has one); its name."""
+    from hil.runner.carplots import COMPARE_TRACKING, plot_compare_tracking
+    from hil.runner.finalize import retimed_reference_of
+
+    labels = []
+    for run_dir in run_dirs:
+        try:
+            info = json.loads((run_dir / "run.json").read_text())
+            labels.append(f"{info['controller']} ({info['trigger_mode']})")
+        except (OSError, ValueError, KeyError):
+            labels.append(run_dir.name)
+    try:
+        retimed = [retimed_reference_of(run_dir)[0] for run_dir in run_dirs]
+        return plot_compare_tracking(run_dirs, labels, args.out / COMPARE_TRACKING,
+                                     retimed).name
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"hil run: tracking comparison figure failed: {exc}", file=sys.stderr)
+        return None
 
 
 def _car_bus_report(args: argparse.Namespace) -> int:
@@ -423,7 +478,17 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
     print(f"wrote {out}/ ({info.get('mode')}, bus log, samples.csv, triggers.csv, metrics.json, "
           f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall"
           + _phases_text(info.get("phases_s")))
-    return 0 if controller["fault"] is None else 1
+    if metrics.get("diverged_at_s") is not None:
+        verdict = metrics.get("divergence") or {}
+        print(f"DIVERGED: {_run_label(args)} lost the path at t = "
+              f"{metrics['diverged_at_s']:.2f} s (L_e above {verdict.get('bound_m')} m for "
+              f"{verdict.get('hold_s')} s or more; metrics.json diverged_at_s); exit status 1")
+    # a run that did not do its job says so: a controller fault, or the car lost the path
+    return 0 if controller["fault"] is None and metrics.get("diverged_at_s") is None else 1
+
+
+def _run_label(args: argparse.Namespace) -> str:
+    return args.controller + (f" on {args.car}" if args.car else "")
 
 
 def _phases_text(phases: dict[str, float] | None) -> str:

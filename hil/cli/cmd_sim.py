@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, scenario
 
     from hil.common import cliargs
@@ -42,7 +43,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "sim", help="offline closed-loop simulation (no bus): metrics, plots, paper tables",
         description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--scenario", default="round", type=scenario,
-                        help="round | sudden | sudden-smooth | FILE.csv (header t,x,y or x,y)")
+                        help=f"{scenario_choices()} (header t,x,y or x,y)")
     parser.add_argument("--controller", default="et-acc", choices=(*CONTROLLER_NAMES, "all"),
                         help="controller law (all: every law, side by side)")
     parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/sim"),
@@ -262,9 +263,16 @@ def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]
             row += f"{fmt(ours):>{width}s}{fmt(theirs):>{width}s}"
         lines.append(row)
     for name in names:
-        if metrics_by_controller[name].get("diverged_at_s") is not None:
-            lines.append(f"{name}: DIVERGED at t = {metrics_by_controller[name]['diverged_at_s']:.2f} s "
-                         "(indices over the samples before that)")
+        m = metrics_by_controller[name]
+        if m.get("diverged_at_s") is not None:
+            if (m.get("divergence") or {}).get("kind") == "path":
+                verdict = m["divergence"]
+                lines.append(f"{name}: DIVERGED at t = {m['diverged_at_s']:.2f} s: lost the path "
+                             f"(L_e above {verdict['bound_m']:g} m for {verdict['hold_s']:g} s "
+                             "or more; indices over the whole run)")
+            else:
+                lines.append(f"{name}: DIVERGED at t = {m['diverged_at_s']:.2f} s "
+                             "(indices over the samples before that)")
     if paper:
         lines.append("CT: the paper's is on an i7-10875H (MATLAB); ours is this machine's wall clock.")
     if note:
@@ -284,8 +292,9 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from controller_app.law import CONTROLLER_NAMES, make_controller
     from controller_app.law.reference import ReferenceError, get_scenario
-    from hil.simulation.plots import plot_all
     from hil.simulation.link import LinkParams, frame_counts
+    from hil.simulation.metrics import divergence_message
+    from hil.simulation.plots import plot_all
     from hil.simulation.simulator import SimulationDiverged, simulate
 
     try:
@@ -333,7 +342,18 @@ def _run(args: argparse.Namespace) -> int:
             metrics: dict[str, Any] = result.metrics()
         except ValueError as exc:  # e.g. diverged before 5 s
             metrics = {"error": str(exc)}
-        metrics["diverged_at_s"] = result.diverged_at_s
+        # a numerical divergence (the plant left the numbers), or the car lost the path
+        verdict = result.divergence() if result.t_s.size >= 2 else None
+        if result.diverged_at_s is not None:
+            metrics["diverged_at_s"] = result.diverged_at_s
+            metrics["divergence"] = {**(verdict or {}), "kind": "numerical",
+                                     "diverged_at_s": result.diverged_at_s}
+        else:
+            metrics["diverged_at_s"] = None if verdict is None else verdict["diverged_at_s"]
+            metrics["divergence"] = None if verdict is None else {**verdict, "kind": "path"}
+            if metrics["diverged_at_s"] is not None:
+                log.warning("%s on %s: %s", name, scenario.name, divergence_message(verdict))
+                failed = True
         if result.link_frames is not None:
             metrics["link"] = frame_counts(result.link_frames)
         metrics["run"] = {**run_info, "controller": name}

@@ -17,6 +17,10 @@ A run folder (``hil run --out DIR``)::
     DIR/run.json                what ran: scenario, controller, mode, bus, time scale, wall time;
                                 ``interrupted`` when a signal ended it early
     DIR/*.png                   the figures of ``hil sim`` (hil.simulation.plots) for this run
+    DIR/reference_retimed.csv   a law that re-times the scenario's path (a reference governor)
+                                writes its timing here: t_s, x_m, y_m, vx_mps, vy_mps
+                                (ax_mps2, ay_mps2 optional); metrics.json then has the
+                                tracking indices against it too (``*_retimed_*``)
 
 A chain run (``hil run --car NAME``: controller, vehicle gateway, car emulator)
 has the gateway in the plant's place and adds::
@@ -29,6 +33,16 @@ has the gateway in the plant's place and adds::
     DIR/gateway_summary.json    the gateway: the link's summary, car engagements, the car side
     DIR/car_summary.json        the car emulator's status and the car side's clamp counters
     DIR/car_busload.md/.json    what the car bus carries, per ID
+    DIR/car_commands.csv        the car side, every 10 ms cycle (streamed): the link's held
+                                T, δ, the port's request, what its frames carried (held
+                                between frames), whether it clamped (``CarCommandSample``);
+                                ``now_s`` on the gateway's clock (and ``monotonic_s`` as
+                                processes); :func:`load_car_commands` adds scenario time
+    DIR/car_path.png, car_commands.png, car_errors.png
+                                the car segment: truth, estimate and reference paths; the
+                                commands as the law asked, as the link held them, as the
+                                port sent them (clamps marked) and as the car applied them;
+                                the path-frame errors on the truth
 
 The nodes write through small record objects (:class:`CsvControllerRecord`,
 :class:`CsvAppliedRecord`) that stream every row to disk, so memory stays flat
@@ -60,6 +74,15 @@ TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps",
                  "traction_applied_n", "steering_applied_rad", "car_engaged")
 GATEWAY_SUMMARY = "gateway_summary.json"
 CAR_SUMMARY = "car_summary.json"
+CAR_COMMANDS = "car_commands.csv"
+CAR_COMMAND_COLUMNS = ("now_s", "engaged", "traction_held_n", "steering_held_rad",
+                       "accel_request_mps2", "accel_sent_mps2", "accel_frame", "accel_clamped",
+                       "steering_request", "steering_sent", "steering_frame",
+                       "steering_clamped", "traction_sent_n", "steering_sent_rad")
+# a law's re-timed reference (a reference governor), and what a run folder may hold of it
+RETIMED_REFERENCE = "reference_retimed.csv"
+REFERENCE_COLUMNS = ("t_s", "x_m", "y_m", "vx_mps", "vy_mps", "ax_mps2", "ay_mps2")
+_SHORT_REFERENCE_COLUMNS = ("t", "x", "y", "vx", "vy", "ax", "ay")
 CAR_LOGS = {0: "car_bus", 2: "adas_bus"}  # opendbc bus number -> log name (+ .log)
 #: files whose presence means a folder holds a run (``--out`` refuses to mix runs)
 RUN_MARKERS = (RUN_INFO, METRICS, SAMPLES, TRIGGERS, CONTROLLER_SUMMARY, PLANT_SUMMARY,
@@ -215,3 +238,100 @@ def load_triggers(run_dir: Path) -> list[dict[str, Any]]:
     with open(run_dir / TRIGGERS, newline="") as handle:
         return [{**row, "t_s": float(row["t_s"]), "value": float(row["value"])}
                 for row in csv.DictReader(handle)]
+
+
+class CsvCarCommandRecord:
+    """Streams ``car_commands.csv``: one row per car-side cycle, ``now_s`` and a
+    :class:`hil.vehicle.carside.CarCommandSample` (and ``monotonic_s`` when the
+    gateway runs as a process on its own clock)."""
+
+    def __init__(self, path: Path, monotonic: bool = False) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.monotonic = monotonic
+        self._stream = _CsvStream(path, CAR_COMMAND_COLUMNS + (("monotonic_s",) if monotonic
+                                                               else ()))
+
+    def write(self, now_s: float, sample: tuple, monotonic_s: float | None = None) -> None:
+        row = (now_s, *sample)
+        self._stream.write(row + ((monotonic_s,) if self.monotonic else ()))
+
+    def close(self) -> None:
+        self._stream.close()
+
+
+def load_car_commands(run_dir: Path, time_scale: float = 1.0) -> dict[str, np.ndarray]:
+    """``car_commands.csv`` with ``t_s`` added: the scenario time of each cycle
+    on the controller's clock (``t = now − first_sample_now_s`` embedded; from
+    ``monotonic_s`` as :func:`hil.runner.chain.align_truth` does for processes,
+    ``t = (monotonic − origin) · time_scale − first_sample_now_s``, ``time_scale``
+    the run's). ValueError if the controller never took a sample (no time origin)."""
+    data = load_samples(run_dir, CAR_COMMANDS)
+    summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
+    first = summary.get("first_sample_now_s")
+    if first is None:
+        raise ValueError(f"{run_dir / CONTROLLER_SUMMARY}: the controller took no sample "
+                         f"(no time origin for {CAR_COMMANDS})")
+    if "monotonic_s" in data:
+        origin = summary.get("clock_origin_monotonic_s")
+        if origin is None:
+            raise ValueError(f"{run_dir / CONTROLLER_SUMMARY}: no clock_origin_monotonic_s "
+                             f"to align {CAR_COMMANDS}")
+        data["t_s"] = (data["monotonic_s"] - origin) * time_scale - first
+    else:
+        data["t_s"] = data["now_s"] - first
+    return data
+
+
+class CsvReferenceRecord:
+    """Streams a reference (``reference_retimed.csv``): t and the six values of
+    :class:`controller_app.law.types.Reference` per row."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream = _CsvStream(path, REFERENCE_COLUMNS)
+
+    def write(self, t_s: float, reference: tuple) -> None:
+        self._stream.write((t_s, *tuple(reference)[:6]))
+
+    def close(self) -> None:
+        self._stream.close()
+
+
+def load_reference_table(path: Path) -> dict[str, np.ndarray]:
+    """A reference as a table (t_s, x_m, y_m and, if present, vx_mps, vy_mps,
+    ax_mps2, ay_mps2) from a CSV whose header is a prefix of
+    :data:`REFERENCE_COLUMNS` of 3, 5 or 7 columns, or the same names short
+    (``t,x,y[,vx,vy[,ax,ay]]``). ValueError, naming the file and line, for a
+    wrong header, a short or non-numeric row, NaN/inf, fewer than 2 rows or a
+    time that does not increase."""
+    with open(path, newline="") as handle:
+        rows = list(csv.reader(handle))
+    if not rows:
+        raise ValueError(f"{path}: empty (expected a header t_s,x_m,y_m[,vx_mps,vy_mps])")
+    header = [cell.strip().lower() for cell in rows[0]]
+    width = len(header)
+    if width not in (3, 5, 7) or header not in (list(REFERENCE_COLUMNS[:width]),
+                                                list(_SHORT_REFERENCE_COLUMNS[:width])):
+        raise ValueError(f"{path}:1: header must be t_s,x_m,y_m[,vx_mps,vy_mps[,ax_mps2,"
+                         f"ay_mps2]] (or t,x,y[,vx,vy[,ax,ay]]), got {','.join(rows[0])!r}")
+    values = []
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != width:
+            raise ValueError(f"{path}:{lineno}: expected {width} columns, got {len(row)}")
+        try:
+            numbers = [float(cell) for cell in row]
+        except ValueError:
+            raise ValueError(f"{path}:{lineno}: non-numeric value in {row!r}") from None
+        if not all(math.isfinite(v) for v in numbers):
+            raise ValueError(f"{path}:{lineno}: NaN or infinite value in {row!r}")
+        values.append(numbers)
+    if len(values) < 2:
+        raise ValueError(f"{path}: need at least 2 rows, got {len(values)}")
+    data = np.array(values, dtype=float)
+    bad = np.flatnonzero(np.diff(data[:, 0]) <= 0.0)
+    if bad.size:
+        raise ValueError(f"{path}:{bad[0] + 3}: t must increase ({data[bad[0] + 1, 0]} after "
+                         f"{data[bad[0], 0]})")
+    return {name: data[:, i] for i, name in enumerate(REFERENCE_COLUMNS[:width])}

@@ -26,9 +26,10 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from hil.common.runfolder import (APPLIED, CAR_LOGS, CAR_SUMMARY, CONTROLLER_SUMMARY,
-                                  GATEWAY_SUMMARY, RECORDER_SUMMARY, TRUTH, TRUTH_COLUMNS,
-                                  CsvAppliedRecord, CsvControllerRecord, write_json)
+from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY,
+                                  CONTROLLER_SUMMARY, GATEWAY_SUMMARY, RECORDER_SUMMARY, TRUTH,
+                                  TRUTH_COLUMNS, CsvAppliedRecord, CsvCarCommandRecord,
+                                  CsvControllerRecord, write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
@@ -108,7 +109,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                      scenario.name, options.controller, setup.trigger_mode, 1.0,
                      sink=options.sink)
     extra_parts: list[RunPart] = []
-    applied = record = None
+    applied = record = car_commands = None
     should_stop = options.should_stop or (lambda: False)
     interrupted = False
     try:
@@ -124,6 +125,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         node = CarEmulatorNode(emulator, car_ends["emulator"])
         side = open_car_side(car, car_ends["side"], scenario.initial_state)
         applied = CsvAppliedRecord(run_dir / APPLIED)
+        car_commands = CsvCarCommandRecord(run_dir / CAR_COMMANDS)
         gateway = GatewayNode(gateway_bus, setup.codec, side,
                               GatewayConfig.from_codec(
                                   setup.codec, heartbeat_period_s=options.heartbeat_period_s),
@@ -144,6 +146,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         def before(now: float) -> None:
             node.step(now)
             gateway.step(now)
+            car_commands.write(now, side.command_sample())
 
         def after(now: float) -> None:
             for recorder in recorders:
@@ -167,7 +170,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         write_json(run_dir / RECORDER_SUMMARY, {r.path.name: r.summary() for r in recorders})
     finally:
         stop_parts(extra_parts)
-        for stream in (applied, record):
+        for stream in (applied, record, car_commands):
             if stream is not None:
                 stream.close()
         for bus in all_buses:

@@ -1,6 +1,7 @@
-"""After a run: metrics.json (the indices of (72), the keys of ``hil sim``), the
-figures of ``hil sim`` and run.json, then the post-process hooks (the
-bus-load report)."""
+"""After a run: metrics.json (the indices of (72), the keys of ``hil sim``, the
+path-frame indices, the divergence verdict), the figures of ``hil sim`` (and of
+the car segment for a chain run) and run.json, then the post-process hooks
+(the bus-load report)."""
 from __future__ import annotations
 
 import json
@@ -10,8 +11,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RUN_INFO, TRUTH,
-                                  load_samples, write_json)
+from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RETIMED_REFERENCE,
+                                  RUN_INFO, TRUTH, load_reference_table, load_samples,
+                                  write_json)
 
 logger = logging.getLogger(__name__)
 
@@ -57,17 +59,43 @@ def estimator_errors(samples: dict[str, np.ndarray], truth: dict[str, np.ndarray
             "estimator_heading_max_rad": float(np.max(np.abs(heading)))}
 
 
+def retimed_reference_of(run_dir: Path, retimed: Any = None) -> tuple[Any, str | None]:
+    """The re-timed reference to compute the indices against, and what it is:
+    ``retimed`` if given (a callable t -> Reference, a table, or a CSV path),
+    else the run folder's ``reference_retimed.csv`` if a law wrote one, else
+    (None, None). A CSV that does not read raises ValueError (file and line)."""
+    if retimed is None:
+        path = run_dir / RETIMED_REFERENCE
+        return (load_reference_table(path), RETIMED_REFERENCE) if path.is_file() else (None, None)
+    if isinstance(retimed, (str, Path)):
+        return load_reference_table(Path(retimed)), str(retimed)
+    return retimed, "callable" if callable(retimed) else "table"
+
+
 def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
-                 hooks: list[Callable[[Path, dict[str, Any]], None]] | None = None
-                 ) -> dict[str, Any]:
+                 hooks: list[Callable[[Path, dict[str, Any]], None]] | None = None,
+                 retimed: Any = None) -> dict[str, Any]:
     """metrics.json, the figures, run.json, then the post-process hooks. A chain
     run (``truth.csv`` present) has its indices on the car emulator's ground
-    truth, and the estimator's errors beside them."""
+    truth, and the estimator's errors beside them. ``retimed``: a re-timed
+    reference (:func:`retimed_reference_of`; by default the folder's
+    ``reference_retimed.csv``): the tracking indices against it too
+    (``*_retimed_*``), and the divergence verdict on it. A run that lost the
+    path (:func:`hil.simulation.metrics.divergence_verdict`) has
+    ``diverged_at_s`` set and logs a WARNING."""
+    from hil.simulation.metrics import divergence_message
+
     samples = load_samples(run_dir)
     controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
     truth = load_samples(run_dir, TRUTH) if (run_dir / TRUTH).exists() else None
     metrics: dict[str, Any]
     result = None
+    verdict = None
+    try:
+        retimed, retimed_name = retimed_reference_of(run_dir, retimed)
+    except (OSError, ValueError) as exc:  # a law's file that does not read: said, not fatal
+        logger.error("re-timed reference ignored: %s", exc)
+        retimed, retimed_name = None, None
     if samples["t_s"].size >= 2:
         seen = {name: samples[name] for name in STATE_NAMES}
         if truth is not None:
@@ -76,9 +104,10 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
                                      run_info.get("controller", ""),
                                      controller_summary.get("law_compute_s"))
         try:
-            metrics = result.metrics()
+            metrics = result.metrics(retimed=retimed)
         except ValueError as exc:  # e.g. a run that faulted before t = 5 s
             metrics = {"error": str(exc)}
+        verdict = {**result.divergence(retimed), "kind": "path"}
         if truth is not None and "error" not in metrics:
             metrics.update(estimator_errors(seen, truth))
             metrics["car_engaged_fraction"] = float(np.mean(truth["car_engaged"]))
@@ -93,7 +122,11 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
                 metrics["car_clamps"] = json.loads(car.read_text())["car_side"].get("clamps")
     else:
         metrics = {"error": "fewer than 2 controller samples"}
-    metrics["diverged_at_s"] = None
+    metrics["retimed_reference"] = retimed_name
+    metrics["diverged_at_s"] = None if verdict is None else verdict["diverged_at_s"]
+    metrics["divergence"] = verdict
+    if metrics["diverged_at_s"] is not None:
+        logger.warning("%s: %s", run_dir, divergence_message(verdict))
     metrics["fault"] = controller_summary.get("fault")
     metrics["interrupted"] = bool(run_info.get("interrupted", False))
     metrics["run"] = run_info
@@ -104,6 +137,15 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
             plot_all([result], run_dir)
         except Exception:  # noqa: BLE001 - plots must not lose the run folder
             logger.exception("plots failed (the rest of the run folder is written)")
+        if truth is not None:
+            try:
+                from hil.runner.carplots import plot_car_segment
+                plot_car_segment(run_dir, retimed=retimed,
+                                 time_scale=float(run_info.get("time_scale", 1.0) or 1.0),
+                                 label=run_info.get("controller"))
+            except Exception:  # noqa: BLE001
+                logger.exception("car segment plots failed (the rest of the run folder is "
+                                 "written)")
     write_json(run_dir / RUN_INFO, run_info)
     for hook in hooks or ():
         try:

@@ -17,7 +17,7 @@ class OptionRefused(UsageError):
 
 @dataclass(frozen=True)
 class RunOptions:
-    scenario: str = "round"  # round | sudden | sudden-smooth | FILE.csv
+    scenario: str = "round"  # a name of controller_app.law.reference.SCENARIOS | FILE.csv
     controller: str = "et-acc"  # a name of controller_app.law.CONTROLLER_NAMES
     run_dir: Path = Path("runs/hil")
     trigger_mode: str | None = None  # None: the controller's default

@@ -21,8 +21,9 @@ import time
 from typing import Any
 
 from hil.common.process import ForkRefused, fork_module, wait_ready
-from hil.common.runfolder import (APPLIED, CAR_LOGS, CAR_SUMMARY, CAR_TRUTH, CONTROLLER_SUMMARY,
-                                  GATEWAY_SUMMARY, PLANT_SUMMARY, RECORDER_SUMMARY, write_json)
+from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY, CAR_TRUTH,
+                                  CONTROLLER_SUMMARY, GATEWAY_SUMMARY, PLANT_SUMMARY,
+                                  RECORDER_SUMMARY, write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts, stop_process
 from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
@@ -198,7 +199,8 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                     "gateway", "--car", options.car, *car_argv,
                     *_named_bus_argv("link", options.bus_config), *scale,
                     "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
-                    "--applied", str(run_dir / APPLIED), *heartbeat, *rt_priority,
+                    "--applied", str(run_dir / APPLIED),
+                    "--car-commands", str(run_dir / CAR_COMMANDS), *heartbeat, *rt_priority,
                     *(["--arm"] if options.arm else [])])]
         else:
             nodes = [("plant", [

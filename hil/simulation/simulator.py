@@ -39,8 +39,10 @@ from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import standstill
 from hil.simulation.link import CommandLink, LinkFrame, LinkParams
-from hil.simulation.metrics import compute_metrics, tracking_errors
 from hil.common.errors import RunFailedError
+from hil.simulation.metrics import (compute_metrics, divergence_verdict, path_frame_errors,
+                                    path_metrics, reference_samples, retimed_indices,
+                                    tracking_errors)
 
 log = logging.getLogger(__name__)
 
@@ -103,10 +105,38 @@ class SimulationResult:
     def steering_trigger_s(self) -> np.ndarray:
         return self.t_s[self.steering_sent]
 
-    def metrics(self, start_s: float = 5.0) -> dict[str, Any]:
-        return compute_metrics(self.t_s, self.distance_error_m, self.heading_error_rad,
-                               self.traction_n, self.steering_rad, self.traction_sent,
-                               self.steering_sent, start_s=start_s, ct_s=self.ct_s)
+    def path_frame_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(e_s, e_n, e_ψ) against the scenario's reference
+        (:func:`hil.simulation.metrics.path_frame_errors`)."""
+        return path_frame_errors(self.state[:, 0], self.state[:, 1], self.state[:, 2],
+                                 *self.reference.T)
+
+    def metrics(self, start_s: float = 5.0, retimed: Any = None) -> dict[str, Any]:
+        """The indices of (72), the smoothness indices and the path-frame
+        indices, on the scenario's reference; with ``retimed`` (a callable
+        t -> Reference or a table, :func:`hil.simulation.metrics.reference_samples`)
+        the tracking indices against it too (``*_retimed_*``)."""
+        out = compute_metrics(self.t_s, self.distance_error_m, self.heading_error_rad,
+                              self.traction_n, self.steering_rad, self.traction_sent,
+                              self.steering_sent, start_s=start_s, ct_s=self.ct_s)
+        out.update(path_metrics(self.t_s, *self.path_frame_errors(), start_s=start_s))
+        if retimed is not None:
+            out.update(retimed_indices(self.t_s, self.state[:, 0], self.state[:, 1],
+                                       self.state[:, 2], retimed, start_s))
+        return out
+
+    def divergence(self, retimed: Any = None) -> dict[str, Any]:
+        """The divergence verdict (:func:`hil.simulation.metrics.divergence_verdict`)
+        on L_e against the re-timed reference if given, else the scenario's;
+        ``reference`` says which."""
+        le = self.distance_error_m
+        if retimed is not None:
+            ref = reference_samples(self.t_s, retimed)
+            le = tracking_errors(self.state[:, 0], self.state[:, 1], self.state[:, 2],
+                                 ref[:, 0], ref[:, 1])[0]
+        verdict = divergence_verdict(self.t_s, le)
+        verdict["reference"] = "scenario" if retimed is None else "retimed"
+        return verdict
 
     def timeseries(self) -> dict[str, np.ndarray]:
         """Flat name -> array mapping (for npz / CSV)."""

@@ -1,7 +1,7 @@
 """The sweep file (TOML) and its expansion into runs.
 
     name = "remark2-round"
-    scenarios = ["round"]              # round | sudden | sudden-smooth | FILE.csv
+    scenarios = ["round"]              # names of reference.SCENARIOS (lane-change, ...) | FILE.csv
     controllers = ["et-acc"]           # any name make_controller knows
     perturbations = 7                  # runs per point: ψ(0) + k·perturbation_rad, k = -3..3
     # engines = ["offline"]            # offline (hil/simulation/) | bus (the embedded HIL run)

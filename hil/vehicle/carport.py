@@ -246,6 +246,13 @@ class CarPort:
         self.last_sent: list[CanFrame] = []
         self.last_request: tuple[float, float] | None = None  # (steering command, accel)
         self.accel_sent_mps2 = 0.0  # the acceleration the last command frame asked for
+        self.steering_sent = 0.0  # the steering command the last steering frame carried
+        # this cycle's CarControl (steering command, accel), also while inactive (the
+        # disengage path), whether its frames carried steering / acceleration, and
+        # whether the port changed them (the clamp counters' rule)
+        self.last_control: tuple[float, float] = (0.0, 0.0)
+        self.last_carried: tuple[bool, bool] = (False, False)
+        self.last_clamped: tuple[bool, bool] = (False, False)
 
     # ------------------------------------------------------------ receive
     def update(self, t_ns: int, frames: list[CanFrame]):
@@ -309,29 +316,40 @@ class CarPort:
         readback: CommandReadback = self.behaviour.read_commands(frames, self.profile)
         if readback.accel_mps2 is not None:
             self.accel_sent_mps2 = readback.accel_mps2
+        if readback.steering is not None:
+            self.steering_sent = readback.steering
+        steer_req = (cc.actuators.steeringAngleDeg if self.params.steering == ANGLE
+                     else cc.actuators.curvature)
+        self.last_control = (float(steer_req), float(cc.actuators.accel))
+        self.last_carried = (readback.steering is not None, readback.accel_mps2 is not None)
         if active:
-            steer_req = (cc.actuators.steeringAngleDeg if self.params.steering == ANGLE
-                         else cc.actuators.curvature)
-            self.last_request = (float(steer_req), float(cc.actuators.accel))
-            self._count_clamps(readback, float(steer_req), float(cc.actuators.accel))
+            self.last_request = self.last_control
+            self.last_clamped = self._count_clamps(readback, *self.last_control)
         else:
             self.last_request = None
+            self.last_clamped = (False, False)
         return frames
 
-    def _count_clamps(self, readback: CommandReadback, steer_req: float, accel_req: float) -> None:
+    def _count_clamps(self, readback: CommandReadback, steer_req: float, accel_req: float
+                      ) -> tuple[bool, bool]:
+        """Count this cycle's frames; whether the port changed (steering, accel)."""
         c = self.clamps
+        clamped = [False, False]
         if readback.steering is not None:
             c.steering_frames += 1
             excess = abs(readback.steering - steer_req)
             if excess > 0.5 * readback.steering_lsb + 1e-12:
                 c.steering_clamped += 1
                 c.steering_max_excess = max(c.steering_max_excess, excess)
+                clamped[0] = True
         if readback.accel_mps2 is not None:
             c.accel_frames += 1
             excess = abs(readback.accel_mps2 - accel_req)
             if excess > 0.5 * readback.accel_lsb + 1e-12:
                 c.accel_clamped += 1
                 c.accel_max_excess_mps2 = max(c.accel_max_excess_mps2, excess)
+                clamped[1] = True
+        return clamped[0], clamped[1]
 
 
 def fingerprint_of(frames: Iterable[CanFrame]) -> dict[int, dict[int, int]]:

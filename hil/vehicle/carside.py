@@ -22,10 +22,11 @@ the port reads both. Whether a bus may carry commands at all (test bus or
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import can
 from opendbc.can.dbc import DBC
@@ -36,6 +37,31 @@ from hil.vehicle.estimator import EstimatorParams, PoseEstimate, PoseEstimator
 from hil.vehicle.interface import CarSideStatus
 
 logger = logging.getLogger(__name__)
+
+
+class CarCommandSample(NamedTuple):
+    """One 10 ms cycle of the car side's commands (``car_commands.csv``): what
+    it was given (the link's held T and δ), what it asked the port for
+    (CarControl, in the port's units: acceleration [m/s²]; steering-wheel angle
+    [deg] for an angle-steered car, curvature [1/m] for a curvature-steered
+    one), what the port's frames carried (the last value sent, held between
+    the frames; ``*_frame`` = 1 when this cycle sent one) and whether the port
+    changed it (``*_clamped``: the rule of the clamp counters), and what was
+    sent in the law's units (T = m·a, δ from the steering command)."""
+
+    engaged: int  # the car side had the car engaged this cycle
+    traction_held_n: float  # T given by the link [N]
+    steering_held_rad: float  # δ given by the link [rad]
+    accel_request_mps2: float  # CarControl accel (the disengage braking while off) [m/s²]
+    accel_sent_mps2: float  # acceleration in the port's last frame [m/s²]
+    accel_frame: int  # this cycle sent an acceleration frame
+    accel_clamped: int  # ... and the port changed the request
+    steering_request: float  # CarControl steering [deg of wheel, or 1/m]
+    steering_sent: float  # steering in the port's last frame [deg of wheel, or 1/m]
+    steering_frame: int
+    steering_clamped: int
+    traction_sent_n: float  # m · accel_sent [N]
+    steering_sent_rad: float  # road-wheel angle of steering_sent [rad]
 
 
 @dataclass(frozen=True)
@@ -82,6 +108,7 @@ class CarSide:
         # cycles the link asked to engage and a blocker kept the car off, by
         # blocker: why a car did not engage, in the summary
         self.blocked_cycles: dict[str, int] = {}
+        self._held = (0.0, 0.0)  # the commands of the last step, as the port got them
 
     # ---------------------------------------------------------------- rx
     def _drop(self, reason: str, t_s: float, msg: can.Message) -> None:
@@ -155,8 +182,21 @@ class CarSide:
 
         traction = held_traction_n if finite else 0.0
         steering = held_steering_rad if finite else 0.0
+        self._held = (traction, steering)
         frames = self.port.actuate(t_ns, traction, steering, self.active)
         return self._send(t_s, frames)
+
+    def command_sample(self) -> CarCommandSample:
+        """This cycle's commands, given to sent (after :meth:`step`)."""
+        port = self.port
+        steer_request, accel_request = port.last_control
+        carried, clamped = port.last_carried, port.last_clamped
+        return CarCommandSample(
+            int(self.active), self._held[0], self._held[1], accel_request,
+            port.accel_sent_mps2, int(carried[1]), int(clamped[1]), steer_request,
+            port.steering_sent, int(carried[0]), int(clamped[0]),
+            port.params.traction_force(port.accel_sent_mps2),
+            port.params.road_wheel_angle(port.steering_sent))
 
     def _disengage(self, t_s: float, reason: str) -> None:
         self.active = False
@@ -206,4 +246,6 @@ class CarSide:
             "frames_dropped": dict(self.dropped), "send_errors": self.send_errors,
             "non_finite_commands": self.non_finite_commands,
             "clamps": self.port.clamps.as_dict(),
+            # the port's figures (what converts car_commands.csv's units)
+            "port_params": dataclasses.asdict(self.port.params),
         }
