@@ -225,9 +225,10 @@ def run_bus(task: Any, row: dict[str, Any]) -> None:
     if "error" in metrics:
         row.update(status="failed", error=f"no indices: {metrics['error']}")
         return
-    from hil.simulation.metrics import METRIC_KEYS
+    from hil.simulation.metrics import METRIC_KEYS, PATH_METRIC_KEYS
 
-    row.update({key: metrics.get(key) for key in METRIC_KEYS})
+    row.update({key: metrics.get(key) for key in (*METRIC_KEYS, *PATH_METRIC_KEYS)})
+    row["diverged_at_s"] = metrics.get("diverged_at_s")  # lost the path (the verdict)
     if row["controller_fault"]:
         row.update(status="failed", error=f"controller fault {row['controller_fault']} at "
                                           f"t={controller.get('fault_at_s')} s")

@@ -70,6 +70,9 @@ def pareto_front(xs: list[float], ys: list[float]) -> list[int]:
     return front
 
 
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")  # one per law on the Pareto plots
+
+
 def _colours(points: list[dict], name: str | None):
     """(values for scatter, colour map or None, legend entries) for a parameter."""
     if name is None:
@@ -91,19 +94,28 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
     colours, cmap, legend = _colours(points, colour_by)
     xs = [p[f"{x_key}_median"] for p in points]
     scatter = None
+    # several laws: one marker shape each (the colour stays the swept parameter's)
+    laws = list(dict.fromkeys(p.get("controller") for p in points))
+    shapes = {law: MARKERS[i % len(MARKERS)] for i, law in enumerate(laws)}
     for ax, y_key in zip(axes, ("mte_le_m", "mte_psi_rad")):
         ys = [p[f"{y_key}_median"] for p in points]
         low = [p[f"{y_key}_median"] - p[f"{y_key}_min"] for p in points]
         high = [p[f"{y_key}_max"] - p[f"{y_key}_median"] for p in points]
         ax.errorbar(xs, ys, yerr=[low, high], fmt="none", ecolor="0.7", elinewidth=0.8, zorder=1)
-        scatter = ax.scatter(xs, ys, c=colours, cmap=cmap, s=36, edgecolors="k",
-                             linewidths=0.4, zorder=2)
+        for law in laws:
+            mine = [i for i, p in enumerate(points) if p.get("controller") == law]
+            scatter = ax.scatter([xs[i] for i in mine], [ys[i] for i in mine],
+                                 c=[colours[i] for i in mine], cmap=cmap, s=36,
+                                 marker=shapes[law], edgecolors="k", linewidths=0.4, zorder=2,
+                                 **({"vmin": min(colours), "vmax": max(colours)}
+                                    if cmap is not None else {}))
         front = pareto_front(xs, ys)
         ax.step([xs[i] for i in front], [ys[i] for i in front], where="post", color="crimson",
                 lw=1.2, zorder=3, label="Pareto front")
         several = len({p.get("engine") for p in points}) > 1
         for i in front:  # name the points worth choosing from
-            name = (f"{points[i]['engine']}: " if several else "") + points[i]["label"]
+            name = ((f"{points[i]['controller']} " if len(laws) > 1 else "")
+                    + (f"{points[i]['engine']}: " if several else "") + points[i]["label"])
             ax.annotate(name, (xs[i], ys[i]), xytext=(4, 4),
                         textcoords="offset points", fontsize=6.5, color="crimson")
         if min(xs) > 0 and max(xs) / min(xs) > 10:
@@ -112,13 +124,22 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
         ax.set_ylabel(LABELS[y_key])
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
+    law_colour = dict(legend) if colour_by == "controller" else {}
+    shape_handles = [plt.Line2D([], [], marker=shapes[law], ls="",
+                                color=law_colour.get(str(law), "0.6"), markeredgecolor="k",
+                                label=str(law)) for law in laws] if len(laws) > 1 else []
     if cmap is not None and scatter is not None:
         fig.colorbar(scatter, ax=axes, label=_short(colour_by), shrink=0.9)
-    elif legend:
+        if shape_handles:
+            axes[0].legend(handles=shape_handles + [plt.Line2D([], [], color="crimson",
+                                                               label="Pareto front")],
+                           title="law", fontsize=8, loc="best")
+    elif legend or shape_handles:
         handles = [plt.Line2D([], [], marker="o", ls="", color=c, markeredgecolor="k", label=l)
-                   for l, c in legend]
+                   for l, c in legend if colour_by != "controller"] + shape_handles
         axes[1].legend(handles=handles + [plt.Line2D([], [], color="crimson", label="Pareto front")],
-                       title=_short(colour_by) if colour_by else None, fontsize=8,
+                       title=_short(colour_by) if colour_by and colour_by != "controller"
+                       else ("law" if shape_handles else None), fontsize=8,
                        loc="best")
     fig.suptitle(f"{title}: bus load vs tracking error (median over ψ(0) perturbations, "
                  "bars: range)", fontsize=10)

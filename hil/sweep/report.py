@@ -9,10 +9,13 @@ from typing import Any
 from hil.sweep.plots import pareto_front
 
 COLUMNS = (("mte_le_m", "MTE-L_e [m]"), ("mte_psi_rad", "MTE-ψ_e [rad]"),
+           ("cross_track_mean_m", "cross-track [m]"),
            ("mci_t_n", "MCI-T [N]"), ("mci_delta_rad", "MCI-δ [rad]"), ("tst_t", "TST-T"),
            ("tst_delta", "TST-δ"), ("command_bits", "command bits"))
 COUNTS = ("tst_t", "tst_delta", "command_frames", "command_bits")
 TITLES = {**dict(COLUMNS), "command_frames": "command frames", "ct_s": "CT [s]",
+          "cross_track_max_m": "cross-track max [m]", "along_track_mean_m": "along-track [m]",
+          "heading_path_mean_rad": "heading to the tangent [rad]",
           "traction_frames_dropped": "T frames lost", "steering_frames_dropped": "δ frames lost",
           "traction_lost_e2e": "T lost (E2E)", "steering_lost_e2e": "δ lost (E2E)",
           "e2e_wrong_sequence": "E2E wrong sequence", "e2e_repeated": "E2E repeated",
@@ -61,6 +64,8 @@ def points_markdown(points: list[dict[str, Any]], columns=COLUMNS, ranges=None,
             cells.append(cell(p, key, ranges is None or key in ranges))
         if p.get("n_failed"):
             cells[0] += f" ({p['n_failed']} of {p['n_runs']} failed)"
+        if p.get("n_diverged"):
+            cells[0] += f" ({p['n_diverged']} of {p['n_runs']} lost the path)"
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -84,6 +89,7 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
     if len(spec.engines) > 1:
         lead.insert(len(lead) - 1, "engine")
     n_failed = sum(1 for r in rows if r["status"] != "ok")
+    n_lost = sum(1 for r in rows if r["status"] == "ok" and r.get("diverged_at_s") is not None)
     lines = [f"# Sweep `{spec.name}`", ""]
     if spec.description:
         lines += [spec.description.strip(), ""]
@@ -92,7 +98,9 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         + (f" (git `{facts['git']}`)" if facts.get("git") else ""),
         f"- {len(rows)} runs = {len(points)} points × {spec.perturbations} ψ(0) perturbations "
         f"(ψ(0) + k·{spec.perturbation_rad:g} rad); {facts['ran']} run now, "
-        f"{facts['reused']} taken from the journal; {n_failed} failed",
+        f"{facts['reused']} taken from the journal; {n_failed} failed"
+        + (f"; {n_lost} lost the path (L_e above the divergence bound, docs/simulation.md)"
+           if n_lost else ""),
         f"- executed on {facts['backend']}: {facts['wall_s']:.1f} s"
         + (f" ({facts['ran'] / facts['wall_s']:.2f} runs/s)" if facts['ran'] and facts['wall_s'] > 0
            else ""),

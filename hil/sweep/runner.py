@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from hil.common import resources
-from hil.simulation.metrics import METRIC_KEYS
 from hil.common.errors import HilError
+from hil.simulation.metrics import METRIC_KEYS, PATH_METRIC_KEYS
 
 # the packages and files whose source decides a run's result (the code version)
 _SOURCE_PACKAGES = ("controller_app", "plant_emulator", "hil.simulation", "hil.busload", "hil.common")
@@ -30,7 +30,9 @@ _SOURCE_MODULES = ("hil.sweep.runner", "hil.sweep.busbits", "hil.sweep.kinds")
 _BUS_SOURCE_PACKAGES = ("hil.runner", "hil.link")
 _BUS_SOURCE_MODULES = ("hil.sweep.bus",)
 
-RESULT_COLUMNS = (*METRIC_KEYS, "diverged_at_s",
+# diverged_at_s: the plant's state left the numbers (the run failed), or the vehicle
+# lost the path (hil.simulation.metrics.divergence_verdict; the run keeps its indices)
+RESULT_COLUMNS = (*METRIC_KEYS, *PATH_METRIC_KEYS, "diverged_at_s",
                   "traction_frames", "steering_frames", "command_frames",
                   "traction_bits", "steering_bits", "command_bits",
                   "traction_frames_dropped", "steering_frames_dropped")
@@ -140,6 +142,7 @@ def run_one(task: Any) -> dict[str, Any]:
                        diverged_at_s=exc.result.diverged_at_s)
             return row
         row.update(result.metrics())
+        row["diverged_at_s"] = result.divergence()["diverged_at_s"]
         if result.link_frames is not None:
             sent = {"traction": [f.value for f in result.link_frames if f.command == 0],
                     "steering": [f.value for f in result.link_frames if f.command == 1]}

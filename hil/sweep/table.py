@@ -15,7 +15,7 @@ bus engine also :data:`hil.sweep.bus.BUS_RESULT_COLUMNS`, empty in its offline
 rows), ``status``, ``error``, ``wall_s``, ``worker``, ``code_version``.
 
 Point table: the point's input columns, ``n_runs``, ``n_ok``, ``n_failed``,
-``first_error``, and ``<index>_median``, ``_min``, ``_max`` over its
+``n_diverged`` (successful runs that lost the path, ``diverged_at_s`` set), ``first_error``, and ``<index>_median``, ``_min``, ``_max`` over its
 successful runs for every index of :data:`AGGREGATED`; with the bus engine
 also over *every* run of the point that has them (a run the controller's
 fault cut short did meet the plant's supervision) for
@@ -32,8 +32,9 @@ from hil.sweep.bus import BUS_AGGREGATED, BUS_RESULT_COLUMNS
 from hil.sweep.runner import RESULT_COLUMNS
 
 AGGREGATED = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
-              "command_frames", "command_bits", "traction_frames_dropped",
-              "steering_frames_dropped", "ct_s")
+              "cross_track_mean_m", "cross_track_max_m", "along_track_mean_m",
+              "heading_path_mean_rad", "command_frames", "command_bits",
+              "traction_frames_dropped", "steering_frames_dropped", "ct_s")
 # columns that depend on the machine, not on the inputs (left out of equality checks)
 TIMING_COLUMNS = ("ct_s", "wall_s", "worker")
 PER_RUN_COLUMNS = ("run_key", "perturbation", "psi0_offset_rad", "inputs_json",
@@ -88,8 +89,10 @@ def point_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                  and all(m.get(k) == v for m in members)}  # inputs shared by the point
         ok = [m for m in members if m["status"] == "ok"]
         failed = [m for m in members if m["status"] != "ok"]
+        # runs that kept their indices but lost the path (the divergence verdict)
+        lost = [m for m in ok if m.get("diverged_at_s") is not None]
         point.update(n_runs=len(members), n_ok=len(ok), n_failed=len(failed),
-                     first_error=failed[0]["error"] if failed else "")
+                     n_diverged=len(lost), first_error=failed[0]["error"] if failed else "")
         keys = [(key, ok) for key in AGGREGATED]
         if any(key in first for key in BUS_AGGREGATED):  # a sweep with the bus engine
             keys += [(key, members) for key in BUS_AGGREGATED]
