@@ -122,3 +122,25 @@ def test_every_car_bus_frame_passes_opendbcs_parser_at_the_cars_cadence(chain_ru
         print(f"[hil tier] {spec.name} 0x{spec.address:X}: {rate:.2f} Hz simulated "
               f"(nominal {1 / spec.period_s:.1f})")
         assert abs(rate * spec.period_s - 1.0) <= 0.02, spec.name
+
+
+def test_the_gateway_process_records_the_car_commands(chain_run):
+    """``hil gateway --car-commands``: car_commands.csv, every cycle with its
+    CLOCK_MONOTONIC instant; its clamps add up to the car side's counters, and
+    the engaged cycles fall inside the run on the controller's time axis."""
+    from hil.common.runfolder import load_car_commands
+
+    out = chain_run["out"]
+    commands = load_car_commands(out, CHAIN_TIME_SCALE)
+    clamps = json.loads((out / "car_summary.json").read_text())["car_side"]["clamps"]
+    engaged = commands["engaged"] == 1
+    assert int(commands["steering_clamped"].sum()) == clamps["steering_clamped"]
+    assert int(commands["accel_clamped"].sum()) == clamps["accel_clamped"]
+    assert int(np.count_nonzero(commands["steering_frame"][engaged])) == clamps["steering_frames"]
+    assert int(np.count_nonzero(commands["accel_frame"][engaged])) == clamps["accel_frames"]
+    times = commands["t_s"][engaged]
+    print(f"[hil tier] car commands: {commands['t_s'].size} cycles, engaged from "
+          f"{times.min():.3f} to {times.max():.3f} s (scenario time)")
+    # engaged on the first command (sample 0, one 10 ms cycle later at the gateway),
+    # off at the stop; the clocks are mapped within a cycle (align_truth's bound)
+    assert -0.02 <= times.min() <= 0.05 and times.max() <= DURATION_S + 0.5

@@ -141,3 +141,51 @@ def test_paper_scenarios():
         sc = get_scenario(name)
         assert sc.duration_s == duration
         assert sc.initial_state == pytest.approx((0.0, 0.0, math.radians(45.0), 0.0, 0.0, 0.0))
+
+
+def test_lane_change_from_rest_to_15_mps_then_3_5_m_left():
+    from controller_app.law.reference import LANE_CHANGE, smoothstep5
+
+    sc = get_scenario("lane-change")
+    lc = sc.reference
+    assert sc.initial_state == (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # at rest, heading +x
+    assert sc.duration_s == 46.0 and LANE_CHANGE.change_start_s == 30.0
+    start = lc(0.0)
+    assert tuple(start) == (2.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the target 2 m ahead, at rest
+    # at speed after T_a = 20 s: 150 m covered (V T_a / 2), then 15 m/s straight
+    assert tuple(lc(20.0)) == pytest.approx((152.0, 0.0, 15.0, 0.0, 0.0, 0.0), abs=1e-12)
+    assert tuple(lc(30.0)) == pytest.approx((302.0, 0.0, 15.0, 0.0, 0.0, 0.0), abs=1e-12)
+    # the lane change: 3.5 m to the left over 6 s, straight in the new lane after it
+    assert lc(33.0).y_m == pytest.approx(1.75, abs=1e-12)
+    assert tuple(lc(36.0)) == pytest.approx((392.0, 3.5, 15.0, 0.0, 0.0, 0.0), abs=1e-12)
+    assert lc(46.0).x_m == pytest.approx(542.0, abs=1e-12)
+    # analytic derivatives are those of the positions, inside every phase
+    assert_consistent_derivatives(lc, np.concatenate((np.linspace(0.5, 19.5, 7),
+                                                      np.linspace(30.1, 35.9, 7))))
+    # C²: position, velocity and acceleration continuous at every phase boundary
+    for edge in (20.0, 30.0, 36.0):
+        before, after = lc(edge - 1e-7), lc(edge + 1e-7)
+        assert after == pytest.approx(before, abs=1e-5), edge
+    # the envelope the docs state: peak acceleration 1.41 m/s², lateral 0.56 m/s²
+    t = np.linspace(0.0, 46.0, 46001)
+    refs = np.array([tuple(lc(tk)) for tk in t])
+    assert refs[:, 4].max() == pytest.approx(15.0 / 20.0 * 1.875, rel=1e-6)
+    assert np.abs(refs[:, 5]).max() == pytest.approx(3.5 / 36.0 * 10.0 / math.sqrt(3.0),
+                                                     rel=1e-4)
+    assert smoothstep5(-1.0) == (0.0, 0.0, 0.0) and smoothstep5(2.0) == (1.0, 0.0, 0.0)
+
+
+def test_every_scenario_help_lists_the_registry(monkeypatch):
+    """--scenario's help is made from SCENARIOS: a scenario added to it shows
+    in every subcommand that takes one."""
+    from controller_app.law import reference
+    from hil.cli.app import build_parser
+
+    monkeypatch.setitem(reference.SCENARIOS, "figure-eight-test",
+                        reference.SCENARIOS["round-smooth"])
+    for command in ("run", "sim", "plant", "controller", "gateway", "car"):
+        parser = build_parser(only=command)
+        sub = next(a for a in parser._actions if a.dest == "command").choices[command]
+        text = next(a for a in sub._actions if a.dest == "scenario").help
+        for name in (*reference.SCENARIOS, "FILE.csv"):
+            assert name in text, (command, name)
