@@ -22,15 +22,25 @@ default; on SocketCAN as processes, the link on --channel and the car on
     hil run --car TESLA_MODEL_3 --interface socketcan --channel vcan0 \
             --car-interface socketcan --car-channel vcan1 --adas-channel vcan2 --out runs/t
 
-With ``--compare-with LAW ...`` the same run with each other law into DIR/LAW/
-(same options, scenario and trigger mode), and one page comparing them all
-(with ``--compare-periodic`` the baseline too): DIR/busload_compare.md/.json/.png:
+With ``--compare-with LAW[,LAW]`` the same run with each other law into DIR/LAW/
+(same options, scenario, car and trigger mode), and one page comparing them all
+(with ``--compare-periodic`` the baseline too): DIR/busload_compare.md/.json/.png
+(link frames and bits, tracking indices, the verdict, a car port's clamps, δ
+chatter) and DIR/compare_tracking.png (paths and path-frame errors overlaid):
 
     hil run --scenario round --compare-with et-acc-smooth --compare-periodic --out runs/r
+    hil run --car TESLA_MODEL_3 --scenario lane-change --compare-with et-acc-smooth,rdc --out runs/lc
 
 Writes the run folder DIR (see hil/common/runfolder.py): bus.log, samples.csv,
-triggers.csv, metrics.json (the keys of ``hil sim``), the figures, and the
-per-process summaries (frames sent per ID, rejections, timing).
+triggers.csv, metrics.json (the keys of ``hil sim``, the path-frame indices,
+the divergence verdict), the figures, and the per-process summaries (frames
+sent per ID, rejections, timing); with --car also truth.csv, car_commands.csv
+and the car segment's figures (car_path/car_commands/car_errors.png).
+
+Exit status: 0 the run kept its path and nothing faulted; 1 a controller fault,
+or the vehicle lost the path (L_e above 10 m for 3 s: diverged_at_s in
+metrics.json, a WARNING "diverged"); 2 bad options; 3 arming refused; 130 a
+signal stopped it. With --compare-with / --compare-periodic: the worst of the runs.
 """
 from __future__ import annotations
 

@@ -172,3 +172,36 @@ def test_bad_input_is_a_one_line_error(tmp_path, capsys, text, extra, message):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert len(err) == 1 and err[0].startswith("hil sweep: error: ") and message in err[0], err
+
+
+TWO_LAWS = """
+name = "two-laws"
+scenarios = ["round"]
+controllers = ["et-acc", "et-acc-smooth"]
+duration_s = 6
+perturbations = 1
+[grid]
+"plant.mass_kg" = { scale = [0.8, 1.2] }
+"""
+
+
+def test_a_sweep_compares_several_laws_across_a_grid(tmp_path):
+    out = tmp_path / "two"
+    assert main(["sweep", str(write_spec(tmp_path, TWO_LAWS)), "--serial", "--out", str(out),
+                 "--no-progress"]) == 0
+    rows = read_table(out / "runs.parquet")
+    assert [(r["controller"], r["plant.mass_kg"]) for r in rows] == [
+        ("et-acc", 1184.0), ("et-acc", 1776.0), ("et-acc-smooth", 1184.0),
+        ("et-acc-smooth", 1776.0)]
+    for r in rows:  # the path-frame indices and the verdict are columns of every run
+        assert r["status"] == "ok" and r["diverged_at_s"] is None
+        assert 0.0 < r["cross_track_mean_m"] <= r["cross_track_max_m"]
+    points = read_table(out / "points.parquet")
+    assert [p["n_diverged"] for p in points] == [0, 0, 0, 0]
+    assert all(p["cross_track_mean_m_median"] == r["cross_track_mean_m"]
+               for p, r in zip(points, rows))
+    summary = (out / "summary.md").read_text()
+    assert "| controller | point | MTE-L_e [m] | MTE-ψ_e [rad] | cross-track [m] |" in summary
+    for law in ("et-acc", "et-acc-smooth"):
+        assert sum(line.startswith(f"| {law} | mass_kg=") for line in summary.splitlines()) == 2
+    assert (out / "pareto_round.png").stat().st_size > 10_000

@@ -59,3 +59,16 @@ def test_markdown_table():
     assert text.splitlines() == ["| point | MTE | TST-T |", "| --- | ---: | ---: |",
                                  "| a (1 of 3 failed) | 0.0618 | 160 [149, 190] |"]
     assert [fmt(v) for v in (0.10987, 886.3, 5000, None, 0.0)] == ["0.110", "886", "5000", "—", "0"]
+
+
+def test_points_count_the_runs_that_lost_the_path():
+    from hil.sweep.table import point_rows
+
+    rows = [{"point_key": "p", "label": "a", "status": "ok", "error": "",
+             "diverged_at_s": lost, "mte_le_m": 1.0} for lost in (None, 17.5, None)]
+    rows.append({"point_key": "p", "label": "a", "status": "failed", "error": "diverged: x",
+                 "diverged_at_s": 0.0, "mte_le_m": None})
+    (point,) = point_rows(rows)
+    assert (point["n_runs"], point["n_ok"], point["n_failed"], point["n_diverged"]) == (4, 3, 1, 1)
+    text = points_markdown([point], [("mte_le_m", "MTE")])
+    assert "| a (1 of 4 failed) (1 of 4 lost the path) |" in text
