@@ -537,7 +537,9 @@ def compare_runs(run_dirs: Sequence[str | Path], bitrate: float, mode: str = "ex
             "retimed_metrics": {key: metrics.get(key) for key, _, _ in COMPARE_RETIMED_METRICS
                                 if key in metrics},
             "car": info.get("car"),
-            "car_clamps": metrics.get("car_clamps")})
+            "car_clamps": metrics.get("car_clamps"),
+            # a folder of before the verdict (no ``divergence``) has no verdict to show
+            "verdict": metrics.get("divergence") is not None})
     return doc
 
 
@@ -553,6 +555,13 @@ def _metric_cell(value: Any, digits: int | None) -> str:
     if digits is None:
         return _num(value)
     return f"{value:.{digits}f}"
+
+
+def _verdict_cell(run: dict[str, Any]) -> str:
+    at = run["metrics"].get("diverged_at_s")
+    if at is not None:
+        return f"**{at:.2f}**"
+    return "no" if run.get("verdict", True) else "n/a"
 
 
 def _clamp_cell(clamps: dict[str, Any] | None, frames_key: str, clamped_key: str) -> str:
@@ -620,8 +629,7 @@ def render_compare_markdown(doc: dict[str, Any], figure: str | None = None,
     row("all bits saved", saved(("total", "bits")))
     for key, title, digits in COMPARE_METRICS:
         row(title, [_metric_cell(r["metrics"].get(key), digits) if key != "diverged_at_s"
-                    else ("no" if r["metrics"].get(key) is None
-                          else f"**{r['metrics'][key]:.2f}**") for r in runs])
+                    else _verdict_cell(r) for r in runs])
     for key, title, digits in COMPARE_RETIMED_METRICS:
         if any(key in r.get("retimed_metrics", {}) for r in runs):
             row(title, [_metric_cell(r.get("retimed_metrics", {}).get(key), digits)
