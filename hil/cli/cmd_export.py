@@ -3,12 +3,18 @@
     hil export runs/round --mcap runs/round/run.mcap
     hil export runs/vcan/bus.mf4 --mcap bus.mcap --vehicle bench2
     hil export runs/round --mcap run.mcap --overview run.png   # + a PNG of the plots
+    hil export runs/car --mcap car.mcap                # a chain run: the car's buses too
+    hil export runs/car/car_bus.log --mcap c.mcap --dbc tesla_model3_party
 
 Channels /<prefix>/<vehicle>/...: every CAN frame, the DBC signals of every
 frame, the live bridge's topics (state, commands, heartbeat, status, bus
 load), the controller's samples, internals, reference and trigger events,
-events as foxglove.Log, the run summary and metrics (docs/viewers.md).
-Open the file in Foxglove with the layout deploy/foxglove/hil-bench1.json.
+events as foxglove.Log, the run summary and metrics; a chain run's car buses
+decoded with the car's opendbc DBC and its ground truth; the poses, frames and
+paths for the 3D panel in Foxglove's own schemas (docs/viewers.md).
+Open the file in Foxglove with a layout of deploy/foxglove/: hil-bench1.json
+(a bench run), hil-bench1-TESLA_MODEL_3.json / hil-bench1-FORD_ESCAPE_MK4.json
+(a chain run with that car).
 """
 from __future__ import annotations
 
@@ -33,6 +39,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--bitrate", type=cliargs.bitrate, default=None,
                         help="bus-load windows at this bitrate [bit/s] (default: the run's, "
                              "else 500000)")
+    parser.add_argument("--dbc", default=None, metavar="NAME_OR_PATH",
+                        help="the DBC of a bare bus log, or of a chain run's car buses: the "
+                             "project's (hil_vehicle), an opendbc DBC name "
+                             "(tesla_model3_party) or a .dbc file (default: the project's for "
+                             "the link, the car's opendbc DBC for its buses)")
     parser.add_argument("--overview", type=Path, default=None, metavar="PNG",
                         help="also plot the layout's panels from the written file")
     parser.set_defaults(func=run)
@@ -46,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.viewers.mcap_export import export_run
 
     status = export_run(args.run, args.mcap, prefix=args.prefix, vehicle=args.vehicle,
-                        bitrate=args.bitrate)
+                        bitrate=args.bitrate, dbc=args.dbc)
     if status or args.overview is None:
         return status
     from hil.viewers.overview import plot_overview

@@ -4,14 +4,18 @@
     hil foxglove --vehicle bench2 --connect tcp/HOST:7447
     hil foxglove --all-vehicles                    # every bench under hil/**
     hil foxglove --write-layout my-bench.json --vehicle bench2   # a layout for bench2
+    hil foxglove --write-layout car.json --car TESLA_MODEL_3     # for a chain run
 
-A Foxglove WebSocket server (foxglove-sdk; subprotocol foxglove.sdk.v1) fed
+A Foxglove WebSocket server (foxglove-sdk; subprotocol foxglove.sdk.v1: a
+client that offers only its former name foxglove.websocket.v1, such as an older
+Foxglove Studio or Lichtblick, is refused with HTTP 400 and the log says so) fed
 by a Zenoh subscriber on <prefix>/<vehicle>/** (<prefix>/** with
 --all-vehicles). The vehicle's channels are advertised at start, so a
 client can subscribe before the bench runs (with --all-vehicles a channel
 appears with its first sample; foxglove-sdk 0.30 then refuses about 1 in
 100 immediate subscriptions to a brand-new channel: re-open the panel). In Foxglove: Open connection -> Foxglove WebSocket -> the URL
-printed at start, then import the layout deploy/foxglove/hil-bench1.json.
+printed at start, then import the layout deploy/foxglove/hil-bench1.json (a
+chain run, hil run --car: hil-bench1-TESLA_MODEL_3.json, hil-bench1-FORD_ESCAPE_MK4.json).
 Every sample is validated against the telemetry schema before it is
 forwarded; refused samples are counted (channel /viewer/stats, and the
 line printed at exit). The server listens on 127.0.0.1 unless told; a
@@ -55,6 +59,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="stop after S seconds, at most 1e6 (default: until Ctrl-C)")
     parser.add_argument("--write-layout", type=Path, default=None, metavar="FILE",
                         help="write the Foxglove layout for --prefix/--vehicle to FILE and exit")
+    parser.add_argument("--car", default=None, metavar="PLATFORM",
+                        help="with --write-layout: the layout of a chain run with this car "
+                             "(TESLA_MODEL_3, FORD_ESCAPE_MK4; default: a bench run's)")
     add_zenoh_arguments(parser, default_mode="client")
     parser.set_defaults(func=run)
     return parser
@@ -64,12 +71,16 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.process import StopFlag
     from hil.telemetry.config import ZenohConfigError, options_from_args
 
+    if args.car is not None and args.write_layout is None:
+        print("hil foxglove: --car chooses the layout --write-layout writes; the server "
+              "serves whatever the vehicle publishes", file=sys.stderr)
+        return 2
     if args.write_layout is not None:
         from hil.viewers.layout import write_layout
 
         try:
             path = write_layout(args.write_layout, prefix=args.prefix,
-                                vehicle=args.vehicle)
+                                vehicle=args.vehicle, car=args.car)
         except (OSError, ValueError) as exc:
             print(f"hil foxglove: {exc}", file=sys.stderr)
             return 2

@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY,
-                                  CONTROLLER_SUMMARY, GATEWAY_SUMMARY, RECORDER_SUMMARY, TRUTH,
-                                  TRUTH_COLUMNS, CsvAppliedRecord, CsvCarCommandRecord,
-                                  CsvControllerRecord, write_json)
+                                  CONTROLLER_SUMMARY, GATEWAY_SUMMARY, RECORDER_SUMMARY,
+                                  SAMPLE_COLUMNS, TRUTH, TRUTH_COLUMNS, CsvAppliedRecord,
+                                  CsvCarCommandRecord, CsvControllerRecord, write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
@@ -38,20 +38,29 @@ from hil.runner.stepping import StepPlan, run_steps
 
 
 class TruthRecord:
-    """The controller's record, plus the emulator's truth at every sample."""
+    """The controller's record, plus the emulator's truth at every sample
+    (truth.csv; and ``car/truth`` on the telemetry sink when there is one)."""
 
-    def __init__(self, inner: CsvControllerRecord, path: Path, truth: Any, engaged: Any) -> None:
+    def __init__(self, inner: CsvControllerRecord, path: Path, truth: Any, engaged: Any,
+                 sink: Any = None) -> None:
         self.inner = inner
         self._handle = open(path, "w", newline="")
         self._writer = csv.writer(self._handle)
         self._writer.writerow(TRUTH_COLUMNS)
         self._truth = truth  # () -> VehicleTruth
         self._engaged = engaged  # () -> bool
+        self._sink = sink
 
     def sample(self, row: tuple, internals: dict[str, float]) -> None:
         self.inner.sample(row, internals)
         truth = self._truth()
-        self._writer.writerow((row[0], *truth[1:9], int(self._engaged())))
+        values = (row[0], *truth[1:9], int(self._engaged()))
+        self._writer.writerow(values)
+        if self._sink is not None:
+            from hil.telemetry.payloads import truth_payload
+
+            self._sink.publish("car/truth", truth_payload(dict(zip(TRUTH_COLUMNS, values)),
+                                                          dict(zip(SAMPLE_COLUMNS, row))))
 
     def trigger(self, row: tuple) -> None:
         self.inner.trigger(row)
@@ -136,7 +145,8 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         law, _ = make_law(options.controller, options.trigger_mode,
                           {**knowledge, **options.controller_overrides})
         record = TruthRecord(CsvControllerRecord(run_dir), run_dir / TRUTH,
-                             lambda: emulator.truth, lambda: side.status().engaged)
+                             lambda: emulator.truth, lambda: side.status().engaged,
+                             sink=ctx.sink)
         controller = ControllerNode(controller_bus, setup.codec, law, scenario.reference,
                                     trigger_mode=setup.trigger_mode,
                                     config=setup.controller_config, sink=ctx.sink,

@@ -28,6 +28,7 @@ TOPICS: dict[str, str] = {
     "run/metadata": "sink",  # scenario, controller, parameters (once, and on get)
     "run/summary": "sink",  # indices so far (periodically, and on get)
     "sink/stats": "sink",  # sink counters, periodically
+    "car/truth": "sink",  # chain run: the car's ground truth at every controller sample
 }
 
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")

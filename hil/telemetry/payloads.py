@@ -51,6 +51,37 @@ def status_payload(frame: PlantStatus, bus_time_s: float, counter_check: str) ->
             "counter_check": counter_check}
 
 
+#: the estimate's fields that ``car/truth`` compares with the truth (samples.csv names)
+ESTIMATE_FIELDS = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
+
+
+def truth_payload(truth: dict[str, Any], estimate: dict[str, Any]) -> dict[str, Any]:
+    """``car/truth``: a row of truth.csv (``hil.common.runfolder.TRUTH_COLUMNS``)
+    and the error of the controller's estimate at the same sample (estimate −
+    truth, heading wrapped to [−π, π], ``position_m`` the distance). The file
+    export and the live chain run both build it here, from the same two rows."""
+    error: dict[str, Any] = {}
+    for name in ESTIMATE_FIELDS:
+        try:
+            difference = float(estimate[name]) - float(truth[name])
+        except (KeyError, TypeError, ValueError):
+            difference = math.nan
+        if name == "psi_rad":
+            difference = math.remainder(difference, 2 * math.pi) if math.isfinite(
+                difference) else math.nan
+        error[name] = difference if math.isfinite(difference) else None
+    dx, dy = error["x_m"], error["y_m"]
+    error["position_m"] = None if dx is None or dy is None else math.hypot(dx, dy)
+    payload: dict[str, Any] = {"t_s": float(truth["t_s"])}
+    for name in ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps", "traction_applied_n",
+                 "steering_applied_rad"):
+        payload[name] = float(truth[name])
+    payload["car_engaged"] = bool(truth["car_engaged"])
+    payload["estimate_error"] = {k: error[k] for k in ("x_m", "y_m", "position_m", "psi_rad",
+                                                       "u_mps", "v_mps", "r_radps")}
+    return payload
+
+
 def undecodable_payload(msg: Any, reason: str, message: str, count: int) -> dict[str, Any]:
     data = bytes(msg.data or b"")
     return {"bus_time_s": float(msg.timestamp or 0.0),

@@ -12,7 +12,9 @@ serve the MCAP export (payloads made from the run folder) and the live view
   ``fault``, INFO otherwise);
 * ``status``: the plant entering (WARNING) or leaving (INFO) its safe
   state, or a new plant fault;
-* ``bridge/undecodable``: WARNING, one per refused frame.
+* ``bridge/undecodable``: WARNING, one per refused frame;
+* ``car/truth`` (a chain run): the car engaging or disengaging (INFO; why
+  is in the gateway's summary and log).
 
 Pure (time passed in); payload values are only formatted, never trusted:
 a missing or odd field shows as ``?``.
@@ -37,6 +39,7 @@ class EventLog:
     def __init__(self) -> None:
         self._mode: Any = None
         self._plant: tuple[Any, Any] | None = None  # (safe_state, fault)
+        self._engaged: Any = None  # the car's car_engaged (chain runs)
 
     def events(self, topic: str, payload: dict[str, Any], time_ns: int) -> list[dict[str, Any]]:
         if topic == "controller/trigger":
@@ -75,6 +78,14 @@ class EventLog:
                 return [log_entry(time_ns, "warning",
                                   f"plant SAFE STATE: fault {now[1]}", "plant")]
             return [log_entry(time_ns, "info", f"plant running (fault {now[1]})", "plant")]
+        if topic == "car/truth":
+            engaged = payload.get("car_engaged")
+            before, self._engaged = self._engaged, engaged
+            if engaged == before or (before is None and not engaged):
+                return []  # no change, or a car not engaged yet says nothing new
+            return [log_entry(time_ns, "info",
+                              f"car {'engaged' if engaged else 'disengaged'} at t = "
+                              f"{_number(payload.get('t_s'), 2)} s", "car")]
         if topic == "bridge/undecodable":
             arbitration_id = payload.get("arbitration_id")
             ident = (f"0x{arbitration_id:03X}" if isinstance(arbitration_id, int)

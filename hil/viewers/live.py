@@ -28,6 +28,11 @@ Derived channels per vehicle (the MCAP export writes the same ones):
   ``controller/internals.t_s``, from the scenario named by ``run/metadata``
   evaluated with the same function the controller uses (built-in scenarios
   only: a CSV path named by a remote sample is never opened);
+* the 3D panel's (:mod:`hil.viewers.scene`, Foxglove's own schemas):
+  ``tf`` and ``pose/estimate`` from ``state``, ``pose/truth`` from
+  ``car/truth`` (a chain run), ``pose/reference`` from the derived
+  reference, and ``scene``: the trails so far (bounded per vehicle, at most
+  one update a second);
 
 and ``/viewer/stats`` (the counters, every second).
 
@@ -37,6 +42,13 @@ For every vehicle, a channel is made with its first sample; foxglove-sdk
 0.30 then races: a client that subscribes at once to a just-advertised
 channel is refused ("unknown channel") about once in 100 (measured with a
 loop of 200 new channels), and has to subscribe again.
+
+The server speaks the Foxglove WebSocket protocol under its current
+subprotocol name ``foxglove.sdk.v1`` (foxglove-sdk); a client that offers
+only the former name ``foxglove.websocket.v1`` (the same protocol; older
+Foxglove Studio and Lichtblick releases) is refused by foxglove-sdk with HTTP
+400, and the server logs why (:class:`HandshakeExplainer`: foxglove-sdk's own
+line says only "handshake failed").
 
 The split: :class:`SampleValidator` and :class:`LiveForwarder` are pure
 apart from the channel set they log to (a fake in the unit tests);
@@ -57,9 +69,10 @@ from typing import Any, Callable
 from hil.telemetry.config import ZenohOptions, build_config, describe
 from hil.telemetry.keys import DEFAULT_PREFIX, check_chunks, split_key
 
-from . import schemas
-from .events import EventLog
 from hil.common.errors import UsageError
+
+from . import scene, schemas
+from .events import EventLog
 
 logger = logging.getLogger(__name__)
 
@@ -173,9 +186,47 @@ class SampleValidator:
         return vehicle, topic, payload
 
 
+SUBPROTOCOL = "foxglove.sdk.v1"
+LEGACY_SUBPROTOCOL = "foxglove.websocket.v1"
+SDK_SERVER_LOGGER = "foxglove.websocket.server"
+
+
+class HandshakeExplainer(logging.Filter):
+    """A filter on foxglove-sdk's server logger: after its "Dropping client
+    ADDR: handshake failed", one WARNING of ours that says what the server
+    speaks (rate-limited: one line per ``period_s``, the rest counted)."""
+
+    def __init__(self, period_s: float = 5.0) -> None:
+        super().__init__()
+        self.period_s = period_s
+        self.refused = 0
+        self._last = -math.inf
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        try:
+            text = record.getMessage()
+        except Exception:  # noqa: BLE001 - never break foxglove-sdk's logging
+            return True
+        if "handshake failed" in text:
+            self.refused += 1
+            now = time.monotonic()
+            if now - self._last >= self.period_s:
+                self._last = now
+                client = text.split("Dropping client ")[-1].split(":")[0] if \
+                    "Dropping client " in text else "a client"
+                logger.warning("Foxglove client %s refused in the WebSocket handshake "
+                               "(HTTP 400): this server speaks subprotocol %s only; a client "
+                               "that offers only %s (the same protocol under its former "
+                               "name: older Foxglove Studio and Lichtblick releases) or no "
+                               "subprotocol is refused: connect with the Foxglove app or a "
+                               "client that offers %s [refused so far: %d]", client,
+                               SUBPROTOCOL, LEGACY_SUBPROTOCOL, SUBPROTOCOL, self.refused)
+        return True
+
+
 def live_schema(topic: str) -> dict[str, Any]:
-    if topic == "events":
-        return schemas.FOXGLOVE_LOG_SCHEMA
+    if topic in schemas.FOXGLOVE_TOPICS:  # events, tf, pose/*, scene
+        return schemas.foxglove_topic_schema(topic)
     if topic == "controller/reference":
         return schemas.REFERENCE_SCHEMA
     if topic == "viewer/stats":
@@ -209,6 +260,7 @@ class LiveForwarder:
         self.reference_unavailable: dict[str, str] = {}  # vehicle -> scenario
         self._events: dict[str, EventLog] = {}
         self._references: dict[str, Callable[[float], Any] | None] = {}
+        self._trails: dict[str, scene.LiveTrails] = {}  # per vehicle: the 3D paths so far
         self._last_refusal = ""
         self._warned = 0.0
         self._lock = threading.Lock()
@@ -244,6 +296,7 @@ class LiveForwarder:
         for entry in events.events(topic, payload, now_ns):
             self.channels.log(self.name(vehicle, "events"), "events", encode(entry), now_ns)
             self.derived += 1
+        self._derive_scene(vehicle, topic, payload, now_ns)
         if topic == "run/metadata":
             scenario = payload.get("scenario")
             function = self.reference_for(scenario)
@@ -263,6 +316,25 @@ class LiveForwarder:
                 self.channels.log(self.name(vehicle, "controller/reference"),
                                   "controller/reference", encode(reference), now_ns)
                 self.derived += 1
+                self._derive_scene(vehicle, "controller/reference", reference, now_ns)
+
+    def _derive_scene(self, vehicle: str, topic: str, payload: dict[str, Any],
+                      now_ns: int) -> None:
+        """The 3D panel's messages of one payload (state, car/truth, reference)."""
+        from .mcap_export import encode
+
+        if topic not in scene.PATH_OF_TOPIC:
+            return
+        for derived, message in scene.derive(topic, payload, now_ns):
+            self.channels.log(self.name(vehicle, derived), derived, encode(message), now_ns)
+            self.derived += 1
+        trails = self._trails.get(vehicle)
+        if trails is None:
+            trails = self._trails[vehicle] = scene.LiveTrails()
+        update = trails.add(topic, payload, now_ns)
+        if update is not None:
+            self.channels.log(self.name(vehicle, "scene"), "scene", encode(update), now_ns)
+            self.derived += 1
 
     def _refuse(self, reason: str, detail: str) -> None:
         self.refused[reason] = self.refused.get(reason, 0) + 1
@@ -336,9 +408,12 @@ class LiveServer:
         self.forwarder = LiveForwarder(channels, SampleValidator(self.prefix, self.vehicle))
         self._channels = channels
         if self.vehicle is not None:  # advertised before any sample: clients subscribe early
-            for topic in (*schemas.telemetry_topics(), "events", "controller/reference"):
+            for topic in (*schemas.telemetry_topics(), "events", "controller/reference",
+                          *scene.DERIVED_TOPICS):
                 channels.channel(self.forwarder.name(self.vehicle, topic), topic)
         channels.channel(STATS_TOPIC, "viewer/stats")
+        self.handshakes = HandshakeExplainer()
+        logging.getLogger(SDK_SERVER_LOGGER).addFilter(self.handshakes)
         self._server = foxglove.start_server(
             name=self.name, host=self.host, port=self.requested_port, context=context,
             message_backlog_size=self.backlog, server_listener=self.server_listener)
@@ -425,7 +500,13 @@ class LiveServer:
             self._publish_stats()
             self._server.stop()
             self._server = None
-        return self.forwarder.stats() if self.forwarder is not None else {}
+        handshakes = getattr(self, "handshakes", None)
+        if handshakes is not None:
+            logging.getLogger(SDK_SERVER_LOGGER).removeFilter(handshakes)
+        stats = self.forwarder.stats() if self.forwarder is not None else {}
+        if handshakes is not None and handshakes.refused:
+            stats["handshakes_refused"] = handshakes.refused
+        return stats
 
     def __enter__(self) -> "LiveServer":
         return self.start()

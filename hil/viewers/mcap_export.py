@@ -2,11 +2,12 @@
 
     from hil.viewers.mcap_export import write_mcap
     summary = write_mcap("runs/round", "runs/round/run.mcap")
+    write_mcap("runs/car/car_bus.log", "car.mcap", dbc="tesla_model3_party")
 
 Channels (``/<prefix>/<vehicle>/<topic>``, JSON with JSON Schemas, see
 :mod:`hil.viewers.schemas` and docs/viewers.md):
 
-from the bus log (any format ``can.LogReader`` reads), one pass:
+from the bus log of the project's link (any format ``can.LogReader`` reads), one pass:
 
 * ``can/frames`` — every frame as recorded (error, remote and FD frames too);
 * ``can/<Message>`` — the DBC signals of every frame the codec decodes;
@@ -14,6 +15,15 @@ from the bus log (any format ``can.LogReader`` reads), one pass:
   ``status``, ``busload``, ``bridge/undecodable`` — what the live bridge
   would publish for these frames (the same :class:`hil.telemetry.bridge.
   Bridge` decodes them), without the Zenoh envelope;
+
+from the car's buses of a chain run (``car_bus.log``, ``adas_bus.log``; or a
+bare log with ``dbc=``), decoded with the car's opendbc DBC (its name is in
+the car's profile, :mod:`hil.vehicle.cars`) or the DBC given
+(:mod:`hil.viewers.dbcdecode`):
+
+* ``<bus>/frames`` — every frame as recorded (``message``: its name in that DBC);
+* ``<bus>/<Message>`` — the physical values of every frame the DBC decodes
+  (``<bus>``: the log's file stem, ``car_bus``, ``adas_bus``);
 
 from the controller's files:
 
@@ -23,16 +33,23 @@ from the controller's files:
   ``controller/trigger`` (triggers.csv), ``run/summary`` (the live sink's
   indices, once, final), ``run/info`` (run.json), ``run/metrics``
   (metrics.json);
-* ``events`` — ``foxglove.Log`` (:mod:`hil.viewers.events`).
+* ``car/truth`` (a chain run: truth.csv, and the error of the estimate in
+  samples.csv at the same sample, as the live chain publishes it);
+* ``events`` — ``foxglove.Log`` (:mod:`hil.viewers.events`);
 
-Time: every message's log time is on the bus clock of the log. In an
-embedded run that is the simulated clock, and the controller's sample time
-``t_s`` is on it too (offset 0). In a multi-process run the bus clock is the
-wall clock: the controller's rows are placed by the first command frame
-(offset = its timestamp − the first triggers.csv row's ``t_s``; every row of
-triggers.csv is one command frame). The offset is in the file's ``export``
-metadata. Timestamps become integer nanoseconds exactly (the nearest
-nanosecond of the float).
+on the 3D panel, in Foxglove's well-known schemas (:mod:`hil.viewers.scene`):
+``tf`` (``foxglove.FrameTransform`` world → vehicle), ``pose/estimate``,
+``pose/truth``, ``pose/reference`` (``foxglove.PoseInFrame``) and ``scene``
+(``foxglove.SceneUpdate``: the whole paths, once, at the start of the file).
+
+Time: every message's log time is on the bus clock of the log (the car's
+buses are recorded on the same clock as the link). In an embedded run that is
+the simulated clock, and the controller's sample time ``t_s`` is on it too
+(offset 0). In a chain run and a multi-process run the controller's rows are
+placed by the first command frame (offset = its timestamp − the first
+triggers.csv row's ``t_s``; every row of triggers.csv is one command frame).
+The offset is in the file's ``export`` metadata. Timestamps become integer
+nanoseconds exactly (the nearest nanosecond of the float).
 
 Written with foxglove-sdk's MCAP writer into ``FILE.partial``, renamed to
 ``FILE`` when complete: a failed export leaves no truncated file.
@@ -49,11 +66,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, TextIO
 
+from hil.common.errors import InputError
 from hil.telemetry.payloads import json_safe
 
-from . import schemas
+from . import scene, schemas
+from .dbcdecode import ForeignDbc, Undecodable, bus_topic, resolve_dbc
 from .events import EventLog
-from hil.common.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -64,6 +82,7 @@ DEFAULT_BITRATE = 500_000  # bit/s: the bus-load windows when the run names no b
 #: bridge topics written from the bus log (bridge/stats goes into the file's metadata)
 BRIDGE_TOPICS = ("state", "command/traction", "command/steering", "heartbeat", "status",
                  "busload", "bridge/undecodable")
+LINK_GROUP = "can"  # the channel group of the project's link (can/frames, can/<Message>)
 
 
 class ExportError(InputError):
@@ -87,19 +106,24 @@ def encode(payload: dict[str, Any]) -> bytes:
         return json.dumps(json_safe(payload), allow_nan=False, separators=(",", ":")).encode()
 
 
-def file_schema(topic: str) -> dict[str, Any]:
-    """The schema of a channel of a file made from a run folder."""
-    if topic == "can/frames":
+def file_schema(topic: str, foreign: dict[str, ForeignDbc] | None = None) -> dict[str, Any]:
+    """The schema of a channel of a file made from a run folder; ``foreign``:
+    the channel groups decoded with another DBC than the project's."""
+    group, _, rest = topic.partition("/")
+    if rest == "frames" and (group == LINK_GROUP or group in (foreign or {})):
         return schemas.CAN_FRAME_SCHEMA
-    if topic.startswith("can/"):
-        return schemas.dbc_schema(topic[len("can/"):])
+    if foreign and group in foreign:
+        return foreign[group].schema(rest)
+    if group == LINK_GROUP:
+        return schemas.dbc_schema(rest)
     fixed = {"controller/sample": schemas.CONTROLLER_SAMPLE_SCHEMA,
              "controller/reference": schemas.REFERENCE_SCHEMA,
-             "events": schemas.FOXGLOVE_LOG_SCHEMA,
              "run/info": schemas.RUN_INFO_SCHEMA,
              "run/metrics": schemas.RUN_METRICS_SCHEMA}
     if topic in fixed:
         return fixed[topic]
+    if topic in schemas.FOXGLOVE_TOPICS:
+        return schemas.foxglove_topic_schema(topic)
     return schemas.telemetry_schema(topic, envelope=False)
 
 
@@ -186,6 +210,25 @@ def read_triggers(path: Path) -> list[dict[str, Any]]:
     return events
 
 
+def read_truth(path: Path) -> list[dict[str, float]]:
+    """truth.csv (a chain run) as rows of floats by column (errors name the line)."""
+    from hil.common.runfolder import TRUTH_COLUMNS
+
+    with open(path, newline="") as handle:
+        reader = csv.reader(handle)
+        header = next(reader, None)
+        if header is None or tuple(header[:len(TRUTH_COLUMNS)]) != TRUTH_COLUMNS:
+            raise ExportError(f"{path}: not a truth.csv header ({', '.join(TRUTH_COLUMNS)})")
+        rows = []
+        for line, row in enumerate(reader, 2):
+            if len(row) != len(header):
+                raise ExportError(f"{path}:{line}: {len(row)} fields, the header has "
+                                  f"{len(header)}")
+            rows.append({name: _float(value, f"{path}:{line}")
+                         for name, value in zip(header, row)})
+    return rows
+
+
 def sample_payloads(header: list[str], row: list[float]
                     ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """One samples.csv row as (controller/sample, controller/internals,
@@ -249,7 +292,9 @@ class _Collected:
         return {}
 
 
-def frame_payload(msg: Any, codec: Any) -> dict[str, Any]:
+def frame_payload(msg: Any, codec: Any, name: str | None = None) -> dict[str, Any]:
+    """A ``<bus>/frames`` payload; ``message`` is the frame's name in the
+    project's DBC (``codec``), or ``name`` when ``codec`` is None."""
     data = bytes(msg.data or b"")
     arbitration_id = int(msg.arbitration_id)
     width = 8 if msg.is_extended_id else 3
@@ -258,15 +303,79 @@ def frame_payload(msg: Any, codec: Any) -> dict[str, Any]:
             "is_remote": bool(msg.is_remote_frame), "is_error": bool(msg.is_error_frame),
             "is_fd": bool(msg.is_fd), "dlc": int(msg.dlc), "data": list(data),
             "data_hex": data.hex(), "channel": None if msg.channel is None else str(msg.channel),
-            "message": None if msg.is_extended_id else codec.name_of(arbitration_id)}
+            "message": (name if codec is None
+                        else None if msg.is_extended_id else codec.name_of(arbitration_id))}
+
+
+class _Reader:
+    """``can.LogReader`` of a log, stopped however the iteration ends."""
+
+    def __init__(self, log: Path) -> None:
+        import can
+
+        self.log = log
+        self.reader = can.LogReader(str(log))
+
+    def __iter__(self) -> Iterator[Any]:
+        try:
+            for msg in self.reader:
+                if msg.timestamp is None:
+                    raise ExportError(f"{self.log}: a frame without a timestamp")
+                yield msg
+        finally:
+            stop = getattr(self.reader, "stop", None)
+            if stop is not None:
+                stop()
+
+
+@dataclass
+class BusExport:
+    """One bus log of the export: its channel group and how it is decoded."""
+
+    log: Path
+    group: str  # channel group: "can" (the project's link), "car_bus", "adas_bus" ...
+    table: ForeignDbc | None  # None: frames only (no DBC for it)
+    frames: int = 0
+    decoded: int = 0
+    undecodable_by_reason: dict[str, int] = field(default_factory=dict)
+
+    def describe(self) -> dict[str, Any]:
+        return {"log": self.log.name,
+                "dbc": "project" if self.group == LINK_GROUP and self.table is None
+                else (self.table.origin if self.table is not None else None),
+                "parser": self.table.parser if self.table is not None else None,
+                "frames": self.frames, "decoded": self.decoded,
+                "undecodable_by_reason": dict(self.undecodable_by_reason)}
+
+
+def foreign_bus_messages(bus: BusExport) -> Iterator[tuple[str, float, dict[str, Any]]]:
+    """(topic, time_s, payload) of a log decoded with another DBC: every frame
+    on ``<group>/frames``, the physical values on ``<group>/<Message>``;
+    frames the DBC does not decode are counted per reason (the raw frame is
+    still written)."""
+    table = bus.table
+    for msg in _Reader(bus.log):
+        t = float(msg.timestamp)
+        bus.frames += 1
+        info = table.message(msg) if table is not None else None
+        yield (f"{bus.group}/frames", t,
+               frame_payload(msg, None, info.name if info is not None else None))
+        if table is None:
+            continue
+        try:
+            info, values = table.decode(msg)
+        except Undecodable as exc:
+            bus.undecodable_by_reason[exc.reason] = bus.undecodable_by_reason.get(exc.reason,
+                                                                                  0) + 1
+            continue
+        bus.decoded += 1
+        yield f"{bus.group}/{info.name}", t, {"bus_time_s": t, **values}
 
 
 def bus_messages(log: Path, codec: Any, bitrate: int, bridge_stats: dict[str, Any]
                  ) -> Iterator[tuple[str, float, dict[str, Any]]]:
     """(topic, time_s, payload) of the bus log: raw frames, DBC signals, the
     bridge's topics. ``bridge_stats`` is filled with the bridge's counters."""
-    import can
-
     from hil.common.codec import FrameError
     from hil.telemetry.bridge import Bridge
 
@@ -279,32 +388,89 @@ def bus_messages(log: Path, codec: Any, bitrate: int, bridge_stats: dict[str, An
                                else payload["bus_time_s"]), payload
         collected.out.clear()
 
-    reader = can.LogReader(str(log))
-    try:
-        for msg in reader:
-            if msg.timestamp is None:
-                raise ExportError(f"{log}: a frame without a timestamp")
-            t = float(msg.timestamp)
-            yield "can/frames", t, frame_payload(msg, codec)
-            try:
-                frame = codec.decode(msg)
-            except FrameError:
-                frame = None  # the bridge publishes it on bridge/undecodable
-            except Exception:  # noqa: BLE001 - a codec bug must not stop the export
-                logger.exception("codec failed on a frame at %s s", t)
-                frame = None
-            if frame is not None:
-                yield (f"can/{codec.name_of_frame(frame)}", t,
-                       {"bus_time_s": t, **frame._asdict()})
-            bridge.handle(msg)
-            yield from drain()
-    finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
+    for msg in _Reader(log):
+        t = float(msg.timestamp)
+        yield "can/frames", t, frame_payload(msg, codec)
+        try:
+            frame = codec.decode(msg)
+        except FrameError:
+            frame = None  # the bridge publishes it on bridge/undecodable
+        except Exception:  # noqa: BLE001 - a codec bug must not stop the export
+            logger.exception("codec failed on a frame at %s s", t)
+            frame = None
+        if frame is not None:
+            yield (f"can/{codec.name_of_frame(frame)}", t,
+                   {"bus_time_s": t, **frame._asdict()})
+        bridge.handle(msg)
+        yield from drain()
     bridge.flush_busload()
     yield from drain()
     bridge_stats.update(bridge.stats())
+
+
+# ----------------------------------------------------------------------- buses
+def car_table(car: Any, notes: list[str]) -> ForeignDbc | None:
+    """The opendbc DBC of the car a chain run drove (its profile names it);
+    None (frames only, with a note) when it cannot be read here."""
+    from hil.vehicle.cars import get_profile
+
+    try:
+        name = get_profile(str(car)).dbc
+    except KeyError:
+        notes.append(f"car {car!r} has no profile here: its buses are exported as frames only "
+                     "(give their DBC with --dbc)")
+        return None
+    try:
+        return resolve_dbc(name)
+    except InputError as exc:
+        notes.append(f"car buses exported as frames only: {exc}")
+        return None
+
+
+def plan_buses(source: Path, folder: Path | None, log: Path | None, run_info: dict[str, Any],
+               dbc: str | Path | None, notes: list[str]) -> list[BusExport]:
+    """The logs to export and their tables (see :func:`write_mcap`)."""
+    from hil.common.runfolder import CAR_LOGS, RUN_INFO
+
+    car_names = {f"{name}.log" for name in CAR_LOGS.values()}
+    if folder is None:  # a bare log
+        assert log is not None
+        if dbc is not None:
+            table = resolve_dbc(dbc)
+        elif log.name in car_names and (log.parent / RUN_INFO).is_file():
+            info = _read_json(log.parent / RUN_INFO)
+            car = info.get("car") if isinstance(info, dict) else None
+            table = car_table(car, notes) if car else None
+            if car and table is not None:
+                notes.append(f"{log.name}: decoded with {car}'s DBC {table.label} (run.json "
+                             "beside it); --dbc chooses another")
+            elif not car:
+                return [BusExport(log, LINK_GROUP, None)]
+            return [BusExport(log, bus_topic(log), table)]
+        else:
+            return [BusExport(log, LINK_GROUP, None)]
+        if table is None:  # --dbc named the project's DBC
+            return [BusExport(log, LINK_GROUP, None)]
+        return [BusExport(log, bus_topic(log), table)]
+    buses = [BusExport(log, LINK_GROUP, None)] if log is not None else []
+    car_logs = [folder / name for name in sorted(car_names) if (folder / name).is_file()]
+    if not car_logs:
+        if dbc is not None:
+            raise ExportError(f"--dbc applies to a bus log or to the car buses of a chain run "
+                              f"(hil run --car); {source} has neither")
+        return buses
+    if dbc is not None:
+        table = resolve_dbc(dbc)
+        if table is None:
+            raise ExportError("--dbc: the car buses of a chain run speak the car's DBC, not "
+                              "the project's")
+    else:
+        car = run_info.get("car")
+        table = car_table(car, notes) if car else None
+        if not car:
+            notes.append("car bus logs without a car in run.json: frames only (give their DBC "
+                         "with --dbc)")
+    return buses + [BusExport(path, bus_topic(path), table) for path in car_logs]
 
 
 # ----------------------------------------------------------------------- writer
@@ -316,16 +482,26 @@ class ExportSummary:
     time_offset_s: float
     bus_log: str | None
     notes: list[str] = field(default_factory=list)
+    buses: dict[str, dict[str, Any]] = field(default_factory=dict)  # group -> BusExport info
 
 
 def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_PREFIX,
-               vehicle: str = DEFAULT_VEHICLE, bitrate: int | None = None) -> ExportSummary:
-    """Write the MCAP file of ``run_dir`` (a run folder, or a bus log file)."""
+               vehicle: str = DEFAULT_VEHICLE, bitrate: int | None = None,
+               dbc: str | Path | None = None) -> ExportSummary:
+    """Write the MCAP file of ``run_dir`` (a run folder, or a bus log file).
+
+    ``dbc`` (``--dbc``: a project DBC name, an opendbc DBC name or a .dbc
+    file, :func:`hil.viewers.dbcdecode.resolve_dbc`) decodes a bare log, or
+    the car buses of a chain run instead of the car's own DBC. A bare
+    ``car_bus.log`` / ``adas_bus.log`` beside its chain run's run.json is
+    decoded with that car's DBC."""
     import foxglove
     from foxglove.mcap import MCAPWriteOptions
 
     from hil.common.codec import Codec
+    from hil.common.runfolder import TRUTH
     from hil.telemetry.keys import check_chunks
+    from hil.telemetry.payloads import truth_payload
     from hil.telemetry.sink import RunSummary
 
     check_chunks(prefix, "prefix", allow_slash=True)
@@ -341,9 +517,9 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
     else:
         raise ExportError("no such run folder or bus log")
 
-    def optional(name: str) -> Path | None:
+    def optional(name: str, wanted: bool = True) -> Path | None:
         if folder is None or not (folder / name).is_file():
-            if folder is not None:
+            if folder is not None and wanted:
                 notes.append(f"no {name}")
             return None
         return folder / name
@@ -351,16 +527,25 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
     info_path, metrics_path = optional("run.json"), optional("metrics.json")
     samples_path, triggers_path = optional("samples.csv"), optional("triggers.csv")
     run_info = _read_json(info_path) if info_path else {}
+    if not isinstance(run_info, dict):
+        raise ExportError(f"{info_path}: not a JSON object")
+    truth_path = optional(TRUTH, wanted=bool(run_info.get("car")))
     metrics = _read_json(metrics_path) if metrics_path else None
     header, rows = read_samples(samples_path) if samples_path else ([], [])
     triggers = read_triggers(triggers_path) if triggers_path else []
+    truth = read_truth(truth_path) if truth_path else []
+    if truth and rows and len(truth) != len(rows):
+        raise ExportError(f"{truth_path}: {len(truth)} rows, samples.csv has {len(rows)}")
+    buses = plan_buses(source, folder, log, run_info, dbc, notes)
+    link = next((b for b in buses if b.group == LINK_GROUP), None)
+    foreign = {b.group: b.table for b in buses if b.table is not None}
     if bitrate is None:
-        bus = run_info.get("bus") if isinstance(run_info, dict) else None
-        bitrate = int((bus or {}).get("bitrate") or DEFAULT_BITRATE)
+        bus = run_info.get("bus")
+        bitrate = int((bus if isinstance(bus, dict) else {}).get("bitrate") or DEFAULT_BITRATE)
 
     offset = 0.0
-    if run_info.get("mode") != "embedded" and log is not None and triggers:
-        first = first_command_time(log)
+    if run_info.get("mode") != "embedded" and link is not None and triggers:
+        first = first_command_time(link.log)
         if first is not None:
             offset = first - triggers[0]["t_s"]
     codec = Codec()
@@ -370,40 +555,70 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
     context = foxglove.Context()
     writer = foxglove.open_mcap(partial, allow_overwrite=True, context=context,
                                 writer_options=MCAPWriteOptions(compression_threads=0))
-    channels = ChannelSet(context, file_schema)
+    channels = ChannelSet(context, lambda topic: file_schema(topic, foreign))
     events = EventLog()
     summary = RunSummary()
     bridge_stats: dict[str, Any] = {}
     times: list[float] = []
+    paths: dict[str, list[tuple[float, float]]] = {name: [] for name in scene.PATHS}
+
+    def log_message(topic: str, log_time: int, payload: dict[str, Any]) -> None:
+        channels.log(schemas.channel_topic(prefix, vehicle, topic), topic, encode(payload),
+                     log_time)
 
     def put(topic: str, t_s: float, payload: dict[str, Any]) -> None:
         log_time = time_ns(t_s)
-        channels.log(schemas.channel_topic(prefix, vehicle, topic), topic, encode(payload),
-                     log_time)
+        log_message(topic, log_time, payload)
         for entry in events.events(topic, payload, log_time):
-            channels.log(schemas.channel_topic(prefix, vehicle, "events"), "events",
-                         encode(entry), log_time)
+            log_message("events", log_time, entry)
+        if topic in scene.PATH_OF_TOPIC:  # state, car/truth, controller/reference
+            for derived, message in scene.derive(topic, payload, log_time):
+                log_message(derived, log_time, message)
+            planar = scene.planar_pose(topic, payload)
+            if planar is not None:
+                paths[scene.PATH_OF_TOPIC[topic]].append(planar[:2])
 
     try:
-        if log is not None:
-            for topic, t_s, payload in bus_messages(log, codec, bitrate, bridge_stats):
+        for bus in buses:
+            messages = (bus_messages(bus.log, codec, bitrate, bridge_stats)
+                        if bus.group == LINK_GROUP else foreign_bus_messages(bus))
+            first: float | None = None
+            for topic, t_s, payload in messages:
                 put(topic, t_s, payload)
-                if not times:
-                    times.append(t_s)
-        for row in rows:
+                if first is None:
+                    first = t_s
+                if bus.group == LINK_GROUP and topic == "can/frames":
+                    bus.frames += 1
+            if first is not None:
+                times.append(first)
+            if bus.group == LINK_GROUP:
+                bus.decoded = int(bridge_stats.get("decoded", 0))
+                bus.undecodable_by_reason = dict(bridge_stats.get("undecodable_by_reason", {}))
+            elif bus.table is not None:
+                notes.append(f"{bus.log.name}: {bus.frames} frames, {bus.decoded} decoded with "
+                             f"{bus.table.label}"
+                             + (f", not decoded: {bus.undecodable_by_reason}"
+                                if bus.undecodable_by_reason else ""))
+        t_index = header.index("t_s") if header else 0
+        for k, row in enumerate(rows):
             sample, internals, reference = sample_payloads(header, row)
             t_s = sample["t_s"] + offset
             put("controller/sample", t_s, sample)
             put("controller/internals", t_s, internals)
             put("controller/reference", t_s, reference)
             summary.add_internals(json_safe(internals))
+            if truth:
+                put("car/truth", t_s, _truth_of(truth[k], sample, truth_path, k, truth_payload))
+        if truth and not rows:
+            for k, row_truth in enumerate(truth):
+                put("car/truth", row_truth["t_s"] + offset,
+                    _truth_of(row_truth, {}, truth_path, k, truth_payload))
         for trigger in triggers:
             put("controller/trigger", trigger["t_s"] + offset, trigger)
             if trigger["kind"] == "trigger":  # the live sink publishes trigger events only
                 summary.add_trigger(json_safe(trigger))
-        start_s = min([*times[:1], *(r[header.index("t_s")] + offset for r in rows[:1])],
-                      default=0.0)
-        end_s = max([start_s, *(r[header.index("t_s")] + offset for r in rows[-1:])])
+        start_s = min([*times, *(r[t_index] + offset for r in rows[:1])], default=0.0)
+        end_s = max([start_s, *(r[t_index] + offset for r in rows[-1:])])
         if rows:
             summary.final = True
             put("run/summary", end_s, summary.as_dict())
@@ -411,10 +626,13 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
             put("run/info", start_s, run_info)
         if metrics is not None:
             put("run/metrics", end_s, metrics)
-        export = {"source": str(source), "bus_log": log.name if log else "",
+        if any(paths.values()):  # the whole paths, once, at the start (see hil.viewers.scene)
+            log_message("scene", time_ns(start_s), scene.path_scene(time_ns(start_s), paths))
+        export = {"source": str(source), "bus_log": link.log.name if link else "",
                   "time_offset_s": repr(offset), "bitrate": str(bitrate),
                   "prefix": prefix, "vehicle": vehicle,
                   "bridge_stats": json.dumps(json_safe(bridge_stats)),
+                  "buses": json.dumps({b.group: b.describe() for b in buses}),
                   "notes": "; ".join(notes)}
         writer.write_metadata("export", export)
         if run_info:
@@ -429,19 +647,32 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
         raise
     os.replace(partial, target)
     return ExportSummary(target, sum(channels.counts.values()), dict(channels.counts), offset,
-                         log.name if log else None, notes)
+                         link.log.name if link else (buses[0].log.name if buses else None),
+                         notes, {b.group: b.describe() for b in buses})
+
+
+def _truth_of(row: dict[str, float], sample: dict[str, Any], path: Path | None, k: int,
+              truth_payload: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    """``car/truth`` of truth.csv's row k and samples.csv's row k (same t_s)."""
+    if sample and sample["t_s"] != row["t_s"]:
+        raise ExportError(f"{path}:{k + 2}: t_s {row['t_s']!r}, samples.csv's row has "
+                          f"{sample['t_s']!r}")
+    estimate = {name: (math.nan if sample.get(name) is None else sample[name])
+                for name in ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")}
+    return truth_payload(row, estimate)
 
 
 def export_run(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_PREFIX,
                vehicle: str = DEFAULT_VEHICLE, bitrate: int | None = None,
-               label: str = "hil export", out: TextIO | None = None,
-               err: TextIO | None = None) -> int:
+               dbc: str | Path | None = None, label: str = "hil export",
+               out: TextIO | None = None, err: TextIO | None = None) -> int:
     """:func:`write_mcap` for a command line: one line of result (or of error),
     notes on ``err``; returns 0 (written), 1 (could not write), 2 (bad input)."""
     out = out or sys.stdout
     err = err or sys.stderr
     try:
-        summary = write_mcap(run_dir, path, prefix=prefix, vehicle=vehicle, bitrate=bitrate)
+        summary = write_mcap(run_dir, path, prefix=prefix, vehicle=vehicle, bitrate=bitrate,
+                             dbc=dbc)
     except ImportError as exc:  # foxglove-sdk not installed
         print(f"{label}: MCAP export needs the viewers extra (pip install "
               f"'hil-can-stack[viewers]'): {exc}", file=err)
@@ -454,7 +685,8 @@ def export_run(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
         return 1
     for note in summary.notes:
         print(f"{label}: note: {note}", file=err)
+    logs = ", ".join(f"{info['log']}" + (f" ({info['dbc']})" if group != LINK_GROUP else "")
+                     for group, info in summary.buses.items()) or "-"
     print(f"wrote {summary.path}: {summary.messages} messages on {len(summary.by_topic)} "
-          f"channels (bus log {summary.bus_log or '-'}, time offset {summary.time_offset_s} s)",
-          file=out)
+          f"channels (bus log {logs}, time offset {summary.time_offset_s} s)", file=out)
     return 0

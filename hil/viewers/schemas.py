@@ -9,11 +9,14 @@ topics are ``/<prefix>/<vehicle>/<topic>``:
   made from a run folder (nothing was published there);
 * ``can/frames`` (every frame as recorded), ``can/<Message>`` (the DBC
   signals of every decodable frame), ``controller/sample``,
-  ``controller/reference``, ``events`` (Foxglove's well-known
-  ``foxglove.Log``, JSON form), ``run/info``, ``run/metrics`` are defined
-  here.
+  ``controller/reference``, ``run/info``, ``run/metrics`` are defined
+  here;
+* the channels in Foxglove's well-known schemas (:data:`FOXGLOVE_TOPICS`:
+  ``events`` as ``foxglove.Log``, the 3D panel's transforms, poses and
+  scene) use foxglove-sdk's definitions, as JSON Schemas
+  (:mod:`hil.viewers.foxglove_schemas`).
 
-Pure: no zenoh, no bus, no Foxglove imports.
+Pure: no zenoh, no bus; foxglove-sdk only to read its schema definitions.
 """
 from __future__ import annotations
 
@@ -69,28 +72,24 @@ def telemetry_topics() -> tuple[str, ...]:
     return tuple(load_schema()["x-topics"])
 
 
-FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.Log",
-    "description": "A log message (Foxglove's well-known schema, JSON encoding): the run's "
-                   "events (trigger events, controller faults, heartbeat mode changes, plant "
-                   "safe state, undecodable frames)",
-    "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "title": "time",
-                      "properties": {"sec": {"type": "integer", "minimum": 0},
-                                     "nsec": {"type": "integer", "minimum": 0,
-                                              "maximum": 999_999_999}},
-                      "required": ["sec", "nsec"]},
-        "level": {"title": "foxglove.LogLevel",
-                  "oneOf": [{"title": name.upper(), "const": value}
-                            for name, value in LOG_LEVELS.items()]},
-        "message": {"type": "string"},
-        "name": {"type": "string", "description": "who: controller, plant, bridge"},
-        "file": {"type": "string"},
-        "line": {"type": "integer", "minimum": 0},
-    },
-    "required": ["timestamp", "level", "message", "name", "file", "line"],
+#: channels in Foxglove's well-known schemas -> the schema (foxglove-sdk's definition)
+FOXGLOVE_TOPICS = {
+    "events": "foxglove.Log",  # the run's events (trigger events, faults, modes, safe state)
+    "tf": "foxglove.FrameTransform",  # world -> vehicle (hil.viewers.scene)
+    "pose/estimate": "foxglove.PoseInFrame",
+    "pose/truth": "foxglove.PoseInFrame",
+    "pose/reference": "foxglove.PoseInFrame",
+    "scene": "foxglove.SceneUpdate",  # the paths
 }
+
+
+def foxglove_topic_schema(topic: str) -> dict[str, Any]:
+    """The JSON Schema of a channel in a Foxglove well-known schema, derived
+    from foxglove-sdk's own definition (:mod:`hil.viewers.foxglove_schemas`)."""
+    from .foxglove_schemas import json_schema
+
+    return json_schema(FOXGLOVE_TOPICS[topic])
+
 
 CAN_FRAME_SCHEMA = _object(
     "hil.CanFrame",

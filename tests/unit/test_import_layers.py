@@ -28,7 +28,9 @@ ALLOWED = {
     "hil.busload": {"hil.common"},
     "hil.telemetry": {"hil.common", "hil.busload", "controller_app"},
     "hil.vehicle": {"hil.common", "hil.link", "controller_app", "plant_emulator", "hil.simulation"},
-    "hil.viewers": {"hil.common", "hil.busload", "hil.telemetry", "controller_app"},
+    # the viewers read a car run's DBC name from the car's profile (hil.vehicle.cars)
+    "hil.viewers": {"hil.common", "hil.busload", "hil.telemetry", "controller_app",
+                    "hil.vehicle"},
     "hil.runner": {"hil.common", "hil.link", "controller_app", "plant_emulator", "hil.simulation",
                    "hil.busload", "hil.telemetry", "hil.vehicle", "hil.viewers"},
     # studies run points through the offline loop or the run engines
