@@ -13,7 +13,7 @@
   the DBC opendbc ships inside its package (the car extra).
 
 Tables: cantools (signal units, value tables, multiplexing); a DBC cantools
-refuses (about one opendbc DBC in six: unused value tables, comments or
+refuses (31 of the 94 DBCs opendbc 0.3.1 ships: unused value tables, comments or
 numbers it does not parse) is read with opendbc's own parser, the one the
 car ports use (no units). Both compute ``raw * factor + offset``, so the
 values are the same either way. ``tests/integration/test_mcap_chain_export.py``
@@ -100,7 +100,7 @@ def resolve_dbc(spec: str | Path | None) -> "ForeignDbc | None":
             content = path.read_text(encoding="utf-8", errors="replace")
         except OSError as exc:
             raise DbcError(f"--dbc {text}: {exc.strerror or exc}") from None
-        return ForeignDbc.parse(path.stem, content, origin=str(path))
+        return ForeignDbc.parse(path.stem, content, origin=str(path), source=str(path))
     if path.suffix == ".dbc" or "/" in text:
         raise DbcError(f"--dbc {text}: no such file")
     content = _opendbc_text(text)
@@ -116,7 +116,7 @@ def resolve_dbc(spec: str | Path | None) -> "ForeignDbc | None":
         hint = f" (did you mean {', '.join(close)}?)" if close else f" ({len(names)} shipped)"
         raise DbcError(f"--dbc {text}: not a file, not the project's {DBC_NAME}, not an "
                        f"opendbc DBC{hint}")
-    return ForeignDbc.parse(text, content, origin=f"opendbc:{text}")
+    return ForeignDbc.parse(text, content, origin=f"opendbc:{text}", source=text)
 
 
 class ForeignDbc:
@@ -131,13 +131,15 @@ class ForeignDbc:
         self._decoders = decoders
 
     @classmethod
-    def parse(cls, label: str, content: str, origin: str) -> "ForeignDbc":
+    def parse(cls, label: str, content: str, origin: str, source: str) -> "ForeignDbc":
+        """``content``: the DBC's text; ``source``: what opendbc's parser opens
+        (an opendbc DBC name or a path) when cantools refuses the text."""
         try:
             return cls._cantools(label, content, origin)
         except Exception as first:  # noqa: BLE001 - cantools' errors have no common base
             reason = str(first).splitlines()[0][:120] if str(first) else type(first).__name__
         try:
-            dbc = cls._opendbc(label, content, origin)
+            dbc = cls._opendbc(label, source, origin)
         except ImportError:
             raise DbcError(f"--dbc {origin}: cantools cannot read it ({reason})") from None
         except Exception as exc:  # noqa: BLE001
@@ -167,11 +169,10 @@ class ForeignDbc:
         return cls(label, origin, messages, decoders, "cantools")
 
     @classmethod
-    def _opendbc(cls, label: str, content: str, origin: str) -> "ForeignDbc":
+    def _opendbc(cls, label: str, source: str, origin: str) -> "ForeignDbc":
         from opendbc.can.dbc import DBC
 
-        db = DBC.__new__(DBC)  # its constructor looks names up; the text is here already
-        db._parse_content(label, content)  # noqa: SLF001 - opendbc's parser itself
+        db = DBC(source)  # a name (a file of opendbc's, or generated) or a path
         choices: dict[tuple[int, str], tuple[tuple[int, str], ...]] = {}
         for val in db.vals:
             words = val.def_val.split()
@@ -184,7 +185,7 @@ class ForeignDbc:
             choices[(val.address, val.name)] = tuple(sorted(pairs))
         messages, decoders = {}, {}
         for address, msg in db.msgs.items():
-            extended = address > 0x7FF
+            extended = bool(address & 0x80000000)  # a DBC writes an extended ID with bit 31
             key = (address & 0x1FFFFFFF, extended)
             signals = tuple(SignalInfo(s.name, "", choices.get((address, s.name), ()), "")
                             for s in msg.sigs.values())

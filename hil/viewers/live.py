@@ -212,8 +212,8 @@ class HandshakeExplainer(logging.Filter):
             now = time.monotonic()
             if now - self._last >= self.period_s:
                 self._last = now
-                client = text.split("Dropping client ")[-1].split(":")[0] if \
-                    "Dropping client " in text else "a client"
+                client = (text.split("Dropping client ", 1)[1].split(": handshake")[0]
+                          if "Dropping client " in text else "?")
                 logger.warning("Foxglove client %s refused in the WebSocket handshake "
                                "(HTTP 400): this server speaks subprotocol %s only; a client "
                                "that offers only %s (the same protocol under its former "

@@ -167,16 +167,16 @@ class LiveTrails:
         """Take a payload; returns the ``scene`` payload to send now, or None."""
         name = PATH_OF_TOPIC.get(topic)
         planar = planar_pose(topic, payload) if name is not None else None
-        if planar is not None:
-            t = payload.get("t_s", payload.get("bus_time_s"))
+        t = payload.get("t_s", payload.get("bus_time_s"))
+        if planar is not None and _finite(t):
             last = self._last_t.get(name)
-            if not _finite(t) or last is None or t >= last + self.step_s or t < last:
-                # a time going back is a new run: the trail restarts
-                if _finite(t) and last is not None and t < last:
-                    self.trails[name].clear()
+            if last is not None and t < last:  # time going back: a new run, a new trail
+                self.trails[name].clear()
+                last = None
+            # the tolerance absorbs the round-off of times made as k * sample period
+            if last is None or t >= last + self.step_s * (1 - 1e-6):
                 self.trails[name].append(planar[:2])
-                if _finite(t):
-                    self._last_t[name] = float(t)
+                self._last_t[name] = float(t)
                 self._changed = True
         if self._changed and (self._last_sent_ns is None
                               or now_ns - self._last_sent_ns >= self.period_ns):

@@ -268,13 +268,141 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
     assert stats["derived"] >= len(log) + len(references)
 
 
+def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path) -> None:
+    """A chain run (hil run --car) with Zenoh: car/truth arrives row for row as
+    truth.csv, with the estimate's error of samples.csv; the 3D panel's
+    channels are derived message for message; every channel of the car's
+    layout that does not come from a car bus log has data live."""
+    pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
+    from hil.viewers import scene
+    from hil.viewers.layout import layout_name
+
+    vehicle, car = "car1", "TESLA_MODEL_3"
+    base = f"/hil/{vehicle}/"
+    subscriptions = Subscriptions()
+    server = LiveServer(ZenohOptions(connect=(router,)), vehicle=vehicle, port=0,
+                        backlog=500_000, server_listener=subscriptions).start()
+    run_dir = tmp_path / "run"
+    bench: Proc | None = None
+
+    async def session() -> FoxgloveClient:
+        nonlocal bench
+        async with websockets.connect(server.url, subprotocols=SUBPROTOCOLS,
+                                      max_size=None, ping_interval=None) as ws:
+            client = FoxgloveClient(ws)
+            wanted = {base + t for t in ("car/truth", "tf", "pose/truth", "scene", "state")}
+            assert await pump_until(client, lambda: wanted <= set(client.by_topic), 20.0)
+            topics = sorted(t for t in client.by_topic if t.startswith(base))
+            await client.subscribe(topics)
+            assert await wait_async(lambda: subscriptions.count() == len(topics), 20.0)
+            assert server.wait_subscribed(30.0)
+            bench = Proc([sys.executable, str(HARNESS), router, vehicle, str(run_dir), "4",
+                          "--car", car], name="bench")
+            rows: list[dict[str, str]] = []
+
+            def finished() -> bool:
+                if not rows:
+                    if bench.process.poll() is None:
+                        return False
+                    rows.extend(_rows(run_dir / "truth.csv"))
+                stats = server.forwarder.stats()
+                return len(client.messages[base + "car/truth"]) == len(rows) and \
+                    len(client.arrivals) - len(client.messages["/viewer/stats"]) == \
+                    stats["forwarded"] + stats["derived"]
+
+            assert await pump_until(client, finished, 150.0), bench.output()
+            return client
+
+    try:
+        client = asyncio.run(session())
+        assert '"done": true, "fault": null' in bench.output(), bench.output()
+    finally:
+        if bench is not None:
+            bench.kill()
+        stats = server.stop()
+    assert stats["refused"] == {}
+    truth, samples = _rows(run_dir / "truth.csv"), _rows(run_dir / "samples.csv")
+    published = client.payloads(base + "car/truth")
+    assert len(published) == len(truth) == len(samples) == 400
+    for row, sample, payload in zip(truth, samples, published):
+        assert [payload[k] for k in ("t_s", "x_m", "y_m", "psi_rad", "u_mps", "r_radps")] == \
+            [float(row[k]) for k in ("t_s", "x_m", "y_m", "psi_rad", "u_mps", "r_radps")]
+        assert payload["car_engaged"] is (row["car_engaged"] == "1")
+        assert payload["estimate_error"]["x_m"] == float(sample["x_m"]) - float(row["x_m"])
+    # the 3D panel: one pose per truth row and per state, at the forwarding time
+    poses = client.messages[base + "pose/truth"]
+    assert len(poses) == len(truth)
+    for (log_time, data), row in zip(poses, truth):
+        assert json.loads(data) == scene.pose_in_frame(log_time, float(row["x_m"]),
+                                                       float(row["y_m"]),
+                                                       float(row["psi_rad"]))
+    states = client.payloads(base + "state")
+    assert len(client.messages[base + "tf"]) == len(client.messages[base + "pose/estimate"]) \
+        == len(states) > 300
+    last = json.loads(client.messages[base + "scene"][-1][1])
+    trails = {e["id"]: e["lines"][0]["points"] for e in last["entities"]}
+    assert set(trails) == {"path/reference", "path/estimate", "path/truth"}
+    assert 1 < len(trails["path/truth"]) <= len(truth) // 20 + 1  # one point per 0.2 s
+    layout = json.loads((LAYOUT.parent / layout_name("bench1", car)).read_text())
+    live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)
+            if not t.startswith(("/hil/bench1/car_bus/", "/hil/bench1/adas_bus/"))}
+    assert {t: bool(client.messages.get(t)) for t in live} == {t: True for t in live}
+
+
+def test_a_client_of_the_old_subprotocol_is_refused_and_the_log_says_why(router,
+                                                                         caplog) -> None:
+    """foxglove-sdk answers a client that offers only foxglove.websocket.v1 with
+    HTTP 400 and logs only "handshake failed"; the server's WARNING says why."""
+    import logging
+
+    server = LiveServer(ZenohOptions(connect=(router,)), vehicle="old", port=0).start()
+
+    async def old_client() -> int:
+        try:
+            async with websockets.connect(server.url, subprotocols=["foxglove.websocket.v1"]):
+                return 101
+        except websockets.exceptions.InvalidStatus as exc:
+            return exc.response.status_code
+
+    try:
+        with caplog.at_level(logging.WARNING, logger="hil.viewers.live"):
+            assert asyncio.run(old_client()) == 400
+            assert wait_until(lambda: any("refused in the WebSocket handshake" in r.getMessage()
+                                          for r in caplog.records), 10.0)
+    finally:
+        stats = server.stop()
+    (line,) = [r.getMessage() for r in caplog.records if r.name == "hil.viewers.live"]
+    assert line.startswith("Foxglove client 127.0.0.1:")
+    assert "speaks subprotocol foxglove.sdk.v1 only" in line
+    assert "offers only foxglove.websocket.v1" in line
+    assert stats["handshakes_refused"] == 1
+
+
 def test_hostile_samples_are_counted_and_the_server_keeps_serving(router) -> None:
     """Garbage on the key space is refused per reason, valid samples around it
-    get through byte for byte, the server keeps serving."""
+    get through byte for byte, the server keeps serving.
+
+    Every sample is put with congestion control BLOCK: the counts below are
+    exact, and with zenoh's default for a put (DROP: a message waits at most
+    1 ms for a free batch, 50 ms for a fragment) the 100 kB sample (two
+    fragments fill the two batches of the data queue) and the valid one after
+    it were dropped at the publisher about once in six runs with the other
+    core busy (a second subscriber missed the same two)."""
+    import zenoh
+
     subscriptions = Subscriptions()
     server = LiveServer(ZenohOptions(connect=(router,)), vehicle="evil", port=0,
                         server_listener=subscriptions).start()
-    publisher = open_client(router)
+    session = open_client(router)
+
+    class Lossless:
+        def put(self, key: str, data: bytes) -> None:
+            session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+
+        def close(self) -> None:
+            session.close()
+
+    publisher = Lossless()
     key = "hil/evil/state"
     state = {"wall_time_s": 1.0, "seq": 0, "bus_time_s": 0.5, "counter": 1, "x_m": 1.0,
              "y_m": 2.0, "psi_rad": 0.1, "psi_wrapped_rad": 0.1, "u_mps": 1.0, "v_mps": 0.0,
@@ -291,9 +419,9 @@ def test_hostile_samples_are_counted_and_the_server_keeps_serving(router) -> Non
     valid: list[int] = []  # the valid samples put (their seq; -1: second)
     try:
         assert server.wait_subscribed(30.0)
-        assert _wait_matching(publisher, key, 20.0)
+        assert _wait_matching(session, key, 20.0)
 
-        async def session() -> FoxgloveClient:
+        async def foxglove_session() -> FoxgloveClient:
             async with websockets.connect(server.url, subprotocols=SUBPROTOCOLS,
                                           max_size=None, ping_interval=None) as ws:
                 client = FoxgloveClient(ws)
@@ -324,7 +452,7 @@ def test_hostile_samples_are_counted_and_the_server_keeps_serving(router) -> Non
                                                     .values()) == len(garbage), 20.0)
                 return client
 
-        asyncio.run(session())
+        asyncio.run(foxglove_session())
     finally:
         publisher.close()
         stats = server.stop()

@@ -280,6 +280,11 @@ def test_bad_run_folders_fail_with_one_line_and_leave_no_file(run, tmp_path, cap
     assert "no such run folder" in capsys.readouterr().err
     assert main(["export", str(run_dir), "--mcap", str(target), "--vehicle", "a/b"]) == 2
     assert "vehicle id" in capsys.readouterr().err
+    assert main(["export", str(run_dir), "--mcap", str(target), "--dbc", "my.dbc"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--dbc applies to a bus log or to the car buses of a chain run" \
+        in err[0], err
+    assert not target.exists()
 
 
 def test_export_overview_png_is_drawn_from_the_file(run, tmp_path) -> None:
