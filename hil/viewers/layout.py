@@ -32,7 +32,8 @@ trajectory of truth, estimate and reference, the estimate's error against
 the truth and speed/yaw rate truth beside estimate (``car/truth``), T and δ
 held on the link beside what the car applies, and the car's own signals
 decoded with its opendbc DBC (``car_bus/<Message>``): what the gateway
-commands beside what the car's sensors report.
+commands beside what the car's sensors report, and what the gateway asked
+beside what the car port sent after its limits (``car/commands``).
 
 ``tests/unit/test_viewers_layout.py`` checks that the shipped files are what
 :func:`build_layout` makes and that every channel they name is written by
@@ -50,10 +51,12 @@ from .schemas import channel_topic
 
 LAYOUT_NAME = "hil-bench1.json"
 
-#: per car: (panel title, y-axis label, [(channel, signal, label, step)]) plots and one
-#: state panel [(channel, signal, label)]; channels under /<prefix>/<vehicle>/
+#: per car: (panel title, y-axis label, [(channel, signal, label, step)]) plots, one
+#: state panel [(channel, signal, label)] and the unit of the car's steering request;
+#: channels under /<prefix>/<vehicle>/
 CAR_PANELS: dict[str, dict[str, Any]] = {
     "TESLA_MODEL_3": {
+        "steering_unit": "steering-wheel angle [deg]",
         "plots": [
             ("steering-wheel angle: commanded, measured", "angle [deg]", [
                 ("car_bus/DAS_steeringControl", "DAS_steeringAngleRequest",
@@ -77,6 +80,7 @@ CAR_PANELS: dict[str, dict[str, Any]] = {
              "steering control type (1 = ANGLE_CONTROL)")],
     },
     "FORD_ESCAPE_MK4": {
+        "steering_unit": "curvature [1/m]",
         "plots": [
             ("path curvature commanded", "curvature [1/m]", [
                 ("car_bus/LateralMotionControl", "LatCtlCurv_No_Actl",
@@ -264,17 +268,35 @@ def build_layout(prefix: str = "hil", vehicle: str = "bench1", car: str | None =
                               line_interpolation="step" if step else None)
                 for channel, signal, label, step in series]))
 
+    commands = t("car/commands")
+
+    def port_limits(title: str, axis: str, request: str, sent: str) -> Any:
+        return fl.PlotPanel(title=f"gateway → car: {title}, requested and sent after the "
+                                  "port's limits", config=fl.PlotConfig(
+                                      show_legend=True, is_synced=True, y_axis_label=axis,
+                                      paths=[fl.PlotSeries(value=f"{commands}.{request}",
+                                                           label="requested",
+                                                           line_interpolation="step"),
+                                             fl.PlotSeries(value=f"{commands}.{sent}",
+                                                           label="sent",
+                                                           line_interpolation="step",
+                                                           color=truth_color)]))
+
     car_plots = [(1, car_plot(*panel)) for panel in CAR_PANELS[car]["plots"]]
+    car_plots += [(1, port_limits("acceleration", "[m/s²]", "accel_request_mps2",
+                                  "accel_sent_mps2")),
+                  (1, port_limits("steering", CAR_PANELS[car]["steering_unit"],
+                                  "steering_request", "steering_sent"))]
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=1.2, content=column((3, three_d), (2, trajectory),
-                                                    (1.5, events))),
+                                                    (1.5, events), (1, summary))),
         fl.SplitItem(proportion=1, content=column(
             (1, errors), (1, estimate_error), (1, motion),
             (1, command_plot("T", "traction", "traction_n", "traction_law_n", "N",
                              "traction_applied_n")),
             (1, command_plot("δ", "steering", "steering_rad", "steering_law_rad", "rad",
                              "steering_applied_rad")))),
-        fl.SplitItem(proportion=1, content=column(*car_plots, (1.5, modes), (1, summary))),
+        fl.SplitItem(proportion=1, content=column(*car_plots, (1.5, modes))),
     ]))
 
 

@@ -35,6 +35,8 @@ from the controller's files:
   (metrics.json);
 * ``car/truth`` (a chain run: truth.csv, and the error of the estimate in
   samples.csv at the same sample, as the live chain publishes it);
+  ``car/commands`` (car_commands.csv: what the gateway asks of the car and
+  what the car port sends after its limits, every car-side cycle);
 * ``events`` — ``foxglove.Log`` (:mod:`hil.viewers.events`);
 
 on the 3D panel, in Foxglove's well-known schemas (:mod:`hil.viewers.scene`):
@@ -118,6 +120,7 @@ def file_schema(topic: str, foreign: dict[str, ForeignDbc] | None = None) -> dic
         return schemas.dbc_schema(rest)
     fixed = {"controller/sample": schemas.CONTROLLER_SAMPLE_SCHEMA,
              "controller/reference": schemas.REFERENCE_SCHEMA,
+             "car/commands": schemas.CAR_COMMANDS_SCHEMA,
              "run/info": schemas.RUN_INFO_SCHEMA,
              "run/metrics": schemas.RUN_METRICS_SCHEMA}
     if topic in fixed:
@@ -226,6 +229,31 @@ def read_truth(path: Path) -> list[dict[str, float]]:
                                   f"{len(header)}")
             rows.append({name: _float(value, f"{path}:{line}")
                          for name, value in zip(header, row)})
+    return rows
+
+
+def read_car_commands(folder: Path, run_info: dict[str, Any],
+                      notes: list[str]) -> list[dict[str, Any]]:
+    """car_commands.csv (a chain run) as ``car/commands`` payloads, with the
+    controller's ``t_s`` of each cycle (:func:`hil.common.runfolder.load_car_commands`);
+    [] and a note when it cannot be placed in time."""
+    from hil.common.runfolder import CAR_COMMAND_COLUMNS, load_car_commands
+
+    try:
+        time_scale = float(run_info.get("time_scale") or 1.0)
+        data = load_car_commands(folder, time_scale=time_scale)
+    except (OSError, ValueError, KeyError) as exc:
+        notes.append(f"car_commands.csv not exported: {exc}")
+        return []
+    names = [name for name in ("t_s", *CAR_COMMAND_COLUMNS) if name in data]
+    columns = [data[name].tolist() for name in names]
+    rows = []
+    for values in zip(*columns):
+        row = dict(zip(names, values))
+        for flag in schemas.CAR_COMMAND_FLAGS:
+            if flag in row:
+                row[flag] = bool(row[flag])
+        rows.append(row)
     return rows
 
 
@@ -499,7 +527,7 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
     from foxglove.mcap import MCAPWriteOptions
 
     from hil.common.codec import Codec
-    from hil.common.runfolder import TRUTH
+    from hil.common.runfolder import CAR_COMMANDS, TRUTH
     from hil.telemetry.keys import check_chunks
     from hil.telemetry.payloads import truth_payload
     from hil.telemetry.sink import RunSummary
@@ -534,6 +562,8 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
     header, rows = read_samples(samples_path) if samples_path else ([], [])
     triggers = read_triggers(triggers_path) if triggers_path else []
     truth = read_truth(truth_path) if truth_path else []
+    commands_path = optional(CAR_COMMANDS, wanted=bool(run_info.get("car")))
+    commands = read_car_commands(folder, run_info, notes) if commands_path and folder else []
     if truth and rows and len(truth) != len(rows):
         raise ExportError(f"{truth_path}: {len(truth)} rows, samples.csv has {len(rows)}")
     buses = plan_buses(source, folder, log, run_info, dbc, notes)
@@ -613,6 +643,8 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
             for k, row_truth in enumerate(truth):
                 put("car/truth", row_truth["t_s"] + offset,
                     _truth_of(row_truth, {}, truth_path, k, truth_payload))
+        for command in commands:
+            put("car/commands", command["t_s"] + offset, command)
         for trigger in triggers:
             put("controller/trigger", trigger["t_s"] + offset, trigger)
             if trigger["kind"] == "trigger":  # the live sink publishes trigger events only

@@ -124,6 +124,19 @@ REFERENCE_SCHEMA = _object(
     {"t_s": {"type": "number"}, **{name: {"type": "number"} for name in REFERENCE_FIELDS}},
     required=["t_s", *REFERENCE_FIELDS])
 
+#: car_commands.csv's columns that are flags (0/1 in the file, booleans on the channel)
+CAR_COMMAND_FLAGS = ("engaged", "accel_frame", "accel_clamped", "steering_frame",
+                     "steering_clamped")
+CAR_COMMANDS_SCHEMA = _object(
+    "hil.CarCommands",
+    "A chain run's car_commands.csv, one row per car-side cycle: the T/δ the gateway holds, "
+    "what it asks of the car and what the car port sends after its limits (the car's units: "
+    "m/s² for acceleration; the steering request in the car's own quantity, a Tesla's "
+    "steering-wheel angle [deg], a Ford's curvature [1/m]), whether a command frame went out "
+    "and whether the port clamped it; t_s = the controller's scenario time of the cycle",
+    {"t_s": {"type": "number"}, "now_s": {"type": "number"},
+     **{flag: {"type": "boolean"} for flag in CAR_COMMAND_FLAGS}},
+    required=["t_s", "now_s", *CAR_COMMAND_FLAGS], additional=_NUMBER_OR_NULL)
 RUN_INFO_SCHEMA = _object("hil.RunInfo", "run.json: what ran (scenario, controller, mode, bus, "
                           "clock, wall time)", {})
 RUN_METRICS_SCHEMA = _object("hil.RunMetrics", "metrics.json: the indices (72) of the run, the "

@@ -344,8 +344,10 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path) 
     assert set(trails) == {"path/reference", "path/estimate", "path/truth"}
     assert 1 < len(trails["path/truth"]) <= len(truth) // 20 + 1  # one point per 0.2 s
     layout = json.loads((LAYOUT.parent / layout_name("bench1", car)).read_text())
+    # the car's buses and car_commands.csv are files of the run, not on Zenoh
     live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)
-            if not t.startswith(("/hil/bench1/car_bus/", "/hil/bench1/adas_bus/"))}
+            if not t.startswith(("/hil/bench1/car_bus/", "/hil/bench1/adas_bus/",
+                                 "/hil/bench1/car/commands"))}
     assert {t: bool(client.messages.get(t)) for t in live} == {t: True for t in live}
 
 

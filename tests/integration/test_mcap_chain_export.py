@@ -129,6 +129,24 @@ def test_truth_and_the_estimates_error_row_for_row(chain) -> None:
     assert engaged and max(engaged) < 1.0
 
 
+def test_the_gateways_car_commands_row_for_row(chain) -> None:
+    _, run_dir, mcap = chain
+    rows = _rows(run_dir / "car_commands.csv")
+    first = json.loads((run_dir / "controller_summary.json").read_text())["first_sample_now_s"]
+    published = mcap.payloads("car/commands")
+    assert len(published) == len(rows) > 400
+    flags = ("engaged", "accel_frame", "accel_clamped", "steering_frame", "steering_clamped")
+    for row, payload in zip(rows, published):
+        assert payload == {"t_s": float(row["now_s"]) - first,
+                           **{k: (v == "1") if k in flags else float(v)
+                              for k, v in row.items()}}
+    # on the bus clock: the cycle's own time (the controller's t_s + the file's offset)
+    assert mcap.times("car/commands") == [ns(p["t_s"] + _offset(mcap)) for p in published]
+    assert [abs(t - ns(float(r["now_s"]))) <= 1 for t, r in
+            zip(mcap.times("car/commands"), rows)] == [True] * len(rows)
+    assert any(p["steering_clamped"] for p in published)  # the port's limits are visible
+
+
 def test_the_3d_panel_poses_and_paths_message_for_message(chain) -> None:
     _, run_dir, mcap = chain
     truth, samples = _rows(run_dir / "truth.csv"), _rows(run_dir / "samples.csv")

@@ -53,7 +53,8 @@ def test_a_car_layout_adds_the_truth_and_the_cars_signals() -> None:
                         for channel, _, _, _ in series} | \
             {channel for channel, _, _ in panels["states"]}
         assert names == {f"/hil/bench1/{t}" for t in
-                         (*BENCH_TOPICS, "pose/truth", "car/truth", *car_channels)} - \
+                         (*BENCH_TOPICS, "pose/truth", "car/truth", "car/commands",
+                          *car_channels)} - \
             {"/hil/bench1/busload"}, car
 
 
