@@ -59,6 +59,12 @@ VALID: dict[str, dict[str, Any]] = {
                     "trigger_rate_hz": {"traction": 17.0, "steering": 9.0},
                     "mean_inter_event_s": {"traction": 0.06, "steering": None}, "faults": []},
     "sink/stats": {**_ENV, **_QUEUE, "serialise_errors": 0},
+    "car/truth": {**_ENV, "t_s": 4.2, "x_m": 19.75, "y_m": 8.5, "psi_rad": 1.25, "u_mps": 9.5,
+                  "v_mps": -0.125, "r_radps": 0.375, "traction_applied_n": 812.5,
+                  "steering_applied_rad": 0.03125, "car_engaged": True,
+                  "estimate_error": {"x_m": 0.05, "y_m": -0.02, "position_m": 0.0539,
+                                     "psi_rad": 0.002, "u_mps": 0.01, "v_mps": None,
+                                     "r_radps": 0.0}},
 }
 
 
