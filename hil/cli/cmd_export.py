@@ -31,7 +31,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "export", help="export a run folder or bus log as MCAP (Foxglove)",
         description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("run", type=Path, metavar="RUN",
-                        help="run folder of hil run (or a bus log file: CAN channels only)")
+                        help="run folder of hil run (or a bus log file: its CAN channels, "
+                             "decoded with --dbc)")
     parser.add_argument("--mcap", type=Path, required=True, metavar="FILE",
                         help="MCAP file to write (replaced if it exists)")
     parser.add_argument("--prefix", default="hil", help="channel prefix (as the Zenoh key space)")

@@ -624,11 +624,9 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
             if bus.group == LINK_GROUP:
                 bus.decoded = int(bridge_stats.get("decoded", 0))
                 bus.undecodable_by_reason = dict(bridge_stats.get("undecodable_by_reason", {}))
-            elif bus.table is not None:
+            elif bus.table is not None and bus.undecodable_by_reason:
                 notes.append(f"{bus.log.name}: {bus.frames} frames, {bus.decoded} decoded with "
-                             f"{bus.table.label}"
-                             + (f", not decoded: {bus.undecodable_by_reason}"
-                                if bus.undecodable_by_reason else ""))
+                             f"{bus.table.label}, not decoded: {bus.undecodable_by_reason}")
         t_index = header.index("t_s") if header else 0
         for k, row in enumerate(rows):
             sample, internals, reference = sample_payloads(header, row)

@@ -525,7 +525,9 @@ def test_hil_foxglove_cli_serves_and_refuses_wildcards(router) -> None:
     assert json.loads(proc.lines[-1])["refused"] == {}
     for argv, text in ((["--host", "0.0.0.0"], "every network interface"),
                        (["--listen", "tcp/0.0.0.0:7448"], "binds every network interface"),
-                       (["--port", "99999"], "--port: must be in [0, 65535], got 99999")):
+                       (["--port", "99999"], "--port: must be in [0, 65535], got 99999"),
+                       (["--car", "TESLA_MODEL_3"], "--car chooses the layout --write-layout "
+                                                    "writes")):
         bad = Proc([*HIL, "foxglove", "--connect", router, *argv], name="bad")
         assert bad.wait(60.0) == 2, bad.output()
         assert len(bad.lines) == 1 and text in bad.lines[0], bad.output()
