@@ -464,21 +464,19 @@ def plan_buses(source: Path, folder: Path | None, log: Path | None, run_info: di
     if folder is None:  # a bare log
         assert log is not None
         if dbc is not None:
-            table = resolve_dbc(dbc)
-        elif log.name in car_names and (log.parent / RUN_INFO).is_file():
+            table = resolve_dbc(dbc)  # None: the project's DBC
+            return [BusExport(log, LINK_GROUP, None) if table is None
+                    else BusExport(log, bus_topic(log), table)]
+        car = None
+        if log.name in car_names and (log.parent / RUN_INFO).is_file():
             info = _read_json(log.parent / RUN_INFO)
             car = info.get("car") if isinstance(info, dict) else None
-            table = car_table(car, notes) if car else None
-            if car and table is not None:
-                notes.append(f"{log.name}: decoded with {car}'s DBC {table.label} (run.json "
-                             "beside it); --dbc chooses another")
-            elif not car:
-                return [BusExport(log, LINK_GROUP, None)]
-            return [BusExport(log, bus_topic(log), table)]
-        else:
+        if not car:
             return [BusExport(log, LINK_GROUP, None)]
-        if table is None:  # --dbc named the project's DBC
-            return [BusExport(log, LINK_GROUP, None)]
+        table = car_table(car, notes)
+        if table is not None:
+            notes.append(f"{log.name}: decoded with {car}'s DBC {table.label} (run.json "
+                         "beside it); --dbc chooses another")
         return [BusExport(log, bus_topic(log), table)]
     buses = [BusExport(log, LINK_GROUP, None)] if log is not None else []
     car_logs = [folder / name for name in sorted(car_names) if (folder / name).is_file()]
