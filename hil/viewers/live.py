@@ -397,6 +397,7 @@ class LiveServer:
         self._thread: threading.Thread | None = None
         self._server: Any = None
         self.forwarder: LiveForwarder | None = None
+        self.handshakes: HandshakeExplainer | None = None  # set by start()
 
     def start(self) -> "LiveServer":
         import foxglove
@@ -414,9 +415,13 @@ class LiveServer:
         channels.channel(STATS_TOPIC, "viewer/stats")
         self.handshakes = HandshakeExplainer()
         logging.getLogger(SDK_SERVER_LOGGER).addFilter(self.handshakes)
-        self._server = foxglove.start_server(
-            name=self.name, host=self.host, port=self.requested_port, context=context,
-            message_backlog_size=self.backlog, server_listener=self.server_listener)
+        try:
+            self._server = foxglove.start_server(
+                name=self.name, host=self.host, port=self.requested_port, context=context,
+                message_backlog_size=self.backlog, server_listener=self.server_listener)
+        except BaseException:
+            logging.getLogger(SDK_SERVER_LOGGER).removeFilter(self.handshakes)
+            raise
         self._thread = threading.Thread(target=self._zenoh_loop, name="foxglove-zenoh",
                                         daemon=True)
         self._thread.start()
@@ -500,7 +505,7 @@ class LiveServer:
             self._publish_stats()
             self._server.stop()
             self._server = None
-        handshakes = getattr(self, "handshakes", None)
+        handshakes = self.handshakes
         if handshakes is not None:
             logging.getLogger(SDK_SERVER_LOGGER).removeFilter(handshakes)
         stats = self.forwarder.stats() if self.forwarder is not None else {}
