@@ -32,7 +32,7 @@ Derived channels per vehicle (the MCAP export writes the same ones):
   ``tf`` and ``pose/estimate`` from ``state``, ``pose/truth`` from
   ``car/truth`` (a chain run), ``pose/reference`` from the derived
   reference, and ``scene``: the trails so far (bounded per vehicle, at most
-  one update a second);
+  one update a second, and the last stretch on the server's 1 s timer);
 
 and ``/viewer/stats`` (the counters, every second).
 
@@ -336,6 +336,29 @@ class LiveForwarder:
             self.channels.log(self.name(vehicle, "scene"), "scene", encode(update), now_ns)
             self.derived += 1
 
+    def tick(self, now_ns: int) -> int:
+        """The trails that changed since their last ``scene`` update, sent once
+        their period has passed (the server calls this every second: the last
+        stretch of a run is sent although no sample follows). Returns the
+        number of updates sent."""
+        from .mcap_export import encode
+
+        sent = 0
+        with self._lock:
+            for vehicle, trails in self._trails.items():
+                update = trails.pending(now_ns)
+                if update is not None:
+                    try:
+                        self.channels.log(self.name(vehicle, "scene"), "scene",
+                                          encode(update), now_ns)
+                    except Exception as exc:  # noqa: BLE001 - never stops the server
+                        self._refuse("internal", f"scene of {vehicle}: "
+                                                 f"{type(exc).__name__}: {exc}")
+                        continue
+                    self.derived += 1
+                    sent += 1
+        return sent
+
     def _refuse(self, reason: str, detail: str) -> None:
         self.refused[reason] = self.refused.get(reason, 0) + 1
         self._last_refusal = detail[:200]
@@ -481,6 +504,7 @@ class LiveServer:
                 now = time.monotonic()
                 if now >= next_stats:
                     next_stats = now + STATS_PERIOD_S
+                    forwarder.tick(time.time_ns())
                     self._publish_stats()
                 if not drained:
                     self._stop.wait(POLL_S)

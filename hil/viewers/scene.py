@@ -178,6 +178,12 @@ class LiveTrails:
                 self.trails[name].append(planar[:2])
                 self._last_t[name] = float(t)
                 self._changed = True
+        return self.pending(now_ns)
+
+    def pending(self, now_ns: int) -> dict[str, Any] | None:
+        """The ``scene`` payload to send now (a trail changed and the period
+        passed), else None; the server also asks on its own timer, so the end of
+        a run that stops within a period is sent too."""
         if self._changed and (self._last_sent_ns is None
                               or now_ns - self._last_sent_ns >= self.period_ns):
             self._last_sent_ns = now_ns

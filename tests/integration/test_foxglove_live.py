@@ -311,6 +311,16 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path) 
                     stats["forwarded"] + stats["derived"]
 
             assert await pump_until(client, finished, 150.0), bench.output()
+
+            def whole_trails() -> bool:
+                """The server's timer sends the trails' last stretch (within 1 s)."""
+                scenes = client.payloads(base + "scene")
+                return bool(scenes) and len(scenes[-1]["entities"]) == 3 and \
+                    len(scenes[-1]["entities"][-1]["lines"][0]["points"]) == \
+                    len(rows) // 20
+            assert await pump_until(client, whole_trails, 20.0), \
+                [[len(e["lines"][0]["points"]) for e in s["entities"]]
+                 for s in client.payloads(base + "scene")]
             return client
 
     try:
@@ -342,7 +352,9 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path) 
     last = json.loads(client.messages[base + "scene"][-1][1])
     trails = {e["id"]: e["lines"][0]["points"] for e in last["entities"]}
     assert set(trails) == {"path/reference", "path/estimate", "path/truth"}
-    assert 1 < len(trails["path/truth"]) <= len(truth) // 20 + 1  # one point per 0.2 s
+    # one point per 0.2 s of the samples' time, the first at t = 0: 400 rows -> 20
+    assert [(p["x"], p["y"]) for p in trails["path/truth"]] == \
+        [(float(r["x_m"]), float(r["y_m"])) for r in truth[::20]]
     layout = json.loads((LAYOUT.parent / layout_name("bench1", car)).read_text())
     # the car's buses and car_commands.csv are files of the run, not on Zenoh
     live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)

@@ -129,3 +129,19 @@ def test_the_live_forwarder_derives_the_3d_channels() -> None:
     assert stats["refused"] == {} and stats["forwarded"] == 4
     assert stats["derived"] == len(channels.logged) - 4
     assert json.loads(json.dumps(first)) == first
+
+
+def test_the_servers_timer_sends_the_last_stretch_of_a_trail() -> None:
+    """A run that ends within a period: its last points go out on the tick."""
+    channels = FakeChannels()
+    forwarder = LiveForwarder(channels, SampleValidator())
+    second = 10**9
+    assert forwarder.handle("hil/b/state", raw(state(bus_time_s=0.0)), 0)
+    assert forwarder.handle("hil/b/state", raw(state(seq=1, bus_time_s=0.5, x_m=7.0)), 1)
+    assert len(channels.of("/hil/b/scene")) == 1  # the first point only, period not over
+    assert forwarder.tick(second - 1) == 0
+    assert forwarder.tick(second) == 1
+    (entity,) = channels.of("/hil/b/scene")[-1]["entities"]
+    assert [p["x"] for p in entity["lines"][0]["points"]] == [1.5, 7.0]
+    assert forwarder.tick(5 * second) == 0  # nothing new
+    assert forwarder.stats()["derived"] == len(channels.logged) - 2
