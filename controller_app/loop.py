@@ -16,7 +16,9 @@ previous delivered one (lost samples advance time). t is the reference time
 of the scenario, so the plant's sample clock, not the controller's, defines it
 (consistent under ``--time-scale``).
 
-Faults (latched, ``fault`` mode; docs/hil-runtime.md): ``state_timeout``
+Faults (latched, ``fault`` mode; docs/hil-runtime.md): ``no_state_sample``
+(no state sample ever: none within ``first_sample_timeout_s`` of the start,
+or the run stopped before one came), ``state_timeout``
 (no delivered sample for ``state_timeout_s`` while running), ``state_invalid``
 (the state stream's E2E window went INVALID: too many corrupt, out-of-sequence
 or implausible samples), ``plant_safe_state:<fault>``, ``law_error:<type>``,
@@ -48,7 +50,9 @@ from hil.common.telemetry import NullSink, TelemetrySink
 from hil.common.validity import MessageValidity, ValidityConfig, usable
 from hil.link.controller_end import (COMMANDS, CommandSender, EncodeFailed, HeartbeatSender, Sample,
                                  StateAssembler)
+from hil.common.secoc import SecOcKey
 from hil.link.safety import CommandLimits, Plausibility, check_arming
+from hil.link.secoc import ControllerSecurity, SecOcConfig
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +69,10 @@ class ControllerConfig:
     limits: CommandLimits = field(default_factory=CommandLimits)
     plausibility: Plausibility = field(default_factory=Plausibility)
     log_interval_s: float = 1.0  # rate limit of repeated warnings [s]
+    secoc_key: SecOcKey | None = None  # None: the link is E2E only (not authenticated)
+    secoc: SecOcConfig = field(default_factory=SecOcConfig)
+    # no state sample ever within this long after the start: fault no_state_sample [s]
+    first_sample_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("sample_period_s", "heartbeat_period_s", "state_timeout_s"):
@@ -103,7 +111,8 @@ class ControllerNode:
         interface, channel = bus_identity(bus)
         if bus_interface is not None:
             interface, channel = bus_interface, bus_channel
-        check_arming(interface, channel, arm)  # raises ArmingRefused
+        check_arming(interface, channel, arm,  # raises ArmingRefused
+                     authenticated=(config or ControllerConfig()).secoc_key is not None)
         self.bus_description = f"{interface}:{channel}"
         self.codec = codec
         self.law = law
@@ -115,13 +124,17 @@ class ControllerNode:
         self.sink: TelemetrySink = sink if sink is not None else NullSink()
         self.record: ControllerRecord = record if record is not None \
             else MemoryControllerRecord()
+        self.security = ControllerSecurity(codec, self.config.secoc_key, self.port,
+                                           self.config.secoc)
         self.assembler = StateAssembler(
             codec, self.config.plausibility, timeout_s=self.config.state_timeout_s,
-            initial_psi_rad=initial_psi_rad)
-        self.commands = CommandSender(codec, self.port, self.config.limits)
+            initial_psi_rad=initial_psi_rad, security=self.security)
+        self.commands = CommandSender(codec, self.port, self.config.limits, self.security)
         self.limits = self.commands.limits
         self.heartbeat = HeartbeatSender(codec, self.port, self.config.heartbeat_period_s,
-                                         trigger_mode, bcm=heartbeat_bcm, time_scale=time_scale)
+                                         trigger_mode, bcm=heartbeat_bcm, time_scale=time_scale,
+                                         security=self.security)
+        self.started_s: float | None = None
         self.modes = Modes(lambda now_s, mode: self.heartbeat.send(now_s, mode,
                                                                    mode == RUNNING))
         status_name = codec.messages_of_class("status")[0]
@@ -196,6 +209,8 @@ class ControllerNode:
         """Begin the stop sequence (Ctrl-C, end of scenario, after a fault). The
         neutral command goes out before the "stopping" heartbeat, which makes
         the plant latch its safe state and ignore commands."""
+        if self.mode == IDLE and self.first_sample_now_s is None and not self.finished:
+            self._fault(now_s, "no_state_sample")  # a run that never started is no success
         if self.mode == RUNNING and not self.finished:
             self._neutral(now_s)
         if self.modes.stop(now_s, reason, self.config.linger_s):
@@ -232,6 +247,12 @@ class ControllerNode:
         rx_wall = time.perf_counter() if rx_wall_s is None else rx_wall_s
         arbitration_id = msg.arbitration_id
         state_name = self.assembler.ids.get(arbitration_id)
+        if arbitration_id == self.security.sync_id:
+            try:
+                self.security.on_sync(self.codec.decode(msg), msg, now_s)
+            except FrameError as exc:
+                self.port.rejections.reject(exc.reason, msg, now_s, str(exc))
+            return
         if state_name is None and arbitration_id != self.status_id:
             self.ignored_frames += 1  # commands of another controller, foreign traffic
             return
@@ -250,7 +271,7 @@ class ControllerNode:
                 self._on_plant_status(frame, now_s)
             return
         bus_ts = msg.timestamp if self.wall_timestamps else None
-        sample = self.assembler.on_frame(now_s, state_name, frame, rx_wall)
+        sample = self.assembler.on_frame(now_s, state_name, frame, rx_wall, msg)
         if sample is not None:
             self.on_sample(now_s, sample, bus_ts)
         else:
@@ -363,10 +384,22 @@ class ControllerNode:
         self.sink.publish("controller/internals", {"t_s": t_s, **internals})
 
     # ============================================================= periodic
+    def start(self, now_s: float) -> None:
+        """Open the link (the SecOC challenge): before the first step, so that
+        the vehicle end's first state sample is already authenticated."""
+        if self.started_s is None:
+            self.started_s = now_s
+            self.security.tick(now_s)
+
     def tick(self, now_s: float) -> None:
         """Time-driven duties: heartbeat, state timeout, the end of a stop sequence."""
         if self.finished:
             return
+        self.start(now_s)
+        self.security.tick(now_s)
+        if self.mode == IDLE and self.first_sample_now_s is None and self.stop_reason is None \
+                and now_s - self.started_s > self.config.first_sample_timeout_s:
+            self._fault(now_s, "no_state_sample")
         health = self.port.tick(now_s)
         if self.mode == RUNNING and not self.port.health.usable:
             self._fault(now_s, f"bus:{health}")
@@ -409,6 +442,7 @@ class ControllerNode:
             "samples": self.samples_recorded,
             "first_sample_now_s": self.first_sample_now_s,
             "state": self.assembler.summary(),
+            "secoc": self.security.summary(),
             **self.port.summary(),
             "ignored_frames": self.ignored_frames,
             "heartbeats_sent": self.heartbeat.sent,

@@ -12,7 +12,15 @@ is derived from it at load time:
 * the E2E positions from the signals named ``CRC`` (a whole byte) and
   ``AliveCounter`` (4 bits), data ID = CAN ID;
 * the message class of each message (``HilMessageClass``: traction, steering,
-  heartbeat, state, status; "other" for IDs the matrix does not know).
+  heartbeat, state, status, authenticator, sync; "other" for IDs the matrix
+  does not know);
+* the SecOC positions (:class:`SecOcSpec`) from the signals named
+  ``SecOcFreshness`` and ``SecOcMac`` and the message attributes
+  ``HilSecOcPdu`` (secured, authenticator, challenge, sync) and
+  ``HilSecOcAuthentic`` (the messages an authenticator covers); the full
+  freshness length from the database attribute ``HilSecOcFreshnessBits``.
+  The codec encodes those bits as 0; :mod:`hil.link.secoc` fills and checks
+  them (:meth:`Codec.seal`, :meth:`Codec.mac_payload`).
 
 The classes of the project's DBC are also importable from this module::
 
@@ -57,6 +65,13 @@ DEFAULT_DBC_PATH = resources.dbc_path()
 
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "AliveCounter"
+FRESHNESS_SIGNAL = "SecOcFreshness"
+MAC_SIGNAL = "SecOcMac"
+SECOC_PDU_ATTRIBUTE = "HilSecOcPdu"
+SECOC_AUTHENTIC_ATTRIBUTE = "HilSecOcAuthentic"
+FRESHNESS_BITS_ATTRIBUTE = "HilSecOcFreshnessBits"
+SECOC_KINDS = ("secured", "authenticator", "challenge", "sync")
+_CODEC_SIGNALS = (CRC_SIGNAL, COUNTER_SIGNAL, FRESHNESS_SIGNAL, MAC_SIGNAL)
 MESSAGE_CLASS_ATTRIBUTE = "HilMessageClass"
 FIELD_ATTRIBUTE = "HilField"
 KIND_ATTRIBUTE = "HilKind"
@@ -198,6 +213,19 @@ class E2ESpec(NamedTuple):
     counter_shift: int  # bit position of the 4-bit alive counter in the little-endian payload
 
 
+class SecOcSpec(NamedTuple):
+    """Where a message carries its SecOC data (from the SecOcFreshness and
+    SecOcMac signals and the HilSecOcPdu / HilSecOcAuthentic attributes)."""
+
+    kind: str  # secured | authenticator | challenge | sync
+    freshness_start: int | None  # bit of the truncated freshness value (None: no FV)
+    freshness_bits: int  # its length [bits] (0: none)
+    mac_start: int  # bit of the truncated MAC
+    mac_bits: int  # its length [bits]
+    authentic: tuple[str, ...]  # authenticator: the messages it covers, in order
+    zero_mask: int  # payload bits (little-endian int) set to 0 in the MAC input
+
+
 class MessageSpec(NamedTuple):
     """Everything the codec knows about one message, derived from the DBC."""
 
@@ -210,6 +238,7 @@ class MessageSpec(NamedTuple):
     fields: tuple[tuple[str, SignalSpec, str], ...]  # (field, signal, kind)
     e2e: E2ESpec
     decoder: Callable[[int, str], Frame]  # (payload as little-endian int, name)
+    secoc: SecOcSpec | None = None  # None: not a SecOC PDU
 
 
 def _e2e_spec(name: str, specs: dict[str, SignalSpec], length: int) -> E2ESpec:
@@ -222,6 +251,35 @@ def _e2e_spec(name: str, specs: dict[str, SignalSpec], length: int) -> E2ESpec:
     if counter.start // 8 == crc.start // 8 or crc.start // 8 >= length:
         raise ValueError(f"{name}: {COUNTER_SIGNAL} must not share the CRC byte")
     return E2ESpec(crc.start // 8, counter.start)
+
+
+def _secoc_spec(name: str, message: Any, db: Any, specs: dict[str, SignalSpec], length: int,
+                e2e: E2ESpec) -> SecOcSpec | None:
+    kind = _attribute(message, db, SECOC_PDU_ATTRIBUTE)
+    fv, mac = specs.get(FRESHNESS_SIGNAL), specs.get(MAC_SIGNAL)
+    if kind in (None, "none"):
+        if fv is not None or mac is not None:
+            raise ValueError(f"{name}: {FRESHNESS_SIGNAL}/{MAC_SIGNAL} need {SECOC_PDU_ATTRIBUTE}")
+        return None
+    if kind not in SECOC_KINDS:
+        raise ValueError(f"{name}: {SECOC_PDU_ATTRIBUTE} {kind!r} not in {SECOC_KINDS}")
+    if mac is None or mac.is_signed or mac.length < 8:
+        raise ValueError(f"{name}: a SecOC PDU needs an unsigned {MAC_SIGNAL} of >= 8 bits")
+    if kind in ("secured", "authenticator") and (fv is None or fv.is_signed):
+        raise ValueError(f"{name}: a {kind} PDU needs an unsigned {FRESHNESS_SIGNAL} signal")
+    mask = 0xFF << (8 * e2e.crc_byte)
+    for sig in (fv, mac):
+        if sig is not None:
+            mask |= ((1 << sig.length) - 1) << sig.start
+    if mask >> (8 * length):
+        raise ValueError(f"{name}: SecOC signals beyond the DLC")
+    authentic = tuple(n.strip() for n in str(
+        _attribute(message, db, SECOC_AUTHENTIC_ATTRIBUTE) or "").split(",") if n.strip())
+    if (kind == "authenticator") != bool(authentic):
+        raise ValueError(f"{name}: {SECOC_AUTHENTIC_ATTRIBUTE} names the messages of an "
+                         "authenticator, and only of one")
+    return SecOcSpec(str(kind), None if fv is None else fv.start, 0 if fv is None else fv.length,
+                     mac.start, mac.length, authentic, mask)
 
 
 def _field_default(signal: Any, kind: str) -> Any:
@@ -247,6 +305,7 @@ class DbcLayout(NamedTuple):
     db: Any  # the cantools database
     messages: dict[str, MessageSpec]
     message_classes: tuple[str, ...]  # HilMessageClass values, then "other"
+    freshness_bits: int = 64  # HilSecOcFreshnessBits: the full freshness value [bits]
 
 
 @lru_cache(maxsize=None)
@@ -267,9 +326,10 @@ def load_layout(dbc_path: Path) -> DbcLayout:
             raise ValueError(f"{name}: only classical standard-ID frames are supported")
         specs = {sig.name: _signal_spec(sig) for sig in message.signals}
         e2e = _e2e_spec(name, specs, message.length)
+        secoc = _secoc_spec(name, message, db, specs, message.length, e2e)
         payload = []
         for signal in message.signals:
-            if signal.name in (CRC_SIGNAL, COUNTER_SIGNAL):
+            if signal.name in _CODEC_SIGNALS:
                 continue
             field = _attribute(signal, db, FIELD_ATTRIBUTE)
             if not field or not str(field).isidentifier() or field == "counter":
@@ -295,9 +355,19 @@ def load_layout(dbc_path: Path) -> DbcLayout:
         cycle_ms = message.cycle_time
         messages[name] = MessageSpec(name, message.frame_id, message.length, str(message_class),
                                      cycle_ms / 1000.0 if cycle_ms else None, cls, fields, e2e,
-                                     _make_decoder(cls, fields, e2e.counter_shift))
+                                     _make_decoder(cls, fields, e2e.counter_shift), secoc)
+    for spec in messages.values():
+        if spec.secoc is not None:
+            unknown = [n for n in spec.secoc.authentic if n not in messages]
+            if unknown:
+                raise ValueError(f"{spec.name}: {SECOC_AUTHENTIC_ATTRIBUTE} names unknown "
+                                 f"messages {unknown}")
     classes = tuple(str(c) for c in class_definition.choices) + (OTHER_CLASS,)
-    return DbcLayout(db, messages, classes)
+    bits = db.dbc.attributes.get(FRESHNESS_BITS_ATTRIBUTE)
+    freshness_bits = int(bits.value) if bits is not None else 64
+    if not 8 <= freshness_bits <= 64:
+        raise ValueError(f"{FRESHNESS_BITS_ATTRIBUTE} must be 8..64, got {freshness_bits}")
+    return DbcLayout(db, messages, classes, freshness_bits)
 
 
 def _make_decoder(cls: type, fields: tuple[tuple[str, SignalSpec, str], ...],
@@ -345,6 +415,7 @@ class Codec:
         self._by_id = {spec.frame_id: spec for spec in layout.messages.values()}
         self._by_class = {spec.cls: spec for spec in layout.messages.values()}
         self.message_classes: tuple[str, ...] = layout.message_classes
+        self.freshness_bits: int = layout.freshness_bits  # the full SecOC freshness value
         #: the frame classes by message name: ``codec.frames.TractionCommand(...)``
         self.frames = SimpleNamespace(**{name: spec.cls for name, spec in layout.messages.items()})
 
@@ -392,6 +463,44 @@ class Codec:
     def messages_of_class(self, message_class: str) -> tuple[str, ...]:
         """Names of the messages of one class, in DBC order."""
         return tuple(n for n, spec in self._by_name.items() if spec.message_class == message_class)
+
+    def secoc_spec(self, name: str) -> SecOcSpec | None:
+        """The SecOC positions of a message (None: not a SecOC PDU)."""
+        return self._spec(name).secoc
+
+    def secoc_messages(self, kind: str) -> tuple[str, ...]:
+        """Names of the messages of one SecOC kind (secured, authenticator, ...)."""
+        return tuple(n for n, spec in self._by_name.items()
+                     if spec.secoc is not None and spec.secoc.kind == kind)
+
+    def mac_payload(self, arbitration_id: int, data: bytes | bytearray) -> bytes:
+        """The payload as the MAC sees it: the CRC byte and, for a SecOC PDU,
+        its freshness and MAC bits set to 0."""
+        spec = self._by_id[arbitration_id]
+        mask = spec.secoc.zero_mask if spec.secoc is not None else 0xFF << (8 * spec.e2e.crc_byte)
+        word = int.from_bytes(data, "little") & ~mask
+        return word.to_bytes(len(data), "little")
+
+    def secoc_fields(self, arbitration_id: int, data: bytes | bytearray) -> tuple[int, int]:
+        """(truncated freshness, truncated MAC) as a frame carries them."""
+        secoc = self._by_id[arbitration_id].secoc
+        word = int.from_bytes(data, "little")
+        fv = 0 if secoc.freshness_start is None else \
+            (word >> secoc.freshness_start) & ((1 << secoc.freshness_bits) - 1)
+        return fv, (word >> secoc.mac_start) & ((1 << secoc.mac_bits) - 1)
+
+    def seal(self, msg: can.Message, freshness: int, mac: int) -> can.Message:
+        """Write the truncated freshness and MAC into ``msg`` (in place), then its CRC."""
+        spec = self._by_id[msg.arbitration_id]
+        secoc = spec.secoc
+        word = int.from_bytes(msg.data, "little") & ~secoc.zero_mask
+        if secoc.freshness_start is not None:
+            word |= (freshness & ((1 << secoc.freshness_bits) - 1)) << secoc.freshness_start
+        word |= (mac & ((1 << secoc.mac_bits) - 1)) << secoc.mac_start
+        data = bytearray(word.to_bytes(spec.length, "little"))
+        data[spec.e2e.crc_byte] = compute_crc(spec.frame_id, data, spec.e2e.crc_byte)
+        msg.data = data
+        return msg
 
     def signal_spec(self, name: str, signal: str) -> SignalSpec:
         """Scale/offset/range of one DBC signal (by DBC signal name or NamedTuple field)."""

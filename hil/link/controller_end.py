@@ -12,6 +12,13 @@
 * :class:`HeartbeatSender` sends ControllerHeartbeat on its absolute schedule
   (from the loop, or handed to ``send_periodic``: the kernel's broadcast
   manager on SocketCAN) and at once on a mode change.
+
+With a SecOC key (:class:`hil.link.secoc.ControllerSecurity`) the state
+frames of a sample count only once its authenticator (PlantStateAuth)
+verifies them: until then they are candidates (a few per message and sample),
+not seen by the E2E checks, so a forged or replayed frame costs no genuine
+one; commands and heartbeats go out sealed, each command bound to the sample
+it was computed from.
 """
 from __future__ import annotations
 
@@ -26,6 +33,7 @@ from hil.common.e2e import AliveCounter
 from hil.common.port import BusPort
 from hil.common.validity import (INITIAL, OK, OKSOMELOST, MessageValidity, ValidityConfig,
                                  usable)
+from hil.link.secoc import ControllerSecurity
 from hil.link.safety import (CommandLimiter, CommandLimits, Plausibility, StateSample,
                          implausibility, static_implausibility)
 
@@ -43,6 +51,7 @@ class Sample(NamedTuple):
     periods: int  # sample periods since the previous delivered sample (1 without loss)
     state: StateSample  # ψ unwrapped
     rx_wall_s: float  # wall time the sample was complete (latency statistics) [s]
+    fv: int | None = None  # its SecOC freshness (the vehicle end's sample count)
 
 
 class StateAssembler:
@@ -59,7 +68,8 @@ class StateAssembler:
 
     def __init__(self, codec: Codec, rules: Plausibility, *, timeout_s: float,
                  initial_psi_rad: float | None = None,
-                 sample_validity: ValidityConfig | None = None) -> None:
+                 sample_validity: ValidityConfig | None = None,
+                 security: ControllerSecurity | None = None) -> None:
         self.codec = codec
         self.rules = rules
         names = codec.messages_of_class("state")
@@ -99,6 +109,12 @@ class StateAssembler:
         self._reference_saturated: frozenset[str] = frozenset()
         self._last_psi: float | None = None
         self._last_delivered_counter: int | None = None
+        self.security = security
+        self._secured = security is not None and security.authenticated
+        if self._secured:
+            self.ids[security.auth_id] = security.auth_name
+        # authenticated: counter -> message name -> [(frame, msg, rx wall time)]
+        self._candidates: dict[int, dict[str, list[tuple[Any, can.Message, float]]]] = {}
 
     def reset(self) -> None:
         """Forget the references (a re-arm): the next sample is a first sample.
@@ -109,6 +125,7 @@ class StateAssembler:
         self._parts, self._parts_counter = {}, None
         self._reference = None
         self._last_delivered_counter = None
+        self._candidates = {}
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -130,8 +147,52 @@ class StateAssembler:
         """The sample stream is healthy (E2E window state machine VALID)."""
         return self.samples.valid
 
-    def on_frame(self, now_s: float, name: str, frame: Any, rx_wall_s: float) -> Sample | None:
-        """One decoded state message; the sample when this frame completes a checked one."""
+    def on_frame(self, now_s: float, name: str, frame: Any, rx_wall_s: float,
+                 msg: can.Message | None = None) -> Sample | None:
+        """One decoded state message (or, authenticated, the authenticator); the
+        sample when this frame completes a checked one."""
+        if self._secured:
+            return self._on_secured(now_s, name, frame, rx_wall_s, msg)
+        return self._on_checked(now_s, name, frame, rx_wall_s)
+
+    def _on_secured(self, now_s: float, name: str, frame: Any, rx_wall_s: float,
+                    msg: can.Message) -> Sample | None:
+        security = self.security
+        counter = frame.counter
+        if name != security.auth_name:
+            parts = self._candidates.get(counter)
+            if parts is None:
+                parts = self._candidates[counter] = {}
+                while len(self._candidates) > 2:  # this sample and the one before
+                    del self._candidates[next(iter(self._candidates))]
+            kept = parts.setdefault(name, [])
+            if len(kept) >= security.config.max_candidates:
+                security.refuse("candidates_full", msg, now_s)
+                return None
+            kept.append((frame, msg, rx_wall_s))
+            return None
+        parts = self._candidates.get(counter, {})
+        if any(not parts.get(n) for n in self.message_names):
+            self._reject("authenticator_without_sample")
+            return None
+        result = security.verify_sample(
+            msg, [[m for _, m, _ in parts[n]] for n in self.message_names], now_s)
+        if result is None:
+            return None  # refused and counted; the candidates wait for a genuine one
+        fv, chosen = result
+        del self._candidates[counter]
+        sample = None
+        for part_name, part_msg in zip(self.message_names, chosen):
+            part_frame, _, rx = next(c for c in parts[part_name] if c[1] is part_msg)
+            sample = self._on_checked(now_s, part_name, part_frame, max(rx, rx_wall_s))
+        if sample is not None:
+            sample = sample._replace(fv=fv)
+            security.sample_fv = fv
+        return sample
+
+    def _on_checked(self, now_s: float, name: str, frame: Any, rx_wall_s: float
+                    ) -> Sample | None:
+        """A state message that may be used (authenticated if the link is)."""
         status = self.validity[name].on_frame(now_s, frame.counter)
         if not usable(status):
             self._reject("counter_" + status)
@@ -180,10 +241,12 @@ class StateAssembler:
         if why is not None:
             self._reject(why)
             return None
-        periods = 1 if self._last_delivered_counter is None else \
-            (counter - self._last_delivered_counter) % 16
+        first = self._last_delivered_counter is None
+        periods = 1 if first else (counter - self._last_delivered_counter) % 16
         self._last_delivered_counter = counter
         self.delivered += 1
+        if self.security is not None and not self._secured:
+            self.security.unauthenticated_sample(periods, first, counter)
         return Sample(counter, periods, state, rx_wall_s)
 
     def summary(self) -> dict[str, Any]:
@@ -206,8 +269,10 @@ class EncodeFailed(RuntimeError):
 class CommandSender:
     """Limits, alive counters, encoding and sending of the command messages."""
 
-    def __init__(self, codec: Codec, port: BusPort, limits: CommandLimits) -> None:
+    def __init__(self, codec: Codec, port: BusPort, limits: CommandLimits,
+                 security: ControllerSecurity | None = None) -> None:
         self.port = port
+        self.security = security
         self._message: dict[str, tuple[type, str]] = {}
         for command in COMMANDS:
             names = codec.messages_of_class(command)
@@ -234,6 +299,8 @@ class CommandSender:
             msg = self.codec.encode(frame)
         except FrameError as exc:
             raise EncodeFailed(f"cannot encode {command}={value!r}: {exc}") from exc
+        if self.security is not None and not self.security.seal_command(msg):
+            return None  # no sample to bind it to (counted by the security)
         sent_counter = counter.next()  # a failed send costs a counter value: a lost frame
         if not self.port.send(msg, now_s):
             return None
@@ -268,11 +335,17 @@ class HeartbeatSender:
     """ControllerHeartbeat on an absolute schedule, and at once on a mode change."""
 
     def __init__(self, codec: Codec, port: BusPort, period_s: float, trigger_mode: str, *,
-                 bcm: bool = False, time_scale: float = 1.0) -> None:
+                 bcm: bool = False, time_scale: float = 1.0,
+                 security: ControllerSecurity | None = None) -> None:
         names = codec.messages_of_class("heartbeat")
         if len(names) != 1:
             raise ValueError("the DBC needs exactly one message of class 'heartbeat'")
         self.cls = codec.spec(names[0]).cls
+        if bcm and security is not None and security.authenticated:
+            raise ValueError("the broadcast manager repeats 16 fixed heartbeat frames: they "
+                             "cannot carry fresh SecOC MACs (use the loop's heartbeat)")
+        self.security = security
+        self.held_back = 0  # heartbeats not sent: no SecOC session yet
         self.codec = codec
         self.port = port
         self.period_s = period_s
@@ -288,6 +361,14 @@ class HeartbeatSender:
         return self.codec.encode(self.cls(mode=mode, armed=armed,
                                           trigger_mode=self.trigger_mode, counter=counter))
 
+    def _sealed(self, mode: str, armed: bool) -> can.Message | None:
+        msg = self._frame(mode, armed, self.counter.peek)
+        if self.security is not None and not self.security.seal_heartbeat(msg):
+            self.held_back += 1
+            return None
+        self.counter.next()
+        return msg
+
     def send(self, now_s: float, mode: str, armed: bool) -> None:
         """Send now (a mode change, or a due heartbeat)."""
         if self.bcm:
@@ -298,8 +379,10 @@ class HeartbeatSender:
             else:
                 self._task.modify_data(frames)
             self.sent += 1
-        elif self.port.send(self._frame(mode, armed, self.counter.next()), now_s):
-            self.sent += 1
+        else:
+            msg = self._sealed(mode, armed)
+            if msg is not None and self.port.send(msg, now_s):
+                self.sent += 1
         if self.next_due_s is None:
             self.next_due_s = now_s + self.period_s
 

@@ -1,7 +1,8 @@
 """The controller end's safety rules (pure; time passed in).
 
 * **Arming** (:func:`check_arming`): command frames go only to a test bus
-  (python-can ``virtual``, SocketCAN ``vcan*``) unless ``--arm`` is given.
+  (python-can ``virtual``, SocketCAN ``vcan*``) unless ``--arm`` is given,
+  and on any other bus only with a SecOC key (an authenticated link).
 * **Command limits** (:class:`CommandLimiter`): every T and δ is saturated
   and rate-limited *before* it is sent, on every bus. The rate limit is
   measured against the previously *sent* value of the command and the time
@@ -34,9 +35,18 @@ class ArmingRefused(RefusedError, RuntimeError):
     """Command frames would go to a bus that may reach a vehicle, without --arm."""
 
 
-def check_arming(interface: str | None, channel: object, arm: bool) -> None:
-    """Raise :class:`ArmingRefused` unless the bus is a test bus or ``arm`` is set."""
-    if arm or is_test_bus(interface, channel):
+def check_arming(interface: str | None, channel: object, arm: bool,
+                 authenticated: bool | None = None) -> None:
+    """Raise :class:`ArmingRefused` unless the bus is a test bus, or ``arm`` is
+    set and (when ``authenticated`` is given) the link has a SecOC key."""
+    if is_test_bus(interface, channel):
+        return
+    if arm and authenticated is False:
+        raise ArmingRefused(
+            f"refusing to arm on interface={interface!r} channel={channel!r} without a SecOC "
+            "key: anyone on that bus could drive. Give --secoc-key-file FILE or $HIL_SECOC_KEY "
+            "(32 hex digits; the same key at the vehicle end).")
+    if arm:
         return
     raise ArmingRefused(
         f"refusing to transmit command frames on interface={interface!r} channel={channel!r}: "

@@ -11,6 +11,16 @@ sample (every message of class "state", one alive counter per sample) and the
 status message (class "status") when the node says so. What the node does
 with the held values (integrate a model, fill a car port's CarControl) and
 what it does in the safe state is the node's own business.
+
+With a SecOC key (``VehicleEndConfig.secoc_key``) the link is authenticated
+(:mod:`hil.link.secoc`): a command or heartbeat is checked for its MAC and
+freshness before anything else looks at it (a refused frame costs no genuine
+one: the E2E checks never see it), the state sample goes out with its
+authenticator, and the end answers the controller's challenge. With or
+without a key, a command older than ``command_max_age_periods`` state periods
+(its freshness names the sample it was computed from) is refused and counted
+(``secoc_expired``); that many in a row while arming or active is the safe
+state with fault ``command_expired``.
 """
 from __future__ import annotations
 
@@ -26,7 +36,9 @@ from hil.common.e2e import AliveCounter
 from hil.common.port import BusPort
 from hil.common.validity import (IMPLAUSIBLE, INVALID, OKSOMELOST, MessageValidity,
                                  ValidityConfig, usable)
+from hil.common.secoc import SecOcKey
 from hil.link.controller_end import COMMANDS
+from hil.link.secoc import SecOcConfig, VehicleSecurity
 from hil.link.supervision import ARMING, SAFE, HeartbeatSupervisor
 
 logger = logging.getLogger(__name__)
@@ -50,6 +62,13 @@ class VehicleEndConfig:
     command_validity: ValidityConfig = ValidityConfig(max_delta_counter=7,
                                                       timeout_periods=None)
     log_interval_s: float = 1.0  # at most one warning per kind and interval [s]
+    secoc_key: SecOcKey | None = None  # None: the link is E2E only (not authenticated)
+    secoc: SecOcConfig = SecOcConfig()
+    # a command computed from a sample sent more than this many state periods ago
+    # is refused (counted); ``expired_commands_fault`` of them in a row while
+    # arming or active: the safe state, fault command_expired
+    command_max_age_periods: int = 3
+    expired_commands_fault: int = 3
 
     @classmethod
     def from_codec(cls, codec: Codec, **overrides: Any) -> "VehicleEndConfig":
@@ -106,6 +125,12 @@ class VehicleEnd:
         self.state_saturations = 0  # state samples sent saturated to the DBC range
         self._on_applied = on_applied
         self._on_transition = on_transition
+        self.security = VehicleSecurity(
+            codec, config.secoc_key, port, config.secoc,
+            max_age_s=config.command_max_age_periods * config.state_period_s)
+        auth = codec.secoc_messages("authenticator")[0]
+        self._auth_cls = codec.spec(auth).cls
+        self.expired_in_a_row = 0
 
     # ------------------------------------------------------------- rx
     def receive(self, now_s: float) -> int:
@@ -129,7 +154,11 @@ class VehicleEnd:
             rejections.reject(exc.reason, msg, now_s, str(exc))
             return
         arbitration_id = msg.arbitration_id
-        if arbitration_id == self.heartbeat_id:
+        if arbitration_id == self.security.challenge_id:
+            self.security.on_challenge(frame, msg, now_s)
+        elif arbitration_id == self.heartbeat_id:
+            if not self.security.verify_heartbeat(msg, now_s):
+                return
             status = self.validity[arbitration_id].on_frame(now_s, frame.counter)
             if not usable(status):
                 rejections.reject("counter_" + status, msg, now_s)
@@ -145,6 +174,14 @@ class VehicleEnd:
     def _handle_command(self, frame: Any, msg: can.Message, now_s: float) -> None:
         command, field, limit = self._commands[msg.arbitration_id]
         rejections = self.port.rejections
+        expired = self.security.refused["expired"]
+        if not self.security.verify_command(msg, now_s):
+            if self.security.refused["expired"] > expired:
+                self.expired_in_a_row += 1
+                if self.expired_in_a_row >= self.config.expired_commands_fault:
+                    self.fault(now_s, "command_expired")
+            return
+        self.expired_in_a_row = 0
         validity = self.validity[msg.arbitration_id]
         value = getattr(frame, field)
         in_range = math.isfinite(value) and abs(value) <= limit
@@ -183,6 +220,7 @@ class VehicleEnd:
         this node's own bus (bus-off, error-passive, interface down: the safe
         state, fault bus_fault; the controller cannot be heard reliably)."""
         self.validity[self.heartbeat_id].poll(now_s)
+        self.security.tick(now_s)
         self._transition(now_s, self.supervisor.check_timeouts(now_s))
         self.port.tick(now_s)
         if not self.port.health.usable:
@@ -246,7 +284,9 @@ class VehicleEnd:
             self.port.log.warning("state_encode", now_s, "%s state not encodable (%s): %s; state "
                                   "frames not sent", self.port.node, exc.reason, exc)
             return
-        for msg in messages:
+        auth = self.security.seal_sample(
+            messages, self.codec.encode(self._auth_cls(counter=counter)), now_s)
+        for msg in messages + ([auth] if auth is not None else []):
             self.port.send(msg, now_s)
 
     def send_status(self, now_s: float, overruns: int = 0) -> None:
@@ -265,6 +305,7 @@ class VehicleEnd:
             "applied_commands": dict(self.applied_counts),
             "state_encode_errors": self.state_encode_errors,
             "state_saturations": self.state_saturations,
+            "secoc": self.security.summary(),
             "validity": {self.codec.name_of(i): v.summary() for i, v in self.validity.items()},
             "supervision": {
                 "state": sup.state,

@@ -97,6 +97,7 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
         plan = StepPlan(step, setup.duration_s, slack_s=2.0,
                         tail_steps=int(round(plant.config.link.status_period_s / step)),
                         interrupt_budget_s=controller.config.linger_s + 1.0)
+        controller.start(0.0)  # the SecOC challenge, before the plant's first sample
         wall_start = time.perf_counter()
         interrupted = run_steps(plan, controller, before, after, should_stop, options.progress)
         wall_s = time.perf_counter() - wall_start

@@ -51,6 +51,8 @@ class RunOptions:
     controller_fault: str | None = None
     plant_fault: str | None = None
     fault_seed: int = 0
+    # the SecOC key of the link (hil.common.secoc.SecOcKey); None: E2E only
+    secoc_key: Any = None
     # the chain (hil run --car): an opendbc platform, and (processes) the car's buses
     car: str | None = None
     car_bus_config: dict[str, Any] = field(default_factory=dict)  # opendbc bus 0

@@ -81,6 +81,8 @@ def prepare(options: RunOptions) -> RunSetup:
         plant_overrides["actuator"] = actuator
     if options.heartbeat_period_s is not None:
         plant_overrides["heartbeat_period_s"] = options.heartbeat_period_s
+    if options.secoc_key is not None:
+        plant_overrides["secoc_key"] = options.secoc_key
     return RunSetup(
         codec=codec, scenario=scenario, duration_s=duration, trigger_mode=trigger_mode,
         make_law=lambda: make_law(options.controller, options.trigger_mode,
@@ -88,7 +90,7 @@ def prepare(options: RunOptions) -> RunSetup:
         controller_config=ControllerConfig.from_codec(
             codec, duration_s=duration, limits=options.limits,
             heartbeat_period_s=options.heartbeat_period_s,
-            state_timeout_s=options.state_timeout_s),
+            state_timeout_s=options.state_timeout_s, secoc_key=options.secoc_key),
         plant_config=PlantConfig.from_codec(codec, **plant_overrides), vehicle_params=vehicle)
 
 

@@ -49,6 +49,8 @@ class Rig:
                 record=self.record, initial_psi_rad=self.scenario.initial_state[2])
         self.injector = self._bus()  # sends bad frames; also sees everything
         self.k = 0
+        if self.controller is not None:
+            self.controller.start(0.0)
 
     def _bus(self) -> can.BusABC:
         bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True)
