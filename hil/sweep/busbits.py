@@ -4,9 +4,12 @@ Each transmitted command is one frame of the DBC (TractionCommand 0x0C8,
 SteeringCommand 0x0C9, their DLC from the DBC), its payload what the
 controller process would send: the value clamped to the signal's DBC range,
 the alive counter 0, 1, ..., 15, 0, ... per frame ID, the E2E CRC-8
-(:class:`hil.common.codec.Codec`). Its length on the wire is
+(:class:`hil.common.codec.Codec`), and, as on the authenticated link, the
+SecOC freshness (4 · sample count) and a 24-bit MAC: the run's key is not known
+offline, so the MAC is that of a fixed model key (its stuff bits are those of
+24 pseudo-random bits, as on the bus). Its length on the wire is
 :func:`hil.common.framelen.frame_length` in the chosen mode: ``exact`` (the
-real bit image with stuffing, from the payload), ``worst`` or ``nostuff``
+bit image with stuffing, from the payload), ``worst`` or ``nostuff``
 (data independent).
 """
 from __future__ import annotations
@@ -27,6 +30,26 @@ def _codec() -> Codec:
     return Codec()
 
 
+@lru_cache(maxsize=1)
+def _model_mac():
+    from hil.common.secoc import Mac
+
+    return Mac(bytes(16))
+
+
+def model_frame(message: str, frame_cls: type, value: float, index: int) -> bytes:
+    """The payload of the ``index``-th frame of ``message`` carrying ``value``,
+    sealed as the authenticated link does (freshness 4 · index, the model key)."""
+    codec = _codec()
+    frame_id = codec.frame_id(message)
+    msg = codec.encode(codec.saturate(frame_cls(float(value), index % COUNTER_MODULO)))
+    fv = 4 * index
+    secoc = codec.secoc_spec(message)
+    mac = _model_mac().tag(frame_id.to_bytes(2, "big") + codec.mac_payload(frame_id, msg.data)
+                           + fv.to_bytes(8, "big"), secoc.mac_bits)
+    return bytes(codec.seal(msg, fv, mac).data)
+
+
 def command_bits(values_by_command: dict[str, Iterable[float]], mode: str = "exact"
                  ) -> dict[str, int]:
     """``{traction_frames, traction_bits, steering_frames, steering_bits,
@@ -40,8 +63,7 @@ def command_bits(values_by_command: dict[str, Iterable[float]], mode: str = "exa
         if mode == "exact":
             bits = 0
             for i, value in enumerate(values):
-                data = codec.encode_data(codec.saturate(frame_cls(float(value), i % COUNTER_MODULO)))
-                bits += frame_length(frame_id, data)
+                bits += frame_length(frame_id, model_frame(message, frame_cls, value, i))
         else:
             bits = len(values) * frame_length(frame_id, bytes(codec.length(message)), mode=mode)
         out[f"{command}_frames"] = len(values)

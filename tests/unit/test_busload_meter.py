@@ -38,7 +38,7 @@ def test_window_totals_by_hand():
                                                "load": pytest.approx(580 / 50_000)}
     assert first["by_class"]["steering"]["frames"] == 0
     assert set(first["by_class"]) == {"traction", "steering", "heartbeat", "state", "status",
-                                        "other"}
+                                            "authenticator", "sync", "other"}
     assert first["by_id"] == {"0x0C8": {"frames": 10, "bits": 580,
                                         "load": pytest.approx(580 / 50_000)}}
     assert first["partial"] is False

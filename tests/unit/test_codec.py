@@ -94,10 +94,12 @@ def test_ids_cycle_times_channels() -> None:
     classes = {name: CODEC.message_class(CODEC.frame_id(name)) for name in CODEC.message_names}
     assert classes == {"TractionCommand": "traction", "SteeringCommand": "steering",
                         "ControllerHeartbeat": "heartbeat", "PlantPose": "state",
-                        "PlantMotion": "state", "PlantStatus": "status"}
+                        "PlantMotion": "state", "PlantStatus": "status",
+                        "SecOcChallenge": "sync", "PlantStateAuth": "authenticator",
+                        "SecOcSync": "sync"}
     assert CODEC.message_class(0x7FF) == "other"
     assert CODEC.message_classes == ("traction", "steering", "heartbeat", "state", "status",
-                                     "other")
+                                     "authenticator", "sync", "other")
     assert CODEC.name_of(0x101) == "PlantMotion" and CODEC.name_of(0x7FF) is None
     with pytest.raises(KeyError):
         CODEC.frame_id("NoSuchFrame")
@@ -159,10 +161,10 @@ def test_decode_rejects_bad_crc_and_wrong_data_id() -> None:
 def test_decode_rejects_out_of_range_raw_values() -> None:
     # Traction raw = +500000 (25 kN) fits the 20 bits but exceeds the DBC max of 20 kN
     word = (3 << 8) | (500000 << 12)
-    data = _with_crc(0x0C8, bytearray(word.to_bytes(4, "little")))
+    data = _with_crc(0x0C8, bytearray(word.to_bytes(8, "little")))
     assert _reason(can.Message(arbitration_id=0x0C8, data=data, is_extended_id=False)) == "range"
     # Heartbeat Mode raw 9: no such mode
-    data = _with_crc(0x0CA, bytearray(((9 << 12) | (1 << 8)).to_bytes(3, "little")))
+    data = _with_crc(0x0CA, bytearray(((9 << 12) | (1 << 8)).to_bytes(7, "little")))
     assert _reason(can.Message(arbitration_id=0x0CA, data=data, is_extended_id=False)) == "range"
     # Status Fault raw 15: undefined fault code
     data = _with_crc(0x110, bytearray(((15 << 12)).to_bytes(7, "little")))

@@ -13,11 +13,13 @@ from hil.common.codec import DEFAULT_DBC_PATH, Codec
 DB = cantools.database.load_file(str(DEFAULT_DBC_PATH), strict=True)
 
 EXPECTED_IDS = {"TractionCommand": 0x0C8, "SteeringCommand": 0x0C9,
-                "ControllerHeartbeat": 0x0CA, "PlantPose": 0x100, "PlantMotion": 0x101,
-                "PlantStatus": 0x110}
+                "ControllerHeartbeat": 0x0CA, "SecOcChallenge": 0x0CB, "PlantPose": 0x100,
+                "PlantMotion": 0x101, "PlantStateAuth": 0x102, "PlantStatus": 0x110,
+                "SecOcSync": 0x111}
 EXPECTED_CYCLE_MS = {"TractionCommand": None, "SteeringCommand": None,
-                     "ControllerHeartbeat": 100, "PlantPose": 10, "PlantMotion": 10,
-                     "PlantStatus": 100}
+                     "ControllerHeartbeat": 100, "SecOcChallenge": None, "PlantPose": 10,
+                     "PlantMotion": 10, "PlantStateAuth": 10, "PlantStatus": 100,
+                     "SecOcSync": None}
 
 
 @pytest.fixture(scope="module")
@@ -52,10 +54,18 @@ def test_send_types_and_cycle_times() -> None:
         assert message.send_type == expected, message.name
 
 
-def test_commands_have_a_small_dlc() -> None:
+def test_secured_frames_stay_classic_frames() -> None:
+    """Commands and heartbeat carry their 8-bit freshness and 24-bit MAC in the
+    frame (DLC 8 and 7); the state frames stay as they are, their authenticator
+    is a frame of its own (6 bytes)."""
     for name in ("TractionCommand", "SteeringCommand"):
-        assert DB.get_message_by_name(name).length == 4
-    assert DB.get_message_by_name("ControllerHeartbeat").length == 3
+        assert DB.get_message_by_name(name).length == 8
+    assert DB.get_message_by_name("ControllerHeartbeat").length == 7
+    assert DB.get_message_by_name("PlantStateAuth").length == 6
+    for name in ("TractionCommand", "SteeringCommand", "ControllerHeartbeat", "PlantStateAuth"):
+        message = DB.get_message_by_name(name)
+        assert message.get_signal_by_name("SecOcFreshness").length == 8
+        assert message.get_signal_by_name("SecOcMac").length == 24
 
 
 def test_signals_fit_and_do_not_overlap() -> None:
@@ -115,9 +125,10 @@ def test_every_message_and_signal_is_commented() -> None:
 
 def test_cantools_strict_encode_rejects_out_of_range() -> None:
     message = DB.get_message_by_name("TractionCommand")
-    message.encode({"CRC": 0, "AliveCounter": 0, "Traction": 20000.0}, strict=True)
+    secoc = {"SecOcFreshness": 0, "SecOcMac": 0}
+    message.encode({"CRC": 0, "AliveCounter": 0, "Traction": 20000.0, **secoc}, strict=True)
     with pytest.raises(cantools.database.EncodeError):
-        message.encode({"CRC": 0, "AliveCounter": 0, "Traction": 20000.5}, strict=True)
+        message.encode({"CRC": 0, "AliveCounter": 0, "Traction": 20000.5, **secoc}, strict=True)
     motion = DB.get_message_by_name("PlantMotion")
     with pytest.raises(cantools.database.EncodeError):
         motion.encode({"CRC": 0, "AliveCounter": 0, "Heading": 3.2, "LongVelocity": 1.0,

@@ -11,7 +11,9 @@ from controller_app.law.reference import get_scenario
 from hil.common.codec import Codec, SteeringCommand, TractionCommand
 from hil.simulation.link import LinkParams
 from hil.simulation.simulator import simulate
-from hil.sweep.busbits import command_bits
+import can
+
+from hil.sweep.busbits import command_bits, model_frame
 from hil.sweep.runner import RESULT_COLUMNS, code_version, run_one
 from hil.sweep.spec import expand, parse_spec
 
@@ -23,19 +25,25 @@ def test_exact_bits_are_the_bit_image_of_the_frames_the_controller_would_send():
     traction = [812.5, -30.0, 55700.0, 0.0, 1.25] * 4  # 55.7 kN is clamped to the DBC's 20 kN
     steering = [0.0671, -0.5, 3.2]
     out = command_bits({"traction": traction, "steering": steering})
-    expected_t = sum(reference_length(m.arbitration_id, bytes(m.data), is_extended=False)
-                     for m in (codec.encode(codec.saturate(TractionCommand(v, i % 16)))
-                               for i, v in enumerate(traction)))
-    expected_d = sum(reference_length(m.arbitration_id, bytes(m.data), is_extended=False)
-                     for m in (codec.encode(codec.saturate(SteeringCommand(v, i % 16)))
-                               for i, v in enumerate(steering)))
+    # the payloads: the value on the DBC's grid, the counter, the CRC, a freshness and MAC
+    frames_t = [model_frame("TractionCommand", TractionCommand, v, i)
+                for i, v in enumerate(traction)]
+    frames_d = [model_frame("SteeringCommand", SteeringCommand, v, i)
+                for i, v in enumerate(steering)]
+    for data, value in zip(frames_t, traction):
+        decoded = codec.decode(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=data))
+        assert decoded.traction_n == codec.signal_spec("TractionCommand", "traction_n").quantise(value)
+        assert codec.secoc_fields(0x0C8, data)[1] != 0  # a MAC is there
+    expected_t = sum(reference_length(0x0C8, data, is_extended=False) for data in frames_t)
+    expected_d = sum(reference_length(0x0C9, data, is_extended=False) for data in frames_d)
     assert out == {"traction_frames": 20, "traction_bits": expected_t, "steering_frames": 3,
                    "steering_bits": expected_d, "command_frames": 23,
                    "command_bits": expected_t + expected_d}
-    # 4-byte frames: 47 + 32 bits without stuffing, 55 + 40 at worst
-    assert 79 * 23 <= out["command_bits"] <= 95 * 23
-    assert command_bits({"traction": traction, "steering": steering}, "worst")["command_bits"] == 95 * 23
-    assert command_bits({"traction": traction}, "nostuff")["command_bits"] == 79 * 20
+    # 8-byte frames: 47 + 64 bits without stuffing, 47 + 64 + 24 at worst (ISO 11898-1:
+    # at most one stuff bit per 4 after the first 5 of the 98 stuffed bits)
+    assert 111 * 23 <= out["command_bits"] <= 135 * 23
+    assert command_bits({"traction": traction, "steering": steering}, "worst")["command_bits"] == 135 * 23
+    assert command_bits({"traction": traction}, "nostuff")["command_bits"] == 111 * 20
 
 
 def tasks(**extra):
@@ -97,4 +105,4 @@ def test_bits_modes_in_a_run(mode):
     row = run_one(tasks(bus_bits=mode)[0])
     assert row["status"] == "ok"
     if mode == "worst":
-        assert row["command_bits"] == 95 * row["command_frames"]
+        assert row["command_bits"] == 135 * row["command_frames"]  # 8-byte frames
