@@ -209,8 +209,6 @@ class ControllerNode:
         """Begin the stop sequence (Ctrl-C, end of scenario, after a fault). The
         neutral command goes out before the "stopping" heartbeat, which makes
         the plant latch its safe state and ignore commands."""
-        if self.mode == IDLE and self.first_sample_now_s is None and not self.finished:
-            self._fault(now_s, "no_state_sample")  # a run that never started is no success
         if self.mode == RUNNING and not self.finished:
             self._neutral(now_s)
         if self.modes.stop(now_s, reason, self.config.linger_s):
@@ -384,6 +382,14 @@ class ControllerNode:
         self.sink.publish("controller/internals", {"t_s": t_s, **internals})
 
     # ============================================================= periodic
+    def never_sampled(self, now_s: float) -> bool:
+        """The run ends without a state sample ever: that is the fault
+        ``no_state_sample`` (a run that never started is no success); True if so."""
+        if self.mode == IDLE and self.first_sample_now_s is None and not self.finished:
+            self._fault(now_s, "no_state_sample")
+            return True
+        return False
+
     def start(self, now_s: float) -> None:
         """Open the link (the SecOC challenge): before the first step, so that
         the vehicle end's first state sample is already authenticated."""

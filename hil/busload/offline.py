@@ -169,6 +169,8 @@ class Analysis:
     windows: dict[float, WindowSeries]
     event_times: dict[str, np.ndarray] = field(repr=False)  # sorted timestamps per message class
     source: str = ""
+    # what SecOC costs (hil.busload.secoc_cost); None: no SecOC frames in the log
+    authentication: dict[str, Any] | None = None
 
     # ---------------------------------------------------------------- derived
 
@@ -247,6 +249,9 @@ class Analysis:
             },
             "interevent_s": {ch: stats(self.interevent_s(ch)) for ch in ("traction", "steering")},
         }
+        if self.authentication is not None:
+            auth = self.authentication
+            doc["authentication"] = {**auth, "load": self.load(auth["total"]["secoc_bits"])}
         if include_windows:
             doc["windows"] = {
                 _wkey(w): {"start_s": s.start_s.tolist(), "frames": s.frames.tolist(),
@@ -344,6 +349,10 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
             "share_of_traffic": (ch_bits / total_bits) if total_bits else None,
             "peak_load": {_wkey(w): analysis.peak_load(w, name) for w in series},
         }
+    if classify is None:  # the project's matrix: what its SecOC frames cost
+        from .secoc_cost import authentication_cost
+
+        analysis.authentication = authentication_cost(table, bits, mode)
     return analysis
 
 

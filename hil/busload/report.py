@@ -31,7 +31,9 @@ logger = logging.getLogger(__name__)
 BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc", "bus.mf4")
 CLASS_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
                   "heartbeat": "controller heartbeat", "state": "plant state",
-                  "status": "plant status", "other": "other IDs"}
+                  "status": "plant status",
+                  "authenticator": "state authenticator (SecOC, 0x102)",
+                  "sync": "SecOC handshake (0x0CB, 0x111)", "other": "other IDs"}
 
 
 def _pct(value: float | None, digits: int = 3) -> str:
@@ -201,6 +203,8 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
         lines += ["", f"Commands (T + δ) bits: {cmd['event']:,} against {cmd['periodic']:,}, "
                   f"saved {_saving_cell(cmd)}.", ""]
 
+    lines += _authentication_lines(runs, comparison)
+
     lines += ["## Transmissions of the commands (paper Table 3)", "",
               "TST = number of command frames on the bus. Time-triggered = one frame per "
               f"{SAMPLE_PERIOD_S * 1000:.0f} ms sample over the same duration.", "",
@@ -246,6 +250,41 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
               "* Message classes from the DBC (`hil.common.codec.Codec().message_class`); unknown "
               "and extended IDs are *other*.", ""]
     return "\n".join(lines)
+
+
+def _authentication_lines(runs: Sequence[tuple[str, Analysis]],
+                          comparison: dict[str, Any] | None) -> list[str]:
+    """What SecOC cost in each run, beside what event triggering saved."""
+    present = [(label, a) for label, a in runs if a.authentication is not None]
+    if not present:
+        return []
+    lines = ["## What authentication costs (SecOC)", "",
+             "Bits of the SecOC freshness and MACs (secured frames against the same frames "
+             "without them, CRC recomputed) and of the frames that exist only for SecOC "
+             "(the state authenticator, the handshake); exact bit counts of the logged "
+             "frames.", "",
+             "| run | message | frames | bits | bits without SecOC | SecOC bits | SecOC load |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for label, a in present:
+        auth = a.authentication
+        for name, row in auth["by_message"].items():
+            lines.append(f"| {label} | {name} ({row['id']}) | {row['frames']:,} | "
+                         f"{row['bits']:,} | {row['bits_without_secoc']:,} | "
+                         f"{row['secoc_bits']:,} | {_pct(a.load(row['secoc_bits']))} |")
+        total = auth["total"]
+        share = total["secoc_bits"] / a.bits if a.bits else None
+        lines.append(f"| {label} | **total** | {total['frames']:,} | {total['bits']:,} | "
+                     f"{total['bits_without_secoc']:,} | **{total['secoc_bits']:,}** "
+                     f"({'n/a' if share is None else f'{100 * share:.1f} %'} of the traffic) | "
+                     f"**{_pct(a.load(total['secoc_bits']))}** |")
+    lines.append("")
+    if comparison is not None:
+        ev = runs[0][1].authentication
+        saved = comparison["total"]["bits"]["saved"]
+        lines += [f"Event triggering saved {saved:,} bits against the periodic baseline; "
+                  + (f"authentication cost {ev['total']['secoc_bits']:,} bits in the "
+                     f"{runs[0][0]} run." if ev is not None else ""), ""]
+    return lines
 
 
 # --------------------------------------------------------------------------- writers

@@ -63,6 +63,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_limit_arguments(parser)
     add_fault_arguments(parser)
+    from hil.runner.cli import add_secoc_arguments
+
+    add_secoc_arguments(parser)
     add_run_arguments(parser)  # --zenoh (off by default) and the session options
     parser.set_defaults(func=run)
     return parser
@@ -75,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.process import StopFlag, set_realtime_priority, touch_ready
     from hil.common.runfolder import CONTROLLER_SUMMARY, CsvControllerRecord, write_json
     from hil.link.safety import ArmingRefused, check_arming
-    from hil.runner.cli import limits_from_args, parse_overrides, with_faults
+    from hil.runner.cli import (limits_from_args, parse_overrides, secoc_key_from_args,
+                                with_faults)
     from hil.runner.options import RunOptions
     from hil.runner.setup import prepare
     from hil.telemetry.runpart import sink_from_args
@@ -83,14 +87,20 @@ def run(args: argparse.Namespace) -> int:
     stop = StopFlag()
     try:
         config_dict = resolve_bus_config(args)
-        check_arming(config_dict.get("interface"), config_dict.get("channel"), args.arm)
+        test_bus = is_test_bus(config_dict.get("interface"), config_dict.get("channel"))
+        secoc_key = secoc_key_from_args(args, test_bus=test_bus)
+        if secoc_key is not None and args.heartbeat_bcm:
+            raise ValueError("--heartbeat-bcm repeats 16 fixed frames: they cannot carry fresh "
+                             "SecOC MACs (use the loop's heartbeat, or --no-secoc on a test bus)")
+        check_arming(config_dict.get("interface"), config_dict.get("channel"), args.arm,
+                     authenticated=secoc_key is not None)
         limits = limits_from_args(args, is_test_bus(config_dict.get("interface"),
                                                     config_dict.get("channel")))
         setup = prepare(RunOptions(
             scenario=args.scenario, controller=args.controller, trigger_mode=args.trigger_mode,
             duration_s=args.duration, controller_overrides=parse_overrides(args.param),
             limits=limits, heartbeat_period_s=args.heartbeat_period,
-            state_timeout_s=args.state_timeout))
+            state_timeout_s=args.state_timeout, secoc_key=secoc_key))
         clock = MonotonicClock(time_scale=args.time_scale)
         bus = with_faults(create_bus(args), args, clock)
     except ArmingRefused as exc:

@@ -11,7 +11,8 @@ sends, every 10 ms, the frames the car demands at its cadence, with its
 counters, checksums and limits, and reads its CarState. The car is engaged
 only while the controller is armed and the car allows it; heartbeat loss or
 any fault disengages it. On a car bus that is not virtual/vcan*, --arm is
-required. Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
+required, and so is a SecOC key (--secoc-key-file or $HIL_SECOC_KEY): without
+an authenticated link anyone on the link bus could drive the car. Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
 """
 from __future__ import annotations
 
@@ -60,6 +61,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "car_commands.csv)")
     cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    from hil.runner.cli import add_secoc_arguments
+
+    add_secoc_arguments(parser)
     parser.set_defaults(func=run)
     return parser
 
@@ -82,12 +86,25 @@ def run(args: argparse.Namespace) -> int:
         profile = get_profile(args.car)
         link_config = named_bus_config(args, "link")
         channels = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
+        real_car = False
         for config in channels.values():
+            if not is_test_bus(config["interface"], config["channel"]):
+                real_car = True
             if not args.arm and not is_test_bus(config["interface"], config["channel"]):
                 raise ArmingRefused(
                     f"refusing to send {args.car}'s command frames on {config['interface']}:"
                     f"{config['channel']}: not a test bus (virtual or vcan*); this could move "
                     "a real car. Pass --arm (and read docs/vehicle.md first).")
+        from hil.runner.cli import secoc_key_from_args
+
+        test_buses = not real_car and is_test_bus(link_config["interface"],
+                                                  link_config["channel"])
+        secoc_key = secoc_key_from_args(args, test_bus=test_buses)
+        if secoc_key is None and not test_buses:
+            raise ArmingRefused(
+                "refusing to drive a car on a bus that is not a test bus without a SecOC key: "
+                "anyone on the link bus could. Give --secoc-key-file FILE or $HIL_SECOC_KEY "
+                "(the controller's key).")
         scenario = get_scenario(args.scenario)
         clock = MonotonicClock(time_scale=args.time_scale)
         link_bus = open_bus(link_config)
@@ -114,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
         side = open_car_side(args.car, car_buses, scenario.initial_state)
         node = GatewayNode(link_bus, codec, side,
                            GatewayConfig.from_codec(codec,
-                                                    heartbeat_period_s=args.heartbeat_period),
+                                                    heartbeat_period_s=args.heartbeat_period,
+                                                    secoc_key=secoc_key),
                            on_applied=applied)
 
         def step(now_s: float) -> None:

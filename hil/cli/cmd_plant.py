@@ -58,6 +58,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_fault_arguments(parser)
+    from hil.runner.cli import add_secoc_arguments
+
+    add_secoc_arguments(parser)
     parser.set_defaults(func=run)
     return parser
 
@@ -70,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.runfolder import CsvAppliedRecord, write_json
     from plant_emulator.loop import PlantConfig, PlantNode, run_realtime
     from plant_emulator.params import plant_parameters
-    from hil.runner.cli import parse_overrides, with_faults
+    from hil.common.bus import is_test_bus, resolve_bus_config
+    from hil.runner.cli import parse_overrides, secoc_key_from_args, with_faults
     from hil.runner.setup import check_duration, get_scenario
 
     stop = StopFlag()
@@ -78,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
         check_duration(args.duration)
         scenario = get_scenario(args.scenario)
         vehicle, actuator = plant_parameters(parse_overrides(args.plant_param))
+        bus_config = resolve_bus_config(args)
+        secoc_key = secoc_key_from_args(args, test_bus=is_test_bus(bus_config.get("interface"),
+                                                                  bus_config.get("channel")))
         clock = MonotonicClock(time_scale=args.time_scale, spin_s=args.spin_us * 1e-6)
         bus = with_faults(create_bus(args), args, clock)
     except (BusConfigError, ValueError, OSError) as exc:
@@ -88,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         codec = Codec()
         node = PlantNode(bus, codec, scenario.initial_state, params=vehicle,
                          config=PlantConfig.from_codec(
-                             codec, heartbeat_period_s=args.heartbeat_period, actuator=actuator),
+                             codec, heartbeat_period_s=args.heartbeat_period, actuator=actuator,
+                             secoc_key=secoc_key),
                          start_s=0.0, on_applied=applied)
         logger.info("plant loop scheduling: %s", set_realtime_priority(args.rt_priority))
         touch_ready(args.ready_file)

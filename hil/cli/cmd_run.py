@@ -151,6 +151,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                             extra_channels=("adas",))
     add_limit_arguments(parser)
     add_fault_arguments(parser, run=True)
+    from hil.runner.cli import add_secoc_arguments
+
+    add_secoc_arguments(parser, run=True)
     add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
     parser.set_defaults(func=run)
     return parser
@@ -380,8 +383,8 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
     from hil.telemetry.runpart import parts_from_args, zenoh_argv
 
     embedded = bus_config["interface"] == "virtual" and not args.threads
-    limits = limits_from_args(args, is_test_bus(bus_config.get("interface"),
-                                                bus_config.get("channel")))
+    test_bus = is_test_bus(bus_config.get("interface"), bus_config.get("channel"))
+    limits = limits_from_args(args, test_bus)
     return RunOptions(
         scenario=args.scenario, controller=args.controller, run_dir=out,
         trigger_mode=trigger_mode, duration_s=args.duration, log_name=f"bus.{args.log_format}",
@@ -399,7 +402,23 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         controller_fault=None if args.fault is None else str(args.fault),
         plant_fault=None if args.plant_fault is None else str(args.plant_fault),
         fault_seed=args.fault_seed, car=args.car, **_car_buses(args, embedded),
+        secoc_key=_secoc_key(args, test_bus),
         progress=_Progress("hil run (embedded)" if embedded else "hil run"))
+
+
+def _secoc_key(args: argparse.Namespace, test_bus: bool) -> Any:
+    """The run's SecOC key: --secoc-key-file, $HIL_SECOC_KEY, else (test buses) a
+    throw-away key drawn once for this command (the baseline and the compared
+    laws use it too); None with --no-secoc."""
+    from hil.runner.cli import secoc_key_from_args
+
+    if not hasattr(args, "_secoc_key"):
+        key = secoc_key_from_args(args, test_bus=test_bus, throwaway=True)
+        if key is not None and args.heartbeat_bcm:
+            raise ValueError("--heartbeat-bcm repeats 16 fixed frames: they cannot carry fresh "
+                             "SecOC MACs (use the loop's heartbeat, or --no-secoc)")
+        args._secoc_key = key
+    return args._secoc_key
 
 
 def _check_car_buses(options: Any) -> None:
@@ -446,8 +465,9 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
 
     try:
         bus_config = resolve_bus_config(args, default_interface="virtual")
-        check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm)
         options = _options(args, out, trigger_mode, stop, bus_config)
+        check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm,
+                     authenticated=options.secoc_key is not None)
         if bus_config["interface"] == "virtual" and args.car and not args.threads:
             from hil.runner.chain import run_chain
             engine = run_chain

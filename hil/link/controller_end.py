@@ -245,8 +245,6 @@ class StateAssembler:
         periods = 1 if first else (counter - self._last_delivered_counter) % 16
         self._last_delivered_counter = counter
         self.delivered += 1
-        if self.security is not None and not self._secured:
-            self.security.unauthenticated_sample(periods, first, counter)
         return Sample(counter, periods, state, rx_wall_s)
 
     def summary(self) -> dict[str, Any]:

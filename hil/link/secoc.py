@@ -50,9 +50,7 @@ is alive), ``candidates_full`` (more state frames of one sample than kept
 while its authenticator is awaited).
 
 Without a key (``key=None``) the link is E2E only: nothing is sealed or
-checked but the commands' freshness bits still carry the sample they were
-computed from (the sample's alive counter: their age is known modulo 16
-samples) and the vehicle end still refuses expired commands.
+checked (freshness and MAC bits are 0), and a command's age is not known.
 """
 from __future__ import annotations
 
@@ -224,7 +222,6 @@ class ControllerSecurity(LinkSecurity):
         self.sample_fv: int | None = None  # FV of the newest verified sample (this session)
         self._sent: dict[int, int] = {}  # command ID -> last FV sent (this session)
         self.commands_held_back = 0  # no sample to bind to, or a 5th send in one sample
-        self._estimate: int | None = None  # unauthenticated: samples counted from the counters
 
     def tick(self, now_s: float) -> None:
         """Challenge while there is no live session (every ``sync_period_s``)."""
@@ -310,16 +307,11 @@ class ControllerSecurity(LinkSecurity):
         data += self.codec.mac_payload(self.auth_id, auth.data) + fv.to_bytes(8, "big")
         return session.mac.tag(bytes(data), self.mac_bits[self.auth_id])
 
-    def unauthenticated_sample(self, periods: int, first: bool, counter: int) -> None:
-        """No key: the sample count the commands' freshness carries, from the
-        alive counters (exact modulo 16, which is all the vehicle end uses)."""
-        self._estimate = counter if first or self._estimate is None else \
-            self._estimate + periods
-        self.sample_fv = self._estimate
-
     # ------------------------------------------------------------ tx
     def seal_heartbeat(self, msg: can.Message) -> bool:
         """Seal a heartbeat (False: no session, not sent)."""
+        if self.key is None:
+            return True
         session = self.current
         if session is None:
             return False
@@ -330,6 +322,8 @@ class ControllerSecurity(LinkSecurity):
 
     def seal_command(self, msg: can.Message) -> bool:
         """Seal a command bound to the newest verified sample (False: held back)."""
+        if self.key is None:
+            return True
         session = self.current
         if session is None or self.sample_fv is None:
             self.commands_held_back += 1
@@ -427,19 +421,13 @@ class VehicleSecurity(LinkSecurity):
 
     def verify_command(self, msg: can.Message, now_s: float) -> bool:
         """Authentic, fresh and bound to a sample at most ``max_age_s`` old."""
+        if self.key is None:
+            return True
         session = self.current
         if session is None:
             self.refuse("no_session", msg, now_s)
             return False
-        if session.mac is None:  # E2E only: the age modulo 16 samples
-            fv_t, _ = self.codec.secoc_fields(msg.arbitration_id, msg.data)
-            newest = session.sample_fv - 1
-            if newest < 0:
-                return True
-            ref = newest - (newest - fv_t // SUBS_PER_SAMPLE) % 16
-            found: tuple[int, int] | None = (0, ref)
-        else:
-            found = self._command_fv(session, msg, OLDER_WINDOWS)
+        found = self._command_fv(session, msg, OLDER_WINDOWS)
         if found is None:
             cause = "mac"
             if self.previous is not None and self.previous.mac is not None and \
@@ -448,7 +436,7 @@ class VehicleSecurity(LinkSecurity):
             self.refuse(cause, msg, now_s)
             return False
         fv, ref = found
-        if session.mac is not None and fv <= session.rx_last.get(msg.arbitration_id, -1):
+        if fv <= session.rx_last.get(msg.arbitration_id, -1):
             self.refuse("replay", msg, now_s)
             return False
         age = now_s - session.sample_times[ref % SAMPLE_RING]
@@ -456,9 +444,8 @@ class VehicleSecurity(LinkSecurity):
             self.refuse("expired", msg, now_s, f"{age * 1e3:.1f} ms after its sample")
             return False
         self.worst_age_s = max(self.worst_age_s, age)
-        if session.mac is not None:
-            session.rx_last[msg.arbitration_id] = fv
-            self._verified(now_s)
+        session.rx_last[msg.arbitration_id] = fv
+        self._verified(now_s)
         return True
 
     def seal_sample(self, parts: Sequence[can.Message], auth: can.Message | None,
@@ -466,12 +453,12 @@ class VehicleSecurity(LinkSecurity):
         """Count the sample (its send time binds the commands computed from it)
         and seal its authenticator; None: nothing to send besides ``parts``."""
         session = self.current
-        if session is None:
+        if session is None or session.mac is None:
             return None
         fv = session.sample_fv
         session.sample_times[fv % SAMPLE_RING] = now_s
         session.sample_fv = fv + 1
-        if session.mac is None or auth is None:
+        if auth is None:
             return None
         data = bytearray(self.auth_id.to_bytes(2, "big"))
         for part in parts:

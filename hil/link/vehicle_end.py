@@ -16,11 +16,11 @@ With a SecOC key (``VehicleEndConfig.secoc_key``) the link is authenticated
 (:mod:`hil.link.secoc`): a command or heartbeat is checked for its MAC and
 freshness before anything else looks at it (a refused frame costs no genuine
 one: the E2E checks never see it), the state sample goes out with its
-authenticator, and the end answers the controller's challenge. With or
-without a key, a command older than ``command_max_age_periods`` state periods
-(its freshness names the sample it was computed from) is refused and counted
-(``secoc_expired``); that many in a row while arming or active is the safe
-state with fault ``command_expired``.
+authenticator, and the end answers the controller's challenge. A command
+older than ``command_max_age_periods`` state periods (its authenticated
+freshness names the sample it was computed from) is refused and counted
+(``secoc_expired``); ``expired_commands_fault`` in a row while arming or
+active is the safe state with fault ``command_expired``.
 """
 from __future__ import annotations
 

@@ -137,7 +137,8 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         car_commands = CsvCarCommandRecord(run_dir / CAR_COMMANDS)
         gateway = GatewayNode(gateway_bus, setup.codec, side,
                               GatewayConfig.from_codec(
-                                  setup.codec, heartbeat_period_s=options.heartbeat_period_s),
+                                  setup.codec, heartbeat_period_s=options.heartbeat_period_s,
+                                  secoc_key=options.secoc_key),
                               on_applied=applied)
         # the law knows the car it drives (what a user would configure), unless told
         knowledge = {k: v for k, v in car_knowledge(side.port.params).items()
@@ -167,6 +168,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         # the car's start (CarState valid after ~1 s), the stop sequence, the tail
         plan = StepPlan(step, setup.duration_s, slack_s=10.0,
                         tail_steps=int(round(gateway.config.link.status_period_s / step)) + 5)
+        controller.start(0.0)  # the SecOC challenge
         wall_start = time.perf_counter()
         interrupted = run_steps(plan, controller, before, after, should_stop, options.progress)
         wall_s = time.perf_counter() - wall_start

@@ -93,3 +93,37 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
                     pass
         overrides[name.strip()] = value
     return overrides
+
+
+def add_secoc_arguments(parser: argparse.ArgumentParser, run: bool = False) -> None:
+    """``--secoc-key-file`` and ``--no-secoc`` (docs/reliability.md, "Authenticated link")."""
+    group = parser.add_argument_group(
+        "link authentication (AUTOSAR SecOC style, AES-CMAC; on whenever a key is given)")
+    group.add_argument("--secoc-key-file", default=None, metavar="FILE",
+                       help="the link's AES-128 key: 32 hex digits or 16 bytes, mode 600; "
+                            "default: $HIL_SECOC_KEY" + (
+                                ", else a throw-away key for this run (test buses only)"
+                                if run else ", else none (E2E only; no arming on a bus "
+                                "that is not virtual/vcan*)"))
+    group.add_argument("--no-secoc", action="store_true",
+                       help="E2E only, even if a key is configured (test buses only)")
+
+
+def secoc_key_from_args(args: argparse.Namespace, *, test_bus: bool,
+                        throwaway: bool = False) -> Any:
+    """The SecOC key the options give (None: E2E only); ValueError (one line) for a
+    bad key file, or ``--no-secoc`` on a bus that is not a test bus."""
+    from hil.common.secoc import SecOcKey, SecOcKeyError, load_key
+
+    if getattr(args, "no_secoc", False):
+        if not test_bus:
+            raise ValueError("--no-secoc: only on a test bus (virtual or vcan*): "
+                             "unauthenticated commands could move a vehicle")
+        return None
+    try:
+        key = load_key(getattr(args, "secoc_key_file", None))
+    except SecOcKeyError as exc:
+        raise ValueError(str(exc)) from None
+    if key is None and throwaway and test_bus:
+        key = SecOcKey.generate()
+    return key

@@ -25,6 +25,7 @@ from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY, 
                                   CONTROLLER_SUMMARY, GATEWAY_SUMMARY, PLANT_SUMMARY,
                                   RECORDER_SUMMARY, write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts, stop_process
+from hil.common.secoc import KEY_ENV as SECOC_KEY_ENV
 from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 
@@ -136,12 +137,20 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         law_params = [f"--param={k}={v!r}" for k, v in knowledge.items()
                       if k not in options.controller_overrides]
 
+    # the SecOC key reaches the nodes through their environment (never their command
+    # line, which every user of the machine can read); --no-secoc is passed on
+    node_env = {"PYTHONUNBUFFERED": "1"}
+    if options.secoc_key is not None:
+        node_env[SECOC_KEY_ENV] = options.secoc_key.hex()
+
     def start(name: str, argv: list[str]) -> Any:
         nonlocal spawn
         log_path = run_dir / f"{name}.stderr.log"
+        if options.secoc_key is None and name in ("plant", "controller", "gateway"):
+            argv = [*argv, "--no-secoc"]
         if spawn == "fork":
             try:
-                procs[name] = fork_module("hil", argv, log_path, {"PYTHONUNBUFFERED": "1"})
+                procs[name] = fork_module("hil", argv, log_path, node_env)
                 return procs[name]
             except ForkRefused as exc:
                 logger.warning("starting the nodes as new interpreters, not forked: %s", exc)
@@ -150,7 +159,7 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         logs.append(log)
         procs[name] = subprocess.Popen([sys.executable, "-m", "hil", *argv], stdout=log,
                                        stderr=subprocess.STDOUT,
-                                       env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                       env={**os.environ, **node_env})
         return procs[name]
 
     def start_ready(*nodes: tuple[str, list[str]]) -> list[Any]:

@@ -57,5 +57,6 @@ def run_steps(plan: StepPlan, controller: Any, before: Callable[[float], None],
             if tail_steps <= 0:
                 break
     else:
+        controller.never_sampled(k * step)
         controller.stop(k * step, "step budget exhausted")
     return interrupted

@@ -15,7 +15,7 @@ ID_T, ID_D = 0x0C8, 0x0C9
 def _traction_raw(rig: Rig, raw: int, counter: int) -> can.Message:
     """A TractionCommand with a raw Traction value (bits 12..31), valid CRC."""
     word = (counter & 0xF) << 8 | (raw & 0xFFFFF) << 12
-    data = bytearray(word.to_bytes(4, "little"))
+    data = bytearray(word.to_bytes(rig.codec.length("TractionCommand"), "little"))
     data[0] = compute_crc(ID_T, data)
     return can.Message(arbitration_id=ID_T, is_extended_id=False, data=bytes(data))
 

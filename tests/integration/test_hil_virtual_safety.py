@@ -318,8 +318,17 @@ def test_arming_refused_on_a_non_test_bus_without_arm() -> None:
     for interface, channel in (("socketcan", "vcan0"), ("virtual", "anything")):
         ControllerNode(bus, Codec(), make_controller("et-acc"), scenario.reference,
                        bus_interface=interface, bus_channel=channel)
+    # armed on a bus that may reach a vehicle: only with a SecOC key
+    with pytest.raises(ArmingRefused, match="SecOC key"):
+        ControllerNode(bus, Codec(), make_controller("et-acc"), scenario.reference,
+                       bus_interface="pcan", bus_channel="PCAN_USBBUS1", arm=True)
+    from controller_app.loop import ControllerConfig
+    from hil.common.secoc import SecOcKey
+
     ControllerNode(bus, Codec(), make_controller("et-acc"), scenario.reference,
+                   config=ControllerConfig(secoc_key=SecOcKey.generate()),
                    bus_interface="pcan", bus_channel="PCAN_USBBUS1", arm=True)
+    assert bus.sent == []
 
 
 def test_cli_refuses_to_arm_on_a_non_test_bus(tmp_path, capsys) -> None:
