@@ -133,7 +133,7 @@ class StateAssembler:
     def on_error(self, now_s: float, arbitration_id: int, reason: str) -> None:
         """A frame with a state message's ID failed the codec's checks."""
         name = self.ids.get(arbitration_id)
-        if name is not None:
+        if name in self.validity:  # not the authenticator: it has no E2E window of its own
             self.validity[name].on_error(now_s, reason)
         self._reject(reason)
 
