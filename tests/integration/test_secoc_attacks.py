@@ -73,6 +73,7 @@ def test_replayed_single_frames_and_pairs_into_an_active_plant_are_refused() -> 
             applied.append(rig.plant.applied_traction_n)
         plant = rig.plant.link
         refused = _refused(plant)
+        print("replayed pairs:", refused)
         # refused as replays within 2.56 s of their sample, as unverifiable ("mac")
         # beyond that horizon: never applied either way
         assert refused.get("replay", 0) + refused.get("mac", 0) == replays and replays == 64
@@ -162,6 +163,7 @@ def test_forged_re_arm_with_replayed_commands_never_leaves_the_safe_state() -> N
                 rig.injector.send(msg)
             rig.run_until(rig.now + 0.1, controller_alive=False)
         refused = _refused(rig.plant.link)
+        print("forged re-arm, plant:", refused)
         # the forged heartbeats fail the MAC; the captured heartbeats and commands are
         # replays while their samples are recent, unverifiable ("mac") beyond 2.56 s
         assert sum(refused.values()) == injected["forged"] + injected["replayed"] == 200
@@ -381,6 +383,7 @@ def test_forged_re_arm_never_re_engages_the_car() -> None:
             speed.append(emulator.truth.u_mps)
         refused = {c: n - before[c] for c, n in gateway.link.security.refused.items()
                    if n - before[c]}
+        print("forged re-arm, Tesla chain:", refused)
         assert sum(refused.values()) == 45 * 5 and set(refused) <= {"mac", "replay"}
         assert refused["mac"] >= 45
         assert side.engagements == engagements and not side.status().engaged
