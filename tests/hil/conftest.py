@@ -106,3 +106,17 @@ def socketcan_bus_factory(vcan_channel):
     yield make
     for bus in buses:
         bus.shutdown()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def tier_secoc_key():
+    """The tier's throw-away SecOC key (tests under tests/hil only): every node
+    it starts (hil plant, hil controller, hil gateway, hil run's nodes)
+    inherits it through the environment, so the link is authenticated as on a
+    vehicle; never printed."""
+    previous = os.environ.get("HIL_SECOC_KEY")
+    os.environ["HIL_SECOC_KEY"] = previous or os.urandom(16).hex()
+    yield
+    if previous is None:
+        os.environ.pop("HIL_SECOC_KEY", None)
+

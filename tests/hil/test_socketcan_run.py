@@ -36,7 +36,8 @@ from collections import Counter
 
 import pytest
 from tierutil import (ARTIFACTS, BITRATE, CONTROLLER_IDS, EVENT_DURATION_S, ID_D, ID_HB,
-                      ID_POSE, ID_T, PERIODIC_DURATION_S, PLANT_IDS, RATE_1X_DURATION_S,
+                      ID_AUTH, ID_POSE, ID_T, PERIODIC_DURATION_S, PLANT_IDS,
+                      RATE_1X_DURATION_S, SECOC_CONTROLLER_IDS, SECOC_PLANT_IDS,
                       REPO_ROOT, SCENARIO, STARTUP_ALLOWANCE_S, TIME_SCALE, Peers,
                       cantools_decode, hexkey, hil_command, miss_rate, read_json, stop_process,
                       wait_for_file)
@@ -120,7 +121,12 @@ def test_candump_decoded_by_cantools_counts_equal_what_the_nodes_sent(event_run)
     assert on_bus == dict(sorted(said.items()))
     # and the interface itself counted as many frames while candump ran
     assert sum(on_bus.values()) == event_run["peers"].expected_frames
-    assert set(on_bus) == {hexkey(i) for i in (*CONTROLLER_IDS, *PLANT_IDS)}
+    assert set(on_bus) == {hexkey(i) for i in (*CONTROLLER_IDS, *PLANT_IDS,
+                                               *SECOC_CONTROLLER_IDS, *SECOC_PLANT_IDS)}
+    assert on_bus[hexkey(ID_AUTH)] == on_bus[hexkey(ID_POSE)]  # one authenticator a sample
+    assert controller["secoc"]["authenticated"] and plant["secoc"]["authenticated"]
+    assert sum(plant["secoc"]["refused"].values()) == 0, plant["secoc"]
+    assert sum(controller["secoc"]["refused"].values()) == 0, controller["secoc"]
     # the project's own recorder (python-can, a third process) saw the same
     assert dict(sorted(recorder["frames_by_id"].items())) == on_bus
     names = decoded["per_name"]
@@ -289,7 +295,9 @@ def test_deadline_miss_rate_at_the_tier_time_scale(event_run):
 def periodic_run(vcan_channel):
     """The time-triggered baseline (both commands every sample) with the
     heartbeat sent by the kernel's broadcast manager; plant and controller
-    started directly as ``hil plant`` and ``hil controller``."""
+    started directly as ``hil plant`` and ``hil controller``, E2E only
+    (``--no-secoc``: the broadcast manager repeats 16 fixed frames, which cannot
+    carry fresh MACs)."""
     run_dir = ARTIFACTS / "periodic-bcm"
     shutil.rmtree(run_dir, ignore_errors=True)
     run_dir.mkdir(parents=True)
@@ -300,7 +308,7 @@ def periodic_run(vcan_channel):
     plant = controller = None
     try:
         plant = subprocess.Popen(
-            hil_command("plant", *bus, *scale, "--scenario", SCENARIO,
+            hil_command("plant", *bus, *scale, "--scenario", SCENARIO, "--no-secoc",
                         "--summary", str(run_dir / "plant_summary.json"),
                         "--applied", str(run_dir / "plant_applied.csv"),
                         "--ready-file", str(run_dir / "ready.plant")),
@@ -310,7 +318,7 @@ def periodic_run(vcan_channel):
         controller = subprocess.Popen(
             hil_command("controller", *bus, *scale, "--scenario", SCENARIO,
                         "--controller", "et-acc", "--trigger-mode", "periodic",
-                        "--heartbeat-bcm", "--duration", repr(PERIODIC_DURATION_S),
+                        "--heartbeat-bcm", "--no-secoc", "--duration", repr(PERIODIC_DURATION_S),
                         "--out", str(run_dir)),
             cwd=REPO_ROOT, stdout=logs[1], stderr=subprocess.STDOUT)
         controller_rc = controller.wait(

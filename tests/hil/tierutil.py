@@ -31,8 +31,12 @@ SCENARIO = "round"
 STARTUP_ALLOWANCE_S = 600.0  # process start-up in the VM (imports over 9p, JIT): generous
 
 ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0x101, 0x110
+ID_CHALLENGE, ID_AUTH, ID_SYNC = 0x0CB, 0x102, 0x111  # SecOC: handshake, state authenticator
 CONTROLLER_IDS = (ID_T, ID_D, ID_HB)
 PLANT_IDS = (ID_POSE, ID_MOTION, ID_STATUS)
+# what an authenticated link adds (the tier's nodes get a throw-away key: conftest.py)
+SECOC_CONTROLLER_IDS = (ID_CHALLENGE,)
+SECOC_PLANT_IDS = (ID_AUTH, ID_SYNC)
 
 
 def hexkey(frame_id: int) -> str:
