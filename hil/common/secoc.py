@@ -23,14 +23,16 @@ from typing import Mapping
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
+from hil.common.errors import UsageError
+
 KEY_ENV = "HIL_SECOC_KEY"
 KEY_BYTES = 16  # AES-128
 SESSION_LABEL = b"hil-secoc-session\x00"
 KCV_LABEL = b"hil-secoc-kcv"
 
 
-class SecOcKeyError(ValueError):
-    """A key that cannot be used (one line, never containing the key)."""
+class SecOcKeyError(UsageError):
+    """A key that cannot be used (one line, never containing the key; exit 2)."""
 
 
 class SecOcKey:

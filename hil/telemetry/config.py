@@ -28,10 +28,10 @@ import argparse
 import ipaddress
 import json
 import logging
-import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from hil.common import listen
 from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
@@ -114,49 +114,25 @@ class Endpoint:
     ip: ipaddress.IPv4Address | ipaddress.IPv6Address | None = None
 
     def binds_every_interface(self) -> bool:
-        """Listening here would accept connections on every interface."""
+        """Listening here would accept connections on every interface
+        (:func:`hil.common.listen.binds_every_interface`)."""
         if self.protocol == "vsock":
             return self.address.rpartition(":")[0].strip().lower() in _VSOCK_ANY
         if self.protocol not in IP_PROTOCOLS:
             return False
-        if not self.host:
-            return True
-        ip = self.ip
-        if isinstance(ip, ipaddress.IPv6Address):
-            mapped = ip.ipv4_mapped
-            if mapped is not None:  # ::ffff:0.0.0.0 on a dual-stack socket = 0.0.0.0
-                ip = mapped
-        return ip is not None and ip.is_unspecified
+        return listen.binds_every_interface(self.host, self.ip)
 
     def is_multicast_or_broadcast(self) -> bool:
-        ip = self.ip
-        if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
-            ip = ip.ipv4_mapped
-        if ip is None:
-            return False
-        return ip.is_multicast or (isinstance(ip, ipaddress.IPv4Address)
-                                   and ip == ipaddress.IPv4Address("255.255.255.255"))
+        return listen.is_multicast_or_broadcast(self.ip)
 
 
 def _numeric_ip(host: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
-    """The address a numeric host denotes, None for a name. IPv4 follows
-    ``inet_aton`` (what getaddrinfo accepts: ``0``, ``127.1``, ``0x7f.1``,
-    ``00.0.0.0``), not Python's strict dotted quad."""
+    """The address a numeric host denotes, None for a name (the one parser of
+    :mod:`hil.common.listen`)."""
     try:
-        return ipaddress.ip_address(host)
-    except ValueError:
-        pass
-    if ":" in host or "%" in host:
-        raise ZenohConfigError(f"{host!r} is not an IPv6 address")
-    try:
-        return ipaddress.IPv4Address(socket.inet_aton(host))
-    except (OSError, ValueError):
-        pass
-    labels = host.rstrip(".").split(".")
-    if labels and all(label.isdigit() or label.lower().startswith("0x") for label in labels):
-        # numeric-looking but not an address (e.g. 256.1.1.1, 1.2.3.4.5)
-        raise ZenohConfigError(f"{host!r} is not an IPv4 address")
-    return None
+        return listen.numeric_ip(host)
+    except listen.ListenAddressError as exc:
+        raise ZenohConfigError(str(exc)) from None
 
 
 def parse_endpoint(endpoint: str) -> Endpoint:

@@ -377,16 +377,11 @@ class LiveForwarder:
 
 
 def check_host(host: str, allow_wildcard: bool) -> None:
-    """Refuse a listen address that binds every interface unless allowed."""
-    bare = host.strip("[]")
-    try:
-        wildcard = ipaddress.ip_address(bare).is_unspecified
-    except ValueError:
-        wildcard = bare in ("", "*")
-    if wildcard and not allow_wildcard:
-        raise ValueError(f"--host {host!r} listens on every network interface (the server has "
-                         "no authentication): give the one address to listen on, or "
-                         "--allow-wildcard to mean it")
+    """Refuse a listen address that binds every interface unless allowed (the
+    project's one listen check, :func:`hil.common.listen.check_listen_host`)."""
+    from hil.common.listen import check_listen_host
+
+    check_listen_host(host, allow_wildcard=allow_wildcard, what="--host")
 
 
 class LiveServer:

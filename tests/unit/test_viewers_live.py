@@ -276,3 +276,37 @@ def test_the_fast_validator_agrees_with_the_reference_one() -> None:
                         (topic, key, value, mutated)
                     cases += 1
     assert cases > 1500
+
+
+def _host_of(endpoint: str) -> str | None:
+    """The host of one of the Zenoh check's IP endpoints, as --host takes it."""
+    from hil.telemetry.config import parse_endpoint
+
+    parsed = parse_endpoint(endpoint)
+    return parsed.host if parsed.protocol != "vsock" else None
+
+
+def test_one_listen_check_refuses_every_wildcard_spelling_for_foxglove_too() -> None:
+    """issue 20: ``hil foxglove --host 0`` (also 00.0.0.0, 0.0, 0x0,
+    ::ffff:0.0.0.0) bound every interface; the Zenoh check refused 42 spellings.
+    Both now use hil.common.listen: every host the Zenoh check refuses as a
+    wildcard, the Foxglove server refuses as well."""
+    from test_telemetry_config import WILDCARDS
+
+    hosts = {"0", "00.0.0.0", "0.0", "0x0", "::ffff:0.0.0.0", "[::ffff:0.0.0.0]", "000",
+             "0x00000000", "0.0.0", "::0", "[::]", "::ffff:0:0", "::%lo"}
+    hosts |= {h for h in map(_host_of, WILDCARDS) if h is not None}
+    assert len(hosts) >= 15
+    for host in sorted(hosts):
+        with pytest.raises(ValueError, match="every network interface"):
+            check_host(host, allow_wildcard=False)
+        check_host(host, allow_wildcard=True)
+
+
+@pytest.mark.parametrize("host, message", [
+    ("bench.example", "names a host"), ("0.0.0.0.nip.io", "names a host"),
+    ("224.0.0.224", "multicast"), ("255.255.255.255", "broadcast"),
+    ("256.1.1.1", "not an IPv4 address")])
+def test_names_multicast_and_junk_are_refused_as_foxglove_hosts(host, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        check_host(host, allow_wildcard=False)
