@@ -57,7 +57,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         "<prefix>/<vehicle>/state")
     parser.add_argument("--duration", type=cliargs.duration(), default=None, metavar="S",
                         help="stop after S seconds, at most 1e6 (default: until Ctrl-C / "
-                        "SIGTERM)")
+                        "SIGTERM); with --replay: the first S seconds of the log (log time, "
+                        "whatever --replay-speed)")
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--summary", metavar="FILE", type=cliargs.writable_file, default=None,
                         help="write the final bridge counters as JSON")
@@ -113,7 +114,8 @@ def main(args: argparse.Namespace) -> int:
                 logger.warning("no subscriber to %s after %.1f s: replaying anyway",
                                keys.key("state"), args.wait_subscriber)
             try:
-                n = bridge.replay(reader, speed=args.replay_speed, stop=stop)
+                n = bridge.replay(reader, speed=args.replay_speed, stop=stop,
+                                  duration_s=args.duration)
                 logger.info("replayed %d frames from %s", n, args.replay)
             except LogFileError as exc:  # damaged in the middle: what came before is out
                 bridge.flush_busload()

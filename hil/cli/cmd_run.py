@@ -259,6 +259,11 @@ def run(args: argparse.Namespace) -> int:
         status = max(status, _compare_report(args, [args.out, *other_dirs]
                                              + ([compare_dir] if compare_dir else [])))
     if stop():
+        # a signal during the reports or the other runs: every folder written says so
+        from hil.runner.finalize import mark_interrupted
+
+        for folder in [args.out, *other_dirs] + ([compare_dir] if compare_dir else []):
+            mark_interrupted(folder, "post-processing")
         print(f"hil run: interrupted by signal {stop.signal}; the run folder is complete up "
               "to the stop", file=sys.stderr)
         return 130

@@ -153,3 +153,30 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
         except Exception:  # noqa: BLE001
             logger.exception("run-folder hook %r failed", hook)
     return metrics
+
+
+def mark_interrupted(run_dir: Path, during: str) -> bool:
+    """A signal ended the command after the run itself (``during``: what was
+    going on): run.json and metrics.json say ``interrupted`` too. False if the
+    folder holds no run.json."""
+    run_dir = Path(run_dir)
+    try:
+        run_info = json.loads((run_dir / RUN_INFO).read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(run_info, dict):
+        return False
+    if not run_info.get("interrupted"):
+        run_info["interrupted"] = True
+        run_info["interrupted_during"] = during
+        write_json(run_dir / RUN_INFO, run_info)
+    try:
+        metrics = json.loads((run_dir / METRICS).read_text())
+    except (OSError, ValueError):
+        return True
+    if isinstance(metrics, dict) and not metrics.get("interrupted"):
+        metrics["interrupted"] = True
+        if isinstance(metrics.get("run"), dict):
+            metrics["run"] = run_info
+        write_json(run_dir / METRICS, metrics)
+    return True

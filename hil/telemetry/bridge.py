@@ -211,18 +211,22 @@ class Bridge:
                     self.advance(now)
 
     def replay(self, messages: Iterable[can.Message], speed: float = 1.0,
-               stop: threading.Event | None = None) -> int:
+               stop: threading.Event | None = None, duration_s: float | None = None) -> int:
         """Feed recorded frames; ``speed`` 1.0 = recorded pace, 0 = as fast
-        as possible. Returns the number of frames handled."""
+        as possible; ``duration_s``: only the frames stamped within that much
+        log time of the first (whatever the pace). Returns the number of frames
+        handled."""
         n = 0
         start_wall = time.monotonic()
         first_ts: float | None = None
         for msg in messages:
             if stop is not None and stop.is_set():
                 break
+            if first_ts is None:
+                first_ts = msg.timestamp
+            if duration_s is not None and not msg.timestamp - first_ts <= duration_s:
+                break
             if speed > 0:
-                if first_ts is None:
-                    first_ts = msg.timestamp
                 due = start_wall + (msg.timestamp - first_ts) / speed
                 delay = due - time.monotonic()
                 if delay > 0:

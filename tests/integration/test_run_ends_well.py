@@ -83,3 +83,31 @@ def test_an_out_that_holds_a_run_is_refused_unless_force(tmp_path: Path, capsys)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["run"]["duration_s"] == 2.0
     assert (out / "notes.txt").read_text() == "mine"  # only the run's own files replaced
+
+
+def test_a_signal_during_post_processing_marks_the_run_interrupted(tmp_path: Path,
+                                                                   monkeypatch) -> None:
+    """issue 20: SIGINT while the bus-load report was written gave exit 130 with
+    ``interrupted: false``. Now every folder the command wrote says so."""
+    import hil.busload.report as report
+
+    real = report.write_run_report
+
+    def interrupted_report(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # the user presses Ctrl-C here
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(report, "write_run_report", interrupted_report)
+    previous = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    out = tmp_path / "run"
+    try:
+        code = main(["run", "--duration", "1", "--out", str(out), "--no-plots"])
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+    assert code == 130
+    run = json.loads((out / "run.json").read_text())
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert run["interrupted"] is True and run["interrupted_during"] == "post-processing"
+    assert metrics["interrupted"] is True and metrics["run"]["interrupted"] is True
+    assert (out / "busload.md").is_file()  # the report was still written

@@ -226,3 +226,16 @@ def test_queue_full_drops_are_counted_and_submit_never_blocks() -> None:
     assert stats["session_open"] is False
     with pytest.raises(ValueError):
         QueuedPublisher(KeySpace(), capacity=0)
+
+
+def test_replay_honours_the_duration_in_log_time(codec) -> None:
+    """issue 20: ``hil bridge --replay LOG --duration 3`` replayed the whole log.
+    Now only the frames within 3 s of log time of the first one, at any pace."""
+    frames = [codec.encode(PlantPose(x_m=0.0, y_m=0.0, counter=k % 16), timestamp=100.0 + 0.5 * k)
+              for k in range(20)]  # 100.0 .. 109.5 s
+    for speed in (0.0, 1000.0):
+        bridge, _ = make_bridge(codec)
+        assert bridge.replay(iter(frames), speed=speed, duration_s=3.0) == 7  # 100.0 .. 103.0
+        assert bridge.stats()["frames_rx"] == 7
+    bridge, _ = make_bridge(codec)
+    assert bridge.replay(iter(frames), speed=0.0) == 20
