@@ -33,8 +33,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("run", type=Path, metavar="RUN",
                         help="run folder of hil run (or a bus log file: its CAN channels, "
                              "decoded with --dbc)")
-    parser.add_argument("--mcap", type=Path, required=True, metavar="FILE",
-                        help="MCAP file to write (replaced if it exists)")
+    parser.add_argument("--mcap", type=cliargs.output_file(".mcap"), required=True,
+                        metavar="FILE.mcap",
+                        help="MCAP file to write (an existing one only with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing --mcap / --overview file")
     parser.add_argument("--prefix", default="hil", help="channel prefix (as the Zenoh key space)")
     parser.add_argument("--vehicle", default="bench1", help="bench / vehicle id in the channels")
     parser.add_argument("--bitrate", type=cliargs.bitrate, default=None,
@@ -45,7 +48,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "project's (hil_vehicle), an opendbc DBC name "
                              "(tesla_model3_party) or a .dbc file (default: the project's for "
                              "the link, the car's opendbc DBC for its buses)")
-    parser.add_argument("--overview", type=Path, default=None, metavar="PNG",
+    parser.add_argument("--overview", type=cliargs.output_file(".png"), default=None,
+                        metavar="FILE.png",
                         help="also plot the layout's panels from the written file")
     parser.set_defaults(func=run)
     return parser
@@ -55,8 +59,16 @@ def run(args: argparse.Namespace) -> int:
     if args.bitrate is not None and args.bitrate <= 0:
         print("hil export: --bitrate must be positive", file=sys.stderr)
         return 2
+    from hil.common.cliargs import refuse_existing
     from hil.viewers.mcap_export import export_run
 
+    for path, option in ((args.mcap, "--mcap"), (args.overview, "--overview")):
+        refused = refuse_existing(path, args.force, option)
+        if path is not None and args.run.resolve() == path.resolve():
+            refused = f"{option} {path} is the input RUN: it would be destroyed"
+        if refused:
+            print(f"hil export: {refused}", file=sys.stderr)
+            return 2
     status = export_run(args.run, args.mcap, prefix=args.prefix, vehicle=args.vehicle,
                         bitrate=args.bitrate, dbc=args.dbc)
     if status or args.overview is None:

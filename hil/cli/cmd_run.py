@@ -140,8 +140,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              f"separated by spaces or commas, of {', '.join(CONTROLLER_NAMES)}")
     parser.add_argument("--no-busload", action="store_true",
                         help="skip the bus-load report (DIR/busload.md, busload.json, PNGs)")
-    parser.add_argument("--mcap", type=Path, default=None, metavar="FILE",
-                        help="also write the run as an MCAP file for Foxglove (hil export)")
+    parser.add_argument("--mcap", type=cliargs.output_file(".mcap"), default=None,
+                        metavar="FILE.mcap",
+                        help="also write the run as an MCAP file for Foxglove (hil export); "
+                             "checked before the run, an existing file only with --force")
     parser.add_argument("--car", default=None, choices=sorted(PROFILES),
                         help="the chain: the vehicle gateway and a car emulator of this "
                              "opendbc platform in the plant's place")
@@ -222,7 +224,17 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.process import StopFlag
     from hil.common.runfolder import holds_a_run
 
-    refused = _check_compare_with(args)
+    from hil.common.cliargs import refuse_existing
+    from hil.common.runfolder import folder_kind
+
+    refused = _check_compare_with(args) or refuse_existing(args.mcap, args.force, "--mcap")
+    kind = folder_kind(args.out)
+    if kind not in (None, "hil run"):
+        refused = (f"{args.out} holds a {kind} folder, not a hil run: choose another --out "
+                   "(nothing there is replaced)")
+    if args.compare_periodic and folder_kind(args.out / "periodic") and not args.force:
+        refused = refused or (f"{args.out / 'periodic'} already holds a run; choose another "
+                              "--out or pass --force to replace it")
     if refused:
         print(f"hil run: {refused}", file=sys.stderr)
         return 2

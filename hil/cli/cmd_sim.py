@@ -281,6 +281,14 @@ def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.common.errors import UsageError
+    from hil.common.runfolder import refuse_other_kind
+
+    try:
+        refuse_other_kind(args.out, "hil sim")
+    except UsageError as exc:
+        print(f"hil sim: error: {exc}", file=sys.stderr)
+        return 2
     try:
         return _run(args)
     except OSError as exc:  # an output that cannot be written (disk full, permissions)

@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not getattr(args, "verbose", 0):  # the local cluster's start/stop chatter (read at import)
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    from hil.common.errors import UsageError
     from hil.sweep import SchedulerError, SpecError, load_spec, run_sweep, with_overrides
     try:
         spec = with_overrides(load_spec(args.spec), fixed=args.param, grid=args.grid,
@@ -83,12 +84,15 @@ def run(args: argparse.Namespace) -> int:
         if args.workers < 1:
             raise SpecError(f"--workers must be >= 1, got {args.workers}")
         out = args.out or Path("runs/sweep") / spec.name
+        from hil.common.runfolder import refuse_other_kind
+
+        refuse_other_kind(out, "hil sweep")
         outcome = run_sweep(spec, out, serial=args.serial, scheduler=args.scheduler,
                             workers=args.workers, dashboard=args.dashboard,
                             retry_failed=args.retry_failed, plots=not args.no_plots,
                             progress=not args.no_progress,
                             connect_timeout_s=args.connect_timeout)
-    except (SpecError, SchedulerError) as exc:
+    except (SpecError, SchedulerError, UsageError) as exc:
         print(f"hil sweep: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -252,6 +252,27 @@ def readable_file(text: str) -> Path:
     return path
 
 
+def output_file(suffix: str):
+    """``type=`` of an output file option: a file this process can write whose
+    name ends in ``suffix`` (so it is never a bus log, a CSV or a summary of a
+    run folder); checked when the options are parsed, before anything runs."""
+    def parse(text: str) -> Path:
+        path = writable_file(text)
+        if path.suffix.lower() != suffix:
+            raise argparse.ArgumentTypeError(f"{text!r}: the file name must end in {suffix}")
+        return path
+
+    parse.__name__ = f"{suffix.lstrip('.')} file"
+    return parse
+
+
+def refuse_existing(path: Path | None, force: bool, option: str) -> str | None:
+    """Why writing ``path`` is refused (it exists and ``--force`` was not given), or None."""
+    if path is not None and path.exists() and not force:
+        return (f"{option} {path} exists; choose another file or pass --force to replace it")
+    return None
+
+
 writable_file.__name__ = "file"
 writable_dir.__name__ = "folder"
 readable_file.__name__ = "file"

@@ -126,6 +126,36 @@ def holds_a_run(run_dir: Path) -> bool:
     return run_dir.is_dir() and any((run_dir / name).exists() for name in RUN_MARKERS)
 
 
+#: the folder kinds the commands write: what marks each
+SWEEP_MARKERS = ("runs.jsonl", "spec.json")
+HIL_RUN_MARKERS = (RUN_INFO, CONTROLLER_SUMMARY, PLANT_SUMMARY, GATEWAY_SUMMARY)
+
+
+def folder_kind(path: Path) -> str | None:
+    """What ``path`` holds: "hil sweep", "hil run", "hil sim" (a metrics.json
+    alone), or None (nothing of ours: an empty or new folder)."""
+    path = Path(path)
+    if not path.is_dir():
+        return None
+    if any((path / name).exists() for name in SWEEP_MARKERS):
+        return "hil sweep"
+    if any((path / name).exists() for name in HIL_RUN_MARKERS):
+        return "hil run"
+    if (path / METRICS).exists():
+        return "hil sim"
+    return None
+
+
+def refuse_other_kind(path: Path, kind: str, option: str = "--out") -> None:
+    """UsageError (one line) when ``path`` holds a folder of another command."""
+    from hil.common.errors import UsageError
+
+    found = folder_kind(path)
+    if found is not None and found != kind:
+        raise UsageError(f"{option} {path} holds a {found} folder: {kind} writes nothing "
+                         "into it; choose another folder")
+
+
 class ControllerRecord(Protocol):
     """Where the controller node puts its per-sample rows and trigger events."""
 

@@ -117,7 +117,9 @@ def test_raw_frames_and_dbc_signals_equal_the_bus_log(run) -> None:
             continue
         expected[type(frame).__name__].append({"bus_time_s": msg.timestamp, **frame._asdict()})
     assert set(expected) == {"TractionCommand", "SteeringCommand", "ControllerHeartbeat",
-                             "PlantPose", "PlantMotion", "PlantStatus"}
+                             "PlantPose", "PlantMotion", "PlantStatus",
+                             # the authenticated link's (hil run draws a throw-away key)
+                             "SecOcChallenge", "PlantStateAuth", "SecOcSync"}
     for name, decoded in expected.items():
         assert mcap.payloads(f"can/{name}") == decoded, name
     assert mcap.payloads("bridge/undecodable") == []
