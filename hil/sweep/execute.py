@@ -32,25 +32,44 @@ class SchedulerError(HilError, RuntimeError):
 
 
 class Journal:
+    """``runs.jsonl``: one finished run a line. A line is reused only if it is a
+    row this code could have written (:func:`reusable_row`); any other line
+    (torn, not UTF-8, not JSON, nested too deep, NaN, missing metrics, wrong
+    types) is counted in ``refused``, logged once, and its run done again."""
+
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self.refused: dict[str, int] = {}
+
+    def _refuse(self, number: int, why: str) -> None:
+        self.refused[why] = self.refused.get(why, 0) + 1
+        if self.refused[why] <= 3:
+            log.warning("%s:%d: %s: line ignored, its run is done again", self.path, number, why)
 
     def load(self) -> dict[str, dict[str, Any]]:
         rows: dict[str, dict[str, Any]] = {}
+        self.refused = {}
         if not self.path.exists():
             return rows
-        with self.path.open() as f:
-            for number, line in enumerate(f, 1):
-                line = line.strip()
+        with self.path.open("rb") as f:
+            for number, raw in enumerate(f, 1):
+                try:
+                    line = raw.decode("utf-8").strip()
+                except UnicodeDecodeError:
+                    self._refuse(number, "not UTF-8")
+                    continue
                 if not line:
                     continue
                 try:
                     row = json.loads(line)
-                except json.JSONDecodeError:
-                    log.warning("%s:%d: unreadable line ignored (torn write?)", self.path, number)
+                except (ValueError, RecursionError):  # torn write, garbage, nested too deep
+                    self._refuse(number, "not a JSON row")
                     continue
-                if isinstance(row, dict) and isinstance(row.get("run_key"), str):
-                    rows[row["run_key"]] = row
+                why = reusable_row(row)
+                if why is not None:
+                    self._refuse(number, why)
+                    continue
+                rows[row["run_key"]] = row
         return rows
 
     def append(self, row: dict[str, Any]) -> None:
@@ -59,6 +78,44 @@ class Journal:
         with self.path.open("a") as f:
             f.write(json.dumps(clean, allow_nan=False) + "\n")
             f.flush()
+
+
+#: the indices every finished run has (a row without them is no result)
+_REQUIRED_FINITE = ("mte_le_m", "mte_psi_rad")
+
+
+def reusable_row(row: Any) -> str | None:
+    """Why a journal line cannot be reused as a finished run, or None: a dict
+    with a text run_key, status "ok" or "failed", a text code version; every
+    value a finite number, a bool, a text or None (nothing nested: it would not
+    fit the table's columns); the result columns numbers or None; an "ok" row
+    with every result column and finite indices."""
+    if not isinstance(row, dict):
+        return "not a JSON object"
+    if not isinstance(row.get("run_key"), str) or not row["run_key"]:
+        return "no run_key"
+    if row.get("status") not in ("ok", "failed"):
+        return f"status {row.get('status')!r}"
+    if not isinstance(row.get("code_version"), str):
+        return "no code_version"
+    numeric = set(result_columns("offline"))
+    for key, value in row.items():
+        if value is None or isinstance(value, bool):
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{key} is not finite"
+        if key in numeric and not isinstance(value, (int, float)):
+            return f"{key} is not a number"
+        if not isinstance(value, (int, float, str)):
+            return f"{key} is nested"
+    if row["status"] == "ok":
+        missing = [c for c in result_columns("offline") if c not in row]
+        if missing:
+            return f"no {missing[0]}"
+        for key in _REQUIRED_FINITE:
+            if isinstance(row[key], bool) or not isinstance(row[key], (int, float)):
+                return f"no finite {key}"
+    return None
 
 
 def failed_row(task: Any, error: str) -> dict[str, Any]:

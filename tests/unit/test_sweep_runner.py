@@ -106,3 +106,38 @@ def test_bits_modes_in_a_run(mode):
     assert row["status"] == "ok"
     if mode == "worst":
         assert row["command_bits"] == 135 * row["command_frames"]  # 8-byte frames
+
+
+def test_a_corrupt_journal_is_never_a_traceback_and_never_a_finished_run(tmp_path, caplog):
+    """issue 20: resuming a corrupt journal died with UnicodeDecodeError,
+    ArrowTypeError or RecursionError, and NaN or metric-less lines were reused
+    as finished runs. Each such line is refused, counted, and its run redone."""
+    import json as _json
+
+    from hil.sweep.execute import Journal
+
+    task = tasks()[0]
+    good = run_one(task)
+    assert good["status"] == "ok"
+    path = tmp_path / "runs.jsonl"
+    lines = [
+        b"\xff\xfe not utf-8\n",
+        b"[" * 100_000 + b"\n",  # nested too deep
+        b'{"run_key": "torn", "sta\n',
+        _json.dumps({**good, "run_key": "nan"}).replace('"mte_le_m": ' + repr(good["mte_le_m"]),
+                                                         '"mte_le_m": NaN').encode() + b"\n",
+        _json.dumps({"run_key": "metricless", "status": "ok", "code_version": "x"}).encode()
+        + b"\n",
+        _json.dumps({**good, "run_key": "nested", "tst_t": [1, 2]}).encode() + b"\n",
+        _json.dumps({**good, "run_key": "text", "mte_psi_rad": "small"}).encode() + b"\n",
+        _json.dumps([1, 2, 3]).encode() + b"\n",
+        _json.dumps(good).encode() + b"\n",
+    ]
+    path.write_bytes(b"".join(lines))
+    journal = Journal(path)
+    rows = journal.load()
+    assert list(rows) == [good["run_key"]]  # only the real one is reused
+    first_column = RESULT_COLUMNS[0]
+    assert journal.refused == {"not UTF-8": 1, "not a JSON row": 2, "mte_le_m is not finite": 1,
+                               f"no {first_column}": 1, "tst_t is not a number": 1,
+                               "mte_psi_rad is not a number": 1, "not a JSON object": 1}
