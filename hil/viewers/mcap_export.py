@@ -164,11 +164,15 @@ def find_bus_log(run_dir: Path) -> Path | None:
     return None
 
 
-def _read_json(path: Path) -> Any:
+def _read_json(path: Path) -> dict[str, Any]:
+    """A JSON object of the run folder (run.json, metrics.json)."""
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
         raise ExportError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ExportError(f"{path}: not a JSON object (a {type(value).__name__})")
+    return value
 
 
 def _float(text: str, where: str) -> float:
@@ -279,22 +283,20 @@ def sample_payloads(header: list[str], row: list[float]
 
 def first_command_time(log: Path) -> float | None:
     """Timestamp of the first TractionCommand/SteeringCommand frame of the log."""
-    import can
-
     from hil.common.codec import Codec
 
     codec = Codec()
     ids = {codec.frame_id("TractionCommand"), codec.frame_id("SteeringCommand")}
-    reader = can.LogReader(str(log))
+    from hil.busload.logfile import iter_log
+
+    reader = iter_log(log)  # a damaged or cut log: one LogFileError, never a traceback
     try:
         for msg in reader:
             if msg.arbitration_id in ids and not msg.is_extended_id \
                     and not msg.is_error_frame and not msg.is_remote_frame:
                 return float(msg.timestamp)
     finally:
-        stop = getattr(reader, "stop", None)
-        if stop is not None:
-            stop()
+        reader.close()
     return None
 
 
@@ -336,13 +338,16 @@ def frame_payload(msg: Any, codec: Any, name: str | None = None) -> dict[str, An
 
 
 class _Reader:
-    """``can.LogReader`` of a log, stopped however the iteration ends."""
+    """The frames of a log (``can.LogReader`` through
+    :func:`hil.busload.logfile.iter_log`), stopped however the iteration ends."""
 
     def __init__(self, log: Path) -> None:
-        import can
+        from hil.busload.logfile import iter_log
 
         self.log = log
-        self.reader = can.LogReader(str(log))
+        # checked first (a cut log is refused); any parser failure on damaged bytes
+        # (a BLF container's zlib.error, ...) is one LogFileError naming the file
+        self.reader = iter_log(log)
 
     def __iter__(self) -> Iterator[Any]:
         try:
@@ -351,9 +356,7 @@ class _Reader:
                     raise ExportError(f"{self.log}: a frame without a timestamp")
                 yield msg
         finally:
-            stop = getattr(self.reader, "stop", None)
-            if stop is not None:
-                stop()
+            self.reader.close()
 
 
 @dataclass
