@@ -39,6 +39,11 @@ from hil.common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_I
 logger = logging.getLogger(__name__)
 
 SAMPLE_PERIOD_S = 0.01  # controller sample time: a time-triggered command sends every 10 ms
+# empty windows listed between two with frames, at most (longer silences are
+# reported as timestamp jumps, not listed window by window)
+MAX_GAP_WINDOWS = 1000
+MAX_FILLED_PER_FRAME = 10  # empty windows listed, at most, per frame of the log
+MAX_JUMPS_LISTED = 20  # timestamp jumps kept (the longest), besides their count
 PAPER_TST = {"traction": 163, "steering": 357}  # paper Table 3, ET-ACC, 50 s
 JSON_SCHEMA_VERSION = 2  # of busload.json / hil busload --json (see docs/busload.md)
 PAPER_TIME_TRIGGERED_TST = 5000  # paper Table 3: 50 s / 0.01 s
@@ -171,6 +176,10 @@ class Analysis:
     source: str = ""
     # what SecOC costs (hil.busload.secoc_cost); None: no SecOC frames in the log
     authentication: dict[str, Any] | None = None
+    # silences not listed window by window (longer than MAX_GAP_WINDOWS of the
+    # first window length, or beyond the budget of MAX_FILLED_PER_FRAME a frame)
+    timestamp_jumps: list[dict[str, float]] = field(default_factory=list)  # the longest
+    timestamp_jump_count: int = 0
 
     # ---------------------------------------------------------------- derived
 
@@ -249,6 +258,8 @@ class Analysis:
             },
             "interevent_s": {ch: stats(self.interevent_s(ch)) for ch in ("traction", "steering")},
         }
+        doc["timestamp_jumps"] = {"count": self.timestamp_jump_count,
+                                  "longest": list(self.timestamp_jumps)}
         if self.authentication is not None:
             auth = self.authentication
             doc["authentication"] = {**auth, "load": self.load(auth["total"]["secoc_bits"])}
@@ -308,16 +319,40 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
     class_index = (np.asarray(id_class, dtype=np.int64)[id_index] if n
                      else np.zeros(0, dtype=np.int64))
 
-    # windows
+    # windows: the ones with frames, and the empty ones between them up to
+    # MAX_GAP_WINDOWS in a row; a longer silence (a timestamp glitch: one frame
+    # stamped 1e7 s in a 50 s log, a Unix-time log with one frame at 0) is not
+    # listed window by window but reported (``timestamp_jumps``): the memory is
+    # bounded by the frames, never by the log's time span
     origin = first if origin_s is None else float(origin_s)
     series: dict[float, WindowSeries] = {}
+    jumps: list[dict[str, float]] = []
     for w in windows:
         if n:
             index = np.floor((ts - origin + BOUNDARY_EPS_S) / w).astype(np.int64)
-            lo = int(index.min())
-            rel = index - lo
-            count = int(rel.max()) + 1
-            starts = origin + (lo + np.arange(count)) * w
+            occupied, rel = np.unique(index, return_inverse=True)
+            gaps = np.diff(occupied) - 1
+            # the shortest silences first, within a budget proportional to the frames
+            candidates = np.nonzero((gaps > 0) & (gaps <= MAX_GAP_WINDOWS))[0]
+            order = candidates[np.argsort(gaps[candidates], kind="stable")]
+            within = np.cumsum(gaps[order]) <= MAX_FILLED_PER_FRAME * n + MAX_GAP_WINDOWS
+            fill = np.sort(order[within])
+            unfilled = np.ones(gaps.size, dtype=bool)
+            unfilled[fill] = False
+            unfilled &= gaps > 0
+            if fill.size:
+                listed = np.union1d(occupied, np.concatenate(
+                    [np.arange(occupied[i] + 1, occupied[i + 1]) for i in fill.tolist()]))
+                rel = np.searchsorted(listed, index)
+            else:
+                listed = occupied
+            count = int(listed.size)
+            starts = origin + listed * w
+            if w == windows[0]:
+                for i in np.nonzero(unfilled)[0].tolist():
+                    jumps.append({"from_s": float(origin + (occupied[i] + 1) * w),
+                                  "to_s": float(origin + occupied[i + 1] * w),
+                                  "windows_not_listed": int(gaps[i])})
         else:
             rel = np.zeros(0, dtype=np.int64)
             count = 0
@@ -338,6 +373,16 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
                         duration_source=source, first_s=first, last_s=last, frames=n,
                         bits=total_bits, error_frames=table.error_frames, by_id=by_id,
                         by_class={}, windows=series, event_times={}, source=table.source)
+    jumps.sort(key=lambda j: j["from_s"] - j["to_s"])  # the longest first
+    analysis.timestamp_jump_count = len(jumps)
+    analysis.timestamp_jumps = jumps[:MAX_JUMPS_LISTED]
+    if jumps:
+        worst = max(jumps, key=lambda j: j["to_s"] - j["from_s"])
+        logger.warning("%s: the timestamps jump %d time(s), the longest from %.6g s to %.6g s "
+                       "without a frame (a clock glitch?): those windows are not listed, the "
+                       "duration from the timestamps includes the jump (give --duration for "
+                       "the mean load)", table.source or "log", len(jumps), worst["from_s"],
+                       worst["to_s"])
     for entry in by_id.values():
         entry["load"] = analysis.load(entry["bits"])
     for c, name in enumerate(MESSAGE_CLASSES):

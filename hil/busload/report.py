@@ -159,6 +159,14 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
                      f"{a.bits:,} | {_pct(a.load(a.bits))} | {_pct(a.peak_load(0.1))} | "
                      f"{_pct(a.peak_load(1.0))} | {a.error_frames} |")
     lines.append("")
+    for label, a in runs:
+        if a.timestamp_jump_count:
+            worst = a.timestamp_jumps[0]
+            lines += [f"**{label}: the timestamps jump {a.timestamp_jump_count} time(s)**, the "
+                      f"longest from {worst['from_s']:.6g} s to {worst['to_s']:.6g} s without a "
+                      "frame (a clock glitch?): those windows are not listed, and the duration "
+                      "from the timestamps includes the jump (`hil busload --duration` gives "
+                      "the mean load over the real length).", ""]
 
     lines += ["## Per message class", ""]
     for message_class in MESSAGE_CLASSES:

@@ -190,3 +190,50 @@ def test_interface_filter_and_several_interfaces(tmp_path, caplog):
     single.write_text(lines[0] + "\n" + lines[2] + "\n")
     assert read_candump_log(single, interface="can0").interfaces == ("can0",)
     assert len(read_candump_log(single, interface="can1")) == 0
+
+
+def _log_with(tmp_path, stamps: list[float]):
+    path = tmp_path / "glitch.log"
+    with open(path, "w") as handle:
+        for t in stamps:
+            handle.write(f"({t:.6f}) vcan0 100#0000000000000000\n")
+    return path
+
+
+@pytest.mark.parametrize("case", ["one frame at 1e7 s in a 50 s log",
+                                  "a Unix-time log with one frame at 0"])
+def test_a_timestamp_glitch_is_reported_and_costs_no_memory(tmp_path, case, caplog):
+    """issue 20: one frame stamped 1e7 s in a 50 s log took 13 GB (one window a
+    0.1 s of the span); a Unix-time log with one frame at 0 died with "Unable to
+    allocate 127 GiB". The windows are now bounded by the frames; the jump is
+    reported, with the right count of windows not listed."""
+    base = 0.0 if case.startswith("one") else 1_700_000_000.0
+    stamps = [base + 0.01 * k for k in range(5000)]  # 50 s at 100 Hz
+    stamps.insert(2500, 1e7 if case.startswith("one") else 0.0)
+    if not case.startswith("one"):
+        stamps.sort()
+    table = load_frames(_log_with(tmp_path, stamps))
+    with caplog.at_level("WARNING"):
+        analysis = analyse(table, 500_000, classify=classify)
+    assert analysis.frames == 5001
+    for w, series in analysis.windows.items():
+        assert series.start_s.size <= 10 * 5001 + 1000  # bounded by the frames, not the span
+        assert int(series.frames.sum()) == 5001
+    assert analysis.timestamp_jump_count == 1
+    jump = analysis.timestamp_jumps[0]
+    if case.startswith("one"):
+        assert (jump["from_s"], jump["to_s"]) == pytest.approx((50.0, 1e7))
+    else:
+        assert jump["from_s"] == pytest.approx(0.1) and jump["to_s"] == pytest.approx(base)
+    assert jump["windows_not_listed"] == round((jump["to_s"] - jump["from_s"]) / 0.1)
+    assert "timestamps jump" in caplog.text
+    # the peak 100 ms load is that of the real traffic: 10 frames a window (11 where
+    # a stamp k·0.01 rounds onto the window's far boundary)
+    bits = message_length(can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False))
+    busiest = int(analysis.windows[0.1].frames.max())
+    assert busiest in (10, 11)
+    assert analysis.peak_load(0.1) == busiest * bits / (500_000 * 0.1)
+    # and the command line says so in one line, exit 0
+    from hil.cli import main
+
+    assert main(["busload", str(tmp_path / "glitch.log"), "--bitrate", "500000"]) == 0
