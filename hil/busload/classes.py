@@ -24,6 +24,7 @@ def _message_classes() -> tuple[str, ...]:
 MESSAGE_CLASSES = _message_classes()
 
 Classifier = Callable[[int], str]
+CACHE_LIMIT = 4096  # (ID, IDE) pairs remembered by CachedClassifier
 
 
 def id_key(arbitration_id: int, is_extended: bool) -> str:
@@ -65,5 +66,6 @@ class CachedClassifier:
                     message_class = "other"
                 if message_class not in MESSAGE_CLASSES:
                     message_class = "other"
-            self._cache[key] = message_class
+            if len(self._cache) < CACHE_LIMIT:  # a flood of IDs: classified, not cached
+                self._cache[key] = message_class
         return message_class

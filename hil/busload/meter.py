@@ -38,6 +38,8 @@ WindowSummary = dict[str, Any]
 # ~0.24 µs of float resolution) would otherwise split them between windows at
 # random. 1 µs is far below one frame time (>= 47 µs at 1 Mbit/s).
 BOUNDARY_EPS_S = 1e-6
+MAX_IDS_PER_WINDOW = 256  # IDs of class "other" beyond this in one window: one bucket
+OTHER_IDS_KEY = "other"  # the bucket's key in a window's by_id
 
 
 class _Window:
@@ -121,6 +123,10 @@ class BusLoadMeter:
             window.frames += 1
             window.bits += bits
             per_id = window.by_id.get(key)
+            if per_id is None:
+                if len(window.by_id) >= MAX_IDS_PER_WINDOW and message_class == "other":
+                    key = OTHER_IDS_KEY  # a flood of IDs: one bucket per window
+                    per_id = window.by_id.get(key)
             if per_id is None:
                 window.by_id[key] = [1, bits]
             else:

@@ -18,6 +18,7 @@ from typing import Any, Iterator
 import can
 
 from hil.common.buserrors import RX_OK, BusHealth
+from hil.common.idcounts import IdCounts
 from hil.common.ratelimit import RateLimitedLog
 from hil.common.txguard import BoundedSender
 
@@ -68,8 +69,9 @@ class BusPort:
         self.rejections = Rejections(node, self.log)
         self.health = health if health is not None else BusHealth()
         self._sender = BoundedSender(bus, self.health, wait=time.sleep if realtime else None)
-        self.sent: dict[int, int] = {}
-        self.received: dict[int, int] = {}
+        # frames per ID, bounded (hil.common.idcounts): the node's matrix exactly
+        self.sent = IdCounts()
+        self.received = IdCounts()
         self.send_errors = 0
         self.receive_errors = 0
         self.error_frames = 0
@@ -87,7 +89,7 @@ class BusPort:
                              self.send_errors)
             return False
         self.consecutive_send_errors = 0
-        self.sent[msg.arbitration_id] = self.sent.get(msg.arbitration_id, 0) + 1
+        self.sent.add(msg.arbitration_id)
         return True
 
     def receive(self, now_s: float) -> Iterator[can.Message]:
@@ -119,9 +121,15 @@ class BusPort:
             self.log.warning("error_frame", now_s, "%s bus error frame: %s (bus %s)", self.node,
                              report.describe(), self.health.state)
             return False
-        self.received[msg.arbitration_id] = self.received.get(msg.arbitration_id, 0) + 1
+        self.received.add(msg.arbitration_id)
         self.health.feed(now_s, RX_OK)
         return True
+
+    def know(self, ids) -> None:
+        """The IDs of the node's CAN matrix: counted exactly, whatever else comes."""
+        ids = list(ids)
+        self.sent.know(ids)
+        self.received.know(ids)
 
     def tick(self, now_s: float) -> str:
         """The health's time-driven transitions; returns its state."""
@@ -131,6 +139,8 @@ class BusPort:
         return {
             "frames_sent": hexkeys(self.sent),
             "frames_received": hexkeys(self.received),
+            **({"frames_received_other": self.received.other_summary()}
+               if self.received.other_frames else {}),
             "rejected": self.rejections.summary(),
             "rejected_total": self.rejections.total,
             "send_errors": self.send_errors,

@@ -36,6 +36,7 @@ from typing import Any, Callable
 
 import can
 from hil.common.errors import UsageError
+from hil.common.idcounts import IdCounts
 
 logger = logging.getLogger(__name__)
 
@@ -155,7 +156,7 @@ class _CountingListener(can.Listener):
     def __init__(self, writer: can.Listener, channel_label: str | int | None = None) -> None:
         self.writer = writer
         self.channel_label = channel_label
-        self.counts: dict[int, int] = {}
+        self.counts = IdCounts()  # bounded: a flood of IDs is one bucket
         self.error_frames = 0
         self.errors: list[str] = []
 
@@ -163,7 +164,7 @@ class _CountingListener(can.Listener):
         if msg.is_error_frame:
             self.error_frames += 1
         else:
-            self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
+            self.counts.add(msg.arbitration_id)
         if self.channel_label is not None:
             msg.channel = self.channel_label
         self.writer.on_message_received(msg)
@@ -217,8 +218,9 @@ class BusRecorder:
         return {
             "node": "recorder",
             "path": self.path.name,
-            "frames": sum(counts.values()),
+            "frames": counts.total,
             "frames_by_id": {f"0x{key:03X}": value for key, value in sorted(counts.items())},
+            **({"frames_other": counts.other_summary()} if counts.other_frames else {}),
             "error_frames": self._listener.error_frames,
             "errors": self._listener.errors[:20],
         }

@@ -271,6 +271,7 @@ class CommandSender:
                  security: ControllerSecurity | None = None) -> None:
         self.port = port
         self.security = security
+        port.know(codec.frame_id(name) for name in codec.message_names)
         self._message: dict[str, tuple[type, str]] = {}
         for command in COMMANDS:
             names = codec.messages_of_class(command)

@@ -95,6 +95,7 @@ class VehicleEnd:
         self.port = port
         self.codec = codec
         self.config = config
+        port.know(codec.frame_id(name) for name in codec.message_names)
         self.supervisor = HeartbeatSupervisor(
             start_s, config.heartbeat_period_s, config.heartbeat_missed_periods,
             config.never_armed_timeout_s, commands=COMMANDS)

@@ -209,3 +209,28 @@ def test_controller_counts_bad_state_frames_and_keeps_going() -> None:
         assert rig.controller.finished and rig.controller.fault_reason is None
     finally:
         rig.close()
+
+
+def test_a_flood_of_foreign_ids_keeps_the_nodes_summaries_bounded() -> None:
+    """20,000 extended IDs during a run: every node counts its matrix exactly,
+    the foreign IDs in one bucket; the run goes on."""
+    import json
+
+    from hil.common.idcounts import DEFAULT_SPARE
+
+    rig = Rig(duration_s=8.0)
+    try:
+        rig.run_until(2.0)
+        for k in range(20_000):
+            rig.injector.send(can.Message(arbitration_id=0x100000 + k, is_extended_id=True,
+                                          data=b""))
+        rig.run_until(3.0)
+        assert rig.plant.supervisor.state == "active" and rig.controller.mode == "running"
+        plant = rig.plant.summary()
+        assert plant["frames_received_other"]["frames"] == 20_000 - DEFAULT_SPARE
+        assert len(plant["frames_received"]) <= DEFAULT_SPARE + len(rig.codec.message_names)
+        assert plant["frames_received"]["0x0CA"] == rig.controller.port.sent[0x0CA]
+        assert len(json.dumps(plant)) < 20_000
+        assert len(json.dumps(rig.controller.summary())) < 20_000
+    finally:
+        rig.close()
