@@ -38,7 +38,7 @@ logger = logging.getLogger(__name__)
 TRIGGER_RATE_WINDOW_S = 5.0  # trigger rate = events in the last 5 s / 5 s
 STALE_S = 2.0  # no sample from a bench for this long: STALE
 HEARTBEAT_LOST_S = 0.5  # heartbeat older than this: LOST (DBC cycle 0.1 s)
-MAX_VEHICLES = 64  # benches shown; samples of further vehicle ids are counted and skipped
+MAX_VEHICLES = 64  # benches shown; a further one takes the place of the least recently heard
 MAX_BUSLOAD_WINDOWS = 8  # distinct bus-load window lengths kept per bench
 MAX_TRIGGER_TIMES = 20_000  # event times kept per command (4 kHz for 5 s)
 SHOWN_CHARS = 60  # longest string shown from a sample
@@ -72,9 +72,11 @@ class MonitorModel:
     valid sample adds a bench."""
 
     def __init__(self, prefix: str = DEFAULT_PREFIX, validator: SampleValidator | None = None,
-                 max_vehicles: int = MAX_VEHICLES) -> None:
+                 max_vehicles: int = MAX_VEHICLES, pinned: tuple[str, ...] = ()) -> None:
         self.prefix = prefix
         self.vehicles: dict[str, VehicleView] = {}
+        self.pinned = frozenset(pinned)  # never evicted (the vehicle the user named)
+        self.evicted = 0  # benches dropped for newer ones (the least recently heard)
         self.validator = validator or SampleValidator()
         self.max_vehicles = max_vehicles
         self.session_text = "not connected"
@@ -97,8 +99,18 @@ class MonitorModel:
             return "internal_error"
 
     def _vehicle(self, vehicle: str) -> VehicleView | None:
+        """The bench's view; a new bench when all slots are taken replaces the
+        least recently heard one that is not pinned (so fake vehicle ids can
+        never hide a live bench for good, and memory stays bounded)."""
         view = self.vehicles.get(vehicle)
-        if view is None and len(self.vehicles) < self.max_vehicles:
+        if view is None:
+            if len(self.vehicles) >= self.max_vehicles:
+                candidates = [name for name in self.vehicles if name not in self.pinned]
+                if not candidates:
+                    return None
+                oldest = min(candidates, key=lambda name: self.vehicles[name].last_rx)
+                del self.vehicles[oldest]
+                self.evicted += 1
             view = self.vehicles[vehicle] = VehicleView()
         return view
 
@@ -306,7 +318,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
 
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
-    model = MonitorModel(prefix)
+    model = MonitorModel(prefix, pinned=(vehicle,) if vehicle else ())
     config = build_config(options, "client")
     selector = f"{prefix}/{vehicle or '*'}/**"
     stop = threading.Event()

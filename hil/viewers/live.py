@@ -79,6 +79,7 @@ logger = logging.getLogger(__name__)
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765  # Foxglove's default WebSocket port
 DEFAULT_BACKLOG = 1024  # messages buffered per client (foxglove-sdk default)
+MAX_VEHICLES = 64  # vehicles served at once with --all-vehicles (the least recently heard goes)
 MAX_PAYLOAD_BYTES = 1 << 20
 STATS_TOPIC = "/viewer/stats"
 STATS_PERIOD_S = 1.0
@@ -248,10 +249,16 @@ class LiveForwarder:
     :class:`hil.viewers.mcap_export.ChannelSet`, or a fake)."""
 
     def __init__(self, channels: Any, validator: SampleValidator,
-                 reference_for: Callable[[Any], Callable[[float], Any] | None] = builtin_reference
-                 ) -> None:
+                 reference_for: Callable[[Any], Callable[[float], Any] | None] = builtin_reference,
+                 max_vehicles: int = MAX_VEHICLES, pinned: tuple[str, ...] = ()) -> None:
         self.channels = channels
         self.validator = validator
+        # every vehicle served: at most ``max_vehicles``; a further one takes the
+        # place of the least recently heard (its channels closed), never a pinned one
+        self.max_vehicles = max_vehicles
+        self.pinned = frozenset(pinned)
+        self._last_seen: dict[str, int] = {}  # vehicle -> last sample [ns]
+        self.evicted = 0
         self.reference_for = reference_for
         self.forwarded = 0
         self.derived = 0
@@ -279,6 +286,9 @@ class LiveForwarder:
             except Exception as exc:  # noqa: BLE001 - nothing in a sample stops the server
                 self._refuse("internal", f"{key[:80]}: {type(exc).__name__}: {exc}")
                 return False
+            if not self._admit(vehicle, now_ns):
+                self._refuse("too_many_vehicles", f"{key[:80]}: every slot is pinned")
+                return False
             try:
                 self.channels.log(self.name(vehicle, topic), topic, bytes(raw), now_ns)
                 self.forwarded += 1
@@ -288,6 +298,23 @@ class LiveForwarder:
                 self._refuse("internal", f"{key[:80]}: {type(exc).__name__}: {exc}")
                 return False
             return True
+
+    def _admit(self, vehicle: str, now_ns: int) -> bool:
+        if vehicle not in self._last_seen and len(self._last_seen) >= self.max_vehicles:
+            candidates = [v for v in self._last_seen if v not in self.pinned]
+            if not candidates:
+                return False
+            oldest = min(candidates, key=self._last_seen.__getitem__)
+            del self._last_seen[oldest]
+            self._events.pop(oldest, None)
+            self._references.pop(oldest, None)
+            self.reference_unavailable.pop(oldest, None)
+            close = getattr(self.channels, "close_under", None)
+            if close is not None:
+                close(self.name(oldest, ""))
+            self.evicted += 1
+        self._last_seen[vehicle] = now_ns
+        return True
 
     def _derive(self, vehicle: str, topic: str, payload: dict[str, Any], now_ns: int) -> None:
         from .mcap_export import encode
@@ -372,6 +399,7 @@ class LiveForwarder:
         with self._lock:
             return {"forwarded": self.forwarded, "derived": self.derived,
                     "refused": dict(self.refused), "by_topic": dict(self.by_topic),
+                    "vehicles": len(self._last_seen), "evicted_vehicles": self.evicted,
                     "last_refusal": self._last_refusal,
                     "reference_unavailable": dict(self.reference_unavailable)}
 

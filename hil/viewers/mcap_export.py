@@ -153,6 +153,18 @@ class ChannelSet:
         self.channel(name, topic).log(data, log_time=log_time_ns)
         self.counts[name] = self.counts.get(name, 0) + 1
 
+    def close_under(self, prefix: str) -> int:
+        """Close (unadvertise) and forget every channel whose name starts with
+        ``prefix``; returns how many."""
+        names = [name for name in self.channels if name.startswith(prefix)]
+        for name in names:
+            channel = self.channels.pop(name)
+            self.counts.pop(name, None)
+            close = getattr(channel, "close", None)
+            if close is not None:
+                close()
+        return len(names)
+
 
 # ----------------------------------------------------------------------- run folder
 def find_bus_log(run_dir: Path) -> Path | None:

@@ -101,13 +101,34 @@ def test_monitor_shows_strings_of_a_sample_safely() -> None:
 
 def test_monitor_memory_is_bounded() -> None:
     model = MonitorModel(max_vehicles=3)
-    for k in range(5):
-        model.ingest(f"hil/v{k}/heartbeat", raw("heartbeat"), 1.0)
-    assert sorted(model.vehicles) == ["v0", "v1", "v2"]
-    assert model.rejected == {"too_many_vehicles": 2}
+    for k in range(5):  # a further bench takes the place of the least recently heard
+        model.ingest(f"hil/v{k}/heartbeat", raw("heartbeat"), 1.0 + k)
+    assert sorted(model.vehicles) == ["v2", "v3", "v4"] and model.evicted == 2
+    assert model.rejected == {}
     for k in range(12):  # 12 window lengths: the 8 newest are kept
-        feed(model, "busload", {"window_s": 0.5 + k}, 1.0 + k, vehicle="v0")
-    assert sorted(model.vehicles["v0"].busload) == [4.5 + k for k in range(8)]
+        feed(model, "busload", {"window_s": 0.5 + k}, 10.0 + k, vehicle="v4")
+    assert sorted(model.vehicles["v4"].busload) == [4.5 + k for k in range(8)]
+
+
+def test_fake_benches_never_hide_a_live_one_for_good() -> None:
+    """issue 20: 64 fake benches hid the real one from hil monitor for good.
+    Now the real one takes a slot at its first sample and keeps it while it
+    is heard; a named (pinned) bench is never evicted, however many fakes."""
+    model = MonitorModel()
+    for k in range(64):
+        model.ingest(f"hil/fake{k}/heartbeat", raw("heartbeat"), 1.0)
+    model.ingest("hil/bench1/heartbeat", raw("heartbeat"), 2.0)
+    assert "bench1" in model.vehicles and len(model.vehicles) == 64
+    for k in range(20_000):  # a flood of new ids, the real bench heard every 100 of them
+        model.ingest(f"hil/flood{k}/heartbeat", raw("heartbeat"), 3.0 + k * 1e-4)
+        if k % 50 == 0:
+            model.ingest("hil/bench1/heartbeat", raw("heartbeat"), 3.0 + k * 1e-4)
+    assert "bench1" in model.vehicles and len(model.vehicles) == 64
+    pinned = MonitorModel(pinned=("bench1",))
+    pinned.ingest("hil/bench1/heartbeat", raw("heartbeat"), 0.0)
+    for k in range(1000):
+        pinned.ingest(f"hil/fake{k}/heartbeat", raw("heartbeat"), 1.0 + k)
+    assert "bench1" in pinned.vehicles and len(pinned.vehicles) == 64
 
 
 def test_monitor_started_late_uses_query_replies_and_the_summary() -> None:

@@ -310,3 +310,47 @@ def test_one_listen_check_refuses_every_wildcard_spelling_for_foxglove_too() -> 
 def test_names_multicast_and_junk_are_refused_as_foxglove_hosts(host, message) -> None:
     with pytest.raises(ValueError, match=message):
         check_host(host, allow_wildcard=False)
+
+
+class ClosingChannels(FakeChannels):
+    """FakeChannels whose channels can be closed, like ChannelSet's."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.open: set[str] = set()
+        self.closed: list[str] = []
+
+    def log(self, name: str, topic: str, data: bytes, log_time_ns: int) -> None:
+        self.open.add(name)
+        super().log(name, topic, data, log_time_ns)
+
+    def close_under(self, prefix: str) -> int:
+        names = [n for n in self.open if n.startswith(prefix)]
+        self.open -= set(names)
+        self.closed += names
+        return len(names)
+
+
+def test_all_vehicles_is_bounded_and_fakes_never_crowd_out_a_live_or_named_one() -> None:
+    """issue 20: ``hil foxglove --all-vehicles`` grew 155 -> 414 MB for 20,000
+    fake vehicle ids. At most MAX_VEHICLES vehicles are served; a new one takes
+    the place of the least recently heard (its channels closed); a bench heard
+    steadily, or pinned, stays."""
+    from hil.viewers.live import MAX_VEHICLES
+
+    channels = ClosingChannels()
+    forwarder = LiveForwarder(channels, SampleValidator(), pinned=("named",))
+    assert forwarder.handle("hil/named/state", raw(state()), 0)
+    t = 1
+    for k in range(20_000):
+        assert forwarder.handle(f"hil/fake{k}/state", raw(state()), t)
+        t += 1
+        if k % 50 == 0:
+            assert forwarder.handle("hil/bench1/state", raw(state()), t)
+            t += 1
+    stats = forwarder.stats()
+    assert stats["vehicles"] == MAX_VEHICLES
+    assert stats["evicted_vehicles"] == 20_000 + 2 - MAX_VEHICLES
+    vehicles = {name.split("/")[2] for name in channels.open}
+    assert len(vehicles) == MAX_VEHICLES and {"named", "bench1"} <= vehicles
+    assert "/hil/fake0/state" in channels.closed
