@@ -255,12 +255,25 @@ class CsvAppliedRecord:
 
 
 def load_samples(run_dir: Path, name: str = SAMPLES) -> dict[str, np.ndarray]:
-    """samples.csv (or another numeric CSV of the folder) as name -> float array."""
-    with open(run_dir / name, newline="") as handle:
+    """samples.csv (or another numeric CSV of the folder) as name -> float array.
+
+    Read straight into one float64 array sized by a first pass over the file's
+    newlines: 8 bytes a value and no copy, not the ~40 bytes of a list of
+    Python floats (a 600 s run's samples.csv was +130 MB as lists)."""
+    path = run_dir / name
+    lines = 0
+    with open(path, "rb") as raw:
+        for block in iter(lambda: raw.read(1 << 20), b""):
+            lines += block.count(b"\n")
+    with open(path, newline="") as handle:
         reader = csv.reader(handle)
         header = next(reader)
-        rows = [[float(value) for value in row] for row in reader]
-    data = np.array(rows, dtype=float).reshape(len(rows), len(header))
+        data = np.empty((max(lines, 1), len(header)), dtype=float)
+        count = 0
+        for row in reader:
+            data[count] = [float(value) for value in row]
+            count += 1
+    data = data[:count]
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
