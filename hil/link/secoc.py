@@ -217,6 +217,7 @@ class ControllerSecurity(LinkSecurity):
         self._challenge_used = False
         self._retired: list[int] = []  # challenges that gave a session (the last few)
         self._next_challenge_s: float | None = None
+        self._rechallenge = False  # the vehicle end said "no session" while ours was dead
         self.challenges_sent = 0
         self.hellos = 0
         self.sample_fv: int | None = None  # FV of the newest verified sample (this session)
@@ -224,8 +225,14 @@ class ControllerSecurity(LinkSecurity):
         self.commands_held_back = 0  # no sample to bind to, or a 5th send in one sample
 
     def tick(self, now_s: float) -> None:
-        """Challenge while there is no live session (every ``sync_period_s``)."""
+        """Challenge until there is a session (every ``sync_period_s``), and
+        again, with a new challenge, once the vehicle end says it has none
+        while ours is dead (it restarted). A vehicle end that is only silent
+        (or withholds its samples, as a gateway does until the car's state is
+        valid) keeps its session: no new challenge for that."""
         if self.key is None or self.alive(now_s):
+            return
+        if self.current is not None and not self._rechallenge:
             return
         if self._next_challenge_s is not None and now_s < self._next_challenge_s - 1e-9:
             return
@@ -245,7 +252,8 @@ class ControllerSecurity(LinkSecurity):
                 self.refuse("sync_mac", msg, now_s)
                 return
             self.hellos += 1
-            if not self.alive(now_s) and self._challenge_used:
+            if not self.alive(now_s) and self._challenge_used and not self._rechallenge:
+                self._rechallenge = True
                 self._next_challenge_s = None
             return
         if self.challenge is None or mac != self._sync_tag(self.sync_id, value, self.challenge):
@@ -264,6 +272,7 @@ class ControllerSecurity(LinkSecurity):
         self.sample_fv = None
         self._sent = {}
         self._next_challenge_s = None
+        self._rechallenge = False
 
     # ------------------------------------------------------------ state in
     def verify_sample(self, auth: can.Message, candidates: Sequence[Sequence[can.Message]],
