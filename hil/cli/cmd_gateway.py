@@ -61,8 +61,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "car_commands.csv)")
     cliargs.add_rt_priority(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
-    from hil.runner.cli import add_secoc_arguments
+    from hil.runner.cli import add_fault_arguments, add_secoc_arguments
 
+    add_fault_arguments(parser, car=True)  # --fault on the link bus, --car-fault on bus 0
     add_secoc_arguments(parser)
     parser.set_defaults(func=run)
     return parser
@@ -107,11 +108,18 @@ def run(args: argparse.Namespace) -> int:
                 "(the controller's key).")
         scenario = get_scenario(args.scenario)
         clock = MonotonicClock(time_scale=args.time_scale)
-        link_bus = open_bus(link_config)
+        from hil.runner.cli import with_faults
+
+        link_bus = with_faults(open_bus(link_config), args, clock)
         buses.append(link_bus)
         car_buses = {}
         for number, config in channels.items():
             car_buses[number] = open_bus(config)
+            if number == profile.car_bus and args.car_fault is not None:
+                from hil.common.faultbus import FaultInjectingBus
+
+                car_buses[number] = FaultInjectingBus(car_buses[number], args.car_fault, clock,
+                                                      seed=args.fault_seed + 1)
             buses.append(car_buses[number])
     except ArmingRefused as exc:
         print(f"hil gateway: {exc}", file=sys.stderr)

@@ -418,6 +418,7 @@ def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop
         bus_config=bus_config if not embedded else {}, should_stop=stop,
         controller_fault=None if args.fault is None else str(args.fault),
         plant_fault=None if args.plant_fault is None else str(args.plant_fault),
+        car_fault=None if args.car_fault is None else str(args.car_fault),
         fault_seed=args.fault_seed, car=args.car, **_car_buses(args, embedded),
         secoc_key=_secoc_key(args, test_bus),
         progress=_Progress("hil run (embedded)" if embedded else "hil run"))

@@ -27,10 +27,12 @@ from pathlib import Path
 from typing import Any
 
 from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY,
-                                  CONTROLLER_SUMMARY, GATEWAY_SUMMARY, RECORDER_SUMMARY,
-                                  SAMPLE_COLUMNS, TRUTH, TRUTH_COLUMNS, CsvAppliedRecord,
-                                  CsvCarCommandRecord, CsvControllerRecord, write_json)
+                                  CONTROLLER_SUMMARY, FAULTS_SUMMARY, GATEWAY_SUMMARY,
+                                  RECORDER_SUMMARY, SAMPLE_COLUMNS, TRUTH, TRUTH_COLUMNS,
+                                  CsvAppliedRecord, CsvCarCommandRecord, CsvControllerRecord,
+                                  write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts
+from hil.runner import faults
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 from hil.runner.stepping import StepPlan, run_steps
@@ -114,6 +116,15 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                                              channel=f"hil-car{number}-{tag}",
                                              preserve_timestamps=True)
     all_buses = link_buses + [b for ends in car_ends.values() for b in ends.values()]
+    # faults on both segments: the controller's and the gateway's link bus, the car bus
+    seed = options.fault_seed
+    faulted, injectors = faults.inject(
+        {"controller": controller_bus, "gateway": gateway_bus,
+         "car": car_ends["side"][profile.car_bus]},
+        {"controller": (options.controller_fault, seed * 2 + 1),
+         "gateway": (options.plant_fault, seed * 2), "car": (options.car_fault, seed * 2 + 2)})
+    controller_bus, gateway_bus = faulted["controller"], faulted["gateway"]
+    car_ends["side"][profile.car_bus] = faulted["car"]
     ctx = RunContext(run_dir, True, {"interface": "virtual", "channel": link_channel},
                      scenario.name, options.controller, setup.trigger_mode, 1.0,
                      sink=options.sink)
@@ -155,6 +166,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         step = gateway.config.link.state_period_s
 
         def before(now: float) -> None:
+            faults.pump(injectors, now)
             node.step(now)
             gateway.step(now)
             car_commands.write(now, side.command_sample())
@@ -180,11 +192,15 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         write_json(run_dir / CAR_SUMMARY, {"car": car, "emulator": node.status(),
                                            "car_side": side.summary()})
         write_json(run_dir / RECORDER_SUMMARY, {r.path.name: r.summary() for r in recorders})
+        if injectors:
+            write_json(run_dir / FAULTS_SUMMARY, faults.summary(seed, injectors))
     finally:
         stop_parts(extra_parts)
         for stream in (applied, record, car_commands):
             if stream is not None:
                 stream.close()
+        for _, injector in injectors:
+            injector.shutdown()  # also the bus it wraps
         for bus in all_buses:
             bus.shutdown()
     return run_info("chain", "simulated", replace(options), setup, wall_s, interrupted,

@@ -36,7 +36,8 @@ def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
                             f"{v.steering_rate_radps:g})")
 
 
-def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False) -> None:
+def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False,
+                        car: bool = False) -> None:
     """``--fault SPEC`` (and, for ``hil run``, ``--plant-fault``) and ``--fault-seed``."""
     from hil.common import cliargs
     from hil.common.faultbus import fault_spec_type
@@ -49,7 +50,12 @@ def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False) -> N
                        "faults on this node's bus (what it sends: tx:, receives: rx:)")
     if run:
         group.add_argument("--plant-fault", type=fault_spec_type, default=None, metavar="SPEC",
-                           help="faults on the plant's bus")
+                           help="faults on the plant's bus (with --car: the gateway's link bus)")
+    if run or car:
+        group.add_argument("--car-fault", type=fault_spec_type, default=None, metavar="SPEC",
+                           help="with --car: faults on the gateway's car bus (opendbc bus 0: "
+                                "the car port's frames out, the car's in)" if run else
+                           "faults on the car bus (opendbc bus 0)")
     group.add_argument("--fault-seed", type=cliargs.integer(0, 2**31 - 1), default=0,
                        help="seed of the injected faults' draws (same seed: same faults)")
 

@@ -49,7 +49,8 @@ class RunOptions:
     # fault injection (hil.common.faultbus spec strings) on the controller's and
     # the plant's bus, and the seed of their draws
     controller_fault: str | None = None
-    plant_fault: str | None = None
+    plant_fault: str | None = None  # with a car: the gateway's link bus
+    car_fault: str | None = None  # the chain: the gateway's car bus (opendbc bus 0)
     fault_seed: int = 0
     # the SecOC key of the link (hil.common.secoc.SecOcKey); None: E2E only
     secoc_key: Any = None
@@ -71,6 +72,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "time_scale": "the embedded run is on the simulated clock (use --realtime for 1x)",
         "controller_argv": "the embedded run has no controller process",
         "car": "the chain has its own engine (hil.runner.chain.run_chain)",
+        "car_fault": "there is no car bus without --car",
     },
     "threads": {
         "spawn": "threads start no processes",
@@ -88,6 +90,7 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "controller_argv": "threads have no controller process",
         "controller_fault": "fault injection is wired into the embedded and processes runs",
         "plant_fault": "fault injection is wired into the embedded and processes runs",
+        "car_fault": "there is no car bus without --car",
         "car": "the chain runs embedded or as processes",
     },
     "chain": {
@@ -104,8 +107,6 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
         "plant_overrides": "the car emulator takes the car's parameters",
         "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
                         "parameters (its port's limits act on the steering)",
-        "controller_fault": "fault injection is not wired into the chain yet",
-        "plant_fault": "fault injection is not wired into the chain yet",
     },
     "processes": {
         "realtime": "processes always run on monotonic clocks (use --time-scale)",
@@ -116,7 +117,6 @@ UNSUPPORTED: dict[str, dict[str, str]] = {
     },
     # processes with a car: what the gateway and the car emulator processes do not take
     "processes-chain": {
-        "plant_fault": "the gateway has no fault injection (--fault acts on the controller)",
         "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
                         "parameters (its port's limits act on the steering)",
     },
@@ -134,7 +134,8 @@ def option_flag(name: str) -> str:
             "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
             "sink": "a telemetry sink", "controller_argv": "controller process options",
             "waypoint_speed_mps": "--waypoint-speed", "controller_fault": "--fault",
-            "plant_fault": "--plant-fault", "plant_params": "--plant-param", "car": "--car",
+            "plant_fault": "--plant-fault", "car_fault": "--car-fault",
+            "plant_params": "--plant-param", "car": "--car",
             "car_bus_config": "--car-interface/--car-channel",
             "adas_bus_config": "--adas-channel"}.get(name, name)
 

@@ -210,7 +210,11 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                     "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
                     "--applied", str(run_dir / APPLIED),
                     "--car-commands", str(run_dir / CAR_COMMANDS), *heartbeat, *rt_priority,
-                    *(["--arm"] if options.arm else [])])]
+                    *(["--arm"] if options.arm else []),
+                    *(["--fault", options.plant_fault] if options.plant_fault else []),
+                    *(["--car-fault", options.car_fault] if options.car_fault else []),
+                    *(["--fault-seed", str(options.fault_seed * 2)]
+                      if options.plant_fault or options.car_fault else [])])]
         else:
             nodes = [("plant", [
                 "plant", *bus, *scale, "--scenario", options.scenario,
