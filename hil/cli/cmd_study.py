@@ -5,6 +5,7 @@
     hil study model-evidence                       # which reading of model (5) gives Table 3
     hil study steady-circle                        # the steady circle of every reading
     hil study sweep-table runs/s/points.parquet --columns tst_t --where engine=bus
+    hil study chain-degradation --runs 3           # the chain with lost and late command frames
 
 Each prints its table(s) on stdout; they take seconds to minutes (the
 smooth-target tables run tens of closed loops: progress goes to stderr).
@@ -58,6 +59,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="the steady circle (R = 10 m, 1.26 m/s) of every reading of model (5)")
     circle.set_defaults(func=_steady_circle)
 
+    chain = studies.add_parser(
+        "chain-degradation", formatter_class=HelpFormatter,
+        help="the chain's indices with lost and late command frames (docs/degradation/chain.md)")
+    chain.add_argument("--car", default="TESLA_MODEL_3", help="opendbc platform")
+    chain.add_argument("--scenario", default="round-smooth", help="scenario of the chain")
+    chain.add_argument("--controller", default="et-acc", help="control law")
+    chain.add_argument("--runs", type=cliargs.integer(1, 101), default=3,
+                       help="runs per faulty point (fault seeds 3, 4, ...)")
+    chain.add_argument("--duration", type=cliargs.duration(), default=None,
+                       help="scenario time [s]; by default the scenario's")
+    chain.add_argument("--markdown", type=cliargs.writable_file, default=None,
+                       help="also write the table here")
+    chain.add_argument("--json", type=cliargs.writable_file, default=None,
+                       help="every run's figures as JSON")
+    chain.set_defaults(func=_chain_degradation)
+
     table = studies.add_parser(
         "sweep-table", formatter_class=HelpFormatter,
         help="a sweep's points as a Markdown table (how the docs' sweep tables are made)")
@@ -83,6 +100,19 @@ def _smooth_targets(args: argparse.Namespace) -> int:
         args.markdown.write_text("\n".join(text) + "\n")
     if args.json:
         args.json.write_text(json.dumps(jsonable(data), indent=1) + "\n")
+    return 0
+
+
+def _chain_degradation(args: argparse.Namespace) -> int:
+    from hil.studies.chain_degradation import study
+
+    text, rows = study(args.car, args.scenario, args.controller, args.runs, args.duration,
+                       progress=lambda line: print(line, file=sys.stderr, flush=True))
+    print(text)
+    if args.markdown:
+        args.markdown.write_text(text + "\n")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
     return 0
 
 
