@@ -73,6 +73,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                        help="also write the table here")
     chain.add_argument("--json", type=cliargs.writable_file, default=None,
                        help="every run's figures as JSON")
+    chain.add_argument("--plot", type=cliargs.writable_file, default=None,
+                       help="also plot the curves into this PNG")
     chain.set_defaults(func=_chain_degradation)
 
     table = studies.add_parser(
@@ -113,6 +115,10 @@ def _chain_degradation(args: argparse.Namespace) -> int:
         args.markdown.write_text(text + "\n")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    if args.plot:
+        from hil.studies.chain_degradation import plot
+
+        plot(rows, args.plot)
     return 0
 
 

@@ -100,3 +100,48 @@ def study(car: str = "TESLA_MODEL_3", scenario: str = "round-smooth",
                       f"{sum(r['fault'] is not None for r in results)} of {len(results)}"]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines), rows
+
+
+def plot(rows: dict[str, Any], path: Path) -> Path:
+    """MTE-L_e, MTE-ψ_e and the command bits against the drop rate and the
+    delay, event and periodic (median, with the [min, max] band)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    axes_of = (("mte_le_m", "MTE-L_e [m]"), ("mte_psi_rad", "MTE-ψ_e [rad]"),
+               ("command_bits", "command bits"))
+    sweeps = (("drop", [("ideal", 0.0)] + [(f"drop {100 * p:g} %", 100 * p)
+                                           for p in DROP_RATES[1:]], "drop rate [%]"),
+              ("delay", [("ideal", 0.0)] + [(f"delay {d:g} ms", d) for d in DELAYS_MS[1:]],
+               "delay [ms]"))
+    fig, axes = plt.subplots(len(axes_of), len(sweeps), figsize=(10, 9), sharex="col")
+    for column, (_, points, xlabel) in enumerate(sweeps):
+        for row, (key, ylabel) in enumerate(axes_of):
+            ax = axes[row][column]
+            for mode, color in (("event", "C0"), ("periodic", "C1")):
+                xs, med, lo, hi = [], [], [], []
+                for label, x in points:
+                    values = [r[key] for r in rows.get(f"{label}|{mode}", [])
+                              if isinstance(r.get(key), (int, float))]
+                    if values:
+                        xs.append(x)
+                        med.append(statistics.median(values))
+                        lo.append(min(values))
+                        hi.append(max(values))
+                ax.plot(xs, med, "o-", color=color, label=mode)
+                ax.fill_between(xs, lo, hi, color=color, alpha=0.2)
+            ax.set_ylabel(ylabel)
+            if key == "command_bits":
+                ax.set_yscale("log")
+            if row == len(axes_of) - 1:
+                ax.set_xlabel(xlabel)
+            ax.grid(True, alpha=0.3)
+    axes[0][0].legend()
+    fig.suptitle("the chain (controller → gateway → Tesla emulator) with lost and late "
+                 "command frames")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
