@@ -181,6 +181,7 @@ CASES: list[tuple[list[str], int, str]] = [
     (["controller", "--state-timeout", "0"], 2, "--state-timeout: must be in (0, 1] s"),
     (["controller", "--rt-priority", "-1"], 2, "[0, 99]"),
     (["gateway", "--car", "TESLA_MODEL_3", "--rt-priority", "100"], 2, "[0, 99]"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--fault-seed", "-3"], 2, "--fault-seed: "),
     (["car", "--car", "TESLA_MODEL_3", "--rt-priority", "-2"], 2, "[0, 99]"),
     (["controller", "--fault-seed", "x"], 2, "--fault-seed: "),
     (["controller", "--traction-rate", "nan"], 2, "finite"),

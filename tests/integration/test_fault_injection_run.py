@@ -32,6 +32,19 @@ def _log_counts(run: Path) -> dict[int, int]:
     return counts
 
 
+def _authentic(run: Path) -> list[tuple]:
+    """The bus log without what SecOC adds: every frame but the handshake and the
+    state authenticator, its payload without CRC, freshness and MAC bytes."""
+    from hil.common.codec import Codec
+
+    codec = Codec()
+    secoc_only = {codec.frame_id(n) for n in codec.message_names
+                  if (codec.secoc_spec(n) or None) is not None
+                  and codec.secoc_spec(n).kind != "secured"}
+    return [(m.timestamp, m.arbitration_id, codec.mac_payload(m.arbitration_id, m.data))
+            for m in can.LogReader(str(run / "bus.log")) if m.arbitration_id not in secoc_only]
+
+
 def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: Path) -> None:
     spec = "tx:drop=0.2@0x0C8-0x0C9"
     status, run = _run(tmp_path, "a", "--fault", spec, "--fault-seed", "3")
@@ -46,11 +59,17 @@ def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: P
     # the plant saw every loss as an E2E gap (OKSOMELOST) and rejected nothing
     plant = _json(run, "plant_summary.json")
     assert plant["rejected_total"] == 0
-    # same seed: the same run, frame for frame; another seed: another run
+    # same seed: the same run, frame for frame (but for the SecOC bytes: each run
+    # draws its key and session values); another seed: another run
     _, again = _run(tmp_path, "b", "--fault", spec, "--fault-seed", "3")
-    assert (again / "bus.log").read_bytes() == (run / "bus.log").read_bytes()
+    assert _authentic(again) == _authentic(run)
+    assert (again / "bus.log").read_bytes() != (run / "bus.log").read_bytes()  # the MACs
     _, other = _run(tmp_path, "c", "--fault", spec, "--fault-seed", "4")
-    assert (other / "bus.log").read_bytes() != (run / "bus.log").read_bytes()
+    assert _authentic(other) != _authentic(run)
+    # without authentication the bus logs are equal byte for byte
+    _, plain = _run(tmp_path, "d", "--fault", spec, "--fault-seed", "3", "--no-secoc")
+    _, plain_again = _run(tmp_path, "e", "--fault", spec, "--fault-seed", "3", "--no-secoc")
+    assert (plain / "bus.log").read_bytes() == (plain_again / "bus.log").read_bytes()
 
 
 def test_a_lost_first_steering_frame_does_not_stall_the_arming(tmp_path: Path) -> None:

@@ -97,8 +97,10 @@ def test_embedded_run_with_mf4_log_equals_the_candump_run(tmp_path: Path) -> Non
     dirs = {}
     for fmt in ("log", "mf4"):
         run_dir = tmp_path / fmt
+        # E2E only: an authenticated run draws its key, so its MAC bytes differ
         assert main(["run", "--scenario", "round", "--duration", "4", "--no-plots",
-                     "--no-busload", "--log-format", fmt, "--out", str(run_dir)]) == 0
+                     "--no-busload", "--log-format", fmt, "--out", str(run_dir),
+                     "--no-secoc"]) == 0
         dirs[fmt] = run_dir
     log_frames = list(can.LogReader(str(dirs["log"] / "bus.log")))
     mf4_frames = list(can.LogReader(str(dirs["mf4"] / "bus.mf4")))

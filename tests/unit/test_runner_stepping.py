@@ -17,6 +17,10 @@ class FakeController:
         self.steps = 0
         self._stopped_at: int | None = None
 
+    def never_sampled(self, now: float) -> bool:
+        """The real node faults (no_state_sample) if it never had a sample; this one had."""
+        return False
+
     def stop(self, now: float, reason: str) -> None:
         self.log.append(("stop", round(now, 9), reason))
         self.stop_reason, self._stopped_at = reason, self.steps
