@@ -29,7 +29,7 @@ import numpy as np
 from controller_app.law import CONTROLLER_NAMES, make_controller
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
-from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, model_coefficients, rk4_advance,
+from plant_emulator.model import (VehicleParams, jit_available, model_coefficients, rk4_advance,
                                   rk4_advance_python, rk4_step)
 from hil.simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S, simulate
 
@@ -96,7 +96,7 @@ def plant_step_us(repeats: int, n: int = 20000) -> dict[str, float]:
         for _ in range(n // 10):
             rk4_advance(state, 800.0, 0.05, DEFAULT_PLANT_DT_S, substeps, coefficients)
         sample.append((time.perf_counter() - start) / (n // 10) * 1e6)
-    return {"jit": JIT_AVAILABLE, "rk4_advance_step_us": statistics.median(fast),
+    return {"jit": jit_available(), "rk4_advance_step_us": statistics.median(fast),
             "rk4_advance_python_step_us": statistics.median(python),
             "rk4_step_numpy_us": statistics.median(numpy_ref),
             f"control_sample_{substeps}x{DEFAULT_PLANT_DT_S}s_us": statistics.median(sample)}

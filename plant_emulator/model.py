@@ -21,12 +21,13 @@ from __future__ import annotations
 
 import math
 import logging
-import os
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
+
+from hil.common.jit import compiled, kernel
 
 logger = logging.getLogger(__name__)
 
@@ -122,6 +123,7 @@ def model_coefficients(params: VehicleParams) -> ModelCoefficients:
     "yaw_damping", "a", "a_cf", "fmh", "floor"))
 
 
+@kernel
 def _rhs(psi: float, u: float, v: float, r: float, traction_n: float, steering_rad: float,
          c: ModelCoefficients, cos=math.cos, sin=math.sin
          ) -> tuple[float, float, float, float, float, float]:
@@ -166,48 +168,50 @@ def _singular(u: float, params: VehicleParams) -> ValueError:
                       "or a positive floor")
 
 
-def _make_rk4_core(rhs):
-    """The RK4 loop over plain floats, closed over a right-hand side: built
-    once around :func:`_rhs` (pure Python) and, when numba is installed, once
-    around its compiled twin — the same source, compiled, not a copy."""
-
-    def rk4_core(state, traction_n, steering_rad, dt_s, n_steps, c):
-        x, y, psi, u, v, r = state
-        h = dt_s
-        h2 = 0.5 * dt_s
-        h6 = dt_s / 6.0
-        T = traction_n
-        d = steering_rad
-        for _ in range(n_steps):
-            x1, y1, p1, u1, v1, r1 = rhs(psi, u, v, r, T, d, c)
-            x2, y2, p2, u2, v2, r2 = rhs(psi + h2 * p1, u + h2 * u1, v + h2 * v1, r + h2 * r1,
-                                         T, d, c)
-            x3, y3, p3, u3, v3, r3 = rhs(psi + h2 * p2, u + h2 * u2, v + h2 * v2, r + h2 * r2,
-                                         T, d, c)
-            x4, y4, p4, u4, v4, r4 = rhs(psi + h * p3, u + h * u3, v + h * v3, r + h * r3,
-                                         T, d, c)
-            x += h6 * (x1 + 2.0 * (x2 + x3) + x4)
-            y += h6 * (y1 + 2.0 * (y2 + y3) + y4)
-            psi += h6 * (p1 + 2.0 * (p2 + p3) + p4)
-            u += h6 * (u1 + 2.0 * (u2 + u3) + u4)
-            v += h6 * (v1 + 2.0 * (v2 + v3) + v4)
-            r += h6 * (r1 + 2.0 * (r2 + r3) + r4)
-        return (x, y, psi, u, v, r)
-
-    return rk4_core
+@kernel
+def _rk4_core(state, traction_n, steering_rad, dt_s, n_steps, c):
+    """``n_steps`` RK4 steps over plain floats with the input held. A kernel
+    (:mod:`hil.common.jit`): this source runs as it is (pure Python) and,
+    when numba is there, compiled with :func:`_rhs` compiled inside it."""
+    x, y, psi, u, v, r = state
+    h = dt_s
+    h2 = 0.5 * dt_s
+    h6 = dt_s / 6.0
+    T = traction_n
+    d = steering_rad
+    for _ in range(n_steps):
+        x1, y1, p1, u1, v1, r1 = _rhs(psi, u, v, r, T, d, c)
+        x2, y2, p2, u2, v2, r2 = _rhs(psi + h2 * p1, u + h2 * u1, v + h2 * v1, r + h2 * r1,
+                                      T, d, c)
+        x3, y3, p3, u3, v3, r3 = _rhs(psi + h2 * p2, u + h2 * u2, v + h2 * v2, r + h2 * r2,
+                                      T, d, c)
+        x4, y4, p4, u4, v4, r4 = _rhs(psi + h * p3, u + h * u3, v + h * v3, r + h * r3,
+                                      T, d, c)
+        x += h6 * (x1 + 2.0 * (x2 + x3) + x4)
+        y += h6 * (y1 + 2.0 * (y2 + y3) + y4)
+        psi += h6 * (p1 + 2.0 * (p2 + p3) + p4)
+        u += h6 * (u1 + 2.0 * (u2 + u3) + u4)
+        v += h6 * (v1 + 2.0 * (v2 + v3) + v4)
+        r += h6 * (r1 + 2.0 * (r2 + r3) + r4)
+    return (x, y, psi, u, v, r)
 
 
-_rk4_core_python = _make_rk4_core(_rhs)
-_rk4_core_jit = None
-if os.environ.get("HIL_NO_JIT", "") not in ("1", "true", "yes"):
-    try:
-        import numba
-    except ImportError:  # optional: the pure-Python path is the same math, ~50x slower
-        numba = None
-    if numba is not None:
-        _rk4_core_jit = numba.njit(cache=True)(_make_rk4_core(numba.njit(cache=True)(_rhs)))
+_rk4_core_python = _rk4_core
+_UNSET = object()
+_rk4_core_jit: object = _UNSET  # the compiled twin once asked for (None: pure Python)
 
-JIT_AVAILABLE = _rk4_core_jit is not None
+
+def jit_available() -> bool:
+    """True when :func:`rk4_advance` runs compiled (numba installed, ``HIL_NO_JIT``
+    unset, the compile or cache load worked); compiles or loads it now."""
+    return _jit_core() is not None
+
+
+def _jit_core():
+    global _rk4_core_jit
+    if _rk4_core_jit is _UNSET:
+        _rk4_core_jit = compiled(_rk4_core)
+    return _rk4_core_jit
 
 
 def _coefficients(params: VehicleParams | ModelCoefficients) -> ModelCoefficients:
@@ -237,12 +241,13 @@ def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float
     ``params`` may be the precomputed :func:`model_coefficients` (hot loops).
     Returns the new state as a 6-tuple."""
     global _rk4_core_jit
-    if _rk4_core_jit is None:
+    core = _rk4_core_jit if _rk4_core_jit is not _UNSET else _jit_core()
+    if core is None:
         return rk4_advance_python(state, traction_n, steering_rad, dt_s, n_steps, params)
     c = _coefficients(params)
     x, y, psi, u, v, r = state  # floats, so numba compiles one signature only
     try:  # a plain tuple: numba unboxes it ~10x faster than the NamedTuple
-        return _rk4_core_jit((float(x), float(y), float(psi), float(u), float(v), float(r)),
+        return core((float(x), float(y), float(psi), float(u), float(v), float(r)),
                              float(traction_n), float(steering_rad),
                              float(dt_s), int(n_steps), tuple(c))
     except ZeroDivisionError:

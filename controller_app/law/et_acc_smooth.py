@@ -29,10 +29,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from controller_app.law.et_acc import MAX_STEP_S, EtAccController, EtAccParams
-from controller_app.law.kinematics import KinematicErrors
+from controller_app.law.et_acc import (
+    EtAccController, EtAccParams, INTERNAL_NAMES, O_STEERING_LAW, O_VARIANT, P_A_R, P_B_R,
+    P_MAX_STEP_S, P_PERIODIC, P_VARIANT, S_D_HELD, S_D_SENT, S_VARIANT, et_acc_kernel)
 from controller_app.law.params import KinematicParams, TriggerParams
-from controller_app.law.triggers import TriggerState, step_limited_trigger_step
+from controller_app.law.triggers import TriggerState, step_limited_kernel, step_limited_trigger_step
+from hil.common.jit import kernel, specialise
+
+__all__ = ["EtAccSmoothController", "EtAccSmoothParams", "SmoothSteeringParams",
+           "TriggerState", "default_smooth_params", "step_limited_trigger_step"]
 
 
 @dataclass(frozen=True)
@@ -65,10 +70,77 @@ class EtAccSmoothParams(EtAccParams):
     smooth: SmoothSteeringParams = field(default_factory=SmoothSteeringParams)
 
 
-class EtAccSmoothController(EtAccController):
-    """ET-ACC with the smooth steering command (module docstring)."""
+# the variant's slots of the kernel's vectors (et_acc.py, "layout")
+(P_YAW_DEMAND_RATE, P_YAW_DEMAND_MAX, P_STEP_MAX, P_STEP_LIMIT_FROM,
+ P_SIGMA_FLOOR) = range(P_VARIANT, P_VARIANT + 5)
+(S_YAW_DEMAND, S_YAW_RATE_ERROR_PREV, S_HAS_PREV, S_T_STEER_PREV, S_TRIM, S_LAW_TOTAL,
+ S_ADAPTIVE_LAW) = range(S_VARIANT, S_VARIANT + 7)
+SMOOTH_INTERNAL_NAMES = (*INTERNAL_NAMES, "steer_adaptive_law_rad", "steer_trim_rad",
+                         "yaw_demand_hat")
 
-    def __init__(self, params: EtAccSmoothParams) -> None:
+
+@kernel
+def _smooth_heading_law_sigma(sigma, p):
+    """σ of the Lemma-3 terms of (64), floored at σ_min."""
+    floor = p[P_SIGMA_FLOOR]
+    return sigma if sigma >= floor else floor
+
+
+@kernel
+def _smooth_steering_command(t_s, s, p, omega_r, gain_r, yaw_rate_error):
+    """θ̂_r, the trim, the step-limited trigger (module docstring); the
+    kernel hook of et_acc._steering_command."""
+    # θ̂_r over [t_{k−1}, t_k] with r_e(t_{k−1}) (explicit Euler, as Algorithm 1), projected
+    if s[S_HAS_PREV] != 0.0:
+        dt = min(max(t_s - s[S_T_STEER_PREV], 0.0), p[P_MAX_STEP_S])
+        theta = s[S_YAW_DEMAND] + dt * p[P_YAW_DEMAND_RATE] * s[S_YAW_RATE_ERROR_PREV]
+        bound = p[P_YAW_DEMAND_MAX]
+        s[S_YAW_DEMAND] = bound if theta > bound else (-bound if theta < -bound else theta)
+    s[S_YAW_RATE_ERROR_PREV] = yaw_rate_error
+    s[S_T_STEER_PREV] = t_s
+    s[S_HAS_PREV] = 1.0
+    a_r = p[P_A_R]
+    # gain_r = I_z(1 + a)/(a_cg (C_f + T)); the estimate is cancelled exactly: I_z θ̂/(a_cg(C_f+T))
+    trim = -gain_r / (1.0 + a_r) * s[S_YAW_DEMAND]
+    law_total = omega_r + trim
+    s[S_TRIM] = trim
+    s[S_ADAPTIVE_LAW] = omega_r
+    s[S_LAW_TOTAL] = law_total
+    if not math.isfinite(law_total):
+        return False, law_total, False
+    step_max = math.inf if t_s < p[P_STEP_LIMIT_FROM] else p[P_STEP_MAX]
+    # periodic baseline: the same command, transmitted every sample
+    periodic = p[P_PERIODIC] != 0.0
+    relative = 0.0 if periodic else a_r
+    absolute = 0.0 if periodic else p[P_B_R]
+    held, sent = step_limited_kernel(s[S_D_HELD], s[S_D_SENT] != 0.0, law_total, relative,
+                                     absolute, step_max)
+    return True, held, sent
+
+
+@kernel
+def _smooth_extra_internals(s, p, o):
+    o[O_STEERING_LAW] = s[S_LAW_TOTAL]  # ω = ω_r + trim: what the trigger compares
+    o[O_VARIANT] = s[S_ADAPTIVE_LAW]  # ω_r of (64)
+    o[O_VARIANT + 1] = s[S_TRIM]
+    o[O_VARIANT + 2] = s[S_YAW_DEMAND]
+    return 0
+
+
+et_acc_smooth_kernel = specialise(
+    et_acc_kernel, "et-acc-smooth", _steering_command=_smooth_steering_command,
+    _heading_law_sigma=_smooth_heading_law_sigma, _extra_internals=_smooth_extra_internals)
+
+
+class EtAccSmoothController(EtAccController):
+    """ET-ACC with the smooth steering command (module docstring): ET-ACC's
+    kernel with the variant's hooks."""
+
+    KERNEL = staticmethod(et_acc_smooth_kernel)
+    INTERNAL_NAMES = SMOOTH_INTERNAL_NAMES
+    _hook_heading_law_sigma = staticmethod(_smooth_heading_law_sigma)
+
+    def __init__(self, params: EtAccSmoothParams, *, jit: bool = True) -> None:
         if not isinstance(params, EtAccSmoothParams):
             raise TypeError("EtAccSmoothController needs EtAccSmoothParams")
         if not params.composite:
@@ -80,49 +152,16 @@ class EtAccSmoothController(EtAccController):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         if not sp.steer_step_max_rad > 0.0:
             raise ValueError(f"steer_step_max_rad must be > 0, got {sp.steer_step_max_rad!r}")
-        super().__init__(params)
+        super().__init__(params, jit=jit)
 
-    def reset(self) -> None:
-        super().reset()
-        self.yaw_demand_hat = 0.0  # θ̂_r [rad/s²]
-        self._yaw_rate_error_prev: float | None = None  # r_e at t_{k−1} (explicit Euler)
-        self._t_steer_prev: float | None = None
-        self._trim = 0.0  # −I_z θ̂_r/(a(C_f+T)) [rad]
-        self._law_total = 0.0  # ω = ω_r + trim [rad]
-        self._adaptive_law = 0.0  # ω_r of (64) [rad]
+    def _variant_params(self) -> list[float]:
+        sp = self.params.smooth
+        values = [0.0] * 8
+        values[P_YAW_DEMAND_RATE - P_VARIANT] = sp.yaw_demand_rate
+        values[P_YAW_DEMAND_MAX - P_VARIANT] = sp.yaw_demand_max
+        values[P_STEP_MAX - P_VARIANT] = sp.steer_step_max_rad
+        values[P_STEP_LIMIT_FROM - P_VARIANT] = sp.step_limit_from_s
+        values[P_SIGMA_FLOOR - P_VARIANT] = sp.law_sigma_floor
+        return [float(v) for v in values]
 
-    def _heading_law_sigma(self, sigma: float) -> float:
-        floor = self.params.smooth.law_sigma_floor
-        return sigma if sigma >= floor else floor
-
-    def _steering_command(self, t_s: float, k: KinematicErrors, omega_r: float,
-                          gain_r: float) -> tuple[float, bool]:
-        p = self.params
-        sp, trg = p.smooth, p.triggers
-        # θ̂_r over [t_{k−1}, t_k] with r_e(t_{k−1}) (explicit Euler, as Algorithm 1), projected
-        if self._t_steer_prev is not None and self._yaw_rate_error_prev is not None:
-            dt = min(max(t_s - self._t_steer_prev, 0.0), MAX_STEP_S)
-            theta = self.yaw_demand_hat + dt * sp.yaw_demand_rate * self._yaw_rate_error_prev
-            bound = sp.yaw_demand_max
-            self.yaw_demand_hat = bound if theta > bound else (-bound if theta < -bound else theta)
-        self._yaw_rate_error_prev = k.yaw_rate_error_radps
-        self._t_steer_prev = t_s
-        # gain_r = I_z(1 + a)/(a_cg (C_f + T)); the estimate is cancelled exactly: I_z θ̂/(a_cg(C_f+T))
-        self._trim = -gain_r / (1.0 + trg.a_r) * self.yaw_demand_hat
-        self._adaptive_law = omega_r
-        self._law_total = omega_r + self._trim
-        step_max = math.inf if t_s < sp.step_limit_from_s else sp.steer_step_max_rad
-        # periodic baseline: the same command, transmitted every sample
-        relative, absolute = (trg.a_r, trg.b_r) if p.trigger_mode == "event" else (0.0, 0.0)
-        self.steering, sent = step_limited_trigger_step(
-            self.steering, self._law_total, relative, absolute, step_max)
-        return self.steering.held, sent
-
-    def _extra_internals(self) -> dict[str, float]:
-        return {
-            "steering_law_rad": self._law_total,  # ω = ω_r + trim: what the trigger compares
-            "steer_adaptive_law_rad": self._adaptive_law,  # ω_r of (64)
-            "steer_trim_rad": self._trim,
-            "yaw_demand_hat": self.yaw_demand_hat,
-        }
-
+    yaw_demand_hat = property(lambda self: float(self._s[S_YAW_DEMAND]), doc="θ̂_r [rad/s²]")

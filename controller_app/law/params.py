@@ -9,6 +9,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hil.common.jit import kernel
+
+
+@kernel
+def sigma_schedule(t_s: float, sigma0: float, decay_per_s: float) -> float:
+    """σ(t) = σ0·exp(−λ max(t, 0)) of (71) (a kernel, :mod:`hil.common.jit`)."""
+    return sigma0 * math.exp(-decay_per_s * max(t_s, 0.0))
+
 
 @dataclass(frozen=True)
 class VehicleKnowledge:
@@ -71,7 +79,7 @@ class SigmaSchedule:
     decay_per_s: float = 0.02  # [1/s]            (71)
 
     def at(self, t_s: float) -> float:
-        return self.sigma0 * math.exp(-self.decay_per_s * max(t_s, 0.0))
+        return sigma_schedule(t_s, self.sigma0, self.decay_per_s)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from controller_app.law.params import RbfParams
+from hil.common.jit import kernel
 
 
 class RbfNetwork:
@@ -39,6 +40,8 @@ class RbfNetwork:
                        if n > 1 else 0.0 for j in range(n)]
         self._b = [2.0 * g * self.inv_width_sq for g in self.gammas]
         self._g2 = [g * g * self.inv_width_sq for g in self.gammas]
+        # [b_0 … b_(N−1), g2_0 … g2_(N−1)]: what rbf_features reads
+        self.constants = tuple(self._b + self._g2)
 
     @staticmethod
     def squash(values: Sequence[float], scales: Sequence[float]) -> list[float]:
@@ -46,9 +49,9 @@ class RbfNetwork:
 
     def features_from_sums(self, s1: float, s2: float, dims: int) -> list[float]:
         """φ from S1 = Σ s̃_i, S2 = Σ s̃_i² of a ``dims``-dimensional squashed input."""
-        c = s2 * self.inv_width_sq
-        exp = math.exp
-        return [exp(b * s1 - dims * g2 - c) for b, g2 in zip(self._b, self._g2)]
+        out = [0.0] * self.neurons
+        rbf_features(out, 0, self.constants, 0, self.neurons, self.inv_width_sq, s1, s2, dims)
+        return out
 
     def features(self, values: Sequence[float], scales: Sequence[float]) -> np.ndarray:
         """φ(s) for a raw input vector (reference implementation, for tests)."""
@@ -58,6 +61,18 @@ class RbfNetwork:
         centres = np.asarray(self.gammas)[:, None] * np.ones(len(values))[None, :]
         d = s[None, :] - centres
         return np.exp(-np.sum(d * d, axis=1) * self.inv_width_sq)
+
+
+@kernel
+def rbf_features(out, out_at, constants, constants_at, neurons, inv_width_sq, s1, s2, dims):
+    """φ_j = exp(b_j S1 − d g2_j − S2/η²) into ``out[out_at:out_at + N]``, with
+    ``constants[constants_at:]`` = [b_0 … b_(N−1), g2_0 … g2_(N−1)] of
+    :attr:`RbfNetwork.constants` (a kernel, :mod:`hil.common.jit`). Returns 0."""
+    c = s2 * inv_width_sq
+    for j in range(neurons):
+        out[out_at + j] = math.exp(constants[constants_at + j] * s1
+                                   - dims * constants[constants_at + neurons + j] - c)
+    return 0
 
 
 def dot(a: Sequence[float], b: Sequence[float]) -> float:

@@ -172,13 +172,17 @@ def simulate(controller: StepController, scenario: Scenario, *,
              controller_name: str = "",
              progress: Callable[[float, float], None] | None = None,
              actuator: ActuatorParams | None = None,
-             link: LinkParams | None = None) -> SimulationResult:
+             link: LinkParams | None = None,
+             record_internals: bool = True) -> SimulationResult:
     """Run the closed loop of ``scenario`` for ``duration_s`` (default: the
     scenario's). ``progress(t_s, duration_s)`` is called about every 5 % of
     the run. ``actuator``: a steering actuator between the held command and
     the plant (None: the command is applied as it is). ``link``: delay, jitter
     and loss of the command frames (:mod:`hil.simulation.link`; None: every command
-    applied at once, as sent). Raises ValueError on bad timing arguments."""
+    applied at once, as sent). ``record_internals=False``: the result's
+    ``internals`` stay empty, and a law with a ``record_internals`` switch
+    builds none during the run (sweeps read only the indices; the run itself
+    is the same). Raises ValueError on bad timing arguments."""
     params = params or VehicleParams()
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0.0):
@@ -218,74 +222,84 @@ def simulate(controller: StepController, scenario: Scenario, *,
     if quantise is not None:  # load the quantiser's tables (the DBC) before timing
         q_meas(Measurement(*state))
         q_cmd(0.0, 0.0)
+    law_records = getattr(controller, "record_internals", None)
+    if law_records is not None:  # the law's own switch, for this run
+        controller.record_internals = record_internals
     wall_start = time.perf_counter()
-    for k in range(n):
-        t = k * control_period_s
-        ref = reference_fn(t)
-        meas = Measurement(*state)
-        if q_meas is not None:
-            meas = q_meas(meas)
-        try:
-            out = controller.step(t, meas, ref)
-        except ArithmeticError as exc:  # overflow / division by zero inside the law
-            diverged_at, message = t, f"controller step failed at t={t:.2f} s: {exc!r}"
-            break
-        traction, steering = out.traction_n, out.steering_rad
-        if q_cmd is not None:
-            traction, steering = q_cmd(traction, steering)
-        segments = None
-        if command_link is not None and isfinite(traction + steering):
-            segments = command_link.sample(k, traction, steering, out.traction_sent,
-                                           out.steering_sent)
-            traction, steering = segments[0][1], segments[0][2]  # held by the actuator at t_k
-        t_log.append(t)
-        state_log.append(state)
-        ref_log.append(ref)
-        traction_log.append(traction)
-        steering_log.append(steering)
-        tsent_log.append(out.traction_sent)
-        ssent_log.append(out.steering_sent)
-        internals_log.append(out.internals)
-        if not isfinite(traction + steering):
-            diverged_at, message = t, f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
-            break
-        try:
-            if segments is None:
-                segments = ((substeps, traction, steering),)
-            armed_at = command_link.armed_substep if command_link is not None else 0
-            if armed_at is None or armed_at > k * substeps:  # before the plant's arming
-                state, segments = _hold_until_armed(state, segments, k * substeps,
-                                                    command_link.armed_substep, plant_dt_s,
-                                                    coefficients)
-            if actuator is None:
-                for n_steps, held_t, held_d in segments:
-                    state = rk4_advance(state, held_t, held_d, plant_dt_s, n_steps, coefficients)
-            else:  # the actuator follows each segment's held δ, step by step
-                means = []
-                for n_steps, held_t, held_d in segments:
-                    state, applied_steering, mean_applied = _advance_through_actuator(
-                        state, held_t, held_d, applied_steering, plant_dt_s, n_steps,
-                        coefficients, actuator)
-                    means.append((mean_applied, n_steps))
-                command_log.append(steering)
-                # one segment (no link, or no frame within the period): its mean as
-                # it is, so an ideal actuator records the held δ bit for bit
-                if len(means) == 1:
-                    steering_log[-1] = means[0][0]
-                elif means:
-                    steering_log[-1] = math.fsum(m * n for m, n in means) / sum(
-                        n for _, n in means)
-                else:  # the whole sample before the plant's arming: the wheels stay
-                    steering_log[-1] = applied_steering
-        except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
-            diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
-            break
-        if not isfinite(state[0] + state[1] + state[2] + state[3] + state[4] + state[5]):
-            diverged_at, message = t, f"non-finite plant state after t={t:.2f} s"
-            break
-        if progress is not None and k % report_every == 0:
-            progress(t, duration)
-    wall = time.perf_counter() - wall_start
+    try:
+        for k in range(n):
+            t = k * control_period_s
+            ref = reference_fn(t)
+            meas = Measurement(*state)
+            if q_meas is not None:
+                meas = q_meas(meas)
+            try:
+                out = controller.step(t, meas, ref)
+            except ArithmeticError as exc:  # overflow / division by zero inside the law
+                diverged_at, message = t, f"controller step failed at t={t:.2f} s: {exc!r}"
+                break
+            traction, steering = out.traction_n, out.steering_rad
+            if q_cmd is not None:
+                traction, steering = q_cmd(traction, steering)
+            segments = None
+            if command_link is not None and isfinite(traction + steering):
+                segments = command_link.sample(k, traction, steering, out.traction_sent,
+                                               out.steering_sent)
+                traction, steering = segments[0][1], segments[0][2]  # held by the actuator at t_k
+            t_log.append(t)
+            state_log.append(state)
+            ref_log.append(ref)
+            traction_log.append(traction)
+            steering_log.append(steering)
+            tsent_log.append(out.traction_sent)
+            ssent_log.append(out.steering_sent)
+            if record_internals:
+                internals_log.append(out.internals)
+            if not isfinite(traction + steering):
+                diverged_at = t
+                message = f"non-finite command T={traction} δ={steering} at t={t:.2f} s"
+                break
+            try:
+                if segments is None:
+                    segments = ((substeps, traction, steering),)
+                armed_at = command_link.armed_substep if command_link is not None else 0
+                if armed_at is None or armed_at > k * substeps:  # before the plant's arming
+                    state, segments = _hold_until_armed(state, segments, k * substeps,
+                                                        command_link.armed_substep, plant_dt_s,
+                                                        coefficients)
+                if actuator is None:
+                    for n_steps, held_t, held_d in segments:
+                        state = rk4_advance(state, held_t, held_d, plant_dt_s, n_steps,
+                                            coefficients)
+                else:  # the actuator follows each segment's held δ, step by step
+                    means = []
+                    for n_steps, held_t, held_d in segments:
+                        state, applied_steering, mean_applied = _advance_through_actuator(
+                            state, held_t, held_d, applied_steering, plant_dt_s, n_steps,
+                            coefficients, actuator)
+                        means.append((mean_applied, n_steps))
+                    command_log.append(steering)
+                    # one segment (no link, or no frame within the period): its mean as
+                    # it is, so an ideal actuator records the held δ bit for bit
+                    if len(means) == 1:
+                        steering_log[-1] = means[0][0]
+                    elif means:
+                        steering_log[-1] = math.fsum(m * n for m, n in means) / sum(
+                            n for _, n in means)
+                    else:  # the whole sample before the plant's arming: the wheels stay
+                        steering_log[-1] = applied_steering
+            except (OverflowError, ValueError):  # overflow, or cos/sin of an infinite ψ
+                diverged_at, message = t, f"plant state overflowed after t={t:.2f} s"
+                break
+            if not isfinite(state[0] + state[1] + state[2] + state[3] + state[4] + state[5]):
+                diverged_at, message = t, f"non-finite plant state after t={t:.2f} s"
+                break
+            if progress is not None and k % report_every == 0:
+                progress(t, duration)
+        wall = time.perf_counter() - wall_start
+    finally:
+        if law_records is not None:
+            controller.record_internals = law_records
 
     keys: dict[str, None] = {}
     for sample in internals_log:

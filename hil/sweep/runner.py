@@ -136,7 +136,8 @@ def run_one(task: Any) -> dict[str, Any]:
             result = simulate(controller, scenario, duration_s=task.duration_s,
                               plant_dt_s=task.plant_dt_s,
                               quantise=_quantiser() if task.quantise else None,
-                              controller_name=task.controller, **kwargs)
+                              controller_name=task.controller, record_internals=False,
+                              **kwargs)
         except SimulationDiverged as exc:
             row.update(status="failed", error=f"diverged: {exc}",
                        diverged_at_s=exc.result.diverged_at_s)

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant_emulator.model import (JIT_AVAILABLE, VehicleParams, derivative, lumped_dynamics,
+from plant_emulator.model import (VehicleParams, jit_available, derivative, lumped_dynamics,
                                   rk4_advance, rk4_advance_python, rk4_step)
 from hil.simulation.steady_state import steady_circle
 
@@ -133,7 +133,7 @@ def test_jit_path_is_used_when_numba_is_installed():
     import os
     if os.environ.get("HIL_NO_JIT"):
         pytest.skip("HIL_NO_JIT set")
-    assert JIT_AVAILABLE, f"numba {numba.__version__} is installed but the JIT path is off"
+    assert jit_available(), f"numba {numba.__version__} is installed but the JIT path is off"
 
 
 def test_tyre_floor_keeps_the_start_from_rest_finite():
