@@ -2,22 +2,29 @@
 
     .venv/bin/python benchmarks/bench_core.py [--repeats 7] [--json runs/bench_core.json]
 
-Prints medians over ``--repeats`` runs of:
-  * ct_s: wall-clock of the 50 s round closed loop per controller (the
-    paper's CT; issue 2 target: ET-ACC < 0.15 s), at the default offline plant
-    step and at 0.001 s;
-  * the loop's own cost (plant, reference, logging) with a trivial law;
-  * one controller step [µs] (replaying the states/references of a recorded
-    round run, so every controller sees realistic inputs);
-  * one plant RK4 step [µs]: the fast path (rk4_advance, numba-compiled when
-    numba is installed) and the numpy reference (rk4_step), and one 0.01 s
-    control sample at the default step;
-and writes the same figures as JSON.
+Every figure is the median and [min, max] of ``--repeats`` (at least 5)
+repeats, in CPU seconds of this process (``time.process_time``: what other
+processes on a shared machine do not inflate much) and in wall-clock seconds,
+with the load average printed beside each block:
+  * the whole 50 s round run, ``simulate()`` called and returned, per
+    controller: as a sweep runs it (``record_internals=False``; issue 23
+    target for ET-ACC: <= 50 ms of CPU) and as ``hil sim`` runs it (internals
+    recorded);
+  * the law alone, µs per step: replaying the states and references of a
+    recorded round run (every controller sees realistic inputs), compiled
+    (numba) and the pure-Python reference (what ``HIL_NO_JIT=1`` runs);
+  * the loop alone, µs per step: the same run with a trivial law (plant RK4,
+    reference, logging);
+  * one plant RK4 step [µs]: the fast path (rk4_advance, compiled when numba
+    is there), its pure-Python twin and the numpy reference (rk4_step);
+and checks that the compiled law's round run equals the Python law's, sample
+for sample (states, commands, sent flags, internals). Writes the same as JSON.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -26,38 +33,67 @@ from pathlib import Path
 
 import numpy as np
 
-from controller_app.law import CONTROLLER_NAMES, make_controller
+from controller_app.law import make_controller, make_params
+from controller_app.law.et_acc import EtAccController
+from controller_app.law.et_acc_smooth import EtAccSmoothController
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.model import (VehicleParams, jit_available, model_coefficients, rk4_advance,
                                   rk4_advance_python, rk4_step)
-from hil.simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S, simulate
+from hil.simulation.simulator import DEFAULT_PLANT_DT_S, simulate
+
+CONTROLLERS = ("et-acc", "et-dac", "et-acc-smooth", "rdc")
+RUN_TARGET_CPU_S = 0.050  # issue 23: a 50 s round ET-ACC run
 
 
-def median_ct(name: str, plant_dt_s: float, repeats: int) -> tuple[float, dict]:
+def load() -> float:
+    return os.getloadavg()[0]
+
+
+def stats(values: list[float], scale: float = 1.0) -> dict:
+    v = [x * scale for x in values]
+    return {"median": statistics.median(v), "min": min(v), "max": max(v)}
+
+
+def timed(fn, repeats: int) -> tuple[list[float], list[float]]:
+    """(CPU s, wall s) of ``repeats`` calls of ``fn``."""
+    cpu, wall = [], []
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        fn()
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return cpu, wall
+
+
+COMPILED = ("et-acc", "et-dac", "et-acc-smooth")  # the laws that are kernels (rdc: Python)
+
+
+def python_law(name: str):
+    """The same law on its pure-Python path (the reference, HIL_NO_JIT's)."""
+    if name not in COMPILED:
+        return make_controller(name)
+    params = make_params(name)
+    cls = EtAccSmoothController if name == "et-acc-smooth" else EtAccController
+    return cls(params, jit=False)
+
+
+def whole_run(name: str, repeats: int, record_internals: bool) -> dict:
     scenario = get_scenario("round")
-    times, metrics = [], {}
-    for _ in range(repeats):
-        result = simulate(make_controller(name), scenario, plant_dt_s=plant_dt_s,
-                          controller_name=name)
-        times.append(result.ct_s)
-        metrics = result.metrics()
-    return statistics.median(times), metrics
+    cpu, wall = timed(lambda: simulate(make_controller(name), scenario,
+                                       record_internals=record_internals), repeats)
+    return {"cpu_s": stats(cpu), "wall_s": stats(wall)}
 
 
-def controller_step_us(name: str, repeats: int) -> float:
-    recorded = simulate(make_controller(name), get_scenario("round"), controller_name=name)
-    inputs = [(float(t), Measurement(*s), Reference(*r))
-              for t, s, r in zip(recorded.t_s, recorded.state, recorded.reference)]
-    per_step = []
-    for _ in range(repeats):
-        controller = make_controller(name)
-        step = controller.step
-        start = time.perf_counter()
+def law_step(factory, inputs: list, repeats: int) -> dict:
+    def replay() -> None:
+        step = factory().step
         for t, m, r in inputs:
             step(t, m, r)
-        per_step.append((time.perf_counter() - start) / len(inputs) * 1e6)
-    return statistics.median(per_step)
+
+    cpu, wall = timed(replay, repeats)
+    per = 1e6 / len(inputs)
+    return {"cpu_us": stats(cpu, per), "wall_us": stats(wall, per)}
 
 
 class _HeldLaw:
@@ -67,71 +103,119 @@ class _HeldLaw:
         return ControlOutput(850.0, 0.067, False, False, {})
 
 
-def loop_without_law_s(repeats: int) -> float:
-    """ct of the 50 s round loop with a trivial law: plant, reference, logging."""
+def loop_step(repeats: int) -> dict:
     scenario = get_scenario("round")
-    return statistics.median(simulate(_HeldLaw(), scenario).ct_s for _ in range(repeats))
+    steps = round(scenario.duration_s / 0.01)
+    cpu, wall = timed(lambda: simulate(_HeldLaw(), scenario), repeats)
+    return {"cpu_us": stats(cpu, 1e6 / steps), "wall_us": stats(wall, 1e6 / steps),
+            "run_cpu_s": stats(cpu)}
 
 
-def plant_step_us(repeats: int, n: int = 20000) -> dict[str, float]:
+def same_run(name: str) -> bool:
+    """The compiled law's 50 s round run equals the Python law's, exactly."""
+    scenario = get_scenario("round")
+    a = simulate(make_controller(name), scenario)
+    b = simulate(python_law(name), scenario)
+    fields = ("state", "traction_n", "steering_rad", "traction_sent", "steering_sent")
+    return (all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields)
+            and list(a.internals) == list(b.internals)
+            and all(np.array_equal(a.internals[k], b.internals[k]) for k in a.internals))
+
+
+def plant_step_us(repeats: int, n: int = 20000) -> dict:
     params = VehicleParams()
     coefficients = model_coefficients(params)
     state = (1.0, 2.0, 0.7, 6.0, 0.1, 0.2)
     arr = np.array(state)
-    rk4_advance(state, 800.0, 0.05, 0.001, 1, coefficients)  # JIT compile/load
-    fast, python, numpy_ref, sample = [], [], [], []
-    substeps = round(CONTROL_PERIOD_S / DEFAULT_PLANT_DT_S)
+    rk4_advance(state, 800.0, 0.05, 0.001, 1, coefficients)  # compile or load the cache
+    fast, python, numpy_ref = [], [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()
         rk4_advance(state, 800.0, 0.05, 0.001, n, coefficients)
-        fast.append((time.perf_counter() - start) / n * 1e6)
-        start = time.perf_counter()
+        fast.append((time.process_time() - start) / n * 1e6)
+        start = time.process_time()
         rk4_advance_python(state, 800.0, 0.05, 0.001, n // 10, coefficients)
-        python.append((time.perf_counter() - start) / (n // 10) * 1e6)
-        start = time.perf_counter()
-        for _ in range(n // 10):
+        python.append((time.process_time() - start) / (n // 10) * 1e6)
+        start = time.process_time()
+        for _ in range(n // 20):
             rk4_step(0.0, arr, 800.0, 0.05, 0.001, params)
-        numpy_ref.append((time.perf_counter() - start) / (n // 10) * 1e6)
-        start = time.perf_counter()
-        for _ in range(n // 10):
-            rk4_advance(state, 800.0, 0.05, DEFAULT_PLANT_DT_S, substeps, coefficients)
-        sample.append((time.perf_counter() - start) / (n // 10) * 1e6)
-    return {"jit": jit_available(), "rk4_advance_step_us": statistics.median(fast),
-            "rk4_advance_python_step_us": statistics.median(python),
-            "rk4_step_numpy_us": statistics.median(numpy_ref),
-            f"control_sample_{substeps}x{DEFAULT_PLANT_DT_S}s_us": statistics.median(sample)}
+        numpy_ref.append((time.process_time() - start) / (n // 20) * 1e6)
+    return {"jit": jit_available(), "rk4_advance_cpu_us": stats(fast),
+            "rk4_advance_python_cpu_us": stats(python), "rk4_step_numpy_cpu_us": stats(numpy_ref)}
+
+
+def fmt(s: dict, unit: str, digits: int = 1) -> str:
+    return f"{s['median']:.{digits}f} [{s['min']:.{digits}f}, {s['max']:.{digits}f}] {unit}"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=7, help="repeats of every figure (>= 5)")
     parser.add_argument("--json", type=Path, default=Path("runs/bench_core.json"))
     args = parser.parse_args(argv)
+    if args.repeats < 5:
+        parser.error("--repeats must be >= 5 (medians and ranges)")
 
+    jit = jit_available()
+    first = make_controller("et-acc")
     report: dict = {"python": sys.version.split()[0], "machine": platform.machine(),
-                    "processor": platform.processor() or platform.machine(),
-                    "repeats": args.repeats, "default_plant_dt_s": DEFAULT_PLANT_DT_S,
-                    "controllers": {}}
-    for name in CONTROLLER_NAMES:
-        ct_default, metrics = median_ct(name, DEFAULT_PLANT_DT_S, args.repeats)
-        report["controllers"][name] = {
-            "ct_s": ct_default, "controller_step_us": controller_step_us(name, args.repeats),
-            "mte_le_m": metrics["mte_le_m"], "tst_t": metrics["tst_t"],
-            "tst_delta": metrics["tst_delta"]}
+                    "cpus": os.cpu_count(), "repeats": args.repeats,
+                    "plant_dt_s": DEFAULT_PLANT_DT_S, "plant_jit": jit,
+                    "law_compiled": getattr(first, "compiled", False),
+                    "loadavg_start": os.getloadavg(), "controllers": {}}
+    scenario = get_scenario("round")
+    simulate(first, scenario)  # warm: imports, numba caches
+    recorded = simulate(make_controller("et-acc"), scenario)
+    inputs = [(float(t), Measurement(*s), Reference(*r))
+              for t, s, r in zip(recorded.t_s, recorded.state, recorded.reference)]
+    print(f"50 s round run, plant step {DEFAULT_PLANT_DT_S} s, medians [min, max] of "
+          f"{args.repeats}; plant compiled: {jit}, law compiled: {report['law_compiled']}; "
+          f"{os.cpu_count()} CPUs, load {load():.2f}")
+    for name in CONTROLLERS:
+        kernel = name in COMPILED
+        row = {"load_before": load(), "kernel": kernel,
+               "run_sweep": whole_run(name, args.repeats, record_internals=False),
+               "run_with_internals": whole_run(name, args.repeats, record_internals=True),
+               "law": law_step(lambda n=name: make_controller(n), inputs, args.repeats),
+               "law_python": (law_step(lambda n=name: python_law(n), inputs, args.repeats)
+                              if kernel else None),
+               "compiled_equals_python": same_run(name) if kernel else None,
+               "load_after": load()}
+        report["controllers"][name] = row
+        print(f"\n{name} (load {row['load_before']:.2f} -> {row['load_after']:.2f})")
+        print(f"  whole run, sweep (no internals): CPU {fmt(row['run_sweep']['cpu_s'], 's', 4)}"
+              f", wall {fmt(row['run_sweep']['wall_s'], 's', 4)}")
+        print(f"  whole run, with internals:       CPU "
+              f"{fmt(row['run_with_internals']['cpu_s'], 's', 4)}, wall "
+              f"{fmt(row['run_with_internals']['wall_s'], 's', 4)}")
+        label = "compiled:  " if kernel else "(Python):  "
+        print(f"  law per step, {label}        CPU {fmt(row['law']['cpu_us'], 'µs')}, wall "
+              f"{fmt(row['law']['wall_us'], 'µs')}")
+        if kernel:
+            print(f"  law per step, pure Python:       CPU "
+                  f"{fmt(row['law_python']['cpu_us'], 'µs')}, wall "
+                  f"{fmt(row['law_python']['wall_us'], 'µs')}")
+            print("  compiled run == Python run, sample for sample: "
+                  f"{row['compiled_equals_python']}")
+    before = load()
+    report["loop"] = loop_step(args.repeats)
     report["plant"] = plant_step_us(args.repeats)
-    report["loop_without_law_s"] = loop_without_law_s(args.repeats)
-
-    print(f"50 s round run, medians of {args.repeats} (plant step {DEFAULT_PLANT_DT_S} s "
-          "unless noted)")
-    print(f"{'controller':10s} {'ct_s':>8s} {'law_step_us':>12s}")
-    for name, row in report["controllers"].items():
-        print(f"{name:10s} {row['ct_s']:8.3f} {row['controller_step_us']:12.1f}")
-    print(f"loop without a law (plant, reference, logging): {report['loop_without_law_s']:.3f} s")
-    print("plant [µs]: " + ", ".join(f"{k} = {v:.2f}" for k, v in report["plant"].items()
-                                     if k != "jit") + f" (numba JIT: {report['plant']['jit']})")
-    target = report["controllers"]["et-acc"]["ct_s"]
-    print(f"target ET-ACC ct_s < 0.15 s: {'met' if target < 0.15 else 'NOT met'} ({target:.3f} s)")
+    print(f"\nloop per step with a trivial law (plant, reference, logging; load {before:.2f}): "
+          f"CPU {fmt(report['loop']['cpu_us'], 'µs')}, wall {fmt(report['loop']['wall_us'], 'µs')}")
+    p = report["plant"]
+    print(f"plant RK4 step, CPU: rk4_advance {fmt(p['rk4_advance_cpu_us'], 'µs', 3)}, pure Python "
+          f"{fmt(p['rk4_advance_python_cpu_us'], 'µs', 2)}, numpy rk4_step "
+          f"{fmt(p['rk4_step_numpy_cpu_us'], 'µs', 2)}")
+    report["loadavg_end"] = os.getloadavg()
+    et_acc = report["controllers"]["et-acc"]
+    cpu = et_acc["run_sweep"]["cpu_s"]["median"]
+    met = cpu <= RUN_TARGET_CPU_S and et_acc["compiled_equals_python"]
+    report["target"] = {"et_acc_run_cpu_s": cpu, "limit_s": RUN_TARGET_CPU_S, "met": met}
+    print(f"\ntarget: a 50 s round ET-ACC run <= {RUN_TARGET_CPU_S * 1e3:.0f} ms of CPU with the "
+          f"compiled law equal to the Python law: {'met' if met else 'NOT met'} "
+          f"({cpu * 1e3:.1f} ms; load {report['loadavg_start'][0]:.2f} -> "
+          f"{report['loadavg_end'][0]:.2f})")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.json}")

@@ -207,10 +207,17 @@ def jit_available() -> bool:
     return _jit_core() is not None
 
 
+def _rk4_signature(numba):
+    """(x, y, ψ, u, v, r), T, δ, dt, n, the ModelCoefficients as a plain tuple."""
+    f = numba.float64
+    return (numba.types.UniTuple(f, 6), f, f, f, numba.int64,
+            numba.types.UniTuple(f, len(ModelCoefficients._fields)))
+
+
 def _jit_core():
     global _rk4_core_jit
     if _rk4_core_jit is _UNSET:
-        _rk4_core_jit = compiled(_rk4_core)
+        _rk4_core_jit = compiled(_rk4_core, _rk4_signature)
     return _rk4_core_jit
 
 

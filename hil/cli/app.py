@@ -110,11 +110,12 @@ def _unavailable(name: str, error: Exception):
     return run
 
 
-# nodes that never read or write MF4: python-can's ``import can`` imports asammdf
-# (and pandas) for its MF4 reader/writer when it is installed, a third of a
-# node's start-up (a minute per process in the test VM); without it python-can
-# just has no MF4 support in that process
-_WITHOUT_MF4 = frozenset({"plant", "controller", "gateway", "car"})
+# nodes (and the sweep, whose runs log no MF4) that never read or write MF4:
+# python-can's ``import can`` imports asammdf (and pandas) for its MF4
+# reader/writer when it is installed, a third of a node's start-up (a minute
+# per process in the test VM); without it python-can just has no MF4 support
+# in that process
+_WITHOUT_MF4 = frozenset({"plant", "controller", "gateway", "car", "sweep"})
 # commands that touch MF4 only when a word of their command line names it
 # (``--log-format mf4``, ``--out bus.mf4``)
 _MF4_WHEN_NAMED = frozenset({"record", "run"})

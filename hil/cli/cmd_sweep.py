@@ -8,9 +8,11 @@
 By default the runs go to a local Dask cluster of --workers processes that
 listens on 127.0.0.1 only; --scheduler uses an existing cluster unchanged
 (its workers need this project installed, at the same version); --serial
-runs in this process. A re-run with the same --out skips every run already
-done (each is keyed by its inputs and the code version); a failed run is
-recorded with its error. The sweep file format is in docs/sweep.md.
+runs in this process. Runs travel in batches (--batch runs per Dask task,
+about a second of work by default). A re-run with the same --out skips every
+run already in its journal (OUT/journal/, each run keyed by its inputs and
+the code version); a failed run is recorded with its error. Ctrl-C keeps the
+journal and exits 130. The sweep file format is in docs/sweep.md.
 Exit status: 0 all runs ok, 1 some failed, 2 bad spec or options, 130
 interrupted (re-run to resume).
 """
@@ -22,6 +24,7 @@ from pathlib import Path
 
 MAX_PERTURBATIONS = 1000  # runs per point: medians and ranges need no more
 MAX_CONNECT_TIMEOUT_S = 3600.0
+MAX_BATCH = 1000  # runs per Dask task
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -42,6 +45,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help=f"processes of the local cluster, at most {cliargs.max_workers()} "
                              f"({cliargs.WORKERS_PER_CPU} per CPU this process may use) "
                              "(default: 2)")
+    parser.add_argument("--batch", type=cliargs.integer(1, MAX_BATCH), default=None,
+                        metavar="N",
+                        help=f"runs per Dask task, at most {MAX_BATCH} (default: about 1 s of "
+                             "work, at least 4 tasks per worker)")
     parser.add_argument("--connect-timeout", type=cliargs.duration(MAX_CONNECT_TIMEOUT_S),
                         default=10.0, metavar="S",
                         help="how long to try to reach --scheduler [s], at most "
@@ -76,25 +83,28 @@ def run(args: argparse.Namespace) -> int:
 
     if not getattr(args, "verbose", 0):  # the local cluster's start/stop chatter (read at import)
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
-    from hil.common.errors import UsageError
-    from hil.sweep import SchedulerError, SpecError, load_spec, run_sweep, with_overrides
-    try:
-        spec = with_overrides(load_spec(args.spec), fixed=args.param, grid=args.grid,
-                              perturbations=args.perturbations, duration_s=args.duration)
-        if args.workers < 1:
-            raise SpecError(f"--workers must be >= 1, got {args.workers}")
-        out = args.out or Path("runs/sweep") / spec.name
-        from hil.common.runfolder import refuse_other_kind
+    from hil.common.process import sigint_deferred
 
-        refuse_other_kind(out, "hil sweep")
-        outcome = run_sweep(spec, out, serial=args.serial, scheduler=args.scheduler,
-                            workers=args.workers, dashboard=args.dashboard,
-                            retry_failed=args.retry_failed, plots=not args.no_plots,
-                            progress=not args.no_progress,
-                            connect_timeout_s=args.connect_timeout)
-    except (SpecError, SchedulerError, UsageError) as exc:
-        print(f"hil sweep: error: {exc}", file=sys.stderr)
-        return 2
+    try:
+        with sigint_deferred():  # a Ctrl-C is raised after the imports, not inside one
+            from hil.common.errors import UsageError
+            from hil.common.runfolder import refuse_other_kind
+            from hil.sweep import SchedulerError, SpecError, load_spec, run_sweep, with_overrides
+        try:
+            spec = with_overrides(load_spec(args.spec), fixed=args.param, grid=args.grid,
+                                  perturbations=args.perturbations, duration_s=args.duration)
+            if args.workers < 1:
+                raise SpecError(f"--workers must be >= 1, got {args.workers}")
+            out = args.out or Path("runs/sweep") / spec.name
+            refuse_other_kind(out, "hil sweep")
+            outcome = run_sweep(spec, out, serial=args.serial, scheduler=args.scheduler,
+                                workers=args.workers, dashboard=args.dashboard,
+                                retry_failed=args.retry_failed, plots=not args.no_plots,
+                                progress=not args.no_progress,
+                                connect_timeout_s=args.connect_timeout, batch=args.batch)
+        except (SpecError, SchedulerError, UsageError) as exc:
+            print(f"hil sweep: error: {exc}", file=sys.stderr)
+            return 2
     except KeyboardInterrupt:
         print("hil sweep: interrupted; the runs done so far are in the journal, run the same "
               "command again to resume", file=sys.stderr)

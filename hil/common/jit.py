@@ -44,6 +44,8 @@ import types
 from pathlib import Path
 from typing import Any, Callable
 
+from hil.common.process import sigint_deferred
+
 log = logging.getLogger(__name__)
 
 JIT_ENV = "HIL_NO_JIT"
@@ -162,7 +164,9 @@ def _compile(fn: Callable, signature: Any, numba: Any, cache_dir: Path) -> Any:
     twin = types.FunctionType(fn.__code__, namespace, fn.__name__, fn.__defaults__,
                               fn.__closure__)
     twin.__qualname__ = fn.__qualname__
-    with _cache_dir(cache_dir):
+    # numba swallows a KeyboardInterrupt raised in its compiler's callbacks (and
+    # goes on): a Ctrl-C waits until the twin is compiled or loaded
+    with _cache_dir(cache_dir), sigint_deferred():
         if signature is None:  # a callee: typed and compiled inside its caller
             return numba.njit(cache=True)(twin)
         return numba.njit(signature, cache=True)(twin)  # loads or compiles now

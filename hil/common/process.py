@@ -2,10 +2,40 @@
 files, SCHED_FIFO, nodes forked from a process that has their imports."""
 from __future__ import annotations
 
+import contextlib
 import signal
+import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
+
 from hil.common.errors import HilError
+
+
+@contextlib.contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """A SIGINT that arrives inside is handled on the way out, by the handler
+    that was in place (KeyboardInterrupt there with Python's default one):
+    for work an interrupt must not cut in two (numba's compiler swallows a
+    KeyboardInterrupt raised in its callbacks; a file written, then renamed;
+    a cluster half started). Meanwhile SIGINT is also blocked in this thread,
+    and so in the threads and processes it starts, which inherit the mask.
+    Off the main thread it does nothing (Python handles signals there)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: arrived.append(signum))
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # one held back is delivered now
+        signal.signal(signal.SIGINT, previous)
+        if arrived:
+            if callable(previous):
+                previous(signal.SIGINT, None)
+            elif previous == signal.SIG_DFL:
+                signal.raise_signal(signal.SIGINT)
 
 
 class StopFlag:

@@ -127,7 +127,7 @@ def holds_a_run(run_dir: Path) -> bool:
 
 
 #: the folder kinds the commands write: what marks each
-SWEEP_MARKERS = ("runs.jsonl", "spec.json")
+SWEEP_MARKERS = ("journal", "runs.jsonl", "spec.json")
 HIL_RUN_MARKERS = (RUN_INFO, CONTROLLER_SUMMARY, PLANT_SUMMARY, GATEWAY_SUMMARY)
 
 

@@ -12,8 +12,8 @@ trigger counts are chaotic in ψ(0)); each run is keyed by a hash of its
 inputs and the code version, journalled as soon as it is back, and skipped
 when the sweep is run again. ``hil sweep`` is the command. Outputs in the
 directory: ``runs.parquet``/``.csv``, ``points.parquet``/``.csv``,
-``summary.md``, the PNGs (:mod:`hil.sweep.plots`), ``runs.jsonl`` (the journal)
-and ``spec.json`` (the spec as run).
+``summary.md``, the PNGs (:mod:`hil.sweep.plots`), ``journal/`` (Parquet
+parts, :class:`~hil.sweep.execute.Journal`) and ``spec.json`` (the spec as run).
 """
 from __future__ import annotations
 
@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.sweep.execute import Journal, SchedulerError, dask_client, run_dask, run_serial, unique_tasks
+from hil.common.process import sigint_deferred
+from hil.sweep.execute import (Journal, SchedulerError, dask_client, run_dask, run_serial,
+                               unique_tasks, warm_up)
 from hil.sweep.runner import code_version
 from hil.sweep.spec import Scale, SpecError, SweepSpec, expand, load_spec, parse_spec, with_overrides
 
@@ -43,6 +45,8 @@ class SweepOutcome:
     wall_s: float  # of the execution (0 when nothing ran)
     backend: str
     files: list[Path] = field(default_factory=list)
+    batch: int = 1  # runs per Dask task (1 on the serial path)
+    warm_up_s: dict[str, float] = field(default_factory=dict)  # process -> seconds
 
 
 def _spec_json(spec: SweepSpec) -> dict[str, Any]:
@@ -63,12 +67,15 @@ def _spec_json(spec: SweepSpec) -> dict[str, Any]:
 def run_sweep(spec: SweepSpec, out_dir: Path, *, serial: bool = False,
               scheduler: str | None = None, workers: int = 2, dashboard: bool = False,
               retry_failed: bool = False, plots: bool = True, progress: bool = True,
-              connect_timeout_s: float = 10.0) -> SweepOutcome:
+              connect_timeout_s: float = 10.0, batch: int | None = None) -> SweepOutcome:
     """Run what the journal in ``out_dir`` does not hold yet, then write the
-    tables, the figures and the summary from every run of the sweep."""
-    from hil.sweep.plots import write_plots
-    from hil.sweep.report import git_describe, summary_markdown
-    from hil.sweep.table import point_rows, run_rows, write_table
+    tables, the figures and the summary from every run of the sweep.
+    ``batch``: runs per Dask task (default :func:`hil.sweep.execute.batch_size`).
+    A KeyboardInterrupt leaves the journal with every run that came back."""
+    with sigint_deferred():  # a Ctrl-C is raised after the imports, not inside one
+        from hil.sweep.plots import write_plots
+        from hil.sweep.report import git_describe, summary_markdown
+        from hil.sweep.table import point_rows, run_rows, write_table
 
     versions = {engine: code_version(engine) for engine in spec.engines}
     version = ", ".join(f"{v} ({e})" if len(versions) > 1 else v for e, v in versions.items())
@@ -76,28 +83,39 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, serial: bool = False,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "spec.json").write_text(json.dumps(_spec_json(spec), indent=2) + "\n")
-    journal = Journal(out_dir / "runs.jsonl")
+    journal = Journal(out_dir)
     done = journal.load()
     tasks = unique_tasks(run.task for run in runs)
     todo = [t for t in tasks if t.key not in done
             or (retry_failed and done[t.key].get("status") != "ok")]
     reused = len(tasks) - len(todo)
 
-    def on_row(row: dict[str, Any]) -> None:
-        journal.append(row)
-        done[row["run_key"]] = row
+    def on_rows(rows: list[dict[str, Any]]) -> None:
+        journal.append(rows)
+        for row in rows:
+            done[row["run_key"]] = row
 
     backend = "this process" if serial else (f"the Dask cluster at {scheduler}" if scheduler
                                              else f"a local Dask cluster ({workers} processes)")
+    size, warm = 1, {}
     start = time.perf_counter()
     if todo:
+        # here first: a cold numba cache is compiled once, then every worker loads it
+        warm["client"] = warm_up(spec.controllers, spec.engines)
         if serial:
-            run_serial(todo, on_row, progress=progress, label=spec.name)
+            start = time.perf_counter()
+            run_serial(todo, on_rows, progress=progress, label=spec.name)
         else:
+            from hil.sweep.warm import warm_workers
+
             with dask_client(scheduler, workers, dashboard, connect_timeout_s) as client:
+                warm.update(warm_workers(client, spec.controllers, spec.engines,
+                                         own_cluster=scheduler is None))
                 start = time.perf_counter()  # the cluster's start-up is not run time
-                run_dask(todo, on_row, client, progress=progress, label=spec.name)
+                size = run_dask(todo, on_rows, client, progress=progress, label=spec.name,
+                                batch=batch)
     wall = time.perf_counter() - start if todo else 0.0
+    journal.compact()
 
     rows = run_rows(runs, done, spec)
     points = point_rows(rows)
@@ -105,7 +123,8 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, serial: bool = False,
     figures = write_plots(spec, points, out_dir) if plots else []
     files += figures
     facts = {"code_version": version, "git": git_describe(Path(__file__).resolve().parent.parent),
-             "ran": len(todo), "reused": reused, "backend": backend, "wall_s": wall}
+             "ran": len(todo), "reused": reused, "backend": backend, "wall_s": wall,
+             "batch": size}
     summary = out_dir / "summary.md"
     summary.write_text(summary_markdown(spec, points, rows, figures, facts))
     files.append(summary)

@@ -103,7 +103,8 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
            if n_lost else ""),
         f"- executed on {facts['backend']}: {facts['wall_s']:.1f} s"
         + (f" ({facts['ran'] / facts['wall_s']:.2f} runs/s)" if facts['ran'] and facts['wall_s'] > 0
-           else ""),
+           else "")
+        + (f", {facts['batch']} runs per task" if facts.get("batch", 1) > 1 else ""),
         f"- engines: {', '.join(spec.engines)}"
         + (" (bus: the embedded HIL run on a virtual CAN channel, link.* as fault injection "
            "on the controller's command frames)" if "bus" in spec.engines else ""),

@@ -24,6 +24,7 @@ fault cut short did meet the plant's supervision) for
 from __future__ import annotations
 
 import json
+import os
 import statistics
 from pathlib import Path
 from typing import Any
@@ -114,8 +115,10 @@ def write_table(rows: list[dict[str, Any]], path_stem: Path) -> tuple[Path, Path
     table = pa.Table.from_pylist(rows) if rows else pa.table({})
     parquet = path_stem.with_suffix(".parquet")
     csv = path_stem.with_suffix(".csv")
-    pq.write_table(table, parquet)
-    pacsv.write_csv(table, csv)
+    for path, write in ((parquet, pq.write_table), (csv, pacsv.write_csv)):
+        tmp = path.with_name(f".{path.name}.tmp")  # an interrupt never leaves half a table
+        write(table, tmp)
+        os.replace(tmp, path)
     return parquet, csv
 
 
