@@ -64,6 +64,21 @@ SERIAL_FLUSH_S = 2.0
 SERIAL_FLUSH_RUNS = 256
 
 
+# the local cluster without a dashboard: what its servers poll for the
+# dashboard and for diagnostics, less often (idle, measured here: a worker
+# 1.4 % of a core -> 0.2 %, the client's process with scheduler and nannies
+# 2.0 % -> 0.4 %; on a loaded machine a sweep's wall time, and so this, grows)
+QUIET_CLUSTER = {
+    "distributed.worker.profile.enabled": False,  # stack samples every 10 ms (profile page)
+    "distributed.admin.tick.interval": "1s",  # event-loop latency ticks (was 20 ms)
+    "distributed.admin.system-monitor.interval": "5s",  # CPU/memory graphs (was 500 ms)
+    "distributed.worker.memory.monitor-interval": "1s",  # memory limits (was 100 ms)
+    # root tasks are queued on the scheduler and handed out as workers free up:
+    # stealing's 100 ms callback has nothing to balance
+    "distributed.scheduler.work-stealing": False,
+}
+
+
 class SchedulerError(HilError, RuntimeError):
     """The Dask scheduler cannot be reached or the cluster cannot start."""
 
@@ -366,6 +381,10 @@ def dask_client(scheduler: str | None = None, workers: int = 2, dashboard: bool 
             else:
                 if workers < 1:
                     raise SchedulerError(f"--workers must be >= 1, got {workers}")
+                import dask
+
+                if not dashboard:
+                    stack.enter_context(dask.config.set(QUIET_CLUSTER))
                 cluster = stack.enter_context(LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, host=LOOPBACK,
                     dashboard_address=f"{LOOPBACK}:0" if dashboard else None,

@@ -148,6 +148,15 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
     return path
 
 
+MAX_ANNOTATED_CELLS = 10  # cells per heat-map axis up to which each shows its value
+MAX_TICKS = 7  # tick labels per heat-map axis
+
+
+def _tick_positions(n: int) -> list[int]:
+    step = max(1, -(-n // MAX_TICKS))
+    return list(range(0, n, step))
+
+
 def plot_heatmap(points: list[dict], axes_names: tuple[str, str], path: Path,
                  title: str) -> Path | None:
     points = _ok(points)
@@ -167,15 +176,18 @@ def plot_heatmap(points: list[dict], axes_names: tuple[str, str], path: Path,
         for (j, i), values in cells.items():
             grid[j, i] = float(np.median(values))
         image = ax.imshow(grid, origin="lower", cmap="magma_r", aspect="auto")
-        ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs])
-        ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+        # a dense grid (the 25 × 25 of remark2-round-10k): every few ticks, no numbers
+        xt, yt = _tick_positions(len(xs)), _tick_positions(len(ys))
+        ax.set_xticks(xt, [f"{xs[i]:.3g}" for i in xt])
+        ax.set_yticks(yt, [f"{ys[j]:.3g}" for j in yt])
         ax.set_xlabel(_short(px))
         ax.set_ylabel(_short(py))
         ax.set_title(LABELS[key], fontsize=10)
         finite = grid[np.isfinite(grid)]
         middle = (finite.min() + finite.max()) / 2 if finite.size else 0.0
+        annotate = len(xs) <= MAX_ANNOTATED_CELLS and len(ys) <= MAX_ANNOTATED_CELLS
         for (j, i), value in np.ndenumerate(grid):
-            if np.isfinite(value):
+            if annotate and np.isfinite(value):
                 text = f"{value:.0f}" if abs(value) >= 100 else f"{value:.3g}"
                 ax.text(i, j, text, ha="center", va="center", fontsize=7,
                         color="white" if value > middle else "black")
