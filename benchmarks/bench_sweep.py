@@ -22,9 +22,12 @@ temporary folder. Per round:
   (issue 23 target >= 90 % on 2 workers), with the load average beside it:
   on a machine that other jobs load it says more about them than about the
   cluster.
-* **scheduling share**: 1 − (time the workers spent inside the tasks) /
-  (workers × cluster wall): what the scheduler, the messages and the last
-  task's tail cost (issue 23: < 5 % of a task), and per task in ms.
+* **scheduling share**: the time each worker spent between the end of one
+  of its tasks and the start of its next (the result back, the next task
+  out: what the scheduler costs; issue 23: < 5 %), as a share of workers ×
+  cluster wall, and the median gap per task in ms; beside it the workers'
+  whole idle share, which adds the start (first task out) and the tail (the
+  other worker finishing its last task: the balance).
 * whether the serial and cluster rows are identical (timing columns aside).
 
 Also: each worker's warm-up (imports, numba caches, DBC) once, and one run's
@@ -53,7 +56,7 @@ from hil.sweep.table import TIMING_COLUMNS
 
 TARGET_EFFICIENCY = 0.90
 TARGET_SCHEDULING_SHARE = 0.05
-TIMING = (*TIMING_COLUMNS, "cpu_s")
+TIMING = (*TIMING_COLUMNS, "cpu_s", "started_at")
 
 
 def bench_tasks(n: int, duration_s: float | None = None) -> list:
@@ -98,18 +101,29 @@ def cluster_round(client, tasks: list, folder: Path, batch: int | None) -> dict:
     def on_rows(batch_rows: list[dict]) -> None:
         journal.append(batch_rows)
         rows.extend(batch_rows)
-        spans.append(sum(r["wall_s"] for r in batch_rows))
+        spans.append((batch_rows[0]["worker"], min(r["started_at"] for r in batch_rows),
+                      max(r["started_at"] + r["wall_s"] for r in batch_rows),
+                      sum(r["wall_s"] for r in batch_rows)))
 
     workers_before = client.run(_process_cpu_s)
-    cpu, wall = time.process_time(), time.perf_counter()
+    cpu, wall, t0 = time.process_time(), time.perf_counter(), time.time()
     size = run_dask(tasks, on_rows, client, progress=False, batch=batch)
-    elapsed = time.perf_counter() - wall
+    elapsed, t1 = time.perf_counter() - wall, time.time()
     client_cpu = time.process_time() - cpu
     workers_after = client.run(_process_cpu_s)
     worker_cpu = sum(workers_after[w] - workers_before[w] for w in workers_after)
+    # per worker, its tasks in time order: the gaps between one task's end and
+    # the next one's start are the scheduler's (result back, next task out);
+    # before the first and after the last one: dispatch and the tail
+    gaps, edges = [], []
+    for worker in {s[0] for s in spans}:
+        own = sorted(s for s in spans if s[0] == worker)
+        gaps += [b[1] - a[2] for a, b in zip(own, own[1:])]
+        edges += [own[0][1] - t0, t1 - own[-1][2]]
     return {"wall_s": elapsed, "client_cpu_s": client_cpu, "worker_cpu_s": worker_cpu,
             "cpu_s": client_cpu + worker_cpu, "rows": rows, "batch": size,
-            "tasks": len(spans), "busy_s": sum(spans)}
+            "tasks": len(spans), "busy_s": sum(s[3] for s in spans), "gaps_s": gaps,
+            "edges_s": edges}
 
 
 def same_rows(a: list[dict], b: list[dict]) -> bool:
@@ -189,9 +203,11 @@ def main(argv: list[str] | None = None) -> int:
                  "wall_efficiency": serial["wall_s"] / (w * cluster["wall_s"]),
                  "cpu_efficiency": serial["cpu_s"] / cluster["cpu_s"],
                  "tasks": cluster["tasks"], "batch": cluster["batch"],
-                 "scheduling_share": 1.0 - cluster["busy_s"] / (w * cluster["wall_s"]),
-                 "scheduling_ms_per_task": 1e3 * (w * cluster["wall_s"] - cluster["busy_s"])
-                 / cluster["tasks"],
+                 "idle_share": 1.0 - cluster["busy_s"] / (w * cluster["wall_s"]),
+                 "scheduling_share": sum(cluster["gaps_s"]) / (w * cluster["wall_s"]),
+                 "gap_ms_between_tasks": (1e3 * statistics.median(cluster["gaps_s"])
+                                          if cluster["gaps_s"] else 0.0),
+                 "start_and_tail_share": sum(cluster["edges_s"]) / (w * cluster["wall_s"]),
                  "task_s": cluster["busy_s"] / cluster["tasks"],
                  "same_results": same_rows(serial["rows"], cluster["rows"])}
             rounds.append(r)
@@ -201,11 +217,15 @@ def main(argv: list[str] | None = None) -> int:
                   f" workers {r['cluster_worker_cpu_s']:.2f}, client+scheduler "
                   f"{r['cluster_client_cpu_s']:.2f}); efficiency CPU "
                   f"{100 * r['cpu_efficiency']:.1f} %, wall {100 * r['wall_efficiency']:.1f} %; "
-                  f"{r['tasks']} tasks of {r['task_s']:.2f} s, scheduling "
-                  f"{100 * r['scheduling_share']:.1f} % ({r['scheduling_ms_per_task']:.0f} ms a "
-                  f"task); results identical: {r['same_results']}", flush=True)
+                  f"{r['tasks']} tasks of {r['task_s']:.2f} s; workers idle "
+                  f"{100 * r['idle_share']:.1f} % of the time: between tasks "
+                  f"{100 * r['scheduling_share']:.1f} % (median gap "
+                  f"{r['gap_ms_between_tasks']:.0f} ms), start and tail "
+                  f"{100 * r['start_and_tail_share']:.1f} %; results identical: "
+                  f"{r['same_results']}", flush=True)
     report["rounds"] = rounds
-    for key in ("cpu_efficiency", "wall_efficiency", "scheduling_share"):
+    for key in ("cpu_efficiency", "wall_efficiency", "scheduling_share", "idle_share",
+                "start_and_tail_share", "gap_ms_between_tasks"):
         values = [r[key] for r in rounds]
         report[key] = {"median": statistics.median(values), "min": min(values),
                        "max": max(values)}
@@ -215,14 +235,19 @@ def main(argv: list[str] | None = None) -> int:
     cpu = [r["cpu_efficiency"] for r in rounds]
     wall = [r["wall_efficiency"] for r in rounds]
     share = [r["scheduling_share"] for r in rounds]
+    idle = [r["idle_share"] for r in rounds]
+    edges = [r["start_and_tail_share"] for r in rounds]
+    gap = [r["gap_ms_between_tasks"] for r in rounds]
     loads = [r["load_before"] for r in rounds] + [r["load_after"] for r in rounds]
     print(f"\nparallel efficiency on {args.workers} workers, medians [min, max] of "
           f"{args.rounds} rounds (target >= {100 * TARGET_EFFICIENCY:.0f} %):")
     print(f"  CPU seconds: {summary(cpu)}")
     print(f"  wall clock:  {summary(wall)}  (load {min(loads):.2f}-{max(loads):.2f} on "
           f"{os.cpu_count()} CPUs)")
-    print(f"  scheduling share of the cluster's time: {summary(share)} (target < "
-          f"{100 * TARGET_SCHEDULING_SHARE:.0f} %)")
+    print(f"  scheduling, the workers' time between their tasks: {summary(share)} of the "
+          f"cluster's time (target < {100 * TARGET_SCHEDULING_SHARE:.0f} %), median gap "
+          f"{statistics.median(gap):.0f} ms [{min(gap):.0f}, {max(gap):.0f}] a task")
+    print(f"  workers idle in all: {summary(idle)} (start and tail: {summary(edges)})")
     print(f"  worker warm-up once: {', '.join(f'{s:.2f} s' for s in report['worker_warm_up_s']['per_worker'])}"
           f"; results identical in every round: {all(r['same_results'] for r in rounds)}")
     s = report["run_split"]

@@ -25,6 +25,7 @@ run with :class:`SimulationDiverged` (which carries the partial result).
 """
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
@@ -225,6 +226,12 @@ def simulate(controller: StepController, scenario: Scenario, *,
     law_records = getattr(controller, "record_internals", None)
     if law_records is not None:  # the law's own switch, for this run
         controller.record_internals = record_internals
+    # No cyclic garbage collection during the samples: they make no reference
+    # cycles (floats, tuples, the law's outputs; reference counting frees them),
+    # and a collection would only scan the whole heap again: up to 70 ms at a
+    # time in hil sweep's process (185,000 objects), three whole runs.
+    collecting = gc.isenabled()
+    gc.disable()
     wall_start = time.perf_counter()
     try:
         for k in range(n):
@@ -298,6 +305,8 @@ def simulate(controller: StepController, scenario: Scenario, *,
                 progress(t, duration)
         wall = time.perf_counter() - wall_start
     finally:
+        if collecting:
+            gc.enable()
         if law_records is not None:
             controller.record_internals = law_records
 

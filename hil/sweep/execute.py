@@ -29,6 +29,7 @@ KeyboardInterrupt after the journal is written.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import math
@@ -310,12 +311,14 @@ def batches(tasks: list, size: int) -> list[list]:
 
 def run_batch(tasks: list) -> list[dict[str, Any]]:
     """One Dask task: the runs one after the other (run_one never raises);
-    each row also gets the CPU seconds its run took in this process."""
+    each row also gets the CPU seconds its run took in this process
+    (``cpu_s``) and when it started (``started_at``, Unix time [s])."""
     rows = []
     for task in tasks:
-        start = time.process_time()
+        started, start = time.time(), time.process_time()
         row = run_one(task)
         row["cpu_s"] = time.process_time() - start
+        row["started_at"] = started
         rows.append(row)
     return rows
 
@@ -329,13 +332,27 @@ def _progress(total: int, label: str, enabled: bool):
                 dynamic_ncols=True, smoothing=0.1, mininterval=0.2 if tty else 10.0)
 
 
+@contextlib.contextmanager
+def frozen_heap() -> Iterator[None]:
+    """What the process holds now out of the cyclic collector's scans until
+    the end (``gc.freeze``): a sweep's warm process holds ~150,000-200,000
+    objects, and every full collection during the runs would scan them again.
+    A worker keeps its heap frozen for its life (:mod:`hil.sweep.warm`)."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run_serial(tasks: list, on_rows: Callable[[list[dict]], None], *, progress: bool = True,
                label: str = "sweep") -> None:
     """Every task in this process; rows handed to ``on_rows`` every
     :data:`SERIAL_FLUSH_S` or :data:`SERIAL_FLUSH_RUNS` (and those done when interrupted)."""
     pending: list[dict] = []
     last = time.monotonic()
-    with _progress(len(tasks), label, progress) as bar:
+    with _progress(len(tasks), label, progress) as bar, frozen_heap():
         try:
             for task in tasks:
                 pending += run_batch([task])

@@ -4,6 +4,7 @@ its own: importing distributed's plugin base costs ~0.5 s, which the serial
 path does not pay."""
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -36,6 +37,11 @@ class WarmWorker(WorkerPlugin):
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
             sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
         self.seconds = warm_up(self.controllers, self.engines)
+        # what the worker holds now (distributed, the imports: ~150,000 objects)
+        # lives as long as the worker: out of every later collection's scan,
+        # as the serial path does for its runs (hil.sweep.execute.frozen_heap)
+        gc.collect()
+        gc.freeze()
 
 
 def warm_workers(client, controllers: tuple[str, ...], engines: tuple[str, ...],
