@@ -114,6 +114,9 @@ CASES: list[tuple[list[str], int, str]] = [
      "--perturbations: must be in [1, 1000], got 0"),
     (["sweep", f"{D}/sweep.toml", "--perturbations", "1000000000"], 2, "[1, 1000]"),
     (["sweep", f"{D}/sweep.toml", "--perturbations", "3.5"], 2, "must be an integer"),
+    (["sweep", f"{D}/sweep.toml", "--batch", "0"], 2, "--batch: must be in [1, 1000]"),
+    (["sweep", f"{D}/sweep.toml", "--batch", "1e9"], 2, "--batch: must be"),
+    (["sweep", f"{D}/sweep.toml", "--batch", "2.5"], 2, "--batch: must be an integer"),
     (["sweep", f"{D}/sweep.toml", "--duration", "nan"], 2,
      "--duration: must be a finite number [s], got 'nan'"),
     (["sweep", f"{D}/sweep.toml", "--duration", "1e9"], 2, "(0, 3600] s"),  # samples in memory

@@ -94,7 +94,15 @@ def test_the_runs_jsonl_of_an_earlier_version_is_read_under_the_parts(tmp_path, 
     assert caplog.text.count("unreadable line ignored") == 2
 
 
-def test_a_sigint_inside_is_raised_on_the_way_out():
+@pytest.fixture
+def default_sigint():
+    """Python's own SIGINT handler for the test (another test may have left its own)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_a_sigint_inside_is_raised_on_the_way_out(default_sigint):
     done = []
     with pytest.raises(KeyboardInterrupt):
         with sigint_deferred():
