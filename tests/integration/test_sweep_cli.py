@@ -207,7 +207,7 @@ def test_resume_skips_finished_runs(tmp_path, capsys, caplog):
     with caplog.at_level("WARNING", logger="hil.sweep.execute"):
         assert main(args) == 0
     assert "1 run now" in capsys.readouterr().out
-    assert "unreadable journal part ignored" in caplog.text
+    assert "unreadable journal part: ignored" in caplog.text
     assert len(read_table(out / "runs.parquet")) == 4
     assert len(journal.parts()) == 1 and not list(journal.dir.glob(".*.tmp"))
     # other code, other keys: nothing is reused

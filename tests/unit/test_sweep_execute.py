@@ -13,7 +13,7 @@ import pytest
 from hil.common.process import sigint_deferred
 from hil.sweep.execute import (TARGET_TASK_S, Journal, batch_size, batches, estimated_run_s,
                                run_batch)
-from hil.sweep.runner import code_version
+from hil.sweep.runner import code_version, result_columns
 from hil.sweep.spec import expand, parse_spec
 
 
@@ -46,20 +46,46 @@ def test_a_batch_is_its_runs_one_after_the_other_with_their_cpu_seconds():
 
 
 def row(key: str, **values) -> dict:
-    return {"run_key": key, "status": "ok", "error": "", **values}
+    """A journal row as run_one writes it (every result column, finite indices)."""
+    base = dict.fromkeys(result_columns())
+    base.update(mte_le_m=0.06, mte_psi_rad=0.04)
+    return {"run_key": key, "status": "ok", "error": "", "code_version": "src-test", **base,
+            **values}
 
 
 def test_journal_parts_round_trip_with_nulls_for_non_finite_floats(tmp_path):
     journal = Journal(tmp_path)
     assert journal.load() == {}
     journal.append([row("a", mte_le_m=0.0618, tst_t=159, diverged_at_s=None),
-                    row("b", mte_le_m=math.nan, tst_t=3, fault_spec="tx:drop=0.1")])
+                    row("b", status="failed", mte_le_m=math.nan, tst_t=3,
+                        fault_spec="tx:drop=0.1")])
     loaded = journal.load()
     assert loaded["a"] == row("a", mte_le_m=0.0618, tst_t=159, diverged_at_s=None,
                               fault_spec=None)
     assert loaded["b"]["mte_le_m"] is None and loaded["b"]["fault_spec"] == "tx:drop=0.1"
-    assert isinstance(loaded["a"]["tst_t"], int)
+    assert isinstance(loaded["a"]["tst_t"], int) and journal.refused == {}
     assert not list(tmp_path.rglob(".*.tmp"))  # written to a hidden name, then renamed
+
+
+def test_a_part_is_held_to_the_same_rules_as_a_runs_jsonl_line(tmp_path, caplog):
+    """Journal.load validates every row, from a part as from the earlier JSONL
+    (a part written by something else: NaN, no indices, text in a number)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    journal = Journal(tmp_path)
+    journal.dir.mkdir()
+    good = row("good")
+    bad = [{**good, "run_key": "nan", "mte_le_m": math.nan},
+           {**good, "run_key": "no-index", "mte_psi_rad": None},
+           {**good, "run_key": "no-version", "code_version": None}]
+    table = pa.Table.from_pylist([good, *bad])
+    pq.write_table(table, journal.dir / "part-0-0-1.parquet")
+    with caplog.at_level("WARNING", logger="hil.sweep.execute"):
+        assert list(journal.load()) == ["good"]
+    assert journal.refused == {"mte_le_m is not finite": 1, "no finite mte_psi_rad": 1,
+                               "no code_version": 1}
+    assert "row 2: mte_le_m is not finite: ignored, its run is done again" in caplog.text
 
 
 def test_later_parts_win_compaction_keeps_every_run_damage_is_skipped(tmp_path, caplog):
@@ -79,7 +105,8 @@ def test_later_parts_win_compaction_keeps_every_run_damage_is_skipped(tmp_path, 
     (journal.dir / ".part-0.parquet.tmp").write_bytes(b"half")
     with caplog.at_level("WARNING", logger="hil.sweep.execute"):
         assert journal.load() == compacted  # d runs again
-    assert "unreadable journal part ignored" in caplog.text
+    assert journal.refused == {"unreadable journal part": 1}
+    assert "unreadable journal part: ignored" in caplog.text
 
 
 def test_the_runs_jsonl_of_an_earlier_version_is_read_under_the_parts(tmp_path, caplog):
@@ -91,7 +118,8 @@ def test_the_runs_jsonl_of_an_earlier_version_is_read_under_the_parts(tmp_path, 
     with caplog.at_level("WARNING", logger="hil.sweep.execute"):
         loaded = journal.load()
     assert loaded["a"]["tst_t"] == 1 and loaded["b"]["tst_t"] == 20 and "c" not in loaded
-    assert caplog.text.count("unreadable line ignored") == 2
+    assert journal.refused == {"not a JSON row": 2}
+    assert caplog.text.count("not a JSON row: ignored") == 2
 
 
 @pytest.fixture

@@ -119,7 +119,7 @@ def test_a_corrupt_journal_is_never_a_traceback_and_never_a_finished_run(tmp_pat
     task = tasks()[0]
     good = run_one(task)
     assert good["status"] == "ok"
-    path = tmp_path / "runs.jsonl"
+    path = tmp_path / "runs.jsonl"  # as an earlier version wrote it
     lines = [
         b"\xff\xfe not utf-8\n",
         b"[" * 100_000 + b"\n",  # nested too deep
@@ -134,7 +134,7 @@ def test_a_corrupt_journal_is_never_a_traceback_and_never_a_finished_run(tmp_pat
         _json.dumps(good).encode() + b"\n",
     ]
     path.write_bytes(b"".join(lines))
-    journal = Journal(path)
+    journal = Journal(tmp_path)
     rows = journal.load()
     assert list(rows) == [good["run_key"]]  # only the real one is reused
     first_column = RESULT_COLUMNS[0]
