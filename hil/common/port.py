@@ -52,11 +52,18 @@ class Rejections:
         return dict(sorted(self.by_reason.items()))
 
 
+def _frozen_wall() -> float:
+    """The wall clock of a send on simulated time: it does not move."""
+    return 0.0
+
+
 class BusPort:
     """Send and receive on one python-can bus, with counts, health and bounded waits.
 
     ``realtime`` False (simulated time): a full transmit queue is retried at
-    once (waiting would change nothing on a simulated clock)."""
+    once, and only the retry count bounds the retries (waiting, or a wall-clock
+    budget, would change nothing on a simulated clock but make the count
+    depend on how busy the host is)."""
 
     def __init__(self, bus: can.BusABC, node: str, *, log_interval_s: float = 1.0,
                  logger_: logging.Logger | None = None, realtime: bool = True,
@@ -68,7 +75,8 @@ class BusPort:
         self.log = RateLimitedLog(logger_ or logger, log_interval_s)
         self.rejections = Rejections(node, self.log)
         self.health = health if health is not None else BusHealth()
-        self._sender = BoundedSender(bus, self.health, wait=time.sleep if realtime else None)
+        self._sender = BoundedSender(bus, self.health, wait=time.sleep if realtime else None,
+                                     wall=time.monotonic if realtime else _frozen_wall)
         # frames per ID, bounded (hil.common.idcounts): the node's matrix exactly
         self.sent = IdCounts()
         self.received = IdCounts()

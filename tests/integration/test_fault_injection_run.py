@@ -132,7 +132,11 @@ def test_a_full_transmit_queue_is_retried_within_bounds_and_counted(tmp_path: Pa
     transmit = _json(run, "controller_summary.json")["transmit"]
     faults = _json(run, "faults.json")["controller"]["tx"]
     assert faults["enobufs"] >= 1
-    assert transmit["retries"] >= 1 and transmit["dropped"] >= 1
+    # on the simulated clock only the retry count bounds the retries (2 a send),
+    # whatever the host's load: every refused send was tried three times
+    assert transmit["dropped"] >= 1
+    assert transmit["retries"] == 2 * transmit["dropped"]
+    assert faults["enobufs"] == 3 * transmit["dropped"]
 
 
 def _status(argv: list[str]) -> int:
