@@ -1,8 +1,8 @@
-"""``hil car``: a car emulator as its own process: model (5) with the car's
-parameters behind emulated EPS/ACC units that speak the car's CAN (its
-frames at its rates, counters, checksums; command checks, cadence, limits,
-faults reported as the real units do). For the gateway's tests and demos
-(docs/vehicle.md).
+"""``hil car``: a car emulator as its own process: the car's motion
+(opendbc's single-track model with the car's parameters) behind emulated
+EPS/ACC units that speak the car's CAN (its frames at its rates, counters,
+checksums; command checks, cadence, limits, faults reported as the real
+units do). For the gateway's tests and demos (docs/vehicle.md).
 
     hil car --car TESLA_MODEL_3 --car-interface socketcan --car-channel vcan1 \\
             --adas-channel vcan2 --scenario round-smooth --truth runs/x/truth.csv
@@ -26,7 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.vehicle.cars import PROFILES
 
     parser = subparsers.add_parser(
-        "car", help="car emulator: model (5) behind a car's own CAN (opendbc)",
+        "car", help="car emulator: the car's motion behind its own CAN (opendbc)",
         description=__doc__, formatter_class=HelpFormatter)
     parser.add_argument("--car", required=True, choices=sorted(PROFILES),
                         help="opendbc platform of the car")

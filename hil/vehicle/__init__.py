@@ -18,7 +18,9 @@ Modules
 ``hil.vehicle.tesla``, ``hil.vehicle.ford``
                           per-car facts: sensors for the estimator, the
                           emulated ECUs (EPS, ACC) and the frames they send
-``hil.vehicle.car_emulator``  a car that speaks its own CAN: model (5) + the
+``hil.vehicle.car_model``     the emulated car's motion: opendbc's linear single
+                          track at every speed (exact low-speed integration), pure
+``hil.vehicle.car_emulator``  a car that speaks its own CAN: the car's motion + the
                           emulated ECUs, pure core and a node shell
 ``hil.vehicle.closed_loop``   car side + emulator + the paper's controller on
                           two ends of a virtual bus (validation driver)

@@ -1,4 +1,4 @@
-"""A car that speaks its own CAN: model (5) behind emulated ECUs.
+"""A car that speaks its own CAN: the car's motion behind emulated ECUs.
 
 :class:`CarEmulator` is the pure core (frames in, frames out, time passed
 in); :class:`CarEmulatorNode` is its thin shell on python-can buses (one
@@ -13,29 +13,24 @@ bus per opendbc bus number, passed in). One :meth:`CarEmulator.step` is one
    as the car's DBC defines them — including the ECUs' status (a fault shows
    in the frames the port's CarState reads, as a real EPS/ACC reports it);
 3. the ECUs turn the accepted commands into T and δ (see the car's module:
-   ``hil.vehicle.tesla`` / ``hil.vehicle.ford``), held over the cycle, and model (5)
-   advances by RK4 (``plant_emulator.model.rk4_advance``, 1 ms steps).
+   ``hil.vehicle.tesla`` / ``hil.vehicle.ford``), held over the cycle, and the
+   car's motion advances (``hil.vehicle.car_model.advance``, 1 ms steps).
 
 Frames received between two steps are checked as they come
 (:meth:`CarEmulator.receive`): length, checksum and counter where the DBC has
 them, then the ECU's own range checks; a bad frame is rejected (counted) and
 latches the ECU's fault.
 
-Parameters: model (5) with the car port's mass, CG position (centerToFront),
-yaw inertia and axle cornering stiffnesses (opendbc's scaled estimates);
-h, f, k₁, k₂ and the tyre speed floor from Table 1 (docs/vehicle.md).
-Standstill: the emulated car stands still until the drive force exceeds
-the rolling resistance f·m·g, and a step that ends with u <= 0 stops it
-(u = v = r = 0, no reverse gear is modelled). While standing, model (5) is
-not integrated: with its tyre speed floor it would otherwise yaw and slide a
-standing car sideways under a steering angle (C_f δ acts at u = 0), and its
-rolling-resistance and steering terms would push it backwards; a braked car
-on its wheels does neither. For the same reason, below ``rolling_speed_mps``
-(1 m/s) the steering angle model (5) receives is scaled by u / 1 m/s: a tyre
-builds lateral force only by rolling (its relaxation length), so a car
-creeping off with the wheel turned does not slide sideways. The frames report
-the EPS angle itself; at and above 1 m/s (the paper's round runs at 1.26 m/s)
-model (5) is integrated exactly as printed.
+Motion (``hil.vehicle.car_model``): opendbc's linear single-track model with
+the car port's mass, CG position (centerToFront), yaw inertia and axle
+cornering stiffnesses (opendbc's scaled estimates), without a tyre speed
+floor, integrated exactly over each step so that it stays regular down to
+standstill (its steady-state yaw rate is opendbc's ``VehicleModel``'s at every
+speed); rolling resistance and drag from Table 1 (docs/vehicle.md, "Low
+speed"). Standstill: the emulated car stands still until the drive force
+exceeds the rolling resistance f·m·g, and a step that ends with u <= 0 stops
+it (u = v = r = 0, no reverse gear is modelled): a braked car on its wheels
+neither rolls back nor creeps. The frames report the EPS angle itself.
 
 Ground truth (state, applied T and δ) is kept for the indices.
 """
@@ -46,7 +41,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, NamedTuple
 
-from plant_emulator.model import VehicleParams, derivative, model_coefficients, rk4_advance
+from hil.vehicle import car_model
+from hil.vehicle.car_model import CarModelParams
 from hil.vehicle.carport import CanFrame, open_car_params
 from hil.vehicle.cars import CarProfile, CommandSpec, get_profile
 from hil.vehicle.dbcview import CounterCheck, FrameView
@@ -75,9 +71,6 @@ class EmulatorConfig:
     plant_dt_s: float = 0.001  # RK4 step [s]
     # below this speed the car reports standstill [m/s]
     standstill_speed_mps: float = 0.01
-    # below this speed model (5) gets δ·u/rolling_speed (lateral tyre force
-    # needs rolling; see the module docstring) [m/s]
-    rolling_speed_mps: float = 1.0
 
     def __post_init__(self) -> None:
         ratio = self.step_s / self.plant_dt_s
@@ -296,17 +289,19 @@ def rate_limited(target: float, current: float, down: float, up: float) -> float
 
 # --------------------------------------------------------------- the core
 class CarEmulator:
-    """Model (5) + the car's emulated ECUs (pure: no can, no clock)."""
+    """The car's motion (``hil.vehicle.car_model``) + its emulated ECUs (pure:
+    no can, no clock). ``params``: the car's true figures (default: the car
+    port's; a robustness study passes perturbed ones the law does not know)."""
 
     def __init__(self, platform: str, initial_state: Iterable[float],
-                 params: VehicleParams | None = None, config: EmulatorConfig | None = None,
+                 params: CarModelParams | None = None, config: EmulatorConfig | None = None,
                  driver: DriverInputs | None = None,
                  fingerprint: dict[int, dict[int, int]] | None = None) -> None:
         self.profile: CarProfile = get_profile(platform)
         self.config = config or EmulatorConfig()
         _, self.port_params = open_car_params(platform, fingerprint)
-        self.params = params or self.port_params.vehicle_params()
-        self._coefficients = model_coefficients(self.params)
+        self.params = params or CarModelParams.from_port(self.port_params)
+        self._coefficients = car_model.coefficients(self.params)
         state = tuple(float(s) for s in initial_state)
         if len(state) != 6 or not all(math.isfinite(s) for s in state):
             raise ValueError(f"initial_state must be 6 finite numbers, got {state!r}")
@@ -323,7 +318,6 @@ class CarEmulator:
         self.truth: VehicleTruth | None = None
         self.received = 0
         self.sent = 0
-        rk4_advance(self.state, 0.0, 0.0, self.config.plant_dt_s, 0, self._coefficients)
 
     def set_driver(self, **changes: Any) -> None:
         for key, value in changes.items():
@@ -341,9 +335,11 @@ class CarEmulator:
 
     def motion(self, t_s: float, traction_n: float, steering_rad: float) -> Motion:
         x, y, psi, u, v, r = self.state
-        d = derivative(t_s, self.state, traction_n, steering_rad, self.params)
-        return Motion(t_s, x, y, psi, u, v, r, float(d[3]), float(d[4]) + u * r,
-                      float(d[3]) - v * r, steering_rad, traction_n)
+        if self.standing:  # held by the brakes: no acceleration
+            return Motion(t_s, x, y, psi, u, v, r, 0.0, 0.0, 0.0, steering_rad, traction_n)
+        d = car_model.derivative(self.state, traction_n, steering_rad, self._coefficients)
+        return Motion(t_s, x, y, psi, u, v, r, d[3], d[4] + u * r, d[3] - v * r,
+                      steering_rad, traction_n)
 
     def step(self, t_s: float) -> list[CanFrame]:
         """One cycle at ``t_s``: supervise, send the frames due (state at
@@ -365,9 +361,8 @@ class CarEmulator:
             self.standing = False
         if not self.standing:
             substeps = round(self.config.step_s / self.config.plant_dt_s)
-            rolling = min(1.0, max(self.state[3], 0.0) / self.config.rolling_speed_mps)
-            state = rk4_advance(self.state, traction, steering * rolling,
-                                self.config.plant_dt_s, substeps, self._coefficients)
+            state = car_model.advance(self.state, traction, steering,
+                                      self.config.plant_dt_s, substeps, self._coefficients)
             if state[3] <= 0.0:  # no reverse: the car stops, it does not roll back
                 state = (state[0], state[1], state[2], 0.0, 0.0, 0.0)
                 self.standing = True

@@ -4,20 +4,21 @@ a car measures. Pure: no can, no clock; time passed in.
 A car gives speed, yaw rate (or wheel speeds), lateral acceleration and the
 steering angle — not X, Y, ψ or v. :class:`PoseEstimator` provides them:
 
-* **v, r**: a Kalman filter over the linear bicycle model ``ẋ = A(u) x + B w``,
-  x = [v, r], with opendbc's matrices (``opendbc.car.vehicle_model
-  .create_dyn_state_matrices``, the car port's mass, inertia, CG position and
-  axle cornering stiffnesses), discretised exactly for held inputs. The tyre
-  terms (1/u) are evaluated at max(u, ``speed_floor_mps``), the reading model
-  (5) uses (docs/model.md); the kinematic −u·r term keeps the true u. Inputs
-  w = [δ, T·δ]: the drive force T, where the car side knows it, enters through
-  model (5)'s T·δ terms. Below ``rolling_speed_mps`` (1 m/s) δ is scaled by
-  u / 1 m/s, the low-speed tyre reading of the emulated car
-  (``hil.vehicle.car_emulator``: lateral tyre force needs rolling); without it the
-  observer expects model (5)'s large standstill sideslip. Measurements: the
-  yaw rate r and, where the car has it, the lateral acceleration
-  a_y = v̇ + u r. (With r alone v is observable through the A[1,0] coupling,
-  C_f a − C_r b ≠ 0.)
+* **v, r**: a Kalman filter over the car's linear single-track model
+  ``ẋ = A(u) x + B w``, x = [v, r]: opendbc's matrices
+  (``opendbc.car.vehicle_model.create_dyn_state_matrices`` with the car port's
+  mass, inertia, CG position and axle cornering stiffnesses) plus the drive
+  force's T·δ coupling, exactly the model the car emulator moves by
+  (``hil.vehicle.car_model``): no tyre speed floor, and the prediction over
+  each sample interval is the exact zero-order-hold solution
+  x⁺ = x_ss + e^{A dt}(x − x_ss), in closed form and regular down to
+  standstill (at low speed it converges to the kinematic single track).
+  Inputs w = [δ, T·δ]: the drive force T, where the car side knows it.
+  Measurements: the yaw rate r and, where the car has it and above
+  ``lateral_accel_min_speed_mps``, the lateral acceleration a_y = v̇ + u r
+  (below that speed its 1/u row is ill-conditioned and the lateral state is
+  at its kinematic steady state within milliseconds anyway). (With r alone v
+  is observable through the A[1,0] coupling, C_f a − C_r b ≠ 0.)
 * **u**: the car's speed.
 * **X, Y, ψ**: dead reckoning from a local origin, trapezoidal in time:
   ψ integrates the measured r, (X, Y) integrate u cos ψ − v sin ψ and
@@ -36,13 +37,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numpy as np
-from opendbc.car.vehicle_model import VehicleModel, create_dyn_state_matrices
-
 from controller_app.law.types import Measurement
+from hil.vehicle import car_model
+from hil.vehicle.car_model import CarModelParams
 
 
 @dataclass(frozen=True)
@@ -53,10 +53,10 @@ class EstimatorParams:
     center_to_front_m: float  # a [m]
     tire_stiffness_front_npr: float  # C_f, axle [N/rad]
     tire_stiffness_rear_npr: float  # C_r, axle [N/rad]
-    speed_floor_mps: float = 5.0  # tyre terms at max(u, floor), as model (5) [m/s]
-    rolling_speed_mps: float = 1.0  # δ scaled by u / this below it (low-speed tyre) [m/s]
-    # process noise: what the linear bicycle model leaves out of model (5)
-    # (the f·m·h·u·r term, the error of the assumed T, parameter errors), as white
+    # a_y is used as a measurement from this speed on (module docstring) [m/s]
+    lateral_accel_min_speed_mps: float = 1.0
+    # process noise: what the linear single-track model leaves out of the car
+    # (the error of the assumed T, parameter errors, the road), as white
     # accelerations [m/s² per sqrt(s)], [rad/s² per sqrt(s)]
     process_noise_v: float = 0.5
     process_noise_r: float = 0.5
@@ -77,6 +77,15 @@ class EstimatorParams:
                    tire_stiffness_front_npr=port_params.tire_stiffness_front_npr,
                    tire_stiffness_rear_npr=port_params.tire_stiffness_rear_npr)
         return replace(base, **overrides)
+
+    def model_params(self) -> CarModelParams:
+        """The single-track model's parameters (``hil.vehicle.car_model``)."""
+        return CarModelParams(
+            mass_kg=self.mass_kg, yaw_inertia_kgm2=self.yaw_inertia_kgm2,
+            cg_to_front_m=self.center_to_front_m,
+            cg_to_rear_m=self.wheelbase_m - self.center_to_front_m,
+            cornering_front_npr=self.tire_stiffness_front_npr,
+            cornering_rear_npr=self.tire_stiffness_rear_npr)
 
 
 class PoseEstimate(NamedTuple):
@@ -105,36 +114,13 @@ def _inv2(m: np.ndarray) -> np.ndarray:
     return np.array(((d, -b), (-c, a))) / det
 
 
-def expm2(a_mat: np.ndarray, t_s: float) -> np.ndarray:
-    """exp(A t) of a 2x2 matrix in closed form (Cayley-Hamilton): with
-    s = tr(A)/2 and q² = (a − d)²/4 + b c, exp(A t) = e^(s t) [f₀ I + f₁ (A − s I)],
-    f₀, f₁ = cosh(q t), sinh(q t)/q (q² > 0), cos, sin/q (q² < 0), 1, t (q = 0)."""
-    (a, b), (c, d) = a_mat
-    s = 0.5 * (a + d)
-    q2 = 0.25 * (a - d) ** 2 + b * c
-    if q2 > 1e-12:
-        q = math.sqrt(q2)
-        f0, f1 = math.cosh(q * t_s), math.sinh(q * t_s) / q
-    elif q2 < -1e-12:
-        q = math.sqrt(-q2)
-        f0, f1 = math.cos(q * t_s), math.sin(q * t_s) / q
-    else:
-        f0, f1 = 1.0, t_s
-    return math.exp(s * t_s) * (f0 * _I2 + f1 * (a_mat - s * _I2))
-
-
 class PoseEstimator:
     """Dead reckoning + bicycle-model observer (see the module docstring)."""
 
     def __init__(self, params: EstimatorParams, origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
                  ) -> None:
         self.params = params
-        self._vm = VehicleModel(SimpleNamespace(
-            mass=params.mass_kg, rotationalInertia=params.yaw_inertia_kgm2,
-            wheelbase=params.wheelbase_m, centerToFront=params.center_to_front_m,
-            steerRatioRear=0.0, tireStiffnessFront=params.tire_stiffness_front_npr,
-            tireStiffnessRear=params.tire_stiffness_rear_npr,
-            steerRatio=1.0))  # B per road-wheel angle
+        self._c = car_model.coefficients(params.model_params())
         self._q_rate = np.diag([params.process_noise_v ** 2, params.process_noise_r ** 2])
         self.reset(origin)
 
@@ -159,25 +145,29 @@ class PoseEstimator:
 
     # ----------------------------------------------------------------- model
     def matrices(self, u_mps: float) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous (A, B) at speed u, inputs [δ, T·δ]: opendbc's bicycle
-        model (tyre terms at max(u, floor), the kinematic −u·r at the true u)
-        and model (5)'s drive-force coupling T·δ (1/m in v̇, a/I in ṙ)."""
-        u_eff = max(u_mps, self.params.speed_floor_mps)
-        a_mat, b_mat = create_dyn_state_matrices(u_eff, self._vm)
-        a_mat = a_mat.copy()
-        a_mat[0, 1] += u_eff - u_mps
-        b = np.empty((2, 2))
-        b[:, 0] = b_mat[:, 0]
-        b[:, 1] = (1.0 / self.params.mass_kg,
-                   self.params.center_to_front_m / self.params.yaw_inertia_kgm2)
+        """Continuous (A, B) at speed u > 0, inputs [δ, T·δ]: opendbc's
+        single-track model (``create_dyn_state_matrices``, no speed floor) and
+        the drive force's coupling T·δ (1/m in v̇, a/I in ṙ)."""
+        c = self._c
+        inv_u = 1.0 / u_mps
+        a_mat = np.array(((c.a11 * inv_u, c.a12_m * inv_u - u_mps),
+                          (c.a21 * inv_u, c.a22 * inv_u)))
+        b = np.array(((c.cf * c.inv_m, c.inv_m), (c.a * c.cf * c.inv_i, c.a * c.inv_i)))
         return a_mat, b
 
-    def _discrete(self, u_mps: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Exact zero-order-hold discretisation: Φ = e^(A dt), Γ = A⁻¹ (Φ − I) B."""
-        a_mat, b = self.matrices(u_mps)
-        phi = expm2(a_mat, dt_s)
-        gamma = _inv2(a_mat) @ ((phi - _I2) @ b)
-        return phi, gamma
+    def _predict(self, u_mps: float, dt_s: float, delta_rad: float, traction_n: float
+                 ) -> np.ndarray:
+        """The exact zero-order-hold prediction of [v, r] over dt (u, δ, T held);
+        returns the transition matrix Φ = e^{A dt} (0 at standstill)."""
+        c = self._c
+        u = max(u_mps, 0.0)
+        v, r = (float(x) for x in self.state)
+        v, r = car_model.lateral_step(v, r, u, traction_n, delta_rad, dt_s, c)
+        self.state = np.array((v, r))
+        if u <= car_model.FROZEN_SPEED_MPS:
+            return np.zeros((2, 2))
+        p00, p01, p10, p11 = car_model.transition(u, dt_s, c)
+        return np.array(((p00, p01), (p10, p11)))
 
     # ------------------------------------------------------------------ step
     def step(self, t_s: float, speed_mps: float, yaw_rate_radps: float | None,
@@ -213,22 +203,19 @@ class PoseEstimator:
         if not dt > 0.0:
             return self.estimate()
         # observer: predict over [t_prev, t] with the held δ, then measure
-        phi, gamma = self._discrete(self.u, dt)
-        delta_eff = self._effective_delta(self.u, self._delta)
-        self.state = phi @ self.state + gamma @ np.array((delta_eff, self._traction * delta_eff))
+        phi = self._predict(self.u, dt, self._delta, self._traction)
         q = self._q_rate * dt
         self.cov = phi @ self.cov @ phi.T + q
-        a_now, b_now = self.matrices(speed_mps)
         rows, values, noise = [], [], []
         if yaw is not None:
             rows.append([0.0, 1.0])
             values.append(yaw)
             noise.append(self.params.yaw_rate_noise_radps ** 2)
-        if lat is not None:
-            # a_y = v̇ + u r = A[0]·x + B[0] δ + u r
+        if lat is not None and speed_mps >= self.params.lateral_accel_min_speed_mps:
+            # a_y = v̇ + u r = A[0]·x + B[0] w + u r
+            a_now, b_now = self.matrices(speed_mps)
             rows.append([a_now[0, 0], a_now[0, 1] + speed_mps])
-            delta_now = self._effective_delta(speed_mps, road_wheel_angle_rad)
-            values.append(lat - (b_now[0, 0] + b_now[0, 1] * traction_n) * delta_now)
+            values.append(lat - (b_now[0, 0] + b_now[0, 1] * traction_n) * road_wheel_angle_rad)
             noise.append(self.params.lateral_accel_noise_mps2 ** 2)
         if rows:
             h = np.array(rows)
@@ -252,9 +239,6 @@ class PoseEstimator:
         self.samples += 1
         self.valid = sensors_valid
         return self.estimate()
-
-    def _effective_delta(self, u_mps: float, delta_rad: float) -> float:
-        return delta_rad * min(1.0, max(u_mps, 0.0) / self.params.rolling_speed_mps)
 
     def _velocity(self) -> tuple[float, float]:
         v = float(self.state[0])

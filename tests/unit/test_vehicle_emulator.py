@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 
+import numpy as np
 import pytest
 
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
@@ -365,3 +366,33 @@ def test_emulator_sends_every_message_the_ports_car_state_reads(car):
         assert {name for bus, name in read if bus == 0} == {
             "DI_speed", "DI_systemStatus", "ESP_status", "EPAS3S_sysStatus", "DI_state", "ESP_B",
             "UI_warning", "ESP_wheelSpeeds"}
+
+
+@pytest.mark.parametrize("car", CARS)
+@pytest.mark.parametrize("u0", [0.5, 1.26, 10.0])
+def test_the_emulated_car_turns_like_opendbcs_vehicle_model(car, u0):
+    """Through the port and the emulated ECUs: a held road-wheel angle at a held
+    speed yaws as opendbc's VehicleModel says, within 2 % (issue 22), at
+    walking pace too (model (5)'s tyre floor made it 4-10× too much there).
+    The angle: round-smooth's 0.29 rad on the Tesla, within the Ford's
+    curvature range (0.02 1/m: 0.054 rad) on the Ford, 0.02 rad at 10 m/s."""
+    from hil.vehicle.fidelity import yaw_rate_ratio
+
+    delta = 0.02 if u0 > 5.0 else (0.29 if car == "TESLA_MODEL_3" else 0.05)
+    h = Harness(car)
+    h.run(1.2)
+    mass = h.port.params.mass_kg
+    rows = []
+    for _ in range(1500):
+        u = h.emulator.state[3]
+        accel = min(1.5, max(-1.0, 0.25 + 4.0 * (u0 - u)))
+        h.cycle(traction=accel * mass, steering=delta, active=True)
+        truth = h.emulator.truth
+        rows.append((truth.t_s, truth.u_mps, truth.r_radps, truth.steering_rad))
+    t, u, r, d = (np.array(col) for col in zip(*rows))
+    last = t >= t[-1] - 3.0
+    assert abs(np.median(u[last]) / u0 - 1.0) < 0.05
+    assert np.ptp(d[last]) == 0.0 and d[-1] == pytest.approx(delta, abs=2e-4)  # the port's LSB
+    ratio = yaw_rate_ratio(car, t[last], u[last], r[last], d[last])
+    assert ratio["samples"] > 100
+    assert 0.98 <= ratio["min"] <= ratio["max"] <= 1.02, ratio

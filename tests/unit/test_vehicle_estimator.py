@@ -69,16 +69,17 @@ def test_heading_integrates_the_measured_yaw_rate_exactly():
     assert e.r_radps == 0.2
 
 
+@pytest.mark.parametrize("speed", ["fast", "slow"])
 @pytest.mark.parametrize("lateral", [False, True])
-def test_observer_converges_to_opendbcs_steady_state(lateral):
-    """Constant u (above the tyre floor) and δ, measurements consistent with
-    opendbc's steady state: v̂ -> its v_ss."""
+def test_observer_converges_to_opendbcs_steady_state(lateral, speed):
+    """Constant u and δ, measurements consistent with opendbc's steady state:
+    v̂ -> its v_ss, at speed and at walking pace (no tyre speed floor)."""
     params, port = _params("FORD_ESCAPE_MK4")
+    cp, _ = open_car_params("FORD_ESCAPE_MK4")
+    vm = VehicleModel(cp)
     est = PoseEstimator(params)
-    u, delta = 12.0, 0.02
-    vm = est._vm
-    v_ss, r_ss = (float(x) for x in dyn_ss_sol(delta, u, 0.0, vm).ravel())
-    assert isinstance(vm, VehicleModel)
+    u, delta = (12.0, 0.02) if speed == "fast" else (0.8, 0.3)
+    v_ss, r_ss = (float(x) for x in dyn_ss_sol(delta * cp.steerRatio, u, 0.0, vm).ravel())
     for k in range(2001):
         e = est.step(k * DT, u, r_ss, u * r_ss if lateral else None, delta)
     assert e.v_mps == pytest.approx(v_ss, abs=1e-6)
@@ -123,7 +124,8 @@ def test_non_finite_sensor_makes_the_estimate_invalid_without_moving_it():
     assert good.valid and not bad.valid
     assert (bad.x_m, bad.y_m, bad.psi_rad) == (good.x_m, good.y_m, good.psi_rad)
     with pytest.raises(ValueError):
-        EstimatorParams.from_port(open_car_params("TESLA_MODEL_3")[1], speed_floor_mps=0.0)
+        EstimatorParams.from_port(open_car_params("TESLA_MODEL_3")[1],
+                                  lateral_accel_min_speed_mps=0.0)
 
 
 # ------------------------------------------------------- the round scenario
