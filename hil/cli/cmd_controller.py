@@ -39,8 +39,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="control law")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="periodic = both commands every sample (time-triggered baseline); "
-                             "by default the controller's own (event for et-acc/et-dac, "
-                             "periodic for rdc)")
+                             "by default the controller's own (event for et-acc/et-dac/"
+                             "et-acc-smooth/et-acc-car, periodic for rdc/stanley)")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         type=cliargs.override,
                         help="controller parameter override (repeatable)")
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.runner.cli import (limits_from_args, parse_overrides, secoc_key_from_args,
                                 with_faults)
     from hil.runner.options import RunOptions
-    from hil.runner.setup import prepare
+    from hil.runner.setup import prepare, write_law_outputs
     from hil.telemetry.runpart import sink_from_args
 
     stop = StopFlag()
@@ -113,7 +113,9 @@ def run(args: argparse.Namespace) -> int:
     record = CsvControllerRecord(args.out)
     try:
         sink = sink_from_args(args)
-        node = ControllerNode(bus, setup.codec, setup.make_law(), setup.scenario.reference,
+        law = setup.make_law()
+        write_law_outputs(law, args.out)  # the re-timed reference of a governed law
+        node = ControllerNode(bus, setup.codec, law, setup.scenario.reference,
                               trigger_mode=setup.trigger_mode, config=setup.controller_config,
                               arm=args.arm, sink=sink, record=record,
                               initial_psi_rad=setup.scenario.initial_state[2],

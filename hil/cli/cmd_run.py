@@ -78,8 +78,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="replace the run already in --out (its files are removed first)")
     parser.add_argument("--trigger-mode", choices=("event", "periodic"), default=None,
                         help="periodic = both commands every sample (time-triggered baseline); "
-                             "by default the controller's own (event for et-acc/et-dac, "
-                             "periodic for rdc)")
+                             "by default the controller's own (event for et-acc/et-dac/"
+                             "et-acc-smooth/et-acc-car, periodic for rdc/stanley)")
     parser.add_argument("--duration", type=cliargs.duration(), default=None,
                         help="scenario time [s], at most 1e6; by default the scenario's")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,

@@ -74,12 +74,13 @@ class TruthRecord:
 
 
 def car_knowledge(params: Any) -> dict[str, float]:
-    """What the law knows of the vehicle: the car port's parameters
-    (:class:`hil.vehicle.carport.CarPortParams`), as a user would configure them."""
-    p = params
-    return {"mass_kg": p.mass_kg, "yaw_inertia_kgm2": p.yaw_inertia_kgm2,
-            "cg_to_front_m": p.center_to_front_m,
-            "cornering_front_npr": p.tire_stiffness_front_npr}
+    """What the paper's laws know of the vehicle: the car port's parameters
+    (:class:`hil.vehicle.carport.CarPortParams`), as a user would configure them
+    (``hil.vehicle.envelope.paper_knowledge``; the car-grade laws get the car's
+    actuator envelope, ``hil.vehicle.envelope.law_knowledge``)."""
+    from hil.vehicle.envelope import paper_knowledge
+
+    return paper_knowledge(params)
 
 
 def run_chain(options: RunOptions) -> dict[str, Any]:
@@ -89,7 +90,6 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     from controller_app.loop import ControllerNode
     from hil.common.recorder import BusRecorder
     from hil.runner.options import replace
-    from hil.runner.setup import make_law
     from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, EmulatorConfig
     from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side
 
@@ -152,10 +152,9 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                                   secoc_key=options.secoc_key),
                               on_applied=applied)
         # the law knows the car it drives (what a user would configure), unless told
-        knowledge = {k: v for k, v in car_knowledge(side.port.params).items()
-                     if k not in options.controller_overrides}
-        law, _ = make_law(options.controller, options.trigger_mode,
-                          {**knowledge, **options.controller_overrides})
+        # (hil.runner.setup.law_overrides), and the scenario (a governed law re-times it)
+        law = setup.make_law()
+        setup.write_law_outputs(run_dir)
         record = TruthRecord(CsvControllerRecord(run_dir), run_dir / TRUTH,
                              lambda: emulator.truth, lambda: side.status().engaged,
                              sink=ctx.sink)

@@ -35,6 +35,7 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
     setup = prepare(options)
     run_dir = options.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
+    setup.write_law_outputs(run_dir)
     channel = f"hil-run-{uuid.uuid4().hex[:12]}"  # private: concurrent runs do not mix
     bus_config = {"interface": "virtual", "channel": channel}
     ctx = RunContext(run_dir, True, bus_config, setup.scenario.name, options.controller,

@@ -129,11 +129,10 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
     interrupted = False
     car_buses = car_bus_configs(options) if options.car else {}
     law_params: list[str] = []
-    if options.car:
-        from hil.runner.chain import car_knowledge
-        from hil.vehicle.carport import open_car_params
+    if options.car:  # the controller process is told the car it drives
+        from hil.vehicle.envelope import law_knowledge
 
-        knowledge = car_knowledge(open_car_params(options.car)[1])
+        knowledge = law_knowledge(options.controller, options.car)
         law_params = [f"--param={k}={v!r}" for k, v in knowledge.items()
                       if k not in options.controller_overrides]
 

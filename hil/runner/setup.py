@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 from hil.runner.options import RunOptions
@@ -13,19 +14,87 @@ MAX_DURATION_S = 1.0e6
 
 
 def make_law(name: str, trigger_mode: str | None = None,
-             overrides: dict[str, Any] | None = None) -> tuple[Any, str]:
+             overrides: dict[str, Any] | None = None, scenario: Any = None,
+             duration_s: float | None = None) -> tuple[Any, str]:
     """``make_controller(name, ...)`` and the trigger mode it actually uses
-    (``None``: the controller's default: event for ET-ACC/ET-DAC, periodic
-    for RDC)."""
-    from controller_app.law import make_controller
+    (``None``: the controller's default: event for ET-ACC/ET-DAC/ET-ACC-car,
+    periodic for RDC and Stanley). With ``scenario`` a law that re-times its
+    reference (the car-grade ones) is given it (``prepare_law``)."""
+    from controller_app.law import make_controller, prepare_law
 
     kwargs = dict(overrides or {})
     if trigger_mode is not None:
         kwargs["trigger_mode"] = trigger_mode
     law = make_controller(name, **kwargs)
+    if scenario is not None:
+        prepare_law(law, scenario.reference,
+                    scenario.duration_s if duration_s is None else duration_s,
+                    scenario.initial_state)
     params = getattr(law, "params", None)
     actual = getattr(params, "trigger_mode", None) or trigger_mode or "event"
     return law, actual
+
+
+def dbc_envelope(codec: Any, mass_kg: float) -> dict[str, float]:
+    """The actuator envelope of the project's link as ``make_controller``
+    overrides (``controller_app.law.envelope.ActuatorEnvelope`` fields): the
+    DBC's ranges and resolutions of T and δ, T as an acceleration of the
+    vehicle the law knows (``mass_kg``); commands go out at the state cycle."""
+    traction = codec.signal_spec(codec.messages_of_class("traction")[0],
+                                 codec.spec(codec.messages_of_class("traction")[0]).fields[0][0])
+    steering = codec.signal_spec(codec.messages_of_class("steering")[0],
+                                 codec.spec(codec.messages_of_class("steering")[0]).fields[0][0])
+    t_lo, t_hi = traction.to_physical(traction.raw_min), traction.to_physical(traction.raw_max)
+    d_lo, d_hi = steering.to_physical(steering.raw_min), steering.to_physical(steering.raw_max)
+    period = codec.cycle_time_s(codec.messages_of_class("state")[0])
+    return {"mass_kg": mass_kg, "accel_min_mps2": t_lo / mass_kg, "accel_max_mps2": t_hi / mass_kg,
+            "accel_resolution_mps2": traction.scale / mass_kg, "accel_frame_s": period,
+            "steer_max_rad": min(-d_lo, d_hi), "steer_resolution_rad": steering.scale,
+            "steer_frame_s": period}
+
+
+def law_overrides(options: RunOptions, codec: Any) -> dict[str, Any]:
+    """The run's ``make_controller`` overrides: what the law knows of the vehicle
+    it drives — the car's envelope (car-grade laws) or its m, I, a, C_f (the
+    paper's laws) with ``--car``, the link's DBC envelope for the car-grade laws
+    on the plant emulator — under the user's own overrides."""
+    from controller_app.law import ENVELOPE_CONTROLLERS
+    from controller_app.law.envelope import ActuatorEnvelope
+
+    user = dict(options.controller_overrides)
+    if options.car:
+        from hil.vehicle.envelope import law_knowledge
+
+        known = law_knowledge(options.controller, options.car)
+    elif options.controller in ENVELOPE_CONTROLLERS:
+        known = dbc_envelope(codec, float(user.get("mass_kg", ActuatorEnvelope().mass_kg)))
+    else:
+        known = {}
+    return {**known, **user}
+
+
+RETIMED_REFERENCE = "reference_retimed.csv"  # the governed reference, in the run folder
+
+
+def write_law_outputs(law: Any, run_dir: Path) -> Path | None:
+    """``reference_retimed.csv``: the re-timed reference of a law that has one
+    (``controller_app.law.governor.ROW_COLUMNS``; t is the run's time, tau_s
+    the scenario's time it has reached, locked 1 where they are equal)."""
+    import csv
+
+    from controller_app.law.governor import ROW_COLUMNS
+
+    rows_of = getattr(law, "reference_rows", None)
+    rows = rows_of() if rows_of is not None else None
+    if rows is None:
+        return None
+    path = Path(run_dir) / RETIMED_REFERENCE
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(ROW_COLUMNS)
+        for row in rows:
+            writer.writerow([repr(float(v)) for v in row])
+    return path
 
 
 def get_scenario(name: str, waypoint_speed_mps: float | None = None) -> Any:
@@ -57,6 +126,12 @@ class RunSetup:
     controller_config: Any  # controller_app.loop.ControllerConfig
     plant_config: Any  # plant_emulator.loop.PlantConfig (with the steering actuator)
     vehicle_params: Any = None  # plant_emulator.model.VehicleParams of the plant (model (5))
+    law_overrides: dict[str, Any] | None = None  # what make_law passes (knowledge + user's)
+
+    def write_law_outputs(self, run_dir: Path) -> Path | None:
+        """The law's own run-folder files (``reference_retimed.csv``), from a law
+        built as the run's (same parameters, same scenario: the same plan)."""
+        return write_law_outputs(self.make_law(), run_dir)
 
 
 def prepare(options: RunOptions) -> RunSetup:
@@ -70,8 +145,8 @@ def prepare(options: RunOptions) -> RunSetup:
     scenario = get_scenario(options.scenario, options.waypoint_speed_mps)
     duration = scenario.duration_s if options.duration_s is None else float(options.duration_s)
     codec = Codec()
-    _, trigger_mode = make_law(options.controller, options.trigger_mode,
-                               options.controller_overrides)
+    overrides = law_overrides(options, codec)
+    _, trigger_mode = make_law(options.controller, options.trigger_mode, overrides)
     vehicle, actuator = plant_parameters(options.plant_params)
     plant_overrides = dict(options.plant_overrides)
     if options.plant_params:
@@ -85,13 +160,14 @@ def prepare(options: RunOptions) -> RunSetup:
         plant_overrides["secoc_key"] = options.secoc_key
     return RunSetup(
         codec=codec, scenario=scenario, duration_s=duration, trigger_mode=trigger_mode,
-        make_law=lambda: make_law(options.controller, options.trigger_mode,
-                                  options.controller_overrides)[0],
+        make_law=lambda: make_law(options.controller, options.trigger_mode, overrides,
+                                  scenario, duration)[0],
         controller_config=ControllerConfig.from_codec(
             codec, duration_s=duration, limits=options.limits,
             heartbeat_period_s=options.heartbeat_period_s,
             state_timeout_s=options.state_timeout_s, secoc_key=options.secoc_key),
-        plant_config=PlantConfig.from_codec(codec, **plant_overrides), vehicle_params=vehicle)
+        plant_config=PlantConfig.from_codec(codec, **plant_overrides), vehicle_params=vehicle,
+        law_overrides=overrides)
 
 
 def run_info(engine: str, clock: str, options: RunOptions, setup: RunSetup, wall_s: float,

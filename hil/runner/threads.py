@@ -40,6 +40,7 @@ def run_threads(options: RunOptions, *, spin_s: float = 0.0,
     setup = prepare(options)
     run_dir = options.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
+    setup.write_law_outputs(run_dir)
     channel = f"hil-threads-{uuid.uuid4().hex[:12]}"
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     plant_bus, controller_bus, recorder_bus = buses

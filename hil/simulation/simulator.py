@@ -195,6 +195,10 @@ def simulate(controller: StepController, scenario: Scenario, *,
         raise ValueError(f"plant_dt_s={plant_dt_s} must divide control_period_s="
                          f"{control_period_s} into a whole number of steps")
     n = int(round(duration / control_period_s))
+    # a law that re-times its reference (the car-grade laws) is told the scenario
+    prepare = getattr(controller, "prepare_reference", None)
+    if prepare is not None:
+        prepare(scenario.reference, duration, tuple(scenario.initial_state))
     command_link = CommandLink(link, plant_dt_s, substeps) if link is not None else None
     reference_fn = scenario.reference
     q_meas = quantise.measurement if quantise else None

@@ -15,6 +15,10 @@ A parameter is written ``KIND.NAME``:
     any field of :class:`hil.simulation.link.LinkParams` (``delay_s``,
     ``jitter_s``, ``drop_rate``, ``seed``): the command frames' way to the
     actuator.
+``car.NAME``
+    the ``car`` engine's emulated car (:class:`hil.sweep.car.CarUnderTest`:
+    ``platform`` and the scale factors of its true mass, yaw inertia and
+    cornering stiffnesses; the law keeps the port's nominal figures).
 
 A new kind (e.g. an actuator model with a steering rate limit, passed to
 ``simulate(actuator=...)``) is one more entry of :data:`KINDS`:
@@ -32,6 +36,7 @@ from typing import Any
 from controller_app.law import CONTROLLER_NAMES, make_params
 from plant_emulator.model import VehicleParams
 from hil.simulation.link import LinkParams
+from hil.sweep.car import CarUnderTest
 
 
 @dataclass(frozen=True)
@@ -146,7 +151,10 @@ KINDS: dict[str, Any] = {
     "law": LawKind(),
     "plant": DataclassKind("plant", VehicleParams, "params"),
     "link": DataclassKind("link", LinkParams, "link"),
+    "car": DataclassKind("car", CarUnderTest, None),
 }
+#: kinds resolved into every run's inputs whatever its engine (``car`` only on its engine)
+ALWAYS_RESOLVED = ("law", "plant", "link")
 
 
 def split_name(full: str, default_kind: str | None = None) -> tuple[str, str]:

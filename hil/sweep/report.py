@@ -21,6 +21,15 @@ TITLES = {**dict(COLUMNS), "command_frames": "command frames", "ct_s": "CT [s]",
           "e2e_wrong_sequence": "E2E wrong sequence", "e2e_repeated": "E2E repeated",
           "plant_rejected": "rejected", "commands_applied": "applied",
           "safe_state_entries": "safe-state entries"}
+#: the car runs' table of the summary (issue 22's figures, hil.sweep.car)
+CAR_COLUMNS = (("mte_le_m", "MTE-L_e [m]"), ("cross_track_mean_m", "cross-track mean [m]"),
+               ("cross_track_max_m", "cross-track max [m]"),
+               ("along_track_mean_m", "along-track mean [m]"),
+               ("steer_p2p_steady_max_rad", "δ p-p, steady 1 s [rad]"),
+               ("command_share", "command frames / periodic"),
+               ("steering_clamped_share", "steering clamped"),
+               ("accel_clamped_share", "accel clamped"),
+               ("estimator_position_rms_m", "estimator position RMS [m]"))
 #: the bus runs' supervision table of the summary
 SUPERVISION = tuple((key, TITLES[key]) for key in (
     "traction_frames_dropped", "traction_lost_e2e", "steering_frames_dropped",
@@ -114,6 +123,16 @@ def summary_markdown(spec, points: list[dict[str, Any]], rows: list[dict[str, An
         "`points.csv` (medians and ranges per point)", ""]
     lines += ["## Points (median [min, max] over the ψ(0) perturbations)", "",
               points_markdown(points, lead=tuple(lead)), ""]
+    car = [p for p in points if p.get("engine") == "car"]
+    if car:
+        lines += ["## The emulated car (car runs; median [min, max] over the ψ(0) perturbations)",
+                  "", "On the car emulator's ground truth (hil.vehicle.evaluation): cross-track "
+                  "and along-track against the scenario's path, from 5 s; the road-wheel "
+                  "angle's peak-to-peak over the steady 1 s windows; the law's command frames "
+                  "against the periodic link; the shares of the port's command frames it "
+                  "changed.", "",
+                  points_markdown(car, CAR_COLUMNS,
+                                  lead=tuple(c for c in lead if c != "engine")), ""]
     bus = [p for p in points if p.get("engine") == "bus"]
     if bus:
         lines += ["## The plant's supervision (bus runs; median [min, max] over every run)",

@@ -29,6 +29,9 @@ _SOURCE_MODULES = ("hil.sweep.runner", "hil.sweep.busbits", "hil.sweep.kinds")
 # what a bus run adds: the run engine, the link's ends and the bus task
 _BUS_SOURCE_PACKAGES = ("hil.runner", "hil.link")
 _BUS_SOURCE_MODULES = ("hil.sweep.bus",)
+# what a car run adds: the car side, its emulator and estimator, the link model
+_CAR_SOURCE_PACKAGES = ("hil.vehicle", "hil.link")
+_CAR_SOURCE_MODULES = ("hil.sweep.car",)
 
 # diverged_at_s: the plant's state left the numbers (the run failed), or the vehicle
 # lost the path (hil.simulation.metrics.divergence_verdict; the run keeps its indices)
@@ -63,6 +66,8 @@ def code_version(engine: str = "offline") -> str:
     packages, modules = _SOURCE_PACKAGES, _SOURCE_MODULES
     if engine == "bus":
         packages, modules = packages + _BUS_SOURCE_PACKAGES, modules + _BUS_SOURCE_MODULES
+    elif engine == "car":
+        packages, modules = packages + _CAR_SOURCE_PACKAGES, modules + _CAR_SOURCE_MODULES
     named: dict[str, Path] = {}
     for pkg in packages:
         root = _package_dir(pkg)
@@ -89,6 +94,10 @@ def result_columns(engine: str = "offline") -> tuple[str, ...]:
         from hil.sweep.bus import BUS_RESULT_COLUMNS
 
         return RESULT_COLUMNS + BUS_RESULT_COLUMNS
+    if engine == "car":
+        from hil.sweep.car import CAR_RESULT_COLUMNS
+
+        return RESULT_COLUMNS + CAR_RESULT_COLUMNS
     return RESULT_COLUMNS
 
 
@@ -123,6 +132,11 @@ def run_one(task: Any) -> dict[str, Any]:
             from hil.sweep.bus import run_bus
 
             run_bus(task, row)
+            return row
+        if engine == "car":
+            from hil.sweep.car import run_car
+
+            run_car(task, row)
             return row
         scenario = get_scenario(task.scenario)
         initial = list(scenario.initial_state)

@@ -34,7 +34,10 @@
 Engines: ``offline`` runs :func:`hil.simulation.simulator.simulate`; ``bus`` runs
 the embedded HIL engine (plant emulator, controller node and recorder on a
 private virtual CAN channel, simulated clock) with the ``link.*`` parameters
-as fault injection on the controller's command frames (:mod:`hil.sweep.bus`).
+as fault injection on the controller's command frames (:mod:`hil.sweep.bus`);
+``car`` runs an emulated car through its opendbc port, the link modelled
+(the embedded chain of ``hil run --car``, :mod:`hil.sweep.car`), with the
+``car.*`` parameters.
 Points are scenario × controller × engine × cases × grid × one-way × random.
 
 Parameters are ``KIND.NAME`` (:mod:`hil.sweep.kinds`); inside a section a table
@@ -65,14 +68,16 @@ from typing import Any
 import numpy as np
 
 from controller_app.law.reference import SCENARIOS, ReferenceError, get_scenario
-from hil.sweep.kinds import KINDS, coerce, field_info, known_controllers, split_name
+from hil.sweep.kinds import ALWAYS_RESOLVED, KINDS, coerce, field_info, known_controllers, split_name
 from hil.common.errors import UsageError
 
 BUS_BITS_MODES = ("exact", "worst", "nostuff")
-ENGINES = ("offline", "bus")
+ENGINES = ("offline", "bus", "car")
 #: the parameter kinds each engine can set (the bus engine's plant emulator runs
-#: Table 1's vehicle: ``hil.runner.options.RunOptions`` takes no vehicle parameters)
-ENGINE_KINDS = {"offline": ("law", "plant", "link"), "bus": ("law", "link")}
+#: Table 1's vehicle: ``hil.runner.options.RunOptions`` takes no vehicle parameters;
+#: the car engine runs an emulated car, ``car.*``: hil.sweep.car)
+ENGINE_KINDS = {"offline": ("law", "plant", "link"), "bus": ("law", "link"),
+                "car": ("law", "car")}
 TOP_KEYS = ("name", "description", "scenarios", "controllers", "engines", "perturbations",
             "perturbation_rad", "perturb_link_seed", "duration_s", "plant_dt_s", "quantise",
             "bus_bits", "fixed", "grid", "oneway", "random", "cases", "plots")
@@ -698,7 +703,8 @@ def expand(spec: SweepSpec, code_version: str | dict[str, str]) -> list[Run]:
                 overrides[kind][name] = value
             try:
                 resolved = {kind: KINDS[kind].resolved(controller, overrides[kind])
-                            for kind in KINDS}
+                            for kind in KINDS if kind in ALWAYS_RESOLVED or (
+                                kind in ENGINE_KINDS[engine])}
                 if engine == "bus":  # the fault injection that stands for the link
                     from hil.sweep.bus import fault_spec
 

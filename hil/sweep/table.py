@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.sweep.bus import BUS_AGGREGATED, BUS_RESULT_COLUMNS
+from hil.sweep.car import CAR_AGGREGATED, CAR_RESULT_COLUMNS
 from hil.sweep.runner import RESULT_COLUMNS
 
 AGGREGATED = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
@@ -39,8 +40,8 @@ AGGREGATED = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "t
 # columns that depend on the machine, not on the inputs (left out of equality checks)
 TIMING_COLUMNS = ("ct_s", "wall_s", "worker")
 PER_RUN_COLUMNS = ("run_key", "perturbation", "psi0_offset_rad", "inputs_json",
-                   *RESULT_COLUMNS, *BUS_RESULT_COLUMNS, "status", "error", "wall_s", "worker",
-                   "code_version")
+                   *RESULT_COLUMNS, *BUS_RESULT_COLUMNS, *CAR_RESULT_COLUMNS, "status", "error",
+                   "wall_s", "worker", "code_version")
 
 
 def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[str, Any]]:
@@ -48,7 +49,8 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
     from hil.sweep.spec import point_key
 
     named = list(dict.fromkeys([*spec.fixed, *spec.swept]))
-    results_named = RESULT_COLUMNS + (BUS_RESULT_COLUMNS if "bus" in spec.engines else ())
+    results_named = (RESULT_COLUMNS + (BUS_RESULT_COLUMNS if "bus" in spec.engines else ())
+                     + (CAR_RESULT_COLUMNS if "car" in spec.engines else ()))
     rows = []
     for run in runs:
         result = results.get(run.task.key)
@@ -64,8 +66,8 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
             row[full] = point.values.get(full)
         resolved = run.inputs["resolved"]
         row["law.trigger_mode"] = resolved["law"]["trigger_mode"]
-        for kind in ("plant", "link"):  # what this run used (link.seed may vary per run)
-            for name, value in resolved[kind].items():
+        for kind in ("plant", "link", "car"):  # what this run used (link.seed may vary)
+            for name, value in resolved.get(kind, {}).items():
                 row[f"{kind}.{name}"] = value
         for key in ("duration_s", "plant_dt_s", "quantise", "bus_bits"):
             row[key] = run.inputs[key]
@@ -97,6 +99,8 @@ def point_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         keys = [(key, ok) for key in AGGREGATED]
         if any(key in first for key in BUS_AGGREGATED):  # a sweep with the bus engine
             keys += [(key, members) for key in BUS_AGGREGATED]
+        if any(key in first for key in CAR_AGGREGATED):  # a sweep with the car engine
+            keys += [(key, ok) for key in CAR_AGGREGATED]
         for key, runs in keys:
             values = [m[key] for m in runs if m.get(key) is not None]
             point[f"{key}_median"] = statistics.median(values) if values else None

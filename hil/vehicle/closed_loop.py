@@ -37,7 +37,7 @@ from typing import Any, Callable
 import can
 import numpy as np
 
-from controller_app.law import make_controller
+from controller_app.law import make_controller, prepare_law
 from controller_app.law.reference import Scenario, get_scenario
 from controller_app.law.types import Measurement
 from hil.simulation.metrics import compute_metrics, tracking_errors, wrap_angle
@@ -174,30 +174,36 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
                     car_side_config: CarSideConfig | None = None,
                     max_wait_engage_s: float = 5.0,
                     link: LinkModel | None = None,
+                    car_params: Any = None,
+                    controller_overrides: dict[str, Any] | None = None,
                     progress: Callable[[float, float], None] | None = None) -> ClosedLoopResult:
-    """Run the chain. ``know_car``: the controller's VehicleKnowledge (m, I, a,
-    C_f) is the car's; ``feed_truth``: the controller sees the emulator's
-    truth instead of the estimate (isolates the estimator's share).
-    ``link``: what the link segment of ``hil run --car`` does, modelled here
-    (see :class:`LinkModel`)."""
+    """Run the chain. ``know_car``: the controller knows the car it drives (the
+    paper's laws its m, I, a, C_f; the car-grade laws its actuator envelope,
+    ``hil.vehicle.envelope.law_knowledge``); ``feed_truth``: the controller sees
+    the emulator's truth instead of the estimate (isolates the estimator's
+    share). ``link``: what the link segment of ``hil run --car`` does, modelled
+    here (see :class:`LinkModel`). ``car_params``: the emulated car's true
+    figures (:class:`hil.vehicle.car_model.CarModelParams`; default the port's:
+    a robustness study perturbs them, the law keeps the nominal ones).
+    ``controller_overrides``: law parameters over the knowledge."""
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     duration = scen.duration_s if duration_s is None else float(duration_s)
     prefix = f"closed-loop-{next(_CHANNELS)}-{id(scen):x}"
     config = car_side_config or CarSideConfig(origin=tuple(scen.initial_state[:3]))
-    emulator = CarEmulator(car, scen.initial_state, driver=driver, config=EmulatorConfig())
+    emulator = CarEmulator(car, scen.initial_state, params=car_params, driver=driver,
+                           config=EmulatorConfig())
     profile = emulator.profile
     numbers = tuple(sorted({profile.car_bus, profile.adas_bus}))
     ends = virtual_buses(numbers, prefix)
     node = CarEmulatorNode(emulator, ends["emulator"])
     side = CarSide(car, ends["car_side"], config)
     if controller is None:
-        knowledge = {}
-        if know_car:
-            p = side.port.params
-            knowledge = dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
-                             cg_to_front_m=p.center_to_front_m,
-                             cornering_front_npr=p.tire_stiffness_front_npr)
-        controller = make_controller(controller_name, **knowledge)
+        from hil.vehicle.envelope import law_knowledge
+
+        knowledge = law_knowledge(controller_name, car) if know_car else {}
+        controller = make_controller(controller_name,
+                                     **{**knowledge, **(controller_overrides or {})})
+        prepare_law(controller, scen.reference, duration, scen.initial_state)
     dt = side.config.period_s
     frames: list[LoggedFrame] = []
     rows: dict[str, list] = {k: [] for k in ("t", "truth", "est", "ref", "T", "d", "Ta", "da",

@@ -142,17 +142,22 @@ def requested_accel(values: dict[str, float]) -> float:
 
 
 def read_commands(frames: list[CanFrame], profile: CarProfile) -> CommandReadback:
-    """Curvature [1/m, left +] and acceleration [m/s²] in the port's frames."""
+    """Curvature [1/m, left +] and acceleration [m/s²] in the port's frames; the
+    acceleration's resolution is that of the signal it was read from (the brake
+    request's 0.0039 m/s² when flagged, else the propulsion request's 0.01)."""
     curvature = accel = None
+    accel_lsb = _ACC.lsb("AccPrpl_A_Rq")
     for frame in frames:
         if frame.bus != profile.car_bus:
             continue
         if frame.address == _LMC.address:
             curvature = -_LMC.value(frame.data, "LatCtlCurv_No_Actl")
         elif frame.address == _ACC.address:
-            accel = requested_accel(_ACC.decode(frame.data))
-    return CommandReadback(curvature, _LMC.lsb("LatCtlCurv_No_Actl"),
-                           accel, min(_ACC.lsb("AccBrkTot_A_Rq"), _ACC.lsb("AccPrpl_A_Rq")))
+            values = _ACC.decode(frame.data)
+            accel = requested_accel(values)
+            if values["AccBrkDecel_B_Rq"] >= 0.5:
+                accel_lsb = _ACC.lsb("AccBrkTot_A_Rq")
+    return CommandReadback(curvature, _LMC.lsb("LatCtlCurv_No_Actl"), accel, accel_lsb)
 
 
 def brake_sys_checksum(raw_speed: int, quality: int, counter: int) -> int:
@@ -368,3 +373,40 @@ class EmulatedCar(EmulatedCarBase):
         state = "fault" if self.eps_fault.active else "active" if self.eps_active else "available"
         return self.status_of({"state": state, "curvature_applied_per_m": self.curvature_applied,
                                "pscm_limited_cycles": self.pscm_limited})
+
+
+#: the port lowers a falling acceleration request by at most this (its
+#: carcontroller's literal: "even 3.5 m/s^3 causes some overshoot") [m/s³]
+PORT_BRAKE_JERK_MPS3 = 3.5
+
+
+def actuator_envelope(car_params: Any, port: CarPortParams) -> Any:
+    """What the port lets the law ask for (``controller_app.law.envelope``), from
+    opendbc's ford/values.py CarControllerParams, its carcontroller and the
+    DBC's resolutions: acceleration −3.5 … 2.0 m/s², falling at most 3.5 m/s³
+    (ACCDATA every 20 ms, 0.01 m/s² LSB of the propulsion request); |κ| ≤ 0.02
+    1/m, κ steps of 0.00045 (≤ 5 m/s) to 0.0001 (≥ 25 m/s) per 50 ms frame (the
+    smaller, wind-up table), within 0.002 1/m of the measured r/u above 9 m/s;
+    the PSCM's 2 m/s² of lateral acceleration (LateralMotionControl every 50 ms,
+    2·10⁻⁵ 1/m LSB); curvatures as road-wheel angles δ = atan(κ L)."""
+    from opendbc.car.ford.values import CarControllerParams as P
+
+    from controller_app.law.envelope import ActuatorEnvelope
+    from hil.vehicle.envelope import slip_factor
+
+    L = port.wheelbase_m
+    frame_s = P.STEER_STEP * 0.01
+    (speed_lo, speed_hi), (step_lo, step_hi) = P.ANGLE_LIMITS.ANGLE_RATE_LIMIT_UP
+    return ActuatorEnvelope(
+        curvature_steered=True,
+        mass_kg=port.mass_kg, wheelbase_m=L, slip_factor_s2pm2=slip_factor(car_params),
+        cg_to_front_m=port.center_to_front_m, cornering_rear_npr=port.tire_stiffness_rear_npr,
+        accel_min_mps2=P.ACCEL_MIN, accel_max_mps2=P.ACCEL_MAX,
+        jerk_down_max_mps3=PORT_BRAKE_JERK_MPS3,
+        accel_frame_s=P.ACC_CONTROL_STEP * 0.01, accel_resolution_mps2=_ACC.lsb("AccPrpl_A_Rq"),
+        steer_max_rad=math.atan(P.ANGLE_LIMITS.STEER_ANGLE_MAX * L),
+        steer_rate_speed_low_mps=float(speed_lo), steer_rate_at_low_radps=step_lo / frame_s * L,
+        steer_rate_speed_high_mps=float(speed_hi), steer_rate_at_high_radps=step_hi / frame_s * L,
+        lat_accel_max_mps2=PSCM_MAX_LAT_ACCEL_MPS2, steer_frame_s=frame_s,
+        steer_resolution_rad=_LMC.lsb("LatCtlCurv_No_Actl") * L,
+        curvature_error_max_per_m=P.CURVATURE_ERROR, curvature_error_speed_mps=9.0)

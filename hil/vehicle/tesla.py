@@ -349,3 +349,32 @@ class EmulatedCar(EmulatedCarBase):
         state = ("inhibited" if self.eps_fault.active else
                  "active" if self.eps_active else "available")
         return self.status_of({"state": state, "error_code": self.eps_error})
+
+
+def actuator_envelope(car_params: Any, port: CarPortParams) -> Any:
+    """What the port lets the law ask for (``controller_app.law.envelope``), from
+    opendbc's tesla/values.py CarControllerParams and the DBC's resolutions:
+    acceleration −3.48 … 2.0 m/s² at ±4.9 m/s³ (DAS_control every 40 ms, 0.04
+    m/s² LSB); steering-wheel angle ≤ 360° and ≤ 5° per 20 ms frame, lateral
+    acceleration and jerk ≈ 3.59 through the vehicle model (DAS_steeringControl
+    every 20 ms, 0.1° LSB), all as road-wheel angles (÷ steerRatio)."""
+    from opendbc.car.tesla.values import CarControllerParams as P
+
+    from controller_app.law.envelope import ActuatorEnvelope
+    from hil.vehicle.envelope import slip_factor
+
+    limits = P.ANGLE_LIMITS
+    ratio = port.steer_ratio
+    frame_s = P.STEER_STEP * 0.01
+    return ActuatorEnvelope(
+        mass_kg=port.mass_kg, wheelbase_m=port.wheelbase_m,
+        slip_factor_s2pm2=slip_factor(car_params), cg_to_front_m=port.center_to_front_m,
+        cornering_rear_npr=port.tire_stiffness_rear_npr,
+        accel_min_mps2=P.ACCEL_MIN, accel_max_mps2=P.ACCEL_MAX,
+        jerk_up_max_mps3=P.JERK_LIMIT_MAX, jerk_down_max_mps3=-P.JERK_LIMIT_MIN,
+        accel_frame_s=0.04, accel_resolution_mps2=_CONTROL.lsb("DAS_accelMin"),
+        steer_max_rad=math.radians(limits.STEER_ANGLE_MAX) / ratio,
+        steer_rate_max_radps=math.radians(limits.MAX_ANGLE_RATE) / ratio / frame_s,
+        lat_accel_max_mps2=limits.MAX_LATERAL_ACCEL, lat_jerk_max_mps3=limits.MAX_LATERAL_JERK,
+        steer_frame_s=frame_s,
+        steer_resolution_rad=math.radians(_STEER.lsb("DAS_steeringAngleRequest")) / ratio)

@@ -34,10 +34,11 @@ ALLOWED = {
     "hil.runner": {"hil.common", "hil.link", "controller_app", "plant_emulator", "hil.simulation",
                    "hil.busload", "hil.telemetry", "hil.vehicle", "hil.viewers"},
     # studies run points through the offline loop or the run engines
+    # (and the car layer below them: the sweep's car engine runs an emulated car)
     "hil.sweep": {"hil.common", "hil.busload", "controller_app", "plant_emulator",
-                  "hil.simulation", "hil.runner"},
+                  "hil.simulation", "hil.runner", "hil.vehicle"},
     "hil.studies": {"hil.common", "hil.busload", "controller_app", "plant_emulator",
-                    "hil.simulation", "hil.runner"},
+                    "hil.simulation", "hil.runner", "hil.vehicle"},
 }
 
 

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller_app.law import CONTROLLER_NAMES, make_controller, make_params
+from controller_app.law import (CONTROLLER_NAMES, ENVELOPE_CONTROLLERS, make_controller,
+                                make_params)
 from controller_app.law.et_acc import smooth_abs_gain
 from controller_app.law.kinematics import kinematic_errors
 from controller_app.law.params import NN_BASE_SCALES, NN_SCALE_DELTA_RAD
@@ -19,6 +20,8 @@ from controller_app.law.reference import Scenario, round_reference
 from controller_app.law.types import Measurement, Reference
 from hil.simulation.simulator import simulate
 
+#: the paper's laws (the car-grade ones have their own properties: test_law_car.py)
+PAPER_LAWS = tuple(n for n in CONTROLLER_NAMES if n not in ENVELOPE_CONTROLLERS)
 M0 = Measurement(1.0, 2.0, 0.6, 1.5, 0.05, 0.1)
 R0 = Reference(2.0, 3.0, 1.0, 0.5, 0.1, -0.05)
 DT = 0.01
@@ -159,7 +162,7 @@ references = st.builds(Reference, coord, coord, st.floats(-20.0, 20.0), st.float
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(CONTROLLER_NAMES), st.lists(st.tuples(measurements, references),
+@given(st.sampled_from(PAPER_LAWS), st.lists(st.tuples(measurements, references),
                                                    min_size=1, max_size=40))
 def test_any_finite_input_sequence_gives_finite_bounded_commands(name, samples):
     """Projection (ε̂, β̂, ξ̂, θ̂_r ≤ max, ‖Ŵ‖ ≤ max) and the C_f+T floor bound every law."""
@@ -211,7 +214,7 @@ class Saturated:
 
 @pytest.mark.slow
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(CONTROLLER_NAMES), initial_states)
+@given(st.sampled_from(PAPER_LAWS), initial_states)
 def test_closed_loop_from_random_initial_conditions_stays_finite_and_bounded(name, x0):
     """Round trajectory, 10 s, from a compact set of initial states (any heading,
     so the target may start behind the car, outside Assumption 2).
