@@ -184,4 +184,27 @@ def link_and_clamps(samples: dict[str, np.ndarray], clamps: dict[str, Any]) -> d
     return out
 
 
-__all__ = ["car_run_indices", "link_and_clamps", "path_polyline", "project", "steady_windows"]
+
+
+def replay_law(samples: dict[str, np.ndarray], law: Any, reference: Callable[[float], Reference]
+               ) -> dict[str, Any]:
+    """The law of a run fed the states its controller decoded (``samples.csv``),
+    sample by sample: what differs from the run's record ({} when the controller
+    process ran exactly this law on exactly these inputs: outputs and trigger
+    decisions are a pure function of them, whatever the timing of the run)."""
+    from controller_app.law.types import Measurement
+
+    names = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
+    for k in range(samples["t_s"].size):
+        t = float(samples["t_s"][k])
+        out = law.step(t, Measurement(*(float(samples[n][k]) for n in names)), reference(t))
+        got = (out.traction_n, out.steering_rad, bool(out.traction_sent), bool(out.steering_sent))
+        want = (float(samples["traction_law_n"][k]), float(samples["steering_law_rad"][k]),
+                bool(samples["traction_sent"][k]), bool(samples["steering_sent"][k]))
+        if got != want:
+            return {"sample": k, "t_s": t, "replayed": got, "recorded": want}
+    return {}
+
+
+__all__ = ["car_run_indices", "link_and_clamps", "path_polyline", "project", "replay_law",
+           "steady_windows"]

@@ -360,3 +360,18 @@ def test_non_finite_input_is_refused_before_any_state_changes(name):
     with pytest.raises(ValueError, match="non-finite"):
         law.step(DT, m, ref._replace(ax_mps2=math.inf))
     assert law.state == before
+
+
+@pytest.mark.parametrize("car", CARS)
+def test_the_controller_process_is_told_the_car_on_its_command_line(car):
+    """``hil run --car`` as processes passes the envelope as ``--param NAME=repr(value)``
+    (hil.runner.processes): parsed and set up as ``hil controller`` does (no --car:
+    the link's DBC envelope under the given values), it is the car's."""
+    from hil.runner.cli import parse_overrides
+    from hil.runner.options import RunOptions
+    from hil.runner.setup import prepare
+
+    items = [f"{k}={v!r}" for k, v in law_knowledge("et-acc-car", car).items()]
+    setup = prepare(RunOptions(scenario="round-smooth", controller="et-acc-car",
+                               controller_overrides=parse_overrides(items)))
+    assert setup.make_law().params.envelope == car_envelope(car)

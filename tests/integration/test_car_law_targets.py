@@ -1,0 +1,129 @@
+"""Issue 22's targets on the embedded chain (``hil run --car``), deterministic
+on the simulated clock, for ET-ACC-car and its periodic baseline Stanley:
+
+    hil run --car TESLA_MODEL_3 --scenario round-smooth --controller et-acc-car --out DIR
+    hil run --car FORD_ESCAPE_MK4 --scenario round-r60 --controller et-acc-car --out DIR
+    (and --controller stanley)
+
+The figures are computed on the car emulator's ground truth
+(``hil.vehicle.evaluation``, ``hil.vehicle.fidelity``) and asserted against
+the issue's targets; the exact figures of these deterministic runs are
+pinned as well (regression pins, on top of the targets: a change of the
+law, the emulator or the port shows here first).
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
+                    "is not installed")
+
+from controller_app.law.reference import get_scenario  # noqa: E402
+from hil.common.runfolder import load_samples  # noqa: E402
+from hil.runner.chain import run_chain  # noqa: E402
+from hil.runner.finalize import finalize_run  # noqa: E402
+from hil.runner.options import RunOptions  # noqa: E402
+from hil.runner.setup import RETIMED_REFERENCE  # noqa: E402
+from controller_app.law import make_controller, prepare_law  # noqa: E402
+from hil.vehicle.envelope import law_knowledge  # noqa: E402
+from hil.vehicle.evaluation import car_run_indices, link_and_clamps, replay_law  # noqa: E402
+from hil.vehicle.fidelity import yaw_rate_ratio  # noqa: E402
+
+RUNS = {"tesla": ("TESLA_MODEL_3", "round-smooth"), "ford": ("FORD_ESCAPE_MK4", "round-r60")}
+# issue 22's targets: MTE-L_e, cross-track mean (both from 5 s)
+TARGETS = {"tesla": (0.10, 0.05), "ford": (0.15, 0.05)}
+# the deterministic runs' figures (regression pins): TST-T, TST-δ, MTE-L_e [m], cross-track mean [m]
+PINNED = {
+    ("tesla", "et-acc-car"): (85, 137, 0.07431, 0.03433),
+    ("ford", "et-acc-car"): (121, 1173, 0.03873, 0.02104),
+    ("tesla", "stanley"): (5000, 5000, 5.8945, 0.07164),
+    ("ford", "stanley"): (10000, 10000, 20.79964, 0.02195),
+}
+
+
+@pytest.fixture(scope="module")
+def chain_runs(tmp_path_factory):
+    out = {}
+    for key, (car, scenario) in RUNS.items():
+        for law in ("et-acc-car", "stanley"):
+            run_dir = tmp_path_factory.mktemp(f"{key}-{law}")
+            info = run_chain(RunOptions(scenario=scenario, controller=law, run_dir=run_dir,
+                                        car=car))
+            metrics = finalize_run(run_dir, info, plots=False)
+            samples, truth = load_samples(run_dir), load_samples(run_dir, "truth.csv")
+            retimed = load_samples(run_dir, RETIMED_REFERENCE)
+            figures = car_run_indices(samples["t_s"], truth, get_scenario(scenario).reference,
+                                      samples["x_d_m"], samples["y_d_m"], retimed)
+            figures.update(link_and_clamps(samples, metrics["car_clamps"]))
+            figures["fidelity"] = yaw_rate_ratio(car, truth["t_s"], truth["u_mps"],
+                                                 truth["r_radps"], truth["steering_applied_rad"])
+            out[key, law] = {"metrics": metrics, "figures": figures, "dir": run_dir,
+                             "truth": truth}
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", RUNS)
+def test_et_acc_car_meets_the_targets(chain_runs, key):
+    run = chain_runs[key, "et-acc-car"]
+    m, f = run["metrics"], run["figures"]
+    mte_max, cross_max = TARGETS[key]
+    assert m["fault"] is None and m["car_engaged_fraction"] > 0.999
+    assert m["mte_le_m"] <= mte_max
+    assert f["mte_le_m"] == pytest.approx(m["mte_le_m"], rel=1e-9)  # the same index, twice
+    assert f["cross_track_mean_m"] <= cross_max
+    assert f["command_frames"] <= 0.10 * f["periodic_frames"]
+    clamps = m["car_clamps"]
+    for name in ("steering_frames", "steering_clamped", "accel_frames", "accel_clamped"):
+        assert name in clamps
+    assert clamps["steering_clamped"] <= 0.01 * clamps["steering_frames"]
+    assert clamps["accel_clamped"] <= 0.01 * clamps["accel_frames"]
+    assert f["steady_windows"] > 1000 and f["steer_p2p_steady_max_rad"] <= 0.01
+    # the emulated car turned as opendbc's VehicleModel says (1.26 m/s on the Tesla)
+    fidelity = f["fidelity"]
+    assert fidelity["samples"] > 1000 and 0.95 <= fidelity["median"] <= 1.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key", RUNS)
+def test_against_stanley_no_worse_with_a_tenth_of_its_frames(chain_runs, key):
+    ours, theirs = chain_runs[key, "et-acc-car"]["figures"], chain_runs[key, "stanley"]["figures"]
+    assert theirs["command_frames"] == theirs["periodic_frames"]  # every sample, both commands
+    assert ours["cross_track_mean_m"] <= theirs["cross_track_mean_m"]
+    assert ours["command_frames"] <= 0.10 * theirs["command_frames"]
+    clamps = chain_runs[key, "stanley"]["metrics"]["car_clamps"]
+    assert clamps["steering_clamped"] <= 0.01 * clamps["steering_frames"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("key,law", list(PINNED))
+def test_the_deterministic_figures_are_pinned(chain_runs, key, law):
+    run = chain_runs[key, law]
+    m, f = run["metrics"], run["figures"]
+    tst_t, tst_d, mte, cross = PINNED[key, law]
+    assert (m["tst_t"], m["tst_delta"]) == (tst_t, tst_d)
+    assert m["mte_le_m"] == pytest.approx(mte, abs=5e-6)
+    assert f["cross_track_mean_m"] == pytest.approx(cross, abs=5e-6)
+    # both timings are in the run folder: the scenario's (samples.csv) and the re-timed one
+    retimed = load_samples(run["dir"], RETIMED_REFERENCE)
+    assert retimed["t_s"].size == round(m["run"]["duration_s"] / 0.01) + 1
+    assert json.loads((run["dir"] / "run.json").read_text())["controller"] == law
+
+
+@pytest.mark.slow
+def test_the_law_replayed_on_the_decoded_states_is_the_runs(chain_runs):
+    """What the hil tier checks on SocketCAN (tests/hil/test_chain_car_law_vcan.py),
+    here on the embedded run: a fresh law fed samples.csv's states gives the
+    recorded outputs and trigger decisions, exactly."""
+    car, scenario = RUNS["tesla"]
+    run = chain_runs["tesla", "et-acc-car"]
+    s = get_scenario(scenario)
+    law = prepare_law(make_controller("et-acc-car", **law_knowledge("et-acc-car", car)),
+                      s.reference, run["metrics"]["run"]["duration_s"], s.initial_state)
+    samples = load_samples(run["dir"])
+    assert replay_law(samples, law, s.reference) == {}
+    other = make_controller("et-acc-car", **law_knowledge("et-acc-car", "FORD_ESCAPE_MK4"))
+    prepare_law(other, s.reference, run["metrics"]["run"]["duration_s"], s.initial_state)
+    assert replay_law(samples, other, s.reference)["sample"] == 0  # another car, another law

@@ -1,0 +1,55 @@
+"""``hil sweep``'s car engine: ET-ACC-car on an emulated car whose true mass
+(and inertia, cornering stiffnesses) the law does not know; each run is the
+car-side closed loop with the link modelled, which is the embedded chain
+sample for sample (tests/integration/test_chain_run.py). Short runs (6 s: the indices start at 5 s)."""
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
+                    "is not installed")
+
+from hil.cli import main  # noqa: E402
+from hil.sweep.car import CAR_RESULT_COLUMNS, CarUnderTest  # noqa: E402
+from hil.sweep.spec import SpecError, parse_spec  # noqa: E402
+from hil.sweep.table import read_table  # noqa: E402
+
+SPEC = """
+name = "car-tiny"
+scenarios = ["round-smooth"]
+controllers = ["et-acc-car"]
+engines = ["car"]
+duration_s = 6
+[fixed]
+"car.platform" = "TESLA_MODEL_3"
+[grid]
+"car.mass_scale" = [1.0, 1.2]
+"""
+
+
+def test_a_car_sweep_runs_the_emulated_car_with_its_true_mass(tmp_path):
+    spec = tmp_path / "car.toml"
+    spec.write_text(SPEC)
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--serial", "--out", str(out), "--no-progress",
+                 "--no-plots"]) == 0
+    rows = read_table(out / "runs.parquet")
+    assert [r["car.mass_scale"] for r in rows] == [1.0, 1.2]
+    for r in rows:
+        assert r["status"] == "ok" and r["engine"] == "car" and r["car.platform"] == "TESLA_MODEL_3"
+        assert all(name in r for name in CAR_RESULT_COLUMNS)
+        assert r["command_frames"] == r["tst_t"] + r["tst_delta"] > 0
+        assert r["steering_clamped_share"] == 0.0 and r["accel_clamped_share"] == 0.0
+    # a heavier car than the law knows accelerates less for the same force: the law
+    # spends more force (MCI-T, on what it asked for) on the same path
+    assert rows[1]["mci_t_n"] > rows[0]["mci_t_n"]
+    summary = (out / "summary.md").read_text()
+    assert "## The emulated car" in summary and "cross-track mean [m]" in summary
+
+
+def test_car_parameters_belong_to_the_car_engine():
+    with pytest.raises(SpecError, match="offline engine does not take"):
+        parse_spec({"scenarios": ["round-smooth"], "controllers": ["et-acc-car"],
+                    "fixed": {"car.mass_scale": 1.2}})
+    with pytest.raises(ValueError, match="within"):
+        CarUnderTest(mass_scale=0.0)
