@@ -31,8 +31,11 @@ feed-forward, faded out with the distance behind it, w = 1/(1 + (Δs/1 m)²)),
 a within its range, moved by at most j_max·h per step, v ≥ 0 (trapezoidal
 integration); τ follows from s through the original's s(τ) table.
 
-The table of the governed run (:meth:`ReferenceGovernor.rows`) is what the
-run folder keeps as ``reference_retimed.csv``.
+The table of the governed run (:meth:`ReferenceGovernor.rows`, :data:`ROW_COLUMNS`)
+is what the run folder keeps: ``reference_retimed.csv`` (t, x, y and their
+derivatives, :data:`REFERENCE_COLUMNS`) and ``reference_governor.csv`` (the
+scenario time τ reached, the arc length, speed, acceleration, heading,
+curvature, the speed cap and whether it is locked, :data:`PLAN_COLUMNS`).
 """
 from __future__ import annotations
 
@@ -52,9 +55,13 @@ HORIZON_S = 10.0  # the original is looked at this far beyond the run [s]
 LOCK_DS_M = 1e-3  # |s − s_o| to lock onto the original [m]
 LOCK_DV_MPS = 1e-3  # |v − σ| [m/s]
 LOCK_DA_MPS2 = 0.02  # |a − a_o| [m/s²]
-ROW_COLUMNS = ("t_s", "tau_s", "s_m", "x_m", "y_m", "vx_mps", "vy_mps", "ax_mps2", "ay_mps2",
-               "speed_mps", "accel_mps2", "heading_rad", "curvature_per_m", "speed_cap_mps",
-               "locked")
+#: the governed reference as the run folder's reference tables have it
+#: (``reference_retimed.csv``, hil.common.runfolder.REFERENCE_COLUMNS)
+REFERENCE_COLUMNS = ("t_s", "x_m", "y_m", "vx_mps", "vy_mps", "ax_mps2", "ay_mps2")
+#: the governor's own record of it (``reference_governor.csv``)
+PLAN_COLUMNS = ("t_s", "tau_s", "s_m", "speed_mps", "accel_mps2", "heading_rad",
+                "curvature_per_m", "speed_cap_mps", "locked")
+ROW_COLUMNS = (*REFERENCE_COLUMNS, *PLAN_COLUMNS[1:])
 
 
 @dataclass(frozen=True)
@@ -331,10 +338,11 @@ class ReferenceGovernor:
             tau, s, v, a, locked = self.state_at(t)
             ref = self.reference(t)
             pt = self.point(t)
-            out.append((t, tau, s, ref.x_m, ref.y_m, ref.vx_mps, ref.vy_mps, ref.ax_mps2,
-                        ref.ay_mps2, v, a, pt.heading_rad, pt.curvature_per_m,
+            out.append((t, ref.x_m, ref.y_m, ref.vx_mps, ref.vy_mps, ref.ax_mps2, ref.ay_mps2,
+                        tau, s, v, a, pt.heading_rad, pt.curvature_per_m,
                         self.path.interpolate(self.path.cap, tau), float(locked)))
         return out
 
 
-__all__ = ["GovernorLimits", "GovernorParams", "ROW_COLUMNS", "ReferenceGovernor", "STEP_S"]
+__all__ = ["GovernorLimits", "GovernorParams", "PLAN_COLUMNS", "REFERENCE_COLUMNS", "ROW_COLUMNS",
+           "ReferenceGovernor", "STEP_S"]

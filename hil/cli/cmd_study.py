@@ -6,6 +6,8 @@
     hil study steady-circle                        # the steady circle of every reading
     hil study sweep-table runs/s/points.parquet --columns tst_t --where engine=bus
     hil study chain-degradation --runs 3           # the chain with lost and late command frames
+    hil study car-laws chain --out runs/car-laws    # issue 22: the laws on the emulated cars
+    hil study car-laws plant                        # et-acc-car beside Tables 3 and 4
 
 Each prints its table(s) on stdout; they take seconds to minutes (the
 smooth-target tables run tens of closed loops: progress goes to stderr).
@@ -90,6 +92,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                        help="only the points whose COLUMN prints as VALUE (repeatable), "
                             "e.g. engine=bus, scenario=round")
     table.set_defaults(func=_sweep_table)
+
+    from hil.studies.car_laws import CARS, LAWS, PLANT_LAWS, SCENARIOS
+
+    cars = studies.add_parser(
+        "car-laws", formatter_class=HelpFormatter,
+        help="issue 22: et-acc, et-acc-smooth, et-acc-car, stanley on the emulated cars",
+        description="chain: the embedded chain (hil run --car) of every law x car x "
+                    "scenario, figures on the car's ground truth; plant: hil sim's loop "
+                    "(model (5), Table 1) beside the paper's Tables 3 and 4. The tables of "
+                    "docs/vehicle.md, 'The laws compared'.")
+    cars.add_argument("table", choices=("chain", "plant"))
+    cars.add_argument("--laws", default=None,
+                      help=f"comma-separated laws (chain: {','.join(LAWS)}; plant: "
+                           f"{','.join(PLANT_LAWS)})")
+    cars.add_argument("--cars", default=",".join(CARS), help="comma-separated opendbc platforms")
+    cars.add_argument("--scenarios", default=",".join(SCENARIOS),
+                      help="comma-separated scenarios (chain)")
+    cars.add_argument("--out", type=cliargs.writable_dir, default=None,
+                      help="keep the chain's run folders here (default: a temporary folder)")
+    cars.add_argument("--json", type=cliargs.writable_file, default=None,
+                      help="also write every run's figures as JSON")
+    cars.set_defaults(func=_car_laws)
     return parser
 
 
@@ -164,4 +188,23 @@ def _sweep_table(args: argparse.Namespace) -> int:
         return 1
     points = [p for p in points if all(str(p.get(c)) == v for c, v in where)]
     print(points_markdown(points, columns, ranges, lead=tuple(args.lead.split(","))))
+    return 0
+
+
+def _car_laws(args: argparse.Namespace) -> int:
+    from hil.studies import car_laws
+
+    default = car_laws.PLANT_LAWS if args.table == "plant" else car_laws.LAWS
+    laws = default if args.laws is None else tuple(n for n in args.laws.split(",") if n)
+    if args.table == "plant":
+        results = car_laws.plant_table(laws=laws)
+        print(car_laws.plant_markdown(results, laws=laws))
+    else:
+        cars = tuple(n for n in args.cars.split(",") if n)
+        scenarios = tuple(n for n in args.scenarios.split(",") if n)
+        results = car_laws.chain_table(laws, cars, scenarios, args.out,
+                                       progress=lambda line: print(line, file=sys.stderr))
+        print(car_laws.chain_markdown(results, laws, cars, scenarios))
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1, default=str) + "\n")
     return 0

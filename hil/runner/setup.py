@@ -73,28 +73,33 @@ def law_overrides(options: RunOptions, codec: Any) -> dict[str, Any]:
     return {**known, **user}
 
 
-RETIMED_REFERENCE = "reference_retimed.csv"  # the governed reference, in the run folder
+GOVERNOR_PLAN = "reference_governor.csv"  # the governor's record of it, in the run folder
 
 
 def write_law_outputs(law: Any, run_dir: Path) -> Path | None:
-    """``reference_retimed.csv``: the re-timed reference of a law that has one
-    (``controller_app.law.governor.ROW_COLUMNS``; t is the run's time, tau_s
-    the scenario's time it has reached, locked 1 where they are equal)."""
+    """The re-timed reference of a law that has one: ``reference_retimed.csv``
+    (t_s, x_m, y_m and their derivatives: the table ``hil.runner.finalize`` and
+    the plots take as a re-timed reference) and ``reference_governor.csv`` (t_s,
+    the scenario time tau_s it has reached, its arc length, speed, acceleration,
+    heading, curvature, speed cap, and locked = 1 where it is the scenario's).
+    Returns the first file's path, None for a law without one."""
     import csv
 
-    from controller_app.law.governor import ROW_COLUMNS
+    from controller_app.law.governor import PLAN_COLUMNS, REFERENCE_COLUMNS, ROW_COLUMNS
+    from hil.common.runfolder import RETIMED_REFERENCE
 
     rows_of = getattr(law, "reference_rows", None)
     rows = rows_of() if rows_of is not None else None
     if rows is None:
         return None
-    path = Path(run_dir) / RETIMED_REFERENCE
-    with open(path, "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(ROW_COLUMNS)
-        for row in rows:
-            writer.writerow([repr(float(v)) for v in row])
-    return path
+    for name, columns in ((RETIMED_REFERENCE, REFERENCE_COLUMNS), (GOVERNOR_PLAN, PLAN_COLUMNS)):
+        index = [ROW_COLUMNS.index(c) for c in columns]
+        with open(Path(run_dir) / name, "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(columns)
+            for row in rows:
+                writer.writerow([repr(float(row[i])) for i in index])
+    return Path(run_dir) / RETIMED_REFERENCE
 
 
 def get_scenario(name: str, waypoint_speed_mps: float | None = None) -> Any:

@@ -53,7 +53,7 @@ def _figures(run_dir: Path) -> dict:
     from hil.vehicle.evaluation import car_run_indices, link_and_clamps
 
     samples, truth = load_samples(run_dir), load_samples(run_dir, "truth.csv")
-    retimed = load_samples(run_dir, "reference_retimed.csv")
+    retimed = load_samples(run_dir, "reference_governor.csv")
     metrics = json.loads((run_dir / "metrics.json").read_text())
     out = car_run_indices(samples["t_s"], truth, get_scenario(SCENARIO).reference,
                           samples["x_d_m"], samples["y_d_m"], retimed, start_s=START_S)

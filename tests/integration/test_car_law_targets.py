@@ -25,7 +25,8 @@ from hil.common.runfolder import load_samples  # noqa: E402
 from hil.runner.chain import run_chain  # noqa: E402
 from hil.runner.finalize import finalize_run  # noqa: E402
 from hil.runner.options import RunOptions  # noqa: E402
-from hil.runner.setup import RETIMED_REFERENCE  # noqa: E402
+from hil.common.runfolder import RETIMED_REFERENCE  # noqa: E402
+from hil.runner.setup import GOVERNOR_PLAN  # noqa: E402
 from controller_app.law import make_controller, prepare_law  # noqa: E402
 from hil.vehicle.envelope import law_knowledge  # noqa: E402
 from hil.vehicle.evaluation import car_run_indices, link_and_clamps, replay_law  # noqa: E402
@@ -53,7 +54,7 @@ def chain_runs(tmp_path_factory):
                                         car=car))
             metrics = finalize_run(run_dir, info, plots=False)
             samples, truth = load_samples(run_dir), load_samples(run_dir, "truth.csv")
-            retimed = load_samples(run_dir, RETIMED_REFERENCE)
+            retimed = load_samples(run_dir, GOVERNOR_PLAN)
             figures = car_run_indices(samples["t_s"], truth, get_scenario(scenario).reference,
                                       samples["x_d_m"], samples["y_d_m"], retimed)
             figures.update(link_and_clamps(samples, metrics["car_clamps"]))
@@ -107,8 +108,10 @@ def test_the_deterministic_figures_are_pinned(chain_runs, key, law):
     assert m["mte_le_m"] == pytest.approx(mte, abs=5e-6)
     assert f["cross_track_mean_m"] == pytest.approx(cross, abs=5e-6)
     # both timings are in the run folder: the scenario's (samples.csv) and the re-timed one
-    retimed = load_samples(run["dir"], RETIMED_REFERENCE)
-    assert retimed["t_s"].size == round(m["run"]["duration_s"] / 0.01) + 1
+    n = round(m["run"]["duration_s"] / 0.01) + 1
+    assert load_samples(run["dir"], RETIMED_REFERENCE)["t_s"].size == n
+    assert load_samples(run["dir"], GOVERNOR_PLAN)["t_s"].size == n
+    assert m["retimed_reference"] == RETIMED_REFERENCE  # finalize measured against it too
     assert json.loads((run["dir"] / "run.json").read_text())["controller"] == law
 
 

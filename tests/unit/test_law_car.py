@@ -239,14 +239,19 @@ def test_the_paper_round_is_retimed_from_a_standing_car():
 
 
 def test_the_run_folder_keeps_the_retimed_reference(tmp_path):
-    from hil.common.runfolder import load_samples
-    from hil.runner.setup import RETIMED_REFERENCE, write_law_outputs
+    from controller_app.law.governor import PLAN_COLUMNS
+    from hil.common.runfolder import RETIMED_REFERENCE, load_reference_table, load_samples
+    from hil.runner.setup import GOVERNOR_PLAN, write_law_outputs
 
     s = get_scenario("round")
     law = prepare_law(make_controller("et-acc-car"), s.reference, 5.0, s.initial_state)
     write_law_outputs(law, tmp_path)
-    table = load_samples(tmp_path, RETIMED_REFERENCE)
-    assert tuple(table) == ROW_COLUMNS and table["t_s"].size == 501
+    table = load_reference_table(tmp_path / RETIMED_REFERENCE)  # as finalize reads it
+    plan = load_samples(tmp_path, GOVERNOR_PLAN)
+    assert tuple(plan) == PLAN_COLUMNS and table["t_s"].size == plan["t_s"].size == 501
+    rows = np.array(law.reference_rows())
+    assert np.array_equal(table["x_m"], rows[:, ROW_COLUMNS.index("x_m")])
+    assert np.array_equal(plan["tau_s"], rows[:, ROW_COLUMNS.index("tau_s")])
     assert write_law_outputs(make_controller("et-acc"), tmp_path / "none") is None
 
 

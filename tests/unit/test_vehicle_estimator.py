@@ -1,6 +1,8 @@
 """hil.vehicle.estimator: dead reckoning + bicycle observer against exact answers
-and against model (5)'s ground truth of the round scenario, through each
-car's sensor quantisation (opendbc's packer and signal tables).
+and against the emulated car's ground truth (hil.vehicle.car_model) of the
+car's own round (Tesla round-smooth, Ford round-r60, 50 s) driven by
+et-acc-car, through each car's sensor quantisation (opendbc's packer and
+signal tables).
 
 Error model of the round test (dead reckoning from the true start pose, the
 sensors sampled every dt = 10 ms at the state they describe):
@@ -30,11 +32,15 @@ pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11,
 from opendbc.can import CANPacker  # noqa: E402
 from opendbc.car.vehicle_model import VehicleModel, dyn_ss_sol  # noqa: E402
 
-from controller_app.law import make_controller  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
+
+from controller_app.law import make_controller, prepare_law  # noqa: E402
 from controller_app.law.reference import get_scenario  # noqa: E402
-from plant_emulator.model import derivative  # noqa: E402
-from hil.simulation.simulator import simulate  # noqa: E402
+from controller_app.law.types import Measurement  # noqa: E402
+from hil.vehicle import car_model  # noqa: E402
+from hil.vehicle.car_model import CarModelParams  # noqa: E402
 from hil.vehicle.carport import open_car_params  # noqa: E402
+from hil.vehicle.envelope import law_knowledge  # noqa: E402
 from hil.vehicle.cars import get_profile  # noqa: E402
 from hil.vehicle.dbcview import FrameView, saturate, signal_range  # noqa: E402
 from hil.vehicle.estimator import EstimatorParams, PoseEstimator  # noqa: E402
@@ -128,16 +134,36 @@ def test_non_finite_sensor_makes_the_estimate_invalid_without_moving_it():
                                   lateral_accel_min_speed_mps=0.0)
 
 
-# ------------------------------------------------------- the round scenario
+# ------------------------------------------------------- each car's round
+#: each car's scenario (the Ford's curvature range needs R >= 50 m)
+OWN_SCENARIO = {"TESLA_MODEL_3": "round-smooth", "FORD_ESCAPE_MK4": "round-r60"}
+RUN_S = 50.0
+
+
 def _round_truth(car):
-    """Offline ET-ACC round on model (5) with the car's parameters."""
+    """The car's own round (50 s), driven by et-acc-car on the car's motion model
+    (what the car emulator integrates), fed the truth, no port."""
     _, port = open_car_params(car)
-    p = port
-    controller = make_controller("et-acc", mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
-                                 cg_to_front_m=p.center_to_front_m,
-                                 cornering_front_npr=p.tire_stiffness_front_npr)
-    vp = port.vehicle_params()
-    return simulate(controller, get_scenario("round"), params=vp), vp, port
+    c = car_model.coefficients(CarModelParams.from_port(port))
+    scenario = get_scenario(OWN_SCENARIO[car])
+    law = prepare_law(make_controller("et-acc-car", **law_knowledge("et-acc-car", car)),
+                      scenario.reference, RUN_S, scenario.initial_state)
+    state = tuple(scenario.initial_state)
+    log = {"t": [], "x": [], "T": [], "d": []}
+    breakaway = c.fg / c.inv_m  # as the emulator: standing until T > f m g
+    standing = True
+    for k in range(round(RUN_S / DT)):
+        t = k * DT
+        out = law.step(t, Measurement(*state), scenario.reference(t))
+        for key, value in zip(log, (t, state, out.traction_n, out.steering_rad)):
+            log[key].append(value)
+        standing = standing and out.traction_n <= breakaway
+        if not standing:
+            state = car_model.advance(state, out.traction_n, out.steering_rad, 0.001, 10, c)
+            assert state[3] > 0.0  # these rounds never stop the car
+    result = SimpleNamespace(t_s=np.array(log["t"]), state=np.array(log["x"]),
+                             traction_n=np.array(log["T"]), steering_rad=np.array(log["d"]))
+    return result, c, port
 
 
 def _tesla_sensors(result, vp, port):
@@ -150,7 +176,7 @@ def _tesla_sensors(result, vp, port):
     clipped = 0
     for state, delta in zip(result.state, result.steering_rad):
         _, _, _, u, v, r = state
-        speeds = wheel_speeds(u, v, r, delta, track, vp.cg_to_front_m)
+        speeds = wheel_speeds(u, v, r, delta, track, port.center_to_front_m)
         clipped += (u - 0.5 * track * r < 0) or (u + 0.5 * track * r < 0)
         _, data, _ = packer.make_can_msg("ESP_wheelSpeeds", 0, {
             f"ESP_wheelSpeed{k}": s * KPH_PER_MPS
@@ -173,7 +199,7 @@ def _ford_sensors(result, vp, port):
     out = []
     for state, traction, delta in zip(result.state, result.traction_n, result.steering_rad):
         _, _, _, u, v, r = state
-        d = derivative(0.0, state, traction, delta, vp)
+        d = car_model.derivative(tuple(state), traction, delta, vp)
         ay = d[4] + u * r
         values = {}
         for name, signal, value in (("Yaw_Data_FD1", "VehYaw_W_Actl", -r),
@@ -199,7 +225,7 @@ def _trapezoid_cumsum(values, dt):
 
 
 @pytest.mark.parametrize("car", ["TESLA_MODEL_3", "FORD_ESCAPE_MK4"])
-def test_round_scenario_errors_within_the_error_model(car):
+def test_own_round_errors_within_the_error_model(car):
     result, vp, port = _round_truth(car)
     sensors, yaw_error_max, clipped = (_tesla_sensors if car == "TESLA_MODEL_3"
                                        else _ford_sensors)(result, vp, port)
@@ -212,17 +238,20 @@ def test_round_scenario_errors_within_the_error_model(car):
     assert all(s[1] is not None for s in sensors)  # the round never saturates a yaw-rate signal
     e_r = np.array([s[1] for s in sensors]) - truth[:, 5]
     predicted = _trapezoid_cumsum(e_r, DT)
-    r_dot_start = np.array([derivative(0, s, T, d, vp)[5] for s, T, d in
+    r_dot_start = np.array([car_model.derivative(tuple(s), T, d, vp)[5] for s, T, d in
                             zip(truth[:-1], result.traction_n[:-1], result.steering_rad[:-1])])
-    r_dot_end = np.array([derivative(0, s, T, d, vp)[5] for s, T, d in
+    r_dot_end = np.array([car_model.derivative(tuple(s), T, d, vp)[5] for s, T, d in
                           zip(truth[1:], result.traction_n[:-1], result.steering_rad[:-1])])
     remainder = np.concatenate(([0.0], np.cumsum(
         2.0 * DT ** 2 / 12.0 * np.abs(r_dot_end - r_dot_start))))
     heading_error = estimates[:, 2] - truth[:, 2]
-    assert np.all(np.abs(heading_error - predicted) <= remainder + 1e-12)
+    # + 1e-8 rad: the truth's ψ is the car model's midpoint rule per 1 ms around its
+    # exact lateral step; where the car starts from rest (u from 0 within one
+    # sample) that differs from the 10 ms trapezoid by up to 2·10⁻⁹ rad
+    assert np.all(np.abs(heading_error - predicted) <= remainder + 1e-8)
     # a priori: the sensor's resolution alone (no wheel speed clipped at 0)
     if clipped == 0:
-        assert np.all(np.abs(heading_error) <= yaw_error_max * t + remainder + 1e-12)
+        assert np.all(np.abs(heading_error) <= yaw_error_max * t + remainder + 1e-8)
     # position: velocity error bound integrated + the trapezoid remainder of V
     e_uv = np.hypot(estimates[:, 3] - truth[:, 3], estimates[:, 4] - truth[:, 4])
     speed = np.hypot(truth[:, 3], truth[:, 4])
@@ -233,12 +262,12 @@ def test_round_scenario_errors_within_the_error_model(car):
     vel_remainder = np.concatenate(([0.0], np.cumsum(
         2.0 * DT ** 2 / 12.0 * np.hypot(*(v_dot_end - v_dot_start).T))))
     position_error = np.hypot(estimates[:, 0] - truth[:, 0], estimates[:, 1] - truth[:, 1])
-    assert np.all(position_error <= vel_bound + vel_remainder + 1e-9)
+    assert np.all(position_error <= vel_bound + vel_remainder + 1e-8)
 
 
 def _earth_accel(state, traction, steering, vp):
     """d/dt of (ẋ, ẏ) = R(ψ)(u, v): R(ψ)(u̇ − v r, v̇ + u r)."""
     _, _, psi, u, v, r = state
-    d = derivative(0.0, state, traction, steering, vp)
+    d = car_model.derivative(tuple(state), traction, steering, vp)
     ax, ay = d[3] - v * r, d[4] + u * r
     return (ax * math.cos(psi) - ay * math.sin(psi), ax * math.sin(psi) + ay * math.cos(psi))
