@@ -17,10 +17,12 @@ differ):
   δ_ss = κ u² m b/(L C_f) the front tyre's steady slip angle (the heading term
   gives the kinematic steering L κ and the rear slip itself; C_f from the
   envelope's slip factor) and k_yaw Hoffmann's yaw damping;
-* a = σ̇ + k_p (v_ref − ṡ) + k_i ∫(v_ref − ṡ), v_ref the path's speed profile
-  at the car's own arc position (σ + σ̇/σ · e_s): a speed loop, no position
-  loop; the integral is conditional (held while the request is saturated in
-  its direction: anti-windup);
+* a = σ̇ + k_p (σ − ṡ) + k_i ∫(σ − ṡ), σ the path's speed profile (the
+  governed reference's speed) and ṡ the car's speed along the path: a speed
+  loop, no position loop (the car keeps whatever distance it started or fell
+  behind with: an along-track offset, not a path error); the integral is
+  conditional (held while the request is saturated in its direction:
+  anti-windup);
 * both commands saturated to the envelope (× ``envelope_margin``) and moved
   by at most rate × 10 ms per sample, so the port passes them unchanged.
 """
@@ -157,10 +159,8 @@ def stanley_core(st: list, dg: list, c: StanleyConstants, t: float, x: float, y:
     step = steer_rate_at(b, u) * SAMPLE_S
     d_held = held_step(st[S_D_HELD], steer_law, step, step)
     st[S_D_HELD] = d_held
-    # longitudinal: PI on the speed profile at the car's arc position
-    slope = p_accel / (p_speed if p_speed > 0.5 else 0.5)
-    speed_ref = p_speed + slope * e_s
-    speed_ref = 0.0 if speed_ref < 0.0 else speed_ref
+    # longitudinal: PI on the path's speed profile (the reference's speed, in time)
+    speed_ref = p_speed
     speed_error = speed_ref - s_dot
     accel_unsat = p_accel + c.k_p * speed_error + st[S_INTEGRAL]
     accel_law = b.accel_hi if accel_unsat > b.accel_hi else (
