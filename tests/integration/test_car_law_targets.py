@@ -103,8 +103,8 @@ def test_against_stanley_a_tenth_of_its_frames(chain_runs, key):
     # Not met on the Tesla (0.0343 m against Stanley's 0.0311 m, docs/vehicle.md): both
     # are mostly the estimator's drift (its yaw rate from the rear wheel speeds, 7e-3
     # rad/s a step, rounds to a constant bias at a steady speed), which differs between
-    # the two runs' trajectories; the laws' own cross-track (on what they see) is
-    # 0.002-0.02 m for et-acc-car from 10 s and a steady 0.017 m for Stanley.
+    # the two runs' trajectories; on what they see (the estimate) both laws are 0.0165 m
+    # off the path from 5 s.
     pytest.param("tesla", marks=pytest.mark.xfail(strict=True, reason="issue 22 target not "
                                                   "met on the Tesla (docs/vehicle.md)")),
 ])

@@ -74,11 +74,13 @@ def tesla(tmp_path_factory):
 
 
 def test_the_ford_leaving_its_circle_is_a_run_that_diverged(tmp_path, capsys, caplog):
-    """README's Ford example: et-acc on round-r60 leaves the circle. 20 s suffice."""
+    """README's Ford example: et-acc on round-r60 leaves the circle (L_e past 10 m at
+    19.17 s with the car emulator of docs/vehicle.md "Low speed"; the cross-track past
+    10 m at about 38 s). 45 s suffice."""
     out = tmp_path / "ford"
     with caplog.at_level(logging.WARNING):
         status = main(["run", "--car", "FORD_ESCAPE_MK4", "--scenario", "round-r60",
-                       "--duration", "20", "--no-plots", "--no-busload", "--out", str(out)])
+                       "--duration", "45", "--no-plots", "--no-busload", "--out", str(out)])
     assert status == 1  # the run did not do its job
     printed = capsys.readouterr().out
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING
