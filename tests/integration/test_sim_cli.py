@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from controller_app.law import CONTROLLER_NAMES
 from hil.cli import main
 from hil.simulation.metrics import METRIC_KEYS
 
@@ -32,7 +33,7 @@ def test_all_controllers_combined_metrics(tmp_path, capsys):
     assert main(["sim", "--scenario", "sudden", "--controller", "all", "--out", str(out),
                  "--duration", "6", "--no-plots", "--timeseries", "csv"]) == 0
     combined = json.loads((out / "metrics.json").read_text())
-    assert set(combined) == {"et-acc", "et-dac", "rdc", "et-acc-smooth"}
+    assert set(combined) == set(CONTROLLER_NAMES)  # "all" is every law
     for name, metrics in combined.items():
         assert set(METRIC_KEYS) <= set(metrics)
         assert json.loads((out / name / "metrics.json").read_text())["mte_le_m"] == metrics["mte_le_m"]
@@ -85,13 +86,17 @@ def test_bad_csv_content(tmp_path, capsys):
 def test_full_paper_scenarios_run_for_every_controller(tmp_path, capsys, scenario, samples):
     """The whole 50 s / 100 s runs of every law end without divergence and
     with finite indices (their values are compared with the paper in
-    docs/controller.md, not asserted here)."""
+    docs/controller.md, not asserted here) — but Stanley on ``sudden``: the car
+    baseline has no adaptation, and on the paper's plant (model (5), whose tyre
+    floor turns the car 4x what its steering asks below 5 m/s) it loses the path,
+    which the run says (exit status 1, docs/vehicle.md)."""
     out = tmp_path / scenario
+    lost = {"stanley"} if scenario == "sudden" else set()
     assert main(["sim", "--scenario", scenario, "--controller", "all", "--out", str(out),
-                 "--no-plots"]) == 0
+                 "--no-plots"]) == (1 if lost else 0)
     combined = json.loads((out / "metrics.json").read_text())
     for name, metrics in combined.items():
-        assert metrics["diverged_at_s"] is None, name
+        assert (metrics["diverged_at_s"] is not None) == (name in lost), name
         assert all(np.isfinite(metrics[k]) for k in METRIC_KEYS), name
         assert 0 < metrics["tst_t"] <= samples and 0 < metrics["tst_delta"] <= samples
     assert combined["rdc"]["tst_t"] == combined["rdc"]["tst_delta"] == samples
