@@ -37,6 +37,8 @@ logger = logging.getLogger(__name__)
 
 TRIGGER_RATE_WINDOW_S = 5.0  # trigger rate = events in the last 5 s / 5 s
 STALE_S = 2.0  # no sample from a bench for this long: STALE
+SAMPLE_BACKLOG = 65_536  # subscribed samples waiting for the monitor; full: zenoh waits
+POLL_S = 0.01  # how often the monitor looks for samples while none arrive [s]
 HEARTBEAT_LOST_S = 0.5  # heartbeat older than this: LOST (DBC cycle 0.1 s)
 MAX_VEHICLES = 64  # benches shown; a further one takes the place of the least recently heard
 MAX_BUSLOAD_WINDOWS = 8  # distinct bus-load window lengths kept per bench
@@ -326,7 +328,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
     def on_signal(*_: Any) -> None:
         stop.set()
 
-    def on_sample(sample: Any) -> None:
+    def ingest(sample: Any) -> None:
         try:
             key = str(sample.key_expr)
             # a payload over the limit is counted as too_large without copying it (zenoh
@@ -339,6 +341,20 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
                 model.rejected["internal_error"] += 1
             return
         model.ingest(key, raw, time.monotonic())
+
+    def pump(until: float) -> None:
+        """Take the subscribed samples as they come until ``until`` (monotonic)."""
+        while not stop.is_set():
+            drained = 0
+            if subscriber is not None:
+                while drained < 10_000 and (sample := subscriber.try_recv()) is not None:
+                    ingest(sample)
+                    drained += 1
+            remaining = until - time.monotonic()
+            if remaining <= 0:
+                return
+            if not drained:
+                stop.wait(min(POLL_S, remaining))
 
     previous = None
     if threading.current_thread() is threading.main_thread():
@@ -364,7 +380,11 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
                     next_open = now + retry_s
                 else:
                     opened_at = time.monotonic()
-                    subscriber = session.declare_subscriber(selector, on_sample)
+                    # a FIFO handler drained by this thread, not a Python callback:
+                    # a zenoh thread calling into Python while the interpreter exits
+                    # aborts the process
+                    subscriber = session.declare_subscriber(
+                        selector, zenoh.handlers.FifoChannel(SAMPLE_BACKLOG))
                     try:
                         for reply in session.get(selector, timeout=2.0):
                             if reply.ok is not None:
@@ -388,7 +408,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
                 # the get answered with the latest values; give a live bench up to
                 # STALE_S to send a subscribed sample, so LIVE/STALE is a real verdict
                 if not model.has_live_sample() and time.monotonic() - opened_at < STALE_S:
-                    stop.wait(0.05)
+                    pump(time.monotonic() + 0.05)
                     continue
                 out.write("\n".join(model.render(time.monotonic())) + "\n")
                 out.flush()
@@ -399,7 +419,7 @@ def run(options: ZenohOptions, prefix: str = DEFAULT_PREFIX, vehicle: str | None
                 out.flush()
             except BrokenPipeError:  # e.g. piped into head: the reader is done
                 return 0
-            stop.wait(refresh_s)
+            pump(time.monotonic() + refresh_s)
     except KeyboardInterrupt:
         pass
     finally:

@@ -37,6 +37,13 @@ from .payloads import json_safe
 logger = logging.getLogger(__name__)
 
 DEFAULT_CAPACITY = 8192  # samples (≈ 2 s of a fully loaded 500 kbit/s bus)
+# Queries and matching changes reach the publisher thread through zenoh's FIFO
+# channels, never as Python callbacks: a zenoh thread that calls into Python
+# while the interpreter exits aborts the process ("FATAL: exception not
+# rethrown", seen as exit -6 of a bench whose run had finished).
+QUERY_BACKLOG = 256  # queries waiting for the publisher thread
+MATCHING_BACKLOG = 16  # matching-status changes waiting, per publisher
+SERVE_PERIOD_S = 0.005  # how often a busy publisher thread looks at them [s]
 
 # publishers still running at interpreter exit are closed first: a zenoh
 # session torn down by the interpreter's finalisation (its native threads calling
@@ -87,7 +94,7 @@ class QueuedPublisher:
         self._queryable: Any = None
         self._publishers: dict[str, Any] = {}
         self._matching: dict[str, bool] = {}
-        self._listeners: list[Any] = []
+        self._listeners: dict[str, Any] = {}  # key -> its matching listener (FIFO)
         #: called as observe(topic, payload) in the publisher thread for every sample
         self.observe: Callable[[str, dict[str, Any]], None] | None = None
         self._keyexprs: dict[str, Any] = {}
@@ -200,7 +207,8 @@ class QueuedPublisher:
         logger.info("%s: zenoh session open (%s)", self.name, describe(self.config))
         if self.want_queryable:
             try:
-                self._queryable = session.declare_queryable(self.keys.all, self._on_query)
+                self._queryable = session.declare_queryable(
+                    self.keys.all, zenoh.handlers.FifoChannel(QUERY_BACKLOG))
             except Exception as exc:
                 logger.warning("%s: cannot declare queryable on %s: %s", self.name,
                                self.keys.all, exc)
@@ -219,11 +227,8 @@ class QueuedPublisher:
                 key, encoding=zenoh.Encoding.APPLICATION_JSON,
                 congestion_control=congestion)
             self._matching[key] = bool(pub.matching_status.matching)
-
-            def on_matching(status: Any, key: str = key) -> None:
-                self._matching[key] = bool(status.matching)
-
-            self._listeners.append(pub.declare_matching_listener(on_matching))
+            self._listeners[key] = pub.declare_matching_listener(
+                zenoh.handlers.FifoChannel(MATCHING_BACKLOG))
             self._publishers[key] = pub
         return pub
 
@@ -266,14 +271,29 @@ class QueuedPublisher:
         if not self._matching.get(key, True):
             self.unmatched_puts += 1
 
+    def _serve(self) -> None:
+        """Answer the queries and take the matching changes that zenoh queued."""
+        if self._queryable is not None:
+            while (query := self._queryable.try_recv()) is not None:
+                self._on_query(query)
+        for key, listener in self._listeners.items():
+            while (status := listener.try_recv()) is not None:
+                self._matching[key] = bool(status.matching)
+
     def _run(self) -> None:
-        next_open = 0.0
+        next_open = next_serve = 0.0
         queue = self._queue
         while True:
             now = time.monotonic()
             if self._session is None and now >= next_open and not self._stop.is_set():
                 if not self._open():
                     next_open = now + self.retry_s
+            if self._session is not None and now >= next_serve:
+                next_serve = now + SERVE_PERIOD_S
+                try:
+                    self._serve()
+                except Exception:  # noqa: BLE001 - the publisher thread must not die
+                    logger.exception("%s: serving queries failed", self.name)
             self._busy = True
             try:
                 topic, payload = queue.popleft()
@@ -343,13 +363,15 @@ class QueuedPublisher:
         try:
             if self._queryable is not None:
                 self._queryable.undeclare()
-            for listener in self._listeners:
+            for listener in self._listeners.values():
                 listener.undeclare()
             for pub in self._publishers.values():
                 pub.undeclare()
         except Exception:  # noqa: BLE001
             logger.debug("undeclare failed", exc_info=True)
         self._publishers.clear()
+        self._listeners.clear()
+        self._queryable = None
         try:
             session.close()
         except Exception:  # noqa: BLE001
