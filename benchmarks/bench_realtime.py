@@ -21,9 +21,8 @@ Each configuration is one set of the plant loop's remedies
 * ``all``: all of them.
 
 (The controller loop freezes the heap at its own start in every
-configuration, so ``none`` is frozen too after the first milliseconds; what
-the freeze buys is measured apart: a full collection of this process's heap
-with and without it.)
+configuration but ``none``; what the freeze buys is measured apart: a full
+collection of this process's heap with and without it.)
 
 The configurations run round-robin, ``--repeat`` rounds, so that each round
 sees the same host load; per configuration the medians and ranges over the
@@ -71,8 +70,8 @@ def run_once(name: str, duration_s: float, state_timeout_s: float) -> dict:
         run_dir = Path(tmp)
         info = run_threads(RunOptions(scenario="round", controller="et-acc", run_dir=run_dir,
                                       duration_s=duration_s, state_timeout_s=state_timeout_s,
-                                      rt_priority=rt_priority),
-                           tuning=tuning, controller_cpus=controller_cpus)
+                                      rt_priority=rt_priority, tuning=tuning,
+                                      controller_cpus=controller_cpus))
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         controller = json.loads((run_dir / "controller_summary.json").read_text())
     timing = plant["timing"]

@@ -44,7 +44,9 @@ from controller_app.modes import FAULT, IDLE, RUNNING, Modes
 from hil.common.bus import bus_identity
 from hil.common.codec import Codec, FrameError
 from hil.common.looptiming import Reservoir
+from hil.common.nodeloop import DeadlineLoop
 from hil.common.port import BusPort
+from hil.common.rttuning import LoopTuning
 from hil.common.runfolder import ControllerRecord, MemoryControllerRecord, TRIGGER_COLUMNS
 from hil.common.telemetry import NullSink, TelemetrySink
 from hil.common.validity import MessageValidity, ValidityConfig, usable
@@ -157,6 +159,7 @@ class ControllerNode:
         self.samples_recorded = 0
         self.first_sample_now_s: float | None = None  # the clock's time of the t = 0 sample
         self.ignored_frames = 0
+        self.stale_at_start = 0  # frames queued before the real-time loop listened
         self.latency = Reservoir()  # sample complete -> last command sent (wall) [s]
         self.compute = Reservoir()  # sample complete -> law done (wall) [s]
         self.bus_latency = Reservoir()  # bus timestamp -> command sent (wall) [s]
@@ -451,6 +454,7 @@ class ControllerNode:
             "secoc": self.security.summary(),
             **self.port.summary(),
             "ignored_frames": self.ignored_frames,
+            "stale_at_start": self.stale_at_start,
             "heartbeats_sent": self.heartbeat.sent,
             "heartbeat_sender": "bcm (send_periodic)" if self.heartbeat.bcm else "loop",
             "triggers": dict(self.triggers),
@@ -467,56 +471,113 @@ class ControllerNode:
         }
 
 
-def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], bool],
-                 max_wait_s: float = 0.01,
-                 progress: Callable[[float], None] | None = None) -> dict[str, Any]:
-    """The controller process's loop: block in ``recv`` until a frame arrives
-    (low latency: the command goes out right after the state frame that
-    completes a sample) or until the next time-driven duty (heartbeat,
-    timeouts; at most ``max_wait_s`` wall). Reads the clock once per
-    wake-up. ``should_stop()`` (Ctrl-C) starts the stop sequence; returns
-    when it is done."""
-    import gc
+class ControllerTask:
+    """The controller node as a task of :class:`hil.common.nodeloop.DeadlineLoop`:
+    it waits in ``recv`` until a frame arrives (low latency: the command goes
+    out right after the state frame that completes a sample) or until its next
+    time-driven duty (heartbeat, timeouts; at most ``max_wait_s`` wall). Every
+    wake-up runs the time-driven checks first (after a stall, SIGSTOP or a long
+    collection, the state timeout fires before a sample that waited in the
+    queue is used), then the frame. A signal starts the stop sequence, a
+    latched fault too; the loop ends when the sequence is done."""
 
-    stop_requested = False
-    gc.collect()
-    gc.freeze()  # what exists now is never scanned again: shorter collector pauses
-    wall_start = time.perf_counter()
-    cpu_start = time.thread_time()
-    last_progress = -1.0
-    while not node.finished:
-        now = clock.now()
-        if should_stop() and not stop_requested:
-            stop_requested = True
-            node.stop(now, "interrupted (signal)")
-        elif node.mode == FAULT and not stop_requested:
-            stop_requested = True  # latched fault: "fault" heartbeats for a while, then exit
-            node.stop(now, "fault")
-        wait_s = max_wait_s
-        if node.heartbeat.next_due_s is not None:
-            wait_s = min(wait_s, max(clock.wall_seconds(node.heartbeat.next_due_s - now), 0.0))
+    def __init__(self, node: ControllerNode, max_wait_s: float = 0.01,
+                 progress: Callable[[float], None] | None = None) -> None:
+        self.node = node
+        self.max_wait_s = max_wait_s
+        self.progress = progress
+        self.stopping = False
+        self._last_progress = -1.0
+        self._clock: Any = None
+
+    def begin(self, loop: Any) -> None:
+        """Frames that waited in the bus's queue while the node was built and its
+        loop's remedies applied (a collection of the whole heap, mlockall: up to
+        a few hundred ms) are dropped, counted: the first sample the law sees
+        is one that arrived while the controller listened, not a stale one.
+        Then the link is opened (the SecOC challenge), as the embedded engines
+        do before their first step."""
+        self._clock = loop.clock
+        node = self.node
+        while True:
+            try:
+                msg = node.port.bus.recv(timeout=0.0)
+            except can.CanError:
+                break  # the loop's receive reports it
+            if msg is None:
+                break
+            node.stale_at_start += 1
+        node.start(loop.clock.now())  # the SecOC challenge, before the first sample
+
+    @property
+    def finished(self) -> bool:
+        return self.node.finished
+
+    def on_stop(self, now: float) -> bool:
+        if not self.stopping:
+            self.stopping = True
+            self.node.stop(now, "interrupted (signal)")
+        return False  # the stop sequence runs; the loop ends when it is done
+
+    def poll(self, now: float) -> None:
+        if self.node.mode == FAULT and not self.stopping:
+            self.stopping = True  # latched fault: "fault" heartbeats for a while, then exit
+            self.node.stop(now, "fault")
+
+    def next_deadline(self, now: float) -> float:
+        deadline = now + self.max_wait_s * getattr(self._clock, "time_scale", 1.0)
+        due = self.node.heartbeat.next_due_s
+        return deadline if due is None else min(deadline, due)
+
+    def receive(self, timeout_wall_s: float) -> can.Message | None:
+        port = self.node.port
         try:
-            msg = node.port.bus.recv(timeout=wait_s)
+            return port.bus.recv(timeout=timeout_wall_s)
         except can.CanError as exc:
-            node.port.on_receive_error(now, exc)
-            msg = None
-            time.sleep(wait_s)  # a failing bus must not turn this loop into a spin
-        rx_wall = time.perf_counter()
-        now = clock.now()
-        # the time-driven checks first: after a stall (SIGSTOP, a long GC) the
-        # state timeout fires before a sample that waited in the queue is used
+            port.on_receive_error(self._clock.now(), exc)
+            time.sleep(timeout_wall_s)  # a failing bus must not turn this loop into a spin
+            return None
+
+    def on_frame(self, msg: can.Message, now: float, rx_wall: float) -> bool:
+        node = self.node
         node.tick(now)
-        if msg is not None and node.port.accept(msg, now):
+        samples = node.samples_recorded
+        if node.port.accept(msg, now):
             node.handle(msg, now, rx_wall)
-        if progress is not None and node.mode == RUNNING:
-            t = node._scenario_time()
-            if t - last_progress >= 5.0:
-                last_progress = t
-                progress(t)
-    wall = time.perf_counter() - wall_start
-    cpu = time.thread_time() - cpu_start  # this thread (= the process in ``hil controller``)
-    return {"wall_s": wall, "cpu_s": cpu, "cpu_fraction": cpu / wall if wall > 0 else None,
-            "time_scale": getattr(clock, "time_scale", 1.0),
-            # the distributions behind latency_ms / bus_latency_ms (hil timing plots them)
-            "latency_histogram": node.latency.histogram(),
-            "bus_latency_histogram": node.bus_latency.histogram()}
+        self._report_progress()
+        return node.samples_recorded != samples  # a sample answered: slack until the next
+
+    def due(self, now: float, deadline: float) -> None:
+        self.node.tick(now)
+        self._report_progress()
+
+    def _report_progress(self) -> None:
+        if self.progress is not None and self.node.mode == RUNNING:
+            t = self.node._scenario_time()
+            if t - self._last_progress >= 5.0:
+                self._last_progress = t
+                self.progress(t)
+
+
+#: the controller's loop remedies by default: collections in the slack after a
+#: sample was answered, the heap frozen after warm-up; no work ahead of a deadline
+CONTROLLER_TUNING = LoopTuning(prepare_s=0.0)
+
+
+def run_realtime(node: ControllerNode, clock: Any, should_stop: Callable[[], bool],
+                 max_wait_s: float = 0.01, progress: Callable[[float], None] | None = None,
+                 tuning: LoopTuning | None = None,
+                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
+    """The controller's process loop: :class:`ControllerTask` in the one
+    deadline loop (:class:`hil.common.nodeloop.DeadlineLoop`). ``should_stop()``
+    (Ctrl-C) starts the stop sequence; returns when it is done, with the loop's
+    timing report and the distributions behind ``latency_ms`` /
+    ``bus_latency_ms`` (``hil timing`` plots them)."""
+    loop = DeadlineLoop(clock, node.config.heartbeat_period_s,
+                        tuning=tuning or CONTROLLER_TUNING, should_stop=should_stop,
+                        on_ready=on_ready)
+    report = loop.run(ControllerTask(node, max_wait_s, progress))
+    report.update({"cpu_s": report["cpu_thread_s"], "cpu_fraction": report["cpu_thread_fraction"],
+                   "latency_histogram": node.latency.histogram(),
+                   "bus_latency_histogram": node.bus_latency.histogram()})
+    return report

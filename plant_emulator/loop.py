@@ -43,8 +43,9 @@ instants it missed, in order, with the same frames at the same instants: the
 state frames go out late, the trajectory is the same.
 
 The same node runs in its own process on a :class:`MonotonicClock`
-(:func:`run_realtime`: it wakes for the send instants only, the state frame
-being the one hard deadline) or interleaved with the controller on one
+(:class:`PlantTask` in the one deadline loop of every node,
+:mod:`hil.common.nodeloop`: it wakes for the send instants only, the state
+frame being the one hard deadline) or interleaved with the controller on one
 :class:`SimulatedClock` (``hil run`` on the ``virtual`` bus: ``begin_step``,
 the controller, ``end_step(receive=True)`` every 1 ms; no transport delay, as
 offline).
@@ -69,7 +70,8 @@ import can
 import numpy as np
 
 from hil.common.codec import Codec
-from hil.common.looptiming import Reservoir, SendTimer
+from hil.common.looptiming import Reservoir
+from hil.common.nodeloop import DeadlineLoop
 from hil.common.port import BusPort
 from hil.common.rttuning import LoopTuning
 from hil.link.vehicle_end import VehicleEnd, VehicleEndConfig
@@ -393,54 +395,64 @@ class PlantNode:
                 "max_lag_rad": self.steering_max_lag_rad, **last}
 
 
+class PlantTask:
+    """The plant node as a task of :class:`hil.common.nodeloop.DeadlineLoop`: it
+    wakes only for the instants at which frames are due (the state frame,
+    100 Hz, is the one hard deadline), integrates up to them ahead of time
+    (``prepare``) and at them takes the last frames and sends.
+
+    Plant time is the clock's time minus its reading when the loop starts (so
+    a node built before its loop starts at its own t = 0); bus timestamps map
+    to it through ``clock.from_bus_timestamp``. A late wake-up sends late and
+    processes every missed instant in order: nothing is skipped, the
+    trajectory does not change (the loop's catch-up rule, with no resync)."""
+
+    def __init__(self, node: PlantNode, duration_s: float | None = None) -> None:
+        self.node = node
+        self.duration_s = duration_s
+        self.epoch = 0.0
+        self._last = math.inf
+        self._loop: Any = None
+
+    def begin(self, loop: Any) -> None:
+        node, clock = self.node, loop.clock
+        self._loop = loop
+        self.epoch = clock.now() - node.time_s
+        node.use_clock(clock, self.epoch)
+        epoch = self.epoch
+        node.on_state_sent = lambda instant: loop.sent(epoch + instant)
+        # with a duration: the instants before node.time_s + duration_s, none after
+        # (a late last wake-up must not process more)
+        if self.duration_s is not None:
+            self._last = node.time_s + self.duration_s - 0.5 * node.config.step_s
+
+    def next_deadline(self, now: float) -> float | None:
+        due = self.node.next_send_time()
+        return None if due > self._last else self.epoch + due
+
+    def prepare(self, now: float) -> None:
+        self.node.advance(min(now - self.epoch, self._last))
+
+    def due(self, now: float, deadline: float) -> None:
+        self.node.advance(min(now - self.epoch, self._last))
+        self.node.overruns = self._loop.timer.overruns
+
+    def end(self) -> None:
+        self.node.on_state_sent = None
+
+
 def run_realtime(node: PlantNode, clock: Any, should_stop: Callable[[], bool],
                  duration_s: float | None = None, tuning: LoopTuning | None = None,
-                 ) -> dict[str, Any]:
-    """The plant process's loop: it wakes only for the instants at which frames
-    are due (the state frame, 100 Hz, is the one hard deadline).
-
-    Plant time is ``clock`` time minus the clock's reading when the loop starts
-    (so a node built before its loop starts at its own t = 0); bus timestamps
-    map to it through ``clock.from_bus_timestamp``. Each cycle: wake
-    ``tuning.prepare_s`` before the send instant and integrate up to it (the
-    collector runs there too with ``tuning.gc == "slack"``), then wake at the
-    instant, take the last frames and send. A late wake-up sends late and
-    processes every missed instant in order: nothing is skipped, the
-    trajectory does not change. Returns the timing report
-    (:class:`~hil.common.looptiming.SendTimer`)."""
-    tuning = tuning or LoopTuning()
-    session = tuning.start()
-    epoch = clock.now() - node.time_s
-    node.use_clock(clock, epoch)
-    timer = SendTimer(clock.wall_seconds(node.config.link.state_period_s),
-                      counters=hasattr(clock, "wall_deadline"))
-    node.on_state_sent = lambda instant: timer.sent(
-        clock.wall_seconds(clock.now() - epoch - instant))
-    prepare = tuning.prepare_s * getattr(clock, "time_scale", 1.0)
-    # with a duration: the instants before node.time_s + duration_s, none after
-    # (a late last wake-up must not process more)
-    last = math.inf if duration_s is None else \
-        node.time_s + duration_s - 0.5 * node.config.step_s
+                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
+    """The plant's process loop: :class:`PlantTask` in the one deadline loop
+    (:class:`hil.common.nodeloop.DeadlineLoop`; ``tuning``: its gc policy,
+    ``prepare_s``, SCHED_FIFO, mlock). Returns the timing report."""
+    loop = DeadlineLoop(clock, node.config.link.state_period_s, tuning=tuning,
+                        should_stop=should_stop, max_catch_up_s=None, on_ready=on_ready)
+    task = PlantTask(node, duration_s)
     try:
-        while not should_stop():
-            due = node.next_send_time()
-            if due > last:
-                break
-            if prepare > 0.0:
-                clock.sleep_until(epoch + due - prepare)
-                session.collect()  # the collector, in the slack before the deadline
-                node.advance(min(clock.now() - epoch, last))
-            clock.sleep_until(epoch + due)
-            now = clock.now()
-            timer.woke(clock.wall_seconds(now - epoch - due))
-            node.advance(min(now - epoch, last))
-            timer.cycle_done()
-            node.overruns = timer.overruns
+        report = loop.run(task)
     finally:
-        node.on_state_sent = None
-        tuning_report = session.stop()
-    report = timer.report()
-    report["time_scale"] = getattr(clock, "time_scale", 1.0)
-    report["tuning"] = tuning_report
+        task.end()
     report["sub_step_ms"] = node.config.step_s * 1e3
     return report

@@ -125,9 +125,23 @@ def _needs_mf4(selected: str | None, argv: list[str] | None) -> bool:
     if selected in _WITHOUT_MF4:
         return False
     if selected in _MF4_WHEN_NAMED:
+        words = list(sys.argv[1:] if argv is None else argv)
         return any(word.lower() == "mf4" or word.lower().endswith((".mf4", "=mf4"))
-                   for word in (sys.argv[1:] if argv is None else argv))
+                   for word in words + _node_config_words(words))
     return True
+
+
+def _node_config_words(words: list[str]) -> list[str]:
+    """The strings of a ``--node-config FILE`` (a recorder's log file name)."""
+    import json
+
+    if "--node-config" not in words or words.index("--node-config") + 1 >= len(words):
+        return []
+    try:
+        files = json.loads(open(words[words.index("--node-config") + 1]).read()).get("files")
+        return [str(value) for value in (files or {}).values()]
+    except (OSError, ValueError, AttributeError):
+        return []  # the subcommand says what is wrong with the file
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,6 @@ units do). For the gateway's tests and demos (docs/vehicle.md).
 from __future__ import annotations
 
 import argparse
-import csv
 import logging
 import sys
 from pathlib import Path
@@ -20,16 +19,18 @@ logger = logging.getLogger(__name__)
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law.reference import scenario_choices
-    from hil.cli.procutil import HelpFormatter, scenario
+    from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
     from hil.common.bus import add_named_bus_arguments
+    from hil.runner.cli import add_loop_arguments
     from hil.vehicle.cars import PROFILES
 
     parser = subparsers.add_parser(
         "car", help="car emulator: the car's motion behind its own CAN (opendbc)",
         description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--car", required=True, choices=sorted(PROFILES),
-                        help="opendbc platform of the car")
+    add_node_config(parser)
+    parser.add_argument("--car", default=None, choices=sorted(PROFILES),
+                        help="opendbc platform of the car (required without --node-config)")
     add_named_bus_arguments(parser, "car", "the car's bus (opendbc bus 0; bus 2 on "
                             "--adas-channel)", extra_channels=("adas",))
     parser.add_argument("--scenario", default="round", type=scenario,
@@ -41,68 +42,40 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--summary", type=cliargs.writable_file, default=None,
                         help="write the summary JSON here")
     parser.add_argument("--truth", type=cliargs.writable_file, default=None,
-                        help="stream the ground truth every 10 ms (its own clock, with the CLOCK_MONOTONIC "
-                        "instant of each step) to this CSV")
-    cliargs.add_rt_priority(parser)
+                        help="stream the ground truth every 10 ms (its own clock, with the "
+                             "CLOCK_MONOTONIC instant of each step) to this CSV")
+    add_loop_arguments(parser, prepare=False)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, node_parser=parser)
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.common.bus import BusConfigError, car_bus_configs, is_test_bus, open_bus
-    from hil.common.clock import MonotonicClock
-    from hil.common.process import StopFlag, set_realtime_priority, touch_ready
-    from hil.common.runfolder import TRUTH_COLUMNS, write_json
-    from hil.runner.setup import get_scenario
-    from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, EmulatorConfig
-    from hil.vehicle.cars import get_profile
-    from hil.vehicle.gateway import run_realtime
+    from hil.common.bus import BusConfigError
+    from hil.runner.nodeprocess import run_config_file, run_node
 
-    stop = StopFlag()
-    buses = []
+    if args.node_config is not None:
+        return run_config_file(args.node_config, "car")
+    if args.car is None:  # required unless the config file names the car
+        args.node_parser.error("the following arguments are required: --car")
     try:
-        profile = get_profile(args.car)
-        configs = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
-        for config in configs.values():  # an emulator belongs on a test bus only
-            if not is_test_bus(config["interface"], config["channel"]):
-                raise BusConfigError(f"the car emulator runs on test buses only (virtual or "
-                                     f"vcan*), not {config['interface']}:{config['channel']}")
-        scenario = get_scenario(args.scenario)
-        clock = MonotonicClock(time_scale=args.time_scale)
-        car_buses = {}
-        for number, config in configs.items():
-            car_buses[number] = open_bus(config)
-            buses.append(car_buses[number])
-    except (BusConfigError, KeyError, ValueError, OSError) as exc:
-        print(f"hil car: {exc}", file=sys.stderr)
-        for bus in buses:
-            bus.shutdown()
+        config = node_config(args)
+    except (BusConfigError, KeyError, ValueError) as exc:
+        print(f"hil car: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
         return 2
-    truth_file = open(args.truth, "w", newline="") if args.truth else None
-    writer = csv.writer(truth_file) if truth_file else None
-    if writer:  # the run folder's truth columns, and the step's CLOCK_MONOTONIC instant
-        writer.writerow((*TRUTH_COLUMNS, "monotonic_s"))
-    try:
-        emulator = CarEmulator(args.car, scenario.initial_state, config=EmulatorConfig())
-        node = CarEmulatorNode(emulator, car_buses)
+    return run_node(config)
 
-        def step(now_s: float) -> None:
-            node.step(now_s)
-            if writer and emulator.truth is not None:
-                writer.writerow((*emulator.truth[:9], int(emulator.car.eps_active),
-                                 clock.wall_deadline(now_s)))
 
-        logger.info("car emulator loop scheduling: %s", set_realtime_priority(args.rt_priority))
-        touch_ready(args.ready_file)
-        timing = run_realtime(step, clock, 0.01, stop, duration_s=args.duration)
-    finally:
-        for bus in buses:
-            bus.shutdown()
-        if truth_file:
-            truth_file.close()
-    summary = {"node": "car", "car": args.car, **node.status(), "timing": timing}
-    if args.summary:
-        write_json(args.summary, summary)
-    print(f"car: {args.car}, {timing['cycles']} cycles", file=sys.stderr)
-    return 0
+def node_config(args: argparse.Namespace):
+    """The node's configuration from its flags (what ``--node-config`` holds)."""
+    from hil.common.bus import car_bus_configs
+    from hil.runner.cli import options_from_args
+    from hil.runner.nodeconfig import NodeConfig
+    from hil.vehicle.cars import get_profile
+
+    profile = get_profile(args.car)
+    return NodeConfig(
+        node="car", run=options_from_args(args),
+        car_buses=car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus),
+        files={"summary": args.summary, "truth": args.truth, "ready": args.ready_file},
+        duration_s=args.duration)

@@ -23,15 +23,16 @@ logger = logging.getLogger(__name__)
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law.reference import scenario_choices
     from controller_app.law import CONTROLLER_NAMES
-    from hil.cli.procutil import HelpFormatter, scenario
+    from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments
-    from hil.runner.cli import add_fault_arguments, add_limit_arguments
+    from hil.runner.cli import add_fault_arguments, add_limit_arguments, add_loop_arguments
     from hil.telemetry.runpart import add_run_arguments
 
     parser = subparsers.add_parser(
         "controller", help="CAN controller node (the control law on the bus)",
         description=__doc__, formatter_class=HelpFormatter)
+    add_node_config(parser)
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round", type=scenario,
                         help=f"{scenario_choices()} (the reference)")
@@ -59,7 +60,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "manager on socketcan) instead of from the loop")
     parser.add_argument("--out", type=cliargs.writable_dir, default=Path("runs/controller"),
                         help="folder for samples.csv, triggers.csv, controller_summary.json")
-    cliargs.add_rt_priority(parser)
+    add_loop_arguments(parser, prepare=False)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_limit_arguments(parser)
     add_fault_arguments(parser)
@@ -72,74 +73,34 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from controller_app.loop import ControllerNode, run_realtime
-    from hil.common.bus import BusConfigError, create_bus, is_test_bus, resolve_bus_config
-    from hil.common.clock import MonotonicClock
-    from hil.common.process import StopFlag, set_realtime_priority, touch_ready
-    from hil.common.runfolder import CONTROLLER_SUMMARY, CsvControllerRecord, write_json
-    from hil.link.safety import ArmingRefused, check_arming
-    from hil.runner.cli import (limits_from_args, parse_overrides, secoc_key_from_args,
-                                with_faults)
-    from hil.runner.options import RunOptions
-    from hil.runner.setup import prepare, write_law_outputs
-    from hil.telemetry.runpart import sink_from_args
+    from hil.runner.nodeprocess import run_config_file, run_node
 
-    stop = StopFlag()
+    if args.node_config is not None:
+        return run_config_file(args.node_config, "controller")
     try:
-        config_dict = resolve_bus_config(args)
-        test_bus = is_test_bus(config_dict.get("interface"), config_dict.get("channel"))
-        secoc_key = secoc_key_from_args(args, test_bus=test_bus)
-        if secoc_key is not None and args.heartbeat_bcm:
-            raise ValueError("--heartbeat-bcm repeats 16 fixed frames: they cannot carry fresh "
-                             "SecOC MACs (use the loop's heartbeat, or --no-secoc on a test bus)")
-        check_arming(config_dict.get("interface"), config_dict.get("channel"), args.arm,
-                     authenticated=secoc_key is not None)
-        limits = limits_from_args(args, is_test_bus(config_dict.get("interface"),
-                                                    config_dict.get("channel")))
-        setup = prepare(RunOptions(
-            scenario=args.scenario, controller=args.controller, trigger_mode=args.trigger_mode,
-            duration_s=args.duration, controller_overrides=parse_overrides(args.param),
-            limits=limits, heartbeat_period_s=args.heartbeat_period,
-            state_timeout_s=args.state_timeout, secoc_key=secoc_key))
-        clock = MonotonicClock(time_scale=args.time_scale)
-        bus = with_faults(create_bus(args), args, clock)
-    except ArmingRefused as exc:
-        print(f"hil controller: {exc}", file=sys.stderr)
-        return 3
-    except (BusConfigError, ValueError, OSError) as exc:
+        config = node_config(args)
+    except ValueError as exc:  # the bus (BusConfigError) or the SecOC key
         print(f"hil controller: {exc}", file=sys.stderr)
         return 2
-    sink = node = None
-    record = CsvControllerRecord(args.out)
-    try:
-        sink = sink_from_args(args)
-        law = setup.make_law()
-        write_law_outputs(law, args.out)  # the re-timed reference of a governed law
-        node = ControllerNode(bus, setup.codec, law, setup.scenario.reference,
-                              trigger_mode=setup.trigger_mode, config=setup.controller_config,
-                              arm=args.arm, sink=sink, record=record,
-                              initial_psi_rad=setup.scenario.initial_state[2],
-                              bus_interface=config_dict.get("interface"),
-                              bus_channel=config_dict.get("channel"),
-                              wall_timestamps=True, heartbeat_bcm=args.heartbeat_bcm,
-                              time_scale=args.time_scale)
-        logger.info("controller loop scheduling: %s", set_realtime_priority(args.rt_priority))
-        touch_ready(args.ready_file)
-        duration = setup.duration_s
-        timing = run_realtime(node, clock, stop, progress=lambda t: print(
-            f"controller: t = {t:5.1f} / {duration:.0f} s", file=sys.stderr))
-    finally:
-        if node is not None:
-            node.close()
-        record.close()
-        bus.shutdown()
-        if sink is not None:
-            sink.close()
-    # the clock's origin on CLOCK_MONOTONIC: maps sample times onto other processes'
-    summary = {**node.summary(), "timing": timing,
-               "clock_origin_monotonic_s": clock.wall_deadline(0.0)}
-    write_json(args.out / CONTROLLER_SUMMARY, summary)
-    print(f"controller: {summary['samples']} samples, triggers {summary['triggers']}, "
-          f"fault {summary['fault']}, latency p99 {summary['latency_ms']['p99']:.3f} ms",
-          file=sys.stderr)
-    return 0 if node.fault_reason is None else 1
+    return run_node(config)
+
+
+def node_config(args: argparse.Namespace):
+    """The node's configuration from its flags (what ``--node-config`` holds)."""
+    from hil.cli.procutil import bus_options
+    from hil.common.bus import is_test_bus, resolve_bus_config
+    from hil.runner.cli import limits_from_args, options_from_args, secoc_key_from_args
+    from hil.runner.nodeconfig import NodeConfig
+
+    bus = bus_options(args)
+    resolved = resolve_bus_config(bus)  # the limits' defaults depend on the bus
+    test_bus = is_test_bus(resolved.get("interface"), resolved.get("channel"))
+    limits = limits_from_args(args, test_bus)
+    key = secoc_key_from_args(args, test_bus=test_bus)  # in memory, never in a file
+    return NodeConfig(
+        node="controller",
+        run=options_from_args(args, duration_s=args.duration, limits=limits, run_dir=args.out,
+                              secoc_key=key),
+        bus=bus, files={"out": args.out, "ready": args.ready_file},
+        fault=None if args.fault is None else str(args.fault), fault_seed=args.fault_seed,
+        secoc=key is not None)

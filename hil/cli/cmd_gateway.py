@@ -26,16 +26,18 @@ logger = logging.getLogger(__name__)
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law.reference import scenario_choices
-    from hil.cli.procutil import HelpFormatter, scenario
+    from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
     from hil.common.bus import add_named_bus_arguments
+    from hil.runner.cli import add_fault_arguments, add_loop_arguments, add_secoc_arguments
     from hil.vehicle.cars import PROFILES
 
     parser = subparsers.add_parser(
         "gateway", help="vehicle gateway: the controller's link on one bus, a car on another",
         description=__doc__, formatter_class=HelpFormatter)
-    parser.add_argument("--car", required=True, choices=sorted(PROFILES),
-                        help="opendbc platform of the car")
+    add_node_config(parser)
+    parser.add_argument("--car", default=None, choices=sorted(PROFILES),
+                        help="opendbc platform of the car (required without --node-config)")
     add_named_bus_arguments(parser, "link", "the link to the controller (the project's DBC)")
     add_named_bus_arguments(parser, "car", "the car (opendbc bus 0; the stock-ADAS side, "
                             "bus 2, on --adas-channel)", extra_channels=("adas",))
@@ -59,110 +61,50 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "requested, sent by the port, clamped; with the CLOCK_MONOTONIC "
                              "instant of each cycle) to this CSV (a run folder's "
                              "car_commands.csv)")
-    cliargs.add_rt_priority(parser)
+    add_loop_arguments(parser, prepare=False)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
-    from hil.runner.cli import add_fault_arguments, add_secoc_arguments
-
     add_fault_arguments(parser, car=True)  # --fault on the link bus, --car-fault on bus 0
     add_secoc_arguments(parser)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, node_parser=parser)
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.common.bus import (BusConfigError, car_bus_configs, is_test_bus, named_bus_config,
-                                open_bus)
-    from hil.common.clock import MonotonicClock
-    from hil.common.codec import Codec
-    from hil.common.process import StopFlag, set_realtime_priority, touch_ready
-    from hil.common.runfolder import CsvAppliedRecord, CsvCarCommandRecord, write_json
-    from hil.link.safety import ArmingRefused
-    from hil.runner.setup import get_scenario
-    from hil.vehicle.cars import get_profile
-    from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side, run_realtime
+    from hil.common.bus import BusConfigError
+    from hil.runner.nodeprocess import run_config_file, run_node
 
-    stop = StopFlag()
-    buses = []
+    if args.node_config is not None:
+        return run_config_file(args.node_config, "gateway")
+    if args.car is None:  # required unless the config file names the car
+        args.node_parser.error("the following arguments are required: --car")
     try:
-        profile = get_profile(args.car)
-        link_config = named_bus_config(args, "link")
-        channels = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
-        real_car = False
-        for config in channels.values():
-            if not is_test_bus(config["interface"], config["channel"]):
-                real_car = True
-            if not args.arm and not is_test_bus(config["interface"], config["channel"]):
-                raise ArmingRefused(
-                    f"refusing to send {args.car}'s command frames on {config['interface']}:"
-                    f"{config['channel']}: not a test bus (virtual or vcan*); this could move "
-                    "a real car. Pass --arm (and read docs/vehicle.md first).")
-        from hil.runner.cli import secoc_key_from_args
-
-        test_buses = not real_car and is_test_bus(link_config["interface"],
-                                                  link_config["channel"])
-        secoc_key = secoc_key_from_args(args, test_bus=test_buses)
-        if secoc_key is None and not test_buses:
-            raise ArmingRefused(
-                "refusing to drive a car on a bus that is not a test bus without a SecOC key: "
-                "anyone on the link bus could. Give --secoc-key-file FILE or $HIL_SECOC_KEY "
-                "(the controller's key).")
-        scenario = get_scenario(args.scenario)
-        clock = MonotonicClock(time_scale=args.time_scale)
-        from hil.runner.cli import with_faults
-
-        link_bus = with_faults(open_bus(link_config), args, clock)
-        buses.append(link_bus)
-        car_buses = {}
-        for number, config in channels.items():
-            car_buses[number] = open_bus(config)
-            if number == profile.car_bus and args.car_fault is not None:
-                from hil.common.faultbus import FaultInjectingBus
-
-                car_buses[number] = FaultInjectingBus(car_buses[number], args.car_fault, clock,
-                                                      seed=args.fault_seed + 1)
-            buses.append(car_buses[number])
-    except ArmingRefused as exc:
-        print(f"hil gateway: {exc}", file=sys.stderr)
-        for bus in buses:
-            bus.shutdown()
-        return 3
-    except (BusConfigError, KeyError, ValueError, OSError) as exc:
-        print(f"hil gateway: {exc}", file=sys.stderr)
-        for bus in buses:
-            bus.shutdown()
+        config = node_config(args)
+    except (BusConfigError, KeyError, ValueError) as exc:
+        print(f"hil gateway: {exc.args[0] if isinstance(exc, KeyError) else exc}",
+              file=sys.stderr)
         return 2
-    applied = CsvAppliedRecord(args.applied) if args.applied else None
-    car_commands = (CsvCarCommandRecord(args.car_commands, monotonic=True)
-                    if args.car_commands else None)
-    try:
-        codec = Codec()
-        side = open_car_side(args.car, car_buses, scenario.initial_state)
-        node = GatewayNode(link_bus, codec, side,
-                           GatewayConfig.from_codec(codec,
-                                                    heartbeat_period_s=args.heartbeat_period,
-                                                    secoc_key=secoc_key),
-                           on_applied=applied)
+    return run_node(config)
 
-        def step(now_s: float) -> None:
-            node.step(now_s)
-            if car_commands is not None:
-                car_commands.write(now_s, side.command_sample(), clock.wall_deadline(now_s))
 
-        logger.info("gateway loop scheduling: %s", set_realtime_priority(args.rt_priority))
-        touch_ready(args.ready_file)
-        timing = run_realtime(step, clock, node.config.link.state_period_s, stop,
-                              duration_s=args.duration)
-    finally:
-        for bus in buses:
-            bus.shutdown()
-        for stream in (applied, car_commands):
-            if stream is not None:
-                stream.close()
-    summary = {**node.summary(), "timing": timing}
-    if args.summary:
-        write_json(args.summary, summary)
-    sup = node.supervisor
-    print(f"gateway: {node.step_index} cycles, {node.state_samples} state samples, car "
-          f"engagements {side.engagements}, supervision {sup.state} ({sup.fault})",
-          file=sys.stderr)
-    return 0
+def node_config(args: argparse.Namespace):
+    """The node's configuration from its flags (what ``--node-config`` holds;
+    the SecOC key stays in memory, never in a file)."""
+    from hil.common.bus import car_bus_configs, is_test_bus, named_bus_config
+    from hil.runner.cli import options_from_args, secoc_key_from_args
+    from hil.runner.nodeconfig import NodeConfig
+    from hil.vehicle.cars import get_profile
+
+    profile = get_profile(args.car)
+    link = named_bus_config(args, "link")
+    channels = car_bus_configs(args, args.car, profile.car_bus, profile.adas_bus)
+    test_buses = all(is_test_bus(c["interface"], c["channel"]) for c in [link, *channels.values()])
+    key = secoc_key_from_args(args, test_bus=test_buses)
+    return NodeConfig(
+        node="gateway", run=options_from_args(args, secoc_key=key), bus=link,
+        car_buses=channels,
+        files={"summary": args.summary, "applied": args.applied,
+               "car_commands": args.car_commands, "ready": args.ready_file},
+        duration_s=args.duration, fault=None if args.fault is None else str(args.fault),
+        fault_seed=args.fault_seed,
+        car_fault=None if args.car_fault is None else str(args.car_fault),
+        car_fault_seed=args.fault_seed + 1, secoc=key is not None)

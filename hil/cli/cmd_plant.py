@@ -26,14 +26,15 @@ logger = logging.getLogger(__name__)
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law.reference import scenario_choices
-    from hil.cli.procutil import HelpFormatter, scenario
+    from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments
-    from hil.runner.cli import add_fault_arguments
+    from hil.runner.cli import add_fault_arguments, add_loop_arguments
 
     parser = subparsers.add_parser(
         "plant", help="real-time plant emulator node (model (5) at 1 kHz on the bus)",
         description=__doc__, formatter_class=HelpFormatter)
+    add_node_config(parser)
     add_bus_arguments(parser)
     parser.add_argument("--scenario", default="round", type=scenario,
                         help=f"{scenario_choices()}: sets the initial state")
@@ -55,7 +56,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="write the summary JSON here")
     parser.add_argument("--applied", type=cliargs.writable_file, default=None,
                         help="stream every applied command (t, command, value) to this CSV")
-    cliargs.add_rt_priority(parser)
+    add_loop_arguments(parser)
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_fault_arguments(parser)
     from hil.runner.cli import add_secoc_arguments
@@ -66,53 +67,31 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.common.bus import BusConfigError, create_bus
-    from hil.common.clock import MonotonicClock
-    from hil.common.codec import Codec
-    from hil.common.process import StopFlag, set_realtime_priority, touch_ready
-    from hil.common.runfolder import CsvAppliedRecord, write_json
-    from plant_emulator.loop import PlantConfig, PlantNode, run_realtime
-    from plant_emulator.params import plant_parameters
-    from hil.common.bus import is_test_bus, resolve_bus_config
-    from hil.runner.cli import parse_overrides, secoc_key_from_args, with_faults
-    from hil.runner.setup import check_duration, get_scenario
+    from hil.common.bus import BusConfigError
+    from hil.runner.nodeprocess import run_config_file, run_node
 
-    stop = StopFlag()
+    if args.node_config is not None:
+        return run_config_file(args.node_config, "plant")
     try:
-        check_duration(args.duration)
-        scenario = get_scenario(args.scenario)
-        vehicle, actuator = plant_parameters(parse_overrides(args.plant_param))
-        bus_config = resolve_bus_config(args)
-        secoc_key = secoc_key_from_args(args, test_bus=is_test_bus(bus_config.get("interface"),
-                                                                  bus_config.get("channel")))
-        clock = MonotonicClock(time_scale=args.time_scale, spin_s=args.spin_us * 1e-6)
-        bus = with_faults(create_bus(args), args, clock)
-    except (BusConfigError, ValueError, OSError) as exc:
+        config = node_config(args)
+    except (BusConfigError, ValueError) as exc:  # the bus, or the SecOC key
         print(f"hil plant: {exc}", file=sys.stderr)
         return 2
-    applied = CsvAppliedRecord(args.applied) if args.applied else None
-    try:
-        codec = Codec()
-        node = PlantNode(bus, codec, scenario.initial_state, params=vehicle,
-                         config=PlantConfig.from_codec(
-                             codec, heartbeat_period_s=args.heartbeat_period, actuator=actuator,
-                             secoc_key=secoc_key),
-                         start_s=0.0, on_applied=applied)
-        logger.info("plant loop scheduling: %s", set_realtime_priority(args.rt_priority))
-        touch_ready(args.ready_file)
-        logger.info("plant running on %s (scenario %s, time scale %s)", bus.channel_info,
-                    scenario.name, args.time_scale)
-        timing = run_realtime(node, clock, stop, duration_s=args.duration)
-    finally:
-        bus.shutdown()
-        if applied is not None:
-            applied.close()
-    summary = {**node.summary(), "timing": timing}
-    if args.summary:
-        write_json(args.summary, summary)
-    sup = node.supervisor
-    print(f"plant: {node.step_index} steps, sent {summary['frames_sent']}, rejected "
-          f"{summary['rejected_total']}, overruns {timing['overruns']}, period p99 "
-          f"{timing['period_ms']['p99']:.3f} ms, supervision {sup.state} ({sup.fault})",
-          file=sys.stderr)
-    return 0
+    return run_node(config)
+
+
+def node_config(args: argparse.Namespace):
+    """The node's configuration from its flags (what ``--node-config`` holds;
+    the SecOC key stays in memory, never in a file)."""
+    from hil.cli.procutil import bus_options, node_secoc_key
+    from hil.runner.cli import options_from_args
+    from hil.runner.nodeconfig import NodeConfig
+
+    bus = bus_options(args)
+    key = node_secoc_key(args, bus)
+    return NodeConfig(
+        node="plant", run=options_from_args(args, secoc_key=key), bus=bus,
+        files={"summary": args.summary, "applied": args.applied, "ready": args.ready_file},
+        duration_s=args.duration, spin_s=args.spin_us * 1e-6,
+        fault=None if args.fault is None else str(args.fault), fault_seed=args.fault_seed,
+        secoc=key is not None)

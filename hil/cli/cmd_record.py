@@ -10,9 +10,7 @@ the asammdf package. Listens only, never sends.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 from hil.common import cliargs
@@ -31,12 +29,13 @@ def log_path(out: Path | None, log_format: str | None) -> Path:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from hil.cli.procutil import HelpFormatter
+    from hil.cli.procutil import HelpFormatter, add_node_config
     from hil.common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "record", help="record the bus to a log file (candump .log, .blf, ...)",
         description=__doc__, formatter_class=HelpFormatter)
+    add_node_config(parser)
     add_bus_arguments(parser)
     parser.add_argument("--out", type=cliargs.writable_file, default=None,
                         help="log file; by default bus.log, or bus.<format> with --log-format")
@@ -52,45 +51,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.common.process import StopFlag, touch_ready
-    from hil.common.bus import BusConfigError, create_bus
-    from hil.common.recorder import BusRecorder, LogFormatError
+    from hil.cli.procutil import bus_options
+    from hil.runner.nodeconfig import NodeConfig
+    from hil.runner.nodeprocess import run_config_file, run_node
 
+    if args.node_config is not None:
+        return run_config_file(args.node_config, "recorder")
     try:
         out = log_path(args.out, args.log_format)
     except ValueError as exc:
         print(f"hil record: {exc}", file=sys.stderr)
         return 2
-    stop = StopFlag()
-    try:
-        bus = create_bus(args)
-    except BusConfigError as exc:
-        print(f"hil record: {exc}", file=sys.stderr)
-        return 2
-    end = None if args.duration is None else time.monotonic() + args.duration
-    try:
-        try:
-            recorder = BusRecorder(bus, out)
-        except LogFormatError as exc:
-            print(f"hil record: {exc}", file=sys.stderr)
-            return 2
-        except (OSError, ValueError) as exc:  # e.g. unwritable
-            print(f"hil record: cannot write {out}: {exc}", file=sys.stderr)
-            return 1
-        recorder.start_notifier()
-        touch_ready(args.ready_file)
-        while not stop() and (end is None or time.monotonic() < end):
-            time.sleep(0.05)
-        recorder.stop()
-    finally:
-        bus.shutdown()
-    summary = recorder.summary()
-    if args.summary:
-        try:
-            args.summary.write_text(json.dumps(summary, indent=2) + "\n")
-        except OSError as exc:
-            print(f"hil record: cannot write {args.summary}: {exc.strerror or exc}",
-                  file=sys.stderr)
-            return 1
-    print(f"recorded {summary['frames']} frames to {out}", file=sys.stderr)
-    return 0
+    return run_node(NodeConfig(
+        node="recorder", bus=bus_options(args), duration_s=args.duration,
+        files={"log": out, "summary": args.summary, "ready": args.ready_file}))

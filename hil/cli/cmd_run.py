@@ -9,7 +9,13 @@ a 50 s scenario in seconds; ``--realtime`` paces it at 1x wall time;
 ``--threads``: plant and controller threads on their own monotonic clocks).
 On SocketCAN (``--interface socketcan --channel vcan0``): ``hil record``,
 ``hil plant`` and ``hil controller`` as separate processes, each on its own
-monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs).
+monotonic clock with absolute deadlines (``--time-scale`` < 1 in slow VMs),
+each given its configuration file in the run folder. On a host without the
+kernel's CAN the same processes run on python-can's udp_multicast bus inside a
+private network namespace (never on the host's network):
+
+    hil run --netns --interface udp_multicast --rt-priority 50 --mlock --out runs/mc
+
 Any other bus carries commands only with ``--arm``.
 
 With ``--car NAME`` (an opendbc platform: TESLA_MODEL_3, FORD_ESCAPE_MK4) the
@@ -61,7 +67,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments, add_named_bus_arguments
-    from hil.runner.cli import add_fault_arguments, add_limit_arguments
+    from hil.runner.cli import add_fault_arguments, add_limit_arguments, add_loop_arguments
     from hil.vehicle.cars import PROFILES
     from hil.telemetry.runpart import add_run_arguments
 
@@ -123,9 +129,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--state-timeout", type=cliargs.positive(1.0, "s"), default=None,
                         help="controller: no state sample for this long is a fault [s] "
                              "(default 0.05; simulated seconds under --time-scale)")
-    parser.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
-                        help="threads/processes: plant and controller loops under SCHED_FIFO "
-                             "at this priority (needs root; 0 = default scheduler)")
+    parser.add_argument("--netns", action="store_true",
+                        help="run in a private network namespace of its own (only lo, up, "
+                             "with a multicast route; root, or a user namespace): where "
+                             "--interface udp_multicast carries the frames between the node "
+                             "processes on a host without the kernel's CAN")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNGs")
     parser.add_argument("--compare-periodic", action="store_true",
                         help="also run the time-triggered baseline (same scenario and law, "
@@ -151,6 +159,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_named_bus_arguments(parser, "car", "the car's bus, with --car on SocketCAN (opendbc "
                             "bus 0; the stock-ADAS side, bus 2, on --adas-channel)",
                             extra_channels=("adas",))
+    add_loop_arguments(parser, controller_cpus=True)
     add_limit_arguments(parser)
     add_fault_arguments(parser, run=True)
     from hil.runner.cli import add_secoc_arguments
@@ -238,6 +247,9 @@ def run(args: argparse.Namespace) -> int:
     if refused:
         print(f"hil run: {refused}", file=sys.stderr)
         return 2
+    failed = enter_netns(args, "hil run")
+    if failed is not None:
+        return failed
     if holds_a_run(args.out):
         if not args.force:
             print(f"hil run: {args.out} already holds a run; choose another --out or pass "
@@ -394,33 +406,25 @@ def _car_bus_report(args: argparse.Namespace) -> int:
 
 def _options(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any,
              bus_config: dict[str, Any]) -> Any:
+    """The run's options (hil.runner.cli.options_from_args: the one table of flags)."""
     from hil.common.bus import is_test_bus
-    from hil.runner.cli import limits_from_args, parse_overrides
-    from hil.runner.options import RunOptions
-    from hil.telemetry.runpart import parts_from_args, zenoh_argv
+    from hil.runner.cli import limits_from_args, options_from_args
+    from hil.telemetry.runpart import parts_from_args
 
-    embedded = bus_config["interface"] == "virtual" and not args.threads
+    in_process = bus_config["interface"] == "virtual"
+    embedded = in_process and not args.threads
     test_bus = is_test_bus(bus_config.get("interface"), bus_config.get("channel"))
     limits = limits_from_args(args, test_bus)
-    return RunOptions(
-        scenario=args.scenario, controller=args.controller, run_dir=out,
-        trigger_mode=trigger_mode, duration_s=args.duration, log_name=f"bus.{args.log_format}",
-        controller_overrides=parse_overrides(args.param), limits=limits,
-        plant_params=parse_overrides(args.plant_param),
-        heartbeat_period_s=args.heartbeat_period, heartbeat_bcm=args.heartbeat_bcm,
-        state_timeout_s=args.state_timeout, rt_priority=args.rt_priority,
-        time_scale=args.time_scale, ready_timeout_s=args.ready_timeout, arm=args.arm,
-        **({"spawn": args.spawn} if args.spawn else {}),
-        realtime=args.realtime,
+    return options_from_args(
+        args, run_dir=out, trigger_mode=trigger_mode, duration_s=args.duration,
+        log_name=f"bus.{args.log_format}", limits=limits,
+        engine="threads" if args.threads else None,
         parts=tuple(parts_from_args(args)),  # the Zenoh bridge + sink with --zenoh
-        # the controller process opens its own Zenoh sink
-        controller_argv=() if bus_config["interface"] == "virtual" else tuple(zenoh_argv(args)),
-        bus_config=bus_config if not embedded else {}, should_stop=stop,
+        bus_config={} if in_process else bus_config, should_stop=stop,
         controller_fault=None if args.fault is None else str(args.fault),
         plant_fault=None if args.plant_fault is None else str(args.plant_fault),
         car_fault=None if args.car_fault is None else str(args.car_fault),
-        fault_seed=args.fault_seed, car=args.car, **_car_buses(args, embedded),
-        secoc_key=_secoc_key(args, test_bus),
+        **_car_buses(args, embedded), secoc_key=_secoc_key(args, test_bus),
         progress=_Progress("hil run (embedded)" if embedded else "hil run"))
 
 
@@ -437,19 +441,6 @@ def _secoc_key(args: argparse.Namespace, test_bus: bool) -> Any:
                              "SecOC MACs (use the loop's heartbeat, or --no-secoc)")
         args._secoc_key = key
     return args._secoc_key
-
-
-def _check_car_buses(options: Any) -> None:
-    """``hil run --car`` includes the car emulator: test buses only. On a real car
-    the gateway and the controller run on their own (docs/vehicle.md)."""
-    from hil.common.bus import BusConfigError, is_test_bus
-
-    for config in (options.car_bus_config, options.adas_bus_config):
-        if config and not is_test_bus(config.get("interface"), config.get("channel")):
-            raise BusConfigError(
-                f"hil run --car emulates the car, on test buses only (virtual or vcan*), not "
-                f"{config.get('interface')}:{config.get('channel')}; on a real car run "
-                "'hil gateway --arm' and 'hil controller' (docs/vehicle.md)")
 
 
 def _car_buses(args: argparse.Namespace, embedded: bool) -> dict[str, Any]:
@@ -472,30 +463,34 @@ def _car_buses(args: argparse.Namespace, embedded: bool) -> dict[str, Any]:
     return buses
 
 
+def enter_netns(args: argparse.Namespace, command: str) -> int | None:
+    """``--netns``: this process (and the nodes it starts) into a private network
+    namespace; an exit status when that failed, else None."""
+    if not getattr(args, "netns", False):
+        return None
+    from hil.common.netns import NetnsError, enter_private_network
+
+    try:
+        logger.info("%s: %s", command, enter_private_network())
+    except NetnsError as exc:
+        print(f"{command}: --netns: {exc}", file=sys.stderr)
+        return 2
+    return None
+
+
 def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, stop: Any) -> int:
     from hil.common.bus import BusConfigError, resolve_bus_config
     from hil.link.safety import ArmingRefused, check_arming
-    from hil.runner.embedded import run_embedded
     from hil.runner.finalize import finalize_run
     from hil.runner.options import OptionRefused
-    from hil.runner.processes import run_processes
-    from hil.runner.threads import run_threads
+    from hil.runner.run import run as run_engine
 
     try:
         bus_config = resolve_bus_config(args, default_interface="virtual")
         options = _options(args, out, trigger_mode, stop, bus_config)
         check_arming(bus_config.get("interface"), bus_config.get("channel"), args.arm,
                      authenticated=options.secoc_key is not None)
-        if bus_config["interface"] == "virtual" and args.car and not args.threads:
-            from hil.runner.chain import run_chain
-            engine = run_chain
-        elif bus_config["interface"] == "virtual":
-            engine = run_threads if args.threads else run_embedded
-        else:
-            engine = run_processes
-        if args.car:
-            _check_car_buses(options)
-        info = engine(options)
+        info = run_engine(options)
     except ArmingRefused as exc:
         print(f"hil run: {exc}", file=sys.stderr)
         return 3

@@ -9,7 +9,10 @@ environment variables, then ``can.conf`` / ``~/.canrc`` (read by
 
 :func:`is_test_bus` is the arming rule's notion of "cannot move a
 vehicle": python-can's in-process ``virtual`` bus, or a SocketCAN
-``vcan*`` channel. Anything else needs ``--arm`` to transmit commands.
+``vcan*`` channel, or python-can's ``udp_multicast`` inside a private
+network namespace (:mod:`hil.common.netns`: only loopback interfaces; the
+one place it may open at all, :class:`hil.common.loopbus.NamespacedMulticastBus`).
+Anything else needs ``--arm`` to transmit commands.
 """
 from __future__ import annotations
 
@@ -24,9 +27,12 @@ from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
 
-#: interfaces the project refuses: udp_multicast would put frames on the
-#: LAN (every network use of the project stays on loopback)
-FORBIDDEN_INTERFACES = frozenset({"udp_multicast"})
+#: interfaces the project refuses (none at all; see NETNS_ONLY)
+FORBIDDEN_INTERFACES: frozenset[str] = frozenset()
+#: interfaces that open only inside a private network namespace: on the
+#: host's own network udp_multicast would put the frames on the LAN (every
+#: network use of the project stays on loopback)
+NETNS_ONLY = frozenset({"udp_multicast"})
 
 _BUS_KEYS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing", "can_filters")
 
@@ -104,12 +110,44 @@ def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
         raise BusConfigError(
             f"interface {config['interface']!r} is refused by this project: it sends "
             "frames to the network (use 'virtual', or socketcan on vcan0)")
+    if config["interface"] in NETNS_ONLY:
+        refuse_outside_private_network(config["interface"])
     if config.get("channel") is None:
         if default_channel is not None:
             config["channel"] = default_channel
         elif config["interface"] == "socketcan":
             raise BusConfigError("socketcan needs --channel (e.g. vcan0 or can0) or CAN_CHANNEL")
+        elif config["interface"] in NETNS_ONLY:
+            from hil.common.loopbus import DEFAULT_GROUP
+
+            config["channel"] = DEFAULT_GROUP
     return config
+
+
+def refuse_outside_private_network(interface: str) -> None:
+    """BusConfigError unless this process is in a private network namespace
+    (only loopback interfaces), where ``interface`` cannot reach the network."""
+    from hil.common.netns import private_network_check
+
+    reason = private_network_check()
+    if reason is not None:
+        raise BusConfigError(
+            f"interface {interface!r} is refused here: {reason}, and its frames would go "
+            "out to the network; it runs inside a private network namespace only "
+            "(hil run/timing --netns as root, or unshare -n with lo up and "
+            "ip route add 224.0.0.0/4 dev lo)")
+
+
+def _bus(config: dict[str, Any]) -> can.BusABC:
+    """``can.Bus(**config)``; udp_multicast as the namespaced bus (it opens only in
+    a private network namespace and does not hand a process its own frames)."""
+    if config.get("interface") in NETNS_ONLY:
+        from hil.common.loopbus import NamespacedMulticastBus
+
+        kwargs = {k: v for k, v in config.items()
+                  if k not in ("interface", "bitrate", "data_bitrate", "timing")}
+        return NamespacedMulticastBus(**kwargs)
+    return can.Bus(**config)
 
 
 def create_bus(args: argparse.Namespace | dict[str, Any] | None = None,
@@ -121,7 +159,7 @@ def create_bus(args: argparse.Namespace | dict[str, Any] | None = None,
     config = resolve_bus_config(args, default_interface, default_channel)
     config.update(overrides)
     try:
-        return can.Bus(**config)
+        return _bus(config)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusConfigError(
             f"cannot open CAN bus interface={config.get('interface')!r} "
@@ -129,10 +167,15 @@ def create_bus(args: argparse.Namespace | dict[str, Any] | None = None,
 
 
 def is_test_bus(interface: str | None, channel: Any) -> bool:
-    """True for buses that cannot reach a vehicle: python-can ``virtual``, or a
-    SocketCAN ``vcan*`` channel. Everything else needs ``--arm``."""
+    """True for buses that cannot reach a vehicle: python-can ``virtual``, a
+    SocketCAN ``vcan*`` channel, or ``udp_multicast`` in a private network
+    namespace (nothing but loopback there). Everything else needs ``--arm``."""
     if interface == "virtual":
         return True
+    if interface in NETNS_ONLY:
+        from hil.common.netns import private_network_check
+
+        return private_network_check() is None
     return interface == "socketcan" and isinstance(channel, str) and channel.startswith("vcan")
 
 
@@ -151,6 +194,8 @@ def bus_identity(bus: can.BusABC) -> tuple[str | None, Any]:
 
     while hasattr(bus, "wrapped"):  # a wrapper (e.g. the fault injector) is the bus it wraps
         bus = bus.wrapped
+    if getattr(bus, "hil_interface", None):  # the project's own bus classes
+        return bus.hil_interface, getattr(bus, "channel", None)
     cls = type(bus)
     interface = None
     for name, (module, class_name) in can.interfaces.BACKENDS.items():
@@ -202,6 +247,8 @@ def named_bus_config(args: argparse.Namespace, name: str, channel: str | None = 
         raise BusConfigError(
             f"interface {interface!r} is refused by this project: it sends frames to the "
             "network (use 'virtual', or socketcan on vcan*)")
+    if interface in NETNS_ONLY:
+        refuse_outside_private_network(interface)
     if given["channel"] is None:
         raise BusConfigError(f"--{name}-channel is needed (e.g. vcan1)")
     config = {"interface": interface, "channel": given["channel"]}
@@ -213,7 +260,7 @@ def named_bus_config(args: argparse.Namespace, name: str, channel: str | None = 
 def open_bus(config: dict[str, Any], **overrides: Any) -> can.BusABC:
     """``can.Bus(**config)``, with a clear BusConfigError when it cannot open."""
     try:
-        return can.Bus(**{**config, **overrides})
+        return _bus({**config, **overrides})
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusConfigError(f"cannot open CAN bus {describe(config)}: {exc}") from exc
 

@@ -311,6 +311,30 @@ def add_rt_priority(parser: argparse.ArgumentParser) -> None:
                              "root/CAP_SYS_NICE; 0 = default scheduler)")
 
 
+def cpu_list(text: str) -> tuple[int, ...]:
+    """``--cpus``: CPU numbers like ``1`` or ``0,1``, each one this process may
+    run on (an affinity outside the mask would be refused by
+    ``sched_setaffinity`` only once the loop has started)."""
+    import os
+
+    try:
+        cpus = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"CPU list like 1 or 0,1 expected, got {text!r}")
+    if not cpus or any(cpu < 0 for cpu in cpus):
+        raise argparse.ArgumentTypeError(f"CPU numbers must be >= 0, got {text!r}")
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if allowed is not None and not set(cpus) <= allowed:
+        outside = ",".join(str(cpu) for cpu in sorted(set(cpus) - allowed))
+        raise argparse.ArgumentTypeError(
+            f"CPU {outside} is not one this process may run on "
+            f"({','.join(str(cpu) for cpu in sorted(allowed))}), got {text!r}")
+    return cpus
+
+
+cpu_list.__name__ = "CPU list"
+
+
 def set_type(parser: argparse.ArgumentParser, dest: str, type_: Callable[[str], object]) -> None:
     """Replace the ``type=`` of the option stored in ``dest`` (an option
     another library added, e.g. python-can's ``--bitrate``)."""

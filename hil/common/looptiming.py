@@ -150,9 +150,13 @@ class SendTimer:
     percentiles over the first ``capacity`` frames (an hour at 100 Hz), counts
     and maxima over all; the details of the first ``keep_stalls`` stalls."""
 
+    #: the cause when nothing the thread can see explains a stall
+    OTHER_SHARED = "other (GIL held by another thread, or not visible)"
+    OTHER_ALONE = "other (not visible to the thread: timer slack, interrupts, the hypervisor)"
+
     def __init__(self, period_wall_s: float, capacity: int = 360_000,
                  counters: bool = True, keep_stalls: int = 100,
-                 gc_monitor: GcMonitor | None = None) -> None:
+                 gc_monitor: GcMonitor | None = None, alone: bool = False) -> None:
         self.period_s = period_wall_s  # nominal send period, wall seconds
         self._errors = np.empty(capacity)
         self._lateness = np.empty(capacity)
@@ -163,6 +167,8 @@ class SendTimer:
         self.max_error_s = 0.0
         self.stall_counts = [0 for _ in STALL_THRESHOLDS_S]
         self.stall_causes: dict[str, int] = {}
+        self.stall_late_s: dict[str, float] = {}  # by cause: the time those stalls ate
+        self._other = self.OTHER_ALONE if alone else self.OTHER_SHARED
         self.stalls: list[dict[str, Any]] = []
         self._keep_stalls = keep_stalls
         self._cycle_worst = -math.inf
@@ -232,8 +238,9 @@ class SendTimer:
         elif work_s >= 0.5 * late_s:
             cause = "loop work before the send"
         else:
-            cause = "other (GIL held by another thread, or not visible)"
+            cause = self._other
         self.stall_causes[cause] = self.stall_causes.get(cause, 0) + 1
+        self.stall_late_s[cause] = self.stall_late_s.get(cause, 0.0) + late_s
         if len(self.stalls) < self._keep_stalls:
             self.stalls.append({
                 "at_wall_s": sent_at - self._mono_start, "late_ms": late_s * 1e3,
@@ -276,6 +283,7 @@ class SendTimer:
             "stalls": {f">{t * 1e3:g}ms": n for t, n in zip(STALL_THRESHOLDS_S,
                                                            self.stall_counts)},
             "stall_causes": dict(sorted(self.stall_causes.items())),
+            "stall_late_ms_by_cause": {k: v * 1e3 for k, v in sorted(self.stall_late_s.items())},
             "stall_details": list(self.stalls),
             "gc": self.gc.report(),
             "thread_counters": counters,

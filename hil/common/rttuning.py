@@ -16,12 +16,15 @@ that its effect can be measured (``benchmarks/bench_realtime.py``).
 * ``cpus``: ``sched_setaffinity`` of the loop's thread.
 * ``prepare_s``: the loop wakes this long before each send instant and does the
   integration then, so the work left at the deadline is the last frames and
-  the send.
+  the send (a node without work ahead of its deadline ignores it).
+* ``rt_priority``: SCHED_FIFO at this priority for the loop's thread
+  (:func:`hil.common.process.set_realtime_priority`; 0: the default
+  scheduler), set when the session starts and undone when it stops.
 
-The scheduling policy (SCHED_FIFO) stays with
-:func:`hil.common.process.set_realtime_priority`, which the engines call per
-thread. Nothing here raises for a refusal: :meth:`TuningSession.stop` reports
-what was applied and what was refused.
+Nothing here raises for a refusal: :meth:`TuningSession.stop` reports what was
+applied and what was refused. One :class:`LoopTuning` is what every node's
+loop is given (:mod:`hil.common.nodeloop`), on its command line or in its
+config file.
 """
 from __future__ import annotations
 
@@ -43,8 +46,11 @@ class LoopTuning:
     mlock: bool = False  # mlockall(MCL_CURRENT | MCL_FUTURE)
     cpus: tuple[int, ...] | None = None  # CPU affinity of the loop thread; None: any
     prepare_s: float = 0.001  # integrate this long before each send instant [wall s]
+    rt_priority: int = 0  # SCHED_FIFO priority of the loop thread (0: default scheduler)
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.rt_priority, int) and 0 <= self.rt_priority <= 99):
+            raise ValueError(f"rt_priority must be in 0..99, got {self.rt_priority!r}")
         if self.gc not in GC_MODES:
             raise ValueError(f"gc must be one of {GC_MODES}, got {self.gc!r}")
         if not (0.0 <= self.prepare_s < 0.01):
@@ -61,7 +67,22 @@ class LoopTuning:
                  "mlockall" if self.mlock else "no mlock",
                  f"cpus {list(self.cpus)}" if self.cpus else "any cpu",
                  f"prepare {self.prepare_s * 1e3:g} ms"]
+        if self.rt_priority:
+            parts.append(f"SCHED_FIFO {self.rt_priority}")
         return ", ".join(parts)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields as JSON values (a node's config file)."""
+        return {"gc": self.gc, "freeze": self.freeze, "mlock": self.mlock,
+                "cpus": None if self.cpus is None else list(self.cpus),
+                "prepare_s": self.prepare_s, "rt_priority": self.rt_priority}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "LoopTuning":
+        values = dict(values)
+        if values.get("cpus") is not None:
+            values["cpus"] = tuple(int(cpu) for cpu in values["cpus"])
+        return cls(**values)
 
 
 def _libc() -> Any:
@@ -96,7 +117,15 @@ class TuningSession:
         self._gc_was_enabled = gc.isenabled()
         self._affinity: set[int] | None = None
         self._locked = False
+        self._scheduled = False
         self.slack_collections = [0, 0, 0]
+        if tuning.rt_priority:
+            from hil.common.process import set_realtime_priority
+
+            self.applied["scheduling"] = set_realtime_priority(tuning.rt_priority)
+            self._scheduled = self.applied["scheduling"].startswith("SCHED_FIFO priority")
+        else:
+            self.applied["scheduling"] = "default scheduler"
         if tuning.freeze:
             gc.collect()
             gc.freeze()
@@ -136,6 +165,10 @@ class TuningSession:
             gc.enable()
         if self._locked:
             munlockall()
+        if self._scheduled:
+            from hil.common.process import restore_default_scheduler
+
+            restore_default_scheduler()
         if self._affinity is not None:
             try:
                 os.sched_setaffinity(0, self._affinity)

@@ -3,8 +3,9 @@ protocol the run engines call, and a part that is its own process.
 
 A part factory ``make_part(ctx: RunContext) -> RunPart | None`` is called once
 the run's bus exists (after the recorder, before the plant). Embedded runs
-call ``part.poll(now)`` every plant step on the simulated clock; every run
-calls ``part.stop()`` at the end. A part may set ``ctx.sink`` (embedded) to
+call ``part.poll(now)`` every plant step on the simulated clock, the threads
+run every 50 ms on its monotonic clock; every run calls ``part.stop()`` at
+the end. A part may set ``ctx.sink`` (embedded) to
 receive the controller's telemetry.
 """
 from __future__ import annotations
@@ -24,7 +25,9 @@ class RunContext:
     """What an extra part needs to join a run."""
 
     run_dir: Path
-    embedded: bool  # True: virtual bus + simulated clock, one process
+    # True: the run is in this process on python-can's virtual bus, the part is
+    # polled by the engine (the embedded run on its clock; threads on a real one)
+    embedded: bool
     bus_config: dict[str, Any]  # python-can config: interface, channel, ...
     scenario: str
     controller: str
@@ -32,6 +35,9 @@ class RunContext:
     time_scale: float
     sink: Any = None  # telemetry sink the controller publishes to (set by a part)
     extra: dict[str, Any] = field(default_factory=dict)
+    # paced by a real clock (threads, --realtime): queues drop (counted) rather
+    # than make the nodes wait
+    realtime: bool = False
 
 
 class RunPart:

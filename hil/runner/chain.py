@@ -1,7 +1,8 @@
 """The whole chain, embedded (``hil run --car NAME``): controller
 →(event-triggered, the project's DBC)→ vehicle gateway →(the car's DBC via
 opendbc, periodic)→ car emulator, on python-can ``virtual`` buses, stepped in
-that order every 10 ms on one simulated clock (docs/vehicle.md).
+that order every 10 ms on one simulated clock (docs/vehicle.md; with
+``realtime``, paced at wall time on a monotonic clock).
 
 Per 10 ms cycle: the car emulator (receives the car's command frames of the
 last cycle, integrates model (5) with the car's parameters, sends every frame
@@ -33,6 +34,8 @@ from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY,
                                   write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts
 from hil.runner import faults
+from hil.runner.nodes import (CAR, CONTROLLER, GATEWAY, build_car_emulator, build_controller,
+                              build_gateway, node_fault, resolved_car)
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 from hil.runner.stepping import StepPlan, run_steps
@@ -87,17 +90,19 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     """The chain embedded for the car ``options.car``; returns run.json's content."""
     import can
 
-    from controller_app.loop import ControllerNode
+    from hil.common.clock import MonotonicClock
+    from hil.common.process import restore_default_scheduler, set_realtime_priority
     from hil.common.recorder import BusRecorder
     from hil.runner.options import replace
-    from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, EmulatorConfig
-    from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side
 
     refuse_unsupported("chain", options)
-    car = options.car
-    if not car:
+    if not options.car:
         raise ValueError("run_chain needs options.car (an opendbc platform)")
-    setup = prepare(options)
+    # the car resolved once: the emulator, the port, the car side, the estimator
+    # and the law's knowledge of it share it
+    resolved = resolved_car(options)
+    car = resolved.platform
+    setup = prepare(options, car=resolved)
     scenario = setup.scenario
     run_dir = options.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -106,8 +111,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     link_buses = [can.Bus(interface="virtual", channel=link_channel, preserve_timestamps=True)
                   for _ in range(3)]
     controller_bus, gateway_bus, link_recorder_bus = link_buses
-    emulator = CarEmulator(car, scenario.initial_state, config=EmulatorConfig())
-    profile = emulator.profile
+    profile = resolved.profile
     numbers = sorted({profile.car_bus, profile.adas_bus})
     car_ends: dict[str, dict[int, can.BusABC]] = {"side": {}, "emulator": {}, "recorder": {}}
     for number in numbers:
@@ -116,18 +120,18 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                                              channel=f"hil-car{number}-{tag}",
                                              preserve_timestamps=True)
     all_buses = link_buses + [b for ends in car_ends.values() for b in ends.values()]
-    # faults on both segments: the controller's and the gateway's link bus, the car bus
+    # faults on both segments: the controller's and the gateway's link bus, the car
+    # bus (hil.runner.nodes.node_fault: the same specs and seeds in every engine)
     seed = options.fault_seed
     faulted, injectors = faults.inject(
         {"controller": controller_bus, "gateway": gateway_bus,
          "car": car_ends["side"][profile.car_bus]},
-        {"controller": (options.controller_fault, seed * 2 + 1),
-         "gateway": (options.plant_fault, seed * 2), "car": (options.car_fault, seed * 2 + 2)})
+        {role: node_fault(options, role) for role in (CONTROLLER, GATEWAY, CAR)})
     controller_bus, gateway_bus = faulted["controller"], faulted["gateway"]
     car_ends["side"][profile.car_bus] = faulted["car"]
     ctx = RunContext(run_dir, True, {"interface": "virtual", "channel": link_channel},
-                     scenario.name, options.controller, setup.trigger_mode, 1.0,
-                     sink=options.sink)
+                     scenario.name, options.controller, setup.trigger_mode, options.time_scale,
+                     sink=options.sink, realtime=options.realtime)
     extra_parts: list[RunPart] = []
     applied = record = car_commands = None
     should_stop = options.should_stop or (lambda: False)
@@ -142,29 +146,27 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
             part = make_part(ctx)
             if part is not None:
                 extra_parts.append(part)
-        node = CarEmulatorNode(emulator, car_ends["emulator"])
-        side = open_car_side(car, car_ends["side"], scenario.initial_state)
+        node = build_car_emulator(setup, resolved, car_ends["emulator"])
+        emulator = node.emulator
         applied = CsvAppliedRecord(run_dir / APPLIED)
         car_commands = CsvCarCommandRecord(run_dir / CAR_COMMANDS)
-        gateway = GatewayNode(gateway_bus, setup.codec, side,
-                              GatewayConfig.from_codec(
-                                  setup.codec, heartbeat_period_s=options.heartbeat_period_s,
-                                  secoc_key=options.secoc_key),
-                              on_applied=applied)
-        # the law knows the car it drives (what a user would configure), unless told
-        # (hil.runner.setup.law_overrides), and the scenario (a governed law re-times it)
-        law = setup.make_law()
+        gateway = build_gateway(setup, options, gateway_bus, resolved, car_ends["side"], applied)
+        side = gateway.car
+        # the law knows the car it drives, unless told (hil.runner.setup.law_overrides, from
+        # the one resolved car), and the scenario (a governed law re-times it)
         setup.write_law_outputs(run_dir)
         record = TruthRecord(CsvControllerRecord(run_dir), run_dir / TRUTH,
                              lambda: emulator.truth, lambda: side.status().engaged,
                              sink=ctx.sink)
-        controller = ControllerNode(controller_bus, setup.codec, law, scenario.reference,
-                                    trigger_mode=setup.trigger_mode,
-                                    config=setup.controller_config, sink=ctx.sink,
-                                    record=record, initial_psi_rad=scenario.initial_state[2])
+        controller = build_controller(setup, options, controller_bus, record, sink=ctx.sink)
         step = gateway.config.link.state_period_s
+        clock = MonotonicClock(time_scale=options.time_scale) if options.realtime else None
+        if clock is not None:  # paced at wall time: the one loop under the policy asked for
+            scheduling = set_realtime_priority(options.rt_priority)
 
         def before(now: float) -> None:
+            if clock is not None:
+                clock.sleep_until(now)
             faults.pump(injectors, now)
             node.step(now)
             gateway.step(now)
@@ -194,6 +196,8 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         if injectors:
             write_json(run_dir / FAULTS_SUMMARY, faults.summary(seed, injectors))
     finally:
+        if options.realtime and options.rt_priority > 0:
+            restore_default_scheduler()
         stop_parts(extra_parts)
         for stream in (applied, record, car_commands):
             if stream is not None:
@@ -202,10 +206,13 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
             injector.shutdown()  # also the bus it wraps
         for bus in all_buses:
             bus.shutdown()
-    return run_info("chain", "simulated", replace(options), setup, wall_s, interrupted,
+    paced = {"scheduling": scheduling, "time_scale": options.time_scale} \
+        if options.realtime else {}
+    return run_info("chain", f"monotonic ({options.time_scale:g}x)" if options.realtime
+                    else "simulated", replace(options), setup, wall_s, interrupted,
                     car=car, bus={"link": link_channel, "car": numbers},
                     controller_fault=controller.fault_reason,
-                    car_disengages=gateway.car_disengages)
+                    car_disengages=gateway.car_disengages, **paced)
 
 
 def align_truth(run_dir: Path, origin_monotonic_s: float, first_sample_now_s: float,
@@ -243,3 +250,4 @@ def align_truth(run_dir: Path, origin_monotonic_s: float, first_sample_now_s: fl
             writer.writerow([repr(float(columns[name][k])) if name != "car_engaged"
                              else int(columns[name][k]) for name in TRUTH_COLUMNS])
     return int(samples["t_s"].size)
+

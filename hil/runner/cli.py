@@ -1,14 +1,152 @@
 """Command-line options that several ``hil`` subcommands share (``hil run``,
-``hil controller``): the command limits and law parameter overrides."""
+``hil timing`` and the node processes ``hil plant``, ``hil controller``, ``hil
+gateway``, ``hil car``), and the one table between their command lines and
+:class:`hil.runner.options.RunOptions` (:data:`OPTION_FLAGS`,
+:func:`options_from_args`): the process engine does not turn options back
+into command lines (it writes each node a config file,
+:mod:`hil.runner.nodeconfig`), so this is the only place where a flag meets
+its field."""
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from typing import Any
+from typing import Any, Callable
 
+#: argparse dest of the command-limit flags -> CommandLimits field
 LIMIT_FLAGS = (("traction_min", "traction_min_n"), ("traction_max", "traction_max_n"),
                ("traction_rate", "traction_rate_nps"), ("steering_max", "steering_max_rad"),
                ("steering_rate", "steering_rate_radps"))
+
+
+def _overrides(items: list[str]) -> dict[str, Any]:
+    return parse_overrides(items)
+
+
+#: RunOptions field -> (flag, argparse dest, conversion of the parsed value or
+#: None); a subcommand without the flag leaves the field at its default
+OPTION_FLAGS: dict[str, tuple[str, str | None, Callable[[Any], Any] | None]] = {
+    "scenario": ("--scenario", "scenario", None),
+    "controller": ("--controller", "controller", None),
+    "trigger_mode": ("--trigger-mode", "trigger_mode", None),
+    "controller_overrides": ("--param", "param", _overrides),
+    "plant_params": ("--plant-param", "plant_param", _overrides),
+    "heartbeat_period_s": ("--heartbeat-period", "heartbeat_period", None),
+    "heartbeat_bcm": ("--heartbeat-bcm", "heartbeat_bcm", None),
+    "state_timeout_s": ("--state-timeout", "state_timeout", None),
+    "rt_priority": ("--rt-priority", "rt_priority", None),
+    "controller_cpus": ("--controller-cpus", "controller_cpus", None),
+    "time_scale": ("--time-scale", "time_scale", None),
+    "ready_timeout_s": ("--ready-timeout", "ready_timeout", None),
+    "spawn": ("--spawn", "spawn", None),
+    "arm": ("--arm", "arm", None),
+    "realtime": ("--realtime", "realtime", None),
+    "waypoint_speed_mps": ("--waypoint-speed", "waypoint_speed", None),
+    "fault_seed": ("--fault-seed", "fault_seed", None),
+    "car": ("--car", "car", None),
+    # flags whose value is built from several options (see options_from_args)
+    "controller_fault": ("--fault", None, None),
+    "plant_fault": ("--plant-fault", None, None),
+    "car_fault": ("--car-fault", None, None),
+    "secoc_key": ("--secoc-key-file/--no-secoc", None, None),
+    "limits": ("--traction-*/--steering-*", None, None),
+    "tuning": ("--gc/--no-freeze/--mlock/--cpus/--prepare-ms", None, None),
+    "engine": ("--threads", None, None),
+    "parts": ("--zenoh", None, None),
+    "bus_config": ("--interface/--channel", None, None),
+    "car_bus_config": ("--car-interface/--car-channel", None, None),
+    "adas_bus_config": ("--adas-channel", None, None),
+    # what no command line sets (the library's and the tests' options)
+    "transport_delay": ("transport_delay", None, None),
+    "plant_overrides": ("plant overrides", None, None),
+    "sink": ("a telemetry sink", None, None),
+}
+
+
+def option_flag(name: str) -> str:
+    """The command-line spelling of a RunOptions field (for messages)."""
+    return OPTION_FLAGS.get(name, (name,))[0]
+
+
+def options_from_args(args: argparse.Namespace, **given: Any) -> Any:
+    """The RunOptions a subcommand's parsed ``args`` describe, by
+    :data:`OPTION_FLAGS`; ``given`` (fields built by the caller: the bus
+    configs, the run folder, ...) win."""
+    from hil.runner.options import RunOptions
+
+    values: dict[str, Any] = {}
+    missing = object()
+    for name, (_, dest, convert) in OPTION_FLAGS.items():
+        if dest is None:
+            continue
+        value = getattr(args, dest, missing)
+        if value is missing or (value is None and name in ("spawn", "controller_cpus")):
+            continue
+        values[name] = convert(value) if convert is not None else value
+    tuning = tuning_from_args(args)
+    if tuning is not None and tuning != _default_tuning():
+        values["tuning"] = tuning  # the defaults stay None: "each node's own"
+    zenoh = zenoh_settings(args)
+    if zenoh:
+        values["node_options"] = {"zenoh": zenoh}
+    values.update(given)
+    return RunOptions(**values)
+
+
+def zenoh_settings(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The Zenoh options of ``args`` (``--zenoh`` given), as the node processes
+    take them (``RunOptions.node_options["zenoh"]``); None when Zenoh is off."""
+    if not getattr(args, "zenoh", False):
+        return None
+    return {key: getattr(args, key, None) for key in (
+        "prefix", "vehicle", "zenoh_mode", "zenoh_connect", "zenoh_listen", "zenoh_config")}
+
+
+def add_loop_arguments(parser: argparse.ArgumentParser, *, prepare: bool = True,
+                       controller_cpus: bool = False) -> None:
+    """The real-time loops' remedies (:class:`hil.common.rttuning.LoopTuning`):
+    ``--rt-priority``, ``--gc``, ``--no-freeze``, ``--mlock``, ``--cpus``
+    (``--prepare-ms``, ``--controller-cpus`` where they apply)."""
+    from hil.common import cliargs
+
+    group = parser.add_argument_group("real-time loop (hil.common.nodeloop)")
+    group.add_argument("--rt-priority", type=cliargs.integer(0, 99), default=0,
+                       help="the loops under SCHED_FIFO at this priority (1-99, needs "
+                            "root/CAP_SYS_NICE; 0 = default scheduler)")
+    group.add_argument("--gc", choices=("auto", "slack"), default="slack",
+                       help="auto: Python's automatic collections; slack: the same "
+                            "collections, run by the loop in its slack (before the plant's "
+                            "deadline, after a cycle's or a sample's work)")
+    group.add_argument("--no-freeze", action="store_true",
+                       help="do not gc.freeze() the objects that exist at the start")
+    group.add_argument("--mlock", action="store_true",
+                       help="mlockall(MCL_CURRENT | MCL_FUTURE) (root or CAP_IPC_LOCK)")
+    group.add_argument("--cpus", type=cliargs.cpu_list, default=None,
+                       help="CPU affinity of the loop (the plant's, and the vehicle side's), "
+                            "e.g. 1 or 0,1")
+    if controller_cpus:
+        group.add_argument("--controller-cpus", type=cliargs.cpu_list, default=None,
+                           help="CPU affinity of the controller's loop")
+    if prepare:
+        group.add_argument("--prepare-ms", default=1.0,
+                           type=cliargs.number(0.0, 10.0, exclusive_maximum=True, unit="ms"),
+                           help="plant: integrate this long before each send instant [ms], "
+                                "less than one 10 ms period (0: at it)")
+
+
+def _default_tuning() -> Any:
+    from hil.common.rttuning import LoopTuning
+
+    return LoopTuning()
+
+
+def tuning_from_args(args: argparse.Namespace) -> Any:
+    """The LoopTuning of :func:`add_loop_arguments`'s flags (None: not given here)."""
+    if not hasattr(args, "gc"):
+        return None
+    from hil.common.rttuning import LoopTuning
+
+    return LoopTuning(gc=args.gc, freeze=not args.no_freeze, mlock=args.mlock, cpus=args.cpus,
+                      prepare_s=getattr(args, "prepare_ms", 1.0) * 1e-3)
 
 
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,15 +196,6 @@ def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False,
                            "faults on the car bus (opendbc bus 0)")
     group.add_argument("--fault-seed", type=cliargs.integer(0, 2**31 - 1), default=0,
                        help="seed of the injected faults' draws (same seed: same faults)")
-
-
-def with_faults(bus: Any, args: argparse.Namespace, clock: Any) -> Any:
-    """The node's bus, through the fault injector when ``--fault`` was given."""
-    if getattr(args, "fault", None) is None:
-        return bus
-    from hil.common.faultbus import FaultInjectingBus
-
-    return FaultInjectingBus(bus, args.fault, clock, seed=args.fault_seed)
 
 
 def limits_from_args(args: argparse.Namespace, test_bus: bool = True) -> Any:

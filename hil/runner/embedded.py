@@ -17,6 +17,7 @@ from hil.common.runfolder import (APPLIED, CONTROLLER_SUMMARY, FAULTS_SUMMARY, P
                                   RECORDER_SUMMARY, CsvAppliedRecord, CsvControllerRecord,
                                   write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts
+from hil.runner.nodes import CONTROLLER, PLANT, build_controller, build_plant, node_fault, with_fault
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 from hil.runner.stepping import StepPlan, run_steps
@@ -26,10 +27,9 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
     """Run, write the nodes' files into ``options.run_dir``; returns the run info."""
     import can
 
-    from controller_app.loop import ControllerNode
     from hil.common.clock import MonotonicClock, SimulatedClock
+    from hil.common.process import restore_default_scheduler, set_realtime_priority
     from hil.common.recorder import BusRecorder
-    from plant_emulator.loop import PlantNode
 
     refuse_unsupported("embedded", options)
     setup = prepare(options)
@@ -39,22 +39,19 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
     channel = f"hil-run-{uuid.uuid4().hex[:12]}"  # private: concurrent runs do not mix
     bus_config = {"interface": "virtual", "channel": channel}
     ctx = RunContext(run_dir, True, bus_config, setup.scenario.name, options.controller,
-                     setup.trigger_mode, 1.0, sink=options.sink)
+                     setup.trigger_mode, options.time_scale, sink=options.sink,
+                     realtime=options.realtime)
     buses = [can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
              for _ in range(3)]
     plant_bus, controller_bus, recorder_bus = buses
     # fault injection: the node's bus through the wrapper, pumped every step (the
-    # simulated time is this loop's); seeds differ per node
-    injectors = []
-    for name, index, spec, seed in (("plant", 0, options.plant_fault, options.fault_seed * 2),
-                                    ("controller", 1, options.controller_fault,
-                                     options.fault_seed * 2 + 1)):
-        if spec:
-            from hil.common.faultbus import FaultInjectingBus
-
-            buses[index] = FaultInjectingBus(buses[index], spec, None, seed=seed)
-            injectors.append((name, buses[index]))
-    plant_bus, controller_bus = buses[0], buses[1]
+    # time is this loop's)
+    plant_bus = with_fault(plant_bus, *node_fault(options, PLANT), None)
+    controller_bus = with_fault(controller_bus, *node_fault(options, CONTROLLER), None)
+    injectors = [(name, bus) for name, bus in (("plant", plant_bus),
+                                               ("controller", controller_bus))
+                 if hasattr(bus, "wrapped")]
+    buses = [plant_bus, controller_bus, recorder_bus]  # a wrapper closes what it wraps
     extra_parts: list[RunPart] = []
     applied = record = None
     should_stop = options.should_stop or (lambda: False)
@@ -70,15 +67,12 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
                 extra_parts.append(part)
         applied = CsvAppliedRecord(run_dir / APPLIED)
         record = CsvControllerRecord(run_dir)
-        plant = PlantNode(plant_bus, setup.codec, setup.scenario.initial_state,
-                          params=setup.vehicle_params, config=setup.plant_config,
-                          on_applied=applied)
-        controller = ControllerNode(controller_bus, setup.codec, setup.make_law(),
-                                    setup.scenario.reference, trigger_mode=setup.trigger_mode,
-                                    config=setup.controller_config, sink=ctx.sink,
-                                    record=record,
-                                    initial_psi_rad=setup.scenario.initial_state[2])
-        clock = MonotonicClock() if options.realtime else SimulatedClock()
+        plant = build_plant(setup, options, plant_bus, applied)
+        controller = build_controller(setup, options, controller_bus, record, sink=ctx.sink)
+        clock = MonotonicClock(time_scale=options.time_scale) if options.realtime \
+            else SimulatedClock()
+        if options.realtime:  # the one loop of this run under the policy asked for
+            scheduling = set_realtime_priority(options.rt_priority)
         step = plant.config.step_s
 
         def before(now: float) -> None:
@@ -114,13 +108,20 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
                 "seed": options.fault_seed,
                 **{name: injector.summary() for name, injector in injectors}})
     finally:
+        if options.realtime and options.rt_priority > 0:
+            restore_default_scheduler()
         stop_parts(extra_parts)
         for stream in (applied, record):
             if stream is not None:
                 stream.close()
         for bus in buses:
             bus.shutdown()
-    return run_info("embedded", "monotonic (1x)" if options.realtime else "simulated", options,
+    if options.realtime:
+        extra_info = {"scheduling": scheduling, "time_scale": options.time_scale}
+    else:
+        extra_info = {}
+    return run_info("embedded", f"monotonic ({options.time_scale:g}x)" if options.realtime
+                    else "simulated", options,
                     setup, wall_s, interrupted, bus=bus_config, plant_steps=plant.step_index,
                     transport_delay_steps=1 if options.transport_delay else 0,
-                    controller_fault=controller.fault_reason)
+                    controller_fault=controller.fault_reason, **extra_info)

@@ -29,6 +29,14 @@ class RunOptions:
     heartbeat_bcm: bool = False  # processes: heartbeat by send_periodic (the kernel's BCM)
     state_timeout_s: float | None = None  # controller state timeout [s]
     rt_priority: int = 0  # SCHED_FIFO priority of the loops (0: default scheduler)
+    # the loops' remedies (hil.common.rttuning.LoopTuning: gc policy, freeze, mlock,
+    # CPUs, work ahead of the deadline) of the plant, and from it of every node
+    # (hil.runner.nodes.node_tuning); None: the defaults
+    tuning: Any = None
+    controller_cpus: tuple[int, ...] | None = None  # the controller loop's CPU affinity
+    # the engine: "embedded", "threads", "processes", or None: from the bus (the
+    # virtual bus embedded, any other bus as processes; hil.runner.run.choose_engine)
+    engine: str | None = None
     time_scale: float = 1.0  # simulated seconds per wall second (processes)
     ready_timeout_s: float = 60.0  # processes: how long each node may take to start [s]
     # processes: "fork" (each node forked from this process, which imported what the
@@ -44,7 +52,10 @@ class RunOptions:
     waypoint_speed_mps: float | None = None  # CSV waypoint scenarios [m/s]
     parts: tuple[PartFactory, ...] = ()  # extra parts (the Zenoh bridge, ...)
     sink: Any = None  # embedded: the controller's telemetry sink
-    controller_argv: tuple[str, ...] = ()  # processes: extra ``hil controller`` options
+    # settings every node is handed as they are (JSON values; in the node
+    # processes' config files): e.g. "zenoh" (the controller's sink in its own
+    # process), the link's keys
+    node_options: dict[str, Any] = field(default_factory=dict)
     bus_config: dict[str, Any] = field(default_factory=dict)  # processes: python-can config
     # fault injection (hil.common.faultbus spec strings) on the controller's and
     # the plant's bus, and the seed of their draws
@@ -62,63 +73,77 @@ class RunOptions:
     should_stop: Callable[[], bool] | None = None  # a signal asked the run to stop
 
 
-#: what each engine cannot honour, with the reason shown to the user
-UNSUPPORTED: dict[str, dict[str, str]] = {
+def _always(options: RunOptions) -> bool:
+    return True
+
+
+def _simulated(options: RunOptions) -> bool:
+    return not options.realtime
+
+
+def _without_car(options: RunOptions) -> bool:
+    return not options.car
+
+
+_NO_PROCESSES = "it starts no processes (the nodes run as processes on a SocketCAN or " \
+                "udp_multicast bus)"
+_SIMULATED = "it is on the simulated clock, as fast as the CPU allows (--realtime paces it)"
+_NO_NODE_LOOPS = "its nodes are stepped in one loop, not in the real-time node loops " \
+                 "(--threads or processes)"
+_NO_CAR_BUS = "there is no car bus without --car"
+_NO_PLANT = "the chain has no plant emulator: the car emulator takes the car's parameters " \
+            "(its port's limits act on the steering)"
+
+#: what each engine cannot honour: option -> (reason, when the rule applies);
+#: everything else every engine wires the same way (hil.runner.nodes)
+UNSUPPORTED: dict[str, dict[str, tuple[str, Callable[[RunOptions], bool]]]] = {
     "embedded": {
-        "spawn": "the embedded run starts no processes",
-        "ready_timeout_s": "the embedded run starts no processes",
-        "heartbeat_bcm": "the broadcast manager needs SocketCAN (processes mode)",
-        "rt_priority": "the embedded run has no real-time loops (use --threads or processes)",
-        "time_scale": "the embedded run is on the simulated clock (use --realtime for 1x)",
-        "controller_argv": "the embedded run has no controller process",
-        "car": "the chain has its own engine (hil.runner.chain.run_chain)",
-        "car_fault": "there is no car bus without --car",
+        "spawn": (_NO_PROCESSES, _always),
+        "ready_timeout_s": (_NO_PROCESSES, _always),
+        # a periodic sender's frames carry no time of the run's clock there
+        "heartbeat_bcm": ("a periodic sender needs a bus on a real clock (--threads or "
+                          "processes)", _always),
+        "rt_priority": (_SIMULATED, _simulated),
+        "time_scale": (_SIMULATED, _simulated),
+        "tuning": (_NO_NODE_LOOPS, _always),
+        "controller_cpus": (_NO_NODE_LOOPS, _always),
+        "car": ("a run with a car is the chain (hil.runner.run.run chooses it)", _always),
+        "car_fault": (_NO_CAR_BUS, _always),
     },
     "threads": {
-        "spawn": "threads start no processes",
-        "ready_timeout_s": "threads start no processes",
-        "realtime": "threads always run at 1x",
-        "transport_delay": "threads have their real transport delay",
-        "heartbeat_bcm": "the broadcast manager needs SocketCAN (processes mode)",
-        "time_scale": "threads run at 1x",
-        "parts": "extra parts (--zenoh) are polled by the embedded loop or run as processes; "
-                 "use the embedded run (--realtime) or processes on vcan",
-        "sink": "a telemetry sink needs the embedded run or processes",
-        "plant_overrides": "plant overrides are only wired into the embedded run",
-        "plant_params": "plant parameters are wired into the embedded run and processes "
-                        "(hil plant --plant-param), not the threads run",
-        "controller_argv": "threads have no controller process",
-        "controller_fault": "fault injection is wired into the embedded and processes runs",
-        "plant_fault": "fault injection is wired into the embedded and processes runs",
-        "car_fault": "there is no car bus without --car",
-        "car": "the chain runs embedded or as processes",
+        "spawn": (_NO_PROCESSES, _always),
+        "ready_timeout_s": (_NO_PROCESSES, _always),
+        "transport_delay": ("threads have their real transport delay", _always),
+        "car": ("the chain runs embedded or as processes", _always),
+        "car_fault": (_NO_CAR_BUS, _always),
     },
     "chain": {
-        "spawn": "the embedded chain starts no processes",
-        "ready_timeout_s": "the embedded chain starts no processes",
-        "car_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
-        "adas_bus_config": "the embedded chain is on virtual buses (SocketCAN: processes)",
-        "heartbeat_bcm": "the broadcast manager needs SocketCAN (hil gateway as a process)",
-        "rt_priority": "the embedded chain has no real-time loops",
-        "time_scale": "the embedded chain is on the simulated clock",
-        "controller_argv": "the embedded chain has no controller process",
-        "realtime": "the embedded chain runs on the simulated clock only",
-        "transport_delay": "the chain has its own transport delay (one 10 ms cycle)",
-        "plant_overrides": "the car emulator takes the car's parameters",
-        "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
-                        "parameters (its port's limits act on the steering)",
+        "spawn": (_NO_PROCESSES, _always),
+        "ready_timeout_s": (_NO_PROCESSES, _always),
+        "car_bus_config": ("the embedded chain is on virtual buses (other buses: processes)",
+                           _always),
+        "adas_bus_config": ("the embedded chain is on virtual buses (other buses: processes)",
+                            _always),
+        "heartbeat_bcm": ("a periodic sender needs a bus on a real clock (the chain as "
+                          "processes)", _always),
+        "rt_priority": (_SIMULATED, _simulated),
+        "time_scale": (_SIMULATED, _simulated),
+        "tuning": (_NO_NODE_LOOPS, _always),
+        "controller_cpus": (_NO_NODE_LOOPS, _always),
+        "transport_delay": ("the chain has its own transport delay (one 10 ms cycle)", _always),
+        "plant_overrides": (_NO_PLANT, _always),
+        "plant_params": (_NO_PLANT, _always),
     },
     "processes": {
-        "realtime": "processes always run on monotonic clocks (use --time-scale)",
-        "transport_delay": "processes have their real transport delay",
-        "plant_overrides": "plant overrides are only wired into the embedded run",
-        "sink": "the controller process opens its own sink (--zenoh)",
-        "waypoint_speed_mps": "the node processes take the scenario's default waypoint speed",
+        "transport_delay": ("processes have their real transport delay", _always),
+        "sink": ("a sink object cannot cross into the controller's process (its own sink: "
+                 "--zenoh)", _always),
+        "car_fault": (_NO_CAR_BUS, _without_car),
     },
     # processes with a car: what the gateway and the car emulator processes do not take
     "processes-chain": {
-        "plant_params": "the chain has no plant emulator: the car emulator takes the car's "
-                        "parameters (its port's limits act on the steering)",
+        "plant_overrides": (_NO_PLANT, _always),
+        "plant_params": (_NO_PLANT, _always),
     },
 }
 
@@ -127,26 +152,27 @@ _DEFAULTS = RunOptions()
 
 def option_flag(name: str) -> str:
     """The command-line spelling of an option (for messages)."""
-    return {"heartbeat_bcm": "--heartbeat-bcm", "rt_priority": "--rt-priority",
-            "time_scale": "--time-scale", "ready_timeout_s": "--ready-timeout",
-            "spawn": "--spawn",
-            "realtime": "--realtime", "parts": "--zenoh",
-            "transport_delay": "transport_delay", "plant_overrides": "plant overrides",
-            "sink": "a telemetry sink", "controller_argv": "controller process options",
-            "waypoint_speed_mps": "--waypoint-speed", "controller_fault": "--fault",
-            "plant_fault": "--plant-fault", "car_fault": "--car-fault",
-            "plant_params": "--plant-param", "car": "--car",
-            "car_bus_config": "--car-interface/--car-channel",
-            "adas_bus_config": "--adas-channel"}.get(name, name)
+    from hil.runner.cli import option_flag as flag
+
+    return flag(name)
+
+
+def refusals(engine: str, options: RunOptions) -> list[str]:
+    """Every option ``engine`` cannot honour that differs from its default, as
+    the messages :func:`refuse_unsupported` raises."""
+    out = []
+    for name, (reason, applies) in UNSUPPORTED[engine].items():
+        if getattr(options, name) != getattr(_DEFAULTS, name) and applies(options):
+            out.append(f"{option_flag(name)} is not supported by the {engine} run: {reason}")
+    return out
 
 
 def refuse_unsupported(engine: str, options: RunOptions) -> None:
     """Raise :class:`OptionRefused` for the first option ``engine`` cannot honour
     that differs from its default."""
-    for name, reason in UNSUPPORTED[engine].items():
-        if getattr(options, name) != getattr(_DEFAULTS, name):
-            raise OptionRefused(f"{option_flag(name)} is not supported by the {engine} run: "
-                                f"{reason}")
+    refused = refusals(engine, options)
+    if refused:
+        raise OptionRefused(refused[0])
 
 
 def replace(options: RunOptions, **changes: Any) -> RunOptions:

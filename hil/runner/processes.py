@@ -1,7 +1,9 @@
 """Recorder, plant and controller as separate processes (``hil record``,
-``hil plant``, ``hil controller``, each given as its ``hil`` command line;
-forked from this process once it has their imports, or new interpreters) on
-one bus (SocketCAN), each on its own monotonic clock (a chain run: ``hil car``
+``hil plant``, ``hil controller``, each given its configuration file,
+``hil <node> --node-config run_dir/node.<name>.json``; forked from this
+process once it has their imports, or new interpreters) on one bus
+(SocketCAN, or udp_multicast inside a private network namespace), each on
+its own monotonic clock (a chain run: ``hil car``
 and ``hil gateway`` in the plant's place, on the link bus and the car's
 buses). The recorders start first, then the vehicle side and the controller
 together, each waited for (ready file); the run ends when the controller
@@ -18,69 +20,35 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from hil.common.process import ForkRefused, fork_module, wait_ready
 from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY, CAR_TRUTH,
-                                  CONTROLLER_SUMMARY, GATEWAY_SUMMARY, PLANT_SUMMARY,
-                                  RECORDER_SUMMARY, write_json)
+                                  CONTROLLER_SUMMARY, FAULTS_SUMMARY, GATEWAY_SUMMARY,
+                                  PLANT_SUMMARY, RECORDER_SUMMARY, write_json)
 from hil.common.runparts import RunContext, RunPart, stop_parts, stop_process
 from hil.common.secoc import KEY_ENV as SECOC_KEY_ENV
-from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported
+from hil.runner.nodeconfig import NodeConfig
+from hil.runner.nodeprocess import COMMANDS
+from hil.runner.nodes import (CAR, CONTROLLER, GATEWAY, PLANT, RECORDER, node_fault,
+                              resolved_car)
+from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported, replace
 from hil.runner.setup import prepare, run_info
 
 logger = logging.getLogger(__name__)
 
-LIMIT_FLAGS = (("traction_min_n", "--traction-min"), ("traction_max_n", "--traction-max"),
-               ("traction_rate_nps", "--traction-rate"), ("steering_max_rad", "--steering-max"),
-               ("steering_rate_radps", "--steering-rate"))
 
-
-def bus_argv(bus_config: dict[str, Any]) -> list[str]:
-    argv = ["--interface", str(bus_config["interface"])]
-    if bus_config.get("channel") is not None:
-        argv += ["--channel", str(bus_config["channel"])]
-    if bus_config.get("bitrate"):
-        argv += ["--bitrate", str(bus_config["bitrate"])]
-    return argv
-
-
-def controller_argv(options: RunOptions) -> list[str]:
-    """The options of ``options`` that ``hil controller`` takes on its command line."""
-    argv = [f"--param={name}={value}" for name, value in options.controller_overrides.items()]
-    if options.limits is not None:
-        for name, flag in LIMIT_FLAGS:
-            argv += [flag, repr(getattr(options.limits, name))]
-    if options.rt_priority:
-        argv += ["--rt-priority", str(options.rt_priority)]
-    if options.heartbeat_bcm:
-        argv += ["--heartbeat-bcm"]
-    if options.state_timeout_s is not None:
-        argv += ["--state-timeout", repr(options.state_timeout_s)]
-    if options.controller_fault:
-        argv += ["--fault", options.controller_fault,
-                 "--fault-seed", str(options.fault_seed * 2 + 1)]
-    return argv + list(options.controller_argv)
-
-
-def plant_argv(options: RunOptions) -> list[str]:
-    """The plant parameters of ``options`` as ``hil plant`` takes them (the
-    values' repr: a float crosses the command line exactly)."""
-    return [f"--plant-param={name}={value!r}" for name, value in options.plant_params.items()]
-
-
-def _named_bus_argv(name: str, config: dict[str, Any]) -> list[str]:
-    argv = [f"--{name}-interface", str(config["interface"]),
-            f"--{name}-channel", str(config["channel"])]
-    if config.get("bitrate"):
-        argv += [f"--{name}-bitrate", str(config["bitrate"])]
-    return argv
+def shippable(bus_config: dict[str, Any]) -> dict[str, Any]:
+    """The parts of a python-can config a node's config file carries (JSON values)."""
+    return {k: v for k, v in bus_config.items() if isinstance(v, (str, int, float, bool))}
 
 
 # what the node processes import (their subcommands import them lazily): with
 # spawn "fork" this process imports them once and every node starts with them
 _NODE_MODULES = ("hil.common.bus", "hil.common.clock", "hil.common.codec",
-                 "hil.common.recorder", "hil.common.runfolder", "hil.link.safety", "hil.runner.cli",
+                 "hil.common.nodeloop", "hil.common.recorder", "hil.common.runfolder",
+                 "hil.link.safety", "hil.runner.cli", "hil.runner.nodeprocess",
                  "hil.runner.setup", "controller_app.loop", "hil.telemetry.runpart")
 _PLANT_MODULES = ("plant_emulator.loop", "plant_emulator.params")
 _CAR_MODULES = ("hil.vehicle.gateway", "hil.vehicle.carside", "hil.vehicle.car_emulator")
@@ -102,24 +70,29 @@ def preload_node_modules(car: bool) -> None:
 def run_processes(options: RunOptions) -> dict[str, Any]:
     """The run as processes. With ``options.car`` the chain: ``hil car`` (the
     car emulator on the car's buses) and ``hil gateway`` in the plant's place,
-    a recorder per car bus, the controller told the car's parameters."""
+    a recorder per car bus, the controller told the car's parameters. Each
+    node is given its configuration file (``node.<name>.json`` in the run
+    folder, :mod:`hil.runner.nodeconfig`): the run's options whole, its buses
+    and files."""
     refuse_unsupported("processes", options)
     ready_timeout_s = options.ready_timeout_s
+    car = None
     if options.car:
         refuse_unsupported("processes-chain", options)
-    setup = prepare(options)
+        car = resolved_car(options)  # once here: the car's buses, the law's knowledge
+    # (each node process resolves the car once for itself: the gateway and the
+    # car emulator for their parts, the controller for what its law knows)
+    setup = prepare(options, car=car)
     run_dir = options.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in run_dir.glob("ready.*"):
+    for stale in (*run_dir.glob("ready.*"), *run_dir.glob("node.*.json")):
         stale.unlink()
     spawn = options.spawn
     if spawn == "fork":
-        preload_node_modules(bool(options.car))
-    bus = bus_argv(options.bus_config)
-    scale = ["--time-scale", repr(options.time_scale)]
-    rt_priority = ["--rt-priority", str(options.rt_priority)] if options.rt_priority else []
-    heartbeat = [] if options.heartbeat_period_s is None else \
-        ["--heartbeat-period", repr(options.heartbeat_period_s)]
+        preload_node_modules(car is not None)
+    bus = shippable(options.bus_config)
+    shipped = replace(options, parts=(), sink=None, progress=None, should_stop=None,
+                      secoc_key=None)  # the key goes by the environment (node_env)
     procs: dict[str, Any] = {}  # name -> ForkedProcess or subprocess.Popen
     logs = []
     ctx = RunContext(run_dir, False, options.bus_config, setup.scenario.name,
@@ -127,26 +100,25 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
     extra_parts: list[RunPart] = []
     should_stop = options.should_stop or (lambda: False)
     interrupted = False
-    car_buses = car_bus_configs(options) if options.car else {}
-    law_params: list[str] = []
-    if options.car:  # the controller process is told the car it drives
-        from hil.vehicle.envelope import law_knowledge
+    car_buses = car_bus_configs(options, car) if car else {}
 
-        knowledge = law_knowledge(options.controller, options.car)
-        law_params = [f"--param={k}={v!r}" for k, v in knowledge.items()
-                      if k not in options.controller_overrides]
+    def node(name: str, role: str, **fields: Any) -> NodeConfig:
+        fault, seed = node_fault(options, role)
+        return NodeConfig(node=role, run=shipped, fault=fault, fault_seed=seed,
+                          secoc=options.secoc_key is not None, **{"bus": bus, **fields})
 
-    # the SecOC key reaches the nodes through their environment (never their command
-    # line, which every user of the machine can read); --no-secoc is passed on
+    # the SecOC key reaches the nodes through their environment, never their config
+    # file (in the run folder) or their command line (which every user can read)
     node_env = {"PYTHONUNBUFFERED": "1"}
     if options.secoc_key is not None:
         node_env[SECOC_KEY_ENV] = options.secoc_key.hex()
 
-    def start(name: str, argv: list[str]) -> Any:
+    def start(name: str, config: NodeConfig) -> Any:
         nonlocal spawn
+        config.files["ready"] = str(run_dir / f"ready.{name}")
+        argv = [COMMANDS[config.node], "--node-config",
+                str(config.write(run_dir / f"node.{name}.json"))]
         log_path = run_dir / f"{name}.stderr.log"
-        if options.secoc_key is None and name in ("plant", "controller", "gateway"):
-            argv = [*argv, "--no-secoc"]
         if spawn == "fork":
             try:
                 procs[name] = fork_module("hil", argv, log_path, node_env)
@@ -161,15 +133,13 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
                                        env={**os.environ, **node_env})
         return procs[name]
 
-    def start_ready(*nodes: tuple[str, list[str]]) -> list[Any]:
-        """Start ``nodes`` (name, argv) at once and wait until each is ready: their
+    def start_ready(*nodes: tuple[str, NodeConfig]) -> list[Any]:
+        """Start ``nodes`` (name, config) at once and wait until each is ready: their
         start-ups overlap (a minute each in the test VM), the groups stay in order."""
-        started = [(name, run_dir / f"ready.{name}",
-                    start(name, [*argv, "--ready-file", str(run_dir / f"ready.{name}")]))
-                   for name, argv in nodes]
-        for name, ready, process in started:
-            wait_ready(ready, process, name, ready_timeout_s)
-        return [process for _, _, process in started]
+        started = [(name, start(name, config)) for name, config in nodes]
+        for name, process in started:
+            wait_ready(run_dir / f"ready.{name}", process, name, ready_timeout_s)
+        return [process for _, process in started]
 
     wall_start = time.perf_counter()
     phases: dict[str, float] = {}  # wall seconds of each phase (where a slow run spends them)
@@ -181,52 +151,36 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         # the recorders first (they see every frame), then the vehicle side and the
         # controller together (the controller waits for state frames; a plant ready
         # before it latches never_armed and is re-armed by it)
-        recorders = [("recorder", [
-            "record", *bus, "--out", str(run_dir / options.log_name),
-            "--summary", str(run_dir / RECORDER_SUMMARY)])]
+        recorders = [("recorder", node("recorder", RECORDER, files={
+            "log": str(run_dir / options.log_name),
+            "summary": str(run_dir / RECORDER_SUMMARY)}))]
         for number, config in car_buses.items():
             log_name = CAR_LOGS.get(number, f"bus{number}")
-            recorders.append((f"recorder-{log_name}", [
-                "record", *bus_argv(config), "--out", str(run_dir / f"{log_name}.log"),
-                "--summary", str(run_dir / f"recorder_{log_name}_summary.json")]))
+            recorders.append((f"recorder-{log_name}", node(
+                f"recorder-{log_name}", RECORDER, bus=config, files={
+                    "log": str(run_dir / f"{log_name}.log"),
+                    "summary": str(run_dir / f"recorder_{log_name}_summary.json")})))
         start_ready(*recorders)
         phase_ended("recorders_ready_s")
         for make_part in options.parts:
             part = make_part(ctx)
             if part is not None:
                 extra_parts.append(part)
-        if options.car:
-            car_argv = _named_bus_argv("car", car_buses[0])
-            if 2 in car_buses:
-                car_argv += ["--adas-channel", str(car_buses[2]["channel"])]
-            nodes = [("car", [
-                "car", "--car", options.car, *car_argv, *scale,
-                "--scenario", options.scenario, "--truth", str(run_dir / CAR_TRUTH),
-                "--summary", str(run_dir / "car_emulator_summary.json"), *rt_priority]),
-                ("gateway", [
-                    "gateway", "--car", options.car, *car_argv,
-                    *_named_bus_argv("link", options.bus_config), *scale,
-                    "--scenario", options.scenario, "--summary", str(run_dir / GATEWAY_SUMMARY),
-                    "--applied", str(run_dir / APPLIED),
-                    "--car-commands", str(run_dir / CAR_COMMANDS), *heartbeat, *rt_priority,
-                    *(["--arm"] if options.arm else []),
-                    *(["--fault", options.plant_fault] if options.plant_fault else []),
-                    *(["--car-fault", options.car_fault] if options.car_fault else []),
-                    *(["--fault-seed", str(options.fault_seed * 2)]
-                      if options.plant_fault or options.car_fault else [])])]
+        if car is not None:
+            car_fault, car_seed = node_fault(options, CAR)
+            nodes = [("car", node("car", CAR, bus={}, car_buses=car_buses, files={
+                "truth": str(run_dir / CAR_TRUTH),
+                "summary": str(run_dir / "car_emulator_summary.json")})),
+                ("gateway", node("gateway", GATEWAY, car_buses=car_buses, files={
+                    "summary": str(run_dir / GATEWAY_SUMMARY),
+                    "applied": str(run_dir / APPLIED),
+                    "car_commands": str(run_dir / CAR_COMMANDS)},
+                    car_fault=car_fault, car_fault_seed=car_seed))]
         else:
-            nodes = [("plant", [
-                "plant", *bus, *scale, "--scenario", options.scenario,
-                "--summary", str(run_dir / PLANT_SUMMARY), "--applied", str(run_dir / APPLIED),
-                *rt_priority,
-                *(["--fault", options.plant_fault, "--fault-seed", str(options.fault_seed * 2)]
-                  if options.plant_fault else []),
-                *plant_argv(options), *heartbeat])]
-        nodes.append(("controller", [
-            "controller", *bus, *scale, "--scenario", options.scenario,
-            "--controller", options.controller, "--trigger-mode", setup.trigger_mode,
-            "--duration", repr(setup.duration_s), "--out", str(run_dir), *heartbeat,
-            *(["--arm"] if options.arm else []), *law_params, *controller_argv(options)]))
+            nodes = [("plant", node("plant", PLANT, files={
+                "summary": str(run_dir / PLANT_SUMMARY), "applied": str(run_dir / APPLIED)}))]
+        nodes.append(("controller", node("controller", CONTROLLER,
+                                         files={"out": str(run_dir)})))
         controller = start_ready(*nodes)[-1]
         phase_ended("nodes_ready_s")
         limit_s = setup.duration_s / options.time_scale + ready_timeout_s
@@ -265,29 +219,40 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
         phase_ended("stopping_s")
     wall_s = time.perf_counter() - wall_start
     controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
+    vehicle_end = _read_json(run_dir / (GATEWAY_SUMMARY if car is not None else PLANT_SUMMARY))
+    write_faults(run_dir, options, {
+        "controller": controller_summary.get("fault_injection"),
+        ("gateway" if car is not None else "plant"): (vehicle_end or {}).get("fault_injection"),
+        "car": (vehicle_end or {}).get("car_fault_injection")})
     extra: dict[str, Any] = {}
-    if options.car:
+    if car is not None:
         extra = chain_after_processes(run_dir, options, controller_summary)
     return run_info("processes", f"monotonic x{options.time_scale}", options, setup, wall_s,
-                    interrupted,
-                    bus={k: v for k, v in options.bus_config.items()
-                         if isinstance(v, (str, int, float))},
-                    time_scale=options.time_scale, exit_codes=codes,
+                    interrupted, bus=bus, time_scale=options.time_scale, exit_codes=codes,
                     controller_fault=controller_summary.get("fault"), phases_s=phases,
                     spawn=spawn, **extra)
 
 
-def car_bus_configs(options: RunOptions) -> dict[int, dict[str, Any]]:
-    """opendbc bus number -> python-can config of the chain's car buses."""
-    from hil.vehicle.cars import get_profile
+def write_faults(run_dir: Path, options: RunOptions, injected: dict[str, Any]) -> None:
+    """faults.json (as the embedded runs write it) from what the nodes' summaries
+    say was injected on each bus (name -> the injector's summary, None: none)."""
+    if not (options.controller_fault or options.plant_fault or options.car_fault):
+        return
+    write_json(run_dir / FAULTS_SUMMARY, {
+        "seed": options.fault_seed,
+        **{name: summary for name, summary in injected.items() if summary is not None}})
 
-    profile = get_profile(options.car)
-    configs = {profile.car_bus: dict(options.car_bus_config)}
+
+def car_bus_configs(options: RunOptions, car: Any) -> dict[int, dict[str, Any]]:
+    """opendbc bus number -> python-can config of the chain's car buses (the
+    resolved ``car``'s numbers)."""
+    profile = car.profile
+    configs = {profile.car_bus: shippable(options.car_bus_config)}
     if profile.adas_bus != profile.car_bus:
         if not options.adas_bus_config:
             raise OptionRefused(f"{options.car} has an opendbc bus {profile.adas_bus} (the "
                                 "stock-ADAS side): give --adas-channel")
-        configs[profile.adas_bus] = dict(options.adas_bus_config)
+        configs[profile.adas_bus] = shippable(options.adas_bus_config)
     for number, config in configs.items():
         if not config.get("channel"):
             raise OptionRefused(f"the car bus {number} has no channel (--car-channel, "

@@ -53,7 +53,7 @@ def dbc_envelope(codec: Any, mass_kg: float) -> dict[str, float]:
             "steer_frame_s": period}
 
 
-def law_overrides(options: RunOptions, codec: Any) -> dict[str, Any]:
+def law_overrides(options: RunOptions, codec: Any, car: Any = None) -> dict[str, Any]:
     """The run's ``make_controller`` overrides: what the law knows of the vehicle
     it drives — the car's envelope (car-grade laws) or its m, I, a, C_f (the
     paper's laws) with ``--car``, the link's DBC envelope for the car-grade laws
@@ -65,7 +65,8 @@ def law_overrides(options: RunOptions, codec: Any) -> dict[str, Any]:
     if options.car:
         from hil.vehicle.envelope import law_knowledge
 
-        known = law_knowledge(options.controller, options.car)
+        # the car resolved once by the engine (hil.vehicle.carport.resolve_car), or by name
+        known = law_knowledge(options.controller, car if car is not None else options.car)
     elif options.controller in ENVELOPE_CONTROLLERS:
         known = dbc_envelope(codec, float(user.get("mass_kg", ActuatorEnvelope().mass_kg)))
     else:
@@ -139,7 +140,7 @@ class RunSetup:
         return write_law_outputs(self.make_law(), run_dir)
 
 
-def prepare(options: RunOptions) -> RunSetup:
+def prepare(options: RunOptions, car: Any = None) -> RunSetup:
     """Everything an engine builds its nodes from; ValueError on bad options."""
     from controller_app.loop import ControllerConfig
     from hil.common.codec import Codec
@@ -150,7 +151,7 @@ def prepare(options: RunOptions) -> RunSetup:
     scenario = get_scenario(options.scenario, options.waypoint_speed_mps)
     duration = scenario.duration_s if options.duration_s is None else float(options.duration_s)
     codec = Codec()
-    overrides = law_overrides(options, codec)
+    overrides = law_overrides(options, codec, car)
     _, trigger_mode = make_law(options.controller, options.trigger_mode, overrides)
     vehicle, actuator = plant_parameters(options.plant_params)
     plant_overrides = dict(options.plant_overrides)

@@ -79,40 +79,29 @@ def check_options(options: TimingOptions) -> None:
         raise ValueError(f"rt priority must be in 0..99, got {options.rt_priority}")
     if not (options.state_timeout_s > 0 and math.isfinite(options.state_timeout_s)):
         raise ValueError(f"state timeout must be > 0 s, got {options.state_timeout_s!r}")
-    if engine_for(options.bus_config) == "processes" and (
-            options.tuning != LoopTuning() or options.controller_cpus):
-        raise ValueError("the loop remedies (--gc/--no-freeze/--mlock/--cpus/--prepare-ms/"
-                         "--controller-cpus) are options of the threads engine; the node "
-                         "processes run with the defaults")
 
 
 def measure(options: TimingOptions) -> dict[str, Any]:
     """Both runs; returns the report (figures, host, verdict inputs)."""
-    from hil.runner.embedded import run_embedded
     from hil.runner.options import RunOptions
-    from hil.runner.processes import run_processes
-    from hil.runner.threads import run_threads
+    from hil.runner.run import run
 
     check_options(options)
     run_dir = options.run_dir
     host_before = host_load()
     simulated_dir = run_dir / "simulated"
-    run_embedded(RunOptions(scenario=SCENARIO, controller=CONTROLLER, run_dir=simulated_dir,
-                            duration_s=options.simulated_duration_s))
+    run(RunOptions(scenario=SCENARIO, controller=CONTROLLER, run_dir=simulated_dir,
+                   duration_s=options.simulated_duration_s))
     simulated = _read(simulated_dir / "plant_summary.json")["command_application"]
     realtime_dir = run_dir / "realtime"
     engine = engine_for(options.bus_config)
-    run_options = RunOptions(scenario=SCENARIO, controller=CONTROLLER, run_dir=realtime_dir,
-                             duration_s=options.duration_s, rt_priority=options.rt_priority,
-                             state_timeout_s=options.state_timeout_s,
-                             progress=options.progress, should_stop=options.should_stop,
-                             bus_config=dict(options.bus_config)
-                             if engine == "processes" else {})
-    if engine == "threads":
-        info = run_threads(run_options, tuning=options.tuning,
-                           controller_cpus=options.controller_cpus)
-    else:
-        info = run_processes(run_options)
+    info = run(RunOptions(scenario=SCENARIO, controller=CONTROLLER, run_dir=realtime_dir,
+                          duration_s=options.duration_s, rt_priority=options.rt_priority,
+                          tuning=options.tuning, controller_cpus=options.controller_cpus,
+                          state_timeout_s=options.state_timeout_s, engine=engine,
+                          progress=options.progress, should_stop=options.should_stop,
+                          bus_config=dict(options.bus_config)
+                          if engine == "processes" else {}))
     plant = _read(realtime_dir / "plant_summary.json")
     controller = _read(realtime_dir / "controller_summary.json")
     report = {
@@ -165,6 +154,10 @@ def figures(plant: dict[str, Any], controller: dict[str, Any], simulated: dict[s
         "longest_stall_ms": timing.get("max_lateness_ms"),
         "stalls": timing.get("stalls"),
         "stall_causes": timing.get("stall_causes"),
+        "stall_late_ms_by_cause": timing.get("stall_late_ms_by_cause", {}),
+        "wake_lateness_ms": timing.get("lateness_ms"),
+        "controller_loop": {key: controller_timing.get(key) for key in (
+            "thread_counters", "gc", "lateness_ms", "cpu_thread_fraction", "tuning")},
         "stall_details": timing.get("stall_details", [])[:20],
         "overruns": timing.get("overruns"),
         "command_application": {
@@ -278,6 +271,7 @@ def format_report(report: dict[str, Any], rows: list[dict[str, Any]]) -> str:
                      f"{counters.get('major_faults', 0)} major, "
                      f"{counters.get('involuntary_switches', 0)} involuntary switches; CPU "
                      f"{_pct(report.get('plant_cpu_fraction'))}")
+    lines.extend(diagnose(report, rows))
     lines.append("targets:")
     for r in rows:
         lines.append(f"  [{'met' if r['met'] else 'NOT met'}] {r['what']}: {r['measured']} "
@@ -287,11 +281,60 @@ def format_report(report: dict[str, Any], rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def diagnose(report: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+    """Where the time went, with numbers: for each missed target the part of it
+    the wake-up (the scheduler, the timer) took and the part the node's own
+    work took; the stalls' causes with the time each ate; what the kernel and
+    the collector counted for the plant's and the controller's loops."""
+    lines = []
+    missed = {r["what"] for r in rows if not r["met"]}
+    send = report.get("state_send_error_ms") or {}
+    wake = report.get("wake_lateness_ms") or {}
+    if send.get("count") and wake.get("count"):
+        own = max(0.0, send["p99"] - wake["p99"])
+        lines.append(f"send-time error p99 {send['p99']:.3f} ms = the wake-up {wake['p99']:.3f} "
+                     f"ms late (p99: scheduler, timer) + about {own:.3f} ms of the plant's own "
+                     "work before the send")
+    late = report.get("stall_late_ms_by_cause") or {}
+    causes = report.get("stall_causes") or {}
+    if causes:
+        lines.append("stall time by cause: " + ", ".join(
+            f"{cause}: {causes[cause]} stall(s), {late.get(cause, 0.0):.1f} ms"
+            for cause in sorted(causes, key=lambda c: -late.get(c, 0.0))))
+    for label, counters, gc_stats in (
+            ("plant loop", report.get("thread_counters") or {}, report.get("gc") or {}),
+            ("controller loop", (report.get("controller_loop") or {}).get("thread_counters")
+             or {}, (report.get("controller_loop") or {}).get("gc") or {})):
+        if not counters:
+            continue
+        pauses = gc_stats.get("pause_total_ms") or [0.0]
+        lines.append(f"{label}: runnable without a CPU {counters.get('runqueue_wait_s', 0.0) * 1e3:.1f}"
+                     f" ms in all (the scheduler: other tasks ran), "
+                     f"{counters.get('involuntary_switches', 0)} involuntary switches, page "
+                     f"faults {counters.get('minor_faults', 0)} minor / "
+                     f"{counters.get('major_faults', 0)} major, gc {sum(pauses):.2f} ms in "
+                     f"{sum(gc_stats.get('collections') or [0])} collections")
+    latency = report.get("controller_latency_ms") or {}
+    compute = report.get("controller_compute_latency_ms") or {}
+    if latency.get("count") and compute.get("count"):
+        lines.append(f"controller latency p99 {latency['p99']:.3f} ms: {compute['p99']:.3f} ms "
+                     "from recv() returning (its work and the send), the rest between the "
+                     "frame's arrival and the controller's wake-up")
+    if missed and report.get("rt_priority", 0) == 0:
+        lines.append("not under SCHED_FIFO: --rt-priority 50 (root) takes the scheduler's "
+                     "share; --mlock the page faults'")
+    return lines
+
+
 def _pct(value: Any) -> str:
     return "?" if value is None or not math.isfinite(value) else f"{value:.0%}"
 
 
 def _scheduling(report: dict[str, Any]) -> str:
+    """The plant loop's scheduling policy, as its loop applied it."""
+    applied = (report.get("tuning") or {}).get("scheduling")
+    if applied:
+        return str(applied)
     scheduling = report.get("scheduling") or {}
     return str(scheduling.get("plant", "see the node logs")) if scheduling else \
         "see the node logs"

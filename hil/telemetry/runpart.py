@@ -176,7 +176,8 @@ def make_part_factory(keys: KeySpace, options: ZenohOptions,
                       wait_subscriber_s: float = 0.0) -> Callable[[Any], Any]:
     def make_part(ctx: Any) -> Any:
         if ctx.embedded:
-            realtime = bool(getattr(args, "realtime", False)) if args is not None else False
+            realtime = ctx.realtime or (bool(getattr(args, "realtime", False))
+                                        if args is not None else False)
             return EmbeddedZenohPart(ctx, keys, options,
                                      lossless=(not realtime) if lossless is None else lossless,
                                      wait_subscriber_s=wait_subscriber_s)

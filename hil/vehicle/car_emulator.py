@@ -39,12 +39,12 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, NamedTuple
+from typing import Any, Callable, Iterable, Mapping, NamedTuple
 
 from hil.vehicle import car_model
 from hil.vehicle.car_model import CarModelParams
-from hil.vehicle.carport import CanFrame, open_car_params
-from hil.vehicle.cars import CarProfile, CommandSpec, get_profile
+from hil.vehicle.carport import CanFrame, ResolvedCar, resolve_car
+from hil.vehicle.cars import CarProfile, CommandSpec
 from hil.vehicle.dbcview import CounterCheck, FrameView
 
 logger = logging.getLogger(__name__)
@@ -293,13 +293,14 @@ class CarEmulator:
     no can, no clock). ``params``: the car's true figures (default: the car
     port's; a robustness study passes perturbed ones the law does not know)."""
 
-    def __init__(self, platform: str, initial_state: Iterable[float],
+    def __init__(self, platform: "str | ResolvedCar", initial_state: Iterable[float],
                  params: CarModelParams | None = None, config: EmulatorConfig | None = None,
                  driver: DriverInputs | None = None,
                  fingerprint: dict[int, dict[int, int]] | None = None) -> None:
-        self.profile: CarProfile = get_profile(platform)
+        car = resolve_car(platform, fingerprint)  # a resolved car is shared as it is
+        self.profile: CarProfile = car.profile
         self.config = config or EmulatorConfig()
-        _, self.port_params = open_car_params(platform, fingerprint)
+        self.port_params = car.params
         self.params = params or CarModelParams.from_port(self.port_params)
         self._coefficients = car_model.coefficients(self.params)
         state = tuple(float(s) for s in initial_state)
@@ -429,7 +430,25 @@ class CarEmulatorNode:
         return {**self.emulator.status(), "ignored_frames": dict(self.ignored)}
 
 
+def run_realtime(node: CarEmulatorNode, clock: Any, should_stop: Callable[[], bool],
+                 duration_s: float | None = None, tuning: Any = None,
+                 on_step: Callable[[float], None] | None = None,
+                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
+    """The car emulator's process loop: :meth:`CarEmulatorNode.step` every
+    cycle (then ``on_step(now)``, e.g. the truth record) in the one deadline
+    loop (:func:`hil.common.nodeloop.run_periodic`)."""
+    from hil.common.nodeloop import run_periodic
+
+    def step(now_s: float) -> None:
+        node.step(now_s)
+        if on_step is not None:
+            on_step(now_s)
+
+    return run_periodic(step, clock, node.emulator.config.step_s, should_stop,
+                        duration_s=duration_s, tuning=tuning, on_ready=on_ready)
+
+
 __all__ = ["CarEmulator", "CarEmulatorNode", "CommandMonitor", "DriverInputs",
            "EmulatedCarBase", "EmulatorConfig", "FaultLatch", "FrameSchedule", "Motion",
-           "VehicleTruth", "rate_limited"]
+           "VehicleTruth", "rate_limited", "run_realtime"]
 

@@ -43,7 +43,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Iterable, NamedTuple
+from typing import Any, Iterable, NamedTuple
 
 from plant_emulator.model import VehicleParams
 from hil.vehicle.cars import ANGLE, CarProfile, get_profile
@@ -169,7 +169,11 @@ class CommandReadback(NamedTuple):
 def open_car_params(platform: str, fingerprint: dict[int, dict[int, int]] | None = None):
     """(opendbc CarParams, :class:`CarPortParams`) of ``platform`` with its
     fingerprint (the profile's when None), longitudinal control by the port."""
-    profile = get_profile(platform)
+    return _open_car_params(get_profile(platform), fingerprint)
+
+
+def _open_car_params(profile: CarProfile, fingerprint: dict[int, dict[int, int]] | None):
+    platform = profile.platform
     if platform not in interfaces:
         raise KeyError(f"opendbc has no car port {platform!r}")
     prints: dict[int, dict[int, int]] = {i: {} for i in range(8)}
@@ -186,6 +190,36 @@ def open_car_params(platform: str, fingerprint: dict[int, dict[int, int]] | None
         pcm_cruise=bool(cp.pcmCruise),
         openpilot_longitudinal=bool(cp.openpilotLongitudinalControl))
     return cp, params
+
+
+@dataclass(frozen=True)
+class ResolvedCar:
+    """A car resolved once (:func:`resolve_car`): its profile, opendbc's
+    CarParams for its fingerprint and the port's figures. One object is what
+    the emulator, the port, the car side and the estimator of a run share
+    (opendbc's ``get_params`` runs once per process, not once per part)."""
+
+    profile: CarProfile
+    car_params: Any  # opendbc CarParams (capnp struct; read, never changed)
+    params: CarPortParams
+    fingerprint: Any = None  # what get_params was given (None: the profile's)
+
+    @property
+    def platform(self) -> str:
+        return self.profile.platform
+
+
+def resolve_car(car: "str | ResolvedCar",
+                fingerprint: dict[int, dict[int, int]] | None = None) -> ResolvedCar:
+    """``car`` resolved (a platform name), or ``car`` itself when it already is
+    (then ``fingerprint`` must be None or its own)."""
+    if isinstance(car, ResolvedCar):
+        if fingerprint is not None and fingerprint != car.fingerprint:
+            raise ValueError(f"{car.platform} was resolved with another fingerprint")
+        return car
+    profile = get_profile(car)
+    cp, params = _open_car_params(profile, fingerprint)
+    return ResolvedCar(profile, cp, params, fingerprint)
 
 
 # (reason, condition on CarState), causes before their consequences (an ACC
@@ -220,17 +254,19 @@ def engagement_blockers(cs, drivable_gears: Iterable, pcm_cruise: bool) -> tuple
 class CarPort:
     """One opendbc ``CarInterface`` (no I/O: frames in, frames out)."""
 
-    def __init__(self, platform: str, fingerprint: dict[int, dict[int, int]] | None = None,
+    def __init__(self, platform: "str | ResolvedCar",
+                 fingerprint: dict[int, dict[int, int]] | None = None,
                  disengage_accel_mps2: float = DEFAULT_DISENGAGE_ACCEL_MPS2) -> None:
         if not (math.isfinite(disengage_accel_mps2) and disengage_accel_mps2 <= 0.0):
             raise ValueError("disengage_accel_mps2 must be finite and <= 0 (a safe state "
                              f"never accelerates), got {disengage_accel_mps2!r}")
-        self.profile: CarProfile = get_profile(platform)
+        self.car = resolve_car(platform, fingerprint)
+        self.profile: CarProfile = self.car.profile
         self.behaviour = self.profile.behaviour()
-        self.interface_class = interfaces[platform]
-        self.car_params, self.params = open_car_params(platform, fingerprint)
+        self.interface_class = interfaces[self.car.platform]
+        self.car_params, self.params = self.car.car_params, self.car.params
         if self.car_params.dashcamOnly:
-            raise ValueError(f"opendbc's port of {platform} is dashcam-only with this "
+            raise ValueError(f"opendbc's port of {self.car.platform} is dashcam-only with this "
                              "fingerprint: it does not control the car")
         self.interface = self.interface_class(self.car_params)
         self.disengage_accel_mps2 = float(disengage_accel_mps2)
@@ -363,5 +399,5 @@ def fingerprint_of(frames: Iterable[CanFrame]) -> dict[int, dict[int, int]]:
 
 __all__ = ["CanFrame", "CarPort", "CarPortParams", "CarPortUnavailable", "CarSensors",
            "ClampCounters", "CommandReadback", "DT_CTRL_NS", "engagement_blockers",
-           "fingerprint_of", "open_car_params"]
+           "fingerprint_of", "open_car_params", "ResolvedCar", "resolve_car"]
 

@@ -32,7 +32,7 @@ import can
 from opendbc.can.dbc import DBC
 
 from hil.common.ratelimit import RateLimitedLog
-from hil.vehicle.carport import DEFAULT_DISENGAGE_ACCEL_MPS2, CanFrame, CarPort
+from hil.vehicle.carport import DEFAULT_DISENGAGE_ACCEL_MPS2, CanFrame, CarPort, ResolvedCar
 from hil.vehicle.estimator import EstimatorParams, PoseEstimate, PoseEstimator
 from hil.vehicle.interface import CarSideStatus
 
@@ -76,12 +76,12 @@ class CarSideConfig:
 class CarSide:
     """Car port + estimator + engagement on python-can buses."""
 
-    def __init__(self, platform: str, buses: Mapping[int, can.BusABC],
+    def __init__(self, platform: "str | ResolvedCar", buses: Mapping[int, can.BusABC],
                  config: CarSideConfig | None = None,
                  fingerprint: dict[int, dict[int, int]] | None = None) -> None:
         self.config = config or CarSideConfig()
         self.port = CarPort(platform, fingerprint, self.config.disengage_accel_mps2)
-        self.platform = platform
+        self.platform = platform = self.port.car.platform
         profile = self.port.profile
         missing = {profile.car_bus, profile.adas_bus} - set(buses)
         if missing:

@@ -27,13 +27,13 @@ def slip_factor(car_params: Any) -> float:
     return float(calc_slip_factor(VehicleModel(car_params)))
 
 
-def car_envelope(platform: str) -> ActuatorEnvelope:
-    """The envelope of ``platform``'s opendbc port (module docstring)."""
-    from hil.vehicle.carport import open_car_params
-    from hil.vehicle.cars import get_profile
+def car_envelope(platform: Any) -> ActuatorEnvelope:
+    """The envelope of ``platform``'s opendbc port (module docstring); a name or
+    a car resolved once (:func:`hil.vehicle.carport.resolve_car`)."""
+    from hil.vehicle.carport import resolve_car
 
-    cp, params = open_car_params(platform)
-    return get_profile(platform).behaviour().actuator_envelope(cp, params)
+    car = resolve_car(platform)
+    return car.profile.behaviour().actuator_envelope(car.car_params, car.params)
 
 
 def paper_knowledge(params: Any) -> dict[str, float]:
@@ -45,18 +45,20 @@ def paper_knowledge(params: Any) -> dict[str, float]:
             "cornering_front_npr": p.tire_stiffness_front_npr}
 
 
-def law_knowledge(controller: str, platform: str) -> dict[str, Any]:
+def law_knowledge(controller: str, platform: Any) -> dict[str, Any]:
     """The ``make_controller`` overrides that tell ``controller`` the car it
     drives: the envelope's fields that differ from the defaults (the plant
-    emulator's) for the car-grade laws, else :func:`paper_knowledge`."""
-    from hil.vehicle.carport import open_car_params
+    emulator's) for the car-grade laws, else :func:`paper_knowledge`.
+    ``platform``: a name or a resolved car (then opendbc is not asked again)."""
+    from hil.vehicle.carport import resolve_car
 
+    car = resolve_car(platform)
     if controller in ENVELOPE_LAWS:
-        env = car_envelope(platform)
+        env = car_envelope(car)
         default = ActuatorEnvelope()
         return {f.name: getattr(env, f.name) for f in dataclasses.fields(env)
                 if getattr(env, f.name) != getattr(default, f.name)}
-    return paper_knowledge(open_car_params(platform)[1])
+    return paper_knowledge(car.params)
 
 
 __all__ = ["ENVELOPE_LAWS", "car_envelope", "law_knowledge", "paper_knowledge", "slip_factor"]

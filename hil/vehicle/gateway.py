@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -115,41 +114,30 @@ class GatewayNode:
                 **self.link.summary(), "car_side": self.car.summary()}
 
 
-def open_car_side(platform: str, buses: Mapping[int, can.BusABC], origin: tuple[float, ...]
+def open_car_side(platform: Any, buses: Mapping[int, can.BusABC], origin: tuple[float, ...]
                   ) -> Any:
-    """The car side of ``platform`` on ``buses`` (opendbc bus number -> bus)."""
+    """The car side of ``platform`` (a name or a resolved car,
+    :func:`hil.vehicle.carport.resolve_car`) on ``buses`` (opendbc bus number -> bus)."""
     from hil.vehicle.carside import CarSide, CarSideConfig
 
     return CarSide(platform, buses, CarSideConfig(origin=tuple(origin[:3])))
 
 
-def run_realtime(step: Callable[[float], None], clock: Any, period_s: float,
-                 should_stop: Callable[[], bool], duration_s: float | None = None,
-                 resync_after_s: float = 0.1) -> dict[str, Any]:
-    """A 10 ms node's process loop (the gateway, the car emulator): ``step(now)``
-    on absolute deadlines of ``clock``; a late cycle is caught up, more than
-    ``resync_after_s`` behind the deadlines are reset to now (counted)."""
-    from hil.common.looptiming import SendTimer
+def run_realtime(node: GatewayNode, clock: Any, should_stop: Callable[[], bool],
+                 duration_s: float | None = None, tuning: Any = None,
+                 on_step: Callable[[float], None] | None = None,
+                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
+    """The gateway's process loop: :meth:`GatewayNode.step` every state period
+    (then ``on_step(now)``, e.g. the car-command record) in the one deadline
+    loop (:func:`hil.common.nodeloop.run_periodic`: absolute deadlines, a late
+    cycle caught up, more than 0.1 s behind the deadlines restart at now,
+    counted as resyncs)."""
+    from hil.common.nodeloop import run_periodic
 
-    # one frame set per cycle, sent right after the step: the wake-up lateness
-    # plus the step is the send-time error
-    timer = SendTimer(clock.wall_seconds(period_s), counters=False)
-    deadline = clock.now()
-    end = None if duration_s is None else deadline + duration_s
-    resyncs = 0
-    while not should_stop() and (end is None or deadline < end):
-        clock.sleep_until(deadline)
-        now = clock.now()
-        wall_deadline = clock.wall_deadline(deadline)
-        timer.woke(time.monotonic() - wall_deadline)
-        step(now)
-        timer.sent(time.monotonic() - wall_deadline)
-        timer.cycle_done()
-        deadline += period_s
-        if now - deadline > resync_after_s:
-            resyncs += 1
-            deadline = now
-    report = timer.report()
-    report["resyncs"] = resyncs
-    report["time_scale"] = getattr(clock, "time_scale", 1.0)
-    return report
+    def step(now_s: float) -> None:
+        node.step(now_s)
+        if on_step is not None:
+            on_step(now_s)
+
+    return run_periodic(step, clock, node.config.link.state_period_s, should_stop,
+                        duration_s=duration_s, tuning=tuning, on_ready=on_ready)

@@ -418,7 +418,8 @@ def test_deadline_miss_rate_at_1x(vcan_channel):
 # ------------------------------------------------- the plant's steering actuator
 def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel):
     """``hil run --plant-param steering_rate_limit_radps=0.35`` as processes:
-    ``hil plant`` gets the limit on its command line, its road-wheel angle
+    ``hil plant`` gets the limit in its config file (``node.plant.json``, the
+    float's repr), its road-wheel angle
     never moves faster (the summary's largest step per 1 ms sub-step), and
     every state period's mean applied δ is in plant_applied.csv. With
     ``--spawn exec`` (each node a new interpreter; the other runs fork them)."""
@@ -437,6 +438,9 @@ def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel)
     assert result.returncode in (0, 1)  # 1: a controller fault from late wake-ups in the VM
     run = read_json(run_dir / "run.json")
     assert run["plant_params"] == {"steering_rate_limit_radps": 0.35} and run["spawn"] == "exec"
+    node = read_json(run_dir / "node.plant.json")
+    assert node["node"] == "plant" and node["bus"]["channel"] == vcan_channel
+    assert node["run"]["plant_params"] == {"steering_rate_limit_radps": 0.35}
     actuator = read_json(run_dir / "plant_summary.json")["steering_actuator"]
     assert actuator["rate_limit_radps"] == 0.35
     assert actuator["max_step_rad"] <= 0.35 * 0.001 + 2.0 ** -52  # one rounding of |δ| <= 1 rad

@@ -319,3 +319,34 @@ def test_align_truth_interpolates_on_the_shared_clock(tmp_path):
                        rtol=0, atol=1e-9)
     engaged_from = 990.0 + 0.02 * 600
     assert np.array_equal(truth["car_engaged"], (at >= engaged_from - 1e-12).astype(float))
+
+
+def test_the_car_is_resolved_once_and_shared(tmp_path, monkeypatch) -> None:
+    """One run_chain asks opendbc for the car's CarParams once; the emulator, the
+    port, the car side and the estimator share that one resolved car."""
+    import hil.runner.nodes as nodes
+    import hil.vehicle.carport as carport
+
+    opened, built = [], {}
+    real_open = carport._open_car_params
+    monkeypatch.setattr(carport, "_open_car_params",
+                        lambda *a: opened.append(a[0].platform) or real_open(*a))
+    real_emulator, real_gateway = nodes.build_car_emulator, nodes.build_gateway
+
+    def emulator(setup, car, buses):
+        built["emulator"] = real_emulator(setup, car, buses)
+        return built["emulator"]
+
+    def gateway(*args):
+        built["gateway"] = real_gateway(*args)
+        return built["gateway"]
+
+    monkeypatch.setattr("hil.runner.chain.build_car_emulator", emulator)
+    monkeypatch.setattr("hil.runner.chain.build_gateway", gateway)
+    run_chain(RunOptions(scenario="round-smooth", run_dir=tmp_path, duration_s=0.5,
+                         car="TESLA_MODEL_3"))
+    assert opened == ["TESLA_MODEL_3"]  # get_params once
+    port = built["gateway"].car.port
+    assert built["emulator"].emulator.port_params is port.params is port.car.params
+    assert built["emulator"].emulator.profile is port.profile
+    assert port.car_params is port.car.car_params  # one CarParams for the port and the side

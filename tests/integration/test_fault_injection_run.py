@@ -72,6 +72,24 @@ def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: P
     assert (plain / "bus.log").read_bytes() == (plain_again / "bus.log").read_bytes()
 
 
+@pytest.mark.parametrize("engine", [
+    ["--threads"],
+    pytest.param(["--car", "TESLA_MODEL_3"], marks=pytest.mark.skipif(
+        __import__("importlib").util.find_spec("opendbc") is None, reason="needs opendbc")),
+])
+def test_the_faults_are_wired_into_every_engine(tmp_path: Path, engine: list[str]) -> None:
+    """The same spec on the threads run and the chain (hil.runner.nodes.with_fault):
+    what the controller sent minus what was dropped is on the bus, exactly."""
+    status, run = _run(tmp_path, "f", "--fault", "tx:drop=0.2@0x0C8-0x0C9", *engine,
+                       duration=6.0)
+    assert status == 0
+    faults = _json(run, "faults.json")["controller"]
+    sent = _json(run, "controller_summary.json")["frames_sent"]
+    counts = _log_counts(run)
+    assert faults["tx"]["dropped"] > 0
+    assert counts[ID_T] + counts[ID_D] == sent["0x0C8"] + sent["0x0C9"] - faults["tx"]["dropped"]
+
+
 def test_a_lost_first_steering_frame_does_not_stall_the_arming(tmp_path: Path) -> None:
     """The plant needs a fresh command on each channel; if the steering frames
     are lost until the plant's next status (0.1 s), that status still says
@@ -149,7 +167,7 @@ def _status(argv: list[str]) -> int:
 @pytest.mark.parametrize("argv, message", [
     (["--fault", "drop=1.5"], "probability"),
     (["--fault", "explode=1"], "explode"),
-    (["--threads", "--fault", "drop=0.1"], "not supported by the threads run"),
+    (["--threads", "--car", "TESLA_MODEL_3"], "not supported by the threads run"),
 ])
 def test_bad_fault_options_are_one_line_errors(tmp_path: Path, capsys, argv, message) -> None:
     assert _status(["run", "--out", str(tmp_path / "x"), *argv]) == 2

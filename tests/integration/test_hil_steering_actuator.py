@@ -293,8 +293,6 @@ def test_hil_run_takes_the_plant_param(tmp_path: Path, capsys) -> None:
     (["--plant-param", "wheels=4"], "unknown plant parameter 'wheels'"),
     (["--plant-param", "mass_kg=-3"], "mass_kg must be finite and > 0"),
     (["--plant-param", "mass_kg"], "must be NAME=VALUE"),
-    (["--threads", "--plant-param", "steering_rate_limit_radps=0.35"],
-     "--plant-param is not supported by the threads run"),
     (["--car", "TESLA_MODEL_3", "--plant-param", "steering_rate_limit_radps=0.35"],
      "--plant-param is not supported by the chain run"),
 ])
@@ -334,19 +332,36 @@ def test_hil_plant_takes_the_plant_param(tmp_path: Path) -> None:
 
 
 def test_each_engine_takes_or_refuses_the_plant_params() -> None:
-    """The processes engine passes them to ``hil plant`` (exactly: the values'
-    repr); the engines without a plant emulator wired for them refuse them."""
-    from hil.runner.processes import plant_argv
+    """The processes engine hands them to ``hil plant`` in its config file
+    (exactly: the floats' repr); the engines without a plant emulator refuse them."""
+    from hil.runner.nodeconfig import NodeConfig
 
-    options = RunOptions(plant_params={"steering_rate_limit_radps": 0.35, "mass_kg": 1776})
-    assert plant_argv(options) == ["--plant-param=steering_rate_limit_radps=0.35",
-                                   "--plant-param=mass_kg=1776"]
-    assert plant_argv(RunOptions()) == []
-    for engine in ("embedded", "processes"):
+    options = RunOptions(plant_params={"steering_rate_limit_radps": 0.35, "mass_kg": 1776},
+                         plant_overrides={"actuator": ActuatorParams(0.1 + 0.2)})
+    shipped = NodeConfig.from_json(json.loads(json.dumps(
+        NodeConfig(node="plant", run=options).to_json()))).run
+    assert shipped.plant_params == options.plant_params
+    assert shipped.plant_overrides == options.plant_overrides  # the dataclass, bit for bit
+    for engine in ("embedded", "threads", "processes"):
         refuse_unsupported(engine, options)
-    for engine in ("threads", "chain", "processes-chain"):
-        with pytest.raises(OptionRefused, match="--plant-param is not supported"):
+    for engine in ("chain", "processes-chain"):
+        with pytest.raises(OptionRefused, match="(--plant-param|plant overrides) is not supp"):
             refuse_unsupported(engine, options)
+        with pytest.raises(OptionRefused, match="--plant-param is not supported"):
+            refuse_unsupported(engine, RunOptions(plant_params=options.plant_params))
+
+
+def test_the_threads_engine_takes_the_plant_params(tmp_path: Path) -> None:
+    """Wired once (hil.runner.nodes.build_plant): the threads run's plant has the
+    limit and model (5)'s mass it was given."""
+    from hil.runner.run import run
+
+    info = run(RunOptions(scenario="round", run_dir=tmp_path, duration_s=1.0, engine="threads",
+                          plant_params={"steering_rate_limit_radps": 0.35, "mass_kg": 1776.0}))
+    plant = json.loads((tmp_path / "plant_summary.json").read_text())
+    assert info["mode"] == "threads" and info["plant_params"]["mass_kg"] == 1776.0
+    assert plant["steering_actuator"]["rate_limit_radps"] == 0.35
+    assert plant["steering_actuator"]["limited_steps"] > 0  # the round run steers at once
 
 
 def test_the_plant_params_by_name() -> None:

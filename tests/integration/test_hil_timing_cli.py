@@ -43,11 +43,19 @@ def test_a_short_check_reports_every_figure_and_exits_by_its_verdict(tmp_path: P
     assert (out / "realtime" / "bus.log").exists()
 
 
+def _host_reaches_out() -> bool:
+    from hil.common.netns import private_network_check
+
+    return private_network_check() is not None
+
+
 # --duration, --rt-priority, --prepare-ms ... are refused while parsing: their
 # cases are in test_cli_bad_values.py
 @pytest.mark.parametrize("argv, message", [
     (["-i", "socketcan", "-c", "can0"], "test bus only"),
-    (["--gc", "auto", "-i", "socketcan", "-c", "vcan0"], "options of the threads engine"),
+    pytest.param(["-i", "udp_multicast"], "runs inside a private network namespace only",
+                 marks=pytest.mark.skipif(not _host_reaches_out(),
+                                          reason="this host's network has only loopbacks")),
 ])
 def test_bad_options_exit_2_with_one_line(argv, message, tmp_path: Path, capsys) -> None:
     assert main(["timing", *argv, "--out", str(tmp_path / "t")]) == 2

@@ -1,0 +1,126 @@
+"""The node processes on a host without the kernel's CAN: python-can's
+udp_multicast inside a private network namespace (issue 23, item 3), and its
+refusal everywhere else.
+
+The end-to-end run is ``hil run --netns -i udp_multicast``: recorder, plant
+and controller as three processes, each from its config file, in a network
+namespace of their own (root here; skipped where the kernel refuses one).
+Counts are exact: loopback multicast loses nothing, the recorder hears every
+frame of both nodes, each node every frame of the other and none of its own.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from hil.common.netns import IFF_LOOPBACK, IFF_UP, private_network_check
+
+pytestmark = pytest.mark.timeout(300)
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _python(code: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                          text=True, timeout=timeout, cwd=REPO)
+
+
+def _netns_available() -> bool:
+    if not sys.platform.startswith("linux"):
+        return False
+    probe = _python("from hil.common.netns import enter_private_network as e; print(e())")
+    return probe.returncode == 0
+
+
+NETNS = _netns_available()
+needs_netns = pytest.mark.skipif(not NETNS, reason="no private network namespace here "
+                                 "(unshare(CLONE_NEWNET) refused)")
+host_reaches_out = pytest.mark.skipif(private_network_check() is None,
+                                      reason="this process's network has only loopbacks")
+
+
+def test_only_a_network_of_loopbacks_is_private() -> None:
+    lo = ("lo", IFF_LOOPBACK | IFF_UP)
+    assert private_network_check([lo]) is None
+    assert "eth0" in private_network_check([lo, ("eth0", IFF_UP)])
+    assert "veth1" in private_network_check([lo, ("veth1", 0)])  # down still reaches out
+    assert "no interface" in private_network_check([])
+
+
+@host_reaches_out
+def test_udp_multicast_is_refused_on_the_hosts_network(tmp_path: Path, capsys) -> None:
+    from hil.cli import main
+    from hil.common.bus import BusConfigError, create_bus
+    from hil.common.loopbus import NamespacedMulticastBus, OutsidePrivateNetwork
+
+    with pytest.raises(BusConfigError, match="runs inside a private network namespace only"):
+        create_bus({"interface": "udp_multicast"})
+    with pytest.raises(OutsidePrivateNetwork, match="its frames would reach the network"):
+        NamespacedMulticastBus()
+    for argv in (["run", "-i", "udp_multicast", "--out", str(tmp_path / "r")],
+                 ["plant", "-i", "udp_multicast", "--duration", "0.1"],
+                 ["record", "-i", "udp_multicast", "--out", str(tmp_path / "b.log")]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "refused here" in err[0], err
+    assert not (tmp_path / "r" / "bus.log").exists() and not (tmp_path / "b.log").exists()
+
+
+@needs_netns
+def test_a_bus_hears_the_others_and_not_itself() -> None:
+    result = _python("""
+        import can
+        from hil.common.bus import create_bus, is_test_bus
+        from hil.common.netns import enter_private_network
+        enter_private_network()
+        a, b = (create_bus({"interface": "udp_multicast"}) for _ in range(2))
+        # another group on the same port (a chain's car bus): it hears its own only
+        other = create_bus({"interface": "udp_multicast", "channel": "239.74.163.3"})
+        for k in range(5):
+            a.send(can.Message(arbitration_id=0x100 + k, data=bytes([k]), is_extended_id=False))
+        got = [b.recv(1.0) for _ in range(5)]
+        print([m.arbitration_id for m in got], a.recv(0.2), a.own_dropped,
+              is_test_bus("udp_multicast", "239.74.163.2"), got[0].channel,
+              got[0].timestamp > 1e9, other.recv(0.2))
+        for bus in (a, b, other):
+            bus.shutdown()
+    """)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[0] == \
+        "[256, 257, 258, 259, 260] None 5 True 239.74.163.2 True None"
+
+
+@needs_netns
+def test_the_node_processes_run_over_the_namespaced_bus(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "hil", "run", "--netns", "--interface", "udp_multicast",
+         "--duration", "2", "--state-timeout", "1", "--out", str(out), "--no-plots"],
+        capture_output=True, text=True, timeout=240, cwd=REPO)
+    assert result.returncode == 0, result.stdout + result.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["mode"] == "processes" and run["bus"]["interface"] == "udp_multicast"
+    assert run["exit_codes"] == {"controller": 0, "plant": 0, "recorder": 0}
+    # each node ran from the config file the engine wrote
+    for name, role in (("plant", "plant"), ("controller", "controller"),
+                       ("recorder", "recorder")):
+        config = json.loads((out / f"node.{name}.json").read_text())
+        assert config["node"] == role and config["bus"]["interface"] == "udp_multicast"
+    controller = json.loads((out / "controller_summary.json").read_text())
+    plant = json.loads((out / "plant_summary.json").read_text())
+    recorder = json.loads((out / "recorder_summary.json").read_text())
+    assert controller["fault"] is None and controller["samples"] == 200  # 2 s at 100 Hz
+    # nothing lost, nothing heard twice: the recorder has every frame of both nodes,
+    # the plant every frame of the controller (and none of its own)
+    sent = {**controller["frames_sent"]}
+    for frame_id, count in plant["frames_sent"].items():
+        sent[frame_id] = sent.get(frame_id, 0) + count
+    assert recorder["frames_by_id"] == sent
+    assert plant["frames_received"] == controller["frames_sent"]
+    assert plant["rejected_total"] == 0 and controller["ignored_frames"] == 0
+    assert (out / "busload.md").exists()
