@@ -9,9 +9,9 @@ controller's, ``--plant-fault`` on the vehicle end's: the plant or the
 gateway, ``--car-fault`` on the gateway's car bus; seeds 2·s+1, 2·s, 2·s+2),
 the car resolved once (:func:`hil.vehicle.carport.resolve_car`; the law's
 knowledge of it is :func:`hil.runner.setup.law_overrides`, given that one
-object) and each node's loop remedies (:func:`node_tuning`). Every builder gets the
-run's options: settings added for the nodes (``options.node_options``, e.g.
-the link's keys) are read here, once, for every engine.
+object) and each node's loop remedies (:func:`node_tuning`). Every builder
+gets the run's options: settings added for the nodes (``options.node_options``;
+the link's SecOC key ``options.secoc_key``) are read here, once, for every engine.
 """
 from __future__ import annotations
 

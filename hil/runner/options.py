@@ -54,7 +54,7 @@ class RunOptions:
     sink: Any = None  # embedded: the controller's telemetry sink
     # settings every node is handed as they are (JSON values; in the node
     # processes' config files): e.g. "zenoh" (the controller's sink in its own
-    # process), the link's keys
+    # process); never a secret (the SecOC key goes by the environment)
     node_options: dict[str, Any] = field(default_factory=dict)
     bus_config: dict[str, Any] = field(default_factory=dict)  # processes: python-can config
     # fault injection (hil.common.faultbus spec strings) on the controller's and

@@ -11,6 +11,7 @@ frame of both nodes, each node every frame of the other and none of its own.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -106,11 +107,14 @@ def test_the_node_processes_run_over_the_namespaced_bus(tmp_path: Path) -> None:
     run = json.loads((out / "run.json").read_text())
     assert run["mode"] == "processes" and run["bus"]["interface"] == "udp_multicast"
     assert run["exit_codes"] == {"controller": 0, "plant": 0, "recorder": 0}
-    # each node ran from the config file the engine wrote
+    # each node ran from the config file the engine wrote; the link's SecOC key (a
+    # throw-away one on a test bus) went by the environment, never into a file
     for name, role in (("plant", "plant"), ("controller", "controller"),
                        ("recorder", "recorder")):
-        config = json.loads((out / f"node.{name}.json").read_text())
+        text = (out / f"node.{name}.json").read_text()
+        config = json.loads(text)
         assert config["node"] == role and config["bus"]["interface"] == "udp_multicast"
+        assert config["secoc"] is True and not re.search(r"[0-9a-fA-F]{32}", text)
     controller = json.loads((out / "controller_summary.json").read_text())
     plant = json.loads((out / "plant_summary.json").read_text())
     recorder = json.loads((out / "recorder_summary.json").read_text())
@@ -123,4 +127,8 @@ def test_the_node_processes_run_over_the_namespaced_bus(tmp_path: Path) -> None:
     assert recorder["frames_by_id"] == sent
     assert plant["frames_received"] == controller["frames_sent"]
     assert plant["rejected_total"] == 0 and controller["ignored_frames"] == 0
+    secoc = controller["secoc"], plant["secoc"]
+    assert all(end["authenticated"] and end["verified"] > 0 for end in secoc)
+    assert secoc[0]["key_check_value"] == secoc[1]["key_check_value"]
+    assert not any(sum(end["refused"].values()) for end in secoc)
     assert (out / "busload.md").exists()
