@@ -84,9 +84,11 @@ def node_config(args: argparse.Namespace):
     """The node's configuration from its flags (what ``--node-config`` holds;
     the SecOC key stays in memory, never in a file)."""
     from hil.cli.procutil import bus_options, node_secoc_key
-    from hil.runner.cli import options_from_args
+    from hil.runner.cli import options_from_args, parse_overrides
     from hil.runner.nodeconfig import NodeConfig
+    from plant_emulator.params import plant_parameters
 
+    plant_parameters(parse_overrides(args.plant_param))  # refused before any bus is looked at
     bus = bus_options(args)
     key = node_secoc_key(args, bus)
     return NodeConfig(
