@@ -16,6 +16,7 @@ import pytest
 from hil.busload.offline import load_frames, read_log
 from hil.cli import main
 from hil.common.recorder import MF4_BLOCK, BusRecorder, LogFormatError, open_log_writer
+from tests.waiting import wait_until
 
 pytest.importorskip("asammdf")
 
@@ -157,7 +158,10 @@ def test_hil_run_cli_writes_mf4_and_its_busload_report(tmp_path: Path) -> None:
 def test_recorder_notifier_writes_the_log(tmp_path: Path, suffix: str) -> None:
     """The path ``hil record`` takes (a can.Notifier thread), into MF4 (and BLF,
     whose writer fails when stopped twice)."""
-    channel = f"mf4-{uuid.uuid4().hex[:8]}"
+    # a name that ends in a letter: python-can's BLF writer takes a channel
+    # name's trailing digits as its (16-bit) channel number, and a random hex
+    # tail of five or more digits overflowed it (the test failed ~5 % of runs)
+    channel = f"mf4-{uuid.uuid4().hex[:8]}-x"
     rx = can.Bus(interface="virtual", channel=channel)
     tx = can.Bus(interface="virtual", channel=channel)
     try:
@@ -167,9 +171,7 @@ def test_recorder_notifier_writes_the_log(tmp_path: Path, suffix: str) -> None:
                             is_extended_id=False) for k in range(500)]
         for msg in sent:
             tx.send(msg)
-        deadline = time.monotonic() + 30
-        while recorder.summary()["frames"] < len(sent) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert wait_until(lambda: recorder.summary()["frames"] >= len(sent), 30.0)
         recorder.stop()
     finally:
         rx.shutdown()
@@ -190,9 +192,7 @@ def test_hil_record_cli_log_format_mf4(tmp_path: Path) -> None:
     sent: list[int] = []
 
     def send() -> None:
-        deadline = time.monotonic() + 30
-        while not ready.exists() and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(ready.exists, 30.0)
         tx = can.Bus(interface="virtual", channel=channel)
         try:
             for k in range(50):
