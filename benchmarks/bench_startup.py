@@ -1,6 +1,7 @@
 """Benchmark of a node process's start-up (a script, not a test; timings are noisy).
 
     .venv/bin/python benchmarks/bench_startup.py [--repeats 7] [--json runs/bench_startup.json]
+        [--nodes plant controller] [--controller et-acc-car] [--scenario round]
 
 Starts ``hil plant`` and ``hil controller`` as fresh processes on python-can's
 ``virtual`` bus (nothing leaves the process) and measures, per start, the wall
@@ -9,7 +10,9 @@ its law and model are built and warm: imports, the DBC, the numba caches),
 and the CPU seconds the process used until it was stopped (SIGTERM right after
 ready). Each node is measured with the compiled paths (numba's on-disk cache,
 warmed by one start that is not counted) and with ``HIL_NO_JIT=1`` (what the VM
-tier sets). Prints medians and ranges beside the machine's load average.
+tier sets). ``--controller``/``--scenario`` are passed to ``hil controller``
+(a car-grade law re-times its scenario and writes the governed reference
+before it is ready). Prints medians and ranges beside the machine's load average.
 """
 from __future__ import annotations
 
@@ -36,12 +39,13 @@ def wait_for(predicate, timeout_s: float, step_s: float = 0.005) -> bool:
     return predicate()
 
 
-def one_start(node: str, no_jit: bool, workdir: Path, index: int) -> dict:
+def one_start(node: str, no_jit: bool, workdir: Path, index: int,
+              controller_args: tuple[str, ...] = ()) -> dict:
     ready = workdir / f"{node}-{index}.ready"
     channel = f"bench-startup-{os.getpid()}-{index}"
     argv = [*HIL, node, "--interface", "virtual", "--channel", channel, "--ready-file", str(ready)]
     if node == "controller":
-        argv += ["--out", str(workdir / f"controller-{index}")]
+        argv += ["--out", str(workdir / f"controller-{index}"), *controller_args]
     env = dict(os.environ)
     env.pop("HIL_NO_JIT", None)
     if no_jit:
@@ -71,32 +75,42 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--json", type=Path, default=Path("runs/bench_startup.json"))
+    parser.add_argument("--nodes", nargs="+", choices=("plant", "controller"),
+                        default=["plant", "controller"], help="the nodes to start")
+    parser.add_argument("--controller", default="et-acc", help="hil controller's --controller")
+    parser.add_argument("--scenario", default="round", help="hil controller's --scenario")
     args = parser.parse_args(argv)
+    controller_args = ("--controller", args.controller, "--scenario", args.scenario)
 
     report: dict = {"python": sys.version.split()[0], "repeats": args.repeats,
+                    "controller": args.controller, "scenario": args.scenario,
                     "loadavg_start": os.getloadavg(), "nodes": {}}
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
         workdir = Path(tmp)
         index = 0
-        for node in ("plant", "controller"):
+        for node in args.nodes:
+            extra = controller_args if node == "controller" else ()
             for no_jit in (False, True):
-                one_start(node, no_jit, workdir, index)  # the numba cache written, files cached
+                # the numba cache written, files cached
+                one_start(node, no_jit, workdir, index, extra)
                 index += 1
                 starts = []
                 for _ in range(args.repeats):
-                    starts.append(one_start(node, no_jit, workdir, index))
+                    starts.append(one_start(node, no_jit, workdir, index, extra))
                     index += 1
-                label = f"{node}{' HIL_NO_JIT=1' if no_jit else ''}"
+                label = f"{node}{' ' + args.controller if node == 'controller' else ''}" \
+                        f"{' HIL_NO_JIT=1' if no_jit else ''}"
                 report["nodes"][label] = {
                     "ready_s": summarise([s["ready_s"] for s in starts]),
                     "cpu_s": summarise([s["cpu_s"] for s in starts])}
     report["loadavg_end"] = os.getloadavg()
 
-    print(f"node start-up, {args.repeats} starts each (median [min, max]), load "
+    print(f"node start-up, {args.repeats} starts each (median [min, max]), scenario "
+          f"{args.scenario}, load "
           f"{report['loadavg_start'][0]:.2f} -> {report['loadavg_end'][0]:.2f}")
     for label, row in report["nodes"].items():
         r, c = row["ready_s"], row["cpu_s"]
-        print(f"  hil {label:24s} ready {r['median']:.3f} s [{r['min']:.3f}, {r['max']:.3f}]"
+        print(f"  hil {label:34s} ready {r['median']:.3f} s [{r['min']:.3f}, {r['max']:.3f}]"
               f"   CPU {c['median']:.3f} s [{c['min']:.3f}, {c['max']:.3f}]")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2) + "\n")
