@@ -25,7 +25,8 @@ structure a car accepts (docs/vehicle.md, "ET-ACC-car"):
   the held value by at most what the car follows in one frame (rate × frame):
   the port then passes every request unchanged.
 
-The law, per 10 ms sample (scalar code over explicit state, :func:`car_law_core`):
+The law, per 10 ms sample (one kernel over flat vectors, :func:`car_law_kernel`,
+compiled by numba from this source or run as it is: :mod:`hil.common.jit`):
 
 1. path errors at the (governed) reference point P (θ, κ, σ, σ̇);
 2. longitudinal: the car's speed along the path ṡ = (u cos e_ψ − v sin e_ψ)/(1 − κ e_y),
@@ -57,10 +58,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, NamedTuple
 
-from controller_app.law.envelope import ActuatorEnvelope, steady_sideslip_per_curvature
+from controller_app.law.envelope import ActuatorEnvelope
 from controller_app.law.governor import GovernorParams, ReferenceGovernor
-from controller_app.law.pathframe import PathPoint, path_errors, path_point
+from controller_app.law.pathframe import PathPoint, path_errors_values, path_point_values
 from controller_app.law.types import ControlOutput, Measurement, Reference
+from hil.common.jit import compiled, kernel
 
 SAMPLE_S = 0.01  # the law's sample period [s]
 MAX_STEP_S = 0.1  # a longer gap between two samples is integrated as this [s]
@@ -244,12 +246,24 @@ def car_law_constants(p: EtAccCarParams) -> CarLawConstants:
         adapt_speed=p.adaptation.adapt_min_speed_mps, periodic=1.0 if periodic else 0.0)
 
 
-# ------------------------------------------------------------ the scalar core
-# explicit state: a list of floats, indices below
+# ------------------------------------------------------------ the kernel's layout
+# The kernel's flat vectors (hil.common.jit: a list on the Python path, a
+# float64 array compiled). Parameters p: the fields of CarLawConstants, in
+# order (numba freezes these positions into the machine code; the cache
+# digest covers this file):
+(P_MASS, P_WHEELBASE, P_SLIP_FACTOR, P_SIDESLIP_B, P_SIDESLIP_DYN, P_ACCEL_LO, P_ACCEL_HI,
+ P_ACCEL_STEP_UP, P_ACCEL_STEP_DOWN, P_ACCEL_GAP, P_ACCEL_THR, P_ACCEL_REL, P_STEER_MAX,
+ P_STEER_RATE, P_RATE_U_LO, P_RATE_LO, P_RATE_U_HI, P_RATE_HI, P_LAT_ACCEL, P_LAT_JERK,
+ P_CURVATURE_STEERED, P_CURV_ERR, P_CURV_ERR_SPEED, P_STEER_FRAME, P_STEER_GAP, P_STEER_THR,
+ P_STEER_REL, P_K_E, P_CATCH, P_K_V, P_LY0, P_TY, P_LPSI0, P_TPSI, P_G_RES, P_RES_LO, P_RES_HI,
+ P_G_DRAG, P_DRAG_HI, P_LI0, P_TI, P_KB_MAX, P_KB_BAND, P_RES0, P_G_GAIN, P_GAIN_LO, P_GAIN_HI,
+ P_GAIN_P0, P_ADAPT_SPEED, P_PERIODIC) = range(50)
+P_SIZE = 50
+# state s
 (S_T_PREV, S_A_HELD, S_A_SENT, S_A_T, S_D_HELD, S_D_SENT, S_D_T, S_RES, S_DRAG, S_KB,
  S_HEADING_HINT, S_CURV_HINT, S_STARTED, S_GAIN) = range(14)
 STATE_SIZE = 14
-# diagnostics of the last sample (read only when internals are asked for)
+# output o: the diagnostics of the last sample (read only when internals are asked for)
 (D_ALONG, D_CROSS, D_HEADING, D_COURSE, D_SPEED_DEMAND, D_PATH_SPEED, D_ACCEL_LAW,
  D_ACCEL_UNSAT, D_CURV_CMD, D_STEER_LAW, D_STEER_UNSAT, D_STEER_LIMIT, D_STEER_RATE,
  D_REF_X, D_REF_Y, D_REF_HEADING, D_REF_CURV, D_REF_SPEED, D_ACCEL_AW, D_STEER_AW) = range(20)
@@ -260,46 +274,67 @@ DIAG_NAMES = ("along_track_m", "cross_track_m", "path_heading_error_rad", "cours
               "steering_limit_rad", "steering_rate_limit_radps", "ref_x_m", "ref_y_m",
               "ref_heading_rad", "ref_curvature_per_m", "ref_speed_mps",
               "accel_adaptation_held", "steer_adaptation_held")
+# status of a sample (the shell raises)
+OK, BAD_INPUT = range(2)
 
 
-def steer_rate_at(c: CarLawConstants, u: float) -> float:
+# ------------------------------------------------------------ the kernels
+@kernel
+def steer_rate_at(p, u: float) -> float:
     """|dδ/dt| the car follows at speed u (envelope.steer_rate_limit, × margin)."""
-    limit = c.steer_rate
-    if c.rate_lo < math.inf or c.rate_hi < math.inf:
-        if u <= c.rate_u_lo:
-            scheduled = c.rate_lo
-        elif u >= c.rate_u_hi:
-            scheduled = c.rate_hi
+    limit = p[P_STEER_RATE]
+    if p[P_RATE_LO] < math.inf or p[P_RATE_HI] < math.inf:
+        if u <= p[P_RATE_U_LO]:
+            scheduled = p[P_RATE_LO]
+        elif u >= p[P_RATE_U_HI]:
+            scheduled = p[P_RATE_HI]
         else:
-            scheduled = c.rate_lo + (c.rate_hi - c.rate_lo) * (u - c.rate_u_lo) / (
-                c.rate_u_hi - c.rate_u_lo)
+            scheduled = p[P_RATE_LO] + (p[P_RATE_HI] - p[P_RATE_LO]) * (u - p[P_RATE_U_LO]) / (
+                p[P_RATE_U_HI] - p[P_RATE_U_LO])
         if scheduled < limit:
             limit = scheduled
-    if c.lat_jerk < math.inf:
+    if p[P_LAT_JERK] < math.inf:
         ue = u if u > 1.0 else 1.0
-        gain = c.wheelbase if c.curvature_steered > 0.5 else abs(
-            c.wheelbase * (1.0 - c.slip_factor * ue * ue))
-        by_jerk = gain * c.lat_jerk / (ue * ue)
+        gain = p[P_WHEELBASE] if p[P_CURVATURE_STEERED] > 0.5 else abs(
+            p[P_WHEELBASE] * (1.0 - p[P_SLIP_FACTOR] * ue * ue))
+        by_jerk = gain * p[P_LAT_JERK] / (ue * ue)
         if by_jerk < limit:
             limit = by_jerk
     return limit
 
 
-def steer_limit_at(c: CarLawConstants, u: float) -> float:
+@kernel
+def steer_limit_at(p, u: float) -> float:
     """|δ| the car takes at speed u (envelope.steer_limit, × margin)."""
-    limit = c.steer_max
-    if c.lat_accel < math.inf:
+    limit = p[P_STEER_MAX]
+    if p[P_LAT_ACCEL] < math.inf:
         ue = u if u > 1.0 else 1.0
-        kappa = c.lat_accel / (ue * ue)
-        if c.curvature_steered > 0.5:
-            by_lat = math.atan(c.wheelbase * kappa)
+        kappa = p[P_LAT_ACCEL] / (ue * ue)
+        if p[P_CURVATURE_STEERED] > 0.5:
+            by_lat = math.atan(p[P_WHEELBASE] * kappa)
         else:
-            by_lat = abs(c.wheelbase * (1.0 - c.slip_factor * ue * ue)) * kappa
+            by_lat = abs(p[P_WHEELBASE] * (1.0 - p[P_SLIP_FACTOR] * ue * ue)) * kappa
         if by_lat < limit:
             limit = by_lat
     return limit
 
 
+@kernel
+def curvature_window(p, u: float, r: float, lo: float, hi: float) -> tuple[float, float]:
+    """(lo, hi) of δ narrowed to a curvature-steered port's window around the
+    measured curvature r/u above its speed (one point where the two disagree)."""
+    if p[P_CURV_ERR] < math.inf and u > p[P_CURV_ERR_SPEED]:
+        measured = r / u
+        lo_w = math.atan(p[P_WHEELBASE] * (measured - p[P_CURV_ERR]))
+        hi_w = math.atan(p[P_WHEELBASE] * (measured + p[P_CURV_ERR]))
+        lo = lo_w if lo_w > lo else lo
+        hi = hi_w if hi_w < hi else hi
+        if lo > hi:
+            lo = hi = 0.5 * (lo + hi)
+    return lo, hi
+
+
+@kernel
 def held_step(held: float, target: float, step_up: float, step_down: float) -> float:
     """``held`` moved towards ``target`` by at most step_up (rising) / step_down (falling)."""
     if target > held + step_up:
@@ -309,35 +344,36 @@ def held_step(held: float, target: float, step_up: float, step_down: float) -> f
     return target
 
 
-def car_law_core(st: list, dg: list, c: CarLawConstants, t: float, x: float, y: float,
-                 psi: float, u_meas: float, v: float, r: float, px: float, py: float,
-                 p_heading: float, p_curv: float, p_speed: float, p_accel: float
-                 ) -> tuple[float, float, bool, bool]:
+@kernel
+def inputs_finite(t, x, y, psi, u, v, r, rx, ry, rvx, rvy, rax, ray) -> bool:
+    """t, the measurement and the scenario's reference all finite."""
+    isfinite = math.isfinite
+    return (isfinite(t) and isfinite(x) and isfinite(y) and isfinite(psi) and isfinite(u)
+            and isfinite(v) and isfinite(r) and isfinite(rx) and isfinite(ry)
+            and isfinite(rvx) and isfinite(rvy) and isfinite(rax) and isfinite(ray))
+
+
+@kernel
+def car_law_core(st, dg, p, t: float, x: float, y: float, psi: float, u_meas: float, v: float,
+                 r: float, px: float, py: float, p_heading: float, p_curv: float,
+                 p_speed: float, p_accel: float) -> tuple[float, float, bool, bool]:
     """One sample: (T held, δ held, T transmitted, δ transmitted). ``st`` is the
-    state (S_*), ``dg`` receives the diagnostics (D_*)."""
+    state (S_*), ``dg`` receives the diagnostics (D_*), ``p`` the constants (P_*)."""
     # -- time since the previous sample; the adaptive estimates' Euler step
     dt = 0.0
     if st[S_STARTED] > 0.5:
         dt = t - st[S_T_PREV]
         dt = 0.0 if dt < 0.0 else (MAX_STEP_S if dt > MAX_STEP_S else dt)
     if st[S_STARTED] < 0.5:
-        st[S_RES] = c.res0
+        st[S_RES] = p[P_RES0]
         st[S_GAIN] = 1.0
     st[S_T_PREV] = t
     st[S_STARTED] = 1.0
     u = u_meas if u_meas > 0.0 else 0.0
 
-    # -- 1. path errors (pathframe.path_errors, inlined as floats)
-    ch, sh = math.cos(p_heading), math.sin(p_heading)
-    dx, dy = x - px, y - py
-    d_t = ch * dx + sh * dy
-    d_n = -sh * dx + ch * dy
+    # -- 1. path errors
     k = p_curv
-    q = 1.0 - k * d_n
-    kt = k * d_t
-    e_y = (2.0 * d_n - k * (d_t * d_t + d_n * d_n)) / (1.0 + math.sqrt(kt * kt + q * q))
-    e_s = d_t if k == 0.0 else math.atan2(kt, q) / k
-    e_psi = (psi - (p_heading + k * e_s) + math.pi) % (2.0 * math.pi) - math.pi
+    e_s, e_y, e_psi = path_errors_values(x, y, psi, px, py, p_heading, k)
     stretch = 1.0 - k * e_y  # the path's arc per arc of the car's offset path
     stretch = 0.5 if stretch < 0.5 else (2.0 if stretch > 2.0 else stretch)
     cos_e, sin_e = math.cos(e_psi), math.sin(e_psi)
@@ -346,25 +382,27 @@ def car_law_core(st: list, dg: list, c: CarLawConstants, t: float, x: float, y: 
     # -- 2. longitudinal: the along-track error closed at a bounded extra speed, and
     #    the car's own speed never beyond the reference's plus that extra (far from
     #    the path ṡ says little of how fast the car goes)
-    speed_demand = p_speed - c.catch * math.tanh(c.k_e * e_s / c.catch)
+    catch = p[P_CATCH]
+    speed_demand = p_speed - catch * math.tanh(p[P_K_E] * e_s / catch)
     speed_demand = 0.0 if speed_demand < 0.0 else speed_demand
     speed_error = speed_demand - s_dot
-    cap_error = p_speed + c.catch - u_meas
+    cap_error = p_speed + catch - u_meas
     if cap_error < speed_error:
         speed_error = cap_error
     resistance = st[S_RES] + st[S_DRAG] * u * u
-    accel_unsat = p_accel + c.k_v * speed_error + resistance
-    accel_law = c.accel_hi if accel_unsat > c.accel_hi else (
-        c.accel_lo if accel_unsat < c.accel_lo else accel_unsat)
+    accel_unsat = p_accel + p[P_K_V] * speed_error + resistance
+    accel_hi, accel_lo = p[P_ACCEL_HI], p[P_ACCEL_LO]
+    accel_law = accel_hi if accel_unsat > accel_hi else (
+        accel_lo if accel_unsat < accel_lo else accel_unsat)
 
     # -- 3. lateral
-    nominal = c.wheelbase * (1.0 - c.slip_factor * u * u)  # δ per κ, steady cornering
+    nominal = p[P_WHEELBASE] * (1.0 - p[P_SLIP_FACTOR] * u * u)  # δ per κ, steady cornering
     gain = nominal / st[S_GAIN]  # the car's, as learnt
     # the CG's course is ψ + β, β = β_κ·κ_car the steady sideslip (β_κ = b at walking
     # pace): it turns with the steering itself, so the course terms are solved for δ
-    beta_per_curv = c.sideslip_b - c.sideslip_dyn * u * u
-    l_y = c.ty * u if c.ty * u > c.ly0 else c.ly0
-    l_psi = c.tpsi * u if c.tpsi * u > c.lpsi0 else c.lpsi0
+    beta_per_curv = p[P_SIDESLIP_B] - p[P_SIDESLIP_DYN] * u * u
+    l_y = p[P_TY] * u if p[P_TY] * u > p[P_LY0] else p[P_LY0]
+    l_psi = p[P_TPSI] * u if p[P_TPSI] * u > p[P_LPSI0] else p[P_LPSI0]
     ratio = e_y / l_y
     chi_ref = -math.atan(ratio)
     soften = 1.0 / (1.0 + ratio * ratio)
@@ -378,33 +416,27 @@ def car_law_core(st: list, dg: list, c: CarLawConstants, t: float, x: float, y: 
     curv_cmd = coef_a / (1.0 + coef_b * beta_per_curv)
     e_chi = e_psi + beta_per_curv * curv_cmd
     steer_unsat = gain * curv_cmd
-    limit = steer_limit_at(c, u)
-    lo, hi = -limit, limit
-    if c.curv_err < math.inf and u > c.curv_err_speed:  # the port's window around r/u
-        measured = r / u
-        lo_w = math.atan(c.wheelbase * (measured - c.curv_err))
-        hi_w = math.atan(c.wheelbase * (measured + c.curv_err))
-        lo = lo_w if lo_w > lo else lo
-        hi = hi_w if hi_w < hi else hi
-        if lo > hi:
-            lo = hi = 0.5 * (lo + hi)
+    limit = steer_limit_at(p, u)
+    lo, hi = curvature_window(p, u, r, -limit, limit)
     steer_law = hi if steer_unsat > hi else (lo if steer_unsat < lo else steer_unsat)
-    rate = steer_rate_at(c, u)
-    steer_step = rate * c.steer_frame
+    rate = steer_rate_at(p, u)
+    steer_step = rate * p[P_STEER_FRAME]
 
     # -- 4. triggers and the held values
     a_held, d_held = st[S_A_HELD], st[S_D_HELD]
     d_acting = d_held  # what the car has been steering with over the last interval
     a_first, d_first = st[S_A_SENT] < 0.5, st[S_D_SENT] < 0.5
-    a_thr = c.accel_thr + c.accel_rel * abs(a_held)
-    d_thr = c.steer_thr + c.steer_rel * abs(d_held)
-    if c.periodic > 0.5:
+    a_thr = p[P_ACCEL_THR] + p[P_ACCEL_REL] * abs(a_held)
+    d_thr = p[P_STEER_THR] + p[P_STEER_REL] * abs(d_held)
+    if p[P_PERIODIC] > 0.5:
         send_a, send_d = True, True
     else:
-        send_a = a_first or (abs(accel_law - a_held) >= a_thr and t - st[S_A_T] >= c.accel_gap)
-        send_d = d_first or (abs(steer_law - d_held) >= d_thr and t - st[S_D_T] >= c.steer_gap)
+        send_a = a_first or (abs(accel_law - a_held) >= a_thr
+                             and t - st[S_A_T] >= p[P_ACCEL_GAP])
+        send_d = d_first or (abs(steer_law - d_held) >= d_thr
+                             and t - st[S_D_T] >= p[P_STEER_GAP])
     if send_a:
-        a_held = held_step(a_held, accel_law, c.accel_step_up, c.accel_step_down)
+        a_held = held_step(a_held, accel_law, p[P_ACCEL_STEP_UP], p[P_ACCEL_STEP_DOWN])
         st[S_A_HELD], st[S_A_SENT], st[S_A_T] = a_held, 1.0, t
     if send_d:
         d_held = held_step(d_held, steer_law, steer_step, steer_step)
@@ -413,36 +445,38 @@ def car_law_core(st: list, dg: list, c: CarLawConstants, t: float, x: float, y: 
     # -- 5. adaptation (explicit Euler over the last interval), anti-windup, projection
     #    saturated upwards: the law wants more than the envelope, or the held value is
     #    held back by the rate (it cannot reach the law's value in this transmission)
-    a_sat_hi = accel_unsat > c.accel_hi or accel_law - a_held > a_thr + 1e-12
-    a_sat_lo = accel_unsat < c.accel_lo or a_held - accel_law > a_thr + 1e-12
+    a_sat_hi = accel_unsat > accel_hi or accel_law - a_held > a_thr + 1e-12
+    a_sat_lo = accel_unsat < accel_lo or a_held - accel_law > a_thr + 1e-12
     d_sat_hi = steer_unsat > hi or steer_law - d_held > d_thr + 1e-12
     d_sat_lo = steer_unsat < lo or d_held - steer_law > d_thr + 1e-12
     a_hold = 0.0
     d_hold = 0.0
-    if dt > 0.0 and u >= c.adapt_speed:
-        d_res = c.g_res * speed_error * dt
-        d_drag = c.g_drag * u * u * speed_error * dt
+    if dt > 0.0 and u >= p[P_ADAPT_SPEED]:
+        d_res = p[P_G_RES] * speed_error * dt
+        d_drag = p[P_G_DRAG] * u * u * speed_error * dt
         if (speed_error > 0.0 and a_sat_hi) or (speed_error < 0.0 and a_sat_lo):
             a_hold = 1.0
         else:
             res = st[S_RES] + d_res
-            st[S_RES] = c.res_hi if res > c.res_hi else (c.res_lo if res < c.res_lo else res)
+            st[S_RES] = p[P_RES_HI] if res > p[P_RES_HI] else (
+                p[P_RES_LO] if res < p[P_RES_LO] else res)
             drag = st[S_DRAG] + d_drag
-            st[S_DRAG] = c.drag_hi if drag > c.drag_hi else (0.0 if drag < 0.0 else drag)
-        l_i = c.ti * u if c.ti * u > c.li0 else c.li0
-        band = e_y / c.kb_band
+            st[S_DRAG] = p[P_DRAG_HI] if drag > p[P_DRAG_HI] else (0.0 if drag < 0.0 else drag)
+        l_i = p[P_TI] * u if p[P_TI] * u > p[P_LI0] else p[P_LI0]
+        band = e_y / p[P_KB_BAND]
         d_kb = -u * e_y * dt / (l_y * l_psi * l_i * (1.0 + band * band))
         if (d_kb > 0.0 and d_sat_hi) or (d_kb < 0.0 and d_sat_lo):
             d_hold = 1.0
         else:
             kb = st[S_KB] + d_kb
-            st[S_KB] = c.kb_max if kb > c.kb_max else (-c.kb_max if kb < -c.kb_max else kb)
+            kb_max = p[P_KB_MAX]
+            st[S_KB] = kb_max if kb > kb_max else (-kb_max if kb < -kb_max else kb)
         # ĝ from the yaw rate the held steering gives (normalised gradient, projected)
         pred = u * d_acting / nominal
-        g_new = st[S_GAIN] + c.g_gain * pred * (r - st[S_GAIN] * pred) * dt / (
-            pred * pred + c.gain_p0 * c.gain_p0)
-        st[S_GAIN] = c.gain_hi if g_new > c.gain_hi else (c.gain_lo if g_new < c.gain_lo
-                                                           else g_new)
+        g_new = st[S_GAIN] + p[P_G_GAIN] * pred * (r - st[S_GAIN] * pred) * dt / (
+            pred * pred + p[P_GAIN_P0] * p[P_GAIN_P0])
+        st[S_GAIN] = p[P_GAIN_HI] if g_new > p[P_GAIN_HI] else (
+            p[P_GAIN_LO] if g_new < p[P_GAIN_LO] else g_new)
     else:
         a_hold = d_hold = 1.0
 
@@ -454,85 +488,158 @@ def car_law_core(st: list, dg: list, c: CarLawConstants, t: float, x: float, y: 
     dg[D_REF_X], dg[D_REF_Y], dg[D_REF_HEADING] = px, py, p_heading
     dg[D_REF_CURV], dg[D_REF_SPEED] = p_curv, p_speed
     dg[D_ACCEL_AW], dg[D_STEER_AW] = a_hold, d_hold
-    return c.mass * a_held, d_held, send_a, send_d
+    return p[P_MASS] * a_held, d_held, send_a, send_d
+
+
+@kernel
+def car_law_kernel(t, x, y, psi, u, v, r, rx, ry, rvx, rvy, rax, ray,
+                   px, py, p_heading, p_curv, p_speed, p_accel, governed, s, p, o):
+    """One sample of ET-ACC-car at t [s] with the measurement (x, y, ψ, u, v, r),
+    the scenario's reference (x_d … ÿ_d) and, when ``governed``, the governor's
+    point (x, y, θ, κ, σ, σ̇) — else the point is the reference's own
+    (:func:`~controller_app.law.pathframe.path_point_values`). Returns (status,
+    T, δ, T sent?, δ sent?); a non-finite input is BAD_INPUT before any state changes."""
+    if not inputs_finite(t, x, y, psi, u, v, r, rx, ry, rvx, rvy, rax, ray):
+        return BAD_INPUT, 0.0, 0.0, False, False
+    if not governed:
+        p_heading, p_curv, p_speed, p_accel = path_point_values(
+            rvx, rvy, rax, ray, s[S_HEADING_HINT], s[S_CURV_HINT])
+        px, py = rx, ry
+        s[S_HEADING_HINT], s[S_CURV_HINT] = p_heading, p_curv
+    traction, steering, sent_t, sent_d = car_law_core(
+        s, o, p, t, x, y, psi, u, v, r, px, py, p_heading, p_curv, p_speed, p_accel)
+    return OK, traction, steering, sent_t, sent_d
+
+
+def car_kernel_signature(numba):
+    """numba's signature of a car-law kernel: t, the measurement, the reference
+    and the governed point (19 float64), the governed flag, then the state,
+    parameter and output vectors (contiguous float64)."""
+    vector = numba.float64[::1]
+    return (numba.float64,) * 19 + (numba.boolean, vector, vector, vector)
+
+
+_NO_POINT = PathPoint(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
 # ------------------------------------------------------------------ the object
-class EtAccCarController:
-    """ET-ACC-car (module docstring). ``step`` is the thin shell around
-    :func:`car_law_core`; ``internals`` are built only when ``report_internals``."""
+class CarLawShell:
+    """The Python shell of a car-grade law kernel (ET-ACC-car, Stanley): the
+    constants packed once into the parameter vector, the state and output
+    vectors (lists on the Python path, float64 arrays compiled), the governor,
+    the inputs in and the :class:`ControlOutput` out, the status raised.
+    ``record_internals`` (default True): False leaves ``internals`` empty."""
 
-    def __init__(self, params: EtAccCarParams) -> None:
-        if not isinstance(params, EtAccCarParams):
-            raise TypeError("EtAccCarController needs EtAccCarParams")
+    KERNEL: Callable = staticmethod(car_law_kernel)
+    STATE_SIZE = STATE_SIZE
+    DIAG_SIZE = DIAG_SIZE
+    HEADING_HINT = S_HEADING_HINT  # the state slot of the initial heading
+
+    def __init__(self, params: Any, constants: tuple, parameter_vector: list[float],
+                 jit: bool = True) -> None:
         self.params = params
-        self.constants = car_law_constants(params)
+        self.constants = constants
         self.governor: ReferenceGovernor | None = None
-        self.report_internals = True
+        self.record_internals = True
+        self._jit = jit
+        twin = compiled(self.KERNEL, car_kernel_signature) if jit else None
+        self.compiled = twin is not None
+        self._kernel = twin if twin is not None else self.KERNEL
+        if self.compiled:
+            import numpy as np
+
+            self._p = np.array(parameter_vector, dtype=np.float64)
+            self._new_vector = lambda size, fill: np.full(size, fill, dtype=np.float64)
+        else:  # plain lists: Python floats index and compute fastest
+            self._p = [float(value) for value in parameter_vector]
+            self._new_vector = lambda size, fill: [fill] * size
         self.reset()
 
     def reset(self) -> None:
         """Back to the first sample (a re-arm): nothing held, estimates at 0; the
         governor's plan (configuration, not state) is kept."""
-        self.state = [0.0] * STATE_SIZE
-        self.diag = [math.nan] * DIAG_SIZE
+        self._s = self._new_vector(self.STATE_SIZE, 0.0)
+        self._o = self._new_vector(self.DIAG_SIZE, math.nan)
+
+    @property
+    def state(self) -> list[float]:
+        """The law's state vector (S_*), a copy."""
+        return [float(x) for x in self._s]
+
+    def _diag(self) -> list[float]:
+        return self._o.tolist() if self.compiled else list(self._o)
 
     def prepare_reference(self, reference: Callable[[float], Reference], duration_s: float,
                           initial_state: tuple[float, ...] = (0.0,) * 6) -> None:
         """Re-time the scenario for this car (the run calls it once it knows the
         scenario); without it the law tracks the reference it is given."""
-        self.state[S_HEADING_HINT] = float(initial_state[2])
+        self._s[self.HEADING_HINT] = float(initial_state[2])
         if self.params.use_governor:
             self.governor = ReferenceGovernor(reference, duration_s, self.params.envelope,
                                               initial_speed_mps=float(initial_state[3]),
                                               initial_heading_rad=float(initial_state[2]),
-                                              params=self.params.governor)
+                                              params=self.params.governor, jit=self._jit)
 
-    def _point(self, t_s: float, reference: Reference) -> PathPoint:
-        if self.governor is not None:
-            return self.governor.point(t_s)
-        st = self.state
-        pt = path_point(reference, st[S_HEADING_HINT], st[S_CURV_HINT])
-        st[S_HEADING_HINT], st[S_CURV_HINT] = pt.heading_rad, pt.curvature_per_m
-        return pt
+    def _sample(self, t_s: float, measurement: Measurement,
+                reference: Reference) -> tuple[float, float, bool, bool]:
+        governor = self.governor
+        if governor is None:
+            point, governed = _NO_POINT, False
+        else:
+            point = governor.point(t_s) if math.isfinite(t_s) else _NO_POINT
+            governed = True
+        status, traction, steering, sent_t, sent_d = self._kernel(
+            t_s, *measurement, *reference, *point, governed, self._s, self._p, self._o)
+        if status:
+            raise ValueError(f"non-finite controller input at t={t_s!r}: {measurement!r} "
+                             f"{reference!r}")
+        return traction, steering, sent_t, sent_d
 
     def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
-        m = measurement
-        if not (math.isfinite(t_s) and all(map(math.isfinite, m))
-                and all(map(math.isfinite, reference))):
-            raise ValueError(f"non-finite controller input at t={t_s!r}: {m!r} {reference!r}")
-        pt = self._point(t_s, reference)
-        traction, steering, sent_t, sent_d = car_law_core(
-            self.state, self.diag, self.constants, t_s, m.x_m, m.y_m, m.psi_rad, m.u_mps,
-            m.v_mps, m.r_radps, pt.x_m, pt.y_m, pt.heading_rad, pt.curvature_per_m,
-            pt.speed_mps, pt.accel_mps2)
-        internals = self.internals(reference) if self.report_internals else {}
+        traction, steering, sent_t, sent_d = self._sample(t_s, measurement, reference)
+        internals = self.internals(reference) if self.record_internals else {}
         return ControlOutput(traction, steering, sent_t, sent_d, internals)
 
     def internals(self, reference: Reference | None = None) -> dict[str, float]:
-        """The last sample's diagnostics (never on the bus), with the distance to
-        the reference point as ``distance_error_m`` and the path heading error as
-        ``heading_error_rad`` (the names the run record expects)."""
-        dg, st = self.diag, self.state
-        out = dict(zip(DIAG_NAMES, dg))
-        out["distance_error_m"] = math.hypot(dg[D_ALONG], dg[D_CROSS])
-        out["heading_error_rad"] = dg[D_HEADING]
-        out["resistance_hat_mps2"] = st[S_RES]
-        out["drag_hat_per_m"] = st[S_DRAG]
-        out["curvature_bias_hat_per_m"] = st[S_KB]
-        out["steering_gain_hat"] = st[S_GAIN]
-        out["traction_law_n"] = self.constants.mass * dg[D_ACCEL_LAW]
-        return out
+        raise NotImplementedError
 
     def reference_rows(self) -> list[tuple[float, ...]] | None:
         """The governed reference on its grid (governor.ROW_COLUMNS), or None."""
         return None if self.governor is None else self.governor.rows()
 
 
+class EtAccCarController(CarLawShell):
+    """ET-ACC-car (module docstring): the shell around :func:`car_law_kernel`;
+    ``internals`` are built only when ``record_internals``. ``jit=False``: the
+    pure-Python kernel (the reference, what ``HIL_NO_JIT=1`` runs)."""
+
+    def __init__(self, params: EtAccCarParams, *, jit: bool = True) -> None:
+        if not isinstance(params, EtAccCarParams):
+            raise TypeError("EtAccCarController needs EtAccCarParams")
+        constants = car_law_constants(params)
+        super().__init__(params, constants, list(constants), jit)
+
+    def internals(self, reference: Reference | None = None) -> dict[str, float]:
+        """The last sample's diagnostics (never on the bus), with the distance to
+        the reference point as ``distance_error_m`` and the path heading error as
+        ``heading_error_rad`` (the names the run record expects)."""
+        dg, st = self._diag(), self._s
+        out = dict(zip(DIAG_NAMES, dg))
+        out["distance_error_m"] = math.hypot(dg[D_ALONG], dg[D_CROSS])
+        out["heading_error_rad"] = dg[D_HEADING]
+        out["resistance_hat_mps2"] = float(st[S_RES])
+        out["drag_hat_per_m"] = float(st[S_DRAG])
+        out["curvature_bias_hat_per_m"] = float(st[S_KB])
+        out["steering_gain_hat"] = float(st[S_GAIN])
+        out["traction_law_n"] = self.constants.mass * dg[D_ACCEL_LAW]
+        return out
+
+
 def default_car_params(**overrides: Any) -> EtAccCarParams:
     return dataclasses.replace(EtAccCarParams(), **overrides)
 
 
-__all__ = ["CarAdaptation", "CarLateralGains", "CarLawConstants", "CarLongitudinalGains",
-           "CarTriggers", "DIAG_NAMES", "EtAccCarController", "EtAccCarParams",
-           "car_law_constants", "car_law_core", "held_step", "steer_limit_at", "steer_rate_at"]
+__all__ = ["CarAdaptation", "CarLateralGains", "CarLawConstants", "CarLawShell",
+           "CarLongitudinalGains", "CarTriggers", "DIAG_NAMES", "EtAccCarController",
+           "EtAccCarParams", "car_kernel_signature", "car_law_constants", "car_law_core",
+           "car_law_kernel", "curvature_window", "held_step", "steer_limit_at", "steer_rate_at"]

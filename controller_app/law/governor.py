@@ -39,7 +39,6 @@ curvature, the speed cap and whether it is locked, :data:`PLAN_COLUMNS`).
 """
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -49,6 +48,7 @@ import numpy as np
 from controller_app.law.envelope import ActuatorEnvelope, curvature_rate_limit
 from controller_app.law.pathframe import TANGENT_SPEED_MPS, PathPoint
 from controller_app.law.types import Reference
+from hil.common.jit import compiled, kernel
 
 STEP_S = 0.01  # the governor's grid (the law's sample period) [s]
 HORIZON_S = 10.0  # the original is looked at this far beyond the run [s]
@@ -133,7 +133,8 @@ def _speed_cap_for_curvature_rate(limits: GovernorLimits, dkappa_ds: float) -> f
 
 class OriginalPath:
     """The scenario's time law on the governor's grid: arc length s(τ), speed
-    σ(τ), tangential acceleration, heading, curvature, and the speed cap."""
+    σ(τ), tangential acceleration, heading, curvature, and the speed cap
+    (computed once per scenario, numpy)."""
 
     def __init__(self, reference: Callable[[float], Reference], end_s: float,
                  limits: GovernorLimits, initial_heading_rad: float, p: GovernorParams) -> None:
@@ -157,7 +158,6 @@ class OriginalPath:
         self.accel = np.where(moving, (vx * ax + vy * ay) / safe, np.hypot(ax, ay))
         # arc length: trapezoid of σ (a position jump such as (73)'s is no path length)
         self.s = np.concatenate(([0.0], np.cumsum(0.5 * STEP_S * (speed[1:] + speed[:-1]))))
-        self.s_list = self.s.tolist()
         # speed caps: lateral acceleration, curvature rate, v_max; then braking ahead
         cap = np.full(n, limits.speed_max_mps)
         k_abs = np.abs(self.curvature)
@@ -179,25 +179,14 @@ class OriginalPath:
         self.cap = cap
 
     def index(self, t_s: float) -> int:
-        return min(max(int(round(t_s / STEP_S)), 0), self.tau.size - 1)
+        return grid_index(t_s, self.tau.size)
 
     def tau_at(self, s_m: float) -> float:
         """The first original time at which the arc length reaches s (linear)."""
-        s = self.s_list
-        if s_m <= s[0]:
-            return 0.0
-        if s_m >= s[-1]:
-            return float(self.tau[-1])
-        i = bisect.bisect_left(s, s_m)  # s[i-1] < s_m <= s[i]
-        s0, s1 = s[i - 1], s[i]
-        frac = (s_m - s0) / (s1 - s0) if s1 > s0 else 1.0
-        return float(self.tau[i - 1] + frac * STEP_S)
+        return float(arc_time(self.s, self.tau, self.tau.size, s_m))
 
     def interpolate(self, values: np.ndarray, tau_s: float) -> float:
-        x = tau_s / STEP_S
-        i = min(max(int(math.floor(x)), 0), self.tau.size - 2)
-        frac = min(max(x - i, 0.0), 1.0)
-        return float(values[i] + frac * (values[i + 1] - values[i]))
+        return float(grid_interpolate(values, tau_s, self.tau.size))
 
 
 def _fill(values: np.ndarray, first: float) -> np.ndarray:
@@ -216,109 +205,234 @@ def _fill(values: np.ndarray, first: float) -> np.ndarray:
     return out
 
 
+# ------------------------------------------------------------------ the kernels
+# What runs per 10 ms grid point, written once (hil.common.jit): the plan's
+# law of motion over flat vectors (lists on the Python path, float64 arrays
+# compiled). The original's vectors (OriginalPath, one per scenario):
+# tau, s_o, speed, accel, cap, heading, curvature; the plan's (one value per
+# grid point reached): plan_tau, plan_s, plan_v, plan_a, plan_locked (1/0),
+# plan_heading, plan_curv; the constants g:
+(G_ACCEL_MAX, G_BRAKE_MAX, G_JERK_MAX, G_CATCH_UP, G_CATCH_UP_SPEED, G_FEEDFORWARD_M, G_LEAD_S,
+ G_SQUARE,  # 2.0: (Δs/d)² as pow(·, 2), as the Python reference computes it
+ G_V0) = range(9)
+G_SIZE = 9
+
+
+@kernel
+def grid_index(t_s: float, size: int) -> int:
+    """The grid point nearest t, within [0, size − 1]."""
+    return min(max(int(round(t_s / STEP_S)), 0), size - 1)
+
+
+@kernel
+def grid_interpolate(values, tau_s: float, size: int) -> float:
+    """``values`` (on the grid) at τ, linear, held beyond the ends."""
+    x = tau_s / STEP_S
+    i = min(max(int(math.floor(x)), 0), size - 2)
+    frac = min(max(x - i, 0.0), 1.0)
+    return values[i] + frac * (values[i + 1] - values[i])
+
+
+@kernel
+def arc_time(s_o, tau, size: int, s_m: float) -> float:
+    """The first original time at which the arc length ``s_o`` reaches s (linear)."""
+    if s_m <= s_o[0]:
+        return 0.0
+    if s_m >= s_o[size - 1]:
+        return tau[size - 1]
+    lo, hi = 0, size  # bisect_left: the first i with s_o[i] >= s_m
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if s_o[mid] < s_m:
+            lo = mid + 1
+        else:
+            hi = mid
+    s0, s1 = s_o[lo - 1], s_o[lo]
+    frac = (s_m - s0) / (s1 - s0) if s1 > s0 else 1.0
+    return tau[lo - 1] + frac * STEP_S
+
+
+@kernel
+def original_feasible(i: int, size: int, g, speed, accel, cap) -> bool:
+    """The original can be followed from grid point i to i + 1."""
+    if i + 1 >= size:
+        return False
+    a0, a1 = accel[i], accel[i + 1]
+    dv = speed[i + 1] - speed[i]  # a speed step (a CSV's start) is no acceleration
+    accel_max, brake_max = g[G_ACCEL_MAX], g[G_BRAKE_MAX]
+    return (-brake_max <= a1 <= accel_max
+            and -brake_max * STEP_S - 1e-9 <= dv <= accel_max * STEP_S + 1e-9
+            and abs(a1 - a0) <= g[G_JERK_MAX] * STEP_S + 1e-12
+            and speed[i + 1] <= cap[i + 1] + 1e-9)
+
+
+@kernel
+def lock_if_on(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v,
+               plan_a, plan_locked) -> int:
+    """Lock grid point i of the plan onto the original where it is on it and
+    the original is feasible there; returns 0."""
+    j = grid_index(i * STEP_S, size)
+    if (abs(plan_s[i] - s_o[j]) < LOCK_DS_M and abs(plan_v[i] - speed[j]) < LOCK_DV_MPS
+            and abs(plan_a[i] - accel[j]) < LOCK_DA_MPS2
+            and original_feasible(j, size, g, speed, accel, cap)):
+        plan_tau[i], plan_s[i] = tau[j], s_o[j]
+        plan_v[i], plan_a[i] = speed[j], accel[j]
+        plan_locked[i] = 1.0
+    return 0
+
+
+@kernel
+def governor_step(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v,
+                  plan_a, plan_locked) -> int:
+    """Grid point i + 1 of the plan from grid point i (the module's law of motion); returns 0."""
+    h = STEP_S
+    t_next = (i + 1) * h
+    if plan_locked[i] != 0.0 and original_feasible(grid_index(i * h, size), size, g, speed,
+                                                   accel, cap):
+        j = grid_index(t_next, size)
+        plan_tau[i + 1], plan_s[i + 1] = tau[j], s_o[j]
+        plan_v[i + 1], plan_a[i + 1] = speed[j], accel[j]
+        plan_locked[i + 1] = 1.0
+        return 0
+    s, v, a, tau_i = plan_s[i], plan_v[i], plan_a[i], plan_tau[i]
+    j = grid_index(i * h, size)
+    behind = s_o[j] - s
+    # the cap here and where the governor will be once its braking has built up
+    # (the jerk limit delays it by a_brake/j_max): a cap ahead is met in time
+    ahead = arc_time(s_o, tau, size, s + v * g[G_LEAD_S])
+    speed_cap = min(grid_interpolate(cap, tau_i, size), grid_interpolate(cap, ahead, size))
+    v_des = min(max(speed[j] + g[G_CATCH_UP] * behind, 0.0), speed_cap)
+    weight = 1.0 / (1.0 + (behind / g[G_FEEDFORWARD_M]) ** g[G_SQUARE])
+    a_des = g[G_CATCH_UP_SPEED] * (v_des - v) + weight * accel[j]
+    a_des = min(max(a_des, -g[G_BRAKE_MAX]), g[G_ACCEL_MAX])
+    jerk_step = g[G_JERK_MAX] * h
+    a_new = min(max(a_des, a - jerk_step), a + jerk_step)
+    if v + 0.5 * h * (a + a_new) < 0.0:  # come to rest, never reverse
+        a_new = -2.0 * v / h - a
+    v_new = max(v + 0.5 * h * (a + a_new), 0.0)
+    s_new = s + 0.5 * h * (v + v_new)
+    plan_tau[i + 1] = arc_time(s_o, tau, size, s_new)
+    plan_s[i + 1], plan_v[i + 1], plan_a[i + 1] = s_new, v_new, a_new
+    plan_locked[i + 1] = 0.0
+    lock_if_on(i + 1, size, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v, plan_a,
+               plan_locked)
+    return 0
+
+
+@kernel
+def governor_advance(count: int, upto: int, g, tau, s_o, speed, accel, cap, heading, curvature,
+                     plan_tau, plan_s, plan_v, plan_a, plan_locked, plan_heading,
+                     plan_curv) -> int:
+    """The plan extended from its ``count`` grid points to grid point ``upto``
+    (included), with the path's heading and curvature at each τ reached;
+    returns the new count."""
+    size = len(tau)
+    if count == 0:  # at rest (or the initial speed) at the start of the path
+        plan_tau[0], plan_s[0], plan_v[0], plan_a[0], plan_locked[0] = 0.0, 0.0, g[G_V0], 0.0, 0.0
+        lock_if_on(0, size, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v, plan_a,
+                   plan_locked)
+        plan_heading[0] = grid_interpolate(heading, plan_tau[0], size)
+        plan_curv[0] = grid_interpolate(curvature, plan_tau[0], size)
+        count = 1
+    while count <= upto:
+        governor_step(count - 1, size, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v,
+                      plan_a, plan_locked)
+        plan_heading[count] = grid_interpolate(heading, plan_tau[count], size)
+        plan_curv[count] = grid_interpolate(curvature, plan_tau[count], size)
+        count += 1
+    return count
+
+
+def _advance_signature(numba):
+    vector = numba.float64[::1]
+    return (numba.int64, numba.int64) + (vector,) * 15
+
+
 class ReferenceGovernor:
     """The re-timed reference of one scenario for one envelope (module docstring).
-    Computed on the 10 ms grid as far as it is asked, deterministically."""
+    Computed on the 10 ms grid, deterministically: the original's tables once
+    (:class:`OriginalPath`), the plan up to the run's duration at once and
+    further as far as it is asked, by :func:`governor_advance` (compiled by
+    numba, or its pure-Python run with ``jit=False`` / ``HIL_NO_JIT=1``: the
+    same values); per sample :meth:`point` is a look-up."""
 
     def __init__(self, reference: Callable[[float], Reference], duration_s: float,
                  envelope: ActuatorEnvelope, initial_speed_mps: float = 0.0,
-                 initial_heading_rad: float = 0.0, params: GovernorParams | None = None) -> None:
+                 initial_heading_rad: float = 0.0, params: GovernorParams | None = None,
+                 *, jit: bool = True) -> None:
         if not (math.isfinite(duration_s) and duration_s > 0.0):
             raise ValueError(f"governor duration must be > 0 s, got {duration_s!r}")
         self.params = params or GovernorParams()
-        self.limits = GovernorLimits.of(envelope, self.params)
-        self.path = OriginalPath(reference, duration_s + HORIZON_S, self.limits,
-                                 initial_heading_rad, self.params)
+        self.limits = lim = GovernorLimits.of(envelope, self.params)
+        self.path = path = OriginalPath(reference, duration_s + HORIZON_S, self.limits,
+                                        initial_heading_rad, self.params)
         self.duration_s = float(duration_s)
-        v0 = max(float(initial_speed_mps), 0.0)
-        # state on the grid: τ, s, v, a, locked
-        self._tau = [0.0]
-        self._s = [0.0]
-        self._v = [v0]
-        self._a = [0.0]
-        self._locked = [False]
-        self._maybe_lock(0)
+        p = self.params
+        g = [0.0] * G_SIZE
+        g[G_ACCEL_MAX], g[G_BRAKE_MAX], g[G_JERK_MAX] = (
+            lim.accel_max_mps2, lim.brake_max_mps2, lim.jerk_max_mps3)
+        g[G_CATCH_UP], g[G_CATCH_UP_SPEED] = p.catch_up_gain, p.catch_up_speed_gain
+        g[G_FEEDFORWARD_M] = p.feedforward_distance_m
+        g[G_LEAD_S] = (p.brake_plan_share * lim.brake_max_mps2 / lim.jerk_max_mps3
+                       + 1.0 / p.catch_up_speed_gain)
+        g[G_SQUARE] = 2.0
+        g[G_V0] = max(float(initial_speed_mps), 0.0)
+        twin = compiled(governor_advance, _advance_signature) if jit else None
+        self.compiled = twin is not None
+        self._advance_kernel = twin if twin is not None else governor_advance
+        original = (path.tau, path.s, path.speed, path.accel, path.cap, path.heading,
+                    path.curvature)
+        size = path.tau.size - 1  # the most grid points the plan reaches (_ensure's limit)
+        if self.compiled:
+            self._g = np.array(g, dtype=np.float64)
+            self._original = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in original)
+            self._plan = tuple(np.zeros(size, dtype=np.float64) for _ in range(7))
+        else:  # lists: Python floats index and compute fastest
+            self._g = [float(x) for x in g]
+            self._original = tuple(a.tolist() for a in original)
+            self._plan = tuple([0.0] * size for _ in range(7))
+        self._count = 0
+        self._points: list[PathPoint] = []  # the governed reference at each grid point
+        self._ensure(int(round(self.duration_s / STEP_S)))
 
     # ---------------------------------------------------------------- stepping
-    def _feasible(self, i: int) -> bool:
-        """The original can be followed from grid point i to i + 1."""
-        path, lim = self.path, self.limits
-        if i + 1 >= path.tau.size:
-            return False
-        a0, a1 = path.accel[i], path.accel[i + 1]
-        dv = path.speed[i + 1] - path.speed[i]  # a speed step (a CSV's start) is no acceleration
-        return (-lim.brake_max_mps2 <= a1 <= lim.accel_max_mps2
-                and -lim.brake_max_mps2 * STEP_S - 1e-9 <= dv <= lim.accel_max_mps2 * STEP_S + 1e-9
-                and abs(a1 - a0) <= lim.jerk_max_mps3 * STEP_S + 1e-12
-                and path.speed[i + 1] <= path.cap[i + 1] + 1e-9)
-
-    def _maybe_lock(self, i: int) -> None:
-        path = self.path
-        j = path.index(i * STEP_S)
-        if (abs(self._s[i] - path.s[j]) < LOCK_DS_M and abs(self._v[i] - path.speed[j]) < LOCK_DV_MPS
-                and abs(self._a[i] - path.accel[j]) < LOCK_DA_MPS2 and self._feasible(j)):
-            self._tau[i], self._s[i] = float(path.tau[j]), float(path.s[j])
-            self._v[i], self._a[i] = float(path.speed[j]), float(path.accel[j])
-            self._locked[i] = True
-
-    def _step(self) -> None:
-        i = len(self._tau) - 1
-        path, lim, p = self.path, self.limits, self.params
-        h = STEP_S
-        t_next = (i + 1) * h
-        if self._locked[i] and self._feasible(path.index(i * h)):
-            j = path.index(t_next)
-            self._tau.append(float(path.tau[j]))
-            self._s.append(float(path.s[j]))
-            self._v.append(float(path.speed[j]))
-            self._a.append(float(path.accel[j]))
-            self._locked.append(True)
-            return
-        s, v, a, tau = self._s[i], self._v[i], self._a[i], self._tau[i]
-        j = path.index(i * h)
-        behind = float(path.s[j]) - s
-        # the cap here and where the governor will be once its braking has built up
-        # (the jerk limit delays it by a_brake/j_max): a cap ahead is met in time
-        lead_s = p.brake_plan_share * lim.brake_max_mps2 / lim.jerk_max_mps3 + 1.0 / p.catch_up_speed_gain
-        ahead = path.tau_at(s + v * lead_s)
-        cap = min(path.interpolate(path.cap, tau), path.interpolate(path.cap, ahead))
-        v_des = min(max(float(path.speed[j]) + p.catch_up_gain * behind, 0.0), cap)
-        weight = 1.0 / (1.0 + (behind / p.feedforward_distance_m) ** 2)
-        a_des = p.catch_up_speed_gain * (v_des - v) + weight * float(path.accel[j])
-        a_des = min(max(a_des, -lim.brake_max_mps2), lim.accel_max_mps2)
-        jerk_step = lim.jerk_max_mps3 * h
-        a_new = min(max(a_des, a - jerk_step), a + jerk_step)
-        if v + 0.5 * h * (a + a_new) < 0.0:  # come to rest, never reverse
-            a_new = -2.0 * v / h - a
-        v_new = max(v + 0.5 * h * (a + a_new), 0.0)
-        s_new = s + 0.5 * h * (v + v_new)
-        self._tau.append(path.tau_at(s_new))
-        self._s.append(s_new)
-        self._v.append(v_new)
-        self._a.append(a_new)
-        self._locked.append(False)
-        self._maybe_lock(i + 1)
-
     def _ensure(self, i: int) -> None:
-        limit = self.path.tau.size - 2
-        while len(self._tau) <= min(i, limit):
-            self._step()
+        """The plan up to grid point i (at most the original's last but one)."""
+        upto = min(i, self.path.tau.size - 2)
+        if upto < self._count:
+            return
+        start = self._count
+        self._count = self._advance_kernel(start, upto, self._g, *self._original, *self._plan)
+        tau, _, v, a, _, heading, curvature = (
+            (x[start:self._count].tolist() if self.compiled else x[start:self._count])
+            for x in self._plan)
+        reference = self.path.reference
+        points = self._points
+        for k in range(len(tau)):
+            ref = reference(tau[k])  # exactly on the scenario's path
+            points.append(PathPoint(ref.x_m, ref.y_m, heading[k], curvature[k], v[k], a[k]))
+
+    @staticmethod
+    def _grid(t_s: float) -> int:
+        return max(int(math.floor(t_s / STEP_S + 1e-9)), 0)
 
     # ------------------------------------------------------------------ output
     def state_at(self, t_s: float) -> tuple[float, float, float, float, bool]:
         """(τ, s, v, a, locked) at t (the grid point at or before t)."""
-        i = max(int(math.floor(t_s / STEP_S + 1e-9)), 0)
-        self._ensure(i)
-        i = min(i, len(self._tau) - 1)
-        return self._tau[i], self._s[i], self._v[i], self._a[i], self._locked[i]
+        i = self._grid(t_s)
+        if i >= self._count:
+            self._ensure(i)
+        i = min(i, self._count - 1)
+        tau, s, v, a, locked = self._plan[:5]
+        return float(tau[i]), float(s[i]), float(v[i]), float(a[i]), bool(locked[i])
 
     def point(self, t_s: float) -> PathPoint:
         """The governed reference at t with the path's geometry there."""
-        tau, _, v, a, _ = self.state_at(t_s)
-        path = self.path
-        ref = path.reference(tau)  # exactly on the scenario's path
-        return PathPoint(ref.x_m, ref.y_m, path.interpolate(path.heading, tau),
-                         path.interpolate(path.curvature, tau), v, a)
+        i = self._grid(t_s)
+        if i >= self._count:
+            self._ensure(i)
+        points = self._points
+        return points[i] if i < len(points) else points[-1]
 
     def reference(self, t_s: float) -> Reference:
         """The governed reference as a :class:`Reference` (x, y and derivatives)."""
@@ -333,6 +447,7 @@ class ReferenceGovernor:
         end = self.duration_s if until_s is None else float(until_s)
         n = int(round(end / STEP_S)) + 1
         out = []
+        cap, size = self._original[4], self.path.tau.size
         for i in range(n):
             t = i * STEP_S
             tau, s, v, a, locked = self.state_at(t)
@@ -340,7 +455,7 @@ class ReferenceGovernor:
             pt = self.point(t)
             out.append((t, ref.x_m, ref.y_m, ref.vx_mps, ref.vy_mps, ref.ax_mps2, ref.ay_mps2,
                         tau, s, v, a, pt.heading_rad, pt.curvature_per_m,
-                        self.path.interpolate(self.path.cap, tau), float(locked)))
+                        float(grid_interpolate(cap, tau, size)), float(locked)))
         return out
 
 

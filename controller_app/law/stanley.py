@@ -30,15 +30,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 from controller_app.law.envelope import ActuatorEnvelope
-from controller_app.law.et_acc_car import (MAX_STEP_S, SAMPLE_S, TRIGGER_MODES, held_step,
-                                           steer_limit_at, steer_rate_at, car_law_constants,
-                                           EtAccCarParams)
-from controller_app.law.governor import GovernorParams, ReferenceGovernor
-from controller_app.law.pathframe import PathPoint, path_point
+from controller_app.law.et_acc_car import (BAD_INPUT, MAX_STEP_S, OK, P_ACCEL_HI, P_ACCEL_LO,
+                                           P_ACCEL_STEP_DOWN, P_ACCEL_STEP_UP, P_MASS, P_SIZE,
+                                           SAMPLE_S, TRIGGER_MODES, CarLawShell, EtAccCarParams,
+                                           car_law_constants, curvature_window, held_step,
+                                           inputs_finite, steer_limit_at, steer_rate_at)
+from controller_app.law.governor import GovernorParams
+from controller_app.law.pathframe import path_errors_values, path_point_values
 from controller_app.law.types import ControlOutput, Measurement, Reference
+from hil.common.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -96,8 +99,16 @@ def stanley_constants(p: StanleyParams) -> StanleyConstants:
                             g.speed_integral_max_mps2)
 
 
+# The kernel's flat vectors (et_acc_car.py's layout: the base constants first,
+# so its envelope kernels read them where they are). Parameters p: the fields
+# of CarLawConstants (et_acc_car's P_*), then those of StanleyConstants after
+# ``base``:
+(P_FRONT_SLIP, P_CG_TO_FRONT, P_FRONT_OFFSET, P_K, P_K_SOFT, P_K_YAW, P_K_P, P_K_I,
+ P_I_MAX) = range(P_SIZE, P_SIZE + 9)
+# state s
 (S_T_PREV, S_A_HELD, S_D_HELD, S_INTEGRAL, S_STARTED, S_HEADING_HINT, S_CURV_HINT) = range(7)
 STATE_SIZE = 7
+# output o
 DIAG_NAMES = ("along_track_m", "cross_track_m", "path_heading_error_rad", "front_cross_track_m",
               "speed_demand_mps", "path_speed_mps", "accel_law_mps2", "steering_law_rad",
               "steering_limit_rad", "ref_x_m", "ref_y_m", "ref_heading_rad",
@@ -105,27 +116,11 @@ DIAG_NAMES = ("along_track_m", "cross_track_m", "path_heading_error_rad", "front
 DIAG_SIZE = len(DIAG_NAMES)
 
 
-def _errors(x: float, y: float, psi: float, px: float, py: float, heading: float, k: float
-            ) -> tuple[float, float, float]:
-    """(e_s, e_y, e_ψ) in the path frame (pathframe.path_errors as floats)."""
-    ch, sh = math.cos(heading), math.sin(heading)
-    dx, dy = x - px, y - py
-    d_t = ch * dx + sh * dy
-    d_n = -sh * dx + ch * dy
-    q = 1.0 - k * d_n
-    kt = k * d_t
-    e_y = (2.0 * d_n - k * (d_t * d_t + d_n * d_n)) / (1.0 + math.sqrt(kt * kt + q * q))
-    e_s = d_t if k == 0.0 else math.atan2(kt, q) / k
-    e_psi = (psi - (heading + k * e_s) + math.pi) % (2.0 * math.pi) - math.pi
-    return e_s, e_y, e_psi
-
-
-def stanley_core(st: list, dg: list, c: StanleyConstants, t: float, x: float, y: float,
-                 psi: float, u_meas: float, v: float, r: float, px: float, py: float,
-                 p_heading: float, p_curv: float, p_speed: float, p_accel: float
-                 ) -> tuple[float, float]:
+@kernel
+def stanley_core(st, dg, p, t: float, x: float, y: float, psi: float, u_meas: float, v: float,
+                 r: float, px: float, py: float, p_heading: float, p_curv: float,
+                 p_speed: float, p_accel: float) -> tuple[float, float]:
     """One sample: (T, δ), both transmitted."""
-    b = c.base
     dt = 0.0
     if st[S_STARTED] > 0.5:
         dt = t - st[S_T_PREV]
@@ -135,109 +130,92 @@ def stanley_core(st: list, dg: list, c: StanleyConstants, t: float, x: float, y:
     u = u_meas if u_meas > 0.0 else 0.0
     k = p_curv
     # CG errors (speed loop) and the front axle's (steering)
-    e_s, e_y, e_psi = _errors(x, y, psi, px, py, p_heading, k)
-    fx, fy = x + c.cg_to_front * math.cos(psi), y + c.cg_to_front * math.sin(psi)
-    _, e_fa, e_psi_fa = _errors(fx, fy, psi, px, py, p_heading, k)
-    e_fa += c.front_offset * k  # against the front axle's own path
+    e_s, e_y, e_psi = path_errors_values(x, y, psi, px, py, p_heading, k)
+    fx, fy = x + p[P_CG_TO_FRONT] * math.cos(psi), y + p[P_CG_TO_FRONT] * math.sin(psi)
+    _, e_fa, e_psi_fa = path_errors_values(fx, fy, psi, px, py, p_heading, k)
+    e_fa += p[P_FRONT_OFFSET] * k  # against the front axle's own path
     stretch = 1.0 - k * e_y
     stretch = 0.2 if stretch < 0.2 else stretch
     s_dot = (u * math.cos(e_psi) - v * math.sin(e_psi)) / stretch
     # lateral
-    steer_unsat = (-e_psi_fa - math.atan(c.k * e_fa / (c.k_soft + u)) + k * u * u * c.front_slip
-                   + c.k_yaw * (k * s_dot - r))
-    limit = steer_limit_at(b, u)
-    lo, hi = -limit, limit
-    if b.curv_err < math.inf and u > b.curv_err_speed:
-        measured = r / u
-        lo_w = math.atan(b.wheelbase * (measured - b.curv_err))
-        hi_w = math.atan(b.wheelbase * (measured + b.curv_err))
-        lo = lo_w if lo_w > lo else lo
-        hi = hi_w if hi_w < hi else hi
-        if lo > hi:
-            lo = hi = 0.5 * (lo + hi)
+    steer_unsat = (-e_psi_fa - math.atan(p[P_K] * e_fa / (p[P_K_SOFT] + u))
+                   + k * u * u * p[P_FRONT_SLIP] + p[P_K_YAW] * (k * s_dot - r))
+    limit = steer_limit_at(p, u)
+    lo, hi = curvature_window(p, u, r, -limit, limit)
     steer_law = hi if steer_unsat > hi else (lo if steer_unsat < lo else steer_unsat)
-    step = steer_rate_at(b, u) * SAMPLE_S
+    step = steer_rate_at(p, u) * SAMPLE_S
     d_held = held_step(st[S_D_HELD], steer_law, step, step)
     st[S_D_HELD] = d_held
     # longitudinal: PI on the path's speed profile (the reference's speed, in time)
     speed_ref = p_speed
     speed_error = speed_ref - s_dot
-    accel_unsat = p_accel + c.k_p * speed_error + st[S_INTEGRAL]
-    accel_law = b.accel_hi if accel_unsat > b.accel_hi else (
-        b.accel_lo if accel_unsat < b.accel_lo else accel_unsat)
-    a_held = held_step(st[S_A_HELD], accel_law, b.accel_step_up, b.accel_step_down)
+    accel_unsat = p_accel + p[P_K_P] * speed_error + st[S_INTEGRAL]
+    accel_hi, accel_lo = p[P_ACCEL_HI], p[P_ACCEL_LO]
+    accel_law = accel_hi if accel_unsat > accel_hi else (
+        accel_lo if accel_unsat < accel_lo else accel_unsat)
+    a_held = held_step(st[S_A_HELD], accel_law, p[P_ACCEL_STEP_UP], p[P_ACCEL_STEP_DOWN])
     st[S_A_HELD] = a_held
     # conditional integration (anti-windup): not while saturated in its direction
     if dt > 0.0:
-        grow = c.k_i * speed_error * dt
-        saturated = ((grow > 0.0 and (accel_unsat > b.accel_hi or accel_law > a_held + 1e-12))
-                     or (grow < 0.0 and (accel_unsat < b.accel_lo or accel_law < a_held - 1e-12)))
+        grow = p[P_K_I] * speed_error * dt
+        saturated = ((grow > 0.0 and (accel_unsat > accel_hi or accel_law > a_held + 1e-12))
+                     or (grow < 0.0 and (accel_unsat < accel_lo or accel_law < a_held - 1e-12)))
         if not saturated:
             integral = st[S_INTEGRAL] + grow
-            st[S_INTEGRAL] = c.i_max if integral > c.i_max else (
-                -c.i_max if integral < -c.i_max else integral)
+            i_max = p[P_I_MAX]
+            st[S_INTEGRAL] = i_max if integral > i_max else (
+                -i_max if integral < -i_max else integral)
     (dg[0], dg[1], dg[2], dg[3], dg[4], dg[5], dg[6], dg[7], dg[8], dg[9], dg[10], dg[11],
      dg[12], dg[13], dg[14]) = (e_s, e_y, e_psi, e_fa, speed_ref, s_dot, accel_law, steer_law,
                                 limit, px, py, p_heading, p_curv, p_speed, st[S_INTEGRAL])
-    return b.mass * a_held, d_held
+    return p[P_MASS] * a_held, d_held
 
 
-class StanleyController:
-    """Stanley + PI speed loop (module docstring); transmits every sample."""
+@kernel
+def stanley_kernel(t, x, y, psi, u, v, r, rx, ry, rvx, rvy, rax, ray,
+                   px, py, p_heading, p_curv, p_speed, p_accel, governed, s, p, o):
+    """One sample of Stanley, the same inputs and status as
+    :func:`~controller_app.law.et_acc_car.car_law_kernel`; both commands sent."""
+    if not inputs_finite(t, x, y, psi, u, v, r, rx, ry, rvx, rvy, rax, ray):
+        return BAD_INPUT, 0.0, 0.0, False, False
+    if not governed:
+        p_heading, p_curv, p_speed, p_accel = path_point_values(
+            rvx, rvy, rax, ray, s[S_HEADING_HINT], s[S_CURV_HINT])
+        px, py = rx, ry
+        s[S_HEADING_HINT], s[S_CURV_HINT] = p_heading, p_curv
+    traction, steering = stanley_core(s, o, p, t, x, y, psi, u, v, r, px, py, p_heading,
+                                      p_curv, p_speed, p_accel)
+    return OK, traction, steering, True, True
 
-    def __init__(self, params: StanleyParams) -> None:
+
+class StanleyController(CarLawShell):
+    """Stanley + PI speed loop (module docstring); transmits every sample. The
+    shell around :func:`stanley_kernel` (``jit=False``: its pure-Python run,
+    the reference)."""
+
+    KERNEL = staticmethod(stanley_kernel)
+    STATE_SIZE = STATE_SIZE
+    DIAG_SIZE = DIAG_SIZE
+    HEADING_HINT = S_HEADING_HINT
+
+    def __init__(self, params: StanleyParams, *, jit: bool = True) -> None:
         if not isinstance(params, StanleyParams):
             raise TypeError("StanleyController needs StanleyParams")
-        self.params = params
-        self.constants = stanley_constants(params)
-        self.governor: ReferenceGovernor | None = None
-        self.report_internals = True
-        self.reset()
-
-    def reset(self) -> None:
-        self.state = [0.0] * STATE_SIZE
-        self.diag = [math.nan] * DIAG_SIZE
-
-    def prepare_reference(self, reference: Callable[[float], Reference], duration_s: float,
-                          initial_state: tuple[float, ...] = (0.0,) * 6) -> None:
-        """As :meth:`controller_app.law.et_acc_car.EtAccCarController.prepare_reference`."""
-        self.state[S_HEADING_HINT] = float(initial_state[2])
-        if self.params.use_governor:
-            self.governor = ReferenceGovernor(reference, duration_s, self.params.envelope,
-                                              initial_speed_mps=float(initial_state[3]),
-                                              initial_heading_rad=float(initial_state[2]),
-                                              params=self.params.governor)
-
-    def _point(self, t_s: float, reference: Reference) -> PathPoint:
-        if self.governor is not None:
-            return self.governor.point(t_s)
-        st = self.state
-        pt = path_point(reference, st[S_HEADING_HINT], st[S_CURV_HINT])
-        st[S_HEADING_HINT], st[S_CURV_HINT] = pt.heading_rad, pt.curvature_per_m
-        return pt
+        constants = stanley_constants(params)
+        super().__init__(params, constants, [*constants.base, *constants[1:]], jit)
 
     def step(self, t_s: float, measurement: Measurement, reference: Reference) -> ControlOutput:
-        m = measurement
-        if not (math.isfinite(t_s) and all(map(math.isfinite, m))
-                and all(map(math.isfinite, reference))):
-            raise ValueError(f"non-finite controller input at t={t_s!r}: {m!r} {reference!r}")
-        pt = self._point(t_s, reference)
-        traction, steering = stanley_core(
-            self.state, self.diag, self.constants, t_s, m.x_m, m.y_m, m.psi_rad, m.u_mps,
-            m.v_mps, m.r_radps, pt.x_m, pt.y_m, pt.heading_rad, pt.curvature_per_m,
-            pt.speed_mps, pt.accel_mps2)
-        internals = self.internals() if self.report_internals else {}
+        traction, steering, _, _ = self._sample(t_s, measurement, reference)
+        internals = self.internals() if self.record_internals else {}
         return ControlOutput(traction, steering, True, True, internals)
 
-    def internals(self) -> dict[str, float]:
-        out = dict(zip(DIAG_NAMES, self.diag))
-        out["distance_error_m"] = math.hypot(self.diag[0], self.diag[1])
-        out["heading_error_rad"] = self.diag[2]
+    def internals(self, reference: Reference | None = None) -> dict[str, float]:
+        diag = self._diag()
+        out = dict(zip(DIAG_NAMES, diag))
+        out["distance_error_m"] = math.hypot(diag[0], diag[1])
+        out["heading_error_rad"] = diag[2]
         return out
-
-    def reference_rows(self) -> list[tuple[float, ...]] | None:
-        return None if self.governor is None else self.governor.rows()
 
 
 __all__ = ["StanleyController", "StanleyGains", "StanleyParams", "stanley_constants",
-           "stanley_core"]
+           "stanley_core", "stanley_kernel"]

@@ -107,18 +107,25 @@ def _closure(fn: Callable) -> list[Callable]:
     return seen
 
 
+def source_files(fn: Callable) -> list[Path]:
+    """The files the compiled code of ``fn`` depends on: every ``.py`` file of
+    the packages of ``fn`` and of the kernels it calls (transitively)."""
+    files: set[Path] = set()
+    for f in _closure(fn):
+        files.update(Path(inspect.getfile(f)).resolve().parent.glob("*.py"))
+    return sorted(files)
+
+
 def source_digest(fn: Callable, signature: Any = None) -> str:
     """A digest of what the compiled code of ``fn`` depends on: every ``.py``
     file of the packages of ``fn`` and of the kernels it calls, the hooks of
     a variant, the signature."""
-    files: set[Path] = set()
     hooks: list[str] = []
     for f in _closure(fn):
-        files.update(Path(inspect.getfile(f)).resolve().parent.glob("*.py"))
         hooks += [f"{f.__qualname__}:{n}={h.__module__}.{h.__qualname__}"
                   for n, h in _KERNELS.get(f, ())]
     digest = hashlib.sha256()
-    for path in sorted(files):
+    for path in source_files(fn):
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     digest.update(repr((sorted(hooks), str(signature))).encode())
     return digest.hexdigest()[:16]

@@ -349,7 +349,7 @@ def test_the_law_tracks_what_it_is_given_without_a_governor_and_resets():
     assert law.governor is None and law.reference_rows() is None
     prepare_law(law, s.reference, s.duration_s, s.initial_state)
     assert law.governor is not None
-    law.report_internals = False
+    law.record_internals = False
     assert law.step(0.0, Measurement(*s.initial_state), s.reference(0.0)).internals == {}
 
 
