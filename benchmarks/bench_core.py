@@ -1,6 +1,7 @@
 """Benchmark of the control core (a script, not a test; timing is noisy).
 
     .venv/bin/python benchmarks/bench_core.py [--repeats 7] [--json runs/bench_core.json]
+        [--controllers et-acc ... stanley]
 
 Every figure is the median and [min, max] of ``--repeats`` (at least 5)
 repeats, in CPU seconds of this process (``time.process_time``: what other
@@ -9,12 +10,16 @@ with the load average printed beside each block:
   * the whole 50 s round run, ``simulate()`` called and returned, per
     controller: as a sweep runs it (``record_internals=False``; issue 23
     target for ET-ACC: <= 50 ms of CPU) and as ``hil sim`` runs it (internals
-    recorded);
+    recorded); the car-grade laws (et-acc-car, stanley) on the plant
+    emulator with the link's DBC envelope, their reference governor's
+    set-up (once per run: the scenario's tables and the governed plan)
+    included, and reported alone;
   * the law alone, µs per step: replaying the states and references of a
-    recorded round run (every controller sees realistic inputs), compiled
+    recorded round run (the paper's laws: ET-ACC's run, so every one sees
+    realistic inputs; a car-grade law: its own run, governed), compiled
     (numba) and the pure-Python reference (what ``HIL_NO_JIT=1`` runs);
-  * the loop alone, µs per step: the same run with a trivial law (plant RK4,
-    reference, logging);
+  * the loop, µs per step: the same run with a trivial law (plant RK4,
+    reference, logging), and each law's whole run per step;
   * one plant RK4 step [µs]: the fast path (rk4_advance, compiled when numba
     is there), its pure-Python twin and the numpy reference (rk4_step);
 and checks that the compiled law's round run equals the Python law's, sample
@@ -33,16 +38,18 @@ from pathlib import Path
 
 import numpy as np
 
-from controller_app.law import make_controller, make_params
+from controller_app.law import make_controller, make_params, prepare_law
 from controller_app.law.et_acc import EtAccController
+from controller_app.law.et_acc_car import EtAccCarController
 from controller_app.law.et_acc_smooth import EtAccSmoothController
+from controller_app.law.stanley import StanleyController
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.model import (VehicleParams, jit_available, model_coefficients, rk4_advance,
                                   rk4_advance_python, rk4_step)
 from hil.simulation.simulator import DEFAULT_PLANT_DT_S, simulate
 
-CONTROLLERS = ("et-acc", "et-dac", "et-acc-smooth", "rdc")
+CONTROLLERS = ("et-acc", "et-dac", "et-acc-smooth", "rdc", "et-acc-car", "stanley")
 RUN_TARGET_CPU_S = 0.050  # issue 23: a 50 s round ET-ACC run
 
 
@@ -66,16 +73,25 @@ def timed(fn, repeats: int) -> tuple[list[float], list[float]]:
     return cpu, wall
 
 
-COMPILED = ("et-acc", "et-dac", "et-acc-smooth")  # the laws that are kernels (rdc: Python)
+KERNEL_CLASSES = {"et-acc": EtAccController, "et-dac": EtAccController,
+                  "et-acc-smooth": EtAccSmoothController, "et-acc-car": EtAccCarController,
+                  "stanley": StanleyController}  # the laws that are kernels (rdc: Python)
+CAR_LAWS = ("et-acc-car", "stanley")  # re-time their scenario (the reference governor)
 
 
 def python_law(name: str):
-    """The same law on its pure-Python path (the reference, HIL_NO_JIT's)."""
-    if name not in COMPILED:
-        return make_controller(name)
-    params = make_params(name)
-    cls = EtAccSmoothController if name == "et-acc-smooth" else EtAccController
-    return cls(params, jit=False)
+    """The same law on its pure-Python path (the reference, HIL_NO_JIT's), or
+    None where the law has none (rdc; a tree from before its kernel)."""
+    if name not in KERNEL_CLASSES:
+        return None
+    try:
+        return KERNEL_CLASSES[name](make_params(name), jit=False)
+    except TypeError:  # no jit switch: an older tree, measured with this script
+        return None
+
+
+def has_kernel(name: str) -> bool:
+    return getattr(make_controller(name), "compiled", False) and python_law(name) is not None
 
 
 def whole_run(name: str, repeats: int, record_internals: bool) -> dict:
@@ -85,15 +101,39 @@ def whole_run(name: str, repeats: int, record_internals: bool) -> dict:
     return {"cpu_s": stats(cpu), "wall_s": stats(wall)}
 
 
+def prepared(law):
+    """``law`` told the round scenario (a car-grade law re-times it: its governor)."""
+    s = get_scenario("round")
+    return prepare_law(law, s.reference, s.duration_s, s.initial_state)
+
+
 def law_step(factory, inputs: list, repeats: int) -> dict:
-    def replay() -> None:
-        step = factory().step
+    """µs per step of ``factory()``'s law replaying ``inputs``; the law is made
+    (and its governor set up) before the clock starts."""
+    cpu, wall = [], []
+    for _ in range(repeats):
+        step = prepared(factory()).step
+        c0, w0 = time.process_time(), time.perf_counter()
         for t, m, r in inputs:
             step(t, m, r)
-
-    cpu, wall = timed(replay, repeats)
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
     per = 1e6 / len(inputs)
     return {"cpu_us": stats(cpu, per), "wall_us": stats(wall, per)}
+
+
+def governor_setup(factory, repeats: int) -> dict:
+    """ms of CPU to tell a car-grade law its scenario (the governor's tables and plan)."""
+    laws = [factory() for _ in range(repeats)]
+    cpu, wall = timed(lambda: prepared(laws.pop()), repeats)
+    return {"cpu_ms": stats(cpu, 1e3), "wall_ms": stats(wall, 1e3)}
+
+
+def recorded_inputs(name: str) -> list:
+    """(t, measurement, reference) of the compiled law's own 50 s round run."""
+    run = simulate(make_controller(name), get_scenario("round"))
+    return [(float(t), Measurement(*s), Reference(*r))
+            for t, s, r in zip(run.t_s, run.state, run.reference)]
 
 
 class _HeldLaw:
@@ -114,12 +154,14 @@ def loop_step(repeats: int) -> dict:
 def same_run(name: str) -> bool:
     """The compiled law's 50 s round run equals the Python law's, exactly."""
     scenario = get_scenario("round")
-    a = simulate(make_controller(name), scenario)
-    b = simulate(python_law(name), scenario)
+    fast, python = make_controller(name), python_law(name)
+    a, b = simulate(fast, scenario), simulate(python, scenario)
     fields = ("state", "traction_n", "steering_rad", "traction_sent", "steering_sent")
+    rows = getattr(fast, "reference_rows", lambda: None)
     return (all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields)
             and list(a.internals) == list(b.internals)
-            and all(np.array_equal(a.internals[k], b.internals[k]) for k in a.internals))
+            and all(np.array_equal(a.internals[k], b.internals[k]) for k in a.internals)
+            and rows() == getattr(python, "reference_rows", lambda: None)())
 
 
 def plant_step_us(repeats: int, n: int = 20000) -> dict:
@@ -153,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7, help="repeats of every figure (>= 5)")
     parser.add_argument("--json", type=Path, default=Path("runs/bench_core.json"))
+    parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS),
+                        help="the laws to measure")
     args = parser.parse_args(argv)
     if args.repeats < 5:
         parser.error("--repeats must be >= 5 (medians and ranges)")
@@ -172,20 +216,30 @@ def main(argv: list[str] | None = None) -> int:
     print(f"50 s round run, plant step {DEFAULT_PLANT_DT_S} s, medians [min, max] of "
           f"{args.repeats}; plant compiled: {jit}, law compiled: {report['law_compiled']}; "
           f"{os.cpu_count()} CPUs, load {load():.2f}")
-    for name in CONTROLLERS:
-        kernel = name in COMPILED
+    steps = round(scenario.duration_s / 0.01)
+    for name in args.controllers:
+        kernel = has_kernel(name)
+        law_inputs = recorded_inputs(name) if name in CAR_LAWS else inputs
         row = {"load_before": load(), "kernel": kernel,
                "run_sweep": whole_run(name, args.repeats, record_internals=False),
                "run_with_internals": whole_run(name, args.repeats, record_internals=True),
-               "law": law_step(lambda n=name: make_controller(n), inputs, args.repeats),
-               "law_python": (law_step(lambda n=name: python_law(n), inputs, args.repeats)
+               "law": law_step(lambda n=name: make_controller(n), law_inputs, args.repeats),
+               "law_python": (law_step(lambda n=name: python_law(n), law_inputs, args.repeats)
                               if kernel else None),
+               "governor_setup": (governor_setup(lambda n=name: make_controller(n), args.repeats)
+                                  if name in CAR_LAWS else None),
+               "governor_setup_python": (
+                   governor_setup(lambda n=name: python_law(n), args.repeats)
+                   if name in CAR_LAWS and kernel else None),
                "compiled_equals_python": same_run(name) if kernel else None,
                "load_after": load()}
+        row["run_sweep_per_step_cpu_us"] = stats(
+            [row["run_sweep"]["cpu_s"]["median"]], 1e6 / steps)["median"]
         report["controllers"][name] = row
         print(f"\n{name} (load {row['load_before']:.2f} -> {row['load_after']:.2f})")
         print(f"  whole run, sweep (no internals): CPU {fmt(row['run_sweep']['cpu_s'], 's', 4)}"
-              f", wall {fmt(row['run_sweep']['wall_s'], 's', 4)}")
+              f", wall {fmt(row['run_sweep']['wall_s'], 's', 4)}"
+              f" ({row['run_sweep_per_step_cpu_us']:.1f} µs a step)")
         print(f"  whole run, with internals:       CPU "
               f"{fmt(row['run_with_internals']['cpu_s'], 's', 4)}, wall "
               f"{fmt(row['run_with_internals']['wall_s'], 's', 4)}")
@@ -196,6 +250,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  law per step, pure Python:       CPU "
                   f"{fmt(row['law_python']['cpu_us'], 'µs')}, wall "
                   f"{fmt(row['law_python']['wall_us'], 'µs')}")
+        if row["governor_setup"] is not None:
+            print(f"  governor set-up, once a run:     CPU "
+                  f"{fmt(row['governor_setup']['cpu_ms'], 'ms')}"
+                  + (f", pure Python {fmt(row['governor_setup_python']['cpu_ms'], 'ms')}"
+                     if row["governor_setup_python"] else ""))
+        if kernel:
             print("  compiled run == Python run, sample for sample: "
                   f"{row['compiled_equals_python']}")
     before = load()
@@ -208,14 +268,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{fmt(p['rk4_advance_python_cpu_us'], 'µs', 2)}, numpy rk4_step "
           f"{fmt(p['rk4_step_numpy_cpu_us'], 'µs', 2)}")
     report["loadavg_end"] = os.getloadavg()
-    et_acc = report["controllers"]["et-acc"]
-    cpu = et_acc["run_sweep"]["cpu_s"]["median"]
-    met = cpu <= RUN_TARGET_CPU_S and et_acc["compiled_equals_python"]
-    report["target"] = {"et_acc_run_cpu_s": cpu, "limit_s": RUN_TARGET_CPU_S, "met": met}
-    print(f"\ntarget: a 50 s round ET-ACC run <= {RUN_TARGET_CPU_S * 1e3:.0f} ms of CPU with the "
-          f"compiled law equal to the Python law: {'met' if met else 'NOT met'} "
-          f"({cpu * 1e3:.1f} ms; load {report['loadavg_start'][0]:.2f} -> "
-          f"{report['loadavg_end'][0]:.2f})")
+    et_acc = report["controllers"].get("et-acc")
+    if et_acc is not None:
+        cpu = et_acc["run_sweep"]["cpu_s"]["median"]
+        met = cpu <= RUN_TARGET_CPU_S and bool(et_acc["compiled_equals_python"])
+        report["target"] = {"et_acc_run_cpu_s": cpu, "limit_s": RUN_TARGET_CPU_S, "met": met}
+        print(f"\ntarget: a 50 s round ET-ACC run <= {RUN_TARGET_CPU_S * 1e3:.0f} ms of CPU with "
+              f"the compiled law equal to the Python law: {'met' if met else 'NOT met'} "
+              f"({cpu * 1e3:.1f} ms; load {report['loadavg_start'][0]:.2f} -> "
+              f"{report['loadavg_end'][0]:.2f})")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {args.json}")

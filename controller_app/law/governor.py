@@ -137,15 +137,15 @@ class OriginalPath:
     (computed once per scenario, numpy)."""
 
     def __init__(self, reference: Callable[[float], Reference], end_s: float,
-                 limits: GovernorLimits, initial_heading_rad: float, p: GovernorParams) -> None:
+                 limits: GovernorLimits, initial_heading_rad: float, p: GovernorParams,
+                 *, jit: bool = True) -> None:
         self.reference = reference
         n = int(math.ceil(end_s / STEP_S)) + 1
         self.tau = np.arange(n) * STEP_S
-        refs = [reference(float(t)) for t in self.tau]
-        vx = np.array([r.vx_mps for r in refs])
-        vy = np.array([r.vy_mps for r in refs])
-        ax = np.array([r.ax_mps2 for r in refs])
-        ay = np.array([r.ay_mps2 for r in refs])
+        # the scenario at every grid point (the governed plan reuses them where it is on it)
+        self.refs = refs = [reference(t) for t in self.tau.tolist()]
+        table = np.array(refs, dtype=np.float64).reshape(n, 6)
+        vx, vy, ax, ay = table[:, 2], table[:, 3], table[:, 4], table[:, 5]
         speed = np.hypot(vx, vy)
         moving = speed > TANGENT_SPEED_MPS
         safe = np.where(moving, speed, 1.0)
@@ -172,10 +172,13 @@ class OriginalPath:
         if speed[-1] <= TANGENT_SPEED_MPS:  # the path ends: stop there
             cap[-1] = 0.0
         brake = p.brake_plan_share * limits.brake_max_mps2
-        for i in range(n - 2, -1, -1):
-            reach = math.sqrt(cap[i + 1] ** 2 + 2.0 * brake * (self.s[i + 1] - self.s[i]))
-            if reach < cap[i]:
-                cap[i] = reach
+        twin = compiled(brake_ahead, _brake_signature) if jit else None
+        if twin is not None:
+            twin(cap, self.s, brake, 2.0)
+        else:  # lists: Python floats index and compute fastest
+            caps = cap.tolist()
+            brake_ahead(caps, self.s.tolist(), brake, 2.0)
+            cap = np.array(caps)
         self.cap = cap
 
     def index(self, t_s: float) -> int:
@@ -190,16 +193,12 @@ class OriginalPath:
 
 
 def _fill(values: np.ndarray, first: float) -> np.ndarray:
-    """NaN replaced by the previous finite value (``first`` before any)."""
-    out = values.copy()
-    last = first
-    for i in range(out.size):
-        if math.isnan(out[i]):
-            out[i] = last
-        else:
-            last = out[i]
-    # before the first finite value: the first finite value (a path starting at rest)
-    finite = np.nonzero(~np.isnan(values))[0]
+    """NaN replaced by the previous finite value; before the first finite value,
+    that value (a path starting at rest), ``first`` where there is none."""
+    known = ~np.isnan(values)
+    last = np.maximum.accumulate(np.where(known, np.arange(values.size), -1))
+    out = np.where(last >= 0, values[np.maximum(last, 0)], first)
+    finite = np.nonzero(known)[0]
     if finite.size:
         out[:finite[0]] = values[finite[0]]
     return out
@@ -211,11 +210,29 @@ def _fill(values: np.ndarray, first: float) -> np.ndarray:
 # compiled). The original's vectors (OriginalPath, one per scenario):
 # tau, s_o, speed, accel, cap, heading, curvature; the plan's (one value per
 # grid point reached): plan_tau, plan_s, plan_v, plan_a, plan_locked (1/0),
-# plan_heading, plan_curv; the constants g:
+# plan_grid (the original's grid point where locked, else −1), plan_heading,
+# plan_curv; the constants g:
 (G_ACCEL_MAX, G_BRAKE_MAX, G_JERK_MAX, G_CATCH_UP, G_CATCH_UP_SPEED, G_FEEDFORWARD_M, G_LEAD_S,
  G_SQUARE,  # 2.0: (Δs/d)² as pow(·, 2), as the Python reference computes it
  G_V0) = range(9)
 G_SIZE = 9
+
+
+@kernel
+def brake_ahead(cap, s_o, brake: float, square: float) -> int:
+    """Each speed cap lowered to what braking at ``brake`` [m/s²] from the next
+    one allows over the arc between them (a backward pass; ``square`` = 2.0,
+    v² as pow(v, 2) as the reference computes it); returns 0."""
+    for i in range(len(cap) - 2, -1, -1):
+        reach = math.sqrt(cap[i + 1] ** square + 2.0 * brake * (s_o[i + 1] - s_o[i]))
+        if reach < cap[i]:
+            cap[i] = reach
+    return 0
+
+
+def _brake_signature(numba):
+    vector = numba.float64[::1]
+    return (vector, vector, numba.float64, numba.float64)
 
 
 @kernel
@@ -268,7 +285,7 @@ def original_feasible(i: int, size: int, g, speed, accel, cap) -> bool:
 
 @kernel
 def lock_if_on(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v,
-               plan_a, plan_locked) -> int:
+               plan_a, plan_locked, plan_grid) -> int:
     """Lock grid point i of the plan onto the original where it is on it and
     the original is feasible there; returns 0."""
     j = grid_index(i * STEP_S, size)
@@ -277,13 +294,13 @@ def lock_if_on(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, plan
             and original_feasible(j, size, g, speed, accel, cap)):
         plan_tau[i], plan_s[i] = tau[j], s_o[j]
         plan_v[i], plan_a[i] = speed[j], accel[j]
-        plan_locked[i] = 1.0
+        plan_locked[i], plan_grid[i] = 1.0, float(j)
     return 0
 
 
 @kernel
 def governor_step(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v,
-                  plan_a, plan_locked) -> int:
+                  plan_a, plan_locked, plan_grid) -> int:
     """Grid point i + 1 of the plan from grid point i (the module's law of motion); returns 0."""
     h = STEP_S
     t_next = (i + 1) * h
@@ -292,7 +309,7 @@ def governor_step(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, p
         j = grid_index(t_next, size)
         plan_tau[i + 1], plan_s[i + 1] = tau[j], s_o[j]
         plan_v[i + 1], plan_a[i + 1] = speed[j], accel[j]
-        plan_locked[i + 1] = 1.0
+        plan_locked[i + 1], plan_grid[i + 1] = 1.0, float(j)
         return 0
     s, v, a, tau_i = plan_s[i], plan_v[i], plan_a[i], plan_tau[i]
     j = grid_index(i * h, size)
@@ -313,30 +330,31 @@ def governor_step(i: int, size: int, g, tau, s_o, speed, accel, cap, plan_tau, p
     s_new = s + 0.5 * h * (v + v_new)
     plan_tau[i + 1] = arc_time(s_o, tau, size, s_new)
     plan_s[i + 1], plan_v[i + 1], plan_a[i + 1] = s_new, v_new, a_new
-    plan_locked[i + 1] = 0.0
+    plan_locked[i + 1], plan_grid[i + 1] = 0.0, -1.0
     lock_if_on(i + 1, size, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v, plan_a,
-               plan_locked)
+               plan_locked, plan_grid)
     return 0
 
 
 @kernel
 def governor_advance(count: int, upto: int, g, tau, s_o, speed, accel, cap, heading, curvature,
-                     plan_tau, plan_s, plan_v, plan_a, plan_locked, plan_heading,
+                     plan_tau, plan_s, plan_v, plan_a, plan_locked, plan_grid, plan_heading,
                      plan_curv) -> int:
     """The plan extended from its ``count`` grid points to grid point ``upto``
     (included), with the path's heading and curvature at each τ reached;
     returns the new count."""
     size = len(tau)
     if count == 0:  # at rest (or the initial speed) at the start of the path
-        plan_tau[0], plan_s[0], plan_v[0], plan_a[0], plan_locked[0] = 0.0, 0.0, g[G_V0], 0.0, 0.0
+        plan_tau[0], plan_s[0], plan_v[0], plan_a[0] = 0.0, 0.0, g[G_V0], 0.0
+        plan_locked[0], plan_grid[0] = 0.0, -1.0
         lock_if_on(0, size, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v, plan_a,
-                   plan_locked)
+                   plan_locked, plan_grid)
         plan_heading[0] = grid_interpolate(heading, plan_tau[0], size)
         plan_curv[0] = grid_interpolate(curvature, plan_tau[0], size)
         count = 1
     while count <= upto:
         governor_step(count - 1, size, g, tau, s_o, speed, accel, cap, plan_tau, plan_s, plan_v,
-                      plan_a, plan_locked)
+                      plan_a, plan_locked, plan_grid)
         plan_heading[count] = grid_interpolate(heading, plan_tau[count], size)
         plan_curv[count] = grid_interpolate(curvature, plan_tau[count], size)
         count += 1
@@ -345,7 +363,7 @@ def governor_advance(count: int, upto: int, g, tau, s_o, speed, accel, cap, head
 
 def _advance_signature(numba):
     vector = numba.float64[::1]
-    return (numba.int64, numba.int64) + (vector,) * 15
+    return (numba.int64, numba.int64) + (vector,) * 16
 
 
 class ReferenceGovernor:
@@ -365,7 +383,7 @@ class ReferenceGovernor:
         self.params = params or GovernorParams()
         self.limits = lim = GovernorLimits.of(envelope, self.params)
         self.path = path = OriginalPath(reference, duration_s + HORIZON_S, self.limits,
-                                        initial_heading_rad, self.params)
+                                        initial_heading_rad, self.params, jit=jit)
         self.duration_s = float(duration_s)
         p = self.params
         g = [0.0] * G_SIZE
@@ -386,11 +404,11 @@ class ReferenceGovernor:
         if self.compiled:
             self._g = np.array(g, dtype=np.float64)
             self._original = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in original)
-            self._plan = tuple(np.zeros(size, dtype=np.float64) for _ in range(7))
+            self._plan = tuple(np.zeros(size, dtype=np.float64) for _ in range(8))
         else:  # lists: Python floats index and compute fastest
             self._g = [float(x) for x in g]
             self._original = tuple(a.tolist() for a in original)
-            self._plan = tuple([0.0] * size for _ in range(7))
+            self._plan = tuple([0.0] * size for _ in range(8))
         self._count = 0
         self._points: list[PathPoint] = []  # the governed reference at each grid point
         self._ensure(int(round(self.duration_s / STEP_S)))
@@ -403,13 +421,15 @@ class ReferenceGovernor:
             return
         start = self._count
         self._count = self._advance_kernel(start, upto, self._g, *self._original, *self._plan)
-        tau, _, v, a, _, heading, curvature = (
+        tau, _, v, a, _, grid, heading, curvature = (
             (x[start:self._count].tolist() if self.compiled else x[start:self._count])
             for x in self._plan)
-        reference = self.path.reference
+        reference, refs = self.path.reference, self.path.refs
         points = self._points
         for k in range(len(tau)):
-            ref = reference(tau[k])  # exactly on the scenario's path
+            # exactly on the scenario's path: at τ itself, or where τ is the original's
+            # grid point, the scenario there (the same call, made once)
+            ref = reference(tau[k]) if grid[k] < 0.0 else refs[int(grid[k])]
             points.append(PathPoint(ref.x_m, ref.y_m, heading[k], curvature[k], v[k], a[k]))
 
     @staticmethod

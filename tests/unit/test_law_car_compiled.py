@@ -351,3 +351,17 @@ def test_the_cache_digest_covers_every_file_the_car_kernels_read():
     reached = {f.__qualname__ for f in jit._closure(stanley.stanley_kernel)}
     assert {"path_errors_values", "wrap_angle", "steer_rate_at", "curvature_window",
             "held_step", "inputs_finite", "path_point_values"} <= reached
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.floats(-5.0, 5.0), st.just(math.nan)), min_size=1, max_size=30))
+def test_the_governors_tables_fill_a_gap_with_the_last_value_before_it(values):
+    """governor._fill (the heading and curvature where the scenario stands
+    still): the last finite value before each gap, the first one before it
+    starts, ``first`` where there is none at all."""
+    out = governor._fill(np.array(values), 0.25)
+    finite = [i for i, v in enumerate(values) if not math.isnan(v)]
+    for i in range(len(values)):
+        before = [j for j in finite if j <= i]
+        want = values[before[-1]] if before else (values[finite[0]] if finite else 0.25)
+        assert out[i] == want
