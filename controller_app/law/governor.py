@@ -39,6 +39,7 @@ curvature, the speed cap and whether it is locked, :data:`PLAN_COLUMNS`).
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -431,6 +432,16 @@ class ReferenceGovernor:
             # grid point, the scenario there (the same call, made once)
             ref = reference(tau[k]) if grid[k] < 0.0 else refs[int(grid[k])]
             points.append(PathPoint(ref.x_m, ref.y_m, heading[k], curvature[k], v[k], a[k]))
+
+    def __deepcopy__(self, memo: dict) -> "ReferenceGovernor":
+        """A copy that extends its plan on its own (the node's warm-up steps a
+        copy of the law); the original's tables are never written after they
+        are built, so they are shared (a copy of 11,000 tuples cost 30 ms)."""
+        twin = copy.copy(self)
+        memo[id(self)] = twin
+        twin._plan = tuple(list(x) if isinstance(x, list) else x.copy() for x in self._plan)
+        twin._points = list(self._points)
+        return twin
 
     @staticmethod
     def _grid(t_s: float) -> int:

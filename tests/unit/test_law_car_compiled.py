@@ -189,6 +189,29 @@ def test_the_governor_is_the_same_compiled_and_in_python(case, tmp_path):
         assert fast.point(t) == python.point(t) and fast.state_at(t) == python.state_at(t)
 
 
+@pytest.mark.parametrize("jit_on", [True, False])
+def test_a_copy_of_a_governed_law_runs_on_its_own(jit_on):
+    """The controller node warms up on a deep copy of its law: the copy
+    shares the governor's tables but extends its own plan, and stepping it
+    changes nothing of the original."""
+    import copy
+
+    s = get_scenario("round")
+    make = lambda: EtAccCarController(make_params("et-acc-car"), jit=jit_on)  # noqa: E731
+    law, fresh = make(), make()
+    for one in (law, fresh):
+        one.prepare_reference(s.reference, 5.0, s.initial_state)
+    twin = copy.deepcopy(law)
+    assert twin.governor.path is law.governor.path  # shared, never written
+    m = Measurement(*s.initial_state)
+    for k in range(0, 1200, 7):  # the copy runs 12 s: its plan beyond the original's 5 s
+        twin.step(k * 0.01, m, s.reference(k * 0.01))
+    assert law.state == fresh.state and law.governor.rows() == fresh.governor.rows()
+    assert law.governor.rows(12.0) == fresh.governor.rows(12.0) == twin.governor.rows(12.0)
+    outs = [(one.step(0.0, m, s.reference(0.0)), one.state) for one in (law, fresh)]
+    assert repr(outs[0]) == repr(outs[1])
+
+
 # ------------------------------------------------------------ the car chain
 @needs_jit
 @pytest.mark.skipif(not has_opendbc(), reason="opendbc (the 'car' extra) is not installed")
