@@ -143,9 +143,11 @@ class OriginalPath:
         self.reference = reference
         n = int(math.ceil(end_s / STEP_S)) + 1
         self.tau = np.arange(n) * STEP_S
-        # the scenario at every grid point (the governed plan reuses them where it is on it)
-        self.refs = refs = [reference(t) for t in self.tau.tolist()]
-        table = np.array(refs, dtype=np.float64).reshape(n, 6)
+        # the scenario at every grid point, each Reference consumed as it comes (11,000
+        # long-lived tuples a run made the cyclic collector scan the heap: 27 ms a time)
+        table = np.fromiter((value for t in self.tau.tolist() for value in reference(t)),
+                            dtype=np.float64, count=6 * n).reshape(n, 6)
+        self.x, self.y = table[:, 0], table[:, 1]  # where the governed plan is on the grid
         vx, vy, ax, ay = table[:, 2], table[:, 3], table[:, 4], table[:, 5]
         speed = np.hypot(vx, vy)
         moving = speed > TANGENT_SPEED_MPS
@@ -411,7 +413,10 @@ class ReferenceGovernor:
             self._original = tuple(a.tolist() for a in original)
             self._plan = tuple([0.0] * size for _ in range(8))
         self._count = 0
-        self._points: list[PathPoint] = []  # the governed reference at each grid point
+        self._x_o, self._y_o = path.x.tolist(), path.y.tolist()
+        # the governed reference at each grid point reached: x, y, θ, κ, σ, σ̇ (floats,
+        # which the cyclic collector does not track; a PathPoint is made when asked)
+        self._points: tuple[list[float], ...] = ([], [], [], [], [], [])
         self._ensure(int(round(self.duration_s / STEP_S)))
 
     # ---------------------------------------------------------------- stepping
@@ -425,22 +430,31 @@ class ReferenceGovernor:
         tau, _, v, a, _, grid, heading, curvature = (
             (x[start:self._count].tolist() if self.compiled else x[start:self._count])
             for x in self._plan)
-        reference, refs = self.path.reference, self.path.refs
-        points = self._points
+        reference, x_o, y_o = self.path.reference, self._x_o, self._y_o
+        xs, ys, headings, curvatures, speeds, accels = self._points
         for k in range(len(tau)):
             # exactly on the scenario's path: at τ itself, or where τ is the original's
             # grid point, the scenario there (the same call, made once)
-            ref = reference(tau[k]) if grid[k] < 0.0 else refs[int(grid[k])]
-            points.append(PathPoint(ref.x_m, ref.y_m, heading[k], curvature[k], v[k], a[k]))
+            if grid[k] < 0.0:
+                ref = reference(tau[k])
+                xs.append(ref.x_m)
+                ys.append(ref.y_m)
+            else:
+                xs.append(x_o[int(grid[k])])
+                ys.append(y_o[int(grid[k])])
+        headings += heading
+        curvatures += curvature
+        speeds += v
+        accels += a
 
     def __deepcopy__(self, memo: dict) -> "ReferenceGovernor":
         """A copy that extends its plan on its own (the node's warm-up steps a
         copy of the law); the original's tables are never written after they
-        are built, so they are shared (a copy of 11,000 tuples cost 30 ms)."""
+        are built, so they are shared."""
         twin = copy.copy(self)
         memo[id(self)] = twin
         twin._plan = tuple(list(x) if isinstance(x, list) else x.copy() for x in self._plan)
-        twin._points = list(self._points)
+        twin._points = tuple(list(column) for column in self._points)
         return twin
 
     @staticmethod
@@ -462,8 +476,9 @@ class ReferenceGovernor:
         i = self._grid(t_s)
         if i >= self._count:
             self._ensure(i)
-        points = self._points
-        return points[i] if i < len(points) else points[-1]
+        i = min(i, self._count - 1)
+        xs, ys, headings, curvatures, speeds, accels = self._points
+        return PathPoint(xs[i], ys[i], headings[i], curvatures[i], speeds[i], accels[i])
 
     def reference(self, t_s: float) -> Reference:
         """The governed reference as a :class:`Reference` (x, y and derivatives)."""
