@@ -29,7 +29,11 @@ original's arc length s_o(t): v_des = σ(t) + k_s (s_o(t) − s) within the
 caps, a_des = k_v (v_des − v) + w·a_o(t) (the original's acceleration as a
 feed-forward, faded out with the distance behind it, w = 1/(1 + (Δs/1 m)²)),
 a within its range, moved by at most j_max·h per step, v ≥ 0 (trapezoidal
-integration); τ follows from s through the original's s(τ) table.
+integration); τ follows from s through the original's s(τ) table. This
+law of motion is one kernel (:func:`governor_advance`, :mod:`hil.common.jit`:
+compiled by numba from this source or run as it is, the same values); it
+depends on the scenario and the envelope only, so the plan is computed up to
+the run's duration when the governor is made, and a sample looks it up.
 
 The table of the governed run (:meth:`ReferenceGovernor.rows`, :data:`ROW_COLUMNS`)
 is what the run folder keeps: ``reference_retimed.csv`` (t, x, y and their

@@ -25,6 +25,10 @@ differ):
   anti-windup);
 * both commands saturated to the envelope (× ``envelope_margin``) and moved
   by at most rate × 10 ms per sample, so the port passes them unchanged.
+
+The sample is one kernel (:func:`stanley_kernel`, :mod:`hil.common.jit`),
+compiled by numba from this source or run as it is (the reference,
+``HIL_NO_JIT=1``); its shell is et_acc_car's :class:`CarLawShell`.
 """
 from __future__ import annotations
 
