@@ -363,6 +363,8 @@ class VehicleSecurity(LinkSecurity):
         self._next_hello_s: float | None = None
         self.syncs_sent = 0
         self.worst_age_s = 0.0  # the oldest command accepted [s]
+        self.samples_sealed = 0  # state samples sent with their authenticator
+        self.samples_without_session = 0  # sent before any session: no authenticator
 
     def tick(self, now_s: float) -> None:
         """Without a session: "no session" every ``sync_period_s``."""
@@ -463,6 +465,8 @@ class VehicleSecurity(LinkSecurity):
         and seal its authenticator; None: nothing to send besides ``parts``."""
         session = self.current
         if session is None or session.mac is None:
+            if self.key is not None:
+                self.samples_without_session += 1  # before the controller's challenge
             return None
         fv = session.sample_fv
         session.sample_times[fv % SAMPLE_RING] = now_s
@@ -474,10 +478,13 @@ class VehicleSecurity(LinkSecurity):
             data += part.arbitration_id.to_bytes(2, "big")
             data += self.codec.mac_payload(part.arbitration_id, part.data)
         data += self.codec.mac_payload(self.auth_id, auth.data) + fv.to_bytes(8, "big")
+        self.samples_sealed += 1
         return self.codec.seal(auth, fv, session.mac.tag(bytes(data),
                                                          self.mac_bits[self.auth_id]))
 
     def summary(self) -> dict[str, Any]:
         return {**super().summary(), "syncs_sent": self.syncs_sent,
+                "samples_sealed": self.samples_sealed,
+                "samples_without_session": self.samples_without_session,
                 "max_age_ms": self.max_age_s * 1e3,
                 "worst_accepted_age_ms": self.worst_age_s * 1e3}

@@ -123,7 +123,12 @@ def test_candump_decoded_by_cantools_counts_equal_what_the_nodes_sent(event_run)
     assert sum(on_bus.values()) == event_run["peers"].expected_frames
     assert set(on_bus) == {hexkey(i) for i in (*CONTROLLER_IDS, *PLANT_IDS,
                                                *SECOC_CONTROLLER_IDS, *SECOC_PLANT_IDS)}
-    assert on_bus[hexkey(ID_AUTH)] == on_bus[hexkey(ID_POSE)]  # one authenticator a sample
+    # one authenticator a sample once the session stands; the samples sent before
+    # the controller's challenge reached the plant go without one (no controller
+    # takes a sample that no authenticator verifies)
+    secoc = plant["secoc"]
+    assert on_bus[hexkey(ID_AUTH)] == secoc["samples_sealed"]
+    assert on_bus[hexkey(ID_POSE)] == secoc["samples_sealed"] + secoc["samples_without_session"]
     assert controller["secoc"]["authenticated"] and plant["secoc"]["authenticated"]
     assert sum(plant["secoc"]["refused"].values()) == 0, plant["secoc"]
     assert sum(controller["secoc"]["refused"].values()) == 0, controller["secoc"]

@@ -392,3 +392,29 @@ def test_forged_re_arm_never_re_engages_the_car() -> None:
     finally:
         for bus in buses:
             bus.shutdown()
+
+
+def test_every_state_sample_after_the_handshake_has_its_authenticator() -> None:
+    """The plant's summary counts the samples it sealed and those it sent before
+    any session (no authenticator): together they are its state samples, the
+    link carried exactly as many authenticators as it sealed, and the
+    controller verified each (the hil tier checks the same against candump)."""
+    rig = secured_rig(duration_s=3.0)
+    try:
+        frames = _capture(rig, 2.0)
+        secoc = rig.plant.link.security.summary()
+        on_link = {i: sum(m.arbitration_id == i for m in frames) for i in (ID_POSE, ID_AUTH)}
+        assert on_link == {ID_POSE: 200, ID_AUTH: 200}
+        assert (secoc["samples_sealed"], secoc["samples_without_session"]) == (200, 0)
+        assert rig.controller.security.summary()["verified"] == 200
+    finally:
+        rig.close()
+    alone = secured_rig(with_controller=False)  # no challenge ever: no session
+    try:
+        frames = _capture(alone, 0.5)
+        secoc = alone.plant.link.security.summary()
+        assert sum(m.arbitration_id == ID_AUTH for m in frames) == secoc["samples_sealed"] == 0
+        assert sum(m.arbitration_id == ID_POSE for m in frames) == 50
+        assert secoc["samples_without_session"] == 50
+    finally:
+        alone.close()
