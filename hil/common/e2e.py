@@ -27,7 +27,9 @@ CRC8_XOR_OUT = 0x00  # effective final XOR in Profile 1
 CRC_BYTE = 0  # index of the CRC byte in the payload
 COUNTER_BYTE = 1  # index of the byte holding the alive counter (low nibble)
 COUNTER_MASK = 0x0F
-COUNTER_MODULO = 16
+# the profile's 4-bit counter: the codec refuses a DBC whose counter signal is not
+# 4 bits within one byte (hil.common.codec), so the DBC and this agree at load
+COUNTER_MODULO = COUNTER_MASK + 1
 
 
 def _make_table(poly: int) -> tuple[int, ...]:

@@ -45,7 +45,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-COUNTER_MODULO = 16
+from hil.common.e2e import COUNTER_MODULO
 
 INITIAL = "initial"
 OK = "ok"
