@@ -31,7 +31,9 @@ numba itself only checks the file of the function it compiles, so an edit of
 a kernel in another file would otherwise reuse stale machine code; closures
 are avoided for the same reason (numba keys a closure's cache entry on its
 pickled cell contents, which for a compiled callee change in every process:
-every start would compile again and grow the index).
+every start would compile again and grow the index). A directory names
+its kernel (file ``kernel``); compiling a kernel into a new directory
+removes the older ones of that kernel (:func:`prune_stale`).
 """
 from __future__ import annotations
 
@@ -116,6 +118,17 @@ def source_files(fn: Callable) -> list[Path]:
     return sorted(files)
 
 
+def kernel_identity(fn: Callable, signature: Any = None) -> str:
+    """What a compiled twin is, whatever its sources say: the kernel, the hooks
+    of a variant and the signature (two cache directories of one identity are
+    two versions of the same code)."""
+    hooks: list[str] = []
+    for f in _closure(fn):
+        hooks += [f"{f.__qualname__}:{n}={h.__module__}.{h.__qualname__}"
+                  for n, h in _KERNELS.get(f, ())]
+    return repr((f"{fn.__module__}.{fn.__qualname__}", sorted(hooks), str(signature)))
+
+
 def source_digest(fn: Callable, signature: Any = None) -> str:
     """A digest of what the compiled code of ``fn`` depends on: every ``.py``
     file of the packages of ``fn`` and of the kernels it calls, the hooks of
@@ -129,6 +142,37 @@ def source_digest(fn: Callable, signature: Any = None) -> str:
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     digest.update(repr((sorted(hooks), str(signature))).encode())
     return digest.hexdigest()[:16]
+
+
+IDENTITY_FILE = "kernel"  # in each jit-<digest> directory: its kernel_identity
+
+
+def prune_stale(cache_dir: Path, identity: str) -> list[Path]:
+    """Mark ``cache_dir`` as holding ``identity`` and remove the other
+    ``jit-*`` directories beside it that hold the same identity (compiled from
+    older sources: an edit would otherwise leave one directory per version).
+    A directory another version is still loading from is only a cache: that
+    process compiles again, or falls back to Python with one warning."""
+    import shutil
+
+    removed: list[Path] = []
+    with contextlib.suppress(OSError):
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        (cache_dir / IDENTITY_FILE).write_text(identity)
+        for other in cache_dir.parent.glob("jit-*"):
+            if other == cache_dir or not other.is_dir():
+                continue
+            try:
+                same = (other / IDENTITY_FILE).read_text() == identity
+            except OSError:
+                continue  # unmarked (an older release's layout): left alone
+            if same:
+                shutil.rmtree(other, ignore_errors=True)
+                removed.append(other)
+    if removed:
+        log.info("removed %d stale compiled-code cache(s) of %s", len(removed),
+                 identity.split("'")[1])
+    return removed
 
 
 def _cache_base(fn: Callable) -> Path:
@@ -197,7 +241,11 @@ def compiled(fn: Callable, signature: Callable[[Any], Any] | None = None) -> Any
         try:
             sig = signature(numba) if signature is not None else None
             base = _cache_base(fn)
-            twin = _compile(fn, sig, numba, base / f"jit-{source_digest(fn, sig)}")
+            cache_dir = base / f"jit-{source_digest(fn, sig)}"
+            fresh = not (cache_dir / IDENTITY_FILE).is_file()
+            twin = _compile(fn, sig, numba, cache_dir)
+            if fresh:
+                prune_stale(cache_dir, kernel_identity(fn, sig))
         except Exception as exc:  # noqa: BLE001 - any compiler or cache failure
             log.warning("numba cannot compile %s (%s: %s); using the pure-Python path",
                         fn.__qualname__, type(exc).__name__, exc)

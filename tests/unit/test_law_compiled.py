@@ -264,3 +264,51 @@ def test_specialise_refuses_a_hook_the_kernel_does_not_call():
 
     with pytest.raises(ValueError, match="calls no 'nothing'"):
         jit.specialise(base, "bad", nothing=base)
+
+
+def test_a_new_cache_directory_removes_the_older_ones_of_its_kernel(tmp_path):
+    """One jit-<digest> directory per kernel and signature: compiling from
+    edited sources removes the directory of the older sources, and only it."""
+    def make(name: str, identity: str | None) -> Path:
+        folder = tmp_path / name
+        (folder / "sub").mkdir(parents=True)
+        (folder / "sub" / "index.nbi").write_bytes(b"x")
+        if identity is not None:
+            (folder / jit.IDENTITY_FILE).write_text(identity)
+        return folder
+
+    old = make("jit-0000000000000001", "('pkg.entry', [], 'sig')")
+    other_kernel = make("jit-0000000000000002", "('pkg.other', [], 'sig')")
+    other_signature = make("jit-0000000000000003", "('pkg.entry', [], 'sig2')")
+    unmarked = make("jit-0000000000000004", None)
+    not_ours = make("numba-cache", "('pkg.entry', [], 'sig')")
+    new = tmp_path / "jit-0000000000000005"
+    removed = jit.prune_stale(new, "('pkg.entry', [], 'sig')")
+    assert removed == [old] and not old.exists()
+    assert all(p.is_dir() for p in (other_kernel, other_signature, unmarked, not_ours))
+    assert (new / jit.IDENTITY_FILE).read_text() == "('pkg.entry', [], 'sig')"
+
+
+def test_compiling_marks_its_cache_directory_with_the_kernel(tmp_path, monkeypatch):
+    numba = pytest.importorskip("numba")
+    if jit.jit_disabled():
+        pytest.skip("HIL_NO_JIT is set")
+    from numba.core import config
+
+    monkeypatch.setattr(config, "CACHE_DIR", str(tmp_path))
+    folder = tmp_path / "pkg_marked"
+    folder.mkdir()
+    (folder / "__init__.py").write_text("")
+    (folder / "k.py").write_text(
+        "from hil.common.jit import kernel\n@kernel\ndef halve(x):\n    return 0.5 * x\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from pkg_marked.k import halve
+
+    def sig(nb):
+        return nb.float64(nb.float64)
+
+    twin = jit.compiled(halve, sig)
+    assert twin is not None and twin(3.0) == 1.5
+    marked = [p for p in tmp_path.glob("jit-*") if (p / jit.IDENTITY_FILE).is_file()]
+    assert [p.name for p in marked] == [f"jit-{jit.source_digest(halve, sig(numba))}"]
+    assert (marked[0] / jit.IDENTITY_FILE).read_text() == jit.kernel_identity(halve, sig(numba))
