@@ -14,7 +14,7 @@ from typing import Any
 
 from hil import __version__
 from hil.common.cliargs import OneLineErrorParser
-from hil.common.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, HilError
+from hil.common.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_USAGE, HilError, interrupted
 
 logger = logging.getLogger(__name__)
 
@@ -164,13 +164,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"{name}: {_one_line(exc)}", file=sys.stderr)
         return exc.exit_status
-    except KeyboardInterrupt:
-        if args.debug:
+    except BaseException as exc:
+        if args.debug or isinstance(exc, (SystemExit, GeneratorExit)):
             raise
-        print(f"{name}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as exc:  # noqa: BLE001 - the one handler: one line, or --debug
-        if args.debug:
+        if interrupted(exc):
+            from hil.common.process import forget_caught_interrupt
+
+            forget_caught_interrupt()
+            print(f"{name}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        if not isinstance(exc, Exception):
             raise
         logger.debug("%s failed", name, exc_info=True)
         print(f"{name}: internal error: {type(exc).__name__}: {_one_line(exc)} "

@@ -105,10 +105,16 @@ def run(args: argparse.Namespace) -> int:
         except (SpecError, SchedulerError, UsageError) as exc:
             print(f"hil sweep: error: {exc}", file=sys.stderr)
             return 2
-    except KeyboardInterrupt:
+    except BaseException as exc:
+        from hil.common.errors import EXIT_INTERRUPTED, interrupted
+        from hil.common.process import forget_caught_interrupt
+
+        if not interrupted(exc) or getattr(args, "debug", False):
+            raise
+        forget_caught_interrupt()
         print("hil sweep: interrupted; the runs done so far are in the journal, run the same "
               "command again to resume", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     rate = f", {outcome.ran / outcome.wall_s:.2f} runs/s" if outcome.ran and outcome.wall_s else ""
     print(f"{spec.name}: {outcome.n_runs} runs ({outcome.n_points} points), {outcome.ran} run now "
           f"on {outcome.backend} in {outcome.wall_s:.1f} s{rate}, {outcome.reused} from the "

@@ -54,3 +54,16 @@ class RunFailedError(HilError, RuntimeError):
     """A run that did not reach its purpose (exit 1)."""
 
     exit_status = EXIT_FAILED
+
+
+def interrupted(exc: BaseException) -> bool:
+    """A KeyboardInterrupt, or an error Python raised because of one (a Ctrl-C
+    while a class is created comes out as RuntimeError("Error calling
+    __set_name__ ...") with the interrupt as its cause)."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__  # type: ignore[assignment]
+    return False

@@ -11,6 +11,19 @@ from typing import Any, Iterator
 from hil.common.errors import HilError
 
 
+def forget_caught_interrupt() -> None:
+    """Call once a Ctrl-C has been handled for good. CPython 3.11 sets a
+    process-wide flag when a KeyboardInterrupt leaves a nested run of code
+    (an import, a C extension calling back) and does not clear it when Python
+    code catches the exception further out; at exit the interpreter then sends
+    itself SIGINT (exit status -2) instead of returning the status the handler
+    chose. A no-op where the interpreter has no such flag."""
+    import ctypes
+
+    with contextlib.suppress(AttributeError, OSError, ValueError):
+        ctypes.c_int.in_dll(ctypes.pythonapi, "_Py_UnhandledKeyboardInterrupt").value = 0
+
+
 @contextlib.contextmanager
 def sigint_deferred() -> Iterator[None]:
     """A SIGINT that arrives inside is handled on the way out, by the handler

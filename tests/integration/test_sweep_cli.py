@@ -14,7 +14,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +21,7 @@ import pytest
 from hil.cli import main
 from hil.sweep.execute import Journal
 from hil.sweep.table import TIMING_COLUMNS, read_table
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -117,15 +117,6 @@ def test_local_cluster_equals_serial_bit_for_bit(serial, tmp_path, monkeypatch):
     for address in [listening["scheduler"], *listening["workers"], *listening["nannies"]]:
         assert address.startswith("tcp://127.0.0.1:"), address
     assert "local Dask cluster (2 processes)" in (out / "summary.md").read_text()
-
-
-def wait_until(predicate, timeout_s: float, step_s: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
 
 
 def free_port() -> int:
@@ -356,5 +347,5 @@ def test_ctrl_c_while_the_local_cluster_starts(tmp_path):
     out = tmp_path / "out"
     process = sweep_process(spec, out, "--workers", "2")
     _, stderr = interrupt(process, (out / "spec.json").exists)  # written before the cluster
-    assert process.returncode == 130
+    assert process.returncode == 130, stderr
     assert stderr.splitlines() == [INTERRUPTED], stderr
