@@ -243,6 +243,41 @@ def failed_row(task: Any, error: str) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- signals
+class DropSyncCancelNameError(logging.Filter):
+    """Drops the one error distributed's ``sync()`` logs when a Ctrl-C lands
+    before its future exists: its ``cancel`` callback reads the unassigned
+    ``future`` (a NameError in distributed/utils.py, logged by the event loop
+    that runs the callback). The interrupt itself is handled by the sweep:
+    the record says nothing a user can act on. Every other record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        exc = record.exc_info[1] if record.exc_info else None
+        if not isinstance(exc, NameError) or exc.__traceback__ is None:
+            return True
+        tb = exc.__traceback__
+        while tb.tb_next is not None:
+            tb = tb.tb_next
+        code = tb.tb_frame.f_code
+        return not (code.co_name == "cancel"
+                    and Path(code.co_filename).parts[-2:] == ("distributed", "utils.py"))
+
+
+#: the loggers an event loop reports a failed callback on (tornado's, asyncio's)
+CALLBACK_LOGGERS = ("tornado.application", "asyncio")
+
+
+@contextlib.contextmanager
+def sync_cancel_bug_dropped() -> Iterator[None]:
+    filters = [(logging.getLogger(name), DropSyncCancelNameError()) for name in CALLBACK_LOGGERS]
+    for logger, f in filters:
+        logger.addFilter(f)
+    try:
+        yield
+    finally:
+        for logger, f in filters:
+            logger.removeFilter(f)
+
+
 @contextlib.contextmanager
 def quiet_dask() -> Iterator[None]:
     """distributed's, tornado's and asyncio's logging off (a shutdown after an interrupt)."""
@@ -379,6 +414,7 @@ def dask_client(scheduler: str | None = None, workers: int = 2, dashboard: bool 
     except ImportError as exc:  # pragma: no cover - a dependency of the project
         raise SchedulerError(f"dask.distributed is not installed: {exc}") from exc
     stack = contextlib.ExitStack()
+    stack.enter_context(sync_cancel_bug_dropped())  # closed last, after the client
     client = None
     if not scheduler:
         # multiprocessing's resource tracker unblocks SIGINT in the thread that
