@@ -35,6 +35,9 @@ WAITING = "waiting"
 ARMING = "arming"
 ACTIVE = "active"
 SAFE = "safe"
+#: the fault of a safe state the controller asked for (its stop sequence: end of
+#: a run, Ctrl-C): the outputs are the same as after a fault, but nothing went wrong
+PLANNED_STOP = "controller_stopping"
 
 
 class HeartbeatSupervisor:
@@ -130,7 +133,7 @@ class HeartbeatSupervisor:
 
     @staticmethod
     def _stop_fault(mode: str) -> str:
-        return "controller_fault" if mode == "fault" else "controller_stopping"
+        return "controller_fault" if mode == "fault" else PLANNED_STOP
 
     def on_command(self, now_s: float, command: str) -> str | None:
         """A valid command value arrived. In ``arming`` it counts as fresh;

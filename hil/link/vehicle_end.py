@@ -39,7 +39,7 @@ from hil.common.validity import (IMPLAUSIBLE, INVALID, OKSOMELOST, MessageValidi
 from hil.common.secoc import SecOcKey
 from hil.link.controller_end import COMMANDS
 from hil.link.secoc import SecOcConfig, VehicleSecurity
-from hil.link.supervision import ARMING, SAFE, HeartbeatSupervisor
+from hil.link.supervision import ARMING, PLANNED_STOP, SAFE, HeartbeatSupervisor
 
 logger = logging.getLogger(__name__)
 
@@ -240,7 +240,11 @@ class VehicleEnd:
             for frame_id in self._commands:
                 self.validity[frame_id].reset()
         sup = self.supervisor
-        if entered == SAFE:
+        if entered == SAFE and sup.fault == PLANNED_STOP:
+            # the controller's own stop sequence (end of run, Ctrl-C): expected, not a fault
+            logger.info("%s stopped at t=%.3f s: the controller's planned stop (safe state "
+                        "until the controller re-arms)", self.port.node, now_s)
+        elif entered == SAFE:
             logger.warning("%s SAFE STATE at t=%.3f s: fault %s, until the controller re-arms",
                            self.port.node, now_s, sup.fault)
         else:

@@ -44,6 +44,9 @@ MAX_VEHICLES = 64  # benches shown; a further one takes the place of the least r
 MAX_BUSLOAD_WINDOWS = 8  # distinct bus-load window lengths kept per bench
 MAX_TRIGGER_TIMES = 20_000  # event times kept per command (4 kHz for 5 s)
 SHOWN_CHARS = 60  # longest string shown from a sample
+#: PlantStatus.Fault of the controller's planned stop (hil.link.supervision.PLANNED_STOP;
+#: the telemetry layer does not import the link, a test keeps the two equal)
+PLANNED_STOP = "controller_stopping"
 
 
 @dataclass
@@ -193,8 +196,15 @@ class MonitorModel:
             return (None, {}) if entry is None else (now - entry[0], entry[1])
 
         age_all = now - view.last_rx
+        _, last_hb = get("heartbeat")
+        _, last_status = get("status")
+        # the controller's stop sequence: its last heartbeats say "stopping" and the
+        # plant latches with fault controller_stopping; silence after it is the end
+        stopped = last_hb.get("mode") == "stopping" or (
+            last_status.get("fault") == PLANNED_STOP and bool(last_status.get("safe_state")))
         flag = "LIVE" if age_all < STALE_S else (
             "STALE: no live sample yet" if not math.isfinite(age_all)
+            else f"STOPPED {age_all:.1f} s ago" if stopped
             else f"STALE: nothing for {age_all:.1f} s")
         out = [f"── {name} ── {flag}" + (
             f"  ({view.invalid} invalid samples: {_counts(view.rejected)})"
@@ -243,14 +253,18 @@ class MonitorModel:
         age, hb = get("heartbeat")
         if hb:
             lost = age is not None and age > HEARTBEAT_LOST_S
+            verdict = ("stopped" if hb.get("mode") == "stopping" else "LOST") if lost else "ok"
             out.append(f"  heartbeat {_s(hb.get('mode'))}  armed="
                        f"{'yes' if hb.get('armed') else 'no'}"
-                       f"  {_s(hb.get('trigger_mode'))}  age {_age(age)}  "
-                       f"{'LOST' if lost else 'ok'}")
+                       f"  {_s(hb.get('trigger_mode'))}  age {_age(age)}  {verdict}")
         else:
             out.append("  heartbeat -")
         age, status = get("status")
-        if status:
+        if status and status.get("safe_state") and status.get("fault") == PLANNED_STOP:
+            out.append(f"  plant     stopped (the controller's planned stop; safe state until "
+                       f"it re-arms)  rejected={status.get('rejected_frames')}"
+                       f"  overruns={status.get('overruns')}  ({_age(age)})")
+        elif status:
             out.append(f"  plant     safe_state={'YES' if status.get('safe_state') else 'no'}"
                        f"  fault={_s(status.get('fault'))}"
                        f"  rejected={status.get('rejected_frames')}"

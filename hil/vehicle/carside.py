@@ -201,7 +201,10 @@ class CarSide:
     def _disengage(self, t_s: float, reason: str) -> None:
         self.active = False
         self.disengage_reason = reason
-        logger.warning("car side: disengaged %s at t=%.3f s: %s", self.platform, t_s, reason)
+        # the link's own end logs why it stopped applying commands (INFO for the
+        # controller's planned stop, WARNING for a fault); the car's blockers are ours
+        log = logger.info if reason == "link_disengaged" else logger.warning
+        log("car side: disengaged %s at t=%.3f s: %s", self.platform, t_s, reason)
 
     def _send(self, t_s: float, frames: list[CanFrame]) -> list[can.Message]:
         out = []

@@ -175,3 +175,28 @@ def test_empty_run_summary_is_valid() -> None:
     out = RunSummary().as_dict()
     assert out["samples"] == 0 and out["distance_error_rms_m"] is None
     assert schema.errors("run/summary", {**out, "wall_time_s": 0.0, "seq": 0}) == []
+
+
+def test_monitor_says_stopped_after_a_planned_stop() -> None:
+    """The controller's stop sequence (heartbeat "stopping", the plant latched with
+    fault controller_stopping) then silence: the end of a run, not a fault."""
+    from hil.link.supervision import PLANNED_STOP
+    from hil.telemetry import monitor
+
+    assert monitor.PLANNED_STOP == PLANNED_STOP  # one name on both sides of the layers
+    model = MonitorModel()
+    feed(model, "heartbeat", {"mode": "stopping", "armed": False, "trigger_mode": "event"}, 1.0)
+    feed(model, "status", {"safe_state": True, "fault": "controller_stopping",
+                           "rejected_frames": 0, "overruns": 0}, 1.0)
+    text = "\n".join(model.render(4.0))
+    assert "── b1 ── STOPPED 3.0 s ago" in text
+    assert "age 3.0 s  stopped" in text
+    assert "plant     stopped (the controller's planned stop" in text
+    assert "LOST" not in text and "STALE" not in text and "safe_state=YES" not in text
+    # a real fault after the same silence still reads as one
+    model = MonitorModel()
+    feed(model, "heartbeat", {"mode": "running", "armed": True, "trigger_mode": "event"}, 1.0)
+    feed(model, "status", {"safe_state": True, "fault": "heartbeat_lost",
+                           "rejected_frames": 0, "overruns": 0}, 1.0)
+    text = "\n".join(model.render(4.0))
+    assert "STALE: nothing for 3.0 s" in text and "LOST" in text and "safe_state=YES" in text
