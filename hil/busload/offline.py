@@ -17,8 +17,11 @@ Definitions (documented in docs/busload.md):
   its nominal length.
 * error frames are counted (``error_frames``) and carry no bits; CAN FD
   frames are rejected with ``FrameLengthError`` (never counted wrong).
-* TST (total sampling/transmission times, the paper's Table 3) of a command
-  message class = number of its frames in the log.
+* TST (total sampling/transmission times, the paper's Table 3): the law's
+  transmissions, defined once in :mod:`hil.common.transmissions`. With the
+  run's ``triggers.csv`` (:attr:`Analysis.transmissions`, set for a run
+  folder) the stop frame and arming re-sends are told apart from the TST;
+  a bare log only has its command frames (``tst.definition`` says which).
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ import numpy as np
 from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from .logfile import candump_truncation, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
+from hil.common.transmissions import (COMMANDS, CommandTransmissions, time_triggered_tst)
 from hil.common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_ID_MAX,
                                  FrameLengthError, frame_lengths_array)
 
@@ -45,7 +49,7 @@ MAX_GAP_WINDOWS = 1000
 MAX_FILLED_PER_FRAME = 10  # empty windows listed, at most, per frame of the log
 MAX_JUMPS_LISTED = 20  # timestamp jumps kept (the longest), besides their count
 PAPER_TST = {"traction": 163, "steering": 357}  # paper Table 3, ET-ACC, 50 s
-JSON_SCHEMA_VERSION = 2  # of busload.json / hil busload --json (see docs/busload.md)
+JSON_SCHEMA_VERSION = 3  # of busload.json / hil busload --json (see docs/busload.md)
 PAPER_TIME_TRIGGERED_TST = 5000  # paper Table 3: 50 s / 0.01 s
 _PAD = [bytes(8 - k) for k in range(9)]
 
@@ -180,6 +184,10 @@ class Analysis:
     # first window length, or beyond the budget of MAX_FILLED_PER_FRAME a frame)
     timestamp_jumps: list[dict[str, float]] = field(default_factory=list)  # the longest
     timestamp_jump_count: int = 0
+    # a run folder's triggers.csv (TST apart from the stop frame and re-sends) and the
+    # duration it ran (run.json); None for a bare log
+    transmissions: CommandTransmissions | None = None
+    run_duration_s: float | None = None
 
     # ---------------------------------------------------------------- derived
 
@@ -195,16 +203,43 @@ class Analysis:
             return 0.0
         return float(bits.max() / (self.bitrate * window_s))
 
+    def with_run(self, transmissions: CommandTransmissions | None,
+                 run_duration_s: float | None) -> "Analysis":
+        """This analysis told what its run sent (a run folder's triggers.csv) and
+        how long it ran (run.json ``duration_s``)."""
+        self.transmissions = transmissions
+        self.run_duration_s = run_duration_s
+        return self
+
+    def tst(self, command: str) -> int:
+        """TST of ``command``: the law's transmissions with the run's triggers.csv,
+        else every frame of its message class in the log."""
+        if self.transmissions is not None:
+            return self.transmissions.tst(command)
+        return int(self.by_class[command]["frames"])
+
+    def command_instants(self, command: str) -> np.ndarray:
+        """The TST instants (scenario time) with triggers.csv, else the frames'
+        timestamps."""
+        if self.transmissions is not None:
+            return self.transmissions.trigger_times_s[command]
+        return self.event_times[command]
+
     def interevent_s(self, message_class: str) -> np.ndarray:
+        if self.transmissions is not None and message_class in COMMANDS:
+            return self.transmissions.inter_event_s(message_class)
         return np.diff(self.event_times[message_class])
 
     def time_triggered_count(self) -> int:
-        """Frames a time-triggered command would send in this run (one per 10 ms sample).
+        """TST of a time-triggered command in this run (one per 10 ms sample).
 
-        An explicit duration is the run length: round(d / Ts) samples. A duration
-        from the timestamps spans first to last frame, one sample period fewer:
-        round(d / Ts) + 1 samples.
+        With the run's duration (a run folder): :func:`time_triggered_tst` of it
+        (50 s -> 5000). An explicit duration is the run length: round(d / Ts)
+        samples. A duration from the timestamps spans first to last frame, one
+        sample period fewer: round(d / Ts) + 1 samples.
         """
+        if self.run_duration_s is not None:
+            return time_triggered_tst(self.run_duration_s)
         samples = int(round(self.duration_s / SAMPLE_PERIOD_S))
         return samples + 1 if self.duration_source == "timestamps" and self.frames else samples
 
@@ -249,9 +284,19 @@ class Analysis:
             "by_id": self.by_id,
             "by_class": self.by_class,
             "error_frames": self.error_frames,
+            # 3: TST is the law's transmissions when the run's triggers.csv is known
+            # ("definition"), the stop frame and re-sends apart; the run's duration
             "tst": {
-                "traction": self.by_class["traction"]["frames"],
-                "steering": self.by_class["steering"]["frames"],
+                "definition": "law_triggers" if self.transmissions is not None
+                else "bus_frames",
+                "traction": self.tst("traction"),
+                "steering": self.tst("steering"),
+                "command_frames": {c: self.by_class[c]["frames"] for c in COMMANDS},
+                "stop_frames": None if self.transmissions is None else
+                {c: self.transmissions.stop_frames(c) for c in COMMANDS},
+                "arming_frames": None if self.transmissions is None else
+                {c: self.transmissions.arming_frames(c) for c in COMMANDS},
+                "run_duration_s": self.run_duration_s,
                 "time_triggered_same_duration": self.time_triggered_count(),
                 "paper_et_acc": dict(PAPER_TST),
                 "paper_time_triggered": PAPER_TIME_TRIGGERED_TST,
@@ -431,6 +476,7 @@ def compare(event: Analysis, periodic: Analysis) -> dict[str, Any]:
     commands = [event.by_class[c]["bits"] for c in ("traction", "steering")]
     commands_p = [periodic.by_class[c]["bits"] for c in ("traction", "steering")]
     out["commands_bits"] = saving(sum(commands), sum(commands_p))
+    out["tst"] = {c: saving(event.tst(c), periodic.tst(c)) for c in COMMANDS}
     return out
 
 

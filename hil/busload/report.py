@@ -2,7 +2,9 @@
 
 ``write_report([analysis, ...], labels, out_dir)`` writes ``busload.md``,
 ``busload.json``, ``interevent.png`` (inter-event times of T and δ, like the
-paper's Figures 5 and 12) and ``load_over_time.png`` into ``out_dir``.
+paper's Figures 5 and 12; in a run folder its one ``inter_event.png``) and
+``load_over_time.png`` into ``out_dir``. TST and the stop frame are defined
+once in :mod:`hil.common.transmissions`.
 ``write_run_report(run_dir, bitrate, compare_dir=None)`` is the entry point
 for ``hil run``: it analyses ``run_dir/bus.log`` (and ``compare_dir/bus.log``,
 the periodic baseline) and writes the report into ``run_dir``.
@@ -25,9 +27,13 @@ from .classes import MESSAGE_CLASSES, other
 from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
                       analyse, compare, load_frames)
 from hil.common.errors import InputError
+from hil.common.transmissions import plot_inter_event as plot_transmissions
+from hil.common.transmissions import read_transmissions
 
 logger = logging.getLogger(__name__)
 
+#: the inter-event figure of a run folder (one file: the run's TST, with its baseline)
+RUN_INTEREVENT = "inter_event.png"
 BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc", "bus.mf4")
 CLASS_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
                   "heartbeat": "controller heartbeat", "state": "plant state",
@@ -44,6 +50,11 @@ def _num(value: Any) -> str:
     return f"{value:,}" if isinstance(value, int) else str(value)
 
 
+def _duration(a: Analysis) -> float:
+    """The run's duration (run.json) when known, else the log's."""
+    return a.duration_s if a.run_duration_s is None else a.run_duration_s
+
+
 def _fixed(value: float | None, digits: int = 1) -> str:
     return "n/a" if value is None else f"{value:,.{digits}f}"
 
@@ -57,45 +68,17 @@ def _saving_cell(entry: dict[str, Any]) -> str:
 
 
 def plot_interevent(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
-    """Inter-event times of T and δ: over time (left) and histogram (right)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), constrained_layout=True)
-    all_dt = [a.interevent_s(ch) for _, a in runs for ch in ("traction", "steering")]
-    longest = max([float(dt.max()) for dt in all_dt if dt.size] + [SAMPLE_PERIOD_S * 2])
-    bins = np.geomspace(SAMPLE_PERIOD_S / 2, longest * 1.5, 40)
-    for row, (command, symbol) in enumerate((("traction", "T"), ("steering", "δ"))):
-        ax_t, ax_h = axes[row]
-        # later runs (the periodic baseline) drawn first, so the event run stays in front
-        for k, (label, analysis) in reversed(list(enumerate(runs))):
-            times = analysis.event_times[command]
-            dt = np.diff(times)
-            if dt.size == 0:
-                continue
-            t0 = analysis.first_s or 0.0
-            ax_t.vlines(times[1:] - t0, 0, dt, color=f"C{k}", lw=0.8,
-                        label=f"{label} ({times.size} frames)")
-            ax_t.plot(times[1:] - t0, dt, ".", color=f"C{k}", ms=2.5)
-            ax_h.hist(dt, bins=bins, histtype="step", lw=1.5, color=f"C{k}", log=True,
-                      label=f"{label} ({dt.size} intervals)")
-        ax_t.axhline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8)
-        ax_h.axvline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8,
-                     label=f"time-triggered {SAMPLE_PERIOD_S * 1000:.0f} ms")
-        ax_t.set_title(f"inter-event times of {symbol} ({command} frames on the bus)")
-        ax_t.set_xlabel("time since first frame of the run [s]")
-        ax_t.set_ylabel("inter-event time [s]")
-        ax_t.legend(fontsize=8, loc="upper right")
-        ax_h.set_xscale("log")
-        ax_h.set_title(f"histogram of {symbol} inter-event times")
-        ax_h.set_xlabel("inter-event time [s] (log scale)")
-        ax_h.set_ylabel("count (log scale)")
-        ax_h.legend(fontsize=8, loc="upper right")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    """Inter-event times of T and δ (:func:`hil.common.transmissions.plot_inter_event`):
+    of the TST instants when the runs' triggers.csv is known, else of the
+    command frames in the logs."""
+    known = all(a.transmissions is not None for _, a in runs)
+    what = "TST: the law's triggers" if known else "command frames on the bus"
+    origin = 0.0 if known else min((a.first_s for _, a in runs if a.first_s is not None),
+                                   default=0.0)
+    return plot_transmissions(
+        [(label, {c: a.command_instants(c) for c in ("traction", "steering")})
+         for label, a in runs], path, what=what, origin_s=origin,
+        time_label="t [s]" if known else "time since the log's first frame [s]")
 
 
 def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Path:
@@ -213,22 +196,45 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
 
     lines += _authentication_lines(runs, comparison)
 
-    lines += ["## Transmissions of the commands (paper Table 3)", "",
-              "TST = number of command frames on the bus. Time-triggered = one frame per "
-              f"{SAMPLE_PERIOD_S * 1000:.0f} ms sample over the same duration.", "",
-              "| | duration [s] | TST-T | TST-δ |", "|---|---:|---:|---:|"]
-    for label, a in runs:
-        lines.append(f"| {label} (this log) | {a.duration_s:.2f} | "
-                     f"{a.by_class['traction']['frames']:,} | "
-                     f"{a.by_class['steering']['frames']:,} |")
-    lines.append(f"| time-triggered, same duration as {runs[0][0]} | {first.duration_s:.2f} | "
-                 f"{first.time_triggered_count():,} | {first.time_triggered_count():,} |")
-    lines.append(f"| paper, ET-ACC | 50 | {PAPER_TST['traction']} | {PAPER_TST['steering']} |")
+    lines += ["## Transmissions of the commands (paper Table 3)", ""]
+    known = all(a.transmissions is not None for _, a in runs)
+    if known:
+        lines += ["TST = the law's transmissions (triggers.csv kind `trigger`; the same as "
+                  "metrics.json `tst_t`/`tst_delta`). The bus also carries the *stop frame* "
+                  "(the neutral T = 0 N that ends a run, kind `neutral`) and arming re-sends "
+                  "(kind `arming`): they count in the bits above, not in TST. "
+                  "Time-triggered = one transmission per "
+                  f"{SAMPLE_PERIOD_S * 1000:.0f} ms sample over the run's duration.", "",
+                  "| | duration [s] | TST-T | TST-δ | command frames T / δ | of which stop "
+                  "frames T / δ | arming re-sends T / δ |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for label, a in runs:
+            tr = a.transmissions
+            lines.append(f"| {label} | {_duration(a):.2f} | {a.tst('traction'):,} | "
+                         f"{a.tst('steering'):,} | {a.by_class['traction']['frames']:,} / "
+                         f"{a.by_class['steering']['frames']:,} | "
+                         f"{tr.stop_frames('traction')} / {tr.stop_frames('steering')} | "
+                         f"{tr.arming_frames('traction')} / {tr.arming_frames('steering')} |")
+    else:
+        lines += ["TST = command frames in the log (no triggers.csv beside it: a run's stop "
+                  "frame and any arming re-sends are included; inside a run folder the "
+                  "report tells them apart). Time-triggered = one frame per "
+                  f"{SAMPLE_PERIOD_S * 1000:.0f} ms sample over the same duration.", "",
+                  "| | duration [s] | TST-T | TST-δ |", "|---|---:|---:|---:|"]
+        for label, a in runs:
+            lines.append(f"| {label} (this log) | {_duration(a):.2f} | {a.tst('traction'):,} | "
+                         f"{a.tst('steering'):,} |")
+    blank = " | | |" if known else ""
+    lines.append(f"| time-triggered, same duration as {runs[0][0]} | {_duration(first):.2f} | "
+                 f"{first.time_triggered_count():,} | {first.time_triggered_count():,} |{blank}")
+    lines.append(f"| paper, ET-ACC | 50 | {PAPER_TST['traction']} | {PAPER_TST['steering']} |"
+                 f"{blank}")
     lines.append(f"| paper, time-triggered | 50 | {PAPER_TIME_TRIGGERED_TST:,} | "
-                 f"{PAPER_TIME_TRIGGERED_TST:,} |")
+                 f"{PAPER_TIME_TRIGGERED_TST:,} |{blank}")
     lines.append("")
 
     lines += ["## Inter-event times", "",
+              ("Between consecutive TST instants (the law's triggers)." if known else
+               "Between consecutive command frames in the log."), "",
               "| run | command | intervals | min [s] | median [s] | mean [s] | max [s] |",
               "|---|---|---:|---:|---:|---:|---:|"]
     for label, a in runs:
@@ -310,8 +316,12 @@ def report_json(runs: Sequence[tuple[str, Analysis]],
 
 
 def write_report(analyses: Sequence[Analysis], labels: Sequence[str], out_dir: str | Path,
-                 plots: bool = True) -> Path:
-    """Write busload.md, busload.json and the PNGs into ``out_dir``; return the .md path."""
+                 plots: bool = True, interevent: str = "interevent.png",
+                 draw_interevent: bool = True) -> Path:
+    """Write busload.md, busload.json and the PNGs into ``out_dir``; return the .md path.
+
+    ``interevent``: the inter-event figure's file name; ``draw_interevent=False``
+    links an existing one (a run folder's ``inter_event.png``) without drawing it."""
     if not analyses:
         raise ValueError("no analysis to report")
     if len(labels) < len(analyses):
@@ -322,7 +332,10 @@ def write_report(analyses: Sequence[Analysis], labels: Sequence[str], out_dir: s
     comparison = compare(analyses[0], analyses[1]) if len(analyses) > 1 else None
     figures: dict[str, str] = {}
     if plots:
-        figures["interevent"] = plot_interevent(runs, out / "interevent.png").name
+        if draw_interevent:
+            plot_interevent(runs, out / interevent)
+        if (out / interevent).is_file():
+            figures["interevent"] = interevent
         figures["load_over_time"] = plot_load_over_time(runs, out / "load_over_time.png").name
     (out / "busload.json").write_text(json.dumps(report_json(runs, comparison), indent=1))
     md = out / "busload.md"
@@ -382,8 +395,31 @@ def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path 
         for table, fallback in zip(tables, ("run", "baseline")):
             label = detect_trigger_mode(table) or fallback
             labels.append(label if label not in labels else f"{label} ({fallback})")
-    analyses = [analyse(table, bitrate, mode=mode) for table in tables]
-    return write_report(analyses, list(labels)[:len(analyses)], run_dir, plots=plots)
+    analyses = [analyse(table, bitrate, mode=mode).with_run(*run_transmissions(folder))
+                for table, folder in zip(tables, [run_dir, compare_dir])]
+    # the run folder's one inter-event figure (hil.runner.finalize draws the run's own;
+    # with a baseline it is drawn again, both runs on it)
+    figure = Path(run_dir) / RUN_INTEREVENT
+    return write_report(analyses, list(labels)[:len(analyses)], run_dir, plots=plots,
+                        interevent=RUN_INTEREVENT,
+                        draw_interevent=compare_dir is not None or not figure.is_file())
+
+
+def run_transmissions(run_dir: str | Path | None) -> tuple[Any, float | None]:
+    """(CommandTransmissions, duration_s) of a run folder from its triggers.csv and
+    run.json; (None, None) for what is not a run folder (a bare log's folder).
+    A triggers.csv that does not read raises ValueError naming it."""
+    if run_dir is None or not (Path(run_dir) / "triggers.csv").is_file():
+        return None, None
+    run_dir = Path(run_dir)
+    duration = None
+    try:
+        info = json.loads((run_dir / "run.json").read_text())
+        value = info.get("duration_s")
+        duration = float(value) if isinstance(value, (int, float)) else None
+    except (OSError, ValueError, AttributeError):
+        pass
+    return read_transmissions(run_dir), duration
 
 
 def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple[str, Path]],

@@ -112,7 +112,8 @@ def _run_offline(args: argparse.Namespace) -> int:
     from hil.common.framelen import FrameLengthError
     from hil.busload.logfile import LogFileError
     from hil.busload.offline import analyse, compare, load_frames
-    from hil.busload.report import render_markdown, report_json, write_report
+    from hil.busload.report import (BUS_LOG_NAMES, render_markdown, report_json,
+                                    run_transmissions, write_report)
 
     labels = [s.strip() for s in args.labels.split(",") if s.strip()]
     while len(labels) < len(args.logs):
@@ -123,8 +124,10 @@ def _run_offline(args: argparse.Namespace) -> int:
         try:
             table = load_frames(path, interface=args.interface_name)
             tables.append(table)
-            analyses.append(analyse(table, args.bitrate, mode=args.mode,
-                                    duration_s=args.duration))
+            analysis = analyse(table, args.bitrate, mode=args.mode, duration_s=args.duration)
+            if path.name in BUS_LOG_NAMES:  # a run folder's link log: TST from its triggers.csv
+                analysis.with_run(*run_transmissions(path.parent))
+            analyses.append(analysis)
         except FileNotFoundError as exc:
             return _fail(str(exc))
         except LogFileError as exc:  # truncated, damaged, or not a log: names the file

@@ -282,6 +282,7 @@ def run(args: argparse.Namespace) -> int:
     if args.compare_with and not args.no_busload:
         status = max(status, _compare_report(args, [args.out, *other_dirs]
                                              + ([compare_dir] if compare_dir else [])))
+    _print_closing_table(args, compare_dir)
     if stop():
         # a signal during the reports or the other runs: every folder written says so
         from hil.runner.finalize import mark_interrupted
@@ -292,6 +293,26 @@ def run(args: argparse.Namespace) -> int:
               "to the stop", file=sys.stderr)
         return 130
     return status
+
+
+def _print_closing_table(args: argparse.Namespace, compare_dir: Path | None) -> None:
+    """The run's indices (4 significant digits) and its saving against periodic."""
+    from hil.runner.summary import closing_table
+
+    def read(path: Path) -> dict | None:
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+
+    metrics = read(args.out / "metrics.json")
+    if not metrics or "error" in metrics:
+        return
+    periodic = read(compare_dir / "metrics.json") if compare_dir is not None else None
+    label = f"{args.controller} ({metrics.get('run', {}).get('trigger_mode') or 'event'})"
+    print(f"summary of {args.out}/ (metrics.json, busload.json; TST: the law's transmissions):")
+    print("\n".join("  " + line for line in closing_table(
+        metrics, read(args.out / "busload.json"), periodic, label)))
 
 
 def _busload_report(args: argparse.Namespace, compare_dir: Path | None) -> int:
@@ -509,15 +530,19 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
     vehicle_end = out / ("plant_summary.json" if (out / "plant_summary.json").exists()
                          else "gateway_summary.json")
     plant = json.loads(vehicle_end.read_text())
+    from hil.runner.summary import sig4
+
     keys = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
-    print("metrics: " + ", ".join(f"{k}={metrics.get(k)}" for k in keys if k in metrics))
+    print("metrics: " + ", ".join(f"{k}={sig4(metrics.get(k), grouping=False)}" for k in keys if k in metrics))
     end = plant.get("node", "plant")
     print(f"frames sent: controller {controller['frames_sent']}, {end} {plant['frames_sent']}; "
           f"{end} rejected {plant['rejected_total']}; controller fault {controller['fault']}")
     if args.car:
-        print(f"car {args.car}: engaged {metrics.get('car_engaged_fraction')}, estimator "
-              f"position RMS {metrics.get('estimator_position_rms_m')} m, heading RMS "
-              f"{metrics.get('estimator_heading_rms_rad')} rad, clamps {metrics.get('car_clamps')}")
+        clamps = ", ".join(f"{k}={sig4(v, grouping=False)}"
+                           for k, v in (metrics.get("car_clamps") or {}).items())
+        print(f"car {args.car}: engaged {sig4(metrics.get('car_engaged_fraction'))}, estimator "
+              f"position RMS {sig4(metrics.get('estimator_position_rms_m'))} m, heading RMS "
+              f"{sig4(metrics.get('estimator_heading_rms_rad'))} rad, clamps: {clamps}")
     print(f"wrote {out}/ ({info.get('mode')}, bus log, samples.csv, triggers.csv, metrics.json, "
           f"summaries{'' if args.no_plots else ', PNGs'}) in {info['wall_s']:.1f} s wall"
           + _phases_text(info.get("phases_s")))

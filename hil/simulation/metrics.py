@@ -49,6 +49,8 @@ import math
 
 import numpy as np
 
+from hil.common.transmissions import CommandTransmissions
+
 METRIC_KEYS = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta", "ct_s",
                "delta_chatter_rad", "delta_max_step_rad")
 CHATTER_FROM_S = 20.0  # first window start of delta_chatter_rad [s]
@@ -173,6 +175,7 @@ def compute_metrics(t_s, distance_error_m, heading_error_rad, traction_n, steeri
                          f"(run ends at {t[-1]} s)")
     w = weights[window]
     span = float(np.sum(w))
+    sent = CommandTransmissions.from_samples(t, flags["traction_sent"], flags["steering_sent"])
 
     def mean_abs(arr: np.ndarray) -> float:
         return float(np.sum(np.abs(arr[window]) * w) / span)
@@ -182,8 +185,9 @@ def compute_metrics(t_s, distance_error_m, heading_error_rad, traction_n, steeri
         "mte_psi_rad": mean_abs(wrap_angle(columns["heading_error_rad"])),  # MTE-ψ_e (72) [rad]
         "mci_t_n": mean_abs(columns["traction_n"]),  # MCI-T (72) [N]
         "mci_delta_rad": mean_abs(columns["steering_rad"]),  # MCI-δ (72) [rad]
-        "tst_t": int(np.count_nonzero(flags["traction_sent"])),  # TST-T, whole run
-        "tst_delta": int(np.count_nonzero(flags["steering_sent"])),  # TST-δ, whole run
+        # TST-T, TST-δ over the whole run: the law's transmissions (hil.common.transmissions)
+        "tst_t": sent.tst("traction"),
+        "tst_delta": sent.tst("steering"),
         "ct_s": None if ct_s is None else float(ct_s),  # wall-clock [s] (None: not measured)
         # smoothness of the applied δ (ours): 1 s peak-to-peak from 20 s, largest step from 10 s [rad]
         "delta_chatter_rad": peak_to_peak_max(t, columns["steering_rad"]),

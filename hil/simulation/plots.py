@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 
 from plant_emulator.model import VehicleParams, lumped_dynamics  # noqa: E402
 from hil.simulation.simulator import SimulationResult  # noqa: E402
+from hil.common.transmissions import plot_inter_event as plot_transmissions  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -116,23 +117,11 @@ def plot_inputs(results: Sequence[SimulationResult], path: Path) -> Path:
 
 
 def plot_inter_event(results: Sequence[SimulationResult], path: Path) -> Path:
-    """Figure 5 / 12: inter-event times of T and δ at each trigger instant."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 5.6), sharex=True)
-    for i, res in enumerate(results):
-        for ax, instants in ((ax1, res.traction_trigger_s), (ax2, res.steering_trigger_s)):
-            if instants.size > 1:
-                gaps = np.diff(instants)
-                ax.stem(instants[1:], gaps, linefmt=_colour(res, i), markerfmt=" ", basefmt=" ",
-                        label=f"{_label(res)}: {instants.size} events, max {gaps.max():.2f} s")
-    ax1.set_ylabel("inter-event time of T [s]")
-    ax2.set_ylabel(r"inter-event time of $\delta$ [s]")
-    ax2.set_xlabel("t [s]")
-    ax1.set_title("Inter-event times")
-    for ax in (ax1, ax2):
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper right", fontsize=8)
-    return _save(fig, path)
+    """Figure 5 / 12: inter-event times of T and δ at each trigger instant (TST:
+    the one figure, :func:`hil.common.transmissions.plot_inter_event`)."""
+    return plot_transmissions([(_label(res), {"traction": res.traction_trigger_s,
+                                              "steering": res.steering_trigger_s})
+                               for res in results], path)
 
 
 def _has_signal(res: SimulationResult, key: str) -> bool:

@@ -41,7 +41,8 @@ def test_run_report_numbers_match_the_bus_log(runs):
     assert doc["total"]["frames"] == len(event)
     assert doc["total"]["bits"] == sum(bits_per_id.values())
     assert doc["bitrate"] == 500_000 and doc["duration_s"] > 19.9
-    # TST: command frames on the bus
+    # TST: command frames on the bus (no triggers.csv in these folders)
+    assert doc["tst"]["definition"] == "bus_frames" and doc["tst"]["stop_frames"] is None
     assert doc["tst"]["traction"] == frames_per_id["0x0C8"]
     assert doc["tst"]["steering"] == frames_per_id["0x0C9"]
     assert doc["compare"]["periodic"]["tst"]["traction"] == 2000
@@ -58,10 +59,10 @@ def test_run_report_numbers_match_the_bus_log(runs):
     for needle in ("## Per message class", "### traction T (0x0C8)", "### steering δ (0x0C9)",
                    "## Savings: event against periodic", "| paper, ET-ACC | 50 | 163 | 357 |",
                    "| paper, time-triggered | 50 | 5,000 | 5,000 |", "peak load 100 ms",
-                   "peak load 1 s", "share of the traffic", "![inter-event times](interevent.png)",
+                   "peak load 1 s", "share of the traffic", "![inter-event times](inter_event.png)",
                    "![bus load over time](load_over_time.png)"):
         assert needle in text, needle
-    for png in ("interevent.png", "load_over_time.png"):
+    for png in ("inter_event.png", "load_over_time.png"):  # a run folder's file names
         data = (root / "event" / png).read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 20_000
 
