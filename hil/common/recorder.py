@@ -6,7 +6,8 @@ writes is read back by ``can.LogReader``. Two ways to drive it:
 
 * :meth:`BusRecorder.poll` drains the bus without blocking (the embedded
   ``hil run``: stepped with plant and controller on one simulated clock;
-  the frames carry simulated timestamps there, see ``preserve_timestamps``);
+  the frames carry simulated timestamps there, see ``preserve_timestamps``,
+  and are logged at :func:`log_time_offset` + t, real epoch times);
 * :func:`record_until` / ``hil record``: a ``can.Notifier`` thread writes
   every frame as it arrives (its own process on SocketCAN), until stopped.
 
@@ -152,10 +153,30 @@ def _mf4_writer_class() -> type:
     return BlockMF4Writer
 
 
+def log_time_offset(wall_s: float | None = None) -> float:
+    """The epoch time a run's simulated t = 0 is logged at: the run's start wall
+    time, floored to the whole second. Whole seconds keep the simulated time's
+    decimals exact in the log (candump's "%f": 1766543807.010000 is t = 0.01 s),
+    and ``t = timestamp - offset`` reads back exactly to the microsecond."""
+    return float(math.floor(time.time() if wall_s is None else wall_s))
+
+
+def run_time_s(timestamp: float, log_time_offset_s: float | None) -> float:
+    """A logged timestamp back on the run's own clock: minus the log's offset
+    (run.json ``log_time_offset_s``; None or 0: the log is on that clock
+    already), to the microsecond (the resolution of a candump log: with a whole
+    second offset the result is the run's time exactly as it was logged)."""
+    if not log_time_offset_s:
+        return timestamp
+    return round((timestamp - log_time_offset_s) * 1e6) / 1e6
+
+
 class _CountingListener(can.Listener):
-    def __init__(self, writer: can.Listener, channel_label: str | int | None = None) -> None:
+    def __init__(self, writer: can.Listener, channel_label: str | int | None = None,
+                 time_offset_s: float = 0.0) -> None:
         self.writer = writer
         self.channel_label = channel_label
+        self.time_offset_s = time_offset_s
         self.counts = IdCounts()  # bounded: a flood of IDs is one bucket
         self.error_frames = 0
         self.errors: list[str] = []
@@ -167,6 +188,8 @@ class _CountingListener(can.Listener):
             self.counts.add(msg.arbitration_id)
         if self.channel_label is not None:
             msg.channel = self.channel_label
+        if self.time_offset_s and msg.timestamp is not None:
+            msg.timestamp += self.time_offset_s  # the recorder's own copy of the frame
         self.writer.on_message_received(msg)
 
     def on_error(self, exc: Exception) -> None:
@@ -181,14 +204,18 @@ class BusRecorder:
     """Writes every frame received on ``bus`` to ``path`` (format by suffix)."""
 
     def __init__(self, bus: can.BusABC, path: str | Path,
-                 channel_label: str | int | None = None) -> None:
+                 channel_label: str | int | None = None, time_offset_s: float = 0.0) -> None:
         """``channel_label`` replaces the frames' channel in the log (the embedded
         run's private virtual channel names mean nothing outside the run; BLF
-        needs a small channel number)."""
+        needs a small channel number). ``time_offset_s`` is added to every
+        timestamp written (:func:`log_time_offset`: a run on the simulated clock
+        logs epoch times that CAN tools read; the frames in the run keep theirs)."""
         self.bus = bus
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._listener = _CountingListener(open_log_writer(self.path), channel_label)
+        self.time_offset_s = float(time_offset_s)
+        self._listener = _CountingListener(open_log_writer(self.path), channel_label,
+                                           self.time_offset_s)
         self._notifier: can.Notifier | None = None
         self.started_wall_s = time.time()
 
@@ -223,6 +250,7 @@ class BusRecorder:
             **({"frames_other": counts.other_summary()} if counts.other_frames else {}),
             "error_frames": self._listener.error_frames,
             "errors": self._listener.errors[:20],
+            "time_offset_s": self.time_offset_s,
         }
 
 

@@ -277,6 +277,29 @@ def load_samples(run_dir: Path, name: str = SAMPLES) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(header)}
 
 
+def log_time_offset_of(run_dir: Path) -> float | None:
+    """The epoch offset of the run folder's bus logs (run.json
+    ``log_time_offset_s``: log timestamp = offset + the run's simulated time),
+    or None (a run on the wall clock, or a folder from before the offset). A
+    folder without run.json (an engine run without finalize) has it in its
+    recorder_summary.json."""
+    def number(value: Any) -> float | None:
+        return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) \
+            else None
+
+    for name, key in ((RUN_INFO, "log_time_offset_s"), (RECORDER_SUMMARY, "time_offset_s")):
+        try:
+            doc = json.loads((Path(run_dir) / name).read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(doc, dict) and key in doc:
+            return number(doc[key]) or None
+        if name == RECORDER_SUMMARY and isinstance(doc, dict):  # a chain: one per log
+            values = [number(v.get(key)) for v in doc.values() if isinstance(v, dict)]
+            return next((v for v in values if v), None)
+    return None
+
+
 def load_triggers(run_dir: Path) -> list[dict[str, Any]]:
     with open(run_dir / TRIGGERS, newline="") as handle:
         return [{**row, "t_s": float(row["t_s"]), "value": float(row["value"])}

@@ -92,7 +92,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
 
     from hil.common.clock import MonotonicClock
     from hil.common.process import restore_default_scheduler, set_realtime_priority
-    from hil.common.recorder import BusRecorder
+    from hil.common.recorder import BusRecorder, log_time_offset
     from hil.runner.options import replace
 
     refuse_unsupported("chain", options)
@@ -137,10 +137,11 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     should_stop = options.should_stop or (lambda: False)
     interrupted = False
     try:
+        log_offset = log_time_offset()  # every log carries epoch times: start wall time + t
         recorders = [BusRecorder(link_recorder_bus, run_dir / options.log_name,
-                                 channel_label="virtual0")]
+                                 channel_label="virtual0", time_offset_s=log_offset)]
         recorders += [BusRecorder(bus, run_dir / f"{CAR_LOGS.get(n, f'bus{n}')}.log",
-                                  channel_label=f"car{n}")
+                                  channel_label=f"car{n}", time_offset_s=log_offset)
                       for n, bus in car_ends["recorder"].items()]
         for make_part in options.parts:
             part = make_part(ctx)
@@ -211,6 +212,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     return run_info("chain", f"monotonic ({options.time_scale:g}x)" if options.realtime
                     else "simulated", replace(options), setup, wall_s, interrupted,
                     car=car, bus={"link": link_channel, "car": numbers},
+                    log_time_offset_s=log_offset,
                     controller_fault=controller.fault_reason,
                     car_disengages=gateway.car_disengages, **paced)
 

@@ -29,7 +29,7 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
 
     from hil.common.clock import MonotonicClock, SimulatedClock
     from hil.common.process import restore_default_scheduler, set_realtime_priority
-    from hil.common.recorder import BusRecorder
+    from hil.common.recorder import BusRecorder, log_time_offset
 
     refuse_unsupported("embedded", options)
     setup = prepare(options)
@@ -60,7 +60,9 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
         # the private channel name means nothing outside the run: label the log "virtual0"
         # (candump/ASC text) or channel 1 (BLF numbers its channels)
         label: str | int = 1 if options.log_name.lower().endswith(".blf") else "virtual0"
-        recorder = BusRecorder(recorder_bus, run_dir / options.log_name, channel_label=label)
+        log_offset = log_time_offset()  # the log carries epoch times: start wall time + t
+        recorder = BusRecorder(recorder_bus, run_dir / options.log_name, channel_label=label,
+                               time_offset_s=log_offset)
         for make_part in options.parts:
             part = make_part(ctx)
             if part is not None:
@@ -124,4 +126,5 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
                     else "simulated", options,
                     setup, wall_s, interrupted, bus=bus_config, plant_steps=plant.step_index,
                     transport_delay_steps=1 if options.transport_delay else 0,
+                    log_time_offset_s=log_offset,
                     controller_fault=controller.fault_reason, **extra_info)

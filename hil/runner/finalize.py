@@ -72,6 +72,21 @@ def retimed_reference_of(run_dir: Path, retimed: Any = None) -> tuple[Any, str |
     return retimed, "callable" if callable(retimed) else "table"
 
 
+def time_run(t_s: np.ndarray, requested_s: float | None) -> dict[str, Any]:
+    """run.json's durations: ``duration_s`` the scenario time that actually ran
+    (the controller's samples: the last one's time plus one sample period; less
+    than asked after Ctrl-C or a fault), ``duration_requested_s`` what was asked."""
+    t = np.asarray(t_s, dtype=float)
+    if t.size == 0:
+        ran = 0.0
+    else:
+        period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        ran = round(float(t[-1]) + period, 6)  # on the sample grid (k · Ts), to the µs
+    if isinstance(requested_s, (int, float)):
+        ran = min(ran, float(requested_s))
+    return {"duration_s": ran, "duration_requested_s": requested_s}
+
+
 def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
                  hooks: list[Callable[[Path, dict[str, Any]], None]] | None = None,
                  retimed: Any = None) -> dict[str, Any]:
@@ -129,6 +144,7 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
         logger.warning("%s: %s", run_dir, divergence_message(verdict))
     metrics["fault"] = controller_summary.get("fault")
     metrics["interrupted"] = bool(run_info.get("interrupted", False))
+    run_info = {**run_info, **time_run(samples["t_s"], run_info.get("duration_s"))}
     metrics["run"] = run_info
     write_json(run_dir / METRICS, metrics)
     if plots and result is not None and samples["t_s"].size > 2:

@@ -185,4 +185,11 @@ def run_info(engine: str, clock: str, options: RunOptions, setup: RunSetup, wall
             "duration_s": setup.duration_s, "wall_s": wall_s, "interrupted": interrupted}
     if options.plant_params:  # a plant the law does not know (--plant-param)
         info["plant_params"] = dict(options.plant_params)
-    return {**info, **extra}
+    info = {**info, **extra}
+    # the bus logs' timestamps: a run on the simulated clock logs epoch times at
+    # log_time_offset_s + t (hil.common.recorder.log_time_offset); the others log
+    # the receive time on the wall clock (kernel or host)
+    info.setdefault("log_time_offset_s", None)
+    info["log_clock"] = ("epoch: log_time_offset_s + simulated t"
+                         if info["log_time_offset_s"] is not None else "epoch: receive time")
+    return info

@@ -586,7 +586,8 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
         bus = run_info.get("bus")
         bitrate = int((bus if isinstance(bus, dict) else {}).get("bitrate") or DEFAULT_BITRATE)
 
-    offset = 0.0
+    # a run on the simulated clock states its log's epoch offset (run.json)
+    offset = float(run_info.get("log_time_offset_s") or 0.0)
     if run_info.get("mode") != "embedded" and link is not None and triggers:
         first = first_command_time(link.log)
         if first is not None:

@@ -33,7 +33,8 @@ pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11,
 from opendbc.can import CANParser  # noqa: E402
 
 from hil.cli import main  # noqa: E402
-from hil.common.runfolder import (CsvReferenceRecord, load_car_commands,  # noqa: E402
+from hil.common.recorder import run_time_s  # noqa: E402
+from hil.common.runfolder import (CsvReferenceRecord, load_car_commands, log_time_offset_of,  # noqa: E402,E501
                                   load_samples)
 from hil.runner.finalize import finalize_run  # noqa: E402
 from hil.simulation.metrics import (DIVERGENCE_BOUND_M, DIVERGENCE_FROM_S,  # noqa: E402
@@ -131,12 +132,13 @@ def test_the_car_commands_are_what_the_port_sent_and_clamped(tesla):
     parser = CANParser(profile.dbc, [("DAS_steeringControl", 0), ("DAS_control", 0)], 0)
     row_of = {round(t, 9): i for i, t in enumerate(commands["now_s"])}
     checked = {"steer": 0, "accel": 0}
+    offset = log_time_offset_of(tesla)  # the log carries epoch times (run.json)
     for msg in can.LogReader(str(tesla / "car_bus.log")):
         if msg.arbitration_id not in (steer, accel):
             continue
-        parser.update([(int(round(msg.timestamp * 1e9)),
-                        [(msg.arbitration_id, bytes(msg.data), 0)])])
-        i = row_of[round(msg.timestamp, 9)]
+        t_s = run_time_s(msg.timestamp, offset)
+        parser.update([(int(round(t_s * 1e9)), [(msg.arbitration_id, bytes(msg.data), 0)])])
+        i = row_of[round(t_s, 9)]
         if msg.arbitration_id == steer:
             assert commands["steering_frame"][i] == 1
             # opendbc's DAS_steeringAngleRequest is right-positive; the project's left

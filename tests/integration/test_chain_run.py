@@ -29,7 +29,8 @@ from opendbc.can import CANParser  # noqa: E402
 
 from hil.cli import main  # noqa: E402
 from hil.common.codec import Codec  # noqa: E402
-from hil.common.runfolder import load_samples  # noqa: E402
+from hil.common.recorder import run_time_s  # noqa: E402
+from hil.common.runfolder import load_samples, log_time_offset_of  # noqa: E402
 from hil.runner.chain import align_truth, car_knowledge, run_chain  # noqa: E402
 from hil.runner.finalize import finalize_run  # noqa: E402
 from hil.runner.options import OptionRefused, RunOptions  # noqa: E402
@@ -116,14 +117,17 @@ def _check_car_bus_log(path: Path, car: str) -> None:
     profile = get_profile(car)
     frames = list(can.LogReader(str(path)))
     assert frames
+    offset = log_time_offset_of(path.parent)  # epoch times in the log: offset + t
+    assert offset is not None and frames[0].timestamp >= offset > 1.7e9
     addresses = sorted({m.arbitration_id for m in frames})
     parser = CANParser(profile.dbc, [(a, 0) for a in addresses], profile.car_bus)
     stamps = defaultdict(list)
     for msg in frames:
-        updated = parser.update([(int(round(msg.timestamp * 1e9)), [
+        t_s = run_time_s(msg.timestamp, offset)
+        updated = parser.update([(int(round(t_s * 1e9)), [
             (msg.arbitration_id, bytes(msg.data), profile.car_bus)])])
-        assert updated == {msg.arbitration_id}, f"0x{msg.arbitration_id:X} at {msg.timestamp}"
-        stamps[msg.arbitration_id].append(msg.timestamp)
+        assert updated == {msg.arbitration_id}, f"0x{msg.arbitration_id:X} at {t_s}"
+        stamps[msg.arbitration_id].append(t_s)
     assert all(s.counter_fail == 0 for s in parser.message_states.values())
     for spec in profile.commands:
         if spec.monitored:

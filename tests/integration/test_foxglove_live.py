@@ -23,6 +23,8 @@ from typing import Any
 import can
 import pytest
 
+from hil.common.recorder import run_time_s
+from hil.common.runfolder import log_time_offset_of
 from hil.telemetry.config import ZenohOptions
 from hil.viewers.layout import LAYOUT_NAME, topics_of
 from hil.viewers.live import LiveServer
@@ -232,9 +234,11 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
     assert len(states) == len(poses) > 500
     assert [s["sample"] for s in states] == list(range(1, len(poses) + 1))
     assert [s["seq"] for s in states] == list(range(len(poses)))  # nothing lost anywhere
-    # the live bus time is the float itself; bus.log (candump text) keeps 6 decimals
+    # the live bus time is the float itself on the run's clock; bus.log (candump text)
+    # keeps 6 decimals, at the run's epoch offset
+    offset = log_time_offset_of(run_dir)
     assert [float(f"{s['bus_time_s']:.6f}") for s in states] == \
-        [m.timestamp for m in frames if m.arbitration_id == 0x101]
+        [run_time_s(m.timestamp, offset) for m in frames if m.arbitration_id == 0x101]
     assert len(client.payloads(base + "command/traction")) == \
         sum(m.arbitration_id == 0x0C8 for m in frames)
 

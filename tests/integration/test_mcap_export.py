@@ -177,7 +177,10 @@ def test_controller_channels_equal_samples_and_triggers_csv(run) -> None:
                              "y_d_m": values["y_d_m"], "vx_d_mps": values["vx_d_mps"],
                              "vy_d_mps": values["vy_d_mps"], "ax_d_mps2": values["ax_d_mps2"],
                              "ay_d_mps2": values["ay_d_mps2"]}
-    assert mcap.times("controller/sample") == [ns(row[0]) for row in rows]  # simulated clock
+    # the simulated clock, placed at the log's epoch offset (run.json log_time_offset_s)
+    offset = json.loads((run_dir / "run.json").read_text())["log_time_offset_s"]
+    assert offset == int(offset) > 1.7e9
+    assert mcap.times("controller/sample") == [ns(row[0] + offset) for row in rows]
 
     triggers = _triggers(run_dir)
     published = mcap.payloads("controller/trigger")
@@ -188,10 +191,10 @@ def test_controller_channels_equal_samples_and_triggers_csv(run) -> None:
                          "law_value": nan_to_none(float(row["law_value"])),
                          "inter_event_s": nan_to_none(float(row["inter_event_s"])),
                          "counter": int(row["counter"]), "kind": row["kind"]}
-    # every trigger row is a command frame on the bus, at the same time (offset 0)
+    # every trigger row is a command frame on the bus, at the same time (t + the offset)
     commands = sorted(mcap.times("command/traction") + mcap.times("command/steering"))
     assert sorted(mcap.times("controller/trigger")) == commands
-    assert mcap.metadata["export"]["time_offset_s"] == "0.0"
+    assert mcap.metadata["export"]["time_offset_s"] == repr(offset)
 
 
 def test_events_summary_and_metrics(run) -> None:
@@ -230,12 +233,14 @@ def test_a_multi_process_run_is_placed_by_its_first_command_frame(run, tmp_path)
     copy = tmp_path / "processes"
     shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("*.mcap"))
     t0 = 1797132670.25  # exactly representable: shifted timestamps stay exact
+    info = json.loads((copy / "run.json").read_text())
+    embedded_offset = info["log_time_offset_s"]
     with can.CanutilsLogWriter(str(copy / "bus.log")) as writer:
         for msg in can.LogReader(str(run_dir / "bus.log")):
-            msg.timestamp += t0
+            msg.timestamp += t0 - embedded_offset  # another wall time, t = 0 at t0
             writer.on_message_received(msg)
-    info = json.loads((copy / "run.json").read_text())
     info["mode"] = "processes"
+    info["log_time_offset_s"] = None  # a processes run logs receive times
     (copy / "run.json").write_text(json.dumps(info))
     assert main(["export", str(copy), "--mcap", str(copy / "p.mcap")]) == 0
     mcap = Mcap(copy / "p.mcap")

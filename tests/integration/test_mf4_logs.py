@@ -15,7 +15,8 @@ import pytest
 
 from hil.busload.offline import load_frames, read_log
 from hil.cli import main
-from hil.common.recorder import MF4_BLOCK, BusRecorder, LogFormatError, open_log_writer
+from hil.common.recorder import MF4_BLOCK, BusRecorder, LogFormatError, open_log_writer, run_time_s
+from hil.common.runfolder import log_time_offset_of
 from tests.waiting import wait_until
 
 pytest.importorskip("asammdf")
@@ -107,10 +108,14 @@ def test_embedded_run_with_mf4_log_equals_the_candump_run(tmp_path: Path) -> Non
     mf4_frames = list(can.LogReader(str(dirs["mf4"] / "bus.mf4")))
     recorded = json.loads((dirs["mf4"] / "recorder_summary.json").read_text())["frames"]
     assert len(mf4_frames) == len(log_frames) == recorded > 1000
-    # candump text keeps 6 decimals ("%.6f"); MF4 keeps the float64 itself
-    assert [(float(f"{m.timestamp:.6f}"), *_key(m)[1:]) for m in mf4_frames] == \
-        [_key(m) for m in log_frames]
-    assert any(float(f"{m.timestamp:.6f}") != m.timestamp for m in mf4_frames)  # sensitive
+    # candump text keeps 6 decimals ("%.6f"); MF4 keeps the float64 itself; both are
+    # epoch times, offset + t (the runs started at their own wall seconds)
+    offsets = {fmt: log_time_offset_of(dirs[fmt]) for fmt in dirs}
+    assert all(value is not None and value > 1.7e9 for value in offsets.values())
+    assert [(run_time_s(m.timestamp, offsets["mf4"]), *_key(m)[1:]) for m in mf4_frames] == \
+        [(run_time_s(m.timestamp, offsets["log"]), *_key(m)[1:]) for m in log_frames]
+    # the first frame (t = 0) is at the offset itself, in both formats
+    assert (mf4_frames[0].timestamp, log_frames[0].timestamp) == (offsets["mf4"], offsets["log"])
     table_log, table_mf4 = load_frames(dirs["log"] / "bus.log"), read_log(dirs["mf4"] / "bus.mf4")
     for column in ("arbitration_id", "is_extended", "is_remote", "dlc", "data"):
         assert (getattr(table_log, column) == getattr(table_mf4, column)).all(), column

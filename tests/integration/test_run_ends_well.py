@@ -63,6 +63,12 @@ def test_a_signal_ends_the_run_with_a_complete_folder(tmp_path: Path, mode: str,
     # the indices cover the time that ran (here ≥ 1.5 s, < the 40 s asked for)
     samples = (out / "samples.csv").read_text().count("\n") - 1
     assert 150 <= samples < 4000 and samples == controller["samples"]
+    # run.json says how long it ran (the last sample's time + Ts), and what was asked
+    last_t = float((out / "samples.csv").read_text().splitlines()[-1].split(",")[0])
+    info = json.loads((out / "run.json").read_text())
+    assert info["duration_requested_s"] == 40.0
+    assert info["duration_s"] == round(last_t + 0.01, 6) < 40.0
+    assert metrics["run"]["duration_s"] == info["duration_s"]
     plant = json.loads((out / "plant_summary.json").read_text())
     assert plant["supervision"]["transitions"][-1][1:] == ["safe", "controller_stopping"]
 
