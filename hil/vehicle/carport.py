@@ -147,13 +147,24 @@ class ClampCounters:
 
     steering_frames: int = 0
     steering_clamped: int = 0
-    steering_max_excess: float = 0.0  # |requested − sent|, deg or 1/m
+    steering_max_excess: float = 0.0  # |requested − sent| [deg of wheel, or 1/m: see unit]
     accel_frames: int = 0
     accel_clamped: int = 0
     accel_max_excess_mps2: float = 0.0
+    steering: str = ANGLE  # the port's steering command: ANGLE [deg] or CURVATURE [1/m]
+
+    @property
+    def steering_excess_key(self) -> str:
+        """The key with its unit: ``steering_max_excess_deg`` (an angle-steered
+        car's wheel angle) or ``steering_max_excess_per_m`` (a curvature)."""
+        return "steering_max_excess_" + ("deg" if self.steering == ANGLE else "per_m")
 
     def as_dict(self) -> dict[str, float | int]:
-        return dict(self.__dict__)
+        return {"steering_frames": self.steering_frames,
+                "steering_clamped": self.steering_clamped,
+                self.steering_excess_key: self.steering_max_excess,
+                "accel_frames": self.accel_frames, "accel_clamped": self.accel_clamped,
+                "accel_max_excess_mps2": self.accel_max_excess_mps2}
 
 
 class CommandReadback(NamedTuple):
@@ -278,7 +289,7 @@ class CarPort:
             self.extra_parsers[bus] = CANParser(self.profile.dbc, messages, bus)
         self.drivable_gears = tuple(self.interface_class.DRIVABLE_GEARS)
         self.car_state = structs.CarState.new_message()
-        self.clamps = ClampCounters()
+        self.clamps = ClampCounters(steering=self.params.steering)
         self.last_sent: list[CanFrame] = []
         self.last_request: tuple[float, float] | None = None  # (steering command, accel)
         self.accel_sent_mps2 = 0.0  # the acceleration the last command frame asked for

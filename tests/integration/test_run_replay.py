@@ -14,6 +14,7 @@ import pytest
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from hil.common import quantise as q
+from hil.common.codec import Codec
 from hil.runner.embedded import run_embedded
 from hil.runner.options import RunOptions
 from hil.simulation.link import LinkParams
@@ -62,9 +63,10 @@ def test_a_run_whose_plant_saturated_the_state_is_its_replay(jittered_run: Path)
     errors = check.max_error_lsb()
     assert errors["u_mps"] > 0.5
     assert all(errors[c] <= 0.5 for c in errors if c != "u_mps")
-    saturated = np.flatnonzero(check.decoded[:, 3] == -5.0)
+    u_min = Codec().signal_spec("PlantMotion", "u_mps").minimum  # the DBC's LongVelocity floor
+    saturated = np.flatnonzero(check.decoded[:, 3] == u_min)
     assert saturated.tolist() == [199, 200]
-    assert (check.result.state[saturated, 3] < -5.0).all()
+    assert (check.result.state[saturated, 3] < u_min).all()
 
 
 def test_a_record_one_sub_step_off_is_found(jittered_run: Path, tmp_path: Path):

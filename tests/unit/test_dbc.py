@@ -161,3 +161,25 @@ def test_cantools_and_canmatrix_agree(cm_db) -> None:
             choices = {int(k): str(v) for k, v in (signal.choices or {}).items()}
             assert {int(k): str(v) for k, v in other.values.items()} == choices
             assert other.comment == signal.comment
+
+
+def test_zero_of_every_physical_signal_is_exactly_on_its_grid() -> None:
+    """A vehicle at standstill decodes as 0 m/s, not as the nearest grid point of
+    an offset (LongVelocity's old offset of -5 with 0.006 m/s LSB gave
+    -0.002 m/s); so does every other signal whose range includes 0."""
+    from hil.common.codec import Codec, PlantMotion
+
+    for message in DB.messages:
+        for signal in message.signals:
+            if signal.minimum is not None and signal.minimum <= 0.0 <= (signal.maximum or 0.0):
+                raw = round((0.0 - signal.offset) / signal.scale)
+                assert raw * signal.scale + signal.offset == 0.0, (message.name, signal.name)
+    codec = Codec()
+    frame = codec.decode(codec.encode(PlantMotion(psi_rad=0.5, u_mps=0.0, v_mps=0.0,
+                                                  r_radps=0.0, counter=1)))
+    assert (frame.u_mps, frame.v_mps, frame.r_radps) == (0.0, 0.0, 0.0)
+    from controller_app.law.types import Measurement
+    from hil.common import quantise as q
+    standstill = Measurement(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=0.0, v_mps=0.0, r_radps=0.0)
+    decoded = q.quantise_measurement(standstill)
+    assert (decoded.u_mps, decoded.v_mps, decoded.r_radps) == (0.0, 0.0, 0.0)

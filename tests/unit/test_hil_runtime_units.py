@@ -14,6 +14,7 @@ from hil.link.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plaus
 from hil.link.supervision import HeartbeatSupervisor
 from hil.common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
                             resolve_bus_config)
+from hil.common.codec import Codec
 from hil.common.clock import MonotonicClock, SimulatedClock
 from hil.common.looptiming import SendTimer, histogram, percentiles
 from hil.common.ratelimit import RateLimitedLog
@@ -236,7 +237,7 @@ def test_plausibility_rules() -> None:
 
 def test_plausibility_skips_what_a_saturated_sensor_cannot_know() -> None:
     rules = Plausibility()
-    a = _sample(u_mps=-5.0)  # at the DBC's LongVelocity minimum
+    a = _sample(u_mps=Codec().limits("PlantMotion", "u_mps")[0])  # the DBC LongVelocity floor
     moved = _next(a)._replace(x_m=_next(a).x_m - 0.01)  # the true u was below -5 m/s
     assert implausibility(a, moved, rules) == "position_jump"
     assert implausibility(a, moved, rules, saturated=frozenset({"u_mps"})) is None

@@ -118,6 +118,10 @@ def test_tesla_clamps_counted():
     assert port.clamps.steering_clamped == 20  # every frame still rate-limited
     assert port.clamps.accel_clamped == 10
     assert port.clamps.accel_max_excess_mps2 == pytest.approx(1.0, abs=0.02)
+    # the key says the unit: the Tesla's steering command is a wheel angle [deg]
+    keys = port.clamps.as_dict()
+    assert "steering_max_excess_deg" in keys and "steering_max_excess_per_m" not in keys
+    assert keys["steering_max_excess_deg"] == port.clamps.steering_max_excess > 0
 
 
 def test_ford_curvature_clamped_beyond_0_02():
@@ -127,6 +131,10 @@ def test_ford_curvature_clamped_beyond_0_02():
         port.actuate(k * STEP_NS, 0.0, math.atan(0.05 * port.params.wheelbase_m), True)
     assert port.clamps.steering_frames == 40
     assert port.clamps.steering_clamped == 40  # rate-limited, then held at 0.02 1/m
+    keys = port.clamps.as_dict()  # a curvature [1/m]
+    assert "steering_max_excess_per_m" in keys and "steering_max_excess_deg" not in keys
+    # requested 0.05 1/m, held at 0.02: the largest excess is at least 0.03 1/m
+    assert keys["steering_max_excess_per_m"] >= 0.03 - 1e-6
 
 
 def test_non_finite_command_raises_when_active():
