@@ -132,7 +132,7 @@ class FrameTable:
                                    "out of range for its ID type")
         if len(self.interfaces) > 1:
             logger.warning("%sframes of several interfaces %s analysed as one bus; select one "
-                           "with --interface-name", where, list(self.interfaces))
+                           "with --log-channel", where, list(self.interfaces))
 
 
 def read_log(path: str | Path, interface: str | None = None) -> FrameTable:

@@ -1,20 +1,27 @@
 """``hil busload``: bus load of CAN logs, a comparison of two runs, or a live bus.
 
-    hil busload run/bus.log --bitrate 500000 --json load.json
+    hil busload run/bus.log -b 500000 --json load.json
     hil busload event/bus.log periodic/bus.log --out report/ --labels event,periodic
     hil busload --compare runs/r runs/r/et-acc-smooth runs/r/periodic --out runs/r
-    hil busload --listen vcan0 --interface socketcan --seconds 10 --jsonl load.jsonl
+    hil busload --live -i socketcan -c vcan0 --duration 10 --jsonl load.jsonl
     hil busload run/bus.log --canbusload canbusload.txt     # cross-check with can-utils
 
 Logs: any format python-can's ``can.LogReader`` reads (candump .log, .asc,
-.blf, ...). Frame lengths: ``exact`` (real stuff bits and CRC, as
-``canbusload -e``), ``worst`` (55+10n / 80+10n) or ``nostuff`` (47+8n / 67+8n).
-Load = bits / (bitrate x duration); duration = last minus first timestamp of
-the log unless ``--duration``. The listener only receives, never sends.
-``--compare`` takes ``hil run`` folders (any number) and writes one page,
+.blf, ...); a run folder's link log (bus.log) is read with the run's
+triggers.csv, so TST is the law's transmissions (docs/busload.md). Frame
+lengths (``--frame-length``): ``exact`` (real stuff bits and CRC, as
+``canbusload -e``), ``worst`` (55+10n / 80+10n) or ``nostuff`` (47+8n /
+67+8n). Load = bits / (bitrate x duration); ``--duration``: of a log, by
+default its last minus first timestamp; live, how long to listen (by default
+until Ctrl-C). ``--live`` listens on the bus of ``-i/-c/-b`` (python-can's
+options, then CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, then can.conf; socketcan
+when nothing says otherwise) and only receives, never sends. ``--compare``
+takes ``hil run`` folders (any number) and writes one page,
 busload_compare.md/.json/.png: per run the law and trigger mode (its run.json),
 frames, bits and loads per message class, the savings against the first
-periodic run, and TST, MTE and the δ chatter of its metrics.json.
+periodic run, and TST, MTE and the δ chatter of its metrics.json. The old
+spellings ``--listen CHANNEL``, ``--seconds``, ``--mode``, ``--interface-name``
+still work and say they are deprecated.
 """
 from __future__ import annotations
 
@@ -25,13 +32,17 @@ import time
 from pathlib import Path
 
 from hil.common import cliargs
+from hil.common.errors import InputError, RefusedError, UsageError
 
 #: longest explicit --duration of a log [s]: a log may span years; 1e9 s is ~32 years
 MAX_LOG_DURATION_S = 1.0e9
+DEFAULT_BITRATE = 500_000  # of a log's analysis when no -b, CAN_BITRATE or can.conf says [bit/s]
+LIVE_INTERFACE = "socketcan"  # --live when no -i, CAN_INTERFACE or can.conf says
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.cli.procutil import HelpFormatter
+    from hil.common.bus import add_bus_arguments
 
     parser = subparsers.add_parser(
         "busload", help="bus load per message class/ID from logs (one run or a comparison), "
@@ -39,13 +50,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=__doc__.replace("``", ""), formatter_class=HelpFormatter)
     parser.add_argument("logs", nargs="*", type=Path, metavar="LOG",
                         help="one log (analysis) or two logs (the first compared against the second)")
-    parser.add_argument("--bitrate", type=cliargs.bitrate, default=500_000,
-                        help="bus bitrate [bit/s], 1 to 1000000")
-    parser.add_argument("--mode", choices=("exact", "worst", "nostuff"), default="exact",
-                        help="frame length model")
+    parser.add_argument("--frame-length", choices=("exact", "worst", "nostuff"),
+                        default="exact", help="frame length model")
     parser.add_argument("--duration", type=cliargs.duration(MAX_LOG_DURATION_S), default=None,
-                        help="duration for mean loads [s], > 0; by default the last minus the "
-                        "first timestamp")
+                        help="the span the load is measured over [s], > 0: of a log, by "
+                        "default its last minus first timestamp; --live, how long to listen "
+                        "(at most 1e6 s; by default until Ctrl-C)")
     parser.add_argument("--json", type=cliargs.writable_file, default=None, metavar="FILE",
                         help="write the figures as JSON")
     parser.add_argument("--out", type=cliargs.writable_dir, default=None, metavar="DIR",
@@ -56,55 +66,76 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--labels", default="event,periodic",
                         help="comma-separated run labels for the report of LOGs")
     parser.add_argument("--no-plots", action="store_true", help="report without PNGs")
-    parser.add_argument("--interface-name", default=None, metavar="NAME",
-                        help="analyse only the frames of this interface/channel in the log "
+    parser.add_argument("--log-channel", default=None, metavar="NAME",
+                        help="analyse only the frames the log records on this channel "
                         "(a log of several buses is otherwise analysed as one bus)")
     parser.add_argument("--canbusload", type=cliargs.readable_file, default=None, metavar="FILE",
                         help="compare LOG's 1 s windows with this canbusload -e output")
     live = parser.add_argument_group("live listener")
-    live.add_argument("--listen", metavar="CHANNEL", default=None,
-                      help="listen on this bus channel instead of reading logs (e.g. vcan0)")
-    live.add_argument("--interface", default="socketcan", help="python-can interface")
-    live.add_argument("--seconds", type=cliargs.duration(), default=None,
-                      help="stop after this many seconds, at most 1e6 (default: until Ctrl-C)")
+    live.add_argument("--live", action="store_true",
+                      help="listen on the bus of -i/-c/-b instead of reading logs")
     live.add_argument("--window", type=cliargs.number(0.01, 3600.0, unit="s"), default=1.0,
                       help="window [s] printed, 0.01 to 3600 (100 ms and 1 s are always "
                       "measured)")
     live.add_argument("--jsonl", type=cliargs.writable_file, default=None, metavar="FILE",
                       help="append every window summary as one JSON line")
+    add_bus_arguments(parser, title="the bus (python-can: options, then CAN_INTERFACE/"
+                      "CAN_CHANNEL/CAN_BITRATE, then can.conf): --live listens on it; "
+                      "-b is also the bitrate of a log's analysis")
+    for action in parser._actions:  # noqa: SLF001 - the bitrate's default, said once
+        if action.dest == "bitrate":
+            action.help = (f"bitrate [bit/s], 1 to 1000000 (default: CAN_BITRATE or "
+                           f"can.conf, else {DEFAULT_BITRATE})")
+    # the spellings before the one CLI grammar
+    cliargs.add_deprecated_alias(parser, "--mode", "--frame-length")
+    cliargs.add_deprecated_alias(parser, "--interface-name", "--log-channel")
+    cliargs.add_deprecated_alias(parser, "--seconds", "--duration")
+    cliargs.add_deprecated_alias(parser, "--listen", "--channel",
+                                 also=lambda namespace: setattr(namespace, "live", True))
     parser.set_defaults(func=run)
     return parser
 
 
-def _fail(message: str, code: int = 1) -> int:
-    print(f"hil busload: {message}", file=sys.stderr)
-    return code
+def bitrate_of(args: argparse.Namespace, live: bool = False) -> int:
+    """-b, else CAN_BITRATE / can.conf, else DEFAULT_BITRATE (a log needs no interface)."""
+    if getattr(args, "bitrate", None):
+        return int(args.bitrate)
+    from hil.common.bus import BusConfigError, resolve_bus_config
+
+    try:
+        configured = resolve_bus_config(args, default_interface=LIVE_INTERFACE).get("bitrate")
+    except BusConfigError:
+        if live:
+            raise
+        configured = None
+    return int(configured or DEFAULT_BITRATE)
 
 
 def run(args: argparse.Namespace) -> int:
-    """The analysis; a bad log or an unwritable output is one line on stderr
-    (exit 1), a truncated log is reported as truncated."""
+    """The analysis; a bad log is one line on stderr (exit 1), a bad combination
+    of options exit 2 (:mod:`hil.common.errors`), a truncated log is reported as
+    truncated."""
     try:
         return _run(args)
     except OSError as exc:  # an output that cannot be written after all (disk full, ...)
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
-        return _fail(f"cannot write{where}: {exc.strerror or exc}")
+        raise InputError(f"cannot write{where}: {exc.strerror or exc}") from exc
 
 
 def _run(args: argparse.Namespace) -> int:
     if args.compare is not None:
-        if args.logs or args.listen is not None or args.canbusload is not None:
-            return _fail("--compare takes run folders: not with LOG files, --listen or "
-                         "--canbusload", 2)
+        if args.logs or args.live or args.canbusload is not None:
+            raise UsageError("--compare takes run folders: not with LOG files, --live or "
+                             "--canbusload")
         return _run_compare(args)
-    if args.listen is not None:
+    if args.live:
         if args.logs:
-            return _fail("give either LOG files or --listen, not both", 2)
+            raise UsageError("give either LOG files or --live, not both")
         return _run_live(args)
     if not args.logs:
-        return _fail("give one or two LOG files, --compare RUN_DIR..., or --listen CHANNEL", 2)
+        raise UsageError("give one or two LOG files, --compare RUN_DIR..., or --live")
     if len(args.logs) > 2:
-        return _fail(f"at most two logs (got {len(args.logs)})", 2)
+        raise UsageError(f"at most two logs (got {len(args.logs)})")
     return _run_offline(args)
 
 
@@ -118,23 +149,22 @@ def _run_offline(args: argparse.Namespace) -> int:
     labels = [s.strip() for s in args.labels.split(",") if s.strip()]
     while len(labels) < len(args.logs):
         labels.append(f"run{len(labels) + 1}")
+    bitrate = bitrate_of(args)
     analyses = []
     tables = []
     for path in args.logs:
         try:
-            table = load_frames(path, interface=args.interface_name)
+            table = load_frames(path, interface=args.log_channel)
             tables.append(table)
-            analysis = analyse(table, args.bitrate, mode=args.mode, duration_s=args.duration)
+            analysis = analyse(table, bitrate, mode=args.frame_length, duration_s=args.duration)
             if path.name in BUS_LOG_NAMES:  # a run folder's link log: TST from its triggers.csv
                 analysis.with_run(*run_transmissions(path.parent))
             analyses.append(analysis)
-        except FileNotFoundError as exc:
-            return _fail(str(exc))
-        except LogFileError as exc:  # truncated, damaged, or not a log: names the file
-            return _fail(str(exc))
+        except (FileNotFoundError, LogFileError) as exc:  # truncated, damaged, not a log
+            raise InputError(str(exc)) from exc
         except (FrameLengthError, ValueError) as exc:
             text = str(exc)
-            return _fail(text if text.startswith(str(path)) else f"{path}: {text}")
+            raise InputError(text if text.startswith(str(path)) else f"{path}: {text}") from exc
     runs = list(zip(labels, analyses))
     comparison = compare(analyses[0], analyses[1]) if len(analyses) == 2 else None
     print(render_markdown(runs, comparison, figures={}))
@@ -150,11 +180,12 @@ def _run_offline(args: argparse.Namespace) -> int:
         try:
             text = args.canbusload.read_text(errors="replace")
             # canbusload's seconds start when it started: our windows are re-phased to them
-            report = compare_log_with_canbusload(text, tables[0], bitrate=args.bitrate)
+            report = compare_log_with_canbusload(text, tables[0], bitrate=bitrate)
         except (OSError, CanbusloadFormatError) as exc:
-            return _fail(f"{args.canbusload}: {exc}")
+            raise InputError(f"{args.canbusload}: {exc}") from exc
         print(format_comparison(report))
-        return 0 if report["within_tolerance"] else 3
+        if not report["within_tolerance"]:
+            raise RefusedError(f"{args.canbusload}: outside the tolerance (see the table above)")
     return 0
 
 
@@ -163,13 +194,15 @@ def _run_compare(args: argparse.Namespace) -> int:
     from hil.busload.report import (RunFolderError, compare_runs, render_compare_markdown,
                                 write_compare_page)
 
+    bitrate = bitrate_of(args)
     try:
-        doc = compare_runs(args.compare, args.bitrate, mode=args.mode, duration_s=args.duration)
+        doc = compare_runs(args.compare, bitrate, mode=args.frame_length,
+                           duration_s=args.duration)
     except RunFolderError as exc:
-        return _fail(str(exc))
-    command = " ".join(["hil busload --compare", *map(str, args.compare),
-                        f"--bitrate {args.bitrate}"]
-                       + ([f"--mode {args.mode}"] if args.mode != "exact" else [])
+        raise InputError(str(exc)) from exc
+    command = " ".join(["hil busload --compare", *map(str, args.compare), f"-b {bitrate}"]
+                       + ([f"--frame-length {args.frame_length}"]
+                          if args.frame_length != "exact" else [])
                        + ([f"--duration {args.duration:g}"] if args.duration else []))
     print(render_compare_markdown(doc, command=command))
     if args.json is not None:
@@ -185,14 +218,17 @@ def _run_live(args: argparse.Namespace) -> int:
     from hil.busload.listener import BusLoadListener
     from hil.busload.meter import BusLoadMeter
     from hil.common.process import StopFlag
-    from hil.common.bus import BusConfigError, create_bus
+    from hil.common.bus import create_bus, resolve_bus_config
 
+    if args.duration is not None and args.duration > cliargs.MAX_DURATION_S:
+        raise UsageError(f"--duration of --live: must be in (0, {cliargs.MAX_DURATION_S:.0f}] s, "
+                         f"got {args.duration:g}")
     windows = tuple(sorted({0.1, 1.0, float(args.window)}))
-    try:
-        bus = create_bus({"interface": args.interface, "channel": args.listen})
-    except BusConfigError as exc:
-        return _fail(str(exc), 2)
-    meter = BusLoadMeter(args.bitrate, windows=windows, mode=args.mode)
+    config = resolve_bus_config(args, default_interface=LIVE_INTERFACE)  # BusConfigError: exit 2
+    bitrate = int(config.get("bitrate") or DEFAULT_BITRATE)
+    bus = create_bus(config)
+    channel = config.get("channel")
+    meter = BusLoadMeter(bitrate, windows=windows, mode=args.frame_length)
     sink = args.jsonl.open("a") if args.jsonl is not None else None
 
     def on_window(summary: dict) -> None:
@@ -200,14 +236,14 @@ def _run_live(args: argparse.Namespace) -> int:
             sink.write(json.dumps(summary) + "\n")
             sink.flush()
         if summary["window_s"] == args.window:
-            print(f"{summary['start_s']:.3f} {args.listen}@{args.bitrate} "
+            print(f"{summary['start_s']:.3f} {channel}@{bitrate} "
                   f"frames {summary['frames']:6d} bits {summary['bits']:8d} "
                   f"load {100 * summary['load']:6.2f} % dropped {summary['listener_dropped']}"
                   f"{' (partial)' if summary['partial'] else ''}", flush=True)
 
     stop = StopFlag()
     listener = BusLoadListener(bus, meter, on_window=on_window).start()
-    end = None if args.seconds is None else time.monotonic() + args.seconds
+    end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while not stop() and not listener.failed and (end is None or time.monotonic() < end):
             time.sleep(0.05)
@@ -218,5 +254,5 @@ def _run_live(args: argparse.Namespace) -> int:
             sink.close()
     print(json.dumps(stats), file=sys.stderr)
     if listener.failed:
-        return _fail(f"bus error: {stats['error']}")
+        raise InputError(f"bus error: {stats['error']}")
     return 0

@@ -4,8 +4,12 @@ EPS/ACC units that speak the car's CAN (its frames at its rates, counters,
 checksums; command checks, cadence, limits, faults reported as the real
 units do). For the gateway's tests and demos (docs/vehicle.md).
 
-    hil car --car TESLA_MODEL_3 --car-interface socketcan --car-channel vcan1 \\
-            --adas-channel vcan2 --scenario round-smooth --truth runs/x/truth.csv
+    hil car --car TESLA_MODEL_3 -i socketcan -c vcan1 --adas-channel vcan2 \\
+            --scenario round-smooth --truth runs/x/truth.csv
+
+Its own bus (``-i/-c/-b``, as every command's) is the car's; ``--adas-channel``
+the stock-ADAS side on the same interface. ``--car-interface/--car-channel/
+--car-bitrate`` still work and say they are deprecated.
 """
 from __future__ import annotations
 
@@ -21,7 +25,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
-    from hil.common.bus import add_named_bus_arguments
+    from hil.common.bus import add_bus_arguments
     from hil.runner.cli import add_loop_arguments
     from hil.vehicle.cars import PROFILES
 
@@ -31,8 +35,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_node_config(parser)
     parser.add_argument("--car", default=None, choices=sorted(PROFILES),
                         help="opendbc platform of the car (required without --node-config)")
-    add_named_bus_arguments(parser, "car", "the car's bus (opendbc bus 0; bus 2 on "
-                            "--adas-channel)", extra_channels=("adas",))
+    # the emulator's own bus (-i/-c/-b, as every command's) is the car's; --car-* deprecated
+    add_bus_arguments(parser, name="car", title="the car's bus (opendbc bus 0; python-can: "
+                      "options, then CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, then can.conf)")
+    parser.add_argument("--adas-channel", default=None, metavar="CHANNEL",
+                        help="the stock-ADAS side (opendbc bus 2) on the same interface")
     parser.add_argument("--scenario", default="round", type=scenario,
                         help=f"{scenario_choices()}: its initial state is the car's")
     parser.add_argument("--time-scale", type=cliargs.number(0.01, 1.0), default=1.0,

@@ -1,7 +1,12 @@
 """``hil gateway``: the vehicle gateway as its own process (docs/vehicle.md).
 
-    hil gateway --car TESLA_MODEL_3 --link-interface socketcan --link-channel vcan0 \\
+    hil gateway --car TESLA_MODEL_3 -i socketcan -c vcan0 \\
                 --car-interface socketcan --car-channel vcan1 --adas-channel vcan2
+
+Its own bus (``-i/-c/-b``, as every command's) is the link; the car's buses
+carry the ``--car-`` prefix (``--adas-channel``: the stock-ADAS side on the
+same interface). ``--link-interface/--link-channel/--link-bitrate`` still work
+and say they are deprecated.
 
 Towards the controller (the link: the project's DBC) it is what the plant
 emulator is: it checks every command and heartbeat frame, supervises the
@@ -28,7 +33,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
-    from hil.common.bus import add_named_bus_arguments
+    from hil.common.bus import add_bus_arguments, add_named_bus_arguments
     from hil.runner.cli import add_fault_arguments, add_loop_arguments, add_secoc_arguments
     from hil.vehicle.cars import PROFILES
 
@@ -38,7 +43,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_node_config(parser)
     parser.add_argument("--car", default=None, choices=sorted(PROFILES),
                         help="opendbc platform of the car (required without --node-config)")
-    add_named_bus_arguments(parser, "link", "the link to the controller (the project's DBC)")
+    # the gateway's own bus (-i/-c/-b, as every command's) is the link; --link-* deprecated
+    add_bus_arguments(parser, name="link", title="the link to the controller (the project's "
+                      "DBC; python-can: options, then CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, "
+                      "then can.conf)")
     add_named_bus_arguments(parser, "car", "the car (opendbc bus 0; the stock-ADAS side, "
                             "bus 2, on --adas-channel)", extra_channels=("adas",))
     parser.add_argument("--arm", action="store_true",

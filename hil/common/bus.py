@@ -41,18 +41,32 @@ class BusConfigError(UsageError):
     """The bus configuration is missing, unknown or refused (clear message)."""
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+def add_bus_arguments(parser: argparse.ArgumentParser, name: str | None = None,
+                      title: str | None = None) -> None:
     """``-i/--interface``, ``-c/--channel``, ``-b/--bitrate`` (and the rest of
-    python-can's bus options) on ``parser``; unset options fall back to the
-    environment and ``can.conf``."""
+    python-can's bus options) on ``parser``: the command's bus, on every command
+    that opens one; unset options fall back to the environment and ``can.conf``.
+
+    python-can's ``--timing`` (bit timing) is ``--bit-timing`` here (``hil
+    timing --timing`` read as nonsense); ``--timing`` stays as a hidden,
+    deprecated alias. ``name``: what this bus was called before the one grammar
+    (the gateway's ``link``, the car emulator's ``car``): ``--NAME-interface``,
+    ``--NAME-channel``, ``--NAME-bitrate`` stay as hidden deprecated aliases and
+    :func:`named_bus_config` ``(args, name)`` resolves these options."""
     from hil.common import cliargs
 
     can.cli.add_bus_arguments(
-        parser, group_title="CAN bus (python-can: options, then CAN_INTERFACE/"
+        parser, group_title=title or "CAN bus (python-can: options, then CAN_INTERFACE/"
         "CAN_CHANNEL/CAN_BITRATE, then can.conf)")
     # python-can's type=int accepts 0 and negative bitrates
     cliargs.set_type(parser, "bitrate", cliargs.bitrate)
     cliargs.set_type(parser, "data_bitrate", cliargs.data_bitrate)
+    cliargs.rename_option(parser, "--timing", "--bit-timing")
+    cliargs.add_deprecated_alias(parser, "--timing", "--bit-timing")
+    if name is not None:
+        for key in ("interface", "channel", "bitrate"):
+            cliargs.add_deprecated_alias(parser, f"--{name}-{key}", f"--{key}")
+        parser.set_defaults(primary_bus=name)
 
 
 def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
@@ -235,7 +249,16 @@ def named_bus_config(args: argparse.Namespace, name: str, channel: str | None = 
                      default_interface: str | None = "virtual") -> dict[str, Any]:
     """The python-can config of the bus ``name`` (``channel`` overrides its
     channel, e.g. a second bus on the same interface); BusConfigError if
-    refused (see :func:`resolve_bus_config`)."""
+    refused (see :func:`resolve_bus_config`). The command's own bus (added by
+    :func:`add_bus_arguments` with this ``name``) is its ``-i/-c/-b`` options
+    and the environment/can.conf chain."""
+    if getattr(args, "primary_bus", None) == name:
+        config = resolve_bus_config(args, default_interface=default_interface)
+        if channel is not None:
+            config["channel"] = channel
+        if config.get("channel") is None:
+            raise BusConfigError("-c/--channel is needed (e.g. vcan1), or CAN_CHANNEL")
+        return config
     given = {"interface": getattr(args, f"{name.replace('-', '_')}_interface", None),
              "channel": channel if channel is not None
              else getattr(args, f"{name.replace('-', '_')}_channel", None),

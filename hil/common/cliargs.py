@@ -10,7 +10,7 @@ Bounds (the per-command ones are in each ``hil <cmd> --help``; docs/busload.md
 and docs/telemetry.md, "Bad input"):
 
 * run time (``--duration`` of run, controller, plant, record, bridge, monitor,
-  router; ``hil busload --seconds``): ``0 < S <= MAX_DURATION_S`` = 10^6 s
+  router; ``hil busload --live --duration``): ``0 < S <= MAX_DURATION_S`` = 10^6 s
   (11.6 days): a soak of days is possible, a typo of 1e9 is refused. Since
   ``float('1e400')`` is ``inf``, absurd values are refused too.
 * offline simulation (``hil sim --duration``): ``<= MAX_SIM_DURATION_S`` =
@@ -343,3 +343,36 @@ def set_type(parser: argparse.ArgumentParser, dest: str, type_: Callable[[str], 
             action.type = type_
             return
     raise KeyError(f"parser has no option with dest {dest!r}")
+
+
+def rename_option(parser: argparse.ArgumentParser, old: str, new: str) -> argparse.Action:
+    """Give the option ``old`` (added by another library, e.g. python-can's
+    ``--timing``) the name ``new``; dest, type and help stay. Returns it."""
+    action = parser._option_string_actions.pop(old)  # noqa: SLF001 - no public way
+    action.option_strings = [new if s == old else s for s in action.option_strings]
+    parser._option_string_actions[new] = action  # noqa: SLF001
+    return action
+
+
+def add_deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str,
+                         also: Callable[[argparse.Namespace], None] | None = None) -> None:
+    """A hidden ``old`` spelling of the option ``new``: it does what ``new``
+    does (same dest, type, choices, arguments) and prints one line on stderr
+    saying so. ``also(namespace)``: what else the old spelling meant (e.g.
+    ``hil busload --listen CHANNEL`` also turned the live mode on)."""
+    import sys
+
+    target = parser._option_string_actions[new]  # noqa: SLF001 - no public way
+
+    class DeprecatedAlias(argparse.Action):
+        def __call__(self, parser_: argparse.ArgumentParser, namespace: argparse.Namespace,
+                     values, option_string: str | None = None) -> None:
+            print(f"{parser_.prog}: {old} is deprecated, use {new}", file=sys.stderr)
+            target(parser_, namespace, values, new)
+            if also is not None:
+                also(namespace)
+
+    parser.add_argument(old, dest=target.dest, nargs=target.nargs, type=target.type,
+                        choices=target.choices, metavar=target.metavar,
+                        default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+                        action=DeprecatedAlias)

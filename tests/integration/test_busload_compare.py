@@ -187,7 +187,7 @@ def test_missing_and_foreign_folders_are_one_line_errors(three_runs, tmp_path: P
         capsys, ["busload", "--compare", good, str(sudden)])
     assert _one_line_error(capsys, ["busload", "--compare", good, good]) == \
         f"hil busload: {good}: given twice"
-    assert _one_line_error(capsys, ["busload", "--compare", good, "--listen", "vcan0"], 2) \
+    assert _one_line_error(capsys, ["busload", "--compare", good, "--live", "-c", "vcan0"], 2) \
         .startswith("hil busload: --compare takes run folders")
 
 

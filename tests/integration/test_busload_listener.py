@@ -133,7 +133,7 @@ def test_cli_listen_writes_window_lines(channel, tmp_path, capsys):
     out = tmp_path / "load.jsonl"
     try:
         sender.start()
-        rc = main(["busload", "--listen", channel, "--interface", "virtual", "--seconds", "2.5",
+        rc = main(["busload", "--live", "-i", "virtual", "-c", channel, "--duration", "2.5",
                    "--window", "0.1", "--jsonl", str(out)])
     finally:
         stop.set()
@@ -153,6 +153,19 @@ def test_cli_listen_writes_window_lines(channel, tmp_path, capsys):
 def test_cli_listen_rejects_bad_configuration(capsys):
     from hil.cli import main
 
-    assert main(["busload", "--listen", "x", "--interface", "udp_multicast"]) == 2
+    assert main(["busload", "--live", "-c", "x", "-i", "udp_multicast"]) == 2
     assert "refused" in capsys.readouterr().err
-    assert main(["busload", "--listen", "x", "a.log"]) == 2
+    assert main(["busload", "--live", "-c", "x", "a.log"]) == 2
+
+
+def test_cli_old_listen_spelling_still_works_and_says_so(channel, tmp_path, capsys):
+    """``--listen CHANNEL --interface I --seconds S`` (before the one grammar):
+    the same live listener, and one deprecation line per old option."""
+    from hil.cli import main
+
+    rc = main(["busload", "--listen", channel, "--interface", "virtual", "--seconds", "0.3"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "hil busload: --listen is deprecated, use --channel" in err
+    assert "hil busload: --seconds is deprecated, use --duration" in err
+    assert err.count("deprecated") == 2  # --interface is the one grammar's own option

@@ -81,7 +81,7 @@ def test_cli_single_log_json_schema(runs, tmp_path, capsys):
     assert doc["mode"] == "exact"
     assert "### traction T (0x0C8)" in capsys.readouterr().out
     worst = tmp_path / "worst.json"
-    assert main(["busload", str(root / "event" / "bus.log"), "--mode", "worst",
+    assert main(["busload", str(root / "event" / "bus.log"), "--frame-length", "worst",
                  "--json", str(worst)]) == 0
     assert json.loads(worst.read_text())["total"]["bits"] == sum(
         message_length(m, "worst") for m in event)

@@ -264,11 +264,11 @@ def test_a_blocker_at_the_arming_keeps_the_car_off_and_is_counted():
 
 
 @pytest.mark.parametrize("argv,code,message", [
-    (["gateway", "--car", "TESLA_MODEL_3", "--link-channel", "vcan0", "--car-interface",
+    (["gateway", "--car", "TESLA_MODEL_3", "-c", "vcan0", "--car-interface",
       "socketcan", "--car-channel", "can0", "--adas-channel", "can1"], 3, "not a test bus"),
-    (["gateway", "--car", "TESLA_MODEL_3", "--link-channel", "x", "--car-channel", "y"], 2,
+    (["gateway", "--car", "TESLA_MODEL_3", "-c", "x", "--car-channel", "y"], 2,
      "give --adas-channel"),
-    (["car", "--car", "TESLA_MODEL_3", "--car-interface", "socketcan", "--car-channel", "can0",
+    (["car", "--car", "TESLA_MODEL_3", "-i", "socketcan", "-c", "can0",
       "--adas-channel", "can1"], 2, "test buses only"),
     (["run", "--car-channel", "vcan1"], 2, "need --car"),
     (["run", "--car", "TESLA_MODEL_3", "--car-channel", "vcan1"], 2, "virtual buses"),

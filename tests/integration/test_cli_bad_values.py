@@ -218,11 +218,15 @@ CASES: list[tuple[list[str], int, str]] = [
     (["busload", "{log}", "--json", "/proc/x.json"], 2, "no file can be created"),
     (["busload", "{log}", "--out", f"{D}/afile/report"], 2, "is not a directory"),
     (["busload", "{log}", "--canbusload", f"{D}/missing.txt"], 2, "does not exist"),
-    (["busload", "--listen", "vcan0", "--seconds", "-5"], 2,
-     "--seconds: must be in (0, 1000000] s, got -5"),
-    (["busload", "--listen", "vcan0", "--seconds", "0"], 2, "(0, 1000000] s"),
-    (["busload", "--listen", "vcan0", "--window", "0"], 2, "--window: must be in [0.01, 3600]"),
-    (["busload", "--listen", "vcan0", "--jsonl", f"{D}/afile/w.jsonl"], 2, "not a directory"),
+    (["busload", "--live", "-c", "vcan0", "--duration", "-5"], 2,
+     "--duration: must be in (0, 1000000000] s, got -5"),
+    (["busload", "--live", "-c", "vcan0", "--duration", "2e6"], 2,
+     "--duration of --live: must be in (0, 1000000] s, got 2e+06"),
+    (["busload", "--live", "-c", "vcan0", "--window", "0"], 2, "--window: must be in [0.01, 3600]"),
+    (["busload", "--live", "-c", "vcan0", "--jsonl", f"{D}/afile/w.jsonl"], 2, "not a directory"),
+    (["busload", "--live", "-i", "udp_multicast"], 2, "udp_multicast"),
+    (["busload", "{log}", "--live"], 2, "give either LOG files or --live, not both"),
+    (["busload", "{log}", "--data-bitrate", "0"], 2, "--data-bitrate: must be in"),
     # ---- hil busload: logs that are cut, random or damaged
     (["busload", f"{D}/trunc.log"], 1, "truncated: line"),
     (["busload", f"{D}/trunc.asc"], 1, "truncated: no 'End TriggerBlock'"),
@@ -319,8 +323,7 @@ CASES: list[tuple[list[str], int, str]] = [
 
 # hil gateway / hil car: opendbc's car ports (the 'car' extra); every case is
 # refused before a bus is opened
-_TEST_BUSES = ["--link-interface", "virtual", "--link-channel", "link",
-               "--car-interface", "virtual", "--car-channel", "car"]
+_TEST_BUSES = ["-i", "virtual", "-c", "link", "--car-interface", "virtual", "--car-channel", "car"]
 CAR_CASES: list[tuple[list[str], int, str]] = [
     (["gateway"], 2, "the following arguments are required: --car"),
     (["gateway", "--car", "NO_SUCH_CAR"], 2, "--car: invalid choice: 'NO_SUCH_CAR'"),
@@ -330,8 +333,11 @@ CAR_CASES: list[tuple[list[str], int, str]] = [
     (["gateway", "--car", "TESLA_MODEL_3", "--duration", "1e9"], 2, "(0, 1000000] s"),
     (["gateway", "--car", "TESLA_MODEL_3", "--heartbeat-period", "0"], 2,
      "--heartbeat-period: must be in (0, 1] s"),
-    (["gateway", "--car", "TESLA_MODEL_3", "--link-bitrate", "0"], 2,
-     "--link-bitrate: must be in [1, 1000000] bit/s"),
+    (["gateway", "--car", "TESLA_MODEL_3", "-b", "0"], 2,
+     "-b/--bitrate: must be in [1, 1000000] bit/s"),
+    (["gateway", "--car", "TESLA_MODEL_3", "--data-bitrate", "0"], 2,
+     "--data-bitrate: must be in [1, 16000000] bit/s"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "--data-bitrate", "2e7"], 2, "must be an integer"),
     (["gateway", "--car", "TESLA_MODEL_3", "--car-bitrate", "-500000"], 2,
      "--car-bitrate: must be in [1, 1000000] bit/s"),
     (["gateway", "--car", "TESLA_MODEL_3", "--summary", "/proc/g.json"], 2,
@@ -341,10 +347,10 @@ CAR_CASES: list[tuple[list[str], int, str]] = [
     (["gateway", "--car", "TESLA_MODEL_3", "--scenario", f"{D}/nan.csv"], 2,
      "NaN or infinite value"),
     (["gateway", "--car", "TESLA_MODEL_3", "--car-interface", "virtual"], 2,
-     "hil gateway: --link-channel is needed"),
+     "hil gateway: -c/--channel is needed"),
     (["gateway", "--car", "TESLA_MODEL_3", *_TEST_BUSES], 2,
      "TESLA_MODEL_3 has an opendbc bus 2 (the stock-ADAS side): give --adas-channel"),
-    (["gateway", "--car", "TESLA_MODEL_3", "--link-interface", "virtual", "--link-channel", "l",
+    (["gateway", "--car", "TESLA_MODEL_3", "-i", "virtual", "-c", "l",
       "--car-interface", "socketcan", "--car-channel", "can0", "--adas-channel", "can1"], 3,
      "hil gateway: refusing to send TESLA_MODEL_3's command frames on socketcan:can0"),
     (["car"], 2, "the following arguments are required: --car"),
@@ -352,12 +358,12 @@ CAR_CASES: list[tuple[list[str], int, str]] = [
     (["car", "--car", "FORD_ESCAPE_MK4", "--time-scale", "5"], 2, "--time-scale: must be in"),
     (["car", "--car", "FORD_ESCAPE_MK4", "--duration", "0"], 2,
      "--duration: must be in (0, 1000000] s, got 0"),
-    (["car", "--car", "FORD_ESCAPE_MK4", "--car-bitrate", "1e6"], 2, "must be an integer"),
+    (["car", "--car", "FORD_ESCAPE_MK4", "-b", "1e6"], 2, "must be an integer"),
     (["car", "--car", "FORD_ESCAPE_MK4", "--truth", "/proc/truth.csv"], 2,
      "no file can be created"),
-    (["car", "--car", "FORD_ESCAPE_MK4", "--car-interface", "virtual", "--car-channel", "c"],
+    (["car", "--car", "FORD_ESCAPE_MK4", "-i", "virtual", "-c", "c"],
      2, "FORD_ESCAPE_MK4 has an opendbc bus 2 (the stock-ADAS side): give --adas-channel"),
-    (["car", "--car", "FORD_ESCAPE_MK4", "--car-interface", "socketcan", "--car-channel", "can0",
+    (["car", "--car", "FORD_ESCAPE_MK4", "-i", "socketcan", "-c", "can0",
       "--adas-channel", "can1"], 2,
      "the car emulator runs on test buses only (virtual or vcan*), not socketcan:can0"),
 ]
@@ -399,6 +405,7 @@ def test_every_numeric_option_of_every_subcommand_has_a_case() -> None:
             if action.type in (float, int):
                 bare.append((name, action.option_strings))
             if _is_numeric(action.type) and action.option_strings \
+                    and action.help != argparse.SUPPRESS \
                     and not covered & {(name, s) for s in action.option_strings}:
                 missing.append((name, action.option_strings))
     assert bare == [], f"options left with a bare float/int type: {bare}"
