@@ -40,7 +40,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="replace an existing --mcap / --overview file")
     parser.add_argument("--prefix", default="hil", help="channel prefix (as the Zenoh key space)")
     parser.add_argument("--vehicle", default="bench1", help="bench / vehicle id in the channels")
-    parser.add_argument("--bitrate", type=cliargs.bitrate, default=None,
+    parser.add_argument("-b", "--bitrate", type=cliargs.bitrate, default=None,
                         help="bus-load windows at this bitrate [bit/s] (default: the run's, "
                              "else 500000)")
     parser.add_argument("--dbc", default=None, metavar="NAME_OR_PATH",

@@ -25,7 +25,7 @@ default; on SocketCAN as processes, the link on --channel and the car on
 --car-channel (and --adas-channel for a car with a stock-ADAS bus):
 
     hil run --car TESLA_MODEL_3 --scenario round-smooth --out runs/tesla
-    hil run --car TESLA_MODEL_3 --interface socketcan --channel vcan0 \
+    hil run --car TESLA_MODEL_3 -i socketcan -c vcan0 \\
             --car-interface socketcan --car-channel vcan1 --adas-channel vcan2 --out runs/t
 
 With ``--compare-with LAW[,LAW]`` the same run with each other law into DIR/LAW/

@@ -350,6 +350,8 @@ def rename_option(parser: argparse.ArgumentParser, old: str, new: str) -> argpar
     ``--timing``) the name ``new``; dest, type and help stay. Returns it."""
     action = parser._option_string_actions.pop(old)  # noqa: SLF001 - no public way
     action.option_strings = [new if s == old else s for s in action.option_strings]
+    if action.help:  # its own examples name it too
+        action.help = re.sub(rf"(?<![\w-]){re.escape(old)}(?![\w-])", new, action.help)
     parser._option_string_actions[new] = action  # noqa: SLF001
     return action
 
