@@ -40,6 +40,7 @@ import numpy as np
 from controller_app.law import make_controller, prepare_law
 from controller_app.law.reference import Scenario, get_scenario
 from controller_app.law.types import Measurement
+from hil.common.cliargs import DefaultsOnceFormatter
 from hil.simulation.metrics import compute_metrics, tracking_errors, wrap_angle
 from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, DriverInputs, EmulatorConfig
 from hil.vehicle.carside import CarSide, CarSideConfig
@@ -408,12 +409,12 @@ def limits_ablation(car: str, scenario: Scenario | str, controller_name: str = "
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hil.vehicle.closed_loop",
                                      description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=DefaultsOnceFormatter)
     parser.add_argument("--car", default="TESLA_MODEL_3", help="opendbc platform name")
-    parser.add_argument("--scenario", default="round-smooth")
+    parser.add_argument("--scenario", default="round-smooth", help="scenario name or CSV")
     parser.add_argument("--duration", type=float, default=None,
                         help="[s] (default: the scenario's)")
-    parser.add_argument("--controller", default="et-acc")
+    parser.add_argument("--controller", default="et-acc", help="control law")
     parser.add_argument("--paper-vehicle", action="store_true",
                         help="controller knows Table 1's vehicle, not the car's")
     parser.add_argument("--truth", action="store_true", help="feed the controller the ground truth")
@@ -422,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
                              "parameters (no car port) for comparison")
     parser.add_argument("--limits-ablation", action="store_true",
                         help="only the offline ablation of the car's actuator limits")
-    parser.add_argument("-v", "--verbose", action="count", default=0)
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING - 10 * args.verbose)
     if args.limits_ablation:
