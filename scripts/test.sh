@@ -7,6 +7,8 @@
 #   machine without qemu skips the tier with a message on how to run it.
 #   the wheel: built, installed in a fresh venv outside the checkout, and run
 #   from there (scripts/wheel-check.sh; WHEEL_CHECK=off skips it)
+#   the README's commands, run in order (scripts/readme_check.py; README_CHECK=off
+#   skips it)
 # Extra arguments go to the fast-tier pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,6 +16,10 @@ bash scripts/setup.sh
 .venv/bin/python -m pytest -m "not hil" "$@"
 if [ "${WHEEL_CHECK:-on}" != off ]; then
     bash scripts/wheel-check.sh
+fi
+# the README's commands, in order, as on a clean clone (README_CHECK=off skips it)
+if [ "${README_CHECK:-on}" != off ]; then
+    .venv/bin/python scripts/readme_check.py
 fi
 
 HIL_TIER=${HIL_TIER:-auto}

@@ -421,9 +421,12 @@ def _offline_safe_stop(state, traction_n: float, steering_rad: float, safe, dt_s
 
 def test_safe_state_removes_propulsion_at_once_after_a_held_20kn() -> None:
     """Controller silent at t = 2 s while T = 20 kN is held: from the safe-state
-    entry on T <= 0 at every step, and the stop is exactly the offline safe stop
-    from the state at entry (figure: 0.73 m travelled after t = 2 s, standstill
-    at 2.77 s; before the fix 120.6 m and 12.1 s)."""
+    entry on T <= 0 at every step, the stop is exactly the offline safe stop
+    from the state at entry, and it is no longer than the bounded brake allows
+    from the entry speed. (Figure: 1.50 m travelled after t = 2 s, all of it
+    under the held 20 kN before the heartbeat timeout, the start transient
+    sliding the vehicle; standstill at the entry, 2.202 s. Before the safe
+    state removed propulsion: 120.6 m and 12.1 s.)"""
     rig = Rig(duration_s=30.0)
     try:
         _hold_20kn_then_silence(rig)
@@ -448,10 +451,21 @@ def test_safe_state_removes_propulsion_at_once_after_a_held_20kn() -> None:
         # the bus run equals the offline safe stop, step for step
         assert path[1:] == _offline_safe_stop(*entry, rig.plant.config.safe, STEP_S,
                                               len(path) - 1)
+        # the brake: F = brake_force_n after a ramp of F / brake_rate_nps, at most;
+        # from the entry speed V (u and v: the tyres take the lateral part down far
+        # faster than the brake takes u) it stops within ramp + V·m/F, after at most
+        # V·ramp + V²·m/(2F)
+        safe, mass = rig.plant.config.safe, rig.plant.params.mass_kg
+        entry_s = rig.now - (len(path) - 1) * STEP_S
+        speed = math.hypot(entry[0][3], entry[0][4])
+        ramp_s = safe.brake_force_n / safe.brake_rate_nps
+        stop_travel = math.dist(entry[0][:2], path[-1][:2])
+        assert stop_travel <= speed * ramp_s + speed**2 * mass / (2 * safe.brake_force_n), \
+            (stop_travel, speed)
+        assert rig.now - entry_s <= ramp_s + speed * mass / safe.brake_force_n + STEP_S
+        # the figure (docs/reliability.md): from the silence to the standstill
         travel = math.dist((x_silence, y_silence), path[-1][:2])
-        assert travel < 1.0, travel
-        standstill_s = rig.now
-        assert standstill_s < 3.0, standstill_s
+        assert travel < 2.0 and rig.now < 3.0, (travel, rig.now)  # before the rule: 120.6 m
     finally:
         rig.close()
 
