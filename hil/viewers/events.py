@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from hil.telemetry.monitor import PLANNED_STOP
+
 from .schemas import log_entry
 
 _UNITS = {"traction": ("T", "N", 1), "steering": ("δ", "rad", 4)}
@@ -74,6 +76,9 @@ class EventLog:
                 return []  # the first status of a healthy plant says nothing new
             if before == now:
                 return []
+            if now[0] and now[1] == PLANNED_STOP:  # the controller's stop sequence: the end
+                return [log_entry(time_ns, "info", "plant stopped: the controller's planned "
+                                  "stop (safe state until it re-arms)", "plant")]
             if now[0]:
                 return [log_entry(time_ns, "warning",
                                   f"plant SAFE STATE: fault {now[1]}", "plant")]

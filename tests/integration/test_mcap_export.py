@@ -214,7 +214,8 @@ def test_events_summary_and_metrics(run) -> None:
     assert modes == [m for i, m in enumerate(heartbeat_modes)
                      if i == 0 or m != heartbeat_modes[i - 1]] == ["idle", "running", "stopping"]
     safe = [e for e in events if e["name"] == "plant"]
-    assert [e["level"] for e in safe] == [3] and "SAFE STATE" in safe[0]["message"]
+    # the run's end is the controller's planned stop: info, not a warning
+    assert [e["level"] for e in safe] == [2] and "planned stop" in safe[0]["message"]
     for time_ns, _, event in mcap.messages[BASE + "events"]:
         assert event["timestamp"] == {"sec": time_ns // 10**9, "nsec": time_ns % 10**9}
 

@@ -200,3 +200,17 @@ def test_monitor_says_stopped_after_a_planned_stop() -> None:
                            "rejected_frames": 0, "overruns": 0}, 1.0)
     text = "\n".join(model.render(4.0))
     assert "STALE: nothing for 3.0 s" in text and "LOST" in text and "safe_state=YES" in text
+
+
+def test_the_viewers_event_log_says_the_same() -> None:
+    """The MCAP/Foxglove event log: the planned stop is info, a fault a warning."""
+    from hil.viewers.events import EventLog
+
+    log = EventLog()
+    log.events("status", {"safe_state": False, "fault": "none"}, 1)
+    (stopped,) = log.events("status", {"safe_state": True, "fault": "controller_stopping"}, 2)
+    assert stopped["level"] == 2 and "planned stop" in stopped["message"]  # foxglove.Log INFO
+    log = EventLog()
+    log.events("status", {"safe_state": False, "fault": "none"}, 1)
+    (fault,) = log.events("status", {"safe_state": True, "fault": "heartbeat_lost"}, 2)
+    assert fault["level"] == 3 and "SAFE STATE: fault heartbeat_lost" in fault["message"]
