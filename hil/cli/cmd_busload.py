@@ -53,9 +53,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--frame-length", choices=("exact", "worst", "nostuff"),
                         default="exact", help="frame length model")
     parser.add_argument("--duration", type=cliargs.duration(MAX_LOG_DURATION_S), default=None,
-                        help="the span the load is measured over [s], > 0: of a log, by "
-                        "default its last minus first timestamp; --live, how long to listen "
-                        "(at most 1e6 s; by default until Ctrl-C)")
+                        help="the span the load is measured over [s], > 0: a log's, or how "
+                        "long --live listens (at most 1e6 s there) (default: a log's last "
+                        "minus first timestamp; --live: until Ctrl-C)")
     parser.add_argument("--json", type=cliargs.writable_file, default=None, metavar="FILE",
                         help="write the figures as JSON")
     parser.add_argument("--out", type=cliargs.writable_dir, default=None, metavar="DIR",

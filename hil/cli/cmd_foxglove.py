@@ -59,9 +59,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="stop after S seconds, at most 1e6 (default: until Ctrl-C)")
     parser.add_argument("--write-layout", type=Path, default=None, metavar="FILE",
                         help="write the Foxglove layout for --prefix/--vehicle to FILE and exit")
-    parser.add_argument("--car", default=None, metavar="PLATFORM",
+    from hil.vehicle.cars import PROFILES  # the table only: no opendbc import
+
+    parser.add_argument("--car", default=None, choices=sorted(PROFILES),
                         help="with --write-layout: the layout of a chain run with this car "
-                             "(TESLA_MODEL_3, FORD_ESCAPE_MK4; default: a bench run's)")
+                             "(default: a bench run's)")
     add_zenoh_arguments(parser, default_mode="client")
     parser.set_defaults(func=run)
     return parser

@@ -533,7 +533,9 @@ def _run_once(args: argparse.Namespace, out: Path, trigger_mode: str | None, sto
     from hil.runner.summary import sig4
 
     keys = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta")
-    print("metrics: " + ", ".join(f"{k}={sig4(metrics.get(k), grouping=False)}" for k in keys if k in metrics))
+    print("metrics: " + (", ".join(f"{k}={sig4(metrics.get(k), grouping=False)}"
+                                   for k in keys if k in metrics)
+                         or f"none ({metrics.get('error', 'no indices')})"))
     end = plant.get("node", "plant")
     print(f"frames sent: controller {controller['frames_sent']}, {end} {plant['frames_sent']}; "
           f"{end} rejected {plant['rejected_total']}; controller fault {controller['fault']}")

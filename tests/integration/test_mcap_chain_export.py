@@ -20,6 +20,7 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
 
 from hil.cli import main  # noqa: E402
+from hil.common.runfolder import log_time_offset_of  # noqa: E402
 from hil.vehicle.cars import get_profile  # noqa: E402
 from hil.vehicle.dbcview import FrameView  # noqa: E402
 from hil.viewers import scene  # noqa: E402
@@ -142,7 +143,11 @@ def test_the_gateways_car_commands_row_for_row(chain) -> None:
                               for k, v in row.items()}}
     # on the bus clock: the cycle's own time (the controller's t_s + the file's offset)
     assert mcap.times("car/commands") == [ns(p["t_s"] + _offset(mcap)) for p in published]
-    assert [abs(t - ns(float(r["now_s"]))) <= 1 for t, r in
+    # ... which is the gateway's own clock (now_s) logged at the run's epoch offset: equal
+    # to the float rounding of sums at 1.8e9 s (a few ulps of the offset)
+    log_offset = log_time_offset_of(run_dir)
+    tolerance_ns = math.ceil(4 * math.ulp(log_offset) * 1e9)
+    assert [abs(t - ns(float(r["now_s"]) + log_offset)) <= tolerance_ns for t, r in
             zip(mcap.times("car/commands"), rows)] == [True] * len(rows)
     assert any(p["steering_clamped"] for p in published)  # the port's limits are visible
 

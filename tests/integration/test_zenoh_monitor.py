@@ -1,6 +1,8 @@
 """``hil monitor`` (its own process) shows a live bench: started before the
-router and the bench exist, it waits, then shows the bench, and flags it
-STALE when the bench goes away; ``--once`` prints a snapshot from a get."""
+router and the bench exist, it waits, then shows the bench, and says STOPPED
+when the bench ends as planned (its last heartbeat "stopping", the plant
+stopped; not LOST, not a safe-state fault); ``--once`` prints a snapshot from
+a get."""
 from __future__ import annotations
 
 import sys
@@ -40,8 +42,10 @@ def test_monitor_started_first_shows_the_live_run_then_stale(tmp_path) -> None:
         assert once.wait(30) == 0, once.output()
         assert "── mon ──" in once.output() and "  state     x=" in once.output()
         assert bench.wait(60) == 0, bench.output()
-        assert wait_until(lambda: snapshot_with("── mon ── STALE"), 20.0), \
+        assert wait_until(lambda: snapshot_with(
+            "── mon ── STOPPED", "stopping  armed=no", "  stopped", "plant     stopped"), 20.0), \
             monitor.output()[-2000:]
+        assert "LOST" not in monitor.output().split("hil monitor  ")[-1]
         assert "invalid samples" not in monitor.output()  # every sample matched the schema
         assert monitor.process.poll() is None  # survived the bench going away
         router.stop()
