@@ -10,6 +10,8 @@ import can
 import pytest
 
 from hil.cli import main
+from hil.common.recorder import run_time_s
+from hil.common.runfolder import log_time_offset_of
 
 ID_T, ID_D = 0x0C8, 0x0C9
 
@@ -23,6 +25,14 @@ def _run(tmp_path: Path, name: str, *extra: str, duration: float = 8.0) -> tuple
 
 def _json(run: Path, name: str) -> dict:
     return json.loads((run / name).read_text())
+
+
+def _frames(run: Path) -> list[tuple]:
+    """Every frame of the run's bus log on the run's own clock (the log carries
+    epoch times at the run's start second: two runs differ in that alone)."""
+    offset = log_time_offset_of(run)
+    return [(run_time_s(m.timestamp, offset), m.arbitration_id, bytes(m.data))
+            for m in can.LogReader(str(run / "bus.log"))]
 
 
 def _log_counts(run: Path) -> dict[int, int]:
@@ -41,7 +51,9 @@ def _authentic(run: Path) -> list[tuple]:
     secoc_only = {codec.frame_id(n) for n in codec.message_names
                   if (codec.secoc_spec(n) or None) is not None
                   and codec.secoc_spec(n).kind != "secured"}
-    return [(m.timestamp, m.arbitration_id, codec.mac_payload(m.arbitration_id, m.data))
+    offset = log_time_offset_of(run)
+    return [(run_time_s(m.timestamp, offset), m.arbitration_id,
+             codec.mac_payload(m.arbitration_id, m.data))
             for m in can.LogReader(str(run / "bus.log")) if m.arbitration_id not in secoc_only]
 
 
@@ -63,13 +75,13 @@ def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: P
     # draws its key and session values); another seed: another run
     _, again = _run(tmp_path, "b", "--fault", spec, "--fault-seed", "3")
     assert _authentic(again) == _authentic(run)
-    assert (again / "bus.log").read_bytes() != (run / "bus.log").read_bytes()  # the MACs
+    assert _frames(again) != _frames(run)  # the MACs
     _, other = _run(tmp_path, "c", "--fault", spec, "--fault-seed", "4")
     assert _authentic(other) != _authentic(run)
-    # without authentication the bus logs are equal byte for byte
+    # without authentication the bus logs are equal frame for frame (on the run's clock)
     _, plain = _run(tmp_path, "d", "--fault", spec, "--fault-seed", "3", "--no-secoc")
     _, plain_again = _run(tmp_path, "e", "--fault", spec, "--fault-seed", "3", "--no-secoc")
-    assert (plain / "bus.log").read_bytes() == (plain_again / "bus.log").read_bytes()
+    assert _frames(plain) == _frames(plain_again)
 
 
 @pytest.mark.parametrize("engine", [
