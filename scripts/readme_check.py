@@ -50,7 +50,7 @@ SERVER_S = 30.0  # --duration given to a command that would run until Ctrl-C [s]
 TIMEOUT_S = 900.0  # longest any one command may take [s]
 #: outputs the README's commands write into the repository (refused if present:
 #: the check is the user's first run on a clean clone)
-OUTPUTS = ("runs", "report", "load.json")
+OUTPUTS = ("runs",)
 
 
 @dataclass
