@@ -60,7 +60,8 @@ def _frozen_wall() -> float:
 class BusPort:
     """Send and receive on one python-can bus, with counts, health and bounded waits.
 
-    ``realtime`` False (simulated time): a full transmit queue is retried at
+    ``realtime`` False, or :meth:`use_simulated_time` once the node is built
+    (the embedded runners do so for theirs): a full transmit queue is retried at
     once, and only the retry count bounds the retries (waiting, or a wall-clock
     budget, would change nothing on a simulated clock but make the count
     depend on how busy the host is)."""
@@ -84,6 +85,14 @@ class BusPort:
         self.receive_errors = 0
         self.error_frames = 0
         self.consecutive_send_errors = 0
+
+    def use_simulated_time(self) -> None:
+        """This port's node runs on a simulated clock (the embedded runners): a
+        full transmit queue is retried at once and only the retry count bounds
+        the retries (class doc); the counts so far are kept."""
+        stats = self._sender.stats
+        self._sender = BoundedSender(self.bus, self.health, wait=None, wall=_frozen_wall)
+        self._sender.stats = stats
 
     def send(self, msg: can.Message, now_s: float) -> bool:
         """Send ``msg`` stamped with ``now_s``; False (counted, logged) if the bus refused it."""

@@ -162,6 +162,9 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         controller = build_controller(setup, options, controller_bus, record, sink=ctx.sink)
         step = gateway.config.link.state_period_s
         clock = MonotonicClock(time_scale=options.time_scale) if options.realtime else None
+        if clock is None:
+            for port in (gateway.port, controller.port):
+                port.use_simulated_time()
         if clock is not None:  # paced at wall time: the one loop under the policy asked for
             scheduling = set_realtime_priority(options.rt_priority)
 

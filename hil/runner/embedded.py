@@ -73,6 +73,9 @@ def run_embedded(options: RunOptions) -> dict[str, Any]:
         controller = build_controller(setup, options, controller_bus, record, sink=ctx.sink)
         clock = MonotonicClock(time_scale=options.time_scale) if options.realtime \
             else SimulatedClock()
+        if not options.realtime:
+            for port in (plant.port, controller.port):
+                port.use_simulated_time()
         if options.realtime:  # the one loop of this run under the policy asked for
             scheduling = set_realtime_priority(options.rt_priority)
         step = plant.config.step_s

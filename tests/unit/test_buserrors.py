@@ -429,3 +429,24 @@ def test_send_bounded_success_and_bad_parameters():
         BoundedSender(bus, budget_s=float("inf"))
     bus.shutdown()
     peer.shutdown()
+
+
+def test_a_port_on_simulated_time_retries_by_count_alone():
+    """The embedded runners' ports (BusPort.use_simulated_time): every refused
+    send is tried max_retries + 1 = 3 times whatever the wall clock does, and the
+    counts from before the switch are kept."""
+    from hil.common.port import BusPort
+
+    clock, bus, peer = _wrapped("enobufs=1")
+    port = BusPort(bus, "node")
+    port._sender.stats.sent = 7  # noqa: SLF001 - a count from before the switch
+    port.use_simulated_time()
+    for k in range(5):
+        clock.set(k * 0.001)
+        assert not port.send(can.Message(arbitration_id=0x0C8), k * 0.001)
+    transmit = port.summary()["transmit"]
+    assert (transmit["sent"], transmit["retries"], transmit["dropped"],
+            transmit["attempts"]) == (7, 10, 5, 15)
+    assert bus.summary()["tx"]["enobufs"] == 15
+    bus.shutdown()
+    peer.shutdown()
