@@ -8,6 +8,7 @@
     hil study chain-degradation --runs 3           # the chain with lost and late command frames
     hil study car-laws chain --out runs/car-laws    # issue 22: the laws on the emulated cars
     hil study car-laws plant                        # et-acc-car beside Tables 3 and 4
+    hil study car-closed-loop --car TESLA_MODEL_3   # one law on the car side alone (JSON)
 
 Each prints its table(s) on stdout; they take seconds to minutes (the
 smooth-target tables run tens of closed loops: progress goes to stderr).
@@ -114,7 +115,42 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     cars.add_argument("--json", type=cliargs.writable_file, default=None,
                       help="also write every run's figures as JSON")
     cars.set_defaults(func=_car_laws)
+
+    loop = studies.add_parser(
+        "car-closed-loop", formatter_class=HelpFormatter,
+        help="one law on the car side alone (no link): the validation driver's figures",
+        description="The law -> the car side -> the car's CAN -> the car emulator on one "
+                    "simulated clock (hil.vehicle.closed_loop), figures on the emulator's "
+                    "ground truth, as JSON on stdout (docs/vehicle.md).")
+    loop.add_argument("--car", default="TESLA_MODEL_3", help="opendbc platform name")
+    loop.add_argument("--scenario", default="round-smooth", help="scenario name or CSV")
+    loop.add_argument("--duration", type=cliargs.duration(), default=None,
+                      help="scenario time [s]; by default the scenario's")
+    loop.add_argument("--controller", default="et-acc", help="control law")
+    loop.add_argument("--paper-vehicle", action="store_true",
+                      help="the law knows Table 1's vehicle, not the car's")
+    loop.add_argument("--truth", action="store_true", help="feed the law the ground truth")
+    loop.add_argument("--offline", action="store_true",
+                      help="also run hil sim's offline loop on model (5) with the car's "
+                           "parameters (no car port) for comparison")
+    loop.add_argument("--limits-ablation", action="store_true",
+                      help="only the offline ablation of the car's actuator limits")
+    loop.set_defaults(func=_car_closed_loop)
     return parser
+
+
+def _car_closed_loop(args: argparse.Namespace) -> int:
+    from hil.vehicle import closed_loop
+
+    if args.limits_ablation:
+        out = closed_loop.limits_ablation(args.car, args.scenario, args.controller)
+    else:
+        out = closed_loop.closed_loop_summary(
+            args.car, args.scenario, duration_s=args.duration, controller_name=args.controller,
+            know_car=not args.paper_vehicle, feed_truth=args.truth, offline=args.offline)
+    json.dump(out, sys.stdout, indent=2, default=str)
+    print()
+    return 0
 
 
 def _smooth_targets(args: argparse.Namespace) -> int:

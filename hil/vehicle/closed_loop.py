@@ -20,16 +20,13 @@ The indices (72) are computed on the emulator's ground truth; MCI on the
 controller's held commands (as ``hil sim`` and ``hil run`` do) and, for
 comparison, on what the car applied. Usage::
 
-    python -m hil.vehicle.closed_loop --car TESLA_MODEL_3 --scenario round-smooth
+    hil study car-closed-loop --car TESLA_MODEL_3 --scenario round-smooth
 """
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import logging
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -40,7 +37,6 @@ import numpy as np
 from controller_app.law import make_controller, prepare_law
 from controller_app.law.reference import Scenario, get_scenario
 from controller_app.law.types import Measurement
-from hil.common.cliargs import DefaultsOnceFormatter
 from hil.simulation.metrics import compute_metrics, tracking_errors, wrap_angle
 from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, DriverInputs, EmulatorConfig
 from hil.vehicle.carside import CarSide, CarSideConfig
@@ -406,45 +402,19 @@ def limits_ablation(car: str, scenario: Scenario | str, controller_name: str = "
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m hil.vehicle.closed_loop",
-                                     description=__doc__.split("\n\n")[0],
-                                     formatter_class=DefaultsOnceFormatter)
-    parser.add_argument("--car", default="TESLA_MODEL_3", help="opendbc platform name")
-    parser.add_argument("--scenario", default="round-smooth", help="scenario name or CSV")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="[s] (default: the scenario's)")
-    parser.add_argument("--controller", default="et-acc", help="control law")
-    parser.add_argument("--paper-vehicle", action="store_true",
-                        help="controller knows Table 1's vehicle, not the car's")
-    parser.add_argument("--truth", action="store_true", help="feed the controller the ground truth")
-    parser.add_argument("--offline", action="store_true",
-                        help="also run hil sim's offline loop on model (5) with the car's "
-                             "parameters (no car port) for comparison")
-    parser.add_argument("--limits-ablation", action="store_true",
-                        help="only the offline ablation of the car's actuator limits")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING - 10 * args.verbose)
-    if args.limits_ablation:
-        json.dump(limits_ablation(args.car, args.scenario, args.controller), sys.stdout,
-                  indent=2, default=str)
-        print()
-        return 0
-    result = run_closed_loop(args.car, args.scenario, duration_s=args.duration,
-                             controller_name=args.controller, know_car=not args.paper_vehicle,
-                             feed_truth=args.truth)
+def closed_loop_summary(car: str, scenario: str, duration_s: float | None = None,
+                        controller_name: str = "et-acc", know_car: bool = True,
+                        feed_truth: bool = False, offline: bool = False) -> dict[str, Any]:
+    """``hil study car-closed-loop``: one closed loop's figures (and, with
+    ``offline``, hil sim's loop on model (5) with the car's parameters beside)."""
+    result = run_closed_loop(car, scenario, duration_s=duration_s,
+                             controller_name=controller_name, know_car=know_car,
+                             feed_truth=feed_truth)
     summary = {"car": result.car, "scenario": result.scenario, "engage_s": result.engage_s,
                "stopped_early": result.stopped_early, "metrics": result.metrics(),
                "emulator": result.emulator, "car_side": result.car_side}
-    if args.offline:
+    if offline:
         summary["offline_same_car"] = offline_reference(
-            args.car, args.scenario, controller_name=args.controller,
-            know_car=not args.paper_vehicle, duration_s=args.duration)
-    json.dump(summary, sys.stdout, indent=2, default=str)
-    print()
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+            car, scenario, controller_name=controller_name, know_car=know_car,
+            duration_s=duration_s)
+    return summary
