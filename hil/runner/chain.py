@@ -22,12 +22,14 @@ controller sample, for the indices), ``gateway_summary.json``,
 from __future__ import annotations
 
 import csv
+import logging
 import time
 import uuid
 from pathlib import Path
 from typing import Any
 
-from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY,
+from hil.common.runfolder import (APPLIED, CAR_COMMAND_COLUMNS, CAR_COMMANDS, CAR_LOGS,
+                                  CAR_SUMMARY,
                                   CONTROLLER_SUMMARY, FAULTS_SUMMARY, GATEWAY_SUMMARY,
                                   RECORDER_SUMMARY, SAMPLE_COLUMNS, TRUTH, TRUTH_COLUMNS,
                                   CsvAppliedRecord, CsvCarCommandRecord, CsvControllerRecord,
@@ -40,6 +42,7 @@ from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 from hil.runner.stepping import StepPlan, run_steps
 
+logger = logging.getLogger(__name__)
 
 
 class TruthRecord:
@@ -74,6 +77,100 @@ class TruthRecord:
         self.inner.close()
         if not self._handle.closed:
             self._handle.close()
+
+
+class CarTelemetry:
+    """The chain's car side on the telemetry sink (``hil run --car --zenoh``):
+
+    * ``car/commands``, every car-side cycle: car_commands.csv's row with the
+      controller's scenario time ``t_s = now_s - first_sample_now_s`` (as
+      :func:`hil.common.runfolder.load_car_commands` places the file's rows);
+      the cycles before the controller's first sample wait (bounded) for that
+      origin, then go out in order;
+    * ``car_bus/<Message>``, ``adas_bus/<Message>``: the frames of the car's
+      buses (its own bus ends, like the recorders') decoded with the car's DBC
+      by :class:`hil.viewers.dbcdecode.BusSampler`, rate-bounded per message.
+
+    Every sample is one ``sink.publish`` (a deque append); decoding happens in
+    the run's loop, after the nodes' step, for the frames the rate bound keeps."""
+
+    MAX_WAITING = 6000  # cycles kept while the controller has no time origin (60 s)
+
+    def __init__(self, sink: Any, buses: dict[str, Any], table: Any, rate_hz: float,
+                 origin: Any) -> None:
+        from collections import deque
+
+        from hil.viewers.dbcdecode import BusSampler
+
+        self.sink = sink
+        self.buses = buses  # group (car_bus, adas_bus) -> a can.Bus end of that bus
+        self.samplers = {group: BusSampler(table, group, rate_hz) for group in buses} \
+            if table is not None else {}
+        self.origin = origin  # () -> the controller's first_sample_now_s, or None
+        self._waiting: deque[tuple[float, tuple]] = deque(maxlen=self.MAX_WAITING)
+        self.commands = 0
+        self.commands_lost = 0  # cycles that never had a time origin (the deque's oldest)
+
+    def cycle(self, now_s: float, sample: tuple) -> None:
+        first = self.origin()
+        if first is None:
+            if len(self._waiting) == self._waiting.maxlen:
+                self.commands_lost += 1
+            self._waiting.append((now_s, tuple(sample)))
+            return
+        while self._waiting:
+            self._publish_command(first, *self._waiting.popleft())
+        self._publish_command(first, now_s, tuple(sample))
+
+    def _publish_command(self, first: float, now_s: float, sample: tuple) -> None:
+        from hil.viewers.schemas import CAR_COMMAND_FLAGS
+
+        payload: dict[str, Any] = {"t_s": now_s - first, "now_s": now_s}
+        for name, value in zip(CAR_COMMAND_COLUMNS[1:], sample):
+            payload[name] = bool(value) if name in CAR_COMMAND_FLAGS else float(value)
+        self.sink.publish("car/commands", payload)
+        self.commands += 1
+
+    def poll(self) -> None:
+        for group, bus in self.buses.items():
+            sampler = self.samplers.get(group)
+            while (msg := bus.recv(0.0)) is not None:
+                if sampler is None:
+                    continue
+                found = sampler.sample(msg)
+                if found is not None:
+                    self.sink.publish(*found)
+
+    def summary(self) -> dict[str, Any]:
+        return {"car/commands": self.commands, "car/commands_lost": self.commands_lost,
+                **{group: sampler.stats() for group, sampler in self.samplers.items()}}
+
+    def close(self) -> None:
+        for bus in self.buses.values():
+            bus.shutdown()
+
+
+def car_telemetry(ctx: RunContext, resolved: Any, tag: str, numbers: list[int],
+                  origin: Any) -> CarTelemetry | None:
+    """The car side's telemetry when the run has a sink (a Zenoh part), else None.
+    The rate bound: ``ctx.extra["car_bus_hz"]`` (``hil run --car-bus-hz``)."""
+    import can
+
+    from hil.viewers.dbcdecode import DEFAULT_LIVE_RATE_HZ, DbcError, resolve_dbc
+
+    if ctx.sink is None:
+        return None
+    try:
+        table = resolve_dbc(resolved.profile.dbc)
+    except DbcError as exc:  # the car port reads it, so this is not expected
+        logger.warning("car buses not on telemetry: %s", exc)
+        table = None
+    buses = {CAR_LOGS.get(n, f"bus{n}"): can.Bus(interface="virtual",
+                                                   channel=f"hil-car{n}-{tag}",
+                                                   preserve_timestamps=True)
+             for n in numbers}
+    rate_hz = float(ctx.extra.get("car_bus_hz", DEFAULT_LIVE_RATE_HZ))
+    return CarTelemetry(ctx.sink, buses, table, rate_hz, origin)
 
 
 def car_knowledge(params: Any) -> dict[str, float]:
@@ -131,9 +228,10 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     car_ends["side"][profile.car_bus] = faulted["car"]
     ctx = RunContext(run_dir, True, {"interface": "virtual", "channel": link_channel},
                      scenario.name, options.controller, setup.trigger_mode, options.time_scale,
-                     sink=options.sink, realtime=options.realtime)
+                     sink=options.sink, realtime=options.realtime,
+                     extra={"car": car, "car_dbc": profile.dbc})
     extra_parts: list[RunPart] = []
-    applied = record = car_commands = None
+    applied = record = car_commands = telemetry = None
     should_stop = options.should_stop or (lambda: False)
     interrupted = False
     try:
@@ -160,6 +258,8 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                              lambda: emulator.truth, lambda: side.status().engaged,
                              sink=ctx.sink)
         controller = build_controller(setup, options, controller_bus, record, sink=ctx.sink)
+        telemetry = car_telemetry(ctx, resolved, tag, numbers,
+                                  lambda: controller.first_sample_now_s)
         step = gateway.config.link.state_period_s
         clock = MonotonicClock(time_scale=options.time_scale) if options.realtime else None
         if clock is None:
@@ -174,11 +274,16 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
             faults.pump(injectors, now)
             node.step(now)
             gateway.step(now)
-            car_commands.write(now, side.command_sample())
+            sample = side.command_sample()
+            car_commands.write(now, sample)
+            if telemetry is not None:
+                telemetry.cycle(now, sample)
 
         def after(now: float) -> None:
             for recorder in recorders:
                 recorder.poll(now)
+            if telemetry is not None:
+                telemetry.poll()
             for part in extra_parts:
                 part.poll(now)
 
@@ -191,17 +296,23 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         wall_s = time.perf_counter() - wall_start
         for recorder in recorders:
             recorder.stop()
+        if telemetry is not None:
+            telemetry.poll()
         controller.close()
         write_json(run_dir / CONTROLLER_SUMMARY, controller.summary())
         write_json(run_dir / GATEWAY_SUMMARY, gateway.summary())
         write_json(run_dir / CAR_SUMMARY, {"car": car, "emulator": node.status(),
-                                           "car_side": side.summary()})
+                                           "car_side": side.summary(),
+                                           **({"telemetry": telemetry.summary()}
+                                              if telemetry is not None else {})})
         write_json(run_dir / RECORDER_SUMMARY, {r.path.name: r.summary() for r in recorders})
         if injectors:
             write_json(run_dir / FAULTS_SUMMARY, faults.summary(seed, injectors))
     finally:
         if options.realtime and options.rt_priority > 0:
             restore_default_scheduler()
+        if telemetry is not None:
+            telemetry.close()
         stop_parts(extra_parts)
         for stream in (applied, record, car_commands):
             if stream is not None:

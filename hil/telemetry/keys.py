@@ -29,6 +29,13 @@ TOPICS: dict[str, str] = {
     "run/summary": "sink",  # indices so far (periodically, and on get)
     "sink/stats": "sink",  # sink counters, periodically
     "car/truth": "sink",  # chain run: the car's ground truth at every controller sample
+    "car/commands": "car side",  # chain run: every car-side cycle (car_commands.csv's row)
+}
+# topic families: <family>/<Message>, one topic per message of the car's DBC (the
+# schema's x-topic-families); published by the chain's car side, rate-bounded per message
+TOPIC_FAMILIES: dict[str, str] = {
+    "car_bus": "car side",  # the car's bus (opendbc bus 0), decoded with the car's DBC
+    "adas_bus": "car side",  # its stock-ADAS side (bus 2), when the car has one
 }
 
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")

@@ -26,6 +26,8 @@ import logging
 import sys
 from typing import Any, Callable
 
+from hil.common.cliargs import non_negative
+
 from .config import ZenohOptions, add_zenoh_arguments, options_from_args
 from .keys import DEFAULT_PREFIX, DEFAULT_VEHICLE, KeySpace
 
@@ -39,7 +41,14 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
                         "default off (NullSink)")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="zenoh key prefix")
     parser.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="bench / vehicle id")
+    parser.add_argument("--car-bus-hz", type=non_negative(1000.0, "Hz"), default=DEFAULT_CAR_BUS_HZ, metavar="HZ",
+                        help="a chain run (--car) with --zenoh: at most HZ samples a second of "
+                        "each car-bus message on car_bus/<Message>, adas_bus/<Message> "
+                        "(0: every frame)")
     add_zenoh_arguments(parser, default_mode="client")
+
+
+DEFAULT_CAR_BUS_HZ = 20.0  # = hil.viewers.dbcdecode.DEFAULT_LIVE_RATE_HZ (a test checks)
 
 
 def sink_from_args(args: argparse.Namespace, lossless: bool = False) -> Any:
@@ -117,7 +126,9 @@ class EmbeddedZenohPart:
                 "trigger_mode": ctx.trigger_mode,
                 "parameters": law_parameters(ctx.controller, ctx.trigger_mode),
                 "embedded": True, "time_scale": ctx.time_scale, "run_dir": str(ctx.run_dir),
-                "bus": f"{ctx.bus_config.get('interface')}:{ctx.bus_config.get('channel')}"})
+                "bus": f"{ctx.bus_config.get('interface')}:{ctx.bus_config.get('channel')}",
+                **{name: str(ctx.extra[name]) for name in ("car", "car_dbc")
+                   if ctx.extra.get(name)}})
         if wait_subscriber_s > 0:
             wait_for_subscriber(self.publisher, keys.key("state"), wait_subscriber_s)
 
@@ -175,6 +186,8 @@ def make_part_factory(keys: KeySpace, options: ZenohOptions,
                       lossless: bool | None = None,
                       wait_subscriber_s: float = 0.0) -> Callable[[Any], Any]:
     def make_part(ctx: Any) -> Any:
+        if args is not None and getattr(args, "car_bus_hz", None) is not None:
+            ctx.extra["car_bus_hz"] = float(args.car_bus_hz)  # read by the chain's car side
         if ctx.embedded:
             realtime = ctx.realtime or (bool(getattr(args, "realtime", False))
                                         if args is not None else False)

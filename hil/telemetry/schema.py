@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 from pathlib import Path
 from typing import Any
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "telemetry.schema.json"
+_MEMBER = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")  # one plain key chunk (keys.py)
 
 
 @functools.lru_cache(maxsize=1)
@@ -21,8 +23,34 @@ def load_schema() -> dict[str, Any]:
 
 
 def topics() -> dict[str, str]:
-    """topic suffix -> $defs name."""
+    """topic suffix -> $defs name (the fixed topics; families: :func:`families`)."""
     return dict(load_schema()["x-topics"])
+
+
+def families() -> dict[str, str]:
+    """topic family -> $defs name: ``<family>/<one chunk>`` (``car_bus/DI_speed``: a
+    message of the car's DBC, named at run time) uses that definition."""
+    return dict(load_schema().get("x-topic-families", {}))
+
+
+def family_of(topic: str) -> str | None:
+    """The family of ``topic`` (``car_bus`` of ``car_bus/DI_speed``), else None. The
+    member is one plain key chunk (letters, digits, ``_ . -``)."""
+    family, sep, member = topic.partition("/")
+    if not sep or family not in families() or not _MEMBER.match(member):
+        return None
+    return family
+
+
+def definition(topic: str) -> str:
+    """The $defs name of ``topic`` (a fixed topic or a family's member); KeyError."""
+    fixed = load_schema()["x-topics"].get(topic)
+    if fixed is not None:
+        return fixed
+    family = family_of(topic)
+    if family is None:
+        raise KeyError(f"no schema for telemetry topic {topic!r}")
+    return families()[family]
 
 
 @functools.lru_cache(maxsize=None)
@@ -30,12 +58,8 @@ def _validator(topic: str) -> Any:
     import jsonschema
 
     schema = load_schema()
-    try:
-        definition = schema["x-topics"][topic]
-    except KeyError:
-        raise KeyError(f"no schema for telemetry topic {topic!r}") from None
     wrapper = {"$schema": schema["$schema"], "$defs": schema["$defs"],
-               "$ref": f"#/$defs/{definition}"}
+               "$ref": f"#/$defs/{definition(topic)}"}
     cls = jsonschema.validators.validator_for(wrapper)
     cls.check_schema(wrapper)
     return cls(wrapper)

@@ -292,6 +292,7 @@ class _Compiler:
 
 # a lone surrogate can only come from a \uD800-\uDFFF escape: strict UTF-8 refuses it raw
 _SURROGATE_ESCAPE = re.compile(rb"\\u[dD][89a-fA-F]")
+_FAMILY_MEMBER = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")  # one plain key chunk (keys.py)
 
 
 def _check_string(text: str, path: str) -> None:
@@ -337,6 +338,18 @@ class SampleValidator:
         compiler = _Compiler(schema)
         self.checks: dict[str, Check] = {
             topic: compiler.ref(f"#/$defs/{name}") for topic, name in schema["x-topics"].items()}
+        # <family>/<one plain chunk>: car_bus/<Message> ... (named at run time)
+        self.family_checks: dict[str, Check] = {
+            family: compiler.ref(f"#/$defs/{name}")
+            for family, name in schema.get("x-topic-families", {}).items()}
+
+    def _check_of(self, topic: str) -> Check | None:
+        check = self.checks.get(topic)
+        if check is None and self.family_checks:
+            family, sep, member = topic.partition("/")
+            if sep and _FAMILY_MEMBER.match(member):
+                check = self.family_checks.get(family)
+        return check
 
     @property
     def topics(self) -> frozenset[str]:
@@ -344,7 +357,7 @@ class SampleValidator:
 
     def errors(self, topic: str, payload: Any) -> str | None:
         """Schema and string check of an already parsed payload (None: valid)."""
-        check = self.checks.get(topic)
+        check = self._check_of(topic)
         if check is None:
             return f"no schema for topic {topic!r}"
         error = check(payload)
@@ -361,7 +374,7 @@ class SampleValidator:
         payload = parse(raw)
         if type(payload) is not dict:
             raise Rejected("not_object", f"payload is a JSON {type(payload).__name__}")
-        check = self.checks.get(topic)
+        check = self._check_of(topic)
         if check is None:
             raise Rejected("unknown_topic", f"no schema for topic {topic[:80]!r}")
         error = check(payload)

@@ -129,6 +129,7 @@ class ForeignDbc:
         self.parser = parser  # "cantools" | "opendbc"
         self.messages = messages
         self._decoders = decoders
+        self._by_name = {info.name: info for info in messages.values()}
 
     @classmethod
     def parse(cls, label: str, content: str, origin: str, source: str) -> "ForeignDbc":
@@ -195,6 +196,10 @@ class ForeignDbc:
             raise ValueError("no messages")
         return cls(label, origin, messages, decoders, "opendbc")
 
+    def by_name(self, name: str) -> MessageInfo | None:
+        """The message called ``name`` (None if the DBC has none)."""
+        return self._by_name.get(name)
+
     def message(self, msg: Any) -> MessageInfo | None:
         return self.messages.get((int(msg.arbitration_id), bool(msg.is_extended_id)))
 
@@ -257,3 +262,56 @@ def bus_topic(log: Path) -> str:
     """The channel group of a log decoded with a foreign DBC: its file stem
     (``car_bus.log`` -> ``car_bus``), made a plain key chunk."""
     return _TOPIC_CHUNK.sub("_", log.name.split(".")[0]) or "bus"
+
+
+#: per DBC message, at most this many live samples a second (``hil run --car-bus-hz``)
+DEFAULT_LIVE_RATE_HZ = 20.0
+
+
+class BusSampler:
+    """A car bus's frames as live telemetry (``<group>/<Message>``), decoded with
+    ``table`` the way ``hil export`` decodes its log (:meth:`ForeignDbc.decode`,
+    the same payload: ``bus_time_s`` and the signals).
+
+    Rate bound: the bus clock is cut into windows of ``1 / rate_hz`` (whole
+    microseconds, on the timestamp rounded to the microsecond: a candump log's
+    6 decimals give the same windows as the live float) and the first frame of
+    each message in each window is published, the rest skipped before decoding (a Tesla's car bus: 11 messages at 2-100 Hz, 515 frames/s,
+    become at most ~190 samples/s at 20 Hz). ``rate_hz = 0``: every frame.
+    Pure: no bus, no clock (time is the frame's timestamp)."""
+
+    def __init__(self, table: ForeignDbc, group: str, rate_hz: float = DEFAULT_LIVE_RATE_HZ
+                 ) -> None:
+        if not (rate_hz >= 0 and rate_hz < float("inf")):
+            raise ValueError(f"car-bus rate {rate_hz!r} Hz must be >= 0 and finite")
+        self.table = table
+        self.group = group
+        self.period_us = max(1, round(1e6 / rate_hz)) if rate_hz > 0 else 0
+        self._window: dict[tuple[int, bool], int] = {}  # message -> window last published
+        self.published = 0
+        self.skipped = 0  # frames of a message already published in their window
+        self.undecodable_by_reason: dict[str, int] = {}
+
+    def sample(self, msg: Any) -> tuple[str, dict[str, Any]] | None:
+        """``(topic, payload)`` of one frame, or None (not in the DBC, skipped by
+        the rate bound, undecodable: counted)."""
+        key = (int(msg.arbitration_id), bool(msg.is_extended_id))
+        t = float(msg.timestamp)
+        window = round(t * 1e6) // self.period_us if self.period_us else None
+        if window is not None and self._window.get(key) == window:
+            self.skipped += 1
+            return None
+        try:
+            info, values = self.table.decode(msg)
+        except Undecodable as exc:
+            self.undecodable_by_reason[exc.reason] = \
+                self.undecodable_by_reason.get(exc.reason, 0) + 1
+            return None
+        if window is not None:
+            self._window[key] = window
+        self.published += 1
+        return f"{self.group}/{info.name}", {"bus_time_s": t, **values}
+
+    def stats(self) -> dict[str, Any]:
+        return {"published": self.published, "skipped": self.skipped,
+                "undecodable_by_reason": dict(self.undecodable_by_reason)}

@@ -104,6 +104,15 @@ CAR_PANELS: dict[str, dict[str, Any]] = {
 }
 
 
+def car_bus_topics(car: str) -> tuple[str, ...]:
+    """The car-bus topics (``car_bus/<Message>``, ``adas_bus/<Message>``) the car's
+    layout names, sorted (the live server advertises these at start)."""
+    panels = CAR_PANELS[car]
+    named = {entry[0] for _, _, series in panels["plots"] for entry in series}
+    named |= {entry[0] for entry in panels["states"]}
+    return tuple(sorted(t for t in named if t.startswith(("car_bus/", "adas_bus/"))))
+
+
 def layout_name(vehicle: str = "bench1", car: str | None = None) -> str:
     """``hil-<vehicle>.json``, ``hil-<vehicle>-<CAR>.json`` for a chain run."""
     return f"hil-{vehicle}.json" if car is None else f"hil-{vehicle}-{car}.json"

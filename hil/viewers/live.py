@@ -68,6 +68,8 @@ from typing import Any, Callable
 
 from hil.telemetry.config import ZenohOptions, build_config, describe
 from hil.telemetry.keys import DEFAULT_PREFIX, check_chunks, split_key
+from hil.telemetry.schema import definition as schema_definition
+from hil.telemetry.schema import family_of
 
 from hil.common.errors import UsageError
 
@@ -85,8 +87,12 @@ STATS_TOPIC = "/viewer/stats"
 STATS_PERIOD_S = 1.0
 FIFO_CAPACITY = 65_536  # Zenoh samples waiting for the forwarder; full: zenoh waits
 POLL_S = 0.002  # the forwarder looks this often when nothing is waiting
+_BUS_FIELDS = frozenset({"bus_time_s", "wall_time_s", "seq"})
 REFUSAL_REASONS = ("key", "unknown_topic", "too_large", "not_json", "bad_number",
-                   "not_object", "schema", "internal")
+                   "not_object", "schema", "too_many_topics", "internal")
+#: car-bus topics (``car_bus/<Message>`` ...) served per vehicle whose car's DBC is not
+#: known here; beyond, ``too_many_topics`` (a client cannot make channels without end)
+MAX_BUS_TOPICS = 256
 
 
 class Refused(UsageError):
@@ -124,10 +130,19 @@ def parse_json(raw: bytes) -> Any:
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled(topic: str) -> Any:
+def _compiled_definition(name: str, topic: str) -> Any:
     import jsonschema_rs
 
     return jsonschema_rs.validator_for(schemas.telemetry_schema(topic, envelope=True))
+
+
+def _compiled(topic: str) -> Any:
+    """One compiled validator per schema definition (the members of a topic family,
+    ``car_bus/<Message>``, share their family's: a remote client naming new topics
+    compiles nothing new)."""
+    name = schema_definition(topic)
+    family = family_of(topic)
+    return _compiled_definition(name, topic if family is None else f"{family}/_")
 
 
 def fast_schema_errors(topic: str, payload: Any) -> list[str]:
@@ -176,7 +191,7 @@ class SampleValidator:
             raise Refused("key", str(exc)[:120]) from None
         if self.vehicle is not None and vehicle != self.vehicle:
             raise Refused("key", f"vehicle {vehicle!r} is not {self.vehicle!r}")
-        if topic not in self.topics:
+        if topic not in self.topics and family_of(topic) is None:
             raise Refused("unknown_topic", f"{topic!r} is not a telemetry topic")
         payload = parse_json(raw)
         if not isinstance(payload, dict):
@@ -225,6 +240,49 @@ class HandshakeExplainer(logging.Filter):
         return True
 
 
+def car_dbc(car: Any) -> Any:
+    """The opendbc DBC (:class:`hil.viewers.dbcdecode.ForeignDbc`) of a car platform
+    named by ``--car`` or by a vehicle's ``run/metadata`` (the car's profile names
+    it), None when the name is no car profile here or its DBC cannot be read (no
+    opendbc). A name from a remote sample only selects a profile: no path is opened."""
+    if not isinstance(car, str) or len(car) > 64:
+        return None
+    return _car_dbc(car)
+
+
+@functools.lru_cache(maxsize=16)
+def _car_dbc(car: str) -> Any:
+    from hil.common.errors import InputError
+    from hil.vehicle.cars import get_profile
+
+    from .dbcdecode import resolve_dbc
+
+    try:
+        name = get_profile(car).dbc
+    except (KeyError, ValueError):
+        return None
+    try:
+        return resolve_dbc(name)
+    except (InputError, ImportError) as exc:
+        logger.info("car %s: its DBC %s cannot be read here (%s): its car-bus channels use "
+                    "the telemetry schema", car, name, exc)
+        return None
+
+
+@functools.lru_cache(maxsize=1024)
+def bus_message_schema(table: Any, topic: str) -> dict[str, Any]:
+    """The channel schema of ``car_bus/<Message>`` live: the file's
+    (:meth:`hil.viewers.dbcdecode.ForeignDbc.schema`, same title
+    ``dbc.<dbc>.<Message>``) plus the Zenoh envelope (``wall_time_s``, ``seq``)."""
+    import copy
+
+    schema = copy.deepcopy(table.schema(topic.partition("/")[2]))
+    envelope = schemas.load_schema()["$defs"]["envelope"]
+    schema["properties"].update(copy.deepcopy(envelope["properties"]))
+    schema["required"] = [*schema["required"], *envelope["required"]]
+    return schema
+
+
 def live_schema(topic: str) -> dict[str, Any]:
     if topic in schemas.FOXGLOVE_TOPICS:  # events, tf, pose/*, scene
         return schemas.foxglove_topic_schema(topic)
@@ -250,9 +308,17 @@ class LiveForwarder:
 
     def __init__(self, channels: Any, validator: SampleValidator,
                  reference_for: Callable[[Any], Callable[[float], Any] | None] = builtin_reference,
-                 max_vehicles: int = MAX_VEHICLES, pinned: tuple[str, ...] = ()) -> None:
+                 max_vehicles: int = MAX_VEHICLES, pinned: tuple[str, ...] = (),
+                 car: str | None = None,
+                 dbc_for: Callable[[Any], Any] = car_dbc) -> None:
+        """``car``: the car platform every vehicle drives (``hil foxglove --car``), else
+        learned per vehicle from its ``run/metadata``; ``dbc_for(car)`` -> its DBC."""
         self.channels = channels
         self.validator = validator
+        self.car = car
+        self.dbc_for = dbc_for
+        self._dbc: dict[str, Any] = {}  # vehicle -> the DBC of its car (None: unknown)
+        self._bus_topics: dict[str, set[str]] = {}  # vehicle -> car-bus topics served
         # every vehicle served: at most ``max_vehicles``; a further one takes the
         # place of the least recently heard (its channels closed), never a pinned one
         self.max_vehicles = max_vehicles
@@ -289,6 +355,14 @@ class LiveForwarder:
             if not self._admit(vehicle, now_ns):
                 self._refuse("too_many_vehicles", f"{key[:80]}: every slot is pinned")
                 return False
+            if family_of(topic) is not None:
+                try:
+                    self._check_bus_message(vehicle, topic, payload)
+                except Refused as exc:
+                    self._refuse(exc.reason, f"{key[:80]}: {exc.detail}")
+                    return False
+            elif topic == "run/metadata" and self.car is None:
+                self._dbc[vehicle] = self.dbc_for(payload.get("car"))
             try:
                 self.channels.log(self.name(vehicle, topic), topic, bytes(raw), now_ns)
                 self.forwarded += 1
@@ -299,6 +373,38 @@ class LiveForwarder:
                 return False
             return True
 
+    def dbc_of(self, vehicle: str) -> Any:
+        if self.car is not None:
+            return self.dbc_for(self.car)
+        return self._dbc.get(vehicle)
+
+    def _check_bus_message(self, vehicle: str, topic: str, payload: dict[str, Any]) -> None:
+        """A car-bus sample against the vehicle's car's DBC when it is known (the
+        message one of the DBC's, every signal one of that message's), else
+        bounded in number; the channel made with the file's schema."""
+        table = self.dbc_of(vehicle)
+        name = self.name(vehicle, topic)
+        if table is not None:
+            message = topic.partition("/")[2]
+            info = table.by_name(message)
+            if info is None:
+                raise Refused("unknown_topic", f"{message!r} is not a message of {table.label}")
+            signals = {signal.name for signal in info.signals}
+            extra = [k for k in payload if k not in signals and k not in _BUS_FIELDS]
+            if extra:
+                raise Refused("schema", f"{topic}: {extra[0][:40]!r} is not a signal of "
+                                        f"{message} in {table.label}")
+            make = getattr(self.channels, "channel", None)
+            if make is not None:
+                make(name, topic, schema=bus_message_schema(table, topic))
+            return
+        served = self._bus_topics.setdefault(vehicle, set())
+        if topic not in served:
+            if len(served) >= MAX_BUS_TOPICS:
+                raise Refused("too_many_topics", f"{len(served)} car-bus topics of {vehicle} "
+                                                 "already (its car's DBC is not known here)")
+            served.add(topic)
+
     def _admit(self, vehicle: str, now_ns: int) -> bool:
         if vehicle not in self._last_seen and len(self._last_seen) >= self.max_vehicles:
             candidates = [v for v in self._last_seen if v not in self.pinned]
@@ -308,6 +414,8 @@ class LiveForwarder:
             del self._last_seen[oldest]
             self._events.pop(oldest, None)
             self._references.pop(oldest, None)
+            self._dbc.pop(oldest, None)
+            self._bus_topics.pop(oldest, None)
             self.reference_unavailable.pop(oldest, None)
             close = getattr(self.channels, "close_under", None)
             if close is not None:
@@ -419,13 +527,24 @@ class LiveServer:
                  vehicle: str | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  backlog: int = DEFAULT_BACKLOG, allow_wildcard: bool = False,
                  retry_s: float = 1.0, name: str = "hil foxglove",
-                 server_listener: Any = None) -> None:
+                 server_listener: Any = None, car: str | None = None) -> None:
         """``server_listener``: a ``foxglove.websocket.ServerListener`` (client
-        subscribe/unsubscribe callbacks; tests wait on them)."""
+        subscribe/unsubscribe callbacks; tests wait on them). ``car``: the car
+        platform of a chain run (``--car``): its DBC gives the car-bus channels
+        their schemas and checks their samples, and the channels its layout
+        names are advertised at start (else the car is learned from each
+        vehicle's ``run/metadata``)."""
         check_chunks(prefix, "prefix", allow_slash=True)
         if vehicle is not None:
             check_chunks(vehicle, "vehicle id", allow_slash=False)
         check_host(host, allow_wildcard)
+        if car is not None:
+            from .layout import CAR_PANELS
+
+            if car not in CAR_PANELS:
+                raise ValueError(f"--car {car}: not a car of the layouts "
+                                 f"({', '.join(sorted(CAR_PANELS))})")
+        self.car = car
         if not 0 <= port <= 65535:
             raise ValueError(f"--port {port} is not a TCP port")
         if backlog < 1:
@@ -452,12 +571,20 @@ class LiveServer:
 
         context = foxglove.Context()
         channels = ChannelSet(context, live_schema)
-        self.forwarder = LiveForwarder(channels, SampleValidator(self.prefix, self.vehicle))
+        self.forwarder = LiveForwarder(channels, SampleValidator(self.prefix, self.vehicle),
+                                       car=self.car)
         self._channels = channels
         if self.vehicle is not None:  # advertised before any sample: clients subscribe early
             for topic in (*schemas.telemetry_topics(), "events", "controller/reference",
                           *scene.DERIVED_TOPICS):
                 channels.channel(self.forwarder.name(self.vehicle, topic), topic)
+            table = car_dbc(self.car) if self.car is not None else None
+            if table is not None:  # the car layout's car-bus channels, with the file's schemas
+                from .layout import car_bus_topics
+
+                for topic in car_bus_topics(self.car):
+                    channels.channel(self.forwarder.name(self.vehicle, topic), topic,
+                                     schema=bus_message_schema(table, topic))
         channels.channel(STATS_TOPIC, "viewer/stats")
         self.handshakes = HandshakeExplainer()
         logging.getLogger(SDK_SERVER_LOGGER).addFilter(self.handshakes)

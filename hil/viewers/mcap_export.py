@@ -139,12 +139,15 @@ class ChannelSet:
         self.channels: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
 
-    def channel(self, name: str, topic: str) -> Any:
+    def channel(self, name: str, topic: str, schema: dict[str, Any] | None = None) -> Any:
+        """The channel ``name`` (made with ``schema``, else ``schema_for(topic)``,
+        the first time)."""
         channel = self.channels.get(name)
         if channel is None:
             import foxglove
 
-            channel = foxglove.Channel(name, schema=self.schema_for(topic), context=self.context,
+            channel = foxglove.Channel(name, schema=schema or self.schema_for(topic),
+                                       context=self.context,
                                        metadata={"hil_topic": topic})
             self.channels[name] = channel
         return channel

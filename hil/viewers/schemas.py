@@ -24,6 +24,7 @@ import copy
 import functools
 from typing import Any
 
+from hil.telemetry.schema import definition as schema_definition
 from hil.telemetry.schema import load_schema
 
 SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
@@ -55,9 +56,10 @@ def _object(title: str, description: str, properties: dict[str, Any],
 def telemetry_schema(topic: str, envelope: bool = True) -> dict[str, Any]:
     """The telemetry schema's definition of ``topic`` as a self-contained
     schema; ``envelope=False`` drops the ``wall_time_s``/``seq`` requirement
-    (payloads made from a run folder). KeyError for a topic it does not define."""
+    (payloads made from a run folder). KeyError for a topic it does not define
+    (a family's member, ``car_bus/<Message>``, has the family's definition)."""
     root = load_schema()
-    name = root["x-topics"][topic]
+    name = schema_definition(topic)
     definition = copy.deepcopy(root["$defs"][name])
     if not envelope and "allOf" in definition:
         definition["allOf"] = [part for part in definition["allOf"]

@@ -272,47 +272,61 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
     assert stats["derived"] >= len(log) + len(references)
 
 
-def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path) -> None:
+@pytest.mark.parametrize("car", ["TESLA_MODEL_3", "FORD_ESCAPE_MK4"])
+def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path, car) -> None:
     """A chain run (hil run --car) with Zenoh: car/truth arrives row for row as
-    truth.csv, with the estimate's error of samples.csv; the 3D panel's
-    channels are derived message for message; every channel of the car's
-    layout that does not come from a car bus log has data live."""
+    truth.csv, with the estimate's error of samples.csv; car/commands row for
+    row as car_commands.csv; the car buses' messages as the same decoding of
+    the run's car_bus.log/adas_bus.log under the same rate bound, with the
+    file's channel schemas; the 3D panel's channels are derived message for
+    message; every channel of the car's layout has data live."""
     pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
     from hil.viewers import scene
-    from hil.viewers.layout import layout_name
+    from hil.viewers.layout import car_bus_topics, layout_name
 
-    vehicle, car = "car1", "TESLA_MODEL_3"
+    vehicle = "car1"
     base = f"/hil/{vehicle}/"
     subscriptions = Subscriptions()
     server = LiveServer(ZenohOptions(connect=(router,)), vehicle=vehicle, port=0,
-                        backlog=500_000, server_listener=subscriptions).start()
+                        backlog=500_000, server_listener=subscriptions, car=car).start()
     run_dir = tmp_path / "run"
     bench: Proc | None = None
+    subscribed: set[str] = set()
 
     async def session() -> FoxgloveClient:
         nonlocal bench
         async with websockets.connect(server.url, subprotocols=SUBPROTOCOLS,
                                       max_size=None, ping_interval=None) as ws:
             client = FoxgloveClient(ws)
-            wanted = {base + t for t in ("car/truth", "tf", "pose/truth", "scene", "state")}
+            wanted = {base + t for t in ("car/truth", "car/commands", "tf", "pose/truth",
+                                         "scene", "state", *car_bus_topics(car))}
             assert await pump_until(client, lambda: wanted <= set(client.by_topic), 20.0)
             topics = sorted(t for t in client.by_topic if t.startswith(base))
+            subscribed.update(topics)
             await client.subscribe(topics)
             assert await wait_async(lambda: subscriptions.count() == len(topics), 20.0)
             assert server.wait_subscribed(30.0)
             bench = Proc([sys.executable, str(HARNESS), router, vehicle, str(run_dir), "4",
                           "--car", car], name="bench")
             rows: list[dict[str, str]] = []
+            command_rows: list[dict[str, str]] = []
 
             def finished() -> bool:
                 if not rows:
                     if bench.process.poll() is None:
                         return False
                     rows.extend(_rows(run_dir / "truth.csv"))
+                    command_rows.extend(_rows(run_dir / "car_commands.csv"))
                 stats = server.forwarder.stats()
+                # the car-bus messages no layout names get their channel with their
+                # first sample: not subscribed here (a subscription at once to a new
+                # channel is what foxglove-sdk 0.30 refuses now and then)
+                unsubscribed = sum(n for topic, n in stats["by_topic"].items()
+                                   if base + topic not in subscribed)
                 return len(client.messages[base + "car/truth"]) == len(rows) and \
+                    len(client.messages[base + "car/commands"]) == len(command_rows) and \
                     len(client.arrivals) - len(client.messages["/viewer/stats"]) == \
-                    stats["forwarded"] + stats["derived"]
+                    stats["forwarded"] + stats["derived"] - unsubscribed
 
             assert await pump_until(client, finished, 150.0), bench.output()
 
@@ -359,12 +373,66 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path) 
     # one point per 0.2 s of the samples' time, the first at t = 0: 400 rows -> 20
     assert [(p["x"], p["y"]) for p in trails["path/truth"]] == \
         [(float(r["x_m"]), float(r["y_m"])) for r in truth[::20]]
+    _check_car_side_live(client, base, run_dir, car, stats["by_topic"])
     layout = json.loads((LAYOUT.parent / layout_name("bench1", car)).read_text())
-    # the car's buses and car_commands.csv are files of the run, not on Zenoh
-    live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)
-            if not t.startswith(("/hil/bench1/car_bus/", "/hil/bench1/adas_bus/",
-                                 "/hil/bench1/car/commands"))}
+    live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)}
+    assert any("car_bus/" in t for t in live) and base + "car/commands" in live
     assert {t: bool(client.messages.get(t)) for t in live} == {t: True for t in live}
+
+
+def _check_car_side_live(client: FoxgloveClient, base: str, run_dir: Path, car: str,
+                         forwarded: dict[str, int]) -> None:
+    """car/commands equal car_commands.csv row for row (t_s as the file export
+    places it); car_bus/<Message>, adas_bus/<Message> are the BusSampler's
+    replay of the run's car logs (the live view's rate bound, 20 Hz a message):
+    every message forwarded as many times, those the layout names (advertised
+    at start, subscribed) value for value, bus_time_s to the log's
+    microsecond, with the file export's schema (dbc.<dbc>.<Message>) plus the
+    envelope."""
+    from hil.viewers.layout import car_bus_topics
+
+    from hil.common.runfolder import CAR_COMMAND_COLUMNS, load_car_commands
+    from hil.vehicle.cars import get_profile
+    from hil.viewers.dbcdecode import DEFAULT_LIVE_RATE_HZ, BusSampler, resolve_dbc
+    from hil.viewers.schemas import CAR_COMMAND_FLAGS
+
+    envelope = ("wall_time_s", "seq")
+    data = load_car_commands(run_dir)
+    published = client.payloads(base + "car/commands")
+    assert len(published) == data["t_s"].size > 300
+    for k, payload in enumerate(published):
+        assert payload["seq"] == k
+        assert set(payload) == {"t_s", *CAR_COMMAND_COLUMNS, *envelope}
+        for name in ("t_s", *CAR_COMMAND_COLUMNS):
+            expected = float(data[name][k])
+            assert payload[name] == (bool(expected) if name in CAR_COMMAND_FLAGS
+                                     else expected), (k, name)
+    table = resolve_dbc(get_profile(car).dbc)
+    expected: dict[str, list[dict]] = defaultdict(list)
+    for group in ("car_bus", "adas_bus"):
+        log = run_dir / f"{group}.log"
+        if not log.is_file():
+            continue
+        sampler = BusSampler(table, group, DEFAULT_LIVE_RATE_HZ)
+        for msg in can.LogReader(str(log)):
+            found = sampler.sample(msg)
+            if found is not None:
+                expected[found[0]].append(found[1])
+    assert {t: n for t, n in forwarded.items() if t.startswith(("car_bus/", "adas_bus/"))} \
+        == {t: len(rows) for t, rows in expected.items()}
+    assert set(car_bus_topics(car)) <= set(expected)
+    for topic in car_bus_topics(car):
+        rows = expected[topic]
+        got = client.payloads(base + topic)
+        assert len(got) == len(rows), topic
+        for payload, row in zip(got, rows):
+            assert abs(payload.pop("bus_time_s") - row.pop("bus_time_s")) <= 5e-7
+            assert [payload.pop(k) for k in envelope] and payload == row, topic
+        schema = json.loads(client.by_topic[base + topic]["schema"])
+        file_schema = table.schema(topic.split("/", 1)[1])
+        assert client.by_topic[base + topic]["schemaName"] == file_schema["title"]
+        assert {k: v for k, v in schema["properties"].items() if k not in envelope} == \
+            file_schema["properties"]
 
 
 def test_a_client_of_the_old_subprotocol_is_refused_and_the_log_says_why(router,
