@@ -4,7 +4,8 @@
     hil foxglove --vehicle bench2 --connect tcp/HOST:7447
     hil foxglove --all-vehicles                    # every bench under hil/**
     hil foxglove --write-layout my-bench.json --vehicle bench2   # a layout for bench2
-    hil foxglove --write-layout car.json --car TESLA_MODEL_3     # for a chain run
+    hil foxglove --car TESLA_MODEL_3               # a chain run (hil run --car ... --zenoh)
+    hil foxglove --write-layout car.json --car TESLA_MODEL_3     # its layout
 
 A Foxglove WebSocket server (foxglove-sdk; subprotocol foxglove.sdk.v1: a
 client that offers only its former name foxglove.websocket.v1, such as an older
@@ -18,8 +19,12 @@ printed at start, then import the layout deploy/foxglove/hil-bench1.json (a
 chain run, hil run --car: hil-bench1-TESLA_MODEL_3.json, hil-bench1-FORD_ESCAPE_MK4.json).
 Every sample is validated against the telemetry schema before it is
 forwarded; refused samples are counted (channel /viewer/stats, and the
-line printed at exit). The server listens on 127.0.0.1 unless told; a
-wildcard address (0.0.0.0, ::) needs --allow-wildcard (no authentication).
+line printed at exit). A chain run's car buses (car_bus/<Message>,
+adas_bus/<Message>) get the channel schemas of the car's opendbc DBC, as in
+hil export: the car is learned from the run's metadata, or given with --car
+(then the car layout's channels are advertised at start too). The server
+listens on 127.0.0.1 unless told; a wildcard address (0.0.0.0, ::) needs
+--allow-wildcard (no authentication).
 """
 from __future__ import annotations
 
@@ -62,8 +67,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.vehicle.cars import PROFILES  # the table only: no opendbc import
 
     parser.add_argument("--car", default=None, choices=sorted(PROFILES),
-                        help="with --write-layout: the layout of a chain run with this car "
-                             "(default: a bench run's)")
+                        help="a chain run with this car: its DBC's schemas for the car-bus "
+                             "channels, its layout's channels advertised at start; with "
+                             "--write-layout, its layout (default: learned from the run's "
+                             "metadata; a bench run's layout)")
     add_zenoh_arguments(parser, default_mode="client")
     parser.set_defaults(func=run)
     return parser
@@ -73,10 +80,6 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.process import StopFlag
     from hil.telemetry.config import ZenohConfigError, options_from_args
 
-    if args.car is not None and args.write_layout is None:
-        print("hil foxglove: --car chooses the layout --write-layout writes; the server "
-              "serves whatever the vehicle publishes", file=sys.stderr)
-        return 2
     if args.write_layout is not None:
         from hil.viewers.layout import write_layout
 
@@ -94,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         server = LiveServer(options_from_args(args), prefix=args.prefix,
                             vehicle=None if args.all_vehicles else args.vehicle,
                             host=args.host, port=args.port, backlog=args.backlog,
-                            allow_wildcard=args.allow_wildcard)
+                            allow_wildcard=args.allow_wildcard, car=args.car)
     except (ZenohConfigError, ValueError) as exc:
         print(f"hil foxglove: {exc}", file=sys.stderr)
         return 2

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from .config import ZenohOptions, build_config, describe
-from .keys import DEFAULT_PREFIX, is_plain_chunk, split_key
+from .keys import DEFAULT_PREFIX, TOPIC_FAMILIES, is_plain_chunk, split_key
 from .validate import MAX_PAYLOAD_BYTES, Rejected, SampleValidator
 
 logger = logging.getLogger(__name__)
@@ -163,6 +163,8 @@ class MonitorModel:
                 view.trigger_counts[command] = view.trigger_counts.get(command, 0) + 1
                 view.trigger_times.setdefault(
                     command, collections.deque(maxlen=MAX_TRIGGER_TIMES)).append(now_s)
+            if "/" in topic and topic.partition("/")[0] in TOPIC_FAMILIES:
+                return None  # car_bus/<Message>: counted, not shown (and not kept: any name)
             view.latest[topic] = (now_s, payload)
         return None
 

@@ -501,6 +501,17 @@ def test_hostile_samples_are_counted_and_the_server_keeps_serving(router) -> Non
                (key, b"[]", "not_object"),
                ("hil/evil/made/up", json.dumps(state).encode(), "unknown_topic"),
                ("hil/evil/status", b"{" * 100_000, "not_json")]
+    # the car side's topics (car_bus/<Message>: any message name, no car known here)
+    car_message = {"wall_time_s": 1.0, "seq": 0, "bus_time_s": 0.5, "DI_vehicleSpeed": 3.5}
+    garbage += [("hil/evil/car_bus/DI_speed", json.dumps({**car_message, "DI_vehicleSpeed":
+                                                          "fast"}).encode(), "schema"),
+                ("hil/evil/car_bus/DI_speed", json.dumps({**car_message, "bad key": 1}).encode(),
+                 "schema"),
+                ("hil/evil/car_bus/DI_speed/deeper", json.dumps(car_message).encode(),
+                 "unknown_topic"),
+                ("hil/evil/adas_bus/SCCM", b"[]", "not_object"),
+                ("hil/evil/car/commands", json.dumps({"wall_time_s": 1.0, "seq": 0,
+                                                      "t_s": 1.0}).encode(), "schema")]
     second = {**state, "seq": 10_000, "sample": 2, "x_m": 1.25}
     valid: list[int] = []  # the valid samples put (their seq; -1: second)
     try:
@@ -610,8 +621,8 @@ def test_hil_foxglove_cli_serves_and_refuses_wildcards(router) -> None:
     for argv, text in ((["--host", "0.0.0.0"], "every network interface"),
                        (["--listen", "tcp/0.0.0.0:7448"], "binds every network interface"),
                        (["--port", "99999"], "--port: must be in [0, 65535], got 99999"),
-                       (["--car", "TESLA_MODEL_3"], "--car chooses the layout --write-layout "
-                                                    "writes")):
+                       (["--car", "NO_SUCH_CAR"], "--car NO_SUCH_CAR: not a car of the "
+                                                  "layouts (FORD_ESCAPE_MK4, TESLA_MODEL_3)")):
         bad = Proc([*HIL, "foxglove", "--connect", router, *argv], name="bad")
         assert bad.wait(60.0) == 2, bad.output()
         assert len(bad.lines) == 1 and text in bad.lines[0], bad.output()

@@ -20,12 +20,14 @@ from hil.telemetry.validate import MAX_PAYLOAD_BYTES
 from zenoh_testutil import HIL, Proc, free_port, open_client, start_router
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
-from telemetry_samples import VALID, raw  # noqa: E402
+from telemetry_samples import FAMILY_VALID, VALID, raw  # noqa: E402
 from test_telemetry_validate import expected_reason, samples  # noqa: E402
 
 pytestmark = pytest.mark.timeout(600)
 
 TOPICS = sorted(VALID)
+# and a member of each topic family (car_bus/<Message>, adas_bus/<Message>: the chain's car side)
+KEYS = TOPICS + sorted(FAMILY_VALID)
 BLOCK_RE = re.compile(
     r"^── (\S+) ── (LIVE|STALE[^(]*)(?:\s+\((\d+) invalid samples: (.*)\))?$")
 
@@ -125,7 +127,8 @@ HUGE_INT = "9" * 400
 
 def garbage_for(topic: str) -> list[tuple[bytes, str]]:
     """(payload, reason) of every kind on one key."""
-    first_required = next(k for k in VALID[topic] if k not in ("wall_time_s", "seq"))
+    first_required = next(k for k in {**VALID, **FAMILY_VALID}[topic]
+                          if k not in ("wall_time_s", "seq"))
     return [
         (b"\xff\xfe\x00\x80", "not_utf8"),
         (b"{not json", "not_json"),
@@ -156,12 +159,13 @@ def test_the_issue_payloads_and_malformed_samples_on_every_key(setup) -> None:
         put(f"hil/{vehicle}/{topic}", payload)
         expected[reason] += 1
     # every malformation on every key
-    for topic in TOPICS:
+    for topic in KEYS:
         for payload, reason in garbage_for(topic):
             put(f"hil/{vehicle}/{topic}", payload)
             expected[reason] += 1
     put(f"hil/{vehicle}/no/such/topic", raw("state"))
-    expected["unknown_topic"] += 1
+    put(f"hil/{vehicle}/car_bus/DI_speed/deeper", raw("car_bus/DI_speed"))  # one chunk only
+    expected["unknown_topic"] += 2
     # far over the limit: counted without being copied out of zenoh
     put(f"hil/{vehicle}/state", b"{" * (3 * 1024 * 1024))
     expected["too_large"] += 1
@@ -177,7 +181,7 @@ def test_the_issue_payloads_and_malformed_samples_on_every_key(setup) -> None:
     snap = view.wait(lambda s: any("x= 4242.50 m" in line for line in bench(s, vehicle)[0]))
     lines, counts = bench(snap, vehicle)
     assert counts == expected, (counts, expected)
-    assert sum(expected.values()) == 4 + len(TOPICS) * 9 + 2 == 141  # 15 topics
+    assert sum(expected.values()) == 4 + len(KEYS) * 9 + 3 == 169  # 16 topics, 2 families
     assert unattributed(snap) == {"bad_vehicle_id": 2, "not_json": 1}
     text = "\n".join(lines)
     assert lines[0].startswith(f"── {vehicle} ── LIVE")

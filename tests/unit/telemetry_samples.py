@@ -65,11 +65,24 @@ VALID: dict[str, dict[str, Any]] = {
                   "estimate_error": {"x_m": 0.05, "y_m": -0.02, "position_m": 0.0539,
                                      "psi_rad": 0.002, "u_mps": 0.01, "v_mps": None,
                                      "r_radps": 0.0}},
+    "car/commands": {**_ENV, "t_s": 4.2, "now_s": 4.7, "engaged": True, "traction_held_n": 812.5,
+                     "steering_held_rad": 0.03125, "accel_request_mps2": 0.5,
+                     "accel_sent_mps2": 0.5, "accel_frame": False, "accel_clamped": False,
+                     "steering_request": 12.5, "steering_sent": 10.0, "steering_frame": True,
+                     "steering_clamped": True, "traction_sent_n": 812.5,
+                     "steering_sent_rad": 0.025},
+}
+#: members of the topic families (car_bus/<Message>, adas_bus/<Message>): a message of the
+#: car's DBC (tesla_model3_party's DI_speed and SCCM_steeringAngleSensor)
+FAMILY_VALID: dict[str, dict[str, Any]] = {
+    "car_bus/DI_speed": {**_ENV, **_BUS, "DI_speedChecksum": 17, "DI_speedCounter": 3,
+                         "DI_uiSpeed": 34, "DI_uiSpeedUnits": 1, "DI_vehicleSpeed": 34.5},
+    "adas_bus/SCCM_steeringAngleSensor": {**_ENV, **_BUS, "SCCM_steeringAngle": -12.5},
 }
 
 
 def sample(topic: str, **fields: Any) -> dict[str, Any]:
-    payload = copy.deepcopy(VALID[topic])
+    payload = copy.deepcopy(VALID[topic] if topic in VALID else FAMILY_VALID[topic])
     payload.update(fields)
     return payload
 

@@ -129,3 +129,54 @@ def test_the_channel_group_is_the_logs_stem() -> None:
     assert bus_topic(Path("runs/x/car_bus.log")) == "car_bus"
     assert bus_topic(Path("my bus.asc")) == "my_bus"
     assert bus_topic(Path("adas_bus.log.gz")) == "adas_bus"
+
+
+def test_the_live_sampler_decodes_like_the_export_and_bounds_each_message() -> None:
+    """BusSampler (the chain's car side on Zenoh): the payload is the export's
+    decode; per message the first frame of every 1/rate_hz window of the bus
+    clock (on the microsecond: a candump log's 6 decimals give the same windows
+    as the float), the rest skipped before decoding; 0 Hz = every frame;
+    frames the DBC does not decode counted per reason, never raised."""
+    from hil.viewers.dbcdecode import BusSampler
+
+    table = resolve_dbc("tesla_model3_party")
+    fast = table.by_name("DI_systemStatus")  # 100 Hz on the car
+    slow = table.by_name("DI_state")  # 10 Hz
+    frames = []
+    for k in range(100):  # 1 s: fast every 10 ms, slow every 100 ms
+        frames.append(can.Message(arbitration_id=fast.frame_id, data=bytes([k % 256] * 8),
+                                  timestamp=0.01 * k, is_extended_id=False))
+        if k % 10 == 0:
+            frames.append(can.Message(arbitration_id=slow.frame_id,
+                                      data=bytes([k] * slow.length), timestamp=0.01 * k,
+                                      is_extended_id=False))
+    sampler = BusSampler(table, "car_bus", rate_hz=20.0)
+    out = [found for msg in frames if (found := sampler.sample(msg)) is not None]
+    kept = [msg for msg in frames if msg.arbitration_id == slow.frame_id
+            or round(msg.timestamp * 100) % 5 == 0]  # the first of each 50 ms window
+    assert out == [(f"car_bus/{table.decode(m)[0].name}",
+                    {"bus_time_s": m.timestamp, **table.decode(m)[1]}) for m in kept]
+    assert sampler.stats() == {"published": 30, "skipped": 80, "undecodable_by_reason": {}}
+    # the log's rounded timestamps fall in the same windows
+    rounded = BusSampler(table, "car_bus", rate_hz=20.0)
+    again = [found for msg in frames if (found := rounded.sample(can.Message(
+        arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False,
+        timestamp=float(f"{msg.timestamp:.6f}")))) is not None]
+    assert [topic for topic, _ in again] == [topic for topic, _ in out]
+    every = BusSampler(table, "car_bus", rate_hz=0.0)
+    assert sum(every.sample(msg) is not None for msg in frames) == len(frames)
+    bad = BusSampler(table, "car_bus", rate_hz=20.0)
+    assert bad.sample(can.Message(arbitration_id=0x7FF, data=b"", timestamp=0.0,
+                                  is_extended_id=False)) is None
+    assert bad.sample(can.Message(arbitration_id=fast.frame_id, data=b"\x01",
+                                  timestamp=0.0, is_extended_id=False)) is None
+    assert bad.stats()["undecodable_by_reason"] == {"unknown_id": 1, "length": 1}
+    with pytest.raises(ValueError, match="car-bus rate"):
+        BusSampler(table, "car_bus", rate_hz=float("nan"))
+
+
+def test_the_cli_default_car_bus_rate_is_the_samplers() -> None:
+    from hil.telemetry.runpart import DEFAULT_CAR_BUS_HZ
+    from hil.viewers.dbcdecode import DEFAULT_LIVE_RATE_HZ
+
+    assert DEFAULT_CAR_BUS_HZ == DEFAULT_LIVE_RATE_HZ

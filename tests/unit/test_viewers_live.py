@@ -254,6 +254,11 @@ def _corpus() -> dict[str, dict]:
                          "parameters": {"k": 1.5}},
         "run/summary": summary.as_dict(),
     }
+    from telemetry_samples import FAMILY_VALID, VALID
+
+    for topic in ("car/commands", *FAMILY_VALID):  # the car side's (hil run --car --zenoh)
+        payloads[topic] = {k: v for k, v in {**VALID, **FAMILY_VALID}[topic].items()
+                           if k not in envelope}
     return {topic: {**envelope, **payload} for topic, payload in payloads.items()}
 
 
@@ -354,3 +359,85 @@ def test_all_vehicles_is_bounded_and_fakes_never_crowd_out_a_live_or_named_one()
     vehicles = {name.split("/")[2] for name in channels.open}
     assert len(vehicles) == MAX_VEHICLES and {"named", "bench1"} <= vehicles
     assert "/hil/fake0/state" in channels.closed
+
+
+class SchemaChannels(FakeChannels):
+    """FakeChannels that also record the schema each channel was made with."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.schemas: dict[str, dict] = {}
+
+    def channel(self, name: str, topic: str, schema: dict | None = None) -> None:
+        self.schemas.setdefault(name, schema)
+
+
+def test_car_bus_samples_are_checked_against_the_cars_dbc() -> None:
+    """A car-bus sample (car_bus/<Message>) of a vehicle whose car is known (--car,
+    or its run/metadata): the message must be one of the car's DBC, every field a
+    signal of it, every value a number; its channel gets the file's schema."""
+    pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
+    from telemetry_samples import sample
+
+    from hil.viewers.live import car_dbc
+
+    channels = SchemaChannels()
+    forwarder = LiveForwarder(channels, SampleValidator(), car="TESLA_MODEL_3")
+    good = sample("car_bus/DI_speed")
+    assert forwarder.handle("hil/bench1/car_bus/DI_speed", raw(good), 1)
+    assert forwarder.handle("hil/bench1/adas_bus/SCCM_steeringAngleSensor",
+                            raw(sample("adas_bus/SCCM_steeringAngleSensor")), 2)
+    cases = [("car_bus/NoSuchMessage", good, "unknown_topic"),
+             ("car_bus/DI_speed/extra", good, "unknown_topic"),
+             ("can_bus/DI_speed", good, "unknown_topic"),
+             ("car_bus/DI_speed", {**good, "DI_notASignal": 1.0}, "schema"),
+             ("car_bus/DI_speed", {**good, "DI_vehicleSpeed": "fast"}, "schema"),
+             ("car_bus/DI_speed", {**good, "DI_vehicleSpeed": None}, "schema"),
+             ("car_bus/DI_speed", {k: v for k, v in good.items() if k != "bus_time_s"},
+              "schema"),
+             ("car_bus/DI_speed", {**good, "bad key": 1.0}, "schema")]
+    for topic, payload, _ in cases:
+        assert not forwarder.handle(f"hil/bench1/{topic}", raw(payload), 3), topic
+    refused: dict[str, int] = {}
+    for _, _, reason in cases:
+        refused[reason] = refused.get(reason, 0) + 1
+    assert forwarder.stats()["refused"] == refused
+    assert [n for n, *_ in channels.logged] == ["/hil/bench1/car_bus/DI_speed",
+                                                "/hil/bench1/adas_bus/SCCM_steeringAngleSensor"]
+    schema_of = channels.schemas["/hil/bench1/car_bus/DI_speed"]
+    file_schema = car_dbc("TESLA_MODEL_3").schema("DI_speed")
+    assert schema_of["title"] == file_schema["title"] == "dbc.tesla_model3_party.DI_speed"
+    assert {k: v for k, v in schema_of["properties"].items()
+            if k not in ("wall_time_s", "seq")} == file_schema["properties"]
+
+
+def test_the_car_of_a_vehicle_comes_from_its_run_metadata_and_names_no_path() -> None:
+    pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
+    from telemetry_samples import sample
+
+    forwarder = LiveForwarder(FakeChannels(), SampleValidator())
+    meta = sample("run/metadata")
+    assert forwarder.handle("hil/a/run/metadata", raw({**meta, "car": "TESLA_MODEL_3"}), 1)
+    assert forwarder.handle("hil/b/run/metadata", raw({**meta, "car": "../../etc/passwd"}), 1)
+    unknown = {**sample("car_bus/DI_speed"), "DI_notASignal": 1.0}
+    assert not forwarder.handle("hil/a/car_bus/DI_speed", raw(unknown), 2)  # Tesla's DBC
+    assert forwarder.handle("hil/b/car_bus/DI_speed", raw(unknown), 2)  # no DBC: bounded
+    assert forwarder.dbc_of("a").label == "tesla_model3_party" and forwarder.dbc_of("b") is None
+
+
+def test_car_bus_topics_of_an_unknown_car_are_bounded_per_vehicle() -> None:
+    """Without the car's DBC any message name passes the schema, so the number of
+    car-bus channels a vehicle can make is bounded (a client cannot make channels
+    without end); a topic already served keeps being forwarded."""
+    from telemetry_samples import raw as sample_raw
+
+    from hil.viewers.live import MAX_BUS_TOPICS
+
+    forwarder = LiveForwarder(FakeChannels(), SampleValidator())
+    data = sample_raw("car_bus/DI_speed")
+    for k in range(MAX_BUS_TOPICS):
+        assert forwarder.handle(f"hil/bench1/car_bus/M{k}", data, k)
+    assert not forwarder.handle("hil/bench1/adas_bus/one_more", data, 1)
+    assert forwarder.handle("hil/bench1/car_bus/M0", data, 2)
+    assert forwarder.handle("hil/bench2/car_bus/M0", data, 3)  # per vehicle
+    assert forwarder.stats()["refused"] == {"too_many_topics": 1}
