@@ -165,7 +165,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.runner.cli import add_secoc_arguments
 
     add_secoc_arguments(parser, run=True)
-    add_run_arguments(parser)  # --zenoh (off by default), --prefix/--vehicle, session options
+    # --zenoh (off by default), --prefix/--vehicle, session options, --car-bus-hz
+    add_run_arguments(parser, car_side=True)
     parser.set_defaults(func=run)
     return parser
 

@@ -34,17 +34,20 @@ from .keys import DEFAULT_PREFIX, DEFAULT_VEHICLE, KeySpace
 logger = logging.getLogger(__name__)
 
 
-def add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--zenoh`` (off by default) + ``--prefix/--vehicle`` + session options."""
+def add_run_arguments(parser: argparse.ArgumentParser, car_side: bool = False) -> None:
+    """``--zenoh`` (off by default) + ``--prefix/--vehicle`` + session options
+    (``car_side``: and ``--car-bus-hz``, for ``hil run``, whose chain has a car side)."""
     parser.add_argument("--zenoh", action="store_true",
                         help="publish telemetry on Zenoh (bridge + controller sink); "
                         "default off (NullSink)")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="zenoh key prefix")
     parser.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="bench / vehicle id")
-    parser.add_argument("--car-bus-hz", type=non_negative(1000.0, "Hz"), default=DEFAULT_CAR_BUS_HZ, metavar="HZ",
-                        help="a chain run (--car) with --zenoh: at most HZ samples a second of "
-                        "each car-bus message on car_bus/<Message>, adas_bus/<Message> "
-                        "(0: every frame)")
+    if car_side:
+        parser.add_argument("--car-bus-hz", type=non_negative(1000.0, "Hz"),
+                            default=DEFAULT_CAR_BUS_HZ, metavar="HZ",
+                            help="a chain run (--car) with --zenoh: at most HZ samples a "
+                            "second of each car-bus message on car_bus/<Message>, "
+                            "adas_bus/<Message> (0: every frame)")
     add_zenoh_arguments(parser, default_mode="client")
 
 

@@ -131,6 +131,8 @@ CASES: list[tuple[list[str], int, str]] = [
     (["run", "--duration", "nan"], 2, "finite"),
     (["run", "--duration", "inf"], 2, "finite"),
     (["run", "--duration", "1e9"], 2, "(0, 1000000] s, got 1e9"),  # absurdly long
+    (["run", "--car-bus-hz", "-1"], 2, "--car-bus-hz: must be in [0, 1000] Hz, got -1"),
+    (["run", "--car-bus-hz", "nan"], 2, "finite"),
     (["run", "--bitrate", "-5"], 2, "--bitrate: must be in [1, 1000000] bit/s, got -5"),
     (["run", "-b", "0"], 2, "must be in [1, 1000000] bit/s"),
     (["run", "--bitrate", "5e5"], 2, "must be an integer [bit/s], got '5e5'"),
