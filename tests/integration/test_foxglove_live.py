@@ -373,7 +373,10 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path, 
     # one point per 0.2 s of the samples' time, the first at t = 0: 400 rows -> 20
     assert [(p["x"], p["y"]) for p in trails["path/truth"]] == \
         [(float(r["x_m"]), float(r["y_m"])) for r in truth[::20]]
-    _check_car_side_live(client, base, run_dir, car, stats["by_topic"])
+    done = json.loads(next(line for line in bench.output().splitlines()
+                           if line.startswith('{"done"')))
+    _check_car_side_live(client, base, run_dir, car, stats["by_topic"],
+                         done["log_time_offset_s"])
     layout = json.loads((LAYOUT.parent / layout_name("bench1", car)).read_text())
     live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)}
     assert any("car_bus/" in t for t in live) and base + "car/commands" in live
@@ -381,14 +384,14 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path, 
 
 
 def _check_car_side_live(client: FoxgloveClient, base: str, run_dir: Path, car: str,
-                         forwarded: dict[str, int]) -> None:
+                         forwarded: dict[str, int], log_time_offset_s: float | None) -> None:
     """car/commands equal car_commands.csv row for row (t_s as the file export
     places it); car_bus/<Message>, adas_bus/<Message> are the BusSampler's
-    replay of the run's car logs (the live view's rate bound, 20 Hz a message):
-    every message forwarded as many times, those the layout names (advertised
-    at start, subscribed) value for value, bus_time_s to the log's
-    microsecond, with the file export's schema (dbc.<dbc>.<Message>) plus the
-    envelope."""
+    replay of the run's car logs (the live view's rate bound, 20 Hz a message;
+    on the run's clock: the log's epoch offset taken off): every message
+    forwarded as many times, those the layout names (advertised at start,
+    subscribed) value for value, bus_time_s to the log's microsecond, with the
+    file export's schema (dbc.<dbc>.<Message>) plus the envelope."""
     from hil.viewers.layout import car_bus_topics
 
     from hil.common.runfolder import CAR_COMMAND_COLUMNS, load_car_commands
@@ -407,7 +410,12 @@ def _check_car_side_live(client: FoxgloveClient, base: str, run_dir: Path, car: 
             expected = float(data[name][k])
             assert payload[name] == (bool(expected) if name in CAR_COMMAND_FLAGS
                                      else expected), (k, name)
+    from hil.common.recorder import run_time_s
+
     table = resolve_dbc(get_profile(car).dbc)
+    # the logs carry epoch times (run.json's log_time_offset_s + t); live, a frame's
+    # bus_time_s is the run's own time, as the bridge's topics'
+    offset = log_time_offset_s
     expected: dict[str, list[dict]] = defaultdict(list)
     for group in ("car_bus", "adas_bus"):
         log = run_dir / f"{group}.log"
@@ -415,6 +423,7 @@ def _check_car_side_live(client: FoxgloveClient, base: str, run_dir: Path, car: 
             continue
         sampler = BusSampler(table, group, DEFAULT_LIVE_RATE_HZ)
         for msg in can.LogReader(str(log)):
+            msg.timestamp = run_time_s(msg.timestamp, offset)
             found = sampler.sample(msg)
             if found is not None:
                 expected[found[0]].append(found[1])
@@ -621,8 +630,8 @@ def test_hil_foxglove_cli_serves_and_refuses_wildcards(router) -> None:
     for argv, text in ((["--host", "0.0.0.0"], "every network interface"),
                        (["--listen", "tcp/0.0.0.0:7448"], "binds every network interface"),
                        (["--port", "99999"], "--port: must be in [0, 65535], got 99999"),
-                       (["--car", "NO_SUCH_CAR"], "--car NO_SUCH_CAR: not a car of the "
-                                                  "layouts (FORD_ESCAPE_MK4, TESLA_MODEL_3)")):
+                       (["--car", "NO_SUCH_CAR"], "argument --car: invalid choice: "
+                                                  "'NO_SUCH_CAR'")):
         bad = Proc([*HIL, "foxglove", "--connect", router, *argv], name="bad")
         assert bad.wait(60.0) == 2, bad.output()
         assert len(bad.lines) == 1 and text in bad.lines[0], bad.output()

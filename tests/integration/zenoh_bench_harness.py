@@ -39,7 +39,8 @@ def main() -> int:
                          car=car)
     info = run_chain(options) if car else run_embedded(options)
     print(json.dumps({"done": True, "fault": info.get("controller_fault"),
-                      "wall_s": info.get("wall_s")}), flush=True)
+                      "wall_s": info.get("wall_s"),
+                      "log_time_offset_s": info.get("log_time_offset_s")}), flush=True)
     return 0
 
 
