@@ -18,6 +18,8 @@ import pytest
 from tierutil import (ARTIFACTS, REPO_ROOT, SCENARIO, STARTUP_ALLOWANCE_S, TIME_SCALE,
                       hil_command, read_json, stop_process, wait_for_file)
 
+from tests.linkids import HEX_D, HEX_T
+
 pytestmark = [pytest.mark.hil, pytest.mark.slow,
               pytest.mark.timeout(int(4 * STARTUP_ALLOWANCE_S + 120 / TIME_SCALE))]
 
@@ -194,8 +196,8 @@ def test_a_killed_plant_makes_the_controller_fault_and_stop(bench) -> None:
     # it stopped commanding: one neutral command after the fault, then nothing
     assert summary["neutral_commands"] == 1
     sent = summary["frames_sent"]
-    assert sent["0x0C8"] == summary["triggers"]["traction"] + 1
-    assert sent["0x0C9"] == summary["triggers"]["steering"]
+    assert sent[HEX_T] == summary["triggers"]["traction"] + 1
+    assert sent[HEX_D] == summary["triggers"]["steering"]
 
 
 def _ip_link(channel: str, state: str) -> None:

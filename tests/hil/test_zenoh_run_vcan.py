@@ -14,7 +14,7 @@ from pathlib import Path
 
 import can
 import pytest
-from tierutil import ARTIFACTS, STARTUP_ALLOWANCE_S, TIME_SCALE, hil_command
+from tierutil import ARTIFACTS, ID_MOTION, ID_POSE, STARTUP_ALLOWANCE_S, TIME_SCALE, hil_command
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
 
@@ -57,10 +57,10 @@ def test_every_sample_and_trigger_of_a_socketcan_run_reaches_a_subscriber(vcan_c
     states = collector.of(f"hil/{vehicle}/state")
     # what a publisher could not send is counted (all topics together)
     dropped = stats["queue_drops"] + stats["no_session_drops"] + stats["publish_errors"]
-    assert stats["state_samples"] == on_bus[0x100] == on_bus[0x101]
-    assert on_bus[0x100] - dropped <= len(states) <= on_bus[0x100], (len(states), stats)
+    assert stats["state_samples"] == on_bus[ID_POSE] == on_bus[ID_MOTION]
+    assert on_bus[ID_POSE] - dropped <= len(states) <= on_bus[ID_POSE], (len(states), stats)
     if dropped == 0:
-        assert [s["sample"] for s in states] == list(range(1, on_bus[0x100] + 1))
+        assert [s["sample"] for s in states] == list(range(1, on_bus[ID_POSE] + 1))
     with open(run_dir / "triggers.csv", newline="") as handle:
         triggers = [row for row in csv.DictReader(handle) if row["kind"] == "trigger"]
     events = collector.of(f"hil/{vehicle}/controller/trigger")
@@ -75,6 +75,6 @@ def test_every_sample_and_trigger_of_a_socketcan_run_reaches_a_subscriber(vcan_c
     # (72), which start at 5 s: metrics.json says so instead)
     for command in ("traction", "steering"):
         assert summary["triggers"][command] == sum(t["command"] == command for t in triggers)
-    print(f"\n[hil tier] Zenoh across processes: {len(states)} of {on_bus[0x100]} state "
+    print(f"\n[hil tier] Zenoh across processes: {len(states)} of {on_bus[ID_POSE]} state "
           f"samples, {len(events)} of {len(triggers)} trigger events received "
           f"(dropped and counted: bridge {dropped}, sink {sink_dropped})")

@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 
 from hil.common.codec import DEFAULT_DBC_PATH
+from tests.linkids import (ID_AUTH, ID_CHALLENGE, ID_D, ID_HB, ID_MOTION, ID_POSE,  # noqa: F401
+                           ID_STATUS, ID_SYNC, ID_T)  # the link's IDs, from the DBC
 from tests.waiting import wait_until  # noqa: F401 - the tests' one wait, re-exported
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -30,8 +32,6 @@ BITRATE = 500_000
 SCENARIO = "round"
 STARTUP_ALLOWANCE_S = 600.0  # process start-up in the VM (imports over 9p, JIT): generous
 
-ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0x101, 0x110
-ID_CHALLENGE, ID_AUTH, ID_SYNC = 0x0CB, 0x102, 0x111  # SecOC: handshake, state authenticator
 CONTROLLER_IDS = (ID_T, ID_D, ID_HB)
 PLANT_IDS = (ID_POSE, ID_MOTION, ID_STATUS)
 # what an authenticated link adds (the tier's nodes get a throw-away key: conftest.py)

@@ -16,6 +16,7 @@ from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from hil.busload.report import COMPARE_METRICS
 from hil.cli import main
 from hil.common.codec import Codec
+from tests.linkids import HEX_T
 
 pytestmark = pytest.mark.slow
 
@@ -95,7 +96,7 @@ def test_hil_run_page_equals_the_per_run_analyses(three_runs, tmp_path: Path) ->
     text = (root / "busload_compare.md").read_text()
     assert "| | et-acc (event) | et-acc-smooth (event) | et-acc (periodic) |" in text
     frames_t = " | ".join(f"{f['traction']:,}" for f, _ in counts)
-    assert f"| frames traction T (0x0C8) | {frames_t} |" in text
+    assert f"| frames traction T ({HEX_T}) | {frames_t} |" in text
     assert "| trigger mode | event | event | periodic |" in text
     assert "--compare-with et-acc-smooth --compare-periodic" in text
     # 8 s: no sample from 20 s on, so no chatter figure (stated, not invented)

@@ -11,6 +11,7 @@ from hil.common.framelen import message_length
 from hil.busload.report import write_run_report
 from hil.busload.synthetic import synthetic_run, write_log
 from hil.cli import main
+from tests.linkids import HEX_D, HEX_T, ID_HB
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -43,8 +44,8 @@ def test_run_report_numbers_match_the_bus_log(runs):
     assert doc["bitrate"] == 500_000 and doc["duration_s"] > 19.9
     # TST: command frames on the bus (no triggers.csv in these folders)
     assert doc["tst"]["definition"] == "bus_frames" and doc["tst"]["stop_frames"] is None
-    assert doc["tst"]["traction"] == frames_per_id["0x0C8"]
-    assert doc["tst"]["steering"] == frames_per_id["0x0C9"]
+    assert doc["tst"]["traction"] == frames_per_id[HEX_T]
+    assert doc["tst"]["steering"] == frames_per_id[HEX_D]
     assert doc["compare"]["periodic"]["tst"]["traction"] == 2000
     assert doc["tst"]["time_triggered_same_duration"] == 2000
     # savings: periodic minus event, in frames and bits
@@ -52,11 +53,12 @@ def test_run_report_numbers_match_the_bus_log(runs):
     periodic_bits = sum(message_length(m) for m in periodic)
     assert savings["total"]["frames"]["saved"] == len(periodic) - len(event)
     assert savings["total"]["bits"]["saved"] == periodic_bits - doc["total"]["bits"]
-    assert savings["by_class"]["traction"]["frames"]["saved"] == 2000 - frames_per_id["0x0C8"]
+    assert savings["by_class"]["traction"]["frames"]["saved"] == 2000 - frames_per_id[HEX_T]
     assert savings["by_class"]["state"]["frames"]["saved"] == 0
     assert 0.8 < savings["commands_bits"]["saved_fraction"] < 1.0
     text = md.read_text()
-    for needle in ("## Per message class", "### traction T (0x0C8)", "### steering δ (0x0C9)",
+    for needle in ("## Per message class", f"### traction T ({HEX_T})",
+                   f"### steering δ ({HEX_D})",
                    "## Savings: event against periodic", "| paper, ET-ACC | 50 | 163 | 357 |",
                    "| paper, time-triggered | 50 | 5,000 | 5,000 |", "peak load 100 ms",
                    "peak load 1 s", "share of the traffic", "![inter-event times](inter_event.png)",
@@ -75,11 +77,11 @@ def test_cli_single_log_json_schema(runs, tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert {"bitrate", "duration_s", "total", "by_id"} <= set(doc)
     assert set(doc["total"]) >= {"frames", "bits", "load"}
-    assert set(doc["by_id"]["0x0C8"]) >= {"frames", "bits", "load"}
+    assert set(doc["by_id"][HEX_T]) >= {"frames", "bits", "load"}
     assert doc["total"]["load"] == pytest.approx(
         doc["total"]["bits"] / (500_000 * doc["duration_s"]))
     assert doc["mode"] == "exact"
-    assert "### traction T (0x0C8)" in capsys.readouterr().out
+    assert f"### traction T ({HEX_T})" in capsys.readouterr().out
     worst = tmp_path / "worst.json"
     assert main(["busload", str(root / "event" / "bus.log"), "--frame-length", "worst",
                  "--json", str(worst)]) == 0
@@ -146,7 +148,7 @@ def test_run_labels_come_from_the_heartbeats(runs, tmp_path):
     assert doc["label"] == "periodic" and list(doc["compare"]) == ["event"]
     # no heartbeat on the bus: generic labels
     quiet = tmp_path / "quiet"
-    write_log([m for m in periodic if m.arbitration_id != 0x0CA], quiet / "bus.log")
+    write_log([m for m in periodic if m.arbitration_id != ID_HB], quiet / "bus.log")
     write_run_report(quiet, 500_000, plots=False)
     assert json.loads((quiet / "busload.json").read_text())["label"] == "run"
     with pytest.raises(FileNotFoundError, match="no bus log"):

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from hil.cli import main
+from tests.linkids import HEX_D, HEX_T
 
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
 
@@ -24,7 +25,7 @@ def _run(tmp_path, *faults: str, duration: str = "8") -> tuple[int, dict]:
 
 def test_link_faults_on_both_ends_are_injected_and_counted_exactly(tmp_path) -> None:
     # dropped while the link is active (2-6 s): a later frame of the same ID shows each gap
-    code, files = _run(tmp_path, "--fault", "tx:drop=0.1@0x0C8-0x0C9@2s+4s",
+    code, files = _run(tmp_path, "--fault", f"tx:drop=0.1@{HEX_T}-{HEX_D}@2s+4s",
                        "--plant-fault", "rx:delay=2ms", "--fault-seed", "3")
     assert code == 0
     faults, gateway = files["faults"], files["gateway_summary"]

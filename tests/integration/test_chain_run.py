@@ -40,6 +40,7 @@ from hil.vehicle.cars import get_profile  # noqa: E402
 from hil.vehicle.closed_loop import LinkModel, run_closed_loop  # noqa: E402
 from hil.vehicle.dbcview import FrameView  # noqa: E402
 from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side  # noqa: E402
+from tests.linkids import HEX_D
 
 STATE = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
 _TAG = itertools.count()
@@ -106,7 +107,7 @@ def test_chain_run_folder_from_the_command_line(tmp_path, capsys):
     assert ids["0x488"]["name"] == "DAS_steeringControl"
     # the link carries the event-triggered commands, fewer than one per sample
     gateway = json.loads((out / "gateway_summary.json").read_text())
-    assert 0 < gateway["frames_received"]["0x0C9"] < 600 and gateway["rejected_total"] == 0
+    assert 0 < gateway["frames_received"][HEX_D] < 600 and gateway["rejected_total"] == 0
     _check_car_bus_log(out / "car_bus.log", "TESLA_MODEL_3")
 
 

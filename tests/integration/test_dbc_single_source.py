@@ -52,7 +52,8 @@ def test_a_new_signal_needs_no_other_edit(tmp_path: Path) -> None:
     assert decoded.temperature_degc == 24.0 and decoded.rejected_frames == 3
     # cantools (an independent decoder) reads the same value from the same bytes
     db = cantools.database.load_file(str(path))
-    assert db.decode_message(0x110, codec.encode(frame).data)["Temperature"] == 20.0
+    status_id = codec.frame_id("PlantStatus")
+    assert db.decode_message(status_id, codec.encode(frame).data)["Temperature"] == 20.0
     # the nodes run unchanged on the new matrix: the plant's status carries the new
     # signal at its default, and the controller still arms and commands
     channel = f"dbc-{uuid.uuid4().hex[:8]}"
@@ -73,7 +74,7 @@ def test_a_new_signal_needs_no_other_edit(tmp_path: Path) -> None:
             controller.step(now)
             plant.end_step(now, receive=True)
         statuses = [codec.decode(m) for m in iter(lambda: buses[2].recv(0.0), None)
-                    if m.arbitration_id == 0x110]
+                    if m.arbitration_id == status_id]
         assert len(statuses) == 10 and all(s.temperature_degc == 20.0 for s in statuses)
         assert controller.mode == "running" and len(record.samples) == 100  # t = 0 .. 0.99 s
         assert plant.supervisor.state == "active"
@@ -96,13 +97,14 @@ def test_e2e_positions_come_from_the_dbc(tmp_path: Path) -> None:
     assert (spec.e2e.crc_byte, spec.e2e.counter_shift) == (3, 0)
     msg = codec.encode(codec.frames.TractionCommand(traction_n=812.5, counter=9))
     from hil.common.e2e import compute_crc
-    assert msg.data[3] == compute_crc(0x0C8, msg.data, crc_byte=3)
+    assert msg.data[3] == compute_crc(codec.frame_id("TractionCommand"), msg.data, crc_byte=3)
     assert msg.data[0] & 0x0F == 9
     assert codec.decode(msg) == codec.frames.TractionCommand(traction_n=812.5, counter=9)
     broken = bytearray(msg.data)
     broken[1] ^= 0x01
     with pytest.raises(Exception, match="crc"):
-        codec.decode(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=broken))
+        codec.decode(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                 data=broken))
 
 
 def test_a_dbc_without_the_attributes_is_refused_clearly(tmp_path: Path) -> None:

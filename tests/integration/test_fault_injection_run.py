@@ -12,8 +12,9 @@ import pytest
 from hil.cli import main
 from hil.common.recorder import run_time_s
 from hil.common.runfolder import log_time_offset_of
+from tests.linkids import HEX_D, HEX_T, ID_D, ID_T, STATUS_PERIOD_S
 
-ID_T, ID_D = 0x0C8, 0x0C9
+COMMANDS = f"{HEX_T}-{HEX_D}"  # the fault rules' ID range of T and δ
 
 
 def _run(tmp_path: Path, name: str, *extra: str, duration: float = 8.0) -> tuple[int, Path]:
@@ -58,7 +59,7 @@ def _authentic(run: Path) -> list[tuple]:
 
 
 def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: Path) -> None:
-    spec = "tx:drop=0.2@0x0C8-0x0C9"
+    spec = f"tx:drop=0.2@{COMMANDS}"
     status, run = _run(tmp_path, "a", "--fault", spec, "--fault-seed", "3")
     assert status == 0
     faults = _json(run, "faults.json")["controller"]
@@ -67,7 +68,7 @@ def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: P
     dropped = faults["tx"]["dropped"]
     assert dropped > 0
     # what the controller sent, minus what the wrapper dropped, is on the bus
-    assert counts[ID_T] + counts[ID_D] == sent["0x0C8"] + sent["0x0C9"] - dropped
+    assert counts[ID_T] + counts[ID_D] == sent[HEX_T] + sent[HEX_D] - dropped
     # the plant saw every loss as an E2E gap (OKSOMELOST) and rejected nothing
     plant = _json(run, "plant_summary.json")
     assert plant["rejected_total"] == 0
@@ -92,14 +93,14 @@ def test_dropped_command_frames_are_counted_exactly_and_reproducible(tmp_path: P
 def test_the_faults_are_wired_into_every_engine(tmp_path: Path, engine: list[str]) -> None:
     """The same spec on the threads run and the chain (hil.runner.nodes.with_fault):
     what the controller sent minus what was dropped is on the bus, exactly."""
-    status, run = _run(tmp_path, "f", "--fault", "tx:drop=0.2@0x0C8-0x0C9", *engine,
+    status, run = _run(tmp_path, "f", "--fault", f"tx:drop=0.2@{COMMANDS}", *engine,
                        duration=6.0)
     assert status == 0
     faults = _json(run, "faults.json")["controller"]
     sent = _json(run, "controller_summary.json")["frames_sent"]
     counts = _log_counts(run)
     assert faults["tx"]["dropped"] > 0
-    assert counts[ID_T] + counts[ID_D] == sent["0x0C8"] + sent["0x0C9"] - faults["tx"]["dropped"]
+    assert counts[ID_T] + counts[ID_D] == sent[HEX_T] + sent[HEX_D] - faults["tx"]["dropped"]
 
 
 def test_a_lost_first_steering_frame_does_not_stall_the_arming(tmp_path: Path) -> None:
@@ -107,7 +108,7 @@ def test_a_lost_first_steering_frame_does_not_stall_the_arming(tmp_path: Path) -
     are lost until the plant's next status (0.1 s), that status still says
     "arming" and the controller sends what the law holds again (kind
     "arming"): the plant arms then."""
-    status, run = _run(tmp_path, "lost", "--fault", "tx:drop=1@0x0C9@0s+0.09s",
+    status, run = _run(tmp_path, "lost", "--fault", f"tx:drop=1@{HEX_D}@0s+0.09s",
                        duration=2.0)
     assert status == 0
     controller = _json(run, "controller_summary.json")
@@ -115,7 +116,7 @@ def test_a_lost_first_steering_frame_does_not_stall_the_arming(tmp_path: Path) -
     assert controller["arming_resends"] == 2  # traction and steering, once
     transitions = [row[1] for row in plant["supervision"]["transitions"]]
     assert transitions[:2] == ["arming", "active"]
-    assert plant["supervision"]["transitions"][1][0] == pytest.approx(0.1, abs=0.011)
+    assert plant["supervision"]["transitions"][1][0] == pytest.approx(STATUS_PERIOD_S, abs=0.011)
 
 
 def test_bus_off_of_the_controller_stops_it_and_the_plant_brakes(tmp_path: Path) -> None:
@@ -143,7 +144,7 @@ def test_the_plants_interface_going_down_is_a_safe_state(tmp_path: Path) -> None
 
 
 def test_corrupt_command_frames_latch_the_plant_safe_state(tmp_path: Path) -> None:
-    status, run = _run(tmp_path, "corrupt", "--fault", "tx:corrupt=1@0x0C8@4s+1s",
+    status, run = _run(tmp_path, "corrupt", "--fault", f"tx:corrupt=1@{HEX_T}@4s+1s",
                        duration=6.0)
     plant = _json(run, "plant_summary.json")
     assert plant["rejected"].get("crc", 0) >= 3

@@ -29,6 +29,7 @@ from hil.telemetry.config import ZenohOptions
 from hil.viewers.layout import LAYOUT_NAME, topics_of
 from hil.viewers.live import LiveServer
 from zenoh_testutil import HIL, Proc, free_port, open_client, start_router, wait_until
+from tests.linkids import ID_D, ID_HB, ID_MOTION, ID_POSE, ID_STATUS, ID_T
 
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
@@ -148,8 +149,8 @@ def _expected_counts(run_dir: Path) -> dict[str, int]:
     ids: dict[int, int] = defaultdict(int)
     for msg in can.LogReader(str(run_dir / "bus.log")):
         ids[msg.arbitration_id] += 1
-    return {"state": ids[0x100], "command/traction": ids[0x0C8],
-            "command/steering": ids[0x0C9], "heartbeat": ids[0x0CA], "status": ids[0x110],
+    return {"state": ids[ID_POSE], "command/traction": ids[ID_T],
+            "command/steering": ids[ID_D], "heartbeat": ids[ID_HB], "status": ids[ID_STATUS],
             "controller/internals": len(_rows(run_dir / "samples.csv")),
             "controller/trigger": sum(r["kind"] == "trigger"
                                       for r in _rows(run_dir / "triggers.csv")),
@@ -229,7 +230,7 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
         {t: True for t in layout_topics}
 
     frames = list(can.LogReader(str(run_dir / "bus.log")))
-    poses = [m for m in frames if m.arbitration_id == 0x100]
+    poses = [m for m in frames if m.arbitration_id == ID_POSE]
     states = client.payloads(base + "state")
     assert len(states) == len(poses) > 500
     assert [s["sample"] for s in states] == list(range(1, len(poses) + 1))
@@ -238,9 +239,9 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
     # keeps 6 decimals, at the run's epoch offset
     offset = log_time_offset_of(run_dir)
     assert [float(f"{s['bus_time_s']:.6f}") for s in states] == \
-        [run_time_s(m.timestamp, offset) for m in frames if m.arbitration_id == 0x101]
+        [run_time_s(m.timestamp, offset) for m in frames if m.arbitration_id == ID_MOTION]
     assert len(client.payloads(base + "command/traction")) == \
-        sum(m.arbitration_id == 0x0C8 for m in frames)
+        sum(m.arbitration_id == ID_T for m in frames)
 
     triggers = [row for row in _rows(run_dir / "triggers.csv") if row["kind"] == "trigger"]
     events = client.payloads(base + "controller/trigger")

@@ -11,6 +11,7 @@ import pytest
 
 from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from hil.cli import main
+from tests.linkids import HEX_D, HEX_T, STATE_PERIOD_S
 
 pytestmark = pytest.mark.slow
 
@@ -47,17 +48,17 @@ def test_compare_periodic_report_matches_both_bus_logs(tmp_path: Path) -> None:
 
     # the frames on the bus are the controller's transmissions (+1 neutral T at stop)
     controller = json.loads((out / "controller_summary.json").read_text())
-    assert controller["frames_sent"]["0x0C8"] == event_frames["0x0C8"]
-    assert controller["frames_sent"]["0x0C9"] == event_frames["0x0C9"]
+    assert controller["frames_sent"][HEX_T] == event_frames[HEX_T]
+    assert controller["frames_sent"][HEX_D] == event_frames[HEX_D]
     metrics = json.loads((out / "metrics.json").read_text())
-    assert event_frames["0x0C9"] == metrics["tst_delta"]
-    # the baseline sends both commands every 10 ms sample: 800 in 8 s
+    assert event_frames[HEX_D] == metrics["tst_delta"]
+    # the baseline sends both commands every state sample: 800 in 8 s
     periodic_metrics = json.loads((out / "periodic" / "metrics.json").read_text())
-    assert periodic_metrics["tst_t"] == periodic_metrics["tst_delta"] == 800
+    assert periodic_metrics["tst_t"] == periodic_metrics["tst_delta"] == round(8 / STATE_PERIOD_S)
 
     savings = report["savings"]["by_class"]
-    for channel, sent in (("traction", event_frames["0x0C8"]),
-                          ("steering", event_frames["0x0C9"])):
+    for channel, sent in (("traction", event_frames[HEX_T]),
+                          ("steering", event_frames[HEX_D])):
         entry = savings[channel]["frames"]
         assert entry["event"] == sent
         assert entry["saved"] == entry["periodic"] - entry["event"] > 0

@@ -8,8 +8,7 @@ import pytest
 from hil.common.codec import SteeringCommand, TractionCommand
 from hil.common.e2e import compute_crc
 from hil_virtual_util import Rig
-
-ID_T, ID_D = 0x0C8, 0x0C9
+from tests.linkids import HEX_HB, ID_D, ID_HB, ID_POSE, ID_STATUS, ID_T
 
 
 def _traction_raw(rig: Rig, raw: int, counter: int) -> can.Message:
@@ -68,7 +67,8 @@ def test_bad_frame_is_rejected_counted_and_the_run_goes_on(reason: str) -> None:
         assert rig.controller.finished and rig.controller.fault_reason is None
         assert rig.controller.summary()["samples"] == 800
         # the PlantStatus frames report the rejection (saturating count on the wire)
-        statuses = [rig.codec.decode(m) for m in rig.drain_injector() if m.arbitration_id == 0x110]
+        statuses = [rig.codec.decode(m) for m in rig.drain_injector()
+                    if m.arbitration_id == ID_STATUS]
         assert statuses[-1].rejected_frames == 1
     finally:
         rig.close()
@@ -200,8 +200,9 @@ def test_controller_counts_bad_state_frames_and_keeps_going() -> None:
     rig = Rig(duration_s=4.0)
     try:
         rig.run_until(2.0)
-        rig.injector.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x00" * 5))
-        rig.injector.send(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=b"\x00" * 4))
+        rig.injector.send(can.Message(arbitration_id=ID_POSE, is_extended_id=False,
+                                      data=b"\x00" * 5))
+        rig.injector.send(can.Message(arbitration_id=ID_T, is_extended_id=False, data=b"\x00" * 4))
         rig.step()
         assert rig.controller.port.rejections.by_reason == {"dlc": 1}
         assert rig.controller.ignored_frames == 1  # a command frame: not the controller's input
@@ -229,7 +230,7 @@ def test_a_flood_of_foreign_ids_keeps_the_nodes_summaries_bounded() -> None:
         plant = rig.plant.summary()
         assert plant["frames_received_other"]["frames"] == 20_000 - DEFAULT_SPARE
         assert len(plant["frames_received"]) <= DEFAULT_SPARE + len(rig.codec.message_names)
-        assert plant["frames_received"]["0x0CA"] == rig.controller.port.sent[0x0CA]
+        assert plant["frames_received"][HEX_HB] == rig.controller.port.sent[ID_HB]
         assert len(json.dumps(plant)) < 20_000
         assert len(json.dumps(rig.controller.summary())) < 20_000
     finally:

@@ -14,6 +14,7 @@ import can
 import pytest
 
 from hil.cli import main
+from tests.linkids import HEX_HB, HEX_POSE, HEX_T, STATE_PERIOD_S
 
 
 def test_hil_run_embedded_writes_the_run_folder(tmp_path: Path, capsys) -> None:
@@ -43,8 +44,8 @@ def test_hil_plant_alone_goes_to_the_safe_state(tmp_path: Path) -> None:
                  "--summary", str(summary)]) == 0
     data = json.loads(summary.read_text())
     assert data["supervision"]["fault"] == "never_armed"
-    assert data["frames_sent"]["0x100"] == 50  # 0.5 s of 100 Hz state
-    assert data["timing"]["cycles"] == 50  # deadlines: one per state frame
+    assert data["frames_sent"][HEX_POSE] == round(0.5 / STATE_PERIOD_S)  # 0.5 s of state
+    assert data["timing"]["cycles"] == round(0.5 / STATE_PERIOD_S)  # one deadline per state frame
 
 
 def test_hil_record_alone(tmp_path: Path) -> None:
@@ -89,8 +90,8 @@ def test_controller_process_stops_cleanly_on_sigint(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "controller_summary.json").read_text())
     assert summary["stop_reason"].startswith("interrupted")
     assert summary["mode"] == "stopping" and summary["finished"]
-    assert summary["frames_sent"].get("0x0C8") is None  # never armed: no command at all
-    assert summary["frames_sent"]["0x0CA"] >= 4  # idle heartbeats + stopping heartbeats
+    assert summary["frames_sent"].get(HEX_T) is None  # never armed: no command at all
+    assert summary["frames_sent"][HEX_HB] >= 4  # idle heartbeats + stopping heartbeats
 
 
 def _socketcan_available() -> bool:

@@ -18,8 +18,7 @@ from hil.common.runfolder import load_samples, load_triggers
 from hil.runner.embedded import run_embedded
 from hil.runner.finalize import finalize_run
 from hil.runner.options import RunOptions
-
-ID_T, ID_D, ID_HB, ID_POSE, ID_MOTION, ID_STATUS = 0x0C8, 0x0C9, 0x0CA, 0x100, 0x101, 0x110
+from tests.linkids import HEX_T, ID_D, ID_MOTION, ID_POSE, ID_T
 
 
 @pytest.fixture(scope="module")
@@ -205,6 +204,6 @@ def test_threads_mode_on_monotonic_clocks_is_consistent(tmp_path: Path) -> None:
     controller, plant = _summary(tmp_path, "controller"), _summary(tmp_path, "plant")
     assert counts == dict(sorted({**controller["frames_sent"], **plant["frames_sent"]}.items()))
     assert controller["samples"] == 200 and controller["fault"] is None
-    assert controller["triggers"]["traction"] + 1 == counts["0x0C8"]
+    assert controller["triggers"]["traction"] + 1 == counts[HEX_T]
     assert plant["timing"]["cycles"] > 100 and "send_error_ms" in plant["timing"]
     assert controller["latency_ms"]["count"] > 0

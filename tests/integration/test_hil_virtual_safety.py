@@ -10,8 +10,9 @@ import pytest
 from hil.link.safety import ArmingRefused
 from hil.common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
 from hil_virtual_util import STEP_S, Rig
+from tests.linkids import HEARTBEAT_PERIOD_S, ID_D, ID_HB, ID_STATUS, ID_T
 
-HEARTBEAT_TIMEOUT_S = 0.3  # 3 missed periods of the DBC's 100 ms heartbeat
+HEARTBEAT_TIMEOUT_S = HEARTBEAT_PERIOD_S * 3  # 3 missed periods of the DBC's heartbeat
 
 
 def test_heartbeat_loss_latches_the_safe_state_within_the_deadline() -> None:
@@ -77,7 +78,8 @@ def test_never_started_controller_leads_to_the_safe_state() -> None:
         # commands without a heartbeat are ignored and counted
         rig.run_until(10.0)
         assert rig.plant.state[3] == 0.0
-        statuses = [rig.codec.decode(m) for m in rig.drain_injector() if m.arbitration_id == 0x110]
+        statuses = [rig.codec.decode(m) for m in rig.drain_injector()
+                    if m.arbitration_id == ID_STATUS]
         assert statuses[-1].safe_state and statuses[-1].fault == "never_armed"
     finally:
         rig.close()
@@ -137,17 +139,18 @@ def test_controller_state_timeout_stops_commanding_and_does_not_resume() -> None
         assert (rig.controller.mode, rig.controller.fault_reason) == ("fault", "state_timeout")
         neutral = rig.triggers("neutral")
         assert len(neutral) == 1 and neutral[0][2] == 0.0
-        commands_at_fault = (rig.controller.port.sent.get(0x0C8, 0), rig.controller.port.sent.get(0x0C9, 0))
-        assert commands_at_fault[0] <= sent_before.get(0x0C8, 0) + 1
+        commands_at_fault = (rig.controller.port.sent.get(ID_T, 0),
+                             rig.controller.port.sent.get(ID_D, 0))
+        assert commands_at_fault[0] <= sent_before.get(ID_T, 0) + 1
         # the plant comes back: the controller stays in fault, sends no command
         rig.run_until(6.0)
         assert rig.controller.mode == "fault"
-        assert (rig.controller.port.sent.get(0x0C8, 0), rig.controller.port.sent.get(0x0C9, 0)) == \
+        assert (rig.controller.port.sent.get(ID_T, 0), rig.controller.port.sent.get(ID_D, 0)) == \
             commands_at_fault
         # the plant saw the fault heartbeat: safe state, not a silent resume
         assert (rig.plant.supervisor.state, rig.plant.supervisor.fault) == \
             ("safe", "controller_fault")
-        hb = [rig.codec.decode(m) for m in rig.drain_injector() if m.arbitration_id == 0x0CA]
+        hb = [rig.codec.decode(m) for m in rig.drain_injector() if m.arbitration_id == ID_HB]
         assert hb[-1].mode == "fault" and not hb[-1].armed
     finally:
         rig.close()
@@ -236,8 +239,8 @@ def test_a_stream_of_implausible_samples_is_a_latched_fault() -> None:
         assert rig.triggers("neutral")[-1][2] == 0.0
         rig.run_until(4.0)
         assert ctrl.mode == "fault"
-        assert ctrl.port.sent.get(0x0C8) == sent_at_fault.get(0x0C8)
-        assert ctrl.port.sent.get(0x0C9) == sent_at_fault.get(0x0C9)
+        assert ctrl.port.sent.get(ID_T) == sent_at_fault.get(ID_T)
+        assert ctrl.port.sent.get(ID_D) == sent_at_fault.get(ID_D)
     finally:
         rig.close()
 
@@ -278,7 +281,7 @@ def test_stop_sequence_neutral_command_then_stopping_heartbeats() -> None:
         rig.drain_injector()
         rig.controller.stop(rig.now, "test")
         frames = rig.drain_injector()
-        assert [m.arbitration_id for m in frames][:2] == [0x0C8, 0x0CA]
+        assert [m.arbitration_id for m in frames][:2] == [ID_T, ID_HB]
         assert rig.codec.decode(frames[0]).traction_n == 0.0
         assert rig.codec.decode(frames[1]).mode == "stopping"
         rig.run_until(3.5)
@@ -506,7 +509,7 @@ def test_rearm_applies_nothing_from_before_the_fault() -> None:
         assert rig.plant.state[3] == 0.0 and rig.plant.held_traction_n is None
         x_stop = rig.plant.state[:2]
         # the heartbeat timed out: its counter is forgotten, any counter is INITIAL
-        assert rig.plant.link.validity[0x0CA].reference_counter is None
+        assert rig.plant.link.validity[ID_HB].reference_counter is None
         counter = 0
         rig.injector.send(_heartbeat(rig, "idle", False, counter))
         rig.step(controller_alive=False)

@@ -20,6 +20,7 @@ import pytest
 from hil.busload.offline import analyse, load_frames
 from hil.cli import main
 from hil.common.codec import Codec, FrameError
+from tests.linkids import ID_POSE
 
 mcap_reader = pytest.importorskip("mcap.reader")
 pytest.importorskip("foxglove")
@@ -269,7 +270,7 @@ def test_a_bare_mf4_log_exports_its_frames(run, tmp_path) -> None:
     assert [(p["arbitration_id"], bytes(p["data"]), p["timestamp_s"])
             for p in mcap.payloads("can/frames")] == \
         [(m.arbitration_id, bytes(m.data), m.timestamp) for m in frames]
-    assert len(mcap.payloads("state")) == sum(m.arbitration_id == 0x100 for m in frames)
+    assert len(mcap.payloads("state")) == sum(m.arbitration_id == ID_POSE for m in frames)
     assert not mcap.payloads("controller/sample")
 
 

@@ -24,6 +24,7 @@ from hil.common.clock import SimulatedClock
 from hil.common.codec import Codec, ControllerHeartbeat, SteeringCommand, TractionCommand
 from plant_emulator.loop import PlantConfig, PlantNode, run_realtime, standstill
 from plant_emulator.model import rk4_advance
+from tests.linkids import COMMAND_IDS
 
 STEP_S = 0.001
 DURATION_S = 2.0
@@ -193,7 +194,7 @@ def test_late_wake_ups_delay_the_frames_and_leave_the_trajectory_unchanged(on_ti
 def test_commands_are_applied_at_the_first_instant_after_their_receive_time(on_time, late):
     expected = []
     for t, msg in scripted_frames(Codec()):
-        if msg.arbitration_id in (0x0C8, 0x0C9) and t < 1.502:
+        if msg.arbitration_id in COMMAND_IDS and t < 1.502:
             expected.append(math.ceil(t / STEP_S) * STEP_S - t)
     for bench, _ in (on_time, late):
         errors = bench.plant.application_error.values()

@@ -11,9 +11,7 @@ import pytest
 
 from hil.common.secoc import SecOcKey
 from hil_virtual_util import STEP_S, Rig
-
-ID_T, ID_D, ID_HB, ID_CHALLENGE = 0x0C8, 0x0C9, 0x0CA, 0x0CB
-ID_POSE, ID_MOTION, ID_AUTH, ID_SYNC = 0x100, 0x101, 0x102, 0x111
+from tests.linkids import ID_AUTH, ID_CHALLENGE, ID_D, ID_HB, ID_MOTION, ID_POSE, ID_SYNC, ID_T
 
 
 def secured_rig(key: SecOcKey | None = None, **kwargs) -> Rig:

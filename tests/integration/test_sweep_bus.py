@@ -23,6 +23,7 @@ from hil.sweep.spec import load_spec, expand
 from hil.sweep.table import TIMING_COLUMNS, read_table
 from tests.integration.test_sweep_cli import comparable
 from tests.integration.test_sweep_cli import write_spec as write_any_spec
+from tests.linkids import HEX_D, HEX_T, ID_D, ID_T
 
 SPEC = """
 name = "tiny-bus"
@@ -38,7 +39,6 @@ perturb_link_seed = true
 [oneway]
 "link.drop_rate" = [0.0, 0.2]
 """
-ID_T, ID_D = 0x0C8, 0x0C9
 
 
 def write_spec(tmp_path: Path) -> Path:
@@ -93,7 +93,7 @@ def test_a_bus_run_is_hil_run_with_its_fault_spec_and_seed(serial, tmp_path):
     _, _, rows = serial
     row = bus_rows(rows, 0.2)[0]
     assert row["perturbation"] == 0 and row["psi0_offset_rad"] == 0.0
-    spec = "tx:drop=0.2@0x0C8,tx:drop=0.2@0x0C9"
+    spec = f"tx:drop=0.2@{HEX_T},tx:drop=0.2@{HEX_D}"
     assert row["fault_spec"] == spec
     run = tmp_path / "run"
     assert main(["run", "--duration", "6", "--fault", spec, "--fault-seed", "3",
@@ -104,8 +104,8 @@ def test_a_bus_run_is_hil_run_with_its_fault_spec_and_seed(serial, tmp_path):
         assert row[key] == metrics[key], key
     faults = json.loads((run / "faults.json").read_text())["controller"]
     fired = {rule["rule"]: rule["fired"] for rule in faults["rules"]}
-    assert row["traction_frames_dropped"] == fired["tx:drop=0.2@0x0C8"]
-    assert row["steering_frames_dropped"] == fired["tx:drop=0.2@0x0C9"]
+    assert row["traction_frames_dropped"] == fired[f"tx:drop=0.2@{HEX_T}"]
+    assert row["steering_frames_dropped"] == fired[f"tx:drop=0.2@{HEX_D}"]
     assert faults["tx"]["dropped"] == row["traction_frames_dropped"] + row["steering_frames_dropped"]
     plant = json.loads((run / "plant_summary.json").read_text())
     assert row["traction_lost_e2e"] == plant["validity"]["TractionCommand"]["lost_frames"]
@@ -117,8 +117,8 @@ def test_a_bus_run_is_hil_run_with_its_fault_spec_and_seed(serial, tmp_path):
         if msg.arbitration_id in on_bus:
             on_bus[msg.arbitration_id] += 1
     sent = json.loads((run / "controller_summary.json").read_text())["frames_sent"]
-    assert on_bus[ID_T] == sent["0x0C8"] - row["traction_frames_dropped"]
-    assert on_bus[ID_D] == sent["0x0C9"] - row["steering_frames_dropped"]
+    assert on_bus[ID_T] == sent[HEX_T] - row["traction_frames_dropped"]
+    assert on_bus[ID_D] == sent[HEX_D] - row["steering_frames_dropped"]
 
 
 def test_twenty_percent_loss_loses_frames_and_the_indices_are_computed(serial):

@@ -21,6 +21,7 @@ import pytest
 from hil.telemetry import schema
 from zenoh_testutil import (HIL, Collector, Proc, free_port, open_client, start_router,
                             wait_until, write_scenario_log)
+from tests.linkids import ID_MOTION, ID_POSE, STATE_PERIOD_S
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -91,8 +92,8 @@ def test_every_state_sample_and_trigger_event_of_a_run_arrives(router, reader, t
         bench.kill()
 
     state_frames = _log_counts(run_dir / "bus.log")
-    pose, motion = state_frames.get(0x100, 0), state_frames.get(0x101, 0)
-    assert pose == motion and pose > 0.9 * duration * 100
+    pose, motion = state_frames.get(ID_POSE, 0), state_frames.get(ID_MOTION, 0)
+    assert pose == motion and pose > 0.9 * duration / STATE_PERIOD_S
     states = collector.of(f"hil/{vehicle}/state")
     assert len(states) == pose  # every state update of the scenario
     assert [s["sample"] for s in states] == list(range(1, pose + 1))

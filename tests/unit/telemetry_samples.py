@@ -7,6 +7,8 @@ import copy
 import json
 from typing import Any
 
+from tests.linkids import HEX_MOTION, HEX_POSE
+
 _ENV = {"wall_time_s": 1797132670.97, "seq": 3}
 _BUS = {"bus_time_s": 1797132670.96}
 _LOAD = {"frames": 0, "bits": 0, "load": 0.0}
@@ -32,8 +34,8 @@ VALID: dict[str, dict[str, Any]] = {
                                "heartbeat": dict(_LOAD), "state": {"frames": 200, "bits": 25000,
                                                                    "load": 0.05},
                                "status": dict(_LOAD), "other": dict(_LOAD)},
-                "by_id": {"0x100": {"frames": 100, "bits": 12500, "load": 0.025},
-                          "0x101": {"frames": 100, "bits": 12500, "load": 0.025}},
+                "by_id": {HEX_POSE: {"frames": 100, "bits": 12500, "load": 0.025},
+                          HEX_MOTION: {"frames": 100, "bits": 12500, "load": 0.025}},
                 "error_frames": 0, "unsupported_frames": 0},
     "bridge/undecodable": {**_ENV, **_BUS, "arbitration_id": 0x123, "is_extended": False,
                            "dlc": 2, "data_hex": "abcd", "reason": "unknown_id",

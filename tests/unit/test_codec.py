@@ -13,6 +13,7 @@ from hil.common.codec import (DEFAULT_DBC_PATH, Codec, ControllerHeartbeat, Coun
                               FrameError, HeadingUnwrapper, PlantMotion, PlantPose, PlantStatus,
                               SteeringCommand, TractionCommand, unwrap_angle, wrap_angle)
 from hil.common.e2e import compute_crc
+from tests.linkids import ID_HB, ID_STATUS, ID_T
 
 CODEC = Codec()
 DB = cantools.database.load_file(str(DEFAULT_DBC_PATH), strict=True)
@@ -78,16 +79,13 @@ def test_fast_path_agrees_with_cantools(frame) -> None:
 
 
 def test_ids_cycle_times_channels() -> None:
-    assert CODEC.frame_id("TractionCommand") == 0x0C8
-    assert CODEC.frame_id("SteeringCommand") == 0x0C9
-    assert CODEC.frame_id("ControllerHeartbeat") == 0x0CA
-    assert CODEC.frame_id("PlantPose") == 0x100
-    assert CODEC.frame_id("PlantMotion") == 0x101
-    assert CODEC.frame_id("PlantStatus") == 0x110
-    assert CODEC.cycle_time_s("PlantPose") == pytest.approx(0.01)
-    assert CODEC.cycle_time_s("PlantMotion") == pytest.approx(0.01)
-    assert CODEC.cycle_time_s("ControllerHeartbeat") == pytest.approx(0.1)
-    assert CODEC.cycle_time_s("PlantStatus") == pytest.approx(0.1)
+    # the codec's IDs and cycle times are cantools' reading of the DBC (whose
+    # values tests/unit/test_dbc.py pins)
+    for message in DB.messages:
+        assert CODEC.frame_id(message.name) == message.frame_id, message.name
+        assert CODEC.name_of(message.frame_id) == message.name
+        assert CODEC.cycle_time_s(message.name) == (
+            message.cycle_time / 1000 if message.cycle_time else None), message.name
     assert CODEC.cycle_time_s("TractionCommand") is None
     assert CODEC.send_type("TractionCommand") == "Event"
     assert CODEC.send_type("PlantPose") == "Cyclic"
@@ -100,7 +98,7 @@ def test_ids_cycle_times_channels() -> None:
     assert CODEC.message_class(0x7FF) == "other"
     assert CODEC.message_classes == ("traction", "steering", "heartbeat", "state", "status",
                                      "authenticator", "sync", "other")
-    assert CODEC.name_of(0x101) == "PlantMotion" and CODEC.name_of(0x7FF) is None
+    assert CODEC.name_of(0x7FF) is None
     with pytest.raises(KeyError):
         CODEC.frame_id("NoSuchFrame")
 
@@ -128,7 +126,7 @@ def test_decode_rejects_unknown_id() -> None:
 
 
 def test_decode_rejects_remote_error_fd_extended() -> None:
-    assert _reason(can.Message(arbitration_id=0x0C8, is_remote_frame=True, dlc=4,
+    assert _reason(can.Message(arbitration_id=ID_T, is_remote_frame=True, dlc=4,
                                is_extended_id=False)) == "remote"
     assert _reason(can.Message(arbitration_id=0, is_error_frame=True,
                                is_extended_id=False)) == "error_frame"
@@ -144,7 +142,7 @@ def test_decode_rejects_remote_error_fd_extended() -> None:
 def test_decode_rejects_wrong_dlc(length: int) -> None:
     good = _good()
     data = bytearray(good.data[:length]) + bytearray(max(0, length - 4))
-    msg = can.Message(arbitration_id=0x0C8, data=data, is_extended_id=False)
+    msg = can.Message(arbitration_id=ID_T, data=data, is_extended_id=False)
     assert _reason(msg) == "dlc"
 
 
@@ -154,21 +152,22 @@ def test_decode_rejects_bad_crc_and_wrong_data_id() -> None:
     assert _reason(msg) == "crc"
     # a valid SteeringCommand payload replayed on the TractionCommand ID
     steer = _good("SteeringCommand")
-    steer.arbitration_id = 0x0C8
+    steer.arbitration_id = ID_T
     assert _reason(steer) == "crc"
 
 
 def test_decode_rejects_out_of_range_raw_values() -> None:
     # Traction raw = +500000 (25 kN) fits the 20 bits but exceeds the DBC max of 20 kN
     word = (3 << 8) | (500000 << 12)
-    data = _with_crc(0x0C8, bytearray(word.to_bytes(8, "little")))
-    assert _reason(can.Message(arbitration_id=0x0C8, data=data, is_extended_id=False)) == "range"
+    data = _with_crc(ID_T, bytearray(word.to_bytes(8, "little")))
+    assert _reason(can.Message(arbitration_id=ID_T, data=data, is_extended_id=False)) == "range"
     # Heartbeat Mode raw 9: no such mode
-    data = _with_crc(0x0CA, bytearray(((9 << 12) | (1 << 8)).to_bytes(7, "little")))
-    assert _reason(can.Message(arbitration_id=0x0CA, data=data, is_extended_id=False)) == "range"
+    data = _with_crc(ID_HB, bytearray(((9 << 12) | (1 << 8)).to_bytes(7, "little")))
+    assert _reason(can.Message(arbitration_id=ID_HB, data=data, is_extended_id=False)) == "range"
     # Status Fault raw 15: undefined fault code
-    data = _with_crc(0x110, bytearray(((15 << 12)).to_bytes(7, "little")))
-    assert _reason(can.Message(arbitration_id=0x110, data=data, is_extended_id=False)) == "range"
+    data = _with_crc(ID_STATUS, bytearray(((15 << 12)).to_bytes(7, "little")))
+    assert _reason(can.Message(arbitration_id=ID_STATUS, data=data,
+                               is_extended_id=False)) == "range"
 
 
 @pytest.mark.parametrize("frame", [

@@ -12,6 +12,9 @@ from hil.common.codec import DEFAULT_DBC_PATH, Codec
 
 DB = cantools.database.load_file(str(DEFAULT_DBC_PATH), strict=True)
 
+# The one place that pins the link's IDs and cycle times: every other test takes
+# them from the codec (tests/linkids.py), so a DBC edit that moves one fails
+# here, on purpose, and is a change of the link's contract.
 EXPECTED_IDS = {"TractionCommand": 0x0C8, "SteeringCommand": 0x0C9,
                 "ControllerHeartbeat": 0x0CA, "SecOcChallenge": 0x0CB, "PlantPose": 0x100,
                 "PlantMotion": 0x101, "PlantStateAuth": 0x102, "PlantStatus": 0x110,

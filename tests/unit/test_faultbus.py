@@ -29,6 +29,7 @@ from hil.common.clock import SimulatedClock
 from hil.common.codec import Codec, FrameError, TractionCommand
 from hil.common.faultbus import (REORDER_MAX_HOLD_S, FaultInjectingBus, FaultRule, FaultSpec,
                                  FaultSpecError, IdRange, Window, parse_fault_spec)
+from tests.linkids import HEX_D, HEX_T, ID_D, ID_HB, ID_T
 from tests.waiting import wait_until
 from test_buserrors import socketcan_error  # python-can's own socketcan exceptions
 
@@ -796,7 +797,7 @@ def test_wrapper_as_the_controllers_bus_in_the_embedded_loop():
     scenario = get_scenario("round")
     plant_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     inner = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    wrapped = FaultInjectingBus(inner, "drop=0.2@0x0C8-0x0C9", None, seed=42)
+    wrapped = FaultInjectingBus(inner, f"drop=0.2@{HEX_T}-{HEX_D}", None, seed=42)
     interface, bus_channel = bus_identity(wrapped.wrapped)
     try:
         plant = PlantNode(plant_bus, codec, scenario.initial_state,
@@ -815,16 +816,16 @@ def test_wrapper_as_the_controllers_bus_in_the_embedded_loop():
             plant.end_step(now, receive=True)
         summary = wrapped.summary()
         dropped = summary["rules"][0]["fired"]
-        commands_sent = controller.port.sent.get(0x0C8, 0) + controller.port.sent.get(0x0C9, 0)
-        commands_got = plant.port.received.get(0x0C8, 0) + plant.port.received.get(0x0C9, 0)
+        commands_sent = controller.port.sent.get(ID_T, 0) + controller.port.sent.get(ID_D, 0)
+        commands_got = plant.port.received.get(ID_T, 0) + plant.port.received.get(ID_D, 0)
         assert commands_sent >= 30 and dropped >= 3  # (35 and 5 with this seed)
         assert commands_got == commands_sent - dropped
         assert summary["tx"]["dropped"] == dropped
-        assert plant.port.received.get(0x0CA, 0) == controller.port.sent.get(0x0CA, 0)
+        assert plant.port.received.get(ID_HB, 0) == controller.port.sent.get(ID_HB, 0)
         # a lost command is an E2E gap the plant counts when a later frame of the
         # stream arrives (a loss before the first or after the last one it cannot
         # see), and no loss costs a genuine frame
-        lost = sum(plant.link.validity[i].lost_frames for i in (0x0C8, 0x0C9))
+        lost = sum(plant.link.validity[i].lost_frames for i in (ID_T, ID_D))
         assert 0 < lost <= dropped and plant.port.rejections.total == 0
     finally:
         wrapped.shutdown()

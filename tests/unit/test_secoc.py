@@ -11,6 +11,7 @@ import pytest
 from hil.common.codec import Codec
 from hil.common.secoc import (KEY_ENV, Mac, SecOcKey, SecOcKeyError, freshness_candidates,
                               load_key)
+from tests.linkids import ID_T
 
 RFC4493_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
 
@@ -87,13 +88,13 @@ def test_seal_writes_freshness_and_mac_where_the_dbc_says_and_the_crc_last() -> 
     assert sealed.data[4] == 0xA7  # low 8 bits of the freshness, bits 32..39
     assert int.from_bytes(sealed.data[5:8], "little") == 0xABCDEF  # bits 40..63
     assert codec.decode(sealed).traction_n == 812.5  # the CRC covers the whole frame
-    assert codec.secoc_fields(0x0C8, sealed.data) == (0xA7, 0xABCDEF)
+    assert codec.secoc_fields(ID_T, sealed.data) == (0xA7, 0xABCDEF)
     # the MAC input: the CRC byte and the SecOC bits 0, the rest as sent
-    assert codec.mac_payload(0x0C8, sealed.data) == bytes([0]) + bytes(sealed.data[1:4]) + bytes(4)
+    assert codec.mac_payload(ID_T, sealed.data) == bytes([0]) + bytes(sealed.data[1:4]) + bytes(4)
     flipped = bytearray(sealed.data)
     flipped[6] ^= 0x01
     with pytest.raises(Exception):
-        codec.decode(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=flipped))
+        codec.decode(can.Message(arbitration_id=ID_T, is_extended_id=False, data=flipped))
 
 
 def test_the_key_never_reaches_a_log_or_a_run_folder(tmp_path, caplog) -> None:

@@ -14,20 +14,22 @@ from hil.sweep.plots import write_plots
 from hil.sweep.runner import code_version
 from hil.sweep.spec import SpecError, expand, parse_spec, point_key, with_overrides
 from tests.unit.test_sweep_plots import synthetic_points
+from tests.linkids import HEX_D, HEX_T
 
+T, D = HEX_T, HEX_D  # the command IDs the link rules name (from the DBC)
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
 
 
 def test_the_link_is_one_rule_per_command_and_effect_on_the_command_ids():
     assert fault_spec(LinkParams()) == ""
-    assert fault_spec(LinkParams(drop_rate=0.05)) == "tx:drop=0.05@0x0C8,tx:drop=0.05@0x0C9"
+    assert fault_spec(LinkParams(drop_rate=0.05)) == f"tx:drop=0.05@{T},tx:drop=0.05@{D}"
     text = fault_spec(LinkParams(delay_s=0.002, jitter_s=0.001, drop_rate=0.2, seed=9))
-    assert text == ("tx:drop=0.2@0x0C8,tx:drop=0.2@0x0C9,tx:delay=2ms@0x0C8,"
-                    "tx:delay=2ms@0x0C9,tx:jitter=1ms@0x0C8,tx:jitter=1ms@0x0C9")
+    assert text == (f"tx:drop=0.2@{T},tx:drop=0.2@{D},tx:delay=2ms@{T},"
+                    f"tx:delay=2ms@{D},tx:jitter=1ms@{T},tx:jitter=1ms@{D}")
     spec = parse_fault_spec(text)
     assert str(spec) == text  # canonical: what the run's faults.json names
     # one random stream per command: T's losses do not depend on δ's traffic
-    assert [r.stream_name for r in spec.rules[:2]] == ["tx:drop@0x0C8", "tx:drop@0x0C9"]
+    assert [r.stream_name for r in spec.rules[:2]] == [f"tx:drop@{T}", f"tx:drop@{D}"]
 
 
 def test_a_link_the_fault_injection_refuses_is_a_spec_error_before_any_run():
@@ -77,10 +79,10 @@ def test_supervision_columns_from_the_summaries():
 def test_dropped_frames_per_command_are_what_each_drop_rule_fired():
     rules = fault_rules(LinkParams(drop_rate=0.1, delay_s=0.001))
     faults = {"controller": {"rules": [
-        {"rule": "tx:drop=0.1@0x0C8", "matched": 100, "fired": 12},
-        {"rule": "tx:drop=0.1@0x0C9", "matched": 200, "fired": 17},
-        {"rule": "tx:delay=1ms@0x0C8", "matched": 88, "fired": 88},
-        {"rule": "tx:delay=1ms@0x0C9", "matched": 183, "fired": 183}]}}
+        {"rule": f"tx:drop=0.1@{T}", "matched": 100, "fired": 12},
+        {"rule": f"tx:drop=0.1@{D}", "matched": 200, "fired": 17},
+        {"rule": f"tx:delay=1ms@{T}", "matched": 88, "fired": 88},
+        {"rule": f"tx:delay=1ms@{D}", "matched": 183, "fired": 183}]}}
     assert dropped_by_command(faults, rules) == {"traction_frames_dropped": 12,
                                                  "steering_frames_dropped": 17}
     assert dropped_by_command({}, []) == {"traction_frames_dropped": 0,

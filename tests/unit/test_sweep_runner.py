@@ -16,6 +16,7 @@ import can
 from hil.sweep.busbits import command_bits, model_frame
 from hil.sweep.runner import RESULT_COLUMNS, code_version, run_one
 from hil.sweep.spec import expand, parse_spec
+from tests.linkids import ID_D, ID_T
 
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
 
@@ -31,11 +32,11 @@ def test_exact_bits_are_the_bit_image_of_the_frames_the_controller_would_send():
     frames_d = [model_frame("SteeringCommand", SteeringCommand, v, i)
                 for i, v in enumerate(steering)]
     for data, value in zip(frames_t, traction):
-        decoded = codec.decode(can.Message(arbitration_id=0x0C8, is_extended_id=False, data=data))
+        decoded = codec.decode(can.Message(arbitration_id=ID_T, is_extended_id=False, data=data))
         assert decoded.traction_n == codec.signal_spec("TractionCommand", "traction_n").quantise(value)
-        assert codec.secoc_fields(0x0C8, data)[1] != 0  # a MAC is there
-    expected_t = sum(reference_length(0x0C8, data, is_extended=False) for data in frames_t)
-    expected_d = sum(reference_length(0x0C9, data, is_extended=False) for data in frames_d)
+        assert codec.secoc_fields(ID_T, data)[1] != 0  # a MAC is there
+    expected_t = sum(reference_length(ID_T, data, is_extended=False) for data in frames_t)
+    expected_d = sum(reference_length(ID_D, data, is_extended=False) for data in frames_d)
     assert out == {"traction_frames": 20, "traction_bits": expected_t, "steering_frames": 3,
                    "steering_bits": expected_d, "command_frames": 23,
                    "command_bits": expected_t + expected_d}

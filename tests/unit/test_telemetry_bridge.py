@@ -14,6 +14,7 @@ from hil.telemetry.bridge import Bridge
 from hil.telemetry.keys import KeySpace
 from hil.telemetry.payloads import StatePairer, json_safe
 from hil.telemetry.publisher import QueuedPublisher
+from tests.linkids import ID_POSE, ID_T
 
 
 class FakePublisher:
@@ -102,10 +103,10 @@ def bad_frames(codec: Codec) -> list[tuple[can.Message, str]]:
         (can.Message(arbitration_id=good.arbitration_id, data=b"\x01", is_extended_id=False),
          "dlc"),
         (can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False), "unknown_id"),
-        (can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=True), "extended"),
-        (can.Message(arbitration_id=0x0C8, is_remote_frame=True, dlc=8, is_extended_id=False),
+        (can.Message(arbitration_id=ID_POSE, data=bytes(8), is_extended_id=True), "extended"),
+        (can.Message(arbitration_id=ID_T, is_remote_frame=True, dlc=8, is_extended_id=False),
          "remote"),
-        (can.Message(arbitration_id=0x0C8, data=bytes(12), is_fd=True, is_extended_id=False),
+        (can.Message(arbitration_id=ID_T, data=bytes(12), is_fd=True, is_extended_id=False),
          "fd"),
         (can.Message(arbitration_id=0, is_error_frame=True, is_extended_id=False),
          "error_frame"),
@@ -140,7 +141,7 @@ def test_a_codec_bug_is_reported_not_raised(codec) -> None:
             return "other"
 
     bridge.codec = Broken()
-    bridge.handle(can.Message(arbitration_id=0x0C8, data=bytes(8), is_extended_id=False))
+    bridge.handle(can.Message(arbitration_id=ID_T, data=bytes(8), is_extended_id=False))
     assert fake.of("bridge/undecodable")[0]["reason"] == "decoder"
 
 
