@@ -42,7 +42,7 @@ import can
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from controller_app.modes import FAULT, IDLE, RUNNING, Modes
 from hil.common.bus import bus_identity
-from hil.common.codec import Codec, FrameError
+from hil.common.codec import HEARTBEAT_PERIOD_S, STATE_PERIOD_S, Codec, FrameError
 from hil.common.looptiming import Reservoir
 from hil.common.nodeloop import DeadlineLoop
 from hil.common.port import BusPort
@@ -61,8 +61,8 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    sample_period_s: float = 0.01  # state sample cycle (DBC) [s]
-    heartbeat_period_s: float = 0.1  # ControllerHeartbeat cycle (DBC, configurable) [s]
+    sample_period_s: float = STATE_PERIOD_S  # state sample cycle (DBC) [s]
+    heartbeat_period_s: float = HEARTBEAT_PERIOD_S  # heartbeat cycle (DBC; configurable) [s]
     state_timeout_s: float = 0.05  # no delivered state sample for this long: fault [s]
     duration_s: float | None = None  # stop after this much scenario time [s]
     stopping_heartbeats: int = 3  # "stopping" heartbeat periods before finishing [-]

@@ -35,11 +35,35 @@ logger = logging.getLogger(__name__)
 #: the inter-event figure of a run folder (one file: the run's TST, with its baseline)
 RUN_INTEREVENT = "inter_event.png"
 BUS_LOG_NAMES = ("bus.log", "bus.blf", "bus.asc", "bus.mf4")
-CLASS_TITLES = {"traction": "traction T (0x0C8)", "steering": "steering δ (0x0C9)",
-                  "heartbeat": "controller heartbeat", "state": "plant state",
-                  "status": "plant status",
-                  "authenticator": "state authenticator (SecOC, 0x102)",
-                  "sync": "SecOC handshake (0x0CB, 0x111)", "other": "other IDs"}
+# the title of each message class; those named in _TITLE_IDS also give their
+# messages' IDs (from the DBC, in its order), after the prefix given there
+_CLASS_NAMES = {"traction": "traction T", "steering": "steering δ",
+                "heartbeat": "controller heartbeat", "state": "plant state",
+                "status": "plant status", "authenticator": "state authenticator",
+                "sync": "SecOC handshake", "other": "other IDs"}
+_TITLE_IDS = {"traction": "", "steering": "", "authenticator": "SecOC, ", "sync": ""}
+
+
+def class_titles() -> dict[str, str]:
+    """Title per message class: "traction T (0x0C8)" (without the IDs if the
+    CAN matrix cannot be loaded: a report does not need it)."""
+    try:
+        from hil.common.codec import Codec  # local import: the codec loads the DBC
+
+        codec = Codec()
+    except Exception as exc:  # missing/broken DBC must not stop a bus-load report
+        logger.warning("CAN matrix not available (%s): report titles without IDs", exc)
+        return dict(_CLASS_NAMES)
+    titles = dict(_CLASS_NAMES)
+    for message_class, prefix in _TITLE_IDS.items():
+        ids = ", ".join(f"0x{codec.frame_id(name):03X}"
+                        for name in codec.messages_of_class(message_class))
+        if ids:
+            titles[message_class] = f"{_CLASS_NAMES[message_class]} ({prefix}{ids})"
+    return titles
+
+
+CLASS_TITLES = class_titles()
 
 
 def _pct(value: float | None, digits: int = 3) -> str:

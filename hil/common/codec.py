@@ -642,3 +642,28 @@ def _choices(message: str, field: str) -> tuple[str, ...]:
 
 HEARTBEAT_MODES = _choices("ControllerHeartbeat", "mode")  # idle, running, stopping, fault
 TRIGGER_MODES = _choices("ControllerHeartbeat", "trigger_mode")  # event, periodic
+
+
+def _cycle_of_class(message_class: str) -> float:
+    """The GenMsgCycleTime [s] that every message of a cyclic class shares."""
+    cycles = {spec.cycle_s for spec in _DEFAULT_LAYOUT.messages.values()
+              if spec.message_class == message_class}
+    if len(cycles) != 1 or None in cycles:
+        raise ValueError(f"{DEFAULT_DBC_PATH.name}: the {message_class} messages have no one "
+                         f"cycle time ({sorted(cycles, key=str)})")
+    return cycles.pop()
+
+
+# cycle times of the project's DBC: the defaults of the nodes' configurations
+STATE_PERIOD_S = _cycle_of_class("state")  # PlantPose, PlantMotion: the state sample [s]
+STATUS_PERIOD_S = _cycle_of_class("status")  # PlantStatus [s]
+HEARTBEAT_PERIOD_S = _cycle_of_class("heartbeat")  # ControllerHeartbeat (configurable) [s]
+
+
+def lsb_of(message: str, signal: str) -> float:
+    """One LSB (the DBC scale) of a signal of the project's DBC, by DBC signal
+    name or frame field (``Codec.signal_spec`` for any other matrix)."""
+    for field, spec, _ in _DEFAULT_LAYOUT.messages[message].fields:
+        if signal in (field, spec.name):
+            return spec.scale
+    raise KeyError(f"{message} has no signal {signal!r}")

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from hil.common.bus import is_test_bus
+from hil.common.codec import STATE_PERIOD_S, lsb_of
 from hil.common.errors import RefusedError
 
 
@@ -165,7 +166,7 @@ class Plausibility:
     derives them ("State plausibility"). A real vehicle stays far inside them.
     """
 
-    sample_period_s: float = 0.01  # Δt of consecutive samples (DBC cycle time) [s]
+    sample_period_s: float = STATE_PERIOD_S  # Δt of consecutive samples (DBC cycle time) [s]
     max_speed_mps: float = 45.0  # |u|, |v| beyond this: implausible [m/s]
     # |u̇|, |v̇| bound (model (5): C_f·δ·(v + a r)/(m u) and (C_f+C_r) v/(m u) at the floor)
     max_accel_mps2: float = 400.0  # [m/s²]
@@ -179,10 +180,11 @@ class Plausibility:
     max_jerk_mps3: float = 12500.0  # [m/s³]
     max_yaw_jerk_radps3: float = 7800.0  # [rad/s³]
     # resolution of the state frames (DBC scaling): half an LSB on each value
-    position_lsb_m: float = 5e-5  # PosX, PosY [m]
-    heading_lsb_rad: float = 4e-4  # Heading [rad]
-    speed_lsb_mps: float = 0.006  # LongVelocity (LatVelocity is finer) [m/s]
-    yaw_rate_lsb_radps: float = 0.001  # YawRate [rad/s]
+    position_lsb_m: float = max(lsb_of("PlantPose", "PosX"), lsb_of("PlantPose", "PosY"))  # [m]
+    heading_lsb_rad: float = lsb_of("PlantMotion", "Heading")  # [rad]
+    speed_lsb_mps: float = max(lsb_of("PlantMotion", "LongVelocity"),
+                               lsb_of("PlantMotion", "LatVelocity"))  # [m/s]
+    yaw_rate_lsb_radps: float = lsb_of("PlantMotion", "YawRate")  # [rad/s]
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

@@ -31,7 +31,8 @@ from typing import Any, Callable
 
 import can
 
-from hil.common.codec import Codec, FrameError
+from hil.common.codec import (HEARTBEAT_PERIOD_S, STATE_PERIOD_S, STATUS_PERIOD_S, Codec,
+                              FrameError)
 from hil.common.e2e import AliveCounter
 from hil.common.port import BusPort
 from hil.common.validity import (IMPLAUSIBLE, INVALID, OKSOMELOST, MessageValidity,
@@ -48,9 +49,9 @@ SATURATE_U16 = 65535
 
 @dataclass(frozen=True)
 class VehicleEndConfig:
-    state_period_s: float = 0.01  # state sample cycle (DBC GenMsgCycleTime) [s]
-    status_period_s: float = 0.1  # status message cycle (DBC) [s]
-    heartbeat_period_s: float = 0.1  # expected ControllerHeartbeat cycle (DBC) [s]
+    state_period_s: float = STATE_PERIOD_S  # state sample cycle (DBC GenMsgCycleTime) [s]
+    status_period_s: float = STATUS_PERIOD_S  # status message cycle (DBC) [s]
+    heartbeat_period_s: float = HEARTBEAT_PERIOD_S  # expected ControllerHeartbeat cycle (DBC) [s]
     heartbeat_missed_periods: int = 3  # heartbeat lost after this many missed periods [-]
     never_armed_timeout_s: float | None = None  # None: = the heartbeat timeout [s]
     traction_limit_n: float = 20000.0  # |T| the actuator accepts, beyond: rejected "range" [N]

@@ -174,6 +174,10 @@ def add_limit_arguments(parser: argparse.ArgumentParser) -> None:
                             f"{v.steering_rate_radps:g})")
 
 
+# the example of --help: T and δ of the DBC (a test parses it against the DBC's IDs)
+FAULT_SPEC_EXAMPLE = "tx:drop=0.05@0x0C8-0x0C9,delay=2ms,busoff=2s+0.5s"
+
+
 def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False,
                         car: bool = False) -> None:
     """``--fault SPEC`` (and, for ``hil run``, ``--plant-fault``) and ``--fault-seed``."""
@@ -182,7 +186,7 @@ def add_fault_arguments(parser: argparse.ArgumentParser, run: bool = False,
 
     group = parser.add_argument_group(
         "fault injection (off by default; grammar in docs/reliability.md, e.g. "
-        "tx:drop=0.05@0x0C8-0x0C9,delay=2ms,busoff=2s+0.5s)")
+        f"{FAULT_SPEC_EXAMPLE})")
     group.add_argument("--fault", type=fault_spec_type, default=None, metavar="SPEC",
                        help="faults on the controller's bus" if run else
                        "faults on this node's bus (what it sends: tx:, receives: rx:)")

@@ -11,6 +11,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from hil.common.codec import STATE_PERIOD_S
 from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RETIMED_REFERENCE,
                                   RUN_INFO, TRUTH, load_reference_table, load_samples,
                                   write_json)
@@ -19,11 +20,12 @@ logger = logging.getLogger(__name__)
 
 
 def result_from_samples(samples: dict[str, np.ndarray], scenario: str, controller: str,
-                        law_compute_s: float | None, control_period_s: float = 0.01,
+                        law_compute_s: float | None, control_period_s: float = STATE_PERIOD_S,
                         plant_dt_s: float = 0.001) -> Any:
     """The HIL run as a :class:`hil.simulation.simulator.SimulationResult` (for the
     metrics and the figures of ``hil sim``); ``law_compute_s`` is the law's own
-    computation time over the run (the offline ``ct_s``)."""
+    computation time over the run (the offline ``ct_s``); the samples are the
+    state frames', one per DBC state cycle (``control_period_s``)."""
     from hil.simulation.simulator import SimulationResult
 
     state = np.column_stack([samples[name] for name in (

@@ -34,6 +34,7 @@ from typing import Any, Callable, NamedTuple, Protocol
 
 import numpy as np
 
+from controller_app.law.et_acc import SAMPLE_S
 from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
@@ -47,7 +48,7 @@ from hil.simulation.metrics import (compute_metrics, divergence_verdict, path_fr
 
 log = logging.getLogger(__name__)
 
-CONTROL_PERIOD_S = 0.01  # the paper's "minimum running period" [s]
+CONTROL_PERIOD_S = SAMPLE_S  # the law's sample period: the paper's "minimum running period" [s]
 # RK4 step of the plant [s]: the closed-loop indices are converged to ~1e-3
 # relative at this step (vs 0.0005 s); docs/model.md. Fast with numba.
 DEFAULT_PLANT_DT_S = 0.001

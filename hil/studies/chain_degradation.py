@@ -15,20 +15,30 @@ from __future__ import annotations
 
 import statistics
 import tempfile
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable
 
 DROP_RATES = (0.0, 0.01, 0.05, 0.10, 0.20)
 DELAYS_MS = (0, 1, 2, 5, 10)
-COMMAND_IDS = ("0x0C8", "0x0C9")
+COMMAND_MESSAGES = ("TractionCommand", "SteeringCommand")  # T, δ
+
+
+@lru_cache(maxsize=1)
+def command_ids() -> tuple[str, ...]:
+    """The IDs of T and δ as a fault rule names them (``0x0C8``), from the DBC."""
+    from hil.common.codec import Codec
+
+    codec = Codec()
+    return tuple(f"0x{codec.frame_id(name):03X}" for name in COMMAND_MESSAGES)
 
 
 def fault_spec(kind: str, value: float) -> str | None:
     if value == 0:
         return None
     if kind == "drop":
-        return ",".join(f"tx:drop={value:g}@{i}" for i in COMMAND_IDS)
-    return ",".join(f"tx:delay={value:g}ms@{i}" for i in COMMAND_IDS)
+        return ",".join(f"tx:drop={value:g}@{i}" for i in command_ids())
+    return ",".join(f"tx:delay={value:g}ms@{i}" for i in command_ids())
 
 
 def one_run(car: str, scenario: str, controller: str, trigger_mode: str, spec: str | None,

@@ -70,6 +70,7 @@ import numpy as np
 from controller_app.law.reference import SCENARIOS, ReferenceError, get_scenario
 from hil.sweep.kinds import ALWAYS_RESOLVED, KINDS, coerce, field_info, known_controllers, split_name
 from hil.common.errors import UsageError
+from hil.simulation.simulator import CONTROL_PERIOD_S
 
 BUS_BITS_MODES = ("exact", "worst", "nostuff")
 ENGINES = ("offline", "bus", "car")
@@ -90,7 +91,7 @@ MAX_PERTURBATIONS = 1_000  # runs per point
 MAX_PERTURBATION_RAD = 0.01
 MAX_DURATION_S = 3600.0  # scenario time of one run [s]
 MAX_RUNS = 1_000_000  # runs of one sweep
-SAMPLE_PERIOD_S = 0.01  # the control sample period (the DBC's 10 ms state cycle) [s]
+SAMPLE_PERIOD_S = CONTROL_PERIOD_S  # the simulator's control sample period (the law's) [s]
 RANDOM_FORMS = ("uniform", "loguniform", "scale_uniform", "choice")
 PLOT_KEYS = ("colour", "heatmap", "x", "box")
 METRICS_START_S = 5.0  # SimulationResult.metrics(): the indices of (72) from 5 s

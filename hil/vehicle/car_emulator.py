@@ -43,7 +43,7 @@ from typing import Any, Callable, Iterable, Mapping, NamedTuple
 
 from hil.vehicle import car_model
 from hil.vehicle.car_model import CarModelParams
-from hil.vehicle.carport import CanFrame, ResolvedCar, resolve_car
+from hil.vehicle.carport import DT_CTRL, CanFrame, ResolvedCar, resolve_car
 from hil.vehicle.cars import CarProfile, CommandSpec
 from hil.vehicle.dbcview import CounterCheck, FrameView
 
@@ -67,7 +67,7 @@ class DriverInputs:
 
 @dataclass(frozen=True)
 class EmulatorConfig:
-    step_s: float = 0.01  # cycle of the emulated car (frames at multiples of it) [s]
+    step_s: float = DT_CTRL  # cycle of the emulated car (opendbc's; frames at multiples) [s]
     plant_dt_s: float = 0.001  # RK4 step [s]
     # below this speed the car reports standstill [m/s]
     standstill_speed_mps: float = 0.01

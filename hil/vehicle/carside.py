@@ -32,7 +32,8 @@ import can
 from opendbc.can.dbc import DBC
 
 from hil.common.ratelimit import RateLimitedLog
-from hil.vehicle.carport import DEFAULT_DISENGAGE_ACCEL_MPS2, CanFrame, CarPort, ResolvedCar
+from hil.vehicle.carport import (DEFAULT_DISENGAGE_ACCEL_MPS2, DT_CTRL, CanFrame, CarPort,
+                                 ResolvedCar)
 from hil.vehicle.estimator import EstimatorParams, PoseEstimate, PoseEstimator
 from hil.vehicle.interface import CarSideStatus
 
@@ -66,7 +67,7 @@ class CarCommandSample(NamedTuple):
 
 @dataclass(frozen=True)
 class CarSideConfig:
-    period_s: float = 0.01  # cycle of the car port (opendbc's DT_CTRL) [s]
+    period_s: float = DT_CTRL  # cycle of the car port (opendbc's) [s]
     disengage_accel_mps2: float = DEFAULT_DISENGAGE_ACCEL_MPS2  # <= 0 [m/s²]
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # X, Y [m], ψ [rad] at the start
     estimator: EstimatorParams | None = None  # None: from the car port's figures

@@ -37,6 +37,7 @@ import numpy as np
 from controller_app.law import make_controller, prepare_law
 from controller_app.law.reference import Scenario, get_scenario
 from controller_app.law.types import Measurement
+from hil.common.codec import STATE_PERIOD_S
 from hil.simulation.metrics import compute_metrics, tracking_errors, wrap_angle
 from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode, DriverInputs, EmulatorConfig
 from hil.vehicle.carside import CarSide, CarSideConfig
@@ -120,7 +121,7 @@ class LinkModel:
 
     quantise: Any
     limits: Any = None
-    sample_period_s: float = 0.01  # the first command's rate-limit interval [s]
+    sample_period_s: float = STATE_PERIOD_S  # the first command's rate-limit interval [s]
 
     @classmethod
     def of_the_dbc(cls) -> "LinkModel":

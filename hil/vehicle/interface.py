@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 from controller_app.law.types import Measurement
+from hil.common.codec import STATE_PERIOD_S
 from plant_emulator.model import VehicleParams, rk4_advance
 
 
@@ -78,12 +79,13 @@ class _FakeEstimate:
 class FakeCarSide:
     """Model (5) driven by the held commands while engaged; no car, no frames.
     Engagement follows the same edge rule as the real car side; disengaged,
-    T is a bounded braking force until standstill and δ is held."""
+    T is a bounded braking force until standstill and δ is held. One ``step``
+    covers ``period_s``: the gateway steps a car side once per state sample."""
 
     platform = "FAKE"
 
     def __init__(self, initial_state: tuple[float, ...], params: VehicleParams | None = None,
-                 period_s: float = 0.01, disengage_force_n: float = 1500.0) -> None:
+                 period_s: float = STATE_PERIOD_S, disengage_force_n: float = 1500.0) -> None:
         self.params = params or VehicleParams()
         self.period_s = period_s
         self.disengage_force_n = abs(disengage_force_n)

@@ -19,6 +19,7 @@ from hil.common.clock import MonotonicClock, SimulatedClock
 from hil.common.looptiming import SendTimer, histogram, percentiles
 from hil.common.ratelimit import RateLimitedLog
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
+from tests.linkids import STATE_PERIOD_S, lsb
 
 
 # ------------------------------------------------------------------ clocks
@@ -206,11 +207,14 @@ def _next(previous: StateSample, dt: float = 0.01, **kw) -> StateSample:
 def test_plausibility_tolerances_come_from_the_error_model() -> None:
     rules = Plausibility()
     dt = rules.sample_period_s
+    lsb_x, lsb_u = lsb("PlantPose", "PosX"), lsb("PlantMotion", "LongVelocity")
+    lsb_psi, lsb_r = lsb("PlantMotion", "Heading"), lsb("PlantMotion", "YawRate")
+    assert dt == STATE_PERIOD_S
     # J·Δt²/8 + jerk·Δt³/12 + LSB_x + Δt·(LSB_u + v_max·LSB_ψ/2)
     assert rules.position_tolerance_m == pytest.approx(
-        400.0 * dt ** 2 / 8 + 12500.0 * dt ** 3 / 12 + 5e-5 + dt * (0.006 + 45.0 * 4e-4 / 2))
+        400.0 * dt ** 2 / 8 + 12500.0 * dt ** 3 / 12 + lsb_x + dt * (lsb_u + 45.0 * lsb_psi / 2))
     assert rules.heading_tolerance_rad == pytest.approx(
-        130.0 * dt ** 2 / 8 + 7800.0 * dt ** 3 / 12 + 4e-4 + dt * 0.001)
+        130.0 * dt ** 2 / 8 + 7800.0 * dt ** 3 / 12 + lsb_psi + dt * lsb_r)
     with pytest.raises(ValueError):
         Plausibility(max_accel_mps2=0.0)
 
