@@ -42,7 +42,10 @@ from hil.common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_I
 
 logger = logging.getLogger(__name__)
 
-SAMPLE_PERIOD_S = 0.01  # controller sample time: a time-triggered command sends every 10 ms
+# controller sample time (the DBC's state cycle): a time-triggered command sends
+# every sample; a copy, as a report must come out without a loadable DBC
+# (tests/unit/test_dbc_facts.py keeps it the DBC's)
+SAMPLE_PERIOD_S = 0.01  # [s]
 # empty windows listed between two with frames, at most (longer silences are
 # reported as timestamp jumps, not listed window by window)
 MAX_GAP_WINDOWS = 1000

@@ -42,6 +42,8 @@ from tierutil import (ARTIFACTS, BITRATE, CONTROLLER_IDS, EVENT_DURATION_S, ID_D
                       cantools_decode, hexkey, hil_command, miss_rate, read_json, stop_process,
                       wait_for_file)
 
+from tests.linkids import STATE_PERIOD_S
+
 # pytest-timeout (600 s in pyproject) counts a module fixture's set-up into
 # the first test using it: allow the slowest run of this module and then some
 _LONGEST_RUN_S = max(EVENT_DURATION_S or 100.0, PERIODIC_DURATION_S) / TIME_SCALE
@@ -452,4 +454,4 @@ def test_processes_run_passes_the_steering_rate_limit_to_hil_plant(vcan_channel)
     with open(run_dir / "plant_applied.csv", newline="") as handle:
         applied = [row for row in csv.DictReader(handle) if row["command"] == "steering_applied"]
     plant_steps = read_json(run_dir / "plant_summary.json")["steps"]
-    assert len(applied) == plant_steps // 10  # one row per 10 ms state period
+    assert len(applied) == plant_steps // round(STATE_PERIOD_S / 0.001)  # one per state period

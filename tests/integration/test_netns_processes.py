@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from hil.common.netns import IFF_LOOPBACK, IFF_UP, private_network_check
+from tests.linkids import STATE_PERIOD_S
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -118,7 +119,7 @@ def test_the_node_processes_run_over_the_namespaced_bus(tmp_path: Path) -> None:
     controller = json.loads((out / "controller_summary.json").read_text())
     plant = json.loads((out / "plant_summary.json").read_text())
     recorder = json.loads((out / "recorder_summary.json").read_text())
-    assert controller["fault"] is None and controller["samples"] == 200  # 2 s at 100 Hz
+    assert controller["fault"] is None and controller["samples"] == round(2 / STATE_PERIOD_S)  # 2 s
     # nothing lost, nothing heard twice: the recorder has every frame of both nodes,
     # the plant every frame of the controller (and none of its own)
     sent = {**controller["frames_sent"]}
