@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.linkids import HEX_HB
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -36,7 +38,7 @@ def test_a_planned_end_prints_no_warning(tmp_path: Path, extra: tuple[str, ...])
 
 def test_a_fault_still_warns(tmp_path: Path) -> None:
     """The controller silenced at 1 s: heartbeat lost is a fault, and says so."""
-    done = _hil("run", "--duration", "3", "--fault", "tx:drop=1@0x0CA@1s+2s", "--no-plots",
+    done = _hil("run", "--duration", "3", "--fault", f"tx:drop=1@{HEX_HB}@1s+2s", "--no-plots",
                 "--no-busload", "--out", str(tmp_path / "run"))
     assert "WARNING" in done.stderr and "SAFE STATE" in done.stderr, done.stderr
     assert "heartbeat_lost" in done.stderr
