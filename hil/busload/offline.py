@@ -36,16 +36,13 @@ import numpy as np
 from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from .logfile import candump_truncation, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
-from hil.common.transmissions import (COMMANDS, CommandTransmissions, time_triggered_tst)
+from hil.common.transmissions import (COMMANDS, SAMPLE_PERIOD_S, CommandTransmissions,
+                                      time_triggered_tst)
 from hil.common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_ID_MAX,
                                  FrameLengthError, frame_lengths_array)
 
 logger = logging.getLogger(__name__)
 
-# controller sample time (the DBC's state cycle): a time-triggered command sends
-# every sample; a copy, as a report must come out without a loadable DBC
-# (tests/unit/test_dbc_facts.py keeps it the DBC's)
-SAMPLE_PERIOD_S = 0.01  # [s]
 # empty windows listed between two with frames, at most (longer silences are
 # reported as timestamp jumps, not listed window by window)
 MAX_GAP_WINDOWS = 1000

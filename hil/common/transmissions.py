@@ -38,7 +38,10 @@ TRIGGER = "trigger"  # counted in TST
 STOP = "neutral"  # the stop sequence's neutral command (the "stop frame")
 ARMING = "arming"  # re-sent during the plant's arming handshake
 KINDS = (TRIGGER, STOP, ARMING)
-SAMPLE_PERIOD_S = 0.01  # Ts: a time-triggered command sends once per controller sample [s]
+# Ts: a time-triggered command sends once per controller sample [s]; the DBC's
+# state cycle and the law's SAMPLE_S, copied because a bus-load report must
+# come out without a loadable DBC (tests/unit/test_dbc_facts.py keeps all three equal)
+SAMPLE_PERIOD_S = 0.01
 
 
 def time_triggered_tst(duration_s: float, sample_period_s: float = SAMPLE_PERIOD_S) -> int:

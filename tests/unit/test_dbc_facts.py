@@ -24,12 +24,13 @@ def test_the_laws_sample_period_is_the_dbcs_state_cycle() -> None:
     assert CONTROL_PERIOD_S == SAMPLE_PERIOD_S == et_acc.SAMPLE_S
 
 
-def test_the_busload_sample_period_is_the_dbcs_state_cycle() -> None:
-    """hil.busload keeps its own copy (a report must come out without a
-    loadable DBC); this is what keeps it the DBC's."""
-    from hil.busload.offline import SAMPLE_PERIOD_S
+def test_the_transmissions_sample_period_is_the_dbcs_state_cycle() -> None:
+    """hil.common.transmissions keeps its own copy (a bus-load report must come
+    out without a loadable DBC); this is what keeps it the DBC's and the law's."""
+    from hil.busload.offline import SAMPLE_PERIOD_S as busload_period
+    from hil.common.transmissions import SAMPLE_PERIOD_S
 
-    assert SAMPLE_PERIOD_S == STATE_PERIOD_S
+    assert SAMPLE_PERIOD_S == busload_period == STATE_PERIOD_S == et_acc.SAMPLE_S
 
 
 def test_the_nodes_default_cycle_times_are_the_dbcs() -> None:
