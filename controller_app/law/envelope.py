@@ -69,6 +69,11 @@ class ActuatorEnvelope:
     # measured curvature r/u (Ford: 0.002 1/m above 9 m/s) [1/m], [m/s]
     curvature_error_max_per_m: float = INF
     curvature_error_speed_mps: float = 0.0
+    # -- what the law measures the car's turn with
+    # LSB of the yaw rate the law is fed, as the car's sensor gives it (Tesla: one
+    # 0.04 km/h step of the rear wheels' speed difference over the track; the plant
+    # emulator: the link DBC's YawRate) [rad/s]
+    yaw_rate_resolution_radps: float = 0.001
     # -- the reference governor's speed cap (not an actuator: a speed the car may use)
     speed_max_mps: float = 30.0  # [m/s]
 
@@ -87,7 +92,8 @@ class ActuatorEnvelope:
                     "accel_resolution_mps2", "steer_max_rad", "steer_rate_max_radps",
                     "steer_rate_at_low_radps", "steer_rate_at_high_radps",
                     "lat_accel_max_mps2", "lat_jerk_max_mps3", "steer_frame_s",
-                    "steer_resolution_rad", "curvature_error_max_per_m", "speed_max_mps")
+                    "steer_resolution_rad", "curvature_error_max_per_m", "speed_max_mps",
+                    "yaw_rate_resolution_radps")
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"ActuatorEnvelope.{name} must be > 0, got {getattr(self, name)!r}")

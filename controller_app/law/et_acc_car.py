@@ -109,6 +109,12 @@ class CarAdaptation:
     gain_min: float = 0.5  # projection of ĝ [-]
     gain_max: float = 5.0
     gain_yaw_floor_radps: float = 0.02  # p₀ [rad/s]
+    # dead zone of ĝ's prediction error r − ĝ p, in LSBs of the measured yaw rate
+    # (envelope.yaw_rate_resolution_radps): half an LSB is the rounding error of a
+    # quantised r, which a gradient law would otherwise integrate as if it were
+    # the car's (the dead-zone modification, Ioannou & Sun, Robust Adaptive
+    # Control, 8.4.2) [-]
+    gain_dead_zone_lsb: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -194,6 +200,7 @@ class CarLawConstants(NamedTuple):
     gain_lo: float
     gain_hi: float
     gain_p0: float
+    gain_dead: float  # [rad/s]
     adapt_speed: float
     periodic: float  # 1.0: transmit every sample
 
@@ -243,6 +250,7 @@ def car_law_constants(p: EtAccCarParams) -> CarLawConstants:
         kb_band=p.adaptation.curvature_bias_band_m, res0=p.adaptation.resistance_prior_mps2,
         g_gain=p.adaptation.gain_rate, gain_lo=p.adaptation.gain_min,
         gain_hi=p.adaptation.gain_max, gain_p0=p.adaptation.gain_yaw_floor_radps,
+        gain_dead=p.adaptation.gain_dead_zone_lsb * e.yaw_rate_resolution_radps,
         adapt_speed=p.adaptation.adapt_min_speed_mps, periodic=1.0 if periodic else 0.0)
 
 
@@ -257,8 +265,8 @@ def car_law_constants(p: EtAccCarParams) -> CarLawConstants:
  P_CURVATURE_STEERED, P_CURV_ERR, P_CURV_ERR_SPEED, P_STEER_FRAME, P_STEER_GAP, P_STEER_THR,
  P_STEER_REL, P_K_E, P_CATCH, P_K_V, P_LY0, P_TY, P_LPSI0, P_TPSI, P_G_RES, P_RES_LO, P_RES_HI,
  P_G_DRAG, P_DRAG_HI, P_LI0, P_TI, P_KB_MAX, P_KB_BAND, P_RES0, P_G_GAIN, P_GAIN_LO, P_GAIN_HI,
- P_GAIN_P0, P_ADAPT_SPEED, P_PERIODIC) = range(50)
-P_SIZE = 50
+ P_GAIN_P0, P_GAIN_DEAD, P_ADAPT_SPEED, P_PERIODIC) = range(51)
+P_SIZE = 51
 # state s
 (S_T_PREV, S_A_HELD, S_A_SENT, S_A_T, S_D_HELD, S_D_SENT, S_D_T, S_RES, S_DRAG, S_KB,
  S_HEADING_HINT, S_CURV_HINT, S_STARTED, S_GAIN) = range(14)
@@ -473,7 +481,10 @@ def car_law_core(st, dg, p, t: float, x: float, y: float, psi: float, u_meas: fl
             st[S_KB] = kb_max if kb > kb_max else (-kb_max if kb < -kb_max else kb)
         # ĝ from the yaw rate the held steering gives (normalised gradient, projected)
         pred = u * d_acting / nominal
-        g_new = st[S_GAIN] + p[P_G_GAIN] * pred * (r - st[S_GAIN] * pred) * dt / (
+        miss = r - st[S_GAIN] * pred  # within the dead zone: the measurement's rounding
+        dead = p[P_GAIN_DEAD]
+        miss = miss - dead if miss > dead else (miss + dead if miss < -dead else 0.0)
+        g_new = st[S_GAIN] + p[P_G_GAIN] * pred * miss * dt / (
             pred * pred + p[P_GAIN_P0] * p[P_GAIN_P0])
         st[S_GAIN] = p[P_GAIN_HI] if g_new > p[P_GAIN_HI] else (
             p[P_GAIN_LO] if g_new < p[P_GAIN_LO] else g_new)

@@ -38,19 +38,22 @@ def make_law(name: str, trigger_mode: str | None = None,
 def dbc_envelope(codec: Any, mass_kg: float) -> dict[str, float]:
     """The actuator envelope of the project's link as ``make_controller``
     overrides (``controller_app.law.envelope.ActuatorEnvelope`` fields): the
-    DBC's ranges and resolutions of T and δ, T as an acceleration of the
-    vehicle the law knows (``mass_kg``); commands go out at the state cycle."""
+    DBC's ranges and resolutions of T and δ (and the resolution of the yaw rate
+    it feeds back), T as an acceleration of the vehicle the law knows
+    (``mass_kg``); commands go out at the state cycle."""
     traction = codec.signal_spec(codec.messages_of_class("traction")[0],
                                  codec.spec(codec.messages_of_class("traction")[0]).fields[0][0])
     steering = codec.signal_spec(codec.messages_of_class("steering")[0],
                                  codec.spec(codec.messages_of_class("steering")[0]).fields[0][0])
     t_lo, t_hi = traction.to_physical(traction.raw_min), traction.to_physical(traction.raw_max)
     d_lo, d_hi = steering.to_physical(steering.raw_min), steering.to_physical(steering.raw_max)
-    period = codec.cycle_time_s(codec.messages_of_class("state")[0])
+    state = codec.messages_of_class("state")[0]
+    period = codec.cycle_time_s(state)
+    yaw = next(spec for field, spec, _ in codec.spec(state).fields if field == "r_radps")
     return {"mass_kg": mass_kg, "accel_min_mps2": t_lo / mass_kg, "accel_max_mps2": t_hi / mass_kg,
             "accel_resolution_mps2": traction.scale / mass_kg, "accel_frame_s": period,
             "steer_max_rad": min(-d_lo, d_hi), "steer_resolution_rad": steering.scale,
-            "steer_frame_s": period}
+            "steer_frame_s": period, "yaw_rate_resolution_radps": yaw.scale}
 
 
 def law_overrides(options: RunOptions, codec: Any, car: Any = None) -> dict[str, Any]:

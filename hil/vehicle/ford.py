@@ -110,7 +110,8 @@ _BUTTONS = FrameView.of(DBC_NAME, "Steering_Data_FD1")
 _ACCEL = FrameView.of(DBC_NAME, "Accel_Data_FD1")
 
 
-_YAW_RANGE = signal_range(FrameView.of(DBC_NAME, "Yaw_Data_FD1").signal("VehYaw_W_Actl"))
+_YAW = FrameView.of(DBC_NAME, "Yaw_Data_FD1")
+_YAW_RANGE = signal_range(_YAW.signal("VehYaw_W_Actl"))
 _LAT_RANGE = signal_range(_ACCEL.signal("VehLat2_A_Actl"))
 
 
@@ -409,4 +410,5 @@ def actuator_envelope(car_params: Any, port: CarPortParams) -> Any:
         steer_rate_speed_high_mps=float(speed_hi), steer_rate_at_high_radps=step_hi / frame_s * L,
         lat_accel_max_mps2=PSCM_MAX_LAT_ACCEL_MPS2, steer_frame_s=frame_s,
         steer_resolution_rad=_LMC.lsb("LatCtlCurv_No_Actl") * L,
-        curvature_error_max_per_m=P.CURVATURE_ERROR, curvature_error_speed_mps=9.0)
+        curvature_error_max_per_m=P.CURVATURE_ERROR, curvature_error_speed_mps=9.0,
+        yaw_rate_resolution_radps=_YAW.lsb("VehYaw_W_Actl"))

@@ -129,6 +129,7 @@ def wheel_speeds(u_mps: float, v_mps: float, r_radps: float, steering_rad: float
 
 _STEER = FrameView.of("tesla_model3_party", "DAS_steeringControl")
 _CONTROL = FrameView.of("tesla_model3_party", "DAS_control")
+_WHEELS = FrameView.of("tesla_model3_party", "ESP_wheelSpeeds")
 
 
 def read_commands(frames: list[CanFrame], profile: CarProfile) -> CommandReadback:
@@ -377,4 +378,6 @@ def actuator_envelope(car_params: Any, port: CarPortParams) -> Any:
         steer_rate_max_radps=math.radians(limits.MAX_ANGLE_RATE) / ratio / frame_s,
         lat_accel_max_mps2=limits.MAX_LATERAL_ACCEL, lat_jerk_max_mps3=limits.MAX_LATERAL_JERK,
         steer_frame_s=frame_s,
-        steer_resolution_rad=math.radians(_STEER.lsb("DAS_steeringAngleRequest")) / ratio)
+        steer_resolution_rad=math.radians(_STEER.lsb("DAS_steeringAngleRequest")) / ratio,
+        yaw_rate_resolution_radps=(_WHEELS.lsb("ESP_wheelSpeedReR") / KPH_PER_MPS
+                                   / get_profile(port.platform).track_width_m))

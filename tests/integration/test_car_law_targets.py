@@ -39,10 +39,13 @@ TARGETS = {"tesla": (0.10, 0.05), "ford": (0.15, 0.05)}
 # (regenerated deliberately on 2026-12-24 when the DBC's LongVelocity offset became
 # -4.998 m/s so that standstill decodes as 0: the link's quantisation of u moved, and
 # with it every trigger; before: (85, 137, 0.07431, 0.03433), (121, 1173, 0.03873,
-# 0.02104), (5000, 5000, 2.58438, 0.03114), (10000, 10000, 5.69970, 0.02736))
+# 0.02104), (5000, 5000, 2.58438, 0.03114), (10000, 10000, 5.69970, 0.02736));
+# regenerated deliberately again when ĝ got its dead zone of half the yaw rate's LSB
+# (et-acc-car only; Stanley's unchanged): before (69, 186, 0.06763, 0.02089) and
+# (125, 1158, 0.03929, 0.02127)
 PINNED = {
-    ("tesla", "et-acc-car"): (69, 186, 0.06763, 0.02089),
-    ("ford", "et-acc-car"): (125, 1158, 0.03929, 0.02127),
+    ("tesla", "et-acc-car"): (71, 144, 0.07970, 0.04660),
+    ("ford", "et-acc-car"): (131, 1215, 0.03944, 0.02147),
     ("tesla", "stanley"): (5000, 5000, 2.57841, 0.00946),
     ("ford", "stanley"): (10000, 10000, 5.69909, 0.02982),
 }
@@ -92,14 +95,7 @@ def test_et_acc_car_meets_the_targets(chain_runs, key):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("key", [
-    "ford",
-    # Not met on the Tesla since the DBC's LongVelocity offset became -4.998 m/s (0.0113
-    # rad in its worst steady second; 0.0067 rad with the old offset of -5, which decoded
-    # standstill as -0.002 m/s): the triggers answer the link's grid of u
-    pytest.param("tesla", marks=pytest.mark.xfail(strict=True, reason="issue 22 target δ "
-                                                  "p-p <= 0.01 rad not met on the Tesla")),
-])
+@pytest.mark.parametrize("key", RUNS)
 def test_et_acc_car_steering_is_steady(chain_runs, key):
     """δ peak-to-peak over every steady second <= 0.01 rad (issue 22)."""
     f = chain_runs[key, "et-acc-car"]["figures"]
@@ -119,12 +115,11 @@ def test_against_stanley_a_tenth_of_its_frames(chain_runs, key):
 @pytest.mark.slow
 @pytest.mark.parametrize("key", [
     "ford",
-    # Not met on the Tesla (0.0209 m against Stanley's 0.0095 m; 0.0343 against 0.0311 m
-    # before the DBC's LongVelocity offset moved, docs/vehicle.md): both
-    # are mostly the estimator's drift (its yaw rate from the rear wheel speeds, 7e-3
-    # rad/s a step, rounds to a constant bias at a steady speed), which differs between
-    # the two runs' trajectories; on what they see (the estimate) both laws are 0.0165 m
-    # off the path from 5 s.
+    # Not met on the Tesla (0.0466 m against Stanley's 0.0095 m; 0.0209 before ĝ's dead
+    # zone, docs/vehicle.md): the estimator's dead-reckoning drift (its yaw rate from the
+    # rear wheel speeds, 7e-3 rad/s a step, rounds to a bias at a steady speed), which
+    # differs between the two runs' trajectories; on what they see (the estimate, from
+    # 5 s) et-acc-car is 0.0127 m off the path and Stanley 0.0168 m.
     pytest.param("tesla", marks=pytest.mark.xfail(strict=True, reason="issue 22 target not "
                                                   "met on the Tesla (docs/vehicle.md)")),
 ])
