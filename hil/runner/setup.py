@@ -47,9 +47,10 @@ def dbc_envelope(codec: Any, mass_kg: float) -> dict[str, float]:
                                  codec.spec(codec.messages_of_class("steering")[0]).fields[0][0])
     t_lo, t_hi = traction.to_physical(traction.raw_min), traction.to_physical(traction.raw_max)
     d_lo, d_hi = steering.to_physical(steering.raw_min), steering.to_physical(steering.raw_max)
-    state = codec.messages_of_class("state")[0]
-    period = codec.cycle_time_s(state)
-    yaw = next(spec for field, spec, _ in codec.spec(state).fields if field == "r_radps")
+    states = codec.messages_of_class("state")
+    period = codec.cycle_time_s(states[0])
+    yaw = next(spec for state in states for field, spec, _ in codec.spec(state).fields
+               if field == "r_radps")
     return {"mass_kg": mass_kg, "accel_min_mps2": t_lo / mass_kg, "accel_max_mps2": t_hi / mass_kg,
             "accel_resolution_mps2": traction.scale / mass_kg, "accel_frame_s": period,
             "steer_max_rad": min(-d_lo, d_hi), "steer_resolution_rad": steering.scale,
