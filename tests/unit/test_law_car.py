@@ -320,6 +320,40 @@ def test_the_first_command_is_step_limited_and_stanley_sends_every_sample():
                   * (1 + 1e-12))
 
 
+def test_the_steering_gain_ignores_the_yaw_rates_rounding():
+    """ĝ's dead zone (the dead-zone modification): a prediction error r − ĝ p
+    within half the LSB of the measured yaw rate (the Tesla's: 0.04 km/h of rear
+    wheel speed difference over its 1.58 m track) moves ĝ not at all; beyond it
+    ĝ moves by the normalised gradient of the excess only."""
+    from controller_app.law import et_acc_car as car
+
+    c = car_law_constants(make_params("et-acc-car", **law_knowledge("et-acc-car",
+                                                                    "TESLA_MODEL_3")))
+    lsb = 0.04 / 3.6 / 1.58
+    assert car_envelope("TESLA_MODEL_3").yaw_rate_resolution_radps == pytest.approx(lsb,
+                                                                                    rel=1e-12)
+    assert c.gain_dead == pytest.approx(0.5 * lsb, rel=1e-12)
+    u, held, t = 1.25, 0.29, 20.0
+    pred = u * held / (c.wheelbase * (1.0 - c.slip_factor * u * u))  # ĝ = 1
+
+    def gain_after(r: float) -> float:
+        state = [0.0] * car.STATE_SIZE
+        state[car.S_STARTED], state[car.S_T_PREV], state[car.S_GAIN] = 1.0, t - DT, 1.0
+        state[car.S_D_HELD], state[car.S_D_SENT], state[car.S_A_SENT] = held, 1.0, 1.0
+        state[car.S_RES] = c.res0
+        diag = [0.0] * car.DIAG_SIZE
+        car.car_law_core(state, diag, list(c), t, 0.0, 0.0, 0.0, u, 0.0, r,
+                         0.0, 0.0, 0.0, 0.1, u, 0.0)
+        return state[car.S_GAIN]
+
+    for share in (-0.999, -0.5, 0.0, 0.5, 0.999):
+        assert gain_after(pred + share * c.gain_dead) == 1.0
+    excess = 0.01
+    step = c.g_gain * pred * excess * DT / (pred * pred + c.gain_p0 * c.gain_p0)
+    assert gain_after(pred + c.gain_dead + excess) - 1.0 == pytest.approx(step, rel=1e-9)
+    assert gain_after(pred - c.gain_dead - excess) - 1.0 == pytest.approx(-step, rel=1e-9)
+
+
 def test_adaptation_is_held_while_its_command_is_saturated():
     """A car that does not move whatever it is asked: the along-track error
     saturates the acceleration, the cross-track error the steering; neither
