@@ -112,6 +112,10 @@ class AliveCounter:
         self._value = (value + 1) % COUNTER_MODULO
         return value
 
+    def skip(self, count: int) -> None:
+        """``count`` transmissions that did not happen (the receiver sees them lost)."""
+        self._value = (self._value + count) % COUNTER_MODULO
+
     @property
     def peek(self) -> int:
         return self._value

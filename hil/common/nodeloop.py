@@ -181,15 +181,20 @@ class PeriodicTask:
     """A node stepped every ``period_s`` on absolute deadlines (the gateway, the
     car emulator): ``step(now)`` at ``start + k·period``, the frame set it
     sends timed by the loop; ``duration_s`` (clock time) from the first
-    deadline, ``None``: until stopped."""
+    deadline, ``None``: until stopped. With ``at_instant``:
+    ``step(instant, now)``, the deadline being the cycle's nominal instant
+    and ``now`` the clock's reading when it runs (later for a late cycle), for
+    a node that computes the cycle of its instant whenever it runs (the
+    gateway: :mod:`hil.common.arrivals`)."""
 
     sends_at_deadline = True
 
-    def __init__(self, step: Callable[[float], None], period_s: float,
-                 duration_s: float | None = None) -> None:
+    def __init__(self, step: Callable[..., None], period_s: float,
+                 duration_s: float | None = None, at_instant: bool = False) -> None:
         self.step = step
         self.period_s = period_s
         self.duration_s = duration_s
+        self.at_instant = at_instant
         self._start: float | None = None
         self._end: float | None = None
         self._k = 0
@@ -205,7 +210,10 @@ class PeriodicTask:
         return deadline
 
     def due(self, now: float, deadline: float) -> None:
-        self.step(now)
+        if self.at_instant:
+            self.step(deadline, now)
+        else:
+            self.step(now)
         self._k += 1
 
     def resync(self, now: float) -> None:
@@ -216,10 +224,12 @@ class PeriodicTask:
 def run_periodic(step: Callable[[float], None], clock: Any, period_s: float,
                  should_stop: Callable[[], bool], duration_s: float | None = None,
                  tuning: LoopTuning | None = None, max_catch_up_s: float | None = 0.1,
-                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
+                 on_ready: Callable[[], None] | None = None,
+                 at_instant: bool = False) -> dict[str, Any]:
     """:class:`PeriodicTask` in a :class:`DeadlineLoop`: the process loop of a
-    10 ms node (the gateway, the car emulator)."""
+    10 ms node (the gateway, the car emulator); ``at_instant``: ``step(instant,
+    now)`` (:class:`PeriodicTask`)."""
     loop = DeadlineLoop(clock, period_s, tuning=tuning or LoopTuning(prepare_s=0.0),
                         should_stop=should_stop, max_catch_up_s=max_catch_up_s,
                         on_ready=on_ready)
-    return loop.run(PeriodicTask(step, period_s, duration_s))
+    return loop.run(PeriodicTask(step, period_s, duration_s, at_instant))

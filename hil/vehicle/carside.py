@@ -6,7 +6,10 @@
 1. drain every car bus without blocking; frames that cannot be the car's
    (error, remote, extended-ID or FD frames, a known ID with the wrong
    length) are dropped and counted per reason, the rest go to the port's
-   ``CarInterface.update`` -> CarState;
+   ``CarInterface.update`` -> CarState: those received at or before the
+   step's instant ``t_s``; a frame received after it (the gateway woke late)
+   waits for the step of the next instant (:mod:`hil.common.arrivals`), so a
+   late cycle reads the car as an on-time one would;
 2. the pose estimator takes this cycle's sensor sample (``hil.vehicle.estimator``);
 3. engagement: the car is engaged on a rising edge of ``engaged`` once no
    blocker remains, and disengaged at once by any blocker, a non-finite
@@ -31,6 +34,7 @@ from typing import Any, Mapping, NamedTuple
 import can
 from opendbc.can.dbc import DBC
 
+from hil.common.arrivals import ArrivalQueue
 from hil.common.ratelimit import RateLimitedLog
 from hil.vehicle.carport import (DEFAULT_DISENGAGE_ACCEL_MPS2, DT_CTRL, CanFrame, CarPort,
                                  ResolvedCar)
@@ -110,6 +114,14 @@ class CarSide:
         # blocker: why a car did not engage, in the summary
         self.blocked_cycles: dict[str, int] = {}
         self._held = (0.0, 0.0)  # the commands of the last step, as the port got them
+        # the valid frames of each car bus by receive time (the step's instant takes its own)
+        self._arrivals = {id(bus): ArrivalQueue() for bus in self.buses.values()}
+
+    def use_bus_time(self, bus_time: Any, lead_s: float) -> None:
+        """Receive times from ``bus_time`` (bus stamp -> the gateway's clock), a
+        stamp up to ``lead_s`` ahead believed (:class:`hil.common.arrivals.ArrivalQueue`)."""
+        for queue in self._arrivals.values():
+            queue.use(bus_time, lead_s)
 
     # ---------------------------------------------------------------- rx
     def _drop(self, reason: str, t_s: float, msg: can.Message) -> None:
@@ -117,13 +129,16 @@ class CarSide:
         self._warn.warning(f"drop-{reason}", t_s, "car side: dropped a %s frame (id 0x%X)",
                            reason, msg.arbitration_id)
 
-    def _drain(self, t_s: float) -> list[CanFrame]:
+    def _drain(self, t_s: float, now_s: float) -> list[CanFrame]:
+        """The frames received at or before ``t_s`` (bus by bus, in arrival
+        order); every bus drained up to ``now_s``."""
         frames: list[CanFrame] = []
         seen: set[int] = set()
         for number, bus in self.buses.items():
             if id(bus) in seen:
                 continue
             seen.add(id(bus))
+            arrivals = self._arrivals[id(bus)]
             while True:
                 msg = bus.recv(timeout=0.0)
                 if msg is None:
@@ -140,15 +155,19 @@ class CarSide:
                     self._drop("dlc", t_s, msg)
                 else:
                     self.received += 1
-                    frames.append(CanFrame(msg.arbitration_id, bytes(msg.data), number))
+                    arrivals.add(CanFrame(msg.arbitration_id, bytes(msg.data), number),
+                                 msg.timestamp, now_s)
+            frames.extend(arrivals.due(t_s))
         return frames
 
     # -------------------------------------------------------------- step
     def step(self, t_s: float, held_traction_n: float, held_steering_rad: float,
-             engaged: bool) -> list[can.Message]:
+             engaged: bool, now_s: float | None = None) -> list[can.Message]:
+        """The cycle of instant ``t_s``, run at clock time ``now_s`` (later when
+        the loop woke late; default ``t_s``)."""
         self.t_s = t_s
         t_ns = int(round(t_s * 1e9))
-        self.port.update(t_ns, self._drain(t_s))
+        self.port.update(t_ns, self._drain(t_s, t_s if now_s is None else now_s))
         sensors = self.port.sensors()
         traction = self.port.params.traction_force(self.port.accel_sent_mps2)
         self.estimator.step(t_s, *sensors, sensors_valid=self.port.sensors_valid(),
@@ -246,6 +265,10 @@ class CarSide:
             "disengage_reason": self.disengage_reason,
             "blocked_cycles": dict(sorted(self.blocked_cycles.items())),
             "frames_received": self.received,
+            # received after the instant of the (late) cycle that drained them, taken
+            # by the next one; stamps not believed (another time base)
+            "frames_held_back": sum(q.held_back for q in self._arrivals.values()),
+            "rx_time_clamped": sum(q.clamped for q in self._arrivals.values()),
             "frames_sent_by_id": {f"0x{a:03X}": n for a, n in sorted(self.sent.items())},
             "frames_dropped": dict(self.dropped), "send_errors": self.send_errors,
             "non_finite_commands": self.non_finite_commands,

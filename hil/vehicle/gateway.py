@@ -18,6 +18,20 @@ estimator). One :meth:`GatewayNode.step` is one 10 ms cycle:
    sample while it is valid (and the car could be engaged); the status every
    status period.
 
+Time: a cycle is the cycle of its nominal instant t_n = start + n·10 ms,
+whenever the loop gets to run it (:class:`hil.common.nodeloop.PeriodicTask`
+with ``at_instant``): it takes the link's and the car's frames received at or
+before t_n (:mod:`hil.common.arrivals`; later ones wait for the next cycle),
+supervises at t_n, steps the car side and the estimator at t_n and sends the
+estimate of t_n. A late cycle therefore sends the sample an on-time one would
+have sent, only later: consecutive samples are one state period apart in
+the vehicle's motion, as the controller's one-period plausibility check
+assumes (the plant emulator's rule, docs/hil-runtime.md "Time model"). The
+state's alive counter counts instants, not transmissions: an instant without
+a sample (no valid estimate, or skipped when the loop restarted its
+deadlines after falling far behind) is a lost sample to the controller, never
+a sample that seems to follow the previous one by one period.
+
 Safety: the car is engaged only while the link is active and the car port
 allows it; the link's safe state (heartbeat lost, controller fault or stop,
 bus fault) disengages the car in the same cycle, and the port's next command
@@ -36,7 +50,9 @@ from typing import Any, Callable, Mapping
 
 import can
 
+from hil.common.arrivals import ArrivalQueue
 from hil.common.codec import Codec
+from hil.common.e2e import COUNTER_MODULO
 from hil.common.port import BusPort
 from hil.link.vehicle_end import VehicleEnd, VehicleEndConfig
 
@@ -80,36 +96,91 @@ class GatewayNode:
         self.car_disengages = 0
         self.disengaged_at_s: float | None = None  # the last time the car went off
         self._was_engaged = False
+        self._period_s = period
+        self._link_arrivals = ArrivalQueue()  # the controller's frames by receive time
+        self._last_instant_s: float | None = None
+        self.skipped_instants = 0  # instants the loop never ran (a resync): lost samples
+        self._lost_instants = 0  # instants without a sample since the last one sent
 
-    def step(self, now_s: float) -> None:
+    def use_clock(self, clock: Any) -> None:
+        """Receive times on ``clock`` (a node on its own clock: bus stamps mapped
+        by ``clock.from_bus_timestamp``), for the link and the car side."""
+        self._link_arrivals.use(clock.from_bus_timestamp, clock.bus_time_lead_s)
+        use = getattr(self.car, "use_bus_time", None)
+        if use is not None:
+            use(clock.from_bus_timestamp, clock.bus_time_lead_s)
+
+    def step(self, instant_s: float, now_s: float | None = None) -> None:
+        """The cycle of instant ``instant_s``, run at clock time ``now_s`` (default
+        the instant itself; later when the loop woke late): see the module
+        docstring, "Time"."""
+        now = instant_s if now_s is None else now_s
         link = self.link
-        link.receive(now_s)
-        link.supervise(now_s)
+        self._count_instant(instant_s)
+        arrivals = self._link_arrivals
+        for msg in self.port.receive(instant_s):
+            arrivals.add(msg, msg.timestamp, now)
+        for msg in arrivals.due(instant_s):
+            link.handle(msg, instant_s)
+        link.supervise(instant_s)
         engaged = link.commands_applied
         traction = link.held_traction_n if engaged else 0.0
         steering = link.held_steering_rad if engaged else 0.0
-        self.car.step(now_s, traction, steering, engaged)
+        self.car.step(instant_s, traction, steering, engaged, now_s=now)
         status = self.car.status()
         if self._was_engaged and not status.engaged:
             self.car_disengages += 1
-            self.disengaged_at_s = now_s
+            self.disengaged_at_s = instant_s
             if link.commands_applied:  # the car went off on its own: the link follows
-                link.fault(now_s, "car_disengaged")
+                link.fault(instant_s, "car_disengaged")
         self._was_engaged = status.engaged
         estimate = self.car.estimate()
         if estimate.valid and status.car_state_valid and all(
                 math.isfinite(v) for v in tuple(estimate)[1:7]):
-            link.send_state(now_s, tuple(estimate)[1:7])
+            self._skip_lost_counters()
+            link.send_state(instant_s, tuple(estimate)[1:7])
             self.state_samples += 1
         else:
+            self._lost_instants += 1  # this instant's sample is lost, not moved
             self.withheld_samples += 1
         if self.step_index % self._steps_per_status == 0:
-            link.send_status(now_s)
+            link.send_status(instant_s)
         self.step_index += 1
 
+    def _count_instant(self, instant_s: float) -> None:
+        """Instants between the last cycle and this one that never ran (the loop
+        restarted its deadlines) skip their sample counters."""
+        last = self._last_instant_s
+        self._last_instant_s = instant_s
+        if last is None:
+            return
+        missed = round((instant_s - last) / self._period_s) - 1
+        if missed > 0:
+            self.skipped_instants += missed
+            self._lost_instants += missed
+
+    def _skip_lost_counters(self) -> None:
+        """The sample about to be sent follows lost ones: its counter says so,
+        by skipping one value per lost sample, up to half the 4-bit range (7
+        lost: a step of 8). More cannot be said without ambiguity (16 lost read
+        as a repeat, 15 as the next sample, and the frames after a large step
+        fall back into the receiver's old window): the step is then 8, past
+        any E2E window below half the range, which the controller reads as a
+        new sequence (wrong sequence, resync, then a reference) and never as a
+        sample one period after the last one."""
+        lost = self._lost_instants
+        if lost == 0:
+            return
+        self.link.sample_counter.skip(min(lost, COUNTER_MODULO // 2 - 1))
+        self._lost_instants = 0
+
     def summary(self) -> dict[str, Any]:
+        arrivals = self._link_arrivals
         return {"node": "gateway", "steps": self.step_index,
                 "state_samples": self.state_samples, "withheld_samples": self.withheld_samples,
+                "skipped_instants": self.skipped_instants,
+                "link_frames_held_back": arrivals.held_back,
+                "link_rx_time_clamped": arrivals.clamped,
                 "car_disengages": self.car_disengages, "disengaged_at_s": self.disengaged_at_s,
                 **self.link.summary(), "car_side": self.car.summary()}
 
@@ -128,16 +199,20 @@ def run_realtime(node: GatewayNode, clock: Any, should_stop: Callable[[], bool],
                  on_step: Callable[[float], None] | None = None,
                  on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
     """The gateway's process loop: :meth:`GatewayNode.step` every state period
-    (then ``on_step(now)``, e.g. the car-command record) in the one deadline
-    loop (:func:`hil.common.nodeloop.run_periodic`: absolute deadlines, a late
-    cycle caught up, more than 0.1 s behind the deadlines restart at now,
-    counted as resyncs)."""
+    at the cycle's nominal instant (then ``on_step(instant)``, e.g. the
+    car-command record) in the one deadline loop
+    (:func:`hil.common.nodeloop.run_periodic` with ``at_instant``: absolute
+    deadlines, a late cycle caught up, more than 0.1 s behind the deadlines
+    restart at now, counted as resyncs), receive times on ``clock``."""
     from hil.common.nodeloop import run_periodic
 
-    def step(now_s: float) -> None:
-        node.step(now_s)
+    node.use_clock(clock)
+
+    def step(instant_s: float, now_s: float) -> None:
+        node.step(instant_s, now_s)
         if on_step is not None:
-            on_step(now_s)
+            on_step(instant_s)
 
     return run_periodic(step, clock, node.config.link.state_period_s, should_stop,
-                        duration_s=duration_s, tuning=tuning, on_ready=on_ready)
+                        duration_s=duration_s, tuning=tuning, on_ready=on_ready,
+                        at_instant=True)

@@ -46,9 +46,11 @@ class CarSideInterface(Protocol):
     platform: str
 
     def step(self, t_s: float, held_traction_n: float, held_steering_rad: float,
-             engaged: bool) -> list[Any]:
-        """One 10 ms cycle: read the car, estimate, send the car's command
-        frames. Returns the python-can messages sent."""
+             engaged: bool, now_s: float | None = None) -> list[Any]:
+        """One 10 ms cycle, the cycle of instant ``t_s`` (run at clock time
+        ``now_s``, later when the loop woke late): read the car as received by
+        ``t_s``, estimate at ``t_s``, send the car's command frames. Returns the
+        python-can messages sent."""
 
     def estimate(self) -> Any:
         """The latest :class:`hil.vehicle.estimator.PoseEstimate` (``as_measurement()``
@@ -99,7 +101,7 @@ class FakeCarSide:
         self._held_steering = 0.0
 
     def step(self, t_s: float, held_traction_n: float, held_steering_rad: float,
-             engaged: bool) -> list[Any]:
+             engaged: bool, now_s: float | None = None) -> list[Any]:
         finite = math.isfinite(held_traction_n) and math.isfinite(held_steering_rad)
         if engaged and not self._engaged_prev:
             self._armed = True
