@@ -25,16 +25,18 @@ Definitions (documented in docs/busload.md):
 """
 from __future__ import annotations
 
+import io
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
 from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
-from .logfile import candump_truncation, check_candump_head, iter_log
+from .logfile import candump_truncation, check_candump_complete, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
 from hil.common.transmissions import (COMMANDS, SAMPLE_PERIOD_S, CommandTransmissions,
                                       time_triggered_tst)
@@ -73,10 +75,13 @@ class FrameTable:
 
     @classmethod
     def from_messages(cls, messages: Iterable, source: str = "",
-                      interface: str | None = None) -> "FrameTable":
+                      interface: str | None = None, first_index: int = 0,
+                      warn_interfaces: bool = True) -> "FrameTable":
         """Columns from ``can.Message`` objects; raises ``FrameLengthError`` on CAN FD.
 
-        ``interface``: keep only frames whose ``msg.channel`` is this name."""
+        ``interface``: keep only frames whose ``msg.channel`` is this name;
+        ``first_index``: the log's index of the first message (a block of a
+        longer log: the errors name the frame of the log)."""
         ts: list[float] = []
         ids: list[int] = []
         ext: list[bool] = []
@@ -86,7 +91,7 @@ class FrameTable:
         errors = 0
         where = f"{source}: " if source else ""
         seen: set = set()
-        for index, msg in enumerate(messages):
+        for index, msg in enumerate(messages, start=first_index):
             if interface is not None and str(msg.channel) != interface:
                 continue
             seen.add(msg.channel)
@@ -117,10 +122,10 @@ class FrameTable:
                     np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
                     error_frames=errors, source=source,
                     interfaces=tuple(sorted(str(c) for c in seen if c is not None)))
-        table.validate()
+        table.validate(warn_interfaces)
         return table
 
-    def validate(self) -> None:
+    def validate(self, warn_interfaces: bool = True) -> None:
         where = f"{self.source}: " if self.source else ""
         if not np.all(np.isfinite(self.timestamp)):
             raise FrameLengthError(f"{where}non-finite timestamp in the log")
@@ -130,9 +135,14 @@ class FrameTable:
             i = int(np.argmax(bad))
             raise FrameLengthError(f"{where}frame {i}: ID 0x{int(self.arbitration_id[i]):X} "
                                    "out of range for its ID type")
-        if len(self.interfaces) > 1:
-            logger.warning("%sframes of several interfaces %s analysed as one bus; select one "
-                           "with --log-channel", where, list(self.interfaces))
+        if warn_interfaces and len(self.interfaces) > 1:
+            warn_several_interfaces(self.source, self.interfaces)
+
+
+def warn_several_interfaces(source: str, interfaces: tuple) -> None:
+    where = f"{source}: " if source else ""
+    logger.warning("%sframes of several interfaces %s analysed as one bus; select one "
+                   "with --log-channel", where, list(interfaces))
 
 
 def read_log(path: str | Path, interface: str | None = None) -> FrameTable:
@@ -188,6 +198,8 @@ class Analysis:
     # duration it ran (run.json); None for a bare log
     transmissions: CommandTransmissions | None = None
     run_duration_s: float | None = None
+    # a streamed analysis's first frames of the IDs it was asked to keep (analyse_streamed)
+    sample_frames: Any = field(default=None, repr=False)
 
     # ---------------------------------------------------------------- derived
 
@@ -608,6 +620,14 @@ def read_candump_log(path: str | Path, interface: str | None = None) -> FrameTab
     fast = _read_candump_vectorised(text, str(path))
     if fast is not None and (interface is None or fast.interfaces == (interface,)):
         return fast
+    with path.open("r", encoding="ascii", errors="replace") as handle:
+        return _parse_candump_lines(handle, path, interface)
+
+
+def _parse_candump_lines(lines: Iterable[str], path: Path, interface: str | None,
+                         first_lineno: int = 1, warn_interfaces: bool = True) -> FrameTable:
+    """The line-by-line candump parser (any line the vectorised one does not
+    take): ``lines`` numbered from ``first_lineno`` in the errors."""
     ts: list[float] = []
     ids: list[int] = []
     ext: list[bool] = []
@@ -617,59 +637,58 @@ def read_candump_log(path: str | Path, interface: str | None = None) -> FrameTab
     errors = 0
     seen: set[str] = set()
     fromhex = bytes.fromhex
-    with path.open("r", encoding="ascii", errors="replace") as handle:
-        for lineno, line in enumerate(handle, 1):
-            fields = line.split()
-            if not fields or fields[0].startswith("#"):
+    for lineno, line in enumerate(lines, first_lineno):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        try:
+            stamp, frame = fields[0], fields[2]
+            if interface is not None and fields[1] != interface:
                 continue
-            try:
-                stamp, frame = fields[0], fields[2]
-                if interface is not None and fields[1] != interface:
-                    continue
-                seen.add(fields[1])
-                if stamp[0] != "(" or stamp[-1] != ")":
-                    raise ValueError("timestamp not in parentheses")
-                t = float(stamp[1:-1])
-                ident, sep, rest = frame.partition("#")
-                if not sep:
-                    raise ValueError("no '#' in frame")
-                if rest.startswith("#"):
-                    raise FrameLengthError(f"{path}:{lineno}: CAN FD frame {frame!r}: only "
-                                           "classical CAN is supported")
-                arb = int(ident, 16)
-                is_ext = len(ident) > 3
-                if is_ext and arb & _CAN_ERR_FLAG:
-                    errors += 1
-                    continue
-                if rest[:1] in ("R", "r"):
-                    n = int(rest[1:], 16) if len(rest) > 1 else 0
-                    payload = b""
-                    remote = True
-                else:
-                    payload = fromhex(rest.replace(".", ""))
-                    n = len(payload)
-                    remote = False
-                if n > 8:
-                    raise FrameLengthError(f"{path}:{lineno}: {n} data bytes: only classical "
-                                           "CAN is supported")
-            except (IndexError, ValueError) as exc:
-                if isinstance(exc, FrameLengthError):
-                    raise
-                raise ValueError(f"{path}:{lineno}: not a candump -L line ({exc}): "
-                                 f"{line.strip()[:80]!r}") from None
-            ts.append(t)
-            ids.append(arb & EXTENDED_ID_MAX)
-            ext.append(is_ext)
-            rtr.append(remote)
-            dlcs.append(n)
-            buf += payload
-            buf += _PAD[len(payload)]
+            seen.add(fields[1])
+            if stamp[0] != "(" or stamp[-1] != ")":
+                raise ValueError("timestamp not in parentheses")
+            t = float(stamp[1:-1])
+            ident, sep, rest = frame.partition("#")
+            if not sep:
+                raise ValueError("no '#' in frame")
+            if rest.startswith("#"):
+                raise FrameLengthError(f"{path}:{lineno}: CAN FD frame {frame!r}: only "
+                                       "classical CAN is supported")
+            arb = int(ident, 16)
+            is_ext = len(ident) > 3
+            if is_ext and arb & _CAN_ERR_FLAG:
+                errors += 1
+                continue
+            if rest[:1] in ("R", "r"):
+                n = int(rest[1:], 16) if len(rest) > 1 else 0
+                payload = b""
+                remote = True
+            else:
+                payload = fromhex(rest.replace(".", ""))
+                n = len(payload)
+                remote = False
+            if n > 8:
+                raise FrameLengthError(f"{path}:{lineno}: {n} data bytes: only classical "
+                                       "CAN is supported")
+        except (IndexError, ValueError) as exc:
+            if isinstance(exc, FrameLengthError):
+                raise
+            raise ValueError(f"{path}:{lineno}: not a candump -L line ({exc}): "
+                             f"{line.strip()[:80]!r}") from None
+        ts.append(t)
+        ids.append(arb & EXTENDED_ID_MAX)
+        ext.append(is_ext)
+        rtr.append(remote)
+        dlcs.append(n)
+        buf += payload
+        buf += _PAD[len(payload)]
     table = FrameTable(np.asarray(ts, dtype=np.float64), np.asarray(ids, dtype=np.int64),
                        np.asarray(ext, dtype=bool), np.asarray(rtr, dtype=bool),
                        np.asarray(dlcs, dtype=np.int64),
                        np.frombuffer(bytes(buf), dtype=np.uint8).reshape(-1, 8),
                        error_frames=errors, source=str(path), interfaces=tuple(sorted(seen)))
-    table.validate()
+    table.validate(warn_interfaces)
     return table
 
 
@@ -680,3 +699,338 @@ def load_frames(path: str | Path, fast: bool = True, interface: str | None = Non
     if fast and Path(path).suffix.lower() == ".log":
         return read_candump_log(path, interface)
     return read_log(path, interface)
+
+
+# --------------------------------------------------------------------------- streamed analysis
+
+STREAM_BLOCK_BYTES = 1 << 20  # candump text parsed at a time by iter_frame_blocks
+STREAM_BLOCK_FRAMES = 1 << 16  # frames of another format's reader at a time
+#: the message classes whose frame instants a streamed analysis keeps (the
+#: report's inter-event figure and statistics): the command classes
+EVENT_CLASSES = ("traction", "steering")
+
+
+def iter_frame_blocks(path: str | Path, interface: str | None = None
+                      ) -> Iterator[FrameTable]:
+    """The frames of a log as consecutive :class:`FrameTable` blocks, the log
+    read a block at a time: together the frames ``load_frames`` gives (the same
+    checks first: a cut or foreign log raises the same error; a malformed line
+    the same ValueError naming the line)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"bus log not found: {path}")
+    if path.suffix.lower() != ".log":
+        messages = iter_log(path)
+        index = 0
+        while True:
+            block = list(itertools.islice(messages, STREAM_BLOCK_FRAMES))
+            if not block:
+                return
+            yield FrameTable.from_messages(block, source=str(path), interface=interface,
+                                           first_index=index, warn_interfaces=False)
+            index += len(block)
+    check_candump_complete(path)
+    lineno = 1
+    carry = b""
+    with path.open("rb") as handle:
+        while True:
+            data = handle.read(STREAM_BLOCK_BYTES)
+            text = carry + data
+            if not data:
+                cut = len(text)  # the last line (complete: checked above)
+            else:
+                cut = text.rfind(b"\n") + 1
+                if cut == 0:  # a line longer than a block
+                    carry = text
+                    continue
+            block, carry = text[:cut], text[cut:]
+            if block:
+                fast = _read_candump_vectorised(block, str(path))
+                lines = list(io.TextIOWrapper(io.BytesIO(block), encoding="ascii",
+                                              errors="replace"))
+                if fast is not None and (interface is None or fast.interfaces == (interface,)):
+                    yield fast
+                else:
+                    yield _parse_candump_lines(lines, path, interface, lineno,
+                                               warn_interfaces=False)
+                lineno += len(lines)
+            if not data:
+                return
+
+
+class _Windows:
+    """Per-window frames and bits (total and by message class) of one window
+    length, accumulated block by block, sparse: the windows with frames."""
+
+    def __init__(self, width_s: float) -> None:
+        self.width_s = width_s
+        self.index: list[np.ndarray] = []
+        self.frames: list[np.ndarray] = []
+        self.bits: list[np.ndarray] = []
+        self.cell_frames: list[np.ndarray] = []
+        self.cell_bits: list[np.ndarray] = []
+
+    def add(self, ts: np.ndarray, bits: np.ndarray, class_index: np.ndarray,
+            origin: float) -> None:
+        index = np.floor((ts - origin + BOUNDARY_EPS_S) / self.width_s).astype(np.int64)
+        occupied, rel = np.unique(index, return_inverse=True)
+        count, classes = occupied.size, len(MESSAGE_CLASSES)
+        self.index.append(occupied)
+        self.frames.append(np.bincount(rel, minlength=count).astype(np.int64))
+        self.bits.append(np.bincount(rel, weights=bits, minlength=count).astype(np.int64))
+        cell = rel * classes + class_index
+        self.cell_frames.append(np.bincount(cell, minlength=count * classes).reshape(
+            count, classes).astype(np.int64))
+        self.cell_bits.append(np.bincount(cell, weights=bits, minlength=count * classes).reshape(
+            count, classes).astype(np.int64))
+
+    def totals(self) -> tuple[np.ndarray, ...]:
+        """(occupied windows, frames, bits, class frames (k, C), class bits (k, C))."""
+        if not self.index:
+            classes = len(MESSAGE_CLASSES)
+            return (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), np.zeros((0, classes), dtype=np.int64),
+                    np.zeros((0, classes), dtype=np.int64))
+        index = np.concatenate(self.index)
+        occupied, rel = np.unique(index, return_inverse=True)
+
+        def summed(parts: list[np.ndarray]) -> np.ndarray:
+            values = np.concatenate(parts)
+            out = np.zeros((occupied.size,) + values.shape[1:], dtype=np.int64)
+            np.add.at(out, rel, values)
+            return out
+
+        return (occupied, summed(self.frames), summed(self.bits), summed(self.cell_frames),
+                summed(self.cell_bits))
+
+
+def analyse_streamed(path: str | Path, bitrate: float, mode: str = "exact",
+                     duration_s: float | None = None, windows: tuple[float, ...] = (0.1, 1.0),
+                     classify: Classifier | None = None, origin_s: float | None = None,
+                     interface: str | None = None,
+                     sample_ids: Iterable[int] = (), sample_count: int = 200) -> Analysis:
+    """:func:`analyse` of the log at ``path`` (``load_frames(path, interface=...)``)
+    in one pass of its blocks (:func:`iter_frame_blocks`), in memory bounded
+    by the windows with frames, the distinct IDs and the command frames: the
+    same Analysis, number for number (the sums are of integers), except that
+    ``event_times`` holds the classes of :data:`EVENT_CLASSES` only.
+    ``sample_ids``: standard IDs whose first ``sample_count`` frames are kept
+    in ``analysis.sample_frames`` (a FrameTable: e.g. the heartbeats the
+    report reads the trigger mode from). A log whose first block does not hold
+    its earliest frame (a clock glitch) is read twice: the windows start at the
+    earliest frame."""
+    if not (bitrate > 0 and math.isfinite(bitrate)):
+        raise ValueError(f"bitrate must be a positive number of bit/s, got {bitrate!r}")
+    if mode not in FRAME_LENGTH_MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose one of "
+                         f"{', '.join(FRAME_LENGTH_MODES)}")
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration must be positive seconds, got {duration_s!r}")
+    origin = origin_s
+    while True:
+        result = _analyse_pass(Path(path), bitrate, mode, duration_s, windows, classify,
+                               origin, origin_s is None, interface, set(sample_ids),
+                               sample_count)
+        if isinstance(result, Analysis):
+            return result
+        origin = result  # the earliest frame came later in the log: again from it
+
+
+def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | None,
+                  windows: tuple[float, ...], classify: Classifier | None,
+                  origin: float | None, origin_is_first: bool, interface: str | None,
+                  sample_ids: set[int], sample_count: int) -> Analysis | float:
+    classifier = classify if isinstance(classify, CachedClassifier) else CachedClassifier(classify)
+    codec = _codec_for_authentication() if classify is None else None
+    n = 0
+    total_bits = 0
+    error_frames = 0
+    first = last = None
+    interfaces: set = set()
+    id_frames: dict[int, int] = {}
+    id_bits: dict[int, int] = {}
+    id_class: dict[int, int] = {}
+    class_frames = np.zeros(len(MESSAGE_CLASSES), dtype=np.int64)
+    class_bits = np.zeros(len(MESSAGE_CLASSES), dtype=np.int64)
+    events: dict[str, list[np.ndarray]] = {name: [] for name in EVENT_CLASSES}
+    series = {float(w): _Windows(float(w)) for w in windows}
+    auth_parts: list[dict[str, Any]] = []
+    samples: list[FrameTable] = []
+    sampled = 0
+    source = str(path)
+    for table in iter_frame_blocks(path, interface):
+        source = table.source or source
+        interfaces.update(table.interfaces)
+        error_frames += table.error_frames
+        m = len(table)
+        if m == 0:
+            continue
+        ts = table.timestamp
+        block_first, block_last = float(ts.min()), float(ts.max())
+        if origin is None:
+            origin = block_first
+        if origin_is_first and block_first < origin:
+            return block_first  # the windows start at the earliest frame: read again
+        first = block_first if first is None else min(first, block_first)
+        last = block_last if last is None else max(last, block_last)
+        n += m
+        bits = frame_lengths_array(table.arbitration_id, table.is_extended, table.is_remote,
+                                   table.dlc, table.data, mode)
+        total_bits += int(bits.sum())
+        codes = table.arbitration_id | (table.is_extended.astype(np.int64) << 32)
+        unique_codes, id_index = np.unique(codes, return_inverse=True)
+        frames_k = np.bincount(id_index, minlength=unique_codes.size)
+        bits_k = np.bincount(id_index, weights=bits, minlength=unique_codes.size).astype(np.int64)
+        classes_k = np.empty(unique_codes.size, dtype=np.int64)
+        for k, code in enumerate(unique_codes.tolist()):
+            if code not in id_class:
+                id_class[code] = MESSAGE_CLASSES.index(
+                    classifier(code & 0xFFFFFFFF, bool(code >> 32)))
+            classes_k[k] = id_class[code]
+            id_frames[code] = id_frames.get(code, 0) + int(frames_k[k])
+            id_bits[code] = id_bits.get(code, 0) + int(bits_k[k])
+        class_index = classes_k[id_index]
+        class_frames += np.bincount(class_index, minlength=len(MESSAGE_CLASSES)).astype(np.int64)
+        class_bits += np.bincount(class_index, weights=bits,
+                                  minlength=len(MESSAGE_CLASSES)).astype(np.int64)
+        for name in EVENT_CLASSES:
+            events[name].append(ts[class_index == MESSAGE_CLASSES.index(name)])
+        for w in series.values():
+            w.add(ts, bits, class_index, origin)
+        if codec is not None:
+            from .secoc_cost import authentication_cost
+
+            part = authentication_cost(table, bits, mode, codec=codec)
+            if part is not None:
+                auth_parts.append(part)
+        if sample_ids and sampled < sample_count:
+            chosen = np.flatnonzero(np.isin(table.arbitration_id, list(sample_ids))
+                                    & ~table.is_extended)[:sample_count - sampled]
+            if chosen.size:
+                samples.append(_rows(table, chosen))
+                sampled += chosen.size
+    if len(interfaces) > 1:
+        warn_several_interfaces(source, tuple(sorted(str(c) for c in interfaces)))
+    if duration_s is None:
+        duration = (last - first) if n else 0.0
+        duration_source = "timestamps"
+    else:
+        duration = float(duration_s)
+        duration_source = "explicit"
+    if duration <= 0:
+        logger.warning("log duration is 0 s (fewer than two distinct timestamps): mean loads "
+                       "are undefined; pass an explicit duration")
+    by_id: dict[str, dict[str, Any]] = {}
+    for code in sorted(id_frames):
+        arb, ext = code & 0xFFFFFFFF, bool(code >> 32)
+        by_id[id_key(arb, ext)] = {"frames": id_frames[code], "bits": id_bits[code],
+                                   "load": None, "class": MESSAGE_CLASSES[id_class[code]]}
+    window_series, jumps = _listed_windows(series, windows, origin if n else 0.0, n)
+    analysis = Analysis(bitrate=bitrate, mode=mode, duration_s=duration,
+                        duration_source=duration_source, first_s=first, last_s=last, frames=n,
+                        bits=total_bits, error_frames=error_frames, by_id=by_id, by_class={},
+                        windows=window_series, event_times={}, source=source)
+    jumps.sort(key=lambda j: j["from_s"] - j["to_s"])  # the longest first
+    analysis.timestamp_jump_count = len(jumps)
+    analysis.timestamp_jumps = jumps[:MAX_JUMPS_LISTED]
+    if jumps:
+        worst = max(jumps, key=lambda j: j["to_s"] - j["from_s"])
+        logger.warning("%s: the timestamps jump %d time(s), the longest from %.6g s to %.6g s "
+                       "without a frame (a clock glitch?): those windows are not listed, the "
+                       "duration from the timestamps includes the jump (give --duration for "
+                       "the mean load)", source or "log", len(jumps), worst["from_s"],
+                       worst["to_s"])
+    for entry in by_id.values():
+        entry["load"] = analysis.load(entry["bits"])
+    for c, name in enumerate(MESSAGE_CLASSES):
+        bits_c = int(class_bits[c])
+        if name in events:
+            parts = events[name]
+            analysis.event_times[name] = np.sort(np.concatenate(parts)) if parts else \
+                np.zeros(0)
+        analysis.by_class[name] = {
+            "frames": int(class_frames[c]), "bits": bits_c, "load": analysis.load(bits_c),
+            "share_of_traffic": (bits_c / total_bits) if total_bits else None,
+            "peak_load": {_wkey(w): analysis.peak_load(w, name) for w in window_series},
+        }
+    if classify is None:
+        from .secoc_cost import merge_authentication
+
+        analysis.authentication = merge_authentication(auth_parts, codec)
+    analysis.sample_frames = _concatenate_tables(samples, source)
+    return analysis
+
+
+def _listed_windows(series: dict[float, _Windows], windows: tuple[float, ...], origin: float,
+                    n: int) -> tuple[dict[float, WindowSeries], list[dict[str, float]]]:
+    """The windows :func:`analyse` lists (those with frames and the silences
+    between them it fills, within its budget) from the sparse totals."""
+    out: dict[float, WindowSeries] = {}
+    jumps: list[dict[str, float]] = []
+    for w in windows:
+        occupied, frames, bits, cell_frames, cell_bits = series[float(w)].totals()
+        if n:
+            gaps = np.diff(occupied) - 1
+            candidates = np.nonzero((gaps > 0) & (gaps <= MAX_GAP_WINDOWS))[0]
+            order = candidates[np.argsort(gaps[candidates], kind="stable")]
+            within = np.cumsum(gaps[order]) <= MAX_FILLED_PER_FRAME * n + MAX_GAP_WINDOWS
+            fill = np.sort(order[within])
+            unfilled = np.ones(gaps.size, dtype=bool)
+            unfilled[fill] = False
+            unfilled &= gaps > 0
+            if fill.size:
+                listed = np.union1d(occupied, np.concatenate(
+                    [np.arange(occupied[i] + 1, occupied[i + 1]) for i in fill.tolist()]))
+            else:
+                listed = occupied
+            if w == windows[0]:
+                for i in np.nonzero(unfilled)[0].tolist():
+                    jumps.append({"from_s": float(origin + (occupied[i] + 1) * w),
+                                  "to_s": float(origin + occupied[i + 1] * w),
+                                  "windows_not_listed": int(gaps[i])})
+            starts = origin + listed * w
+        else:
+            listed = np.zeros(0, dtype=np.int64)
+            starts = np.zeros(0)
+        place = np.searchsorted(listed, occupied)
+        count = listed.size
+
+        def spread(values: np.ndarray) -> np.ndarray:
+            full = np.zeros((count,) + values.shape[1:], dtype=np.int64)
+            full[place] = values
+            return full
+
+        frames_w, bits_w = spread(frames), spread(bits)
+        cells_f, cells_b = spread(cell_frames), spread(cell_bits)
+        out[float(w)] = WindowSeries(
+            float(w), starts, frames_w, bits_w,
+            {name: cells_f[:, c].copy() for c, name in enumerate(MESSAGE_CLASSES)},
+            {name: cells_b[:, c].copy() for c, name in enumerate(MESSAGE_CLASSES)})
+    return out, jumps
+
+
+def _rows(table: FrameTable, rows: np.ndarray) -> FrameTable:
+    return FrameTable(table.timestamp[rows], table.arbitration_id[rows], table.is_extended[rows],
+                      table.is_remote[rows], table.dlc[rows], table.data[rows],
+                      source=table.source, interfaces=table.interfaces)
+
+
+def _concatenate_tables(tables: list[FrameTable], source: str) -> FrameTable:
+    if not tables:
+        return FrameTable(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool),
+                          np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64),
+                          np.zeros((0, 8), dtype=np.uint8), source=source)
+    return FrameTable(*(np.concatenate([getattr(t, name) for t in tables]) for name in (
+        "timestamp", "arbitration_id", "is_extended", "is_remote", "dlc", "data")),
+        source=source)
+
+
+def _codec_for_authentication() -> Any:
+    """The project's matrix for the SecOC cost (None: not available, said once)."""
+    try:
+        from hil.common.codec import Codec
+
+        return Codec()
+    except Exception as exc:  # noqa: BLE001 - a report without this section, not no report
+        logger.warning("no authentication cost: CAN matrix not available (%s)", exc)
+        return None

@@ -25,7 +25,8 @@ import numpy as np
 
 from .classes import MESSAGE_CLASSES, other
 from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
-                      analyse, compare, load_frames)
+                      analyse, analyse_streamed, compare, load_frames)
+from hil.common.decimate import m4
 from hil.common.errors import InputError
 from hil.common.transmissions import plot_inter_event as plot_transmissions
 from hil.common.transmissions import read_transmissions
@@ -120,20 +121,21 @@ def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Pat
         short = analysis.windows.get(0.1)
         longw = analysis.windows.get(1.0)
         if short is not None and short.start_s.size:
-            ax_total.plot(short.start_s - t0 + 0.05, 100 * short.load(analysis.bitrate),
+            # a long run's windows as the figure shows them (every extreme kept)
+            ax_total.plot(*m4(short.start_s - t0 + 0.05, 100 * short.load(analysis.bitrate)),
                           color=color, lw=0.6, alpha=0.6, label=f"{label}, 100 ms windows")
             cmd = (short.class_bits["traction"] + short.class_bits["steering"]) / (
                 analysis.bitrate * 0.1)
-            ax_cmd.plot(short.start_s - t0 + 0.05, 100 * cmd, color=color, lw=0.8,
+            ax_cmd.plot(*m4(short.start_s - t0 + 0.05, 100 * cmd), color=color, lw=0.8,
                         label=f"{label}, T + δ, 100 ms windows")
         if longw is not None and longw.start_s.size:
             # the log ends inside the last 1 s window: not drawn (it would look like a drop)
             full = longw.start_s + 1.0 <= (analysis.last_s or 0.0) + 1e-9
             starts, loads = longw.start_s[full], 100 * longw.load(analysis.bitrate)[full]
             if starts.size:
-                ax_total.step(np.append(starts - t0, starts[-1] - t0 + 1.0),
-                              np.append(loads, loads[-1]), where="post", color=color, lw=2.0,
-                              label=f"{label}, 1 s windows")
+                ax_total.step(*m4(np.append(starts - t0, starts[-1] - t0 + 1.0),
+                                  np.append(loads, loads[-1])), where="post", color=color,
+                              lw=2.0, label=f"{label}, 1 s windows")
     ax_total.set_ylabel("bus load [% of bitrate]")
     ax_total.set_title(f"bus load over time ({runs[0][1].mode} frame lengths, "
                        f"{runs[0][1].bitrate / 1000:g} kbit/s)")
@@ -411,16 +413,18 @@ def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path 
 
     ``labels=None``: each run is labelled by the trigger mode its controller
     heartbeats carry ("event" / "periodic"), else "run" / "baseline"."""
-    tables = [load_frames(find_bus_log(run_dir))]
-    if compare_dir is not None:
-        tables.append(load_frames(find_bus_log(compare_dir)))
+    logs = [find_bus_log(run_dir)] + ([find_bus_log(compare_dir)] if compare_dir is not None
+                                      else [])
+    # each log in one streamed pass (its memory bounded by its windows and command frames)
+    analyses = [analyse_streamed(log, bitrate, mode=mode, sample_ids=_heartbeat_ids())
+                for log in logs]
     if labels is None:
         labels = []
-        for table, fallback in zip(tables, ("run", "baseline")):
-            label = detect_trigger_mode(table) or fallback
+        for analysis, fallback in zip(analyses, ("run", "baseline")):
+            label = detect_trigger_mode(analysis.sample_frames) or fallback
             labels.append(label if label not in labels else f"{label} ({fallback})")
-    analyses = [analyse(table, bitrate, mode=mode).with_run(*run_transmissions(folder))
-                for table, folder in zip(tables, [run_dir, compare_dir])]
+    analyses = [analysis.with_run(*run_transmissions(folder))
+                for analysis, folder in zip(analyses, [run_dir, compare_dir])]
     # the run folder's one inter-event figure (hil.runner.finalize draws the run's own;
     # with a baseline it is drawn again, both runs on it)
     figure = Path(run_dir) / RUN_INTEREVENT
@@ -446,6 +450,16 @@ def run_transmissions(run_dir: str | Path | None) -> tuple[Any, float | None]:
     return read_transmissions(run_dir), duration
 
 
+def _heartbeat_ids() -> tuple[int, ...]:
+    """The controller heartbeat's ID (the frames :func:`detect_trigger_mode` reads)."""
+    try:
+        from hil.common.codec import Codec
+
+        return (Codec().frame_id("ControllerHeartbeat"),)
+    except Exception:  # noqa: BLE001 - no codec / DBC: no label from the bus
+        return ()
+
+
 def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple[str, Path]],
                          names: dict[int, str] | None = None, title: str = "the car") -> Path:
     """What a chain's car buses carry (``car_busload.md`` and ``.json`` in
@@ -460,7 +474,7 @@ def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple
              "The car's ECUs need these frames at a fixed cadence whatever the link's "
              "triggers do: the saving of event triggering is on the link (busload.md).", ""]
     for label, path in logs:
-        analysis = analyse(load_frames(path), bitrate, mode="exact", classify=other)
+        analysis = analyse_streamed(path, bitrate, mode="exact", classify=other)
         duration = analysis.duration_s
         ids = []
         for key, entry in sorted(analysis.by_id.items()):
@@ -571,12 +585,12 @@ def _load_compared_run(run_dir: Path, bitrate: float, mode: str,
     except FileNotFoundError as exc:
         raise RunFolderError(str(exc)) from None
     try:
-        table = load_frames(log)
-        analysis = analyse(table, bitrate, mode=mode, duration_s=duration_s)
+        analysis = analyse_streamed(log, bitrate, mode=mode, duration_s=duration_s,
+                                    sample_ids=_heartbeat_ids())
     except (LogFileError, FrameLengthError, OSError, ValueError) as exc:
         text = str(exc)
         raise RunFolderError(text if text.startswith(str(log)) else f"{log}: {text}") from None
-    on_bus = detect_trigger_mode(table)
+    on_bus = detect_trigger_mode(analysis.sample_frames)
     if on_bus is not None and on_bus != info["trigger_mode"]:
         # run.json and the bus log are of different runs (copied together by hand?)
         raise RunFolderError(f"{run_dir}: run.json says trigger mode {info['trigger_mode']!r}, "

@@ -19,17 +19,21 @@ from hil.common.framelen import frame_lengths_array
 logger = logging.getLogger(__name__)
 
 
-def authentication_cost(table: Any, bits: np.ndarray, mode: str) -> dict[str, Any] | None:
+def authentication_cost(table: Any, bits: np.ndarray, mode: str,
+                        codec: Any = None) -> dict[str, Any] | None:
     """Per message and in total: frames, bits, bits without SecOC, SecOC bits;
-    None when the log has no frame of the link's SecOC messages."""
-    try:
-        from hil.common.codec import Codec
-        from hil.common.e2e import compute_crc
+    None when the log has no frame of the link's SecOC messages. ``codec``: the
+    project's matrix if already at hand."""
+    from hil.common.e2e import compute_crc
 
-        codec = Codec()
-    except Exception as exc:  # noqa: BLE001 - a report without this section, not no report
-        logger.warning("no authentication cost: CAN matrix not available (%s)", exc)
-        return None
+    if codec is None:
+        try:
+            from hil.common.codec import Codec
+
+            codec = Codec()
+        except Exception as exc:  # noqa: BLE001 - a report without this section, not none
+            logger.warning("no authentication cost: CAN matrix not available (%s)", exc)
+            return None
     standard = ~table.is_extended & ~table.is_remote
     rows: dict[str, dict[str, Any]] = {}
     total_bits = total_without = total_frames = 0
@@ -66,3 +70,22 @@ def authentication_cost(table: Any, bits: np.ndarray, mode: str) -> dict[str, An
     return {"by_message": rows, "total": {"frames": total_frames, "bits": total_bits,
                                           "bits_without_secoc": total_without,
                                           "secoc_bits": total_bits - total_without}}
+
+
+def merge_authentication(parts: list[dict[str, Any]], codec: Any) -> dict[str, Any] | None:
+    """The :func:`authentication_cost` of a whole log from those of its blocks
+    (sums of integers; the messages in the matrix's order, as one call gives)."""
+    if codec is None or not parts:
+        return None
+    rows: dict[str, dict[str, Any]] = {}
+    for name in codec.message_names:
+        entries = [p["by_message"][name] for p in parts if name in p["by_message"]]
+        if not entries:
+            continue
+        row = dict(entries[0])
+        for key in ("frames", "bits", "bits_without_secoc", "secoc_bits"):
+            row[key] = sum(e[key] for e in entries)
+        rows[name] = row
+    total = {key: sum(p["total"][key] for p in parts)
+             for key in ("frames", "bits", "bits_without_secoc", "secoc_bits")}
+    return {"by_message": rows, "total": total}
