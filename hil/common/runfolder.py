@@ -54,7 +54,7 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Iterator, Protocol
 
 import numpy as np
 
@@ -254,17 +254,68 @@ class CsvAppliedRecord:
         self._stream.close()
 
 
+def count_lines(path: Path) -> int:
+    """Lines of a text file (a last line without its newline counts), by a pass
+    over its bytes."""
+    lines = 0
+    last = b"\n"
+    with open(path, "rb") as raw:
+        for block in iter(lambda: raw.read(1 << 20), b""):
+            lines += block.count(b"\n")
+            last = block[-1:]
+    return lines + (last != b"\n")
+
+
+CHUNK_ROWS = 4096  # rows of a CSV parsed at a time by iter_csv_chunks
+
+
+def iter_csv_chunks(path: Path, rows: int = CHUNK_ROWS
+                    ) -> tuple[list[str], Iterator[np.ndarray]]:
+    """(header, chunks) of a numeric CSV: ``chunks`` yields (k, columns) float64
+    arrays of at most ``rows`` rows, in order, parsed as :func:`load_samples`
+    parses (``float`` of each cell: the same numbers); a row of another width,
+    or a cell that is not a number, raises ValueError naming the line."""
+    handle = open(path, newline="")
+    reader = csv.reader(handle)
+    try:
+        header = next(reader)
+    except StopIteration:
+        handle.close()
+        raise ValueError(f"{path}: empty (no header)") from None
+
+    def chunks():
+        width = len(header)
+        block = np.empty((rows, width), dtype=float)
+        count = 0
+        try:
+            for row in reader:
+                if len(row) != width:
+                    raise ValueError(f"{path}:{reader.line_num}: {len(row)} values, the header "
+                                     f"has {width}")
+                block[count] = [float(value) for value in row]
+                count += 1
+                if count == rows:
+                    yield block
+                    block = np.empty((rows, width), dtype=float)
+                    count = 0
+            if count:
+                yield block[:count]
+        finally:
+            handle.close()
+
+    return header, chunks()
+
+
 def load_samples(run_dir: Path, name: str = SAMPLES) -> dict[str, np.ndarray]:
     """samples.csv (or another numeric CSV of the folder) as name -> float array.
 
     Read straight into one float64 array sized by a first pass over the file's
     newlines: 8 bytes a value and no copy, not the ~40 bytes of a list of
-    Python floats (a 600 s run's samples.csv was +130 MB as lists)."""
+    Python floats (a 600 s run's samples.csv was +130 MB as lists). What reads a
+    whole run after it (finalize, the figures) streams it instead
+    (:func:`iter_csv_chunks`, :mod:`hil.runner.runscan`)."""
     path = run_dir / name
-    lines = 0
-    with open(path, "rb") as raw:
-        for block in iter(lambda: raw.read(1 << 20), b""):
-            lines += block.count(b"\n")
+    lines = count_lines(path)
     with open(path, newline="") as handle:
         reader = csv.reader(handle)
         header = next(reader)
@@ -369,35 +420,59 @@ def load_reference_table(path: Path) -> dict[str, np.ndarray]:
     :data:`REFERENCE_COLUMNS` of 3, 5 or 7 columns, or the same names short
     (``t,x,y[,vx,vy[,ax,ay]]``). ValueError, naming the file and line, for a
     wrong header, a short or non-numeric row, NaN/inf, fewer than 2 rows or a
-    time that does not increase."""
-    with open(path, newline="") as handle:
-        rows = list(csv.reader(handle))
-    if not rows:
-        raise ValueError(f"{path}: empty (expected a header t_s,x_m,y_m[,vx_mps,vy_mps])")
-    header = [cell.strip().lower() for cell in rows[0]]
-    width = len(header)
-    if width not in (3, 5, 7) or header not in (list(REFERENCE_COLUMNS[:width]),
-                                                list(_SHORT_REFERENCE_COLUMNS[:width])):
-        raise ValueError(f"{path}:1: header must be t_s,x_m,y_m[,vx_mps,vy_mps[,ax_mps2,"
-                         f"ay_mps2]] (or t,x,y[,vx,vy[,ax,ay]]), got {','.join(rows[0])!r}")
-    values = []
-    for lineno, row in enumerate(rows[1:], start=2):
-        if not row:
-            continue
-        if len(row) != width:
-            raise ValueError(f"{path}:{lineno}: expected {width} columns, got {len(row)}")
-        try:
-            numbers = [float(cell) for cell in row]
-        except ValueError:
-            raise ValueError(f"{path}:{lineno}: non-numeric value in {row!r}") from None
-        if not all(math.isfinite(v) for v in numbers):
-            raise ValueError(f"{path}:{lineno}: NaN or infinite value in {row!r}")
-        values.append(numbers)
-    if len(values) < 2:
-        raise ValueError(f"{path}: need at least 2 rows, got {len(values)}")
-    data = np.array(values, dtype=float)
-    bad = np.flatnonzero(np.diff(data[:, 0]) <= 0.0)
-    if bad.size:
-        raise ValueError(f"{path}:{bad[0] + 3}: t must increase ({data[bad[0] + 1, 0]} after "
-                         f"{data[bad[0], 0]})")
+    time that does not increase (:func:`iter_reference_rows`)."""
+    blocks = list(iter_reference_rows(path))
+    data = np.concatenate(blocks)
+    width = data.shape[1]
     return {name: data[:, i] for i, name in enumerate(REFERENCE_COLUMNS[:width])}
+
+
+def iter_reference_rows(path: Path, rows: int = CHUNK_ROWS) -> Iterator[np.ndarray]:
+    """The rows of a reference CSV (:func:`load_reference_table`) as (k, width)
+    float arrays of at most ``rows`` rows, checked as they are read; what can
+    only be said at the end (fewer than 2 rows, the first time that does not
+    increase: reported after the rows' own errors, as one reads the whole
+    file) is raised after the last block. A streamed reader (the re-timed
+    reference beside a long run's samples) reads it in one pass this way."""
+    with open(path, newline="") as handle:
+        reader = csv.reader(handle)
+        header_row = next(reader, None)
+        if header_row is None:
+            raise ValueError(f"{path}: empty (expected a header t_s,x_m,y_m[,vx_mps,vy_mps])")
+        header = [cell.strip().lower() for cell in header_row]
+        width = len(header)
+        if width not in (3, 5, 7) or header not in (list(REFERENCE_COLUMNS[:width]),
+                                                    list(_SHORT_REFERENCE_COLUMNS[:width])):
+            raise ValueError(f"{path}:1: header must be t_s,x_m,y_m[,vx_mps,vy_mps[,ax_mps2,"
+                             f"ay_mps2]] (or t,x,y[,vx,vy[,ax,ay]]), got {','.join(header_row)!r}")
+        block: list[list[float]] = []
+        count = 0
+        last_t: Any = None
+        first_bad: tuple[int, Any, Any] | None = None  # (data row index, t, previous t)
+        for lineno, row in enumerate(reader, start=2):
+            if not row:
+                continue
+            if len(row) != width:
+                raise ValueError(f"{path}:{lineno}: expected {width} columns, got {len(row)}")
+            try:
+                numbers = [float(cell) for cell in row]
+            except ValueError:
+                raise ValueError(f"{path}:{lineno}: non-numeric value in {row!r}") from None
+            if not all(math.isfinite(v) for v in numbers):
+                raise ValueError(f"{path}:{lineno}: NaN or infinite value in {row!r}")
+            if first_bad is None and last_t is not None and not numbers[0] - last_t > 0.0:
+                first_bad = (count, np.float64(numbers[0]), np.float64(last_t))
+            last_t = numbers[0]
+            block.append(numbers)
+            count += 1
+            if len(block) == rows:
+                if first_bad is None:
+                    yield np.array(block, dtype=float)
+                block = []
+        if count < 2:
+            raise ValueError(f"{path}: need at least 2 rows, got {count}")
+        if first_bad is not None:
+            index, t, before = first_bad
+            raise ValueError(f"{path}:{index + 2}: t must increase ({t} after {before})")
+        if block:
+            yield np.array(block, dtype=float)

@@ -32,10 +32,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from hil.common.runfolder import (CAR_COMMANDS, CAR_SUMMARY, RUN_INFO, TRUTH, load_car_commands,
-                                  load_samples)
+from hil.common.runfolder import CAR_COMMANDS, CAR_SUMMARY, RUN_INFO
 from hil.simulation.metrics import (DIVERGENCE_BOUND_M, divergence_verdict, path_frame_errors,
-                                    reference_samples, tracking_errors)
+                                    tracking_errors)
 
 logger = logging.getLogger(__name__)
 
@@ -47,42 +46,46 @@ REFERENCE_COLUMNS = ("x_d_m", "y_d_m", "vx_d_mps", "vy_d_mps", "ax_d_mps2", "ay_
 
 @dataclass
 class RunTrack:
-    """What one run folder says about where the vehicle went."""
+    """What one run folder says about where the vehicle went, as the figures
+    draw it (:func:`hil.runner.runscan.figure_track`: each curve through every
+    extreme of its pixel columns, paths bounded by the area they cover).
+
+    ``lines``: (t, values) by curve: ``cross``, ``along``, ``heading``, ``le``
+    (path-frame errors and L_e of the state against the scenario's reference;
+    ``r_...`` against the re-timed one), ``traction_n``, ``steering_rad`` (held),
+    ``traction_law_n``, ``steering_law_rad``, ``truth.traction_applied_n``,
+    ``truth.steering_applied_rad`` (a chain run); ``samples``: the evenly
+    spaced values of each curve (axis quantiles); ``paths``: (x, y) of
+    ``reference``, ``retimed``, ``state`` (the truth of a chain run) and
+    ``estimate`` (what the controller saw)."""
 
     label: str
-    t_s: np.ndarray
-    state: dict[str, np.ndarray]  # x_m, y_m, psi_rad: the truth of a chain run, else samples
-    estimate: dict[str, np.ndarray]  # the state the controller saw
-    reference: np.ndarray  # (n, 6) the scenario's, at t_s
-    retimed: np.ndarray | None  # (n, 6) the re-timed one, if the run has it
+    lines: dict[str, tuple[np.ndarray, np.ndarray]]
     samples: dict[str, np.ndarray]
-    truth: dict[str, np.ndarray] | None
+    paths: dict[str, tuple[np.ndarray, np.ndarray]]
+    start: tuple[float, float] | None
+    count: int  # the run's samples
+    chain: bool = False  # truth.csv: the state is the car's ground truth
+    retimed: bool = False  # the errors against a re-timed reference too
 
-    def errors(self, retimed: bool = False) -> tuple[np.ndarray, ...]:
-        """(e_s, e_n, e_ψ, L_e) of the state against the (re-timed) reference."""
-        ref = self.retimed if retimed else self.reference
-        s = self.state
-        along, cross, heading = path_frame_errors(s["x_m"], s["y_m"], s["psi_rad"], *ref.T)
-        le = tracking_errors(s["x_m"], s["y_m"], s["psi_rad"], ref[:, 0], ref[:, 1])[0]
-        return along, cross, heading, le
+    def errors(self, retimed: bool = False) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        """((t, e_s), (t, e_n), (t, e_ψ), (t, L_e)) against the (re-timed) reference."""
+        prefix = "r_" if retimed else ""
+        return tuple(self.lines[prefix + name] for name in ("along", "cross", "heading", "le"))
 
 
 def load_track(run_dir: Path, retimed: Any = None, label: str | None = None) -> RunTrack:
-    """The run folder's samples (and truth); ``retimed`` a re-timed reference
-    (callable or table, :func:`hil.simulation.metrics.reference_samples`)."""
-    samples = load_samples(run_dir)
-    truth = load_samples(run_dir, TRUTH) if (run_dir / TRUTH).exists() else None
-    t = samples["t_s"]
-    estimate = {k: samples[k] for k in ("x_m", "y_m", "psi_rad")}
-    state = estimate if truth is None else {k: truth[k] for k in ("x_m", "y_m", "psi_rad")}
-    reference = np.column_stack([samples[k] for k in REFERENCE_COLUMNS])
+    """The run folder's curves, in one streamed pass
+    (:func:`hil.runner.runscan.scan_run`: memory bounded whatever the run's
+    length); ``retimed`` a re-timed reference (callable, table or CSV path)."""
+    from hil.runner.runscan import figure_track, scan_run
+
     if label is None:
         try:
             label = json.loads((run_dir / RUN_INFO).read_text()).get("controller", run_dir.name)
         except (OSError, ValueError):
             label = run_dir.name
-    return RunTrack(label, t, state, estimate, reference,
-                    None if retimed is None else reference_samples(t, retimed), samples, truth)
+    return figure_track(scan_run(run_dir, retimed, indices=False), label)
 
 
 def _pyplot():
@@ -103,16 +106,15 @@ def _save(plt, fig, path: Path) -> Path:
 def plot_car_path(track: RunTrack, path: Path, title: str = "") -> Path:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.0, 6.0), constrained_layout=True)
-    ax.plot(track.reference[:, 0], track.reference[:, 1], "k--", lw=1.4,
-            label="reference (scenario)")
-    if track.retimed is not None:
-        ax.plot(track.retimed[:, 0], track.retimed[:, 1], color="tab:orange", ls=":", lw=1.6,
+    ax.plot(*track.paths["reference"], "k--", lw=1.4, label="reference (scenario)")
+    if "retimed" in track.paths:
+        ax.plot(*track.paths["retimed"], color="tab:orange", ls=":", lw=1.6,
                 label="reference (re-timed)")
-    ax.plot(track.state["x_m"], track.state["y_m"], color="tab:blue", lw=1.3,
-            label="car (ground truth)")
-    ax.plot(track.estimate["x_m"], track.estimate["y_m"], color="tab:green", lw=0.9, alpha=0.8,
-            label="estimate (what the controller saw)")
-    ax.plot(track.state["x_m"][0], track.state["y_m"][0], "o", color="tab:blue", ms=4)
+    ax.plot(*track.paths["state"], color="tab:blue", lw=1.3, label="car (ground truth)")
+    ax.plot(*track.paths.get("estimate", track.paths["state"]), color="tab:green", lw=0.9,
+            alpha=0.8, label="estimate (what the controller saw)")
+    if track.start is not None:
+        ax.plot(*track.start, "o", color="tab:blue", ms=4)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"Car path{title}")
@@ -122,45 +124,53 @@ def plot_car_path(track: RunTrack, path: Path, title: str = "") -> Path:
     return _save(plt, fig, path)
 
 
-def plot_car_commands(track: RunTrack, commands: dict[str, np.ndarray] | None, mass_kg: float,
+def plot_car_commands(track: RunTrack, commands: dict[str, Any] | None, mass_kg: float,
                       path: Path, title: str = "") -> Path:
     """T/m and δ: law, link (held), port (sent), car (applied); left over the
     whole range, right in the range the car got (the port's and the car's
     values), where the law's and the link's excursions leave the axis. The
-    frames the port changed (its clamps) are the ticks along the bottom."""
+    frames the port changed (its clamps) are the ticks along the bottom.
+    ``commands``: :func:`hil.runner.runscan.scan_car_commands` (its curves,
+    tick instants and exact counts)."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(13.0, 7.5), sharex=True, constrained_layout=True)
-    s, t = track.samples, track.t_s
+    lines = track.lines
     for row, (law, held, sent_key, applied_key, clamp_key, frame_key, scale) in enumerate((
-            ("traction_law_n", "traction_n", "accel_sent_mps2", "traction_applied_n",
+            ("traction_law_n", "traction_n", "accel_sent_mps2", "truth.traction_applied_n",
              "accel_clamped", "accel_frame", 1.0 / mass_kg),
-            ("steering_law_rad", "steering_rad", "steering_sent_rad", "steering_applied_rad",
-             "steering_clamped", "steering_frame", 1.0))):
+            ("steering_law_rad", "steering_rad", "steering_sent_rad",
+             "truth.steering_applied_rad", "steering_clamped", "steering_frame", 1.0))):
         car_values = []
         for col in (0, 1):
             ax = axes[row, col]
-            ax.step(t, s[law] * scale, where="post", color="0.55", lw=0.8, label="law asked")
-            ax.step(t, s[held] * scale, where="post", color="tab:red", lw=1.0,
+            if law in lines:
+                t, values = lines[law]
+                ax.step(t, values * scale, where="post", color="0.55", lw=0.8,
+                        label="law asked")
+            t, values = lines[held]
+            ax.step(t, values * scale, where="post", color="tab:red", lw=1.0,
                     label="link (held by the gateway)")
-            if commands is not None:
-                ct, values = commands["t_s"], commands[sent_key]
+            if commands is not None and sent_key in commands["lines"]:
+                ct, values = commands["lines"][sent_key]
                 ax.step(ct, values, where="post", color="tab:purple", lw=1.0,
                         label="car port sent")
                 car_values.append(values)
-                clamped = commands[clamp_key].astype(bool)
-                frames = int(np.count_nonzero(commands[frame_key] * commands["engaged"]))
-                if np.any(clamped):
-                    ax.plot(ct[clamped], np.full(int(np.count_nonzero(clamped)), 0.02), "|",
-                            color="k", ms=6, mew=0.6, transform=ax.get_xaxis_transform(),
-                            label=f"port clamped: {int(np.count_nonzero(clamped))} of "
-                                  f"{frames} frames")
-            if track.truth is not None:
-                applied = track.truth[applied_key] * scale
-                ax.plot(t, applied, color="tab:blue", lw=1.0, alpha=0.85, label="car applied")
-                car_values.append(applied)
+                ticks = commands["ticks"][clamp_key]
+                counts = commands["counts"]
+                if ticks.size:
+                    ax.plot(ticks, np.full(ticks.size, 0.02), "|", color="k", ms=6, mew=0.6,
+                            transform=ax.get_xaxis_transform(),
+                            label=f"port clamped: {counts[clamp_key]} of "
+                                  f"{counts[frame_key]} frames")
+            if applied_key in lines:
+                t, applied = lines[applied_key]
+                ax.plot(t, applied * scale, color="tab:blue", lw=1.0, alpha=0.85,
+                        label="car applied")
+                car_values.append(applied * scale)
             ax.grid(alpha=0.3)
         axes[row, 0].legend(loc="upper right", fontsize=7, ncol=2)
         if car_values:
+            # the extremes are among each curve's points: the range of every sample
             values = np.concatenate(car_values)
             values = values[np.isfinite(values)]
             if values.size:
@@ -176,10 +186,12 @@ def plot_car_commands(track: RunTrack, commands: dict[str, np.ndarray] | None, m
     return _save(plt, fig, path)
 
 
-def _robust_ylim(ax) -> None:
-    """y range from the 0.5-99.5 % quantiles of the plotted lines, so a start-up
-    spike of the law does not flatten what the car did."""
-    data = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()]
+def _robust_ylim(ax, data: list[np.ndarray] | None = None) -> None:
+    """y range from the 0.5-99.5 % quantiles of the plotted lines (or of
+    ``data``: their evenly spaced samples, for tracks of kept samples), so a
+    start-up spike of the law does not flatten what the car did."""
+    if data is None:
+        data = [np.asarray(line.get_ydata(), dtype=float) for line in ax.get_lines()]
     values = np.concatenate(data) if data else np.array([])
     values = values[np.isfinite(values)]
     if values.size:
@@ -188,22 +200,24 @@ def _robust_ylim(ax) -> None:
         ax.set_ylim(lo - pad, hi + pad)
 
 
-def plot_car_errors(track: RunTrack, path: Path, title: str = "") -> Path:
+def plot_car_errors(track: RunTrack, path: Path, title: str = "",
+                    verdict: dict[str, Any] | None = None) -> Path:
+    """The path-frame errors and L_e; ``verdict``: the run's divergence verdict
+    (metrics.json's, taken on every sample)."""
     plt = _pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(10.0, 9.0), sharex=True, constrained_layout=True)
     cases = [("scenario", False, "tab:blue")]
-    if track.retimed is not None:
+    if track.retimed:
         cases.append(("re-timed", True, "tab:orange"))
     for name, retimed, colour in cases:
         along, cross, heading, le = track.errors(retimed)
-        axes[0].plot(track.t_s, cross, color=colour, lw=1.0, label=f"against the {name} reference")
-        axes[1].plot(track.t_s, along, color=colour, lw=1.0, label=name)
-        axes[2].plot(track.t_s, heading, color=colour, lw=1.0, label=name)
-        axes[3].plot(track.t_s, le, color=colour, lw=1.0, label=name)
+        axes[0].plot(*cross, color=colour, lw=1.0, label=f"against the {name} reference")
+        axes[1].plot(*along, color=colour, lw=1.0, label=name)
+        axes[2].plot(*heading, color=colour, lw=1.0, label=name)
+        axes[3].plot(*le, color=colour, lw=1.0, label=name)
     axes[3].axhline(DIVERGENCE_BOUND_M, color="k", ls=":", lw=1.0,
                     label=f"divergence bound {DIVERGENCE_BOUND_M:g} m")
-    verdict = divergence_verdict(track.t_s, track.errors(track.retimed is not None)[3])
-    if verdict["diverged_at_s"] is not None:
+    if verdict is not None and verdict.get("diverged_at_s") is not None:
         for ax in axes:
             ax.axvline(verdict["diverged_at_s"], color="tab:red", lw=1.2)
         axes[3].text(verdict["diverged_at_s"], DIVERGENCE_BOUND_M,
@@ -226,16 +240,28 @@ def plot_car_errors(track: RunTrack, path: Path, title: str = "") -> Path:
 
 
 def plot_car_segment(run_dir: Path, retimed: Any = None, time_scale: float = 1.0,
-                     label: str | None = None) -> list[Path]:
+                     label: str | None = None, track: RunTrack | None = None,
+                     verdict: dict[str, Any] | None = None) -> list[Path]:
     """The three figures of :data:`CAR_FIGURES` into ``run_dir``; ``label``: the
-    law's name (by default run.json's)."""
-    track = load_track(run_dir, retimed, label)
-    if track.t_s.size < 2:
+    law's name (by default run.json's); ``track``: the run's curves if already
+    scanned (finalize: :func:`hil.runner.runscan.figure_track`), ``verdict``
+    its divergence verdict (by default metrics.json's). The car's commands are
+    read in one streamed pass too (:func:`hil.runner.runscan.scan_car_commands`)."""
+    from hil.runner.runscan import scan_car_commands
+
+    if track is None:
+        track = load_track(run_dir, retimed, label)
+    if track.count < 2:
         return []
+    if verdict is None:
+        try:
+            verdict = json.loads((run_dir / "metrics.json").read_text()).get("divergence")
+        except (OSError, ValueError, AttributeError):
+            verdict = None
     commands = None
     if (run_dir / CAR_COMMANDS).is_file():
         try:
-            commands = load_car_commands(run_dir, time_scale)
+            commands = scan_car_commands(run_dir, time_scale)
         except (OSError, ValueError) as exc:
             logger.warning("car commands not plotted: %s", exc)
     car = ""
@@ -250,15 +276,16 @@ def plot_car_segment(run_dir: Path, retimed: Any = None, time_scale: float = 1.0
         mass_kg = _mass_from_commands(commands)
     return [plot_car_path(track, run_dir / CAR_FIGURES[0], car),
             plot_car_commands(track, commands, mass_kg, run_dir / CAR_FIGURES[1], car),
-            plot_car_errors(track, run_dir / CAR_FIGURES[2], car)]
+            plot_car_errors(track, run_dir / CAR_FIGURES[2], car, verdict)]
 
 
-def _mass_from_commands(commands: dict[str, np.ndarray] | None) -> float:
+def _mass_from_commands(commands: dict[str, Any] | None) -> float:
+    """T/a of the port's frames (the median over the evenly spaced cycles)."""
     if commands is not None:
-        a = commands["accel_sent_mps2"]
+        a = commands["samples"]["accel_sent_mps2"]
         ok = np.abs(a) > 1e-6
         if np.any(ok):
-            return float(np.median(commands["traction_sent_n"][ok] / a[ok]))
+            return float(np.median(commands["samples"]["traction_sent_n"][ok] / a[ok]))
     return 1.0
 
 
@@ -276,20 +303,23 @@ def plot_compare_tracking(run_dirs: Sequence[Path], labels: Sequence[str], path:
     ax_cross = fig.add_subplot(grid[0, 1])
     ax_along = fig.add_subplot(grid[1, 1], sharex=ax_cross)
     ax_delta = fig.add_subplot(grid[2, 1], sharex=ax_cross)
-    ref = tracks[0].reference
-    ax_path.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference (scenario)")
+    ax_path.plot(*tracks[0].paths["reference"], "k--", lw=1.2, label="reference (scenario)")
+    quantile_data: dict[Any, list[np.ndarray]] = {ax_cross: [], ax_along: [], ax_delta: []}
     for k, track in enumerate(tracks):
         colour = f"C{k}"
-        ax_path.plot(track.state["x_m"], track.state["y_m"], color=colour, lw=1.1,
-                     label=track.label)
-        use_retimed = track.retimed is not None
+        ax_path.plot(*track.paths["state"], color=colour, lw=1.1, label=track.label)
+        use_retimed = track.retimed
         along, cross, _, _ = track.errors(use_retimed)
+        prefix = "r_" if use_retimed else ""
         note = " (re-timed)" if use_retimed else ""
-        ax_cross.plot(track.t_s, cross, color=colour, lw=0.9, label=track.label + note)
-        ax_along.plot(track.t_s, along, color=colour, lw=0.9, label=track.label + note)
-        delta = (track.truth["steering_applied_rad"] if track.truth is not None
-                 else track.samples["steering_rad"])
-        ax_delta.step(track.t_s, delta, where="post", color=colour, lw=0.9, label=track.label)
+        ax_cross.plot(*cross, color=colour, lw=0.9, label=track.label + note)
+        ax_along.plot(*along, color=colour, lw=0.9, label=track.label + note)
+        delta_name = "truth.steering_applied_rad" if track.chain else "steering_rad"
+        ax_delta.step(*track.lines[delta_name], where="post", color=colour, lw=0.9,
+                      label=track.label)
+        for ax, name in ((ax_cross, prefix + "cross"), (ax_along, prefix + "along"),
+                         (ax_delta, delta_name)):
+            quantile_data[ax].append(track.samples[name])
     ax_path.set_xlabel("x [m]")
     ax_path.set_ylabel("y [m]")
     ax_path.axis("equal")
@@ -302,5 +332,5 @@ def plot_compare_tracking(run_dirs: Sequence[Path], labels: Sequence[str], path:
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=7)
     for ax in (ax_cross, ax_along, ax_delta):
-        _robust_ylim(ax)
+        _robust_ylim(ax, quantile_data[ax])
     return _save(plt, fig, path)

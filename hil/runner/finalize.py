@@ -13,8 +13,7 @@ import numpy as np
 
 from hil.common.codec import STATE_PERIOD_S
 from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RETIMED_REFERENCE,
-                                  RUN_INFO, TRUTH, load_reference_table, load_samples,
-                                  write_json)
+                                  RUN_INFO, TRUTH, write_json)
 
 logger = logging.getLogger(__name__)
 
@@ -65,12 +64,21 @@ def retimed_reference_of(run_dir: Path, retimed: Any = None) -> tuple[Any, str |
     """The re-timed reference to compute the indices against, and what it is:
     ``retimed`` if given (a callable t -> Reference, a table, or a CSV path),
     else the run folder's ``reference_retimed.csv`` if a law wrote one, else
-    (None, None). A CSV that does not read raises ValueError (file and line)."""
+    (None, None). A CSV is checked in one streamed pass and given as its path
+    (read alongside the samples: :class:`hil.runner.runscan.ReferenceStream`);
+    one that does not read raises ValueError (file and line)."""
+    from hil.common.runfolder import iter_reference_rows
+
+    def checked(path: Path) -> Path:
+        for _ in iter_reference_rows(path):
+            pass
+        return path
+
     if retimed is None:
         path = run_dir / RETIMED_REFERENCE
-        return (load_reference_table(path), RETIMED_REFERENCE) if path.is_file() else (None, None)
+        return (checked(path), RETIMED_REFERENCE) if path.is_file() else (None, None)
     if isinstance(retimed, (str, Path)):
-        return load_reference_table(Path(retimed)), str(retimed)
+        return checked(Path(retimed)), str(retimed)
     return retimed, "callable" if callable(retimed) else "table"
 
 
@@ -89,6 +97,20 @@ def time_run(t_s: np.ndarray, requested_s: float | None) -> dict[str, Any]:
     return {"duration_s": ran, "duration_requested_s": requested_s}
 
 
+def scanned_time_run(scan: Any, requested_s: float | None) -> dict[str, Any]:
+    """:func:`time_run` of a streamed pass (:func:`hil.runner.runscan.scan_run`):
+    its last sample's time and its median sample interval (the same numbers as
+    the median of the whole array's differences)."""
+    if scan.rows == 0 or scan.end_s is None:
+        ran = 0.0
+    else:
+        period = scan.indices.median_interval() if scan.rows > 1 else 0.0
+        ran = round(float(scan.end_s) + period, 6)
+    if isinstance(requested_s, (int, float)):
+        ran = min(ran, float(requested_s))
+    return {"duration_s": ran, "duration_requested_s": requested_s}
+
+
 def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
                  hooks: list[Callable[[Path, dict[str, Any]], None]] | None = None,
                  retimed: Any = None) -> dict[str, Any]:
@@ -99,39 +121,40 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
     ``reference_retimed.csv``): the tracking indices against it too
     (``*_retimed_*``), and the divergence verdict on it. A run that lost the
     path (:func:`hil.simulation.metrics.divergence_verdict`) has
-    ``diverged_at_s`` set and logs a WARNING."""
+    ``diverged_at_s`` set and logs a WARNING.
+
+    The run's files are read in one streamed pass (:func:`hil.runner.runscan.scan_run`):
+    the indices are those of the whole arrays, bit for bit, the figures are
+    drawn from the samples a reader of them looks for (every extreme of every
+    curve), and the memory does not grow with the run's length."""
+    from hil.runner.runscan import scan_run
     from hil.simulation.metrics import divergence_message
 
-    samples = load_samples(run_dir)
     controller_summary = json.loads((run_dir / CONTROLLER_SUMMARY).read_text())
-    truth = load_samples(run_dir, TRUTH) if (run_dir / TRUTH).exists() else None
+    chain = (run_dir / TRUTH).exists()
     metrics: dict[str, Any]
-    result = None
     verdict = None
     try:
         retimed, retimed_name = retimed_reference_of(run_dir, retimed)
     except (OSError, ValueError) as exc:  # a law's file that does not read: said, not fatal
         logger.error("re-timed reference ignored: %s", exc)
         retimed, retimed_name = None, None
-    if samples["t_s"].size >= 2:
-        seen = {name: samples[name] for name in STATE_NAMES}
-        if truth is not None:
-            samples = {**samples, **{name: truth[name] for name in STATE_NAMES}}
-        result = result_from_samples(samples, run_info.get("scenario", ""),
-                                     run_info.get("controller", ""),
-                                     controller_summary.get("law_compute_s"))
+    scan = scan_run(run_dir, retimed, controller_summary.get("law_compute_s"), figures=plots)
+    if scan.rows >= 2:
+        outcome = scan.indices.finish(scan.last_weight)
         try:
-            metrics = result.metrics(retimed=retimed)
+            metrics = outcome["check"]()
         except ValueError as exc:  # e.g. a run that faulted before t = 5 s
             metrics = {"error": str(exc)}
-        verdict = {**result.divergence(retimed), "kind": "path"}
-        if truth is not None and "error" not in metrics:
-            metrics.update(estimator_errors(seen, truth))
-            metrics["car_engaged_fraction"] = float(np.mean(truth["car_engaged"]))
+        verdict = {**outcome["verdict"],
+                   "reference": "scenario" if retimed is None else "retimed", "kind": "path"}
+        if chain and "error" not in metrics:
+            errors = scan.indices.estimator_errors()
+            engaged = errors.pop("car_engaged_fraction")
+            metrics.update(errors)
+            metrics["car_engaged_fraction"] = engaged
             # what the car applied (after its port's limits), next to what was commanded
-            applied = result_from_samples(
-                {**samples, "traction_n": truth["traction_applied_n"],
-                 "steering_rad": truth["steering_applied_rad"]}, "", "", None).metrics()
+            applied = scan.indices.applied_metrics()
             metrics["mci_t_applied_n"] = applied["mci_t_n"]
             metrics["mci_delta_applied_rad"] = applied["mci_delta_rad"]
             car = run_dir / CAR_SUMMARY
@@ -146,21 +169,27 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
         logger.warning("%s: %s", run_dir, divergence_message(verdict))
     metrics["fault"] = controller_summary.get("fault")
     metrics["interrupted"] = bool(run_info.get("interrupted", False))
-    run_info = {**run_info, **time_run(samples["t_s"], run_info.get("duration_s"))}
+    run_info = {**run_info, **scanned_time_run(scan, run_info.get("duration_s"))}
     metrics["run"] = run_info
     write_json(run_dir / METRICS, metrics)
-    if plots and result is not None and samples["t_s"].size > 2:
+    if plots and scan.rows > 2:
+        from hil.runner.runscan import figure_result
+
         try:
             from hil.simulation.plots import plot_all
-            plot_all([result], run_dir)
+            plot_all([figure_result(scan, run_info.get("scenario", ""),
+                                    run_info.get("controller", ""))], run_dir)
         except Exception:  # noqa: BLE001 - plots must not lose the run folder
             logger.exception("plots failed (the rest of the run folder is written)")
-        if truth is not None:
+        if chain:
             try:
                 from hil.runner.carplots import plot_car_segment
+                from hil.runner.runscan import figure_track
                 plot_car_segment(run_dir, retimed=retimed,
                                  time_scale=float(run_info.get("time_scale", 1.0) or 1.0),
-                                 label=run_info.get("controller"))
+                                 label=run_info.get("controller"),
+                                 track=figure_track(scan, run_info.get("controller")),
+                                 verdict=verdict)
             except Exception:  # noqa: BLE001
                 logger.exception("car segment plots failed (the rest of the run folder is "
                                  "written)")

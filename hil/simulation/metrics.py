@@ -233,7 +233,7 @@ def path_curvature(vx_d_mps, vy_d_mps, ax_d_mps2, ay_d_mps2) -> np.ndarray:
 
 
 def path_frame_errors(x_m, y_m, psi_rad, x_d_m, y_d_m, vx_d_mps, vy_d_mps,
-                      ax_d_mps2=None, ay_d_mps2=None
+                      ax_d_mps2=None, ay_d_mps2=None, theta_rad=None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(e_s, e_n, e_ψ): along-track (+ ahead), cross-track (+ left) and heading
     errors of the vehicle against the reference's path around the reference
@@ -248,8 +248,11 @@ def path_frame_errors(x_m, y_m, psi_rad, x_d_m, y_d_m, vx_d_mps, vy_d_mps,
         e_n = (2 η − κ (ξ² + η²)) / (1 + √((κ ξ)² + (1 − κ η)²))
         e_ψ = wrap(ψ − θ_d − φ)                       (the tangent at the projection)
 
-    Without accelerations, κ = 0: the tangent line at the reference point."""
-    theta = path_tangent(vx_d_mps, vy_d_mps, ax_d_mps2, ay_d_mps2)
+    Without accelerations, κ = 0: the tangent line at the reference point.
+    ``theta_rad``: θ_d already known (:func:`path_tangent` of a longer series
+    that these samples are part of: its fill of undefined tangents)."""
+    theta = path_tangent(vx_d_mps, vy_d_mps, ax_d_mps2, ay_d_mps2) if theta_rad is None \
+        else np.asarray(theta_rad, dtype=float)
     dx = np.asarray(x_m, dtype=float) - np.asarray(x_d_m, dtype=float)
     dy = np.asarray(y_m, dtype=float) - np.asarray(y_d_m, dtype=float)
     c, s = np.cos(theta), np.sin(theta)
