@@ -746,14 +746,16 @@ def iter_frame_blocks(path: str | Path, interface: str | None = None
             block, carry = text[:cut], text[cut:]
             if block:
                 fast = _read_candump_vectorised(block, str(path))
-                lines = list(io.TextIOWrapper(io.BytesIO(block), encoding="ascii",
-                                              errors="replace"))
-                if fast is not None and (interface is None or fast.interfaces == (interface,)):
+                if fast is not None and (interface is None or fast.interfaces == (interface,)) \
+                        and b"\r" not in block:
                     yield fast
-                else:
+                    lineno += block.count(b"\n")  # the block ends with its last newline
+                else:  # lines numbered as a text file's (universal newlines)
+                    lines = list(io.TextIOWrapper(io.BytesIO(block), encoding="ascii",
+                                                  errors="replace"))
                     yield _parse_candump_lines(lines, path, interface, lineno,
                                                warn_interfaces=False)
-                lineno += len(lines)
+                    lineno += len(lines)
             if not data:
                 return
 

@@ -89,3 +89,18 @@ def test_busload_of_a_blf_read_in_blocks(plant_run: Path, tmp_path: Path, monkey
     whole, blocks = _analyses(blf, monkeypatch)
     assert whole["total"]["frames"] > 1000
     assert blocks == whole
+
+
+def test_a_malformed_line_deep_in_the_log_is_named_as_the_whole_log_names_it(
+        plant_run: Path, tmp_path: Path, monkeypatch) -> None:
+    lines = (plant_run / "bus.log").read_text().splitlines(keepends=True)
+    lines[3001] = "(12.5) can0 not-a-frame\n"
+    log = tmp_path / "bad.log"
+    log.write_text("".join(lines))
+    with pytest.raises(ValueError) as whole:
+        offline.load_frames(log)
+    monkeypatch.setattr(offline, "STREAM_BLOCK_BYTES", 1000)
+    with pytest.raises(ValueError) as blocks:
+        offline.analyse_streamed(log, 500_000)
+    assert f"{log}:3002:" in str(whole.value)
+    assert str(blocks.value) == str(whole.value)
