@@ -26,7 +26,7 @@ import numpy as np
 from .classes import MESSAGE_CLASSES, other
 from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
                       analyse, analyse_streamed, compare, load_frames)
-from hil.common.decimate import m4
+from hil.common.decimate import m4, save_figure
 from hil.common.errors import InputError
 from hil.common.transmissions import plot_inter_event as plot_transmissions
 from hil.common.transmissions import read_transmissions
@@ -146,7 +146,7 @@ def plot_load_over_time(runs: Sequence[tuple[str, Analysis]], path: Path) -> Pat
     ax_cmd.set_title("controller-to-actuator traffic (TractionCommand + SteeringCommand)")
     ax_cmd.set_ylim(bottom=0)
     ax_cmd.legend(fontsize=8, loc="upper right")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -846,7 +846,7 @@ def plot_compare(doc: dict[str, Any], path: Path) -> Path:
     ax_chatter.margins(y=0.2)
     ax_chatter.set_ylim(bottom=0)
     ax_chatter.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 

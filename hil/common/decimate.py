@@ -83,3 +83,19 @@ def m4(x: np.ndarray, y: np.ndarray, columns: int = STEM_COLUMNS
     high = base + np.argmax(np.where(nan, -np.inf, grid), axis=1)
     keep = np.unique(np.concatenate((base, np.minimum(base + size - 1, n - 1), low, high)))
     return x[keep], y[keep]
+
+
+#: vertices of a line Agg rasterises at a time (matplotlib's ``agg.path.chunksize``):
+#: a line of a few thousand vertices that swing across the axes (a chattering
+#: command, a long run's decimated curve) otherwise costs the rasteriser tens of
+#: MiB of cells at once; in pieces the same pixels are drawn, one piece at a time
+AGG_PATH_CHUNK = 1000
+
+
+def save_figure(fig, path, **savefig_kwargs) -> None:
+    """``fig.savefig(path, ...)`` with long lines rasterised in pieces
+    (:data:`AGG_PATH_CHUNK`): the figure's memory bounded by its data's size."""
+    import matplotlib
+
+    with matplotlib.rc_context({"agg.path.chunksize": AGG_PATH_CHUNK}):
+        fig.savefig(path, **savefig_kwargs)

@@ -141,6 +141,8 @@ def plot_inter_event(series: Iterable[tuple[str, Mapping[str, np.ndarray]]], pat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hil.common.decimate import dot_cells, save_figure, stem_columns
+
     series = list(series)
     fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), constrained_layout=True)
     gaps = [np.diff(np.asarray(times[c], dtype=float)) for _, times in series for c in COMMANDS]
@@ -154,9 +156,11 @@ def plot_inter_event(series: Iterable[tuple[str, Mapping[str, np.ndarray]]], pat
             dt = np.diff(times)
             if dt.size == 0:
                 continue
-            ax_t.vlines(times[1:] - origin_s, 0, dt, color=f"C{k}", lw=0.8,
+            # what shows of a long run's many: the tallest stem of each column, a dot a cell
+            stems = stem_columns(times[1:] - origin_s, dt)
+            ax_t.vlines(stems[0], 0, stems[1], color=f"C{k}", lw=0.8,
                         label=f"{label}: {times.size} events, max {dt.max():.2f} s")
-            ax_t.plot(times[1:] - origin_s, dt, ".", color=f"C{k}", ms=2.5)
+            ax_t.plot(*dot_cells(times[1:] - origin_s, dt), ".", color=f"C{k}", ms=2.5)
             ax_h.hist(dt, bins=bins, histtype="step", lw=1.5, color=f"C{k}", log=True,
                       label=f"{label} ({dt.size} intervals)")
         ax_t.axhline(SAMPLE_PERIOD_S, color="k", ls=":", lw=0.8)
@@ -178,6 +182,6 @@ def plot_inter_event(series: Iterable[tuple[str, Mapping[str, np.ndarray]]], pat
                 ax.legend([handles[k] for k in order], [labels[k] for k in order],
                           fontsize=8, loc="upper right")
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

@@ -32,6 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from hil.common.decimate import save_figure
 from hil.common.runfolder import CAR_COMMANDS, CAR_SUMMARY, RUN_INFO
 from hil.simulation.metrics import (DIVERGENCE_BOUND_M, divergence_verdict, path_frame_errors,
                                     tracking_errors)
@@ -98,7 +99,7 @@ def _pyplot():
 
 
 def _save(plt, fig, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
+    save_figure(fig, path, dpi=DPI)
     plt.close(fig)
     return path
 

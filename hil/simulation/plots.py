@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from plant_emulator.model import VehicleParams, lumped_dynamics  # noqa: E402
+from hil.common.decimate import save_figure  # noqa: E402
 from hil.simulation.simulator import SimulationResult  # noqa: E402
 from hil.common.transmissions import plot_inter_event as plot_transmissions  # noqa: E402
 
@@ -42,7 +43,7 @@ def _label(result: SimulationResult) -> str:
 
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
+    save_figure(fig, path, dpi=DPI)
     plt.close(fig)
     return path
 
