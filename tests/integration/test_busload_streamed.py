@@ -47,6 +47,7 @@ def _analyses(log: Path, monkeypatch, **kwargs) -> tuple[dict, dict]:
 def test_busload_read_in_blocks_equals_the_whole_log(plant_run: Path, monkeypatch) -> None:
     whole, blocks = _analyses(plant_run / "bus.log", monkeypatch)
     assert whole["total"]["frames"] > 1000
+    assert whole["authentication"]["total"]["secoc_bits"] > 0  # the SecOC cost, per block
     assert blocks == whole
     assert _heartbeat_ids()
     streamed_analysis = offline.analyse_streamed(
