@@ -330,6 +330,13 @@ def _authentication_lines(runs: Sequence[tuple[str, Analysis]],
 # --------------------------------------------------------------------------- writers
 
 
+def _write_json(path: Path, doc: Any) -> None:
+    """``json.dumps(doc, indent=1)`` written as it is encoded: a long run's window
+    lists never become one string (nor the encoder's list of its pieces)."""
+    with open(path, "w") as handle:
+        json.dump(doc, handle, indent=1)
+
+
 def report_json(runs: Sequence[tuple[str, Analysis]],
                 comparison: dict[str, Any] | None) -> dict[str, Any]:
     """JSON of the first run (the ``--json`` schema) plus the others and the savings."""
@@ -363,7 +370,7 @@ def write_report(analyses: Sequence[Analysis], labels: Sequence[str], out_dir: s
         if (out / interevent).is_file():
             figures["interevent"] = interevent
         figures["load_over_time"] = plot_load_over_time(runs, out / "load_over_time.png").name
-    (out / "busload.json").write_text(json.dumps(report_json(runs, comparison), indent=1))
+    _write_json(out / "busload.json", report_json(runs, comparison))
     md = out / "busload.md"
     md.write_text(render_markdown(runs, comparison, figures))
     logger.info("bus-load report written to %s", md)
@@ -500,8 +507,8 @@ def write_car_bus_report(run_dir: str | Path, bitrate: int, logs: Sequence[tuple
                          f"{_fixed(entry['frames_per_s'])} | {_fixed(entry['mean_period_ms'])} | "
                          f"{entry['bits']:,} |")
         lines.append("")
-    (run_dir / "car_busload.json").write_text(json.dumps(
-        {"schema_version": 1, "bitrate": bitrate, "title": title, "buses": buses}, indent=1))
+    _write_json(run_dir / "car_busload.json",
+                {"schema_version": 1, "bitrate": bitrate, "title": title, "buses": buses})
     md = run_dir / "car_busload.md"
     md.write_text("\n".join(lines))
     return md

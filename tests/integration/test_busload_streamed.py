@@ -105,3 +105,21 @@ def test_a_malformed_line_deep_in_the_log_is_named_as_the_whole_log_names_it(
         offline.analyse_streamed(log, 500_000)
     assert f"{log}:3002:" in str(whole.value)
     assert str(blocks.value) == str(whole.value)
+
+
+def test_busload_json_of_the_report_is_the_whole_log_s(plant_run: Path, tmp_path: Path,
+                                                      monkeypatch) -> None:
+    """busload.json as ``hil run`` writes it (streamed, encoded into the file)
+    is, text for text, json.dumps of the report of the whole log."""
+    import json
+    import shutil
+
+    from hil.busload.report import report_json, write_run_report
+
+    folder = tmp_path / "run"
+    shutil.copytree(plant_run, folder)
+    monkeypatch.setattr(offline, "STREAM_BLOCK_BYTES", 1000)
+    write_run_report(folder, 500_000, plots=False)
+    whole = offline.analyse(offline.load_frames(folder / "bus.log"), 500_000)
+    expected = json.dumps(report_json([("event", whole)], None), indent=1)
+    assert (folder / "busload.json").read_text() == expected
