@@ -114,12 +114,14 @@ def test_busload_json_of_the_report_is_the_whole_log_s(plant_run: Path, tmp_path
     import json
     import shutil
 
-    from hil.busload.report import report_json, write_run_report
+    from hil.busload.report import report_json, run_transmissions, write_run_report
 
     folder = tmp_path / "run"
     shutil.copytree(plant_run, folder)
     monkeypatch.setattr(offline, "STREAM_BLOCK_BYTES", 1000)
     write_run_report(folder, 500_000, plots=False)
-    whole = offline.analyse(offline.load_frames(folder / "bus.log"), 500_000)
+    whole = offline.analyse(offline.load_frames(folder / "bus.log"), 500_000).with_run(
+        *run_transmissions(folder))  # a run folder's TST: its triggers.csv
+    assert whole.transmissions is not None
     expected = json.dumps(report_json([("event", whole)], None), indent=1)
     assert (folder / "busload.json").read_text() == expected
