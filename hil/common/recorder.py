@@ -200,6 +200,24 @@ class _CountingListener(can.Listener):
         self.writer.stop()
 
 
+class _Forwarder(can.Listener):
+    """The notifier's listener: hands frames on, leaves closing the log to
+    :meth:`BusRecorder.stop` (a notifier stops its listeners when it stops,
+    before the frames still queued on the bus are read)."""
+
+    def __init__(self, target: can.Listener) -> None:
+        self.target = target
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.target.on_message_received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.target.on_error(exc)
+
+    def stop(self) -> None:
+        pass
+
+
 class BusRecorder:
     """Writes every frame received on ``bus`` to ``path`` (format by suffix)."""
 
@@ -230,15 +248,20 @@ class BusRecorder:
 
     def start_notifier(self) -> None:
         """Record from a background thread (``can.Notifier``)."""
-        self._notifier = can.Notifier(self.bus, [self._listener], timeout=0.1)
+        self._notifier = can.Notifier(self.bus, [_Forwarder(self._listener)], timeout=0.1)
 
     def stop(self) -> None:
+        """Every frame received until now is in the log, then the log is closed:
+        the notifier's thread is stopped first and what it had not yet read
+        (frames queued while it stopped) is drained here."""
         if self._notifier is not None:
-            self._notifier.stop(timeout=1.0)  # stops the listener too (python-can)
+            self._notifier.stop(timeout=1.0)  # joins its thread; our forwarder ignores stop
             self._notifier = None
-        else:
+        try:
             self.poll()
-            self._listener.stop()  # once: a second stop fails on BLF's closed file
+        except (can.CanError, OSError, ValueError) as exc:  # the bus went away: keep the log
+            self._listener.on_error(exc)
+        self._listener.stop()  # once: a second stop fails on BLF's closed file
 
     def summary(self) -> dict[str, Any]:
         counts = self._listener.counts
