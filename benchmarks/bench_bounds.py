@@ -87,7 +87,7 @@ def fake_vehicles(count: int) -> str:
     from hil.viewers.live import LiveForwarder, SampleValidator
 
     sys.path.insert(0, str(REPO / "tests" / "unit"))
-    from telemetry_samples import raw as raw_sample, sample  # noqa: E402
+    from telemetry_samples import raw as raw_sample
 
     class Channels:
         def __init__(self) -> None:
@@ -133,11 +133,11 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp())
     frames = 5000
     # the imports first: they are not what is measured
-    import hil.busload.offline  # noqa: F401
-    import hil.common.port  # noqa: F401
-    import hil.runner.embedded  # noqa: F401
-    import hil.runner.finalize  # noqa: F401
-    import hil.telemetry.monitor  # noqa: F401
+    import hil.busload.offline
+    import hil.common.port
+    import hil.runner.embedded
+    import hil.runner.finalize
+    import hil.telemetry.monitor
     import hil.viewers.live  # noqa: F401
     from hil.common.codec import Codec
 

@@ -183,8 +183,14 @@ class Generator:
         self.expected: dict[str, int] = {}
 
     def batch(self, n: int) -> list[Any]:
-        from hil.common.codec import (ControllerHeartbeat, PlantMotion, PlantPose,
-                                      PlantStatus, SteeringCommand, TractionCommand)
+        from hil.common.codec import (
+            ControllerHeartbeat,
+            PlantMotion,
+            PlantPose,
+            PlantStatus,
+            SteeringCommand,
+            TractionCommand,
+        )
 
         out = []
         c = self.counters
@@ -427,10 +433,10 @@ def run_controller(endpoint: str, steps: int, sink_kind: str) -> dict[str, Any]:
     from controller_app.law.reference import get_scenario
     from controller_app.law.types import Measurement
     from hil.common.telemetry import NullSink
-    from plant_emulator.model import VehicleParams, rk4_step
     from hil.telemetry.config import ZenohOptions
     from hil.telemetry.keys import KeySpace
     from hil.telemetry.sink import ZenohSink
+    from plant_emulator.model import VehicleParams, rk4_step
 
     scenario = get_scenario("round")
     controller = make_controller("et-acc")

@@ -32,10 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.common.framelen import frame_lengths_array
 from hil.busload.listener import BusLoadListener
 from hil.busload.meter import BusLoadMeter
 from hil.busload.offline import FrameTable, analyse, read_candump_log, read_log
+from hil.common.framelen import frame_lengths_array
 
 MATRIX = [(0x0C8, 4), (0x0C9, 4), (0x0CA, 3), (0x100, 8), (0x101, 8), (0x110, 7)]
 

@@ -12,8 +12,14 @@ import argparse
 import statistics
 import timeit
 
-from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose,
-                              SteeringCommand, TractionCommand)
+from hil.common.codec import (
+    Codec,
+    ControllerHeartbeat,
+    PlantMotion,
+    PlantPose,
+    SteeringCommand,
+    TractionCommand,
+)
 from hil.common.e2e import compute_crc
 
 

@@ -42,12 +42,18 @@ from controller_app.law import make_controller, make_params, prepare_law
 from controller_app.law.et_acc import EtAccController
 from controller_app.law.et_acc_car import EtAccCarController
 from controller_app.law.et_acc_smooth import EtAccSmoothController
-from controller_app.law.stanley import StanleyController
 from controller_app.law.reference import get_scenario
+from controller_app.law.stanley import StanleyController
 from controller_app.law.types import ControlOutput, Measurement, Reference
-from plant_emulator.model import (VehicleParams, jit_available, model_coefficients, rk4_advance,
-                                  rk4_advance_python, rk4_step)
 from hil.simulation.simulator import DEFAULT_PLANT_DT_S, simulate
+from plant_emulator.model import (
+    VehicleParams,
+    jit_available,
+    model_coefficients,
+    rk4_advance,
+    rk4_advance_python,
+    rk4_step,
+)
 
 CONTROLLERS = ("et-acc", "et-dac", "et-acc-smooth", "rdc", "et-acc-car", "stanley")
 RUN_TARGET_CPU_S = 0.050  # issue 23: a 50 s round ET-ACC run

@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 
 
-
 def rss_mb(pid: int) -> float | None:
     try:
         for line in Path(f"/proc/{pid}/status").read_text().splitlines():

@@ -34,8 +34,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import can
 
@@ -47,12 +48,18 @@ from hil.common.looptiming import Reservoir
 from hil.common.nodeloop import DeadlineLoop
 from hil.common.port import BusPort
 from hil.common.rttuning import LoopTuning
-from hil.common.runfolder import ControllerRecord, MemoryControllerRecord, TRIGGER_COLUMNS
+from hil.common.runfolder import TRIGGER_COLUMNS, ControllerRecord, MemoryControllerRecord
+from hil.common.secoc import SecOcKey
 from hil.common.telemetry import NullSink, TelemetrySink
 from hil.common.validity import MessageValidity, ValidityConfig, usable
-from hil.link.controller_end import (COMMANDS, CommandSender, EncodeFailed, HeartbeatSender, Sample,
-                                 StateAssembler)
-from hil.common.secoc import SecOcKey
+from hil.link.controller_end import (
+    COMMANDS,
+    CommandSender,
+    EncodeFailed,
+    HeartbeatSender,
+    Sample,
+    StateAssembler,
+)
 from hil.link.safety import CommandLimits, Plausibility, check_arming
 from hil.link.secoc import ControllerSecurity, SecOcConfig
 
@@ -83,7 +90,7 @@ class ControllerConfig:
                 raise ValueError(f"ControllerConfig.{name} must be > 0, got {value!r}")
 
     @classmethod
-    def from_codec(cls, codec: Codec, **overrides: Any) -> "ControllerConfig":
+    def from_codec(cls, codec: Codec, **overrides: Any) -> ControllerConfig:
         values: dict[str, Any] = {
             "sample_period_s": codec.cycle_time_s(codec.messages_of_class("state")[0]),
             "heartbeat_period_s": codec.cycle_time_s(codec.messages_of_class("heartbeat")[0]),
@@ -151,9 +158,9 @@ class ControllerNode:
         self.wall_timestamps = wall_timestamps
         self.sample_index = 0  # sample periods since the first sample after arming
         self.last_sample_now_s: float | None = None
-        self.held = {command: 0.0 for command in COMMANDS}  # what the plant holds (sent)
-        self._last_event_t: dict[str, float | None] = {command: None for command in COMMANDS}
-        self.triggers = {command: 0 for command in COMMANDS}
+        self.held = dict.fromkeys(COMMANDS, 0.0)  # what the plant holds (sent)
+        self._last_event_t: dict[str, float | None] = dict.fromkeys(COMMANDS)
+        self.triggers = dict.fromkeys(COMMANDS, 0)
         self.neutral_commands = 0
         self.arming_resends = 0
         self.samples_recorded = 0
@@ -238,8 +245,8 @@ class ControllerNode:
         self.assembler.reset()
         self.commands.reset()
         self.law.reset()
-        self.held = {command: 0.0 for command in COMMANDS}
-        self._last_event_t = {command: None for command in COMMANDS}
+        self.held = dict.fromkeys(COMMANDS, 0.0)
+        self._last_event_t = dict.fromkeys(COMMANDS)
         self.last_sample_now_s = None
 
     # ============================================================ receiving

@@ -12,7 +12,7 @@ signal carries it (docs/hil-runtime.md):
 """
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 IDLE, RUNNING, STOPPING, FAULT = "idle", "running", "stopping", "fault"
 

@@ -63,8 +63,9 @@ import dataclasses
 import logging
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import can
 import numpy as np
@@ -106,7 +107,7 @@ class PlantConfig:
                 raise ValueError(f"{name} must be a whole multiple of step_s ({self.step_s} s)")
 
     @classmethod
-    def from_codec(cls, codec: Codec, **overrides: Any) -> "PlantConfig":
+    def from_codec(cls, codec: Codec, **overrides: Any) -> PlantConfig:
         """Cycle times from the DBC (the single source); ``overrides`` win, by
         field name of this class or of :class:`VehicleEndConfig`."""
         link_fields = {f.name for f in dataclasses.fields(VehicleEndConfig)}

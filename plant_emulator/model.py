@@ -19,8 +19,8 @@ checks that they agree to rounding.
 """
 from __future__ import annotations
 
-import math
 import logging
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import NamedTuple

@@ -10,7 +10,8 @@ parameters are never touched (a perturbed plant is a plant the law does not know
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from plant_emulator.actuator import ActuatorParams
 from plant_emulator.model import VehicleParams

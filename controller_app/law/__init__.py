@@ -26,8 +26,11 @@ from typing import Any
 
 from controller_app.law.et_acc import EtAccController, EtAccParams
 from controller_app.law.et_acc_car import EtAccCarController, EtAccCarParams
-from controller_app.law.et_acc_smooth import (EtAccSmoothController, EtAccSmoothParams,
-                                              default_smooth_params)
+from controller_app.law.et_acc_smooth import (
+    EtAccSmoothController,
+    EtAccSmoothParams,
+    default_smooth_params,
+)
 from controller_app.law.rdc import RdcController, RdcParams
 from controller_app.law.stanley import StanleyController, StanleyParams
 from controller_app.law.types import ControlOutput, Measurement, Reference
@@ -36,10 +39,26 @@ CONTROLLER_NAMES = ("et-acc", "et-dac", "rdc", "et-acc-smooth", "et-acc-car", "s
 #: the laws that drive within an actuator envelope (envelope.ActuatorEnvelope)
 ENVELOPE_CONTROLLERS = ("et-acc-car", "stanley")
 
-__all__ = ["CONTROLLER_NAMES", "ControlOutput", "ENVELOPE_CONTROLLERS", "EtAccCarController",
-           "EtAccCarParams", "EtAccController", "EtAccParams", "EtAccSmoothController",
-           "EtAccSmoothParams", "Measurement", "RdcController", "RdcParams", "Reference",
-           "StanleyController", "StanleyParams", "make_controller", "make_params", "prepare_law"]
+__all__ = [
+    "CONTROLLER_NAMES",
+    "ENVELOPE_CONTROLLERS",
+    "ControlOutput",
+    "EtAccCarController",
+    "EtAccCarParams",
+    "EtAccController",
+    "EtAccParams",
+    "EtAccSmoothController",
+    "EtAccSmoothParams",
+    "Measurement",
+    "RdcController",
+    "RdcParams",
+    "Reference",
+    "StanleyController",
+    "StanleyParams",
+    "make_controller",
+    "make_params",
+    "prepare_law",
+]
 
 
 def _apply_overrides(obj: Any, overrides: dict[str, Any], used: set[str]) -> Any:

@@ -176,6 +176,14 @@ def curvature_rate_limit(env: ActuatorEnvelope, u_mps: float) -> float:
 
 ENVELOPE_FIELDS = tuple(f.name for f in fields(ActuatorEnvelope))
 
-__all__ = ["ActuatorEnvelope", "ENVELOPE_FIELDS", "INF", "curvature_gain", "curvature_rate_limit",
-           "limit_gain",
-           "steady_sideslip_per_curvature", "steer_limit", "steer_rate_limit"]
+__all__ = [
+    "ENVELOPE_FIELDS",
+    "INF",
+    "ActuatorEnvelope",
+    "curvature_gain",
+    "curvature_rate_limit",
+    "limit_gain",
+    "steady_sideslip_per_curvature",
+    "steer_limit",
+    "steer_rate_limit",
+]

@@ -31,8 +31,17 @@ from dataclasses import dataclass, field
 
 from controller_app.law.kinematics import kinematic_errors, kinematic_values, kinematics_kernel
 from controller_app.law.params import (
-    NN_BASE_SCALES, NN_SCALE_DELTA_RAD, NN_SCALE_TRACTION_N, AdaptiveParams,
-    KinematicParams, RbfParams, SigmaSchedule, TriggerParams, VehicleKnowledge, sigma_schedule)
+    NN_BASE_SCALES,
+    NN_SCALE_DELTA_RAD,
+    NN_SCALE_TRACTION_N,
+    AdaptiveParams,
+    KinematicParams,
+    RbfParams,
+    SigmaSchedule,
+    TriggerParams,
+    VehicleKnowledge,
+    sigma_schedule,
+)
 from controller_app.law.rbf import RbfNetwork, rbf_features
 from controller_app.law.triggers import TriggerState, trigger_kernel
 from controller_app.law.types import ControlOutput, Measurement, Reference

@@ -55,8 +55,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 from controller_app.law.envelope import ActuatorEnvelope
 from controller_app.law.governor import GovernorParams, ReferenceGovernor
@@ -650,7 +651,22 @@ def default_car_params(**overrides: Any) -> EtAccCarParams:
     return dataclasses.replace(EtAccCarParams(), **overrides)
 
 
-__all__ = ["CarAdaptation", "CarLateralGains", "CarLawConstants", "CarLawShell",
-           "CarLongitudinalGains", "CarTriggers", "DIAG_NAMES", "EtAccCarController",
-           "EtAccCarParams", "car_kernel_signature", "car_law_constants", "car_law_core",
-           "car_law_kernel", "curvature_window", "held_step", "steer_limit_at", "steer_rate_at"]
+__all__ = [
+    "DIAG_NAMES",
+    "CarAdaptation",
+    "CarLateralGains",
+    "CarLawConstants",
+    "CarLawShell",
+    "CarLongitudinalGains",
+    "CarTriggers",
+    "EtAccCarController",
+    "EtAccCarParams",
+    "car_kernel_signature",
+    "car_law_constants",
+    "car_law_core",
+    "car_law_kernel",
+    "curvature_window",
+    "held_step",
+    "steer_limit_at",
+    "steer_rate_at",
+]

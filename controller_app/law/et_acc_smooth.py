@@ -30,8 +30,21 @@ import math
 from dataclasses import dataclass, field
 
 from controller_app.law.et_acc import (
-    EtAccController, EtAccParams, INTERNAL_NAMES, O_STEERING_LAW, O_VARIANT, P_A_R, P_B_R,
-    P_MAX_STEP_S, P_PERIODIC, P_VARIANT, S_D_HELD, S_D_SENT, S_VARIANT, et_acc_kernel)
+    INTERNAL_NAMES,
+    O_STEERING_LAW,
+    O_VARIANT,
+    P_A_R,
+    P_B_R,
+    P_MAX_STEP_S,
+    P_PERIODIC,
+    P_VARIANT,
+    S_D_HELD,
+    S_D_SENT,
+    S_VARIANT,
+    EtAccController,
+    EtAccParams,
+    et_acc_kernel,
+)
 from controller_app.law.params import KinematicParams, TriggerParams
 from controller_app.law.triggers import TriggerState, step_limited_kernel, step_limited_trigger_step
 from hil.common.jit import kernel, specialise

@@ -45,8 +45,8 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -106,7 +106,7 @@ class GovernorLimits:
     margin: float  # applied to the curvature rate [-]
 
     @classmethod
-    def of(cls, env: ActuatorEnvelope, p: GovernorParams) -> "GovernorLimits":
+    def of(cls, env: ActuatorEnvelope, p: GovernorParams) -> GovernorLimits:
         m = p.envelope_share
         return cls(speed_max_mps=env.speed_max_mps,
                    accel_max_mps2=min(m * env.accel_max_mps2, p.accel_comfort_mps2),
@@ -451,7 +451,7 @@ class ReferenceGovernor:
         speeds += v
         accels += a
 
-    def __deepcopy__(self, memo: dict) -> "ReferenceGovernor":
+    def __deepcopy__(self, memo: dict) -> ReferenceGovernor:
         """A copy that extends its plan on its own (the node's warm-up steps a
         copy of the law); the original's tables are never written after they
         are built, so they are shared."""
@@ -509,5 +509,12 @@ class ReferenceGovernor:
         return out
 
 
-__all__ = ["GovernorLimits", "GovernorParams", "PLAN_COLUMNS", "REFERENCE_COLUMNS", "ROW_COLUMNS",
-           "ReferenceGovernor", "STEP_S"]
+__all__ = [
+    "PLAN_COLUMNS",
+    "REFERENCE_COLUMNS",
+    "ROW_COLUMNS",
+    "STEP_S",
+    "GovernorLimits",
+    "GovernorParams",
+    "ReferenceGovernor",
+]

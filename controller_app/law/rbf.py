@@ -16,8 +16,8 @@ one input (Lemma 2: s_r = [s̄_r, δ]) multiplies every φ_j by a factor ≤ 1.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from operator import mul
-from typing import Sequence
 
 import numpy as np
 

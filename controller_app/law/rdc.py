@@ -13,10 +13,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from controller_app.law.et_acc import KinematicsFilter, check_trigger_mode, validate_inputs
 from controller_app.law.kinematics import kinematic_internals
 from controller_app.law.params import KinematicParams, TriggerParams, VehicleKnowledge
 from controller_app.law.triggers import PeriodicTrigger, TriggerState, trigger_step
-from controller_app.law.et_acc import KinematicsFilter, check_trigger_mode, validate_inputs
 from controller_app.law.types import ControlOutput, Measurement, Reference
 
 

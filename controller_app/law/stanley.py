@@ -37,11 +37,27 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from controller_app.law.envelope import ActuatorEnvelope
-from controller_app.law.et_acc_car import (BAD_INPUT, MAX_STEP_S, OK, P_ACCEL_HI, P_ACCEL_LO,
-                                           P_ACCEL_STEP_DOWN, P_ACCEL_STEP_UP, P_MASS, P_SIZE,
-                                           SAMPLE_S, TRIGGER_MODES, CarLawShell, EtAccCarParams,
-                                           car_law_constants, curvature_window, held_step,
-                                           inputs_finite, steer_limit_at, steer_rate_at)
+from controller_app.law.et_acc_car import (
+    BAD_INPUT,
+    MAX_STEP_S,
+    OK,
+    P_ACCEL_HI,
+    P_ACCEL_LO,
+    P_ACCEL_STEP_DOWN,
+    P_ACCEL_STEP_UP,
+    P_MASS,
+    P_SIZE,
+    SAMPLE_S,
+    TRIGGER_MODES,
+    CarLawShell,
+    EtAccCarParams,
+    car_law_constants,
+    curvature_window,
+    held_step,
+    inputs_finite,
+    steer_limit_at,
+    steer_rate_at,
+)
 from controller_app.law.governor import GovernorParams
 from controller_app.law.pathframe import path_errors_values, path_point_values
 from controller_app.law.types import ControlOutput, Measurement, Reference

@@ -10,6 +10,7 @@ Main entry points::
     write_run_report(run_dir, 500_000, compare_dir)   # run_dir/busload.md (+ .json, PNGs)
 """
 from hil.common.framelen import FrameLengthError, frame_length, message_length
+
 from .meter import BusLoadMeter
 
 __all__ = ["BusLoadMeter", "FrameLengthError", "frame_length", "message_length",

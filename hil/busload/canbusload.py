@@ -20,8 +20,10 @@ the program starts, not when the traffic does) and are not compared.
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
+
 from hil.common.errors import InputError
 
 _ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")

@@ -7,7 +7,7 @@ every extended-ID frame (the matrix uses standard IDs only), are "other".
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 logger = logging.getLogger(__name__)
 

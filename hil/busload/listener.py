@@ -26,7 +26,8 @@ import logging
 import queue
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from .meter import BusLoadMeter, WindowSummary
 
@@ -60,7 +61,7 @@ class BusLoadListener:
 
     # ------------------------------------------------------------------ control
 
-    def start(self) -> "BusLoadListener":
+    def start(self) -> BusLoadListener:
         self._reader = threading.Thread(target=self._read_loop, name="busload-reader",
                                         daemon=True)
         self._worker = threading.Thread(target=self._work_loop, name="busload-worker",

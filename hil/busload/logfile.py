@@ -30,10 +30,11 @@ from __future__ import annotations
 import re
 import struct
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
-from hil.common.errors import InputError
+from typing import Any
 
+from hil.common.errors import InputError
 
 # BLF layout (Vector binlog): file header "LOGG", then objects "LOBJ"
 _BLF_HEAD = struct.Struct("<4sL")  # signature, header size

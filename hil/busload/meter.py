@@ -25,8 +25,9 @@ import math
 import time
 from typing import Any
 
-from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from hil.common.framelen import FRAME_LENGTH_MODES, FrameLengthError, message_length
+
+from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 
 logger = logging.getLogger(__name__)
 
@@ -43,8 +44,15 @@ OTHER_IDS_KEY = "other"  # the bucket's key in a window's by_id
 
 
 class _Window:
-    __slots__ = ("index", "frames", "bits", "by_id", "by_class", "error_frames",
-                 "unsupported_frames")
+    __slots__ = (
+        "bits",
+        "by_class",
+        "by_id",
+        "error_frames",
+        "frames",
+        "index",
+        "unsupported_frames",
+    )
 
     def __init__(self, index: int) -> None:
         self.index = index

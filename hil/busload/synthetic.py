@@ -9,8 +9,8 @@ the paper's average rates (163 T and 357 δ frames per 50 s; Table 3). This is
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -20,8 +20,15 @@ from .offline import PAPER_TST, SAMPLE_PERIOD_S
 def synthetic_run(duration_s: float = 50.0, trigger_mode: str = "event", seed: int = 0,
                   start_s: float = 1_700_000_000.0) -> list:
     """can.Message list, time ordered, timestamps from ``start_s``."""
-    from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose,
-                                  PlantStatus, SteeringCommand, TractionCommand)
+    from hil.common.codec import (
+        Codec,
+        ControllerHeartbeat,
+        PlantMotion,
+        PlantPose,
+        PlantStatus,
+        SteeringCommand,
+        TractionCommand,
+    )
     if trigger_mode not in ("event", "periodic"):
         raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {trigger_mode!r}")
     codec = Codec()

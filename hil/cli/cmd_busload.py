@@ -140,11 +140,16 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _run_offline(args: argparse.Namespace) -> int:
-    from hil.common.framelen import FrameLengthError
     from hil.busload.logfile import LogFileError
     from hil.busload.offline import analyse, compare, load_frames
-    from hil.busload.report import (BUS_LOG_NAMES, render_markdown, report_json,
-                                    run_transmissions, write_report)
+    from hil.busload.report import (
+        BUS_LOG_NAMES,
+        render_markdown,
+        report_json,
+        run_transmissions,
+        write_report,
+    )
+    from hil.common.framelen import FrameLengthError
 
     labels = [s.strip() for s in args.labels.split(",") if s.strip()]
     while len(labels) < len(args.logs):
@@ -175,8 +180,11 @@ def _run_offline(args: argparse.Namespace) -> int:
         md = write_report(analyses, labels, args.out, plots=not args.no_plots)
         print(f"report written to {md}", file=sys.stderr)
     if args.canbusload is not None:
-        from hil.busload.canbusload import (CanbusloadFormatError, compare_log_with_canbusload,
-                                        format_comparison)
+        from hil.busload.canbusload import (
+            CanbusloadFormatError,
+            compare_log_with_canbusload,
+            format_comparison,
+        )
         try:
             text = args.canbusload.read_text(errors="replace")
             # canbusload's seconds start when it started: our windows are re-phased to them
@@ -191,8 +199,12 @@ def _run_offline(args: argparse.Namespace) -> int:
 
 def _run_compare(args: argparse.Namespace) -> int:
     """N run folders on one page: printed, and written with --out / --json."""
-    from hil.busload.report import (RunFolderError, compare_runs, render_compare_markdown,
-                                write_compare_page)
+    from hil.busload.report import (
+        RunFolderError,
+        compare_runs,
+        render_compare_markdown,
+        write_compare_page,
+    )
 
     bitrate = bitrate_of(args)
     try:
@@ -217,8 +229,8 @@ def _run_compare(args: argparse.Namespace) -> int:
 def _run_live(args: argparse.Namespace) -> int:
     from hil.busload.listener import BusLoadListener
     from hil.busload.meter import BusLoadMeter
-    from hil.common.process import StopFlag
     from hil.common.bus import create_bus, resolve_bus_config
+    from hil.common.process import StopFlag
 
     if args.duration is not None and args.duration > cliargs.MAX_DURATION_S:
         raise UsageError(f"--duration of --live: must be in (0, {cliargs.MAX_DURATION_S:.0f}] s, "

@@ -21,8 +21,8 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from controller_app.law.reference import scenario_choices
     from controller_app.law import CONTROLLER_NAMES
+    from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, add_node_config, scenario
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments

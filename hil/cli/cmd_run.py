@@ -62,14 +62,14 @@ logger = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    from controller_app.law.reference import scenario_choices
     from controller_app.law import CONTROLLER_NAMES
+    from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, scenario
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments, add_named_bus_arguments
     from hil.runner.cli import add_fault_arguments, add_limit_arguments, add_loop_arguments
-    from hil.vehicle.cars import PROFILES
     from hil.telemetry.runpart import add_run_arguments
+    from hil.vehicle.cars import PROFILES
 
     parser = subparsers.add_parser(
         "run", help="HIL run: plant + controller + recorder on CAN, writes a run folder",
@@ -231,11 +231,9 @@ def _clear_run(out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The run (and with ``--compare-periodic`` its baseline), then the bus-load report."""
-    from hil.common.process import StopFlag
-    from hil.common.runfolder import holds_a_run
-
     from hil.common.cliargs import refuse_existing
-    from hil.common.runfolder import folder_kind
+    from hil.common.process import StopFlag
+    from hil.common.runfolder import folder_kind, holds_a_run
 
     refused = _check_compare_with(args) or refuse_existing(args.mcap, args.force, "--mcap")
     kind = folder_kind(args.out)

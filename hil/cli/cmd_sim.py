@@ -32,11 +32,10 @@ log = logging.getLogger(__name__)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    from controller_app.law import CONTROLLER_NAMES
     from controller_app.law.reference import scenario_choices
     from hil.cli.procutil import HelpFormatter, scenario
-
     from hil.common import cliargs
-    from controller_app.law import CONTROLLER_NAMES
     from hil.simulation.simulator import CONTROL_PERIOD_S, DEFAULT_PLANT_DT_S
 
     parser = subparsers.add_parser(

@@ -58,8 +58,17 @@ def run(args: argparse.Namespace) -> int:
     from hil.common.process import StopFlag
     from hil.runner.cli import tuning_from_args
     from hil.runner.options import OptionRefused
-    from hil.runner.timing import (TimingOptions, check_options, evaluate, format_report,
-                                   main_progress, measure, plot, qualifies, write_report)
+    from hil.runner.timing import (
+        TimingOptions,
+        check_options,
+        evaluate,
+        format_report,
+        main_progress,
+        measure,
+        plot,
+        qualifies,
+        write_report,
+    )
 
     if args.netns:
         from hil.common.netns import NetnsError, enter_private_network

@@ -23,6 +23,7 @@ from typing import Any
 import can
 import can.cli
 import can.util
+
 from hil.common.errors import UsageError
 
 logger = logging.getLogger(__name__)
@@ -115,8 +116,8 @@ def resolve_bus_config(args: argparse.Namespace | dict[str, Any] | None = None,
             value = int(bitrate)
         except (TypeError, ValueError):
             value = 0
-        if value <= 0 or str(bitrate).strip() not in (str(value), f"{value}.0") and \
-                not isinstance(bitrate, int):
+        if value <= 0 or (str(bitrate).strip() not in (str(value), f"{value}.0") and \
+                not isinstance(bitrate, int)):
             raise BusConfigError(f"bitrate {bitrate!r} (from --bitrate, CAN_BITRATE or "
                                  "can.conf) is not a positive whole number of bit/s")
         config["bitrate"] = value

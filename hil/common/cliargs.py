@@ -42,8 +42,8 @@ import math
 import os
 import re
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 MAX_DURATION_S = 1.0e6  # longest run time [s] (11.6 days)
 MAX_SIM_DURATION_S = 3600.0  # longest offline simulation [s] (every sample kept in memory)

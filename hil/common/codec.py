@@ -50,16 +50,17 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
-from functools import lru_cache
+from collections.abc import Callable
+from functools import cache
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import can
 import cantools
 
-from hil.common.e2e import AliveCounter, CounterMonitor, compute_crc  # noqa: F401 (re-export)
 from hil.common import resources
+from hil.common.e2e import AliveCounter, CounterMonitor, compute_crc  # noqa: F401 (re-export)
 
 DEFAULT_DBC_PATH = resources.dbc_path()
 
@@ -308,7 +309,7 @@ class DbcLayout(NamedTuple):
     freshness_bits: int = 64  # HilSecOcFreshnessBits: the full freshness value [bits]
 
 
-@lru_cache(maxsize=None)
+@cache
 def load_layout(dbc_path: Path) -> DbcLayout:
     """Load a DBC (strict) and derive every message's layout; cached per path,
     so every codec of one file shares the same frame classes."""

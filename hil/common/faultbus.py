@@ -67,18 +67,19 @@ import re
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
-from typing import Any, Callable, Optional, Sequence, Union
+from typing import Any
 
 import can
 from can.broadcastmanager import CyclicSendTaskABC, ThreadBasedCyclicSendTask
 
-from hil.common.framelen import frame_length
 from hil.common import buserrors as be
 from hil.common.clock import SimulatedClock
-from hil.common.ratelimit import RateLimitedLog
 from hil.common.errors import UsageError
+from hil.common.framelen import frame_length
+from hil.common.ratelimit import RateLimitedLog
 
 logger = logging.getLogger(__name__)
 
@@ -416,7 +417,7 @@ def rng_key(seed: int, rule: FaultRule, occurrence: int = 0) -> str:
 class _Rule:
     """A rule with its random streams and counts."""
 
-    __slots__ = ("rule", "kind", "value", "rng", "param_rng", "matched", "fired")
+    __slots__ = ("fired", "kind", "matched", "param_rng", "rng", "rule", "value")
 
     def __init__(self, rule: FaultRule, key: str) -> None:
         self.rule = rule
@@ -429,8 +430,17 @@ class _Rule:
 
 
 class _Babble:
-    __slots__ = ("rule", "arbitration_id", "is_extended", "bits", "period_s", "start_s",
-                 "next_k", "generated", "overflow")
+    __slots__ = (
+        "arbitration_id",
+        "bits",
+        "generated",
+        "is_extended",
+        "next_k",
+        "overflow",
+        "period_s",
+        "rule",
+        "start_s",
+    )
 
     def __init__(self, rule: FaultRule, bitrate: float, opened_s: float) -> None:
         self.rule = rule
@@ -464,7 +474,7 @@ class _Babble:
 
 
 class _Held:
-    __slots__ = ("release_s", "seq", "arrival_s", "msg", "reorder")
+    __slots__ = ("arrival_s", "msg", "release_s", "reorder", "seq")
 
     def __init__(self, release_s: float, seq: int, arrival_s: float, msg: can.Message,
                  reorder: bool) -> None:
@@ -474,7 +484,7 @@ class _Held:
         self.msg = msg
         self.reorder = reorder
 
-    def __lt__(self, other: "_Held") -> bool:
+    def __lt__(self, other: _Held) -> bool:
         return (self.release_s, self.seq) < (other.release_s, other.seq)
 
 
@@ -523,7 +533,7 @@ class _PeriodicSender:
     """What the periodic thread sends through: errors are counted, never stop the
     task (the kernel's broadcast manager keeps cycling through bus errors too)."""
 
-    def __init__(self, bus: "FaultInjectingBus") -> None:
+    def __init__(self, bus: FaultInjectingBus) -> None:
         self._bus = bus
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -665,7 +675,7 @@ class FaultInjectingBus(can.BusABC):
                 counts["frames_out"] += 1
 
     # ------------------------------------------------------------ receive
-    def _recv_internal(self, timeout: Optional[float]) -> tuple[Optional[can.Message], bool]:
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
         while True:
             with self._lock:
@@ -934,10 +944,10 @@ class FaultInjectingBus(can.BusABC):
         except NotImplementedError:
             pass
 
-    def _send_periodic_internal(self, msgs: Union[Sequence[can.Message], can.Message],
-                                period: float, duration: Optional[float] = None,
+    def _send_periodic_internal(self, msgs: Sequence[can.Message] | can.Message,
+                                period: float, duration: float | None = None,
                                 autostart: bool = True,
-                                modifier_callback: Optional[Callable[[can.Message], None]] = None
+                                modifier_callback: Callable[[can.Message], None] | None = None
                                 ) -> CyclicSendTaskABC:
         if self.periodic == "inner":
             return self.wrapped.send_periodic(msgs, period, duration, store_task=False,

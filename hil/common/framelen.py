@@ -36,8 +36,8 @@ is the plain bit-by-bit implementation the fast paths are tested against.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from functools import lru_cache
-from typing import Iterable, Sequence
 
 import numpy as np
 

@@ -10,7 +10,8 @@ the *known* IDs (those of the CAN matrix, given by the node) and the first
 """
 from __future__ import annotations
 
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 DEFAULT_SPARE = 64  # IDs outside the known ones counted exactly (first come)
 DEFAULT_DISTINCT_CAP = 4096  # distinct IDs remembered in the bucket

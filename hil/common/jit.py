@@ -43,8 +43,9 @@ import inspect
 import logging
 import os
 import types
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from hil.common.process import sigint_deferred
 

@@ -54,8 +54,9 @@ and the tuning that was applied, including the scheduling policy).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from time import perf_counter
-from typing import Any, Callable
+from typing import Any
 
 from hil.common.looptiming import SendTimer
 from hil.common.rttuning import LoopTuning

@@ -13,7 +13,8 @@ Error frames are not handed to the node (they are the bus's news, not data).
 from __future__ import annotations
 
 import logging
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import can
 

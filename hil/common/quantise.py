@@ -50,8 +50,18 @@ def _codec() -> Codec:
 class _Grid:
     """One signal's grid: phys = offset + raw·scale, raw in [raw_min, raw_max]."""
 
-    __slots__ = ("name", "scale", "offset", "raw_min", "raw_max", "minimum", "maximum",
-                 "unit", "clamp", "warned")
+    __slots__ = (
+        "clamp",
+        "maximum",
+        "minimum",
+        "name",
+        "offset",
+        "raw_max",
+        "raw_min",
+        "scale",
+        "unit",
+        "warned",
+    )
 
     def __init__(self, name: str, spec: SignalSpec, step_factor: float, clamp: bool) -> None:
         self.name = name

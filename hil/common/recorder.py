@@ -32,10 +32,13 @@ import functools
 import logging
 import math
 import time
+from collections.abc import Callable
+from datetime import UTC
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
+
 from hil.common.errors import UsageError
 from hil.common.idcounts import IdCounts
 
@@ -85,11 +88,11 @@ def _mf4_writer_class() -> type:
             self._pending: list[can.Message] = []
 
         def _set_origin(self, timestamp: float | None) -> None:
-            from datetime import datetime, timezone
+            from datetime import datetime
 
             origin = math.floor(timestamp) if timestamp is not None \
                 and math.isfinite(timestamp) else 0
-            self._mdf.header.start_time = datetime.fromtimestamp(origin, timezone.utc)
+            self._mdf.header.start_time = datetime.fromtimestamp(origin, UTC)
             self._start_time = float(origin)
             self.last_timestamp = float(origin)
             self._origin_set = True

@@ -58,7 +58,7 @@ class LoopTuning:
         if self.cpus is not None and (not self.cpus or any(c < 0 for c in self.cpus)):
             raise ValueError(f"cpus must be CPU numbers, got {self.cpus!r}")
 
-    def start(self) -> "TuningSession":
+    def start(self) -> TuningSession:
         """Apply to the calling thread (and, for gc and mlock, the process)."""
         return TuningSession(self)
 
@@ -78,7 +78,7 @@ class LoopTuning:
                 "prepare_s": self.prepare_s, "rt_priority": self.rt_priority}
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "LoopTuning":
+    def from_dict(cls, values: dict[str, Any]) -> LoopTuning:
         values = dict(values)
         if values.get("cpus") is not None:
             values["cpus"] = tuple(int(cpu) for cpu in values["cpus"])

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
@@ -48,7 +48,7 @@ class SecOcKey:
         self.origin = origin
 
     @classmethod
-    def parse(cls, text: bytes, origin: str) -> "SecOcKey":
+    def parse(cls, text: bytes, origin: str) -> SecOcKey:
         """32 hexadecimal digits (blanks around ignored), or exactly 16 raw bytes."""
         stripped = text.strip()
         if len(stripped) == 2 * KEY_BYTES:
@@ -61,7 +61,7 @@ class SecOcKey:
         raise SecOcKeyError(f"{origin}: not a SecOC key (32 hexadecimal digits or 16 raw bytes)")
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "SecOcKey":
+    def from_file(cls, path: str | Path) -> SecOcKey:
         path = Path(path)
         try:
             mode = path.stat().st_mode
@@ -74,14 +74,14 @@ class SecOcKey:
         return cls.parse(data, f"key file {path}")
 
     @classmethod
-    def from_env(cls, environ: Mapping[str, str] | None = None) -> "SecOcKey | None":
+    def from_env(cls, environ: Mapping[str, str] | None = None) -> SecOcKey | None:
         value = (os.environ if environ is None else environ).get(KEY_ENV)
         if not value:
             return None
         return cls.parse(value.encode("utf-8", "replace"), f"${KEY_ENV}")
 
     @classmethod
-    def generate(cls) -> "SecOcKey":
+    def generate(cls) -> SecOcKey:
         """A throw-away key for one run on test buses."""
         return cls(os.urandom(KEY_BYTES), "throw-away")
 
@@ -94,7 +94,7 @@ class SecOcKey:
         """Key check value (6 hex digits): tells keys apart, reveals nothing."""
         return f"{Mac(self._key).tag(KCV_LABEL, 24):06X}"
 
-    def mac(self) -> "Mac":
+    def mac(self) -> Mac:
         return Mac(self._key)
 
     def session_key(self, challenge: int, session: int) -> bytes:

@@ -103,7 +103,7 @@ class MessageValidity:
         self.config = config or ValidityConfig()
         periods = self.config.timeout_periods
         self.timeout_s = None if (cycle_s is None or periods is None) else cycle_s * periods  # [s]
-        self.counts: dict[str, int] = {status: 0 for status in STATUSES}
+        self.counts: dict[str, int] = dict.fromkeys(STATUSES, 0)
         self.lost_frames = 0  # frames the counter says were never received [-]
         self.resyncs = 0  # new sequences adopted (sender restarts) [-]
         self.timeouts = 0

@@ -31,11 +31,16 @@ import can
 from hil.common.codec import Codec, FrameError, unwrap_angle
 from hil.common.e2e import AliveCounter
 from hil.common.port import BusPort
-from hil.common.validity import (INITIAL, OK, OKSOMELOST, MessageValidity, ValidityConfig,
-                                 usable)
+from hil.common.validity import INITIAL, OK, OKSOMELOST, MessageValidity, ValidityConfig, usable
+from hil.link.safety import (
+    CommandLimiter,
+    CommandLimits,
+    Plausibility,
+    StateSample,
+    implausibility,
+    static_implausibility,
+)
 from hil.link.secoc import ControllerSecurity
-from hil.link.safety import (CommandLimiter, CommandLimits, Plausibility, StateSample,
-                         implausibility, static_implausibility)
 
 logger = logging.getLogger(__name__)
 

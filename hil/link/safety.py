@@ -70,7 +70,7 @@ class CommandLimits:
     steering_rate_radps: float = 200.0  # |dδ/dt| between sent values [rad/s] (2 rad per 10 ms)
 
     @classmethod
-    def vehicle(cls) -> "CommandLimits":
+    def vehicle(cls) -> CommandLimits:
         """Conservative defaults for an armed non-test bus (a real vehicle):
         ±5 kN (≈ 0.34 g for 1480 kg) at 20 kN/s, |δ| ≤ 0.5 rad at 1 rad/s."""
         return cls(-5000.0, 5000.0, 20000.0, 0.5, 1.0)
@@ -87,7 +87,7 @@ class CommandLimits:
             raise ValueError("steering_max_rad and the rate limits must be > 0")
 
     def within(self, traction_range_n: tuple[float, float], steering_range_rad: tuple[float, float]
-               ) -> "CommandLimits":
+               ) -> CommandLimits:
         """These limits, narrowed to what the frames can carry (DBC ranges)."""
         steering_max = min(self.steering_max_rad, -steering_range_rad[0], steering_range_rad[1])
         return CommandLimits(max(self.traction_min_n, traction_range_n[0]),

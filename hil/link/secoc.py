@@ -57,8 +57,9 @@ from __future__ import annotations
 import itertools
 import logging
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import can
 
@@ -85,7 +86,7 @@ class SecOcConfig:
 class _Session:
     """One session: its key and the freshness state of both directions."""
 
-    __slots__ = ("mac", "challenge", "value", "rx_last", "tx_next", "sample_fv", "sample_times")
+    __slots__ = ("challenge", "mac", "rx_last", "sample_fv", "sample_times", "tx_next", "value")
 
     def __init__(self, mac: Mac | None, challenge: int, value: int) -> None:
         self.mac = mac
@@ -118,7 +119,7 @@ class LinkSecurity:
         self._long_mac = key.mac() if key is not None else None
         self.current: _Session | None = None if key is not None else _Session(None, 0, 0)
         self.previous: _Session | None = None
-        self.refused = {cause: 0 for cause in REFUSAL_CAUSES}
+        self.refused = dict.fromkeys(REFUSAL_CAUSES, 0)
         self.verified = 0
         self.sessions = 0
         self.last_verified_s: float | None = None

@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import can
 
@@ -35,9 +36,15 @@ from hil.common.codec import (HEARTBEAT_PERIOD_S, STATE_PERIOD_S, STATUS_PERIOD_
                               FrameError)
 from hil.common.e2e import AliveCounter
 from hil.common.port import BusPort
-from hil.common.validity import (IMPLAUSIBLE, INVALID, OKSOMELOST, MessageValidity,
-                                 ValidityConfig, usable)
 from hil.common.secoc import SecOcKey
+from hil.common.validity import (
+    IMPLAUSIBLE,
+    INVALID,
+    OKSOMELOST,
+    MessageValidity,
+    ValidityConfig,
+    usable,
+)
 from hil.link.controller_end import COMMANDS
 from hil.link.secoc import SecOcConfig, VehicleSecurity
 from hil.link.supervision import ARMING, PLANNED_STOP, SAFE, HeartbeatSupervisor
@@ -72,7 +79,7 @@ class VehicleEndConfig:
     expired_commands_fault: int = 3
 
     @classmethod
-    def from_codec(cls, codec: Codec, **overrides: Any) -> "VehicleEndConfig":
+    def from_codec(cls, codec: Codec, **overrides: Any) -> VehicleEndConfig:
         """Cycle times from the DBC (the single source); ``overrides`` win."""
         values: dict[str, Any] = {
             "state_period_s": codec.cycle_time_s(codec.messages_of_class("state")[0]),
@@ -117,12 +124,12 @@ class VehicleEnd:
         self._status_class = codec.spec(codec.messages_of_class("status")[0]).cls
         # the fresh value of each command (None: nothing fresh since the start,
         # the safe state or the re-arm handshake)
-        self.held: dict[str, float | None] = {command: None for command in COMMANDS}
+        self.held: dict[str, float | None] = dict.fromkeys(COMMANDS)
         self.sample_counter = AliveCounter()
         self.status_counter = AliveCounter()
         self.ignored_commands = 0  # valid commands while not arming/active
         self.lost_heartbeats = 0  # heartbeats the counter says never arrived
-        self.applied_counts = {command: 0 for command in COMMANDS}
+        self.applied_counts = dict.fromkeys(COMMANDS, 0)
         self.state_encode_errors = 0
         self.state_saturations = 0  # state samples sent saturated to the DBC range
         self._on_applied = on_applied
@@ -236,7 +243,7 @@ class VehicleEnd:
         if entered is None:
             return
         if entered in (SAFE, ARMING):
-            self.held = {command: None for command in COMMANDS}
+            self.held = dict.fromkeys(COMMANDS)
         if entered == ARMING:
             for frame_id in self._commands:
                 self.validity[frame_id].reset()

@@ -163,7 +163,7 @@ class NodeConfig:
                 "secoc": self.secoc}
 
     @classmethod
-    def from_json(cls, values: dict[str, Any]) -> "NodeConfig":
+    def from_json(cls, values: dict[str, Any]) -> NodeConfig:
         from hil.common.rttuning import LoopTuning
 
         known = {f.name for f in dataclasses.fields(cls)}
@@ -196,7 +196,7 @@ class NodeConfig:
         return path
 
     @classmethod
-    def load(cls, path: Path) -> "NodeConfig":
+    def load(cls, path: Path) -> NodeConfig:
         try:
             text = Path(path).read_text()
         except OSError as exc:

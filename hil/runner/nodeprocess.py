@@ -22,9 +22,10 @@ import argparse
 import csv
 import logging
 import sys
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from hil.runner.nodeconfig import NodeConfig, NodeConfigError
 from hil.runner.nodes import CAR, CONTROLLER, GATEWAY, PLANT, RECORDER, node_tuning

@@ -16,7 +16,8 @@ the link's SecOC key ``options.secoc_key``) are read here, once, for every engin
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from hil.common.rttuning import LoopTuning
 from hil.runner.options import RunOptions

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from hil.common.runparts import PartFactory
 from hil.common.errors import UsageError
+from hil.common.runparts import PartFactory
 
 
 class OptionRefused(UsageError):

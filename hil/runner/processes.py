@@ -24,15 +24,24 @@ from pathlib import Path
 from typing import Any
 
 from hil.common.process import ForkRefused, fork_module, wait_ready
-from hil.common.runfolder import (APPLIED, CAR_COMMANDS, CAR_LOGS, CAR_SUMMARY, CAR_TRUTH,
-                                  CONTROLLER_SUMMARY, FAULTS_SUMMARY, GATEWAY_SUMMARY,
-                                  PLANT_SUMMARY, RECORDER_SUMMARY, write_json)
+from hil.common.runfolder import (
+    APPLIED,
+    CAR_COMMANDS,
+    CAR_LOGS,
+    CAR_SUMMARY,
+    CAR_TRUTH,
+    CONTROLLER_SUMMARY,
+    FAULTS_SUMMARY,
+    GATEWAY_SUMMARY,
+    PLANT_SUMMARY,
+    RECORDER_SUMMARY,
+    write_json,
+)
 from hil.common.runparts import RunContext, RunPart, stop_parts, stop_process
 from hil.common.secoc import KEY_ENV as SECOC_KEY_ENV
 from hil.runner.nodeconfig import NodeConfig
 from hil.runner.nodeprocess import COMMANDS
-from hil.runner.nodes import (CAR, CONTROLLER, GATEWAY, PLANT, RECORDER, node_fault,
-                              resolved_car)
+from hil.runner.nodes import CAR, CONTROLLER, GATEWAY, PLANT, RECORDER, node_fault, resolved_car
 from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported, replace
 from hil.runner.setup import prepare, run_info
 

@@ -3,9 +3,10 @@ configurations, built from :class:`hil.runner.options.RunOptions`."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from hil.runner.options import RunOptions
 

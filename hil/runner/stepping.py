@@ -5,8 +5,9 @@ signal, progress, and a short tail after the controller finished so the
 vehicle side sees its stop sequence."""
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 
 @dataclass(frozen=True)

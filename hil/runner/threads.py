@@ -21,12 +21,26 @@ import time
 import uuid
 from typing import Any
 
-from hil.common.runfolder import (APPLIED, CONTROLLER_SUMMARY, FAULTS_SUMMARY, PLANT_SUMMARY,
-                                  RECORDER_SUMMARY, CsvAppliedRecord, CsvControllerRecord,
-                                  write_json)
+from hil.common.runfolder import (
+    APPLIED,
+    CONTROLLER_SUMMARY,
+    FAULTS_SUMMARY,
+    PLANT_SUMMARY,
+    RECORDER_SUMMARY,
+    CsvAppliedRecord,
+    CsvControllerRecord,
+    write_json,
+)
 from hil.common.runparts import RunContext, RunPart, stop_parts
-from hil.runner.nodes import (CONTROLLER, PLANT, build_controller, build_plant, node_fault,
-                              node_tuning, with_fault)
+from hil.runner.nodes import (
+    CONTROLLER,
+    PLANT,
+    build_controller,
+    build_plant,
+    node_fault,
+    node_tuning,
+    with_fault,
+)
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 

@@ -13,9 +13,9 @@ import math
 
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
-from plant_emulator.model import VehicleParams
 from hil.simulation.simulator import SimulationDiverged, simulate
 from hil.simulation.steady_state import steady_circle
+from plant_emulator.model import VehicleParams
 
 READINGS = {
     "default: sign -1, floor 5, yaw +": {},

@@ -29,22 +29,29 @@ import gc
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
 from controller_app.law.et_acc import SAMPLE_S
 from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
+from hil.common.errors import RunFailedError
+from hil.simulation.link import CommandLink, LinkFrame, LinkParams
+from hil.simulation.metrics import (
+    compute_metrics,
+    divergence_verdict,
+    path_frame_errors,
+    path_metrics,
+    reference_samples,
+    retimed_indices,
+    tracking_errors,
+)
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import standstill
-from hil.simulation.link import CommandLink, LinkFrame, LinkParams
-from hil.common.errors import RunFailedError
-from hil.simulation.metrics import (compute_metrics, divergence_verdict, path_frame_errors,
-                                    path_metrics, reference_samples, retimed_indices,
-                                    tracking_errors)
 
 log = logging.getLogger(__name__)
 

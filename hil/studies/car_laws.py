@@ -21,8 +21,9 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 LAWS = ("et-acc", "et-acc-smooth", "et-acc-car", "stanley")
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")

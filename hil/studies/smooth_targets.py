@@ -25,17 +25,18 @@ import dataclasses
 import json
 import sys
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
 from controller_app.law import make_controller
 from controller_app.law.reference import SCENARIOS, SUDDEN_STEP_TIME_S, Scenario, get_scenario
-from plant_emulator.actuator import ActuatorParams
-from plant_emulator.model import VehicleParams
 from hil.simulation.metrics import peak_to_peak_max
 from hil.simulation.simulator import simulate
+from plant_emulator.actuator import ActuatorParams
+from plant_emulator.model import VehicleParams
 
 PSI_PERTURBATION_RAD = 1e-9  # ψ(0) step between the runs [rad]
 DEFAULT_RUNS = 7

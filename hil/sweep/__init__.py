@@ -25,10 +25,25 @@ from pathlib import Path
 from typing import Any
 
 from hil.common.process import sigint_deferred
-from hil.sweep.execute import (Journal, SchedulerError, dask_client, run_dask, run_serial,
-                               unique_tasks, warm_up)
+from hil.sweep.execute import (
+    Journal,
+    SchedulerError,
+    dask_client,
+    run_dask,
+    run_serial,
+    unique_tasks,
+    warm_up,
+)
 from hil.sweep.runner import code_version
-from hil.sweep.spec import Scale, SpecError, SweepSpec, expand, load_spec, parse_spec, with_overrides
+from hil.sweep.spec import (
+    Scale,
+    SpecError,
+    SweepSpec,
+    expand,
+    load_spec,
+    parse_spec,
+    with_overrides,
+)
 
 __all__ = ["SchedulerError", "SpecError", "SweepOutcome", "SweepSpec", "load_spec",
            "parse_spec", "run_sweep", "with_overrides"]

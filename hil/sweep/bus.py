@@ -33,8 +33,9 @@ import math
 import tempfile
 import threading
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from hil.sweep.busbits import COMMAND_MESSAGES
 
@@ -189,8 +190,12 @@ def dropped_by_command(faults: dict[str, Any], rules: list[Any]) -> dict[str, in
 
 def run_bus(task: Any, row: dict[str, Any]) -> None:
     """Run ``task`` on the bus and fill ``row`` (status, indices, bus columns)."""
-    from hil.common.runfolder import (CONTROLLER_SUMMARY, FAULTS_SUMMARY, PLANT_SUMMARY,
-                                      load_triggers)
+    from hil.common.runfolder import (
+        CONTROLLER_SUMMARY,
+        FAULTS_SUMMARY,
+        PLANT_SUMMARY,
+        load_triggers,
+    )
     from hil.runner.embedded import run_embedded
     from hil.runner.finalize import finalize_run
     from hil.runner.options import RunOptions

@@ -14,12 +14,12 @@ bit image with stuffing, from the payload), ``worst`` or ``nostuff``
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from functools import lru_cache
-from typing import Iterable
 
-from hil.common.framelen import frame_length
 from hil.common.codec import Codec, SteeringCommand, TractionCommand
 from hil.common.e2e import COUNTER_MODULO
+from hil.common.framelen import frame_length
 
 COMMAND_MESSAGES = (("traction", "TractionCommand", TractionCommand),
                     ("steering", "SteeringCommand", SteeringCommand))

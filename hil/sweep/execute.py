@@ -34,17 +34,16 @@ import json
 import logging
 import math
 import os
-import signal
 import sys
-import threading
 import time
+from collections.abc import Callable, Iterable, Iterator
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
+from hil.common.errors import HilError
 from hil.common.process import sigint_deferred
 from hil.sweep.runner import result_columns, run_one
-from hil.common.errors import HilError
 
 log = logging.getLogger(__name__)
 
@@ -300,9 +299,9 @@ def warm_up(controllers: Iterable[str] = ("et-acc",), engines: Iterable[str] = (
     the cache is cold), the DBC and its codec. Returns the seconds it took."""
     start = time.perf_counter()
     from controller_app.law import make_controller
-    from plant_emulator.model import VehicleParams, rk4_advance
     from hil.simulation import simulator  # noqa: F401 - the closed loop's imports
     from hil.sweep.busbits import command_bits
+    from plant_emulator.model import VehicleParams, rk4_advance
 
     rk4_advance((0.0, 0.0, 0.0, 1.0, 0.0, 0.0), 0.0, 0.0, 0.001, 1, VehicleParams())
     for name in dict.fromkeys(controllers):

@@ -34,9 +34,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from controller_app.law import CONTROLLER_NAMES, make_params
-from plant_emulator.model import VehicleParams
 from hil.simulation.link import LinkParams
 from hil.sweep.car import CarUnderTest
+from plant_emulator.model import VehicleParams
 
 
 @dataclass(frozen=True)

@@ -32,8 +32,8 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 LABELS = {
     "mte_le_m": "MTE-L$_e$ [m]", "mte_psi_rad": "MTE-ψ$_e$ [rad]", "mci_t_n": "MCI-T [N]",

@@ -19,17 +19,31 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import can
 
-from hil.common.codec import (Codec, ControllerHeartbeat, CounterMonitor, FrameError,
-                              PlantMotion, PlantPose, PlantStatus, SteeringCommand,
-                              TractionCommand)
+from hil.common.codec import (
+    Codec,
+    ControllerHeartbeat,
+    CounterMonitor,
+    FrameError,
+    PlantMotion,
+    PlantPose,
+    PlantStatus,
+    SteeringCommand,
+    TractionCommand,
+)
 from hil.common.ratelimit import RateLimitedLog
 
-from .payloads import (StatePairer, command_payload, heartbeat_payload, status_payload,
-                       undecodable_payload)
+from .payloads import (
+    StatePairer,
+    command_payload,
+    heartbeat_payload,
+    status_payload,
+    undecodable_payload,
+)
 from .publisher import QueuedPublisher
 
 logger = logging.getLogger(__name__)

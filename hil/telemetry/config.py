@@ -31,6 +31,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
 from hil.common import listen
 from hil.common.errors import UsageError
 

@@ -8,8 +8,15 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from hil.common.codec import (ControllerHeartbeat, HeadingUnwrapper, PlantMotion, PlantPose,
-                              PlantStatus, SteeringCommand, TractionCommand)
+from hil.common.codec import (
+    ControllerHeartbeat,
+    HeadingUnwrapper,
+    PlantMotion,
+    PlantPose,
+    PlantStatus,
+    SteeringCommand,
+    TractionCommand,
+)
 
 
 def json_safe(value: Any) -> Any:

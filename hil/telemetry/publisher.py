@@ -26,7 +26,8 @@ import logging
 import threading
 import time
 import weakref
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from hil.common.ratelimit import RateLimitedLog
 
@@ -48,7 +49,7 @@ SERVE_PERIOD_S = 0.005  # how often a busy publisher thread looks at them [s]
 # publishers still running at interpreter exit are closed first: a zenoh
 # session torn down by the interpreter's finalisation (its native threads calling
 # back into a dying interpreter) can abort the process
-_LIVE: "weakref.WeakSet[QueuedPublisher]" = weakref.WeakSet()
+_LIVE: weakref.WeakSet[QueuedPublisher] = weakref.WeakSet()
 
 
 @atexit.register
@@ -154,7 +155,7 @@ class QueuedPublisher:
         return self._session is not None
 
     # ----------------------------------------------------------------- lifecycle
-    def start(self) -> "QueuedPublisher":
+    def start(self) -> QueuedPublisher:
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name=f"{self.name}-publisher",
                                             daemon=True)

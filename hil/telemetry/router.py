@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, TextIO
+from typing import TextIO
 
 from .config import ZenohOptions, build_config, describe
 

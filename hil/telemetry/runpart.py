@@ -24,7 +24,8 @@ import argparse
 import dataclasses
 import logging
 import sys
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from hil.common.cliargs import non_negative
 

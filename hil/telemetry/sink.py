@@ -183,7 +183,7 @@ class ZenohSink:
     def wait_session(self, timeout_s: float) -> bool:
         return self.publisher.wait_session(timeout_s)
 
-    def __enter__(self) -> "ZenohSink":
+    def __enter__(self) -> ZenohSink:
         return self
 
     def __exit__(self, *exc: Any) -> None:

@@ -38,10 +38,12 @@ from __future__ import annotations
 import json
 import math
 import re
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
+
+from hil.common.errors import InputError
 
 from .schema import load_schema
-from hil.common.errors import InputError
 
 MAX_PAYLOAD_BYTES = 1 << 20  # largest sample accepted [bytes] (a busload window with
 #                              thousands of IDs is ~100 kB)

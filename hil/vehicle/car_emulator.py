@@ -38,8 +38,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 from hil.vehicle import car_model
 from hil.vehicle.car_model import CarModelParams
@@ -293,7 +294,7 @@ class CarEmulator:
     no can, no clock). ``params``: the car's true figures (default: the car
     port's; a robustness study passes perturbed ones the law does not know)."""
 
-    def __init__(self, platform: "str | ResolvedCar", initial_state: Iterable[float],
+    def __init__(self, platform: str | ResolvedCar, initial_state: Iterable[float],
                  params: CarModelParams | None = None, config: EmulatorConfig | None = None,
                  driver: DriverInputs | None = None,
                  fingerprint: dict[int, dict[int, int]] | None = None) -> None:

@@ -94,7 +94,7 @@ class CarModelParams:
                 / (L * L * self.cornering_front_npr * self.cornering_rear_npr))
 
     @classmethod
-    def from_port(cls, port_params: Any, **overrides: Any) -> "CarModelParams":
+    def from_port(cls, port_params: Any, **overrides: Any) -> CarModelParams:
         """From :class:`hil.vehicle.carport.CarPortParams`; ``overrides`` by field
         name (e.g. a perturbed mass for a robustness sweep)."""
         p = port_params
@@ -104,7 +104,7 @@ class CarModelParams:
                    cornering_rear_npr=p.tire_stiffness_rear_npr)
         return replace(base, **overrides)
 
-    def scaled(self, **factors: float) -> "CarModelParams":
+    def scaled(self, **factors: float) -> CarModelParams:
         """These parameters with fields multiplied: ``scaled(mass_kg=1.2)``."""
         return replace(self, **{k: getattr(self, k) * float(f) for k, f in factors.items()})
 
@@ -262,6 +262,16 @@ def advance(state: tuple[float, ...], traction_n: float, steering_rad: float, dt
     return (x, y, psi, u, v, r)
 
 
-__all__ = ["CarModelParams", "Coefficients", "FROZEN_SPEED_MPS", "advance", "coefficients",
-           "derivative", "lateral_rates", "lateral_steady_state", "lateral_step",
-           "longitudinal_accel", "transition"]
+__all__ = [
+    "FROZEN_SPEED_MPS",
+    "CarModelParams",
+    "Coefficients",
+    "advance",
+    "coefficients",
+    "derivative",
+    "lateral_rates",
+    "lateral_steady_state",
+    "lateral_step",
+    "longitudinal_accel",
+    "transition",
+]

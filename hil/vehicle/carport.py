@@ -42,11 +42,12 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, Iterable, NamedTuple
+from typing import Any, NamedTuple
 
-from plant_emulator.model import VehicleParams
 from hil.vehicle.cars import ANGLE, CarProfile, get_profile
+from plant_emulator.model import VehicleParams
 
 logger = logging.getLogger(__name__)
 
@@ -220,7 +221,7 @@ class ResolvedCar:
         return self.profile.platform
 
 
-def resolve_car(car: "str | ResolvedCar",
+def resolve_car(car: str | ResolvedCar,
                 fingerprint: dict[int, dict[int, int]] | None = None) -> ResolvedCar:
     """``car`` resolved (a platform name), or ``car`` itself when it already is
     (then ``fingerprint`` must be None or its own)."""
@@ -265,7 +266,7 @@ def engagement_blockers(cs, drivable_gears: Iterable, pcm_cruise: bool) -> tuple
 class CarPort:
     """One opendbc ``CarInterface`` (no I/O: frames in, frames out)."""
 
-    def __init__(self, platform: "str | ResolvedCar",
+    def __init__(self, platform: str | ResolvedCar,
                  fingerprint: dict[int, dict[int, int]] | None = None,
                  disengage_accel_mps2: float = DEFAULT_DISENGAGE_ACCEL_MPS2) -> None:
         if not (math.isfinite(disengage_accel_mps2) and disengage_accel_mps2 <= 0.0):
@@ -408,7 +409,19 @@ def fingerprint_of(frames: Iterable[CanFrame]) -> dict[int, dict[int, int]]:
     return prints
 
 
-__all__ = ["CanFrame", "CarPort", "CarPortParams", "CarPortUnavailable", "CarSensors",
-           "ClampCounters", "CommandReadback", "DT_CTRL_NS", "engagement_blockers",
-           "fingerprint_of", "open_car_params", "ResolvedCar", "resolve_car"]
+__all__ = [
+    "DT_CTRL_NS",
+    "CanFrame",
+    "CarPort",
+    "CarPortParams",
+    "CarPortUnavailable",
+    "CarSensors",
+    "ClampCounters",
+    "CommandReadback",
+    "ResolvedCar",
+    "engagement_blockers",
+    "fingerprint_of",
+    "open_car_params",
+    "resolve_car",
+]
 

@@ -28,8 +28,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple
+from typing import Any, NamedTuple
 
 import can
 from opendbc.can.dbc import DBC
@@ -81,7 +82,7 @@ class CarSideConfig:
 class CarSide:
     """Car port + estimator + engagement on python-can buses."""
 
-    def __init__(self, platform: "str | ResolvedCar", buses: Mapping[int, can.BusABC],
+    def __init__(self, platform: str | ResolvedCar, buses: Mapping[int, can.BusABC],
                  config: CarSideConfig | None = None,
                  fingerprint: dict[int, dict[int, int]] | None = None) -> None:
         self.config = config or CarSideConfig()

@@ -28,8 +28,9 @@ import itertools
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import can
 import numpy as np
@@ -124,7 +125,7 @@ class LinkModel:
     sample_period_s: float = STATE_PERIOD_S  # the first command's rate-limit interval [s]
 
     @classmethod
-    def of_the_dbc(cls) -> "LinkModel":
+    def of_the_dbc(cls) -> LinkModel:
         from hil.common import quantise as q
         from hil.simulation.simulator import Quantiser
 

@@ -9,8 +9,8 @@ re-implemented here. Pure: no can, clock or opendbc state.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from opendbc.can.dbc import DBC, Signal, SignalType
 from opendbc.can.parser import get_raw_value
@@ -39,7 +39,7 @@ class FrameView:
 
     @classmethod
     def of(cls, dbc_name: str, name_or_address: str | int,
-           counter_signal: str | None = None) -> "FrameView":
+           counter_signal: str | None = None) -> FrameView:
         db = DBC(dbc_name)
         msg = (db.addr_to_msg.get(name_or_address) if isinstance(name_or_address, int)
                else db.name_to_msg.get(name_or_address))

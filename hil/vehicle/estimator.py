@@ -40,6 +40,7 @@ from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
+
 from controller_app.law.types import Measurement
 from hil.vehicle import car_model
 from hil.vehicle.car_model import CarModelParams
@@ -69,7 +70,7 @@ class EstimatorParams:
                 raise ValueError(f"EstimatorParams.{name} must be finite and > 0, got {value!r}")
 
     @classmethod
-    def from_port(cls, port_params: Any, **overrides: Any) -> "EstimatorParams":
+    def from_port(cls, port_params: Any, **overrides: Any) -> EstimatorParams:
         """From :class:`hil.vehicle.carport.CarPortParams` (the car port's figures)."""
         base = cls(mass_kg=port_params.mass_kg, yaw_inertia_kgm2=port_params.yaw_inertia_kgm2,
                    wheelbase_m=port_params.wheelbase_m,

@@ -22,7 +22,8 @@ within ``steady_band`` (1 %) of their values at t.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 

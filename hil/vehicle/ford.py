@@ -56,8 +56,15 @@ import numpy as np
 from opendbc.can import CANPacker
 from opendbc.can.dbc import DBC
 
-from hil.vehicle.car_emulator import CommandMonitor, DriverInputs, EmulatedCarBase, \
-    EmulatorConfig, FrameSchedule, Motion, rate_limited
+from hil.vehicle.car_emulator import (
+    CommandMonitor,
+    DriverInputs,
+    EmulatedCarBase,
+    EmulatorConfig,
+    FrameSchedule,
+    Motion,
+    rate_limited,
+)
 from hil.vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
 from hil.vehicle.cars import CarProfile
 from hil.vehicle.dbcview import FrameView, saturate, signal_range

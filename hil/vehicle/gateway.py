@@ -45,8 +45,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import can
 
@@ -68,7 +69,7 @@ class GatewayConfig:
         default_factory=lambda: VehicleEndConfig(never_armed_timeout_s=5.0))
 
     @classmethod
-    def from_codec(cls, codec: Codec, **overrides: Any) -> "GatewayConfig":
+    def from_codec(cls, codec: Codec, **overrides: Any) -> GatewayConfig:
         values = {"never_armed_timeout_s": 5.0, **{k: v for k, v in overrides.items()
                                                    if v is not None}}
         return cls(link=VehicleEndConfig.from_codec(codec, **values))

@@ -50,8 +50,14 @@ from typing import Any
 
 from opendbc.can import CANPacker
 
-from hil.vehicle.car_emulator import CommandMonitor, DriverInputs, EmulatedCarBase, \
-    EmulatorConfig, FrameSchedule, Motion
+from hil.vehicle.car_emulator import (
+    CommandMonitor,
+    DriverInputs,
+    EmulatedCarBase,
+    EmulatorConfig,
+    FrameSchedule,
+    Motion,
+)
 from hil.vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
 from hil.vehicle.cars import CarProfile, get_profile
 from hil.vehicle.dbcview import FrameView, saturate

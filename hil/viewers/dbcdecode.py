@@ -86,7 +86,7 @@ def _opendbc_text(name: str) -> str | None:
     return get_generated_dbcs().get(name)
 
 
-def resolve_dbc(spec: str | Path | None) -> "ForeignDbc | None":
+def resolve_dbc(spec: str | Path | None) -> ForeignDbc | None:
     """The DBC ``--dbc`` names: None for the project's CAN matrix (and for no
     ``--dbc``), else a :class:`ForeignDbc`. Raises :class:`DbcError`."""
     if spec is None:
@@ -132,7 +132,7 @@ class ForeignDbc:
         self._by_name = {info.name: info for info in messages.values()}
 
     @classmethod
-    def parse(cls, label: str, content: str, origin: str, source: str) -> "ForeignDbc":
+    def parse(cls, label: str, content: str, origin: str, source: str) -> ForeignDbc:
         """``content``: the DBC's text; ``source``: what opendbc's parser opens
         (an opendbc DBC name or a path) when cantools refuses the text."""
         try:
@@ -150,7 +150,7 @@ class ForeignDbc:
         return dbc
 
     @classmethod
-    def _cantools(cls, label: str, content: str, origin: str) -> "ForeignDbc":
+    def _cantools(cls, label: str, content: str, origin: str) -> ForeignDbc:
         import cantools
 
         db = cantools.database.load_string(content, database_format="dbc", strict=False)
@@ -170,7 +170,7 @@ class ForeignDbc:
         return cls(label, origin, messages, decoders, "cantools")
 
     @classmethod
-    def _opendbc(cls, label: str, source: str, origin: str) -> "ForeignDbc":
+    def _opendbc(cls, label: str, source: str, origin: str) -> ForeignDbc:
         from opendbc.can.dbc import DBC
 
         db = DBC(source)  # a name (a file of opendbc's, or generated) or a path
@@ -222,7 +222,7 @@ class ForeignDbc:
         except Exception as exc:  # noqa: BLE001 - a table that cannot decode these bytes
             raise Undecodable("decoder", f"{info.name}: {type(exc).__name__}: {exc}") from None
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one instance per export
+    @functools.cache  # noqa: B019 - one instance per export
     def schema(self, name: str) -> dict[str, Any]:
         """The JSON Schema of the channel of message ``name``."""
         info = next(m for m in self.messages.values() if m.name == name)

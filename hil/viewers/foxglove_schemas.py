@@ -19,8 +19,9 @@ foxglove.
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any
 
 TIME_TYPES = (".google.protobuf.Timestamp", ".google.protobuf.Duration")
 
@@ -229,7 +230,7 @@ def schema_from_descriptors(name: str, file_descriptor_set: bytes) -> dict[str, 
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", **schema}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def json_schema(name: str) -> dict[str, Any]:
     """The JSON Schema of a Foxglove well-known schema (``"PoseInFrame"`` or
     ``"foxglove.PoseInFrame"``), from foxglove-sdk's definition. Returns the

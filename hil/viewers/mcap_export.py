@@ -64,9 +64,10 @@ import logging
 import math
 import os
 import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, TextIO
+from typing import Any, TextIO
 
 from hil.common.errors import InputError
 from hil.telemetry.payloads import json_safe

@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import collections
 import math
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 WORLD_FRAME = "world"
 VEHICLE_FRAME = "vehicle"

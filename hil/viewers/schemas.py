@@ -151,7 +151,7 @@ VIEWER_STATS_SCHEMA = _object(
     required=["forwarded", "refused"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def dbc_schema(message: str) -> dict[str, Any]:
     """Schema of ``can/<message>``: the fields of the codec's frame (SI units,
     ranges and enumerations from the DBC) + ``counter`` + ``bus_time_s``."""

@@ -15,10 +15,10 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from tierutil import Peers, count_lines, wait_until
 
 from hil.busload.canbusload import compare_log_with_canbusload, format_comparison
 from hil.busload.offline import read_candump_log
-from tierutil import Peers, count_lines, wait_until
 
 pytestmark = pytest.mark.hil
 

@@ -15,8 +15,17 @@ import subprocess
 import time
 
 import pytest
-from tierutil import (ARTIFACTS, REPO_ROOT, SCENARIO, STARTUP_ALLOWANCE_S, TIME_SCALE,
-                      hil_command, read_json, stop_process, wait_for_file)
+from tierutil import (
+    ARTIFACTS,
+    REPO_ROOT,
+    SCENARIO,
+    STARTUP_ALLOWANCE_S,
+    TIME_SCALE,
+    hil_command,
+    read_json,
+    stop_process,
+    wait_for_file,
+)
 
 from tests.linkids import HEX_D, HEX_T
 

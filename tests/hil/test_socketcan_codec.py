@@ -13,9 +13,17 @@ import statistics
 import can
 import pytest
 
-from hil.common.codec import (Codec, ControllerHeartbeat, CounterMonitor, FrameError,
-                              PlantMotion, PlantPose, PlantStatus, SteeringCommand,
-                              TractionCommand)
+from hil.common.codec import (
+    Codec,
+    ControllerHeartbeat,
+    CounterMonitor,
+    FrameError,
+    PlantMotion,
+    PlantPose,
+    PlantStatus,
+    SteeringCommand,
+    TractionCommand,
+)
 
 pytestmark = pytest.mark.hil
 

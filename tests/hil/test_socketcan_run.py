@@ -35,12 +35,34 @@ import time
 from collections import Counter
 
 import pytest
-from tierutil import (ARTIFACTS, BITRATE, CONTROLLER_IDS, EVENT_DURATION_S, ID_D, ID_HB,
-                      ID_AUTH, ID_POSE, ID_T, PERIODIC_DURATION_S, PLANT_IDS,
-                      RATE_1X_DURATION_S, SECOC_CONTROLLER_IDS, SECOC_PLANT_IDS,
-                      REPO_ROOT, SCENARIO, STARTUP_ALLOWANCE_S, TIME_SCALE, Peers,
-                      cantools_decode, hexkey, hil_command, miss_rate, read_json, stop_process,
-                      wait_for_file)
+from tierutil import (
+    ARTIFACTS,
+    BITRATE,
+    CONTROLLER_IDS,
+    EVENT_DURATION_S,
+    ID_AUTH,
+    ID_D,
+    ID_HB,
+    ID_POSE,
+    ID_T,
+    PERIODIC_DURATION_S,
+    PLANT_IDS,
+    RATE_1X_DURATION_S,
+    REPO_ROOT,
+    SCENARIO,
+    SECOC_CONTROLLER_IDS,
+    SECOC_PLANT_IDS,
+    STARTUP_ALLOWANCE_S,
+    TIME_SCALE,
+    Peers,
+    cantools_decode,
+    hexkey,
+    hil_command,
+    miss_rate,
+    read_json,
+    stop_process,
+    wait_for_file,
+)
 
 from tests.linkids import STATE_PERIOD_S
 

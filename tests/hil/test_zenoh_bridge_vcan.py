@@ -23,10 +23,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "integration"))
 
 def test_bridge_on_vcan(vcan_channel, socketcan_bus_factory) -> None:
     import can
+    from zenoh_testutil import (
+        HIL,
+        Collector,
+        Proc,
+        free_port,
+        open_client,
+        start_router,
+        wait_until,
+    )
 
     from hil.common.codec import Codec, PlantMotion, PlantPose, TractionCommand
-    from zenoh_testutil import (HIL, Collector, Proc, free_port, open_client, start_router,
-                                wait_until)
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = start_router(endpoint, timeout_s=STARTUP_ALLOWANCE_S)

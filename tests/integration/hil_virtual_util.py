@@ -4,7 +4,7 @@ simulated clock (as ``hil run`` does), plus an injector bus for bad frames."""
 from __future__ import annotations
 
 import uuid
-from typing import Callable
+from collections.abc import Callable
 
 import can
 
@@ -71,7 +71,7 @@ class Rig:
             self.plant.end_step(now, receive=True)
         self.k += 1
 
-    def run_until(self, t_end_s: float, before_step: Callable[["Rig"], None] | None = None,
+    def run_until(self, t_end_s: float, before_step: Callable[[Rig], None] | None = None,
                   **alive: bool) -> None:
         while self.now < t_end_s - 1e-12:
             if before_step is not None:

@@ -8,9 +8,9 @@ import uuid
 import can
 import pytest
 
-from hil.common.framelen import message_length
 from hil.busload.listener import BusLoadListener
 from hil.busload.meter import BusLoadMeter
+from hil.common.framelen import message_length
 from tests.waiting import wait_until
 
 

@@ -20,17 +20,19 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from controller_app.law.reference import get_scenario  # noqa: E402
-from hil.common.runfolder import load_samples  # noqa: E402
-from hil.runner.chain import run_chain  # noqa: E402
-from hil.runner.finalize import finalize_run  # noqa: E402
-from hil.runner.options import RunOptions  # noqa: E402
-from hil.common.runfolder import RETIMED_REFERENCE  # noqa: E402
-from hil.runner.setup import GOVERNOR_PLAN  # noqa: E402
-from controller_app.law import make_controller, prepare_law  # noqa: E402
-from hil.vehicle.envelope import law_knowledge  # noqa: E402
-from hil.vehicle.evaluation import car_run_indices, link_and_clamps, replay_law  # noqa: E402
-from hil.vehicle.fidelity import yaw_rate_ratio  # noqa: E402
+from controller_app.law import make_controller, prepare_law
+from controller_app.law.reference import get_scenario
+from hil.common.runfolder import (
+    RETIMED_REFERENCE,
+    load_samples,
+)
+from hil.runner.chain import run_chain
+from hil.runner.finalize import finalize_run
+from hil.runner.options import RunOptions
+from hil.runner.setup import GOVERNOR_PLAN
+from hil.vehicle.envelope import law_knowledge
+from hil.vehicle.evaluation import car_run_indices, link_and_clamps, replay_law
+from hil.vehicle.fidelity import yaw_rate_ratio
 
 RUNS = {"tesla": ("TESLA_MODEL_3", "round-smooth"), "ford": ("FORD_ESCAPE_MK4", "round-r60")}
 # issue 22's targets: MTE-L_e, cross-track mean (both from 5 s)

@@ -21,7 +21,6 @@ import json
 import logging
 import math
 import shutil
-from pathlib import Path
 
 import can
 import numpy as np
@@ -30,17 +29,25 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from opendbc.can import CANParser  # noqa: E402
+from opendbc.can import CANParser
 
-from hil.cli import main  # noqa: E402
-from hil.common.recorder import run_time_s  # noqa: E402
-from hil.common.runfolder import (CsvReferenceRecord, load_car_commands, log_time_offset_of,  # noqa: E402,E501
-                                  load_samples)
-from hil.runner.finalize import finalize_run  # noqa: E402
-from hil.simulation.metrics import (DIVERGENCE_BOUND_M, DIVERGENCE_FROM_S,  # noqa: E402
-                                    DIVERGENCE_HOLD_S, reference_samples, retimed_indices,
-                                    tracking_errors)
-from hil.vehicle.cars import get_profile  # noqa: E402
+from hil.cli import main
+from hil.common.recorder import run_time_s
+from hil.common.runfolder import (
+    CsvReferenceRecord,
+    load_car_commands,
+    load_samples,
+    log_time_offset_of,
+)
+from hil.runner.finalize import finalize_run
+from hil.simulation.metrics import (
+    DIVERGENCE_BOUND_M,
+    DIVERGENCE_FROM_S,
+    DIVERGENCE_HOLD_S,
+    retimed_indices,
+    tracking_errors,
+)
+from hil.vehicle.cars import get_profile
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 REFERENCE = ("x_d_m", "y_d_m", "vx_d_mps", "vy_d_mps", "ax_d_mps2", "ay_d_mps2")

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import can
 import pytest
+from zenoh_testutil import free_port
 
 from hil.cli.app import build_parser, main
-from zenoh_testutil import free_port
 
 pytestmark = pytest.mark.timeout(300)
 

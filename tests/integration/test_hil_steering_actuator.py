@@ -12,14 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hil_virtual_util import STEP_S, Rig
 
 from hil.common.runfolder import load_samples
-from hil_virtual_util import STEP_S, Rig
-from plant_emulator.actuator import ActuatorParams
-from plant_emulator.safety import SafeStateParams
 from hil.runner.embedded import run_embedded
 from hil.runner.finalize import finalize_run
 from hil.runner.options import OptionRefused, RunOptions, refuse_unsupported
+from plant_emulator.actuator import ActuatorParams
+from plant_emulator.safety import SafeStateParams
 
 RATE_RADPS = 0.35  # a real actuator's road-wheel rate (docs/controller.md)
 REACH_RAD = RATE_RADPS * STEP_S  # what the node computes: the largest move per sub-step
@@ -274,8 +274,8 @@ def test_hil_run_takes_the_plant_param(tmp_path: Path, capsys) -> None:
     from controller_app.law import make_controller
     from controller_app.law.reference import get_scenario
     from hil.common import quantise as q
-    from plant_emulator.model import VehicleParams
     from hil.simulation.simulator import Quantiser, simulate
+    from plant_emulator.model import VehicleParams
 
     offline = simulate(make_controller("et-acc-smooth"), get_scenario("round"), duration_s=3.0,
                        plant_dt_s=0.001, params=VehicleParams(mass_kg=1776.0),

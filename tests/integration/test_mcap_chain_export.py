@@ -19,13 +19,13 @@ import pytest
 
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
 
-from hil.cli import main  # noqa: E402
-from hil.common.runfolder import log_time_offset_of  # noqa: E402
-from hil.vehicle.cars import get_profile  # noqa: E402
-from hil.vehicle.dbcview import FrameView  # noqa: E402
-from hil.viewers import scene  # noqa: E402
-from hil.viewers.layout import layout_name, topics_of  # noqa: E402
-from tests.integration.test_mcap_export import Mcap, ns  # noqa: E402
+from hil.cli import main
+from hil.common.runfolder import log_time_offset_of
+from hil.vehicle.cars import get_profile
+from hil.vehicle.dbcview import FrameView
+from hil.viewers import scene
+from hil.viewers.layout import layout_name, topics_of
+from tests.integration.test_mcap_export import Mcap, ns
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -185,7 +185,7 @@ def test_every_channel_of_the_cars_layout_has_messages(chain) -> None:
     car, _, mcap = chain
     names = topics_of(json.loads((DEPLOY / layout_name("bench1", car)).read_text()))
     assert len(names) > 20
-    assert {n: bool(mcap.messages.get(n)) for n in names} == {n: True for n in names}
+    assert {n: bool(mcap.messages.get(n)) for n in names} == dict.fromkeys(names, True)
     engaged = [e["message"] for e in mcap.payloads("events") if e["name"] == "car"]
     assert engaged and engaged[0].startswith("car engaged at t = ")
 

@@ -315,4 +315,4 @@ def test_every_channel_of_the_shipped_layout_has_messages_in_the_file(run) -> No
     layout = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / LAYOUT_NAME
     names = topics_of(json.loads(layout.read_text()))
     assert names and {n: len(mcap.messages.get(n, [])) > 0 for n in names} == \
-        {n: True for n in names}
+        dict.fromkeys(names, True)

@@ -19,8 +19,8 @@ import pytest
 
 from controller_app.law import make_controller, make_params
 from controller_app.law.reference import get_scenario
-from plant_emulator.model import VehicleParams
 from hil.simulation.simulator import simulate
+from plant_emulator.model import VehicleParams
 
 FIELDS = ("mass_kg", "yaw_inertia_kgm2", "cornering_front_npr", "cornering_rear_npr")
 NOMINAL = VehicleParams()

@@ -19,7 +19,7 @@ import pytest
 from hil.cli import main
 from hil.sweep.bus import BUS_RESULT_COLUMNS
 from hil.sweep.runner import code_version, run_one
-from hil.sweep.spec import load_spec, expand
+from hil.sweep.spec import expand, load_spec
 from hil.sweep.table import TIMING_COLUMNS, read_table
 from tests.integration.test_sweep_cli import comparable
 from tests.integration.test_sweep_cli import write_spec as write_any_spec

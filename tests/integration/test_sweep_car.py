@@ -9,10 +9,10 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from hil.cli import main  # noqa: E402
-from hil.sweep.car import CAR_RESULT_COLUMNS, CarUnderTest  # noqa: E402
-from hil.sweep.spec import SpecError, parse_spec  # noqa: E402
-from hil.sweep.table import read_table  # noqa: E402
+from hil.cli import main
+from hil.sweep.car import CAR_RESULT_COLUMNS, CarUnderTest
+from hil.sweep.spec import SpecError, parse_spec
+from hil.sweep.table import read_table
 
 SPEC = """
 name = "car-tiny"

@@ -19,15 +19,15 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from opendbc.can import CANParser  # noqa: E402
+from opendbc.can import CANParser
 
-from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
-from hil.vehicle.carport import CanFrame, CarPort  # noqa: E402
-from hil.vehicle.carside import CarSide  # noqa: E402
-from hil.vehicle.cars import get_profile  # noqa: E402
-from hil.vehicle.closed_loop import run_closed_loop, virtual_buses  # noqa: E402
-from hil.vehicle.dbcview import FrameView  # noqa: E402
-from hil.vehicle.interface import CarSideInterface  # noqa: E402
+from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode
+from hil.vehicle.carport import CanFrame, CarPort
+from hil.vehicle.cars import get_profile
+from hil.vehicle.carside import CarSide
+from hil.vehicle.closed_loop import run_closed_loop, virtual_buses
+from hil.vehicle.dbcview import FrameView
+from hil.vehicle.interface import CarSideInterface
 
 DT = 0.01
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")

@@ -14,9 +14,17 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
-from zenoh_testutil import (DEPLOY, HIL, Collector, Proc, free_port, open_client,
-                            start_router, wait_until, write_scenario_log)
+from zenoh_testutil import (
+    DEPLOY,
+    HIL,
+    Collector,
+    Proc,
+    free_port,
+    open_client,
+    start_router,
+    wait_until,
+    write_scenario_log,
+)
 
 pytestmark = pytest.mark.timeout(120)
 

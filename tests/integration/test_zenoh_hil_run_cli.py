@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from zenoh_testutil import HIL, Collector, Proc, free_port, open_client, start_router, wait_until
 
 pytestmark = pytest.mark.timeout(180)

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from zenoh_testutil import HIL, Proc, free_port, start_router, wait_until
 
 pytestmark = pytest.mark.timeout(180)

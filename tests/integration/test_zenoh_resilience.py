@@ -9,9 +9,16 @@ import signal
 import time
 
 import pytest
-
-from zenoh_testutil import (HIL, Collector, Proc, free_port, open_client, start_router,
-                            wait_until, write_scenario_log)
+from zenoh_testutil import (
+    HIL,
+    Collector,
+    Proc,
+    free_port,
+    open_client,
+    start_router,
+    wait_until,
+    write_scenario_log,
+)
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -7,13 +7,13 @@ import time
 
 import can
 import pytest
+from zenoh_testutil import Collector, free_port, open_client, start_router, wait_until
 
 from hil.telemetry.bridge import Bridge
 from hil.telemetry.config import ZenohOptions
 from hil.telemetry.keys import KeySpace
 from hil.telemetry.publisher import QueuedPublisher
 from hil.telemetry.sink import ZenohSink
-from zenoh_testutil import Collector, free_port, open_client, start_router, wait_until
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -15,10 +15,17 @@ from typing import Any
 
 import can
 
-from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
-                              SteeringCommand, TractionCommand)
+from hil.common.codec import (
+    Codec,
+    ControllerHeartbeat,
+    PlantMotion,
+    PlantPose,
+    PlantStatus,
+    SteeringCommand,
+    TractionCommand,
+)
 from hil.telemetry.config import ZenohOptions, build_config
-from tests.waiting import wait_until  # noqa: F401 - the tests' one wait, re-exported
+from tests.waiting import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy" / "zenoh"

@@ -8,8 +8,8 @@ import pytest
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
-from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from hil.simulation.simulator import simulate
+from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from tests.unit.sim_fakes import ProportionalLaw
 
 RATE = ActuatorParams(steering_rate_limit_radps=0.35)

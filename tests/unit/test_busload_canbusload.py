@@ -3,8 +3,12 @@ from __future__ import annotations
 
 import pytest
 
-from hil.busload.canbusload import (CanbusloadFormatError, compare_with_canbusload,
-                                format_comparison, parse_canbusload)
+from hil.busload.canbusload import (
+    CanbusloadFormatError,
+    compare_with_canbusload,
+    format_comparison,
+    parse_canbusload,
+)
 from hil.busload.canbusload import simulate_canbusload_output as simulated_canbusload
 from hil.busload.offline import FrameTable, analyse
 from hil.busload.synthetic import synthetic_run

@@ -7,8 +7,8 @@ import math
 import can
 import pytest
 
-from hil.common.framelen import frame_length
 from hil.busload.meter import BusLoadMeter
+from hil.common.framelen import frame_length
 
 CLASSES = {0x0C8: "traction", 0x0C9: "steering", 0x100: "state"}
 

@@ -9,11 +9,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.common.framelen import FrameLengthError, message_length
 from hil.busload.meter import BusLoadMeter
-from hil.busload.offline import (FrameTable, _read_candump_vectorised, analyse, load_frames,
-                             read_candump_log, read_log)
+from hil.busload.offline import (
+    FrameTable,
+    _read_candump_vectorised,
+    analyse,
+    load_frames,
+    read_candump_log,
+    read_log,
+)
 from hil.busload.synthetic import write_log
+from hil.common.framelen import FrameLengthError, message_length
 
 CLASSES = {0x0C8: "traction", 0x0C9: "steering", 0x100: "state"}
 

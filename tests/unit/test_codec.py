@@ -9,9 +9,21 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.common.codec import (DEFAULT_DBC_PATH, Codec, ControllerHeartbeat, CounterMonitor,
-                              FrameError, HeadingUnwrapper, PlantMotion, PlantPose, PlantStatus,
-                              SteeringCommand, TractionCommand, unwrap_angle, wrap_angle)
+from hil.common.codec import (
+    DEFAULT_DBC_PATH,
+    Codec,
+    ControllerHeartbeat,
+    CounterMonitor,
+    FrameError,
+    HeadingUnwrapper,
+    PlantMotion,
+    PlantPose,
+    PlantStatus,
+    SteeringCommand,
+    TractionCommand,
+    unwrap_angle,
+    wrap_angle,
+)
 from hil.common.e2e import compute_crc
 from tests.linkids import ID_HB, ID_STATUS, ID_T
 

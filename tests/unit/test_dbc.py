@@ -4,8 +4,8 @@ from __future__ import annotations
 import logging
 import math
 
-import cantools
 import canmatrix.formats
+import cantools
 import pytest
 
 from hil.common.codec import DEFAULT_DBC_PATH, Codec

@@ -5,8 +5,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.common.e2e import (CRC8_TABLE, AliveCounter, CounterMonitor, compute_crc, counter_of,
-                            crc8, crc_ok, next_counter, protect)
+from hil.common.e2e import (
+    CRC8_TABLE,
+    AliveCounter,
+    CounterMonitor,
+    compute_crc,
+    counter_of,
+    crc8,
+    crc_ok,
+    next_counter,
+    protect,
+)
 
 
 def _bitwise_crc8(data: bytes) -> int:

@@ -7,9 +7,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.common.framelen import (CRC8, FrameLengthError, count_stuff_bits, crc15_bits,
-                              data_bits, frame_length, frame_lengths_array, message_length,
-                              reference_length, stuffed_region_bits)
+from hil.common.framelen import (
+    CRC8,
+    FrameLengthError,
+    count_stuff_bits,
+    crc15_bits,
+    data_bits,
+    frame_length,
+    frame_lengths_array,
+    message_length,
+    reference_length,
+    stuffed_region_bits,
+)
 
 
 def bits_of(text: str) -> list[int]:

@@ -9,15 +9,27 @@ import time
 
 import pytest
 
-from hil.link.safety import (ArmingRefused, CommandLimiter, CommandLimits, Plausibility,
-                         StateSample, check_arming, implausibility)
-from hil.link.supervision import HeartbeatSupervisor
-from hil.common.bus import (BusConfigError, add_bus_arguments, create_bus, is_test_bus,
-                            resolve_bus_config)
-from hil.common.codec import Codec
+from hil.common.bus import (
+    BusConfigError,
+    add_bus_arguments,
+    create_bus,
+    is_test_bus,
+    resolve_bus_config,
+)
 from hil.common.clock import MonotonicClock, SimulatedClock
+from hil.common.codec import Codec
 from hil.common.looptiming import SendTimer, histogram, percentiles
 from hil.common.ratelimit import RateLimitedLog
+from hil.link.safety import (
+    ArmingRefused,
+    CommandLimiter,
+    CommandLimits,
+    Plausibility,
+    StateSample,
+    check_arming,
+    implausibility,
+)
+from hil.link.supervision import HeartbeatSupervisor
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n
 from tests.linkids import STATE_PERIOD_S, lsb
 

@@ -22,8 +22,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controller_app.law import ENVELOPE_CONTROLLERS, make_controller, make_params, prepare_law
-from controller_app.law.envelope import (ActuatorEnvelope, curvature_gain, steer_limit,
-                                         steer_rate_limit)
+from controller_app.law.envelope import (
+    ActuatorEnvelope,
+    curvature_gain,
+    steer_limit,
+    steer_rate_limit,
+)
 from controller_app.law.et_acc_car import car_law_constants
 from controller_app.law.governor import ROW_COLUMNS, ReferenceGovernor
 from controller_app.law.pathframe import PathPoint, path_errors, path_point
@@ -33,8 +37,8 @@ from controller_app.law.types import Measurement, Reference
 DT = 0.01
 opendbc = pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
 
-from hil.vehicle.envelope import car_envelope, law_knowledge, paper_knowledge  # noqa: E402
 from hil.vehicle.carport import open_car_params  # noqa: E402
+from hil.vehicle.envelope import car_envelope, law_knowledge, paper_knowledge  # noqa: E402
 
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")
 SPEEDS = (0.0, 0.5, 1.0, 1.26, 3.0, 5.0, 7.54, 10.0, 15.0, 25.0, 30.0)
@@ -288,7 +292,7 @@ def test_a_car_law_never_asks_for_more_than_the_envelope(name, car, samples):
         frame = env.steer_frame_s if name == "et-acc-car" else DT
         assert abs(out.steering_rad - held_d) <= rate * frame + 1e-12
         if name == "et-acc-car" and out.steering_sent and k > 0:
-            assert t - last_d >= env.steer_frame_s + DT - 1e-6 or held_d == 0.0 and last_d < 0
+            assert t - last_d >= env.steer_frame_s + DT - 1e-6 or (held_d == 0.0 and last_d < 0)
         if out.traction_sent:
             step = a - held_t
             assert step <= c.accel_step_up + 1e-12 and -step <= c.accel_step_down + 1e-12

@@ -10,8 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller_app.law import (CONTROLLER_NAMES, ENVELOPE_CONTROLLERS, make_controller,
-                                make_params)
+from controller_app.law import CONTROLLER_NAMES, ENVELOPE_CONTROLLERS, make_controller, make_params
 from controller_app.law.et_acc import smooth_abs_gain
 from controller_app.law.kinematics import kinematic_errors
 from controller_app.law.params import NN_BASE_SCALES, NN_SCALE_DELTA_RAD

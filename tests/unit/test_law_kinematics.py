@@ -7,8 +7,12 @@ import math
 
 import pytest
 
-from controller_app.law.kinematics import (distance_error_rate, inverse_cos, kinematic_errors,
-                                           wrap_angle)
+from controller_app.law.kinematics import (
+    distance_error_rate,
+    inverse_cos,
+    kinematic_errors,
+    wrap_angle,
+)
 from controller_app.law.params import KinematicParams
 from controller_app.law.types import Measurement, Reference
 

@@ -9,8 +9,12 @@ import pytest
 
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
-from controller_app.law.triggers import (PeriodicTrigger, TriggerState, trigger_condition,
-                                         trigger_step)
+from controller_app.law.triggers import (
+    PeriodicTrigger,
+    TriggerState,
+    trigger_condition,
+    trigger_step,
+)
 from hil.simulation.simulator import simulate
 
 A, B = 0.5, 0.05

@@ -6,13 +6,19 @@ import math
 
 import numpy as np
 import pytest
+from sim_fakes import ProportionalLaw
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
-from hil.simulation.link import (CommandLink, LinkFrame, LinkParams, MeasuredLinkParams,
-                             ReplayedLinkParams, parse_duration_s)
+from hil.simulation.link import (
+    CommandLink,
+    LinkFrame,
+    LinkParams,
+    MeasuredLinkParams,
+    ReplayedLinkParams,
+    parse_duration_s,
+)
 from hil.simulation.simulator import simulate
-from sim_fakes import ProportionalLaw
 
 ROUND = get_scenario("round")
 S = 10  # plant sub-steps per 0.01 s sample at dt 0.001 s

@@ -6,8 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from hil.simulation.metrics import (METRIC_KEYS, compute_metrics, peak_to_peak_max, tracking_errors,
-                                wrap_angle)
+from hil.simulation.metrics import (
+    METRIC_KEYS,
+    compute_metrics,
+    peak_to_peak_max,
+    tracking_errors,
+    wrap_angle,
+)
 
 T = np.arange(5000) * 0.01  # 50 s at 0.01 s
 

@@ -9,11 +9,23 @@ import numpy as np
 import pytest
 
 from controller_app.law.reference import SmoothRoundReference
-from hil.simulation.metrics import (DIVERGENCE_BOUND_M, DIVERGENCE_HOLD_S, PATH_METRIC_KEYS,
-                                    RETIMED_KEYS, divergence_message, divergence_verdict,
-                                    path_curvature, path_frame_errors, path_metrics,
-                                    path_tangent, reference_samples, retimed_indices,
-                                    tracking_errors, tracking_indices, wrap_angle)
+from hil.simulation.metrics import (
+    DIVERGENCE_BOUND_M,
+    DIVERGENCE_HOLD_S,
+    PATH_METRIC_KEYS,
+    RETIMED_KEYS,
+    divergence_message,
+    divergence_verdict,
+    path_curvature,
+    path_frame_errors,
+    path_metrics,
+    path_tangent,
+    reference_samples,
+    retimed_indices,
+    tracking_errors,
+    tracking_indices,
+    wrap_angle,
+)
 
 T = np.arange(5000) * 0.01  # 50 s at 0.01 s
 CIRCLE = SmoothRoundReference(10.0, 50.0, 2.0, 3.0)  # round-smooth: R = 10 m, centre (0, 10)

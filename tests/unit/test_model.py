@@ -8,9 +8,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant_emulator.model import (VehicleParams, jit_available, derivative, lumped_dynamics,
-                                  rk4_advance, rk4_advance_python, rk4_step)
 from hil.simulation.steady_state import steady_circle
+from plant_emulator.model import (
+    VehicleParams,
+    derivative,
+    jit_available,
+    lumped_dynamics,
+    rk4_advance,
+    rk4_advance_python,
+    rk4_step,
+)
 
 P = VehicleParams()
 ROUND_SPEED_MPS = 2.0 * math.pi * 10.0 / 50.0  # Section 6.1 circle: 2π·10 m in 50 s

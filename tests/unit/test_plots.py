@@ -5,13 +5,13 @@ import math
 
 import numpy as np
 import pytest
+from sim_fakes import ProportionalLaw
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput
-from plant_emulator.model import VehicleParams, lumped_dynamics
-from sim_fakes import ProportionalLaw
 from hil.simulation.plots import plot_all, true_lumped_functions
 from hil.simulation.simulator import simulate
+from plant_emulator.model import VehicleParams, lumped_dynamics
 
 
 class NNLikeLaw(ProportionalLaw):

@@ -9,11 +9,24 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.common.codec import (Codec, HeadingUnwrapper, PlantMotion, PlantPose, SteeringCommand,
-                              TractionCommand, wrap_angle)
-from hil.common.quantise import (Quantisation, quantise_commands, quantise_heading,
-                                 quantise_measurement, quantise_steering, quantise_traction,
-                                 resolution)
+from hil.common.codec import (
+    Codec,
+    HeadingUnwrapper,
+    PlantMotion,
+    PlantPose,
+    SteeringCommand,
+    TractionCommand,
+    wrap_angle,
+)
+from hil.common.quantise import (
+    Quantisation,
+    quantise_commands,
+    quantise_heading,
+    quantise_measurement,
+    quantise_steering,
+    quantise_traction,
+    resolution,
+)
 
 CODEC = Codec()
 

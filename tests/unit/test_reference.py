@@ -6,10 +6,17 @@ import math
 import numpy as np
 import pytest
 
-from controller_app.law.reference import (NaturalCubicSpline, ReferenceError, SMOOTH_TRANSITION_S,
-                                          SUDDEN_STEP_TIME_S, csv_scenario, get_scenario,
-                                          round_reference, sudden_reference,
-                                          sudden_smooth_reference)
+from controller_app.law.reference import (
+    SMOOTH_TRANSITION_S,
+    SUDDEN_STEP_TIME_S,
+    NaturalCubicSpline,
+    ReferenceError,
+    csv_scenario,
+    get_scenario,
+    round_reference,
+    sudden_reference,
+    sudden_smooth_reference,
+)
 
 
 def numeric_derivatives(fn, t, h=1e-4):

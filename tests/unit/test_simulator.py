@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 import pytest
+from sim_fakes import ProportionalLaw
 
 from controller_app.law.reference import get_scenario
 from controller_app.law.types import ControlOutput, Measurement
 from hil.simulation.simulator import Quantiser, SimulationDiverged, simulate
-from sim_fakes import ProportionalLaw
 
 ROUND = get_scenario("round")
 

@@ -36,7 +36,7 @@ def test_summary_is_median_and_range():
 
 
 def test_targets_are_judged_on_the_median():
-    summary = {key: None for key in st.INDEX_KEYS + st.EXTRA_KEYS}
+    summary = dict.fromkeys(st.INDEX_KEYS + st.EXTRA_KEYS)
     summary.update(mte_le_m=(0.103, 0.05, 0.2), tst_delta=(358.0, 300.0, 360.0),
                    mci_t_n=(859.486 * 1.15, 0.0, 1e9), mci_delta_rad=(0.067 * 0.84, 0.0, 1.0))
     verdict = {label: met for label, _, met in st.judge("round", summary)}

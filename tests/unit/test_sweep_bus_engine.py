@@ -8,8 +8,13 @@ import pytest
 from controller_app.law import reference
 from hil.common.faultbus import parse_fault_spec
 from hil.simulation.link import LinkParams
-from hil.sweep.bus import (dropped_by_command, fault_rules, fault_spec, perturbed_scenario,
-                       supervision_columns)
+from hil.sweep.bus import (
+    dropped_by_command,
+    fault_rules,
+    fault_spec,
+    perturbed_scenario,
+    supervision_columns,
+)
 from hil.sweep.plots import write_plots
 from hil.sweep.runner import code_version
 from hil.sweep.spec import SpecError, expand, parse_spec, point_key, with_overrides

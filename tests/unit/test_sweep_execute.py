@@ -11,8 +11,14 @@ import signal
 import pytest
 
 from hil.common.process import sigint_deferred
-from hil.sweep.execute import (TARGET_TASK_S, Journal, batch_size, batches, estimated_run_s,
-                               run_batch)
+from hil.sweep.execute import (
+    TARGET_TASK_S,
+    Journal,
+    batch_size,
+    batches,
+    estimated_run_s,
+    run_batch,
+)
 from hil.sweep.runner import code_version, result_columns
 from hil.sweep.spec import expand, parse_spec
 

@@ -3,16 +3,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import can
 import pytest
 
-from hil.common.framelen import reference_length
 from controller_app.law import make_controller
 from controller_app.law.reference import get_scenario
 from hil.common.codec import Codec, SteeringCommand, TractionCommand
+from hil.common.framelen import reference_length
 from hil.simulation.link import LinkParams
 from hil.simulation.simulator import simulate
-import can
-
 from hil.sweep.busbits import command_bits, model_frame
 from hil.sweep.runner import RESULT_COLUMNS, code_version, run_one
 from hil.sweep.spec import expand, parse_spec

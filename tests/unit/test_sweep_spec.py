@@ -6,9 +6,17 @@ import math
 import numpy as np
 import pytest
 
+from hil.sweep.spec import (
+    Scale,
+    SpecError,
+    expand,
+    load_spec,
+    parse_spec,
+    perturbation_offsets,
+    point_key,
+    with_overrides,
+)
 from plant_emulator.model import VehicleParams
-from hil.sweep.spec import (Scale, SpecError, expand, load_spec, parse_spec, perturbation_offsets,
-                        point_key, with_overrides)
 
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}
 

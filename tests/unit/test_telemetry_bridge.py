@@ -1,14 +1,21 @@
 """Bridge decoding and payloads, with an in-memory publisher (no zenoh)."""
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import can
 import pytest
 
-from hil.common.codec import (Codec, ControllerHeartbeat, PlantMotion, PlantPose, PlantStatus,
-                              SteeringCommand, TractionCommand, wrap_angle)
+from hil.common.codec import (
+    Codec,
+    ControllerHeartbeat,
+    PlantMotion,
+    PlantPose,
+    PlantStatus,
+    SteeringCommand,
+    TractionCommand,
+    wrap_angle,
+)
 from hil.telemetry import schema
 from hil.telemetry.bridge import Bridge
 from hil.telemetry.keys import KeySpace

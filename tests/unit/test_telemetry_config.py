@@ -6,10 +6,17 @@ from pathlib import Path
 
 import pytest
 
-from hil.telemetry.config import (DEFAULT_ROUTER_ENDPOINT, ZenohConfigError, ZenohOptions,
-                                     build_config, check_connect_endpoint,
-                                     check_listen_endpoint, check_listen_endpoints,
-                                     endpoint_host, parse_endpoint)
+from hil.telemetry.config import (
+    DEFAULT_ROUTER_ENDPOINT,
+    ZenohConfigError,
+    ZenohOptions,
+    build_config,
+    check_connect_endpoint,
+    check_listen_endpoint,
+    check_listen_endpoints,
+    endpoint_host,
+    parse_endpoint,
+)
 from hil.telemetry.keys import KeySpace, split_key
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"

@@ -6,11 +6,11 @@ import json
 import math
 
 import pytest
+from telemetry_samples import raw, sample
 
 from hil.telemetry import schema
 from hil.telemetry.monitor import MonitorModel
 from hil.telemetry.sink import RunSummary
-from telemetry_samples import raw, sample
 
 
 def feed(model: MonitorModel, topic: str, fields: dict, now: float, vehicle="b1") -> None:

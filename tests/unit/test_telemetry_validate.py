@@ -8,11 +8,17 @@ import math
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from telemetry_samples import VALID, raw, sample
 
 from hil.telemetry import schema
-from hil.telemetry.validate import (MAX_ABS_NUMBER, MAX_PAYLOAD_BYTES, Rejected,
-                                       SampleValidator, SchemaUnsupported, parse)
-from telemetry_samples import VALID, raw, sample
+from hil.telemetry.validate import (
+    MAX_ABS_NUMBER,
+    MAX_PAYLOAD_BYTES,
+    Rejected,
+    SampleValidator,
+    SchemaUnsupported,
+    parse,
+)
 
 VALIDATOR = SampleValidator()
 TOPICS = sorted(VALID)

@@ -2,11 +2,26 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
-from hil.common.validity import (ERROR, IMPLAUSIBLE, INIT, INITIAL, INVALID, NODATA, NONEWDATA,
-                                 OK, OKSOMELOST, REPEATED, VALID, WRONGSEQUENCE, MessageValidity,
-                                 ValidityConfig, usable)
+from hil.common.validity import (
+    ERROR,
+    IMPLAUSIBLE,
+    INIT,
+    INITIAL,
+    INVALID,
+    NODATA,
+    NONEWDATA,
+    OK,
+    OKSOMELOST,
+    REPEATED,
+    VALID,
+    WRONGSEQUENCE,
+    MessageValidity,
+    ValidityConfig,
+    usable,
+)
 
 
 def _feed(v: MessageValidity, counters, t0: float = 0.0, dt: float = 0.01) -> list[str]:

@@ -19,12 +19,12 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from opendbc.car.vehicle_model import VehicleModel, create_dyn_state_matrices  # noqa: E402
+from opendbc.car.vehicle_model import VehicleModel, create_dyn_state_matrices
 
-from hil.vehicle import car_model  # noqa: E402
-from hil.vehicle.car_model import CarModelParams  # noqa: E402
-from hil.vehicle.carport import open_car_params  # noqa: E402
-from hil.vehicle.estimator import EstimatorParams, PoseEstimator  # noqa: E402
+from hil.vehicle import car_model
+from hil.vehicle.car_model import CarModelParams
+from hil.vehicle.carport import open_car_params
+from hil.vehicle.estimator import EstimatorParams, PoseEstimator
 
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")
 # 0.5 .. 30 m/s (the range) and two creeping speeds below it

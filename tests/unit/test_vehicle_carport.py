@@ -12,8 +12,8 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from hil.vehicle.carport import CarPort, engagement_blockers  # noqa: E402
-from hil.vehicle.cars import ANGLE, CURVATURE, PROFILES, get_profile  # noqa: E402
+from hil.vehicle.carport import CarPort, engagement_blockers
+from hil.vehicle.cars import ANGLE, CURVATURE, PROFILES, get_profile
 
 CARS = sorted(PROFILES)
 STEP_NS = 10_000_000

@@ -16,14 +16,14 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from opendbc.can import CANParser  # noqa: E402
-from opendbc.can.dbc import DBC  # noqa: E402
+from opendbc.can import CANParser
+from opendbc.can.dbc import DBC
 
-from hil.vehicle import ford, tesla  # noqa: E402
-from hil.vehicle.car_emulator import CarEmulator, DriverInputs  # noqa: E402
-from hil.vehicle.carport import CanFrame, CarPort  # noqa: E402
-from hil.vehicle.cars import get_profile  # noqa: E402
-from hil.vehicle.dbcview import FrameView  # noqa: E402
+from hil.vehicle import ford, tesla
+from hil.vehicle.car_emulator import CarEmulator, DriverInputs
+from hil.vehicle.carport import CanFrame, CarPort
+from hil.vehicle.cars import get_profile
+from hil.vehicle.dbcview import FrameView
 
 DT = 0.01
 CARS = ("TESLA_MODEL_3", "FORD_ESCAPE_MK4")

@@ -29,23 +29,23 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from opendbc.can import CANPacker  # noqa: E402
-from opendbc.car.vehicle_model import VehicleModel, dyn_ss_sol  # noqa: E402
+from types import SimpleNamespace
 
-from types import SimpleNamespace  # noqa: E402
+from opendbc.can import CANPacker
+from opendbc.car.vehicle_model import VehicleModel, dyn_ss_sol
 
-from controller_app.law import make_controller, prepare_law  # noqa: E402
-from controller_app.law.reference import get_scenario  # noqa: E402
-from controller_app.law.types import Measurement  # noqa: E402
-from hil.vehicle import car_model  # noqa: E402
-from hil.vehicle.car_model import CarModelParams  # noqa: E402
-from hil.vehicle.carport import open_car_params  # noqa: E402
-from hil.vehicle.envelope import law_knowledge  # noqa: E402
-from hil.vehicle.cars import get_profile  # noqa: E402
-from hil.vehicle.dbcview import FrameView, saturate, signal_range  # noqa: E402
-from hil.vehicle.estimator import EstimatorParams, PoseEstimator  # noqa: E402
-from hil.vehicle.ford import unsaturated  # noqa: E402
-from hil.vehicle.tesla import KPH_PER_MPS, wheel_speeds  # noqa: E402
+from controller_app.law import make_controller, prepare_law
+from controller_app.law.reference import get_scenario
+from controller_app.law.types import Measurement
+from hil.vehicle import car_model
+from hil.vehicle.car_model import CarModelParams
+from hil.vehicle.carport import open_car_params
+from hil.vehicle.cars import get_profile
+from hil.vehicle.dbcview import FrameView, saturate, signal_range
+from hil.vehicle.envelope import law_knowledge
+from hil.vehicle.estimator import EstimatorParams, PoseEstimator
+from hil.vehicle.ford import unsaturated
+from hil.vehicle.tesla import KPH_PER_MPS, wheel_speeds
 
 DT = 0.01
 

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from plant_emulator.model import VehicleParams, rk4_advance
 from hil.vehicle.interface import CarSideInterface, FakeCarSide
+from plant_emulator.model import VehicleParams, rk4_advance
 
 
 def test_fake_car_side_engages_on_a_rising_edge_and_integrates_model_5():

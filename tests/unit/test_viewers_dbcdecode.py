@@ -9,12 +9,11 @@ import shutil
 import can
 import pytest
 
-from hil.viewers.dbcdecode import (DbcError, Undecodable, bus_topic, opendbc_names,
-                                   resolve_dbc)
+from hil.viewers.dbcdecode import DbcError, Undecodable, bus_topic, opendbc_names, resolve_dbc
 
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
 
-from hil.vehicle.dbcview import FrameView  # noqa: E402
+from hil.vehicle.dbcview import FrameView
 
 
 def frame(arbitration_id: int, data: bytes, extended: bool = False, **flags) -> can.Message:

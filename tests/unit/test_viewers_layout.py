@@ -8,8 +8,15 @@ from pathlib import Path
 import pytest
 
 from hil.common.resources import layout_names, layout_path
-from hil.viewers.layout import (CAR_PANELS, LAYOUT_NAME, car_layout_names, layout_json,
-                                layout_name, topics_of, write_layout)
+from hil.viewers.layout import (
+    CAR_PANELS,
+    LAYOUT_NAME,
+    car_layout_names,
+    layout_json,
+    layout_name,
+    topics_of,
+    write_layout,
+)
 
 pytest.importorskip("foxglove")
 

@@ -9,8 +9,14 @@ import pytest
 
 from controller_app.law.reference import round_reference
 from hil.telemetry import schema
-from hil.viewers.live import (MAX_PAYLOAD_BYTES, LiveForwarder, Refused, SampleValidator,
-                          check_host, parse_json)
+from hil.viewers.live import (
+    MAX_PAYLOAD_BYTES,
+    LiveForwarder,
+    Refused,
+    SampleValidator,
+    check_host,
+    parse_json,
+)
 
 pytest.importorskip("jsonschema")
 
@@ -215,8 +221,12 @@ def _corpus() -> dict[str, dict]:
 
     from hil.busload.meter import BusLoadMeter
     from hil.common.codec import Codec, SteeringCommand, TractionCommand
-    from hil.telemetry.payloads import (command_payload, heartbeat_payload, status_payload,
-                                           undecodable_payload)
+    from hil.telemetry.payloads import (
+        command_payload,
+        heartbeat_payload,
+        status_payload,
+        undecodable_payload,
+    )
     from hil.telemetry.sink import RunSummary
 
     codec = Codec()

@@ -87,7 +87,7 @@ def test_car_truth_carries_the_estimates_error() -> None:
     assert error["position_m"] == math.hypot(0.5, -0.25)
     assert error["psi_rad"] == pytest.approx(0.01, abs=1e-12)  # wrapped, not -2π + 0.01
     assert payload["car_engaged"] is True and payload["t_s"] == 2.5
-    before_any_estimate = truth_payload(TRUTH, {name: math.nan for name in ESTIMATE})
+    before_any_estimate = truth_payload(TRUTH, dict.fromkeys(ESTIMATE, math.nan))
     assert set(before_any_estimate["estimate_error"].values()) == {None}
     assert schema.errors("car/truth", {**ENVELOPE, **before_any_estimate}) == []
 
