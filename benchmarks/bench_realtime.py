@@ -50,11 +50,11 @@ def tuning_for(name: str):
     from hil.common.rttuning import LoopTuning
 
     last_cpu = (max(os.sched_getaffinity(0)),)
-    base = dict(gc="auto", freeze=False, mlock=False, cpus=None, prepare_s=0.0)
-    changes = {"none": {}, "gc": dict(gc="slack", freeze=True), "prepare": dict(prepare_s=0.001),
-               "mlock": dict(mlock=True), "affinity": dict(cpus=last_cpu), "fifo": {},
-               "all": dict(gc="slack", freeze=True, prepare_s=0.001, mlock=True,
-                           cpus=last_cpu)}[name]
+    base = {"gc": "auto", "freeze": False, "mlock": False, "cpus": None, "prepare_s": 0.0}
+    changes = {"none": {}, "gc": {"gc": "slack", "freeze": True}, "prepare": {"prepare_s": 0.001},
+               "mlock": {"mlock": True}, "affinity": {"cpus": last_cpu}, "fifo": {},
+               "all": {"gc": "slack", "freeze": True, "prepare_s": 0.001, "mlock": True,
+                           "cpus": last_cpu}}[name]
     rt_priority = 50 if name in ("fifo", "all") else 0
     controller_cpus = last_cpu if name in ("affinity", "all") else None
     return LoopTuning(**{**base, **changes}), rt_priority, controller_cpus

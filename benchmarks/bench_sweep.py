@@ -36,6 +36,7 @@ CPU split into the closed loop and the indices + bits. Writes all as JSON.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import platform
@@ -118,7 +119,7 @@ def cluster_round(client, tasks: list, folder: Path, batch: int | None) -> dict:
     gaps, edges = [], []
     for worker in {s[0] for s in spans}:
         own = sorted(s for s in spans if s[0] == worker)
-        gaps += [b[1] - a[2] for a, b in zip(own, own[1:])]
+        gaps += [b[1] - a[2] for a, b in itertools.pairwise(own)]
         edges += [own[0][1] - t0, t1 - own[-1][2]]
     return {"wall_s": elapsed, "client_cpu_s": client_cpu, "worker_cpu_s": worker_cpu,
             "cpu_s": client_cpu + worker_cpu, "rows": rows, "batch": size,

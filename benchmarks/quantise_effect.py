@@ -40,8 +40,8 @@ from hil.common.quantise import Quantisation
 INDICES = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
            "late_le_m", "late_psi_rad", "max_abs_t_n", "max_abs_delta_rad")
 LATE_FROM_S = 20.0  # the late_* indices: mean |L_e|, |ψ_e| from 20 s on (after the transient)
-VARIANTS = {"plain": None, "fine": dict(step_factor=0.01, clamp=False),
-            "round": dict(step_factor=1.0, clamp=False), "dbc": dict(step_factor=1.0, clamp=True)}
+VARIANTS = {"plain": None, "fine": {"step_factor": 0.01, "clamp": False},
+            "round": {"step_factor": 1.0, "clamp": False}, "dbc": {"step_factor": 1.0, "clamp": True}}
 
 
 def _restricted(q: Quantisation, only: set[str] | None) -> tuple:
@@ -109,7 +109,7 @@ def main() -> int:
     variants = dict(VARIANTS)
     if args.factors:
         variants = {"plain": None}
-        variants.update({f"grid×{f:g}": dict(step_factor=f, clamp=False) for f in args.factors})
+        variants.update({f"grid×{f:g}": {"step_factor": f, "clamp": False} for f in args.factors})
     only = set(args.only) if args.only else None
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     everything: dict[str, dict[str, dict[str, dict[str, float]]]] = {}

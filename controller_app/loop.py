@@ -36,7 +36,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -49,7 +49,6 @@ from hil.common.nodeloop import DeadlineLoop
 from hil.common.port import BusPort
 from hil.common.rttuning import LoopTuning
 from hil.common.runfolder import TRIGGER_COLUMNS, ControllerRecord, MemoryControllerRecord
-from hil.common.secoc import SecOcKey
 from hil.common.telemetry import NullSink, TelemetrySink
 from hil.common.validity import MessageValidity, ValidityConfig, usable
 from hil.link.controller_end import (
@@ -62,6 +61,9 @@ from hil.link.controller_end import (
 )
 from hil.link.safety import CommandLimits, Plausibility, check_arming
 from hil.link.secoc import ControllerSecurity, SecOcConfig
+
+if TYPE_CHECKING:
+    from hil.common.secoc import SecOcKey
 
 logger = logging.getLogger(__name__)
 

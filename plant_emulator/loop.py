@@ -65,20 +65,23 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
 import numpy as np
 
-from hil.common.codec import Codec
 from hil.common.looptiming import Reservoir
 from hil.common.nodeloop import DeadlineLoop
 from hil.common.port import BusPort
-from hil.common.rttuning import LoopTuning
 from hil.link.vehicle_end import VehicleEnd, VehicleEndConfig
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import SafeStateParams, safe_steering_rad, safe_traction_n, standstill
+
+if TYPE_CHECKING:
+    import can
+
+    from hil.common.codec import Codec
+    from hil.common.rttuning import LoopTuning
 
 logger = logging.getLogger(__name__)
 

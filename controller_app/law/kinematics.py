@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-from controller_app.law.params import KinematicParams
-from controller_app.law.types import Measurement, Reference
 from hil.common.jit import kernel
+
+if TYPE_CHECKING:
+    from controller_app.law.params import KinematicParams
+    from controller_app.law.types import Measurement, Reference
 
 TWO_PI = 2.0 * math.pi
 

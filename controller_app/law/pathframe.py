@@ -31,11 +31,13 @@ Written without 1/κ, so κ → 0 is the straight line with no special case:
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from controller_app.law.kinematics import wrap_angle
-from controller_app.law.types import Reference
 from hil.common.jit import kernel
+
+if TYPE_CHECKING:
+    from controller_app.law.types import Reference
 
 #: below this speed the reference's own velocity does not define the tangent [m/s]
 TANGENT_SPEED_MPS = 1e-4

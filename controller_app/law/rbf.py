@@ -18,11 +18,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from operator import mul
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from controller_app.law.params import RbfParams
 from hil.common.jit import kernel
+
+if TYPE_CHECKING:
+    from controller_app.law.params import RbfParams
 
 
 class RbfNetwork:

@@ -27,9 +27,10 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .meter import BusLoadMeter, WindowSummary
+if TYPE_CHECKING:
+    from .meter import BusLoadMeter, WindowSummary
 
 logger = logging.getLogger(__name__)
 

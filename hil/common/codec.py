@@ -363,7 +363,7 @@ def load_layout(dbc_path: Path) -> DbcLayout:
             if unknown:
                 raise ValueError(f"{spec.name}: {SECOC_AUTHENTIC_ATTRIBUTE} names unknown "
                                  f"messages {unknown}")
-    classes = tuple(str(c) for c in class_definition.choices) + (OTHER_CLASS,)
+    classes = (*tuple(str(c) for c in class_definition.choices), OTHER_CLASS)
     bits = db.dbc.attributes.get(FRESHNESS_BITS_ATTRIBUTE)
     freshness_bits = int(bits.value) if bits is not None else 64
     if not 8 <= freshness_bits <= 64:

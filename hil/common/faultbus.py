@@ -95,7 +95,7 @@ FRAME_KINDS = ("drop", "corrupt", "duplicate", "delay", "jitter", "reorder")  # 
 PROBABILITY_KINDS = ("drop", "corrupt", "duplicate", "reorder", "enobufs")
 DURATION_KINDS = ("delay", "jitter")
 WINDOW_KINDS = ("busoff", "passive", "down")
-KINDS = FRAME_KINDS + ("enobufs", "babble") + WINDOW_KINDS
+KINDS = (*FRAME_KINDS, "enobufs", "babble", *WINDOW_KINDS)
 MAX_ID = 0x1FFFFFFF
 STANDARD_ID_MAX = 0x7FF
 
@@ -281,7 +281,7 @@ def _parse_item(item: str) -> FaultRule:
                                  "fault (down=, busoff=) for an outage")
     elif kind == "enobufs" and "+" in head:
         amount = 1.0
-        qualifiers = [head] + qualifiers
+        qualifiers = [head, *qualifiers]
     else:
         amount = _parse_probability(head)
     ids, window = _parse_qualifiers(qualifiers, allow_ids=True)
@@ -377,7 +377,7 @@ def _parse_ids(text: str) -> IdRange:
 def _check_windows_disjoint(rules: list[FaultRule]) -> None:
     for kind in WINDOW_KINDS:
         windows = sorted((r.window for r in rules if r.kind == kind), key=lambda w: w.start_s)
-        for first, second in zip(windows, windows[1:]):
+        for first, second in itertools.pairwise(windows):
             if second.start_s < first.end_s:
                 raise FaultSpecError(f"bad fault spec: {kind} windows {first} and {second} "
                                      "overlap")

@@ -24,13 +24,10 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any, NamedTuple
-
-import can
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from hil.common.codec import Codec, FrameError, unwrap_angle
 from hil.common.e2e import AliveCounter
-from hil.common.port import BusPort
 from hil.common.validity import INITIAL, OK, OKSOMELOST, MessageValidity, ValidityConfig, usable
 from hil.link.safety import (
     CommandLimiter,
@@ -40,7 +37,12 @@ from hil.link.safety import (
     implausibility,
     static_implausibility,
 )
-from hil.link.secoc import ControllerSecurity
+
+if TYPE_CHECKING:
+    import can
+
+    from hil.common.port import BusPort
+    from hil.link.secoc import ControllerSecurity
 
 logger = logging.getLogger(__name__)
 

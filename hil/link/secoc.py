@@ -59,13 +59,15 @@ import logging
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
-
-from hil.common.codec import Codec
 from hil.common.e2e import AliveCounter
 from hil.common.secoc import Mac, SecOcKey, freshness_candidates
+
+if TYPE_CHECKING:
+    import can
+
+    from hil.common.codec import Codec
 
 logger = logging.getLogger(__name__)
 
@@ -130,7 +132,7 @@ class LinkSecurity:
         self.auth_name = auth
         self.authentic_ids = tuple(codec.frame_id(n) for n in codec.secoc_spec(auth).authentic)
         self.fv_bits = {codec.frame_id(n): codec.secoc_spec(n).freshness_bits
-                        for n in codec.secoc_messages("secured") + (auth,)}
+                        for n in (*codec.secoc_messages("secured"), auth)}
         self.mac_bits = {codec.frame_id(n): codec.secoc_spec(n).mac_bits
                          for n in codec.message_names if codec.secoc_spec(n) is not None}
         self._counters = {self.challenge_id: AliveCounter(), self.sync_id: AliveCounter()}
@@ -268,7 +270,7 @@ class ControllerSecurity(LinkSecurity):
             self.refuse("stale_sync", msg, now_s, "a second session for one challenge")
             return
         self._challenge_used = True
-        self._retired = (self._retired + [self.challenge])[-8:]
+        self._retired = ([*self._retired, self.challenge])[-8:]
         self._new_session(self.challenge, value, now_s)
         self.sample_fv = None
         self._sent = {}

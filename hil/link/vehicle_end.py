@@ -28,15 +28,11 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
-
-import can
+from typing import TYPE_CHECKING, Any
 
 from hil.common.codec import (HEARTBEAT_PERIOD_S, STATE_PERIOD_S, STATUS_PERIOD_S, Codec,
                               FrameError)
 from hil.common.e2e import AliveCounter
-from hil.common.port import BusPort
-from hil.common.secoc import SecOcKey
 from hil.common.validity import (
     IMPLAUSIBLE,
     INVALID,
@@ -48,6 +44,12 @@ from hil.common.validity import (
 from hil.link.controller_end import COMMANDS
 from hil.link.secoc import SecOcConfig, VehicleSecurity
 from hil.link.supervision import ARMING, PLANNED_STOP, SAFE, HeartbeatSupervisor
+
+if TYPE_CHECKING:
+    import can
+
+    from hil.common.port import BusPort
+    from hil.common.secoc import SecOcKey
 
 logger = logging.getLogger(__name__)
 

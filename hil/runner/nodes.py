@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.common.rttuning import LoopTuning
-from hil.runner.options import RunOptions
+
+if TYPE_CHECKING:
+    from hil.runner.options import RunOptions
 
 #: the node roles of a run
 PLANT, CONTROLLER, GATEWAY, CAR, RECORDER = "plant", "controller", "gateway", "car", "recorder"

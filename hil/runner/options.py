@@ -6,10 +6,12 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.common.errors import UsageError
-from hil.common.runparts import PartFactory
+
+if TYPE_CHECKING:
+    from hil.common.runparts import PartFactory
 
 
 class OptionRefused(UsageError):

@@ -6,9 +6,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hil.runner.options import RunOptions
+if TYPE_CHECKING:
+    from hil.runner.options import RunOptions
 
 #: longest scenario time a run accepts [s] (11.6 days: a soak, not a typo)
 MAX_DURATION_S = 1.0e6

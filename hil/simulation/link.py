@@ -37,6 +37,7 @@ Pure: no can, zenoh or clock imports; state explicit in :class:`CommandLink`.
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 import re
 from collections import deque
@@ -97,7 +98,7 @@ class MeasuredLinkParams(LinkParams):
         if times and (not isinstance(times, tuple) or len(times) != len(self.delay_samples_s)
                       or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                  and math.isfinite(v) for v in times)
-                      or any(b < a for a, b in zip(times, times[1:]))):
+                      or any(b < a for a, b in itertools.pairwise(times))):
             raise ValueError("MeasuredLinkParams.delay_times_s must be a non-decreasing tuple of "
                              "finite times, one per delay sample")
         samples = self.delay_samples_s
@@ -133,7 +134,7 @@ class ReplayedLinkParams(LinkParams):
                 isinstance(r, tuple) and len(r) == 3 and r[1] in (0, 1)
                 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                         and math.isfinite(v) for v in (r[0], r[2])) and r[0] >= 0.0
-                for r in rows) or any(b[0] < a[0] for a, b in zip(rows, rows[1:])):
+                for r in rows) or any(b[0] < a[0] for a, b in itertools.pairwise(rows)):
             raise ValueError("ReplayedLinkParams.applied must be a non-empty tuple of (t >= 0 s, "
                              "command 0|1, finite value) in time order")
         if not self.ideal:

@@ -366,7 +366,7 @@ def tables(which: str, runs: int = DEFAULT_RUNS, rate_radps: float = DEFAULT_RAT
         elif name == "ablation":
             table, data[name] = ablation_table(runs)
         else:
-            raise ValueError(f"unknown table {name!r}; choose one of {TABLES + ('all',)}")
+            raise ValueError(f"unknown table {name!r}; choose one of {(*TABLES, 'all')}")
         if on_table is not None:
             on_table(table)
         text.append(table)

@@ -572,8 +572,8 @@ def with_overrides(spec: SweepSpec, fixed: list[str] = (), grid: list[str] = (),
         if not values:
             raise SpecError(f"--grid {full}: empty grid axis (no values)")
         new_grid[full] = tuple(_check_value(full, v, controllers, "--grid") for v in values)
-    changes: dict[str, Any] = dict(fixed=new_fixed, grid=new_grid, oneway=new_oneway,
-                                   random_axes=tuple(axes))
+    changes: dict[str, Any] = {"fixed": new_fixed, "grid": new_grid, "oneway": new_oneway,
+                                   "random_axes": tuple(axes)}
     if not axes:
         changes.update(random_samples=0, include_nominal=False)
     if perturbations is not None:
@@ -738,5 +738,5 @@ def expand(spec: SweepSpec, code_version: str | dict[str, str]) -> list[Run]:
 def point_key(run: Run) -> str:
     """The same for every perturbation of one point."""
     inputs = {k: v for k, v in run.inputs.items() if k != "psi0_offset_rad"}
-    inputs["resolved"] = {kind: values for kind, values in run.point.overrides.items()}
+    inputs["resolved"] = dict(run.point.overrides.items())
     return digest([inputs, run.point.index, run.point.scenario, run.point.controller])

@@ -20,7 +20,7 @@ import logging
 import threading
 import time
 from collections.abc import Iterable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -44,7 +44,9 @@ from .payloads import (
     status_payload,
     undecodable_payload,
 )
-from .publisher import QueuedPublisher
+
+if TYPE_CHECKING:
+    from .publisher import QueuedPublisher
 
 logger = logging.getLogger(__name__)
 

@@ -27,13 +27,15 @@ import threading
 import time
 import weakref
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.common.ratelimit import RateLimitedLog
 
 from .config import ZenohOptions, build_config, describe
-from .keys import KeySpace
 from .payloads import json_safe
+
+if TYPE_CHECKING:
+    from .keys import KeySpace
 
 logger = logging.getLogger(__name__)
 

@@ -17,11 +17,13 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .config import ZenohOptions
 from .keys import KeySpace
 from .publisher import DEFAULT_CAPACITY, QueuedPublisher
+
+if TYPE_CHECKING:
+    from .config import ZenohOptions
 
 logger = logging.getLogger(__name__)
 

@@ -176,7 +176,7 @@ class _Compiler:
         check = self.refs.get(pointer)
         if check is None:
             slot: list[Check] = []
-            self.refs[pointer] = lambda v: slot[0](v)  # placeholder while compiling (recursion)
+            self.refs[pointer] = slot[0]  # placeholder while compiling (recursion)
             name = pointer.rsplit("/", 1)[1]
             slot.append(self.compile(self.root["$defs"][name]))
             check = self.refs[pointer] = slot[0]

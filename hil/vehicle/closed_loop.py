@@ -305,9 +305,9 @@ def offline_reference(car: str, scenario: Scenario | str, *, controller_name: st
 
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     _, p = open_car_params(car)
-    knowledge = (dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
-                      cg_to_front_m=p.center_to_front_m,
-                      cornering_front_npr=p.tire_stiffness_front_npr) if know_car else {})
+    knowledge = ({"mass_kg": p.mass_kg, "yaw_inertia_kgm2": p.yaw_inertia_kgm2,
+                      "cg_to_front_m": p.center_to_front_m,
+                      "cornering_front_npr": p.tire_stiffness_front_npr} if know_car else {})
     result = simulate(make_controller(controller_name, **knowledge), scen,
                       duration_s=duration_s, params=p.vehicle_params(),
                       controller_name=controller_name)
@@ -383,9 +383,9 @@ def limits_ablation(car: str, scenario: Scenario | str, controller_name: str = "
 
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     _, p = open_car_params(car)
-    knowledge = dict(mass_kg=p.mass_kg, yaw_inertia_kgm2=p.yaw_inertia_kgm2,
-                     cg_to_front_m=p.center_to_front_m,
-                     cornering_front_npr=p.tire_stiffness_front_npr)
+    knowledge = {"mass_kg": p.mass_kg, "yaw_inertia_kgm2": p.yaw_inertia_kgm2,
+                     "cg_to_front_m": p.center_to_front_m,
+                     "cornering_front_npr": p.tire_stiffness_front_npr}
     full = car_limits(car)
     cases = {"none": ActuatorLimits()}
     for f in fields(ActuatorLimits):

@@ -23,11 +23,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from controller_app.law.types import Reference
+if TYPE_CHECKING:
+    from controller_app.law.types import Reference
 
 POLYLINE_STEP_S = 0.005  # the path polyline's time step [s]
 STEADY_BAND = 0.01  # relative band of speed and curvature in a steady window [-]

@@ -50,7 +50,7 @@ axes are assumed for the acceleration), speed ``Veh_V_ActlBrk`` (0.01 km/h).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from opendbc.can import CANPacker
@@ -66,8 +66,10 @@ from hil.vehicle.car_emulator import (
     rate_limited,
 )
 from hil.vehicle.carport import CanFrame, CarPortParams, CarSensors, CommandReadback
-from hil.vehicle.cars import CarProfile
 from hil.vehicle.dbcview import FrameView, saturate, signal_range
+
+if TYPE_CHECKING:
+    from hil.vehicle.cars import CarProfile
 
 KPH_PER_MPS = 3.6
 DBC_NAME = "ford_lincoln_base_pt"

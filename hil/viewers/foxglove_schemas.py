@@ -120,7 +120,7 @@ def _enum(data: bytes, scope: str) -> Enum:
         if key == 1:
             name = value.decode()
         elif key == 2:
-            entry = dict((k, v) for k, _, v in wire_fields(value))
+            entry = {k: v for k, _, v in wire_fields(value)}
             values.append((entry.get(1, b"").decode(), entry.get(2, 0)))
     return Enum(f"{scope}.{name}", tuple(values))
 

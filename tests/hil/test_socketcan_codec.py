@@ -8,6 +8,7 @@ same NamedTuple as in-process. A frame with a broken CRC passes the kernel
 """
 from __future__ import annotations
 
+import itertools
 import statistics
 
 import can
@@ -164,7 +165,7 @@ def test_broadcast_manager_cycles_e2e_counters(socketcan_bus_factory, codec):
     verdicts = [monitor.check(m.arbitration_id, codec.decode(m).counter) for m in received]
     assert verdicts[0] == "first"
     assert set(verdicts[1:]) == {"ok"}, verdicts
-    gaps_ms = [1000 * (b.timestamp - a.timestamp) for a, b in zip(received, received[1:])]
+    gaps_ms = [1000 * (b.timestamp - a.timestamp) for a, b in itertools.pairwise(received)]
     print(f"BCM period {1000 * period_s:.1f} ms: median receive gap "
           f"{statistics.median(gaps_ms):.2f} ms (max {max(gaps_ms):.2f} ms) over {len(gaps_ms)} gaps")
     drain(receiver)  # whatever was in flight when stop() ran

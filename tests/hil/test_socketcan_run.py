@@ -28,6 +28,7 @@ produced stays in ``$HIL_ARTIFACTS/<run>/`` (default build/hil-artifacts).
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import shutil
 import subprocess
@@ -398,7 +399,7 @@ def test_periodic_baseline_sends_every_sample_and_bcm_heartbeat(periodic_run):
     counters = [int(line.split("AliveCounter: ", 1)[1].split(",", 1)[0])
                 for line in (run_dir / "candump-decoded.txt").read_text().splitlines()
                 if "ControllerHeartbeat(" in line]
-    steps = Counter((b - a) % 16 for a, b in zip(counters, counters[1:]))
+    steps = Counter((b - a) % 16 for a, b in itertools.pairwise(counters))
     assert set(steps) == {1}, steps
     print(f"\n[hil tier] periodic baseline ({PERIODIC_DURATION_S:g} s at x{TIME_SCALE:g}): "
           f"T frames {on_bus[ID_T]}, δ frames {on_bus[ID_D]}, BCM heartbeats {on_bus[ID_HB]}, "

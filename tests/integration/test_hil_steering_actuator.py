@@ -6,6 +6,7 @@ its steering rule acts on the command; the option on every engine and CLI."""
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from pathlib import Path
@@ -215,12 +216,12 @@ def test_the_safe_state_with_the_actuator_adds_no_energy(rule, return_rate_radps
             path.append(plant.state)
             steering.append(plant.applied_steering_rad)
             assert rig.now < 10.0
-        assert all(abs(b) <= abs(a) for a, b in zip(steering, steering[1:]))
+        assert all(abs(b) <= abs(a) for a, b in itertools.pairwise(steering))
         if rule == "hold":
             assert set(steering) == {entry_steering}
         else:
             rate = min(return_rate_radps, RATE_RADPS)
-            moving = [abs(a) - abs(b) for a, b in zip(steering, steering[1:]) if b != 0.0]
+            moving = [abs(a) - abs(b) for a, b in itertools.pairwise(steering) if b != 0.0]
             assert moving and max(moving) <= rate * STEP_S + ROUNDING_RAD
             assert min(moving) >= rate * STEP_S - ROUNDING_RAD  # at that rate, not slower
         # the same stop offline: the rule's command through the actuator into model (5)

@@ -30,7 +30,7 @@ def round_run(tmp_path_factory) -> Path:
 
 
 def _log_frames(path: Path) -> list[can.Message]:
-    return [msg for msg in can.LogReader(str(path))]
+    return list(can.LogReader(str(path)))
 
 
 def _summary(run_dir: Path, name: str) -> dict:

@@ -2,6 +2,7 @@
 (simulated clock, so every deadline is exact)."""
 from __future__ import annotations
 
+import itertools
 import math
 
 import can
@@ -58,7 +59,7 @@ def test_safe_state_braking_is_bounded_and_ramped() -> None:
         ramp = rig.plant.config.safe.brake_rate_nps * STEP_S
         assert min(forces) >= -brake - 1e-9
         # ramped while braking (the last step, to 0 N at standstill, excepted)
-        moving = [(a, b) for a, b in zip(forces, forces[1:]) if b != 0.0]
+        moving = [(a, b) for a, b in itertools.pairwise(forces) if b != 0.0]
         assert moving and max(abs(b - a) for a, b in moving) <= ramp + 1e-9
         assert -brake in forces  # reached the bounded braking force
         assert forces[-1] == 0.0 and rig.plant.state[3] == 0.0  # stopped
@@ -159,8 +160,8 @@ def test_controller_state_timeout_stops_commanding_and_does_not_resume() -> None
 def _next_sample(rig: Rig) -> tuple[int, dict[str, float]]:
     """The counter and values of the sample the plant sends next (its true state)."""
     x, y, psi, u, v, r = rig.plant.state
-    return rig.plant.link.sample_counter.peek, dict(x_m=x, y_m=y, psi_rad=psi, u_mps=u,
-                                                    v_mps=v, r_radps=r)
+    return rig.plant.link.sample_counter.peek, {"x_m": x, "y_m": y, "psi_rad": psi, "u_mps": u,
+                                                    "v_mps": v, "r_radps": r}
 
 
 def _forge(rig: Rig, counter: int, values: dict[str, float]) -> None:
@@ -254,7 +255,7 @@ def test_a_repeated_state_sample_is_not_new_data() -> None:
         ctrl = rig.controller
         last = ctrl.assembler.samples.reference_counter
         x, y, psi, u, v, r = rig.record.samples[-1][2:8]
-        _forge(rig, last, dict(x_m=x, y_m=y, psi_rad=psi, u_mps=u, v_mps=v, r_radps=r))
+        _forge(rig, last, {"x_m": x, "y_m": y, "psi_rad": psi, "u_mps": u, "v_mps": v, "r_radps": r})
         rig.step()
         assert ctrl.assembler.rejected.get("counter_repeated", 0) == 2  # pose and motion
         assert ctrl.mode == "running"
@@ -375,7 +376,7 @@ def test_heartbeat_through_send_periodic_cycles_counters_and_follows_mode() -> N
         assert len(frames) >= 4
         assert all(f.mode == "idle" and not f.armed for f in frames)
         counters = [f.counter for f in frames]
-        assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
+        assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
         node.stop(0.05, "test")  # mode change: modify_data
         seen_stopping = False
         deadline = _time.monotonic() + 5.0

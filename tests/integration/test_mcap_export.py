@@ -88,7 +88,7 @@ def test_every_message_is_json_and_valid_against_its_channel_schema(run) -> None
     assert mcap.statistics.message_count == sum(len(v) for v in mcap.messages.values())
     for topic, messages in mcap.messages.items():
         validator = jsonschema.Draft202012Validator(mcap.schemas[topic])
-        for _, publish_time, payload in messages[:: max(1, len(messages) // 300)]:
+        for _, _publish_time, payload in messages[:: max(1, len(messages) // 300)]:
             errors = [e.message for e in validator.iter_errors(payload)]
             assert errors == [], (topic, payload)
         assert all(pub == log for log, pub, _ in messages), topic
@@ -250,7 +250,7 @@ def test_a_multi_process_run_is_placed_by_its_first_command_frame(run, tmp_path)
     assert mcap.times("controller/trigger")[0] == first_command
     offset = float(mcap.metadata["export"]["time_offset_s"])
     assert offset == t0
-    header, rows = _samples(copy)
+    _header, rows = _samples(copy)
     assert mcap.times("controller/sample") == [ns(row[0] + offset) for row in rows]
 
 

@@ -44,7 +44,7 @@ def test_a_signal_ends_the_run_with_a_complete_folder(tmp_path: Path, mode: str,
     try:
         _wait_for_samples(out, process, rows=150, timeout_s=60)
         process.send_signal(signum)
-        stdout, stderr = process.communicate(timeout=60)
+        _stdout, stderr = process.communicate(timeout=60)
     finally:
         if process.poll() is None:
             process.kill()

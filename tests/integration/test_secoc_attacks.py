@@ -57,14 +57,13 @@ def test_replayed_single_frames_and_pairs_into_an_active_plant_are_refused() -> 
     rig = secured_rig(duration_s=12.0)
     try:
         captured = [m for m in _capture(rig, 2.0) if m.arbitration_id in (ID_T, ID_D)]
-        pair = [m for m in captured if m.arbitration_id == ID_T][-3:-1] + \
-            [next(m for m in reversed(captured) if m.arbitration_id == ID_D)]
+        pair = [*[m for m in captured if m.arbitration_id == ID_T][-3:-1], next(m for m in reversed(captured) if m.arbitration_id == ID_D)]
         single = captured[5]
         applied = []
         replays = 0
         while rig.now < 10.0 - 1e-12:
             if rig.k % 500 == 0:  # every 0.5 s: the pair and the single frame again
-                for msg in pair + [single]:
+                for msg in [*pair, single]:
                     rig.injector.send(_copy(msg))
                     replays += 1
             rig.step()
@@ -261,7 +260,7 @@ def test_re_synchronisation_after_a_plant_restart() -> None:
         assert ctrl.security.sessions == 2
         replayed = [m for m in new if m.arbitration_id == ID_AUTH][-3]
         parts = [m for m in new if m.arbitration_id in (ID_POSE, ID_MOTION)][-6:-4]
-        for msg in parts + [replayed]:
+        for msg in [*parts, replayed]:
             rig.injector.send(_copy(msg))
         rig.step()
         assert _refused(ctrl).get("replay", 0) - before.get("replay", 0) == 1

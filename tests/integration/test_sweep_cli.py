@@ -324,7 +324,7 @@ def test_ctrl_c_is_one_line_keeps_the_journal_and_exits_130(tmp_path, where):
     out = tmp_path / "out"
     process = sweep_process(spec, out, where, "--batch", "20")
     journal = Journal(out)
-    stdout, stderr = interrupt(process, lambda: len(journal.parts()) >= 2)
+    _stdout, stderr = interrupt(process, lambda: len(journal.parts()) >= 2)
     assert process.returncode == 130
     assert stderr.splitlines() == [INTERRUPTED], stderr
     done = journal.load()

@@ -360,7 +360,7 @@ def test_bounded_retry_exact_against_recomputed_enobufs_draws():
 
 
 def test_retry_budget_bounds_the_time_spent():
-    clock, bus, peer = _wrapped("enobufs=1")
+    _clock, bus, peer = _wrapped("enobufs=1")
     ticks = iter(k * 0.0002 for k in range(100))  # each wall() read: 0.2 ms later
     waits: list[float] = []
     stats = TxStats()
@@ -376,7 +376,7 @@ def test_retry_budget_bounds_the_time_spent():
 
 
 def test_wait_never_exceeds_the_remaining_budget():
-    clock, bus, peer = _wrapped("enobufs=1")
+    _clock, bus, peer = _wrapped("enobufs=1")
     ticks = iter([0.0, 0.00045, 0.0006])
     waits: list[float] = []
     send_bounded(bus, can.Message(arbitration_id=1), 0.0, max_retries=5, budget_s=0.0005,
@@ -417,7 +417,7 @@ def test_no_retry_on_down_and_one_attempt_while_bus_off():
 
 
 def test_send_bounded_success_and_bad_parameters():
-    clock, bus, peer = _wrapped("")
+    _clock, bus, peer = _wrapped("")
     health = be.BusHealth()
     outcome = send_bounded(bus, can.Message(arbitration_id=5), 0.0, health=health)
     assert outcome == (True, 1, None, None)

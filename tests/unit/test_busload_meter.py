@@ -113,10 +113,10 @@ def test_non_finite_timestamp_is_rejected(bad):
         meter.add(bad, std(0x100, bytes(8)))
 
 
-@pytest.mark.parametrize("kwargs", [dict(bitrate=0), dict(bitrate=-1), dict(bitrate=math.nan),
-                                    dict(bitrate=500_000, mode="fast"),
-                                    dict(bitrate=500_000, windows=(0.0,)),
-                                    dict(bitrate=500_000, windows=())])
+@pytest.mark.parametrize("kwargs", [{"bitrate": 0}, {"bitrate": -1}, {"bitrate": math.nan},
+                                    {"bitrate": 500_000, "mode": "fast"},
+                                    {"bitrate": 500_000, "windows": (0.0,)},
+                                    {"bitrate": 500_000, "windows": ()}])
 def test_bad_configuration_is_rejected(kwargs):
     with pytest.raises(ValueError):
         BusLoadMeter(classify=classify, **kwargs)

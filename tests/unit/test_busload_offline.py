@@ -222,7 +222,7 @@ def test_a_timestamp_glitch_is_reported_and_costs_no_memory(tmp_path, case, capl
     with caplog.at_level("WARNING"):
         analysis = analyse(table, 500_000, classify=classify)
     assert analysis.frames == 5001
-    for w, series in analysis.windows.items():
+    for _w, series in analysis.windows.items():
         assert series.start_s.size <= 10 * 5001 + 1000  # bounded by the frames, not the span
         assert int(series.frames.sum()) == 5001
     assert analysis.timestamp_jump_count == 1

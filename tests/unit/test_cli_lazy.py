@@ -30,9 +30,8 @@ def test_a_process_does_not_import_the_others_heavy_modules(command: str) -> Non
             f"build_parser(only={command!r}).parse_args([{command!r}, '--help'])")
     probe = subprocess.run([sys.executable, "-c", code + "\n"], capture_output=True, text=True)
     assert probe.returncode == 0, probe.stderr  # --help exits 0
-    code = ("import sys; from hil.cli.app import build_parser; build_parser(only=%r); "
-            "print(sorted(m for m in ('zenoh', 'numba', 'matplotlib') if m in sys.modules))"
-            % command)
+    code = (f"import sys; from hil.cli.app import build_parser; build_parser(only={command!r}); "
+            "print(sorted(m for m in ('zenoh', 'numba', 'matplotlib') if m in sys.modules))")
     probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert probe.returncode == 0, probe.stderr
     assert probe.stdout.strip() == "[]"
@@ -86,9 +85,8 @@ def test_node_processes_start_without_python_cans_mf4_support(tmp_path) -> None:
     pandas (a third of the start-up) is skipped there; hil record keeps it."""
     code = ("import sys; from hil.cli import main; "
             "rc = main(['plant', '-i', 'virtual', '-c', 'x', '--duration', '0.05', "
-            "'--summary', %r]); "
-            "print(rc, 'pandas' in sys.modules, sys.modules.get('asammdf', 'absent'))"
-            % str(tmp_path / "plant.json"))
+            "'--summary', {!r}]); "
+            "print(rc, 'pandas' in sys.modules, sys.modules.get('asammdf', 'absent'))".format(str(tmp_path / "plant.json")))
     probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            timeout=120)
     assert probe.returncode == 0, probe.stderr
@@ -110,8 +108,8 @@ def test_the_recorder_imports_mf4_support_only_for_an_mf4_log(tmp_path, argv, ha
     if has_mf4:
         pytest.importorskip("asammdf")
     argv = [word.format(d=tmp_path) for word in argv]
-    code = ("import sys; from hil.cli import main; rc = main(%r); "
-            "print(rc, sys.modules.get('asammdf') is not None)" % argv)
+    code = (f"import sys; from hil.cli import main; rc = main({argv!r}); "
+            "print(rc, sys.modules.get('asammdf') is not None)")
     probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            timeout=120)
     assert probe.returncode == 0, probe.stderr

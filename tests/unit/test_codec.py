@@ -313,8 +313,8 @@ def test_counter_monitor_is_exported() -> None:
 
 
 def test_saturate_clamps_physical_fields_into_the_dbc_range() -> None:
-    lo_u, hi_u = CODEC.limits("PlantMotion", "u_mps")
-    lo_r, hi_r = CODEC.limits("PlantMotion", "r_radps")
+    _lo_u, hi_u = CODEC.limits("PlantMotion", "u_mps")
+    lo_r, _hi_r = CODEC.limits("PlantMotion", "r_radps")
     frame = PlantMotion(psi_rad=20.0, u_mps=hi_u + 10.0, v_mps=0.5, r_radps=lo_r - 1.0, counter=3)
     saturated = CODEC.saturate(frame)
     assert saturated == PlantMotion(20.0, hi_u, 0.5, lo_r, 3)  # ψ is wrapped by encode instead

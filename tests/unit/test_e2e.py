@@ -1,6 +1,8 @@
 """E2E Profile 1 style CRC-8 and alive counter (hil.common.e2e)."""
 from __future__ import annotations
 
+import itertools
+
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -85,8 +87,8 @@ def test_bad_arguments_raise() -> None:
 def test_alive_counter_wraps_modulo_16() -> None:
     sender = AliveCounter()
     values = [sender.next() for _ in range(34)]
-    assert values[:17] == list(range(16)) + [0]
-    assert all(b == next_counter(a) for a, b in zip(values, values[1:]))
+    assert values[:17] == [*list(range(16)), 0]
+    assert all(b == next_counter(a) for a, b in itertools.pairwise(values))
     with pytest.raises(ValueError):
         AliveCounter(16)
 

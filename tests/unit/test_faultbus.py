@@ -377,7 +377,7 @@ def test_rx_delay_on_the_receiving_node(pairs):
     pair = pairs("rx:delay=2ms")
     got = run_rx(pair, 100)
     assert [(step, index_of(m)) for step, m in got] == [(k + 2, k) for k in range(100)]
-    for step, msg in got:
+    for _step, msg in got:
         assert abs(msg.timestamp - (index_of(msg) * STEP_S + 0.002)) < 1e-12
 
 

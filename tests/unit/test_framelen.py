@@ -246,7 +246,7 @@ def test_exact_agrees_with_reference_and_canframelen(frame):
 def test_nostuff_le_exact_le_worst(frame, remote, remote_dlc):
     ext, arb, data = frame
     arb = arb if ext else arb & 0x7FF
-    kwargs = dict(is_extended=ext, is_remote=remote, dlc=remote_dlc if remote else None)
+    kwargs = {"is_extended": ext, "is_remote": remote, "dlc": remote_dlc if remote else None}
     payload = b"" if remote else data
     exact = frame_length(arb, payload, **kwargs)
     assert frame_length(arb, payload, mode="nostuff", **kwargs) <= exact

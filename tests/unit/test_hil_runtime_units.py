@@ -196,7 +196,7 @@ def test_limits_validation_and_dbc_narrowing() -> None:
 
 # ------------------------------------------------------------ plausibility
 def _sample(**kw) -> StateSample:
-    base = dict(x_m=1.0, y_m=2.0, psi_rad=0.5, u_mps=10.0, v_mps=0.1, r_radps=0.2)
+    base = {"x_m": 1.0, "y_m": 2.0, "psi_rad": 0.5, "u_mps": 10.0, "v_mps": 0.1, "r_radps": 0.2}
     base.update(kw)
     return StateSample(**base)
 

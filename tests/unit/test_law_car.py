@@ -236,7 +236,7 @@ def test_a_feasible_scenario_is_the_governed_reference_itself():
 def test_the_paper_round_is_retimed_from_a_standing_car():
     gov, s = _governor("TESLA_MODEL_3", "round")
     assert s.reference(0.0).vx_mps > 16.0  # what the scenario asks at t = 0
-    tau, _, v, a, locked = gov.state_at(0.0)
+    tau, _, v, _a, locked = gov.state_at(0.0)
     assert (tau, v, locked) == (0.0, 0.0, False)
     t_lock = next(r[0] for r in gov.rows() if r[-1] == 1.0)
     assert 5.0 < t_lock < 20.0

@@ -92,7 +92,7 @@ def test_adaptive_laws_take_one_euler_step_of_the_paper_equations():
     k = kinematic_errors(M0, R0, p.kinematics)
     s_u = (k.x_error_m, k.y_error_m, k.heading_error_rad, math.cos(M0.psi_rad),
            math.sin(M0.psi_rad), *R0[2:], M0.u_mps, M0.v_mps, M0.r_radps, 0.0)
-    phi_u = RbfNetwork(p.rbf).features(s_u, NN_BASE_SCALES + (NN_SCALE_DELTA_RAD,))
+    phi_u = RbfNetwork(p.rbf).features(s_u, (*NN_BASE_SCALES, NN_SCALE_DELTA_RAD))
     np.testing.assert_allclose(c.w_u, DT * ad.gamma_u * u_e * phi_u, rtol=1e-9)
     # (20) with Ŵ_u = 0, z = 0: dû_e/dt = T/m + L_e cos ψ_e
     expected = u_e + DT * (first.traction_n / p.vehicle.mass_kg

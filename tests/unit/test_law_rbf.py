@@ -30,7 +30,7 @@ def test_fast_sum_form_equals_the_reference_gaussians(values):
 @given(st.lists(finite, min_size=4, max_size=4), finite)
 def test_lemma_2_appending_an_input_never_increases_the_norm(values, extra):
     phi_bar = fast(values, SCALES)
-    phi = fast(values + [extra], SCALES + (0.1,))
+    phi = fast([*values, extra], (*SCALES, 0.1))
     assert np.all(phi <= phi_bar * (1.0 + 1e-12))
     assert np.linalg.norm(phi) <= np.linalg.norm(phi_bar) * (1.0 + 1e-12)
 
@@ -52,8 +52,8 @@ def test_centres_and_width_as_documented():
     assert net.features([0.0] * 3, (1.0,) * 3)[5] == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("bad", [dict(neurons=0), dict(width=0.0), dict(width=math.nan),
-                                 dict(centre_span=-1.0)])
+@pytest.mark.parametrize("bad", [{"neurons": 0}, {"width": 0.0}, {"width": math.nan},
+                                 {"centre_span": -1.0}])
 def test_bad_rbf_parameters_are_rejected(bad):
     with pytest.raises(ValueError):
         RbfNetwork(RbfParams(**bad))

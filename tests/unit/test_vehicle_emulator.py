@@ -16,6 +16,8 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
+import itertools
+
 from opendbc.can import CANParser
 from opendbc.can.dbc import DBC
 
@@ -100,7 +102,7 @@ def test_every_emulator_frame_passes_opendbcs_parser_at_its_cadence(car):
     for name, bus, period in FRAMES[car]:
         stamps = times[(bus, db.name_to_msg[name].address)]
         assert len(stamps) == math.ceil(3.0 / period - 1e-9)
-        assert all(abs(b - a - period) < 1e-9 for a, b in zip(stamps, stamps[1:]))
+        assert all(abs(b - a - period) < 1e-9 for a, b in itertools.pairwise(stamps))
 
 
 def test_ford_checksums_match_the_byte_level_definition():

@@ -80,7 +80,7 @@ def test_heading_integrates_the_measured_yaw_rate_exactly():
 def test_observer_converges_to_opendbcs_steady_state(lateral, speed):
     """Constant u and δ, measurements consistent with opendbc's steady state:
     v̂ -> its v_ss, at speed and at walking pace (no tyre speed floor)."""
-    params, port = _params("FORD_ESCAPE_MK4")
+    params, _port = _params("FORD_ESCAPE_MK4")
     cp, _ = open_car_params("FORD_ESCAPE_MK4")
     vm = VehicleModel(cp)
     est = PoseEstimator(params)
@@ -198,7 +198,7 @@ def _ford_sensors(result, vp, port):
                                                 "BrakeSysFeatures", "SteeringPinion_Data")}
     out = []
     for state, traction, delta in zip(result.state, result.traction_n, result.steering_rad):
-        _, _, _, u, v, r = state
+        _, _, _, u, _v, r = state
         d = car_model.derivative(tuple(state), traction, delta, vp)
         ay = d[4] + u * r
         values = {}
