@@ -49,6 +49,7 @@ the DBC: they are saturating counters).
 from __future__ import annotations
 
 import math
+import warnings
 from collections import namedtuple
 from collections.abc import Callable
 from functools import cache
@@ -59,7 +60,9 @@ from typing import Any, NamedTuple
 import can
 import cantools
 
+from hil.common import frames as generated_frames
 from hil.common import resources
+from hil.common.frames import *  # noqa: F403 - the frame classes, typed, generated from the DBC
 from hil.common.e2e import AliveCounter, CounterMonitor, compute_crc  # noqa: F401 (re-export)
 
 DEFAULT_DBC_PATH = resources.dbc_path()
@@ -77,6 +80,9 @@ MESSAGE_CLASS_ATTRIBUTE = "HilMessageClass"
 FIELD_ATTRIBUTE = "HilField"
 KIND_ATTRIBUTE = "HilKind"
 KINDS = ("float", "angle", "bool", "choice", "count")
+#: the Python type of a field of each kind on the frame (``counter``: int)
+KIND_TYPES: dict[str, type] = {"float": float, "angle": float, "bool": bool, "choice": str,
+                               "count": int}
 OTHER_CLASS = "other"  # message class of IDs the matrix does not know
 
 FRAME_ERROR_REASONS = frozenset({
@@ -348,9 +354,16 @@ def load_layout(dbc_path: Path) -> DbcLayout:
         # a field with a default may not precede one without (NamedTuple rule)
         payload.sort(key=lambda item: item[3] is not _NO_DEFAULT)
         defaults = [d for *_, d in payload if d is not _NO_DEFAULT] + [0]
-        cls = namedtuple(name, [f for f, *_ in payload] + ["counter"], defaults=defaults)
-        cls.__doc__ = f"{name} (0x{message.frame_id:03X}): " + ", ".join(
+        doc = f"{name} (0x{message.frame_id:03X}): " + ", ".join(
             f"{f} [{spec.unit or kind}]" for f, spec, kind, _ in payload) + ", counter"
+        annotations = {f: KIND_TYPES[kind] for f, _, kind, _ in payload}
+        annotations["counter"] = int
+        field_defaults = {f: d for f, _, _, d in payload if d is not _NO_DEFAULT}
+        field_defaults["counter"] = 0
+        cls = _generated_class(dbc_path, name, annotations, field_defaults, doc)
+        if cls is None:
+            cls = namedtuple(name, list(annotations), defaults=defaults)  # type: ignore[misc]
+            cls.__doc__ = doc
         fields = tuple((f, spec, kind) for f, spec, kind, _ in payload)
         message_class = _attribute(message, db, MESSAGE_CLASS_ATTRIBUTE)
         cycle_ms = message.cycle_time
@@ -369,6 +382,25 @@ def load_layout(dbc_path: Path) -> DbcLayout:
     if not 8 <= freshness_bits <= 64:
         raise ValueError(f"{FRESHNESS_BITS_ATTRIBUTE} must be 8..64, got {freshness_bits}")
     return DbcLayout(db, messages, classes, freshness_bits)
+
+
+def _generated_class(dbc_path: Path, name: str, annotations: dict[str, type],
+                     field_defaults: dict[str, Any], doc: str) -> type | None:
+    """The class of :mod:`hil.common.frames` for one message of the project's
+    DBC if it matches what the DBC says field for field (names and order,
+    types, defaults and their types, docstring); None otherwise (another DBC,
+    or frames.py stale: the codec then builds the class from the DBC)."""
+    if dbc_path.resolve() != DEFAULT_DBC_PATH.resolve():
+        return None
+    cls = getattr(generated_frames, name, None)
+    if not isinstance(cls, type) or not issubclass(cls, tuple):
+        return None
+    defaults = getattr(cls, "_field_defaults", None)
+    if (getattr(cls, "__annotations__", None) != annotations or cls.__doc__ != doc
+            or defaults is None or list(defaults.items()) != list(field_defaults.items())
+            or [type(v) for v in defaults.values()] != [type(v) for v in field_defaults.values()]):
+        return None
+    return cls
 
 
 def _make_decoder(cls: type, fields: tuple[tuple[str, SignalSpec, str], ...],
@@ -628,10 +660,18 @@ class Codec:
 
 
 # The frame classes of the project's own DBC, importable by name
-# (``from hil.common.codec import TractionCommand``).
+# (``from hil.common.codec import TractionCommand``): the typed classes of
+# hil/common/frames.py, generated from the DBC (re-exported by the star import
+# above); the layout below uses exactly those classes unless frames.py is stale.
 _DEFAULT_LAYOUT = load_layout(DEFAULT_DBC_PATH)
-globals().update({name: spec.cls for name, spec in _DEFAULT_LAYOUT.messages.items()})
 FRAME_NAMES = tuple(_DEFAULT_LAYOUT.messages)
+_STALE_FRAMES = [name for name, spec in _DEFAULT_LAYOUT.messages.items()
+                 if getattr(generated_frames, name, None) is not spec.cls]
+if _STALE_FRAMES:
+    warnings.warn(f"hil/common/frames.py is stale against {DEFAULT_DBC_PATH.name} for "
+                  f"{', '.join(_STALE_FRAMES)} (the codec uses classes built from the DBC; "
+                  "those imported by name are refused): run scripts/gen_frames.py",
+                  stacklevel=1)
 
 
 def _choices(message: str, field: str) -> tuple[str, ...]:
