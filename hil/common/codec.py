@@ -55,15 +55,15 @@ from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, Self
 
 import can
 import cantools
 
 from hil.common import frames as generated_frames
 from hil.common import resources
-from hil.common.frames import *  # noqa: F403 - the frame classes, typed, generated from the DBC
 from hil.common.e2e import AliveCounter, CounterMonitor, compute_crc  # noqa: F401 (re-export)
+from hil.common.frames import *  # noqa: F403 - the frame classes, typed, generated from the DBC
 
 DEFAULT_DBC_PATH = resources.dbc_path()
 
@@ -102,7 +102,14 @@ class FrameError(ValueError):
         self.arbitration_id = arbitration_id
 
 
-Frame = tuple  # a NamedTuple of one message's fields + ``counter`` (see Codec.frames)
+class Frame(Protocol):
+    """A frame: the NamedTuple of one message's fields + ``counter`` (see Codec.frames)."""
+
+    @property
+    def counter(self) -> int: ...
+
+    def _replace(self, **changes: Any) -> Self: ...
+
 
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle to [-π, π) (ψ on the wire)."""
@@ -322,8 +329,9 @@ def load_layout(dbc_path: Path) -> DbcLayout:
     if not dbc_path.is_file():
         raise FileNotFoundError(f"CAN matrix not found: {dbc_path}")
     db = cantools.database.load_file(str(dbc_path), strict=True)
-    class_definition = db.dbc.attribute_definitions.get(MESSAGE_CLASS_ATTRIBUTE) \
-        if db.dbc is not None else None
+    if not isinstance(db, cantools.database.can.Database) or db.dbc is None:
+        raise ValueError(f"{dbc_path.name}: not a DBC CAN matrix")
+    class_definition = db.dbc.attribute_definitions.get(MESSAGE_CLASS_ATTRIBUTE)
     if class_definition is None or not class_definition.choices:
         raise ValueError(f"{dbc_path.name}: no {MESSAGE_CLASS_ATTRIBUTE} ENUM attribute defined")
     messages: dict[str, MessageSpec] = {}
@@ -360,28 +368,34 @@ def load_layout(dbc_path: Path) -> DbcLayout:
         annotations["counter"] = int
         field_defaults = {f: d for f, _, _, d in payload if d is not _NO_DEFAULT}
         field_defaults["counter"] = 0
-        cls = _generated_class(dbc_path, name, annotations, field_defaults, doc)
-        if cls is None:
-            cls = namedtuple(name, list(annotations), defaults=defaults)  # type: ignore[misc]
-            cls.__doc__ = doc
+        cls = _generated_class(dbc_path, name, annotations, field_defaults, doc) \
+            or _frame_class(name, list(annotations), defaults, doc)
         fields = tuple((f, spec, kind) for f, spec, kind, _ in payload)
         message_class = _attribute(message, db, MESSAGE_CLASS_ATTRIBUTE)
         cycle_ms = message.cycle_time
         messages[name] = MessageSpec(name, message.frame_id, message.length, str(message_class),
                                      cycle_ms / 1000.0 if cycle_ms else None, cls, fields, e2e,
                                      _make_decoder(cls, fields, e2e.counter_shift), secoc)
-    for spec in messages.values():
-        if spec.secoc is not None:
-            unknown = [n for n in spec.secoc.authentic if n not in messages]
+    for message_spec in messages.values():
+        if message_spec.secoc is not None:
+            unknown = [n for n in message_spec.secoc.authentic if n not in messages]
             if unknown:
-                raise ValueError(f"{spec.name}: {SECOC_AUTHENTIC_ATTRIBUTE} names unknown "
-                                 f"messages {unknown}")
+                raise ValueError(f"{message_spec.name}: {SECOC_AUTHENTIC_ATTRIBUTE} names "
+                                 f"unknown messages {unknown}")
     classes = (*tuple(str(c) for c in class_definition.choices), OTHER_CLASS)
     bits = db.dbc.attributes.get(FRESHNESS_BITS_ATTRIBUTE)
     freshness_bits = int(bits.value) if bits is not None else 64
     if not 8 <= freshness_bits <= 64:
         raise ValueError(f"{FRESHNESS_BITS_ATTRIBUTE} must be 8..64, got {freshness_bits}")
     return DbcLayout(db, messages, classes, freshness_bits)
+
+
+def _frame_class(name: str, fields: list[str], defaults: list[Any], doc: str) -> type:
+    """The NamedTuple class of one message, built from the DBC at load time."""
+    # mypy: namedtuple() with a computed name and fields is not a class it can follow
+    cls = namedtuple(name, fields, defaults=defaults)  # type: ignore[misc]
+    cls.__doc__ = doc
+    return cls
 
 
 def _generated_class(dbc_path: Path, name: str, annotations: dict[str, type],
@@ -407,11 +421,11 @@ def _make_decoder(cls: type, fields: tuple[tuple[str, SignalSpec, str], ...],
                   counter_shift: int) -> Callable[[int, str], Frame]:
     plan = tuple((sig.start, (1 << sig.length) - 1,
                   (1 << (sig.length - 1)) if sig.is_signed else 0, 1 << sig.length,
-                  sig.raw_min, sig.raw_max, sig.scale, sig.offset, kind, sig.choices,
+                  sig.raw_min, sig.raw_max, sig.scale, sig.offset, kind, sig.choices or {},
                   field) for field, sig, kind in fields)
 
     def decode_word(word: int, name: str) -> Frame:
-        values = []
+        values: list[Any] = []
         for start, mask, sign_bit, span, raw_min, raw_max, scale, offset, kind, choices, \
                 field in plan:
             raw = (word >> start) & mask
@@ -516,7 +530,7 @@ class Codec:
 
     def secoc_fields(self, arbitration_id: int, data: bytes | bytearray) -> tuple[int, int]:
         """(truncated freshness, truncated MAC) as a frame carries them."""
-        secoc = self._by_id[arbitration_id].secoc
+        secoc = self._secoc_of(self._by_id[arbitration_id])
         word = int.from_bytes(data, "little")
         fv = 0 if secoc.freshness_start is None else \
             (word >> secoc.freshness_start) & ((1 << secoc.freshness_bits) - 1)
@@ -525,7 +539,7 @@ class Codec:
     def seal(self, msg: can.Message, freshness: int, mac: int) -> can.Message:
         """Write the truncated freshness and MAC into ``msg`` (in place), then its CRC."""
         spec = self._by_id[msg.arbitration_id]
-        secoc = spec.secoc
+        secoc = self._secoc_of(spec)
         word = int.from_bytes(msg.data, "little") & ~secoc.zero_mask
         if secoc.freshness_start is not None:
             word |= (freshness & ((1 << secoc.freshness_bits) - 1)) << secoc.freshness_start
@@ -534,6 +548,12 @@ class Codec:
         data[spec.e2e.crc_byte] = compute_crc(spec.frame_id, data, spec.e2e.crc_byte)
         msg.data = data
         return msg
+
+    @staticmethod
+    def _secoc_of(spec: MessageSpec) -> SecOcSpec:
+        if spec.secoc is None:
+            raise ValueError(f"{spec.name} (0x{spec.frame_id:03X}) is not a SecOC PDU")
+        return spec.secoc
 
     def signal_spec(self, name: str, signal: str) -> SignalSpec:
         """Scale/offset/range of one DBC signal (by DBC signal name or NamedTuple field)."""
@@ -603,10 +623,12 @@ class Codec:
             elif kind == "bool":
                 raw = 1 if value else 0
             elif kind == "choice":
-                raw = sig.choice_raw.get(value) if isinstance(value, str) else None
-                if raw is None:
+                choice_raw = sig.choice_raw or {}
+                choice = choice_raw.get(value) if isinstance(value, str) else None
+                if choice is None:
                     raise FrameError("range", f"{spec.name}.{field}={value!r} not one of "
-                                     f"{sorted(sig.choice_raw)}", spec.frame_id)
+                                     f"{sorted(choice_raw)}", spec.frame_id)
+                raw = choice
             else:  # count
                 if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                     raise FrameError("range", f"{spec.name}.{field}={value!r} is not a "
@@ -620,8 +642,8 @@ class Codec:
 
     def encode(self, frame: Frame, timestamp: float = 0.0) -> can.Message:
         """A classical, standard-ID ``can.Message`` for a NamedTuple frame."""
-        spec = self._by_class.get(type(frame))
-        data = self.encode_data(frame)
+        data = self.encode_data(frame)  # refuses a frame of no message of this DBC
+        spec = self._by_class[type(frame)]
         return can.Message(timestamp=timestamp, arbitration_id=spec.frame_id,
                            is_extended_id=False, data=data, dlc=spec.length)
 
@@ -677,7 +699,8 @@ if _STALE_FRAMES:
 def _choices(message: str, field: str) -> tuple[str, ...]:
     for name, spec, _ in _DEFAULT_LAYOUT.messages[message].fields:
         if name == field:
-            return tuple(spec.choices[raw] for raw in sorted(spec.choices))
+            choices = spec.choices or {}
+            return tuple(choices[raw] for raw in sorted(choices))
     raise KeyError(field)
 
 

@@ -42,7 +42,8 @@ def render(layout: DbcLayout, dbc_name: str) -> str:
         doc = spec.cls.__doc__ or ""
         if not name.isidentifier() or '"' in doc or "\\" in doc:
             raise ValueError(f"{name}: cannot be written as a class with a plain docstring")
-    parts = [_HEADER.format(dbc_name=dbc_name, names="".join(f'    "{n}",\n' for n in sorted(names)).rstrip("\n"))]
+    listed = "\n".join(f'    "{n}",' for n in sorted(names))
+    parts = [_HEADER.format(dbc_name=dbc_name, names=listed)]
     for name, spec in layout.messages.items():
         defaults = spec.cls._field_defaults  # type: ignore[attr-defined]
         lines = ["", "", f"class {name}(NamedTuple):", f'    """{spec.cls.__doc__}"""', ""]

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from hil.common import codec as codec_module
-from hil.common import frames, framegen, resources
+from hil.common import framegen, frames, resources
 from hil.common.codec import Codec, load_layout
 
 
@@ -32,7 +32,8 @@ def test_field_types_follow_the_dbc_kinds() -> None:
     codec = Codec()
     for name in codec.message_names:
         hints = typing.get_type_hints(getattr(frames, name))
-        expected = {field: codec_module.KIND_TYPES[kind] for field, _, kind in codec.spec(name).fields}
+        expected = {field: codec_module.KIND_TYPES[kind]
+                    for field, _, kind in codec.spec(name).fields}
         expected["counter"] = int
         assert hints == expected, name
 
