@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, cast
 
 from hil.common.framelen import FRAME_LENGTH_MODES, FrameLengthError, message_length
 
@@ -105,7 +105,7 @@ class BusLoadMeter:
         if getattr(msg, "is_error_frame", False):
             closed = self._roll(timestamp_s)
             self.error_frames += 1
-            for window in self._open:
+            for window in self._opened():
                 window.error_frames += 1
             return closed
         try:
@@ -113,7 +113,7 @@ class BusLoadMeter:
         except FrameLengthError as exc:
             closed = self._roll(timestamp_s)
             self.unsupported_frames += 1
-            for window in self._open:
+            for window in self._opened():
                 window.unsupported_frames += 1
             self._warn("frame not counted: %s", exc)
             return closed
@@ -127,7 +127,7 @@ class BusLoadMeter:
         message_class = self._classify(arbitration_id, is_extended)
         self.frames += 1
         self.bits += bits
-        for window in self._open:
+        for window in self._opened():
             window.frames += 1
             window.bits += bits
             per_id = window.by_id.get(key)
@@ -162,6 +162,10 @@ class BusLoadMeter:
         return closed
 
     # ------------------------------------------------------------------ internals
+
+    def _opened(self) -> list[_Window]:
+        # after _roll(opening=True) every slot holds its running window
+        return cast("list[_Window]", self._open)
 
     def _roll(self, timestamp_s: float, opening: bool = True) -> list[WindowSummary]:
         if not math.isfinite(timestamp_s):
@@ -198,8 +202,10 @@ class BusLoadMeter:
         length = self.windows[i]
         capacity = self.bitrate * length  # bits the bus could carry in the window
         start = self.origin_s + window.index * length
-        by_class = {ch: _entry(*window.by_class.get(ch, (0, 0)), capacity)
-                      for ch in MESSAGE_CLASSES}
+        by_class = {}
+        for ch in MESSAGE_CLASSES:
+            frames, bits = window.by_class.get(ch, (0, 0))
+            by_class[ch] = _entry(frames, bits, capacity)
         return {
             "window_s": length,
             "start_s": start,

@@ -24,14 +24,33 @@ from __future__ import annotations
 import logging
 import math
 from functools import lru_cache
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, Self, TypeVar
 
 from hil.common.codec import TAU, Codec, SignalSpec, turns_of, wrap_angle
 
 if TYPE_CHECKING:  # no runtime import: hil.common must not pull in the control law
     from controller_app.law.types import Measurement  # noqa: F401
 
-M = TypeVar("M")  # a Measurement-like NamedTuple: x_m, y_m, psi_rad, u_mps, v_mps, r_radps
+class _StateLike(Protocol):
+    """A Measurement-like NamedTuple: x_m, y_m, psi_rad, u_mps, v_mps, r_radps."""
+
+    @property
+    def x_m(self) -> float: ...
+    @property
+    def y_m(self) -> float: ...
+    @property
+    def psi_rad(self) -> float: ...
+    @property
+    def u_mps(self) -> float: ...
+    @property
+    def v_mps(self) -> float: ...
+    @property
+    def r_radps(self) -> float: ...
+
+    def _replace(self, *args: Any, **changes: Any) -> Self: ...
+
+
+M = TypeVar("M", bound=_StateLike)
 
 log = logging.getLogger(__name__)
 

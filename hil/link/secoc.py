@@ -130,11 +130,12 @@ class LinkSecurity:
         auth = codec.secoc_messages("authenticator")[0]
         self.auth_id = codec.frame_id(auth)
         self.auth_name = auth
-        self.authentic_ids = tuple(codec.frame_id(n) for n in codec.secoc_spec(auth).authentic)
-        self.fv_bits = {codec.frame_id(n): codec.secoc_spec(n).freshness_bits
+        specs = {n: spec for n in codec.message_names
+                 if (spec := codec.secoc_spec(n)) is not None}  # the SecOC PDUs
+        self.authentic_ids = tuple(codec.frame_id(n) for n in specs[auth].authentic)
+        self.fv_bits = {codec.frame_id(n): specs[n].freshness_bits
                         for n in (*codec.secoc_messages("secured"), auth)}
-        self.mac_bits = {codec.frame_id(n): codec.secoc_spec(n).mac_bits
-                         for n in codec.message_names if codec.secoc_spec(n) is not None}
+        self.mac_bits = {codec.frame_id(n): spec.mac_bits for n, spec in specs.items()}
         self._counters = {self.challenge_id: AliveCounter(), self.sync_id: AliveCounter()}
 
     @property
@@ -158,10 +159,12 @@ class LinkSecurity:
 
     def _tag(self, session: _Session, arbitration_id: int, data: bytes | bytearray,
              fv: int) -> int:
+        assert session.mac is not None, "a MAC only in an authenticated session"
         return session.mac.tag(self._mac_input(arbitration_id, data, fv),
                                self.mac_bits[arbitration_id])
 
     def _sync_tag(self, arbitration_id: int, nonce: int, bound: int) -> int:
+        assert self._long_mac is not None, "a handshake only with a key"
         return self._long_mac.tag(arbitration_id.to_bytes(2, "big") + nonce.to_bytes(4, "big")
                                   + bound.to_bytes(4, "big"), self.mac_bits[arbitration_id])
 
@@ -187,13 +190,15 @@ class LinkSecurity:
 
     def _handshake_frame(self, arbitration_id: int, nonce: int, bound: int) -> can.Message:
         name = self.codec.name_of(arbitration_id)
+        assert name is not None, "the challenge and sync IDs come from the DBC"
         cls = self.codec.spec(name).cls
-        field = cls._fields[0]
+        field = cls._fields[0]  # type: ignore[attr-defined]  # a NamedTuple frame class
         msg = self.codec.encode(cls(**{field: nonce,
                                        "counter": self._counters[arbitration_id].next()}))
         return self.codec.seal(msg, 0, self._sync_tag(arbitration_id, nonce, bound))
 
     def _new_session(self, challenge: int, value: int, now_s: float) -> _Session:
+        assert self.key is not None, "sessions only with a key"
         self.previous = self.current
         self.current = _Session(Mac(self.key.session_key(challenge, value)), challenge, value)
         self.sessions += 1
@@ -317,6 +322,7 @@ class ControllerSecurity(LinkSecurity):
             data += part.arbitration_id.to_bytes(2, "big")
             data += self.codec.mac_payload(part.arbitration_id, part.data)
         data += self.codec.mac_payload(self.auth_id, auth.data) + fv.to_bytes(8, "big")
+        assert session.mac is not None, "a MAC only in an authenticated session"
         return session.mac.tag(bytes(data), self.mac_bits[self.auth_id])
 
     # ------------------------------------------------------------ tx
@@ -404,7 +410,7 @@ class VehicleSecurity(LinkSecurity):
             self.refuse("no_session", msg, now_s)
             return False
         verdict, fv = self._check_counter(session, msg)
-        if verdict == "ok":
+        if verdict == "ok" and fv is not None:
             session.rx_last[msg.arbitration_id] = fv
             self._verified(now_s)
             return True

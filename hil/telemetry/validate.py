@@ -176,7 +176,8 @@ class _Compiler:
         check = self.refs.get(pointer)
         if check is None:
             slot: list[Check] = []
-            self.refs[pointer] = slot[0]  # placeholder while compiling (recursion)
+            # placeholder while compiling (recursion): the lambda reads the slot when called
+            self.refs[pointer] = lambda v: slot[0](v)  # noqa: PLW0108
             name = pointer.rsplit("/", 1)[1]
             slot.append(self.compile(self.root["$defs"][name]))
             check = self.refs[pointer] = slot[0]
