@@ -166,7 +166,7 @@ class FaultRule:
         prefix = f"{self.direction}:" if self.direction is not None else ""
         if self.kind in WINDOW_KINDS:
             return f"{self.kind}={self.window}"
-        if self.kind == "babble":
+        if self.kind == "babble" and self.babble_id is not None:
             value = f"{_format_id(self.babble_id)}@{_format_percent(self.value)}"
         elif self.kind in DURATION_KINDS:
             value = _format_duration(self.value)
@@ -376,7 +376,8 @@ def _parse_ids(text: str) -> IdRange:
 
 def _check_windows_disjoint(rules: list[FaultRule]) -> None:
     for kind in WINDOW_KINDS:
-        windows = sorted((r.window for r in rules if r.kind == kind), key=lambda w: w.start_s)
+        windows = sorted((r.window for r in rules if r.kind == kind and r.window is not None),
+                         key=lambda w: w.start_s)
         for first, second in itertools.pairwise(windows):
             if second.start_s < first.end_s:
                 raise FaultSpecError(f"bad fault spec: {kind} windows {first} and {second} "
@@ -444,6 +445,7 @@ class _Babble:
 
     def __init__(self, rule: FaultRule, bitrate: float, opened_s: float) -> None:
         self.rule = rule
+        assert rule.babble_id is not None, "a babble rule names its ID"
         self.arbitration_id = int(rule.babble_id)
         self.is_extended = self.arbitration_id > STANDARD_ID_MAX
         self.bits = frame_length(self.arbitration_id, BABBLE_DATA, is_extended=self.is_extended)
@@ -589,11 +591,14 @@ class FaultInjectingBus(can.BusABC):
             if rule.kind == "enobufs":
                 self._enobufs.append(runtime)
             else:
+                assert rule.direction is not None, "a frame rule has its direction"
                 self._rules[rule.direction].append(runtime)
         for direction in (TX, RX):
             self._rules[direction].sort(key=lambda r: FRAME_KINDS.index(r.kind))  # stable
         self._babble = [_Babble(rule, bitrate, self._now) for rule in self.spec.of_kind("babble")]
-        self._windows = [[rule, False, False] for rule in self.spec.of_kind(*WINDOW_KINDS)]
+        # [rule, entered, exited] per scheduled window (a window kind's rule has its window)
+        self._windows: list[list[Any]] = [[rule, False, False]
+                                          for rule in self.spec.of_kind(*WINDOW_KINDS)]
         self._held: dict[str, list[_Held]] = {TX: [], RX: []}
         self._fifo_tail = {TX: -math.inf, RX: -math.inf}
         self._parked: dict[str, tuple[float, float, can.Message] | None] = {TX: None, RX: None}
@@ -620,7 +625,8 @@ class FaultInjectingBus(can.BusABC):
             else (self.channel if isinstance(self.channel, str) else None)
         self.channel_info = f"{bus.channel_info} + faults [{self.spec or 'none'}]"
         self._can_protocol = getattr(bus, "_can_protocol", can.CanProtocol.CAN_20)
-        super().__init__(channel=self.channel, can_filters=bus.filters)
+        # python-can's stub wants a channel; BusABC takes None (a bus without one) as well
+        super().__init__(channel=self.channel, can_filters=bus.filters)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------ time
     def _time(self) -> float:
@@ -877,6 +883,7 @@ class FaultInjectingBus(can.BusABC):
                 counts["lost_in_window"] += 1  # off the bus: never sent stale afterwards
                 continue
             if direction == RX:
+                assert batch is not None, "received frames are released into a batch"
                 batch.append((at, next(self._seq), frame))
                 counts["frames_out"] += 1
                 continue
@@ -954,7 +961,9 @@ class FaultInjectingBus(can.BusABC):
                                               autostart=autostart,
                                               modifier_callback=modifier_callback)
         return ThreadBasedCyclicSendTask(
-            bus=_PeriodicSender(self), lock=threading.Lock(), messages=msgs, period=period,
+            # the task only calls bus.send(): the sender is that much of a bus
+            bus=_PeriodicSender(self),  # type: ignore[arg-type]
+            lock=threading.Lock(), messages=msgs, period=period,
             duration=duration, on_error=lambda exc: True, autostart=autostart,
             modifier_callback=modifier_callback)
 
