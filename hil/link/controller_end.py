@@ -118,7 +118,7 @@ class StateAssembler:
         self._last_delivered_counter: int | None = None
         self.security = security
         self._secured = security is not None and security.authenticated
-        if self._secured:
+        if security is not None and security.authenticated:
             self.ids[security.auth_id] = security.auth_name
         # authenticated: counter -> message name -> [(frame, msg, rx wall time)]
         self._candidates: dict[int, dict[str, list[tuple[Any, can.Message, float]]]] = {}
@@ -159,12 +159,14 @@ class StateAssembler:
         """One decoded state message (or, authenticated, the authenticator); the
         sample when this frame completes a checked one."""
         if self._secured:
+            assert msg is not None, "authenticated: the raw frame comes along (its MAC)"
             return self._on_secured(now_s, name, frame, rx_wall_s, msg)
         return self._on_checked(now_s, name, frame, rx_wall_s)
 
     def _on_secured(self, now_s: float, name: str, frame: Any, rx_wall_s: float,
                     msg: can.Message) -> Sample | None:
         security = self.security
+        assert security is not None, "only when secured"
         counter = frame.counter
         if name != security.auth_name:
             parts = self._candidates.get(counter)
@@ -240,16 +242,17 @@ class StateAssembler:
         elif not (status == INITIAL and first):
             # after lost samples (or a new sequence): a reference, not delivered
             why = "sample_after_gap" if status in (OKSOMELOST, INITIAL) else "sample_" + status
-            if status == OKSOMELOST:
-                self.lost_samples += (counter - self.samples.reference_counter) % 16 - 1
+            reference_counter = self.samples.reference_counter
+            if status == OKSOMELOST and reference_counter is not None:
+                self.lost_samples += (counter - reference_counter) % 16 - 1
         self._reference, self._reference_saturated = state, saturated
         self._last_psi = state.psi_rad
         self.samples.on_frame(now_s, counter, plausible=status != OK or why is None)
         if why is not None:
             self._reject(why)
             return None
-        first = self._last_delivered_counter is None
-        periods = 1 if first else (counter - self._last_delivered_counter) % 16
+        last = self._last_delivered_counter
+        periods = 1 if last is None else (counter - last) % 16
         self._last_delivered_counter = counter
         self.delivered += 1
         return Sample(counter, periods, state, rx_wall_s)
@@ -399,8 +402,11 @@ class HeartbeatSender:
             return
         if self.next_due_s is None or not self.bcm or self._task is None:
             self.send(now_s, mode, armed)
-        while self.next_due_s <= now_s + 1e-9:
-            self.next_due_s += self.period_s
+        due = self.next_due_s
+        assert due is not None, "send() schedules the next one"
+        while due <= now_s + 1e-9:
+            due += self.period_s
+        self.next_due_s = due
 
     def stop(self) -> None:
         if self._task is not None:
