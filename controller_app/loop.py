@@ -150,7 +150,10 @@ class ControllerNode:
                                                                    mode == RUNNING))
         status_name = codec.messages_of_class("status")[0]
         self.status_id = codec.frame_id(status_name)
-        self.status_period_s = codec.cycle_time_s(status_name)
+        status_period_s = codec.cycle_time_s(status_name)
+        if status_period_s is None:
+            raise ValueError(f"{status_name} has no cycle time in the DBC")
+        self.status_period_s = status_period_s
         self.status_validity = MessageValidity(
             status_name, self.status_period_s, ValidityConfig(timeout_periods=None))
         self.plant_status: Any = None
@@ -414,9 +417,11 @@ class ControllerNode:
         if self.finished:
             return
         self.start(now_s)
+        started_s = self.started_s
+        assert started_s is not None, "start() has set it"
         self.security.tick(now_s)
         if self.mode == IDLE and self.first_sample_now_s is None and self.stop_reason is None \
-                and now_s - self.started_s > self.config.first_sample_timeout_s:
+                and now_s - started_s > self.config.first_sample_timeout_s:
             self._fault(now_s, "no_state_sample")
         health = self.port.tick(now_s)
         if self.mode == RUNNING and not self.port.health.usable:

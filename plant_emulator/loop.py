@@ -313,7 +313,9 @@ class PlantNode:
         link = self.link
         if link.commands_applied:
             self._safe_steering_rad = None
-            return link.held_traction_n, link.held_steering_rad
+            traction_n, steering_rad = link.held_traction_n, link.held_steering_rad
+            assert traction_n is not None and steering_rad is not None, "applied: both held"
+            return traction_n, steering_rad
         if link.safe_outputs:
             safe, dt = self.config.safe, self.config.step_s
             # the rule acts on its own command, from the road-wheel angle at the entry

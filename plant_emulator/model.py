@@ -23,7 +23,7 @@ import logging
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -198,7 +198,8 @@ def _rk4_core(state, traction_n, steering_rad, dt_s, n_steps, c):
 
 _rk4_core_python = _rk4_core
 _UNSET = object()
-_rk4_core_jit: object = _UNSET  # the compiled twin once asked for (None: pure Python)
+# the compiled twin once asked for (None: pure Python); Any: numba's dispatcher
+_rk4_core_jit: Any = _UNSET
 
 
 def jit_available() -> bool:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from controller_app.law.kinematics import kinematic_errors, kinematic_values, kinematics_kernel
 from controller_app.law.params import (
@@ -46,6 +47,11 @@ from controller_app.law.rbf import RbfNetwork, rbf_features
 from controller_app.law.triggers import TriggerState, trigger_kernel
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from hil.common.jit import compiled, kernel
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from controller_app.law.types import Vector
 
 SAMPLE_S = 0.01  # the paper's "minimum running period" [s]
 MAX_STEP_S = 0.1  # a longer gap between two samples is integrated as this [s]
@@ -448,6 +454,9 @@ class EtAccController:
         self.compiled = twin is not None
         self._kernel = twin if twin is not None else self.KERNEL
         values = self._pack_params()
+        # float64 arrays compiled, plain lists on the Python path
+        self._p: Vector
+        self._new_vector: Callable[[int], Vector]
         if self.compiled:
             import numpy as np
 
@@ -503,7 +512,7 @@ class EtAccController:
             raise self._error(status, traction, steering, t_s, measurement, reference)
         if self.record_internals:
             o = self._o
-            values = o.tolist() if self.compiled else o
+            values = o if isinstance(o, list) else o.tolist()  # list: the Python path
             return ControlOutput(traction, steering, sent_t, sent_d, dict(zip(self._names, values)))
         return ControlOutput(traction, steering, sent_t, sent_d, {})
 

@@ -57,13 +57,16 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from controller_app.law.envelope import ActuatorEnvelope
 from controller_app.law.governor import GovernorParams, ReferenceGovernor
 from controller_app.law.pathframe import PathPoint, path_errors_values, path_point_values
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from hil.common.jit import compiled, kernel
+
+if TYPE_CHECKING:
+    from controller_app.law.types import Vector
 
 SAMPLE_S = 0.01  # the law's sample period [s]
 MAX_STEP_S = 0.1  # a longer gap between two samples is integrated as this [s]
@@ -557,6 +560,9 @@ class CarLawShell:
         twin = compiled(self.KERNEL, car_kernel_signature) if jit else None
         self.compiled = twin is not None
         self._kernel = twin if twin is not None else self.KERNEL
+        # float64 arrays compiled, plain lists on the Python path
+        self._p: Vector
+        self._new_vector: Callable[[int, float], Vector]
         if self.compiled:
             import numpy as np
 
@@ -579,7 +585,8 @@ class CarLawShell:
         return [float(x) for x in self._s]
 
     def _diag(self) -> list[float]:
-        return self._o.tolist() if self.compiled else list(self._o)
+        o = self._o
+        return list(o) if isinstance(o, list) else o.tolist()  # list: the Python path
 
     def prepare_reference(self, reference: Callable[[float], Reference], duration_s: float,
                           initial_state: tuple[float, ...] = (0.0,) * 6) -> None:
@@ -624,6 +631,8 @@ class EtAccCarController(CarLawShell):
     """ET-ACC-car (module docstring): the shell around :func:`car_law_kernel`;
     ``internals`` are built only when ``record_internals``. ``jit=False``: the
     pure-Python kernel (the reference, what ``HIL_NO_JIT=1`` runs)."""
+
+    constants: CarLawConstants
 
     def __init__(self, params: EtAccCarParams, *, jit: bool = True) -> None:
         if not isinstance(params, EtAccCarParams):

@@ -152,6 +152,7 @@ class EtAccSmoothController(EtAccController):
     KERNEL = staticmethod(et_acc_smooth_kernel)
     INTERNAL_NAMES = SMOOTH_INTERNAL_NAMES
     _hook_heading_law_sigma = staticmethod(_smooth_heading_law_sigma)
+    params: EtAccSmoothParams
 
     def __init__(self, params: EtAccSmoothParams, *, jit: bool = True) -> None:
         if not isinstance(params, EtAccSmoothParams):

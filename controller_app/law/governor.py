@@ -47,6 +47,7 @@ import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -54,6 +55,9 @@ from controller_app.law.envelope import ActuatorEnvelope, curvature_rate_limit
 from controller_app.law.pathframe import TANGENT_SPEED_MPS, PathPoint
 from controller_app.law.types import Reference
 from hil.common.jit import compiled, kernel
+
+if TYPE_CHECKING:
+    from controller_app.law.types import Vector
 
 STEP_S = 0.01  # the governor's grid (the law's sample period) [s]
 HORIZON_S = 10.0  # the original is looked at this far beyond the run [s]
@@ -408,6 +412,10 @@ class ReferenceGovernor:
         original = (path.tau, path.s, path.speed, path.accel, path.cap, path.heading,
                     path.curvature)
         size = path.tau.size - 1  # the most grid points the plan reaches (_ensure's limit)
+        # float64 arrays compiled, plain lists on the Python path
+        self._g: Vector
+        self._plan: tuple[Vector, ...]
+        self._original: tuple[Vector, ...]
         if self.compiled:
             self._g = np.array(g, dtype=np.float64)
             self._original = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in original)
@@ -432,7 +440,7 @@ class ReferenceGovernor:
         start = self._count
         self._count = self._advance_kernel(start, upto, self._g, *self._original, *self._plan)
         tau, _, v, a, _, grid, heading, curvature = (
-            (x[start:self._count].tolist() if self.compiled else x[start:self._count])
+            (x[start:self._count] if isinstance(x, list) else x[start:self._count].tolist())
             for x in self._plan)
         reference, x_o, y_o = self.path.reference, self._x_o, self._y_o
         xs, ys, headings, curvatures, speeds, accels = self._points
@@ -496,7 +504,7 @@ class ReferenceGovernor:
         (the run's duration by default)."""
         end = self.duration_s if until_s is None else float(until_s)
         n = int(round(end / STEP_S)) + 1
-        out = []
+        out: list[tuple[float, ...]] = []
         cap, size = self._original[4], self.path.tau.size
         for i in range(n):
             t = i * STEP_S

@@ -12,7 +12,14 @@ simulator (``hil sim``) and inside the CAN controller process.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, TypeAlias
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    #: a law's state / parameter / output vector: float64 array compiled, list in Python
+    Vector: TypeAlias = NDArray[np.float64] | list[float]
 
 
 class Measurement(NamedTuple):
