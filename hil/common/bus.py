@@ -209,8 +209,9 @@ def bus_identity(bus: can.BusABC) -> tuple[str | None, Any]:
 
     while hasattr(bus, "wrapped"):  # a wrapper (e.g. the fault injector) is the bus it wraps
         bus = bus.wrapped
-    if getattr(bus, "hil_interface", None):  # the project's own bus classes
-        return bus.hil_interface, getattr(bus, "channel", None)
+    interface = getattr(bus, "hil_interface", None)
+    if interface:  # the project's own bus classes
+        return interface, getattr(bus, "channel", None)
     cls = type(bus)
     interface = None
     for name, (module, class_name) in can.interfaces.BACKENDS.items():

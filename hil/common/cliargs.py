@@ -126,22 +126,22 @@ def number(minimum: float | None = None, maximum: float | None = None, *,
 
 def duration(maximum: float = MAX_DURATION_S) -> Callable[[str], float]:
     """Seconds in ``(0, maximum]``."""
-    return number(0.0, maximum, exclusive_minimum=True, unit="s",  # type: ignore[return-value]
+    return number(0.0, maximum, exclusive_minimum=True, unit="s",
                   name="duration")
 
 
 def positive(maximum: float | None = None, unit: str = "") -> Callable[[str], float]:
     """A finite number > 0 (and <= ``maximum``)."""
-    return number(0.0, maximum, exclusive_minimum=True, unit=unit)  # type: ignore[return-value]
+    return number(0.0, maximum, exclusive_minimum=True, unit=unit)
 
 
 def non_negative(maximum: float | None = None, unit: str = "") -> Callable[[str], float]:
-    return number(0.0, maximum, unit=unit)  # type: ignore[return-value]
+    return number(0.0, maximum, unit=unit)
 
 
 def finite(minimum: float | None = None, maximum: float | None = None,
            unit: str = "") -> Callable[[str], float]:
-    return number(minimum, maximum, unit=unit)  # type: ignore[return-value]
+    return number(minimum, maximum, unit=unit)
 
 
 def integer(minimum: int | None = None, maximum: int | None = None,
@@ -151,7 +151,7 @@ def integer(minimum: int | None = None, maximum: int | None = None,
 
 def probability() -> Callable[[str], float]:
     """A probability in ``[0, 1)``."""
-    return number(0.0, 1.0, exclusive_maximum=True,  # type: ignore[return-value]
+    return number(0.0, 1.0, exclusive_maximum=True,
                   name="probability")
 
 
@@ -337,7 +337,7 @@ def cpu_list(text: str) -> tuple[int, ...]:
     try:
         cpus = tuple(int(part) for part in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"CPU list like 1 or 0,1 expected, got {text!r}")
+        raise argparse.ArgumentTypeError(f"CPU list like 1 or 0,1 expected, got {text!r}") from None
     if not cpus or any(cpu < 0 for cpu in cpus):
         raise argparse.ArgumentTypeError(f"CPU numbers must be >= 0, got {text!r}")
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None

@@ -111,6 +111,12 @@ class Frame(Protocol):
     def _replace(self, *args: Any, **changes: Any) -> Self: ...
 
 
+# What decode returns: the NamedTuple of whichever message the frame's ID names,
+# its fields known only when the DBC loads (the project's own classes are typed
+# in hil/common/frames.py; a caller that knows the ID may narrow with isinstance)
+DecodedFrame = Any
+
+
 def wrap_angle(angle_rad: float) -> float:
     """Wrap an angle to [-π, π) (ψ on the wire)."""
     wrapped = (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
@@ -248,10 +254,10 @@ class MessageSpec(NamedTuple):
     length: int  # DLC [bytes]
     message_class: str  # HilMessageClass
     cycle_s: float | None  # GenMsgCycleTime [s]; None for event-sent messages
-    cls: type  # the frame NamedTuple
+    cls: type[Any]  # the frame NamedTuple
     fields: tuple[tuple[str, SignalSpec, str], ...]  # (field, signal, kind)
     e2e: E2ESpec
-    decoder: Callable[[int, str], Frame]  # (payload as little-endian int, name)
+    decoder: Callable[[int, str], DecodedFrame]  # (payload as little-endian int, name)
     secoc: SecOcSpec | None = None  # None: not a SecOC PDU
 
 
@@ -418,13 +424,13 @@ def _generated_class(dbc_path: Path, name: str, annotations: dict[str, type],
 
 
 def _make_decoder(cls: type, fields: tuple[tuple[str, SignalSpec, str], ...],
-                  counter_shift: int) -> Callable[[int, str], Frame]:
+                  counter_shift: int) -> Callable[[int, str], DecodedFrame]:
     plan = tuple((sig.start, (1 << sig.length) - 1,
                   (1 << (sig.length - 1)) if sig.is_signed else 0, 1 << sig.length,
                   sig.raw_min, sig.raw_max, sig.scale, sig.offset, kind, sig.choices or {},
                   field) for field, sig, kind in fields)
 
-    def decode_word(word: int, name: str) -> Frame:
+    def decode_word(word: int, name: str) -> DecodedFrame:
         values: list[Any] = []
         for start, mask, sign_bit, span, raw_min, raw_max, scale, offset, kind, choices, \
                 field in plan:
@@ -649,7 +655,7 @@ class Codec:
 
     # --- decode ----------------------------------------------------------------------------
 
-    def decode(self, msg: can.Message) -> Frame:
+    def decode(self, msg: can.Message) -> DecodedFrame:
         """Check and decode one received frame; raises :class:`FrameError`."""
         arbitration_id = msg.arbitration_id
         if msg.is_error_frame:

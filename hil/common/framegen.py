@@ -45,7 +45,7 @@ def render(layout: DbcLayout, dbc_name: str) -> str:
     listed = "\n".join(f'    "{n}",' for n in sorted(names))
     parts = [_HEADER.format(dbc_name=dbc_name, names=listed)]
     for name, spec in layout.messages.items():
-        defaults = spec.cls._field_defaults  # type: ignore[attr-defined]
+        defaults = spec.cls._field_defaults
         lines = ["", "", f"class {name}(NamedTuple):", f'    """{spec.cls.__doc__}"""', ""]
         for field, _signal, kind in spec.fields:
             lines.append(_field_line(field, KIND_TYPES[kind], defaults))

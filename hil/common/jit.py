@@ -180,8 +180,10 @@ def _cache_base(fn: Callable) -> Path:
     """Where the digest directories go: ``NUMBA_CACHE_DIR`` if set, else the
     ``__pycache__`` beside the kernel's source (numba's own default), else
     (read-only install) the user's cache directory."""
-    from numba.core import config
+    from numba.core import config as numba_config
 
+    # numba sets its settings at import from the environment: attributes mypy cannot see
+    config: Any = numba_config
     if config.CACHE_DIR:
         return Path(config.CACHE_DIR)
     beside = Path(inspect.getfile(fn)).resolve().parent / "__pycache__"
@@ -196,8 +198,9 @@ def _cache_base(fn: Callable) -> Path:
 @contextlib.contextmanager
 def _cache_dir(path: Path):
     """numba's cache directory while a dispatcher is made (it is read then)."""
-    from numba.core import config
+    from numba.core import config as numba_config
 
+    config: Any = numba_config  # (settings set at import: see _cache_base)
     previous = config.CACHE_DIR
     config.CACHE_DIR = str(path)
     try:
@@ -234,6 +237,7 @@ def compiled(fn: Callable, signature: Callable[[Any], Any] | None = None) -> Any
     if fn in _COMPILED:
         return _COMPILED[fn]
     twin = None
+    numba: Any
     try:
         import numba
     except ImportError:  # optional: the pure-Python path is the same source

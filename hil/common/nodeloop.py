@@ -93,6 +93,7 @@ class DeadlineLoop:
 
     def sent(self, instant_s: float) -> None:
         """A frame due at ``instant_s`` (clock time) went out now."""
+        assert self.timer is not None, "only while the loop runs"
         self.timer.sent(self.clock.wall_seconds(self.clock.now() - instant_s))
 
     def collect(self) -> None:
@@ -149,6 +150,7 @@ class DeadlineLoop:
                         msg = receive(max(clock.wall_seconds(deadline - now), 0.0))
                         if msg is not None:
                             rx_wall = perf_counter()
+                            assert on_frame is not None, "a task that receives has on_frame"
                             if on_frame(msg, clock.now(), rx_wall) and collect_after:
                                 session.collect()
                             continue  # the deadline is asked for again
@@ -205,6 +207,7 @@ class PeriodicTask:
         self._end = None if self.duration_s is None else self._start + self.duration_s
 
     def next_deadline(self, now: float) -> float | None:
+        assert self._start is not None, "begin() first"
         deadline = self._start + self._k * self.period_s
         if self._end is not None and not deadline < self._end:
             return None

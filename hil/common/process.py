@@ -148,9 +148,10 @@ class ForkedProcess:
 
         deadline = None if timeout is None else time.monotonic() + timeout
         while self.poll() is None:
-            if deadline is not None and time.monotonic() >= deadline:
+            if deadline is not None and timeout is not None and time.monotonic() >= deadline:
                 raise subprocess.TimeoutExpired(self.args, timeout)
             time.sleep(0.005)
+        assert self.returncode is not None, "poll() has set it"
         return self.returncode
 
     def send_signal(self, signum: int) -> None:

@@ -96,7 +96,7 @@ class ProcessPart(RunPart):
 
     def stop(self) -> None:
         stop_process(self.process, self.name)
-        if self._log is not subprocess.DEVNULL:
+        if not isinstance(self._log, int):  # a file, not subprocess.DEVNULL
             self._log.close()
 
 

@@ -128,7 +128,7 @@ class BoundedSender:
         self.bus = bus
         self.health = health
         self.stats = TxStats()
-        self._params = {"max_retries": max_retries, "budget_s": budget_s,
+        self._params: dict[str, Any] = {"max_retries": max_retries, "budget_s": budget_s,
                         "retry_wait_s": retry_wait_s, "send_timeout_s": send_timeout_s,
                         "wall": wall, "wait": wait}
 

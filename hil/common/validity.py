@@ -142,7 +142,7 @@ class MessageValidity:
         error, not usable -- while its counter still becomes the reference (the
         sender's sequence goes on; the next frame is judged against this one)."""
         status = self.classify(counter)
-        if status == OKSOMELOST:
+        if status == OKSOMELOST and self._reference is not None:  # (a reference: classify)
             self.lost_frames += (counter - self._reference) % COUNTER_MODULO - 1
         elif status == WRONGSEQUENCE:
             if self._candidate is not None and counter == (self._candidate + 1) % COUNTER_MODULO:

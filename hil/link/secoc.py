@@ -192,7 +192,7 @@ class LinkSecurity:
         name = self.codec.name_of(arbitration_id)
         assert name is not None, "the challenge and sync IDs come from the DBC"
         cls = self.codec.spec(name).cls
-        field = cls._fields[0]  # type: ignore[attr-defined]  # a NamedTuple frame class
+        field = cls._fields[0]
         msg = self.codec.encode(cls(**{field: nonce,
                                        "counter": self._counters[arbitration_id].next()}))
         return self.codec.seal(msg, 0, self._sync_tag(arbitration_id, nonce, bound))
