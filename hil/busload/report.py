@@ -307,6 +307,8 @@ def _authentication_lines(runs: Sequence[tuple[str, Analysis]],
              "|---|---|---:|---:|---:|---:|---:|"]
     for label, a in present:
         auth = a.authentication
+        if auth is None:  # (filtered above)
+            continue
         for name, row in auth["by_message"].items():
             lines.append(f"| {label} | {name} ({row['id']}) | {row['frames']:,} | "
                          f"{row['bits']:,} | {row['bits_without_secoc']:,} | "
@@ -409,7 +411,7 @@ def detect_trigger_mode(table) -> str | None:
             votes[frame.trigger_mode] += 1
     if not any(votes.values()):
         return None
-    return max(votes, key=votes.get)
+    return max(votes, key=lambda mode: votes[mode])
 
 
 def write_run_report(run_dir: str | Path, bitrate: int, compare_dir: str | Path | None = None,

@@ -165,7 +165,7 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
     metrics["retimed_reference"] = retimed_name
     metrics["diverged_at_s"] = None if verdict is None else verdict["diverged_at_s"]
     metrics["divergence"] = verdict
-    if metrics["diverged_at_s"] is not None:
+    if verdict is not None and metrics["diverged_at_s"] is not None:
         logger.warning("%s: %s", run_dir, divergence_message(verdict))
     metrics["fault"] = controller_summary.get("fault")
     metrics["interrupted"] = bool(run_info.get("interrupted", False))

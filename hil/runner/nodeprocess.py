@@ -81,7 +81,7 @@ def run_config_file(path: Path, expected: str) -> int:
 
 
 # ------------------------------------------------------------------ helpers
-def _refusals() -> tuple[type, ...]:
+def _refusals() -> tuple[type[Exception], ...]:
     from hil.common.bus import BusConfigError
 
     return (BusConfigError, KeyError, ValueError, OSError)
@@ -215,8 +215,9 @@ def _plant(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[], 
     clock = _clock(config)
     bus = _faulty(_open(config.bus, resources), config.fault, config.fault_seed, clock, resources)
     applied = None
-    if config.file("applied") is not None:
-        applied = resources.enter_context(_closing(CsvAppliedRecord(config.file("applied"))))
+    applied_path = config.file("applied")
+    if applied_path is not None:
+        applied = resources.enter_context(_closing(CsvAppliedRecord(applied_path)))
     node = build_plant(setup, options, bus, applied)
 
     def run() -> int:
@@ -325,12 +326,14 @@ def _gateway(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[]
     car_buses[car.profile.car_bus] = _faulty(car_buses[car.profile.car_bus], config.car_fault,
                                              config.car_fault_seed, clock, resources)
     applied = None
-    if config.file("applied") is not None:
-        applied = resources.enter_context(_closing(CsvAppliedRecord(config.file("applied"))))
+    applied_path = config.file("applied")
+    if applied_path is not None:
+        applied = resources.enter_context(_closing(CsvAppliedRecord(applied_path)))
     car_commands = None
-    if config.file("car_commands") is not None:  # with the CLOCK_MONOTONIC instant of a cycle
+    car_commands_path = config.file("car_commands")
+    if car_commands_path is not None:  # with the CLOCK_MONOTONIC instant of a cycle
         car_commands = resources.enter_context(_closing(CsvCarCommandRecord(
-            config.file("car_commands"), monotonic=True)))
+            car_commands_path, monotonic=True)))
     try:
         node = build_gateway(setup, options, link_bus, car, car_buses, applied)
     except ValueError as exc:

@@ -63,7 +63,7 @@ def run_threads(options: RunOptions, *, spin_s: float = 0.0,
     run_dir.mkdir(parents=True, exist_ok=True)
     setup.write_law_outputs(run_dir)
     channel = f"hil-threads-{uuid.uuid4().hex[:12]}"
-    bus_config = {"interface": "virtual", "channel": channel}
+    bus_config: dict[str, Any] = {"interface": "virtual", "channel": channel}
     buses = [can.Bus(**bus_config) for _ in range(3)]
     plant_clock = MonotonicClock(time_scale=options.time_scale, spin_s=spin_s)
     controller_clock = MonotonicClock(time_scale=options.time_scale)

@@ -54,7 +54,11 @@ def _sample_period_s() -> float:
     from hil.common.codec import Codec
 
     codec = Codec()
-    return codec.cycle_time_s(codec.messages_of_class("state")[0])
+    name = codec.messages_of_class("state")[0]
+    cycle_s = codec.cycle_time_s(name)
+    if cycle_s is None:
+        raise ValueError(f"{name} has no cycle time in the DBC")
+    return cycle_s
 
 
 def applied_commands(run_dir: Path, sample_period_s: float | None = None
