@@ -83,7 +83,7 @@ class ReferenceError(UsageError):
 class Scenario:
     name: str
     duration_s: float  # simulated time [s]
-    initial_state: tuple[float, float, float, float, float, float]  # x, y, ψ, u, v, r
+    initial_state: tuple[float, ...]  # x, y, ψ, u, v, r (six)
     reference: Callable[[float], Reference] = field(repr=False)  # t [s] -> Reference
 
 

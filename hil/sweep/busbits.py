@@ -45,6 +45,8 @@ def model_frame(message: str, frame_cls: type, value: float, index: int) -> byte
     msg = codec.encode(codec.saturate(frame_cls(float(value), index % COUNTER_MODULO)))
     fv = 4 * index
     secoc = codec.secoc_spec(message)
+    if secoc is None:
+        raise ValueError(f"{message} is not a SecOC PDU")
     mac = _model_mac().tag(frame_id.to_bytes(2, "big") + codec.mac_payload(frame_id, msg.data)
                            + fv.to_bytes(8, "big"), secoc.mac_bits)
     return bytes(codec.seal(msg, fv, mac).data)

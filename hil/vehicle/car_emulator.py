@@ -149,10 +149,12 @@ class CommandMonitor:
         if len(data) != self.view.size:
             return "dlc"
         if self.view.checksum_ok(data) is False:
-            if self.counter is not None:
-                self.counter.check(self.view.counter(data))  # keep following the sequence
+            counter = self.view.counter(data)
+            if self.counter is not None and counter is not None:
+                self.counter.check(counter)  # keep following the sequence
             return "checksum"
-        if self.counter is not None and not self.counter.check(self.view.counter(data)):
+        counter = self.view.counter(data)
+        if self.counter is not None and counter is not None and not self.counter.check(counter):
             return "counter"
         self.last_good_s = t_s
         self.good += 1
@@ -368,7 +370,8 @@ class CarEmulator:
             if state[3] <= 0.0:  # no reverse: the car stops, it does not roll back
                 state = (state[0], state[1], state[2], 0.0, 0.0, 0.0)
                 self.standing = True
-            self.state = tuple(float(s) for s in state)
+            x, y, psi, u, v, r = (float(s) for s in state)
+            self.state = (x, y, psi, u, v, r)
         return frames
 
     def status(self) -> dict[str, Any]:

@@ -188,7 +188,8 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     duration = scen.duration_s if duration_s is None else float(duration_s)
     prefix = f"closed-loop-{next(_CHANNELS)}-{id(scen):x}"
-    config = car_side_config or CarSideConfig(origin=tuple(scen.initial_state[:3]))
+    x0, y0, psi0 = scen.initial_state[:3]
+    config = car_side_config or CarSideConfig(origin=(x0, y0, psi0))
     emulator = CarEmulator(car, scen.initial_state, params=car_params, driver=driver,
                            config=EmulatorConfig())
     profile = emulator.profile
@@ -219,6 +220,7 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
         t = k * dt
         node.step(t)
         truth = emulator.truth
+        assert truth is not None, "the emulator has stepped"
         side.step(t, held[0], held[1], commanded)
         for number, bus in ends["recorder"].items():
             while (msg := bus.recv(timeout=0.0)) is not None:

@@ -55,7 +55,7 @@ def project(path: dict[str, np.ndarray], x: np.ndarray, y: np.ndarray,
     direction +), arc length and tangent heading there."""
     px, py, ps = path["x"], path["y"], path["s"]
     nseg = px.size - 1
-    first_hi = int(min(max(np.searchsorted(path["t"], first_within_s), 1), nseg))
+    first_hi = int(min(max(int(np.searchsorted(path["t"], first_within_s)), 1), nseg))
     cross = np.empty(x.size)
     arc = np.empty(x.size)
     heading = np.empty(x.size)

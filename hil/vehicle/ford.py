@@ -362,13 +362,13 @@ class EmulatedCar(EmulatedCarBase):
         if name == "BrakeSysFeatures":
             values["VehVActlBrk_No_Cs"] = brake_sys_checksum(
                 _raw(msg.sigs["Veh_V_ActlBrk"], values["Veh_V_ActlBrk"]),
-                values["VehVActlBrk_D_Qf"], values["VehVActlBrk_No_Cnt"])
+                int(values["VehVActlBrk_D_Qf"]), int(values["VehVActlBrk_No_Cnt"]))
         elif name == "Yaw_Data_FD1":
             values["VehRollYawW_No_Cs"] = yaw_data_checksum(
                 _raw(msg.sigs["VehRol_W_Actl"], values["VehRol_W_Actl"]),
                 _raw(msg.sigs["VehYaw_W_Actl"], values["VehYaw_W_Actl"]),
-                values["VehRollYaw_No_Cnt"], values["VehRolWActl_D_Qf"],
-                values["VehYawWActl_D_Qf"])
+                int(values["VehRollYaw_No_Cnt"]), int(values["VehRolWActl_D_Qf"]),
+                int(values["VehYawWActl_D_Qf"]))
         address, data, _ = self.packer.make_can_msg(name, bus, values)
         return CanFrame(address, bytes(data), bus)
 

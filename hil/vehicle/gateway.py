@@ -192,7 +192,7 @@ def open_car_side(platform: Any, buses: Mapping[int, can.BusABC], origin: tuple[
     :func:`hil.vehicle.carport.resolve_car`) on ``buses`` (opendbc bus number -> bus)."""
     from hil.vehicle.carside import CarSide, CarSideConfig
 
-    return CarSide(platform, buses, CarSideConfig(origin=tuple(origin[:3])))
+    return CarSide(platform, buses, CarSideConfig(origin=(origin[0], origin[1], origin[2])))
 
 
 def run_realtime(node: GatewayNode, clock: Any, should_stop: Callable[[], bool],

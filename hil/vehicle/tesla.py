@@ -130,7 +130,8 @@ def wheel_speeds(u_mps: float, v_mps: float, r_radps: float, steering_rad: float
         speeds.append((u_mps + side * half_track * r_radps) * cos_d + lateral_front * sin_d)
     for side in (-1.0, 1.0):
         speeds.append(u_mps + side * half_track * r_radps)
-    return tuple(max(s, 0.0) for s in speeds)
+    front_left, front_right, rear_left, rear_right = (max(s, 0.0) for s in speeds)
+    return front_left, front_right, rear_left, rear_right
 
 
 _STEER = FrameView.of("tesla_model3_party", "DAS_steeringControl")
@@ -159,6 +160,9 @@ class EmulatedCar(EmulatedCarBase):
     def __init__(self, profile: CarProfile, port: CarPortParams, driver: DriverInputs,
                  config: EmulatorConfig) -> None:
         super().__init__(profile, port, driver, config)
+        if profile.track_width_m is None:
+            raise ValueError(f"{profile.platform}: the emulator needs the car's track width")
+        self.track_width_m: float = profile.track_width_m
         self.packer = CANPacker(profile.dbc)
         self.schedule = FrameSchedule(FRAMES)
         self.steer_mon = CommandMonitor(profile.command("DAS_steeringControl"), _STEER)
@@ -342,7 +346,7 @@ class EmulatedCar(EmulatedCarBase):
 
     def wheel_speeds(self, m: Motion) -> tuple[float, float, float, float]:
         return wheel_speeds(m.u_mps, m.v_mps, m.r_radps, m.steering_rad,
-                            self.profile.track_width_m, self.port.center_to_front_m)
+                            self.track_width_m, self.port.center_to_front_m)
 
     def frames(self, t_s: float, m: Motion) -> list[CanFrame]:
         out = []
