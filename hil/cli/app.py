@@ -147,7 +147,9 @@ def _node_config_words(words: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     selected = _selected_subcommand(argv)
     if not _needs_mf4(selected, argv):
-        sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
+        # an import of it raises ImportError (None in sys.modules is the documented
+        # import blocker; typeshed types the values as modules only)
+        sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
     parser = build_parser(only=selected)
     args = parser.parse_args(argv)
     verbose = args.verbose + getattr(args, "verbose_after", 0)

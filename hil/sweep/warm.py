@@ -35,7 +35,9 @@ class WarmWorker(WorkerPlugin):
         if self.own_cluster:
             if threading.current_thread() is threading.main_thread():
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
-            sys.modules.setdefault("asammdf", None)  # an import of it raises ImportError
+            # an import of it raises ImportError (None in sys.modules is the documented
+            # import blocker; typeshed types the values as modules only)
+            sys.modules.setdefault("asammdf", None)  # type: ignore[arg-type]
         self.seconds = warm_up(self.controllers, self.engines)
         # what the worker holds now (distributed, the imports: ~150,000 objects)
         # lives as long as the worker: out of every later collection's scan,

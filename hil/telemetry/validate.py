@@ -324,7 +324,7 @@ def _check_strings(value: Any, path: str) -> None:
                 _check_strings(item, f"{path}/{k}")
 
 
-def _strings_need_a_look(raw: bytes | str) -> bool:
+def _strings_need_a_look(raw: bytes | bytearray | memoryview | str) -> bool:
     """Only a payload longer than MAX_STRING_CHARS can hold a too long string,
     only one with a surrogate escape a lone surrogate."""
     if len(raw) > MAX_STRING_CHARS:

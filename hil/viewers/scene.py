@@ -101,6 +101,11 @@ def _finite(*values: Any) -> bool:
 
 def planar_pose(topic: str, payload: dict[str, Any]) -> tuple[float, float, float] | None:
     """(x, y, ψ) a payload of ``topic`` puts on the 3D panel, else None."""
+    x: Any  # the payload's JSON values: checked finite below
+    y: Any
+    yaw: Any
+    vx: Any
+    vy: Any
     if topic in ("state", "car/truth"):
         x, y, yaw = payload.get("x_m"), payload.get("y_m"), payload.get("psi_rad")
     elif topic == "controller/reference":
@@ -159,7 +164,8 @@ class LiveTrails:
                  period_s: float = LIVE_SCENE_PERIOD_S) -> None:
         self.step_s = step_s
         self.period_ns = int(period_s * 1e9)
-        self.trails = {name: collections.deque(maxlen=points) for name in PATHS}
+        self.trails: dict[str, collections.deque[tuple[float, float]]] = {
+            name: collections.deque(maxlen=points) for name in PATHS}
         self._last_t: dict[str, float] = {}
         self._last_sent_ns: int | None = None
         self._changed = False
@@ -168,8 +174,8 @@ class LiveTrails:
         """Take a payload; returns the ``scene`` payload to send now, or None."""
         name = PATH_OF_TOPIC.get(topic)
         planar = planar_pose(topic, payload) if name is not None else None
-        t = payload.get("t_s", payload.get("bus_time_s"))
-        if planar is not None and _finite(t):
+        t: Any = payload.get("t_s", payload.get("bus_time_s"))  # JSON: checked finite
+        if name is not None and planar is not None and _finite(t):
             last = self._last_t.get(name)
             if last is not None and t < last:  # time going back: a new run, a new trail
                 self.trails[name].clear()
