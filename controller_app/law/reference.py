@@ -49,7 +49,7 @@ CSV file
     sample the target holds the end point at rest. Lines starting with
     ``#`` are comments. The vehicle starts at the first point, at rest,
     heading along the initial tangent. Bad files raise
-    :class:`ReferenceError` with the file and line.
+    :class:`ScenarioError` with the file and line.
 
 Pure math (numpy + stdlib): no can, zenoh or clock imports.
 """
@@ -75,7 +75,7 @@ PAPER_INITIAL_STATE = (0.0, 0.0, math.radians(45.0), 0.0, 0.0, 0.0)  # Section 6
 DEFAULT_WAYPOINT_SPEED_MPS = 2.0  # target speed along CSV waypoints [m/s]
 
 
-class ReferenceError(UsageError):
+class ScenarioError(UsageError):
     """A reference / scenario cannot be built (bad CSV, unknown name)."""
 
 
@@ -282,32 +282,32 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ReferenceError(f"cannot read trajectory file {path}: {exc.strerror or exc}") from exc
+        raise ScenarioError(f"cannot read trajectory file {path}: {exc.strerror or exc}") from exc
     rows: list[tuple[int, list[str]]] = []
     for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
         if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
             continue
         rows.append((lineno, [cell.strip() for cell in row]))
     if not rows:
-        raise ReferenceError(f"{path}: empty trajectory file (expected a header 't,x,y' or 'x,y')")
+        raise ScenarioError(f"{path}: empty trajectory file (expected a header 't,x,y' or 'x,y')")
     header_line, header = rows[0]
     header = [h.lower() for h in header]
     if header not in (["t", "x", "y"], ["x", "y"]):
-        raise ReferenceError(f"{path}:{header_line}: header must be 't,x,y' (time samples, s, m, m) "
+        raise ScenarioError(f"{path}:{header_line}: header must be 't,x,y' (time samples, s, m, m) "
                              f"or 'x,y' (waypoints, m), got {','.join(rows[0][1])!r}")
     values = []
     for lineno, row in rows[1:]:
         if len(row) != len(header):
-            raise ReferenceError(f"{path}:{lineno}: expected {len(header)} columns, got {len(row)}")
+            raise ScenarioError(f"{path}:{lineno}: expected {len(header)} columns, got {len(row)}")
         try:
             numbers = [float(cell) for cell in row]
         except ValueError:
-            raise ReferenceError(f"{path}:{lineno}: non-numeric value in {row!r}") from None
+            raise ScenarioError(f"{path}:{lineno}: non-numeric value in {row!r}") from None
         if not all(math.isfinite(v) for v in numbers):
-            raise ReferenceError(f"{path}:{lineno}: NaN or infinite value in {row!r}")
+            raise ScenarioError(f"{path}:{lineno}: NaN or infinite value in {row!r}")
         values.append(numbers)
     if len(values) < 2:
-        raise ReferenceError(f"{path}: need at least 2 data rows, got {len(values)}")
+        raise ScenarioError(f"{path}: need at least 2 data rows, got {len(values)}")
     return header, np.array(values)
 
 
@@ -316,22 +316,22 @@ def csv_scenario(path: str | Path, waypoint_speed_mps: float = DEFAULT_WAYPOINT_
     """A :class:`Scenario` from a CSV trajectory (see the module docstring)."""
     path = Path(path)
     if not (math.isfinite(waypoint_speed_mps) and waypoint_speed_mps > 0.0):
-        raise ReferenceError(f"waypoint speed must be > 0 m/s, got {waypoint_speed_mps!r}")
+        raise ScenarioError(f"waypoint speed must be > 0 m/s, got {waypoint_speed_mps!r}")
     header, data = _read_csv(path)
     if header == ["t", "x", "y"]:
         t, x, y = data[:, 0], data[:, 1], data[:, 2]
         if t[0] < 0.0:
-            raise ReferenceError(f"{path}: times must start at t >= 0 s, got {t[0]}")
+            raise ScenarioError(f"{path}: times must start at t >= 0 s, got {t[0]}")
         bad = np.nonzero(np.diff(t) <= 0.0)[0]
         if bad.size:
-            raise ReferenceError(f"{path}: times must be strictly increasing "
+            raise ScenarioError(f"{path}: times must be strictly increasing "
                                  f"(data row {bad[0] + 2}: {t[bad[0] + 1]} after {t[bad[0]]})")
     else:
         x, y = data[:, 0], data[:, 1]
         chord = np.hypot(np.diff(x), np.diff(y))
         bad = np.nonzero(chord <= 1e-9)[0]
         if bad.size:
-            raise ReferenceError(f"{path}: waypoints {bad[0] + 1} and {bad[0] + 2} coincide")
+            raise ScenarioError(f"{path}: waypoints {bad[0] + 1} and {bad[0] + 2} coincide")
         t = np.concatenate(([0.0], np.cumsum(chord))) / waypoint_speed_mps
     reference = SplineReference(NaturalCubicSpline(t, x), NaturalCubicSpline(t, y))
     start = reference(float(t[0]) + 1e-9)
@@ -369,5 +369,5 @@ def get_scenario(name_or_csv_path: str | Path,
         return SCENARIOS[key]
     if key.lower().endswith(".csv") or Path(key).is_file():
         return csv_scenario(key, waypoint_speed_mps)
-    raise ReferenceError(f"unknown scenario {key!r}: use one of {', '.join(SCENARIOS)} "
+    raise ScenarioError(f"unknown scenario {key!r}: use one of {', '.join(SCENARIOS)} "
                          "or the path of a CSV file")

@@ -298,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from controller_app.law import CONTROLLER_NAMES, make_controller
-    from controller_app.law.reference import ReferenceError, get_scenario
+    from controller_app.law.reference import ScenarioError, get_scenario
     from hil.simulation.link import LinkParams, frame_counts
     from hil.simulation.metrics import divergence_message
     from hil.simulation.plots import plot_all
@@ -315,7 +315,7 @@ def _run(args: argparse.Namespace) -> int:
                           seed=args.seed)
         names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
         controllers = {name: make_controller(name, **overrides) for name in names}
-    except (ReferenceError, ValueError, TypeError, RuntimeError) as exc:
+    except (ScenarioError, ValueError, TypeError, RuntimeError) as exc:
         print(f"hil sim: error: {exc}", file=sys.stderr)
         return 2
 

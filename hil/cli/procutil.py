@@ -23,7 +23,7 @@ def scenario(text: str) -> str:
     except UnicodeDecodeError as exc:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a text CSV file (byte {exc.start} is not UTF-8)") from None
-    except (ValueError, OSError) as exc:  # ReferenceError is a ValueError
+    except (ValueError, OSError) as exc:  # ScenarioError is a ValueError
         raise argparse.ArgumentTypeError(str(exc).splitlines()[0] if str(exc) else
                                          f"cannot read scenario {text!r}") from None
     return text

@@ -14,7 +14,7 @@ bit image with stuffing, from the payload), ``worst`` or ``nostuff``
 """
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from functools import lru_cache
 
 from hil.common.codec import Codec, SteeringCommand, TractionCommand
@@ -52,7 +52,7 @@ def model_frame(message: str, frame_cls: type, value: float, index: int) -> byte
     return bytes(codec.seal(msg, fv, mac).data)
 
 
-def command_bits(values_by_command: dict[str, Iterable[float]], mode: str = "exact"
+def command_bits(values_by_command: Mapping[str, Iterable[float]], mode: str = "exact"
                  ) -> dict[str, int]:
     """``{traction_frames, traction_bits, steering_frames, steering_bits,
     command_frames, command_bits}`` for the values each command transmitted,

@@ -96,7 +96,7 @@ class DataclassKind:
     """Parameters that are the fields of one frozen dataclass, passed to
     ``simulate(**{simulate_arg: instance})``."""
 
-    def __init__(self, name: str, cls: type, simulate_arg: str) -> None:
+    def __init__(self, name: str, cls: type, simulate_arg: str | None) -> None:
         self.name = name
         self.cls = cls
         self.simulate_arg = simulate_arg

@@ -77,7 +77,7 @@ def _colours(points: list[dict], name: str | None):
     """(values for scatter, colour map or None, legend entries) for a parameter."""
     if name is None:
         return ["C0"] * len(points), None, []
-    values = [p.get(name) for p in points]
+    values: list[Any] = [p.get(name) for p in points]  # numbers if _numeric
     if _numeric(points, name):
         return [float(v) for v in values], "viridis", []
     levels = list(dict.fromkeys(str(v) for v in values))
@@ -129,7 +129,7 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
                                 color=law_colour.get(str(law), "0.6"), markeredgecolor="k",
                                 label=str(law)) for law in laws] if len(laws) > 1 else []
     if cmap is not None and scatter is not None:
-        fig.colorbar(scatter, ax=axes, label=_short(colour_by), shrink=0.9)
+        fig.colorbar(scatter, ax=axes, label=_short(colour_by or ""), shrink=0.9)
         if shape_handles:
             axes[0].legend(handles=[*shape_handles, plt.Line2D([], [], color="crimson", label="Pareto front")],
                            title="law", fontsize=8, loc="best")
@@ -337,7 +337,7 @@ def _safe(text: Any) -> str:
 
 def write_plots(spec, points: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     """Every figure that fits the sweep's axes (or the spec's [plots] choices)."""
-    written: list[Path] = []
+    written: list[Path | None] = []  # None: a plot with nothing to show
     swept = list(spec.swept)
     numeric_grid = [n for n in spec.grid if _numeric(points, n)]
     random_names = [a.name for a in spec.random_axes]

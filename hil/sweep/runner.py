@@ -63,7 +63,8 @@ def code_version(engine: str = "offline") -> str:
     ``hil.link``; a change there leaves the offline runs' keys alone.) Files
     are named by their package and relative path, so an editable checkout
     and an installed wheel of the same sources give the same version."""
-    packages, modules = _SOURCE_PACKAGES, _SOURCE_MODULES
+    packages: tuple[str, ...] = _SOURCE_PACKAGES
+    modules: tuple[str, ...] = _SOURCE_MODULES
     if engine == "bus":
         packages, modules = packages + _BUS_SOURCE_PACKAGES, modules + _BUS_SOURCE_MODULES
     elif engine == "car":

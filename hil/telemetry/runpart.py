@@ -98,7 +98,8 @@ def law_parameters(controller: str, trigger_mode: str) -> dict[str, Any]:
         from controller_app.law import make_params
 
         params = make_params(controller)
-        return dataclasses.asdict(params) if dataclasses.is_dataclass(params) else {}
+        return dataclasses.asdict(params) if dataclasses.is_dataclass(params) \
+            and not isinstance(params, type) else {}
     except Exception as exc:  # noqa: BLE001 - metadata must not stop a run
         logger.warning("controller parameters not available for run/metadata: %s", exc)
         return {}

@@ -10,7 +10,7 @@ from controller_app.law.reference import (
     SMOOTH_TRANSITION_S,
     SUDDEN_STEP_TIME_S,
     NaturalCubicSpline,
-    ReferenceError,
+    ScenarioError,
     csv_scenario,
     get_scenario,
     round_reference,
@@ -129,17 +129,17 @@ def test_csv_waypoints_are_timed_by_chord_length(tmp_path):
 def test_bad_csv_is_a_clear_error(tmp_path, content, match):
     path = tmp_path / "bad.csv"
     path.write_text(content)
-    with pytest.raises(ReferenceError, match=match) as info:
+    with pytest.raises(ScenarioError, match=match) as info:
         get_scenario(str(path))
     assert "bad.csv" in str(info.value)
 
 
 def test_missing_file_and_unknown_name(tmp_path):
-    with pytest.raises(ReferenceError, match="cannot read"):
+    with pytest.raises(ScenarioError, match="cannot read"):
         get_scenario(str(tmp_path / "nope.csv"))
-    with pytest.raises(ReferenceError, match="unknown scenario"):
+    with pytest.raises(ScenarioError, match="unknown scenario"):
         get_scenario("circle")
-    with pytest.raises(ReferenceError, match="speed"):
+    with pytest.raises(ScenarioError, match="speed"):
         csv_scenario(tmp_path / "x.csv", waypoint_speed_mps=0.0)
 
 
