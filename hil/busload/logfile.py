@@ -30,7 +30,7 @@ from __future__ import annotations
 import re
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Generator
 from pathlib import Path
 from typing import Any
 
@@ -255,7 +255,7 @@ def _inner_objects(data: bytes, path: Path, offset: int) -> tuple[bytes, int]:
     return data[pos:], count
 
 
-def iter_log(path: str | Path, check: bool = True) -> Iterator[Any]:
+def iter_log(path: str | Path, check: bool = True) -> Generator[Any, None, None]:
     """python-can's messages of the log at ``path`` (``can.LogReader``), after
     :func:`check_complete` (unless ``check`` is false); any failure of the
     reader is a :class:`LogFileError` naming the file and the frame."""

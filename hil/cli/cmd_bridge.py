@@ -102,7 +102,7 @@ def main(args: argparse.Namespace) -> int:
             print(f"hil bridge: {exc}", file=sys.stderr)
             return 2
     stop = threading.Event()
-    previous: dict[int, Any] = {}
+    previous: dict[signal.Signals, Any] = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, lambda *_: stop.set())
     publisher.start()
@@ -122,6 +122,7 @@ def main(args: argparse.Namespace) -> int:
                 failure = (f"hil bridge: {exc} (the {bridge.stats()['frames_rx']} frames "
                            "before it were published)")
         else:
+            assert bus is not None, "no replay: the bus was opened above"
             print(f"hil bridge: listening on {bus.channel_info}, publishing {keys.all}",
                   file=sys.stderr, flush=True)
             touch_ready(args.ready_file)

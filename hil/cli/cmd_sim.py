@@ -358,7 +358,7 @@ def _run(args: argparse.Namespace) -> int:
         else:
             metrics["diverged_at_s"] = None if verdict is None else verdict["diverged_at_s"]
             metrics["divergence"] = None if verdict is None else {**verdict, "kind": "path"}
-            if metrics["diverged_at_s"] is not None:
+            if verdict is not None and metrics["diverged_at_s"] is not None:
                 log.warning("%s on %s: %s", name, scenario.name, divergence_message(verdict))
                 failed = True
         if result.link_frames is not None:

@@ -136,7 +136,8 @@ class NodeConfig:
     run: RunOptions = field(default_factory=RunOptions)
     bus: dict[str, Any] = field(default_factory=dict)  # the node's (link) bus
     car_buses: dict[int, dict[str, Any]] = field(default_factory=dict)  # opendbc number -> bus
-    files: dict[str, str] = field(default_factory=dict)  # summary, applied, ready, out, ...
+    # summary, applied, ready, out, ... (None or "": not written)
+    files: dict[str, str | Path | None] = field(default_factory=dict)
     duration_s: float | None = None  # vehicle side and recorder: None until stopped
     tuning: Any = None  # hil.common.rttuning.LoopTuning of its loop; None: node_tuning
     spin_s: float = 0.0  # busy-wait this long before each deadline [wall s]

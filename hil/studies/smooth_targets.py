@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import sys
 import tempfile
@@ -262,8 +263,8 @@ def robustness_table(runs: int) -> tuple[str, dict[str, Any]]:
                   "| --- |" + " ---: |" * (len(labels) + diagnostic)]
         for label, vehicle in rows:
             res = series(f"robustness {scenario} {label}",
-                         lambda k, v=vehicle, s=scenario: offline_run("et-acc-smooth", s, k,
-                                                                      vehicle=v), runs)
+                         functools.partial(offline_run, "et-acc-smooth", scenario,
+                                           vehicle=vehicle), runs)
             data[f"{scenario}/{label}"] = res
             cells = []
             for key, (_, _, test) in zip(keys, TARGETS[scenario]):
@@ -288,8 +289,8 @@ def rate_limit_table(runs: int, rate_radps: float) -> tuple[str, dict[str, Any]]
             for limited in (True, False):
                 data[f"{scenario}/{law}/{'limited' if limited else 'free'}"] = series(
                     f"rate limit {scenario} {law} {'limited' if limited else 'free'}",
-                    lambda k, law=law, s=scenario, a=(actuator if limited else None):
-                    offline_run(law, s, k, actuator=a), runs)
+                    functools.partial(offline_run, law, scenario,
+                                      actuator=actuator if limited else None), runs)
         for key in INDEX_KEYS:
             cells = [fmt(data[f"{scenario}/{law}/{mode}"]["summary"][key], 3)
                      for mode in ("limited", "free") for law in LAWS]
@@ -310,8 +311,8 @@ def ablation_table(runs: int) -> tuple[str, dict[str, Any]]:
         row = {}
         for scenario in SCENARIO_NAMES:
             row[scenario] = series(f"ablation {label} {scenario}",
-                                   lambda k, s=scenario, o=overrides:
-                                   offline_run("et-acc-smooth", s, k, overrides=o), runs)
+                                   functools.partial(offline_run, "et-acc-smooth", scenario,
+                                                     overrides=overrides), runs)
         data[label] = row
         r, s = row["round"]["summary"], row["sudden"]["summary"]
 

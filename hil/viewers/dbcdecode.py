@@ -103,8 +103,8 @@ def resolve_dbc(spec: str | Path | None) -> ForeignDbc | None:
         return ForeignDbc.parse(path.stem, content, origin=str(path), source=str(path))
     if path.suffix == ".dbc" or "/" in text:
         raise DbcError(f"--dbc {text}: no such file")
-    content = _opendbc_text(text)
-    if content is None:
+    opendbc_content = _opendbc_text(text)
+    if opendbc_content is None:
         try:
             import opendbc  # noqa: F401
         except ImportError:
@@ -116,7 +116,7 @@ def resolve_dbc(spec: str | Path | None) -> ForeignDbc | None:
         hint = f" (did you mean {', '.join(close)}?)" if close else f" ({len(names)} shipped)"
         raise DbcError(f"--dbc {text}: not a file, not the project's {DBC_NAME}, not an "
                        f"opendbc DBC{hint}")
-    return ForeignDbc.parse(text, content, origin=f"opendbc:{text}", source=text)
+    return ForeignDbc.parse(text, opendbc_content, origin=f"opendbc:{text}", source=text)
 
 
 class ForeignDbc:
@@ -154,6 +154,8 @@ class ForeignDbc:
         import cantools
 
         db = cantools.database.load_string(content, database_format="dbc", strict=False)
+        if not isinstance(db, cantools.database.can.Database):
+            raise DbcError(f"{label}: not a DBC CAN matrix")
         messages, decoders = {}, {}
         for message in db.messages:
             key = (message.frame_id, bool(message.is_extended_frame))

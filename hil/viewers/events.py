@@ -46,7 +46,7 @@ class EventLog:
     def events(self, topic: str, payload: dict[str, Any], time_ns: int) -> list[dict[str, Any]]:
         if topic == "controller/trigger":
             command = payload.get("command")
-            symbol, unit, digits = _UNITS.get(command, ("value", "", 4))
+            symbol, unit, digits = _UNITS.get(str(command), ("value", "", 4))
             inter = payload.get("inter_event_s")
             after = ("first event" if inter is None
                      else f"{_number(inter, 3)} s after the previous")

@@ -159,7 +159,10 @@ def build_layout(prefix: str = "hil", vehicle: str = "bench1", car: str | None =
             layers={"grid": fl.BaseRendererGridLayerSettings(
                 visible=True, frame_id=WORLD_FRAME, size=200.0, divisions=40, line_width=1.0,
                 color="#a0a0a0")},
-            topics={t("tf"): fl.BaseRendererLayerSettingsTransform(visible=True),
+            # foxglove-sdk's union of topic settings has no entry for a transform topic;
+            # {"visible": true} is what the panel reads for it
+            topics={t("tf"): fl.BaseRendererLayerSettingsTransform(  # type: ignore[dict-item]
+                        visible=True),
                     **poses,
                     t("scene"): fl.BaseRendererSceneUpdateTopicSettings(visible=True)}))
 

@@ -644,6 +644,7 @@ class LiveServer:
                     self.session_text = f"{self.selector}  {describe(self.config)}"
                     self._subscribed.set()
                 drained = 0
+                assert subscriber is not None, "declared with the session"
                 while drained < 10_000:
                     sample = subscriber.try_recv()
                     if sample is None:

@@ -553,6 +553,8 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
     check_chunks(vehicle, "vehicle id", allow_slash=False)
     source = Path(run_dir)
     notes: list[str] = []
+    folder: Path | None
+    log: Path | None
     if source.is_file():
         folder, log = None, source
     elif source.is_dir():
@@ -630,15 +632,15 @@ def write_mcap(run_dir: str | Path, path: str | Path, *, prefix: str = DEFAULT_P
         for bus in buses:
             messages = (bus_messages(bus.log, codec, bitrate, bridge_stats)
                         if bus.group == LINK_GROUP else foreign_bus_messages(bus))
-            first: float | None = None
+            first_s: float | None = None
             for topic, t_s, payload in messages:
                 put(topic, t_s, payload)
-                if first is None:
-                    first = t_s
+                if first_s is None:
+                    first_s = t_s
                 if bus.group == LINK_GROUP and topic == "can/frames":
                     bus.frames += 1
-            if first is not None:
-                times.append(first)
+            if first_s is not None:
+                times.append(first_s)
             if bus.group == LINK_GROUP:
                 bus.decoded = int(bridge_stats.get("decoded", 0))
                 bus.undecodable_by_reason = dict(bridge_stats.get("undecodable_by_reason", {}))
