@@ -40,25 +40,30 @@ def main() -> int:
     print(f"{'frame':<22}{'encode µs':>11}{'decode µs':>11}{'cantools enc':>14}"
           f"{'cantools dec':>14}")
     for frame in frames:
-        msg = codec.encode(frame)
-        message = codec.db.get_message_by_frame_id(msg.arbitration_id)
-        data = bytes(msg.data)
-        signals = message.decode(data, decode_choices=False)
-
-        def cantools_encode():
-            raw = bytearray(message.encode(signals, strict=True))
-            raw[0] = compute_crc(msg.arbitration_id, raw)
-
-        def cantools_decode():
-            if data[0] == compute_crc(msg.arbitration_id, data):
-                message.decode(data, decode_choices=True)
-
-        enc = _median_us(lambda: codec.encode(frame), args.number, args.repeat)
-        dec = _median_us(lambda: codec.decode(msg), args.number, args.repeat)
-        c_enc = _median_us(cantools_encode, args.number, args.repeat)
-        c_dec = _median_us(cantools_decode, args.number, args.repeat)
+        enc, dec, c_enc, c_dec = _frame_row(codec, frame, args.number, args.repeat)
         print(f"{type(frame).__name__:<22}{enc:>11.2f}{dec:>11.2f}{c_enc:>14.2f}{c_dec:>14.2f}")
     return 0
+
+
+def _frame_row(codec: Codec, frame, number: int, repeat: int) -> tuple[float, ...]:
+    """µs per codec encode, codec decode, cantools encode, cantools decode of one frame."""
+    msg = codec.encode(frame)
+    message = codec.db.get_message_by_frame_id(msg.arbitration_id)
+    data = bytes(msg.data)
+    signals = message.decode(data, decode_choices=False)
+
+    def cantools_encode():
+        raw = bytearray(message.encode(signals, strict=True))
+        raw[0] = compute_crc(msg.arbitration_id, raw)
+
+    def cantools_decode():
+        if data[0] == compute_crc(msg.arbitration_id, data):
+            message.decode(data, decode_choices=True)
+
+    return (_median_us(lambda: codec.encode(frame), number, repeat),
+            _median_us(lambda: codec.decode(msg), number, repeat),
+            _median_us(cantools_encode, number, repeat),
+            _median_us(cantools_decode, number, repeat))
 
 
 if __name__ == "__main__":

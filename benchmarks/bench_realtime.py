@@ -166,7 +166,7 @@ def summarise(runs: list[dict], configs: list[str]) -> list[dict]:
     for name in configs:
         mine = [r for r in runs if r["config"] == name]
 
-        def ratio(get):
+        def ratio(get, name=name):
             out = []
             for k in range(rounds):
                 a, b = by.get((k, name)), by.get((k, "none"))

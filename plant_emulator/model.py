@@ -216,7 +216,7 @@ def _rk4_signature(numba):
 
 
 def _jit_core():
-    global _rk4_core_jit
+    global _rk4_core_jit  # noqa: PLW0603 - one compiled twin per process, made on first use
     if _rk4_core_jit is _UNSET:
         _rk4_core_jit = compiled(_rk4_core, _rk4_signature)
     return _rk4_core_jit
@@ -248,7 +248,7 @@ def rk4_advance(state: tuple[float, ...], traction_n: float, steering_rad: float
     same :func:`_rhs` source, a unit test checks them against :func:`rk4_step`).
     ``params`` may be the precomputed :func:`model_coefficients` (hot loops).
     Returns the new state as a 6-tuple."""
-    global _rk4_core_jit
+    global _rk4_core_jit  # noqa: PLW0603 - dropped (None) if the compiled twin fails
     core = _rk4_core_jit if _rk4_core_jit is not _UNSET else _jit_core()
     if core is None:
         return rk4_advance_python(state, traction_n, steering_rad, dt_s, n_steps, params)

@@ -16,7 +16,7 @@ def _message_classes() -> tuple[str, ...]:
         from hil.common.codec import Codec  # local import: the codec loads the DBC
 
         return Codec().message_classes
-    except Exception as exc:  # missing/broken DBC must not stop a bus-load report
+    except Exception as exc:  # noqa: BLE001 - missing/broken DBC must not stop a bus-load report
         logger.warning("CAN matrix not available (%s): every ID is classed 'other'", exc)
         return ("other",)
 
@@ -42,7 +42,7 @@ def default_classifier() -> Classifier:
         from hil.common.codec import Codec  # local import: the codec loads the DBC
 
         return Codec().message_class
-    except Exception as exc:  # missing/broken DBC must not stop a bus-load report
+    except Exception as exc:  # noqa: BLE001 - missing/broken DBC must not stop a bus-load report
         logger.warning("CAN matrix not available (%s): every ID is classed 'other'", exc)
         return other
 
@@ -62,7 +62,7 @@ class CachedClassifier:
             if not is_extended:
                 try:
                     message_class = self._classify(arbitration_id)
-                except Exception:  # an unknown ID may raise in a strict codec
+                except Exception:  # noqa: BLE001 - an unknown ID may raise in a strict codec
                     message_class = "other"
                 if message_class not in MESSAGE_CLASSES:
                     message_class = "other"

@@ -103,7 +103,7 @@ class BusLoadListener:
         while not self._stop.is_set():
             try:
                 msg = recv(self.poll_s)
-            except Exception as exc:  # bus gone / interface down: stop, keep the reason
+            except Exception as exc:  # noqa: BLE001 - bus gone or down: stop, keep the reason
                 self.error = exc
                 logger.error("bus-load listener stopped: bus receive failed: %s", exc)
                 self._stop.set()

@@ -397,7 +397,7 @@ def detect_trigger_mode(table) -> str | None:
 
         codec = Codec()
         heartbeat_id = codec.frame_id("ControllerHeartbeat")
-    except Exception:  # no codec / DBC: no label from the bus
+    except Exception:  # noqa: BLE001 - no codec / DBC: no label from the bus
         return None
     votes = {"event": 0, "periodic": 0}
     for k in np.flatnonzero((table.arbitration_id == heartbeat_id) & ~table.is_extended)[:200]:

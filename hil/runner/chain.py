@@ -212,8 +212,8 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
     numbers = sorted({profile.car_bus, profile.adas_bus})
     car_ends: dict[str, dict[int, can.BusABC]] = {"side": {}, "emulator": {}, "recorder": {}}
     for number in numbers:
-        for role in car_ends:
-            car_ends[role][number] = can.Bus(interface="virtual",
+        for by_number in car_ends.values():
+            by_number[number] = can.Bus(interface="virtual",
                                              channel=f"hil-car{number}-{tag}",
                                              preserve_timestamps=True)
     all_buses = link_buses + [b for ends in car_ends.values() for b in ends.values()]

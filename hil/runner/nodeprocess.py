@@ -217,7 +217,7 @@ def _plant(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[], 
     applied = None
     applied_path = config.file("applied")
     if applied_path is not None:
-        applied = resources.enter_context(_closing(CsvAppliedRecord(applied_path)))
+        applied = resources.enter_context(_Closing(CsvAppliedRecord(applied_path)))
     node = build_plant(setup, options, bus, applied)
 
     def run() -> int:
@@ -264,7 +264,7 @@ def _controller(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable
     out = config.file("out") or options.run_dir
     try:
         out.mkdir(parents=True, exist_ok=True)
-        record = resources.enter_context(_closing(CsvControllerRecord(out)))
+        record = resources.enter_context(_Closing(CsvControllerRecord(out)))
     except OSError as exc:
         raise ConfigRefused(f"cannot write {out}: {exc.strerror or exc}") from exc
     sink = _zenoh_sink(options, setup)
@@ -328,11 +328,11 @@ def _gateway(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[]
     applied = None
     applied_path = config.file("applied")
     if applied_path is not None:
-        applied = resources.enter_context(_closing(CsvAppliedRecord(applied_path)))
+        applied = resources.enter_context(_Closing(CsvAppliedRecord(applied_path)))
     car_commands = None
     car_commands_path = config.file("car_commands")
     if car_commands_path is not None:  # with the CLOCK_MONOTONIC instant of a cycle
-        car_commands = resources.enter_context(_closing(CsvCarCommandRecord(
+        car_commands = resources.enter_context(_Closing(CsvCarCommandRecord(
             car_commands_path, monotonic=True)))
     try:
         node = build_gateway(setup, options, link_bus, car, car_buses, applied)
@@ -449,7 +449,7 @@ _NODES = {PLANT: _plant, CONTROLLER: _controller, GATEWAY: _gateway, CAR: _car_e
           RECORDER: _recorder}
 
 
-class _closing:
+class _Closing:
     """A record (``close()``) as a context manager."""
 
     def __init__(self, thing: Any) -> None:

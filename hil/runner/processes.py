@@ -206,10 +206,9 @@ def run_processes(options: RunOptions) -> dict[str, Any]:
             if time.monotonic() - started > limit_s:
                 logger.error("controller still running after %.0f s: stopping it", limit_s)
                 break
-            for name in procs:
-                if name != "controller" and procs[name].poll() is not None:
-                    raise RuntimeError(f"{name} exited early with status "
-                                       f"{procs[name].returncode}")
+            for name, proc in procs.items():
+                if name != "controller" and proc.poll() is not None:
+                    raise RuntimeError(f"{name} exited early with status {proc.returncode}")
             try:
                 controller.wait(timeout=0.05)
             except subprocess.TimeoutExpired:

@@ -134,8 +134,8 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
             axes[0].legend(handles=[*shape_handles, plt.Line2D([], [], color="crimson", label="Pareto front")],
                            title="law", fontsize=8, loc="best")
     elif legend or shape_handles:
-        handles = [plt.Line2D([], [], marker="o", ls="", color=c, markeredgecolor="k", label=l)
-                   for l, c in legend if colour_by != "controller"] + shape_handles
+        handles = [plt.Line2D([], [], marker="o", ls="", color=c, markeredgecolor="k",
+                              label=level) for level, c in legend if colour_by != "controller"] + shape_handles
         axes[1].legend(handles=[*handles, plt.Line2D([], [], color="crimson", label="Pareto front")],
                        title=_short(colour_by) if colour_by and colour_by != "controller"
                        else ("law" if shape_handles else None), fontsize=8,

@@ -82,7 +82,7 @@ def points_markdown(points: list[dict[str, Any]], columns=COLUMNS, ranges=None,
 def git_describe(root: Path) -> str | None:
     try:
         out = subprocess.run(["git", "-C", str(root), "describe", "--always", "--dirty"],
-                             capture_output=True, text=True, timeout=10)
+                             capture_output=True, text=True, timeout=10, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None

@@ -200,7 +200,7 @@ class QueuedPublisher:
 
         try:
             session = zenoh.open(self.config)
-        except Exception as exc:  # zenoh.ZError: no router reachable yet
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError: no router reachable yet
             self._log.warning("open", time.monotonic(),
                               "%s: cannot open zenoh session (%s): %s; retrying every %.1f s",
                               self.name, describe(self.config), exc, self.retry_s)
@@ -212,7 +212,7 @@ class QueuedPublisher:
             try:
                 self._queryable = session.declare_queryable(
                     self.keys.all, zenoh.handlers.FifoChannel(QUERY_BACKLOG))
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - optional: samples still go out
                 logger.warning("%s: cannot declare queryable on %s: %s", self.name,
                                self.keys.all, exc)
         return True
@@ -265,7 +265,7 @@ class QueuedPublisher:
             return
         try:
             self._publisher(key).put(data)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a failed put is counted; publishing goes on
             self.publish_errors += 1
             self._log.warning("put", time.monotonic(), "%s: put on %s failed: %s",
                               self.name, key, exc)

@@ -160,8 +160,8 @@ def virtual_buses(numbers: tuple[int, ...], prefix: str) -> dict[str, dict[int, 
     ends: dict[str, dict[int, can.BusABC]] = {"car_side": {}, "emulator": {}, "recorder": {}}
     for number in numbers:
         channel = f"{prefix}-bus{number}"
-        for role in ends:
-            ends[role][number] = can.Bus(interface="virtual", channel=channel,
+        for by_number in ends.values():
+            by_number[number] = can.Bus(interface="virtual", channel=channel,
                                          preserve_timestamps=True)
     return ends
 

@@ -151,8 +151,8 @@ class Chain:
                              preserve_timestamps=True) for _ in range(3)]
         ends = {role: {} for role in ("emulator", "side")}
         for number in sorted({self.profile.car_bus, self.profile.adas_bus}):
-            for role in ends:
-                ends[role][number] = can.Bus(interface="virtual",
+            for by_number in ends.values():
+                by_number[number] = can.Bus(interface="virtual",
                                              channel=f"chain-car{number}-{tag}",
                                              preserve_timestamps=True)
         self.car_buses = [b for group in ends.values() for b in group.values()]
@@ -293,7 +293,7 @@ def test_refusals_are_one_line(tmp_path, capsys, argv, code, message):
 def test_the_embedded_chain_refuses_what_it_cannot_do(tmp_path):
     with pytest.raises(OptionRefused, match="--time-scale"):
         run_chain(RunOptions(run_dir=tmp_path, car="TESLA_MODEL_3", time_scale=0.5))
-    with pytest.raises(ValueError, match="options.car"):
+    with pytest.raises(ValueError, match=r"options.car"):
         run_chain(RunOptions(run_dir=tmp_path))
 
 

@@ -110,5 +110,5 @@ def test_e2e_positions_come_from_the_dbc(tmp_path: Path) -> None:
 def test_a_dbc_without_the_attributes_is_refused_clearly(tmp_path: Path) -> None:
     path = _copy_with(tmp_path, "bare.dbc",
                       lambda t: t.replace('BA_ "HilField" SG_ 200 Traction "traction_n";\n', ''))
-    with pytest.raises(ValueError, match="TractionCommand.Traction: needs a HilField"):
+    with pytest.raises(ValueError, match=r"TractionCommand.Traction: needs a HilField"):
         Codec(path)

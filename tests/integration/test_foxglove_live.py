@@ -616,7 +616,7 @@ def test_hil_foxglove_cli_serves_and_refuses_wildcards(router) -> None:
                 name="foxglove")
     try:
         assert proc.wait_line("serving ws://127.0.0.1:", 30.0), proc.output()
-        line = next(l for l in proc.lines if "serving ws://" in l)
+        line = next(text for text in proc.lines if "serving ws://" in text)
         url = line.split("serving ")[1].split(" ")[0]
 
         async def hello() -> dict:

@@ -346,7 +346,7 @@ def test_each_engine_takes_or_refuses_the_plant_params() -> None:
     for engine in ("embedded", "threads", "processes"):
         refuse_unsupported(engine, options)
     for engine in ("chain", "processes-chain"):
-        with pytest.raises(OptionRefused, match="(--plant-param|plant overrides) is not supp"):
+        with pytest.raises(OptionRefused, match=r"(--plant-param|plant overrides) is not supp"):
             refuse_unsupported(engine, options)
         with pytest.raises(OptionRefused, match="--plant-param is not supported"):
             refuse_unsupported(engine, RunOptions(plant_params=options.plant_params))

@@ -98,5 +98,5 @@ def test_a_record_with_a_command_never_sent_is_refused(jittered_run: Path, tmp_p
         (forged / name).write_bytes((jittered_run / name).read_bytes())
     text = (jittered_run / "plant_applied.csv").read_text()
     (forged / "plant_applied.csv").write_text(text + "2.5,traction,12345.0\n")
-    with pytest.raises(ValueError, match="traction = 12345.0 applied at 2.5 s was never sent"):
+    with pytest.raises(ValueError, match=r"traction = 12345.0 applied at 2.5 s was never sent"):
         applied_commands(forged)

@@ -157,7 +157,7 @@ def test_a_damaged_line_in_the_middle_names_it(tmp_path) -> None:
     data = write(tmp_path / "a.log", messages(100)).splitlines(keepends=True)
     data[50] = b"(1000.05) vcan0 1G3#00\n"
     (tmp_path / "bad.log").write_bytes(b"".join(data))
-    with pytest.raises(ValueError, match="bad.log:51"):
+    with pytest.raises(ValueError, match=r"bad.log:51"):
         load_frames(tmp_path / "bad.log")
     with pytest.raises(LogFileError, match="at frame 50"):
         list(iter_log(tmp_path / "bad.log"))

@@ -101,7 +101,7 @@ def test_fd_frame_in_a_log_is_rejected_with_its_position():
     msgs = [can.Message(timestamp=1.0, arbitration_id=0x10, is_extended_id=False, data=b"\x01"),
             can.Message(timestamp=2.0, arbitration_id=0x11, is_extended_id=False, is_fd=True,
                         data=bytes(12))]
-    with pytest.raises(FrameLengthError, match="frame 1 .*CAN FD"):
+    with pytest.raises(FrameLengthError, match=r"frame 1 .*CAN FD"):
         FrameTable.from_messages(msgs)
 
 

@@ -153,7 +153,7 @@ def test_rejects_fd_error_and_bad_frames():
         frame_length(0x800, b"")
     with pytest.raises(FrameLengthError, match="29 bits"):
         frame_length(1 << 29, b"", is_extended=True)
-    with pytest.raises(FrameLengthError, match="0..8"):
+    with pytest.raises(FrameLengthError, match=r"0..8"):
         frame_length(0x10, bytes(9))
     with pytest.raises(FrameLengthError, match="does not match"):
         frame_length(0x10, bytes(3), dlc=4)

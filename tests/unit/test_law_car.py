@@ -279,7 +279,7 @@ def test_a_car_law_never_asks_for_more_than_the_envelope(name, car, samples):
     env, margin = law.params.envelope, law.params.envelope_margin
     c = law.constants if name == "et-acc-car" else law.constants.base
     held_t = held_d = 0.0
-    last_t = last_d = -math.inf
+    last_d = -math.inf
     for k, (m, ref) in enumerate(samples):
         t = k * DT
         out = law.step(t, m, ref)
@@ -296,7 +296,6 @@ def test_a_car_law_never_asks_for_more_than_the_envelope(name, car, samples):
         if out.traction_sent:
             step = a - held_t
             assert step <= c.accel_step_up + 1e-12 and -step <= c.accel_step_down + 1e-12
-            last_t = t
         if out.steering_sent:
             last_d = t
         held_t, held_d = a, out.steering_rad

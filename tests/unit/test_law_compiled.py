@@ -247,7 +247,7 @@ def test_a_kernel_numba_cannot_compile_falls_back_with_one_warning(caplog):
 
     @jit.kernel
     def needs_objects(x):
-        return x if object() else x  # a Python object: nopython mode refuses it
+        return x if object() else x  # noqa: RUF034 - a Python object: nopython mode refuses it
 
     with caplog.at_level("WARNING", logger="hil.common.jit"):
         assert jit.compiled(needs_objects, lambda numba: (numba.float64,)) is None

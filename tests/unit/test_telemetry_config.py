@@ -141,7 +141,7 @@ def test_wildcard_listen_in_a_file_is_refused(tmp_path) -> None:
     with pytest.raises(ZenohConfigError, match="every network interface"):
         build_config(ZenohOptions(config_file=str(path)))
     path.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:70000"] } }')
-    with pytest.raises(ZenohConfigError, match="0..65535"):
+    with pytest.raises(ZenohConfigError, match=r"0..65535"):
         build_config(ZenohOptions(config_file=str(path)))
 
 

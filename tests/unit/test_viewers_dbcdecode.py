@@ -118,7 +118,7 @@ def test_a_dbc_that_names_nothing_is_one_clear_line(spec, text) -> None:
 
 def test_an_unreadable_file_is_one_line(tmp_path) -> None:
     (tmp_path / "junk.dbc").write_text("this is no DBC\n")
-    with pytest.raises(DbcError, match="junk.dbc: neither cantools .* nor opendbc"):
+    with pytest.raises(DbcError, match=r"junk.dbc: neither cantools .* nor opendbc"):
         resolve_dbc(tmp_path / "junk.dbc")
 
 
