@@ -249,7 +249,8 @@ def main(argv: list[str] | None = None) -> int:
           f"cluster's time (target < {100 * TARGET_SCHEDULING_SHARE:.0f} %), median gap "
           f"{statistics.median(gap):.0f} ms [{min(gap):.0f}, {max(gap):.0f}] a task")
     print(f"  workers idle in all: {summary(idle)} (start and tail: {summary(edges)})")
-    print(f"  worker warm-up once: {', '.join(f'{s:.2f} s' for s in report['worker_warm_up_s']['per_worker'])}"
+    warm_ups = ", ".join(f"{s:.2f} s" for s in report["worker_warm_up_s"]["per_worker"])
+    print(f"  worker warm-up once: {warm_ups}"
           f"; results identical in every round: {all(r['same_results'] for r in rounds)}")
     s = report["run_split"]
     print(f"one run, CPU (medians of {args.repeats}): {s['run_cpu_s'] * 1e3:.1f} ms = closed loop "

@@ -41,7 +41,8 @@ INDICES = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_
            "late_le_m", "late_psi_rad", "max_abs_t_n", "max_abs_delta_rad")
 LATE_FROM_S = 20.0  # the late_* indices: mean |L_e|, |ψ_e| from 20 s on (after the transient)
 VARIANTS = {"plain": None, "fine": {"step_factor": 0.01, "clamp": False},
-            "round": {"step_factor": 1.0, "clamp": False}, "dbc": {"step_factor": 1.0, "clamp": True}}
+            "round": {"step_factor": 1.0, "clamp": False},
+            "dbc": {"step_factor": 1.0, "clamp": True}}
 
 
 def _restricted(q: Quantisation, only: set[str] | None) -> tuple:

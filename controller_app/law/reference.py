@@ -335,7 +335,8 @@ def csv_scenario(path: str | Path, waypoint_speed_mps: float = DEFAULT_WAYPOINT_
         t = np.concatenate(([0.0], np.cumsum(chord))) / waypoint_speed_mps
     reference = SplineReference(NaturalCubicSpline(t, x), NaturalCubicSpline(t, y))
     start = reference(float(t[0]) + 1e-9)
-    heading = math.atan2(start.vy_mps, start.vx_mps) if math.hypot(start.vx_mps, start.vy_mps) > 0 else 0.0
+    moving = math.hypot(start.vx_mps, start.vy_mps) > 0
+    heading = math.atan2(start.vy_mps, start.vx_mps) if moving else 0.0
     return Scenario(name=path.stem, duration_s=float(t[-1]),
                     initial_state=(float(x[0]), float(y[0]), heading, 0.0, 0.0, 0.0),
                     reference=reference)

@@ -45,7 +45,8 @@ def synthetic_run(duration_s: float = 50.0, trigger_mode: str = "event", seed: i
         c = counters["state"]
         messages.append(codec.encode(PlantPose(x_m=50 * math.cos(angle), y_m=50 * math.sin(angle),
                                                counter=c), timestamp=t + 1e-4 + jitter))
-        messages.append(codec.encode(PlantMotion(psi_rad=angle + math.pi / 2, u_mps=10.0 + math.sin(angle),
+        messages.append(codec.encode(PlantMotion(psi_rad=angle + math.pi / 2,
+                                                 u_mps=10.0 + math.sin(angle),
                                                  v_mps=0.1 * math.cos(angle), r_radps=0.2,
                                                  counter=c), timestamp=t + 4e-4 + jitter))
         counters["state"] = (c + 1) % 16

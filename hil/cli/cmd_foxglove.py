@@ -14,7 +14,8 @@ by a Zenoh subscriber on <prefix>/<vehicle>/** (<prefix>/** with
 --all-vehicles). The vehicle's channels are advertised at start, so a
 client can subscribe before the bench runs (with --all-vehicles a channel
 appears with its first sample; foxglove-sdk 0.30 then refuses about 1 in
-100 immediate subscriptions to a brand-new channel: re-open the panel). In Foxglove: Open connection -> Foxglove WebSocket -> the URL
+100 immediate subscriptions to a brand-new channel: re-open the panel). In
+Foxglove: Open connection -> Foxglove WebSocket -> the URL
 printed at start, then import the layout deploy/foxglove/hil-bench1.json (a
 chain run, hil run --car: hil-bench1-TESLA_MODEL_3.json, hil-bench1-FORD_ESCAPE_MK4.json).
 Every sample is validated against the telemetry schema before it is

@@ -17,7 +17,8 @@ counters, checksums and limits, and reads its CarState. The car is engaged
 only while the controller is armed and the car allows it; heartbeat loss or
 any fault disengages it. On a car bus that is not virtual/vcan*, --arm is
 required, and so is a SecOC key (--secoc-key-file or $HIL_SECOC_KEY): without
-an authenticated link anyone on the link bus could drive the car. Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
+an authenticated link anyone on the link bus could drive the car. Runs until
+Ctrl-C/SIGTERM (or --duration), then writes --summary.
 """
 from __future__ import annotations
 

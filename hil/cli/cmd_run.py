@@ -35,7 +35,8 @@ With ``--compare-with LAW[,LAW]`` the same run with each other law into DIR/LAW/
 chatter) and DIR/compare_tracking.png (paths and path-frame errors overlaid):
 
     hil run --scenario round --compare-with et-acc-smooth --compare-periodic --out runs/r
-    hil run --car TESLA_MODEL_3 --scenario lane-change --compare-with et-acc-smooth,rdc --out runs/lc
+    hil run --car TESLA_MODEL_3 --scenario lane-change --compare-with et-acc-smooth,rdc \
+        --out runs/lc
 
 Writes the run folder DIR (see hil/common/runfolder.py): bus.log, samples.csv,
 triggers.csv, metrics.json (the keys of ``hil sim``, the path-frame indices,

@@ -175,7 +175,7 @@ class ErrorFrameReport:
 
     def describe(self) -> str:
         """One line for a log or a report."""
-        text = "error frame 0x{:03X}: {}".format(self.classes, ", ".join(self.conditions) or "no class")
+        text = f"error frame 0x{self.classes:03X}: {', '.join(self.conditions) or 'no class'}"
         if self.tx_error_count is not None:
             text += f" (TEC {self.tx_error_count}, REC {self.rx_error_count})"
         return text

@@ -309,7 +309,8 @@ def diagnose(report: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
         if not counters:
             continue
         pauses = gc_stats.get("pause_total_ms") or [0.0]
-        lines.append(f"{label}: runnable without a CPU {counters.get('runqueue_wait_s', 0.0) * 1e3:.1f}"
+        waited_ms = counters.get("runqueue_wait_s", 0.0) * 1e3
+        lines.append(f"{label}: runnable without a CPU {waited_ms:.1f}"
                      f" ms in all (the scheduler: other tasks ran), "
                      f"{counters.get('involuntary_switches', 0)} involuntary switches, page "
                      f"faults {counters.get('minor_faults', 0)} minor / "

@@ -15,7 +15,8 @@ bus engine also :data:`hil.sweep.bus.BUS_RESULT_COLUMNS`, empty in its offline
 rows), ``status``, ``error``, ``wall_s``, ``worker``, ``code_version``.
 
 Point table: the point's input columns, ``n_runs``, ``n_ok``, ``n_failed``,
-``n_diverged`` (successful runs that lost the path, ``diverged_at_s`` set), ``first_error``, and ``<index>_median``, ``_min``, ``_max`` over its
+``n_diverged`` (successful runs that lost the path, ``diverged_at_s`` set),
+``first_error``, and ``<index>_median``, ``_min``, ``_max`` over its
 successful runs for every index of :data:`AGGREGATED`; with the bus engine
 also over *every* run of the point that has them (a run the controller's
 fault cut short did meet the plant's supervision) for
@@ -60,7 +61,8 @@ def run_rows(runs: list, results: dict[str, dict[str, Any]], spec) -> list[dict[
         row: dict[str, Any] = {
             "run_key": run.task.key, "point_key": point_key(run), "point": point.index,
             "label": point.label, "scenario": point.scenario, "controller": point.controller,
-            "engine": point.engine, "oneway": point.oneway, "perturbation": run.perturbation, "psi0_offset_rad": run.task.psi0_offset_rad,
+            "engine": point.engine, "oneway": point.oneway, "perturbation": run.perturbation,
+            "psi0_offset_rad": run.task.psi0_offset_rad,
             "nominal": point.nominal}
         for full in named:
             row[full] = point.values.get(full)

@@ -57,7 +57,8 @@ def test_replayed_single_frames_and_pairs_into_an_active_plant_are_refused() -> 
     rig = secured_rig(duration_s=12.0)
     try:
         captured = [m for m in _capture(rig, 2.0) if m.arbitration_id in (ID_T, ID_D)]
-        pair = [*[m for m in captured if m.arbitration_id == ID_T][-3:-1], next(m for m in reversed(captured) if m.arbitration_id == ID_D)]
+        pair = [*[m for m in captured if m.arbitration_id == ID_T][-3:-1],
+                next(m for m in reversed(captured) if m.arbitration_id == ID_D)]
         single = captured[5]
         applied = []
         replays = 0

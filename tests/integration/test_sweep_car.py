@@ -1,7 +1,8 @@
 """``hil sweep``'s car engine: ET-ACC-car on an emulated car whose true mass
 (and inertia, cornering stiffnesses) the law does not know; each run is the
 car-side closed loop with the link modelled, which is the embedded chain
-sample for sample (tests/integration/test_chain_run.py). Short runs (6 s: the indices start at 5 s)."""
+sample for sample (tests/integration/test_chain_run.py). Short runs (6 s: the
+indices start at 5 s)."""
 from __future__ import annotations
 
 import pytest

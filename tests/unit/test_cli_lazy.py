@@ -86,7 +86,8 @@ def test_node_processes_start_without_python_cans_mf4_support(tmp_path) -> None:
     code = ("import sys; from hil.cli import main; "
             "rc = main(['plant', '-i', 'virtual', '-c', 'x', '--duration', '0.05', "
             "'--summary', {!r}]); "
-            "print(rc, 'pandas' in sys.modules, sys.modules.get('asammdf', 'absent'))".format(str(tmp_path / "plant.json")))
+            "print(rc, 'pandas' in sys.modules, sys.modules.get('asammdf', 'absent'))"
+            .format(str(tmp_path / "plant.json")))
     probe = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            timeout=120)
     assert probe.returncode == 0, probe.stderr

@@ -215,7 +215,8 @@ def test_encode_rejects_foreign_types() -> None:
 
 
 def test_status_counts_saturate() -> None:
-    frame = CODEC.decode(CODEC.encode(PlantStatus(safe_state=False, supervision="active", fault="none",
+    frame = CODEC.decode(CODEC.encode(PlantStatus(safe_state=False, supervision="active",
+                                                  fault="none",
                                                   rejected_frames=70000, overruns=1 << 20)))
     assert frame.rejected_frames == 65535 and frame.overruns == 65535
 

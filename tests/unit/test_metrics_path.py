@@ -147,7 +147,8 @@ def test_indices_against_a_re_timed_reference():
     """A vehicle that follows a slower timing of the path exactly: against the
     scenario it lags (along-track), against that timing its errors are 0."""
     def retimed(t_s: float):  # the circle at 80 % of the scenario's time
-        return tuple(CIRCLE(0.8 * t_s))[:2] + tuple(0.8 * v for v in tuple(CIRCLE(0.8 * t_s))[2:4]) \
+        return tuple(CIRCLE(0.8 * t_s))[:2] \
+            + tuple(0.8 * v for v in tuple(CIRCLE(0.8 * t_s))[2:4]) \
             + tuple(0.64 * a for a in tuple(CIRCLE(0.8 * t_s))[4:6])
 
     ref_retimed = reference_samples(T, retimed)
