@@ -71,7 +71,8 @@ class VehicleParams:
                              f"got {self.tyre_speed_floor_mps!r}")
         for name in ("steer_term_sign", "yaw_damping_front_sign"):
             if getattr(self, name) not in (-1.0, 1.0):
-                raise ValueError(f"VehicleParams.{name} must be +1 or -1, got {getattr(self, name)!r}")
+                raise ValueError(f"VehicleParams.{name} must be +1 or -1, "
+                                 f"got {getattr(self, name)!r}")
 
 
 class ModelCoefficients(NamedTuple):

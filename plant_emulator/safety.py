@@ -19,7 +19,8 @@ STEERING_RULES = ("hold", "return")
 @dataclass(frozen=True)
 class SafeStateParams:
     brake_force_n: float = 3000.0  # bounded braking force held in the safe state (|T|) [N] (~0.2 g)
-    brake_rate_nps: float = 6000.0  # braking force builds up (or relaxes to the bound) at this rate [N/s]
+    # braking force builds up (or relaxes to the bound) at this rate [N/s]
+    brake_rate_nps: float = 6000.0
     standstill_speed_mps: float = 0.01  # below this the vehicle counts as stopped [m/s]
     # "hold": δ stays at the value applied when the safe state was entered (the
     # path's curvature is kept while braking); "return": δ ramps to 0 rad at

@@ -96,7 +96,8 @@ class ActuatorEnvelope:
                     "yaw_rate_resolution_radps")
         for name in positive:
             if not getattr(self, name) > 0.0:
-                raise ValueError(f"ActuatorEnvelope.{name} must be > 0, got {getattr(self, name)!r}")
+                raise ValueError(f"ActuatorEnvelope.{name} must be > 0, "
+                                 f"got {getattr(self, name)!r}")
         if not self.accel_min_mps2 < 0.0 < self.accel_max_mps2:
             raise ValueError("ActuatorEnvelope needs accel_min_mps2 < 0 < accel_max_mps2, got "
                              f"{self.accel_min_mps2!r}, {self.accel_max_mps2!r}")

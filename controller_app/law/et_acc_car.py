@@ -148,7 +148,8 @@ class EtAccCarParams:
 
     def __post_init__(self) -> None:
         if self.trigger_mode not in TRIGGER_MODES:
-            raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {self.trigger_mode!r}")
+            raise ValueError("trigger_mode must be 'event' or 'periodic', "
+                             f"got {self.trigger_mode!r}")
         if not 0.0 < self.envelope_margin <= 1.0:
             raise ValueError(f"envelope_margin must be in (0, 1], got {self.envelope_margin!r}")
 

@@ -85,7 +85,8 @@ class StanleyParams:
 
     def __post_init__(self) -> None:
         if self.trigger_mode not in TRIGGER_MODES:
-            raise ValueError(f"trigger_mode must be 'event' or 'periodic', got {self.trigger_mode!r}")
+            raise ValueError("trigger_mode must be 'event' or 'periodic', "
+                             f"got {self.trigger_mode!r}")
         if self.trigger_mode != "periodic":
             raise ValueError("stanley is the periodic baseline: trigger_mode must be 'periodic'")
         if not 0.0 < self.envelope_margin <= 1.0:

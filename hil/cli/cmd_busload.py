@@ -49,7 +49,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "N run folders on one page, or live",
         description=__doc__.replace("``", ""), formatter_class=HelpFormatter)
     parser.add_argument("logs", nargs="*", type=Path, metavar="LOG",
-                        help="one log (analysis) or two logs (the first compared against the second)")
+                        help="one log (analysis) or two logs (the first compared against "
+                             "the second)")
     parser.add_argument("--frame-length", choices=("exact", "worst", "nostuff"),
                         default="exact", help="frame length model")
     parser.add_argument("--duration", type=cliargs.duration(MAX_LOG_DURATION_S), default=None,

@@ -175,7 +175,8 @@ def _load_quantiser():
     try:
         from hil.common import quantise as q
     except ImportError as exc:
-        raise RuntimeError(f"--quantise needs hil.common.quantise (the DBC scaling): {exc}") from exc
+        raise RuntimeError(f"--quantise needs hil.common.quantise (the DBC scaling): "
+                           f"{exc}") from exc
     try:
         return Quantiser(measurement=q.quantise_measurement, commands=q.quantise_commands)
     except AttributeError as exc:
@@ -273,7 +274,8 @@ def format_table(scenario: str, metrics_by_controller: dict[str, dict[str, Any]]
                 lines.append(f"{name}: DIVERGED at t = {m['diverged_at_s']:.2f} s "
                              "(indices over the samples before that)")
     if paper:
-        lines.append("CT: the paper's is on an i7-10875H (MATLAB); ours is this machine's wall clock.")
+        lines.append("CT: the paper's is on an i7-10875H (MATLAB); "
+                     "ours is this machine's wall clock.")
     if note:
         lines.append(note)
     return "\n".join(lines)
@@ -336,7 +338,8 @@ def _run(args: argparse.Namespace) -> int:
         try:
             result = simulate(controller, scenario, duration_s=args.duration,
                               plant_dt_s=args.plant_dt, params=params, quantise=quantiser,
-                              controller_name=name, progress=_Progress(f"{name} on {scenario.name}"),
+                              controller_name=name,
+                              progress=_Progress(f"{name} on {scenario.name}"),
                               actuator=actuator, link=None if link.ideal else link)
         except SimulationDiverged as exc:
             print(f"hil sim: {name}: {exc}", file=sys.stderr)
@@ -384,7 +387,8 @@ def _run(args: argparse.Namespace) -> int:
         note += ("\n" if note else "") + "note: state and commands quantised to the DBC's scaling"
     if actuator is not None:
         note += ("\n" if note else "") + (
-            f"note: steering actuator at the plant, rate limit {actuator.steering_rate_limit_radps:g} "
+            "note: steering actuator at the plant, rate limit "
+            f"{actuator.steering_rate_limit_radps:g} "
             "rad/s (delta above is the applied road-wheel angle)")
     print(format_table(scenario.name, all_metrics, note))
     print(f"wrote {out_root}/metrics.json" + ("" if args.no_plots else " and the PNGs"))

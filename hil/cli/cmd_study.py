@@ -42,7 +42,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              "limit; ablation: what each part of the design does")
     smooth.add_argument("--runs", type=cliargs.integer(1, 1001), default=DEFAULT_RUNS,
                         help="runs per cell (ψ(0) + k·1e-9 rad)")
-    smooth.add_argument("--rate", type=cliargs.positive(unit="rad/s"), default=DEFAULT_RATE_LIMIT_RADPS,
+    smooth.add_argument("--rate", type=cliargs.positive(unit="rad/s"),
+                        default=DEFAULT_RATE_LIMIT_RADPS,
                         help="plant steering rate limit of the rate-limit table [rad/s]")
     smooth.add_argument("--markdown", type=cliargs.writable_file, default=None,
                         help="also write the tables here")

@@ -31,7 +31,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.common import cliargs
 
     parser = subparsers.add_parser(
-        "sweep", help="parameter / robustness sweeps of the offline loop on Dask, with Pareto plots",
+        "sweep",
+        help="parameter / robustness sweeps of the offline loop on Dask, with Pareto plots",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("spec", type=Path, help="the sweep file (TOML)")
     parser.add_argument("--out", type=cliargs.writable_dir, default=None,
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{spec.name}: {outcome.n_runs} runs ({outcome.n_points} points), {outcome.ran} run now "
           f"on {outcome.backend} in {outcome.wall_s:.1f} s{rate}, {outcome.reused} from the "
           f"journal, {outcome.failed} failed")
+    pngs = sum(f.suffix == ".png" for f in outcome.files)
     print(f"wrote {outcome.out_dir}/summary.md, runs.parquet, points.parquet"
-          + ("" if args.no_plots else f" and {sum(f.suffix == '.png' for f in outcome.files)} PNGs"))
+          + ("" if args.no_plots else f" and {pngs} PNGs"))
     return 1 if outcome.failed else 0

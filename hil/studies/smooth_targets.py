@@ -41,7 +41,8 @@ from plant_emulator.model import VehicleParams
 
 PSI_PERTURBATION_RAD = 1e-9  # ψ(0) step between the runs [rad]
 DEFAULT_RUNS = 7
-DEFAULT_RATE_LIMIT_RADPS = 0.35  # a real actuator's road-wheel rate (opendbc Tesla ≈ 5°/20 ms at 12:1)
+# a real actuator's road-wheel rate (opendbc Tesla ≈ 5°/20 ms at 12:1)
+DEFAULT_RATE_LIMIT_RADPS = 0.35
 LAWS = ("et-acc", "et-acc-smooth")
 SCENARIO_NAMES = ("round", "sudden")
 INDEX_KEYS = ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
@@ -237,9 +238,11 @@ def targets_table(runs: int, bus: bool = False) -> tuple[str, dict[str, Any]]:
             lines.append(f"| {label} | {fmt(stats)} | {'✔' if met else '✘'} | {fmt(stats_p)} |")
         extra = data[f"{scenario}/et-acc-smooth"]["summary"]
         if scenario == "sudden":
-            lines.append(f"| (diagnostic) δ 1 s p-p without [50, 60) s | {fmt(extra['chatter_no_jump'])} "
+            lines.append("| (diagnostic) δ 1 s p-p without [50, 60) s | "
+                         f"{fmt(extra['chatter_no_jump'])} "
                          f"| | {fmt(data[f'{scenario}/et-acc']['summary']['chatter_no_jump'])} |")
-            lines.append(f"| (diagnostic) MTE-ψ_e part of [50, 51) s | {fmt(extra['mte_psi_jump'])} "
+            lines.append("| (diagnostic) MTE-ψ_e part of [50, 51) s | "
+                         f"{fmt(extra['mte_psi_jump'])} "
                          f"| | {fmt(data[f'{scenario}/et-acc']['summary']['mte_psi_jump'])} |")
     return "\n".join(lines), data
 
@@ -250,13 +253,15 @@ def robustness_table(runs: int) -> tuple[str, dict[str, Any]]:
     for name in ROBUST_FIELDS:
         for factor in ROBUST_FACTORS:
             value = getattr(VehicleParams(), name) * factor
-            rows.append((f"{name} ×{factor:g}", dataclasses.replace(VehicleParams(), **{name: value})))
+            rows.append((f"{name} ×{factor:g}",
+                         dataclasses.replace(VehicleParams(), **{name: value})))
     lines = []
     for scenario in SCENARIO_NAMES:
         keys = [t[0] for t in TARGETS[scenario]]
         labels = [t[1] for t in TARGETS[scenario]]
         diagnostic = scenario == "sudden"
-        lines += [f"\n{scenario}, ET-ACC-smooth (law unchanged), plant perturbed, median [min, max] "
+        lines += [f"\n{scenario}, ET-ACC-smooth (law unchanged), plant perturbed, "
+                  f"median [min, max] "
                   f"of {runs} runs; ✘ marks a missed target\n",
                   "| plant | " + " | ".join(labels)
                   + (" | (diagnostic) δ 1 s p-p without [50, 60) s" if diagnostic else "") + " |",

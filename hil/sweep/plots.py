@@ -131,12 +131,15 @@ def plot_pareto(points: list[dict], colour_by: str | None, path: Path, title: st
     if cmap is not None and scatter is not None:
         fig.colorbar(scatter, ax=axes, label=_short(colour_by or ""), shrink=0.9)
         if shape_handles:
-            axes[0].legend(handles=[*shape_handles, plt.Line2D([], [], color="crimson", label="Pareto front")],
+            axes[0].legend(handles=[*shape_handles,
+                                    plt.Line2D([], [], color="crimson", label="Pareto front")],
                            title="law", fontsize=8, loc="best")
     elif legend or shape_handles:
         handles = [plt.Line2D([], [], marker="o", ls="", color=c, markeredgecolor="k",
-                              label=level) for level, c in legend if colour_by != "controller"] + shape_handles
-        axes[1].legend(handles=[*handles, plt.Line2D([], [], color="crimson", label="Pareto front")],
+                              label=level) for level, c in legend if colour_by != "controller"]
+        handles += shape_handles
+        axes[1].legend(handles=[*handles,
+                                plt.Line2D([], [], color="crimson", label="Pareto front")],
                        title=_short(colour_by) if colour_by and colour_by != "controller"
                        else ("law" if shape_handles else None), fontsize=8,
                        loc="best")

@@ -24,7 +24,8 @@ from hil.common.errors import HilError
 from hil.simulation.metrics import METRIC_KEYS, PATH_METRIC_KEYS
 
 # the packages and files whose source decides a run's result (the code version)
-_SOURCE_PACKAGES = ("controller_app", "plant_emulator", "hil.simulation", "hil.busload", "hil.common")
+_SOURCE_PACKAGES = ("controller_app", "plant_emulator", "hil.simulation", "hil.busload",
+                    "hil.common")
 _SOURCE_MODULES = ("hil.sweep.runner", "hil.sweep.busbits", "hil.sweep.kinds")
 # what a bus run adds: the run engine, the link's ends and the bus task
 _BUS_SOURCE_PACKAGES = ("hil.runner", "hil.link")

@@ -213,9 +213,11 @@ class MonitorModel:
             if view.invalid else "")]
         age, state = get("state")
         if state:
-            out.append(f"  state     x={_f(state.get('x_m'), 8, 2)} m  y={_f(state.get('y_m'), 8, 2)}"
-                       f" m  ψ={_f(state.get('psi_rad'), 7, 3)} rad  u={_f(state.get('u_mps'), 6, 2)}"
-                       f" m/s  r={_f(state.get('r_radps'), 6, 3)} rad/s  sample {state.get('sample')}"
+            out.append(f"  state     x={_f(state.get('x_m'), 8, 2)} m"
+                       f"  y={_f(state.get('y_m'), 8, 2)} m"
+                       f"  ψ={_f(state.get('psi_rad'), 7, 3)} rad"
+                       f"  u={_f(state.get('u_mps'), 6, 2)} m/s"
+                       f"  r={_f(state.get('r_radps'), 6, 3)} rad/s  sample {state.get('sample')}"
                        f"  ({_age(age)})")
         else:
             out.append("  state     -")

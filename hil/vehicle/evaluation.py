@@ -181,7 +181,8 @@ def link_and_clamps(samples: dict[str, np.ndarray], clamps: dict[str, Any]) -> d
     out = {"command_frames": frames, "periodic_frames": 2 * n,
            "command_share": frames / (2 * n) if n else None}
     if clamps:
-        out["steering_clamped_share"] = clamps["steering_clamped"] / max(clamps["steering_frames"], 1)
+        out["steering_clamped_share"] = (clamps["steering_clamped"]
+                                         / max(clamps["steering_frames"], 1))
         out["accel_clamped_share"] = clamps["accel_clamped"] / max(clamps["accel_frames"], 1)
     return out
 

@@ -53,7 +53,8 @@ class EventLog:
             kind = payload.get("kind", "trigger")
             what = "event" if kind == "trigger" else f"{kind} command"
             return [log_entry(time_ns, "info",
-                              f"{command} {what}: {symbol} = {_number(payload.get('value'), digits)}"
+                              f"{command} {what}: {symbol} = "
+                              f"{_number(payload.get('value'), digits)}"
                               f" {unit} (law {_number(payload.get('law_value'), digits)} {unit}), "
                               f"{after}, t = {_number(payload.get('t_s'), 2)} s", "controller")]
         if topic == "controller/fault":

@@ -70,7 +70,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             continue
         if item.get_closest_marker("vm_host"):
             if IN_VM:
-                item.add_marker(pytest.mark.skip(reason="boots the test VM: runs on the host, not nested"))
+                item.add_marker(pytest.mark.skip(
+                    reason="boots the test VM: runs on the host, not nested"))
             elif not qemu and not IN_CI:
                 item.add_marker(pytest.mark.skip(
                     reason="qemu-system-x86_64 not found; " + HOW_TO_RUN))

@@ -108,7 +108,8 @@ def test_codec_round_trip_through_kernel_with_raw_filters(socketcan_bus_factory,
     assert isinstance(pose, PlantPose) and isinstance(motion, PlantMotion)
     assert pose.counter == motion.counter  # the pair of one sample
     assert pose.x_m == pytest.approx(12.34, abs=codec.signal_spec("PlantPose", "x_m").scale)
-    assert motion.psi_rad == pytest.approx(3.0, abs=codec.signal_spec("PlantMotion", "psi_rad").scale)
+    assert motion.psi_rad == pytest.approx(
+        3.0, abs=codec.signal_spec("PlantMotion", "psi_rad").scale)
 
 
 def test_corrupted_crc_passes_the_kernel_and_is_refused_by_the_codec(socketcan_bus_factory, codec):
@@ -119,7 +120,8 @@ def test_corrupted_crc_passes_the_kernel_and_is_refused_by_the_codec(socketcan_b
     bad = bytearray(good.data)
     bad[0] ^= 0xFF
     sender.send(can.Message(arbitration_id=traction_id, data=bytes(bad), is_extended_id=False))
-    short = can.Message(arbitration_id=traction_id, data=bytes(good.data[:-1]), is_extended_id=False)
+    short = can.Message(arbitration_id=traction_id, data=bytes(good.data[:-1]),
+                        is_extended_id=False)
     sender.send(short)
     received = drain(receiver)
     assert len(received) == 2
@@ -167,6 +169,7 @@ def test_broadcast_manager_cycles_e2e_counters(socketcan_bus_factory, codec):
     assert set(verdicts[1:]) == {"ok"}, verdicts
     gaps_ms = [1000 * (b.timestamp - a.timestamp) for a, b in itertools.pairwise(received)]
     print(f"BCM period {1000 * period_s:.1f} ms: median receive gap "
-          f"{statistics.median(gaps_ms):.2f} ms (max {max(gaps_ms):.2f} ms) over {len(gaps_ms)} gaps")
+          f"{statistics.median(gaps_ms):.2f} ms (max {max(gaps_ms):.2f} ms) "
+          f"over {len(gaps_ms)} gaps")
     drain(receiver)  # whatever was in flight when stop() ran
     assert receiver.recv(timeout=QUIET_S) is None  # stopped in the kernel

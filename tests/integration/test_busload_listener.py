@@ -109,7 +109,8 @@ def test_silent_bus_still_closes_windows(channel):
         listener = BusLoadListener(rx, BusLoadMeter(500_000, windows=(0.1,)), poll_s=0.02)
         listener.start()
         tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=b"\x01"))
-        assert wait_until(lambda: len(listener.windows) >= 3, 10.0)  # one with the frame, then empty
+        # one with the frame, then empty
+        assert wait_until(lambda: len(listener.windows) >= 3, 10.0)
         listener.stop(flush=False)
     finally:
         tx.shutdown()

@@ -46,6 +46,7 @@ def test_golden_metrics(scenario, controller):
         GOLDEN_DIR.mkdir(exist_ok=True)
         path.write_text(json.dumps(stored, indent=2, sort_keys=True) + "\n")
         pytest.skip(f"regenerated {path.name}:{controller}")
-    assert controller in stored, f"no golden entry {path.name}:{controller}; run with HIL_REGEN_GOLDEN=1"
+    assert controller in stored, (f"no golden entry {path.name}:{controller}; "
+                                  "run with HIL_REGEN_GOLDEN=1")
     # JSON keeps a float's every bit (repr round-trips), so equality is exact
     assert metrics == stored[controller]

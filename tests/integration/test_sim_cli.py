@@ -36,7 +36,8 @@ def test_all_controllers_combined_metrics(tmp_path, capsys):
     assert set(combined) == set(CONTROLLER_NAMES)  # "all" is every law
     for name, metrics in combined.items():
         assert set(METRIC_KEYS) <= set(metrics)
-        assert json.loads((out / name / "metrics.json").read_text())["mte_le_m"] == metrics["mte_le_m"]
+        stored = json.loads((out / name / "metrics.json").read_text())
+        assert stored["mte_le_m"] == metrics["mte_le_m"]
         header = (out / name / "timeseries.csv").read_text().splitlines()[0]
         assert header.startswith("t_s,x_m,y_m")
     assert "Table 4" in capsys.readouterr().out

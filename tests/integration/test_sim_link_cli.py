@@ -15,7 +15,8 @@ def test_link_options_reach_the_simulator(tmp_path):
     assert main(["sim", "--controller", "rdc", "--duration", "6", "--no-plots", "--out", str(out),
                  "--delay", "2ms", "--drop", "0.1", "--seed", "4"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["run"]["link"] == {"delay_s": 0.002, "jitter_s": 0.0, "drop_rate": 0.1, "seed": 4}
+    assert metrics["run"]["link"] == {"delay_s": 0.002, "jitter_s": 0.0, "drop_rate": 0.1,
+                                      "seed": 4}
     link = metrics["link"]
     assert link["traction_frames_sent"] == link["steering_frames_sent"] == 600  # RDC: every sample
     # the documented streams: default_rng([seed, command]).random((n, 2))[:, 0] < rate

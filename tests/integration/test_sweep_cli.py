@@ -69,7 +69,8 @@ def test_serial_sweep_writes_table_points_plots_summary(serial):
                                     for r in failed)
     assert all(r["mte_le_m"] is None for r in failed)
     for r in ok:
-        assert r["tst_t"] == r["traction_frames"] > 0 and r["command_bits"] > 79 * r["command_frames"]
+        assert r["tst_t"] == r["traction_frames"] > 0
+        assert r["command_bits"] > 79 * r["command_frames"]
         assert json.loads(r["inputs_json"])["resolved"]["law"]["triggers"]["b_r"] == r["law.b_r"]
     assert [r["perturbation"] for r in rows] == [0, 1] * 4
     points = read_table(out / "points.parquet")

@@ -134,8 +134,10 @@ def test_psi_d_rate_regularisation_bounds_the_one_over_le_squared_factor():
 def test_rate_filter_weight_one_is_unfiltered():
     m, ref = CASES[1]
     k = kinematic_errors(m, ref, KinematicParams())
-    kf = kinematic_errors(m, ref, KinematicParams(), rate_filter_state=123.0, rate_filter_weight=1.0)
-    half = kinematic_errors(m, ref, KinematicParams(), rate_filter_state=0.0, rate_filter_weight=0.5)
+    kf = kinematic_errors(m, ref, KinematicParams(), rate_filter_state=123.0,
+                          rate_filter_weight=1.0)
+    half = kinematic_errors(m, ref, KinematicParams(), rate_filter_state=0.0,
+                            rate_filter_weight=0.5)
     assert kf.desired_heading_rate_radps == pytest.approx(k.desired_heading_rate_radps)
     assert half.desired_heading_rate_radps == pytest.approx(0.5 * k.desired_heading_rate_radps)
 
@@ -166,13 +168,15 @@ def test_pursuit_origin_behind_the_cg_rate_is_the_derivative_of_its_los_angle(m,
     # the LOS angle itself: direction from the rear point to the target
     xr = m.x_m - math.cos(m.psi_rad)
     yr = m.y_m - math.sin(m.psi_rad)
-    assert wrap_angle(psi_a0 - math.atan2(ref.y_m - yr, ref.x_m - xr)) == pytest.approx(0.0, abs=1e-12)
+    assert wrap_angle(psi_a0 - math.atan2(ref.y_m - yr, ref.x_m - xr)) \
+        == pytest.approx(0.0, abs=1e-12)
 
 
 def test_pursuit_origin_zero_is_the_paper_and_positive_changes_only_the_heading_channel():
     m, ref = CASES[1]
     base = kinematic_errors(m, ref, KinematicParams())
-    back = kinematic_errors(m, ref, dataclasses.replace(KinematicParams(), pursuit_origin_back_m=1.63))
+    back = kinematic_errors(m, ref,
+                            dataclasses.replace(KinematicParams(), pursuit_origin_back_m=1.63))
     assert back.heading_error_rad == base.heading_error_rad  # the metric's ψ_e: CG to target
     assert back.alpha_u_mps == base.alpha_u_mps
     assert back.steer_heading_error_rad != base.steer_heading_error_rad

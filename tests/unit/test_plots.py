@@ -28,7 +28,8 @@ class NNLikeLaw(ProportionalLaw):
 
 
 def test_plot_all_writes_every_figure(tmp_path):
-    a = simulate(NNLikeLaw(50.0, 0.01), get_scenario("round"), duration_s=8.0, controller_name="et-acc")
+    a = simulate(NNLikeLaw(50.0, 0.01), get_scenario("round"), duration_s=8.0,
+                 controller_name="et-acc")
     b = simulate(ProportionalLaw(), get_scenario("round"), duration_s=8.0, controller_name="rdc")
     written = plot_all([a, b], tmp_path)
     names = {p.name for p in written}

@@ -30,7 +30,8 @@ def assert_consistent_derivatives(fn, times, rel=1e-5, abs_=1e-6):
     for t in times:
         ref = fn(t)
         num = numeric_derivatives(fn, t)
-        assert (ref.vx_mps, ref.vy_mps, ref.ax_mps2, ref.ay_mps2) == pytest.approx(num, rel=rel, abs=abs_), t
+        assert (ref.vx_mps, ref.vy_mps, ref.ax_mps2, ref.ay_mps2) \
+            == pytest.approx(num, rel=rel, abs=abs_), t
 
 
 def test_round_by_hand():
@@ -80,7 +81,8 @@ def test_spline_interpolates_and_is_c2_with_natural_ends():
     h = 1e-5
     for ti in (0.4, 1.7, 2.8, 4.1, 5.5):
         assert s(ti)[1] == pytest.approx((s(ti + h)[0] - s(ti - h)[0]) / (2 * h), rel=1e-6)
-        assert s(ti)[2] == pytest.approx((s(ti + h)[1] - s(ti - h)[1]) / (2 * h), rel=1e-5, abs=1e-6)
+        assert s(ti)[2] == pytest.approx((s(ti + h)[1] - s(ti - h)[1]) / (2 * h),
+                                         rel=1e-5, abs=1e-6)
 
 
 def test_spline_reproduces_a_line_exactly():

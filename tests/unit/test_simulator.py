@@ -37,7 +37,8 @@ def test_arrays_hold_and_counts():
 def test_errors_match_the_controllers_own():
     res = simulate(ProportionalLaw(), ROUND, duration_s=5.0)
     np.testing.assert_allclose(res.distance_error_m, res.internals["distance_error_m"], rtol=1e-12)
-    np.testing.assert_allclose(res.heading_error_rad, res.internals["heading_error_rad"], atol=1e-12)
+    np.testing.assert_allclose(res.heading_error_rad, res.internals["heading_error_rad"],
+                               atol=1e-12)
 
 
 def test_coarser_plant_step_is_accurate():

@@ -66,7 +66,8 @@ def test_the_perturbed_scenario_is_registered_for_the_run_only():
 def test_supervision_columns_from_the_summaries():
     plant = {
         "rejected_total": 2, "applied_commands": {"traction": 30, "steering": 50},
-        "validity": {"TractionCommand": {"lost_frames": 4, "counts": {"ok": 28, "wrongsequence": 1}},
+        "validity": {"TractionCommand": {"lost_frames": 4,
+                                         "counts": {"ok": 28, "wrongsequence": 1}},
                      "SteeringCommand": {"lost_frames": 7, "counts": {"ok": 50, "repeated": 1}}},
         "supervision": {"transitions": [[0.0, "arming", "none"], [0.03, "active", "none"],
                                         [3.25, "safe", "command_invalid"],

@@ -27,7 +27,8 @@ def synthetic_points(spec):
              "n_runs": 1, "n_ok": 1, "n_failed": 0, **run.point.values}
         a, b = run.point.values.get("law.a_r", 0.1), run.point.values.get("law.b_r", 0.1)
         for i, key in enumerate(INDICES):
-            value = (i + 1) * (1.0 + a) / (0.5 + b) + (0.01 * len(points) if run.point.nominal is False else 0)
+            value = (i + 1) * (1.0 + a) / (0.5 + b) \
+                + (0.01 * len(points) if run.point.nominal is False else 0)
             p.update({f"{key}_median": value, f"{key}_min": 0.9 * value, f"{key}_max": 1.1 * value})
         points.append(p)
     return points

@@ -62,8 +62,10 @@ def test_scale_and_linspace():
     runs = expand(s, "v")
     masses = sorted({r.task.overrides["plant"]["mass_kg"] for r in runs})
     assert masses == [0.8 * 1480.0, 1.2 * 1480.0]
-    assert sorted({r.task.overrides["law"]["b_r"] for r in runs}) == pytest.approx([0.05, 0.1, 0.15])
-    assert runs[0].inputs["resolved"]["plant"]["cornering_rear_npr"] == VehicleParams().cornering_rear_npr
+    assert sorted({r.task.overrides["law"]["b_r"] for r in runs}) \
+        == pytest.approx([0.05, 0.1, 0.15])
+    assert runs[0].inputs["resolved"]["plant"]["cornering_rear_npr"] \
+        == VehicleParams().cornering_rear_npr
 
 
 def test_random_sample_is_seeded_and_in_bounds():
@@ -100,7 +102,8 @@ def test_cases_cross_the_grid():
 def test_cli_overrides_replace_axes():
     s = spec(grid={"law.a_r": [0.1, 0.2]}, random={"samples": 3, "plant.mass_kg":
                                                    {"uniform": [1400, 1500]}})
-    t = with_overrides(s, fixed=["law.a_r=0.3", "link.delay_s=2ms"], grid=["plant.mass_kg=1300,1600"],
+    t = with_overrides(s, fixed=["law.a_r=0.3", "link.delay_s=2ms"],
+                       grid=["plant.mass_kg=1300,1600"],
                        perturbations=2, duration_s=7.0)
     assert t.grid == {"plant.mass_kg": (1300.0, 1600.0)}
     assert t.fixed == {"law.a_r": 0.3, "link.delay_s": 0.002}

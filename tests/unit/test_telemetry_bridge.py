@@ -95,7 +95,8 @@ def test_decodes_every_frame_kind_into_schema_valid_payloads(codec) -> None:
     assert busload[0]["frames"] == len(frames)
     stats = bridge.stats()
     assert stats["decoded"] == stats["frames_rx"] == len(frames) + 1
-    for topic, payload in [*fake.samples, ("bridge/stats", {**stats, "wall_time_s": 1.0, "seq": 0})]:
+    final = ("bridge/stats", {**stats, "wall_time_s": 1.0, "seq": 0})
+    for topic, payload in [*fake.samples, final]:
         assert schema.errors(topic, payload) == [], (topic, payload)
 
 

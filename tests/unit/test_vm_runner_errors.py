@@ -37,7 +37,8 @@ def test_bad_options_are_refused():
     no_command = run([RUNNER])
     assert no_command.returncode == 125 and "no command given" in no_command.stderr
     bad_timeout = run([RUNNER, "--timeout", "soon", "--", "true"])
-    assert bad_timeout.returncode == 125 and "--timeout must be a positive integer" in bad_timeout.stderr
+    assert bad_timeout.returncode == 125
+    assert "--timeout must be a positive integer" in bad_timeout.stderr
     unknown = run([RUNNER, "--frobnicate", "--", "true"])
     assert unknown.returncode == 125 and "unknown option --frobnicate" in unknown.stderr
 
