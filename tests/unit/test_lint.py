@@ -27,7 +27,8 @@ def _in_ci() -> bool:
 
 def _module_or_skip(module: str) -> None:
     if importlib.util.find_spec(module) is None:
-        message = f"{module} is not installed (it comes with the test extra: pip install -e '.[test]')"
+        message = (f"{module} is not installed (it comes with the test extra: "
+                   "pip install -e '.[test]')")
         if _in_ci():
             pytest.fail(message)
         pytest.skip(message)
