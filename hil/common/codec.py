@@ -8,7 +8,9 @@ is derived from it at load time:
 * one NamedTuple class per message (:attr:`Codec.frames`), its fields named by
   the signals' ``HilField`` attribute (SI units as suffix) plus ``counter``
   (the 4-bit alive counter); a signal with a ``GenSigStartValue`` gets that
-  value as its default; the field kind from ``HilKind``;
+  value as its default; the field kind from ``HilKind``; for the project's
+  DBC these are the typed classes of :mod:`hil.common.frames`, generated from
+  it (``scripts/gen_frames.py``) and used wherever they match it exactly;
 * the E2E positions from the signals named ``CRC`` (a whole byte) and
   ``AliveCounter`` (4 bits), data ID = CAN ID;
 * the message class of each message (``HilMessageClass``: traction, steering,
