@@ -53,7 +53,8 @@ def generate_log(path: Path, frames: int, seed: int = 0) -> None:
             lines = []
             for i in range(lo, min(lo + chunk, frames)):
                 arb, dlc = MATRIX[which[i]]
-                lines.append(f"({stamps[i]:.6f}) vcan0 {arb:03X}#{bytes(data[i, :dlc]).hex().upper()} R\n")
+                payload = bytes(data[i, :dlc]).hex().upper()
+                lines.append(f"({stamps[i]:.6f}) vcan0 {arb:03X}#{payload} R\n")
             handle.writelines(lines)
 
 
@@ -85,7 +86,7 @@ def bench_offline(args: argparse.Namespace, workdir: Path) -> None:
     messages = list(_messages(table, m))
     rows.append((f"messages->analyse ({m:,} can.Message)", *median_rate(
         lambda: analyse(FrameTable.from_messages(messages), 500_000), m, args.repeat)))
-    del messages
+    messages.clear()  # the frames go before the next case
     rows.append(("parse+analyse (fast .log reader)", *median_rate(
         lambda: analyse(read_candump_log(log), 500_000), n, args.repeat)))
     if not args.skip_logreader:

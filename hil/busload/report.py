@@ -235,6 +235,7 @@ def render_markdown(runs: Sequence[tuple[str, Analysis]], comparison: dict[str, 
                   "frames T / δ | arming re-sends T / δ |", "|---|---:|---:|---:|---:|---:|---:|"]
         for label, a in runs:
             tr = a.transmissions
+            assert tr is not None, "known: every run has them"
             lines.append(f"| {label} | {_duration(a):.2f} | {a.tst('traction'):,} | "
                          f"{a.tst('steering'):,} | {a.by_class['traction']['frames']:,} / "
                          f"{a.by_class['steering']['frames']:,} | "

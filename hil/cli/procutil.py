@@ -9,7 +9,8 @@ from hil.common.cliargs import DefaultsOnceFormatter
 
 
 class HelpFormatter(DefaultsOnceFormatter):
-    """Each option's default shown once in --help (:class:`hil.common.cliargs.DefaultsOnceFormatter`)."""
+    """Each option's default shown once in --help
+    (:class:`hil.common.cliargs.DefaultsOnceFormatter`)."""
 
 
 def scenario(text: str) -> str:

@@ -44,6 +44,7 @@ import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 MAX_DURATION_S = 1.0e6  # longest run time [s] (11.6 days)
 MAX_SIM_DURATION_S = 3600.0  # longest offline simulation [s] (every sample kept in memory)
@@ -386,12 +387,14 @@ def add_deprecated_alias(parser: argparse.ArgumentParser, old: str, new: str,
     class DeprecatedAlias(argparse.Action):
         def __call__(self, parser_: argparse.ArgumentParser, namespace: argparse.Namespace,
                      values, option_string: str | None = None) -> None:
-            print(f"{parser_.prog}: {old} is deprecated, use {new}", file=sys.stderr)
+            # the CLI's own message: a terminal line, not a log record
+            print(f"{parser_.prog}: {old} is deprecated, use {new}", file=sys.stderr)  # noqa: T201
             target(parser_, namespace, values, new)
             if also is not None:
                 also(namespace)
 
-    parser.add_argument(old, dest=target.dest, nargs=target.nargs, type=target.type,
+    typed: dict[str, Any] = {} if target.type is None else {"type": target.type}
+    parser.add_argument(old, dest=target.dest, nargs=target.nargs, **typed,
                         choices=target.choices, metavar=target.metavar,
                         default=argparse.SUPPRESS, help=argparse.SUPPRESS,
                         action=DeprecatedAlias)

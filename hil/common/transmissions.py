@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -87,10 +88,10 @@ class CommandTransmissions:
                           "frames": self.frames(command)} for command in COMMANDS}
 
     @classmethod
-    def from_rows(cls, rows: Iterable[Mapping[str, Any]]) -> "CommandTransmissions":
+    def from_rows(cls, rows: Iterable[Mapping[str, Any]]) -> CommandTransmissions:
         """From ``triggers.csv`` rows (``t_s``, ``command``, ``kind``); an
         unknown command or kind raises ValueError."""
-        counts = {command: {kind: 0 for kind in KINDS} for command in COMMANDS}
+        counts = {command: dict.fromkeys(KINDS, 0) for command in COMMANDS}
         times: dict[str, list[float]] = {command: [] for command in COMMANDS}
         for index, row in enumerate(rows):
             command, kind = row.get("command"), row.get("kind") or TRIGGER
@@ -105,7 +106,7 @@ class CommandTransmissions:
 
     @classmethod
     def from_samples(cls, t_s: np.ndarray, traction_sent: np.ndarray,
-                     steering_sent: np.ndarray) -> "CommandTransmissions":
+                     steering_sent: np.ndarray) -> CommandTransmissions:
         """From a closed loop's samples and their sent flags (``hil sim``: no bus,
         so no stop or arming frames)."""
         t = np.asarray(t_s, dtype=float)

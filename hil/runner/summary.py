@@ -9,7 +9,8 @@ definition metrics.json and busload.md use.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 from hil.common.transmissions import saving, time_triggered_tst
 

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import can
 import pytest
-
 from tierutil import Peers, hil_command, need_tool
 
 pytestmark = pytest.mark.hil

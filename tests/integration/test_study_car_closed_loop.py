@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("opendbc", reason="the 'car' extra (opendbc) is not installed")
 
-from hil.cli import main  # noqa: E402
-from hil.vehicle.closed_loop import closed_loop_summary  # noqa: E402
+from hil.cli import main
+from hil.vehicle.closed_loop import closed_loop_summary
 
 
 def test_the_study_prints_the_closed_loops_summary(capsys):

@@ -13,7 +13,7 @@ def _record(filename: str, function: str, error: type[BaseException]) -> logging
          namespace)
     try:
         namespace[function]()
-    except BaseException:
+    except BaseException:  # noqa: BLE001 - whatever it raised becomes the record's exc_info
         exc_info = sys.exc_info()
     return logging.LogRecord("tornado.application", logging.ERROR, filename, 1,
                              "Exception in callback", None, exc_info)
