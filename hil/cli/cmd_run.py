@@ -35,8 +35,7 @@ With ``--compare-with LAW[,LAW]`` the same run with each other law into DIR/LAW/
 chatter) and DIR/compare_tracking.png (paths and path-frame errors overlaid):
 
     hil run --scenario round --compare-with et-acc-smooth --compare-periodic --out runs/r
-    hil run --car TESLA_MODEL_3 --scenario lane-change --compare-with et-acc-smooth,rdc \
-        --out runs/lc
+    hil run --car TESLA_MODEL_3 --scenario lane-change --compare-with et-acc-smooth,rdc --out runs/lc
 
 Writes the run folder DIR (see hil/common/runfolder.py): bus.log, samples.csv,
 triggers.csv, metrics.json (the keys of ``hil sim``, the path-frame indices,
@@ -48,7 +47,7 @@ Exit status: 0 the run kept its path and nothing faulted; 1 a controller fault,
 or the vehicle lost the path (L_e above 10 m for 3 s: diverged_at_s in
 metrics.json, a WARNING "diverged"); 2 bad options; 3 arming refused; 130 a
 signal stopped it. With --compare-with / --compare-periodic: the worst of the runs.
-"""
+"""  # noqa: E501 - a help example stays one command line
 from __future__ import annotations
 
 import argparse
