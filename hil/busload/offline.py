@@ -351,7 +351,7 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
     first = float(ts.min()) if n else None
     last = float(ts.max()) if n else None
     if duration_s is None:
-        duration = (last - first) if n else 0.0
+        duration = (last - first) if first is not None and last is not None else 0.0
         source = "timestamps"
     else:
         duration = float(duration_s)
@@ -420,8 +420,10 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
         cell = rel * len(MESSAGE_CLASSES) + class_index
         cells = count * len(MESSAGE_CLASSES)
         cell_frames = np.bincount(cell, minlength=cells).reshape(count, len(MESSAGE_CLASSES))
-        cell_bits = np.bincount(cell, weights=bits, minlength=cells).reshape(count, len(MESSAGE_CLASSES))
-        ch_frames = {name: cell_frames[:, c].astype(np.int64) for c, name in enumerate(MESSAGE_CLASSES)}
+        cell_bits = np.bincount(cell, weights=bits, minlength=cells).reshape(
+            count, len(MESSAGE_CLASSES))
+        ch_frames = {name: cell_frames[:, c].astype(np.int64)
+                     for c, name in enumerate(MESSAGE_CLASSES)}
         ch_bits = {name: cell_bits[:, c].astype(np.int64) for c, name in enumerate(MESSAGE_CLASSES)}
         series[float(w)] = WindowSeries(float(w), starts, frames_w, bits_w, ch_frames, ch_bits)
 
@@ -444,11 +446,11 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
         entry["load"] = analysis.load(entry["bits"])
     for c, name in enumerate(MESSAGE_CLASSES):
         sel = class_index == c
-        ch_bits = int(bits[sel].sum())
+        class_bits = int(bits[sel].sum())
         analysis.event_times[name] = np.sort(ts[sel])
         analysis.by_class[name] = {
-            "frames": int(sel.sum()), "bits": ch_bits, "load": analysis.load(ch_bits),
-            "share_of_traffic": (ch_bits / total_bits) if total_bits else None,
+            "frames": int(sel.sum()), "bits": class_bits, "load": analysis.load(class_bits),
+            "share_of_traffic": (class_bits / total_bits) if total_bits else None,
             "peak_load": {_wkey(w): analysis.peak_load(w, name) for w in series},
         }
     if classify is None:  # the project's matrix: what its SecOC frames cost
@@ -523,7 +525,6 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     starts = np.empty_like(ends)
     starts[0] = 0
     starts[1:] = ends[:-1] + 1
-    n = ends.size
     fe = ends.copy()  # end (exclusive) of the frame field
     fe -= buf[np.maximum(fe - 1, 0)] == 13  # CRLF
     last = buf[np.maximum(fe - 1, 0)]
@@ -590,7 +591,8 @@ def _read_candump_vectorised(text: bytes, source: str) -> FrameTable | None:
     errors = int(error.sum())
     if errors:
         keep = ~error
-        ts, raw_ids, ext, nbytes, data = ts[keep], raw_ids[keep], ext[keep], nbytes[keep], data[keep]
+        ts, raw_ids, ext = ts[keep], raw_ids[keep], ext[keep]
+        nbytes, data = nbytes[keep], data[keep]
     table = FrameTable(ts, raw_ids & EXTENDED_ID_MAX, ext, np.zeros(ts.size, dtype=bool),
                        nbytes, data, error_frames=errors, source=source,
                        interfaces=(iface.tobytes().decode("ascii", "replace"),))

@@ -189,7 +189,8 @@ def compute_metrics(t_s, distance_error_m, heading_error_rad, traction_n, steeri
         "tst_t": sent.tst("traction"),
         "tst_delta": sent.tst("steering"),
         "ct_s": None if ct_s is None else float(ct_s),  # wall-clock [s] (None: not measured)
-        # smoothness of the applied δ (ours): 1 s peak-to-peak from 20 s, largest step from 10 s [rad]
+        # smoothness of the applied δ (ours): 1 s peak-to-peak from 20 s, largest step
+        # from 10 s [rad]
         "delta_chatter_rad": peak_to_peak_max(t, columns["steering_rad"]),
         "delta_max_step_rad": max_step(t, columns["steering_rad"]),
     }
