@@ -239,7 +239,7 @@ def zenoh_run(args: argparse.Namespace) -> int:
                     [*hil, "run", "--car", args.car, "--duration", str(args.duration),
                      "--car-bus-hz", str(args.car_bus_hz), "--no-plots", "--no-busload",
                      "--out", str(out), "--zenoh", "--connect", endpoint],
-                    capture_output=True, text=True).returncode
+                    capture_output=True, text=True, check=False).returncode
                 if status not in (0, 1) or not (out / "run.json").is_file():
                     raise SystemExit(f"hil run: exit {status}")
                 wall = time.perf_counter() - t0

@@ -28,16 +28,36 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from hil.common.runfolder import (APPLIED, CAR_COMMAND_COLUMNS, CAR_COMMANDS, CAR_LOGS,
-                                  CAR_SUMMARY,
-                                  CONTROLLER_SUMMARY, FAULTS_SUMMARY, GATEWAY_SUMMARY,
-                                  RECORDER_SUMMARY, SAMPLE_COLUMNS, TRUTH, TRUTH_COLUMNS,
-                                  CsvAppliedRecord, CsvCarCommandRecord, CsvControllerRecord,
-                                  write_json)
+from hil.common.runfolder import (
+    APPLIED,
+    CAR_COMMAND_COLUMNS,
+    CAR_COMMANDS,
+    CAR_LOGS,
+    CAR_SUMMARY,
+    CONTROLLER_SUMMARY,
+    FAULTS_SUMMARY,
+    GATEWAY_SUMMARY,
+    RECORDER_SUMMARY,
+    SAMPLE_COLUMNS,
+    TRUTH,
+    TRUTH_COLUMNS,
+    CsvAppliedRecord,
+    CsvCarCommandRecord,
+    CsvControllerRecord,
+    write_json,
+)
 from hil.common.runparts import RunContext, RunPart, stop_parts
 from hil.runner import faults
-from hil.runner.nodes import (CAR, CONTROLLER, GATEWAY, build_car_emulator, build_controller,
-                              build_gateway, node_fault, resolved_car)
+from hil.runner.nodes import (
+    CAR,
+    CONTROLLER,
+    GATEWAY,
+    build_car_emulator,
+    build_controller,
+    build_gateway,
+    node_fault,
+    resolved_car,
+)
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 from hil.runner.stepping import StepPlan, run_steps

@@ -53,7 +53,7 @@ def definition(topic: str) -> str:
     return families()[family]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _validator(topic: str) -> Any:
     import jsonschema
 

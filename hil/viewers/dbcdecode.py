@@ -278,7 +278,8 @@ class BusSampler:
     Rate bound: the bus clock is cut into windows of ``1 / rate_hz`` (whole
     microseconds, on the timestamp rounded to the microsecond: a candump log's
     6 decimals give the same windows as the live float) and the first frame of
-    each message in each window is published, the rest skipped before decoding (a Tesla's car bus: 11 messages at 2-100 Hz, 515 frames/s,
+    each message in each window is published, the rest skipped before decoding (a
+    Tesla's car bus: 11 messages at 2-100 Hz, 515 frames/s,
     become at most ~190 samples/s at 20 Hz). ``rate_hz = 0``: every frame.
     Pure: no bus, no clock (time is the frame's timestamp)."""
 

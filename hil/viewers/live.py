@@ -57,21 +57,20 @@ apart from the channel set they log to (a fake in the unit tests);
 from __future__ import annotations
 
 import functools
-import ipaddress
 import itertools
 import json
 import logging
 import math
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
+from hil.common.errors import UsageError
 from hil.telemetry.config import ZenohOptions, build_config, describe
 from hil.telemetry.keys import DEFAULT_PREFIX, check_chunks, split_key
 from hil.telemetry.schema import definition as schema_definition
 from hil.telemetry.schema import family_of
-
-from hil.common.errors import UsageError
 
 from . import scene, schemas
 from .events import EventLog
@@ -129,7 +128,7 @@ def parse_json(raw: bytes) -> Any:
     return payload
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled_definition(name: str, topic: str) -> Any:
     import jsonschema_rs
 
@@ -564,7 +563,7 @@ class LiveServer:
         self.forwarder: LiveForwarder | None = None
         self.handshakes: HandshakeExplainer | None = None  # set by start()
 
-    def start(self) -> "LiveServer":
+    def start(self) -> LiveServer:
         import foxglove
 
         from .mcap_export import ChannelSet
@@ -578,11 +577,12 @@ class LiveServer:
             for topic in (*schemas.telemetry_topics(), "events", "controller/reference",
                           *scene.DERIVED_TOPICS):
                 channels.channel(self.forwarder.name(self.vehicle, topic), topic)
-            table = car_dbc(self.car) if self.car is not None else None
-            if table is not None:  # the car layout's car-bus channels, with the file's schemas
-                from .layout import car_bus_topics
+            car = self.car
+            table = car_dbc(car) if car is not None else None
+            if car is not None and table is not None:  # the car layout's car-bus channels
+                from .layout import car_bus_topics  # (with the file's schemas)
 
-                for topic in car_bus_topics(self.car):
+                for topic in car_bus_topics(car):
                     channels.channel(self.forwarder.name(self.vehicle, topic), topic,
                                      schema=bus_message_schema(table, topic))
         channels.channel(STATS_TOPIC, "viewer/stats")
@@ -688,7 +688,7 @@ class LiveServer:
             stats["handshakes_refused"] = handshakes.refused
         return stats
 
-    def __enter__(self) -> "LiveServer":
+    def __enter__(self) -> LiveServer:
         return self.start()
 
     def __exit__(self, *exc: Any) -> None:

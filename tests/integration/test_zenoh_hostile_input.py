@@ -15,13 +15,13 @@ from pathlib import Path
 import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
-
-from hil.telemetry.validate import MAX_PAYLOAD_BYTES
 from zenoh_testutil import HIL, Proc, free_port, open_client, start_router
 
+from hil.telemetry.validate import MAX_PAYLOAD_BYTES
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
-from telemetry_samples import FAMILY_VALID, VALID, raw  # noqa: E402
-from test_telemetry_validate import expected_reason, samples  # noqa: E402
+from telemetry_samples import FAMILY_VALID, VALID, raw
+from test_telemetry_validate import expected_reason, samples
 
 pytestmark = pytest.mark.timeout(600)
 
