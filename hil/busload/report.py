@@ -52,7 +52,7 @@ def class_titles() -> dict[str, str]:
         from hil.common.codec import Codec  # local import: the codec loads the DBC
 
         codec = Codec()
-    except Exception as exc:  # missing/broken DBC must not stop a bus-load report
+    except Exception as exc:  # noqa: BLE001 - a missing/broken DBC must not stop a report
         logger.warning("CAN matrix not available (%s): report titles without IDs", exc)
         return dict(_CLASS_NAMES)
     titles = dict(_CLASS_NAMES)

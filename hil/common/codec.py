@@ -720,10 +720,11 @@ def _cycle_of_class(message_class: str) -> float:
     """The GenMsgCycleTime [s] that every message of a cyclic class shares."""
     cycles = {spec.cycle_s for spec in _DEFAULT_LAYOUT.messages.values()
               if spec.message_class == message_class}
-    if len(cycles) != 1 or None in cycles:
+    cycle = next(iter(cycles)) if len(cycles) == 1 else None
+    if cycle is None:
         raise ValueError(f"{DEFAULT_DBC_PATH.name}: the {message_class} messages have no one "
                          f"cycle time ({sorted(cycles, key=str)})")
-    return cycles.pop()
+    return cycle
 
 
 # cycle times of the project's DBC: the defaults of the nodes' configurations

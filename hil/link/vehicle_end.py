@@ -30,8 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from hil.common.codec import (HEARTBEAT_PERIOD_S, STATE_PERIOD_S, STATUS_PERIOD_S, Codec,
-                              FrameError)
+from hil.common.codec import HEARTBEAT_PERIOD_S, STATE_PERIOD_S, STATUS_PERIOD_S, Codec, FrameError
 from hil.common.e2e import AliveCounter
 from hil.common.validity import (
     IMPLAUSIBLE,

@@ -29,14 +29,13 @@ import gc
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, cast
 
 import numpy as np
 
 from controller_app.law.et_acc import SAMPLE_S
-from controller_app.law.reference import Scenario
 from controller_app.law.types import ControlOutput, Measurement, Reference
 from hil.common.errors import RunFailedError
 from hil.simulation.link import CommandLink, LinkFrame, LinkParams
@@ -52,6 +51,9 @@ from hil.simulation.metrics import (
 from plant_emulator.actuator import ActuatorParams, steering_actuator_step
 from plant_emulator.model import VehicleParams, model_coefficients, rk4_advance
 from plant_emulator.safety import standstill
+
+if TYPE_CHECKING:
+    from controller_app.law.reference import Scenario
 
 log = logging.getLogger(__name__)
 
@@ -143,7 +145,7 @@ class SimulationResult:
             ref = reference_samples(self.t_s, retimed)
             le = tracking_errors(self.state[:, 0], self.state[:, 1], self.state[:, 2],
                                  ref[:, 0], ref[:, 1])[0]
-        verdict = divergence_verdict(self.t_s, le)
+        verdict: dict[str, Any] = divergence_verdict(self.t_s, le)
         verdict["reference"] = "scenario" if retimed is None else "retimed"
         return verdict
 
@@ -233,11 +235,11 @@ def simulate(controller: StepController, scenario: Scenario, *,
 
     rk4_advance(state, 0.0, 0.0, plant_dt_s, 0, coefficients)  # JIT compile/load before timing
     if quantise is not None:  # load the quantiser's tables (the DBC) before timing
-        q_meas(Measurement(*state))
-        q_cmd(0.0, 0.0)
+        quantise.measurement(Measurement(*state))
+        quantise.commands(0.0, 0.0)
     law_records = getattr(controller, "record_internals", None)
     if law_records is not None:  # the law's own switch, for this run
-        controller.record_internals = record_internals
+        cast("Any", controller).record_internals = record_internals
     # No cyclic garbage collection during the samples: they make no reference
     # cycles (floats, tuples, the law's outputs; reference counting frees them),
     # and a collection would only scan the whole heap again: up to 70 ms at a
@@ -260,7 +262,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
             traction, steering = out.traction_n, out.steering_rad
             if q_cmd is not None:
                 traction, steering = q_cmd(traction, steering)
-            segments = None
+            segments: Sequence[tuple[int, float, float]] | None = None
             if command_link is not None and isfinite(traction + steering):
                 segments = command_link.sample(k, traction, steering, out.traction_sent,
                                                out.steering_sent)
@@ -284,7 +286,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
                 armed_at = command_link.armed_substep if command_link is not None else 0
                 if armed_at is None or armed_at > k * substeps:  # before the plant's arming
                     state, segments = _hold_until_armed(state, segments, k * substeps,
-                                                        command_link.armed_substep, plant_dt_s,
+                                                        armed_at, plant_dt_s,
                                                         coefficients)
                 if actuator is None:
                     for n_steps, held_t, held_d in segments:
@@ -320,7 +322,7 @@ def simulate(controller: StepController, scenario: Scenario, *,
         if collecting:
             gc.enable()
         if law_records is not None:
-            controller.record_internals = law_records
+            cast("Any", controller).record_internals = law_records
 
     keys: dict[str, None] = {}
     for sample in internals_log:

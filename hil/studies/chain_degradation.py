@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import statistics
 import tempfile
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 DROP_RATES = (0.0, 0.01, 0.05, 0.10, 0.20)
 DELAYS_MS = (0, 1, 2, 5, 10)

@@ -61,16 +61,24 @@ import itertools
 import json
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from controller_app.law.reference import SCENARIOS, ReferenceError, get_scenario
-from hil.sweep.kinds import ALWAYS_RESOLVED, KINDS, coerce, field_info, known_controllers, split_name
+from controller_app.law.reference import SCENARIOS, ScenarioError, get_scenario
 from hil.common.errors import UsageError
 from hil.simulation.simulator import CONTROL_PERIOD_S
+from hil.sweep.kinds import (
+    ALWAYS_RESOLVED,
+    KINDS,
+    coerce,
+    field_info,
+    known_controllers,
+    split_name,
+)
 
 BUS_BITS_MODES = ("exact", "worst", "nostuff")
 ENGINES = ("offline", "bus", "car")
@@ -330,7 +338,7 @@ def parse_spec(raw: dict, source: str = "") -> SweepSpec:
             raise SpecError(f"scenarios: expected names, got {s!r}")
         try:
             get_scenario(s)
-        except (ReferenceError, OSError) as exc:
+        except (ScenarioError, OSError) as exc:
             raise SpecError(f"scenarios: {exc}") from None
     for c in controllers:
         if c not in known_controllers():
@@ -539,7 +547,7 @@ def parse_cli_value(text: str) -> Any:
         return text.strip()
 
 
-def with_overrides(spec: SweepSpec, fixed: list[str] = (), grid: list[str] = (),
+def with_overrides(spec: SweepSpec, fixed: Sequence[str] = (), grid: Sequence[str] = (),
                    perturbations: int | None = None, duration_s: float | None = None
                    ) -> SweepSpec:
     """The spec with ``NAME=VALUE`` fixed values and ``NAME=V1,V2,...`` grid

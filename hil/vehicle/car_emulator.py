@@ -40,13 +40,15 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from hil.vehicle import car_model
 from hil.vehicle.car_model import CarModelParams
 from hil.vehicle.carport import DT_CTRL, CanFrame, ResolvedCar, resolve_car
-from hil.vehicle.cars import CarProfile, CommandSpec
 from hil.vehicle.dbcview import CounterCheck, FrameView
+
+if TYPE_CHECKING:
+    from hil.vehicle.cars import CarProfile, CommandSpec
 
 logger = logging.getLogger(__name__)
 
@@ -402,7 +404,7 @@ class CarEmulatorNode:
 
     def _drain(self, t_s: float) -> None:
         seen: set[int] = set()
-        for number, bus in self.buses.items():
+        for bus in self.buses.values():
             if id(bus) in seen:
                 continue
             seen.add(id(bus))

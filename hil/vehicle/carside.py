@@ -37,8 +37,13 @@ from opendbc.can.dbc import DBC
 
 from hil.common.arrivals import ArrivalQueue
 from hil.common.ratelimit import RateLimitedLog
-from hil.vehicle.carport import (DEFAULT_DISENGAGE_ACCEL_MPS2, DT_CTRL, CanFrame, CarPort,
-                                 ResolvedCar)
+from hil.vehicle.carport import (
+    DEFAULT_DISENGAGE_ACCEL_MPS2,
+    DT_CTRL,
+    CanFrame,
+    CarPort,
+    ResolvedCar,
+)
 from hil.vehicle.estimator import EstimatorParams, PoseEstimate, PoseEstimator
 from hil.vehicle.interface import CarSideStatus
 

@@ -377,6 +377,9 @@ def actuator_envelope(car_params: Any, port: CarPortParams) -> Any:
     limits = P.ANGLE_LIMITS
     ratio = port.steer_ratio
     frame_s = P.STEER_STEP * 0.01
+    track_m = get_profile(port.platform).track_width_m
+    if track_m is None:
+        raise ValueError(f"{port.platform}: the envelope needs the car's track width")
     return ActuatorEnvelope(
         mass_kg=port.mass_kg, wheelbase_m=port.wheelbase_m,
         slip_factor_s2pm2=slip_factor(car_params), cg_to_front_m=port.center_to_front_m,
@@ -390,4 +393,4 @@ def actuator_envelope(car_params: Any, port: CarPortParams) -> Any:
         steer_frame_s=frame_s,
         steer_resolution_rad=math.radians(_STEER.lsb("DAS_steeringAngleRequest")) / ratio,
         yaw_rate_resolution_radps=(_WHEELS.lsb("ESP_wheelSpeedReR") / KPH_PER_MPS
-                                   / get_profile(port.platform).track_width_m))
+                                   / track_m))

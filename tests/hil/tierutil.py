@@ -15,9 +15,18 @@ from pathlib import Path
 import pytest
 
 from hil.common.codec import DEFAULT_DBC_PATH
-from tests.linkids import (ID_AUTH, ID_CHALLENGE, ID_D, ID_HB, ID_MOTION, ID_POSE,  # noqa: F401
-                           ID_STATUS, ID_SYNC, ID_T)  # the link's IDs, from the DBC
-from tests.waiting import wait_until  # noqa: F401 - the tests' one wait, re-exported
+from tests.linkids import (
+    ID_AUTH,
+    ID_CHALLENGE,
+    ID_D,
+    ID_HB,
+    ID_MOTION,
+    ID_POSE,
+    ID_STATUS,  # the link's IDs, from the DBC
+    ID_SYNC,
+    ID_T,
+)
+from tests.waiting import wait_until
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = Path(os.environ.get("HIL_ARTIFACTS", REPO_ROOT / "build" / "hil-artifacts"))

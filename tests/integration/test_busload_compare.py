@@ -12,10 +12,10 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from hil.busload.report import COMPARE_METRICS
 from hil.cli import main
 from hil.common.codec import Codec
+from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from tests.linkids import HEX_T
 
 pytestmark = pytest.mark.slow

@@ -7,10 +7,10 @@ from collections import Counter
 import can
 import pytest
 
-from hil.common.framelen import message_length
 from hil.busload.report import write_run_report
 from hil.busload.synthetic import synthetic_run, write_log
 from hil.cli import main
+from hil.common.framelen import message_length
 from tests.linkids import HEX_D, HEX_T, ID_HB
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

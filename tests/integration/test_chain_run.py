@@ -25,21 +25,21 @@ import pytest
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
                     "is not installed")
 
-from opendbc.can import CANParser  # noqa: E402
+from opendbc.can import CANParser
 
-from hil.cli import main  # noqa: E402
-from hil.common.codec import Codec  # noqa: E402
-from hil.common.recorder import run_time_s  # noqa: E402
-from hil.common.runfolder import load_samples, log_time_offset_of  # noqa: E402
-from hil.runner.chain import align_truth, car_knowledge, run_chain  # noqa: E402
-from hil.runner.finalize import finalize_run  # noqa: E402
-from hil.runner.options import OptionRefused, RunOptions  # noqa: E402
-from hil.simulation.metrics import compute_metrics, tracking_errors  # noqa: E402
-from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
-from hil.vehicle.cars import get_profile  # noqa: E402
-from hil.vehicle.closed_loop import LinkModel, run_closed_loop  # noqa: E402
-from hil.vehicle.dbcview import FrameView  # noqa: E402
-from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side  # noqa: E402
+from hil.cli import main
+from hil.common.codec import Codec
+from hil.common.recorder import run_time_s
+from hil.common.runfolder import load_samples, log_time_offset_of
+from hil.runner.chain import align_truth, car_knowledge, run_chain
+from hil.runner.finalize import finalize_run
+from hil.runner.options import OptionRefused, RunOptions
+from hil.simulation.metrics import compute_metrics, tracking_errors
+from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode
+from hil.vehicle.cars import get_profile
+from hil.vehicle.closed_loop import LinkModel, run_closed_loop
+from hil.vehicle.dbcview import FrameView
+from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side
 from tests.linkids import HEX_D
 
 STATE = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")

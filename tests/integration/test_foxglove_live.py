@@ -22,13 +22,13 @@ from typing import Any
 
 import can
 import pytest
+from zenoh_testutil import HIL, Proc, free_port, open_client, start_router, wait_until
 
 from hil.common.recorder import run_time_s
 from hil.common.runfolder import log_time_offset_of
 from hil.telemetry.config import ZenohOptions
 from hil.viewers.layout import LAYOUT_NAME, topics_of
 from hil.viewers.live import LiveServer
-from zenoh_testutil import HIL, Proc, free_port, open_client, start_router, wait_until
 from tests.linkids import ID_D, ID_HB, ID_MOTION, ID_POSE, ID_STATUS, ID_T
 
 websockets = pytest.importorskip("websockets")
@@ -129,7 +129,7 @@ async def pump_until(client: FoxgloveClient, done, timeout_s: float) -> bool:
             return False
         try:
             await client.receive(min(remaining, 0.5))
-        except asyncio.TimeoutError:
+        except TimeoutError:
             continue
     return True
 
@@ -227,7 +227,7 @@ def test_a_live_run_reaches_a_foxglove_client(router, tmp_path) -> None:
     layout_topics = {t.replace("/hil/bench1/", base) for t in
                      topics_of(json.loads(LAYOUT.read_text()))}
     assert {t: bool(client.messages.get(t)) for t in layout_topics} == \
-        {t: True for t in layout_topics}
+        dict.fromkeys(layout_topics, True)
 
     frames = list(can.LogReader(str(run_dir / "bus.log")))
     poses = [m for m in frames if m.arbitration_id == ID_POSE]
@@ -381,7 +381,7 @@ def test_a_live_chain_run_shows_the_truth_beside_the_estimate(router, tmp_path, 
     layout = json.loads((LAYOUT.parent / layout_name("bench1", car)).read_text())
     live = {t.replace("/hil/bench1/", base) for t in topics_of(layout)}
     assert any("car_bus/" in t for t in live) and base + "car/commands" in live
-    assert {t: bool(client.messages.get(t)) for t in live} == {t: True for t in live}
+    assert {t: bool(client.messages.get(t)) for t in live} == dict.fromkeys(live, True)
 
 
 def _check_car_side_live(client: FoxgloveClient, base: str, run_dir: Path, car: str,
@@ -393,11 +393,10 @@ def _check_car_side_live(client: FoxgloveClient, base: str, run_dir: Path, car: 
     forwarded as many times, those the layout names (advertised at start,
     subscribed) value for value, bus_time_s to the log's microsecond, with the
     file export's schema (dbc.<dbc>.<Message>) plus the envelope."""
-    from hil.viewers.layout import car_bus_topics
-
     from hil.common.runfolder import CAR_COMMAND_COLUMNS, load_car_commands
     from hil.vehicle.cars import get_profile
     from hil.viewers.dbcdecode import DEFAULT_LIVE_RATE_HZ, BusSampler, resolve_dbc
+    from hil.viewers.layout import car_bus_topics
     from hil.viewers.schemas import CAR_COMMAND_FLAGS
 
     envelope = ("wall_time_s", "seq")

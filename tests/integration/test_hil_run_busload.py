@@ -9,8 +9,8 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from hil.cli import main
+from hil.common.framelen import reference_length  # the bit-by-bit oracle
 from tests.linkids import HEX_D, HEX_T, STATE_PERIOD_S
 
 pytestmark = pytest.mark.slow

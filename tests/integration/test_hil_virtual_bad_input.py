@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import can
 import pytest
+from hil_virtual_util import Rig
 
 from hil.common.codec import SteeringCommand, TractionCommand
 from hil.common.e2e import compute_crc
-from hil_virtual_util import Rig
 from tests.linkids import HEX_HB, ID_D, ID_HB, ID_POSE, ID_STATUS, ID_T
 
 

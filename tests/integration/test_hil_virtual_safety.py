@@ -7,10 +7,10 @@ import math
 
 import can
 import pytest
-
-from hil.link.safety import ArmingRefused
-from hil.common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
 from hil_virtual_util import STEP_S, Rig
+
+from hil.common.codec import ControllerHeartbeat, SteeringCommand, TractionCommand
+from hil.link.safety import ArmingRefused
 from tests.linkids import HEARTBEAT_PERIOD_S, ID_D, ID_HB, ID_STATUS, ID_T
 
 HEARTBEAT_TIMEOUT_S = HEARTBEAT_PERIOD_S * 3  # 3 missed periods of the DBC's heartbeat
@@ -255,7 +255,8 @@ def test_a_repeated_state_sample_is_not_new_data() -> None:
         ctrl = rig.controller
         last = ctrl.assembler.samples.reference_counter
         x, y, psi, u, v, r = rig.record.samples[-1][2:8]
-        _forge(rig, last, {"x_m": x, "y_m": y, "psi_rad": psi, "u_mps": u, "v_mps": v, "r_radps": r})
+        _forge(rig, last, {"x_m": x, "y_m": y, "psi_rad": psi, "u_mps": u, "v_mps": v,
+                           "r_radps": r})
         rig.step()
         assert ctrl.assembler.rejected.get("counter_repeated", 0) == 2  # pose and motion
         assert ctrl.mode == "running"

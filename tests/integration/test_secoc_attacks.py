@@ -8,9 +8,9 @@ import os
 
 import can
 import pytest
+from hil_virtual_util import STEP_S, Rig
 
 from hil.common.secoc import SecOcKey
-from hil_virtual_util import STEP_S, Rig
 from tests.linkids import ID_AUTH, ID_CHALLENGE, ID_D, ID_HB, ID_MOTION, ID_POSE, ID_SYNC, ID_T
 
 

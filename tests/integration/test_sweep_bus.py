@@ -106,7 +106,8 @@ def test_a_bus_run_is_hil_run_with_its_fault_spec_and_seed(serial, tmp_path):
     fired = {rule["rule"]: rule["fired"] for rule in faults["rules"]}
     assert row["traction_frames_dropped"] == fired[f"tx:drop=0.2@{HEX_T}"]
     assert row["steering_frames_dropped"] == fired[f"tx:drop=0.2@{HEX_D}"]
-    assert faults["tx"]["dropped"] == row["traction_frames_dropped"] + row["steering_frames_dropped"]
+    assert faults["tx"]["dropped"] == (row["traction_frames_dropped"]
+                                       + row["steering_frames_dropped"])
     plant = json.loads((run / "plant_summary.json").read_text())
     assert row["traction_lost_e2e"] == plant["validity"]["TractionCommand"]["lost_frames"]
     assert row["steering_lost_e2e"] == plant["validity"]["SteeringCommand"]["lost_frames"]

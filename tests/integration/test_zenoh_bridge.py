@@ -11,16 +11,23 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import sys
 from pathlib import Path
 
 import can
 import pytest
+from zenoh_testutil import (
+    HIL,
+    Collector,
+    Proc,
+    free_port,
+    open_client,
+    start_router,
+    wait_until,
+    write_scenario_log,
+)
 
 from hil.telemetry import schema
-from zenoh_testutil import (HIL, Collector, Proc, free_port, open_client, start_router,
-                            wait_until, write_scenario_log)
 from tests.linkids import ID_MOTION, ID_POSE, STATE_PERIOD_S
 
 pytestmark = pytest.mark.timeout(180)

@@ -10,8 +10,19 @@ import pytest
 import controller_app.law.et_acc as et_acc
 import controller_app.law.et_acc_car as et_acc_car
 from hil.common.faultbus import parse_fault_spec
-from tests.linkids import (CODEC, HEARTBEAT_PERIOD_S, HEX_D, HEX_T, ID_AUTH, ID_CHALLENGE,
-                           ID_D, ID_SYNC, ID_T, STATE_PERIOD_S, STATUS_PERIOD_S)
+from tests.linkids import (
+    CODEC,
+    HEARTBEAT_PERIOD_S,
+    HEX_D,
+    HEX_T,
+    ID_AUTH,
+    ID_CHALLENGE,
+    ID_D,
+    ID_SYNC,
+    ID_T,
+    STATE_PERIOD_S,
+    STATUS_PERIOD_S,
+)
 
 
 def test_the_laws_sample_period_is_the_dbcs_state_cycle() -> None:
@@ -27,10 +38,10 @@ def test_the_laws_sample_period_is_the_dbcs_state_cycle() -> None:
 def test_the_transmissions_sample_period_is_the_dbcs_state_cycle() -> None:
     """hil.common.transmissions keeps its own copy (a bus-load report must come
     out without a loadable DBC); this is what keeps it the DBC's and the law's."""
-    from hil.busload.offline import SAMPLE_PERIOD_S as busload_period
+    from hil.busload.offline import SAMPLE_PERIOD_S as BUSLOAD_PERIOD_S
     from hil.common.transmissions import SAMPLE_PERIOD_S
 
-    assert SAMPLE_PERIOD_S == busload_period == STATE_PERIOD_S == et_acc.SAMPLE_S
+    assert SAMPLE_PERIOD_S == BUSLOAD_PERIOD_S == STATE_PERIOD_S == et_acc.SAMPLE_S
 
 
 def test_the_nodes_default_cycle_times_are_the_dbcs() -> None:

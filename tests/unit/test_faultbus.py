@@ -21,17 +21,25 @@ import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_buserrors import socketcan_error  # python-can's own socketcan exceptions
 
-from hil.common.framelen import frame_length
 from hil.busload.meter import BusLoadMeter
 from hil.common import buserrors as be
 from hil.common.clock import SimulatedClock
 from hil.common.codec import Codec, FrameError, TractionCommand
-from hil.common.faultbus import (REORDER_MAX_HOLD_S, FaultInjectingBus, FaultRule, FaultSpec,
-                                 FaultSpecError, IdRange, Window, parse_fault_spec)
+from hil.common.faultbus import (
+    REORDER_MAX_HOLD_S,
+    FaultInjectingBus,
+    FaultRule,
+    FaultSpec,
+    FaultSpecError,
+    IdRange,
+    Window,
+    parse_fault_spec,
+)
+from hil.common.framelen import frame_length
 from tests.linkids import HEX_D, HEX_T, ID_D, ID_HB, ID_T
 from tests.waiting import wait_until
-from test_buserrors import socketcan_error  # python-can's own socketcan exceptions
 
 STEP_S = 0.001  # the plant step the embedded runner uses [s]
 

@@ -3,14 +3,12 @@ reconstruction, the key's sources, and that the key is never shown."""
 from __future__ import annotations
 
 import os
-import stat
 
 import can
 import pytest
 
-from hil.common.codec import Codec
-from hil.common.secoc import (KEY_ENV, Mac, SecOcKey, SecOcKeyError, freshness_candidates,
-                              load_key)
+from hil.common.codec import Codec, FrameError
+from hil.common.secoc import KEY_ENV, Mac, SecOcKey, SecOcKeyError, freshness_candidates, load_key
 from tests.linkids import ID_T
 
 RFC4493_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
@@ -93,7 +91,7 @@ def test_seal_writes_freshness_and_mac_where_the_dbc_says_and_the_crc_last() -> 
     assert codec.mac_payload(ID_T, sealed.data) == bytes([0]) + bytes(sealed.data[1:4]) + bytes(4)
     flipped = bytearray(sealed.data)
     flipped[6] ^= 0x01
-    with pytest.raises(Exception):
+    with pytest.raises(FrameError, match="crc"):
         codec.decode(can.Message(arbitration_id=ID_T, is_extended_id=False, data=flipped))
 
 

@@ -18,8 +18,8 @@ from hil.sweep.bus import (
 from hil.sweep.plots import write_plots
 from hil.sweep.runner import code_version
 from hil.sweep.spec import SpecError, expand, parse_spec, point_key, with_overrides
-from tests.unit.test_sweep_plots import synthetic_points
 from tests.linkids import HEX_D, HEX_T
+from tests.unit.test_sweep_plots import synthetic_points
 
 T, D = HEX_T, HEX_D  # the command IDs the link rules name (from the DBC)
 BASE = {"scenarios": ["round"], "controllers": ["et-acc"], "duration_s": 6.0}

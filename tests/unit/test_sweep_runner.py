@@ -32,7 +32,8 @@ def test_exact_bits_are_the_bit_image_of_the_frames_the_controller_would_send():
                 for i, v in enumerate(steering)]
     for data, value in zip(frames_t, traction):
         decoded = codec.decode(can.Message(arbitration_id=ID_T, is_extended_id=False, data=data))
-        assert decoded.traction_n == codec.signal_spec("TractionCommand", "traction_n").quantise(value)
+        assert decoded.traction_n \
+            == codec.signal_spec("TractionCommand", "traction_n").quantise(value)
         assert codec.secoc_fields(ID_T, data)[1] != 0  # a MAC is there
     expected_t = sum(reference_length(ID_T, data, is_extended=False) for data in frames_t)
     expected_d = sum(reference_length(ID_D, data, is_extended=False) for data in frames_d)
@@ -42,7 +43,8 @@ def test_exact_bits_are_the_bit_image_of_the_frames_the_controller_would_send():
     # 8-byte frames: 47 + 64 bits without stuffing, 47 + 64 + 24 at worst (ISO 11898-1:
     # at most one stuff bit per 4 after the first 5 of the 98 stuffed bits)
     assert 111 * 23 <= out["command_bits"] <= 135 * 23
-    assert command_bits({"traction": traction, "steering": steering}, "worst")["command_bits"] == 135 * 23
+    assert command_bits({"traction": traction, "steering": steering},
+                        "worst")["command_bits"] == 135 * 23
     assert command_bits({"traction": traction}, "nostuff")["command_bits"] == 111 * 20
 
 
