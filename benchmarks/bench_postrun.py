@@ -22,7 +22,8 @@ each (``/proc/self/clear_refs``):
 Each step's figure is its peak RSS above the RSS before it (MiB), the
 median of ``--repeat`` measurements with their range [min-max]; the
 baseline after the imports and the process's peak RSS over all steps
-(``peak``: what the issue's "219 / 254 / 348 MB" measured) are printed too. With two ``--code`` trees
+(``peak``: what the issue's "219 / 254 / 348 MB" measured) are printed too. With two
+``--code`` trees
 (``--compare DIR``) the outputs are compared as well: metrics.json,
 busload.json and car_busload.json must be equal, value for value.
 """
@@ -106,7 +107,7 @@ def run_folder(runs: Path, duration: float, controller: str, car: str | None) ->
                "--controller", controller, "--duration", f"{duration:g}", "--no-plots",
                "--no-busload", "--out", str(folder)] + (["--car", car] if car else [])
     start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True)
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
     if done.returncode not in (0, 1) or not (folder / "run.json").is_file():
         raise SystemExit(f"{' '.join(command)}: exit {done.returncode}\n{done.stderr[-2000:]}")
     print(f"  (run folder {name}: {time.perf_counter() - start:.0f} s)", file=sys.stderr)
@@ -118,9 +119,9 @@ def measure(folder: Path, code: Path, car: str | None) -> tuple[dict, dict]:
     with tempfile.TemporaryDirectory(prefix="postrun-") as tmp:
         copy = Path(tmp) / "run"
         shutil.copytree(folder, copy)
-        done = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {str(code)!r})\n"
-                               + CHILD, str(copy), car or ""],
-                              capture_output=True, text=True, cwd=tmp)
+        prelude = f"import sys; sys.path.insert(0, {str(code)!r})\n"
+        done = subprocess.run([sys.executable, "-c", prelude + CHILD, str(copy), car or ""],
+                              capture_output=True, text=True, cwd=tmp, check=False)
         if done.returncode != 0:
             raise SystemExit(f"measurement in {code} failed:\n{done.stderr[-3000:]}")
         figures = json.loads(done.stdout.strip().splitlines()[-1])

@@ -29,19 +29,30 @@ import io
 import itertools
 import logging
 import math
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 import numpy as np
+
+from hil.common.framelen import (
+    EXTENDED_ID_MAX,
+    FRAME_LENGTH_MODES,
+    STANDARD_ID_MAX,
+    FrameLengthError,
+    frame_lengths_array,
+)
+from hil.common.transmissions import (
+    COMMANDS,
+    SAMPLE_PERIOD_S,
+    CommandTransmissions,
+    time_triggered_tst,
+)
 
 from .classes import MESSAGE_CLASSES, CachedClassifier, Classifier, id_key
 from .logfile import candump_truncation, check_candump_complete, check_candump_head, iter_log
 from .meter import BOUNDARY_EPS_S
-from hil.common.transmissions import (COMMANDS, SAMPLE_PERIOD_S, CommandTransmissions,
-                                      time_triggered_tst)
-from hil.common.framelen import (EXTENDED_ID_MAX, FRAME_LENGTH_MODES, STANDARD_ID_MAX,
-                                 FrameLengthError, frame_lengths_array)
 
 logger = logging.getLogger(__name__)
 
@@ -76,7 +87,7 @@ class FrameTable:
     @classmethod
     def from_messages(cls, messages: Iterable, source: str = "",
                       interface: str | None = None, first_index: int = 0,
-                      warn_interfaces: bool = True) -> "FrameTable":
+                      warn_interfaces: bool = True) -> FrameTable:
         """Columns from ``can.Message`` objects; raises ``FrameLengthError`` on CAN FD.
 
         ``interface``: keep only frames whose ``msg.channel`` is this name;
@@ -216,7 +227,7 @@ class Analysis:
         return float(bits.max() / (self.bitrate * window_s))
 
     def with_run(self, transmissions: CommandTransmissions | None,
-                 run_duration_s: float | None) -> "Analysis":
+                 run_duration_s: float | None) -> Analysis:
         """This analysis told what its run sent (a run folder's triggers.csv) and
         how long it ran (run.json ``duration_s``)."""
         self.transmissions = transmissions
@@ -745,15 +756,15 @@ def iter_frame_blocks(path: str | Path, interface: str | None = None
                 if cut == 0:  # a line longer than a block
                     carry = text
                     continue
-            block, carry = text[:cut], text[cut:]
-            if block:
-                fast = _read_candump_vectorised(block, str(path))
+            chunk, carry = text[:cut], text[cut:]
+            if chunk:
+                fast = _read_candump_vectorised(chunk, str(path))
                 if fast is not None and (interface is None or fast.interfaces == (interface,)) \
-                        and b"\r" not in block:
+                        and b"\r" not in chunk:
                     yield fast
-                    lineno += block.count(b"\n")  # the block ends with its last newline
+                    lineno += chunk.count(b"\n")  # the block ends with its last newline
                 else:  # lines numbered as a text file's (universal newlines)
-                    lines = list(io.TextIOWrapper(io.BytesIO(block), encoding="ascii",
+                    lines = list(io.TextIOWrapper(io.BytesIO(chunk), encoding="ascii",
                                                   errors="replace"))
                     yield _parse_candump_lines(lines, path, interface, lineno,
                                                warn_interfaces=False)
@@ -800,7 +811,7 @@ class _Windows:
 
         def summed(parts: list[np.ndarray]) -> np.ndarray:
             values = np.concatenate(parts)
-            out = np.zeros((occupied.size,) + values.shape[1:], dtype=np.int64)
+            out = np.zeros((occupied.size, *values.shape[1:]), dtype=np.int64)
             np.add.at(out, rel, values)
             return out
 
@@ -916,7 +927,7 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
     if len(interfaces) > 1:
         warn_several_interfaces(source, tuple(sorted(str(c) for c in interfaces)))
     if duration_s is None:
-        duration = (last - first) if n else 0.0
+        duration = (last - first) if first is not None and last is not None else 0.0
         duration_source = "timestamps"
     else:
         duration = float(duration_s)
@@ -929,7 +940,8 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
         arb, ext = code & 0xFFFFFFFF, bool(code >> 32)
         by_id[id_key(arb, ext)] = {"frames": id_frames[code], "bits": id_bits[code],
                                    "load": None, "class": MESSAGE_CLASSES[id_class[code]]}
-    window_series, jumps = _listed_windows(series, windows, origin if n else 0.0, n)
+    window_series, jumps = _listed_windows(series, windows,
+                                           origin if n and origin is not None else 0.0, n)
     analysis = Analysis(bitrate=bitrate, mode=mode, duration_s=duration,
                         duration_source=duration_source, first_s=first, last_s=last, frames=n,
                         bits=total_bits, error_frames=error_frames, by_id=by_id, by_class={},
@@ -999,8 +1011,9 @@ def _listed_windows(series: dict[float, _Windows], windows: tuple[float, ...], o
         place = np.searchsorted(listed, occupied)
         count = listed.size
 
-        def spread(values: np.ndarray) -> np.ndarray:
-            full = np.zeros((count,) + values.shape[1:], dtype=np.int64)
+        def spread(values: np.ndarray, count: int = count,
+                   place: np.ndarray = place) -> np.ndarray:
+            full = np.zeros((count, *values.shape[1:]), dtype=np.int64)
             full[place] = values
             return full
 
@@ -1024,9 +1037,11 @@ def _concatenate_tables(tables: list[FrameTable], source: str) -> FrameTable:
         return FrameTable(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool),
                           np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64),
                           np.zeros((0, 8), dtype=np.uint8), source=source)
-    return FrameTable(*(np.concatenate([getattr(t, name) for t in tables]) for name in (
-        "timestamp", "arbitration_id", "is_extended", "is_remote", "dlc", "data")),
-        source=source)
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([getattr(t, name) for t in tables])
+
+    return FrameTable(joined("timestamp"), joined("arbitration_id"), joined("is_extended"),
+                      joined("is_remote"), joined("dlc"), joined("data"), source=source)
 
 
 def _codec_for_authentication() -> Any:

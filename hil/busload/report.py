@@ -18,18 +18,26 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from .classes import MESSAGE_CLASSES, other
-from .offline import (PAPER_TIME_TRIGGERED_TST, PAPER_TST, SAMPLE_PERIOD_S, Analysis,
-                      analyse, analyse_streamed, compare, load_frames)
 from hil.common.decimate import m4, save_figure
 from hil.common.errors import InputError
 from hil.common.transmissions import plot_inter_event as plot_transmissions
 from hil.common.transmissions import read_transmissions
+
+from .classes import MESSAGE_CLASSES, other
+from .offline import (
+    PAPER_TIME_TRIGGERED_TST,
+    PAPER_TST,
+    SAMPLE_PERIOD_S,
+    Analysis,
+    analyse_streamed,
+    compare,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -586,6 +594,7 @@ def _load_compared_run(run_dir: Path, bitrate: float, mode: str,
                        duration_s: float | None) -> dict[str, Any]:
     """One run folder: run.json, metrics.json and the analysis of its bus log."""
     from hil.common.framelen import FrameLengthError
+
     from .logfile import LogFileError
 
     info = _run_info(run_dir)

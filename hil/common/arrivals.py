@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 #: a receive time within this of an instant is at that instant [s]: far below a
 #: clock's resolution, far above the rounding of k · 10 ms on a float grid

@@ -225,7 +225,7 @@ class PeriodicTask:
         self._start, self._k = now, 0
 
 
-def run_periodic(step: Callable[[float], None], clock: Any, period_s: float,
+def run_periodic(step: Callable[..., None], clock: Any, period_s: float,
                  should_stop: Callable[[], bool], duration_s: float | None = None,
                  tuning: LoopTuning | None = None, max_catch_up_s: float | None = 0.1,
                  on_ready: Callable[[], None] | None = None,

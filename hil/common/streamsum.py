@@ -19,7 +19,7 @@ values of a selection): the values go to a temporary file and are summed by a
 from __future__ import annotations
 
 import tempfile
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -82,7 +82,7 @@ class PairwiseSum:
         while self._next is not None:
             # the blocks the buffer completes, then the additions between them
             starts, lengths = [], []
-            op = self._next
+            op: int | None = self._next
             pending: list[int] = []
             position = offset
             while op is not None and (op == 0 or position + op <= buffer.size):

@@ -26,16 +26,18 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from hil.common.decimate import save_figure
 from hil.common.runfolder import CAR_COMMANDS, CAR_SUMMARY, RUN_INFO
-from hil.simulation.metrics import (DIVERGENCE_BOUND_M, divergence_verdict, path_frame_errors,
-                                    tracking_errors)
+from hil.simulation.metrics import (
+    DIVERGENCE_BOUND_M,
+)
 
 logger = logging.getLogger(__name__)
 

@@ -6,14 +6,22 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from hil.common.codec import STATE_PERIOD_S
-from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RETIMED_REFERENCE,
-                                  RUN_INFO, TRUTH, write_json)
+from hil.common.runfolder import (
+    CAR_SUMMARY,
+    CONTROLLER_SUMMARY,
+    METRICS,
+    RETIMED_REFERENCE,
+    RUN_INFO,
+    TRUTH,
+    write_json,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -141,7 +149,9 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
         retimed, retimed_name = None, None
     scan = scan_run(run_dir, retimed, controller_summary.get("law_compute_s"), figures=plots)
     if scan.rows >= 2:
-        outcome = scan.indices.finish(scan.last_weight)
+        indices = scan.indices
+        assert indices is not None, "scanned for the indices"
+        outcome = indices.finish(scan.last_weight)
         try:
             metrics = outcome["check"]()
         except ValueError as exc:  # e.g. a run that faulted before t = 5 s
@@ -149,12 +159,12 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
         verdict = {**outcome["verdict"],
                    "reference": "scenario" if retimed is None else "retimed", "kind": "path"}
         if chain and "error" not in metrics:
-            errors = scan.indices.estimator_errors()
+            errors = indices.estimator_errors()
             engaged = errors.pop("car_engaged_fraction")
             metrics.update(errors)
             metrics["car_engaged_fraction"] = engaged
             # what the car applied (after its port's limits), next to what was commanded
-            applied = scan.indices.applied_metrics()
+            applied = indices.applied_metrics()
             metrics["mci_t_applied_n"] = applied["mci_t_n"]
             metrics["mci_delta_applied_rad"] = applied["mci_delta_rad"]
             car = run_dir / CAR_SUMMARY
@@ -177,8 +187,10 @@ def finalize_run(run_dir: Path, run_info: dict[str, Any], plots: bool = True,
 
         try:
             from hil.simulation.plots import plot_all
-            plot_all([figure_result(scan, run_info.get("scenario", ""),
-                                    run_info.get("controller", ""))], run_dir)
+            # a FigureData carries what plot_all reads of a SimulationResult
+            figures: list[Any] = [figure_result(scan, run_info.get("scenario", ""),
+                                                run_info.get("controller", ""))]
+            plot_all(figures, run_dir)
         except Exception:  # noqa: BLE001 - plots must not lose the run folder
             logger.exception("plots failed (the rest of the run folder is written)")
         if chain:

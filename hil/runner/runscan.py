@@ -35,18 +35,31 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
-from hil.common.runfolder import (CAR_COMMANDS, CONTROLLER_SUMMARY, REFERENCE_COLUMNS, SAMPLES,
-                                  TRUTH, count_lines, iter_csv_chunks, iter_reference_rows,
-                                  load_reference_table)
+from hil.common.runfolder import (
+    CAR_COMMANDS,
+    CONTROLLER_SUMMARY,
+    REFERENCE_COLUMNS,
+    SAMPLES,
+    TRUTH,
+    count_lines,
+    iter_csv_chunks,
+    iter_reference_rows,
+    load_reference_table,
+)
 from hil.simulation.metrics import path_frame_errors, tracking_errors, wrap_angle
-from hil.simulation.streamed import (RowCountChanged, StreamedIndices, TangentFill,
-                                     first_defined_tangent)
+from hil.simulation.streamed import (
+    RowCountChanged,
+    StreamedIndices,
+    TangentFill,
+    first_defined_tangent,
+)
 
 STATE_NAMES = ("x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps")
 REFERENCE_NAMES = ("x_d_m", "y_d_m", "vx_d_mps", "vy_d_mps", "ax_d_mps2", "ay_d_mps2")
@@ -143,6 +156,7 @@ class PathDecimator:
 
     def _key(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         c = self._c
+        assert c is not None, "add() sets the cell size with the first samples"
         ix = np.floor((x - self._origin[0]) / c).astype(np.int64)
         iy = np.floor((y - self._origin[1]) / c).astype(np.int64)
         return (ix + (1 << 30)) * (1 << 31) + (iy + (1 << 30))
@@ -163,9 +177,12 @@ class PathDecimator:
             self._box = [min(old[0], box[0]), max(old[1], box[1]),
                          min(old[2], box[2]), max(old[3], box[3])]
         extent = max(self._box[1] - self._box[0], self._box[3] - self._box[2])
-        if extent > 2 * self.cells * self._c:
-            while extent > self.cells * self._c:
-                self._c *= 2.0
+        c = self._c
+        assert c is not None, "set with the first samples"
+        if extent > 2 * self.cells * c:
+            while extent > self.cells * c:
+                c *= 2.0
+            self._c = c
             self._recount()
         keys = self._key(x, y)
         previous = np.concatenate(([self._cell if self._cell is not None else -1], keys[:-1]))
@@ -186,6 +203,7 @@ class PathDecimator:
                 else:
                     drawn.add(step)
                     if not pen:
+                        assert last is not None, "a current cell has its last sample"
                         vertices.append(last)
                         pen = True
                     vertices.append(point)
@@ -210,7 +228,7 @@ class PathDecimator:
     def path(self) -> tuple[np.ndarray, np.ndarray]:
         """(x, y), NaN where the pen is lifted; the line ends at the last sample."""
         points = list(self._vertices)
-        if self._pen and points and points[-1] != self._last:
+        if self._pen and points and self._last is not None and points[-1] != self._last:
             points.append(self._last)
         data = np.array(points, dtype=float).reshape(-1, 2)
         return data[:, 0], data[:, 1]
@@ -231,7 +249,7 @@ class ReferenceStream:
     def __init__(self, source: Any) -> None:
         self.callable = callable(source) and not isinstance(source, (str, Path))
         self.path: Path | None = None
-        self.table: dict[str, np.ndarray] | None = None
+        self.table: dict[str, Any] | None = None  # "t": times, "columns": (x, y, vx, ...)
         if self.callable:
             self.source = source
         elif isinstance(source, (str, Path)):
@@ -282,6 +300,7 @@ class ReferenceStream:
         """The file's rows from the last at or before min(t) to the first at or
         after max(t) (or its ends)."""
         if self._rows is None:
+            assert self.path is not None, "a file reference has its path"
             self._rows = iter_reference_rows(self.path)
         t_min, t_max = float(np.min(t)), float(np.max(t))
         if t_min < self._last_t_min:
@@ -328,6 +347,7 @@ class RunScan:
     chain: bool = False
     retimed: bool = False
     last_weight: float = 0.0
+    internals: tuple[str, ...] = ()  # the internal.* columns the figures draw
 
 
 def _chunks(run_dir: Path, rows: int, chain: bool) -> Iterator[tuple[list[str], np.ndarray,
@@ -409,8 +429,10 @@ def _scan(run_dir: Path, rows: int, retimed: Any, law_compute_s: float | None,
         ref = np.column_stack([col[name] for name in REFERENCE_NAMES])
         le, pe = tracking_errors(state[:, 0], state[:, 1], state[:, 2], ref[:, 0], ref[:, 1])
         theta = fill(ref[:, 2], ref[:, 3], ref[:, 4], ref[:, 5])
+        x_d, y_d, vx_d, vy_d, ax_d, ay_d = ref.T
         along, cross, heading = path_frame_errors(state[:, 0], state[:, 1], state[:, 2],
-                                                  *ref.T, theta_rad=theta)
+                                                  x_d, y_d, vx_d, vy_d, ax_d, ay_d,
+                                                  theta_rad=theta)
         r_errors = None
         r_ref = None
         reference_finite = True
@@ -419,8 +441,10 @@ def _scan(run_dir: Path, rows: int, retimed: Any, law_compute_s: float | None,
             r_le, r_pe = tracking_errors(state[:, 0], state[:, 1], state[:, 2], r_ref[:, 0],
                                          r_ref[:, 1])
             r_theta = r_fill(*r_ref.T[2:6])
+            rx_d, ry_d, rvx_d, rvy_d, rax_d, ray_d = r_ref.T
             r_along, r_cross, r_heading = path_frame_errors(state[:, 0], state[:, 1],
-                                                            state[:, 2], *r_ref.T,
+                                                            state[:, 2], rx_d, ry_d, rvx_d,
+                                                            rvy_d, rax_d, ray_d,
                                                             theta_rad=r_theta)
             r_errors = (r_le, r_pe, r_along, r_cross, r_heading)
         # left-rectangle weights: to the next sample; the run's last: the interval before
@@ -663,6 +687,8 @@ class FigureData:
 
 def figure_result(scan: RunScan, scenario: str, controller: str) -> FigureData:
     """The run's figures' data (:class:`FigureData`) from its scan."""
+    if scan.start is None or scan.end_s is None:
+        raise ValueError("a run without samples has no figures")
     return FigureData(scenario, controller, scan.lines, scan.samples, scan.paths, scan.zoom,
                       scan.triggers, scan.start, scan.end_s)
 

@@ -13,23 +13,28 @@ and α̇_u, α̇_r by central differences of the controller's α_u, α_r interna
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from typing import TYPE_CHECKING, Any
 
-from plant_emulator.model import VehicleParams, lumped_dynamics  # noqa: E402
-from hil.common.decimate import save_figure  # noqa: E402
-from hil.simulation.simulator import SimulationResult  # noqa: E402
-from hil.common.transmissions import plot_inter_event as plot_transmissions  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+
+from hil.common.decimate import save_figure
+from hil.common.transmissions import plot_inter_event as plot_transmissions
+from plant_emulator.model import VehicleParams, lumped_dynamics
+
+if TYPE_CHECKING:
+    from hil.simulation.simulator import SimulationResult
 
 log = logging.getLogger(__name__)
 
-COLOURS = {"et-acc": "tab:red", "et-dac": "tab:blue", "rdc": "tab:green", "et-acc-smooth": "tab:purple"}
+COLOURS = {"et-acc": "tab:red", "et-dac": "tab:blue", "rdc": "tab:green",
+           "et-acc-smooth": "tab:purple"}
 DPI = 110
 
 
@@ -235,20 +240,24 @@ def plot_nn_approximation(results: Sequence[SimulationResult], path: Path,
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.6), sharex=True)
     truth_drawn = False
     quantile_data: list[list[np.ndarray]] = [[], []]
-    for i, res in enumerate(nn_results):
+    for _i, res in enumerate(nn_results):
         c = _colour(res, results.index(res))
         lines = getattr(res, "lines", None)
         if lines is not None:  # a run's kept samples: f computed at every sample
             truth = (lines["true_fu"], lines["true_fr"]) if "true_fu" in lines else None
-            truth_sample = ((res.representative["true_fu"], res.representative["true_fr"])
+            kept: Any = res  # a run's FigureData: its evenly spaced samples
+            truth_sample = ((kept.representative["true_fu"], kept.representative["true_fr"])
                             if truth is not None else None)
         else:
             values = true_lumped_functions(res, params)
             truth = None if values is None else ((res.t_s, values[0]), (res.t_s, values[1]))
             truth_sample = values
         if truth is not None and not truth_drawn:
-            axes[0].plot(*truth[0], color="k", lw=1.6, alpha=0.6, label=f"true $f_u$ ({_label(res)} run)")
-            axes[1].plot(*truth[1], color="k", lw=1.6, alpha=0.6, label=f"true $f_r$ ({_label(res)} run)")
+            axes[0].plot(*truth[0], color="k", lw=1.6, alpha=0.6,
+                         label=f"true $f_u$ ({_label(res)} run)")
+            axes[1].plot(*truth[1], color="k", lw=1.6, alpha=0.6,
+                         label=f"true $f_r$ ({_label(res)} run)")
+            assert truth_sample is not None, "with the truth: its samples"
             quantile_data[0].append(np.asarray(truth_sample[0], dtype=float))
             quantile_data[1].append(np.asarray(truth_sample[1], dtype=float))
             truth_drawn = True

@@ -26,15 +26,25 @@ The checks raise the whole-array functions' ValueErrors, in their order, when
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 
 from hil.common.streamsum import ChunkBuffer, PairwiseSum, SpilledSum
-from hil.simulation.metrics import (CHATTER_FROM_S, CHATTER_WINDOW_S, DIVERGENCE_BOUND_M,
-                                    DIVERGENCE_FROM_S, DIVERGENCE_HOLD_S, MAX_STEP_FROM_S,
-                                    RETIMED_KEYS, _AT_REST_MPS, _NO_ACCEL_MPS2, _range_reduce,
-                                    wrap_angle)
+from hil.simulation.metrics import (
+    _AT_REST_MPS,
+    _NO_ACCEL_MPS2,
+    CHATTER_FROM_S,
+    CHATTER_WINDOW_S,
+    DIVERGENCE_BOUND_M,
+    DIVERGENCE_FROM_S,
+    DIVERGENCE_HOLD_S,
+    MAX_STEP_FROM_S,
+    RETIMED_KEYS,
+    _range_reduce,
+    wrap_angle,
+)
 
 #: distinct sample intervals counted exactly for the median; more: radix selection
 MEDIAN_VALUES = 1 << 16
@@ -109,6 +119,7 @@ class _WindowSums:
             self.overflow = True
             return
         self.span.add(w)
+        assert self.sums is not None, "start() made them with the span"
         for name in self.names:
             self.sums[name].add(terms[name] * w)
 
@@ -116,6 +127,7 @@ class _WindowSums:
         return self.span is not None and not self.overflow and self.span.fed == self.span.n
 
     def means(self) -> dict[str, float]:
+        assert self.span is not None and self.sums is not None, "start() first"
         span = float(self.span.result())
         return {name: float(self.sums[name].result() / span) for name in self.names}
 
@@ -136,10 +148,10 @@ class StreamedIndices:
         self.ct_s = ct_s
         self.count = 0  # samples fed
         self.k0: int | None = None  # the first sample at or after start_s
-        self.finite = {name: True for name in (
+        self.finite = dict.fromkeys((
             "t_s", "distance_error_m", "heading_error_rad", "traction_n", "steering_rad",
-            "along", "cross", "heading", "r_along", "r_cross", "r_heading",
-            "a_traction_n", "a_steering_rad", "reference")}
+            "along", "cross", "heading", "r_along", "r_cross", "r_heading", "a_traction_n",
+            "a_steering_rad", "reference"), True)
         self.increasing = True
         self._last_t: float | None = None
         self._last_t_value: Any = None  # t[-1] as numpy gives it (the error message)
@@ -238,6 +250,7 @@ class StreamedIndices:
                 if finite[name] and not np.all(np.isfinite(values)):
                     finite[name] = False
             r_heading = wrap_angle(r_heading)
+            assert self._retimed_sums is not None, "a re-timed reference: its sums"
             self._retimed_sums.add(ww, {
                 "mte_le": le_window(r_le, window), "mte_psi": np.abs(r_pe[window]),
                 "cross_abs": np.abs(r_cross)[window], "along_abs": np.abs(r_along)[window],
@@ -249,6 +262,7 @@ class StreamedIndices:
             for name, values in (("a_traction_n", a_t), ("a_steering_rad", a_d)):
                 if finite[name] and not np.all(np.isfinite(values)):
                     finite[name] = False
+            assert self._applied_sums is not None, "applied commands: their sums"
             self._applied_sums.add(ww, {"mci_t": np.abs(a_t[window]),
                                         "mci_delta": np.abs(a_d[window])})
         # the largest δ step from MAX_STEP_FROM_S, the (t, δ) for the chatter windows
@@ -296,7 +310,7 @@ class StreamedIndices:
                 [self._div_stretch_t is not None], flags))) != 0).tolist():
             if flags[k]:  # a stretch starts at sample k
                 self._div_stretch_t = float(t[k])
-            else:  # it ended before sample k: covered until t_k
+            elif self._div_stretch_t is not None:  # ended before sample k: covered until t_k
                 if float(t[k]) - self._div_stretch_t >= DIVERGENCE_HOLD_S - 1e-9:
                     self._div_at = self._div_stretch_t
                     return
@@ -322,7 +336,8 @@ class StreamedIndices:
             else None
         verdict["above_bound_s"] = float(self._div_above.result())
         at = self._div_at
-        if at is None and self._div_stretch_t is not None:  # a stretch reaching the end
+        if at is None and self._div_stretch_t is not None and self._last_t is not None:
+            # a stretch reaching the end
             covered_until = self._last_t + last_weight
             if covered_until - self._div_stretch_t >= DIVERGENCE_HOLD_S - 1e-9:
                 at = self._div_stretch_t
@@ -381,6 +396,7 @@ class StreamedIndices:
         for name, label in (("a_traction_n", "traction_n"), ("a_steering_rad", "steering_rad")):
             if not self.finite[name]:
                 raise ValueError(f"compute_metrics: {label} contains NaN or infinite values")
+        assert self._applied_sums is not None, "only with applied commands"
         means = self._applied_sums.means()
         return {"mci_t_n": means["mci_t"], "mci_delta_rad": means["mci_delta"]}
 

@@ -47,15 +47,17 @@ import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
-
-import can
+from typing import TYPE_CHECKING, Any
 
 from hil.common.arrivals import ArrivalQueue
-from hil.common.codec import Codec
 from hil.common.e2e import COUNTER_MODULO
 from hil.common.port import BusPort
 from hil.link.vehicle_end import VehicleEnd, VehicleEndConfig
+
+if TYPE_CHECKING:
+    import can
+
+    from hil.common.codec import Codec
 
 logger = logging.getLogger(__name__)
 

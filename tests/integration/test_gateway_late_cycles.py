@@ -25,16 +25,16 @@ import pytest
 
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
 
-from hil.common.clock import SimulatedClock  # noqa: E402
-from hil.common.codec import Codec  # noqa: E402
-from hil.common.nodeloop import run_periodic  # noqa: E402
-from hil.common.rttuning import LoopTuning  # noqa: E402
-from hil.common.validity import ValidityConfig  # noqa: E402
-from hil.link.controller_end import StateAssembler  # noqa: E402
-from hil.link.safety import Plausibility  # noqa: E402
-from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode  # noqa: E402
-from hil.vehicle.cars import get_profile  # noqa: E402
-from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side, run_realtime  # noqa: E402
+from hil.common.clock import SimulatedClock
+from hil.common.codec import Codec
+from hil.common.nodeloop import run_periodic
+from hil.common.rttuning import LoopTuning
+from hil.common.validity import ValidityConfig
+from hil.link.controller_end import StateAssembler
+from hil.link.safety import Plausibility
+from hil.vehicle.car_emulator import CarEmulator, CarEmulatorNode
+from hil.vehicle.cars import get_profile
+from hil.vehicle.gateway import GatewayConfig, GatewayNode, open_car_side, run_realtime
 
 CAR = "TESLA_MODEL_3"
 SCENARIO = "round-smooth"
@@ -285,9 +285,9 @@ def test_a_gateway_far_behind_skips_the_counters_of_the_instants_it_never_ran(re
     assert report["resyncs"] == 1
     skipped = replay.gateway.skipped_instants
     instants = [s[0] for s in replay.samples]
-    gap = next(b - a for a, b in zip(instants, instants[1:]) if b - a > 1.5 * PERIOD_S)
+    gap = next(b - a for a, b in itertools.pairwise(instants) if b - a > 1.5 * PERIOD_S)
     assert skipped == round(gap / PERIOD_S) - 1 >= 15
-    after = next(i for i, (a, b) in enumerate(zip(instants, instants[1:]))
+    after = next(i for i, (a, b) in enumerate(itertools.pairwise(instants))
                  if b - a > 1.5 * PERIOD_S) + 1  # the first sample after the gap
     counters = [s[1] for s in replay.samples]
     # more than a 4-bit counter can say: a step of half its range, past the E2E window
@@ -311,7 +311,7 @@ def test_instants_without_a_valid_estimate_are_lost_samples_to_the_controller(re
     replay = Replay(recording, drop=lambda at, key: key != "link" and 2.0 <= at < 2.2)
     replay.run()
     instants = [s[0] for s in replay.samples]
-    after = next(i for i, (a, b) in enumerate(zip(instants, instants[1:]))
+    after = next(i for i, (a, b) in enumerate(itertools.pairwise(instants))
                  if b - a > 1.5 * PERIOD_S) + 1
     lost = round((instants[after] - instants[after - 1]) / PERIOD_S) - 1
     withheld = replay.gateway.withheld_samples

@@ -19,10 +19,24 @@ import pytest
 import hil.runner.runscan as runscan
 import hil.simulation.streamed as streamed
 from hil.cli import main
-from hil.common.runfolder import (CAR_SUMMARY, CONTROLLER_SUMMARY, METRICS, RUN_INFO, TRUTH,
-                                  load_reference_table, load_samples, write_json)
-from hil.runner.finalize import (STATE_NAMES, estimator_errors, finalize_run,
-                                 result_from_samples, retimed_reference_of, time_run)
+from hil.common.runfolder import (
+    CAR_SUMMARY,
+    CONTROLLER_SUMMARY,
+    METRICS,
+    RUN_INFO,
+    TRUTH,
+    load_reference_table,
+    load_samples,
+    write_json,
+)
+from hil.runner.finalize import (
+    STATE_NAMES,
+    estimator_errors,
+    finalize_run,
+    result_from_samples,
+    retimed_reference_of,
+    time_run,
+)
 
 
 @pytest.fixture(scope="module")

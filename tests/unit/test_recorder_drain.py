@@ -20,6 +20,7 @@ def test_stop_right_after_a_burst_logs_every_frame(tmp_path):
             tx.send(can.Message(arbitration_id=0x101, is_extended_id=False,
                                 data=k.to_bytes(2, "little")))
         recorder.stop()  # at once: most of the burst is still queued on rx
-        logged = [int.from_bytes(m.data, "little") for m in can.LogReader(str(tmp_path / "bus.log"))]
+        logged = [int.from_bytes(m.data, "little")
+                  for m in can.LogReader(str(tmp_path / "bus.log"))]
     assert logged == list(range(2000))
     assert recorder.summary()["frames"] == 2000
