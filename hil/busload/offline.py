@@ -399,28 +399,14 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
         if n:
             index = np.floor((ts - origin + BOUNDARY_EPS_S) / w).astype(np.int64)
             occupied, rel = np.unique(index, return_inverse=True)
-            gaps = np.diff(occupied) - 1
-            # the shortest silences first, within a budget proportional to the frames
-            candidates = np.nonzero((gaps > 0) & (gaps <= MAX_GAP_WINDOWS))[0]
-            order = candidates[np.argsort(gaps[candidates], kind="stable")]
-            within = np.cumsum(gaps[order]) <= MAX_FILLED_PER_FRAME * n + MAX_GAP_WINDOWS
-            fill = np.sort(order[within])
-            unfilled = np.ones(gaps.size, dtype=bool)
-            unfilled[fill] = False
-            unfilled &= gaps > 0
-            if fill.size:
-                listed = np.union1d(occupied, np.concatenate(
-                    [np.arange(occupied[i] + 1, occupied[i + 1]) for i in fill.tolist()]))
+            assert origin is not None  # n frames: first is the earliest of their stamps
+            listed, unlisted = _fill_silences(occupied, n, origin, w)
+            if listed.size != occupied.size:
                 rel = np.searchsorted(listed, index)
-            else:
-                listed = occupied
             count = int(listed.size)
             starts = origin + listed * w
             if w == windows[0]:
-                for i in np.nonzero(unfilled)[0].tolist():
-                    jumps.append({"from_s": float(origin + (occupied[i] + 1) * w),
-                                  "to_s": float(origin + occupied[i + 1] * w),
-                                  "windows_not_listed": int(gaps[i])})
+                jumps += unlisted
         else:
             rel = np.zeros(0, dtype=np.int64)
             count = 0
@@ -977,6 +963,30 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
     return analysis
 
 
+def _fill_silences(occupied: np.ndarray, n: int, origin: float, w: float
+                   ) -> tuple[np.ndarray, list[dict[str, float]]]:
+    """The windows listed: those with frames (``occupied``, sorted window
+    numbers) and the silences between them up to MAX_GAP_WINDOWS in a row, the
+    shortest first, within a budget proportional to the ``n`` frames; and each
+    silence left out, as a timestamp jump (from, to, windows not listed)."""
+    gaps = np.diff(occupied) - 1
+    candidates = np.nonzero((gaps > 0) & (gaps <= MAX_GAP_WINDOWS))[0]
+    order = candidates[np.argsort(gaps[candidates], kind="stable")]
+    within = np.cumsum(gaps[order]) <= MAX_FILLED_PER_FRAME * n + MAX_GAP_WINDOWS
+    fill = np.sort(order[within])
+    unfilled = np.ones(gaps.size, dtype=bool)
+    unfilled[fill] = False
+    unfilled &= gaps > 0
+    listed = occupied
+    if fill.size:
+        listed = np.union1d(occupied, np.concatenate(
+            [np.arange(occupied[i] + 1, occupied[i + 1]) for i in fill.tolist()]))
+    jumps = [{"from_s": float(origin + (occupied[i] + 1) * w),
+              "to_s": float(origin + occupied[i + 1] * w),
+              "windows_not_listed": int(gaps[i])} for i in np.nonzero(unfilled)[0].tolist()]
+    return listed, jumps
+
+
 def _listed_windows(series: dict[float, _Windows], windows: tuple[float, ...], origin: float,
                     n: int) -> tuple[dict[float, WindowSeries], list[dict[str, float]]]:
     """The windows :func:`analyse` lists (those with frames and the silences
@@ -986,24 +996,9 @@ def _listed_windows(series: dict[float, _Windows], windows: tuple[float, ...], o
     for w in windows:
         occupied, frames, bits, cell_frames, cell_bits = series[float(w)].totals()
         if n:
-            gaps = np.diff(occupied) - 1
-            candidates = np.nonzero((gaps > 0) & (gaps <= MAX_GAP_WINDOWS))[0]
-            order = candidates[np.argsort(gaps[candidates], kind="stable")]
-            within = np.cumsum(gaps[order]) <= MAX_FILLED_PER_FRAME * n + MAX_GAP_WINDOWS
-            fill = np.sort(order[within])
-            unfilled = np.ones(gaps.size, dtype=bool)
-            unfilled[fill] = False
-            unfilled &= gaps > 0
-            if fill.size:
-                listed = np.union1d(occupied, np.concatenate(
-                    [np.arange(occupied[i] + 1, occupied[i + 1]) for i in fill.tolist()]))
-            else:
-                listed = occupied
+            listed, unlisted = _fill_silences(occupied, n, origin, w)
             if w == windows[0]:
-                for i in np.nonzero(unfilled)[0].tolist():
-                    jumps.append({"from_s": float(origin + (occupied[i] + 1) * w),
-                                  "to_s": float(origin + occupied[i + 1] * w),
-                                  "windows_not_listed": int(gaps[i])})
+                jumps += unlisted
             starts = origin + listed * w
         else:
             listed = np.zeros(0, dtype=np.int64)

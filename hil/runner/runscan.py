@@ -53,7 +53,12 @@ from hil.common.runfolder import (
     iter_reference_rows,
     load_reference_table,
 )
-from hil.simulation.metrics import path_frame_errors, tracking_errors, wrap_angle
+from hil.simulation.metrics import (
+    path_frame_errors,
+    reference_table_columns,
+    tracking_errors,
+    wrap_angle,
+)
 from hil.simulation.streamed import (
     RowCountChanged,
     StreamedIndices,
@@ -267,21 +272,8 @@ class ReferenceStream:
         self._last_t_min = -math.inf
 
     def _set_table(self, reference: Any) -> None:
-        table_t = np.asarray(reference["t_s"], dtype=float)
-        if table_t.ndim != 1 or table_t.size < 2 or np.any(np.diff(table_t) <= 0.0):
-            raise ValueError("a reference table needs at least 2 rows with strictly "
-                             "increasing t_s")
-        x = np.asarray(reference["x_m"], dtype=float)
-        y = np.asarray(reference["y_m"], dtype=float)
-        vx = np.asarray(reference["vx_mps"], dtype=float) if "vx_mps" in reference \
-            else np.gradient(x, table_t)
-        vy = np.asarray(reference["vy_mps"], dtype=float) if "vy_mps" in reference \
-            else np.gradient(y, table_t)
-        ax = np.asarray(reference["ax_mps2"], dtype=float) if "ax_mps2" in reference \
-            else np.gradient(vx, table_t)
-        ay = np.asarray(reference["ay_mps2"], dtype=float) if "ay_mps2" in reference \
-            else np.gradient(vy, table_t)
-        self.table = {"t": table_t, "columns": (x, y, vx, vy, ax, ay)}
+        table_t, columns = reference_table_columns(reference)
+        self.table = {"t": table_t, "columns": columns}
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, bool]:
         """((m, 6) x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d at ``t``, all finite)."""

@@ -46,6 +46,7 @@ the first instant t ≥ 5 s at which the distance error L_e passes
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -316,18 +317,9 @@ def path_metrics(t_s, along_m, cross_m, heading_rad, start_s: float = 5.0
     }
 
 
-def reference_samples(t_s, reference) -> np.ndarray:
-    """(n, 6) x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d at ``t_s`` from ``reference``: a
-    callable t -> Reference (any 6-sequence), or a table (mapping of arrays)
-    with ``t_s``, ``x_m``, ``y_m`` and optionally ``vx_mps``, ``vy_mps``,
-    ``ax_mps2``, ``ay_mps2`` (a re-timed reference as a run folder keeps it):
-    linear interpolation at ``t_s``, the end values held outside the table's
-    times; velocities missing from the table are the central differences of
-    x, y (np.gradient), accelerations those of the velocities."""
-    t = np.asarray(t_s, dtype=float)
-    if callable(reference):
-        out = np.array([tuple(reference(float(tk)))[:6] for tk in t], dtype=float)
-        return out.reshape(t.size, 6)
+def reference_table_columns(reference: Any) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """A reference table's times and its x, y, ẋ, ẏ, ẍ, ÿ columns (the
+    missing derivatives as central differences, :func:`reference_samples`)."""
     table_t = np.asarray(reference["t_s"], dtype=float)
     if table_t.ndim != 1 or table_t.size < 2 or np.any(np.diff(table_t) <= 0.0):
         raise ValueError("a reference table needs at least 2 rows with strictly increasing t_s")
@@ -341,7 +333,23 @@ def reference_samples(t_s, reference) -> np.ndarray:
         else np.gradient(vx, table_t)
     ay = np.asarray(reference["ay_mps2"], dtype=float) if "ay_mps2" in reference \
         else np.gradient(vy, table_t)
-    columns = [np.interp(t, table_t, c) for c in (x, y, vx, vy, ax, ay)]
+    return table_t, (x, y, vx, vy, ax, ay)
+
+
+def reference_samples(t_s, reference) -> np.ndarray:
+    """(n, 6) x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d at ``t_s`` from ``reference``: a
+    callable t -> Reference (any 6-sequence), or a table (mapping of arrays)
+    with ``t_s``, ``x_m``, ``y_m`` and optionally ``vx_mps``, ``vy_mps``,
+    ``ax_mps2``, ``ay_mps2`` (a re-timed reference as a run folder keeps it):
+    linear interpolation at ``t_s``, the end values held outside the table's
+    times; velocities missing from the table are the central differences of
+    x, y (np.gradient), accelerations those of the velocities."""
+    t = np.asarray(t_s, dtype=float)
+    if callable(reference):
+        out = np.array([tuple(reference(float(tk)))[:6] for tk in t], dtype=float)
+        return out.reshape(t.size, 6)
+    table_t, table_columns = reference_table_columns(reference)
+    columns = [np.interp(t, table_t, c) for c in table_columns]
     out = np.column_stack(columns)
     if not np.all(np.isfinite(out)):
         raise ValueError("a reference table contains NaN or infinite values")
