@@ -361,15 +361,7 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
     ts = table.timestamp
     first = float(ts.min()) if n else None
     last = float(ts.max()) if n else None
-    if duration_s is None:
-        duration = (last - first) if first is not None and last is not None else 0.0
-        source = "timestamps"
-    else:
-        duration = float(duration_s)
-        source = "explicit"
-    if duration <= 0:
-        logger.warning("log duration is 0 s (fewer than two distinct timestamps): mean loads "
-                       "are undefined; pass an explicit duration")
+    duration, source = _log_duration(first, last, duration_s)
 
     # per ID
     id_codes = table.arbitration_id | (table.is_extended.astype(np.int64) << 32)
@@ -912,15 +904,7 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
                 sampled += chosen.size
     if len(interfaces) > 1:
         warn_several_interfaces(source, tuple(sorted(str(c) for c in interfaces)))
-    if duration_s is None:
-        duration = (last - first) if first is not None and last is not None else 0.0
-        duration_source = "timestamps"
-    else:
-        duration = float(duration_s)
-        duration_source = "explicit"
-    if duration <= 0:
-        logger.warning("log duration is 0 s (fewer than two distinct timestamps): mean loads "
-                       "are undefined; pass an explicit duration")
+    duration, duration_source = _log_duration(first, last, duration_s)
     by_id: dict[str, dict[str, Any]] = {}
     for code in sorted(id_frames):
         arb, ext = code & 0xFFFFFFFF, bool(code >> 32)
@@ -961,6 +945,22 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
         analysis.authentication = merge_authentication(auth_parts, codec)
     analysis.sample_frames = _concatenate_tables(samples, source)
     return analysis
+
+
+def _log_duration(first: float | None, last: float | None, duration_s: float | None
+                  ) -> tuple[float, str]:
+    """The duration mean loads are taken over and where it came from: the
+    explicit one, else the span of the timestamps (a warning if it is 0)."""
+    if duration_s is None:
+        duration = (last - first) if first is not None and last is not None else 0.0
+        source = "timestamps"
+    else:
+        duration = float(duration_s)
+        source = "explicit"
+    if duration <= 0:
+        logger.warning("log duration is 0 s (fewer than two distinct timestamps): mean loads "
+                       "are undefined; pass an explicit duration")
+    return duration, source
 
 
 def _fill_silences(occupied: np.ndarray, n: int, origin: float, w: float
