@@ -15,10 +15,11 @@ from the car's sensors). Towards the car (opendbc's car port for --car) it
 sends, every 10 ms, the frames the car demands at its cadence, with its
 counters, checksums and limits, and reads its CarState. The car is engaged
 only while the controller is armed and the car allows it; heartbeat loss or
-any fault disengages it. On a car bus that is not virtual/vcan*, --arm is
-required, and so is a SecOC key (--secoc-key-file or $HIL_SECOC_KEY): without
-an authenticated link anyone on the link bus could drive the car. Runs until
-Ctrl-C/SIGTERM (or --duration), then writes --summary.
+any fault disengages it. With --zenoh it publishes the car side live (what
+``hil monitor`` and ``hil foxglove`` show). On a car bus that is not
+virtual/vcan*, --arm is required, and so is a SecOC key (--secoc-key-file or
+$HIL_SECOC_KEY): without an authenticated link anyone on the link bus could
+drive the car. Runs until Ctrl-C/SIGTERM (or --duration), then writes --summary.
 """
 from __future__ import annotations
 
@@ -36,6 +37,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     from hil.common import cliargs
     from hil.common.bus import add_bus_arguments, add_named_bus_arguments
     from hil.runner.cli import add_fault_arguments, add_loop_arguments, add_secoc_arguments
+    from hil.telemetry.runpart import add_run_arguments
     from hil.vehicle.cars import PROFILES
 
     parser = subparsers.add_parser(
@@ -74,6 +76,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     add_fault_arguments(parser, car=True)  # --fault on the link bus, --car-fault on bus 0
     add_secoc_arguments(parser)
+    # --zenoh: the car side live (car/commands, car_bus/<Message>, adas_bus/<Message>)
+    add_run_arguments(parser, car_side=True, zenoh_help=(
+        "publish the car side on Zenoh: car/commands every cycle, the car buses decoded "
+        "with the car's DBC (car_bus/<Message>, adas_bus/<Message>), gateway/stats; "
+        "default off"))
     parser.set_defaults(func=run, node_parser=parser)
     return parser
 

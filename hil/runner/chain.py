@@ -30,7 +30,6 @@ from typing import Any
 
 from hil.common.runfolder import (
     APPLIED,
-    CAR_COMMAND_COLUMNS,
     CAR_COMMANDS,
     CAR_LOGS,
     CAR_SUMMARY,
@@ -48,6 +47,7 @@ from hil.common.runfolder import (
 )
 from hil.common.runparts import RunContext, RunPart, stop_parts
 from hil.runner import faults
+from hil.runner.carlive import CarTelemetry
 from hil.runner.nodes import (
     CAR,
     CONTROLLER,
@@ -97,77 +97,6 @@ class TruthRecord:
         self.inner.close()
         if not self._handle.closed:
             self._handle.close()
-
-
-class CarTelemetry:
-    """The chain's car side on the telemetry sink (``hil run --car --zenoh``):
-
-    * ``car/commands``, every car-side cycle: car_commands.csv's row with the
-      controller's scenario time ``t_s = now_s - first_sample_now_s`` (as
-      :func:`hil.common.runfolder.load_car_commands` places the file's rows);
-      the cycles before the controller's first sample wait (bounded) for that
-      origin, then go out in order;
-    * ``car_bus/<Message>``, ``adas_bus/<Message>``: the frames of the car's
-      buses (its own bus ends, like the recorders') decoded with the car's DBC
-      by :class:`hil.viewers.dbcdecode.BusSampler`, rate-bounded per message.
-
-    Every sample is one ``sink.publish`` (a deque append); decoding happens in
-    the run's loop, after the nodes' step, for the frames the rate bound keeps."""
-
-    MAX_WAITING = 6000  # cycles kept while the controller has no time origin (60 s)
-
-    def __init__(self, sink: Any, buses: dict[str, Any], table: Any, rate_hz: float,
-                 origin: Any) -> None:
-        from collections import deque
-
-        from hil.viewers.dbcdecode import BusSampler
-
-        self.sink = sink
-        self.buses = buses  # group (car_bus, adas_bus) -> a can.Bus end of that bus
-        self.samplers = {group: BusSampler(table, group, rate_hz) for group in buses} \
-            if table is not None else {}
-        self.origin = origin  # () -> the controller's first_sample_now_s, or None
-        self._waiting: deque[tuple[float, tuple]] = deque(maxlen=self.MAX_WAITING)
-        self.commands = 0
-        self.commands_lost = 0  # cycles that never had a time origin (the deque's oldest)
-
-    def cycle(self, now_s: float, sample: tuple) -> None:
-        first = self.origin()
-        if first is None:
-            if len(self._waiting) == self._waiting.maxlen:
-                self.commands_lost += 1
-            self._waiting.append((now_s, tuple(sample)))
-            return
-        while self._waiting:
-            self._publish_command(first, *self._waiting.popleft())
-        self._publish_command(first, now_s, tuple(sample))
-
-    def _publish_command(self, first: float, now_s: float, sample: tuple) -> None:
-        from hil.viewers.schemas import CAR_COMMAND_FLAGS
-
-        payload: dict[str, Any] = {"t_s": now_s - first, "now_s": now_s}
-        for name, value in zip(CAR_COMMAND_COLUMNS[1:], sample):
-            payload[name] = bool(value) if name in CAR_COMMAND_FLAGS else float(value)
-        self.sink.publish("car/commands", payload)
-        self.commands += 1
-
-    def poll(self) -> None:
-        for group, bus in self.buses.items():
-            sampler = self.samplers.get(group)
-            while (msg := bus.recv(0.0)) is not None:
-                if sampler is None:
-                    continue
-                found = sampler.sample(msg)
-                if found is not None:
-                    self.sink.publish(*found)
-
-    def summary(self) -> dict[str, Any]:
-        return {"car/commands": self.commands, "car/commands_lost": self.commands_lost,
-                **{group: sampler.stats() for group, sampler in self.samplers.items()}}
-
-    def close(self) -> None:
-        for bus in self.buses.values():
-            bus.shutdown()
 
 
 def car_telemetry(ctx: RunContext, resolved: Any, tag: str, numbers: list[int],

@@ -98,8 +98,11 @@ def zenoh_settings(args: argparse.Namespace) -> dict[str, Any] | None:
     take them (``RunOptions.node_options["zenoh"]``); None when Zenoh is off."""
     if not getattr(args, "zenoh", False):
         return None
-    return {key: getattr(args, key, None) for key in (
+    settings = {key: getattr(args, key, None) for key in (
         "prefix", "vehicle", "zenoh_mode", "zenoh_connect", "zenoh_listen", "zenoh_config")}
+    if getattr(args, "car_bus_hz", None) is not None:  # the gateway's car buses live
+        settings["car_bus_hz"] = float(args.car_bus_hz)
+    return settings
 
 
 def add_loop_arguments(parser: argparse.ArgumentParser, *, prepare: bool = True,

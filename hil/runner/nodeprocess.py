@@ -295,6 +295,7 @@ def _controller(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable
 def _gateway(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[], int]:
     from hil.common.bus import is_test_bus
     from hil.common.runfolder import CsvAppliedRecord, CsvCarCommandRecord
+    from hil.runner.carlive import open_gateway_telemetry
     from hil.runner.nodes import build_gateway
     from hil.vehicle.gateway import run_realtime
 
@@ -338,10 +339,21 @@ def _gateway(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[]
         node = build_gateway(setup, options, link_bus, car, car_buses, applied)
     except ValueError as exc:
         raise ConfigRefused(_one_line(exc)) from exc
+    # --zenoh: the car side live, read from an end of its own on each car bus
+    telemetry = open_gateway_telemetry(
+        (options.node_options or {}).get("zenoh"), car.profile.dbc,
+        {number: _open(bus_config, resources) for number, bus_config in channels.items()}
+        if (options.node_options or {}).get("zenoh") else {})
+    if telemetry is not None:
+        resources.callback(telemetry.close)
 
     def record(now_s: float) -> None:
-        if car_commands is not None:
-            car_commands.write(now_s, node.car.command_sample(), clock.wall_deadline(now_s))
+        if car_commands is not None or telemetry is not None:
+            sample = node.car.command_sample()
+            if car_commands is not None:
+                car_commands.write(now_s, sample, clock.wall_deadline(now_s))
+            if telemetry is not None:
+                telemetry.cycle(now_s, sample, node.state_samples)
 
     def run() -> int:
         timing = run_realtime(node, clock, stop, duration_s=config.duration_s,
@@ -350,7 +362,9 @@ def _gateway(config: NodeConfig, stop: Any, resources: ExitStack) -> Callable[[]
         car_faults = _faults(car_buses[car.profile.car_bus])
         _summary(config, {**node.summary(), "timing": timing, **_faults(link_bus),
                           **({"car_fault_injection": car_faults["fault_injection"]}
-                             if car_faults else {})})
+                             if car_faults else {}),
+                          **({"telemetry": telemetry.close()} if telemetry is not None
+                             else {})})
         sup = node.supervisor
         print(f"gateway: {node.step_index} cycles, {node.state_samples} state samples, car "
               f"engagements {node.car.engagements}, supervision {sup.state} ({sup.fault}); "

@@ -30,6 +30,7 @@ TOPICS: dict[str, str] = {
     "sink/stats": "sink",  # sink counters, periodically
     "car/truth": "sink",  # chain run: the car's ground truth at every controller sample
     "car/commands": "car side",  # chain run: every car-side cycle (car_commands.csv's row)
+    "gateway/stats": "gateway",  # the gateway process's telemetry counters, periodically
 }
 # topic families: <family>/<Message>, one topic per message of the car's DBC (the
 # schema's x-topic-families); published by the chain's car side, rate-bounded per message

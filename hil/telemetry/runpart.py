@@ -35,12 +35,13 @@ from .keys import DEFAULT_PREFIX, DEFAULT_VEHICLE, KeySpace
 logger = logging.getLogger(__name__)
 
 
-def add_run_arguments(parser: argparse.ArgumentParser, car_side: bool = False) -> None:
+def add_run_arguments(parser: argparse.ArgumentParser, car_side: bool = False,
+                      zenoh_help: str = "publish telemetry on Zenoh (bridge + controller "
+                      "sink); default off (NullSink)") -> None:
     """``--zenoh`` (off by default) + ``--prefix/--vehicle`` + session options
-    (``car_side``: and ``--car-bus-hz``, for ``hil run``, whose chain has a car side)."""
-    parser.add_argument("--zenoh", action="store_true",
-                        help="publish telemetry on Zenoh (bridge + controller sink); "
-                        "default off (NullSink)")
+    (``car_side``: and ``--car-bus-hz``, for ``hil run`` and ``hil gateway``,
+    which have a car side)."""
+    parser.add_argument("--zenoh", action="store_true", help=zenoh_help)
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="zenoh key prefix")
     parser.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="bench / vehicle id")
     if car_side:

@@ -192,6 +192,8 @@ CASES: list[tuple[list[str], int, str]] = [
     (["controller", "--rt-priority", "-1"], 2, "[0, 99]"),
     (["gateway", "--car", "TESLA_MODEL_3", "--rt-priority", "100"], 2, "[0, 99]"),
     (["gateway", "--car", "TESLA_MODEL_3", "--fault-seed", "-3"], 2, "--fault-seed: "),
+    (["gateway", "--car", "TESLA_MODEL_3", "--car-bus-hz", "-1"], 2,
+     "--car-bus-hz: must be in [0, 1000] Hz, got -1"),
     (["car", "--car", "TESLA_MODEL_3", "--rt-priority", "-2"], 2, "[0, 99]"),
     (["gateway", "--car", "TESLA_MODEL_3", "--fault-seed", "-1"], 2, "--fault-seed: "),
     (["controller", "--fault-seed", "x"], 2, "--fault-seed: "),

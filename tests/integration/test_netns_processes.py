@@ -133,3 +133,114 @@ def test_the_node_processes_run_over_the_namespaced_bus(tmp_path: Path) -> None:
     assert secoc[0]["key_check_value"] == secoc[1]["key_check_value"]
     assert not any(sum(end["refused"].values()) for end in secoc)
     assert (out / "busload.md").exists()
+
+
+@needs_netns
+def test_the_gateway_process_shows_the_car_side_live(tmp_path: Path) -> None:
+    """``hil run --car --zenoh`` as processes: the gateway process publishes the
+    car side itself (``hil gateway --zenoh``): car/commands row for row as its
+    car_commands.csv, t_s from its first state sample; the car buses' messages
+    as the BusSampler's replay of the run's car logs under the same rate bound;
+    gateway/stats with the counts. The router, the subscriber and the run share
+    one private network namespace (this test's helper enters it)."""
+    pytest.importorskip("opendbc", reason="opendbc (the 'car' extra) is not installed")
+    out, collected = tmp_path / "run", tmp_path / "collected.json"
+    result = _python(f"""
+        import json, subprocess, sys
+        from hil.common.netns import enter_private_network
+        enter_private_network()
+        from tests.integration.zenoh_testutil import (
+            Collector, free_port, open_client, start_router, wait_until)
+        endpoint = f"tcp/127.0.0.1:{{free_port()}}"
+        router = start_router(endpoint, timeout_s=60.0)
+        session = open_client(endpoint)
+        collector = Collector()
+        sub = session.declare_subscriber("hil/carlive/**", collector)
+        run = subprocess.run([sys.executable, "-m", "hil", "run", "-i", "udp_multicast",
+            "--car", "TESLA_MODEL_3", "--car-interface", "udp_multicast",
+            "--car-channel", "239.74.163.3", "--adas-channel", "239.74.163.4",
+            "--scenario", "round-smooth", "--controller", "et-acc-car", "--duration", "3",
+            "--no-plots", "--zenoh", "--connect", endpoint, "--vehicle", "carlive",
+            "--out", {str(out)!r}], capture_output=True, text=True, timeout=180)
+        final = lambda: any(s.get("final") for s in
+                            collector.of("hil/carlive/gateway/stats"))
+        arrived = run.returncode == 0 and wait_until(final, 30.0)
+        sub.undeclare(); session.close(); router.kill()
+        with open({str(collected)!r}, "w") as handle:
+            json.dump({{"returncode": run.returncode, "output": run.stdout + run.stderr,
+                       "arrived": arrived, "samples": [(k, p) for k, p, _, _ in
+                                                       collector.samples]}}, handle)
+    """, timeout=280)
+    assert result.returncode == 0, result.stderr
+    got = json.loads(collected.read_text())
+    assert got["returncode"] == 0 and got["arrived"], got["output"][-3000:]
+    by_topic: dict[str, list] = {}
+    for key, payload in got["samples"]:
+        by_topic.setdefault(key.removeprefix("hil/carlive/"), []).append(payload)
+    gateway = json.loads((out / "gateway_summary.json").read_text())
+    stats = gateway["telemetry"]
+    from hil.telemetry.schema import validate
+
+    for payload in by_topic["gateway/stats"]:  # the periodic ones and the final one
+        validate("gateway/stats", payload)
+    final = [s for s in by_topic["gateway/stats"] if s["final"]]
+    assert len(final) == 1 and final[0]["car/commands"] == stats["car/commands"]
+    assert stats["queue_drops"] == stats["no_session_drops"] == stats["publish_errors"] == 0
+    _check_live_car_commands(out, by_topic.get("car/commands", []), stats)
+    _check_live_car_buses(out, by_topic, stats)
+
+
+def _check_live_car_commands(out: Path, published: list, stats: dict) -> None:
+    """Row for row car_commands.csv, every cycle's, t_s from the first state sample."""
+    import csv
+
+    from hil.common.runfolder import CAR_COMMAND_COLUMNS
+    from hil.viewers.schemas import CAR_COMMAND_FLAGS
+
+    with open(out / "car_commands.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert stats["car/commands"] == len(rows) == len(published) > 200
+    assert stats["car/commands_lost"] == 0
+    origin = stats["origin_now_s"]  # a cycle's instant: the first with a state sample
+    assert origin in {float(r["now_s"]) for r in rows}
+    for row, payload in zip(rows, published):
+        assert payload["t_s"] == float(row["now_s"]) - origin
+        for name in CAR_COMMAND_COLUMNS:
+            expected = float(row[name])
+            assert payload[name] == (bool(expected) if name in CAR_COMMAND_FLAGS
+                                     else expected), name
+
+
+def _check_live_car_buses(out: Path, by_topic: dict, stats: dict) -> None:
+    """car_bus/<Message>, adas_bus/<Message>: the BusSampler's replay of the run's
+    car logs (the live rate bound, 20 Hz a message) over the stretch the gateway
+    read, message for message (udp_multicast carries the sender's timestamps:
+    the recorder's and the gateway's are the same)."""
+    import can
+
+    from hil.vehicle.cars import get_profile
+    from hil.viewers.dbcdecode import DEFAULT_LIVE_RATE_HZ, BusSampler, resolve_dbc
+
+    table = resolve_dbc(get_profile("TESLA_MODEL_3").dbc)
+    expected: dict[str, list] = {}
+    for group in ("car_bus", "adas_bus"):
+        sampler = BusSampler(table, group, DEFAULT_LIVE_RATE_HZ)
+        first, last = stats[group]["first_bus_time_s"], stats[group]["last_bus_time_s"]
+        for msg in can.LogReader(str(out / f"{group}.log")):
+            # the gateway's end opens later and closes first; the log keeps microseconds
+            if not first - 5e-7 <= msg.timestamp <= last + 5e-7:
+                continue
+            found = sampler.sample(msg)
+            if found is not None:
+                expected.setdefault(found[0], []).append(found[1])
+        assert stats[group]["published"] == sum(
+            len(v) for k, v in expected.items() if k.startswith(group + "/"))
+    live = {k: v for k, v in by_topic.items() if k.startswith(("car_bus/", "adas_bus/"))}
+    assert {k: len(v) for k, v in live.items()} == {k: len(v) for k, v in expected.items()}
+    envelope = ("wall_time_s", "seq", "bus_time_s")  # the publisher's, and the time
+    for topic, rows in expected.items():
+        assert [p["seq"] for p in live[topic]] == list(range(len(rows))), topic
+        for payload, row in zip(live[topic], rows):  # bus_time_s to the log's microsecond
+            assert abs(payload["bus_time_s"] - row["bus_time_s"]) <= 5e-7, topic
+            assert {k: v for k, v in payload.items() if k not in envelope} == \
+                {k: v for k, v in row.items() if k != "bus_time_s"}, topic

@@ -181,7 +181,7 @@ def test_the_issue_payloads_and_malformed_samples_on_every_key(setup) -> None:
     snap = view.wait(lambda s: any("x= 4242.50 m" in line for line in bench(s, vehicle)[0]))
     lines, counts = bench(snap, vehicle)
     assert counts == expected, (counts, expected)
-    assert sum(expected.values()) == 4 + len(KEYS) * 9 + 3 == 169  # 16 topics, 2 families
+    assert sum(expected.values()) == 4 + len(KEYS) * 9 + 3 == 178  # 17 topics, 2 families
     assert unattributed(snap) == {"bad_vehicle_id": 2, "not_json": 1}
     text = "\n".join(lines)
     assert lines[0].startswith(f"── {vehicle} ── LIVE")

@@ -73,6 +73,14 @@ VALID: dict[str, dict[str, Any]] = {
                      "steering_request": 12.5, "steering_sent": 10.0, "steering_frame": True,
                      "steering_clamped": True, "traction_sent_n": 812.5,
                      "steering_sent_rad": 0.025},
+    "gateway/stats": {**_ENV, **_QUEUE, "car/commands": 470, "car/commands_lost": 0,
+                      "origin_now_s": 0.48, "final": False,
+                      "car_bus": {"published": 702, "skipped": 1151, "undecodable_by_reason": {},
+                                  "first_bus_time_s": 1797132670.5,
+                                  "last_bus_time_s": 1797132674.25},
+                      "adas_bus": {"published": 269, "skipped": 421,
+                                   "undecodable_by_reason": {}, "first_bus_time_s": None,
+                                   "last_bus_time_s": None}},
 }
 #: members of the topic families (car_bus/<Message>, adas_bus/<Message>): a message of the
 #: car's DBC (tesla_model3_party's DI_speed and SCCM_steeringAngleSensor)
