@@ -155,6 +155,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--car", default=None, choices=sorted(PROFILES),
                         help="the chain: the vehicle gateway and a car emulator of this "
                              "opendbc platform in the plant's place")
+    parser.add_argument("--ins", type=cliargs.ins_noise, default=None,
+                        metavar="POS_M,HEADING_RAD",
+                        help="the embedded chain (--car): an INS on the emulated car, its "
+                             "fixes (the truth plus Gaussian errors of these 1σ, e.g. "
+                             "0.01,0.003 for RTK with two antennas) every car-side cycle, "
+                             "fused by the pose estimator (docs/vehicle.md)")
     add_bus_arguments(parser)
     add_named_bus_arguments(parser, "car", "the car's bus, with --car on SocketCAN (opendbc "
                             "bus 0; the stock-ADAS side, bus 2, on --adas-channel)",
@@ -364,6 +370,7 @@ def _compare_report(args: argparse.Namespace, run_dirs: list[Path]) -> int:
                        + (["--trigger-mode", args.trigger_mode] if args.trigger_mode else [])
                        + (["--compare-periodic"] if args.compare_periodic else [])
                        + (["--duration", f"{args.duration:g}"] if args.duration else [])
+                       + (["--ins", ",".join(f"{v:g}" for v in args.ins)] if args.ins else [])
                        + ["--out", str(args.out)])
     figures = []
     if not args.no_plots:

@@ -125,6 +125,18 @@ def number(minimum: float | None = None, maximum: float | None = None, *,
     return parse
 
 
+def ins_noise(text: str) -> tuple[float, float]:
+    """``--ins POS_M,HEADING_RAD``: the 1σ errors of an INS's fixes, each > 0
+    and at most 10 m / 1 rad."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(
+            f"must be POS_M,HEADING_RAD (two numbers, e.g. 0.01,0.003), got {text!r}")
+    position = number(0.0, 10.0, exclusive_minimum=True, unit="m")(parts[0].strip())
+    heading = number(0.0, 1.0, exclusive_minimum=True, unit="rad")(parts[1].strip())
+    return float(position), float(heading)
+
+
 def duration(maximum: float = MAX_DURATION_S) -> Callable[[str], float]:
     """Seconds in ``(0, maximum]``."""
     return number(0.0, maximum, exclusive_minimum=True, unit="s",

@@ -25,6 +25,7 @@ import csv
 import logging
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +123,25 @@ def car_telemetry(ctx: RunContext, resolved: Any, tag: str, numbers: list[int],
     return CarTelemetry(ctx.sink, buses, table, rate_hz, origin)
 
 
+def emulated_ins(options: RunOptions) -> Callable[[Any], tuple[float, ...]] | None:
+    """``--ins``: an INS on the emulated car, as a function of the emulator's
+    truth (t, X, Y, ψ, ...) giving one fix (X, Y, ψ, σ_position, σ_heading):
+    the true pose plus independent Gaussian errors of those σ, drawn from a
+    generator seeded by the run's fault seed (the same run, the same fixes)."""
+    if options.ins is None:
+        return None
+    import random
+
+    sigma_position, sigma_heading = options.ins
+    draw = random.Random(f"hil-ins-{options.fault_seed}").gauss
+
+    def fix(truth: Any) -> tuple[float, ...]:
+        return (truth[1] + draw(0.0, sigma_position), truth[2] + draw(0.0, sigma_position),
+                truth[3] + draw(0.0, sigma_heading), sigma_position, sigma_heading)
+
+    return fix
+
+
 def car_knowledge(params: Any) -> dict[str, float]:
     """What the paper's laws know of the vehicle: the car port's parameters
     (:class:`hil.vehicle.carport.CarPortParams`), as a user would configure them
@@ -217,12 +237,16 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         if clock is not None:  # paced at wall time: the one loop under the policy asked for
             scheduling = set_realtime_priority(options.rt_priority)
 
+        ins = emulated_ins(options)
+
         def before(now: float) -> None:
             if clock is not None:
                 clock.sleep_until(now)
             faults.pump(injectors, now)
             node.step(now)
             gateway.step(now)
+            if ins is not None and emulator.truth is not None:
+                side.pose_fix(now, *ins(emulator.truth))
             sample = side.command_sample()
             car_commands.write(now, sample)
             if telemetry is not None:
@@ -277,7 +301,11 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
                     car=car, bus={"link": link_channel, "car": numbers},
                     log_time_offset_s=log_offset,
                     controller_fault=controller.fault_reason,
-                    car_disengages=gateway.car_disengages, **paced)
+                    car_disengages=gateway.car_disengages, **paced,
+                    **({"ins": {"sigma_position_m": options.ins[0],
+                                "sigma_heading_rad": options.ins[1],
+                                "fixes": dict(side.estimator.fixes)}}
+                       if options.ins is not None else {}))
 
 
 def align_truth(run_dir: Path, origin_monotonic_s: float, first_sample_now_s: float,

@@ -44,6 +44,7 @@ OPTION_FLAGS: dict[str, tuple[str, str | None, Callable[[Any], Any] | None]] = {
     "waypoint_speed_mps": ("--waypoint-speed", "waypoint_speed", None),
     "fault_seed": ("--fault-seed", "fault_seed", None),
     "car": ("--car", "car", None),
+    "ins": ("--ins", "ins", None),
     # flags whose value is built from several options (see options_from_args)
     "controller_fault": ("--fault", None, None),
     "plant_fault": ("--plant-fault", None, None),

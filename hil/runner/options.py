@@ -72,6 +72,9 @@ class RunOptions:
     car: str | None = None
     car_bus_config: dict[str, Any] = field(default_factory=dict)  # opendbc bus 0
     adas_bus_config: dict[str, Any] = field(default_factory=dict)  # bus 2 (stock-ADAS side)
+    # the embedded chain: an INS on the emulated car, (σ position [m], σ heading [rad])
+    # of its fixes, one per car-side cycle, fused by the pose estimator; None: none
+    ins: tuple[float, float] | None = None
     progress: Callable[[float, float], None] | None = None  # (t, duration) now and then
     should_stop: Callable[[], bool] | None = None  # a signal asked the run to stop
 
@@ -94,6 +97,9 @@ _SIMULATED = "it is on the simulated clock, as fast as the CPU allows (--realtim
 _NO_NODE_LOOPS = "its nodes are stepped in one loop, not in the real-time node loops " \
                  "(--threads or processes)"
 _NO_CAR_BUS = "there is no car bus without --car"
+_NO_INS = "the INS is emulated on the embedded chain's car (hil run --car)"
+_NO_INS_PROCESSES = ("the INS is emulated in the embedded chain; as processes, give the "
+                     "gateway's car side your INS's fixes (CarSide.pose_fix)")
 _NO_PLANT = "the chain has no plant emulator: the car emulator takes the car's parameters " \
             "(its port's limits act on the steering)"
 
@@ -112,6 +118,7 @@ UNSUPPORTED: dict[str, dict[str, tuple[str, Callable[[RunOptions], bool]]]] = {
         "controller_cpus": (_NO_NODE_LOOPS, _always),
         "car": ("a run with a car is the chain (hil.runner.run.run chooses it)", _always),
         "car_fault": (_NO_CAR_BUS, _always),
+        "ins": (_NO_INS, _always),
     },
     "threads": {
         "spawn": (_NO_PROCESSES, _always),
@@ -119,6 +126,7 @@ UNSUPPORTED: dict[str, dict[str, tuple[str, Callable[[RunOptions], bool]]]] = {
         "transport_delay": ("threads have their real transport delay", _always),
         "car": ("the chain runs embedded or as processes", _always),
         "car_fault": (_NO_CAR_BUS, _always),
+        "ins": (_NO_INS, _always),
     },
     "chain": {
         "spawn": (_NO_PROCESSES, _always),
@@ -142,6 +150,7 @@ UNSUPPORTED: dict[str, dict[str, tuple[str, Callable[[RunOptions], bool]]]] = {
         "sink": ("a sink object cannot cross into the controller's process (its own sink: "
                  "--zenoh)", _always),
         "car_fault": (_NO_CAR_BUS, _without_car),
+        "ins": (_NO_INS_PROCESSES, _always),
     },
     # processes with a car: what the gateway and the car emulator processes do not take
     "processes-chain": {

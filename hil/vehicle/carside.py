@@ -260,6 +260,13 @@ class CarSide:
                           psi_rad: float | None = None) -> None:
         self.estimator.set_external_pose(t_s, x_m, y_m, psi_rad)
 
+    def pose_fix(self, t_s: float, x_m: float, y_m: float, psi_rad: float,
+                 sigma_position_m: float, sigma_heading_rad: float) -> bool:
+        """A GNSS/INS fix of the car's pose with its 1σ errors, fused by the pose
+        estimator (``PoseEstimator.fuse_pose_fix``); False: refused (counted)."""
+        return self.estimator.fuse_pose_fix(t_s, x_m, y_m, psi_rad, sigma_position_m,
+                                            sigma_heading_rad)
+
     def status(self) -> CarSideStatus:
         return CarSideStatus(self.t_s, self.active, self.port.car_state_valid, self._blockers,
                              self.disengage_reason, self.engagements, self.port.clamps.as_dict())
@@ -278,6 +285,7 @@ class CarSide:
             "frames_sent_by_id": {f"0x{a:03X}": n for a, n in sorted(self.sent.items())},
             "frames_dropped": dict(self.dropped), "send_errors": self.send_errors,
             "non_finite_commands": self.non_finite_commands,
+            "pose_fixes": dict(self.estimator.fixes),
             "clamps": self.port.clamps.as_dict(),
             # the port's figures (what converts car_commands.csv's units)
             "port_params": dataclasses.asdict(self.port.params),

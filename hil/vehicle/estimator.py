@@ -23,8 +23,20 @@ steering angle — not X, Y, ψ or v. :class:`PoseEstimator` provides them:
 * **X, Y, ψ**: dead reckoning from a local origin, trapezoidal in time:
   ψ integrates the measured r, (X, Y) integrate u cos ψ − v sin ψ and
   u sin ψ + v cos ψ.
-* an **external pose** (GNSS/INS) replaces X, Y (and ψ when given) whenever
-  it arrives; dead reckoning continues from it.
+* an **external pose** replaces X, Y (and ψ when given) whenever it arrives
+  (:meth:`PoseEstimator.set_external_pose`: a pose known exactly, e.g. a
+  reset); dead reckoning continues from it.
+* **pose fixes** (GNSS/INS, :meth:`PoseEstimator.fuse_pose_fix`) are fused
+  with dead reckoning by a Kalman filter over (X, Y, ψ, b), b the bias of the
+  yaw rate ψ integrates: the covariance grows with the dead reckoning's error
+  densities (``EstimatorParams.pose_*``) and shrinks at each fix by its own
+  σ; a fix whose innovation fails the χ² gate (3 degrees of freedom, 99.9 %)
+  is refused and counted. The filter takes each correction whole; the pose
+  the estimate reports follows it at most ``fix_slew_*`` per sample, so that
+  consecutive states stay consistent with their velocities (the controller's
+  plausibility check, hil.link.safety, refuses a position that jumps by more
+  than a few millimetres in one sample). Without fixes nothing of this acts:
+  b stays 0 and the pose is dead reckoning's.
 
 Drift (dead reckoning without an external pose): a yaw-rate bias b_r gives a
 heading error b_r·t (0.1°/s = 1.745e-3 rad/s: 0.105 rad after one minute) and,
@@ -63,6 +75,19 @@ class EstimatorParams:
     process_noise_r: float = 0.5
     yaw_rate_noise_radps: float = 0.003  # σ of the yaw-rate measurement [rad/s]
     lateral_accel_noise_mps2: float = 0.05  # σ of the lateral-acceleration measurement [m/s²]
+    # pose fixes (module docstring): dead reckoning's error densities between fixes —
+    # along-track (speed scale, rounding) [m/√s], cross-track [m/√s], heading [rad/√s],
+    # and the yaw-rate bias's random walk [rad/s/√s] (it moves as the wheel speeds
+    # cross their rounding steps)
+    pose_along_noise: float = 0.01
+    pose_cross_noise: float = 0.002
+    pose_heading_noise: float = 0.001
+    pose_bias_walk: float = 1e-4
+    pose_bias_initial_radps: float = 0.004  # σ of b before the first fix [rad/s]
+    fix_gate_chi2: float = 16.27  # χ²(3) at 99.9 %: a fix beyond it is refused
+    # the reported pose follows the filter's at most this much per sample [m], [rad]
+    fix_slew_m: float = 0.002
+    fix_slew_rad: float = 0.0005
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -98,8 +123,9 @@ class PoseEstimate(NamedTuple):
     v_mps: float  # v [m/s]
     r_radps: float  # r [rad/s]
     valid: bool  # initialised and fed by valid sensor samples
-    source: str  # "dead_reckoning" or "external" (an external pose was applied)
-    pose_age_s: float | None  # time since the last external pose (None: never)
+    # "dead_reckoning", "external" (an external pose was applied) or "fused" (pose fixes)
+    source: str
+    pose_age_s: float | None  # time since the last external pose or fix (None: never)
 
     def as_measurement(self) -> Measurement:
         """The controller's measurement (model (5) state)."""
@@ -143,6 +169,12 @@ class PoseEstimator:
         self.valid = False
         self.external_t_s: float | None = None
         self.source = "dead_reckoning"
+        # pose fixes: the filter's covariance of (X, Y, ψ, b), b, the part of the
+        # corrections the reported pose has not followed yet, the counts
+        self.pose_cov = np.diag([0.0, 0.0, 0.0, self.params.pose_bias_initial_radps ** 2])
+        self.bias = 0.0
+        self._lag = np.zeros(3)
+        self.fixes = {"fused": 0, "gated": 0, "non_finite": 0}
 
     # ----------------------------------------------------------------- model
     def matrices(self, u_mps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -227,15 +259,19 @@ class PoseEstimator:
             self.cov = (_I2 - gain @ h) @ self.cov
         # dead reckoning, trapezoidal between the previous and this sample
         r_dr = yaw if yaw is not None else float(self.state[1])
-        self.psi += 0.5 * dt * (self._r_dr + r_dr)
+        psi_before = self.psi
+        self.psi += 0.5 * dt * (self._r_dr + r_dr) - dt * self.bias
         self.u = speed_mps
         self._delta = road_wheel_angle_rad
         self._traction = traction_n
         self._r_dr = r_dr
         rates = self._velocity()
-        self.x += 0.5 * dt * (self._rates[0] + rates[0])
-        self.y += 0.5 * dt * (self._rates[1] + rates[1])
+        dx = 0.5 * dt * (self._rates[0] + rates[0])
+        dy = 0.5 * dt * (self._rates[1] + rates[1])
+        self.x += dx
+        self.y += dy
         self._rates = rates
+        self._propagate_pose_cov(dt, dx, dy, 0.5 * (psi_before + self.psi))
         self.t_s = t_s
         self.samples += 1
         self.valid = sensors_valid
@@ -260,8 +296,65 @@ class PoseEstimator:
         self.external_t_s = float(t_s)
         self.source = "external"
 
+    # ------------------------------------------------------------ pose fixes
+    def _propagate_pose_cov(self, dt: float, dx: float, dy: float, psi: float) -> None:
+        """P ← F P Fᵀ + Q over one sample: ψ and b move the position by the
+        step's (dx, dy) turned, b the heading; Q from the error densities,
+        along- and cross-track turned into X, Y."""
+        p = self.params
+        f = np.eye(4)
+        f[0, 2], f[1, 2], f[2, 3] = -dy, dx, -dt
+        c, s = math.cos(psi), math.sin(psi)
+        rot = np.array(((c, -s), (s, c)))
+        q = np.zeros((4, 4))
+        q[:2, :2] = rot @ np.diag([p.pose_along_noise ** 2, p.pose_cross_noise ** 2]) @ rot.T
+        q[2, 2] = p.pose_heading_noise ** 2
+        q[3, 3] = p.pose_bias_walk ** 2
+        self.pose_cov = f @ self.pose_cov @ f.T + q * dt
+        # release to the reported pose what the slew bound allows this sample
+        step = np.array((p.fix_slew_m, p.fix_slew_m, p.fix_slew_rad))
+        self._lag -= np.clip(self._lag, -step, step)
+
+    def fuse_pose_fix(self, t_s: float, x_m: float, y_m: float, psi_rad: float,
+                      sigma_position_m: float, sigma_heading_rad: float) -> bool:
+        """One pose fix (GNSS/INS) at the time of the last sensor sample, with
+        its 1σ errors: the Kalman update of (X, Y, ψ, b) (module docstring).
+        False (nothing changed, counted) for a non-finite fix, σ ≤ 0, or one the
+        χ² gate refuses."""
+        values = (x_m, y_m, psi_rad, sigma_position_m, sigma_heading_rad)
+        if not all(isinstance(v, float | int) and math.isfinite(v) for v in values) or \
+                sigma_position_m <= 0.0 or sigma_heading_rad <= 0.0:
+            self.fixes["non_finite"] += 1
+            return False
+        heading_innovation = math.remainder(psi_rad - self.psi, math.tau)
+        innovation = np.array((x_m - self.x, y_m - self.y, heading_innovation))
+        h = np.zeros((3, 4))
+        h[0, 0] = h[1, 1] = h[2, 2] = 1.0
+        r = np.diag([sigma_position_m ** 2, sigma_position_m ** 2, sigma_heading_rad ** 2])
+        s_mat = h @ self.pose_cov @ h.T + r
+        s_inv = np.linalg.inv(s_mat)
+        if float(innovation @ s_inv @ innovation) > self.params.fix_gate_chi2:
+            self.fixes["gated"] += 1
+            return False
+        gain = self.pose_cov @ h.T @ s_inv
+        correction = gain @ innovation
+        self.x += float(correction[0])
+        self.y += float(correction[1])
+        self.psi += float(correction[2])
+        self.bias += float(correction[3])
+        self._lag += correction[:3]
+        i_kh = np.eye(4) - gain @ h
+        self.pose_cov = i_kh @ self.pose_cov @ i_kh.T + gain @ r @ gain.T  # Joseph form
+        self._rates = self._velocity()
+        self.fixes["fused"] += 1
+        self.external_t_s = float(t_s)
+        self.source = "fused"
+        return True
+
     def estimate(self) -> PoseEstimate:
         t = self.t_s if self.t_s is not None else 0.0
         age = None if self.external_t_s is None else t - self.external_t_s
-        return PoseEstimate(t, self.x, self.y, self.psi, self.u, float(self.state[0]),
-                            float(self._r_dr), self.valid and self.samples > 0, self.source, age)
+        lag_x, lag_y, lag_psi = (float(v) for v in self._lag)
+        return PoseEstimate(t, self.x - lag_x, self.y - lag_y, self.psi - lag_psi, self.u,
+                            float(self.state[0]), float(self._r_dr) - self.bias,
+                            self.valid and self.samples > 0, self.source, age)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 pytest.importorskip("opendbc", reason="opendbc (the 'car' extra, Python >= 3.11, < 3.13) "
@@ -34,9 +35,14 @@ from hil.vehicle.envelope import law_knowledge
 from hil.vehicle.evaluation import car_run_indices, link_and_clamps, replay_law
 from hil.vehicle.fidelity import yaw_rate_ratio
 
-RUNS = {"tesla": ("TESLA_MODEL_3", "round-smooth"), "ford": ("FORD_ESCAPE_MK4", "round-r60")}
+RUNS = {"tesla": ("TESLA_MODEL_3", "round-smooth"), "ford": ("FORD_ESCAPE_MK4", "round-r60"),
+        # the Tesla with an INS on the car (hil run --ins 0.01,0.003: RTK position, two
+        # antennas' heading), fused by the pose estimator: a pose without the wheel
+        # speeds' drift, for both laws
+        "tesla-ins": ("TESLA_MODEL_3", "round-smooth")}
+INS = {"tesla-ins": (0.01, 0.003)}
 # issue 22's targets: MTE-L_e, cross-track mean (both from 5 s)
-TARGETS = {"tesla": (0.10, 0.05), "ford": (0.15, 0.05)}
+TARGETS = {"tesla": (0.10, 0.05), "ford": (0.15, 0.05), "tesla-ins": (0.10, 0.05)}
 # the deterministic runs' figures (regression pins): TST-T, TST-δ, MTE-L_e [m], cross-track mean [m]
 # (regenerated deliberately on 2026-12-24 when the DBC's LongVelocity offset became
 # -4.998 m/s so that standstill decodes as 0: the link's quantisation of u moved, and
@@ -50,6 +56,8 @@ PINNED = {
     ("ford", "et-acc-car"): (131, 1215, 0.03944, 0.02147),
     ("tesla", "stanley"): (5000, 5000, 2.57841, 0.00946),
     ("ford", "stanley"): (10000, 10000, 5.69909, 0.02982),
+    ("tesla-ins", "et-acc-car"): (76, 156, 0.02361, 0.01200),
+    ("tesla-ins", "stanley"): (5000, 5000, 2.61409, 0.01603),
 }
 
 
@@ -60,7 +68,7 @@ def chain_runs(tmp_path_factory):
         for law in ("et-acc-car", "stanley"):
             run_dir = tmp_path_factory.mktemp(f"{key}-{law}")
             info = run_chain(RunOptions(scenario=scenario, controller=law, run_dir=run_dir,
-                                        car=car))
+                                        car=car, ins=INS.get(key)))
             metrics = finalize_run(run_dir, info, plots=False)
             samples, truth = load_samples(run_dir), load_samples(run_dir, "truth.csv")
             retimed = load_samples(run_dir, GOVERNOR_PLAN)
@@ -117,11 +125,13 @@ def test_against_stanley_a_tenth_of_its_frames(chain_runs, key):
 @pytest.mark.slow
 @pytest.mark.parametrize("key", [
     "ford",
+    "tesla-ins",
     # Not met on the Tesla (0.0466 m against Stanley's 0.0095 m; 0.0209 before ĝ's dead
     # zone, docs/vehicle.md): the estimator's dead-reckoning drift (its yaw rate from the
     # rear wheel speeds, 7e-3 rad/s a step, rounds to a bias at a steady speed), which
     # differs between the two runs' trajectories; on what they see (the estimate, from
-    # 5 s) et-acc-car is 0.0127 m off the path and Stanley 0.0168 m.
+    # 5 s) et-acc-car is 0.0127 m off the path and Stanley 0.0168 m. With a pose
+    # without that drift ("tesla-ins") it is met.
     pytest.param("tesla", marks=pytest.mark.xfail(strict=True, reason="issue 22 target not "
                                                   "met on the Tesla (docs/vehicle.md)")),
 ])
@@ -162,3 +172,24 @@ def test_the_law_replayed_on_the_decoded_states_is_the_runs(chain_runs):
     other = make_controller("et-acc-car", **law_knowledge("et-acc-car", "FORD_ESCAPE_MK4"))
     prepare_law(other, s.reference, run["metrics"]["run"]["duration_s"], s.initial_state)
     assert replay_law(samples, other, s.reference)["sample"] == 0  # another car, another law
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("law", ["et-acc-car", "stanley"])
+def test_the_ins_fixes_are_fused_and_the_estimate_stays_plausible(chain_runs, law):
+    """Every car-side cycle's fix reaches the estimator; the χ² gate (99.9 %)
+    refuses about one in a thousand of Gaussian fixes; no state sample is
+    refused by the controller (the slew-bounded pose stays consistent with
+    its velocities); the estimate is within a few of the INS's σ of the truth."""
+    run = chain_runs["tesla-ins", law]
+    car = json.loads((run["dir"] / "car_summary.json").read_text())["car_side"]
+    fixes = car["pose_fixes"]
+    cycles = len(load_samples(run["dir"], "car_commands.csv")["now_s"])
+    assert fixes["non_finite"] == 0 and fixes["fused"] + fixes["gated"] >= cycles - 2
+    assert fixes["gated"] <= 0.005 * fixes["fused"]
+    controller = json.loads((run["dir"] / "controller_summary.json").read_text())
+    assert controller["fault"] is None and controller["state"]["rejected"] == {}
+    assert set(controller["state"]["stream"]["counts"]) <= {"initial", "ok"}
+    samples, truth = load_samples(run["dir"]), run["truth"]
+    error = np.hypot(samples["x_m"] - truth["x_m"], samples["y_m"] - truth["y_m"])
+    assert float(np.mean(error[samples["t_s"] >= 5.0])) <= INS["tesla-ins"][0]

@@ -168,6 +168,16 @@ CASES: list[tuple[list[str], int, str]] = [
     (["run", "--out", f"{D}/afile/run"], 2, "is not a directory"),
     (["run", "--out", "/proc/hil-run"], 2, "no file can be created"),
     (["run", "--car-bitrate", "0"], 2, "--car-bitrate: must be in [1, 1000000] bit/s"),
+    (["run", "--ins", "0.01"], 2, "--ins: must be POS_M,HEADING_RAD (two numbers"),
+    (["run", "--ins", "0,0.003"], 2, "--ins: must be in (0, 10] m, got 0"),
+    (["run", "--ins", "0.01,nan"], 2, "--ins: must be a finite number [rad], got 'nan'"),
+    (["run", "--ins", "0.01,2"], 2, "--ins: must be in (0, 1] rad, got 2"),
+    (["run", "--ins", "0.01,0.003"], 2,
+     "--ins is not supported by the embedded run: the INS is emulated on the embedded "
+     "chain's car (hil run --car)"),
+    (["run", "--ins", "0.01,0.003", "--car", "TESLA_MODEL_3", "-i", "socketcan", "-c", "vcan0",
+      "--car-interface", "socketcan", "--car-channel", "vcan1", "--adas-channel", "vcan2"], 2,
+     "--ins is not supported by the processes run: the INS is emulated in the embedded chain"),
     # ---- hil plant / controller / record (each refused before any bus is opened)
     (["plant", "--time-scale", "0"], 2, "--time-scale: must be in [0.01, 1]"),
     (["plant", "--duration", "-1"], 2, "--duration: must be in (0, 1000000] s"),

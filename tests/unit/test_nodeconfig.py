@@ -38,7 +38,7 @@ def _every_field_changed() -> RunOptions:
         controller_fault="tx:drop=0.1", plant_fault="rx:delay=2ms", car_fault="tx:drop=0.3",
         fault_seed=7,
         car="TESLA_MODEL_3", car_bus_config={"interface": "socketcan", "channel": "vcan1"},
-        adas_bus_config={"interface": "socketcan", "channel": "vcan2"})
+        adas_bus_config={"interface": "socketcan", "channel": "vcan2"}, ins=(0.1 + 0.2, 0.003))
 
 
 def test_every_run_option_crosses_the_config_file_exactly(tmp_path: Path) -> None:
@@ -97,13 +97,15 @@ REMAINING = {
     ("embedded", "spawn"), ("embedded", "ready_timeout_s"), ("embedded", "heartbeat_bcm"),
     ("embedded", "rt_priority"), ("embedded", "time_scale"), ("embedded", "tuning"),
     ("embedded", "controller_cpus"), ("embedded", "car"), ("embedded", "car_fault"),
+    ("embedded", "ins"),
     ("threads", "spawn"), ("threads", "ready_timeout_s"), ("threads", "transport_delay"),
-    ("threads", "car"), ("threads", "car_fault"),
+    ("threads", "car"), ("threads", "car_fault"), ("threads", "ins"),
     ("chain", "spawn"), ("chain", "ready_timeout_s"), ("chain", "car_bus_config"),
     ("chain", "adas_bus_config"), ("chain", "heartbeat_bcm"), ("chain", "rt_priority"),
     ("chain", "time_scale"), ("chain", "tuning"), ("chain", "controller_cpus"),
     ("chain", "transport_delay"), ("chain", "plant_overrides"), ("chain", "plant_params"),
     ("processes", "transport_delay"), ("processes", "sink"), ("processes", "car_fault"),
+    ("processes", "ins"),  # the INS is emulated in the embedded chain
     ("processes-chain", "plant_overrides"), ("processes-chain", "plant_params"),
 }
 
