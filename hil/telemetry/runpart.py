@@ -42,8 +42,10 @@ def add_run_arguments(parser: argparse.ArgumentParser, car_side: bool = False,
     (``car_side``: and ``--car-bus-hz``, for ``hil run`` and ``hil gateway``,
     which have a car side)."""
     parser.add_argument("--zenoh", action="store_true", help=zenoh_help)
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="zenoh key prefix")
-    parser.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="bench / vehicle id")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, type=key_chunks("prefix", True),
+                        help="zenoh key prefix")
+    parser.add_argument("--vehicle", default=DEFAULT_VEHICLE,
+                        type=key_chunks("vehicle id", False), help="bench / vehicle id")
     if car_side:
         parser.add_argument("--car-bus-hz", type=non_negative(1000.0, "Hz"),
                             default=DEFAULT_CAR_BUS_HZ, metavar="HZ",
@@ -51,6 +53,21 @@ def add_run_arguments(parser: argparse.ArgumentParser, car_side: bool = False,
                             "second of each car-bus message on car_bus/<Message>, "
                             "adas_bus/<Message> (0: every frame)")
     add_zenoh_arguments(parser, default_mode="client")
+
+
+def key_chunks(what: str, allow_slash: bool) -> Callable[[str], str]:
+    """A ``type=`` for a key prefix or a vehicle id: plain zenoh key chunks
+    (:func:`hil.telemetry.keys.check_chunks`), refused when parsed."""
+    from .keys import check_chunks
+
+    def parse(text: str) -> str:
+        try:
+            return check_chunks(text, what, allow_slash)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = what.replace(" ", "_")
+    return parse
 
 
 DEFAULT_CAR_BUS_HZ = 20.0  # = hil.viewers.dbcdecode.DEFAULT_LIVE_RATE_HZ (a test checks)
