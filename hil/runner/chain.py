@@ -25,7 +25,6 @@ import csv
 import logging
 import time
 import uuid
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +61,7 @@ from hil.runner.nodes import (
 from hil.runner.options import RunOptions, refuse_unsupported
 from hil.runner.setup import prepare, run_info
 from hil.runner.stepping import StepPlan, run_steps
+from hil.vehicle.ins import EmulatedIns
 
 logger = logging.getLogger(__name__)
 
@@ -121,25 +121,6 @@ def car_telemetry(ctx: RunContext, resolved: Any, tag: str, numbers: list[int],
              for n in numbers}
     rate_hz = float(ctx.extra.get("car_bus_hz", DEFAULT_LIVE_RATE_HZ))
     return CarTelemetry(ctx.sink, buses, table, rate_hz, origin)
-
-
-def emulated_ins(options: RunOptions) -> Callable[[Any], tuple[float, ...]] | None:
-    """``--ins``: an INS on the emulated car, as a function of the emulator's
-    truth (t, X, Y, ψ, ...) giving one fix (X, Y, ψ, σ_position, σ_heading):
-    the true pose plus independent Gaussian errors of those σ, drawn from a
-    generator seeded by the run's fault seed (the same run, the same fixes)."""
-    if options.ins is None:
-        return None
-    import random
-
-    sigma_position, sigma_heading = options.ins
-    draw = random.Random(f"hil-ins-{options.fault_seed}").gauss
-
-    def fix(truth: Any) -> tuple[float, ...]:
-        return (truth[1] + draw(0.0, sigma_position), truth[2] + draw(0.0, sigma_position),
-                truth[3] + draw(0.0, sigma_heading), sigma_position, sigma_heading)
-
-    return fix
 
 
 def car_knowledge(params: Any) -> dict[str, float]:
@@ -237,7 +218,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
         if clock is not None:  # paced at wall time: the one loop under the policy asked for
             scheduling = set_realtime_priority(options.rt_priority)
 
-        ins = emulated_ins(options)
+        ins = None if options.ins is None else EmulatedIns(*options.ins, seed=options.fault_seed)
 
         def before(now: float) -> None:
             if clock is not None:
@@ -246,7 +227,7 @@ def run_chain(options: RunOptions) -> dict[str, Any]:
             node.step(now)
             gateway.step(now)
             if ins is not None and emulator.truth is not None:
-                side.pose_fix(now, *ins(emulator.truth))
+                side.pose_fix(now, *ins.fix(emulator.truth))
             sample = side.command_sample()
             car_commands.write(now, sample)
             if telemetry is not None:

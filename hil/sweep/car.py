@@ -6,7 +6,9 @@ embedded chain of ``hil run --car``, tests/integration/test_chain_run.py).
 
 ``car.platform`` names the car; ``car.*_scale`` multiply the **emulated**
 car's mass, yaw inertia and axle cornering stiffnesses (the law keeps the
-port's nominal figures: a car the law does not know exactly). The row has
+port's nominal figures: a car the law does not know exactly);
+``car.ins_position_m`` and ``car.ins_heading_rad`` put an INS on it (as
+``hil run --car --ins``). The row has
 the offline columns (the indices of (72) on the emulated car's ground truth,
 the command frames) and :data:`CAR_RESULT_COLUMNS` (issue 22's figures,
 ``hil.vehicle.evaluation``).
@@ -40,6 +42,9 @@ class CarUnderTest:
     yaw_inertia_scale: float = 1.0  # × CarParams.rotationalInertia [-]
     cornering_front_scale: float = 1.0  # × CarParams.tireStiffnessFront [-]
     cornering_rear_scale: float = 1.0  # × CarParams.tireStiffnessRear [-]
+    # an INS on the car (hil run --car --ins): its fixes' 1σ; both 0: none
+    ins_position_m: float = 0.0  # [m]
+    ins_heading_rad: float = 0.0  # [rad]
 
     def __post_init__(self) -> None:
         for name in ("mass_scale", "yaw_inertia_scale", "cornering_front_scale",
@@ -47,6 +52,19 @@ class CarUnderTest:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.1 <= value <= 10.0):
                 raise ValueError(f"car.{name} must be within [0.1, 10], got {value!r}")
+        if (self.ins_position_m, self.ins_heading_rad) != (0.0, 0.0):
+            self.ins()  # both given, each in range (hil.vehicle.ins)
+
+    def ins(self) -> Any:
+        """The car's :class:`hil.vehicle.ins.EmulatedIns`, or None without one."""
+        if (self.ins_position_m, self.ins_heading_rad) == (0.0, 0.0):
+            return None
+        from hil.vehicle.ins import EmulatedIns
+
+        try:
+            return EmulatedIns(self.ins_position_m, self.ins_heading_rad)
+        except ValueError as exc:
+            raise ValueError(f"car.ins_{str(exc).removeprefix('sigma_')}") from None
 
 
 def run_car(task: Any, row: dict[str, Any]) -> None:
@@ -75,7 +93,8 @@ def run_car(task: Any, row: dict[str, Any]) -> None:
         **law_knowledge(task.controller, car.platform), **task.overrides.get("law", {})})
     prepare_law(controller, scenario.reference, duration, scenario.initial_state)
     result = run_closed_loop(car.platform, scenario, duration_s=duration, controller=controller,
-                             link=LinkModel.of_the_dbc(), car_params=truth_params)
+                             link=LinkModel.of_the_dbc(), car_params=truth_params,
+                             ins=car.ins())
     metrics = result.metrics()
     for key in ("mte_le_m", "mte_psi_rad", "mci_t_n", "mci_delta_rad", "tst_t", "tst_delta",
                 "delta_chatter_rad", "delta_max_step_rad"):

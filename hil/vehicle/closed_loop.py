@@ -175,6 +175,7 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
                     link: LinkModel | None = None,
                     car_params: Any = None,
                     controller_overrides: dict[str, Any] | None = None,
+                    ins: Any = None,
                     progress: Callable[[float, float], None] | None = None) -> ClosedLoopResult:
     """Run the chain. ``know_car``: the controller knows the car it drives (the
     paper's laws its m, I, a, C_f; the car-grade laws its actuator envelope,
@@ -184,7 +185,9 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
     here (see :class:`LinkModel`). ``car_params``: the emulated car's true
     figures (:class:`hil.vehicle.car_model.CarModelParams`; default the port's:
     a robustness study perturbs them, the law keeps the nominal ones).
-    ``controller_overrides``: law parameters over the knowledge."""
+    ``controller_overrides``: law parameters over the knowledge. ``ins``: an
+    :class:`hil.vehicle.ins.EmulatedIns` whose fixes the car side fuses every
+    cycle, after its step (as ``hil run --car --ins``)."""
     scen = get_scenario(scenario) if isinstance(scenario, str) else scenario
     duration = scen.duration_s if duration_s is None else float(duration_s)
     prefix = f"closed-loop-{next(_CHANNELS)}-{id(scen):x}"
@@ -222,6 +225,9 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
         truth = emulator.truth
         assert truth is not None, "the emulator has stepped"
         side.step(t, held[0], held[1], commanded)
+        est = side.estimate()  # this cycle's state sample: the fix below acts from the next
+        if ins is not None:
+            side.pose_fix(t, *ins.fix(truth))
         for number, bus in ends["recorder"].items():
             while (msg := bus.recv(timeout=0.0)) is not None:
                 frames.append(LoggedFrame(msg.timestamp, number, msg.arbitration_id,
@@ -231,7 +237,7 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
             # the gateway sends state samples once the estimate and CarState are
             # valid: the controller's t = 0 is the first of them
             ready = status.engaged if link is None else (
-                status.car_state_valid and side.estimate().valid)
+                status.car_state_valid and est.valid)
             if ready:
                 engage_s = t
             elif t >= max_wait_engage_s:
@@ -242,7 +248,6 @@ def run_closed_loop(car: str, scenario: Scenario | str, *, duration_s: float | N
         tau = t - engage_s
         if tau > duration + 1e-9:
             break
-        est = side.estimate()
         ref = scen.reference(tau)
         measurement = Measurement(*truth[1:7]) if feed_truth else est.as_measurement()
         if link is not None:

@@ -47,16 +47,22 @@ _TAG = itertools.count()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("car,scenario", [("TESLA_MODEL_3", "round-smooth"),
-                                          ("FORD_ESCAPE_MK4", "round-r60")])
-def test_chain_equals_the_car_side_closed_loop_with_the_link_modelled(tmp_path, car, scenario):
+@pytest.mark.parametrize("car,scenario,ins", [("TESLA_MODEL_3", "round-smooth", None),
+                                              ("FORD_ESCAPE_MK4", "round-r60", None),
+                                              # an INS on the car: the same fixes, fused
+                                              ("TESLA_MODEL_3", "round-smooth", (0.01, 0.003))])
+def test_chain_equals_the_car_side_closed_loop_with_the_link_modelled(tmp_path, car, scenario,
+                                                                      ins):
+    from hil.vehicle.ins import EmulatedIns
+
     duration = 10.0
     info = run_chain(RunOptions(scenario=scenario, run_dir=tmp_path, duration_s=duration,
-                                car=car))
+                                car=car, ins=ins))
     metrics = finalize_run(tmp_path, info, plots=False)
     truth = load_samples(tmp_path, "truth.csv")
     samples = load_samples(tmp_path)
-    direct = run_closed_loop(car, scenario, duration_s=duration, link=LinkModel.of_the_dbc())
+    direct = run_closed_loop(car, scenario, duration_s=duration, link=LinkModel.of_the_dbc(),
+                             ins=None if ins is None else EmulatedIns(*ins))
     n = samples["t_s"].size
     # the closed loop also takes the sample at τ = duration; the chain stops before it
     assert n == round(duration / 0.01) and direct.t_s.size == n + 1

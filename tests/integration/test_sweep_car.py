@@ -54,3 +54,33 @@ def test_car_parameters_belong_to_the_car_engine():
                     "fixed": {"car.mass_scale": 1.2}})
     with pytest.raises(ValueError, match="within"):
         CarUnderTest(mass_scale=0.0)
+
+
+def test_an_ins_on_the_swept_car_is_the_chains(tmp_path):
+    """car.ins_position_m / car.ins_heading_rad: the fixes of hil run --car --ins
+    (the closed loop equals the chain with them, tests/integration/test_chain_run.py);
+    both or neither, each in range."""
+    spec = tmp_path / "car.toml"
+    spec.write_text(SPEC.replace('[grid]\n"car.mass_scale" = [1.0, 1.2]',
+                                 '"car.ins_position_m" = 0.01\n"car.ins_heading_rad" = 0.003\n'
+                                 '[grid]\n"car.mass_scale" = [1.0, 1.2]'))
+    plain = tmp_path / "plain.toml"
+    plain.write_text(SPEC)
+    for path, out in ((spec, tmp_path / "out"), (plain, tmp_path / "plain")):
+        assert main(["sweep", str(path), "--serial", "--out", str(out), "--no-progress",
+                     "--no-plots"]) == 0
+    rows, without = (read_table(tmp_path / o / "runs.parquet") for o in ("out", "plain"))
+    assert [(r["status"], r["car.ins_position_m"]) for r in rows] == [("ok", 0.01)] * 2
+    # fused, the estimate is closer to the truth than dead reckoning's on the same car
+    # (6 s: 2.3 against 5.8 mm RMS)
+    for fused, alone in zip(rows, without):
+        assert fused["estimator_position_rms_m"] < alone["estimator_position_rms_m"]
+    assert CarUnderTest().ins() is None
+    for bad, message in (({"ins_position_m": 0.01}, "car.ins_heading_rad must be in"),
+                         ({"ins_position_m": -1.0, "ins_heading_rad": 0.003},
+                          "car.ins_position_m must be in (0, 10]"),
+                         ({"ins_position_m": 0.01, "ins_heading_rad": float("nan")},
+                          "car.ins_heading_rad must be in (0, 1]")):
+        with pytest.raises(ValueError) as exc:
+            CarUnderTest(**bad)
+        assert message in str(exc.value)
