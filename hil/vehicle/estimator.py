@@ -174,7 +174,7 @@ class PoseEstimator:
         self.pose_cov = np.diag([0.0, 0.0, 0.0, self.params.pose_bias_initial_radps ** 2])
         self.bias = 0.0
         self._lag = np.zeros(3)
-        self.fixes = {"fused": 0, "gated": 0, "non_finite": 0}
+        self.fixes = {"fused": 0, "gated": 0, "bad_value": 0}
 
     # ----------------------------------------------------------------- model
     def matrices(self, u_mps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -284,14 +284,20 @@ class PoseEstimator:
 
     def set_external_pose(self, t_s: float, x_m: float, y_m: float,
                           psi_rad: float | None = None) -> None:
-        """An external pose (GNSS/INS) replaces X, Y (and ψ when given). Raises
-        ValueError on non-finite values (nothing is changed)."""
+        """An external pose known exactly replaces X, Y (and ψ when given): the
+        reported pose is it at once, and the pose filter takes it as certain
+        (their variances 0). Raises ValueError on non-finite values (nothing is
+        changed). Noisy GNSS/INS fixes: :meth:`fuse_pose_fix`."""
         values = (x_m, y_m) if psi_rad is None else (x_m, y_m, psi_rad)
         if not all(isinstance(v, float | int) and math.isfinite(v) for v in values):
             raise ValueError(f"external pose must be finite, got {values!r}")
         self.x, self.y = float(x_m), float(y_m)
+        replaced = [0, 1] if psi_rad is None else [0, 1, 2]
         if psi_rad is not None:
             self.psi = float(psi_rad)
+        self._lag[replaced] = 0.0
+        self.pose_cov[replaced, :] = 0.0
+        self.pose_cov[:, replaced] = 0.0
         self._rates = self._velocity()
         self.external_t_s = float(t_s)
         self.source = "external"
@@ -324,7 +330,7 @@ class PoseEstimator:
         values = (x_m, y_m, psi_rad, sigma_position_m, sigma_heading_rad)
         if not all(isinstance(v, float | int) and math.isfinite(v) for v in values) or \
                 sigma_position_m <= 0.0 or sigma_heading_rad <= 0.0:
-            self.fixes["non_finite"] += 1
+            self.fixes["bad_value"] += 1
             return False
         heading_innovation = math.remainder(psi_rad - self.psi, math.tau)
         innovation = np.array((x_m - self.x, y_m - self.y, heading_innovation))

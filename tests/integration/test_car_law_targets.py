@@ -185,7 +185,7 @@ def test_the_ins_fixes_are_fused_and_the_estimate_stays_plausible(chain_runs, la
     car = json.loads((run["dir"] / "car_summary.json").read_text())["car_side"]
     fixes = car["pose_fixes"]
     cycles = len(load_samples(run["dir"], "car_commands.csv")["now_s"])
-    assert fixes["non_finite"] == 0 and fixes["fused"] + fixes["gated"] >= cycles - 2
+    assert fixes["bad_value"] == 0 and fixes["fused"] + fixes["gated"] >= cycles - 2
     assert fixes["gated"] <= 0.005 * fixes["fused"]
     controller = json.loads((run["dir"] / "controller_summary.json").read_text())
     assert controller["fault"] is None and controller["state"]["rejected"] == {}

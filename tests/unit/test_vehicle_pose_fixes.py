@@ -66,7 +66,7 @@ def test_a_fix_is_the_kalman_update_of_the_filters_model():
     i_kh = np.eye(4) - gain @ h
     assert est.pose_cov == pytest.approx(i_kh @ p @ i_kh.T + gain @ r @ gain.T,
                                          rel=1e-9, abs=1e-15)
-    assert est.fixes == {"fused": 1, "gated": 0, "non_finite": 0}
+    assert est.fixes == {"fused": 1, "gated": 0, "bad_value": 0}
     # the reported pose has not moved yet: the correction is released over the samples
     e = est.estimate()
     assert (e.x_m, e.y_m, e.psi_rad, e.source) == (*poses[-1], "fused")
@@ -105,7 +105,7 @@ def test_the_gate_and_bad_values_refuse_a_fix_and_change_nothing():
     after = (est.estimate(), est.pose_cov, est.bias)
     assert after[0] == before[0] and np.array_equal(after[1], before[1]) \
         and after[2] == before[2]
-    assert est.fixes["gated"] == 1 and est.fixes["non_finite"] == 4
+    assert est.fixes["gated"] == 1 and est.fixes["bad_value"] == 4
 
 
 def test_the_reported_pose_follows_a_large_correction_within_the_slew_bound():
@@ -131,3 +131,19 @@ def test_the_reported_pose_follows_a_large_correction_within_the_slew_bound():
         reported, filtered = now, now_filtered
     assert np.array_equal(est._lag, np.zeros(3))
     assert tuple(est.estimate()[1:4]) == (est.x, est.y, est.psi)
+
+
+def test_an_exact_external_pose_is_reported_at_once_and_taken_as_certain():
+    """set_external_pose (a pose known exactly) in the middle of a slewed
+    correction: the reported pose is the given one, its variances 0."""
+    est = _estimator()
+    bias = math.radians(0.05)
+    for k in range(3001):
+        est.step(k * DT, 2.0, bias, None, 0.0)
+    assert est.fuse_pose_fix(30.0, 60.0, 0.0, 0.0, 0.01, 0.003)
+    assert np.any(est._lag != 0.0)
+    est.set_external_pose(30.0, 60.5, 0.25, 0.01)
+    e = est.estimate()
+    assert (e.x_m, e.y_m, e.psi_rad, e.source) == (60.5, 0.25, 0.01, "external")
+    assert np.all(est.pose_cov[:3, :] == 0.0) and np.all(est.pose_cov[:, :3] == 0.0)
+    assert est.pose_cov[3, 3] > 0.0  # the bias stays uncertain
