@@ -421,16 +421,7 @@ def analyse(table: FrameTable, bitrate: float, mode: str = "exact",
                         duration_source=source, first_s=first, last_s=last, frames=n,
                         bits=total_bits, error_frames=table.error_frames, by_id=by_id,
                         by_class={}, windows=series, event_times={}, source=table.source)
-    jumps.sort(key=lambda j: j["from_s"] - j["to_s"])  # the longest first
-    analysis.timestamp_jump_count = len(jumps)
-    analysis.timestamp_jumps = jumps[:MAX_JUMPS_LISTED]
-    if jumps:
-        worst = max(jumps, key=lambda j: j["to_s"] - j["from_s"])
-        logger.warning("%s: the timestamps jump %d time(s), the longest from %.6g s to %.6g s "
-                       "without a frame (a clock glitch?): those windows are not listed, the "
-                       "duration from the timestamps includes the jump (give --duration for "
-                       "the mean load)", table.source or "log", len(jumps), worst["from_s"],
-                       worst["to_s"])
+    _record_jumps(analysis, jumps, table.source)
     for entry in by_id.values():
         entry["load"] = analysis.load(entry["bits"])
     for c, name in enumerate(MESSAGE_CLASSES):
@@ -916,16 +907,7 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
                         duration_source=duration_source, first_s=first, last_s=last, frames=n,
                         bits=total_bits, error_frames=error_frames, by_id=by_id, by_class={},
                         windows=window_series, event_times={}, source=source)
-    jumps.sort(key=lambda j: j["from_s"] - j["to_s"])  # the longest first
-    analysis.timestamp_jump_count = len(jumps)
-    analysis.timestamp_jumps = jumps[:MAX_JUMPS_LISTED]
-    if jumps:
-        worst = max(jumps, key=lambda j: j["to_s"] - j["from_s"])
-        logger.warning("%s: the timestamps jump %d time(s), the longest from %.6g s to %.6g s "
-                       "without a frame (a clock glitch?): those windows are not listed, the "
-                       "duration from the timestamps includes the jump (give --duration for "
-                       "the mean load)", source or "log", len(jumps), worst["from_s"],
-                       worst["to_s"])
+    _record_jumps(analysis, jumps, source)
     for entry in by_id.values():
         entry["load"] = analysis.load(entry["bits"])
     for c, name in enumerate(MESSAGE_CLASSES):
@@ -945,6 +927,23 @@ def _analyse_pass(path: Path, bitrate: float, mode: str, duration_s: float | Non
         analysis.authentication = merge_authentication(auth_parts, codec)
     analysis.sample_frames = _concatenate_tables(samples, source)
     return analysis
+
+
+def _record_jumps(analysis: Analysis, jumps: list[dict[str, Any]], source: str | None
+                  ) -> None:
+    """The timestamp jumps into ``analysis`` (the longest first, at most
+    MAX_JUMPS_LISTED listed, all counted) and one WARNING naming the longest:
+    the whole-log and the streamed analysis say them alike."""
+    jumps.sort(key=lambda j: j["from_s"] - j["to_s"])  # the longest first
+    analysis.timestamp_jump_count = len(jumps)
+    analysis.timestamp_jumps = jumps[:MAX_JUMPS_LISTED]
+    if jumps:
+        worst = jumps[0]
+        logger.warning("%s: the timestamps jump %d time(s), the longest from %.6g s to %.6g s "
+                       "without a frame (a clock glitch?): those windows are not listed, the "
+                       "duration from the timestamps includes the jump (give --duration for "
+                       "the mean load)", source or "log", len(jumps), worst["from_s"],
+                       worst["to_s"])
 
 
 def _log_duration(first: float | None, last: float | None, duration_s: float | None
